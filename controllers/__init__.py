@@ -1,0 +1,1 @@
+"""Closed-loop controllers behind one interface (shipped as ``nomj.controllers``)."""

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, benchmark suites, sweeps and reports (shipped as ``nomj.eval``)."""

@@ -1,0 +1,3 @@
+from nomj.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,94 @@
+"""Continuous-time dynamics ``ẋ = f(x, u)`` and their forward-Euler discretization.
+
+Each right-hand side is written once against :mod:`nomj.problems.ops` and serves torch
+(batched, differentiable), casadi (symbolic, for the NLP) and the MuJoCo tracker (which calls
+the torch/numpy path to predict reference states).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import torch
+
+from .ops import CasadiOps, TorchOps, ops_for
+
+
+def single_integrator(x, u, ops=None):
+    """Single integrator ``ẋ = u`` (paper eq. ``dynamics_gauss``), any dimension D."""
+    return u
+
+
+def unicycle(x, u, ops=None):
+    """Enhanced unicycle (paper eq. ``uni_dyn``; LaValle 2006, §13.2.4).
+
+    State ``x = (x, y, φ, v)``: position, heading from the x-axis, forward speed.
+    Control ``u = (u, a)``: steering rate ``φ̇`` and acceleration ``v̇``.
+    """
+    ops = ops or ops_for(x)
+    _, _, phi, v = ops.split(x)
+    steer, accel = ops.split(u)
+    return ops.stack([v * ops.cos(phi), v * ops.sin(phi), steer, accel])
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """A named right-hand side with its state and control dimensions."""
+
+    name: str
+    nx: int
+    nu: int
+    rhs: Callable
+
+    def __call__(self, x, u, ops=None):
+        return self.rhs(x, u, ops)
+
+    def euler_step(self, x, u, dt, ops=None):
+        """One forward-Euler step ``x + dt·f(x, u)``."""
+        return x + dt * self.rhs(x, u, ops)
+
+    def rollout(self, x0: torch.Tensor, u: torch.Tensor, dt) -> torch.Tensor:
+        """Forward-Euler rollout in torch.
+
+        Args:
+            x0: initial states ``(B, nx)``.
+            u: controls ``(B, N, nu)``, piecewise constant on the N intervals.
+            dt: step, a float or a ``(B,)`` tensor (free-terminal-time problems, dt = T/N).
+
+        Returns:
+            States ``(B, N + 1, nx)`` at the grid points ``t_k = k·dt``.
+        """
+        if isinstance(dt, torch.Tensor) and dt.ndim > 0:
+            dt = dt.reshape(-1, 1)
+        if self.rhs is single_integrator:  # the same Euler recursion, without a Python loop
+            dt_u = dt.unsqueeze(-1) if isinstance(dt, torch.Tensor) and dt.ndim == 2 else dt
+            return torch.cat([x0.unsqueeze(1), x0.unsqueeze(1) + torch.cumsum(dt_u * u, dim=1)], 1)
+        xs = [x0]
+        x = x0
+        for k in range(u.shape[1]):
+            x = x + dt * self.rhs(x, u[:, k], TorchOps)
+            xs.append(x)
+        return torch.stack(xs, dim=1)
+
+    def rollout_numpy(self, x0, u, dt) -> np.ndarray:
+        """Forward-Euler rollout of one plan in float64 numpy: ``(N, nu)`` -> ``(N + 1, nx)``."""
+        with torch.no_grad():
+            xs = self.rollout(torch.as_tensor(np.asarray(x0, float))[None],
+                              torch.as_tensor(np.asarray(u, float))[None], float(dt))
+        return xs[0].numpy()
+
+    def casadi(self, x, u):
+        """Symbolic right-hand side for casadi column vectors."""
+        return self.rhs(x, u, CasadiOps)
+
+
+SINGLE_INTEGRATOR_2D = Dynamics("single-integrator-2d", 2, 2, single_integrator)
+SINGLE_INTEGRATOR_3D = Dynamics("single-integrator-3d", 3, 3, single_integrator)
+SINGLE_INTEGRATOR_1D = Dynamics("single-integrator-1d", 1, 1, single_integrator)
+UNICYCLE = Dynamics("unicycle", 4, 2, unicycle)
+
+
+def single_integrator_dynamics(dim: int) -> Dynamics:
+    return {1: SINGLE_INTEGRATOR_1D, 2: SINGLE_INTEGRATOR_2D, 3: SINGLE_INTEGRATOR_3D}[dim]

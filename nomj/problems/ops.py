@@ -1,0 +1,109 @@
+"""Array backends that let one definition of dynamics, barriers and costs serve torch and casadi.
+
+Every formula in :mod:`nomj.problems` is written once against the small interface below and
+evaluated either on batched torch tensors (training, operators, the MuJoCo tracker) or on casadi
+symbols (the NLP baselines). Two layout conventions make that possible:
+
+* **states and controls** are vectors whose last axis is the component axis. ``split`` turns
+  one into a list of components and ``stack`` does the reverse. In torch a component has shape
+  ``(batch, time)``; in casadi it is a scalar symbol.
+* **obstacle items** (bumps, walls) live on a trailing *item axis*. ``points`` lifts state
+  components so that they broadcast against item parameters, and ``sum_items`` reduces over
+  items. In torch item parameters have shape ``(batch, 1, n_items)`` and points
+  ``(batch, time, 1)``; in casadi item parameters are ``(n_items, 1)`` columns and points are
+  scalars.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import torch
+
+
+class TorchOps:
+    """Batched, differentiable evaluation on torch tensors."""
+
+    name = "torch"
+    sin = staticmethod(torch.sin)
+    cos = staticmethod(torch.cos)
+    exp = staticmethod(torch.exp)
+    tanh = staticmethod(torch.tanh)
+    sqrt = staticmethod(torch.sqrt)
+    abs = staticmethod(torch.abs)
+    pi = math.pi
+
+    @staticmethod
+    def split(x):
+        return list(x.unbind(-1))
+
+    @staticmethod
+    def stack(components):
+        return torch.stack(list(components), dim=-1)
+
+    @staticmethod
+    def points(x):
+        """State components lifted to broadcast against items: each ``(..., time, 1)``."""
+        return [c.unsqueeze(-1) for c in x.unbind(-1)]
+
+    @staticmethod
+    def item(param, component=None):
+        """Item parameter ``(batch, n_items[, dim])`` -> ``(batch, 1, n_items)``."""
+        p = param if component is None else param[..., component]
+        return p.unsqueeze(-2)
+
+    @staticmethod
+    def sum_items(e):
+        return e.sum(-1)
+
+    @staticmethod
+    def time_point(t):
+        return t.unsqueeze(-1)
+
+
+class CasadiOps:
+    """Symbolic evaluation on casadi SX/MX expressions (one task, one time point)."""
+
+    name = "casadi"
+    sin = staticmethod(ca.sin)
+    cos = staticmethod(ca.cos)
+    exp = staticmethod(ca.exp)
+    tanh = staticmethod(ca.tanh)
+    sqrt = staticmethod(ca.sqrt)
+    abs = staticmethod(ca.fabs)
+    pi = math.pi
+
+    @staticmethod
+    def split(x):
+        return [x[i] for i in range(x.shape[0])]
+
+    @staticmethod
+    def stack(components):
+        return ca.vertcat(*components)
+
+    @staticmethod
+    def points(x):
+        return [x[i] for i in range(x.shape[0])]
+
+    @staticmethod
+    def item(param, component=None):
+        """Item parameter ``(n_items, dim)`` or ``(n_items, 1)`` -> ``(n_items, 1)`` column."""
+        return param if component is None else param[:, component]
+
+    @staticmethod
+    def sum_items(e):
+        return ca.sum1(e)
+
+    @staticmethod
+    def time_point(t):
+        return t
+
+
+def ops_for(x):
+    """The backend matching an array or symbol."""
+    if isinstance(x, torch.Tensor):
+        return TorchOps
+    if isinstance(x, (ca.SX, ca.MX, ca.DM)):
+        return CasadiOps
+    raise TypeError(f"no nomj backend for {type(x).__name__}; expected torch.Tensor or casadi SX/MX")

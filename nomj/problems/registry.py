@@ -1,0 +1,95 @@
+"""The one registry of problem families.
+
+A family id is versioned (``unicycle-v1``): a published id never changes behaviour; a change of
+defaults gets a new version. Each entry is a factory, its default config and tags. Nothing
+registers itself on import; this dict is the whole list.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+from .core import (BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
+                   LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig, UnicycleProblem)
+
+
+@dataclass(frozen=True)
+class FamilySpec:
+    """A registered family: how to build it, its default config, tags and a one-line summary."""
+
+    factory: Callable[[str, object], Problem]
+    config: object
+    tags: tuple[str, ...]
+    summary: str
+
+
+FAMILIES: dict[str, FamilySpec] = {
+    "bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2), ("paper:6.1.1", "single-integrator", "stationary"),
+                             "2D single integrator, 2 stationary Gaussian bumps"),
+    "bumps3d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=3, start="box"), ("paper:6.1.3", "single-integrator", "stationary"),
+                             "3D single integrator, 2 stationary Gaussian bumps"),
+    "moving-bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2, moving=True, start="box"),
+                                    ("paper:6.1.2", "single-integrator", "moving"),
+                                    "2D single integrator, 2 bumps moving at constant velocity"),
+    "moving-bumps3d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=3, moving=True, start="box"),
+                                    ("paper:6.1.3", "single-integrator", "moving"),
+                                    "3D single integrator, 2 bumps moving at constant velocity"),
+    "maze5-v1": FamilySpec(MazeProblem, MazeConfig(size=5), ("paper:6.2", "single-integrator", "walls"),
+                           "2D single integrator through a random 5x5 maze"),
+    "maze7-v1": FamilySpec(MazeProblem, MazeConfig(size=7), ("paper:6.2", "single-integrator", "walls"),
+                           "2D single integrator through a random 7x7 maze"),
+    "maze9-v1": FamilySpec(MazeProblem, MazeConfig(size=9), ("paper:6.2", "single-integrator", "walls"),
+                           "2D single integrator through a random 9x9 maze"),
+    "unicycle-v1": FamilySpec(UnicycleProblem, UnicycleConfig(), ("paper:6.3", "unicycle", "stationary"),
+                              "unicycle to a sampled pose among 2 Gaussian bumps"),
+    "delivery-v1": FamilySpec(DeliveryProblem, DeliveryConfig(), ("paper:6.4", "unicycle", "free-time", "walls"),
+                              "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians"),
+    "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
+                          "scalar LQR, abs terminal cost, varying (xi, x0)"),
+    "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),
+                          "scalar LQR, abs terminal cost, varying (r, xi, x0)"),
+    "lqr4-v1": FamilySpec(LQRProblem, LQRConfig(dof=4), ("paper:6.5", "lqr", "closed-form"),
+                          "scalar LQR, abs terminal cost, varying (q, r, xi, x0)"),
+}
+
+#: Short names a user may type; each resolves to the newest version of a family.
+ALIASES = {fid.rsplit("-v", 1)[0]: fid for fid in sorted(FAMILIES)}
+
+
+def resolve(family: str) -> str:
+    """Full versioned id for ``family`` (an id or an unversioned alias such as ``unicycle``)."""
+    if family in FAMILIES:
+        return family
+    if family in ALIASES:
+        return ALIASES[family]
+    raise ValueError(f"family: unknown family {family!r}; valid ids: {', '.join(sorted(FAMILIES))}")
+
+
+def make(family: str, **overrides) -> Problem:
+    """Build a problem from its id, overriding default config fields by keyword.
+
+    Raises:
+        ValueError: unknown family (the message lists the valid ids) or unknown config field.
+    """
+    fid = resolve(family)
+    spec = FAMILIES[fid]
+    names = {f.name for f in dataclasses.fields(spec.config)}
+    bad = sorted(set(overrides) - names)
+    if bad:
+        raise ValueError(f"{bad[0]}: not a config field of {fid}; valid fields: {', '.join(sorted(names))}")
+    config = dataclasses.replace(spec.config, **overrides)
+    return spec.factory(fid, config)
+
+
+def make_from_config(family: str, config: dict) -> Problem:
+    """Rebuild a problem from a resolved config written as JSON (tuples arrive as lists)."""
+    fid = resolve(family)
+    defaults = FAMILIES[fid].config
+    kwargs = {}
+    for name, v in config.items():
+        if isinstance(getattr(defaults, name, None), tuple):  # JSON turned tuples into lists
+            v = tuple(tuple(x) if isinstance(x, list) else x for x in v)
+        kwargs[name] = v
+    return make(fid, **kwargs)
