@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import json
 import sys
+from pathlib import Path
 
 
 def _cmd_families(args) -> int:
@@ -34,6 +35,81 @@ def _cmd_families(args) -> int:
     return 0
 
 
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def _key_values(pairs, what: str) -> dict:
+    out = {}
+    for pair in pairs or []:
+        if "=" not in pair:
+            raise ValueError(f"{what}: expected KEY=VALUE, got {pair!r}")
+        k, v = pair.split("=", 1)
+        v = _parse_value(v)
+        out[k] = tuple(v) if isinstance(v, list) else v
+    return out
+
+
+def add_dataclass_args(parser, cls, prefix: str = ""):
+    """One ``--field`` option per dataclass field, help text from the field's metadata."""
+    for f in dataclasses.fields(cls):
+        default = f.default
+        flag = "--" + prefix + f.name.replace("_", "-")
+        if isinstance(default, bool):
+            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default,
+                                help=f.metadata.get("help", ""))
+        else:
+            parser.add_argument(flag, dest=f.name, type=type(default), default=default,
+                                help=f"{f.metadata.get('help', '')} (default: {default})")
+
+
+def _dataclass_from_args(cls, args):
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+
+
+def _cmd_train(args) -> int:
+    from nomj.operators import default_operator
+    from nomj.problems import make
+    from nomj.training import TrainConfig, train
+
+    problem = make(args.family, **_key_values(args.set, "--set"))
+    config = _dataclass_from_args(TrainConfig, args)
+    config.validate()
+    operator = default_operator(problem, **_key_values(args.operator, "--operator"))
+    out = args.out or f"runs/train/{problem.family_id}/model.pt"
+    n_params = sum(p.numel() for p in operator.parameters())
+    print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
+    result = train(problem, config, operator, out=out, resume=args.resume)
+    hist = result["history"]
+    print(f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
+          f"{hist[-1]['val_cost']:.4g} (best {result['best_val_cost']:.4g}); checkpoint {out}")
+    return 0
+
+
+def _cmd_bench_solve(args) -> int:
+    from nomj.eval.solve import bench_solve, format_report, write_report
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    ckpt = args.checkpoint or shipped_checkpoint(args.family)
+    problem, operator, meta, _ = load_checkpoint(ckpt, family=args.family)
+    report = bench_solve(problem, operator, n_tasks=args.tasks, seed=args.seed, multistart=args.multistart,
+                         solvers=tuple(args.solvers.split(",")))
+    report["checkpoint"] = str(ckpt)
+    text = format_report(report)
+    print(text)
+    out = Path(args.out or f"runs/bench/solve-{problem.family_id}.json")
+    write_report(report, out)
+    out.with_suffix(".md").write_text(text + "\n")
+    print(f"\nwrote {out} and {out.with_suffix('.md')}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nomj",
@@ -45,6 +121,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", dest="family_config", metavar="ID", default=None,
                    help="print the resolved default config of one family, with field docs")
     p.set_defaults(func=_cmd_families, config=False)
+
+    from nomj.training import TrainConfig
+
+    p = sub.add_parser("train", help="train a solution operator (self-supervised, paper Algorithm training)")
+    p.add_argument("family", help="family id, e.g. unicycle-v1 (see `nomj families`)")
+    p.add_argument("--out", default=None, help="checkpoint path (default runs/train/FAMILY/model.pt)")
+    p.add_argument("--resume", default=None, help="continue from a <checkpoint>.last file")
+    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
+    p.add_argument("--operator", nargs="*", metavar="KEY=VALUE", help="override operator constructor arguments")
+    add_dataclass_args(p, TrainConfig)
+    p.set_defaults(func=_cmd_train)
+
+    bench = sub.add_parser("bench", help="benchmarks (speed and quality, ratios measured in one run)")
+    bsub = bench.add_subparsers(dest="bench_command", metavar="BENCH")
+    bsub.required = True
+    p = bsub.add_parser("solve", help="operator vs IPOPT / fatrop / multi-start IPOPT on the same tasks")
+    p.add_argument("family", help="family id, e.g. unicycle-v1")
+    p.add_argument("--checkpoint", default=None, help="operator checkpoint (default: the shipped one)")
+    p.add_argument("--tasks", type=int, default=100, help="held-out tasks (default: 100)")
+    p.add_argument("--seed", type=int, default=2024, help="seed of the held-out tasks (default: 2024)")
+    p.add_argument("--multistart", type=int, default=8, help="starts of the reference IPOPT (0 = off; default 8)")
+    p.add_argument("--solvers", default="ipopt,fatrop", help="NLP solvers, comma separated")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    p.add_argument("--out", default=None, help="JSON report path (default runs/bench/solve-FAMILY.json)")
+    p.set_defaults(func=_cmd_bench_solve)
 
     return parser
 

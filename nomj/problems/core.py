@@ -659,8 +659,9 @@ class DeliveryConfig:
         'start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])')
     heading_high: float = _field(math.pi / 2,
         'upper end of the headings')
-    norm_eps: float = _field(1e-6,
-        '||e|| is evaluated as sqrt(|e|^2 + eps^2) so that its gradient exists at 0')
+    norm_eps: float = _field(1e-3,
+        "||e|| is evaluated as sqrt(|e|^2 + eps^2): differentiable at e = 0, and IPOPT converges "
+        "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2")
 
 
 
@@ -673,7 +674,9 @@ class DeliveryProblem(Problem):
     * cost ``J = w1 ∫|u|² dt + w2 ∫B dt + w3 ‖x(T) - x_T‖ + w4 T`` with ``w1 = 1``, ``w2 = 400``,
       ``w3 = 200``, ``w4 = 2`` (paper). Note the paper writes ``|u|²`` without the ½ of eq. ``car``
       and a non-squared norm over the full state; nomj keeps both, smoothing the norm as
-      ``√(|e|² + ε²)`` (ε = 1e-6) so its gradient exists at e = 0;
+      ``√(|e|² + ε²)`` with ε = 1e-3: the exact norm has a kink at the target where the optimum
+      sits, and IPOPT hit its iteration limit on 5 of 6 sampled tasks with ε = 1e-6 but converged on
+      all of them with ε = 1e-3 (the smoothing changes J by at most ``w3·ε = 0.2``);
     * B: the three fixed walls of Appendix D (sigmoid, λ = 100) plus up to two pedestrians,
       ``c ~ U([0.25, 0.8]²)``, ``σ = 0.02``, resampled while within 3σ of a wall;
       ``bump_normalization`` selects the paper's density or a peak-1 bump (see issue 5);

@@ -1,0 +1,352 @@
+"""Neural solution operators G_θ: a batch of tasks -> controls on the time grid (and T).
+
+Every operator consumes the same *featurized* batch: per-obstacle tokens ``(B, M, F)`` with a mask
+``(B, M)`` and a global vector ``(B, G)`` (start/target or problem coefficients), built from a
+problem's environment batch by :func:`featurize`. Outputs are controls ``(B, N, nu)`` on the Euler
+grid ``t_k = kT/N`` and, for free-terminal-time problems, ``T`` ``(B,)``.
+
+Operators are rebuilt from JSON constructor arguments (:meth:`OperatorBase.spec`), which is what
+checkpoints store; see :mod:`nomj.training`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from .problems.core import (BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem,
+                            UnicycleProblem)
+
+
+# --------------------------------------------------------------------------------------------
+# Features
+# --------------------------------------------------------------------------------------------
+def featurize(problem: Problem, env: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Tokens, mask and global features of an environment batch.
+
+    * bumps: token ``B̂_j = [c_j, h_j, σ_j²]`` (the paper's §Numerics), plus ``v_j`` when moving;
+      global ``x0``;
+    * unicycle: token ``[c_j, h_j, σ_j²]``; global ``[x0, target]``;
+    * maze: token ``[x_left, x_right, y_bottom, y_top]`` per wall rectangle; no global (start and
+      target are fixed, as in the paper);
+    * delivery: the 12-d token of Appendix D for every wall and visible pedestrian
+      ``[centre (2), width, height, x0 (4), target (4)]`` (a pedestrian's width and height are
+      ``4σ``, its 2σ-disc); global ``[x0, target]``. The heading enters as ``(cos φ, sin φ)``
+      nowhere: the paper feeds raw states and so does nomj;
+    * LQR: no token; global ``[x0, ξ, q, r]``.
+    """
+    B = env["x0"].shape[0]
+    dev, dt = env["x0"].device, env["x0"].dtype
+    empty = (torch.zeros(B, 0, 1, device=dev, dtype=dt), torch.zeros(B, 0, device=dev, dtype=dt))
+    if isinstance(problem, LQRProblem):
+        tok, mask = empty
+        return tok, mask, env["lqr"][:, :4]
+    if isinstance(problem, MazeProblem):
+        return env["wall"], env["wall_w"], torch.zeros(B, 0, device=dev, dtype=dt)
+    if isinstance(problem, (BumpsProblem, UnicycleProblem)):
+        parts = [env["bump_c"], env["bump_h"].unsqueeze(-1), env["bump_sigma"].unsqueeze(-1) ** 2]
+        if "bump_v" in env:
+            parts.append(env["bump_v"])
+        glob = env["x0"] if isinstance(problem, BumpsProblem) else torch.cat([env["x0"], env["target"]], -1)
+        return torch.cat(parts, -1), env["bump_mask"], glob
+    if isinstance(problem, DeliveryProblem):
+        w = env["wall"]
+        wall_geom = torch.stack([(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2,
+                                 w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1)
+        s4 = 4.0 * env["bump_sigma"].unsqueeze(-1)
+        bump_geom = torch.cat([env["bump_c"], s4, s4], -1)
+        geom = torch.cat([wall_geom, bump_geom], 1)
+        states = torch.cat([env["x0"], env["target"]], -1)
+        tok = torch.cat([geom, states.unsqueeze(1).expand(-1, geom.shape[1], -1)], -1)
+        mask = torch.cat([env["wall_w"], env["bump_mask"]], 1)
+        return tok, mask, states
+    raise TypeError(f"no featurizer for {type(problem).__name__}")
+
+
+def feature_dims(problem: Problem) -> tuple[int, int]:
+    """``(token_dim, global_dim)`` of :func:`featurize` for a problem."""
+    env = problem.tensors(problem.sample_tasks(1, seed=0))
+    tok, _, glob = featurize(problem, env)
+    return (0 if isinstance(problem, LQRProblem) else tok.shape[-1]), glob.shape[-1]
+
+
+def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
+    """ReLU network (paper eq. ``relu_def``): Linear-ReLU-...-Linear."""
+    layers: list[nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2 or final_activation:
+            layers.append(nn.ReLU())
+    return nn.Sequential(*layers)
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over the item axis of ``x`` ``(B, M, F)`` where ``mask`` ``(B, M)`` is 1; 0 if none."""
+    m = mask.unsqueeze(-1).to(x.dtype)
+    return (x * m).sum(1) / m.sum(1).clamp_min(1.0)
+
+
+class FourierTime(nn.Module):
+    """Random Fourier time features ``γ(t) = [cos(Bt), sin(Bt)]``, ``B ~ N(0, σ'²)`` fixed at init."""
+
+    def __init__(self, n_features: int, scale: float, seed: int = 0):
+        super().__init__()
+        g = torch.Generator().manual_seed(seed)
+        self.register_buffer("freqs", torch.randn(n_features // 2, generator=g) * scale)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        z = t.unsqueeze(-1) * self.freqs
+        return torch.cat([torch.cos(z), torch.sin(z)], -1)
+
+
+class OperatorBase(nn.Module):
+    """Common interface: ``forward(tokens, mask, glob) -> (u, T or None)``; JSON-rebuildable."""
+
+    free_time = False
+
+    def __init__(self, **kwargs):
+        super().__init__()
+        self._spec = dict(kwargs)
+
+    def spec(self) -> dict:
+        return {"class": type(self).__name__, "kwargs": dict(self._spec)}
+
+    def plan(self, problem: Problem, env: dict):
+        """Controls ``(B, N, nu)`` and T ``(B,)`` (None for fixed-time problems) for an env batch."""
+        tok, mask, glob = featurize(problem, env)
+        return self(tok, mask, glob)
+
+
+# --------------------------------------------------------------------------------------------
+# DeepSets ReLU operator (paper eq. relu_net)
+# --------------------------------------------------------------------------------------------
+class DeepSetsOperator(OperatorBase):
+    """``G(B, x0)(t) = g1(x0, t, (1/N_b) Σ_k g2(B̂_k))`` (paper eq. ``relu_net``).
+
+    g2 embeds each obstacle token (shared weights), a masked mean pools them (permutation
+    invariant, any number of obstacles), and g1 maps (global features, pooled) to controls.
+
+    ``time_mode`` chooses how t enters g1:
+
+    * ``"query"`` — the paper's form: t (normalized to [0, 1]) is an input of g1, evaluated once per
+      grid point (N rows per task);
+    * ``"grid"`` — g1 outputs all N controls of the grid at once (one row per task). It represents
+      the same piecewise-constant controls the Euler rollout consumes, at 1/N of the cost per plan;
+      nomj ships this form where latency matters (measured in ``nomj bench solve``).
+
+    Args:
+        token_dim, global_dim: feature sizes (:func:`feature_dims`).
+        nu, n_steps: control dimension and grid size N.
+        enc_width, enc_layers: g2 (hidden width, number of linear layers); ``enc_layers = 0``
+            disables the encoder (no obstacles, e.g. LQR).
+        head_width, head_layers: g1.
+        time_mode: ``"query"`` or ``"grid"``.
+        out_scale: controls are ``out_scale · g1(...)`` (keeps initial outputs O(1)).
+    """
+
+    def __init__(self, token_dim: int, global_dim: int, nu: int, n_steps: int, enc_width: int = 200,
+                 enc_layers: int = 2, head_width: int = 200, head_layers: int = 2,
+                 time_mode: str = "query", out_scale: float = 1.0):
+        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps,
+                         enc_width=enc_width, enc_layers=enc_layers, head_width=head_width,
+                         head_layers=head_layers, time_mode=time_mode, out_scale=out_scale)
+        if time_mode not in ("query", "grid"):
+            raise ValueError(f"time_mode: must be 'query' or 'grid', got {time_mode!r}")
+        self.nu, self.n_steps, self.time_mode, self.out_scale = nu, n_steps, time_mode, out_scale
+        self.use_encoder = enc_layers > 0 and token_dim > 0
+        pooled = enc_width if self.use_encoder else 0
+        if self.use_encoder:
+            self.g2 = mlp([token_dim] + [enc_width] * enc_layers, final_activation=True)
+        head_in = global_dim + pooled + (1 if time_mode == "query" else 0)
+        head_out = nu if time_mode == "query" else nu * n_steps
+        self.g1 = mlp([head_in] + [head_width] * (head_layers - 1) + [head_out])
+        self.register_buffer("t_grid", torch.arange(n_steps, dtype=torch.float32) / n_steps)
+
+    def forward(self, tokens, mask, glob):
+        B = glob.shape[0]
+        parts = [glob]
+        if self.use_encoder:
+            parts.append(masked_mean(self.g2(tokens), mask))
+        cond = torch.cat(parts, -1)
+        if self.time_mode == "grid":
+            u = self.g1(cond).reshape(B, self.n_steps, self.nu)
+        else:
+            t = self.t_grid.to(cond.dtype).view(1, -1, 1).expand(B, -1, 1)
+            u = self.g1(torch.cat([cond.unsqueeze(1).expand(-1, self.n_steps, -1), t], -1))
+        return self.out_scale * u, None
+
+
+# --------------------------------------------------------------------------------------------
+# Maze operator (paper Appendix C)
+# --------------------------------------------------------------------------------------------
+class MazeOperator(OperatorBase):
+    """Wall MLP -> self-attention (no positional encoding) -> attention pooling; Fourier time.
+
+    Each wall rectangle passes a ReLU MLP (``enc_layers`` layers of ``width``), then
+    ``n_attn`` self-attention blocks with ``heads`` heads and no positional encoding, then
+    ``heads``-head attention pooling with a learned query gives a permutation-invariant maze
+    embedding. Time enters as random Fourier features ``γ(t)``, ``B ~ N(0, σ' = 1.5π)``
+    (Appendix C). ``[embedding, γ(t)]`` goes through a ReLU MLP (``head_layers``) to ``u(t)``.
+    Padding walls are masked out of attention and pooling.
+    """
+
+    def __init__(self, token_dim: int = 4, global_dim: int = 0, nu: int = 2, n_steps: int = 500,
+                 width: int = 300, enc_layers: int = 4, head_layers: int = 4, heads: int = 2,
+                 n_attn: int = 1, fourier_features: int = 64, fourier_scale: float = 1.5 * math.pi,
+                 seed: int = 0):
+        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps, width=width,
+                         enc_layers=enc_layers, head_layers=head_layers, heads=heads, n_attn=n_attn,
+                         fourier_features=fourier_features, fourier_scale=fourier_scale, seed=seed)
+        self.nu, self.n_steps = nu, n_steps
+        self.encoder = mlp([token_dim] + [width] * enc_layers, final_activation=True)
+        self.attn = nn.ModuleList(nn.MultiheadAttention(width, heads, batch_first=True) for _ in range(n_attn))
+        self.norms = nn.ModuleList(nn.LayerNorm(width) for _ in range(n_attn))
+        self.pool_query = nn.Parameter(torch.randn(1, 1, width) / math.sqrt(width))
+        self.pool = nn.MultiheadAttention(width, heads, batch_first=True)
+        self.time = FourierTime(fourier_features, fourier_scale, seed)
+        self.head = mlp([width + fourier_features + global_dim] + [width] * (head_layers - 1) + [nu])
+        self.register_buffer("t_grid", torch.arange(n_steps, dtype=torch.float32) / n_steps)
+
+    def forward(self, tokens, mask, glob):
+        B = tokens.shape[0]
+        pad = mask <= 0
+        h = self.encoder(tokens)
+        for attn, norm in zip(self.attn, self.norms):
+            a, _ = attn(h, h, h, key_padding_mask=pad, need_weights=False)
+            h = norm(h + a)
+        emb, _ = self.pool(self.pool_query.expand(B, -1, -1), h, h, key_padding_mask=pad, need_weights=False)
+        emb = emb.squeeze(1)
+        gamma = self.time(self.t_grid.to(emb.dtype)).unsqueeze(0).expand(B, -1, -1)
+        cond = torch.cat([emb, glob], -1).unsqueeze(1).expand(-1, self.n_steps, -1)
+        return self.head(torch.cat([cond, gamma], -1)), None
+
+
+# --------------------------------------------------------------------------------------------
+# Delivery operator (paper Appendix D): ControlNet + TerminalTimeNet
+# --------------------------------------------------------------------------------------------
+class TerminalTimeNet(nn.Module):
+    """Per-obstacle 2×32 ReLU MLP -> scalar, mean over obstacles, softplus (Appendix D).
+
+    ``t_min`` is added after the softplus so that T stays bounded away from 0.
+    """
+
+    def __init__(self, token_dim: int = 12, width: int = 32, t_min: float = 0.05):
+        super().__init__()
+        self.net = mlp([token_dim, width, width, 1])
+        self.t_min = t_min
+
+    def forward(self, tokens, mask):
+        per = self.net(tokens).squeeze(-1)
+        m = mask.to(per.dtype)
+        mean = (per * m).sum(1) / m.sum(1).clamp_min(1.0)
+        return nn.functional.softplus(mean + 1.0) + self.t_min
+
+
+class DeliveryOperator(OperatorBase):
+    """ControlNet + TerminalTimeNet for the free-terminal-time delivery task (Appendix D).
+
+    ControlNet: 12-d obstacle tokens embedded to ``d_model = 32``; time as 64 Fourier features
+    projected to a 32-d query token; a 2-layer Transformer encoder with 4 heads; the transformed
+    query concatenated with the mean-pooled obstacle features goes through a small MLP, and tanh
+    bounds the outputs to ``(±u_max, ±a_max)``. Time is normalized, ``s = t/T ∈ [0, 1)``.
+
+    ``attention`` selects the form:
+
+    * ``"paper"`` — for each of the N time queries, the encoder runs over ``[query, obstacles]``
+      (N sequences of length 1 + M per task): the paper's form;
+    * ``"cross"`` — the efficient variant: the obstacle tokens are encoded once per task by the
+      same 2-layer encoder, and all N time queries cross-attend to them in one batched call
+      (2 cross-attention blocks). Obstacle features no longer depend on t, which is what makes
+      them reusable; this is a different (not an equivalent) network, trained on its own.
+    """
+
+    free_time = True
+
+    def __init__(self, token_dim: int = 12, global_dim: int = 8, nu: int = 2, n_steps: int = 80,
+                 d_model: int = 32, heads: int = 4, layers: int = 2, fourier_features: int = 64,
+                 fourier_scale: float = 1.5 * math.pi, mlp_width: int = 64, u_max: float = 10.0,
+                 a_max: float = 10.0, attention: str = "cross", t_min: float = 0.05, seed: int = 0):
+        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps, d_model=d_model,
+                         heads=heads, layers=layers, fourier_features=fourier_features,
+                         fourier_scale=fourier_scale, mlp_width=mlp_width, u_max=u_max, a_max=a_max,
+                         attention=attention, t_min=t_min, seed=seed)
+        if attention not in ("paper", "cross"):
+            raise ValueError(f"attention: must be 'paper' or 'cross', got {attention!r}")
+        self.n_steps, self.attention = n_steps, attention
+        self.embed = nn.Linear(token_dim, d_model)
+        self.time = FourierTime(fourier_features, fourier_scale, seed)
+        self.query = nn.Linear(fourier_features, d_model)
+        enc_layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
+                                               batch_first=True)
+        self.encoder = nn.TransformerEncoder(enc_layer, layers, enable_nested_tensor=False)
+        if attention == "cross":
+            dec_layer = nn.TransformerDecoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
+                                                   batch_first=True)
+            self.decoder = nn.TransformerDecoder(dec_layer, layers)
+        self.out = mlp([2 * d_model, mlp_width, mlp_width, nu])
+        self.register_buffer("bounds", torch.tensor([u_max, a_max][:nu], dtype=torch.float32))
+        self.terminal_time = TerminalTimeNet(token_dim, 32, t_min)
+        self.register_buffer("s_grid", torch.arange(n_steps, dtype=torch.float32) / n_steps)
+
+    def forward(self, tokens, mask, glob):
+        B, M, _ = tokens.shape
+        pad = mask <= 0
+        obs = self.embed(tokens)
+        q = self.query(self.time(self.s_grid.to(obs.dtype)))  # (N, d)
+        N = q.shape[0]
+        if self.attention == "paper":
+            seq = torch.cat([q.view(1, N, 1, -1).expand(B, -1, -1, -1),
+                             obs.unsqueeze(1).expand(-1, N, -1, -1)], 2).reshape(B * N, 1 + M, -1)
+            seq_pad = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=pad.device), pad], 1)
+            seq_pad = seq_pad.unsqueeze(1).expand(-1, N, -1).reshape(B * N, 1 + M)
+            h = self.encoder(seq, src_key_padding_mask=seq_pad)
+            q_out = h[:, 0].reshape(B, N, -1)
+            pooled = masked_mean(h[:, 1:], (~seq_pad[:, 1:]).float()).reshape(B, N, -1)
+        else:
+            enc = self.encoder(obs, src_key_padding_mask=pad)
+            q_out = self.decoder(q.unsqueeze(0).expand(B, -1, -1), enc, memory_key_padding_mask=pad)
+            pooled = masked_mean(enc, mask).unsqueeze(1).expand(-1, N, -1)
+        u = torch.tanh(self.out(torch.cat([q_out, pooled], -1))) * self.bounds.to(obs.dtype)
+        T = self.terminal_time(tokens, mask)
+        return u, T
+
+
+OPERATORS = {cls.__name__: cls for cls in (DeepSetsOperator, MazeOperator, DeliveryOperator)}
+
+
+def build_operator(spec: dict) -> OperatorBase:
+    """Rebuild an operator from :meth:`OperatorBase.spec` output."""
+    name = spec.get("class")
+    if name not in OPERATORS:
+        raise ValueError(f"operator.class: unknown operator {name!r}; valid: {sorted(OPERATORS)}")
+    return OPERATORS[name](**spec.get("kwargs", {}))
+
+
+def default_operator(problem: Problem, **overrides) -> OperatorBase:
+    """The operator nomj uses for a family, sized after the paper's Table ``hyper``.
+
+    Bumps: g1 and g2 with 2 layers of 200. Unicycle: the table's 300 wide, 4 + 2 layers. Maze:
+    Appendix C. Delivery: Appendix D. LQR: a 3-layer 64-wide g1 (no obstacles). Every family uses
+    ``time_mode="grid"`` by default except the maze operator (Fourier time, as the paper).
+    """
+    tok_dim, glob_dim = feature_dims(problem)
+    n, nu = problem.n_steps, problem.nu
+    if isinstance(problem, MazeProblem):
+        kw = dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n)
+        kw.update(overrides)
+        return MazeOperator(**kw)
+    if isinstance(problem, DeliveryProblem):
+        kw = dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n)
+        kw.update(overrides)
+        return DeliveryOperator(**kw)
+    if isinstance(problem, UnicycleProblem):
+        kw = dict(enc_width=300, enc_layers=2, head_width=300, head_layers=4)
+    elif isinstance(problem, LQRProblem):
+        kw = dict(enc_layers=0, head_width=64, head_layers=3)
+    else:
+        kw = dict(enc_width=200, enc_layers=2, head_width=200, head_layers=2)
+    kw.update(dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n, time_mode="grid"))
+    kw.update(overrides)
+    return DeepSetsOperator(**kw)

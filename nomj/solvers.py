@@ -1,0 +1,248 @@
+"""casadi NLP baselines: the same discretization and cost as training, solved by IPOPT or fatrop.
+
+The NLP is built **once** per (problem, padding) and re-solved with parameters: the task (x0,
+target, bumps, walls) is the parameter vector ``p`` of ``casadi.nlpsol``, so a new task costs no
+symbolic work. It is a multiple-shooting transcription of the forward-Euler grid of the problem:
+decision variables ``[x_0, u_0, (T_0), x_1, u_1, (T_1), ..., x_N, (T_N)]`` in stage order, equality
+constraints ``x_0 = x0``, ``x_{k+1} = x_k + (T_k/N) f(x_k, u_k)`` and (free time) ``T_{k+1} = T_k``
+in the same order. The stage-wise layout is what fatrop's structure detection needs; IPOPT does
+not care. The expression graph is expanded to SX (``expand=True``).
+
+The objective is assembled from the problem's own ``integrand`` and ``terminal`` (one definition
+of the cost), stage by stage. For the LQR family the terminal ``λ|x(T) - ξ|`` is written as its
+epigraph (a slack ``s ≥ ±(x_N - ξ)``), which is exact and smooth for the solver.
+
+Default initial guess: ``u = 0`` and states held at ``x0`` (the paper's "u_guess = 0"), and
+``T = 1`` for free-time problems. :meth:`NLPSolver.solve_multistart` adds random control guesses.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Sequence
+
+import casadi as ca
+import numpy as np
+import torch
+
+from .plan import Plan
+from .problems import LQRProblem, Problem, Task
+from .problems.ops import CasadiOps
+
+SOLVERS = ("ipopt", "fatrop")
+
+
+class NLPSolver:
+    """A parametric NLP for one problem family, built once, solved per task.
+
+    Args:
+        problem: the family.
+        solver: ``"ipopt"`` or ``"fatrop"``.
+        max_bumps, max_walls: padding of the parameter vector; tasks with more items are rejected.
+        horizon_bounds: bounds on T (free-time problems).
+        options: extra solver options (merged over nomj's defaults).
+    """
+
+    def __init__(self, problem: Problem, solver: str = "ipopt", max_bumps: int | None = None,
+                 max_walls: int | None = None, horizon_bounds=(0.05, 20.0), options: dict | None = None):
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: must be one of {SOLVERS}, got {solver!r}")
+        if not ca.has_nlpsol(solver):
+            raise ValueError(f"solver: casadi has no {solver!r} plugin in this installation")
+        self.problem, self.solver_name = problem, solver
+        self.horizon_bounds = horizon_bounds
+        template = problem.sample(np.random.default_rng(0))
+        n_b = max_bumps if max_bumps is not None else getattr(problem.config, "max_bumps",
+                                                             getattr(problem.config, "n_bumps", 0))
+        self._pad = {"max_bumps": n_b, "max_walls": max_walls if max_walls is not None else
+                     len(getattr(template, "walls", ()))}
+        self._template = problem.arrays([template], **self._pad)
+        self._build(options or {})
+
+    # ---------------------------------------------------------------------------------------
+    def _build(self, options):
+        p, N = self.problem, self.problem.n_steps
+        nx, nu, free = p.nx, p.nu, p.free_time
+        env = p.casadi_env(self._template, sym=ca.MX)
+        self._keys = list(env)
+        P = ca.vertcat(*[ca.vec(env[k]) for k in self._keys])
+        lqr = isinstance(p, LQRProblem)
+
+        w, lbw, ubw, g, lbg, ubg, equality = [], [], [], [], [], [], []
+        Xs, Us, Ts = [], [], []
+        T_lo, T_hi = self.horizon_bounds
+
+        def var(name, n, lo=-np.inf, hi=np.inf):
+            v = ca.MX.sym(name, n)
+            w.append(v)
+            lbw.extend([lo] * n)
+            ubw.extend([hi] * n)
+            return v
+
+        def constrain(expr, lo=0.0, hi=0.0):
+            g.append(expr)
+            n = expr.shape[0]
+            lbg.extend([lo] * n)
+            ubg.extend([hi] * n)
+            equality.extend([lo == hi] * n)
+
+        # T is carried as an extra state (T_{k+1} = T_k) so that every stage only couples
+        # neighbouring variables, the structure fatrop exploits.
+        J = 0
+        X = var("x_0", nx)
+        constrain(X - env["x0"])
+        T = var("T_0", 1, T_lo, T_hi) if free else float(p.config.horizon)
+        for k in range(N):
+            U = var(f"u_{k}", nu)
+            Xs.append(X), Us.append(U), Ts.append(T)
+            dt = T / N
+            J = J + dt * p.integrand(k * dt, X, U, env, CasadiOps)
+            X_next = var(f"x_{k + 1}", nx)
+            T_next = var(f"T_{k + 1}", 1, T_lo, T_hi) if free else T
+            constrain(X_next - p.dynamics.euler_step(X, U, dt, CasadiOps))
+            if free:
+                constrain(T_next - T)
+            X, T = X_next, T_next
+        Xs.append(X)
+        if lqr:  # epigraph of λ|x_N - ξ|
+            s = var("s", 1, 0.0, np.inf)
+            lam = env["lqr"][4]
+            e = X[0] - env["target"][0]
+            constrain(s - e, 0.0, np.inf)
+            constrain(s + e, 0.0, np.inf)
+            J = J + lam * s
+        else:
+            J = J + p.terminal(X, env, T, CasadiOps)
+
+        nlp = {"x": ca.vertcat(*w), "p": P, "f": J, "g": ca.vertcat(*g)}
+        if self.solver_name == "ipopt":
+            opts = {"expand": True, "print_time": False, "error_on_fail": False,
+                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 1000, "tol": 1e-8}}
+        else:
+            opts = {"expand": True, "print_time": False, "error_on_fail": False,
+                    "structure_detection": "auto", "equality": equality,
+                    "fatrop": {"print_level": 0, "max_iter": 1000, "tol": 1e-8}}
+        for k, v in options.items():
+            if isinstance(v, dict) and isinstance(opts.get(k), dict):
+                opts[k].update(v)
+            else:
+                opts[k] = v
+        self.solver = ca.nlpsol("nlp", self.solver_name, nlp, opts)
+        self._lbw, self._ubw = np.array(lbw), np.array(ubw)
+        self._lbg, self._ubg = np.array(lbg), np.array(ubg)
+        self._unpack = ca.Function("unpack", [nlp["x"]],
+                                   [ca.horzcat(*Xs).T, ca.horzcat(*Us).T,
+                                    Ts[0] if free else ca.MX(float(p.config.horizon))])
+        self._pack = self._make_pack(nlp["x"], Xs, Us, Ts if free else None, lqr)
+        self.n_vars, self.n_constraints = nlp["x"].shape[0], nlp["g"].shape[0]
+
+    def _make_pack(self, x, Xs, Us, Ts, lqr):
+        """Map (states, controls, T) to the stage-ordered decision vector."""
+        N, nx, nu = self.problem.n_steps, self.problem.nx, self.problem.nu
+
+        def pack(states, controls, T, slack=0.0):
+            parts = []
+            for k in range(N):
+                parts.append(states[k])
+                if Ts is not None:
+                    parts.append([T])
+                parts.append(controls[k])
+            parts.append(states[N])
+            if Ts is not None:
+                parts.append([T])
+            if lqr:
+                parts.append([slack])
+            return np.concatenate([np.ravel(q) for q in parts])
+
+        return pack
+
+    # ---------------------------------------------------------------------------------------
+    def parameters(self, task: Task) -> np.ndarray:
+        arrays = self.problem.arrays([task], **self._pad)
+        for k in self._keys:
+            if arrays[k].shape != self._template[k].shape:
+                raise ValueError(f"task: {k} has shape {arrays[k].shape[1:]}, the NLP was built for "
+                                 f"{self._template[k].shape[1:]} (max_bumps/max_walls)")
+        vals = self.problem.casadi_env_values(arrays, 0)
+        return np.concatenate([np.asarray(vals[k]).ravel(order="F") for k in self._keys])
+
+    def initial_guess(self, task: Task, controls=None, horizon: float | None = None):
+        """Decision vector from controls (default zero) rolled out by Euler from x0."""
+        p, N = self.problem, self.problem.n_steps
+        T = float(horizon if horizon is not None else (1.0 if p.free_time else p.config.horizon))
+        u = np.zeros((N, p.nu)) if controls is None else np.asarray(controls, float).reshape(N, p.nu)
+        x0 = p.arrays([task])["x0"][0]
+        states = p.dynamics.rollout_numpy(x0, u, T / N) if controls is not None else np.tile(x0, (N + 1, 1))
+        slack = 0.0
+        if isinstance(p, LQRProblem):
+            slack = abs(states[-1, 0] - task.xi)
+        return self._pack(states, u, T, slack)
+
+    def solve(self, task: Task, warm_start: Plan | None = None, guess=None) -> Plan:
+        """Solve one task.
+
+        Args:
+            task: the instance.
+            warm_start: a previous plan whose (states, controls, T) start the solver.
+            guess: a raw decision vector (overrides ``warm_start``).
+
+        Returns:
+            A :class:`~nomj.plan.Plan` with cost evaluated by the problem's torch cost, solver
+            status, iterations and wall time.
+        """
+        params = self.parameters(task)
+        if guess is None:
+            if warm_start is not None:
+                guess = self._pack(warm_start.states, warm_start.controls, warm_start.horizon,
+                                   abs(warm_start.states[-1, 0] - getattr(task, "xi", 0.0)))
+            else:
+                guess = self.initial_guess(task)
+        t0 = time.perf_counter()
+        sol = self.solver(x0=guess, p=params, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
+        wall = time.perf_counter() - t0
+        stats = self.solver.stats()
+        X, U, T = (np.asarray(v) for v in self._unpack(sol["x"]))
+        plan = Plan(controls=U.reshape(-1, self.problem.nu), states=X.reshape(-1, self.problem.nx),
+                    horizon=float(np.ravel(T)[0]), source=self.solver_name, status=str(stats.get("return_status", "")),
+                    success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
+                    wall_s=wall)
+        plan.cost = evaluate_cost(self.problem, task, plan)
+        return plan
+
+    def solve_multistart(self, task: Task, k: int = 4, seed: int = 0, scale: float = 1.0) -> Plan:
+        """Best of ``k`` solves: the zero guess plus ``k - 1`` random control guesses.
+
+        Random guesses are smooth (a random walk over the grid, scaled to ``scale``) and rolled
+        out from x0; the plan with the lowest cost among the converged ones is returned (the
+        lowest overall if none converged). ``wall_s`` is the total over all starts.
+        """
+        rng = np.random.default_rng(seed)
+        N, nu = self.problem.n_steps, self.problem.nu
+        plans = [self.solve(task)]
+        for _ in range(k - 1):
+            walk = np.cumsum(rng.normal(size=(N, nu)), 0) / np.sqrt(N)
+            T = rng.uniform(0.5, 3.0) if self.problem.free_time else None
+            plans.append(self.solve(task, guess=self.initial_guess(task, scale * walk, T)))
+        pool = [p for p in plans if p.success] or plans
+        best = min(pool, key=lambda p: p.cost)
+        best.wall_s = sum(p.wall_s for p in plans)
+        best.extra["starts"] = k
+        best.extra["start_costs"] = [p.cost for p in plans]
+        return best
+
+
+def evaluate_cost(problem: Problem, task: Task, plan: Plan) -> float:
+    """J of a plan under the problem's torch cost (the same number the operator is trained on)."""
+    env = problem.tensors([task], dtype=torch.float64)
+    u = torch.as_tensor(np.asarray(plan.controls, float))[None]
+    T = torch.tensor([plan.horizon], dtype=torch.float64) if problem.free_time else None
+    with torch.no_grad():
+        return float(problem.cost(env, u, T)[0])
+
+
+def solve_many(solver: NLPSolver, tasks: Sequence[Task], progress: bool = False, desc: str = "") -> list[Plan]:
+    it = tasks
+    if progress:
+        from tqdm import tqdm
+        it = tqdm(tasks, desc=desc or solver.solver_name, leave=False)
+    return [solver.solve(t) for t in it]

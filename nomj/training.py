@@ -1,0 +1,269 @@
+"""Self-supervised amortized training (paper Algorithm ``training``) and checkpoints.
+
+The operator's controls are rolled out through the differentiable Euler dynamics of the problem,
+the cost functional J is the loss, and Adam with step decay (Table ``hyper``) minimizes its mean
+over a batch. No solver data is used.
+
+A checkpoint is one ``torch.save`` file holding only plain data and tensors (so it loads with
+``weights_only=True``): the weights, the operator's JSON constructor arguments, the family id, the
+format version, the resolved problem and training configs, and the training metrics.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .operators import OperatorBase, build_operator, default_operator
+from .problems import Problem, make, make_from_config
+
+FORMAT_VERSION = 1
+
+
+def _f(default, help_text):
+    return field(default=default, metadata={"help": help_text})
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training run settings (the CLI of ``nomj train`` is generated from these fields)."""
+
+    steps: int = _f(4000, "optimizer steps")
+    batch_size: int = _f(32, "tasks per batch B_s (paper: 32)")
+    lr: float = _f(1e-4, "Adam learning rate l_r (paper: 1e-4)")
+    decay_steps: int = _f(400, "steps between learning-rate decays D_s (paper: 400)")
+    decay_rate: float = _f(0.9, "learning-rate decay factor D_r (paper: 0.9)")
+    n_train: int = _f(2000, "size n of the fixed training set (paper: 2000); 0 = fresh tasks every batch")
+    n_val: int = _f(256, "held-out tasks for the progress bar and the best-checkpoint choice")
+    seed: int = _f(0, "seed of the training set, batch order and weights")
+    eval_every: int = _f(200, "steps between held-out evaluations")
+    grad_clip: float = _f(10.0, "clip the gradient norm (0 = off)")
+    time_budget_s: float = _f(0.0, "stop after this many seconds (0 = no limit)")
+    threads: int = _f(0, "torch threads (0 = torch's default)")
+    progress: bool = _f(True, "show a progress bar")
+
+    def validate(self):
+        for name in ("steps", "batch_size", "decay_steps", "eval_every"):
+            v = getattr(self, name)
+            if not isinstance(v, int) or v < 1:
+                raise ValueError(f"{name}: must be a positive integer, got {v!r}")
+        for name in ("lr", "decay_rate"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name}: must be > 0, got {v!r}")
+        if self.n_train < 0 or self.n_val < 1:
+            raise ValueError(f"n_train/n_val: need n_train >= 0 and n_val >= 1, got {self.n_train}, {self.n_val}")
+
+
+def validation_seed(seed: int) -> int:
+    """Held-out tasks never share a seed stream with training tasks."""
+    return 1_000_003 + seed
+
+
+def batch_cost(problem: Problem, operator: OperatorBase, env: dict):
+    """Mean-able per-task costs ``(B,)`` of the operator's plans, and the plans."""
+    u, T = operator.plan(problem, env)
+    return problem.cost(env, u, T), (u, T)
+
+
+# --------------------------------------------------------------------------------------------
+# Checkpoints
+# --------------------------------------------------------------------------------------------
+def save_checkpoint(path, problem: Problem, operator: OperatorBase, train_config: TrainConfig | None = None,
+                    metrics: dict | None = None, optimizer=None, scheduler=None, step: int = 0):
+    """Write a checkpoint (and ``<path>.json`` with everything but the weights)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "format_version": FORMAT_VERSION,
+        "family": problem.family_id,
+        "problem_config": dataclasses.asdict(problem.config),
+        "operator": operator.spec(),
+        "train_config": dataclasses.asdict(train_config) if train_config else None,
+        "metrics": metrics or {},
+        "step": step,
+    }
+    payload = {"meta_json": json.dumps(meta), "state_dict": operator.state_dict()}
+    if optimizer is not None:
+        payload["optimizer"] = optimizer.state_dict()
+        payload["scheduler"] = scheduler.state_dict() if scheduler is not None else None
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)  # never leave a half-written checkpoint behind
+    path.with_suffix(path.suffix + ".json").write_text(json.dumps(meta, indent=2))
+    return path
+
+
+def load_checkpoint(path, family: str | None = None):
+    """Load a checkpoint safely (``weights_only=True``) and rebuild problem and operator.
+
+    Args:
+        path: checkpoint file.
+        family: when given, the family the caller expects; a checkpoint of another family fails.
+
+    Returns:
+        ``(problem, operator, meta, payload)``; the operator is in eval mode.
+
+    Raises:
+        ValueError: wrong family or format version, naming both.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"checkpoint: no such file {str(path)!r}")
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    meta = json.loads(payload["meta_json"])
+    version = meta.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ValueError(f"checkpoint {path.name}: format version {version} is not the supported "
+                         f"version {FORMAT_VERSION}")
+    if family is not None:
+        from .problems import resolve
+        expected = resolve(family)
+        if meta["family"] != expected:
+            raise ValueError(f"checkpoint {path.name}: trained for family {meta['family']!r}, "
+                             f"not {expected!r}")
+    problem = make_from_config(meta["family"], meta["problem_config"])
+    operator = build_operator(meta["operator"])
+    operator.load_state_dict(payload["state_dict"])
+    operator.eval()
+    return problem, operator, meta, payload
+
+
+#: Shipped checkpoints, produced by the commands in README.md ("Shipped checkpoints").
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+
+
+def shipped_checkpoint(family: str) -> Path:
+    from .problems import resolve
+    fid = resolve(family)
+    path = CHECKPOINT_DIR / f"{fid}.pt"
+    if not path.is_file():
+        available = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+        raise ValueError(f"checkpoint: no shipped checkpoint for {fid}; shipped: {available}")
+    return path
+
+
+# --------------------------------------------------------------------------------------------
+# Training loop
+# --------------------------------------------------------------------------------------------
+def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None = None, out: str | None = None,
+          resume: str | None = None, callback=None) -> dict:
+    """Algorithm ``training``: minimize the mean cost of the operator's plans.
+
+    Args:
+        problem: the family to train on.
+        config: run settings.
+        operator: the network (default: :func:`nomj.operators.default_operator`).
+        out: checkpoint path; the best held-out checkpoint is kept there and ``<out>.last`` holds
+            the latest state with optimizer, for ``resume``.
+        resume: a ``.last`` checkpoint to continue from (same family).
+        callback: ``callback(step, metrics)`` after each evaluation.
+
+    Returns:
+        Metrics: held-out mean cost history, best cost, wall time, steps.
+    """
+    config.validate()
+    if config.threads:
+        torch.set_num_threads(config.threads)
+    torch.manual_seed(config.seed)
+    rng = np.random.default_rng(config.seed)
+    start_step = 0
+    optimizer_state = scheduler_state = None
+    history: list[dict] = []
+    if resume:
+        problem, operator, meta, payload = load_checkpoint(resume, family=problem.family_id)
+        operator.train()
+        start_step = int(meta["step"])
+        optimizer_state, scheduler_state = payload.get("optimizer"), payload.get("scheduler")
+        history = meta.get("metrics", {}).get("history", [])
+        rng = np.random.default_rng([config.seed, start_step])
+    operator = operator if operator is not None else default_operator(problem)
+    operator.train()
+
+    train_tasks = problem.sample_tasks(config.n_train, config.seed) if config.n_train else None
+    val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
+    val_env = problem.tensors(val_tasks)
+    train_env = problem.tensors(train_tasks) if train_tasks else None
+
+    opt = torch.optim.Adam(operator.parameters(), lr=config.lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=config.decay_steps, gamma=config.decay_rate)
+    if optimizer_state is not None:
+        opt.load_state_dict(optimizer_state)
+        if scheduler_state is not None:
+            sched.load_state_dict(scheduler_state)
+
+    def evaluate() -> float:
+        operator.eval()
+        with torch.no_grad():
+            J, _ = batch_cost(problem, operator, val_env)
+        operator.train()
+        return float(J.mean())
+
+    best = min((h["val_cost"] for h in history), default=float("inf"))
+    t0 = time.perf_counter()
+    if not history:  # the untrained operator's held-out cost, the baseline of the curve
+        history.append({"step": 0, "val_cost": evaluate(), "train_loss": None, "wall_s": 0.0, "lr": config.lr})
+    order = rng.permutation(config.n_train) if train_tasks else None
+    cursor = 0
+    bar = None
+    if config.progress:
+        from tqdm import tqdm
+        bar = tqdm(total=config.steps, initial=start_step, desc=f"train {problem.family_id}", unit="step",
+                   dynamic_ncols=True)
+    loss_ema = None
+    step = start_step
+    for step in range(start_step + 1, config.steps + 1):
+        if train_env is not None:
+            if cursor + config.batch_size > config.n_train:  # new epoch: reshuffle Γ
+                order, cursor = rng.permutation(config.n_train), 0
+            idx = torch.as_tensor(order[cursor:cursor + config.batch_size])
+            cursor += config.batch_size
+            env = {k: v[idx] for k, v in train_env.items()}
+        else:
+            env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
+        J, _ = batch_cost(problem, operator, env)
+        loss = J.mean()
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"training diverged at step {step}: loss {float(loss)}")
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        if config.grad_clip:
+            torch.nn.utils.clip_grad_norm_(operator.parameters(), config.grad_clip)
+        opt.step()
+        sched.step()
+        lv = loss.item()
+        loss_ema = lv if loss_ema is None else 0.95 * loss_ema + 0.05 * lv
+        out_of_time = config.time_budget_s and time.perf_counter() - t0 > config.time_budget_s
+        if step % config.eval_every == 0 or step == config.steps or out_of_time:
+            val = evaluate()
+            history.append({"step": step, "val_cost": val, "train_loss": loss_ema,
+                            "wall_s": time.perf_counter() - t0, "lr": sched.get_last_lr()[0]})
+            metrics = {"history": history, "best_val_cost": min(best, val), "steps": step}
+            if out and val < best:
+                save_checkpoint(out, problem, operator, config, metrics, step=step)
+            best = min(best, val)
+            if out:
+                save_checkpoint(str(out) + ".last", problem, operator, config, metrics, opt, sched, step)
+            if bar is not None:
+                bar.set_postfix(loss=f"{loss_ema:.4g}", val=f"{val:.4g}", best=f"{best:.4g}")
+            if callback:
+                callback(step, metrics)
+        if bar is not None:
+            bar.update(1)
+            if step % 10 == 0:
+                bar.set_postfix(loss=f"{loss_ema:.4g}", best=f"{best:.4g}")
+        if out_of_time:
+            break
+    if bar is not None:
+        bar.close()
+    operator.eval()
+    return {"history": history, "best_val_cost": best, "steps": step,
+            "wall_s": time.perf_counter() - t0, "operator": operator}

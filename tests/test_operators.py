@@ -1,0 +1,95 @@
+"""Operators: shapes, permutation invariance, gradients to every parameter, padding."""
+
+import numpy as np
+import pytest
+import torch
+
+from nomj.operators import DeliveryOperator, DeepSetsOperator, MazeOperator, default_operator, featurize
+from nomj.problems import make
+
+
+def _small(problem):
+    from nomj.problems import MazeProblem
+    if isinstance(problem, MazeProblem):
+        return default_operator(problem, width=32, enc_layers=2, head_layers=2)
+    if problem.free_time:
+        return default_operator(problem)
+    return default_operator(problem, enc_width=32, head_width=32)
+
+
+FAMILIES = ["bumps2d", "moving-bumps3d", "unicycle", "maze5", "delivery", "lqr2"]
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_plan_shapes(family):
+    problem = make(family)
+    op = _small(problem)
+    env = problem.tensors(problem.sample_tasks(3, seed=0))
+    u, T = op.plan(problem, env)
+    assert u.shape == (3, problem.n_steps, problem.nu)
+    assert (T is not None) == problem.free_time
+    if T is not None:
+        assert T.shape == (3,) and torch.all(T > 0)
+
+
+def _permuted(tokens, mask, seed):
+    g = torch.Generator().manual_seed(seed)
+    perm = torch.randperm(tokens.shape[1], generator=g)
+    return tokens[:, perm], mask[:, perm]
+
+
+@pytest.mark.parametrize("op_factory", [
+    lambda p: default_operator(p, enc_width=32, head_width=32),
+    lambda p: default_operator(p, enc_width=32, head_width=32, time_mode="query"),
+], ids=["deepsets-grid", "deepsets-query"])
+def test_deepsets_permutation_invariance(op_factory):
+    problem = make("bumps2d", n_bumps=5)
+    op = op_factory(problem)
+    tok, mask, glob = featurize(problem, problem.tensors(problem.sample_tasks(4, seed=1)))
+    u, _ = op(tok, mask, glob)
+    for seed in range(3):
+        u2, _ = op(*_permuted(tok, mask, seed), glob)
+        assert (u - u2).abs().max() < 1e-5
+    # but the bumps matter
+    u3, _ = op(tok[:, :1], mask[:, :1], glob)
+    assert (u - u3).abs().max() > 1e-4
+
+
+def test_maze_operator_permutation_invariance_and_padding():
+    problem = make("maze5")
+    op = MazeOperator(n_steps=problem.n_steps, width=32, enc_layers=2, head_layers=2)
+    tasks = problem.sample_tasks(3, seed=2)
+    tok, mask, glob = featurize(problem, problem.tensors(tasks))
+    u, _ = op(tok, mask, glob)
+    for seed in range(3):
+        assert (u - op(*_permuted(tok, mask, seed), glob)[0]).abs().max() < 1e-5
+    # extra padding walls change nothing
+    tok_p, mask_p, glob_p = featurize(problem, problem.tensors(tasks, max_walls=tok.shape[1] + 5))
+    assert (u - op(tok_p, mask_p, glob_p)[0]).abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("attention", ["paper", "cross"])
+def test_delivery_operator_permutation_invariance_and_bounds(attention):
+    problem = make("delivery")
+    op = DeliveryOperator(n_steps=problem.n_steps, attention=attention, u_max=3.0, a_max=2.0)
+    tasks = [t for t in problem.sample_tasks(20, seed=3) if len(t.bumps) == 2][:3]
+    tok, mask, glob = featurize(problem, problem.tensors(tasks))
+    assert tok.shape[-1] == 12  # Appendix D's 12-d obstacle token
+    u, T = op(tok, mask, glob)
+    for seed in range(3):
+        u2, T2 = op(*_permuted(tok, mask, seed), glob)
+        assert (u - u2).abs().max() < 1e-5 and (T - T2).abs().max() < 1e-5
+    assert u[..., 0].abs().max() <= 3.0 and u[..., 1].abs().max() <= 2.0
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_every_parameter_gets_a_gradient(family):
+    problem = make(family)
+    op = _small(problem)
+    env = problem.tensors(problem.sample_tasks(4, seed=4))
+    if family == "delivery":  # make sure pedestrians are present so every path is exercised
+        env = problem.tensors([t for t in problem.sample_tasks(30, seed=4) if t.bumps][:4])
+    u, T = op.plan(problem, env)
+    problem.cost(env, u, T).mean().backward()
+    missing = [n for n, p in op.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
+    assert not missing, missing
