@@ -62,8 +62,9 @@ def add_dataclass_args(parser, cls, prefix: str = ""):
             parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default,
                                 help=f.metadata.get("help", ""))
         else:
-            parser.add_argument(flag, dest=f.name, type=type(default), default=default,
-                                help=f"{f.metadata.get('help', '')} (default: {default})")
+            kind = type(default) if default is not None else str
+            parser.add_argument(flag, dest=f.name, type=kind, default=default,
+                                help=f"{f.metadata.get('help', '')} (default: {default})".strip())
 
 
 def _dataclass_from_args(cls, args):
@@ -110,6 +111,45 @@ def _cmd_bench_solve(args) -> int:
     return 0
 
 
+def _cmd_episode(args) -> int:
+    from nomj.eval.episodes import EpisodeSpec, run, summary
+
+    spec = _dataclass_from_args(EpisodeSpec, args)
+    if spec.video:  # choose the GL backend before anything imports mujoco's GL layer
+        from nomj.render import select_gl_backend
+        select_gl_backend()
+    run_dir, metrics = run(spec, out_root=args.runs, progress=not args.quiet)
+    print(summary(run_dir, metrics))
+    return 0
+
+
+def _cmd_render(args) -> int:
+    from nomj.render import select_gl_backend
+    select_gl_backend()
+    from nomj.eval.episodes import rerender
+
+    info = rerender(args.run_dir, out=args.out, fps=args.fps, speed=args.speed, width=args.width,
+                    height=args.height, camera=args.camera)
+    print(f"wrote {info['path']}: {info['frames']} frames, rendered at {info['render_fps']:.1f} fps "
+          f"via MUJOCO_GL={info['backend']}")
+    return 0
+
+
+def _cmd_bench_world(args) -> int:
+    from nomj.render import select_gl_backend
+    select_gl_backend()
+    from nomj.eval.world import bench_world, format_world
+
+    report = bench_world(args.plans, planner=args.planner)
+    text = format_world(report)
+    print(text)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote {out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nomj",
@@ -146,6 +186,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--out", default=None, help="JSON report path (default runs/bench/solve-FAMILY.json)")
     p.set_defaults(func=_cmd_bench_solve)
+    p = bsub.add_parser("world", help="MuJoCo tracking accuracy, real-time factor, video fps")
+    p.add_argument("--plans", type=int, default=20, help="seeded unicycle plans to replay (default 20)")
+    p.add_argument("--planner", default="operator", choices=["operator", "ipopt"],
+                   help="who makes the plans (default: the shipped operator)")
+    p.add_argument("--out", default="runs/bench/world.json")
+    p.set_defaults(func=_cmd_bench_world)
+
+    from nomj.eval.episodes import EpisodeSpec
+
+    p = sub.add_parser("episode", help="simulate one episode in MuJoCo, write metrics, records and a video")
+    add_dataclass_args(p, EpisodeSpec)
+    p.add_argument("--runs", default="runs", help="parent folder of the run directory (default: runs)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=_cmd_episode)
+
+    p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
+    p.add_argument("run_dir")
+    p.add_argument("--out", default=None, help="video path, .mp4 or .gif (default RUN_DIR/video.mp4)")
+    p.add_argument("--fps", type=int, default=20)
+    p.add_argument("--speed", type=float, default=4.0, help="simulated seconds per video second")
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--camera", default="top", choices=["top", "chase"])
+    p.set_defaults(func=_cmd_render)
 
     return parser
 
@@ -157,12 +221,16 @@ def main(argv=None) -> int:
         args.config = True
     try:
         return args.func(args)
-    except ValueError as exc:  # bad input: one clear line, no traceback
-        print(f"nomj {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except BrokenPipeError:  # `nomj families | head`
         sys.stderr.close()
         return 0
+    except Exception as exc:
+        from nomj.render import RenderBackendError
+        if not isinstance(exc, (ValueError, RenderBackendError)):
+            raise
+        # bad input or a missing system package: a clear message, no traceback
+        print(f"nomj {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

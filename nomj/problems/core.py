@@ -763,8 +763,9 @@ class DeliveryProblem(Problem):
 class LQRConfig:
     dof: int = _field(2,
         '2: (xi, x0); 3: (r, xi, x0), q = 1; 4: (q, r, xi, x0) (lambda = 1 in all)')
-    n_steps: int = _field(100,
-        'Euler steps (not stated by the paper; nomj: 100)')
+    n_steps: int = _field(400,
+        'Euler steps (not stated by the paper; nomj: 400, where the exact discrete optimum is within '
+        '0.3 % (relative L2) of the closed form; at 100 it is 1.2 % away)')
     horizon: float = _field(1.0,
         'terminal time T (not stated by the paper; nomj: 1)')
     xi_low: float = _field(-0.5,
@@ -791,7 +792,8 @@ class LQRProblem(Problem):
       closed form (and its remark on the absolute-value term) belong to ``λ|x(T) - ξ|``;
     * DOF 2: ``ξ ~ U[-0.5, 1.5]``, ``x0 ~ U[0.5, 1]``, ``q = r = λ = 1``; DOF 3 also ``r ~ U[0.5, 1]``
       (q = 1); DOF 4 also ``q ~ U[0.5, 1]``;
-    * ``T = 1`` and ``N = 100`` are nomj's choices (not stated).
+    * ``T = 1`` and ``N = 400`` are nomj's choices (not stated): Euler's first-order error puts the
+      exact discrete optimum 1.2 % (relative L2) from the closed form at N = 100, 0.3 % at N = 400.
     """
 
     task_type = LQRTask

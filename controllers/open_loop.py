@@ -1,0 +1,43 @@
+"""Open-loop replay: plan once from the start state, then track that plan to its end."""
+
+from __future__ import annotations
+
+from nomj.plan import Plan
+from nomj.sim.episode import Action, Observation
+from nomj.sim.tracking import PlanTracker, TrackingGains
+from nomj.units import DEFAULT_UNITS, Units
+
+
+class OpenLoop:
+    """Track one plan made at reset.
+
+    Args:
+        planner: ``planner(task) -> Plan`` (an operator or an NLP), or None with ``plan`` given.
+        plan: a fixed plan to replay instead of planning.
+        units: paper-to-SI mapping of the scene.
+        gains: tracking gains.
+        task_view: optional ``task -> task`` the planner sees instead (e.g. walls inflated by the
+            robot radius, :func:`nomj.sim.scene.inflate_task`).
+    """
+
+    name = "open-loop"
+
+    def __init__(self, planner=None, plan: Plan | None = None, units: Units = DEFAULT_UNITS,
+                 gains: TrackingGains = TrackingGains(), task_view=None):
+        if planner is None and plan is None:
+            raise ValueError("planner/plan: OpenLoop needs a planner or a plan")
+        self.planner, self.fixed_plan, self.units, self.gains = planner, plan, units, gains
+        self.task_view = task_view
+        self.plan: Plan | None = None
+        self._new = False
+
+    def reset(self, task) -> None:
+        seen = self.task_view(task) if self.task_view else task
+        self.plan = self.fixed_plan if self.fixed_plan is not None else self.planner(seen)
+        self.tracker = PlanTracker(self.plan, self.units, self.gains)
+        self._new = True
+
+    def act(self, obs: Observation) -> Action:
+        wheels, info = self.tracker.command(obs.t, obs.state_si)
+        new, self._new = self._new, False
+        return Action(wheel_speeds=wheels, plan=self.plan, replanned=new, info={"ref": info["ref"].tolist()})

@@ -1,0 +1,1 @@
+"""The MuJoCo side of nomj: scenes, physics parameters, plan tracking, episodes, sensing."""

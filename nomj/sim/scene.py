@@ -1,0 +1,216 @@
+"""Build a compiled MuJoCo world from a task with ``mujoco.MjSpec``.
+
+``scenes/arena.xml`` (floor, lights, cameras, and ``scenes/robot.xml`` through ``<include>``) is
+the base; walls, pedestrians and sensors are added per task with ``MjSpec`` calls, never by
+formatting XML strings.
+
+* Walls: static boxes ``wall_<i>``, 0.5 m tall, with the task's rectangle scaled by
+  :class:`~nomj.units.Units` (``[x_left, x_right, y_bottom, y_top]``).
+* Pedestrians: each bump is a mocap body ``ped_<j>`` with a cylinder of radius
+  ``pedestrian_radius_factor · σ`` (default 1.5σ, the radius at which the paper draws bumps) and
+  1.7 m height. Mocap bodies can be moved per step for moving pedestrians.
+* Contacts stay identifiable by bits: robot geoms ``contype=2, conaffinity=1``, floor
+  ``1/2``, walls ``4/2``, pedestrians ``8/2``; walls never touch the floor or each other, the
+  robot touches everything; :class:`Scene` keeps the geom-id sets.
+
+The robot's footprint radius (:data:`ROBOT_RADIUS`, 0.18 m) must enter planning: see
+:func:`inflate_task`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall
+from nomj.units import DEFAULT_UNITS, Units
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+if not (SCENES_DIR / "arena.xml").is_file():  # installed (non-editable) layout
+    SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
+
+#: Footprint radius of the robot (chassis disc), meters.
+ROBOT_RADIUS = 0.18
+#: Wheel radius and half track of the robot, meters (``scenes/robot.xml``).
+WHEEL_RADIUS = 0.08
+HALF_TRACK = 0.17
+WALL_HEIGHT = 0.5
+PEDESTRIAN_HEIGHT = 1.7
+
+
+@dataclass(frozen=True)
+class SceneOptions:
+    """Options of the scene builder."""
+
+    pedestrian_radius_factor: float = 1.5
+    arena_margin: float = 0.1
+    lidar_rays: int = 0
+    lidar_range: float = 2.0
+
+
+@dataclass
+class Scene:
+    """A compiled world and the ids a runner needs, resolved once by name."""
+
+    model: mujoco.MjModel
+    task: Task
+    units: Units
+    options: SceneOptions
+    robot_body: int
+    root_qpos: int
+    root_qvel: int
+    wheel_joints: tuple[int, int]
+    wheel_actuators: tuple[int, int]
+    wheel_geoms: tuple[int, int]
+    robot_geoms: frozenset
+    wall_geoms: tuple[int, ...]
+    pedestrian_geoms: tuple[int, ...]
+    pedestrian_mocap: tuple[int, ...]
+    pedestrian_radii: tuple[float, ...]
+    lidar_sensors: tuple[int, ...] = ()
+    nominal: dict = field(default_factory=dict)
+
+    def geom_kind(self, geom_id: int) -> str:
+        if geom_id in self.robot_geoms:
+            return "robot"
+        if geom_id in self._wall_set:
+            return "wall"
+        if geom_id in self._ped_set:
+            return "pedestrian"
+        return "floor" if geom_id == self._floor else "other"
+
+    #: codes of :attr:`geom_kinds`
+    KINDS = ("other", "robot", "wall", "pedestrian", "floor")
+
+    def __post_init__(self):
+        self._wall_set = frozenset(self.wall_geoms)
+        self._ped_set = frozenset(self.pedestrian_geoms)
+        self._floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        kinds = np.zeros(self.model.ngeom, dtype=np.int8)
+        kinds[list(self.robot_geoms)] = 1
+        kinds[list(self.wall_geoms)] = 2
+        kinds[list(self.pedestrian_geoms)] = 3
+        kinds[self._floor] = 4
+        self.geom_kinds = kinds
+        walls = task_geometry(self.task)[0]
+        #: wall boxes in SI, rows ``[x_left, x_right, y_bottom, y_top]``
+        self.wall_boxes = np.array([w.as_tuple() for w in walls], dtype=float).reshape(-1, 4) * self.units.length
+
+    def geom_label(self, geom_id: int) -> str:
+        return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, geom_id) or str(geom_id)
+
+
+def task_geometry(task: Task) -> tuple[tuple[Wall, ...], tuple[Bump, ...], np.ndarray, np.ndarray | None]:
+    """(walls, bumps, start state, target state) of any planar task, paper units."""
+    walls = tuple(getattr(task, "walls", ()))
+    bumps = tuple(getattr(task, "bumps", ()))
+    x0 = np.asarray(task.x0, dtype=float)
+    target = np.asarray(task.target, dtype=float) if hasattr(task, "target") else np.zeros_like(x0)
+    if x0.shape[0] == 2:  # single-integrator tasks: face the target, at rest
+        heading = np.arctan2(*(target[:2] - x0[:2])[::-1])
+        x0 = np.array([x0[0], x0[1], heading, 0.0])
+        target = np.array([target[0], target[1], heading, 0.0])
+    return walls, bumps, x0, target
+
+
+def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions = SceneOptions()) -> Scene:
+    """Compile the MuJoCo world of a planar task (unicycle, delivery or maze).
+
+    Args:
+        task: a task whose positions are in the unit square.
+        units: the paper-to-SI mapping.
+        options: builder options.
+
+    Returns:
+        The :class:`Scene`, with the robot placed at the task's start pose.
+    """
+    if not isinstance(task, (UnicycleTask, DeliveryTask, MazeTask)):
+        raise ValueError(f"task: MuJoCo scenes exist for planar unicycle, delivery and maze tasks, "
+                         f"not {type(task).__name__}")
+    spec = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml"))
+    L = units.length
+    floor = spec.geom("floor")
+    half = 0.5 * L * (1 + 2 * options.arena_margin)
+    floor.pos = [0.5 * L, 0.5 * L, 0.0]
+    floor.size = [half, half, 0.1]
+    spec.camera("top").pos = [0.5 * L, 0.5 * L, 1.35 * L]
+    walls, bumps, x0, _ = task_geometry(task)
+
+    for i, w in enumerate(walls):
+        spec.worldbody.add_geom(
+            name=f"wall_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+            pos=[(w.x_left + w.x_right) / 2 * L, (w.y_bottom + w.y_top) / 2 * L, WALL_HEIGHT / 2],
+            size=[(w.x_right - w.x_left) / 2 * L, (w.y_top - w.y_bottom) / 2 * L, WALL_HEIGHT / 2],
+            contype=4, conaffinity=2, group=1, material="wall")
+    radii = []
+    for j, b in enumerate(bumps):
+        r = options.pedestrian_radius_factor * b.sigma * L
+        radii.append(r)
+        body = spec.worldbody.add_body(name=f"ped_{j}", mocap=True,
+                                       pos=[b.center[0] * L, b.center[1] * L, PEDESTRIAN_HEIGHT / 2])
+        body.add_geom(name=f"ped_{j}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, PEDESTRIAN_HEIGHT / 2, 0],
+                      contype=8, conaffinity=2, group=2, material="pedestrian")
+    if options.lidar_rays:
+        robot = spec.body("robot")
+        for k in range(options.lidar_rays):
+            ang = 2 * np.pi * k / options.lidar_rays
+            # rangefinders measure along the site's +z axis: point it horizontally outwards
+            site = robot.add_site(name=f"lidar_{k}", pos=[0, 0, 0.3], size=[0.01, 0, 0],
+                                  xyaxes=[-np.sin(ang), np.cos(ang), 0, 0, 0, 1])
+            site.group = 4
+            spec.add_sensor(name=f"lidar_{k}", type=mujoco.mjtSensor.mjSENS_RANGEFINDER,
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"lidar_{k}", cutoff=options.lidar_range)
+    robot = spec.body("robot")
+    robot.pos = [x0[0] * L, x0[1] * L, WHEEL_RADIUS]
+    robot.quat = [np.cos(x0[2] / 2), 0, 0, np.sin(x0[2] / 2)]
+    model = spec.compile()
+
+    def gid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+    def jid(name):
+        return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+    robot_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+    robot_bodies = {b for b in range(model.nbody) if b == robot_id or model.body_rootid[b] == robot_id}
+    robot_geoms = frozenset(g for g in range(model.ngeom) if model.geom_bodyid[g] in robot_bodies)
+    root = jid("robot_root")
+    ped_mocap = tuple(int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"ped_{j}")])
+                      for j in range(len(bumps)))
+    scene = Scene(
+        model=model, task=task, units=units, options=options, robot_body=robot_id,
+        root_qpos=int(model.jnt_qposadr[root]), root_qvel=int(model.jnt_dofadr[root]),
+        wheel_joints=(jid("wheel_left"), jid("wheel_right")),
+        wheel_actuators=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
+                              for n in ("wheel_left", "wheel_right")),
+        wheel_geoms=(gid("wheel_left"), gid("wheel_right")), robot_geoms=robot_geoms,
+        wall_geoms=tuple(gid(f"wall_{i}") for i in range(len(walls))),
+        pedestrian_geoms=tuple(gid(f"ped_{j}") for j in range(len(bumps))),
+        pedestrian_mocap=ped_mocap, pedestrian_radii=tuple(radii),
+        lidar_sensors=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"lidar_{k}")
+                            for k in range(options.lidar_rays)))
+    scene.nominal = {name: getattr(model, name).copy() for name in
+                     ("geom_friction", "body_mass", "body_inertia", "geom_size", "actuator_gainprm",
+                      "actuator_biasprm", "actuator_forcerange")}
+    scene.nominal["timestep"] = float(model.opt.timestep)
+    return scene
+
+
+def inflate_task(task: Task, margin: float):
+    """The task as the planner should see it: walls grown by ``margin`` (paper units) on each side.
+
+    The paper plans for a point. A real robot has a footprint of radius ``ROBOT_RADIUS``; growing
+    each wall by that radius (Minkowski sum with a square of half-width ``margin``, a
+    conservative stand-in for the disc) makes a point plan that clears the grown walls a robot
+    plan that clears the real ones. Walls are clipped to the unit square. Bumps are not changed:
+    their barrier is smooth and its width is already set by σ.
+    """
+    if not hasattr(task, "walls") or margin <= 0:
+        return task
+    grown = tuple(Wall(max(0.0, w.x_left - margin), min(1.0, w.x_right + margin),
+                       max(0.0, w.y_bottom - margin), min(1.0, w.y_top + margin)) for w in task.walls)
+    return dataclasses.replace(task, walls=grown)

@@ -1,0 +1,72 @@
+"""The one mapping between the paper's units and MuJoCo's meters and seconds.
+
+The paper plans in the unit square with dimensionless time. nomj's arena is ``length`` meters
+across (default 10 m) and one unit of paper time lasts ``time`` seconds (default 20 s), so a paper
+speed of 1 is ``length/time`` = 0.5 m/s. The paper's unicycle plans (T = 1) peak near speed 2.6,
+i.e. 1.3 m/s, and turn at up to ~1 rad/s in SI: brisk but within what the 0.18 m wheeled base
+does without tipping or slipping (with a 10 s time scale, 2.6 m/s, it tipped over in sharp turns). The scene
+builder, the tracking controller, the sensors and the renderer all convert through this object.
+
+===============  ====================  =============================
+quantity          paper unit            SI
+===============  ====================  =============================
+position          1                     ``length`` m
+time              1                     ``time`` s
+speed v           1                     ``length/time`` m/s
+heading φ         rad                   rad
+steering rate u   1/time                ``1/time`` rad/s
+acceleration a    1/time²               ``length/time²`` m/s²
+===============  ====================  =============================
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Units:
+    """Length and time scales of the paper-to-SI mapping."""
+
+    length: float = 10.0
+    time: float = 20.0
+
+    def __post_init__(self):
+        if not (self.length > 0 and self.time > 0):
+            raise ValueError(f"units: length and time must be > 0, got {self.length}, {self.time}")
+
+    @property
+    def speed(self) -> float:
+        return self.length / self.time
+
+    def to_si_length(self, x):
+        return np.asarray(x, dtype=float) * self.length
+
+    def to_paper_length(self, x):
+        return np.asarray(x, dtype=float) / self.length
+
+    def to_si_time(self, t):
+        return np.asarray(t, dtype=float) * self.time
+
+    def to_paper_time(self, t):
+        return np.asarray(t, dtype=float) / self.time
+
+    def state_to_si(self, s):
+        """Unicycle state ``(x, y, φ, v)``: paper -> SI (m, m, rad, m/s)."""
+        s = np.asarray(s, dtype=float)
+        return np.concatenate([s[..., :2] * self.length, s[..., 2:3], s[..., 3:4] * self.speed], -1)
+
+    def state_to_paper(self, s):
+        s = np.asarray(s, dtype=float)
+        return np.concatenate([s[..., :2] / self.length, s[..., 2:3], s[..., 3:4] / self.speed], -1)
+
+    def controls_to_si(self, u):
+        """Unicycle controls ``(u, a)``: paper -> SI (rad/s, m/s²)."""
+        u = np.asarray(u, dtype=float)
+        return np.stack([u[..., 0] / self.time, u[..., 1] * self.length / self.time ** 2], -1)
+
+
+#: The mapping every nomj component uses unless told otherwise.
+DEFAULT_UNITS = Units()

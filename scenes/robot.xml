@@ -1,0 +1,41 @@
+<!-- nomj differential-drive robot: a unicycle-like wheeled base.
+     Frame: x forward, y left, z up; the root body origin sits on the wheel axle.
+     Chassis: a 0.18 m radius disc (the planning radius), two driven wheels (radius 0.08 m,
+     track 0.34 m), a frictionless passive caster at the rear. Masses and inertias are those of
+     solid primitives of the stated sizes (MuJoCo computes them from geom volume and density). -->
+<mujoco model="nomj_robot">
+  <default>
+    <default class="robot">
+      <geom contype="2" conaffinity="1" group="3" rgba="0.15 0.35 0.75 1"/>
+      <default class="wheel">
+        <geom type="cylinder" size="0.08 0.02" zaxis="0 1 0" mass="0.6" friction="1.0 0.01 0.001"
+              condim="3" rgba="0.1 0.1 0.1 1"/>
+        <joint type="hinge" axis="0 1 0" damping="0.01" armature="0.002"/>
+      </default>
+    </default>
+  </default>
+  <worldbody>
+    <body name="robot" pos="0 0 0.08" childclass="robot">
+      <freejoint name="robot_root"/>
+      <geom name="chassis" type="cylinder" size="0.18 0.04" pos="0 0 0.02" mass="6.0"/>
+      <geom name="mast" type="box" size="0.06 0.04 0.06" pos="0.08 0 0.12" mass="0.5" rgba="0.95 0.6 0.1 1"/>
+      <geom name="caster" type="sphere" size="0.03" pos="-0.14 0 -0.05" mass="0.1" condim="1"
+            friction="0 0 0" rgba="0.4 0.4 0.4 1"/>
+      <site name="robot_center" pos="0 0 0.12" size="0.01"/>
+      <camera name="chase" mode="trackcom" pos="-1.6 0 1.2" xyaxes="0 -1 0 0.6 0 0.8" fovy="60"/>
+      <body name="wheel_left" pos="0 0.17 0">
+        <joint name="wheel_left" class="wheel"/>
+        <geom name="wheel_left" class="wheel"/>
+      </body>
+      <body name="wheel_right" pos="0 -0.17 0">
+        <joint name="wheel_right" class="wheel"/>
+        <geom name="wheel_right" class="wheel"/>
+      </body>
+    </body>
+  </worldbody>
+  <actuator>
+    <!-- wheel speed servos: torque = kv (ω_cmd - ω), limited to ±4 N·m (≈ 50 N at the rim) -->
+    <velocity name="wheel_left" joint="wheel_left" kv="1.5" ctrlrange="-40 40" forcerange="-4 4"/>
+    <velocity name="wheel_right" joint="wheel_right" kv="1.5" ctrlrange="-40 40" forcerange="-4 4"/>
+  </actuator>
+</mujoco>
