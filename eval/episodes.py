@@ -1,105 +1,239 @@
-"""Episode glue: family + controller name + seed -> a simulated, recorded (and rendered) run."""
+"""Episode glue: family + controller + sensing + seed -> a simulated, recorded (and rendered) run.
+
+The task comes from the family (``delivery-v1`` by default: Appendix D's walls, up to two
+pedestrians); the planner works on the *robot's view* of it (:data:`PLANNER_FAMILY`: obstacles
+grown by the robot radius, see :func:`nomj.sim.scene.inflate_task`), with its shipped checkpoint.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 
-CONTROLLERS = ("open-loop",)
+CONTROLLERS = ("open-loop", "no-mpc", "nlp-mpc")
+SENSORS = ("radius", "lidar", "full")
+#: The family whose operator/NLP plans for the robot in a task of the key family.
+PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v1", "unicycle-v1": "unicycle-v1"}
+
+
+def _f(default, help_text):
+    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True)
 class EpisodeSpec:
     """Everything that defines an episode run; written as ``config.json`` beside the results."""
 
-    family: str = "unicycle-v1"
-    controller: str = "open-loop"
-    seed: int = 0
-    planner: str = "operator"
-    checkpoint: str | None = None
-    max_time: float = 0.0
-    control_dt: float = 0.05
-    goal_tolerance: float = 0.03
-    video: bool = True
-    fps: int = 20
-    speed: float = 4.0
-    width: int = 640
-    height: int = 480
-    camera: str = "top"
+    family: str = _f("delivery-v1", "task family (delivery-v1 or unicycle-v1)")
+    controller: str = _f("no-mpc", "open-loop, no-mpc or nlp-mpc")
+    seed: int = _f(0, "seed of the task (and of sensor/physics noise)")
+    planner: str = _f("", "open-loop only: 'operator' (default) or 'ipopt'")
+    checkpoint: str = _f("", "operator checkpoint (default: the shipped one of the planner family)")
+    sensing: str = _f("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
+    sensing_radius: float = _f(0.15, "R, paper units (1.5 m); lidar range too")
+    lidar_rays: int = _f(72, "lidar: number of rangefinders in the ring")
+    lidar_noise: float = _f(0.0, "lidar: std of range noise, m")
+    replan_every: float = _f(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
+    replan_on_detection: bool = _f(True, "MPC: also replan when the visible pedestrians change")
+    pedestrian_speed: float = _f(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
+    max_time: float = _f(0.0, "episode time limit, s (0 = 1.5 x the reference horizon + 20 s)")
+    control_dt: float = _f(0.05, "tracking control period, s")
+    goal_tolerance: float = _f(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
+    video: bool = _f(True, "render video.mp4")
+    fps: int = _f(20, "video frame rate")
+    speed: float = _f(4.0, "video: simulated seconds per video second")
+    width: int = _f(640, "video width")
+    height: int = _f(480, "video height")
+    camera: str = _f("top", "video camera: top or chase")
+
+    def validate(self):
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"controller: unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        if self.sensing not in SENSORS:
+            raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
+        from nomj.problems import resolve
+        fid = resolve(self.family)
+        if fid not in PLANNER_FAMILY:
+            raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
+        if self.controller != "open-loop" and fid != "delivery-v1":
+            raise ValueError(f"controller: {self.controller} runs the free-time delivery task; use --family delivery-v1")
+        if not self.sensing_radius > 0:
+            raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
 
 
-def make_planner(spec: EpisodeSpec):
+def planner_family(spec: EpisodeSpec) -> str:
+    from nomj.problems import resolve
+    return PLANNER_FAMILY[resolve(spec.family)]
+
+
+def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
     from nomj.training import shipped_checkpoint
 
-    if spec.planner == "operator":
-        path = spec.checkpoint or shipped_checkpoint(spec.family)
-        return OperatorPlanner.from_checkpoint(path, family=spec.family)
-    if spec.planner in ("ipopt", "fatrop"):
-        return NLPPlanner(make(spec.family), spec.planner)
-    raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {spec.planner!r}")
+    fam = planner_family(spec)
+    if kind == "operator":
+        return OperatorPlanner.from_checkpoint(spec.checkpoint or shipped_checkpoint(fam), family=fam)
+    if kind in ("ipopt", "fatrop"):
+        return NLPPlanner(make(fam), kind)
+    raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {kind!r}")
 
 
-def make_controller(spec: EpisodeSpec, problem, units):
+def make_controller(spec: EpisodeSpec, units, planner=None):
+    """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
+    from nomj.controllers.mpc import NLPMPC, NOMPC
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.sim.scene import ROBOT_RADIUS, inflate_task
+    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
+    from nomj.sim.scene import inflate_task
+
+    def view(task):
+        return inflate_task(task, ROBOT_PLANNING_MARGIN)
 
     if spec.controller == "open-loop":
-        margin = ROBOT_RADIUS / units.length
-        return OpenLoop(make_planner(spec), units=units, task_view=lambda t: inflate_task(t, margin))
-    raise ValueError(f"controller: unknown controller {spec.controller!r}; valid: {', '.join(CONTROLLERS)}")
+        return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
+    kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
+              task_view=view)
+    if spec.controller == "no-mpc":
+        return NOMPC(planner or make_planner(spec, "operator"), **kw)
+    return NLPMPC(planner or make_planner(spec, "ipopt"), **kw)
 
 
-def run(spec: EpisodeSpec, out_root="runs", progress: bool = True) -> tuple[Path, dict]:
+def make_sensor(spec: EpisodeSpec):
+    from nomj.sim.sensing import LidarSensor, RadiusSensor
+    if spec.sensing == "radius":
+        return RadiusSensor(spec.sensing_radius)
+    if spec.sensing == "lidar":
+        return LidarSensor(noise=spec.lidar_noise, seed=spec.seed)
+    return None
+
+
+def sample_task(spec: EpisodeSpec):
+    """The seeded task of an episode (pedestrian velocities drawn after the task, same seed)."""
+    from nomj.problems import make
+    problem = make(spec.family)
+    rng = np.random.default_rng(spec.seed)
+    task = problem.sample(rng)
+    if spec.pedestrian_speed > 0 and getattr(task, "bumps", ()):
+        bumps = tuple(dataclasses.replace(b, velocity=tuple(rng.uniform(-spec.pedestrian_speed,
+                                                                         spec.pedestrian_speed, 2)))
+                      for b in task.bumps)
+        task = dataclasses.replace(task, bumps=bumps)
+    return problem, task
+
+
+def pedestrian_motion(task, units):
+    """SI positions of the pedestrians at SI time t (constant velocity, paper units)."""
+    c0 = np.array([b.center for b in task.bumps], dtype=float)
+    v = np.array([b.velocity if b.velocity is not None else (0.0, 0.0) for b in task.bumps], dtype=float)
+    if not np.any(v):
+        return None
+    return lambda t: (c0 + v * float(units.to_paper_time(t))) * units.length
+
+
+def executed_cost(problem, task, records, units) -> float | None:
+    """J of the executed trajectory under the planner family's cost, with full knowledge of B.
+
+    States are the recorded robot states at the control rate; the controls ``(φ̇, v̇)`` are their
+    finite differences; T is the elapsed time. Uses the problem's own integrand and terminal
+    cost (one definition), left-point quadrature on the control grid.
+    """
+    if len(records) < 3:
+        return None
+    from nomj.problems.ops import TorchOps
+    from nomj.sim.scene import task_geometry
+
+    walls, bumps, _, target = task_geometry(task)
+    states = np.array([r["state"] for r in records], dtype=float)
+    states[:, 2] = np.unwrap(states[:, 2])
+    t = units.to_paper_time(np.array([r["t"] for r in records]))
+    dt = np.diff(t)
+    u = np.stack([np.diff(states[:, 2]) / dt, np.diff(states[:, 3]) / dt], 1)
+    view = dataclasses.replace(task, x0=tuple(states[0]))
+    env = problem.tensors([view], dtype=torch.float64)
+    x = torch.as_tensor(states[None, :-1])
+    running = problem.integrand(torch.as_tensor(t[None, :-1]), x, torch.as_tensor(u[None]), env, TorchOps)
+    J = float((running[0] * torch.as_tensor(dt)).sum())
+    J += float(problem.terminal(torch.as_tensor(states[None, -1]), env, float(t[-1]), TorchOps)[0])
+    return J
+
+
+@dataclass
+class EpisodeRun:
+    run_dir: Path | None
+    metrics: dict
+    result: object
+    task: object
+
+
+def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True) -> EpisodeRun:
     """Run, record and (optionally) render one episode under ``out_root/<id>/``."""
     from nomj.problems import make
     from nomj.sim.episode import EpisodeConfig, run_episode, write_run
     from nomj.sim.physics import NOMINAL
-    from nomj.sim.scene import build_scene
+    from nomj.sim.scene import SceneOptions, build_scene
     from nomj.units import DEFAULT_UNITS
 
-    problem = make(spec.family)
-    task = problem.sample(np.random.default_rng(spec.seed))
+    spec.validate()
+    problem, task = sample_task(spec)
     units = DEFAULT_UNITS
-    scene = build_scene(task, units)
-    controller = make_controller(spec, problem, units)
-    horizon = getattr(problem.config, "horizon", 3.0)
-    max_time = spec.max_time or float(units.to_si_time(horizon)) * 1.5 + 5.0
+    options = SceneOptions(lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
+                           lidar_range=spec.sensing_radius * units.length)
+    scene = build_scene(task, units, options)
+    controller = make_controller(spec, units, planner)
+    horizon = getattr(problem.config, "horizon", 2.5)
+    max_time = spec.max_time or float(units.to_si_time(horizon)) * 1.5 + 20.0
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
                            seed=spec.seed)
-    result = run_episode(scene, controller, NOMINAL, config, progress=progress)
-    stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
-    resolved = {"episode": dataclasses.asdict(spec), "episode_config": dataclasses.asdict(config),
-                "physics": dataclasses.asdict(NOMINAL), "units": dataclasses.asdict(units),
-                "problem_config": dataclasses.asdict(problem.config)}
-    write_run(run_dir, result, task, resolved)
+    sensor = make_sensor(spec)
+    result = run_episode(scene, controller, NOMINAL, config, sensor=sensor,
+                         pedestrian_motion=pedestrian_motion(task, units), progress=progress)
     metrics = dict(result.metrics)
-    if spec.video:
-        from nomj.render import render_episode
-        info = render_episode(scene, result.records, result.plans, run_dir / "video.mp4", fps=spec.fps,
-                              speed=spec.speed, width=spec.width, height=spec.height, camera=spec.camera,
-                              progress=progress)
-        metrics["video"] = info
+    metrics["controller"] = spec.controller
+    metrics["sensing"] = spec.sensing
+    metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
+    plan_problem = make(planner_family(spec))
+    metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
+    run_dir = None
+    if write:
+        stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
+        run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
+        resolved = {"episode": {**dataclasses.asdict(spec), "sensing_radius_m": spec.sensing_radius * units.length},
+                    "episode_config": dataclasses.asdict(config), "physics": dataclasses.asdict(NOMINAL),
+                    "units": dataclasses.asdict(units), "problem_config": dataclasses.asdict(problem.config),
+                    "planner_family": planner_family(spec)}
+        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "fallbacks", "executed_cost")})
+        write_run(run_dir, result, task, resolved)
+        if spec.video:
+            from nomj.render import render_episode
+            info = render_episode(scene, result.records, result.plans, run_dir / "video.mp4", fps=spec.fps,
+                                  speed=spec.speed, width=spec.width, height=spec.height, camera=spec.camera,
+                                  sensing_radius=spec.sensing_radius * units.length if spec.sensing != "full" else None,
+                                  progress=progress)
+            metrics["video"] = info
         (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return run_dir, metrics
+    return EpisodeRun(run_dir, metrics, result, task)
 
 
-def summary(run_dir: Path, m: dict) -> str:
-    lines = [f"run: {run_dir}",
-             f"  termination: {m['termination']}" + (f" ({m['collision_with']})" if m.get("collision_with") else ""),
-             f"  sim time {m['sim_time_s']:.2f} s, path {m['path_length_m']:.2f} m, final distance to target "
-             f"{m['final_distance']:.4f} (paper units)",
+def summary(run: EpisodeRun) -> str:
+    m = run.metrics
+    lines = [f"run: {run.run_dir}",
+             f"  {m['controller']} with {m['sensing']} sensing: {m['termination']}"
+             + (f" ({m['collision_with']})" if m.get("collision_with") else "")
+             + (f" in {m['time_to_goal_s']:.1f} s" if m.get("time_to_goal_s") else ""),
+             f"  path {m['path_length_m']:.2f} m, final distance to target {m['final_distance']:.4f} (paper units), "
+             f"executed cost J = {m['executed_cost']:.4g}" if m.get("executed_cost") is not None else
+             f"  path {m['path_length_m']:.2f} m",
              f"  min clearance {m['min_clearance_m']:.3f} m ({m['min_clearance_with']})"
              if m.get("min_clearance_m") is not None else "  min clearance: no obstacles",
-             f"  real-time factor {m['real_time_factor']:.0f}x, {m['control_steps']} control steps, "
-             f"{m['replans']} plan(s)"]
+             f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
+             f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x"]
     if m.get("video"):
         v = m["video"]
         lines.append(f"  video: {v['path']} ({v['frames']} frames, rendered at {v['render_fps']:.1f} fps "
@@ -112,13 +246,15 @@ def rerender(run_dir, out=None, fps: int = 20, speed: float = 4.0, width: int = 
     """Render a recorded run again (``nomj render RUN_DIR``)."""
     from nomj.render import render_episode
     from nomj.sim.episode import read_run
-    from nomj.sim.scene import build_scene
+    from nomj.sim.scene import SceneOptions, build_scene
     from nomj.units import Units
 
     task, config, steps, plans = read_run(run_dir)
     units = Units(**config.get("units", {}))
-    scene = build_scene(task, units)
+    ep = config.get("episode", {})
+    options = SceneOptions(lidar_rays=ep.get("lidar_rays", 0) if ep.get("sensing") == "lidar" else 0)
+    scene = build_scene(task, units, options)
     out = Path(out) if out else Path(run_dir) / "video.mp4"
+    radius = ep.get("sensing_radius_m") if ep.get("sensing", "full") != "full" else None
     return render_episode(scene, steps, plans, out, fps=fps, speed=speed, width=width, height=height,
-                          camera=camera, progress=progress,
-                          sensing_radius=config.get("episode", {}).get("sensing_radius_m"))
+                          camera=camera, progress=progress, sensing_radius=radius)

@@ -53,9 +53,11 @@ def _key_values(pairs, what: str) -> dict:
     return out
 
 
-def add_dataclass_args(parser, cls, prefix: str = ""):
+def add_dataclass_args(parser, cls, prefix: str = "", skip=()):
     """One ``--field`` option per dataclass field, help text from the field's metadata."""
     for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
         default = f.default
         flag = "--" + prefix + f.name.replace("_", "-")
         if isinstance(default, bool):
@@ -67,8 +69,8 @@ def add_dataclass_args(parser, cls, prefix: str = ""):
                                 help=f"{f.metadata.get('help', '')} (default: {default})".strip())
 
 
-def _dataclass_from_args(cls, args):
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls)})
+def _dataclass_from_args(cls, args, skip=()):
+    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if f.name not in skip})
 
 
 def _cmd_train(args) -> int:
@@ -114,12 +116,14 @@ def _cmd_bench_solve(args) -> int:
 def _cmd_episode(args) -> int:
     from nomj.eval.episodes import EpisodeSpec, run, summary
 
+    import torch
+    torch.set_num_threads(args.threads)
     spec = _dataclass_from_args(EpisodeSpec, args)
+    spec.validate()
     if spec.video:  # choose the GL backend before anything imports mujoco's GL layer
         from nomj.render import select_gl_backend
         select_gl_backend()
-    run_dir, metrics = run(spec, out_root=args.runs, progress=not args.quiet)
-    print(summary(run_dir, metrics))
+    print(summary(run(spec, out_root=args.runs, progress=not args.quiet)))
     return 0
 
 
@@ -147,6 +151,26 @@ def _cmd_bench_world(args) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
     print(f"\nwrote {out}")
+    return 0
+
+
+def _cmd_eval_delivery(args) -> int:
+    import torch
+
+    from nomj.eval.delivery import default_out_dir, evaluate, markdown, write
+    from nomj.eval.episodes import EpisodeSpec
+
+    torch.set_num_threads(args.threads)
+    if args.video:
+        from nomj.render import select_gl_backend
+        select_gl_backend()
+    base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
+    controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
+    out_dir = Path(args.out) if args.out else default_out_dir()
+    report = evaluate(controllers, args.episodes, seed=args.seed, base=base, out_dir=out_dir, video=args.video)
+    write(report, out_dir)
+    print(markdown(report))
+    print(f"\nwrote {out_dir}/summary.md, episodes.csv, report.json")
     return 0
 
 
@@ -200,6 +224,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--runs", default="runs", help="parent folder of the run directory (default: runs)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_episode)
+
+    p.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: batch-1 operator inference is fastest single-threaded)")
+
+    ev = sub.add_parser("eval", help="closed-loop evaluations over seeded episodes")
+    esub = ev.add_subparsers(dest="eval_command", metavar="EVAL")
+    esub.required = True
+    p = esub.add_parser("delivery", help="controllers on the same seeded delivery tasks: Markdown + CSV")
+    p.add_argument("--episodes", type=int, default=100, help="seeded episodes per controller (default 100)")
+    p.add_argument("--controller", dest="controller_list", default="no-mpc,nlp-mpc",
+                   help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)")
+    p.add_argument("--out", default=None, help="output folder (default runs/eval/delivery-<time>)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    add_dataclass_args(p, EpisodeSpec, skip=("controller",))
+    p.set_defaults(func=_cmd_eval_delivery, video=False)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")

@@ -226,6 +226,40 @@ class MazeOperator(OperatorBase):
 # --------------------------------------------------------------------------------------------
 # Delivery operator (paper Appendix D): ControlNet + TerminalTimeNet
 # --------------------------------------------------------------------------------------------
+class AttentionBlock(nn.Module):
+    """Multi-head attention of queries over a memory, then an FFN (post-norm residuals).
+
+    Used for the obstacle self-attention (queries = memory = obstacles) and for the time queries'
+    cross-attention (no attention among the queries, which ``nn.TransformerDecoderLayer`` would
+    add at O(N²) cost). Attention is written out with matmuls: for these tiny key sets (≤ 5
+    obstacles) torch's fused CPU kernel spent 3.5 ms per call at batch 256, the matmuls well
+    under 1 ms.
+    """
+
+    def __init__(self, d_model: int, heads: int, ff: int):
+        super().__init__()
+        if d_model % heads:
+            raise ValueError(f"heads: d_model {d_model} is not divisible by {heads} heads")
+        self.heads = heads
+        self.q = nn.Linear(d_model, d_model)
+        self.kv = nn.Linear(d_model, 2 * d_model)
+        self.o = nn.Linear(d_model, d_model)
+        self.norm1, self.norm2 = nn.LayerNorm(d_model), nn.LayerNorm(d_model)
+        self.ff = nn.Sequential(nn.Linear(d_model, ff), nn.ReLU(), nn.Linear(ff, d_model))
+
+    def forward(self, q, memory, pad):
+        B, N, d = q.shape
+        M, H = memory.shape[1], self.heads
+        Q = self.q(q).view(B, N, H, d // H).transpose(1, 2)
+        K, V = self.kv(memory).view(B, M, 2, H, d // H).permute(2, 0, 3, 1, 4)
+        logits = Q @ K.transpose(-1, -2) / math.sqrt(d // H)
+        logits = logits.masked_fill(pad[:, None, None, :], float("-inf"))
+        att = torch.softmax(logits, -1).nan_to_num(0.0)  # a task without any obstacle attends to nothing
+        out = (att @ V).transpose(1, 2).reshape(B, N, d)
+        q = self.norm1(q + self.o(out))
+        return self.norm2(q + self.ff(q))
+
+
 class TerminalTimeNet(nn.Module):
     """Per-obstacle 2×32 ReLU MLP -> scalar, mean over obstacles, softplus (Appendix D).
 
@@ -257,9 +291,10 @@ class DeliveryOperator(OperatorBase):
     * ``"paper"`` — for each of the N time queries, the encoder runs over ``[query, obstacles]``
       (N sequences of length 1 + M per task): the paper's form;
     * ``"cross"`` — the efficient variant: the obstacle tokens are encoded once per task by the
-      same 2-layer encoder, and all N time queries cross-attend to them in one batched call
-      (2 cross-attention blocks). Obstacle features no longer depend on t, which is what makes
-      them reusable; this is a different (not an equivalent) network, trained on its own.
+      2-layer attention encoder, and all N time queries cross-attend to them in one batched call
+      (``layers`` :class:`AttentionBlock`, no attention among the queries). Obstacle
+      features no longer depend on t, which is what makes them reusable; this is a different
+      (not an equivalent) network, trained on its own.
     """
 
     free_time = True
@@ -278,13 +313,13 @@ class DeliveryOperator(OperatorBase):
         self.embed = nn.Linear(token_dim, d_model)
         self.time = FourierTime(fourier_features, fourier_scale, seed)
         self.query = nn.Linear(fourier_features, d_model)
-        enc_layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
-                                               batch_first=True)
-        self.encoder = nn.TransformerEncoder(enc_layer, layers, enable_nested_tensor=False)
-        if attention == "cross":
-            dec_layer = nn.TransformerDecoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
+        if attention == "paper":
+            enc_layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
                                                    batch_first=True)
-            self.decoder = nn.TransformerDecoder(dec_layer, layers)
+            self.encoder = nn.TransformerEncoder(enc_layer, layers, enable_nested_tensor=False)
+        else:
+            self.obstacle_blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
+            self.cross = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
         self.out = mlp([2 * d_model, mlp_width, mlp_width, nu])
         self.register_buffer("bounds", torch.tensor([u_max, a_max][:nu], dtype=torch.float32))
         self.terminal_time = TerminalTimeNet(token_dim, 32, t_min)
@@ -305,8 +340,12 @@ class DeliveryOperator(OperatorBase):
             q_out = h[:, 0].reshape(B, N, -1)
             pooled = masked_mean(h[:, 1:], (~seq_pad[:, 1:]).float()).reshape(B, N, -1)
         else:
-            enc = self.encoder(obs, src_key_padding_mask=pad)
-            q_out = self.decoder(q.unsqueeze(0).expand(B, -1, -1), enc, memory_key_padding_mask=pad)
+            enc = obs
+            for block in self.obstacle_blocks:
+                enc = block(enc, enc, pad)
+            q_out = q.unsqueeze(0).expand(B, -1, -1)
+            for block in self.cross:
+                q_out = block(q_out, enc, pad)
             pooled = masked_mean(enc, mask).unsqueeze(1).expand(-1, N, -1)
         u = torch.tanh(self.out(torch.cat([q_out, pooled], -1))) * self.bounds.to(obs.dtype)
         T = self.terminal_time(tokens, mask)

@@ -48,6 +48,10 @@ class TrainConfig:
     grad_clip: float = _f(10.0, "clip the gradient norm (0 = off)")
     time_budget_s: float = _f(0.0, "stop after this many seconds (0 = no limit)")
     threads: int = _f(0, "torch threads (0 = torch's default)")
+    consistency_weight: float = _f(0.0, "free-time problems: weight of the time-to-go consistency loss "
+                                   "(restarted from x_k of its own plan, T' should be T(1 - k/N) and u'(0) = u_k)")
+    restart_weight: float = _f(0.0, "free-time problems: weight of the cost J of the plans restarted from "
+                               "states x_k on the operator's own plans (on-policy initial states)")
     progress: bool = _f(True, "show a progress bar")
 
     def validate(self):
@@ -68,10 +72,34 @@ def validation_seed(seed: int) -> int:
     return 1_000_003 + seed
 
 
-def batch_cost(problem: Problem, operator: OperatorBase, env: dict):
-    """Mean-able per-task costs ``(B,)`` of the operator's plans, and the plans."""
+def batch_cost(problem: Problem, operator: OperatorBase, env: dict, return_states: bool = False):
+    """Per-task costs ``(B,)`` of the operator's plans, and the plans (and states)."""
     u, T = operator.plan(problem, env)
+    if return_states:
+        J, xs = problem.cost(env, u, T, return_states=True)
+        return J, (u, T, xs)
     return problem.cost(env, u, T), (u, T)
+
+
+def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k: int):
+    """Losses on plans restarted from the state ``x_k`` reached after k of the N steps of a plan.
+
+    For the true solution operator of a free-terminal-time problem, Bellman's principle makes the
+    plan from ``x_k`` the tail of the plan from ``x_0``: its terminal time is ``T(1 - k/N)`` and its
+    first control is ``u_k``. The paper's operator is not trained for this, and inside MPC (which
+    replans from exactly such states) a T that does not shrink stalls the robot short of the target
+    (issue 5). Returns ``(J of the restarted plans, consistency error)``, both ``(B,)``; the targets
+    are detached so that the restarted plan moves toward the original one, not the reverse.
+    """
+    u, T, xs = plan
+    n = u.shape[1]
+    env2 = dict(env)
+    env2["x0"] = xs[:, k].detach()
+    u2, T2 = operator.plan(problem, env2)
+    J2 = problem.cost(env2, u2, T2)
+    t_err = (T2 - (T * (1.0 - k / n)).detach()) ** 2
+    u_err = ((u2[:, 0] - u[:, k].detach()) ** 2).sum(-1) / 100.0
+    return J2, t_err + u_err
 
 
 # --------------------------------------------------------------------------------------------
@@ -229,8 +257,13 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
             env = {k: v[idx] for k, v in train_env.items()}
         else:
             env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
-        J, _ = batch_cost(problem, operator, env)
+        restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
+        J, plan = batch_cost(problem, operator, env, return_states=restart)
         loss = J.mean()
+        if restart:
+            k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
+            J2, consistency = restart_losses(problem, operator, env, plan, k)
+            loss = loss + config.restart_weight * J2.mean() + config.consistency_weight * consistency.mean()
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training diverged at step {step}: loss {float(loss)}")
         opt.zero_grad(set_to_none=True)

@@ -47,6 +47,18 @@ def test_single_integrator_rollout_is_euler(rng):
         assert torch.allclose(xs[:, k + 1], x, atol=1e-12)
 
 
+@pytest.mark.parametrize("dyn", [UNICYCLE, single_integrator_dynamics(2), single_integrator_dynamics(3)],
+                         ids=lambda d: d.name)
+def test_loop_free_rollout_is_the_euler_recursion(dyn, rng):
+    x0 = torch.as_tensor(rng.normal(size=(5, dyn.nx)))
+    u = torch.as_tensor(rng.normal(size=(5, 80, dyn.nu)) * 2)
+    for dt in (0.03, torch.as_tensor(rng.uniform(0.01, 0.05, 5))):
+        fast = dyn.rollout(x0, u, dt)
+        loop = dyn.rollout_loop(x0, u, dt)
+        assert fast.shape == loop.shape == (5, 81, dyn.nx)
+        assert torch.max(torch.abs(fast - loop)) < 1e-12
+
+
 def test_rollout_is_differentiable():
     u = torch.zeros(2, 10, 2, dtype=torch.float64, requires_grad=True)
     x0 = torch.tensor([[0.0, 0.0, np.pi / 2, 0.0]] * 2, dtype=torch.float64)

@@ -655,6 +655,12 @@ class DeliveryConfig:
         'target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0')
     goal_high: tuple[float, float] = _field((1.0, 1.0),
         'upper corner of the target box')
+    start_region: str = _field("box",
+        "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
+        "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
+        "controller replans from")
+    start_speed_high: float = _field(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
+    start_clearance: float = _field(0.03, "'free' starts keep this distance from walls and pedestrian centres")
     heading_low: float = _field(0.0,
         'start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])')
     heading_high: float = _field(math.pi / 2,
@@ -700,6 +706,8 @@ class DeliveryProblem(Problem):
         if c.bump_normalization not in BUMP_NORMALIZATIONS:
             raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
                              f"got {c.bump_normalization!r}")
+        if c.start_region not in ("box", "free"):
+            raise ValueError(f"start_region: must be 'box' or 'free', got {c.start_region!r}")
 
     @property
     def intrinsic_dim(self) -> int:
@@ -720,9 +728,7 @@ class DeliveryProblem(Problem):
 
     def sample(self, rng) -> DeliveryTask:
         c = self.config
-        start = rng.uniform(c.start_low, c.start_high)
         goal = rng.uniform(c.goal_low, c.goal_high)
-        x0 = (start[0], start[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
         target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
         bumps = []
         for _ in range(int(rng.integers(0, c.max_bumps + 1))):
@@ -733,6 +739,19 @@ class DeliveryProblem(Problem):
             else:
                 raise RuntimeError("delivery sampler: no pedestrian position clear of the walls")
             bumps.append(Bump(tuple(center), c.sigma, 1.0))
+        if c.start_region == "free":
+            for _attempt in range(10_000):
+                start = rng.uniform(0.0, 1.0, 2)
+                clear = all(w.distance(start) >= c.start_clearance for w in self.walls) and all(
+                    np.hypot(*(start - np.asarray(b.center))) >= c.start_clearance + 2 * c.sigma for b in bumps)
+                if clear:
+                    break
+            heading = rng.uniform(-math.pi, math.pi)
+        else:
+            start = rng.uniform(c.start_low, c.start_high)
+            heading = rng.uniform(c.heading_low, c.heading_high)
+        speed = rng.uniform(0.0, c.start_speed_high) if c.start_speed_high > 0 else 0.0
+        x0 = (start[0], start[1], heading, speed)
         return DeliveryTask(x0, target, self.walls, tuple(bumps))
 
     def arrays(self, tasks, max_bumps=None, max_walls=None):

@@ -33,6 +33,32 @@ def unicycle(x, u, ops=None):
     return ops.stack([v * ops.cos(phi), v * ops.sin(phi), steer, accel])
 
 
+def single_integrator_euler_rollout(x0, u, dt):
+    """Forward-Euler rollout of ``ẋ = u``: a cumulative sum (the same recursion, no Python loop)."""
+    dt_u = dt.unsqueeze(-1) if isinstance(dt, torch.Tensor) and dt.ndim == 2 else dt
+    return torch.cat([x0.unsqueeze(1), x0.unsqueeze(1) + torch.cumsum(dt_u * u, dim=1)], 1)
+
+
+def unicycle_euler_rollout(x0, u, dt):
+    """Forward-Euler rollout of :func:`unicycle` without a Python loop (torch, batched).
+
+    In the unicycle, φ and v do not depend on the position, so the Euler recursion
+    ``φ_{k+1} = φ_k + dt u_k``, ``v_{k+1} = v_k + dt a_k``, ``p_{k+1} = p_k + dt v_k (cos φ_k, sin φ_k)``
+    is a pair of cumulative sums followed by a third. The result is the same recursion (tested
+    against the step-by-step loop to 1e-12), at a fraction of the cost for N = 80 steps.
+    """
+    dt = dt if not isinstance(dt, torch.Tensor) or dt.ndim == 0 else dt.reshape(-1, 1)
+    phi0, v0 = x0[:, 2:3], x0[:, 3:4]
+    steer, accel = u[..., 0], u[..., 1]
+    phi = torch.cat([phi0, phi0 + torch.cumsum(dt * steer, 1)], 1)      # (B, N+1)
+    v = torch.cat([v0, v0 + torch.cumsum(dt * accel, 1)], 1)
+    dx = dt * v[:, :-1] * torch.cos(phi[:, :-1])
+    dy = dt * v[:, :-1] * torch.sin(phi[:, :-1])
+    x = torch.cat([x0[:, 0:1], x0[:, 0:1] + torch.cumsum(dx, 1)], 1)
+    y = torch.cat([x0[:, 1:2], x0[:, 1:2] + torch.cumsum(dy, 1)], 1)
+    return torch.stack([x, y, phi, v], -1)
+
+
 @dataclass(frozen=True)
 class Dynamics:
     """A named right-hand side with its state and control dimensions."""
@@ -41,6 +67,8 @@ class Dynamics:
     nx: int
     nu: int
     rhs: Callable
+    #: optional loop-free evaluation of the same Euler recursion (x0, u, dt) -> states
+    fast_rollout: Callable | None = None
 
     def __call__(self, x, u, ops=None):
         return self.rhs(x, u, ops)
@@ -62,9 +90,14 @@ class Dynamics:
         """
         if isinstance(dt, torch.Tensor) and dt.ndim > 0:
             dt = dt.reshape(-1, 1)
-        if self.rhs is single_integrator:  # the same Euler recursion, without a Python loop
-            dt_u = dt.unsqueeze(-1) if isinstance(dt, torch.Tensor) and dt.ndim == 2 else dt
-            return torch.cat([x0.unsqueeze(1), x0.unsqueeze(1) + torch.cumsum(dt_u * u, dim=1)], 1)
+        if self.fast_rollout is not None:
+            return self.fast_rollout(x0, u, dt)
+        return self.rollout_loop(x0, u, dt)
+
+    def rollout_loop(self, x0: torch.Tensor, u: torch.Tensor, dt) -> torch.Tensor:
+        """The step-by-step Euler recursion (the reference every faster rollout is tested against)."""
+        if isinstance(dt, torch.Tensor) and dt.ndim > 0:
+            dt = dt.reshape(-1, 1)
         xs = [x0]
         x = x0
         for k in range(u.shape[1]):
@@ -84,10 +117,10 @@ class Dynamics:
         return self.rhs(x, u, CasadiOps)
 
 
-SINGLE_INTEGRATOR_2D = Dynamics("single-integrator-2d", 2, 2, single_integrator)
-SINGLE_INTEGRATOR_3D = Dynamics("single-integrator-3d", 3, 3, single_integrator)
-SINGLE_INTEGRATOR_1D = Dynamics("single-integrator-1d", 1, 1, single_integrator)
-UNICYCLE = Dynamics("unicycle", 4, 2, unicycle)
+SINGLE_INTEGRATOR_2D = Dynamics("single-integrator-2d", 2, 2, single_integrator, single_integrator_euler_rollout)
+SINGLE_INTEGRATOR_3D = Dynamics("single-integrator-3d", 3, 3, single_integrator, single_integrator_euler_rollout)
+SINGLE_INTEGRATOR_1D = Dynamics("single-integrator-1d", 1, 1, single_integrator, single_integrator_euler_rollout)
+UNICYCLE = Dynamics("unicycle", 4, 2, unicycle, unicycle_euler_rollout)
 
 
 def single_integrator_dynamics(dim: int) -> Dynamics:

@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
-from .core import (BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
+from .core import (DELIVERY_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
                    LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig, UnicycleProblem)
 
 
@@ -24,6 +24,13 @@ class FamilySpec:
     tags: tuple[str, ...]
     summary: str
 
+
+#: Obstacle growth of the robot's planning view, paper units: the robot's footprint radius
+#: (0.18 m) plus 0.05 m of safety, in nomj's 10 m arena. ``nomj.sim.scene.planning_margin``
+#: computes the same number from the robot model (a test keeps the two equal).
+ROBOT_PLANNING_MARGIN = 0.023
+_GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
+                      d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
 
 FAMILIES: dict[str, FamilySpec] = {
     "bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2), ("paper:6.1.1", "single-integrator", "stationary"),
@@ -46,6 +53,18 @@ FAMILIES: dict[str, FamilySpec] = {
                               "unicycle to a sampled pose among 2 Gaussian bumps"),
     "delivery-v1": FamilySpec(DeliveryProblem, DeliveryConfig(), ("paper:6.4", "unicycle", "free-time", "walls"),
                               "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians"),
+    # The delivery task as the MuJoCo robot's planner sees it (issue 5): Appendix D's walls and
+    # σ = 0.02 pedestrians grown by ROBOT_PLANNING_MARGIN (walls on every side; σ' = σ + margin/1.5,
+    # so that the 1.5σ' disc is the pedestrian's 1.5σ disc grown by the margin), peak-1 bumps
+    # (with the paper's density, peak ≈ 400 at σ = 0.02, training learned not to move), and starts
+    # anywhere in free space, moving or not, headings U[-π, π] — the states MPC replans from.
+    "delivery-robot-v1": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
+                       sigma=round(0.02 + ROBOT_PLANNING_MARGIN / 1.5, 6), bump_normalization="peak",
+                       wall_clearance=1.0, start_region="free", start_speed_high=1.5, start_clearance=0.0),
+        ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
+        "delivery-v1 as the robot's planner sees it: obstacles grown by the robot radius, peak-1 bumps"),
     "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
                           "scalar LQR, abs terminal cost, varying (xi, x0)"),
     "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),

@@ -17,7 +17,7 @@ import json
 import math
 import time
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,7 @@ class EpisodeResult:
     metrics: dict
     records: list[dict]
     plans: list[dict]
+    replan_latencies: list[float] = field(default_factory=list)
 
 
 def robot_state(scene: Scene, data: mujoco.MjData) -> np.ndarray:
@@ -282,7 +283,7 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
         "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
         "fault": fault,
     }
-    return EpisodeResult(metrics, records, plans)
+    return EpisodeResult(metrics, records, plans, replan_latencies)
 
 
 def _jsonable(v) -> bool:

@@ -29,9 +29,10 @@ import numpy as np
 from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall
 from nomj.units import DEFAULT_UNITS, Units
 
-SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
-if not (SCENES_DIR / "arena.xml").is_file():  # installed (non-editable) layout
-    SCENES_DIR = Path(__file__).resolve().parents[1] / "scenes"
+import nomj.scenes
+
+#: The MJCF assets (the top-level ``scenes/`` folder, installed as ``nomj.scenes``).
+SCENES_DIR = Path(nomj.scenes.__file__).resolve().parent
 
 #: Footprint radius of the robot (chassis disc), meters.
 ROBOT_RADIUS = 0.18
@@ -163,7 +164,8 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
                                   xyaxes=[-np.sin(ang), np.cos(ang), 0, 0, 0, 1])
             site.group = 4
             spec.add_sensor(name=f"lidar_{k}", type=mujoco.mjtSensor.mjSENS_RANGEFINDER,
-                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"lidar_{k}", cutoff=options.lidar_range)
+                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"lidar_{k}", cutoff=options.lidar_range,
+                            intprm=[1, 0, 0])  # output: distance only (bit mjRAYDATA_DIST)
     robot = spec.body("robot")
     robot.pos = [x0[0] * L, x0[1] * L, WHEEL_RADIUS]
     robot.quat = [np.cos(x0[2] / 2), 0, 0, np.sin(x0[2] / 2)]
@@ -200,17 +202,32 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
-def inflate_task(task: Task, margin: float):
-    """The task as the planner should see it: walls grown by ``margin`` (paper units) on each side.
+def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5):
+    """The task as the planner should see it: obstacles grown by ``margin`` (paper units).
 
     The paper plans for a point. A real robot has a footprint of radius ``ROBOT_RADIUS``; growing
-    each wall by that radius (Minkowski sum with a square of half-width ``margin``, a
-    conservative stand-in for the disc) makes a point plan that clears the grown walls a robot
-    plan that clears the real ones. Walls are clipped to the unit square. Bumps are not changed:
-    their barrier is smooth and its width is already set by σ.
+    every obstacle by that radius turns a point plan that clears the grown obstacles into a robot
+    plan that clears the real ones:
+
+    * walls grow by ``margin`` on each side (the Minkowski sum with a square of half-width
+      ``margin``, a conservative stand-in for the disc), clipped to the unit square;
+    * a pedestrian drawn with radius ``k·σ`` (``k = pedestrian_radius_factor``, see
+      :func:`build_scene`) gets the std ``σ' = σ + margin/k``, whose ``k·σ'`` disc is the
+      pedestrian's disc grown by ``margin``.
     """
-    if not hasattr(task, "walls") or margin <= 0:
+    if margin <= 0:
         return task
-    grown = tuple(Wall(max(0.0, w.x_left - margin), min(1.0, w.x_right + margin),
-                       max(0.0, w.y_bottom - margin), min(1.0, w.y_top + margin)) for w in task.walls)
-    return dataclasses.replace(task, walls=grown)
+    changes = {}
+    if hasattr(task, "walls"):
+        changes["walls"] = tuple(Wall(max(0.0, w.x_left - margin), min(1.0, w.x_right + margin),
+                                      max(0.0, w.y_bottom - margin), min(1.0, w.y_top + margin))
+                                 for w in task.walls)
+    if hasattr(task, "bumps"):
+        changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + margin / pedestrian_radius_factor)
+                                 for b in task.bumps)
+    return dataclasses.replace(task, **changes)
+
+
+def planning_margin(units: Units = DEFAULT_UNITS, extra: float = 0.0) -> float:
+    """The robot radius (plus ``extra`` meters of safety) in paper units."""
+    return (ROBOT_RADIUS + extra) / units.length

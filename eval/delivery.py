@@ -1,0 +1,152 @@
+"""``nomj eval delivery``: closed-loop controllers on the same seeded delivery tasks.
+
+For every seed the task (walls, pedestrians, start, target) is the same for every controller.
+Per episode: success, collision (and with what), time to goal, path length, minimum clearance,
+executed cost J, replan latencies, real-time factor, and the score
+``success · T*_NLP / T_achieved``, where ``T*_NLP`` is the optimal terminal time of the
+full-information free-time NLP (IPOPT, best of 4 starts) on the robot's view of the task.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import datetime as _dt
+import json
+from pathlib import Path
+
+import numpy as np
+
+
+def reference_time(spec, task, solver=None) -> float | None:
+    """``T*`` (s) of the full-information NLP on the robot's view of the task."""
+    from nomj.problems import make
+    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
+    from nomj.sim.scene import inflate_task
+    from nomj.solvers import NLPSolver
+    from nomj.units import DEFAULT_UNITS
+
+    from .episodes import planner_family
+
+    problem = make(planner_family(spec))
+    solver = solver or NLPSolver(problem, "ipopt")
+    plan = solver.solve_multistart(inflate_task(task, ROBOT_PLANNING_MARGIN), k=4, seed=spec.seed)
+    if not plan.success:
+        return None
+    return float(DEFAULT_UNITS.to_si_time(plan.horizon))
+
+
+def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: bool = True,
+             out_dir=None, video: bool = False) -> dict:
+    """Run ``episodes`` seeded episodes per controller; returns rows and a summary per controller."""
+    from tqdm import tqdm
+
+    from nomj.problems import make
+    from nomj.solvers import NLPSolver
+
+    from .episodes import EpisodeSpec, make_planner, planner_family, run, sample_task
+
+    base = base or EpisodeSpec()
+    base = dataclasses.replace(base, video=video)
+    seeds = [seed + i for i in range(episodes)]
+    ref_solver = NLPSolver(make(planner_family(base)), "ipopt")
+    ref_times = {}
+    for s in tqdm(seeds, desc="reference T* (NLP, full information)", disable=not progress, leave=False):
+        _, task = sample_task(dataclasses.replace(base, seed=s))
+        ref_times[s] = reference_time(dataclasses.replace(base, seed=s), task, ref_solver)
+    rows, latencies = [], {}
+    for name in controllers:
+        spec0 = dataclasses.replace(base, controller=name)
+        spec0.validate()
+        planner = make_planner(spec0, "operator" if name == "no-mpc" else "ipopt") if name != "open-loop" else None
+        lat = latencies.setdefault(name, [])
+        for s in tqdm(seeds, desc=name, disable=not progress):
+            spec = dataclasses.replace(spec0, seed=s)
+            ep = run(spec, out_root=out_dir or "runs", progress=False, planner=planner, write=video)
+            m = ep.metrics
+            lat.extend(ep.result.replan_latencies)
+            t_ref = ref_times.get(s)
+            score = (t_ref / m["time_to_goal_s"]) if (m["success"] and t_ref and m["time_to_goal_s"]) else 0.0
+            rows.append({"controller": name, "seed": s, "success": m["success"], "termination": m["termination"],
+                         "collision_with": m["collision_with"] or "", "time_to_goal_s": m["time_to_goal_s"],
+                         "reference_time_s": t_ref, "score": score, "path_length_m": m["path_length_m"],
+                         "min_clearance_m": m["min_clearance_m"], "executed_cost": m["executed_cost"],
+                         "final_distance": m["final_distance"], "replans": m["replans"],
+                         "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
+                         "fallbacks": m["fallbacks"], "real_time_factor": m["real_time_factor"],
+                         "n_pedestrians": len(ep.task.bumps)})
+    summary = {name: summarize([r for r in rows if r["controller"] == name], latencies.get(name, []))
+               for name in controllers}
+    return {"rows": rows, "summary": summary, "episodes": episodes, "seed": seed,
+            "spec": dataclasses.asdict(base)}
+
+
+def summarize(rows, latencies) -> dict:
+    n = len(rows)
+    succ = [r for r in rows if r["success"]]
+    col = [r for r in rows if r["termination"] == "collision"]
+
+    def mean(key, rs):
+        vals = [r[key] for r in rs if r[key] is not None]
+        return float(np.mean(vals)) if vals else None
+
+    lat = np.array(latencies) * 1e3 if latencies else np.array([r["replan_ms_p50"] for r in rows
+                                                               if r["replan_ms_p50"] is not None])
+    return {
+        "episodes": n, "success_rate": len(succ) / n if n else 0.0, "collision_rate": len(col) / n if n else 0.0,
+        "collisions_wall": sum(r["collision_with"].startswith("wall") for r in col),
+        "collisions_pedestrian": sum(r["collision_with"].startswith("ped") for r in col),
+        "timeouts": sum(r["termination"] == "timeout" for r in rows),
+        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+        "mean_time_to_goal_s": mean("time_to_goal_s", succ), "mean_path_length_m": mean("path_length_m", succ),
+        "median_min_clearance_m": float(np.median([r["min_clearance_m"] for r in rows if r["min_clearance_m"] is not None]))
+        if rows else None,
+        "mean_executed_cost": mean("executed_cost", succ), "mean_score": mean("score", rows),
+        "replan_latency_ms_p50": float(np.median(lat)) if len(lat) else None,
+        "replan_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
+        "median_real_time_factor": float(np.median([r["real_time_factor"] for r in rows])),
+        "fallbacks": int(sum(r["fallbacks"] for r in rows)),
+    }
+
+
+def markdown(report: dict) -> str:
+    s = report["summary"]
+    head = ("| controller | success | collisions (wall / ped) | timeouts | time to goal s | path m | "
+            "min clearance m (median) | executed J | score | replan ms p50 | p99 | RTF |")
+    lines = [f"nomj eval delivery: {report['episodes']} seeded episodes (seeds {report['seed']}.."
+             f"{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
+             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 12]
+
+    def f(v, fmt):
+        return "-" if v is None else format(v, fmt)
+
+    for name, m in s.items():
+        lines.append(f"| {name} | {100 * m['success_rate']:.0f} % | {100 * m['collision_rate']:.0f} % "
+                     f"({m['collisions_wall']} / {m['collisions_pedestrian']}) | {m['timeouts']} | "
+                     f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
+                     f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
+                     f"{f(m['mean_score'], '.3f')} | {f(m['replan_latency_ms_p50'], '.3f')} | "
+                     f"{f(m['replan_latency_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |")
+    names = list(s)
+    if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_latency_ms_p50"] and s["nlp-mpc"]["replan_latency_ms_p50"]:
+        ratio = s["nlp-mpc"]["replan_latency_ms_p50"] / s["no-mpc"]["replan_latency_ms_p50"]
+        lines += ["", f"NLP-MPC / NO-MPC median replan latency: {ratio:.0f}x (same run, same tasks)"]
+    lines += ["", "score = success x (T* of the full-information NLP) / (achieved time); "
+              f"controllers: {', '.join(names)}"]
+    return "\n".join(lines)
+
+
+def write(report: dict, out_dir) -> Path:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "episodes.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(report["rows"][0]))
+        w.writeheader()
+        w.writerows(report["rows"])
+    (out / "summary.md").write_text(markdown(report) + "\n")
+    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    return out
+
+
+def default_out_dir() -> Path:
+    return Path("runs") / "eval" / f"delivery-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"

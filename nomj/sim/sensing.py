@@ -1,0 +1,163 @@
+"""Distance-limited obstacle sensing: which pedestrians can the robot see?
+
+Walls are the known map; pedestrians are unknown until sensed. Two sensors share one interface,
+``sensor(scene, data, state_si) -> (visible bumps, detections)``, with bumps in paper units (what a
+planner consumes) and a JSON-able ``detections`` record:
+
+* :class:`RadiusSensor` — the paper's rule: pedestrian j is visible when
+  ``‖c_j − x‖∞ ≤ R`` (paper §MPC, set ``S_k``), read from the MuJoCo bodies;
+* :class:`LidarSensor` — a ring of MuJoCo rangefinders (:class:`~nomj.sim.scene.SceneOptions`
+  ``lidar_rays``, ``lidar_range``) with optional Gaussian range noise; hits on known walls are
+  discarded, the rest are clustered, and each cluster becomes a pedestrian estimate.
+
+Both record a per-pedestrian state for the renderer: ``active`` (visible now), ``inactive``
+(seen before, not visible now), ``unseen``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from nomj.problems.tasks import Bump
+
+from .scene import Scene, task_geometry
+
+
+class _Memory:
+    def __init__(self):
+        self.seen: set[int] = set()
+
+    def states(self, n: int, visible_ids) -> dict[int, str]:
+        vis = set(visible_ids)
+        self.seen |= vis
+        return {j: ("active" if j in vis else "inactive" if j in self.seen else "unseen") for j in range(n)}
+
+
+class RadiusSensor:
+    """Paper sensing: a pedestrian is visible when ``‖c − x‖∞ ≤ R`` (R in paper units)."""
+
+    kind = "radius"
+
+    def __init__(self, radius: float = 0.15):
+        if not radius > 0:
+            raise ValueError(f"sensing radius: must be > 0, got {radius!r}")
+        self.radius = radius
+        self.memory = _Memory()
+
+    def reset(self):
+        self.memory = _Memory()
+
+    def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
+        L = scene.units.length
+        _, bumps, _, _ = task_geometry(scene.task)
+        x = np.asarray(state_si[:2]) / L
+        visible, ids = [], []
+        for j, mocap in enumerate(scene.pedestrian_mocap):
+            c = data.mocap_pos[mocap, :2] / L
+            if np.max(np.abs(c - x)) <= self.radius:
+                ids.append(j)
+                visible.append(Bump((float(c[0]), float(c[1])), bumps[j].sigma, bumps[j].height))
+        return visible, {"visible": ids, "states": self.memory.states(len(bumps), ids)}
+
+
+def fit_circle(points: np.ndarray, viewpoint: np.ndarray, radius: float, iterations: int = 10) -> np.ndarray:
+    """Centre of a circle of known ``radius`` through ``points`` seen from ``viewpoint`` (least squares).
+
+    Starts from the nearest hit pushed one radius away from the viewpoint (the nearest hit lies on
+    the line of sight to the centre) and refines ``Σ (|p_i − c| − r)²`` by Gauss–Newton.
+    """
+    nearest = points[np.argmin(np.linalg.norm(points - viewpoint, axis=1))]
+    away = nearest - viewpoint
+    c = nearest + radius * away / max(np.linalg.norm(away), 1e-9)
+    if len(points) < 3:
+        return c
+    for _ in range(iterations):
+        diff = c - points
+        dist = np.maximum(np.linalg.norm(diff, axis=1), 1e-9)
+        residual = dist - radius
+        jac = diff / dist[:, None]
+        step, *_ = np.linalg.lstsq(jac, -residual, rcond=None)
+        c = c + step
+        if np.linalg.norm(step) < 1e-6:
+            break
+    return c
+
+
+class LidarSensor:
+    """Rangefinder ring -> clustered hits -> pedestrian estimates.
+
+    Args:
+        noise: std of Gaussian range noise, meters.
+        cluster_gap: hits closer than this (m) along the ring belong to one object.
+        wall_tolerance: hits within this distance (m) of a known wall are the wall.
+        assumed_sigma: σ (paper units) given to each estimate; the sensor cannot measure the
+            pedestrian's true extent from one side, so it assumes the delivery family's σ.
+        seed: noise seed.
+    """
+
+    kind = "lidar"
+
+    def __init__(self, noise: float = 0.0, cluster_gap: float = 0.25, wall_tolerance: float = 0.05,
+                 assumed_sigma: float = 0.02, pedestrian_radius_factor: float = 1.5, seed: int = 0):
+        self.noise, self.cluster_gap, self.wall_tolerance = noise, cluster_gap, wall_tolerance
+        self.assumed_sigma, self.k = assumed_sigma, pedestrian_radius_factor
+        self.rng = np.random.default_rng(seed)
+        self.memory = _Memory()
+
+    def reset(self):
+        self.memory = _Memory()
+
+    def hits(self, scene: Scene, data: mujoco.MjData) -> np.ndarray:
+        """World-frame (x, y) of every ray hit, meters, in ring order."""
+        if not scene.lidar_sensors:
+            raise ValueError("lidar: the scene has no rangefinders; build it with SceneOptions(lidar_rays=...)")
+        m = scene.model
+        pts = []
+        for sid in scene.lidar_sensors:
+            r = float(data.sensordata[m.sensor_adr[sid]])
+            if r < 0 or r >= m.sensor_cutoff[sid] - 1e-9:  # no hit (-1), or a far hit clamped to the cutoff
+                continue
+            if self.noise:
+                r += self.rng.normal(0.0, self.noise)
+            site = m.sensor_objid[sid]
+            origin = data.site_xpos[site]
+            direction = data.site_xmat[site].reshape(3, 3)[:, 2]
+            pts.append(origin[:2] + r * direction[:2])
+        return np.array(pts).reshape(-1, 2)
+
+    def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
+        pts = self.hits(scene, data)
+        if len(scene.wall_boxes) and len(pts):
+            b = scene.wall_boxes
+            dx = np.maximum(np.maximum(b[None, :, 0] - pts[:, None, 0], 0), pts[:, None, 0] - b[None, :, 1])
+            dy = np.maximum(np.maximum(b[None, :, 2] - pts[:, None, 1], 0), pts[:, None, 1] - b[None, :, 3])
+            pts = pts[np.hypot(dx, dy).min(1) > self.wall_tolerance]
+        clusters: list[list[np.ndarray]] = []
+        for p in pts:  # ring order: consecutive hits on one object are adjacent (wrap-around merged below)
+            if clusters and np.linalg.norm(p - clusters[-1][-1]) < self.cluster_gap:
+                clusters[-1].append(p)
+            else:
+                clusters.append([p])
+        if len(clusters) > 1 and np.linalg.norm(clusters[0][0] - clusters[-1][-1]) < self.cluster_gap:
+            clusters[0] = clusters.pop() + clusters[0]
+        L = scene.units.length
+        robot = np.asarray(state_si[:2])
+        radius_m = self.k * self.assumed_sigma * L
+        estimates = []
+        for c in clusters:
+            estimates.append(fit_circle(np.array(c), robot, radius_m))
+        visible = [Bump((float(e[0] / L), float(e[1] / L)), self.assumed_sigma, 1.0) for e in estimates]
+        # attribute estimates to true pedestrians for the record and the renderer only
+        ids = []
+        for e in estimates:
+            if scene.pedestrian_mocap:
+                d = [np.linalg.norm(data.mocap_pos[mc, :2] - e) for mc in scene.pedestrian_mocap]
+                j = int(np.argmin(d))
+                if d[j] < 1.0:
+                    ids.append(j)
+        n = len(scene.pedestrian_mocap)
+        return visible, {"visible": sorted(set(ids)), "estimates": [e.tolist() for e in estimates],
+                         "states": self.memory.states(n, ids), "hits": int(len(pts))}
