@@ -36,6 +36,23 @@ def shift_plan(plan: Plan, elapsed: float, min_horizon: float = 0.05) -> Plan:
     return Plan(controls=plan.controls[idx].copy(), states=states, horizon=horizon, source=plan.source)
 
 
+def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: float = 1.5) -> str | None:
+    """The first obstacle of the planner's view that the plan's predicted states enter, or None.
+
+    The view's obstacles are already grown by the robot's radius, so the predicted states are
+    checked as points: inside a grown wall, or within ``1.5σ'`` of a grown pedestrian.
+    """
+    xy = np.asarray(plan.states)[:, :2]
+    for i, w in enumerate(task.walls):
+        inside = (xy[:, 0] > w.x_left) & (xy[:, 0] < w.x_right) & (xy[:, 1] > w.y_bottom) & (xy[:, 1] < w.y_top)
+        if inside.any():
+            return f"wall_{i}"
+    for j, b in enumerate(task.bumps):
+        if (np.hypot(xy[:, 0] - b.center[0], xy[:, 1] - b.center[1]) < pedestrian_radius_factor * b.sigma).any():
+            return f"ped_{j}"
+    return None
+
+
 class MPCController:
     """Receding-horizon control with a planner (see module docstring).
 
@@ -47,18 +64,21 @@ class MPCController:
         task_view: ``task -> task`` the planner sees (e.g. obstacles grown by the robot radius).
         gains: tracking gains.
         warm_start: pass the previous plan, shifted, to the planner.
+        fallback: optional safety layer — a planner (e.g. the NLP) asked, warm-started from the
+            first plan, whenever that plan's predicted states enter an obstacle of the view
+            (:func:`plan_collides`); its plan is used when it is collision-free.
     """
 
     name = "mpc"
 
     def __init__(self, planner, units: Units = DEFAULT_UNITS, replan_every: float = 0.04,
                  replan_on_detection: bool = True, task_view=None, gains: TrackingGains = TrackingGains(),
-                 warm_start: bool = False):
+                 warm_start: bool = False, fallback=None):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
         self.planner, self.units, self.replan_every = planner, units, replan_every
         self.replan_on_detection, self.task_view, self.gains = replan_on_detection, task_view, gains
-        self.warm_start = warm_start
+        self.warm_start, self.fallback = warm_start, fallback
 
     def reset(self, task) -> None:
         self.task = task
@@ -68,6 +88,7 @@ class MPCController:
         self.next_replan = 0.0
         self.visible_key = None
         self.fallbacks = 0
+        self.safety_calls = 0
 
     def view(self, obs: Observation) -> DeliveryTask:
         task = DeliveryTask(tuple(float(v) for v in obs.state), tuple(float(v) for v in obs.target),
@@ -78,8 +99,17 @@ class MPCController:
         warm = None
         if self.warm_start and self.plan is not None:
             warm = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
-        plan = self.planner(self.view(obs), warm_start=warm)
+        view = self.view(obs)
+        plan = self.planner(view, warm_start=warm)
         info = {"T": plan.horizon}
+        if self.fallback is not None and plan.success:
+            hit = plan_collides(view, plan)
+            if hit:
+                self.safety_calls += 1
+                safe = self.fallback(view, warm_start=plan)
+                info["safety"] = f"{hit}: " + ("replaced" if safe.success and not plan_collides(view, safe) else "kept")
+                if safe.success and not plan_collides(view, safe):
+                    plan = safe
         if not plan.success:
             self.fallbacks += 1
             info["solver_status"] = plan.status
@@ -115,6 +145,12 @@ class NOMPC(MPCController):
     """MPC with the learned solution operator as planner."""
 
     name = "no-mpc"
+
+
+class SafeNOMPC(MPCController):
+    """NO-MPC with a safety layer: an NLP replaces the operator's plan when that plan collides."""
+
+    name = "no-mpc+nlp"
 
 
 class NLPMPC(MPCController):

@@ -58,7 +58,12 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
     for name in controllers:
         spec0 = dataclasses.replace(base, controller=name)
         spec0.validate()
-        planner = make_planner(spec0, "operator" if name == "no-mpc" else "ipopt") if name != "open-loop" else None
+        if name == "no-mpc+nlp":
+            planner = (make_planner(spec0, "operator"), make_planner(spec0, "ipopt"))
+        elif name == "open-loop":
+            planner = None
+        else:
+            planner = make_planner(spec0, "operator" if name == "no-mpc" else "ipopt")
         lat = latencies.setdefault(name, [])
         for s in tqdm(seeds, desc=name, disable=not progress):
             spec = dataclasses.replace(spec0, seed=s)
@@ -73,7 +78,8 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
                          "min_clearance_m": m["min_clearance_m"], "executed_cost": m["executed_cost"],
                          "final_distance": m["final_distance"], "replans": m["replans"],
                          "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
-                         "fallbacks": m["fallbacks"], "real_time_factor": m["real_time_factor"],
+                         "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
+                         "real_time_factor": m["real_time_factor"],
                          "n_pedestrians": len(ep.task.bumps)})
     summary = {name: summarize([r for r in rows if r["controller"] == name], latencies.get(name, []))
                for name in controllers}
@@ -106,6 +112,7 @@ def summarize(rows, latencies) -> dict:
         "replan_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
         "median_real_time_factor": float(np.median([r["real_time_factor"] for r in rows])),
         "fallbacks": int(sum(r["fallbacks"] for r in rows)),
+        "safety_calls": int(sum(r["safety_calls"] for r in rows)),
     }
 
 

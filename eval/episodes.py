@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-CONTROLLERS = ("open-loop", "no-mpc", "nlp-mpc")
+CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
 PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v1", "unicycle-v1": "unicycle-v1"}
@@ -32,7 +32,7 @@ class EpisodeSpec:
     """Everything that defines an episode run; written as ``config.json`` beside the results."""
 
     family: str = _f("delivery-v1", "task family (delivery-v1 or unicycle-v1)")
-    controller: str = _f("no-mpc", "open-loop, no-mpc or nlp-mpc")
+    controller: str = _f("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
     seed: int = _f(0, "seed of the task (and of sensor/physics noise)")
     planner: str = _f("", "open-loop only: 'operator' (default) or 'ipopt'")
     checkpoint: str = _f("", "operator checkpoint (default: the shipped one of the planner family)")
@@ -88,7 +88,7 @@ def make_planner(spec: EpisodeSpec, kind: str = "operator"):
 
 def make_controller(spec: EpisodeSpec, units, planner=None):
     """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
-    from nomj.controllers.mpc import NLPMPC, NOMPC
+    from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
     from nomj.controllers.open_loop import OpenLoop
     from nomj.problems.registry import ROBOT_PLANNING_MARGIN
     from nomj.sim.scene import inflate_task
@@ -102,6 +102,9 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
               task_view=view)
     if spec.controller == "no-mpc":
         return NOMPC(planner or make_planner(spec, "operator"), **kw)
+    if spec.controller == "no-mpc+nlp":
+        no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
+        return SafeNOMPC(no, fallback=nlp, **kw)
     return NLPMPC(planner or make_planner(spec, "ipopt"), **kw)
 
 
@@ -137,12 +140,23 @@ def pedestrian_motion(task, units):
     return lambda t: (c0 + v * float(units.to_paper_time(t))) * units.length
 
 
-def executed_cost(problem, task, records, units) -> float | None:
+def _smooth(x, window: int):
+    if window <= 1:
+        return x
+    pad = window // 2
+    xp = np.concatenate([np.full(pad, x[0]), x, np.full(window - 1 - pad, x[-1])])
+    return np.convolve(xp, np.ones(window) / window, mode="valid")
+
+
+def executed_cost(problem, task, records, units, smooth_s: float = 0.5) -> float | None:
     """J of the executed trajectory under the planner family's cost, with full knowledge of B.
 
     States are the recorded robot states at the control rate; the controls ``(φ̇, v̇)`` are their
-    finite differences; T is the elapsed time. Uses the problem's own integrand and terminal
-    cost (one definition), left-point quadrature on the control grid.
+    finite differences, after a moving average of ``smooth_s`` seconds on heading and speed
+    (the measured speed of a wheeled robot on contacts jitters by a few cm/s from step to step,
+    which finite differences turn into accelerations of ~100 in paper units and a meaningless
+    ``∫|u|²``); T is the elapsed time. Uses the problem's own integrand and terminal cost (one
+    definition), left-point quadrature on the control grid.
     """
     if len(records) < 3:
         return None
@@ -154,7 +168,9 @@ def executed_cost(problem, task, records, units) -> float | None:
     states[:, 2] = np.unwrap(states[:, 2])
     t = units.to_paper_time(np.array([r["t"] for r in records]))
     dt = np.diff(t)
-    u = np.stack([np.diff(states[:, 2]) / dt, np.diff(states[:, 3]) / dt], 1)
+    window = int(round(smooth_s / max(np.median(np.diff([r["t"] for r in records])), 1e-9))) if smooth_s else 0
+    phi, v = _smooth(states[:, 2], window), _smooth(states[:, 3], window)
+    u = np.stack([np.diff(phi) / dt, np.diff(v) / dt], 1)
     view = dataclasses.replace(task, x0=tuple(states[0]))
     env = problem.tensors([view], dtype=torch.float64)
     x = torch.as_tensor(states[None, :-1])
@@ -198,6 +214,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
     metrics["controller"] = spec.controller
     metrics["sensing"] = spec.sensing
     metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
+    metrics["safety_calls"] = getattr(controller, "safety_calls", 0)
     plan_problem = make(planner_family(spec))
     metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
     run_dir = None
@@ -208,7 +225,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                     "episode_config": dataclasses.asdict(config), "physics": dataclasses.asdict(NOMINAL),
                     "units": dataclasses.asdict(units), "problem_config": dataclasses.asdict(problem.config),
                     "planner_family": planner_family(spec)}
-        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "fallbacks", "executed_cost")})
+        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "fallbacks", "safety_calls",
+                                                        "executed_cost")})
         write_run(run_dir, result, task, resolved)
         if spec.video:
             from nomj.render import render_episode

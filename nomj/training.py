@@ -52,6 +52,9 @@ class TrainConfig:
                                    "(restarted from x_k of its own plan, T' should be T(1 - k/N) and u'(0) = u_k)")
     restart_weight: float = _f(0.0, "free-time problems: weight of the cost J of the plans restarted from "
                                "states x_k on the operator's own plans (on-policy initial states)")
+    sharpness_start: float = _f(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
+                                "anneal geometrically to the family's value (0 = off); see anneal_fraction")
+    anneal_fraction: float = _f(0.5, "fraction of the steps over which the sharpness is annealed")
     progress: bool = _f(True, "show a progress bar")
 
     def validate(self):
@@ -221,6 +224,18 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
     val_env = problem.tensors(val_tasks)
     train_env = problem.tensors(train_tasks) if train_tasks else None
 
+    final_problem = problem
+    target_sharpness = getattr(problem.config, "sharpness", None)
+
+    def problem_at(step: int) -> Problem:
+        """Continuation on the wall sharpness: soft walls first (their gradient reaches paths that
+        cross them from far away, so plans learn to go around), then the family's sharp walls."""
+        if not config.sharpness_start or target_sharpness is None:
+            return final_problem
+        frac = min(1.0, step / max(1.0, config.anneal_fraction * config.steps))
+        lam = config.sharpness_start * (target_sharpness / config.sharpness_start) ** frac
+        return type(final_problem)(final_problem.family_id, dataclasses.replace(final_problem.config, sharpness=lam))
+
     opt = torch.optim.Adam(operator.parameters(), lr=config.lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=config.decay_steps, gamma=config.decay_rate)
     if optimizer_state is not None:
@@ -228,10 +243,10 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
         if scheduler_state is not None:
             sched.load_state_dict(scheduler_state)
 
-    def evaluate() -> float:
+    def evaluate() -> float:  # always on the family's own problem (final sharpness)
         operator.eval()
         with torch.no_grad():
-            J, _ = batch_cost(problem, operator, val_env)
+            J, _ = batch_cost(final_problem, operator, val_env)
         operator.train()
         return float(J.mean())
 
@@ -249,6 +264,8 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
     loss_ema = None
     step = start_step
     for step in range(start_step + 1, config.steps + 1):
+        if config.sharpness_start and (step % 100 == 1 or step == start_step + 1):
+            problem = problem_at(step)
         if train_env is not None:
             if cursor + config.batch_size > config.n_train:  # new epoch: reshuffle Γ
                 order, cursor = rng.permutation(config.n_train), 0
@@ -280,11 +297,14 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
             history.append({"step": step, "val_cost": val, "train_loss": loss_ema,
                             "wall_s": time.perf_counter() - t0, "lr": sched.get_last_lr()[0]})
             metrics = {"history": history, "best_val_cost": min(best, val), "steps": step}
-            if out and val < best:
-                save_checkpoint(out, problem, operator, config, metrics, step=step)
-            best = min(best, val)
+            annealing = config.sharpness_start and problem is not final_problem and \
+                problem.config.sharpness < target_sharpness
+            if out and val < best and not annealing:
+                save_checkpoint(out, final_problem, operator, config, metrics, step=step)
+            if not annealing:
+                best = min(best, val)
             if out:
-                save_checkpoint(str(out) + ".last", problem, operator, config, metrics, opt, sched, step)
+                save_checkpoint(str(out) + ".last", final_problem, operator, config, metrics, opt, sched, step)
             if bar is not None:
                 bar.set_postfix(loss=f"{loss_ema:.4g}", val=f"{val:.4g}", best=f"{best:.4g}")
             if callback:

@@ -1,0 +1,196 @@
+"""Closed-loop delivery: sensing, MPC controllers, executed cost, the gymnasium env."""
+
+import dataclasses
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+
+from nomj.controllers.mpc import NLPMPC, NOMPC, MPCController, shift_plan
+from nomj.plan import Plan
+from nomj.problems import UNICYCLE, Bump, DeliveryTask, Wall, make
+from nomj.sim.episode import Action, EpisodeConfig, Observation, robot_state, run_episode
+from nomj.sim.scene import SceneOptions, build_scene
+from nomj.sim.sensing import LidarSensor, RadiusSensor
+from nomj.units import DEFAULT_UNITS
+
+R = 0.15
+
+
+def _scene_with_pedestrian(offset, lidar=0):
+    x0 = (0.4, 0.4, 0.3, 0.0)
+    ped = Bump((0.4 + offset[0], 0.4 + offset[1]), 0.02)
+    task = DeliveryTask(x0, (0.9, 0.9, 0.0, 0.0), (), (ped,))
+    scene = build_scene(task, options=SceneOptions(lidar_rays=lidar, lidar_range=R * 10))
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    return scene, data
+
+
+@pytest.mark.parametrize("direction", [(1.0, 0.5), (-0.3, 1.0), (-1.0, -1.0)])
+def test_radius_sensing_uses_the_infinity_norm(direction):
+    eps = 1e-3
+    d = np.asarray(direction) / np.max(np.abs(direction))  # ‖d‖∞ = 1
+    sensor = RadiusSensor(R)
+    for scale, seen in ((R - eps, True), (R + eps, False)):
+        scene, data = _scene_with_pedestrian(d * scale)
+        visible, det = sensor(scene, data, robot_state(scene, data))
+        assert (len(visible) == 1) == seen and (det["visible"] == [0]) == seen
+    # the Euclidean norm would not see a diagonal pedestrian at ‖·‖∞ = R - ε: the paper's rule does
+    if abs(d[0]) == abs(d[1]):
+        scene, data = _scene_with_pedestrian(d * (R - eps))
+        assert np.linalg.norm(d * (R - eps)) > R and len(sensor(scene, data, robot_state(scene, data))[0]) == 1
+
+
+def test_sensor_remembers_pedestrians_it_saw():
+    sensor = RadiusSensor(R)
+    scene, data = _scene_with_pedestrian((0.1, 0.0))
+    sensor(scene, data, robot_state(scene, data))
+    far = robot_state(scene, data)
+    far[0] -= 3.0  # the robot 0.3 away: out of range
+    _, det = sensor(scene, data, far)
+    assert det["states"] == {0: "inactive"}
+
+
+@pytest.mark.parametrize("offset", [(0.08, 0.03), (-0.05, 0.1), (0.0, -0.12)])
+def test_lidar_finds_a_cylinder_within_5cm(offset):
+    scene, data = _scene_with_pedestrian(offset, lidar=90)
+    visible, det = LidarSensor()(scene, data, robot_state(scene, data))
+    assert len(visible) == 1 and det["hits"] >= 3
+    true = np.array([0.4 + offset[0], 0.4 + offset[1]]) * DEFAULT_UNITS.length
+    est = np.array(visible[0].center) * DEFAULT_UNITS.length
+    assert np.linalg.norm(est - true) <= 0.05
+
+
+def test_lidar_ignores_known_walls_and_far_objects():
+    x0 = (0.4, 0.4, 0.0, 0.0)
+    task = DeliveryTask(x0, (0.9, 0.9, 0, 0), (Wall(0.45, 0.5, 0.3, 0.5),), (Bump((0.9, 0.1), 0.02),))
+    scene = build_scene(task, options=SceneOptions(lidar_rays=90, lidar_range=R * 10))
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    sensor = LidarSensor()
+    assert len(sensor.hits(scene, data)) > 5          # the wall is hit ...
+    visible, _ = sensor(scene, data, robot_state(scene, data))
+    assert visible == []                               # ... but it is the known map, and the pedestrian is out of range
+
+
+def test_shift_plan_keeps_the_tail():
+    u = np.tile([[0.5, 1.0]], (40, 1))
+    plan = Plan(controls=u, states=UNICYCLE.rollout_numpy((0, 0, 0, 0), u, 2.0 / 40), horizon=2.0)
+    tail = shift_plan(plan, 0.5)
+    assert tail.horizon == pytest.approx(1.5) and tail.states.shape == plan.states.shape
+    np.testing.assert_allclose(tail.states[0], np.array([np.interp(0.5, plan.times, plan.states[:, i])
+                                                         for i in range(4)]))
+    np.testing.assert_allclose(tail.states[-1], plan.states[-1])
+
+
+class _FixedPlanner:
+    def __init__(self, plan, success=True):
+        self.plan, self.success, self.calls = plan, success, 0
+
+    def __call__(self, task, warm_start=None):
+        self.calls += 1
+        p = dataclasses.replace(self.plan, success=self.success)
+        return p
+
+
+def _obs(t, x0, bumps=(), visible=()):
+    state = np.asarray(x0, float)
+    return Observation(t=t, state=state, state_si=DEFAULT_UNITS.state_to_si(state), target=np.array([0.9, 0.9, 0, 0]),
+                       walls=(), bumps=bumps, detections={"visible": list(visible)})
+
+
+def test_no_mpc_and_nlp_mpc_share_one_interface():
+    u = np.tile([[0.0, 1.0]], (80, 1))
+    plan = Plan(controls=u, states=UNICYCLE.rollout_numpy((0.1, 0.1, 0.7, 0.0), u, 2.0 / 80), horizon=2.0)
+    task = DeliveryTask((0.1, 0.1, 0.7, 0.0), (0.9, 0.9, 0.0, 0.0))
+    actions = {}
+    for cls in (NOMPC, NLPMPC):
+        ctrl = cls(_FixedPlanner(plan))
+        assert isinstance(ctrl, MPCController)
+        ctrl.reset(task)
+        a = ctrl.act(_obs(0.0, task.x0))
+        assert isinstance(a, Action) and a.wheel_speeds.shape == (2,) and a.replanned and a.plan is not None
+        b = ctrl.act(_obs(0.1, task.x0))  # before Δt (0.8 s): no replan
+        c = ctrl.act(_obs(0.1, task.x0, visible=[0]))  # a new detection: replan at once
+        d = ctrl.act(_obs(0.9, task.x0, visible=[0]))  # Δt elapsed: replan
+        assert (b.replanned, c.replanned, d.replanned) == (False, True, True)
+        actions[cls.name] = a.wheel_speeds
+    np.testing.assert_allclose(actions["no-mpc"], actions["nlp-mpc"])
+
+
+def test_mpc_falls_back_and_records_it():
+    u = np.tile([[0.0, 1.0]], (80, 1))
+    good = Plan(controls=u, states=UNICYCLE.rollout_numpy((0.1, 0.1, 0.7, 0.0), u, 2.0 / 80), horizon=2.0)
+    task = DeliveryTask((0.1, 0.1, 0.7, 0.0), (0.9, 0.9, 0.0, 0.0))
+    planner = _FixedPlanner(good, success=False)
+    ctrl = NLPMPC(planner)
+    ctrl.reset(task)
+    a = ctrl.act(_obs(0.0, task.x0))
+    assert a.info["fallback"] == "stop" and np.all(a.wheel_speeds == 0)
+    planner.success = True
+    ctrl.act(_obs(1.0, task.x0))
+    planner.success = False
+    c = ctrl.act(_obs(2.0, task.x0))
+    assert c.info["fallback"] == "previous-plan" and ctrl.fallbacks == 2 and c.plan is not None
+
+
+def test_executed_cost_of_an_euler_trajectory_is_its_J():
+    from nomj.eval.episodes import executed_cost
+    problem = make("delivery-robot-v1")
+    rng = np.random.default_rng(0)
+    n, T = 80, 2.0
+    u = np.cumsum(rng.normal(size=(n, 2)), 0) * 0.2
+    x0 = (0.1, 0.1, 0.5, 0.2)
+    states = UNICYCLE.rollout_numpy(x0, u, T / n)
+    task = DeliveryTask(x0, (0.9, 0.9, 0.3, 0.0), tuple(Wall(*w) for w in problem.config.walls))
+    times = DEFAULT_UNITS.to_si_time(np.arange(n + 1) * T / n)
+    records = [{"t": float(t), "state": s.tolist()} for t, s in zip(times, states)]
+    env = problem.tensors([task], dtype=torch.float64)
+    J = float(problem.cost(env, torch.as_tensor(u)[None], torch.tensor([T], dtype=torch.float64))[0])
+    assert executed_cost(problem, task, records, DEFAULT_UNITS, smooth_s=0) == pytest.approx(J, rel=1e-9)
+    # the default smoothing (against contact jitter) barely moves the J of a smooth trajectory
+    assert executed_cost(problem, task, records, DEFAULT_UNITS) == pytest.approx(J, rel=0.05)
+
+
+def test_gymnasium_env_passes_check_env():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("nomj.envs:nomj/Delivery-v1")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=4)
+    obs2, _ = env.reset(seed=4)
+    np.testing.assert_array_equal(obs, obs2)
+    assert obs.shape == (14,) and info["success"] is False
+    total = 0.0
+    for _ in range(40):
+        obs, r, term, trunc, info = env.step(np.array([0.0, 2.0], np.float32))
+        total += r
+        assert r < 0
+    assert obs[3] > 0.05 and "success" in info  # the robot drives forward
+
+
+def test_plan_collision_check_and_safety_layer():
+    from nomj.controllers.mpc import SafeNOMPC, plan_collides
+    wall = Wall(0.4, 0.6, 0.45, 0.55)
+    task = DeliveryTask((0.1, 0.5, 0.0, 0.0), (0.9, 0.5, 0.0, 0.0), (wall,))
+    n = 80
+    straight = np.zeros((n, 2))
+    straight[:20, 1] = 2.0  # accelerate along +x through the wall
+    through = Plan(controls=straight, states=UNICYCLE.rollout_numpy(task.x0, straight, 2.0 / n), horizon=2.0)
+    assert plan_collides(task, through) == "wall_0"
+    corners = np.array([[0.1, 0.5], [0.3, 0.7], [0.7, 0.7], [0.9, 0.5]])  # over the wall
+    s = np.linspace(0, 3, n + 1)
+    xy = np.stack([np.interp(s, np.arange(4), corners[:, i]) for i in range(2)], 1)
+    detour = Plan(controls=np.zeros((n, 2)), states=np.hstack([xy, np.zeros((n + 1, 2))]), horizon=2.0)
+    assert plan_collides(task, detour) is None
+    assert plan_collides(DeliveryTask(task.x0, task.target, (), (Bump((0.5, 0.5), 0.02),)), through) == "ped_0"
+    safe = _FixedPlanner(detour)
+    ctrl = SafeNOMPC(_FixedPlanner(through), fallback=safe)
+    ctrl.reset(task)
+    a = ctrl.act(Observation(t=0.0, state=np.array(task.x0), state_si=DEFAULT_UNITS.state_to_si(task.x0),
+                             target=np.array(task.target), walls=task.walls, bumps=(), detections={}))
+    assert safe.calls == 1 and a.info["safety"] == "wall_0: replaced" and a.plan is not None
+    np.testing.assert_allclose(a.plan.controls, detour.controls)
