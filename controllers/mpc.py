@@ -64,6 +64,10 @@ class MPCController:
         task_view: ``task -> task`` the planner sees (e.g. obstacles grown by the robot radius).
         gains: tracking gains.
         warm_start: pass the previous plan, shifted, to the planner.
+        terminal_radius: within this distance of the target position (paper units) a terminal
+            controller takes over from the planner: it drives straight at the target position
+            (heading and final speed are not regulated), since plans that must also meet the
+            target heading tend to loop around the goal. 0 (default) keeps the planner to the end.
         fallback: optional safety layer — a planner (e.g. the NLP) asked, warm-started from the
             first plan, whenever that plan's predicted states enter an obstacle of the view
             (:func:`plan_collides`); its plan is used when it is collision-free.
@@ -73,12 +77,13 @@ class MPCController:
 
     def __init__(self, planner, units: Units = DEFAULT_UNITS, replan_every: float = 0.04,
                  replan_on_detection: bool = True, task_view=None, gains: TrackingGains = TrackingGains(),
-                 warm_start: bool = False, fallback=None):
+                 warm_start: bool = False, fallback=None, terminal_radius: float = 0.0):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
         self.planner, self.units, self.replan_every = planner, units, replan_every
         self.replan_on_detection, self.task_view, self.gains = replan_on_detection, task_view, gains
         self.warm_start, self.fallback = warm_start, fallback
+        self.terminal_radius = terminal_radius
 
     def reset(self, task) -> None:
         self.task = task
@@ -123,7 +128,19 @@ class MPCController:
         self.tracker = PlanTracker(plan, self.units, self.gains, t0=obs.t)
         return info
 
+    def terminal_command(self, obs: Observation) -> np.ndarray:
+        """Drive straight at the target position: speed ∝ distance (capped), turn toward the bearing."""
+        from nomj.sim.tracking import diff_drive_ik
+        x, y, phi, _ = obs.state_si
+        tx, ty = np.asarray(obs.target[:2]) * self.units.length
+        dist = float(np.hypot(tx - x, ty - y))
+        bearing = (np.arctan2(ty - y, tx - x) - phi + np.pi) % (2 * np.pi) - np.pi
+        v = min(0.8 * dist, 0.5) * max(np.cos(bearing), 0.0)
+        return diff_drive_ik(v, 2.5 * bearing)
+
     def act(self, obs: Observation) -> Action:
+        if self.terminal_radius > 0 and np.hypot(*(obs.state[:2] - obs.target[:2])) <= self.terminal_radius:
+            return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"})
         key = tuple(sorted(obs.detections.get("visible", []))) if obs.detections else None
         due = self.tracker is None or obs.t >= self.next_replan - 1e-9
         event = self.replan_on_detection and key != self.visible_key and self.plan is not None

@@ -22,8 +22,13 @@ from nomj.units import DEFAULT_UNITS
 
 
 def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float = 0.04, radius: float = 0.15,
-                     tolerance: float = 0.03, max_time: float = 6.0, sub_steps: int = 8) -> dict:
-    """One analytic MPC episode; returns success, termination, time, replans, T predictions."""
+                     tolerance: float = 0.03, max_time: float = 6.0, sub_steps: int = 8, fallback=None) -> dict:
+    """One analytic MPC episode; returns success, termination, time, replans, T predictions.
+
+    ``fallback``: the safety layer of :class:`~nomj.controllers.mpc.SafeNOMPC` — a planner asked,
+    warm-started, when the first plan's predicted states enter an obstacle of the view.
+    """
+    from nomj.controllers.mpc import plan_collides
     r_robot = ROBOT_RADIUS / DEFAULT_UNITS.length
     x = np.asarray(task.x0, dtype=float)
     target = np.asarray(task.target)
@@ -36,6 +41,10 @@ def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float 
         visible = tuple(b for b in task.bumps if max(abs(b.center[0] - x[0]), abs(b.center[1] - x[1])) <= radius)
         view = inflate_task(DeliveryTask(tuple(x), task.target, task.walls, visible), ROBOT_PLANNING_MARGIN)
         plan = planner(view)
+        if fallback is not None and plan_collides(view, plan):
+            safe = fallback(view, warm_start=plan)
+            if safe.success and not plan_collides(view, safe):
+                plan = safe
         replans += 1
         horizons.append(plan.horizon)
         # apply the first Δt of the plan's piecewise-constant controls, finely sub-stepped
@@ -66,7 +75,7 @@ def _collision(x, task, r_robot) -> str | None:
     return None
 
 
-def analytic_eval(planner, tasks, **kwargs) -> dict:
+def analytic_eval(planner, tasks, progress: bool = True, **kwargs) -> dict:
     from tqdm import tqdm
 
     import torch
@@ -76,7 +85,8 @@ def analytic_eval(planner, tasks, **kwargs) -> dict:
     def dyn(x, u):
         return UNICYCLE(torch.as_tensor(x), torch.as_tensor(u)).numpy()
 
-    eps = [analytic_episode(t, planner, dyn, **kwargs) for t in tqdm(tasks, desc="analytic MPC", leave=False)]
+    eps = [analytic_episode(t, planner, dyn, **kwargs)
+           for t in tqdm(tasks, desc="analytic MPC", leave=False, disable=not progress)]
     n = len(eps)
     return {"episodes": n, "success_rate": sum(e["success"] for e in eps) / n,
             "collision_rate": sum(e["termination"] == "collision" for e in eps) / n,

@@ -7,6 +7,8 @@ grown by the robot radius, see :func:`nomj.sim.scene.inflate_task`), with its sh
 
 from __future__ import annotations
 
+from nomj.config import documented
+
 import dataclasses
 import datetime as _dt
 import json
@@ -23,35 +25,35 @@ SENSORS = ("radius", "lidar", "full")
 PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v1", "unicycle-v1": "unicycle-v1"}
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True)
 class EpisodeSpec:
     """Everything that defines an episode run; written as ``config.json`` beside the results."""
 
-    family: str = _f("delivery-v1", "task family (delivery-v1 or unicycle-v1)")
-    controller: str = _f("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
-    seed: int = _f(0, "seed of the task (and of sensor/physics noise)")
-    planner: str = _f("", "open-loop only: 'operator' (default) or 'ipopt'")
-    checkpoint: str = _f("", "operator checkpoint (default: the shipped one of the planner family)")
-    sensing: str = _f("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
-    sensing_radius: float = _f(0.15, "R, paper units (1.5 m); lidar range too")
-    lidar_rays: int = _f(72, "lidar: number of rangefinders in the ring")
-    lidar_noise: float = _f(0.0, "lidar: std of range noise, m")
-    replan_every: float = _f(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
-    replan_on_detection: bool = _f(True, "MPC: also replan when the visible pedestrians change")
-    pedestrian_speed: float = _f(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
-    max_time: float = _f(0.0, "episode time limit, s (0 = 1.5 x the reference horizon + 20 s)")
-    control_dt: float = _f(0.05, "tracking control period, s")
-    goal_tolerance: float = _f(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
-    video: bool = _f(True, "render video.mp4")
-    fps: int = _f(20, "video frame rate")
-    speed: float = _f(4.0, "video: simulated seconds per video second")
-    width: int = _f(640, "video width")
-    height: int = _f(480, "video height")
-    camera: str = _f("top", "video camera: top or chase")
+    family: str = documented("delivery-v1", "task family (delivery-v1 or unicycle-v1)")
+    controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
+    seed: int = documented(0, "seed of the task (and of sensor/physics noise)")
+    planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")
+    checkpoint: str = documented("", "operator checkpoint (default: the shipped one of the planner family)")
+    sensing: str = documented("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
+    sensing_radius: float = documented(0.15, "R, paper units (1.5 m); lidar range too")
+    lidar_rays: int = documented(72, "lidar: number of rangefinders in the ring")
+    lidar_noise: float = documented(0.0, "lidar: std of range noise, m")
+    replan_every: float = documented(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
+    replan_on_detection: bool = documented(True, "MPC: also replan when the visible pedestrians change")
+    terminal_radius: float = documented(0.0, "MPC: a terminal controller drives straight at the target within this "
+                                "distance (paper units; 0 = off, the planner runs to the end)")
+    pedestrian_speed: float = documented(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
+    max_time: float = documented(0.0, "episode time limit, s (0 = 1.5 x the reference horizon + 20 s)")
+    control_dt: float = documented(0.05, "tracking control period, s")
+    goal_tolerance: float = documented(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
+    video: bool = documented(True, "render video.mp4")
+    fps: int = documented(20, "video frame rate")
+    speed: float = documented(4.0, "video: simulated seconds per video second")
+    width: int = documented(640, "video width")
+    height: int = documented(480, "video height")
+    camera: str = documented("top", "video camera: top or chase")
 
     def validate(self):
         if self.controller not in CONTROLLERS:
@@ -99,7 +101,7 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
-              task_view=view)
+              task_view=view, terminal_radius=spec.terminal_radius)
     if spec.controller == "no-mpc":
         return NOMPC(planner or make_planner(spec, "operator"), **kw)
     if spec.controller == "no-mpc+nlp":

@@ -174,6 +174,17 @@ def _cmd_eval_delivery(args) -> int:
     return 0
 
 
+def _cmd_bench_operators(args) -> int:
+    from nomj.eval.operators import bench_operators, format_operators
+
+    report = bench_operators(batch=args.batch)
+    print(format_operators(report))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nomj",
@@ -216,6 +227,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="who makes the plans (default: the shipped operator)")
     p.add_argument("--out", default="runs/bench/world.json")
     p.set_defaults(func=_cmd_bench_world)
+    p = bsub.add_parser("operators", help="delivery operator: the paper's attention form vs the efficient form")
+    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--out", default="runs/bench/operators.json")
+    p.set_defaults(func=_cmd_bench_operators)
 
     from nomj.eval.episodes import EpisodeSpec
 

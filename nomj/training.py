@@ -11,6 +11,8 @@ format version, the resolved problem and training configs, and the training metr
 
 from __future__ import annotations
 
+from nomj.config import documented
+
 import dataclasses
 import json
 import math
@@ -28,34 +30,32 @@ from .problems import Problem, make, make_from_config
 FORMAT_VERSION = 1
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """Training run settings (the CLI of ``nomj train`` is generated from these fields)."""
 
-    steps: int = _f(4000, "optimizer steps")
-    batch_size: int = _f(32, "tasks per batch B_s (paper: 32)")
-    lr: float = _f(1e-4, "Adam learning rate l_r (paper: 1e-4)")
-    decay_steps: int = _f(400, "steps between learning-rate decays D_s (paper: 400)")
-    decay_rate: float = _f(0.9, "learning-rate decay factor D_r (paper: 0.9)")
-    n_train: int = _f(2000, "size n of the fixed training set (paper: 2000); 0 = fresh tasks every batch")
-    n_val: int = _f(256, "held-out tasks for the progress bar and the best-checkpoint choice")
-    seed: int = _f(0, "seed of the training set, batch order and weights")
-    eval_every: int = _f(200, "steps between held-out evaluations")
-    grad_clip: float = _f(10.0, "clip the gradient norm (0 = off)")
-    time_budget_s: float = _f(0.0, "stop after this many seconds (0 = no limit)")
-    threads: int = _f(0, "torch threads (0 = torch's default)")
-    consistency_weight: float = _f(0.0, "free-time problems: weight of the time-to-go consistency loss "
+    steps: int = documented(4000, "optimizer steps")
+    batch_size: int = documented(32, "tasks per batch B_s (paper: 32)")
+    lr: float = documented(1e-4, "Adam learning rate l_r (paper: 1e-4)")
+    decay_steps: int = documented(400, "steps between learning-rate decays D_s (paper: 400)")
+    decay_rate: float = documented(0.9, "learning-rate decay factor D_r (paper: 0.9)")
+    n_train: int = documented(2000, "size n of the fixed training set (paper: 2000); 0 = fresh tasks every batch")
+    n_val: int = documented(256, "held-out tasks for the progress bar and the best-checkpoint choice")
+    seed: int = documented(0, "seed of the training set, batch order and weights")
+    eval_every: int = documented(200, "steps between held-out evaluations")
+    grad_clip: float = documented(10.0, "clip the gradient norm (0 = off)")
+    time_budget_s: float = documented(0.0, "stop after this many seconds (0 = no limit)")
+    threads: int = documented(0, "torch threads (0 = torch's default)")
+    consistency_weight: float = documented(0.0, "free-time problems: weight of the time-to-go consistency loss "
                                    "(restarted from x_k of its own plan, T' should be T(1 - k/N) and u'(0) = u_k)")
-    restart_weight: float = _f(0.0, "free-time problems: weight of the cost J of the plans restarted from "
+    restart_weight: float = documented(0.0, "free-time problems: weight of the cost J of the plans restarted from "
                                "states x_k on the operator's own plans (on-policy initial states)")
-    sharpness_start: float = _f(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
+    sharpness_start: float = documented(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
                                 "anneal geometrically to the family's value (0 = off); see anneal_fraction")
-    anneal_fraction: float = _f(0.5, "fraction of the steps over which the sharpness is annealed")
-    progress: bool = _f(True, "show a progress bar")
+    anneal_fraction: float = documented(0.5, "fraction of the steps over which the sharpness is annealed")
+    progress: bool = documented(True, "show a progress bar")
 
     def validate(self):
         for name in ("steps", "batch_size", "decay_steps", "eval_every"):

@@ -194,3 +194,29 @@ def test_plan_collision_check_and_safety_layer():
                              target=np.array(task.target), walls=task.walls, bumps=(), detections={}))
     assert safe.calls == 1 and a.info["safety"] == "wall_0: replaced" and a.plan is not None
     np.testing.assert_allclose(a.plan.controls, detour.controls)
+
+
+def test_no_mpc_replans_around_a_pedestrian_on_its_path():
+    """The shipped delivery operator, in MuJoCo, with radius sensing: a pedestrian stands on the
+    straight line to the target; it is unseen at the start, detected on the way, avoided."""
+    from nomj.planners import OperatorPlanner
+    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
+    from nomj.sim.scene import inflate_task
+    from nomj.training import shipped_checkpoint
+
+    torch.set_num_threads(1)
+    planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v1"))
+    walls = make("delivery").walls
+    task = DeliveryTask((0.88, 0.08, np.pi / 2, 0.0), (0.9, 0.92, np.pi / 2, 0.0), walls, (Bump((0.88, 0.5), 0.02),))
+    ctrl = NOMPC(planner, task_view=lambda t: inflate_task(t, ROBOT_PLANNING_MARGIN))
+    res = run_episode(build_scene(task), ctrl, config=EpisodeConfig(max_time=80.0), sensor=RadiusSensor(R))
+    m = res.metrics
+    assert m["termination"] == "goal", m
+    assert m["min_clearance_m"] > 0.0 and m["min_clearance_with"] == "ped_0"
+    seen = [i for i, r in enumerate(res.records) if r.get("detections", {}).get("visible")]
+    assert seen and res.records[0]["detections"]["visible"] == []  # unseen at the start, seen later
+    # the robot was heading straight at it: at the pedestrian's y it passes at least one
+    # pedestrian-plus-robot radius to the side
+    xy = np.array([r["state"][:2] for r in res.records])
+    k = int(np.argmin(np.abs(xy[:, 1] - 0.5)))
+    assert abs(xy[k, 0] - 0.88) > 1.5 * 0.02 + 0.018

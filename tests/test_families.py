@@ -22,7 +22,13 @@ def test_zero_control_rollout_has_finite_cost(problem):
     J, xs = problem.cost(env, u, T, return_states=True)
     assert J.shape == (4,) and torch.all(torch.isfinite(J)) and torch.all(J >= 0)
     assert xs.shape == (4, problem.n_steps + 1, problem.nx)
-    assert torch.allclose(xs[:, -1], env["x0"])  # zero control: nothing moves
+    x0 = env["x0"]
+    if problem.nx == 4:  # unicycle: heading and speed hold; the position coasts at v0
+        T = 1.0 if problem.free_time else problem.config.horizon
+        coast = x0[:, :2] + T * x0[:, 3:4] * torch.stack([torch.cos(x0[:, 2]), torch.sin(x0[:, 2])], -1)
+        assert torch.allclose(xs[:, -1, 2:], x0[:, 2:]) and torch.allclose(xs[:, -1, :2], coast)
+    else:
+        assert torch.allclose(xs[:, -1], x0)  # zero control: nothing moves
 
 
 def test_same_seed_same_tasks_other_seed_other_tasks(problem):

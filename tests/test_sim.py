@@ -202,3 +202,16 @@ def test_goal_termination_and_metrics():
     assert m["termination"] == "goal" and m["success"] and m["final_distance"] <= 0.03
     assert m["path_length_m"] == pytest.approx(10 * (0.5 - 0.2 - 0.03), abs=0.15)
     assert m["real_time_factor"] > 1
+
+
+def test_robot_planning_view_is_the_grown_delivery_task():
+    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
+    from nomj.sim.scene import planning_margin
+    assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.05))
+    task = make("delivery").sample_tasks(1, seed=0)[0]
+    grown = inflate_task(task, ROBOT_PLANNING_MARGIN)
+    robot = make("delivery-robot")
+    np.testing.assert_allclose([w.as_tuple() for w in grown.walls], [w.as_tuple() for w in robot.walls], atol=1e-9)
+    for b, g in zip(task.bumps, grown.bumps):
+        assert 1.5 * g.sigma == pytest.approx(1.5 * b.sigma + ROBOT_PLANNING_MARGIN)
+        assert g.sigma == pytest.approx(robot.config.sigma)

@@ -26,6 +26,8 @@ key                shape            meaning
 
 from __future__ import annotations
 
+from nomj.config import documented
+
 import math
 from dataclasses import dataclass, field, fields
 from typing import Sequence
@@ -41,9 +43,6 @@ from .ops import CasadiOps, TorchOps
 from .tasks import (Bump, BumpsTask, DeliveryTask, LQRTask, MazeTask, Task, UnicycleTask, Wall)
 
 
-def _field(default, help_text: str):
-    """A config field with its documentation (printed by ``nomj families --config``, used by the CLI)."""
-    return field(default=default, metadata={"help": help_text})
 
 
 def config_help(config) -> dict[str, str]:
@@ -306,6 +305,24 @@ def _check_fields(config, positive=(), nonneg=(), unit_interval=()):
             raise ValueError(f"{name}: must lie in [0, 1], got {v!r}")
 
 
+class _QuadraticBarrierCost:
+    """``J = w_r ∫ ½|u|² dt + w_B ∫ B(t, x) dt + w_T |x(T) − x_target|²``.
+
+    The one definition behind eqs. ``Loss_gauss`` (``w_r = w_B = 1``, ``w_T = w_t``, target 0),
+    ``Loss_maze`` and ``car``; subclasses name their weights in :meth:`weights`.
+    """
+
+    def weights(self) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def integrand(self, t, x, u, env, ops):
+        w_r, w_B, _ = self.weights()
+        return w_r * 0.5 * _sq_norm(ops.split(u)) + w_B * self.barrier(t, x, env, ops)
+
+    def terminal(self, x_final, env, horizon, ops):
+        return self.weights()[2] * _sq_norm(ops.split(x_final - env["target"]))
+
+
 # --------------------------------------------------------------------------------------------
 # Gaussian bumps (paper §Gaussian Bump Barrier, eq. Loss_gauss)
 # --------------------------------------------------------------------------------------------
@@ -313,41 +330,41 @@ def _check_fields(config, positive=(), nonneg=(), unit_interval=()):
 class BumpsConfig:
     """Single integrator among Gaussian bumps, stationary or moving."""
 
-    dim: int = _field(2,
+    dim: int = documented(2,
         'state dimension D (2 or 3)')
-    n_bumps: int = _field(2,
+    n_bumps: int = documented(2,
         'number of Gaussian bumps N_b')
-    moving: bool = _field(False,
+    moving: bool = documented(False,
         'bumps translate with constant velocity (eq. moving_gauss)')
-    n_steps: int = _field(30,
+    n_steps: int = documented(30,
         'Euler steps N_t (paper Table hyper: 30)')
-    horizon: float = _field(3.0,
+    horizon: float = documented(3.0,
         'terminal time T (paper figures: T = 3)')
-    w_t: float = _field(1.0,
+    w_t: float = documented(1.0,
         'terminal weight w_t on |x(T)|^2 (paper: w_t = 1 in the main runs)')
-    center_low: float = _field(0.3,
+    center_low: float = documented(0.3,
         'bump centres ~ U([center_low, center_high]^D) (paper: [0.3, 0.6])')
-    center_high: float = _field(0.6,
+    center_high: float = documented(0.6,
         'upper end of the centre box')
-    sigma_low: float = _field(0.05,
+    sigma_low: float = documented(0.05,
         'sigma ~ U[sigma_low, sigma_high] (paper: [0.05, 0.1])')
-    sigma_high: float = _field(0.1,
+    sigma_high: float = documented(0.1,
         'upper end of sigma')
-    height_low: float = _field(0.1,
+    height_low: float = documented(0.1,
         'h ~ U[height_low, height_high] (paper: [0.1, 1])')
-    height_high: float = _field(1.0,
+    height_high: float = documented(1.0,
         'upper end of h')
-    speed: float = _field(0.15,
+    speed: float = documented(0.15,
         'moving bumps: v ~ U([-speed, speed]^D) (paper: 0.15)')
-    start: str = _field("l-shape",
+    start: str = documented("l-shape",
         "x0 region: 'l-shape' = ([0.5,1]x[0.9,1]) u ([0.9,1]x[0.5,1]) (paper, 2D), 'box' = [0.9,1]^D")
-    bump_normalization: str = _field("density",
+    bump_normalization: str = documented("density",
         "'density' (paper eq. gauss) or 'peak' (peak-1 bumps)")
 
 
 
 
-class BumpsProblem(Problem):
+class BumpsProblem(_QuadraticBarrierCost, Problem):
     """Single integrator among Gaussian bumps (paper eqs. ``Loss_gauss``, ``gauss``, ``moving_gauss``).
 
     * state ``x ∈ [0,1]^D`` (D = 2, 3), control ``u = ẋ ∈ R^D``;
@@ -426,11 +443,8 @@ class BumpsProblem(Problem):
     def barrier(self, t, x, env, ops):
         return _env_barrier(self, t, x, env, ops, self.config.dim, self.config.bump_normalization, None)
 
-    def integrand(self, t, x, u, env, ops):
-        return 0.5 * _sq_norm(ops.split(u)) + self.barrier(t, x, env, ops)
-
-    def terminal(self, x_final, env, horizon, ops):
-        return self.config.w_t * _sq_norm(ops.split(x_final - env["target"]))
+    def weights(self):
+        return 1.0, 1.0, self.config.w_t
 
 
 # --------------------------------------------------------------------------------------------
@@ -438,27 +452,27 @@ class BumpsProblem(Problem):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MazeConfig:
-    size: int = _field(5,
+    size: int = documented(5,
         'maze width = height (odd; paper: 5, 7, 9)')
-    loop_factor: float = _field(0.4,
+    loop_factor: float = documented(0.4,
         'loop coefficient of Algorithm maze (paper: 0.4)')
-    n_steps: int = _field(500,
+    n_steps: int = documented(500,
         'Euler steps N_t (paper Table hyper: 500)')
-    horizon: float = _field(1.0,
+    horizon: float = documented(1.0,
         'terminal time T (not stated by the paper; nomj: 1)')
-    w_r: float = _field(1.0,
+    w_r: float = documented(1.0,
         'weight of the kinetic energy (not stated; nomj: 1)')
-    w_B: float = _field(100.0,
+    w_B: float = documented(100.0,
         "weight of the wall barrier ('large'; not stated; nomj: 100)")
-    w_T: float = _field(100.0,
+    w_T: float = documented(100.0,
         "weight of |x(T)|^2 ('large'; not stated; nomj: 100)")
-    sharpness: float = _field(100.0,
+    sharpness: float = documented(100.0,
         'sigmoid sharpness lambda of eq. wall (not stated; nomj: 100)')
 
 
 
 
-class MazeProblem(Problem):
+class MazeProblem(_QuadraticBarrierCost, Problem):
     """Single integrator through a random maze (paper eq. ``Loss_maze``, Algorithm ``maze``).
 
     * state ``x ∈ [0,1]²``, control ``u = ẋ``; start ``x0 = (1, 1)``, target ``(0, 0)`` (paper);
@@ -503,12 +517,8 @@ class MazeProblem(Problem):
     def barrier(self, t, x, env, ops):
         return _env_barrier(self, t, x, env, ops, 2, "density", self.config.sharpness)
 
-    def integrand(self, t, x, u, env, ops):
-        c = self.config
-        return c.w_r * 0.5 * _sq_norm(ops.split(u)) + c.w_B * self.barrier(t, x, env, ops)
-
-    def terminal(self, x_final, env, horizon, ops):
-        return self.config.w_T * _sq_norm(ops.split(x_final - env["target"]))
+    def weights(self):
+        return self.config.w_r, self.config.w_B, self.config.w_T
 
 
 # --------------------------------------------------------------------------------------------
@@ -516,43 +526,43 @@ class MazeProblem(Problem):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class UnicycleConfig:
-    n_bumps: int = _field(2,
+    n_bumps: int = documented(2,
         'number of Gaussian bumps (not stated by the paper; nomj: 2)')
-    n_steps: int = _field(30,
+    n_steps: int = documented(30,
         'Euler steps N_t (paper Table hyper: 30)')
-    horizon: float = _field(1.0,
+    horizon: float = documented(1.0,
         'terminal time T (not stated by the paper; nomj: 1)')
-    w_r: float = _field(1.0,
+    w_r: float = documented(1.0,
         'weight of the control energy (paper: 1)')
-    w_B: float = _field(50.0,
+    w_B: float = documented(50.0,
         'weight of the bump barrier (paper: 50)')
-    w_t: float = _field(200.0,
+    w_t: float = documented(200.0,
         'weight of |x(T) - x_T|^2 (paper: 200)')
-    x0: tuple[float, float, float, float] = _field((0.0, 0.0, math.pi / 2, 0.0),
+    x0: tuple[float, float, float, float] = documented((0.0, 0.0, math.pi / 2, 0.0),
         'initial state (x, y, phi, v) (paper: (0, 0, pi/2, 0))')
-    target_low: float = _field(0.9,
+    target_low: float = documented(0.9,
         '(x_T, y_T) ~ U([target_low, target_high]^2) (paper: [0.9, 1])')
-    target_high: float = _field(1.0,
+    target_high: float = documented(1.0,
         'upper end of the target box')
-    center_low: float = _field(0.3,
+    center_low: float = documented(0.3,
         'bump centres ~ U([center_low, center_high]^2) (not stated; nomj: [0.3, 0.6])')
-    center_high: float = _field(0.6,
+    center_high: float = documented(0.6,
         'upper end of the centre box')
-    sigma_low: float = _field(0.05,
+    sigma_low: float = documented(0.05,
         'sigma ~ U[sigma_low, sigma_high] (as the bump families: [0.05, 0.1])')
-    sigma_high: float = _field(0.1,
+    sigma_high: float = documented(0.1,
         'upper end of sigma')
-    height_low: float = _field(0.1,
+    height_low: float = documented(0.1,
         'h ~ U[height_low, height_high] (as the bump families: [0.1, 1])')
-    height_high: float = _field(1.0,
+    height_high: float = documented(1.0,
         'upper end of h')
-    bump_normalization: str = _field("density",
+    bump_normalization: str = documented("density",
         "'density' (paper eq. gauss) or 'peak'")
 
 
 
 
-class UnicycleProblem(Problem):
+class UnicycleProblem(_QuadraticBarrierCost, Problem):
     """Unicycle steering to a sampled pose among Gaussian bumps (paper eq. ``car``, eq. ``uni_dyn``).
 
     * state ``(x, y, φ, v)``, control ``(u, a) = (φ̇, v̇)``;
@@ -604,12 +614,8 @@ class UnicycleProblem(Problem):
     def barrier(self, t, x, env, ops):
         return _env_barrier(self, t, x, env, ops, 2, self.config.bump_normalization, None)
 
-    def integrand(self, t, x, u, env, ops):
-        c = self.config
-        return c.w_r * 0.5 * _sq_norm(ops.split(u)) + c.w_B * self.barrier(t, x, env, ops)
-
-    def terminal(self, x_final, env, horizon, ops):
-        return self.config.w_t * _sq_norm(ops.split(x_final - env["target"]))
+    def weights(self):
+        return self.config.w_r, self.config.w_B, self.config.w_t
 
 
 # --------------------------------------------------------------------------------------------
@@ -621,51 +627,51 @@ DELIVERY_WALLS = ((0.1, 0.25, 0.4, 0.43), (0.5, 0.7, 0.67, 0.7), (0.6, 0.63, 0.2
 
 @dataclass(frozen=True)
 class DeliveryConfig:
-    n_steps: int = _field(80,
+    n_steps: int = documented(80,
         'Euler steps N_t (paper App. D: 80)')
-    w1: float = _field(1.0,
+    w1: float = documented(1.0,
         'weight of ∫|u|^2 (paper: 1)')
-    w2: float = _field(400.0,
+    w2: float = documented(400.0,
         'weight of ∫B (paper: 400)')
-    w3: float = _field(200.0,
+    w3: float = documented(200.0,
         'weight of ||x(T) - x_T|| (paper: 200)')
-    w4: float = _field(2.0,
+    w4: float = documented(2.0,
         'weight of T (paper: 2)')
-    walls: tuple = _field(DELIVERY_WALLS,
+    walls: tuple = documented(DELIVERY_WALLS,
         'known walls [x_left, x_right, y_bottom, y_top] (paper App. D: three walls)')
-    max_bumps: int = _field(2,
+    max_bumps: int = documented(2,
         'number of pedestrians ~ U{0..max_bumps} (paper: up to 2)')
-    sigma: float = _field(0.02,
+    sigma: float = documented(0.02,
         'pedestrian bump std (paper: 0.02)')
-    center_low: float = _field(0.25,
+    center_low: float = documented(0.25,
         'pedestrian centres ~ U([center_low, center_high]^2) (paper: [0.25, 0.8])')
-    center_high: float = _field(0.8,
+    center_high: float = documented(0.8,
         'upper end of the centre box')
-    wall_clearance: float = _field(3.0,
+    wall_clearance: float = documented(3.0,
         'a pedestrian overlaps a wall (and is resampled) when its centre is within wall_clearance*sigma of it (the paper does not define overlap; nomj: 3 sigma)')
-    sharpness: float = _field(100.0,
+    sharpness: float = documented(100.0,
         'sigmoid sharpness lambda of the walls (not stated; nomj: 100)')
-    bump_normalization: str = _field("density",
+    bump_normalization: str = documented("density",
         "'density' (paper eq. gauss, peak 1/(2 pi sigma^2) ≈ 398) or 'peak' (peak 1)")
-    start_low: tuple[float, float] = _field((0.0, 0.0),
+    start_low: tuple[float, float] = documented((0.0, 0.0),
         'start (x, y) ~ U(start_low, start_high) (not stated; nomj: [0, 0.1]^2), v0 = 0')
-    start_high: tuple[float, float] = _field((0.1, 0.1),
+    start_high: tuple[float, float] = documented((0.1, 0.1),
         'upper corner of the start box')
-    goal_low: tuple[float, float] = _field((0.9, 0.9),
+    goal_low: tuple[float, float] = documented((0.9, 0.9),
         'target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0')
-    goal_high: tuple[float, float] = _field((1.0, 1.0),
+    goal_high: tuple[float, float] = documented((1.0, 1.0),
         'upper corner of the target box')
-    start_region: str = _field("box",
+    start_region: str = documented("box",
         "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
         "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
         "controller replans from")
-    start_speed_high: float = _field(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
-    start_clearance: float = _field(0.03, "'free' starts keep this distance from walls and pedestrian centres")
-    heading_low: float = _field(0.0,
+    start_speed_high: float = documented(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
+    start_clearance: float = documented(0.03, "'free' starts keep this distance from walls and pedestrian centres")
+    heading_low: float = documented(0.0,
         'start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])')
-    heading_high: float = _field(math.pi / 2,
+    heading_high: float = documented(math.pi / 2,
         'upper end of the headings')
-    norm_eps: float = _field(1e-3,
+    norm_eps: float = documented(1e-3,
         "||e|| is evaluated as sqrt(|e|^2 + eps^2): differentiable at e = 0, and IPOPT converges "
         "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2")
 
@@ -780,24 +786,24 @@ class DeliveryProblem(Problem):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LQRConfig:
-    dof: int = _field(2,
+    dof: int = documented(2,
         '2: (xi, x0); 3: (r, xi, x0), q = 1; 4: (q, r, xi, x0) (lambda = 1 in all)')
-    n_steps: int = _field(400,
+    n_steps: int = documented(400,
         'Euler steps (not stated by the paper; nomj: 400, where the exact discrete optimum is within '
         '0.3 % (relative L2) of the closed form; at 100 it is 1.2 % away)')
-    horizon: float = _field(1.0,
+    horizon: float = documented(1.0,
         'terminal time T (not stated by the paper; nomj: 1)')
-    xi_low: float = _field(-0.5,
+    xi_low: float = documented(-0.5,
         'xi ~ U[xi_low, xi_high] (paper: [-0.5, 1.5])')
-    xi_high: float = _field(1.5,
+    xi_high: float = documented(1.5,
         'upper end of xi')
-    x0_low: float = _field(0.5,
+    x0_low: float = documented(0.5,
         'x0 ~ U[x0_low, x0_high] (paper: [0.5, 1])')
-    x0_high: float = _field(1.0,
+    x0_high: float = documented(1.0,
         'upper end of x0')
-    coef_low: float = _field(0.5,
+    coef_low: float = documented(0.5,
         'varying q, r ~ U[coef_low, coef_high] (paper: [0.5, 1])')
-    coef_high: float = _field(1.0,
+    coef_high: float = documented(1.0,
         'upper end of q, r')
 
 

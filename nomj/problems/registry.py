@@ -64,7 +64,7 @@ FAMILIES: dict[str, FamilySpec] = {
                        sigma=round(0.02 + ROBOT_PLANNING_MARGIN / 1.5, 6), bump_normalization="peak",
                        wall_clearance=1.0, start_region="free", start_speed_high=1.5, start_clearance=0.0),
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
-        "delivery-v1 as the robot's planner sees it: obstacles grown by the robot radius, peak-1 bumps"),
+        "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps"),
     "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
                           "scalar LQR, abs terminal cost, varying (xi, x0)"),
     "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),

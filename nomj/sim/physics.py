@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+from nomj.config import documented
+
 import math
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
 
-def _f(default, help_text):
-    return field(default=default, metadata={"help": help_text})
 
 
 @dataclass(frozen=True)
@@ -20,15 +20,15 @@ class PhysicsParams:
     model arrays it names (from the scene's stored nominal copies, so applying twice is safe).
     """
 
-    floor_friction: float = _f(1.0, "sliding friction of floor and wheels (geom_friction[:, 0] of both)")
-    mass_scale: float = _f(1.0, "robot body masses and inertias times this (body_mass, body_inertia)")
-    wheel_radius_error: float = _f(0.0, "true wheel radius = nominal x (1 + error); the tracker keeps the nominal one (geom_size)")
-    actuator_gain: float = _f(1.0, "wheel servo gain kv times this (actuator_gainprm, actuator_biasprm)")
-    force_limit: float = _f(4.0, "wheel torque limit, N·m (actuator_forcerange)")
-    latency_steps: int = _f(0, "control latency: commands act this many control steps late")
-    control_noise: float = _f(0.0, "std of Gaussian noise on wheel speed commands, rad/s")
-    state_noise: float = _f(0.0, "std of Gaussian noise on the measured position (m) and heading (rad)")
-    timestep: float = _f(0.005, "physics timestep, s (opt.timestep)")
+    floor_friction: float = documented(1.0, "sliding friction of floor and wheels (geom_friction[:, 0] of both)")
+    mass_scale: float = documented(1.0, "robot body masses and inertias times this (body_mass, body_inertia)")
+    wheel_radius_error: float = documented(0.0, "true wheel radius = nominal x (1 + error); the tracker keeps the nominal one (geom_size)")
+    actuator_gain: float = documented(1.0, "wheel servo gain kv times this (actuator_gainprm, actuator_biasprm)")
+    force_limit: float = documented(4.0, "wheel torque limit, N·m (actuator_forcerange)")
+    latency_steps: int = documented(0, "control latency: commands act this many control steps late")
+    control_noise: float = documented(0.0, "std of Gaussian noise on wheel speed commands, rad/s")
+    state_noise: float = documented(0.0, "std of Gaussian noise on the measured position (m) and heading (rad)")
+    timestep: float = documented(0.005, "physics timestep, s (opt.timestep)")
 
     def __post_init__(self):
         for f in fields(self):
