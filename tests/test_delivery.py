@@ -220,3 +220,40 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path():
     xy = np.array([r["state"][:2] for r in res.records])
     k = int(np.argmin(np.abs(xy[:, 1] - 0.5)))
     assert abs(xy[k, 0] - 0.88) > 1.5 * 0.02 + 0.018
+
+
+def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
+    from nomj.eval.episodes import EpisodeSpec, pedestrian_motion, sample_task
+    spec = EpisodeSpec(seed=3, pedestrian_speed=0.1)
+    _, task = sample_task(spec)
+    while not task.bumps:
+        spec = dataclasses.replace(spec, seed=spec.seed + 1)
+        _, task = sample_task(spec)
+    assert all(b.velocity is not None and max(map(abs, b.velocity)) <= 0.1 for b in task.bumps)
+    motion = pedestrian_motion(task, DEFAULT_UNITS)
+    t = 10.0  # s = 0.5 paper time units
+    expected = (np.array(task.bumps[0].center) + 0.5 * np.array(task.bumps[0].velocity)) * 10
+    np.testing.assert_allclose(motion(t)[0], expected)
+
+    class Still:
+        name = "still"
+
+        def reset(self, task):
+            pass
+
+        def act(self, obs):
+            return Action(np.zeros(2))
+
+    # a pedestrian walking past a robot at rest: unseen far away, seen when within R (‖·‖∞)
+    ped = Bump((0.2, 0.5), 0.02, velocity=(0.2, 0.0))
+    task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (ped,))
+    res = run_episode(build_scene(task), Still(), config=EpisodeConfig(max_time=60.0, stop_on_collision=False),
+                      sensor=RadiusSensor(R), pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS))
+    for r in res.records[:-1]:
+        x_ped = r["pedestrians"][0][0] / 10
+        gap = abs(x_ped - r["state"][0])
+        if abs(gap - R) < 1e-3:  # on the boundary itself, leave the rounding to the sensor
+            continue
+        near = gap <= R
+        assert (r["detections"]["visible"] == [0]) == near, (r["t"], x_ped)
+    assert any(r["detections"]["visible"] for r in res.records[:-1])
