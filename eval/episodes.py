@@ -12,8 +12,7 @@ from nomj.config import documented
 import dataclasses
 import datetime as _dt
 import json
-import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

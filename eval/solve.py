@@ -26,7 +26,7 @@ import torch
 from nomj.plan import Plan
 from nomj.problems import LQRProblem, Problem
 from nomj.problems.lqr import optimal_control
-from nomj.solvers import NLPSolver, evaluate_cost
+from nomj.solvers import NLPSolver
 
 
 def cpu_model() -> str:

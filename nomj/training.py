@@ -18,14 +18,14 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from .operators import OperatorBase, build_operator, default_operator
-from .problems import Problem, make, make_from_config
+from .problems import Problem, make_from_config
 
 FORMAT_VERSION = 1
 

@@ -1,10 +1,9 @@
 """Operators: shapes, permutation invariance, gradients to every parameter, padding."""
 
-import numpy as np
 import pytest
 import torch
 
-from nomj.operators import DeliveryOperator, DeepSetsOperator, MazeOperator, default_operator, featurize
+from nomj.operators import DeliveryOperator, MazeOperator, default_operator, featurize
 from nomj.problems import make
 
 

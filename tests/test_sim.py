@@ -1,12 +1,10 @@
 """MuJoCo world: scenes, units, tracking, physics parameters, episodes, contacts."""
 
-import dataclasses
 import math
 
 import mujoco
 import numpy as np
 import pytest
-import torch
 
 from nomj.controllers.open_loop import OpenLoop
 from nomj.plan import Plan

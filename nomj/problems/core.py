@@ -29,7 +29,7 @@ from __future__ import annotations
 from nomj.config import documented
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from typing import Sequence
 
 import casadi as ca

@@ -5,9 +5,8 @@ from __future__ import annotations
 from nomj.config import documented
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
-import numpy as np
 
 
 

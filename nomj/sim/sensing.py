@@ -16,7 +16,6 @@ Both record a per-pedestrian state for the renderer: ``active`` (visible now), `
 
 from __future__ import annotations
 
-import math
 
 import mujoco
 import numpy as np
