@@ -15,7 +15,7 @@
     <texture name="grid" type="2d" builtin="checker" width="512" height="512"
              rgb1="0.92 0.92 0.92" rgb2="0.82 0.84 0.86"/>
     <material name="floor" texture="grid" texrepeat="10 10" reflectance="0.05"/>
-    <material name="wall" rgba="0.55 0.55 0.55 1"/>
+    <material name="wall" rgba="0.32 0.32 0.34 1" specular="0" shininess="0"/>
     <material name="pedestrian" rgba="0.85 0.2 0.2 1"/>
   </asset>
   <include file="robot.xml"/>
