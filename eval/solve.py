@@ -39,6 +39,13 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def versions() -> dict:
+    import casadi
+    import nomj
+    return {"nomj": nomj.__version__, "torch": torch.__version__, "casadi": casadi.__version__,
+            "numpy": np.__version__, "python": platform.python_version()}
+
+
 def operator_plans(problem: Problem, operator, tasks) -> list[Plan]:
     """Plans of an operator for a list of tasks (one batched forward)."""
     env = problem.tensors(tasks)
@@ -138,7 +145,7 @@ def bench_solve(problem: Problem, operator, n_tasks: int = 100, seed: int = 2024
     tasks = problem.sample_tasks(n_tasks, seed)
     report = {"family": problem.family_id, "seed": seed, "n_tasks": n_tasks,
               "torch_threads": torch.get_num_threads(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
-              "operator": operator.spec()}
+              "versions": versions(), "operator": operator.spec()}
     no_plans = operator_plans(problem, operator, tasks)
     report["no_timing"] = time_operator(problem, operator, tasks)
     methods: dict[str, list[Plan]] = {}
@@ -164,7 +171,7 @@ def format_report(r: dict) -> str:
     lines = [f"nomj bench solve {r['family']}: {r['n_tasks']} held-out tasks (seed {r['seed']}), "
              f"{r['torch_threads']} torch threads, {r['cpu']}",
              "",
-             f"| method | mean J | median J | failures | terminal err | latency median ms | p99 ms | NO better |",
+             "| method | mean J | median J | failures | terminal err | latency median ms | p99 ms | NO better |",
              "|---|---|---|---|---|---|---|---|"]
     for name, m in r["methods"].items():
         lat = m.get("latency")

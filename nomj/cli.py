@@ -81,7 +81,12 @@ def _cmd_train(args) -> int:
     problem = make(args.family, **_key_values(args.set, "--set"))
     config = _dataclass_from_args(TrainConfig, args)
     config.validate()
-    operator = default_operator(problem, **_key_values(args.operator, "--operator"))
+    if args.init:  # fine-tune: the architecture and weights of another checkpoint, this family's problem
+        from nomj.training import load_checkpoint
+        _, operator, meta, _ = load_checkpoint(args.init)
+        print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
+    else:
+        operator = default_operator(problem, **_key_values(args.operator, "--operator"))
     out = args.out or f"runs/train/{problem.family_id}/model.pt"
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
@@ -203,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("family", help="family id, e.g. unicycle-v1 (see `nomj families`)")
     p.add_argument("--out", default=None, help="checkpoint path (default runs/train/FAMILY/model.pt)")
     p.add_argument("--resume", default=None, help="continue from a <checkpoint>.last file")
+    p.add_argument("--init", default=None, help="start from the weights (and architecture) of a checkpoint")
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
     p.add_argument("--operator", nargs="*", metavar="KEY=VALUE", help="override operator constructor arguments")
     add_dataclass_args(p, TrainConfig)

@@ -133,22 +133,22 @@ class NLPSolver:
         self._unpack = ca.Function("unpack", [nlp["x"]],
                                    [ca.horzcat(*Xs).T, ca.horzcat(*Us).T,
                                     Ts[0] if free else ca.MX(float(p.config.horizon))])
-        self._pack = self._make_pack(nlp["x"], Xs, Us, Ts if free else None, lqr)
+        self._pack = self._make_pack(free, lqr)
         self.n_vars, self.n_constraints = nlp["x"].shape[0], nlp["g"].shape[0]
 
-    def _make_pack(self, x, Xs, Us, Ts, lqr):
+    def _make_pack(self, free: bool, lqr: bool):
         """Map (states, controls, T) to the stage-ordered decision vector."""
-        N, nx, nu = self.problem.n_steps, self.problem.nx, self.problem.nu
+        N = self.problem.n_steps
 
         def pack(states, controls, T, slack=0.0):
             parts = []
             for k in range(N):
                 parts.append(states[k])
-                if Ts is not None:
+                if free:
                     parts.append([T])
                 parts.append(controls[k])
             parts.append(states[N])
-            if Ts is not None:
+            if free:
                 parts.append([T])
             if lqr:
                 parts.append([slack])

@@ -205,7 +205,7 @@ def test_goal_termination_and_metrics():
 def test_robot_planning_view_is_the_grown_delivery_task():
     from nomj.problems.registry import ROBOT_PLANNING_MARGIN
     from nomj.sim.scene import planning_margin
-    assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.05))
+    assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.3))
     task = make("delivery").sample_tasks(1, seed=0)[0]
     grown = inflate_task(task, ROBOT_PLANNING_MARGIN)
     robot = make("delivery-robot")

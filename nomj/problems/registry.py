@@ -26,9 +26,12 @@ class FamilySpec:
 
 
 #: Obstacle growth of the robot's planning view, paper units: the robot's footprint radius
-#: (0.18 m) plus 0.05 m of safety, in nomj's 10 m arena. ``nomj.sim.scene.planning_margin``
+#: (0.18 m) plus three transition widths of the wall sigmoid (3/λ = 0.03, i.e. 0.3 m) in nomj's
+#: 10 m arena. The sigmoid barrier is only 0.5 on a wall's face and ~0.05 a width 1/λ outside,
+#: so plans hug the grown walls and cut their corners; with a margin of the robot radius plus
+#: 5 cm, 53 of 100 MuJoCo NO-MPC episodes ended on a wall. ``nomj.sim.scene.planning_margin``
 #: computes the same number from the robot model (a test keeps the two equal).
-ROBOT_PLANNING_MARGIN = 0.023
+ROBOT_PLANNING_MARGIN = 0.048
 _GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
                       d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
 
