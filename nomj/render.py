@@ -294,7 +294,8 @@ def render_episode(scene, records, plans, path, fps: int = 20, speed: float = 4.
     frame_times = np.arange(0.0, times[-1] + 1e-9, speed / fps)
     idx = np.minimum(np.searchsorted(times, frame_times), len(records) - 1)
     plan_times = np.array([p["t"] for p in plans]) if plans else np.array([])
-    walls, bumps, x0, target = _geometry(scene)
+    from nomj.sim.scene import task_geometry
+    walls, bumps, x0, target = task_geometry(scene.task)
     xy = np.array([r["qpos"][scene.root_qpos:scene.root_qpos + 2] for r in records])
     frames = []
     t0 = time.perf_counter()
@@ -323,7 +324,3 @@ def _yaw(quat) -> float:
     w, x, y, z = quat
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
-
-def _geometry(scene):
-    from nomj.sim.scene import task_geometry
-    return task_geometry(scene.task)

@@ -105,24 +105,8 @@ def robot_contacts(scene: Scene, data: mujoco.MjData) -> list[tuple[str, str]]:
     return out
 
 
-def clearances(scene: Scene, data: mujoco.MjData, position_si) -> dict[str, float]:
-    """Gap (m) between the robot's footprint disc and each wall box and pedestrian cylinder."""
-    x, y = float(position_si[0]), float(position_si[1])
-    out = {}
-    if len(scene.wall_boxes):
-        b = scene.wall_boxes
-        dx = np.maximum(np.maximum(b[:, 0] - x, 0.0), x - b[:, 1])
-        dy = np.maximum(np.maximum(b[:, 2] - y, 0.0), y - b[:, 3])
-        gaps = np.hypot(dx, dy) - ROBOT_RADIUS
-        out.update({f"wall_{i}": float(g) for i, g in enumerate(gaps)})
-    for j, mocap in enumerate(scene.pedestrian_mocap):
-        c = data.mocap_pos[mocap]
-        out[f"ped_{j}"] = math.hypot(x - c[0], y - c[1]) - ROBOT_RADIUS - scene.pedestrian_radii[j]
-    return out
-
-
 def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tuple[float, str | None]:
-    """Smallest gap (m) to any wall or pedestrian and its name; the per-step fast path of :func:`clearances`."""
+    """Smallest gap (m) between the robot's footprint disc and any wall box or pedestrian cylinder, and its name."""
     best, name = math.inf, None
     b = scene.wall_boxes
     if len(b):

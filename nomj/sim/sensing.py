@@ -22,7 +22,7 @@ import numpy as np
 
 from nomj.problems.tasks import Bump
 
-from .scene import Scene, task_geometry
+from .scene import Scene
 
 
 class _Memory:
@@ -51,7 +51,7 @@ class RadiusSensor:
 
     def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
         L = scene.units.length
-        _, bumps, _, _ = task_geometry(scene.task)
+        bumps = scene.task.bumps  # the task's own bumps: σ and h of each pedestrian
         x = np.asarray(state_si[:2]) / L
         visible, ids = [], []
         for j, mocap in enumerate(scene.pedestrian_mocap):

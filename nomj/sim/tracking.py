@@ -26,10 +26,6 @@ from nomj.units import DEFAULT_UNITS, Units
 from .scene import HALF_TRACK, WHEEL_RADIUS
 
 
-def wrap_angle(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
 def diff_drive_ik(v: float, omega: float, wheel_radius: float = WHEEL_RADIUS, half_track: float = HALF_TRACK):
     """Wheel angular speeds (left, right) in rad/s for body speed ``v`` (m/s) and yaw rate ``ω`` (rad/s)."""
     return np.array([(v - omega * half_track) / wheel_radius, (v + omega * half_track) / wheel_radius])
