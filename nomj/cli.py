@@ -97,6 +97,18 @@ def _cmd_train(args) -> int:
     return 0
 
 
+def _cmd_dataset(args) -> int:
+    from nomj.dataset import solve_dataset
+    from nomj.problems import make
+
+    problem = make(args.family, **_key_values(args.set, "--set"))
+    out = args.out or f"runs/data/{problem.family_id}.npz"
+    path = solve_dataset(problem, args.n, out, seed=args.seed, multistart=args.multistart, workers=args.workers,
+                         progress=args.progress)
+    print(f"wrote {path}")
+    return 0
+
+
 def _cmd_bench_solve(args) -> int:
     from nomj.eval.solve import bench_solve, format_report, write_report
     from nomj.training import load_checkpoint, shipped_checkpoint
@@ -213,6 +225,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator", nargs="*", metavar="KEY=VALUE", help="override operator constructor arguments")
     add_dataclass_args(p, TrainConfig)
     p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("dataset", help="solve a family's sampled tasks with multi-start IPOPT (a teacher for train)")
+    p.add_argument("family", help="family id (see `nomj families`)")
+    p.add_argument("--n", type=int, default=2000, help="number of tasks (default 2000)")
+    p.add_argument("--seed", type=int, default=12345, help="task seed (default 12345, apart from training seeds)")
+    p.add_argument("--multistart", type=int, default=4, help="IPOPT starts per task, best kept (default 4)")
+    p.add_argument("--workers", type=int, default=1, help="solver processes (default 1)")
+    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
+    p.add_argument("--out", default=None, help="output .npz (default runs/data/FAMILY.npz)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
+    p.set_defaults(func=_cmd_dataset)
 
     bench = sub.add_parser("bench", help="benchmarks (speed and quality, ratios measured in one run)")
     bsub = bench.add_subparsers(dest="bench_command", metavar="BENCH")

@@ -55,6 +55,11 @@ class TrainConfig:
     sharpness_start: float = documented(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
                                 "anneal geometrically to the family's value (0 = off); see anneal_fraction")
     anneal_fraction: float = documented(0.5, "fraction of the steps over which the sharpness is annealed")
+    teacher: str = documented("", "solver-labelled dataset (`nomj dataset`) to regress toward early in training; "
+                              "'' = the paper's cost-only training")
+    teacher_weight: float = documented(100.0, "initial weight of the teacher regression term (fades linearly to 0)")
+    teacher_fraction: float = documented(0.3, "fraction of the steps after which the teacher term is 0 and the "
+                                         "loss is the paper's cost J alone")
     progress: bool = documented(True, "show a progress bar")
 
     def validate(self):
@@ -66,6 +71,9 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
+        if self.teacher_weight < 0 or not 0 <= self.teacher_fraction <= 1:
+            raise ValueError(f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
+                             f"{self.teacher_weight!r}, {self.teacher_fraction!r}")
         if self.n_train < 0 or self.n_val < 1:
             raise ValueError(f"n_train/n_val: need n_train >= 0 and n_val >= 1, got {self.n_train}, {self.n_val}")
 
@@ -103,6 +111,38 @@ def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k:
     t_err = (T2 - (T * (1.0 - k / n)).detach()) ** 2
     u_err = ((u2[:, 0] - u[:, k].detach()) ** 2).sum(-1) / 100.0
     return J2, t_err + u_err
+
+
+class TeacherTerm:
+    """Regression toward solver plans (``nomj dataset``): ``|u - u*|²/u_scale² + (log T - log T*)²``.
+
+    Controls are compared on the shared normalized grid ``s_k = k/N`` (both plans have N steps
+    of ``T/N``). Only converged solves with T* below 95 % of the solver's bound are kept. The
+    term only steers early training into the solver's homotopy class (around the walls, not
+    through them); its weight fades to 0 and the rest of training is the paper's cost J.
+    """
+
+    def __init__(self, problem: Problem, path, u_scale: float = 1.0):
+        from .dataset import load_dataset
+        data = load_dataset(path, problem)
+        keep = data["success"] & np.isfinite(data["cost"]) & (data["horizon"] > 0)
+        if problem.free_time:
+            keep &= data["horizon"] < 0.95 * float(data["horizon"].max())
+        if not keep.any():
+            raise ValueError(f"teacher {path}: no converged solves to learn from")
+        idx = np.flatnonzero(keep)
+        self.env = problem.tensors([data["tasks"][i] for i in idx])
+        self.u = torch.as_tensor(data["controls"][idx], dtype=torch.float32)
+        self.logT = torch.log(torch.as_tensor(data["horizon"][idx], dtype=torch.float32))
+        self.u_scale, self.n, self.free_time = u_scale, len(idx), problem.free_time
+
+    def loss(self, problem: Problem, operator: OperatorBase, idx: torch.Tensor) -> torch.Tensor:
+        env = {k: v[idx] for k, v in self.env.items()}
+        u, T = operator.plan(problem, env)
+        err = ((u - self.u[idx]) ** 2).sum(-1).mean(-1) / self.u_scale ** 2
+        if self.free_time and T is not None:
+            err = err + (torch.log(T) - self.logT[idx]) ** 2
+        return err.mean()
 
 
 # --------------------------------------------------------------------------------------------
@@ -236,6 +276,9 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
         lam = config.sharpness_start * (target_sharpness / config.sharpness_start) ** frac
         return type(final_problem)(final_problem.family_id, dataclasses.replace(final_problem.config, sharpness=lam))
 
+    teacher = TeacherTerm(final_problem, config.teacher) if config.teacher else None
+    teacher_steps = config.teacher_fraction * config.steps
+
     opt = torch.optim.Adam(operator.parameters(), lr=config.lr)
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=config.decay_steps, gamma=config.decay_rate)
     if optimizer_state is not None:
@@ -281,6 +324,10 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)
             loss = loss + config.restart_weight * J2.mean() + config.consistency_weight * consistency.mean()
+        w_teacher = config.teacher_weight * max(0.0, 1.0 - step / teacher_steps) if teacher and teacher_steps else 0.0
+        if w_teacher > 0:
+            idx = torch.as_tensor(rng.integers(0, teacher.n, config.batch_size))
+            loss = loss + w_teacher * teacher.loss(problem, operator, idx)
         if not torch.isfinite(loss):
             raise FloatingPointError(f"training diverged at step {step}: loss {float(loss)}")
         opt.zero_grad(set_to_none=True)

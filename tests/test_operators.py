@@ -92,3 +92,24 @@ def test_every_parameter_gets_a_gradient(family):
     problem.cost(env, u, T).mean().backward()
     missing = [n for n, p in op.named_parameters() if p.grad is None or not torch.any(p.grad != 0)]
     assert not missing, missing
+
+
+def test_compiled_planner_matches_the_eager_operator():
+    import dataclasses
+
+    import numpy as np
+
+    from nomj.planners import OperatorPlanner
+    problem = make("delivery-robot-v1")
+    op = default_operator(problem)
+    fast, eager = OperatorPlanner(problem, op, compiled=True), OperatorPlanner(problem, op, compiled=False)
+    tasks = problem.sample_tasks(12, seed=5)
+    counts = set()
+    for task in tasks + [dataclasses.replace(tasks[0], bumps=())]:
+        a, b = fast(task), eager(task)
+        counts.add(len(task.bumps))
+        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-6)
+        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-6)
+        assert a.horizon == pytest.approx(b.horizon, abs=1e-6)
+    assert counts == {0, 1, 2}  # one trace serves every obstacle count (tasks are padded)
+    assert len(fast._traced) == 1
