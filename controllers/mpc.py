@@ -12,9 +12,23 @@ target.
   the previous solution shifted by the elapsed time; when IPOPT fails the controller keeps the
   previous plan (``fallback: previous-plan``) or, with none, stops (``fallback: stop``), and
   records which.
+
+Both can keep the better plan (``keep_better``): the new plan's cost J from the current state is
+compared with that of the previous plan's remaining tail under the same (current) view, and the
+lower one is followed. If nothing new is seen, following the tail is feasible and its cost only
+falls as time passes (the standard argument for MPC with a shifted candidate), so a replan can
+never make the plan worse; a newly seen pedestrian raises the tail's cost and lets the new plan
+win. This guards against the planner's bad local answers: measured in issue 5, warm-started
+IPOPT sometimes collapses to ``T = t_min`` when a pedestrian appears (the running barrier
+vanishes with the horizon; the robot then stands still until the episode times out). For the
+NLP, the first solve, a solve after the visible pedestrians changed and a warm-started solve
+more than 10 % worse than the tail are repeated from cold starts (``recover_starts``, the zero
+guess and random guesses; the best converged plan is kept) before the comparison.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 
@@ -53,6 +67,24 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
     return None
 
 
+def plan_costs(problem, task: DeliveryTask, plans) -> list[float]:
+    """J of each plan's controls followed from the task's current state, in one batched call.
+
+    The problem's own (torch) cost, in float64: the number the operator is trained on and the
+    NLP minimizes.
+    """
+    import torch
+    env = problem.tensors([task], dtype=torch.float64)
+    n = {len(p.controls) for p in plans}
+    if len(n) > 1:  # different grids: one call each
+        return [plan_costs(problem, task, [p])[0] for p in plans]
+    env = {k: v.expand(len(plans), *v.shape[1:]) for k, v in env.items()}
+    u = torch.as_tensor(np.stack([np.asarray(p.controls, float) for p in plans]))
+    T = torch.tensor([p.horizon for p in plans], dtype=torch.float64) if problem.free_time else None
+    with torch.inference_mode():
+        return problem.cost(env, u, T).tolist()
+
+
 class MPCController:
     """Receding-horizon control with a planner (see module docstring).
 
@@ -71,19 +103,25 @@ class MPCController:
         fallback: optional safety layer — a planner (e.g. the NLP) asked, warm-started from the
             first plan, whenever that plan's predicted states enter an obstacle of the view
             (:func:`plan_collides`); its plan is used when it is collision-free.
+        keep_better: follow whichever of the new plan and the previous plan's tail has the lower
+            cost J under the current view (module docstring); needs ``planner.problem``.
     """
 
     name = "mpc"
 
     def __init__(self, planner, units: Units = DEFAULT_UNITS, replan_every: float = 0.04,
                  replan_on_detection: bool = True, task_view=None, gains: TrackingGains = TrackingGains(),
-                 warm_start: bool = False, fallback=None, terminal_radius: float = 0.0):
+                 warm_start: bool = False, fallback=None, terminal_radius: float = 0.0,
+                 keep_better: bool = False):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
         self.planner, self.units, self.replan_every = planner, units, replan_every
         self.replan_on_detection, self.task_view, self.gains = replan_on_detection, task_view, gains
         self.warm_start, self.fallback = warm_start, fallback
         self.terminal_radius = terminal_radius
+        self.keep_better = keep_better
+        if keep_better and getattr(planner, "problem", None) is None:
+            raise ValueError("keep_better: the planner has no .problem to evaluate plan costs with")
 
     def reset(self, task) -> None:
         self.task = task
@@ -94,19 +132,43 @@ class MPCController:
         self.visible_key = None
         self.fallbacks = 0
         self.safety_calls = 0
+        self.kept = 0
+        self._last_bumps = None
 
     def view(self, obs: Observation) -> DeliveryTask:
         task = DeliveryTask(tuple(float(v) for v in obs.state), tuple(float(v) for v in obs.target),
                             self.task.walls, tuple(obs.bumps))
         return self.task_view(task) if self.task_view else task
 
+    recover_tol = 0.1  # relative excess over the tail's cost that triggers :meth:`recover`
+
+    def recover(self, view: DeliveryTask, plan: Plan, tail_cost: float) -> Plan:
+        """Hook: a second attempt (NLP-MPC: cold starts) for the first plan, when the visible
+        pedestrians changed, or when the new plan is worse than the previous tail."""
+        return plan
+
     def _replan(self, obs: Observation) -> dict:
-        warm = None
-        if self.warm_start and self.plan is not None:
-            warm = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
+        tail = None
+        if (self.warm_start or self.keep_better) and self.plan is not None:
+            tail = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
         view = self.view(obs)
-        plan = self.planner(view, warm_start=warm)
+        plan = self.planner(view, warm_start=tail if self.warm_start else None)
         info = {"T": plan.horizon}
+        if self.keep_better:
+            bumps = tuple(b.center for b in view.bumps)
+            changed, self._last_bumps = bumps != self._last_bumps, bumps
+            if tail is None:
+                if changed or not plan.success:  # first plan: a second attempt (cold starts for the NLP)
+                    plan = self.recover(view, plan, float("inf"))
+            else:
+                new_cost, tail_cost = plan_costs(self.planner.problem, view, [plan, tail])
+                if changed or not plan.success or new_cost > (1.0 + self.recover_tol) * tail_cost:
+                    plan = self.recover(view, plan, tail_cost)
+                    new_cost = plan_costs(self.planner.problem, view, [plan])[0]
+                if not plan.success or new_cost > tail_cost:  # follow the tail of the previous plan from here
+                    self.kept += 1
+                    info.update(kept="previous", T=tail.horizon)
+                    plan = dataclasses.replace(tail, success=True, status="kept", cost=tail_cost)
         if self.fallback is not None and plan.success:
             hit = plan_collides(view, plan)
             if hit:
@@ -171,10 +233,35 @@ class SafeNOMPC(MPCController):
 
 
 class NLPMPC(MPCController):
-    """MPC with the casadi NLP as planner, warm-started from the shifted previous solution."""
+    """MPC with the casadi NLP as planner, warm-started from the shifted previous solution.
+
+    Args:
+        recover_starts: with ``keep_better``, the first plan, a plan after the visible
+            pedestrians changed, and a warm-started solution more than 10 % costlier than the
+            previous plan's tail are re-solved from this many cold starts (the better of the two
+            solves kept; 0 = off).
+    """
 
     name = "nlp-mpc"
 
-    def __init__(self, planner, **kwargs):
+    def __init__(self, planner, recover_starts: int = 3, **kwargs):
         kwargs.setdefault("warm_start", True)
         super().__init__(planner, **kwargs)
+        self.recover_starts = recover_starts
+        self.recoveries = 0
+
+    def reset(self, task) -> None:
+        super().reset(task)
+        self.recoveries = 0
+
+    def recover(self, view, plan, tail_cost):
+        if self.recover_starts < 1 or not hasattr(self.planner, "solver"):
+            return plan
+        self.recoveries += 1
+        cold = self.planner.solver.solve_multistart(view, k=self.recover_starts, seed=self.recoveries)
+        if not cold.success:
+            return plan
+        if not plan.success:
+            return cold
+        c_plan, c_cold = plan_costs(self.planner.problem, view, [plan, cold])
+        return cold if c_cold < c_plan else plan

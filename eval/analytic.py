@@ -22,25 +22,34 @@ from nomj.units import DEFAULT_UNITS
 
 
 def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float = 0.04, radius: float = 0.15,
-                     tolerance: float = 0.03, max_time: float = 6.0, sub_steps: int = 8, fallback=None) -> dict:
+                     tolerance: float = 0.03, max_time: float = 6.0, sub_steps: int = 8, fallback=None,
+                     keep_better: bool = False) -> dict:
     """One analytic MPC episode; returns success, termination, time, replans, T predictions.
 
     ``fallback``: the safety layer of :class:`~nomj.controllers.mpc.SafeNOMPC` — a planner asked,
     warm-started, when the first plan's predicted states enter an obstacle of the view.
+    ``keep_better``: the controllers' option of the same name (follow the previous plan's tail
+    when it costs less than the new plan under the current view).
     """
-    from nomj.controllers.mpc import plan_collides
+    from nomj.controllers.mpc import plan_collides, plan_costs, shift_plan
     r_robot = ROBOT_RADIUS / DEFAULT_UNITS.length
     x = np.asarray(task.x0, dtype=float)
     target = np.asarray(task.target)
-    t, replans, horizons = 0.0, 0, []
+    t, replans, horizons, kept, prev = 0.0, 0, [], 0, None
     path = [x.copy()]
     while t < max_time:
         if math.hypot(*(x[:2] - target[:2])) <= tolerance:
-            return {"termination": "goal", "success": True, "time": t, "replans": replans, "horizons": horizons,
+            return {"termination": "goal", "success": True, "time": t, "replans": replans, "kept": kept, "horizons": horizons,
                     "path": np.array(path)}
         visible = tuple(b for b in task.bumps if max(abs(b.center[0] - x[0]), abs(b.center[1] - x[1])) <= radius)
         view = inflate_task(DeliveryTask(tuple(x), task.target, task.walls, visible), ROBOT_PLANNING_MARGIN)
-        plan = planner(view)
+        new = planner(view)
+        if keep_better and prev is not None:
+            tail = shift_plan(prev, replan_every)
+            c_new, c_tail = plan_costs(planner.problem, view, [new, tail])
+            if c_tail < c_new:
+                new, kept = tail, kept + 1
+        plan = prev = new
         if fallback is not None and plan_collides(view, plan):
             safe = fallback(view, warm_start=plan)
             if safe.success and not plan_collides(view, safe):
@@ -54,14 +63,14 @@ def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float 
             x = x + h * np.asarray(dynamics(x[None], plan.controls[k][None]))[0]
             path.append(x.copy())
             if math.hypot(*(x[:2] - target[:2])) <= tolerance:  # checked at every sub-step, as MuJoCo's runner does
-                return {"termination": "goal", "success": True, "time": t + (i + 1) * h, "replans": replans,
+                return {"termination": "goal", "success": True, "time": t + (i + 1) * h, "replans": replans, "kept": kept,
                         "horizons": horizons, "path": np.array(path)}
             hit = _collision(x, task, r_robot)
             if hit:
                 return {"termination": "collision", "success": False, "collision_with": hit, "time": t,
-                        "replans": replans, "horizons": horizons, "path": np.array(path)}
+                        "replans": replans, "kept": kept, "horizons": horizons, "path": np.array(path)}
         t += replan_every
-    return {"termination": "timeout", "success": False, "time": t, "replans": replans, "horizons": horizons,
+    return {"termination": "timeout", "success": False, "time": t, "replans": replans, "kept": kept, "horizons": horizons,
             "path": np.array(path)}
 
 

@@ -43,6 +43,8 @@ class EpisodeSpec:
     replan_on_detection: bool = documented(True, "MPC: also replan when the visible pedestrians change")
     terminal_radius: float = documented(0.0, "MPC: a terminal controller drives straight at the target within this "
                                 "distance (paper units; 0 = off, the planner runs to the end)")
+    keep_better: bool = documented(True, "MPC: follow the lower-cost of the new plan and the previous plan's tail "
+                                   "(J under the current view; NLP-MPC re-solves from cold starts first)")
     pedestrian_speed: float = documented(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
     max_time: float = documented(0.0, "episode time limit, s (0 = 1.5 x the reference horizon + 20 s)")
     control_dt: float = documented(0.05, "tracking control period, s")
@@ -100,7 +102,7 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
-              task_view=view, terminal_radius=spec.terminal_radius)
+              task_view=view, terminal_radius=spec.terminal_radius, keep_better=spec.keep_better)
     if spec.controller == "no-mpc":
         return NOMPC(planner or make_planner(spec, "operator"), **kw)
     if spec.controller == "no-mpc+nlp":

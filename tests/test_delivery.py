@@ -257,3 +257,75 @@ def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
         near = gap <= R
         assert (r["detections"]["visible"] == [0]) == near, (r["t"], x_ped)
     assert any(r["detections"]["visible"] for r in res.records[:-1])
+
+
+class _SequencePlanner:
+    """Returns the given plans in turn (the last one forever); cold starts return ``cold``."""
+
+    def __init__(self, problem, plans, cold=None):
+        self.problem, self.plans, self.calls, self.cold_calls = problem, plans, 0, 0
+        if cold is not None:
+            outer = self
+
+            class _Solver:
+                def solve_multistart(self, task, k=3, seed=0):
+                    outer.cold_calls += 1
+                    return cold
+            self.solver = _Solver()
+
+    def __call__(self, task, warm_start=None):
+        p = self.plans[min(self.calls, len(self.plans) - 1)]
+        self.calls += 1
+        return p
+
+
+def _straight_plans():
+    x0 = (0.1, 0.1, np.pi / 4, 0.0)
+    n, T = 80, 2.0
+    u = np.zeros((n, 2))
+    u[: n // 2, 1], u[n // 2:, 1] = 1.13, -1.13  # accelerate, then brake: about 1.13 along the diagonal
+    good = Plan(controls=u, states=UNICYCLE.rollout_numpy(x0, u, T / n), horizon=T)
+    still = np.zeros((n, 2))
+    bad = Plan(controls=still, states=UNICYCLE.rollout_numpy(x0, still, 0.05 / n), horizon=0.05)  # T collapsed
+    return DeliveryTask(x0, (0.9, 0.9, np.pi / 4, 0.0)), good, bad
+
+
+def test_keep_better_follows_the_previous_tail_when_the_new_plan_costs_more():
+    from nomj.controllers.mpc import plan_costs
+    problem = make("delivery-robot-v1")
+    task, good, bad = _straight_plans()
+    assert plan_costs(problem, task, [good])[0] < 0.1 * plan_costs(problem, task, [bad])[0]
+    for keep in (False, True):
+        ctrl = NOMPC(_SequencePlanner(problem, [good, bad]), keep_better=keep)
+        ctrl.reset(task)
+        ctrl.act(_obs(0.0, task.x0))
+        b = ctrl.act(_obs(0.9, task.x0))  # a replan: the planner now answers with the collapsed plan
+        assert b.replanned
+        if keep:
+            assert b.info["kept"] == "previous" and ctrl.kept == 1 and b.plan.horizon == pytest.approx(2.0 - 0.045)
+        else:
+            assert "kept" not in b.info and b.plan.horizon == pytest.approx(0.05)
+    # the other way round the new plan wins
+    ctrl = NOMPC(_SequencePlanner(problem, [bad, good]), keep_better=True)
+    ctrl.reset(task)
+    ctrl.act(_obs(0.0, task.x0))
+    b = ctrl.act(_obs(0.9, task.x0))
+    assert "kept" not in b.info and b.plan.horizon == pytest.approx(2.0)
+    with pytest.raises(ValueError, match="keep_better"):
+        NOMPC(_FixedPlanner(good), keep_better=True)
+
+
+def test_nlp_mpc_recovers_from_a_bad_warm_started_solve_with_cold_starts():
+    problem = make("delivery-robot-v1")
+    task, good, bad = _straight_plans()
+    planner = _SequencePlanner(problem, [bad], cold=good)  # every warm-started solve collapses
+    ctrl = NLPMPC(planner, keep_better=True, recover_starts=3)
+    ctrl.reset(task)
+    a = ctrl.act(_obs(0.0, task.x0))  # the first plan is repeated from cold starts
+    assert planner.cold_calls == 1 and a.plan.horizon == pytest.approx(2.0)
+    b = ctrl.act(_obs(0.9, task.x0))  # warm solve far worse than the tail: cold starts again
+    assert planner.cold_calls == 2 and "kept" not in b.info and b.plan.horizon == pytest.approx(2.0)
+    ctrl = NLPMPC(_SequencePlanner(problem, [good, bad]), keep_better=True, recover_starts=0)
+    ctrl.reset(task)
+    ctrl.act(_obs(0.0, task.x0))
+    assert ctrl.act(_obs(0.9, task.x0)).info["kept"] == "previous"  # no cold starts: the tail
