@@ -67,6 +67,19 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
     return None
 
 
+def heading_near_target(state, target) -> np.ndarray:
+    """The state with its heading shifted by a multiple of 2π to within ±π of the target heading.
+
+    The robot at φ and at φ + 2π is the same robot, but the terminal cost ``‖x(T) − x_T‖``
+    compares headings as numbers: of all representatives of the measured yaw (MuJoCo reports
+    it in [−π, π]) the one nearest the target heading is the one whose plan does not turn a
+    full circle, and it keeps the planner's input continuous when the yaw wraps.
+    """
+    out = np.array(state, dtype=float)
+    out[2] = target[2] + (out[2] - target[2] + np.pi) % (2 * np.pi) - np.pi
+    return out
+
+
 def plan_costs(problem, task: DeliveryTask, plans) -> list[float]:
     """J of each plan's controls followed from the task's current state, in one batched call.
 
@@ -136,7 +149,10 @@ class MPCController:
         self._last_bumps = None
 
     def view(self, obs: Observation) -> DeliveryTask:
-        task = DeliveryTask(tuple(float(v) for v in obs.state), tuple(float(v) for v in obs.target),
+        """The planner's task: current state (heading as :func:`heading_near_target`), target,
+        known walls, visible pedestrians (then ``task_view``)."""
+        state = heading_near_target(obs.state, obs.target)
+        task = DeliveryTask(tuple(float(v) for v in state), tuple(float(v) for v in obs.target),
                             self.task.walls, tuple(obs.bumps))
         return self.task_view(task) if self.task_view else task
 

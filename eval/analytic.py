@@ -16,14 +16,13 @@ import math
 import numpy as np
 
 from nomj.problems import DeliveryTask
-from nomj.problems.registry import ROBOT_PLANNING_MARGIN
-from nomj.sim.scene import ROBOT_RADIUS, inflate_task
+from nomj.sim.scene import ROBOT_RADIUS, robot_view
 from nomj.units import DEFAULT_UNITS
 
 
 def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float = 0.04, radius: float = 0.15,
                      tolerance: float = 0.03, max_time: float = 6.0, sub_steps: int = 8, fallback=None,
-                     keep_better: bool = False) -> dict:
+                     keep_better: bool = False, view=None) -> dict:
     """One analytic MPC episode; returns success, termination, time, replans, T predictions.
 
     ``fallback``: the safety layer of :class:`~nomj.controllers.mpc.SafeNOMPC` — a planner asked,
@@ -31,8 +30,9 @@ def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float 
     ``keep_better``: the controllers' option of the same name (follow the previous plan's tail
     when it costs less than the new plan under the current view).
     """
-    from nomj.controllers.mpc import plan_collides, plan_costs, shift_plan
+    from nomj.controllers.mpc import heading_near_target, plan_collides, plan_costs, shift_plan
     r_robot = ROBOT_RADIUS / DEFAULT_UNITS.length
+    view_of = view or robot_view
     x = np.asarray(task.x0, dtype=float)
     target = np.asarray(task.target)
     t, replans, horizons, kept, prev = 0.0, 0, [], 0, None
@@ -42,7 +42,8 @@ def analytic_episode(task: DeliveryTask, planner, dynamics, replan_every: float 
             return {"termination": "goal", "success": True, "time": t, "replans": replans, "kept": kept, "horizons": horizons,
                     "path": np.array(path)}
         visible = tuple(b for b in task.bumps if max(abs(b.center[0] - x[0]), abs(b.center[1] - x[1])) <= radius)
-        view = inflate_task(DeliveryTask(tuple(x), task.target, task.walls, visible), ROBOT_PLANNING_MARGIN)
+        seen = DeliveryTask(tuple(heading_near_target(x, target)), task.target, task.walls, visible)
+        view = view_of(seen)
         new = planner(view)
         if keep_better and prev is not None:
             tail = shift_plan(prev, replan_every)

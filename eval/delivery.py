@@ -21,8 +21,7 @@ import numpy as np
 def reference_time(spec, task, solver=None) -> float | None:
     """``T*`` (s) of the full-information NLP on the robot's view of the task."""
     from nomj.problems import make
-    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
-    from nomj.sim.scene import inflate_task
+    from nomj.sim.scene import robot_view
     from nomj.solvers import NLPSolver
     from nomj.units import DEFAULT_UNITS
 
@@ -30,7 +29,7 @@ def reference_time(spec, task, solver=None) -> float | None:
 
     problem = make(planner_family(spec))
     solver = solver or NLPSolver(problem, "ipopt")
-    plan = solver.solve_multistart(inflate_task(task, ROBOT_PLANNING_MARGIN), k=4, seed=spec.seed)
+    plan = solver.solve_multistart(robot_view(task), k=4, seed=spec.seed)
     if not plan.success:
         return None
     return float(DEFAULT_UNITS.to_si_time(plan.horizon))
@@ -79,6 +78,7 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
                          "final_distance": m["final_distance"], "replans": m["replans"],
                          "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
                          "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
+                         "kept_previous": m["kept_previous"], "cold_restarts": m["cold_restarts"],
                          "real_time_factor": m["real_time_factor"],
                          "n_pedestrians": len(ep.task.bumps)})
     summary = {name: summarize([r for r in rows if r["controller"] == name], latencies.get(name, []))
@@ -113,6 +113,8 @@ def summarize(rows, latencies) -> dict:
         "median_real_time_factor": float(np.median([r["real_time_factor"] for r in rows])),
         "fallbacks": int(sum(r["fallbacks"] for r in rows)),
         "safety_calls": int(sum(r["safety_calls"] for r in rows)),
+        "kept_previous": int(sum(r["kept_previous"] for r in rows)),
+        "cold_restarts": int(sum(r["cold_restarts"] for r in rows)),
     }
 
 

@@ -21,7 +21,7 @@ import torch
 CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
-PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v1", "unicycle-v1": "unicycle-v1"}
+PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
 
 
 
@@ -93,12 +93,9 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
     """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
     from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
-    from nomj.sim.scene import inflate_task
+    from nomj.sim.scene import robot_view
 
-    def view(task):
-        return inflate_task(task, ROBOT_PLANNING_MARGIN)
-
+    view = robot_view
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
@@ -218,6 +215,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
     metrics["sensing"] = spec.sensing
     metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
     metrics["safety_calls"] = getattr(controller, "safety_calls", 0)
+    metrics["kept_previous"] = getattr(controller, "kept", 0)
+    metrics["cold_restarts"] = getattr(controller, "recoveries", 0)
     plan_problem = make(planner_family(spec))
     metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
     run_dir = None
@@ -229,7 +228,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                     "units": dataclasses.asdict(units), "problem_config": dataclasses.asdict(problem.config),
                     "planner_family": planner_family(spec)}
         result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "fallbacks", "safety_calls",
-                                                        "executed_cost")})
+                                                        "kept_previous", "cold_restarts", "executed_cost")})
         write_run(run_dir, result, task, resolved)
         if spec.video:
             from nomj.render import render_episode

@@ -28,7 +28,7 @@ def bench_operators(threads=(1, 2), batch: int = 256, repeats: int = 50, seed: i
     from nomj.operators import default_operator, featurize
     from nomj.problems import make
 
-    problem = make("delivery-robot-v1")
+    problem = make("delivery-robot-v2")
     tasks = problem.sample_tasks(batch, seed)
     out = {"family": problem.family_id, "n_steps": problem.n_steps, "batch": batch, "rows": []}
     env1 = problem.tensors(tasks[:1])

@@ -12,7 +12,7 @@ registers the id), or ``import nomj.envs`` and then ``gymnasium.make("nomj/Deliv
   pedestrian slot ``(c_x, c_y, visible)``; a slot is zero until its pedestrian is within
   ``‖c − x‖∞ ≤ R`` (the paper's sensing rule), and keeps the last seen position afterwards.
 * reward: the negative increment of the delivery cost functional on the robot's view of the task
-  (``delivery-robot-v1``: ``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode
+  (``delivery-robot-v2``: ``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode
   ends), so that the return of an episode is ``-J``.
 * ``terminated`` at the target (``info["success"] = True``) or on a collision; ``truncated`` at
   the time limit.
@@ -42,7 +42,7 @@ class DeliveryEnv(gym.Env):
         from nomj.units import DEFAULT_UNITS
 
         self.problem = make("delivery-v1")
-        self.cost_problem = make("delivery-robot-v1")
+        self.cost_problem = make("delivery-robot-v2")
         self.units = DEFAULT_UNITS
         self.sensing_radius, self.max_time, self.control_dt = sensing_radius, max_time, control_dt
         self.goal_tolerance, self.render_mode = goal_tolerance, render_mode
@@ -58,13 +58,12 @@ class DeliveryEnv(gym.Env):
         super().reset(seed=seed)
         import mujoco
 
-        from nomj.problems.registry import ROBOT_PLANNING_MARGIN
         from nomj.sim.physics import NOMINAL
-        from nomj.sim.scene import build_scene, inflate_task
+        from nomj.sim.scene import build_scene, robot_view
         from nomj.sim.sensing import RadiusSensor
 
         self.task = self.problem.sample(self.np_random)
-        self.view = inflate_task(self.task, ROBOT_PLANNING_MARGIN)
+        self.view = robot_view(self.task)
         self.env_t = self.cost_problem.tensors([self.view], dtype=torch.float64)
         if self._renderer is not None:
             self._renderer.close()

@@ -144,23 +144,38 @@ class DeepSetsOperator(OperatorBase):
         head_width, head_layers: g1.
         time_mode: ``"query"`` or ``"grid"``.
         out_scale: controls are ``out_scale · g1(...)`` (keeps initial outputs O(1)).
+        free_time: also predict the terminal time (grid mode): one more output of g1,
+            ``T = softplus(·) + t_min`` — the free-time form nomj ships for the delivery task
+            (see :func:`default_operator`).
+        u_bound: bound the controls as ``u_bound · tanh(·)`` (0 = unbounded).
+        time_scaled: free-time unicycle controls in time-normalized units: the network's outputs
+            ``(ω̃, ã)`` are applied as ``(ω̃/T, ã/T²)``. For a robot starting at rest the path's
+            geometry then no longer depends on T (T only re-times it), so the gradient on T
+            trades time against energy instead of moving the path (see :func:`default_operator`).
     """
 
     def __init__(self, token_dim: int, global_dim: int, nu: int, n_steps: int, enc_width: int = 200,
                  enc_layers: int = 2, head_width: int = 200, head_layers: int = 2,
-                 time_mode: str = "query", out_scale: float = 1.0):
+                 time_mode: str = "query", out_scale: float = 1.0, free_time: bool = False,
+                 t_min: float = 0.05, u_bound: float = 0.0, time_scaled: bool = False):
         super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps,
                          enc_width=enc_width, enc_layers=enc_layers, head_width=head_width,
-                         head_layers=head_layers, time_mode=time_mode, out_scale=out_scale)
+                         head_layers=head_layers, time_mode=time_mode, out_scale=out_scale,
+                         free_time=free_time, t_min=t_min, u_bound=u_bound, time_scaled=time_scaled)
         if time_mode not in ("query", "grid"):
             raise ValueError(f"time_mode: must be 'query' or 'grid', got {time_mode!r}")
+        if free_time and time_mode != "grid":
+            raise ValueError("free_time: needs time_mode='grid' (T is one output per task)")
+        if time_scaled and not (free_time and nu == 2):
+            raise ValueError("time_scaled: needs free_time=True and nu=2 (unicycle controls (omega, a))")
+        self.free_time, self.t_min, self.u_bound, self.time_scaled = free_time, t_min, u_bound, time_scaled
         self.nu, self.n_steps, self.time_mode, self.out_scale = nu, n_steps, time_mode, out_scale
         self.use_encoder = enc_layers > 0 and token_dim > 0
         pooled = enc_width if self.use_encoder else 0
         if self.use_encoder:
             self.g2 = mlp([token_dim] + [enc_width] * enc_layers, final_activation=True)
         head_in = global_dim + pooled + (1 if time_mode == "query" else 0)
-        head_out = nu if time_mode == "query" else nu * n_steps
+        head_out = nu if time_mode == "query" else nu * n_steps + (1 if free_time else 0)
         self.g1 = mlp([head_in] + [head_width] * (head_layers - 1) + [head_out])
         self.register_buffer("t_grid", torch.arange(n_steps, dtype=torch.float32) / n_steps)
 
@@ -170,12 +185,22 @@ class DeepSetsOperator(OperatorBase):
         if self.use_encoder:
             parts.append(masked_mean(self.g2(tokens), mask))
         cond = torch.cat(parts, -1)
+        T = None
         if self.time_mode == "grid":
-            u = self.g1(cond).reshape(B, self.n_steps, self.nu)
+            out = self.g1(cond)
+            if self.free_time:
+                out, T = out[:, :-1], nn.functional.softplus(out[:, -1] + 1.0) + self.t_min
+            u = out.reshape(B, self.n_steps, self.nu)
         else:
             t = self.t_grid.to(cond.dtype).view(1, -1, 1).expand(B, -1, 1)
             u = self.g1(torch.cat([cond.unsqueeze(1).expand(-1, self.n_steps, -1), t], -1))
-        return self.out_scale * u, None
+        u = self.out_scale * u
+        if self.u_bound:
+            u = self.u_bound * torch.tanh(u / self.u_bound)
+        if self.time_scaled:
+            Tc = T.reshape(-1, 1)
+            u = torch.stack([u[..., 0] / Tc, u[..., 1] / Tc ** 2], -1)
+        return u, T
 
 
 # --------------------------------------------------------------------------------------------
@@ -367,8 +392,17 @@ def default_operator(problem: Problem, **overrides) -> OperatorBase:
     """The operator nomj uses for a family, sized after the paper's Table ``hyper``.
 
     Bumps: g1 and g2 with 2 layers of 200. Unicycle: the table's 300 wide, 4 + 2 layers. Maze:
-    Appendix C. Delivery: Appendix D. LQR: a 3-layer 64-wide g1 (no obstacles). Every family uses
-    ``time_mode="grid"`` by default except the maze operator (Fourier time, as the paper).
+    Appendix C. LQR: a 3-layer 64-wide g1 (no obstacles). Every family uses ``time_mode="grid"``
+    by default except the maze operator (Fourier time, as the paper).
+
+    Delivery: ``architecture="deepsets"`` (default) — a DeepSets grid operator with a terminal-time
+    output and time-scaled controls (g2: 2 x 128 over the 12-d tokens, g1: 4 x 256 -> 80 x 2
+    controls + T); ``architecture="attention"`` — Appendix D's ControlNet + TerminalTimeNet
+    (:class:`DeliveryOperator`). nomj departs from Appendix D here because of what it measured on
+    2 CPU cores (issue 5): the DeepSets form trains ~6x more steps per second (30 vs ~5 at batch
+    128), plans in 0.2 ms instead of 0.7 ms at batch 1, and its closed-loop MPC success in the
+    analytic model after 7 minutes of training (70 %, no wall collisions) beat the attention
+    operator's after ~75 minutes (65 %, 33 % wall collisions).
     """
     tok_dim, glob_dim = feature_dims(problem)
     n, nu = problem.n_steps, problem.nu
@@ -378,6 +412,14 @@ def default_operator(problem: Problem, **overrides) -> OperatorBase:
         return MazeOperator(**kw)
     if isinstance(problem, DeliveryProblem):
         kw = dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n)
+        architecture = overrides.pop("architecture", "deepsets")
+        if architecture not in ("deepsets", "attention"):
+            raise ValueError(f"architecture: must be 'deepsets' or 'attention', got {architecture!r}")
+        if architecture == "deepsets":
+            kw.update(enc_width=128, enc_layers=2, head_width=256, head_layers=4, time_mode="grid",
+                      free_time=True, u_bound=10.0, time_scaled=True)
+            kw.update(overrides)
+            return DeepSetsOperator(**kw)
         kw.update(overrides)
         return DeliveryOperator(**kw)
     if isinstance(problem, UnicycleProblem):

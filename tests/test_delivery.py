@@ -138,7 +138,7 @@ def test_mpc_falls_back_and_records_it():
 
 def test_executed_cost_of_an_euler_trajectory_is_its_J():
     from nomj.eval.episodes import executed_cost
-    problem = make("delivery-robot-v1")
+    problem = make("delivery-robot-v2")
     rng = np.random.default_rng(0)
     n, T = 80, 2.0
     u = np.cumsum(rng.normal(size=(n, 2)), 0) * 0.2
@@ -200,15 +200,14 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path():
     """The shipped delivery operator, in MuJoCo, with radius sensing: a pedestrian stands on the
     straight line to the target; it is unseen at the start, detected on the way, avoided."""
     from nomj.planners import OperatorPlanner
-    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
-    from nomj.sim.scene import inflate_task
+    from nomj.sim.scene import robot_view
     from nomj.training import shipped_checkpoint
 
     torch.set_num_threads(1)
-    planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v1"))
+    planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v2"))
     walls = make("delivery").walls
     task = DeliveryTask((0.88, 0.08, np.pi / 2, 0.0), (0.9, 0.92, np.pi / 2, 0.0), walls, (Bump((0.88, 0.5), 0.02),))
-    ctrl = NOMPC(planner, task_view=lambda t: inflate_task(t, ROBOT_PLANNING_MARGIN))
+    ctrl = NOMPC(planner, task_view=robot_view)
     res = run_episode(build_scene(task), ctrl, config=EpisodeConfig(max_time=80.0), sensor=RadiusSensor(R))
     m = res.metrics
     assert m["termination"] == "goal", m
@@ -292,7 +291,7 @@ def _straight_plans():
 
 def test_keep_better_follows_the_previous_tail_when_the_new_plan_costs_more():
     from nomj.controllers.mpc import plan_costs
-    problem = make("delivery-robot-v1")
+    problem = make("delivery-robot-v2")
     task, good, bad = _straight_plans()
     assert plan_costs(problem, task, [good])[0] < 0.1 * plan_costs(problem, task, [bad])[0]
     for keep in (False, True):
@@ -316,7 +315,7 @@ def test_keep_better_follows_the_previous_tail_when_the_new_plan_costs_more():
 
 
 def test_nlp_mpc_recovers_from_a_bad_warm_started_solve_with_cold_starts():
-    problem = make("delivery-robot-v1")
+    problem = make("delivery-robot-v2")
     task, good, bad = _straight_plans()
     planner = _SequencePlanner(problem, [bad], cold=good)  # every warm-started solve collapses
     ctrl = NLPMPC(planner, keep_better=True, recover_starts=3)

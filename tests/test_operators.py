@@ -94,22 +94,43 @@ def test_every_parameter_gets_a_gradient(family):
     assert not missing, missing
 
 
-def test_compiled_planner_matches_the_eager_operator():
+@pytest.mark.parametrize("architecture", ["deepsets", "attention"])
+def test_compiled_planner_matches_the_eager_operator(architecture):
     import dataclasses
 
     import numpy as np
 
     from nomj.planners import OperatorPlanner
-    problem = make("delivery-robot-v1")
-    op = default_operator(problem)
+    problem = make("delivery-robot-v2")
+    op = default_operator(problem, architecture=architecture)
     fast, eager = OperatorPlanner(problem, op, compiled=True), OperatorPlanner(problem, op, compiled=False)
     tasks = problem.sample_tasks(12, seed=5)
     counts = set()
     for task in tasks + [dataclasses.replace(tasks[0], bumps=())]:
         a, b = fast(task), eager(task)
         counts.add(len(task.bumps))
-        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-6)
-        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-6)
-        assert a.horizon == pytest.approx(b.horizon, abs=1e-6)
+        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-5)
+        assert a.horizon == pytest.approx(b.horizon, abs=1e-5)
     assert counts == {0, 1, 2}  # one trace serves every obstacle count (tasks are padded)
     assert len(fast._traced) == 1
+
+
+def test_time_scaled_controls_retime_a_path_at_rest():
+    from nomj.operators import DeepSetsOperator
+    problem = make("delivery-robot-v2")
+    scaled = default_operator(problem)  # deepsets, time_scaled
+    raw = DeepSetsOperator(**{**scaled.spec()["kwargs"], "time_scaled": False})
+    raw.load_state_dict(scaled.state_dict())
+    env = problem.tensors(problem.sample_tasks(4, seed=3))
+    env["x0"][:, 3] = 0.0  # at rest
+    u, T = scaled.plan(problem, env)
+    w, T2 = raw.plan(problem, env)
+    torch.testing.assert_close(T, T2)
+    torch.testing.assert_close(u * torch.stack([T, T ** 2], -1)[:, None], w)
+    # the same normalized outputs over twice the horizon trace the same path, only slower
+    u_slow = w / torch.stack([2 * T, (2 * T) ** 2], -1)[:, None]
+    xs = problem.rollout(env, u, T)
+    xs_slow = problem.rollout(env, u_slow, 2 * T)
+    torch.testing.assert_close(xs[..., :3], xs_slow[..., :3], atol=1e-5, rtol=0)
+    torch.testing.assert_close(xs_slow[..., 3], xs[..., 3] / 2, atol=1e-5, rtol=0)

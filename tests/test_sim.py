@@ -203,13 +203,17 @@ def test_goal_termination_and_metrics():
 
 
 def test_robot_planning_view_is_the_grown_delivery_task():
-    from nomj.problems.registry import ROBOT_PLANNING_MARGIN
-    from nomj.sim.scene import planning_margin
+    from nomj.problems.registry import PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN, ROBOT_PLANNING_MARGIN
+    from nomj.sim.scene import planning_margin, robot_view
     assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.3))
-    task = make("delivery").sample_tasks(1, seed=0)[0]
-    grown = inflate_task(task, ROBOT_PLANNING_MARGIN)
+    tasks = make("delivery").sample_tasks(6, seed=0)
+    assert any(t.bumps for t in tasks)
     robot = make("delivery-robot")
-    np.testing.assert_allclose([w.as_tuple() for w in grown.walls], [w.as_tuple() for w in robot.walls], atol=1e-9)
-    for b, g in zip(task.bumps, grown.bumps):
-        assert 1.5 * g.sigma == pytest.approx(1.5 * b.sigma + ROBOT_PLANNING_MARGIN)
-        assert g.sigma == pytest.approx(robot.config.sigma)
+    assert robot.family_id == "delivery-robot-v2"
+    for task in tasks:
+        grown = robot_view(task)
+        np.testing.assert_allclose([w.as_tuple() for w in grown.walls], [w.as_tuple() for w in robot.walls], atol=1e-9)
+        for b, g in zip(task.bumps, grown.bumps):
+            assert 1.5 * g.sigma == pytest.approx(1.5 * b.sigma + PEDESTRIAN_PLANNING_MARGIN)
+            assert g.sigma == pytest.approx(robot.config.sigma, abs=1e-6) and g.height == robot.config.bump_height
+            assert g.height == PEDESTRIAN_PLANNING_HEIGHT and g.center == b.center

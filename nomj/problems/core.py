@@ -661,10 +661,17 @@ class DeliveryConfig:
         'target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0')
     goal_high: tuple[float, float] = documented((1.0, 1.0),
         'upper corner of the target box')
+    bump_height: float = documented(1.0, "pedestrian bump height h (paper: 1)")
+    near_start: float = documented(0.0, "probability that a pedestrian is placed near the start, "
+                                   "||c - x0||_inf <= near_start_radius (outside its 1.5 sigma disc) instead of "
+                                   "U([center_low, center_high]^2): the situation MPC replans in, where a "
+                                   "pedestrian is visible only when it is near (0 = the paper's placement)")
+    near_start_radius: float = documented(0.15, "half-width of the box around the start for near-start pedestrians "
+                                          "(the sensing range R)")
     start_region: str = documented("box",
         "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
         "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
-        "controller replans from")
+        "controller replans from; 'mixed': each task draws 'box' or 'free' with probability 1/2")
     start_speed_high: float = documented(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
     start_clearance: float = documented(0.03, "'free' starts keep this distance from walls and pedestrian centres")
     heading_low: float = documented(0.0,
@@ -707,13 +714,13 @@ class DeliveryProblem(Problem):
             Wall(*w).validated(f"walls[{i}]")
         if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
             raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
-        _check_fields(c, positive=("sigma", "sharpness", "norm_eps"),
-                      nonneg=("w1", "w2", "w3", "w4", "wall_clearance"))
+        _check_fields(c, positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius"),
+                      nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"))
         if c.bump_normalization not in BUMP_NORMALIZATIONS:
             raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
                              f"got {c.bump_normalization!r}")
-        if c.start_region not in ("box", "free"):
-            raise ValueError(f"start_region: must be 'box' or 'free', got {c.start_region!r}")
+        if c.start_region not in ("box", "free", "mixed"):
+            raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
 
     @property
     def intrinsic_dim(self) -> int:
@@ -736,6 +743,25 @@ class DeliveryProblem(Problem):
         c = self.config
         goal = rng.uniform(c.goal_low, c.goal_high)
         target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
+        if c.near_start > 0:  # the start first, then pedestrians that may stand near it
+            x0 = self._sample_start(rng, ())
+            start = np.asarray(x0[:2])
+            bumps = []
+            for _ in range(int(rng.integers(0, c.max_bumps + 1))):
+                near = rng.uniform() < c.near_start
+                for _attempt in range(10_000):
+                    if near:
+                        center = start + rng.uniform(-c.near_start_radius, c.near_start_radius, 2)
+                        ok = bool(np.all((center >= 0) & (center <= 1)))
+                    else:
+                        center = rng.uniform(c.center_low, c.center_high, 2)
+                        ok = True
+                    if ok and not self.overlaps_wall(center) and np.hypot(*(center - start)) > 1.5 * c.sigma:
+                        break
+                else:
+                    raise RuntimeError("delivery sampler: no pedestrian position clear of the walls and the start")
+                bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
+            return DeliveryTask(x0, target, self.walls, tuple(bumps))
         bumps = []
         for _ in range(int(rng.integers(0, c.max_bumps + 1))):
             for _attempt in range(10_000):
@@ -744,8 +770,15 @@ class DeliveryProblem(Problem):
                     break
             else:
                 raise RuntimeError("delivery sampler: no pedestrian position clear of the walls")
-            bumps.append(Bump(tuple(center), c.sigma, 1.0))
-        if c.start_region == "free":
+            bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
+        return DeliveryTask(self._sample_start(rng, bumps), target, self.walls, tuple(bumps))
+
+    def _sample_start(self, rng, bumps) -> tuple:
+        c = self.config
+        region = c.start_region
+        if region == "mixed":
+            region = "free" if rng.uniform() < 0.5 else "box"
+        if region == "free":
             for _attempt in range(10_000):
                 start = rng.uniform(0.0, 1.0, 2)
                 clear = all(w.distance(start) >= c.start_clearance for w in self.walls) and all(
@@ -757,8 +790,7 @@ class DeliveryProblem(Problem):
             start = rng.uniform(c.start_low, c.start_high)
             heading = rng.uniform(c.heading_low, c.heading_high)
         speed = rng.uniform(0.0, c.start_speed_high) if c.start_speed_high > 0 else 0.0
-        x0 = (start[0], start[1], heading, speed)
-        return DeliveryTask(x0, target, self.walls, tuple(bumps))
+        return (start[0], start[1], heading, speed)
 
     def arrays(self, tasks, max_bumps=None, max_walls=None):
         tasks = [self.check_task(t) for t in tasks]

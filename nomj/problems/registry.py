@@ -32,6 +32,14 @@ class FamilySpec:
 #: 5 cm, 53 of 100 MuJoCo NO-MPC episodes ended on a wall. ``nomj.sim.scene.planning_margin``
 #: computes the same number from the robot model (a test keeps the two equal).
 ROBOT_PLANNING_MARGIN = 0.048
+#: Growth of the pedestrians in the planning view (delivery-robot-v2): the robot radius plus
+#: 0.62 m — people get a wider berth than walls, and they are seen late (‖c − x‖∞ ≤ R = 1.5 m).
+#: With the wall margin for pedestrians too, the planner's bump was still 0.65 of its peak where
+#: the robot touches the pedestrian, and plans passed within 0.1 m of a pedestrian's centre.
+PEDESTRIAN_PLANNING_MARGIN = 0.08
+#: Height of a pedestrian's bump in the planning view (delivery-robot-v2; the paper's h = 1):
+#: unlike a wall's saturated sigmoid, a Gaussian pushes plans away everywhere, in proportion to h.
+PEDESTRIAN_PLANNING_HEIGHT = 4.0
 _GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
                       d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
 
@@ -68,6 +76,20 @@ FAMILIES: dict[str, FamilySpec] = {
                        wall_clearance=1.0, start_region="free", start_speed_high=1.5, start_clearance=0.0),
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
         "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps"),
+    # v2 (issue 5): starts half from v1's box, half anywhere in free space ('mixed': the box
+    # teaches the route around the walls that MPC episodes take, the free half the states MPC
+    # replans from — 'free' alone left 58 % of analytic MPC episodes on a wall, 'box' alone
+    # drifted off in closed loop), and pedestrians grown by PEDESTRIAN_PLANNING_MARGIN with height
+    # PEDESTRIAN_PLANNING_HEIGHT.
+    "delivery-robot-v2": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
+                       sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6), bump_height=PEDESTRIAN_PLANNING_HEIGHT,
+                       bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
+                       start_clearance=0.0),
+        ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
+        "the robot planner's view of delivery-v1: walls grown by the robot radius, wider and taller "
+        "peak-1 pedestrians, box + free starts"),
     "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
                           "scalar LQR, abs terminal cost, varying (xi, x0)"),
     "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),

@@ -202,7 +202,8 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
-def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5):
+def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5,
+                 pedestrian_margin: float | None = None, pedestrian_height: float | None = None):
     """The task as the planner should see it: obstacles grown by ``margin`` (paper units).
 
     The paper plans for a point. A real robot has a footprint of radius ``ROBOT_RADIUS``; growing
@@ -213,9 +214,11 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
       ``margin``, a conservative stand-in for the disc), clipped to the unit square;
     * a pedestrian drawn with radius ``k·σ`` (``k = pedestrian_radius_factor``, see
       :func:`build_scene`) gets the std ``σ' = σ + margin/k``, whose ``k·σ'`` disc is the
-      pedestrian's disc grown by ``margin``.
+      pedestrian's disc grown by ``margin`` (``pedestrian_margin`` when given: people get their
+      own, usually wider, berth), and the bump height ``pedestrian_height`` when given.
     """
-    if margin <= 0:
+    ped_margin = margin if pedestrian_margin is None else pedestrian_margin
+    if margin <= 0 and ped_margin <= 0:
         return task
     changes = {}
     if hasattr(task, "walls"):
@@ -223,9 +226,18 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
                                       max(0.0, w.y_bottom - margin), min(1.0, w.y_top + margin))
                                  for w in task.walls)
     if hasattr(task, "bumps"):
-        changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + margin / pedestrian_radius_factor)
+        changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + ped_margin / pedestrian_radius_factor,
+                                                     height=b.height if pedestrian_height is None else pedestrian_height)
                                  for b in task.bumps)
     return dataclasses.replace(task, **changes)
+
+
+def robot_view(task: Task) -> Task:
+    """The delivery task as the robot's planner (family ``delivery-robot-v2``) sees it."""
+    from nomj.problems.registry import (PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN,
+                                        ROBOT_PLANNING_MARGIN)
+    return inflate_task(task, ROBOT_PLANNING_MARGIN, pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN,
+                        pedestrian_height=PEDESTRIAN_PLANNING_HEIGHT)
 
 
 def planning_margin(units: Units = DEFAULT_UNITS, extra: float = 0.0) -> float:
