@@ -42,6 +42,7 @@ from nomj.units import DEFAULT_UNITS, Units
 def shift_plan(plan: Plan, elapsed: float, min_horizon: float = 0.05) -> Plan:
     """The tail of ``plan`` after ``elapsed`` (paper time), resampled on a grid of the same size."""
     n = len(plan.controls)
+    elapsed = max(0.0, float(elapsed))
     horizon = max(plan.horizon - elapsed, min_horizon)
     t_old = plan.times
     t_new = elapsed + np.arange(n + 1) * horizon / n
@@ -168,7 +169,11 @@ class MPCController:
         if (self.warm_start or self.keep_better) and self.plan is not None:
             tail = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
         view = self.view(obs)
-        plan = self.planner(view, warm_start=tail if self.warm_start else None)
+        costs = None
+        if self.keep_better and tail is not None and hasattr(self.planner, "plan_and_score"):
+            plan, costs = self.planner.plan_and_score(view, [tail])  # one traced call (operators)
+        else:
+            plan = self.planner(view, warm_start=tail if self.warm_start else None)
         info = {"T": plan.horizon}
         if self.keep_better:
             bumps = tuple(b.center for b in view.bumps)
@@ -177,10 +182,11 @@ class MPCController:
                 if changed or not plan.success:  # first plan: a second attempt (cold starts for the NLP)
                     plan = self.recover(view, plan, float("inf"))
             else:
-                new_cost, tail_cost = plan_costs(self.planner.problem, view, [plan, tail])
+                new_cost, tail_cost = costs if costs is not None else plan_costs(self.planner.problem, view, [plan, tail])
                 if changed or not plan.success or new_cost > (1.0 + self.recover_tol) * tail_cost:
-                    plan = self.recover(view, plan, tail_cost)
-                    new_cost = plan_costs(self.planner.problem, view, [plan])[0]
+                    recovered = self.recover(view, plan, tail_cost)
+                    if recovered is not plan:
+                        plan, new_cost = recovered, plan_costs(self.planner.problem, view, [recovered])[0]
                 if not plan.success or new_cost > tail_cost:  # follow the tail of the previous plan from here
                     self.kept += 1
                     info.update(kept="previous", T=tail.horizon)

@@ -87,6 +87,10 @@ def _cmd_train(args) -> int:
         print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
     else:
         operator = default_operator(problem, **_key_values(args.operator, "--operator"))
+    if args.resume:  # the run continues with the checkpoint's own operator
+        from nomj.training import load_checkpoint
+        _, operator, meta, _ = load_checkpoint(args.resume, family=problem.family_id)
+        print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
     out = args.out or f"runs/train/{problem.family_id}/model.pt"
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")

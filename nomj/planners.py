@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
 import torch
 
 from .plan import Plan
@@ -62,6 +63,45 @@ class OperatorPlanner:
                 self._traced[key] = fn
         return fn(tok, mask, glob)
 
+    def plan_and_score(self, task: Task, others: list[Plan]) -> tuple[Plan, list[float]]:
+        """The plan for ``task`` and the costs J (under ``task``, from its x0) of that plan and of
+        ``others`` (plans on the same grid, e.g. the previous plan's tail) — in one traced call.
+
+        Featurization, the operator, the Euler rollout and the problem's own cost are traced
+        together (float32), which is what makes a replan with the keep-better rule cheap.
+        """
+        t0 = time.perf_counter()
+        with torch.inference_mode():
+            env = self.problem.tensors([task])
+            keys = tuple(sorted(env))
+            u_o = torch.as_tensor(np.stack([np.asarray(p.controls, np.float32) for p in others])) if others \
+                else torch.zeros(0, self.problem.n_steps, self.problem.nu)
+            T_o = torch.tensor([p.horizon for p in others], dtype=torch.float32)
+            args = tuple(env[k] for k in keys) + (u_o, T_o)
+            key = ("score", keys) + tuple((tuple(a.shape), a.dtype) for a in args)
+            fn = self._traced.get(key)
+            if fn is None:
+                fn = self._traced[key] = self._trace(_PlanAndScore(self.problem, self.operator, keys), args)
+            u, T, xs, J = fn(*args)
+        plan = Plan(controls=u[0].double().numpy(), states=xs.double().numpy(), horizon=float(T[0]),
+                    source="operator", wall_s=time.perf_counter() - t0)
+        return plan, J.tolist()
+
+    def _trace(self, module, args):
+        import warnings
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", torch.jit.TracerWarning)
+            warnings.simplefilter("ignore", DeprecationWarning)
+            example = tuple(a.clone() for a in args)
+            if not self.compiled:
+                return module
+            try:
+                traced = torch.jit.trace(module, example, check_trace=False)
+                return torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
+            except Exception as exc:  # run eagerly what TorchScript cannot trace
+                warnings.warn(f"OperatorPlanner: tracing failed ({exc}); running eagerly")
+                return module
+
     def __call__(self, task: Task, warm_start: Plan | None = None) -> Plan:
         t0 = time.perf_counter()
         with torch.inference_mode():
@@ -78,6 +118,25 @@ class OperatorPlanner:
         from .training import load_checkpoint
         problem, operator, _, _ = load_checkpoint(path, family=family)
         return cls(problem, operator, compiled=compiled)
+
+
+class _PlanAndScore(torch.nn.Module):
+    """featurize -> operator -> (plan, its states, J of it and of other plans) for one task."""
+
+    def __init__(self, problem: Problem, operator, keys):
+        super().__init__()
+        self.problem, self.operator, self.keys = problem, operator, keys
+
+    def forward(self, *args):
+        from .operators import featurize
+        env = dict(zip(self.keys, args[:len(self.keys)]))
+        u_o, T_o = args[len(self.keys):]
+        u, T = self.operator(*featurize(self.problem, env))
+        u_all, T_all = torch.cat([u, u_o]), torch.cat([T, T_o])
+        n = u_all.shape[0]
+        env_all = {k: v.expand(n, *v.shape[1:]) for k, v in env.items()}
+        J, xs = self.problem.cost(env_all, u_all, T_all, return_states=True)
+        return u, T, xs[0], J
 
 
 class NLPPlanner:

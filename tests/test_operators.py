@@ -134,3 +134,23 @@ def test_time_scaled_controls_retime_a_path_at_rest():
     xs_slow = problem.rollout(env, u_slow, 2 * T)
     torch.testing.assert_close(xs[..., :3], xs_slow[..., :3], atol=1e-5, rtol=0)
     torch.testing.assert_close(xs_slow[..., 3], xs[..., 3] / 2, atol=1e-5, rtol=0)
+
+
+def test_plan_and_score_matches_the_plan_and_the_problem_cost():
+    import numpy as np
+
+    from nomj.controllers.mpc import plan_costs, shift_plan
+    from nomj.planners import OperatorPlanner
+    problem = make("delivery-robot-v2")
+    planner = OperatorPlanner(problem, default_operator(problem))
+    tasks = problem.sample_tasks(4, seed=9)
+    prev = planner(tasks[0])
+    for task in tasks:
+        tail = shift_plan(prev, 0.04)
+        plan, costs = planner.plan_and_score(task, [tail])
+        ref = planner(task)
+        np.testing.assert_allclose(plan.controls, ref.controls, atol=1e-5)
+        np.testing.assert_allclose(plan.states, ref.states, atol=1e-4)
+        np.testing.assert_allclose(costs, plan_costs(problem, task, [ref, tail]), rtol=1e-4)
+    alone, (c,) = planner.plan_and_score(tasks[0], [])
+    assert c == pytest.approx(plan_costs(problem, tasks[0], [alone])[0], rel=1e-4)

@@ -80,13 +80,14 @@ FAMILIES: dict[str, FamilySpec] = {
     # teaches the route around the walls that MPC episodes take, the free half the states MPC
     # replans from — 'free' alone left 58 % of analytic MPC episodes on a wall, 'box' alone
     # drifted off in closed loop), and pedestrians grown by PEDESTRIAN_PLANNING_MARGIN with height
-    # PEDESTRIAN_PLANNING_HEIGHT.
+    # PEDESTRIAN_PLANNING_HEIGHT; half of the pedestrians stand near the start (near_start), as
+    # visible pedestrians always do in MPC (with the paper's placement 1 % did).
     "delivery-robot-v2": FamilySpec(
         DeliveryProblem,
         DeliveryConfig(walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
                        sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6), bump_height=PEDESTRIAN_PLANNING_HEIGHT,
                        bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
-                       start_clearance=0.0),
+                       start_clearance=0.0, near_start=0.5),
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
         "the robot planner's view of delivery-v1: walls grown by the robot radius, wider and taller "
         "peak-1 pedestrians, box + free starts"),

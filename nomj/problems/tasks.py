@@ -14,6 +14,8 @@ checks this.
 
 from __future__ import annotations
 
+import copy
+
 import json
 import math
 from dataclasses import asdict, dataclass, fields
@@ -124,6 +126,15 @@ class Task:
         if "walls" in kwargs:
             kwargs["walls"] = tuple(w if isinstance(w, Wall) else Wall(**w) for w in kwargs["walls"])
         return cls(**kwargs)
+
+
+def replace_validated(task: "Task", **changes) -> "Task":
+    """``dataclasses.replace`` without re-validation, for changes built from already validated
+    parts (e.g. obstacles grown by a margin); every user-facing construction validates."""
+    new = copy.copy(task)
+    for k, v in changes.items():
+        object.__setattr__(new, k, v)
+    return new
 
 
 def _validate_bumps(task, dim: int):

@@ -26,7 +26,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall
+from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall, replace_validated
 from nomj.units import DEFAULT_UNITS, Units
 
 import nomj.scenes
@@ -229,7 +229,7 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
         changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + ped_margin / pedestrian_radius_factor,
                                                      height=b.height if pedestrian_height is None else pedestrian_height)
                                  for b in task.bumps)
-    return dataclasses.replace(task, **changes)
+    return replace_validated(task, **changes)  # grown from validated walls and bumps
 
 
 def robot_view(task: Task) -> Task:
