@@ -105,3 +105,34 @@ def test_delivery_pedestrians_stay_clear_of_walls():
             assert min(w.distance(b.center) for w in task.walls) >= 3 * 0.02
             assert 0.25 <= min(b.center) and max(b.center) <= 0.8
     assert set(counts) == {0, 1, 2}
+
+
+def test_robot_delivery_mixes_box_and_free_starts_and_places_pedestrians_near_the_start():
+    p = make("delivery-robot-v2")
+    tasks = p.sample_tasks(1000, seed=4)
+    x0 = np.array([t.x0 for t in tasks])
+    box = (x0[:, 0] <= 0.1) & (x0[:, 1] <= 0.1) & (x0[:, 2] >= 0) & (x0[:, 2] <= np.pi / 2)
+    assert 0.45 < box.mean() < 0.6  # half from the box (and a few free starts fall in it)
+    assert (x0[:, 2] < -0.5).mean() > 0.2  # free headings
+    peds = [(t, b) for t in tasks for b in t.bumps]
+    near = np.array([max(abs(b.center[0] - t.x0[0]), abs(b.center[1] - t.x0[1])) <= 0.15 for t, b in peds])
+    assert 0.4 < near.mean() < 0.6
+    for t, b in peds:
+        assert b.height == 4.0 and np.hypot(b.center[0] - t.x0[0], b.center[1] - t.x0[1]) > 1.5 * b.sigma
+        assert min(w.distance(b.center) for w in t.walls) >= b.sigma  # wall_clearance 1
+    # the paper's placement for comparison: almost never near the start
+    far = make("delivery-robot-v2", near_start=0.0).sample_tasks(1000, seed=4)
+    near0 = [max(abs(b.center[0] - t.x0[0]), abs(b.center[1] - t.x0[1])) <= 0.15 for t in far for b in t.bumps]
+    assert np.mean(near0) < 0.05
+    with pytest.raises(ValueError, match="start_region"):
+        make("delivery-robot-v2", start_region="corner")
+
+
+def test_heading_representative_is_within_pi_of_the_target():
+    from nomj.controllers.mpc import heading_near_target
+    target = np.array([0.9, 0.9, 0.3, 0.0])
+    for phi in (-3.1, 3.1, 0.3 + 2 * np.pi * 3, -7.0):
+        out = heading_near_target(np.array([0.1, 0.2, phi, 0.5]), target)
+        assert abs(out[2] - 0.3) <= np.pi + 1e-12
+        assert np.isclose(np.cos(out[2]), np.cos(phi)) and np.isclose(np.sin(out[2]), np.sin(phi))
+        np.testing.assert_array_equal(out[[0, 1, 3]], [0.1, 0.2, 0.5])
