@@ -35,6 +35,19 @@ def reference_time(spec, task, solver=None) -> float | None:
     return float(DEFAULT_UNITS.to_si_time(plan.horizon))
 
 
+def episode_time_limit(spec, t_ref: float | None) -> float:
+    """The episode's time limit, s: ``spec.max_time`` when set, else the default of
+    :func:`nomj.eval.episodes.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
+    full-information optimum alone takes longer — the same limit for every controller."""
+    from nomj.problems import make
+
+    from .episodes import default_time_limit
+    if spec.max_time:
+        return spec.max_time
+    default = default_time_limit(make(spec.family))
+    return max(default, 1.5 * t_ref + 20.0) if t_ref else default
+
+
 def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: bool = True,
              out_dir=None, video: bool = False) -> dict:
     """Run ``episodes`` seeded episodes per controller; returns rows and a summary per controller."""
@@ -65,7 +78,7 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
             planner = make_planner(spec0, "operator" if name == "no-mpc" else "ipopt")
         lat = latencies.setdefault(name, [])
         for s in tqdm(seeds, desc=name, disable=not progress):
-            spec = dataclasses.replace(spec0, seed=s)
+            spec = dataclasses.replace(spec0, seed=s, max_time=episode_time_limit(spec0, ref_times.get(s)))
             ep = run(spec, out_root=out_dir or "runs", progress=False, planner=planner, write=video)
             m = ep.metrics
             lat.extend(ep.result.replan_latencies)
@@ -140,8 +153,9 @@ def markdown(report: dict) -> str:
     if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_latency_ms_p50"] and s["nlp-mpc"]["replan_latency_ms_p50"]:
         ratio = s["nlp-mpc"]["replan_latency_ms_p50"] / s["no-mpc"]["replan_latency_ms_p50"]
         lines += ["", f"NLP-MPC / NO-MPC median replan latency: {ratio:.0f}x (same run, same tasks)"]
-    lines += ["", "score = success x (T* of the full-information NLP) / (achieved time); "
-              f"controllers: {', '.join(names)}"]
+    lines += ["", "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
+              "max(95 s, 1.5 T* + 20 s); NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
+              f"(keep_better = {report['spec'].get('keep_better')}); controllers: {', '.join(names)}"]
     return "\n".join(lines)
 
 

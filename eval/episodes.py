@@ -188,6 +188,13 @@ class EpisodeRun:
     task: object
 
 
+def default_time_limit(problem, units=None) -> float:
+    """1.5 x the horizon (free-time problems: 2.5 paper units, 50 s) + 20 s."""
+    from nomj.units import DEFAULT_UNITS
+    units = units or DEFAULT_UNITS
+    return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
+
+
 def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True) -> EpisodeRun:
     """Run, record and (optionally) render one episode under ``out_root/<id>/``."""
     from nomj.problems import make
@@ -203,8 +210,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                            lidar_range=spec.sensing_radius * units.length)
     scene = build_scene(task, units, options)
     controller = make_controller(spec, units, planner)
-    horizon = getattr(problem.config, "horizon", 2.5)
-    max_time = spec.max_time or float(units.to_si_time(horizon)) * 1.5 + 20.0
+    max_time = spec.max_time or default_time_limit(problem, units)
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
                            seed=spec.seed)
     sensor = make_sensor(spec)
