@@ -1,13 +1,14 @@
 """Solver-labelled task sets: ``nomj dataset FAMILY`` (optional teacher for ``nomj train``).
 
-The paper trains its operators on the cost alone. On the delivery family that training settles
-in a local minimum where plans cross the thin walls at speed (the sigmoid barrier is flat inside
-a wall, so its gradient only shortens the time spent there; measured in issue 5: held-out mean
-J ≈ 34 for the operator against ≈ 14 for multi-start IPOPT on the same tasks). A set of tasks
-solved by the NLP (multi-start IPOPT, the same discretized problem) lets training start in the
-right homotopy class: ``nomj train --teacher FILE`` adds a regression term toward these plans
-that fades out, after which the loss is the paper's cost J alone (see
-:class:`nomj.training.TrainConfig`).
+The paper trains its operators on the cost alone. A set of tasks solved by the NLP
+(multi-start IPOPT on the same discretized problem) gives a reference: the optimal costs and
+horizons a learned operator should approach, and an optional teacher — ``nomj train --teacher
+FILE`` adds a fading regression toward the solver's trajectories (see
+:class:`nomj.training.TeacherTerm`). Measured on the delivery family (issue 5, 2,000 tasks, 30
+minutes of solves on one core): the teacher did not beat cost-only training; regressing
+controls or positions generalized poorly from 2,000 tasks (held-out position error 0.16 after
+4,000 steps) and compounding open-loop errors inflated J. The shipped delivery operator is
+trained on the cost alone.
 
 A dataset is one ``.npz`` file: ``tasks`` (JSON strings), ``controls`` ``(n, N, nu)``,
 ``horizon`` ``(n,)``, ``cost`` ``(n,)``, ``success`` ``(n,)`` and ``meta`` (JSON: family, problem

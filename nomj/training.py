@@ -54,14 +54,7 @@ class TrainConfig:
                                "states x_k on the operator's own plans (on-policy initial states)")
     sharpness_start: float = documented(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
                                 "anneal geometrically to the family's value (0 = off); see anneal_fraction")
-    terminal_weight_start: float = documented(0.0, "free-time problems: start training at this terminal weight w3 "
-                                              "and anneal geometrically to the family's value (0 = off): a weak pull "
-                                              "toward the target lets the walls' edges stop plans that would cross "
-                                              "them, which then slide around (see anneal_fraction)")
-    anneal_fraction: float = documented(0.5, "fraction of the steps over which the sharpness (and w3) is annealed")
-    shaping_weight: float = documented(0.0, "wall problems: weight (x w2) of the homotopy shaping term that pushes "
-                                       "states inside a wall toward its nearer end (see wall_shaping); 0 = off")
-    shaping_fraction: float = documented(0.5, "fraction of the steps over which the shaping weight fades to 0")
+    anneal_fraction: float = documented(0.5, "fraction of the steps over which the sharpness is annealed")
     teacher: str = documented("", "solver-labelled dataset (`nomj dataset`) to regress toward early in training; "
                               "'' = the paper's cost-only training")
     teacher_weight: float = documented(100.0, "initial weight of the teacher regression term (fades linearly to 0)")
@@ -120,36 +113,6 @@ def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k:
     return J2, t_err + u_err
 
 
-def wall_shaping(problem: Problem, env: dict, xs: torch.Tensor, T) -> torch.Tensor:
-    """``w2 ∫ Σ_j B_j(p(t)) · (1 − |p_∥ − c_∥| / a_j) dt`` per task: a training-only continuation term.
-
-    Inside a thin wall the sigmoid barrier is saturated (flat), so its gradient on a plan that
-    crosses the wall only shortens the time spent inside: the plan learns to cross at speed
-    instead of going around (measured in issue 5: held-out J ≈ 34–45 for such operators against
-    ≈ 14 for multi-start IPOPT). This term is largest at the middle of each wall and falls to 0
-    at its ends along the wall's long axis (``c_∥`` its centre, ``a_j`` its half-length), so its
-    gradient inside the wall points along the wall toward the nearer end — around it. It
-    vanishes outside walls, so it does not change which plans are collision-free, and training
-    fades it to 0 (``shaping_fraction``): the final operator minimizes the paper's J alone.
-    """
-    from .problems.barriers import stable_sigmoid
-    if "wall" not in env:
-        return torch.zeros(xs.shape[0], dtype=xs.dtype)
-    w, ww = env["wall"].to(xs.dtype), env["wall_w"].to(xs.dtype)
-    n = xs.shape[1] - 1
-    x, y = xs[:, :-1, 0:1], xs[:, :-1, 1:2]                         # (B, N, 1) left points
-    xl, xr, yb, yt = (w[..., i].unsqueeze(1) for i in range(4))    # (B, 1, W)
-    lam = problem.config.sharpness
-    inside = (stable_sigmoid(lam * (x - xl)) * stable_sigmoid(lam * (xr - x))
-              * stable_sigmoid(lam * (y - yb)) * stable_sigmoid(lam * (yt - y)))
-    horizontal = (xr - xl) >= (yt - yb)
-    half = torch.where(horizontal, xr - xl, yt - yb).clamp_min(1e-6) / 2
-    along = torch.where(horizontal, (x - (xl + xr) / 2).abs(), (y - (yb + yt) / 2).abs())
-    phi = (inside * (1.0 - along / half).clamp_min(0.0) * ww.unsqueeze(1)).sum(-1)  # (B, N)
-    dt = (T / n).reshape(-1, 1) if isinstance(T, torch.Tensor) else problem.config.horizon / n
-    return problem.config.w2 * (phi * dt).sum(-1)
-
-
 class TeacherTerm:
     """Regression toward solver plans (``nomj dataset``) along their trajectories.
 
@@ -161,7 +124,8 @@ class TeacherTerm:
     ~60), while the positions are what decides the homotopy class. Only converged solves with T*
     below 95 % of the largest T* of the set are kept. The term only steers early training into
     the solver's homotopy class (around the walls, not through them); its weight fades to 0 and
-    the rest of training is the paper's cost J.
+    the rest of training is the paper's cost J. On the delivery family it did not beat training
+    on J alone (issue 5); it is kept as a tool, not used for the shipped operators.
     """
 
     def __init__(self, problem: Problem, path, length: float = 0.05):
@@ -314,24 +278,18 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
     final_problem = problem
     target_sharpness = getattr(problem.config, "sharpness", None)
 
-    target_w3 = getattr(problem.config, "w3", None)
-    annealed = bool((config.sharpness_start and target_sharpness is not None)
-                    or (config.terminal_weight_start and target_w3 is not None))
+    annealed = bool(config.sharpness_start and target_sharpness is not None)
 
     def problem_at(step: int) -> Problem:
-        """Continuation: soft walls first (their gradient reaches paths that cross them from far
-        away) and/or a weak terminal pull first, then the family's own problem."""
+        """Continuation on the wall sharpness: soft walls first (their gradient reaches paths that
+        cross them from far away), then the family's sharp walls."""
         if not annealed:
             return final_problem
         frac = min(1.0, step / max(1.0, config.anneal_fraction * config.steps))
-        changes = {}
-        if config.sharpness_start and target_sharpness is not None:
-            changes["sharpness"] = config.sharpness_start * (target_sharpness / config.sharpness_start) ** frac
-        if config.terminal_weight_start and target_w3 is not None:
-            changes["w3"] = config.terminal_weight_start * (target_w3 / config.terminal_weight_start) ** frac
         if frac >= 1.0:
             return final_problem
-        return type(final_problem)(final_problem.family_id, dataclasses.replace(final_problem.config, **changes))
+        lam = config.sharpness_start * (target_sharpness / config.sharpness_start) ** frac
+        return type(final_problem)(final_problem.family_id, dataclasses.replace(final_problem.config, sharpness=lam))
 
     teacher = TeacherTerm(final_problem, config.teacher) if config.teacher else None
     teacher_steps = config.teacher_fraction * config.steps
@@ -375,12 +333,8 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
         else:
             env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
         restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
-        w_shape = config.shaping_weight * max(0.0, 1.0 - step / (config.shaping_fraction * config.steps)) \
-            if config.shaping_weight and config.shaping_fraction else 0.0
-        J, plan = batch_cost(problem, operator, env, return_states=restart or w_shape > 0)
+        J, plan = batch_cost(problem, operator, env, return_states=restart)
         loss = J.mean()
-        if w_shape > 0:
-            loss = loss + w_shape * wall_shaping(problem, env, plan[2], plan[1]).mean()
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)
