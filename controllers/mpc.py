@@ -82,21 +82,11 @@ def heading_near_target(state, target) -> np.ndarray:
 
 
 def plan_costs(problem, task: DeliveryTask, plans) -> list[float]:
-    """J of each plan's controls followed from the task's current state, in one batched call.
-
-    The problem's own (torch) cost, in float64: the number the operator is trained on and the
-    NLP minimizes.
-    """
-    import torch
-    env = problem.tensors([task], dtype=torch.float64)
-    n = {len(p.controls) for p in plans}
-    if len(n) > 1:  # different grids: one call each
-        return [plan_costs(problem, task, [p])[0] for p in plans]
-    env = {k: v.expand(len(plans), *v.shape[1:]) for k, v in env.items()}
-    u = torch.as_tensor(np.stack([np.asarray(p.controls, float) for p in plans]))
-    T = torch.tensor([p.horizon for p in plans], dtype=torch.float64) if problem.free_time else None
-    with torch.inference_mode():
-        return problem.cost(env, u, T).tolist()
+    """J of each plan's controls followed from the task's current state, in one batched call
+    (:func:`nomj.solvers.evaluate_costs`: the problem's own cost, the number the operator is
+    trained on and the NLP minimizes)."""
+    from nomj.solvers import evaluate_costs
+    return evaluate_costs(problem, task, plans)
 
 
 class MPCController:

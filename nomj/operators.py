@@ -400,9 +400,12 @@ def default_operator(problem: Problem, **overrides) -> OperatorBase:
     controls + T); ``architecture="attention"`` — Appendix D's ControlNet + TerminalTimeNet
     (:class:`DeliveryOperator`). nomj departs from Appendix D here because of what it measured on
     2 CPU cores (issue 5): the DeepSets form trains ~6x more steps per second (30 vs ~5 at batch
-    128), plans in 0.2 ms instead of 0.7 ms at batch 1, and its closed-loop MPC success in the
-    analytic model after 7 minutes of training (70 %, no wall collisions) beat the attention
-    operator's after ~75 minutes (65 %, 33 % wall collisions).
+    128) and plans in 0.2 ms instead of 0.7 ms at batch 1. In closed loop (analytic model, 100
+    tasks) the DeepSets form reached 70 % success without wall collisions after 7 minutes of
+    training, the attention form 65 % with 33 % wall collisions after ~75 minutes — on different
+    start distributions (mixed / free), so that comparison mixes architecture and data; the
+    shipped DeepSets operator (30 minutes, delivery-robot-v2) reaches 99 %. The attention form was
+    not retrained on delivery-robot-v2.
     """
     tok_dim, glob_dim = feature_dims(problem)
     n, nu = problem.n_steps, problem.nu

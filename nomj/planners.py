@@ -24,10 +24,10 @@ class OperatorPlanner:
         compiled: run the forward pass through a TorchScript trace, frozen and optimized for
             inference (built on the first call for each input shape; a planner always plans one
             task, and tasks are padded to the family's obstacle count, so one trace serves an
-            episode). Eager PyTorch spends most of a batch-1 forward in per-op dispatch
-            (~80 small ops): measured 0.70 ms eager vs 0.25 ms frozen for the delivery operator on
-            one idle core (``nomj bench operators``), identical outputs (tested). ``False`` runs
-            the module eagerly.
+            episode). Eager PyTorch spends most of a batch-1 forward in per-op dispatch: the
+            attention delivery operator (~80 small ops) measured 1.13 ms eager vs 0.37 ms frozen
+            on a loaded 2-core machine; the DeepSets operator, a few large ops, 0.39 vs 0.36 ms.
+            Outputs agree to 1e-5 (tested). ``False`` runs the module eagerly.
     """
 
     name = "operator"
@@ -45,22 +45,8 @@ class OperatorPlanner:
             return self.operator(tok, mask, glob)
         key = (tuple(tok.shape), tuple(mask.shape), tuple(glob.shape), tok.dtype)
         fn = self._traced.get(key)
-        if fn is None:
-            import warnings
-            with torch.no_grad(), warnings.catch_warnings():  # tracing needs normal (not inference-mode) tensors
-                # the trace is specialized to this shape on purpose (the key above)
-                # TorchScript is deprecated upstream but kept in the pinned torch; torch.compile
-                # measured 0.83 ms per call after a 50 s compile, the frozen trace 0.37 ms (same load)
-                warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                warnings.simplefilter("ignore", DeprecationWarning)
-                example = (tok.clone(), mask.clone(), glob.clone())
-                try:
-                    traced = torch.jit.trace(self.operator, example, check_trace=False)
-                    fn = torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
-                except Exception as exc:  # an operator TorchScript cannot trace: run it eagerly
-                    warnings.warn(f"OperatorPlanner: tracing failed ({exc}); running the operator eagerly")
-                    fn = self.operator
-                self._traced[key] = fn
+        if fn is None:  # the trace is specialized to this shape on purpose (the key)
+            fn = self._traced[key] = self._trace(self.operator, (tok, mask, glob))
         return fn(tok, mask, glob)
 
     def plan_and_score(self, task: Task, others: list[Plan]) -> tuple[Plan, list[float]]:
@@ -88,8 +74,13 @@ class OperatorPlanner:
         return plan, J.tolist()
 
     def _trace(self, module, args):
+        """``module`` traced on ``args``, frozen and optimized for inference (eager if that fails).
+
+        TorchScript is deprecated upstream but kept in the pinned torch; ``torch.compile``
+        measured 0.83 ms per call after a 50 s compile, the frozen trace 0.37 ms (same load).
+        """
         import warnings
-        with torch.no_grad(), warnings.catch_warnings():
+        with torch.no_grad(), warnings.catch_warnings():  # tracing needs normal (not inference-mode) tensors
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
             example = tuple(a.clone() for a in args)

@@ -233,11 +233,19 @@ class NLPSolver:
 
 def evaluate_cost(problem: Problem, task: Task, plan: Plan) -> float:
     """J of a plan under the problem's torch cost (the same number the operator is trained on)."""
+    return evaluate_costs(problem, task, [plan])[0]
+
+
+def evaluate_costs(problem: Problem, task: Task, plans: Sequence[Plan]) -> list[float]:
+    """J of each plan's controls followed from the task's x0, batched (float64 torch cost)."""
+    if len({len(p.controls) for p in plans}) > 1:  # different grids: one call each
+        return [evaluate_costs(problem, task, [p])[0] for p in plans]
     env = problem.tensors([task], dtype=torch.float64)
-    u = torch.as_tensor(np.asarray(plan.controls, float))[None]
-    T = torch.tensor([plan.horizon], dtype=torch.float64) if problem.free_time else None
-    with torch.no_grad():
-        return float(problem.cost(env, u, T)[0])
+    env = {k: v.expand(len(plans), *v.shape[1:]) for k, v in env.items()}
+    u = torch.as_tensor(np.stack([np.asarray(p.controls, float) for p in plans]))
+    T = torch.tensor([p.horizon for p in plans], dtype=torch.float64) if problem.free_time else None
+    with torch.inference_mode():
+        return problem.cost(env, u, T).tolist()
 
 
 def solve_many(solver: NLPSolver, tasks: Sequence[Task], progress: bool = False, desc: str = "") -> list[Plan]:

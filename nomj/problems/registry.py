@@ -78,7 +78,7 @@ FAMILIES: dict[str, FamilySpec] = {
         "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps"),
     # v2 (issue 5): starts half from v1's box, half anywhere in free space ('mixed': the box
     # teaches the route around the walls that MPC episodes take, the free half the states MPC
-    # replans from — 'free' alone left 58 % of analytic MPC episodes on a wall, 'box' alone
+    # replans from — 'free' alone ended 58 % of analytic MPC episodes in a collision (44 % on a wall), 'box' alone
     # drifted off in closed loop), and pedestrians grown by PEDESTRIAN_PLANNING_MARGIN with height
     # PEDESTRIAN_PLANNING_HEIGHT; half of the pedestrians stand near the start (near_start), as
     # visible pedestrians always do in MPC (with the paper's placement 1 % did).
