@@ -46,7 +46,8 @@ class EpisodeSpec:
     keep_better: bool = documented(True, "MPC: follow the lower-cost of the new plan and the previous plan's tail "
                                    "(J under the current view; NLP-MPC re-solves from cold starts first)")
     pedestrian_speed: float = documented(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
-    max_time: float = documented(0.0, "episode time limit, s (0 = 1.5 x the reference horizon + 20 s)")
+    max_time: float = documented(0.0, "episode time limit, s (0 = as nomj eval: max(95 s, 1.5 T* + 20 s) with T* "
+                                      "the full-information NLP's optimal time; fixed-time tasks 1.5 x the horizon + 20 s)")
     control_dt: float = documented(0.05, "tracking control period, s")
     goal_tolerance: float = documented(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
     video: bool = documented(True, "render video.mp4")
@@ -210,7 +211,13 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                            lidar_range=spec.sensing_radius * units.length)
     scene = build_scene(task, units, options)
     controller = make_controller(spec, units, planner)
-    max_time = spec.max_time or default_time_limit(problem, units)
+    max_time = spec.max_time
+    if not max_time:  # the limit `nomj eval delivery` gives the same task: from the NLP's optimal T*
+        if problem.free_time:
+            from .delivery import episode_time_limit, reference_time
+            max_time = episode_time_limit(spec, reference_time(spec, task))
+        else:
+            max_time = default_time_limit(problem, units)
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
                            seed=spec.seed)
     sensor = make_sensor(spec)
