@@ -120,8 +120,8 @@ class TeacherTerm:
     the operator's Euler rollout and ``p*_k`` those of the solver's plan at the same grid index
     (both have N steps of ``T/N``); ``length`` (default 0.05) sets the scale. States, not
     controls: a control error early in an open-loop plan compounds along the rollout (matching
-    controls measured a held-out J of 123 after 500 steps, where the cost-only operator had
-    ~60), while the positions are what decides the homotopy class. Only converged solves with T*
+    controls measured a held-out J of 123 after 500 steps, against 89 for cost-only training of
+    the same operator at the same step), while the positions are what decides the homotopy class. Only converged solves with T*
     below 95 % of the largest T* of the set are kept. The term only steers early training into
     the solver's homotopy class (around the walls, not through them); its weight fades to 0 and
     the rest of training is the paper's cost J. On the delivery family it did not beat training
