@@ -1,7 +1,7 @@
 """MPC controllers for the delivery task (paper Algorithm ``mpc_inference``), NO or NLP inside.
 
 Every ``replan_every`` (paper time; the paper's Δt = 0.04) — and, with ``replan_on_detection``,
-whenever the set of visible pedestrians changes — the controller rebuilds the environment
+whenever the number of visible pedestrians changes — the controller rebuilds the environment
 ``B_k`` from the known walls and the pedestrians visible now, asks its planner for
 ``(u_k(t), T_k)`` from the current state, and follows the plan with the tracking controller
 until the next replan ("apply the first segment"). The runner stops the episode within δ of the
@@ -215,7 +215,9 @@ class MPCController:
     def act(self, obs: Observation) -> Action:
         if self.terminal_radius > 0 and np.hypot(*(obs.state[:2] - obs.target[:2])) <= self.terminal_radius:
             return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"})
-        key = tuple(sorted(obs.detections.get("visible", []))) if obs.detections else None
+        # what any sensor can tell: how many pedestrians it reports now (the lidar knows no identities;
+        # the record's attributed ids are ground truth and never reach the controller)
+        key = len(obs.bumps)
         due = self.tracker is None or obs.t >= self.next_replan - 1e-9
         event = self.replan_on_detection and key != self.visible_key and self.plan is not None
         info: dict = {}

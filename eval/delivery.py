@@ -93,7 +93,9 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
                          "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
                          "kept_previous": m["kept_previous"], "cold_restarts": m["cold_restarts"],
                          "real_time_factor": m["real_time_factor"],
-                         "n_pedestrians": len(ep.task.bumps)})
+                         "n_pedestrians": len(ep.task.bumps), "interaction": m["interaction"],
+                         "first_detection_t": m["first_detection_t"],
+                         "first_detection_distance_m": m["first_detection_distance_m"]})
     summary = {name: summarize([r for r in rows if r["controller"] == name], latencies.get(name, []))
                for name in controllers}
     return {"rows": rows, "summary": summary, "episodes": episodes, "seed": seed,
@@ -111,8 +113,15 @@ def summarize(rows, latencies) -> dict:
 
     lat = np.array(latencies) * 1e3 if latencies else np.array([r["replan_ms_p50"] for r in rows
                                                                if r["replan_ms_p50"] is not None])
+    met = [r for r in rows if r["interaction"]]
+    sensed = [r for r in rows if r["interaction"] is not None]
     return {
         "episodes": n, "success_rate": len(succ) / n if n else 0.0, "collision_rate": len(col) / n if n else 0.0,
+        # episodes in which a pedestrian became visible (None with full information: nothing is sensed)
+        "interaction_rate": len(met) / len(sensed) if sensed else None,
+        "interactions": len(met),
+        "success_rate_interaction": sum(r["success"] for r in met) / len(met) if met else None,
+        "left_arena": sum(r["termination"] == "left_arena" for r in rows),
         "collisions_wall": sum(r["collision_with"].startswith("wall") for r in col),
         "collisions_pedestrian": sum(r["collision_with"].startswith("ped") for r in col),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
@@ -133,18 +142,23 @@ def summarize(rows, latencies) -> dict:
 
 def markdown(report: dict) -> str:
     s = report["summary"]
-    head = ("| controller | success | collisions (wall / ped) | timeouts | time to goal s | path m | "
-            "min clearance m (median) | executed J | score | replan ms p50 | p99 | RTF |")
-    lines = [f"nomj eval delivery: {report['episodes']} seeded episodes (seeds {report['seed']}.."
-             f"{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
-             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 12]
+    head = ("| controller | success | interaction | success with interaction | collisions (wall / ped) | "
+            "left room | timeouts | time to goal s | path m | min clearance m (median) | executed J | score | "
+            "replan ms p50 | p99 | RTF |")
+    lines = [f"nomj eval delivery: {report['spec']['family']}, {report['episodes']} seeded episodes (seeds "
+             f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
+             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 15]
 
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
 
     for name, m in s.items():
-        lines.append(f"| {name} | {100 * m['success_rate']:.0f} % | {100 * m['collision_rate']:.0f} % "
-                     f"({m['collisions_wall']} / {m['collisions_pedestrian']}) | {m['timeouts']} | "
+        inter = "-" if m["interaction_rate"] is None else f"{100 * m['interaction_rate']:.0f} %"
+        inter_s = "-" if m["success_rate_interaction"] is None else \
+            f"{100 * m['success_rate_interaction']:.0f} % of {m['interactions']}"
+        lines.append(f"| {name} | {100 * m['success_rate']:.0f} % | {inter} | {inter_s} | "
+                     f"{100 * m['collision_rate']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
+                     f"{m['left_arena']} | {m['timeouts']} | "
                      f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
                      f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
                      f"{f(m['mean_score'], '.3f')} | {f(m['replan_latency_ms_p50'], '.3f')} | "
@@ -153,7 +167,8 @@ def markdown(report: dict) -> str:
     if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_latency_ms_p50"] and s["nlp-mpc"]["replan_latency_ms_p50"]:
         ratio = s["nlp-mpc"]["replan_latency_ms_p50"] / s["no-mpc"]["replan_latency_ms_p50"]
         lines += ["", f"NLP-MPC / NO-MPC median replan latency: {ratio:.0f}x (same run, same tasks)"]
-    lines += ["", "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
+    lines += ["", "interaction = a pedestrian became visible to the sensor during the episode; "
+              "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
               "max(95 s, 1.5 T* + 20 s); NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
               f"(keep_better = {report['spec'].get('keep_better')}); controllers: {', '.join(names)}"]
     return "\n".join(lines)

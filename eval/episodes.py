@@ -1,8 +1,9 @@
 """Episode glue: family + controller + sensing + seed -> a simulated, recorded (and rendered) run.
 
-The task comes from the family (``delivery-v1`` by default: Appendix D's walls, up to two
-pedestrians); the planner works on the *robot's view* of it (:data:`PLANNER_FAMILY`: obstacles
-grown by the robot radius, see :func:`nomj.sim.scene.inflate_task`), with its shipped checkpoint.
+The task comes from the family (``delivery-onpath-v1`` by default: Appendix D's walls inside a
+room, one or two pedestrians on the way); the planner works on the *robot's view* of it
+(:data:`PLANNER_FAMILY`: obstacles grown by the robot radius, see
+:func:`nomj.sim.scene.inflate_task`), with its shipped checkpoint.
 """
 
 from __future__ import annotations
@@ -21,7 +22,14 @@ import torch
 CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
-PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
+PLANNER_FAMILY = {"delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
+                  "delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
+#: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
+DEFAULT_FAMILY = "delivery-onpath-v1"
+#: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
+#: which a pedestrian on the way becomes visible within range and the robot replans around it;
+#: ``tests/test_delivery.py`` checks that it has a detection.
+MAIN_SEED = 0
 
 
 
@@ -30,15 +38,18 @@ PLANNER_FAMILY = {"delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v
 class EpisodeSpec:
     """Everything that defines an episode run; written as ``config.json`` beside the results."""
 
-    family: str = documented("delivery-v1", "task family (delivery-v1 or unicycle-v1)")
+    family: str = documented(DEFAULT_FAMILY, "task family: delivery-onpath-v1 (the room, pedestrians on the way), "
+                             "delivery-v2 (the room, the paper's pedestrian placement), delivery-v1 (no room) or "
+                             "unicycle-v1")
     controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
-    seed: int = documented(0, "seed of the task (and of sensor/physics noise)")
+    seed: int = documented(MAIN_SEED, "seed of the task (and of sensor/physics noise)")
     planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")
     checkpoint: str = documented("", "operator checkpoint (default: the shipped one of the planner family)")
     sensing: str = documented("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
     sensing_radius: float = documented(0.15, "R, paper units (1.5 m); lidar range too")
     lidar_rays: int = documented(72, "lidar: number of rangefinders in the ring")
     lidar_noise: float = documented(0.0, "lidar: std of range noise, m")
+    lidar_dropout: float = documented(0.0, "lidar: probability that a ray's return is dropped")
     replan_every: float = documented(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
     replan_on_detection: bool = documented(True, "MPC: also replan when the visible pedestrians change")
     terminal_radius: float = documented(0.0, "MPC: a terminal controller drives straight at the target within this "
@@ -66,8 +77,9 @@ class EpisodeSpec:
         fid = resolve(self.family)
         if fid not in PLANNER_FAMILY:
             raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
-        if self.controller != "open-loop" and fid != "delivery-v1":
-            raise ValueError(f"controller: {self.controller} runs the free-time delivery task; use --family delivery-v1")
+        if self.controller != "open-loop" and fid == "unicycle-v1":
+            raise ValueError(f"controller: {self.controller} runs the free-time delivery tasks; use --family "
+                             f"{DEFAULT_FAMILY}")
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
 
@@ -114,7 +126,7 @@ def make_sensor(spec: EpisodeSpec):
     if spec.sensing == "radius":
         return RadiusSensor(spec.sensing_radius)
     if spec.sensing == "lidar":
-        return LidarSensor(noise=spec.lidar_noise, seed=spec.seed)
+        return LidarSensor(noise=spec.lidar_noise, dropout=spec.lidar_dropout, seed=spec.seed)
     return None
 
 

@@ -146,6 +146,9 @@ class EpisodeRenderer:
         self.renderer = mujoco.Renderer(model, height, width, max_geom=20000)
         self.data = mujoco.MjData(model)
         self.camera = camera
+        # the robot's geoms live in group 3 (scenes/robot.xml), which MuJoCo hides by default
+        self.option = mujoco.MjvOption()
+        self.option.geomgroup[3] = 1
         self._closed = False
 
     def __enter__(self):
@@ -233,7 +236,7 @@ class EpisodeRenderer:
             for j, mocap in enumerate(self.scene.pedestrian_mocap):
                 d.mocap_pos[mocap, :2] = pedestrians[j]
         self.mujoco.mj_forward(m, d)
-        self.renderer.update_scene(d, camera=self.camera)
+        self.renderer.update_scene(d, camera=self.camera, scene_option=self.option)
         if pedestrian_states:
             self.color_pedestrians(pedestrian_states)
         if start_xy is not None:

@@ -30,6 +30,8 @@ from .problems import LQRProblem, Problem, Task
 from .problems.ops import CasadiOps
 
 SOLVERS = ("ipopt", "fatrop")
+#: Average speeds (paper units) of the route guesses of :meth:`NLPSolver.solve_multistart`, in order.
+ROUTE_SPEEDS = (0.3, 0.8, 0.5, 1.2)
 
 
 class NLPSolver:
@@ -39,18 +41,19 @@ class NLPSolver:
         problem: the family.
         solver: ``"ipopt"`` or ``"fatrop"``.
         max_bumps, max_walls: padding of the parameter vector; tasks with more items are rejected.
-        horizon_bounds: bounds on T (free-time problems).
+        horizon_bounds: bounds on T (free-time problems; default ``(0.05, horizon_max)`` of the
+            family's config, 20 where it has none).
         options: extra solver options (merged over nomj's defaults).
     """
 
     def __init__(self, problem: Problem, solver: str = "ipopt", max_bumps: int | None = None,
-                 max_walls: int | None = None, horizon_bounds=(0.05, 20.0), options: dict | None = None):
+                 max_walls: int | None = None, horizon_bounds=None, options: dict | None = None):
         if solver not in SOLVERS:
             raise ValueError(f"solver: must be one of {SOLVERS}, got {solver!r}")
         if not ca.has_nlpsol(solver):
             raise ValueError(f"solver: casadi has no {solver!r} plugin in this installation")
         self.problem, self.solver_name = problem, solver
-        self.horizon_bounds = horizon_bounds
+        self.horizon_bounds = horizon_bounds or (0.05, float(getattr(problem.config, "horizon_max", 20.0)))
         template = problem.sample(np.random.default_rng(0))
         n_b = max_bumps if max_bumps is not None else getattr(problem.config, "max_bumps",
                                                              getattr(problem.config, "n_bumps", 0))
@@ -178,6 +181,55 @@ class NLPSolver:
             slack = abs(states[-1, 0] - task.xi)
         return self._pack(states, u, T, slack)
 
+    def has_route_guess(self, task: Task) -> bool:
+        """Whether :meth:`route_guess` applies: a free-time unicycle task among walls (delivery)."""
+        return bool(getattr(task, "walls", ())) and self.problem.free_time and self.problem.nx == 4
+
+    def route_guess(self, task: Task, clearance: float = 0.02, speed: float = 0.5, approach: float = 0.1,
+                    berth: float = 2.5):
+        """Decision vector along the shortest route around the task's walls (kept ``clearance`` off
+        them; :func:`nomj.problems.paths.shortest_path`) that arrives along the target heading (its
+        last ``approach`` straight), at rest at both ends (a smoothstep in arc length),
+        ``T = length / speed``, heading along the route, controls by finite differences.
+
+        Why: the sigmoid wall is flat inside, so a guess whose path crosses a wall (the zero guess
+        and random guesses mostly do) leaves IPOPT in a local minimum inside the wall, where its
+        gradient vanishes. Measured on 20 walls-only tasks of the room (``delivery-robot-v3``,
+        best of 4 zero/random starts): 10 converged through a wall at J ≈ 70, against J ≈ 15 for
+        the routes around. The multiple-shooting transcription takes the states as they are; they
+        need not satisfy the dynamics.
+        """
+        from .problems.paths import shortest_path
+        p, N = self.problem, self.problem.n_steps
+        x0 = np.asarray(task.x0, float)
+        target = np.asarray(task.target, float)
+        # pedestrians as squares of half-width berth·σ: the route goes around them where their bump is
+        # low (IPOPT started through a bump's centre was pushed out of the room by its gradient; started
+        # at 1.5σ + 0.02 it stood still rather than pass)
+        obstacles = [w.as_tuple() for w in task.walls] + [
+            (b.center[0] - berth * b.sigma, b.center[0] + berth * b.sigma, b.center[1] - berth * b.sigma,
+             b.center[1] + berth * b.sigma) for b in getattr(task, "bumps", ())]
+        # arrive along the target heading: through a point `approach` behind the target, when free
+        behind = target[:2] - approach * np.array([np.cos(target[2]), np.sin(target[2])])
+        if all(w.distance(behind) > clearance for w in task.walls):
+            path = np.concatenate([shortest_path(x0[:2], behind, obstacles, clearance), target[None, :2]])
+        else:
+            path = shortest_path(x0[:2], target[:2], obstacles, clearance)
+        seg = np.diff(path, axis=0)
+        lengths = np.linalg.norm(seg, axis=1)
+        total = float(lengths.sum())
+        T = float(np.clip(total / speed, *self.horizon_bounds))
+        tau = np.linspace(0.0, 1.0, N + 1)
+        arc = (3 * tau ** 2 - 2 * tau ** 3) * total
+        cum = np.concatenate([[0.0], np.cumsum(lengths)])
+        k = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(lengths) - 1)
+        heading = np.unwrap(np.concatenate([[x0[2]], np.arctan2(seg[k, 1], seg[k, 0])]))[1:]
+        states = np.stack([np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1]), heading,
+                           np.gradient(arc, T / N)], 1)
+        states[0] = x0
+        controls = np.diff(states[:, 2:4], axis=0) / (T / N)
+        return self._pack(states, controls, T)
+
     def solve(self, task: Task, warm_start: Plan | None = None, guess=None) -> Plan:
         """Solve one task.
 
@@ -210,7 +262,9 @@ class NLPSolver:
         return plan
 
     def solve_multistart(self, task: Task, k: int = 4, seed: int = 0, scale: float = 1.0) -> Plan:
-        """Best of ``k`` solves: the zero guess plus ``k - 1`` random control guesses.
+        """Best of ``k`` solves: for tasks among walls, route guesses (:meth:`route_guess`) at the
+        speeds :data:`ROUTE_SPEEDS` (measured on 16 room tasks: from one speed, 0.5, IPOPT stood
+        still on 3; from 0.3 and 0.8 on none), then the zero guess and random control guesses.
 
         Random guesses are smooth (a random walk over the grid, scaled to ``scale``) and rolled
         out from x0; the plan with the lowest cost among the converged ones is returned (the
@@ -218,8 +272,11 @@ class NLPSolver:
         """
         rng = np.random.default_rng(seed)
         N, nu = self.problem.n_steps, self.problem.nu
-        plans = [self.solve(task)]
-        for _ in range(k - 1):
+        plans = []
+        if self.has_route_guess(task):  # routes at several speeds first: IPOPT is sensitive to the timing
+            plans = [self.solve(task, guess=self.route_guess(task, speed=v)) for v in ROUTE_SPEEDS[:max(k - 1, 1)]]
+        plans.insert(min(len(plans), 2), self.solve(task))  # the zero guess
+        for _ in range(k - len(plans)):
             walk = np.cumsum(rng.normal(size=(N, nu)), 0) / np.sqrt(N)
             T = rng.uniform(0.5, 3.0) if self.problem.free_time else None
             plans.append(self.solve(task, guess=self.initial_guess(task, scale * walk, T)))

@@ -1,6 +1,6 @@
 """The paper's analytic control problems: dynamics, environment functions, costs, samplers."""
 
-from .core import (DELIVERY_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem,
+from .core import (DELIVERY_WALLS, ROOM_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem,
                    LQRConfig, LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig,
                    UnicycleProblem, config_help)
 from .dynamics import UNICYCLE, Dynamics, single_integrator, single_integrator_dynamics, unicycle

@@ -623,6 +623,19 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
 # --------------------------------------------------------------------------------------------
 #: Appendix D's three fixed walls, read as [x_left, x_right, y_bottom, y_top].
 DELIVERY_WALLS = ((0.1, 0.25, 0.4, 0.43), (0.5, 0.7, 0.67, 0.7), (0.6, 0.63, 0.2, 0.3))
+#: Thickness of the room's boundary walls inside the unit square, paper units (0.2 m).
+ROOM_WALL_THICKNESS = 0.02
+#: How far the boundary walls reach outside the unit square (4 m): the room is cut out of a solid.
+ROOM_WALL_OUTSIDE = 0.4
+#: The room (issue 9): four boundary walls whose inner faces lie ``ROOM_WALL_THICKNESS`` inside the
+#: unit square, so that the paper's domain is a room a robot cannot leave (free interior
+#: ``[0.02, 0.98]²``). They reach ``ROOM_WALL_OUTSIDE`` beyond it: the sigmoid barrier is flat and
+#: vanishes behind a wall, and behind thin (0.02 and 0.12) walls IPOPT found plans that left the
+#: room through them, to fix the terminal heading outside or driven out by a pedestrian's bump
+#: (measured on ``delivery-robot-v3``); no plan crosses 0.5 of wall.
+_lo, _hi = -ROOM_WALL_OUTSIDE, 1.0 + ROOM_WALL_OUTSIDE
+ROOM_WALLS = ((_lo, _hi, _lo, ROOM_WALL_THICKNESS), (_lo, _hi, 1.0 - ROOM_WALL_THICKNESS, _hi),
+              (_lo, ROOM_WALL_THICKNESS, _lo, _hi), (1.0 - ROOM_WALL_THICKNESS, _hi, _lo, _hi))
 
 
 @dataclass(frozen=True)
@@ -681,6 +694,25 @@ class DeliveryConfig:
     norm_eps: float = documented(1e-3,
         "||e|| is evaluated as sqrt(|e|^2 + eps^2): differentiable at e = 0, and IPOPT converges "
         "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2")
+    min_bumps: int = documented(0, "number of pedestrians ~ U{min_bumps..max_bumps} (paper: 0)")
+    pedestrian_placement: str = documented("box",
+        "'box': centres ~ U([center_low, center_high]^2) (the paper); 'path': on the way — at an arc-length "
+        "fraction U[path_fraction_low, path_fraction_high] of the shortest path from start to target among "
+        "the walls grown by path_clearance (nomj.problems.paths), offset sideways by U[-path_offset, path_offset]")
+    path_clearance: float = documented(0.06, "'path' placement: the reference path keeps this distance from every wall "
+                                       "(the robot radius plus a planner's berth, 0.6 m)")
+    path_offset: float = documented(0.03, "'path' placement: largest sideways offset of a pedestrian from the reference "
+                                    "path (0.3 m: the pedestrian's disc still covers the path)")
+    path_fraction_low: float = documented(0.2, "'path' placement: pedestrians stand beyond this fraction of the path")
+    path_fraction_high: float = documented(0.85, "'path' placement: ... and before this one")
+    hidden_radius: float = documented(0.0, "pedestrians keep ||c - x0||_inf > hidden_radius (with the sensing range "
+                                      "R = 0.15 below it, no pedestrian is visible from the start; 0 = no constraint)")
+    target_clearance: float = documented(0.0, "pedestrians keep this distance from the target position (0 = none)")
+    horizon_max: float = documented(20.0, "upper bound of T in the NLP baselines. The Euler grid (N steps) sees the "
+                                    "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
+                                    "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)")
+    free_low: float = documented(0.0, "'free' starts: (x, y) ~ U([free_low, free_high]^2) away from obstacles")
+    free_high: float = documented(1.0, "upper end of the 'free' start square")
 
 
 
@@ -714,13 +746,24 @@ class DeliveryProblem(Problem):
             Wall(*w).validated(f"walls[{i}]")
         if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
             raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
-        _check_fields(c, positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius"),
+        _check_fields(c, positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
                       nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"))
         if c.bump_normalization not in BUMP_NORMALIZATIONS:
             raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
                              f"got {c.bump_normalization!r}")
         if c.start_region not in ("box", "free", "mixed"):
             raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
+        if c.pedestrian_placement not in ("box", "path"):
+            raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
+        if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
+            raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
+        _check_fields(c, nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
+                      unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"))
+        if not c.path_fraction_low <= c.path_fraction_high:
+            raise ValueError(f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, "
+                             f"got {c.path_fraction_low}")
+        if not c.free_low < c.free_high:
+            raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
 
     @property
     def intrinsic_dim(self) -> int:
@@ -743,11 +786,13 @@ class DeliveryProblem(Problem):
         c = self.config
         goal = rng.uniform(c.goal_low, c.goal_high)
         target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
+        if c.pedestrian_placement == "path":
+            return self._sample_on_path(rng, target)
         if c.near_start > 0:  # the start first, then pedestrians that may stand near it
             x0 = self._sample_start(rng, ())
             start = np.asarray(x0[:2])
             bumps = []
-            for _ in range(int(rng.integers(0, c.max_bumps + 1))):
+            for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
                 near = rng.uniform() < c.near_start
                 for _attempt in range(10_000):
                     if near:
@@ -763,7 +808,7 @@ class DeliveryProblem(Problem):
                 bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
             return DeliveryTask(x0, target, self.walls, tuple(bumps))
         bumps = []
-        for _ in range(int(rng.integers(0, c.max_bumps + 1))):
+        for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
             for _attempt in range(10_000):
                 center = rng.uniform(c.center_low, c.center_high, 2)
                 if not self.overlaps_wall(center):
@@ -773,6 +818,42 @@ class DeliveryProblem(Problem):
             bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
         return DeliveryTask(self._sample_start(rng, bumps), target, self.walls, tuple(bumps))
 
+    def reference_path(self, x0, target) -> np.ndarray:
+        """The walls-only route from ``x0`` to ``target`` that ``'path'`` placement puts pedestrians on:
+        the shortest path among the walls grown by ``path_clearance`` (:mod:`nomj.problems.paths`)."""
+        from .paths import shortest_path
+        return shortest_path(x0[:2], target[:2], self.walls, self.config.path_clearance)
+
+    def _sample_on_path(self, rng, target) -> DeliveryTask:
+        """Pedestrians on the way (``pedestrian_placement = 'path'``): each on the reference path, hidden
+        from the start, clear of the walls, the target and each other. A start whose path offers no
+        such place (it runs along walls) is drawn again."""
+        from .paths import point_at_fraction
+        c = self.config
+        goal = np.asarray(target[:2])
+        for _task_attempt in range(1000):
+            x0 = self._sample_start(rng, ())
+            start = np.asarray(x0[:2])
+            path = self.reference_path(start, goal)
+            bumps: list[Bump] = []
+            for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
+                for _attempt in range(200):
+                    point, tangent = point_at_fraction(path, rng.uniform(c.path_fraction_low, c.path_fraction_high))
+                    center = point + rng.uniform(-c.path_offset, c.path_offset) * np.array([-tangent[1], tangent[0]])
+                    ok = (bool(np.all((center >= 0) & (center <= 1))) and not self.overlaps_wall(center)
+                          and np.max(np.abs(center - start)) > c.hidden_radius
+                          and np.hypot(*(center - goal)) > c.target_clearance
+                          and all(np.hypot(*(center - np.asarray(b.center))) > 4 * c.sigma for b in bumps))
+                    if ok:
+                        bumps.append(Bump(tuple(float(v) for v in center), c.sigma, c.bump_height))
+                        break
+                else:
+                    break  # this path has no room for the pedestrian: draw another start
+            else:
+                return DeliveryTask(x0, target, self.walls, tuple(bumps))
+        raise RuntimeError("delivery sampler: no start whose path has room for its pedestrians (clear of the walls, "
+                           "the start and the target); relax wall_clearance, hidden_radius or target_clearance")
+
     def _sample_start(self, rng, bumps) -> tuple:
         c = self.config
         region = c.start_region
@@ -780,7 +861,7 @@ class DeliveryProblem(Problem):
             region = "free" if rng.uniform() < 0.5 else "box"
         if region == "free":
             for _attempt in range(10_000):
-                start = rng.uniform(0.0, 1.0, 2)
+                start = rng.uniform(c.free_low, c.free_high, 2)
                 clear = all(w.distance(start) >= c.start_clearance for w in self.walls) and all(
                     np.hypot(*(start - np.asarray(b.center))) >= c.start_clearance + 2 * c.sigma for b in bumps)
                 if clear:

@@ -11,7 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
-from .core import (DELIVERY_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
+from .core import (DELIVERY_WALLS, ROOM_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
                    LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig, UnicycleProblem)
 
 
@@ -42,6 +42,26 @@ PEDESTRIAN_PLANNING_MARGIN = 0.08
 PEDESTRIAN_PLANNING_HEIGHT = 4.0
 _GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
                       d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
+
+
+def _grown(walls, margin):
+    """Walls grown by ``margin`` as ``nomj.sim.scene.grow_wall`` grows them (a test keeps the two
+    equal): sides inside the unit square stop at its edge, sides outside grow on. Rounded for JSON."""
+    def lo(v):
+        return v - margin if v < 0.0 else max(0.0, v - margin)
+
+    def hi(v):
+        return v + margin if v > 1.0 else min(1.0, v + margin)
+    return tuple(tuple(round(v, 6) for v in (lo(a), hi(b), lo(c), hi(d))) for a, b, c, d in walls)
+
+
+#: Start and target boxes inside the room (the paper's corners, [0, 0.1]² and [0.9, 1]², lie in
+#: or against its walls): the robot starts ≥ 0.62 m from a wall face and 0.12 m outside the
+#: planner's grown walls; targets mirror them.
+ROOM_START = ((0.08, 0.08), (0.16, 0.16))
+ROOM_GOAL = ((0.84, 0.84), (0.92, 0.92))
+_ROOM = dict(walls=ROOM_WALLS + DELIVERY_WALLS, start_low=ROOM_START[0], start_high=ROOM_START[1],
+             goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1])
 
 FAMILIES: dict[str, FamilySpec] = {
     "bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2), ("paper:6.1.1", "single-integrator", "stationary"),
@@ -91,6 +111,36 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
         "the robot planner's view of delivery-v1: walls grown by the robot radius, wider and taller "
         "peak-1 pedestrians, box + free starts"),
+    # The room (issue 9): Appendix D's walls inside four boundary walls, start and target boxes
+    # moved inside the room; the paper's pedestrian placement.
+    "delivery-v2": FamilySpec(DeliveryProblem, DeliveryConfig(**_ROOM),
+                              ("paper:6.4", "unicycle", "free-time", "walls", "room"),
+                              "delivery-v1 in a room with four boundary walls, the paper's pedestrian placement"),
+    # Pedestrians on the way (issue 9): 1-2 pedestrians on the walls-only shortest route from the
+    # start to the target, hidden from the start (R = 0.15 < 0.2), clear of the target, so that the
+    # robot meets them only when it is close and must change its plan; 1.2 m (6σ) from every wall,
+    # so that a way around is left (0.9 m beside the pedestrian for the 0.36 m robot); 2 m left no
+    # place on most paths through this room.
+    "delivery-onpath-v1": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(**_ROOM, min_bumps=1, pedestrian_placement="path", hidden_radius=0.2, target_clearance=0.1,
+                       wall_clearance=6.0),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
+        "delivery in the room with 1-2 pedestrians on the way, unseen from the start"),
+    # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
+    # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
+    # walls grown like the others and starts inside the room.
+    "delivery-robot-v3": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN),
+                       sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6), bump_height=PEDESTRIAN_PLANNING_HEIGHT,
+                       bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
+                       start_clearance=0.0, near_start=0.5, start_low=ROOM_START[0], start_high=ROOM_START[1],
+                       goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1], free_low=0.04, free_high=0.96,
+                       horizon_max=5.0),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
+        "the robot planner's view of the room families: all walls grown by the robot radius, wider and "
+        "taller peak-1 pedestrians, box + free starts in the room"),
     "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
                           "scalar LQR, abs terminal cost, varying (xi, x0)"),
     "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),

@@ -73,9 +73,14 @@ class Bump:
         return c if self.velocity is None else c + np.asarray(self.velocity) * t
 
 
+#: Walls lie in this square (paper units) and overlap the unit square: a room's boundary walls
+#: reach outside the unit square (``nomj.problems.core.ROOM_WALLS``).
+WALL_BOUNDS = (-0.5, 1.5)
+
+
 @dataclass(frozen=True)
 class Wall:
-    """Axis-aligned rectangle ``[x_left, x_right, y_bottom, y_top]`` inside the unit square."""
+    """Axis-aligned rectangle ``[x_left, x_right, y_bottom, y_top]`` that overlaps the unit square."""
 
     x_left: float
     x_right: float
@@ -87,8 +92,10 @@ class Wall:
         xl, xr, yb, yt = vals
         if not (xl < xr and yb < yt):
             raise ValueError(f"{name}: need x_left < x_right and y_bottom < y_top, got {list(vals)}")
-        if min(vals) < 0.0 or max(vals) > 1.0:
-            raise ValueError(f"{name}: wall must lie inside [0, 1]^2, got {list(vals)}")
+        if min(vals) < WALL_BOUNDS[0] or max(vals) > WALL_BOUNDS[1]:
+            raise ValueError(f"{name}: wall must lie inside [{WALL_BOUNDS[0]}, {WALL_BOUNDS[1]}]^2, got {list(vals)}")
+        if xr <= 0.0 or xl >= 1.0 or yt <= 0.0 or yb >= 1.0:
+            raise ValueError(f"{name}: wall must overlap the unit square, got {list(vals)}")
         return Wall(*vals)
 
     def as_tuple(self) -> tuple[float, float, float, float]:

@@ -7,8 +7,14 @@ does inside (track a fixed plan, replan with an operator or an NLP) is its own b
 Per control step it records the robot's pose, the wheel commands, robot contacts (which object),
 the clearance to every wall and pedestrian, and every new plan. The episode ends on the first of:
 ``goal`` (within ``goal_tolerance`` of the target position, paper units), ``collision`` (a robot
-geom touches a wall or a pedestrian), ``nan`` (non-finite state), ``fault`` (the controller
-raised; the message is kept), or ``timeout``. Nothing already recorded is lost on a fault.
+geom touches a wall or a pedestrian), ``left_arena`` (the robot's centre left the unit square,
+the paper's domain: possible only in the families without a room), ``nan`` (non-finite state),
+``fault`` (the controller raised; the message is kept), or ``timeout``. Nothing already recorded
+is lost on a fault.
+
+The metrics also say whether the robot met a pedestrian: ``interaction`` (a pedestrian became
+visible to the sensor; None without a sensor), when (``first_detection_t``), how far away
+(``first_detection_distance_m``, centre to centre) and which (``pedestrians_seen``).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from nomj.problems.tasks import Bump, Wall, task_from_dict
 from .physics import NOMINAL, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
-TERMINATIONS = ("goal", "collision", "timeout", "nan", "fault")
+TERMINATIONS = ("goal", "collision", "left_arena", "timeout", "nan", "fault")
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,7 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
     min_clear_with = None
     path_len = 0.0
     last_xy = None
+    seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
     bar = None
     if progress:
         from tqdm import tqdm
@@ -200,6 +207,10 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
             termination = "goal"
             records.append(record)
             break
+        if not (0.0 <= xy[0] <= L and 0.0 <= xy[1] <= L):
+            termination = "left_arena"
+            records.append(record)
+            break
         if t >= config.max_time:
             records.append(record)
             break
@@ -209,6 +220,10 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
             measured[:3] += rng.normal(0.0, physics.state_noise, 3)
         if sensor is not None:
             visible, detections = sensor(scene, data, measured)
+            for j in detections.get("visible", ()):
+                if j not in seen:
+                    c = data.mocap_pos[scene.pedestrian_mocap[j], :2]
+                    seen[j] = (float(t), math.hypot(xy[0] - c[0], xy[1] - c[1]))
         else:
             visible, detections = bumps, {}
         state_obs = np.array(state_paper) if measured is s_si else units.state_to_paper(measured)
@@ -266,6 +281,10 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
         "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
         "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
         "fault": fault,
+        "interaction": (len(seen) > 0) if sensor is not None else None,
+        "pedestrians_seen": sorted(seen),
+        "first_detection_t": min((v[0] for v in seen.values()), default=None),
+        "first_detection_distance_m": min(seen.values())[1] if seen else None,
     }
     return EpisodeResult(metrics, records, plans, replan_latencies)
 

@@ -202,6 +202,17 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
+def grow_wall(w: Wall, margin: float) -> Wall:
+    """``w`` grown by ``margin``: a side inside the unit square stops at its edge, a side outside it
+    (a room's boundary wall) grows on."""
+    def lo(v):
+        return v - margin if v < 0.0 else max(0.0, v - margin)
+
+    def hi(v):
+        return v + margin if v > 1.0 else min(1.0, v + margin)
+    return Wall(lo(w.x_left), hi(w.x_right), lo(w.y_bottom), hi(w.y_top))
+
+
 def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5,
                  pedestrian_margin: float | None = None, pedestrian_height: float | None = None):
     """The task as the planner should see it: obstacles grown by ``margin`` (paper units).
@@ -211,7 +222,8 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
     plan that clears the real ones:
 
     * walls grow by ``margin`` on each side (the Minkowski sum with a square of half-width
-      ``margin``, a conservative stand-in for the disc), clipped to the unit square;
+      ``margin``, a conservative stand-in for the disc), clipped to the unit square on the sides
+      that lie inside it (a room's boundary walls, which reach outside, keep growing outwards);
     * a pedestrian drawn with radius ``k·σ`` (``k = pedestrian_radius_factor``, see
       :func:`build_scene`) gets the std ``σ' = σ + margin/k``, whose ``k·σ'`` disc is the
       pedestrian's disc grown by ``margin`` (``pedestrian_margin`` when given: people get their
@@ -222,9 +234,7 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
         return task
     changes = {}
     if hasattr(task, "walls"):
-        changes["walls"] = tuple(Wall(max(0.0, w.x_left - margin), min(1.0, w.x_right + margin),
-                                      max(0.0, w.y_bottom - margin), min(1.0, w.y_top + margin))
-                                 for w in task.walls)
+        changes["walls"] = tuple(grow_wall(w, margin) for w in task.walls)
     if hasattr(task, "bumps"):
         changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + ped_margin / pedestrian_radius_factor,
                                                      height=b.height if pedestrian_height is None else pedestrian_height)
@@ -233,7 +243,8 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
 
 
 def robot_view(task: Task) -> Task:
-    """The delivery task as the robot's planner (family ``delivery-robot-v2``) sees it."""
+    """The delivery task as the robot's planner sees it (families ``delivery-robot-v2`` and ``-v3``:
+    walls, the room's included, grown by :data:`ROBOT_PLANNING_MARGIN`, pedestrians as below)."""
     from nomj.problems.registry import (PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN,
                                         ROBOT_PLANNING_MARGIN)
     return inflate_task(task, ROBOT_PLANNING_MARGIN, pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN,

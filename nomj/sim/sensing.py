@@ -7,8 +7,9 @@ planner consumes) and a JSON-able ``detections`` record:
 * :class:`RadiusSensor` — the paper's rule: pedestrian j is visible when
   ``‖c_j − x‖∞ ≤ R`` (paper §MPC, set ``S_k``), read from the MuJoCo bodies;
 * :class:`LidarSensor` — a ring of MuJoCo rangefinders (:class:`~nomj.sim.scene.SceneOptions`
-  ``lidar_rays``, ``lidar_range``) with optional Gaussian range noise; hits on known walls are
-  discarded, the rest are clustered, and each cluster becomes a pedestrian estimate.
+  ``lidar_rays``, ``lidar_range``) with optional Gaussian range noise and dropped returns; floor
+  returns and hits on known walls are discarded, the rest are clustered, and each cluster becomes
+  a pedestrian estimate — exactly what the planner receives.
 
 Both record a per-pedestrian state for the renderer: ``active`` (visible now), ``inactive``
 (seen before, not visible now), ``unseen``.
@@ -86,12 +87,22 @@ def fit_circle(points: np.ndarray, viewpoint: np.ndarray, radius: float, iterati
 
 
 class LidarSensor:
-    """Rangefinder ring -> clustered hits -> pedestrian estimates.
+    """Rangefinder ring -> ground-filtered, clustered hits -> pedestrian estimates.
+
+    What a real planar lidar pipeline does with a scan, no more: it knows the map (the walls) and
+    its own pose, not which object a return came from. Returns that lie on the floor (a tilted
+    ring sees it; hit height below ``ground_height``) or on a known wall are discarded; the rest are
+    clustered along the ring, and every cluster is handed to the planner as a pedestrian of the
+    assumed size. The record keeps the same estimates the planner gets; attributing each to the
+    nearest true pedestrian (``visible``) or to none (``phantoms``) is for the record and the
+    renderer only and never reaches the controller.
 
     Args:
         noise: std of Gaussian range noise, meters.
+        dropout: probability that a ray returns nothing (a missed return), independently per ray.
         cluster_gap: hits closer than this (m) along the ring belong to one object.
         wall_tolerance: hits within this distance (m) of a known wall are the wall.
+        ground_height: hits lower than this (m, world z) are the floor.
         assumed_sigma: σ (paper units) given to each estimate; the sensor cannot measure the
             pedestrian's true extent from one side, so it assumes the delivery family's σ.
         seed: noise seed.
@@ -99,9 +110,15 @@ class LidarSensor:
 
     kind = "lidar"
 
-    def __init__(self, noise: float = 0.0, cluster_gap: float = 0.25, wall_tolerance: float = 0.05,
-                 assumed_sigma: float = 0.02, pedestrian_radius_factor: float = 1.5, seed: int = 0):
-        self.noise, self.cluster_gap, self.wall_tolerance = noise, cluster_gap, wall_tolerance
+    def __init__(self, noise: float = 0.0, dropout: float = 0.0, cluster_gap: float = 0.25,
+                 wall_tolerance: float = 0.05, ground_height: float = 0.05, assumed_sigma: float = 0.02,
+                 pedestrian_radius_factor: float = 1.5, seed: int = 0):
+        if not (np.isfinite(noise) and noise >= 0):
+            raise ValueError(f"lidar_noise: must be a finite number >= 0 (m), got {noise!r}")
+        if not 0 <= dropout < 1:
+            raise ValueError(f"lidar_dropout: must lie in [0, 1), got {dropout!r}")
+        self.noise, self.dropout, self.cluster_gap, self.wall_tolerance = noise, dropout, cluster_gap, wall_tolerance
+        self.ground_height = ground_height
         self.assumed_sigma, self.k = assumed_sigma, pedestrian_radius_factor
         self.rng = np.random.default_rng(seed)
         self.memory = _Memory()
@@ -110,7 +127,7 @@ class LidarSensor:
         self.memory = _Memory()
 
     def hits(self, scene: Scene, data: mujoco.MjData) -> np.ndarray:
-        """World-frame (x, y) of every ray hit, meters, in ring order."""
+        """World-frame (x, y) of every ray return that is not the floor, meters, in ring order."""
         if not scene.lidar_sensors:
             raise ValueError("lidar: the scene has no rangefinders; build it with SceneOptions(lidar_rays=...)")
         m = scene.model
@@ -119,12 +136,17 @@ class LidarSensor:
             r = float(data.sensordata[m.sensor_adr[sid]])
             if r < 0 or r >= m.sensor_cutoff[sid] - 1e-9:  # no hit (-1), or a far hit clamped to the cutoff
                 continue
+            if self.dropout and self.rng.uniform() < self.dropout:
+                continue
             if self.noise:
                 r += self.rng.normal(0.0, self.noise)
             site = m.sensor_objid[sid]
             origin = data.site_xpos[site]
             direction = data.site_xmat[site].reshape(3, 3)[:, 2]
-            pts.append(origin[:2] + r * direction[:2])
+            point = origin + r * direction
+            if point[2] < self.ground_height:  # a floor return: the ring is tilted
+                continue
+            pts.append(point[:2])
         return np.array(pts).reshape(-1, 2)
 
     def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
@@ -145,18 +167,18 @@ class LidarSensor:
         L = scene.units.length
         robot = np.asarray(state_si[:2])
         radius_m = self.k * self.assumed_sigma * L
-        estimates = []
-        for c in clusters:
-            estimates.append(fit_circle(np.array(c), robot, radius_m))
+        estimates = [fit_circle(np.array(c), robot, radius_m) for c in clusters]
         visible = [Bump((float(e[0] / L), float(e[1] / L)), self.assumed_sigma, 1.0) for e in estimates]
         # attribute estimates to true pedestrians for the record and the renderer only
-        ids = []
+        ids, phantoms = [], 0
         for e in estimates:
             if scene.pedestrian_mocap:
                 d = [np.linalg.norm(data.mocap_pos[mc, :2] - e) for mc in scene.pedestrian_mocap]
                 j = int(np.argmin(d))
                 if d[j] < 1.0:
                     ids.append(j)
+                    continue
+            phantoms += 1
         n = len(scene.pedestrian_mocap)
         return visible, {"visible": sorted(set(ids)), "estimates": [e.tolist() for e in estimates],
-                         "states": self.memory.states(n, ids), "hits": int(len(pts))}
+                         "phantoms": phantoms, "states": self.memory.states(n, ids), "hits": int(len(pts))}
