@@ -21,8 +21,8 @@ never make the plan worse; a newly seen pedestrian raises the tail's cost and le
 win. This guards against the planner's bad local answers: measured in issue 5, warm-started
 IPOPT sometimes collapses to ``T = t_min`` when a pedestrian appears (the running barrier
 vanishes with the horizon; the robot then stands still until the episode times out). For the
-NLP, the first solve, a solve after the visible pedestrians changed and a warm-started solve
-more than 10 % worse than the tail are repeated from cold starts (``recover_starts``, the zero
+NLP, the first solve, a solve after the visible pedestrians changed, a warm-started solve
+more than 10 % worse than the tail and a plan that ends short of the target are repeated from cold starts (``recover_starts``, the zero
 guess and random guesses; the best converged plan is kept) before the comparison.
 """
 
@@ -148,11 +148,19 @@ class MPCController:
         return self.task_view(task) if self.task_view else task
 
     recover_tol = 0.1  # relative excess over the tail's cost that triggers :meth:`recover`
+    #: a plan whose predicted end is farther than this from the target (paper units) also triggers
+    #: :meth:`recover`: warm-started IPOPT otherwise kept a plan that stands still (T at its lower
+    #: bound, the robot between a pedestrian and a wall) until the time limit
+    recover_distance = 0.05
 
     def recover(self, view: DeliveryTask, plan: Plan, tail_cost: float) -> Plan:
         """Hook: a second attempt (NLP-MPC: cold starts) for the first plan, when the visible
         pedestrians changed, or when the new plan is worse than the previous tail."""
         return plan
+
+    def _short(self, plan: Plan, view: DeliveryTask) -> bool:
+        """Whether the plan's predicted end falls short of the target by more than ``recover_distance``."""
+        return bool(np.hypot(*(np.asarray(plan.states)[-1, :2] - np.asarray(view.target[:2]))) > self.recover_distance)
 
     def _replan(self, obs: Observation) -> dict:
         tail = None
@@ -169,11 +177,12 @@ class MPCController:
             bumps = tuple(b.center for b in view.bumps)
             changed, self._last_bumps = bumps != self._last_bumps, bumps
             if tail is None:
-                if changed or not plan.success:  # first plan: a second attempt (cold starts for the NLP)
+                if changed or not plan.success or self._short(plan, view):  # first plan: a second attempt
                     plan = self.recover(view, plan, float("inf"))
             else:
                 new_cost, tail_cost = costs if costs is not None else plan_costs(self.planner.problem, view, [plan, tail])
-                if changed or not plan.success or new_cost > (1.0 + self.recover_tol) * tail_cost:
+                if (changed or not plan.success or new_cost > (1.0 + self.recover_tol) * tail_cost
+                        or self._short(plan, view)):
                     recovered = self.recover(view, plan, tail_cost)
                     if recovered is not plan:
                         plan, new_cost = recovered, plan_costs(self.planner.problem, view, [recovered])[0]

@@ -21,15 +21,14 @@ import numpy as np
 def reference_time(spec, task, solver=None) -> float | None:
     """``T*`` (s) of the full-information NLP on the robot's view of the task."""
     from nomj.problems import make
-    from nomj.sim.scene import robot_view
     from nomj.solvers import NLPSolver
     from nomj.units import DEFAULT_UNITS
 
-    from .episodes import planner_family
+    from .episodes import planner_family, planning_view
 
     problem = make(planner_family(spec))
     solver = solver or NLPSolver(problem, "ipopt")
-    plan = solver.solve_multistart(robot_view(task), k=4, seed=spec.seed)
+    plan = solver.solve_multistart(planning_view(spec)(task), k=4, seed=spec.seed)
     if not plan.success:
         return None
     return float(DEFAULT_UNITS.to_si_time(plan.horizon))

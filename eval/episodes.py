@@ -89,6 +89,23 @@ def planner_family(spec: EpisodeSpec) -> str:
     return PLANNER_FAMILY[resolve(spec.family)]
 
 
+def planning_view(spec: EpisodeSpec):
+    """``task -> task`` the planners of ``spec`` see: :func:`nomj.sim.scene.robot_view` with the
+    pedestrians of the planner family (its height, and its σ, the true σ grown by the margin)."""
+    import functools
+
+    from nomj.problems import FAMILIES
+    from nomj.sim.scene import robot_view
+    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve_family(spec)].config
+    return functools.partial(robot_view, pedestrian_height=planner.bump_height,
+                             pedestrian_margin=1.5 * (planner.sigma - truth.sigma))
+
+
+def resolve_family(spec: EpisodeSpec) -> str:
+    from nomj.problems import resolve
+    return resolve(spec.family)
+
+
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
@@ -106,9 +123,7 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
     """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
     from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.sim.scene import robot_view
-
-    view = robot_view
+    view = planning_view(spec)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
@@ -279,11 +294,43 @@ def summary(run: EpisodeRun) -> str:
              if m.get("min_clearance_m") is not None else "  min clearance: no obstacles",
              f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
              f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x"]
+    lines += encounter_lines(run)
     if m.get("video"):
         v = m["video"]
         lines.append(f"  video: {v['path']} ({v['frames']} frames, rendered at {v['render_fps']:.1f} fps "
                      f"via MUJOCO_GL={v['backend']})")
     return "\n".join(lines)
+
+
+def encounter_lines(run: EpisodeRun) -> list[str]:
+    """What happened when the robot first saw a pedestrian: where, and how the plan changed
+    (the plan before the detection and the first plan after it, their closest approach to it)."""
+    m = run.metrics
+    if m.get("interaction") is None:
+        return []
+    if not m["interaction"]:
+        return ["  no pedestrian came within sensing range"]
+    from nomj.sim.scene import ROBOT_RADIUS
+    from nomj.units import DEFAULT_UNITS
+    L = DEFAULT_UNITS.length
+    t_seen = m["first_detection_t"]
+    rec = next(r for r in run.result.records if r.get("detections", {}).get("visible"))
+    j = rec["detections"]["visible"][0]
+    centre = np.asarray(rec.get("pedestrians", [run.task.bumps[j].center])[j]) / (L if "pedestrians" in rec else 1.0)
+    radius = 1.5 * run.task.bumps[j].sigma  # the pedestrian's disc (scene builder's rule)
+
+    def clearance(plan) -> float:  # closest approach of the plan's predicted path, m (robot and pedestrian discs)
+        xy = np.asarray(plan["states"])[:, :2]
+        return float((np.hypot(*(xy - centre).T).min() - radius) * L - ROBOT_RADIUS)
+
+    before = [p for p in run.result.plans if p["t"] < t_seen - 1e-9]
+    after = [p for p in run.result.plans if p["t"] >= t_seen - 1e-9]
+    lines = [f"  pedestrian ped_{j} seen at t = {t_seen:.1f} s, {m['first_detection_distance_m']:.2f} m away "
+             f"({len(m['pedestrians_seen'])} of {len(run.task.bumps)} pedestrians seen in the episode)"]
+    if before and after:
+        lines.append(f"  replanned at t = {after[0]['t']:.1f} s: the plan before passed {clearance(before[-1]):+.2f} m "
+                     f"from it, the new plan {clearance(after[0]):+.2f} m (negative: through it)")
+    return lines
 
 
 def rerender(run_dir, out=None, fps: int = 20, speed: float = 4.0, width: int = 640, height: int = 480,

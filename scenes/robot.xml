@@ -5,8 +5,9 @@
      long axis (the layout of Kobuki/TurtleBot-class bases): the centre of mass lies inside the
      support polygon whichever way the base accelerates. With one rear caster the base pitched
      onto its front edge (up to 20 deg, nomj issue 9), and its tilted lidar ring saw the floor.
-     The casters clear the floor by 1 mm at rest, so the wheels carry the weight (traction) and
-     a caster touches only when the base pitches by more than ~0.5 deg. Masses and inertias are
+     The casters clear the floor by 2 mm at rest, so the wheels carry the weight (traction) and
+     a caster touches only when the base pitches by more than ~0.8 deg (with 1 mm they took load
+     in sharp turns, the wheels slipped, and tracking of fast unicycle plans was 4x worse). Masses and inertias are
      those of the stated primitives (explicit masses; MuJoCo derives the inertias). -->
 <mujoco model="nomj_robot">
   <default>
@@ -24,9 +25,9 @@
       <freejoint name="robot_root"/>
       <geom name="chassis" type="cylinder" size="0.18 0.04" pos="0 0 0.02" mass="6.0"/>
       <geom name="mast" type="box" size="0.06 0.04 0.06" pos="0.08 0 0.12" mass="0.5" rgba="0.95 0.6 0.1 1"/>
-      <geom name="caster_front" type="sphere" size="0.03" pos="0.14 0 -0.049" mass="0.1" condim="1"
+      <geom name="caster_front" type="sphere" size="0.03" pos="0.14 0 -0.048" mass="0.1" condim="1"
             friction="0 0 0" rgba="0.4 0.4 0.4 1"/>
-      <geom name="caster_rear" type="sphere" size="0.03" pos="-0.14 0 -0.049" mass="0.1" condim="1"
+      <geom name="caster_rear" type="sphere" size="0.03" pos="-0.14 0 -0.048" mass="0.1" condim="1"
             friction="0 0 0" rgba="0.4 0.4 0.4 1"/>
       <site name="robot_center" pos="0 0 0.12" size="0.01"/>
       <camera name="chase" mode="trackcom" pos="-1.6 0 1.2" xyaxes="0 -1 0 0.6 0 0.8" fovy="60"/>

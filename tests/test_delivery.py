@@ -205,7 +205,7 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path():
 
     torch.set_num_threads(1)
     planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v2"))
-    walls = make("delivery").walls
+    walls = make("delivery-v1").walls
     task = DeliveryTask((0.88, 0.08, np.pi / 2, 0.0), (0.9, 0.92, np.pi / 2, 0.0), walls, (Bump((0.88, 0.5), 0.02),))
     ctrl = NOMPC(planner, task_view=robot_view)
     res = run_episode(build_scene(task), ctrl, config=EpisodeConfig(max_time=80.0), sensor=RadiusSensor(R))

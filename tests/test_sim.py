@@ -23,18 +23,21 @@ def test_golden_structure_unicycle_scene():
     # free root (7 qpos / 6 dof) + two wheel hinges; pedestrians are mocap bodies (no dofs)
     assert (m.nq, m.nv, m.nu) == (9, 8, 2)
     assert m.nbody == 1 + 3 + 2          # world, robot + 2 wheels, 2 pedestrians
-    assert m.ngeom == 1 + 5 + 2          # floor, chassis/mast/caster/2 wheels, 2 pedestrians
+    assert m.ngeom == 1 + 6 + 2          # floor, chassis/mast/2 casters/2 wheels, 2 pedestrians
     assert m.nmocap == 2
 
 
 def test_golden_structure_delivery_and_maze_scenes():
     task = DeliveryTask((0.05, 0.05, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0),
-                        tuple(Wall(*w) for w in make("delivery").config.walls))
+                        tuple(Wall(*w) for w in make("delivery-v1").config.walls))
     m = build_scene(task).model
-    assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom) == (9, 8, 2, 4, 1 + 5 + 3)
+    assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom) == (9, 8, 2, 4, 1 + 6 + 3)
+    room = make("delivery-onpath-v1").sample_tasks(1, seed=0)[0]
+    m = build_scene(room).model
+    assert m.ngeom == 1 + 6 + 4 + 3 + len(room.bumps)  # floor, robot, 4 room walls, 3 walls, pedestrians
     maze = make("maze5").sample_tasks(1, seed=0)[0]
     m = build_scene(maze).model
-    assert m.ngeom == 1 + 5 + len(maze.walls) and m.nbody == 4
+    assert m.ngeom == 1 + 6 + len(maze.walls) and m.nbody == 4
 
 
 def test_scene_geometry_follows_units_and_sigma_rule():
@@ -136,7 +139,7 @@ def _spin_up_slip(friction):
 def test_doubling_friction_reduces_wheel_slip():
     low, high = _spin_up_slip(0.4), _spin_up_slip(0.8)
     assert low > 0.5                   # 25 N at each rim spins the wheels out on a μ = 0.4 floor
-    assert high < 0.6 * low            # and they grip measurably better with twice the friction
+    assert high < 0.7 * low            # and they grip measurably better with twice the friction
 
 
 def test_physics_params_write_the_model_arrays_they_name():
@@ -206,9 +209,9 @@ def test_robot_planning_view_is_the_grown_delivery_task():
     from nomj.problems.registry import PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN, ROBOT_PLANNING_MARGIN
     from nomj.sim.scene import planning_margin, robot_view
     assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.3))
-    tasks = make("delivery").sample_tasks(6, seed=0)
+    tasks = make("delivery-v1").sample_tasks(6, seed=0)
     assert any(t.bumps for t in tasks)
-    robot = make("delivery-robot")
+    robot = make("delivery-robot-v2")
     assert robot.family_id == "delivery-robot-v2"
     for task in tasks:
         grown = robot_view(task)

@@ -28,7 +28,7 @@ def test_appendix_d_walls_are_rectangles_only_in_the_x_left_x_right_reading():
     corner = [(w[2] - w[0], w[3] - w[1]) for w in DELIVERY_WALLS]
     assert corner[1][1] == pytest.approx(0.0) and corner[2][0] < 0
     # and the delivery family's walls are exactly these, and valid
-    task = make("delivery").sample(np.random.default_rng(0))
+    task = make("delivery-v1").sample(np.random.default_rng(0))
     assert [w.as_tuple() for w in task.walls] == [tuple(map(float, w)) for w in DELIVERY_WALLS]
 
 
@@ -40,9 +40,10 @@ def test_appendix_d_walls_are_rectangles_only_in_the_x_left_x_right_reading():
     (lambda: BumpsTask((0.5, 0.5, 0.5, 0.5), ()), "x0"),
     (lambda: UnicycleTask((0, 0, 0), (1, 1, 0, 0)), "x0"),
     (lambda: UnicycleTask((0, 0, 0, 0), (1, 1, float("inf"), 0)), "target"),
-    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.1, 0.2, 0.3, 1.4),)), r"walls\[0\]"),
+    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.1, 0.2, 0.3, 1.6),)), r"walls\[0\]"),
+    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(1.1, 1.2, 0.3, 0.4),)), r"walls\[0\].*overlap"),
     (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.3, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
-    (lambda: MazeTask((1, 1), (0, 0), (Wall(-0.1, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
+    (lambda: MazeTask((1, 1), (0, 0), (Wall(-0.6, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
     (lambda: LQRTask(x0=1.0, xi=0.0, r=0.0), "r"),
     (lambda: LQRTask(x0=math.nan, xi=0.0), "x0"),
     (lambda: task_from_dict({"kind": "teleport"}), "kind"),

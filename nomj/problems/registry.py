@@ -40,6 +40,17 @@ PEDESTRIAN_PLANNING_MARGIN = 0.08
 #: Height of a pedestrian's bump in the planning view (delivery-robot-v2; the paper's h = 1):
 #: unlike a wall's saturated sigmoid, a Gaussian pushes plans away everywhere, in proportion to h.
 PEDESTRIAN_PLANNING_HEIGHT = 4.0
+#: Barrier weight w2 of delivery-robot-v3 (the paper's 400; the pedestrians' height is scaled by
+#: 400/w2 so that their cost w2·h is v2's). The sigmoid wall is a plateau: crossing a grown wall
+#: costs only w2 times the time spent inside it (~35 at w2 = 400), and the NLP drove straight
+#: through a wall rather than pass a pedestrian (3 of 30 full-information NLP-MPC episodes ended
+#: on that wall in MuJoCo).
+WALL_PLANNING_WEIGHT = 2000.0
+#: Growth of the pedestrians in delivery-robot-v3: the robot radius plus 0.22 m. v2's 0.62 m closed
+#: the room's passages (a pedestrian between a wall's corner and the next wall, 1.4 m of free
+#: floor for the 0.36 m robot, left no way in the planner's view, and the NLP stood still or drove
+#: through a wall).
+ROOM_PEDESTRIAN_MARGIN = 0.04
 _GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
                       d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
 
@@ -57,9 +68,10 @@ def _grown(walls, margin):
 
 #: Start and target boxes inside the room (the paper's corners, [0, 0.1]² and [0.9, 1]², lie in
 #: or against its walls): the robot starts ≥ 0.62 m from a wall face and 0.12 m outside the
-#: planner's grown walls; targets mirror them.
+#: planner's grown walls; targets keep 0.3 m more from the grown walls, out of their barrier's tail
+#: (with w2 = 2000, NLP-MPC stopped 0.36 m short of a target 0.19 m from a grown wall).
 ROOM_START = ((0.08, 0.08), (0.16, 0.16))
-ROOM_GOAL = ((0.84, 0.84), (0.92, 0.92))
+ROOM_GOAL = ((0.82, 0.82), (0.9, 0.9))
 _ROOM = dict(walls=ROOM_WALLS + DELIVERY_WALLS, start_low=ROOM_START[0], start_high=ROOM_START[1],
              goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1])
 
@@ -129,11 +141,13 @@ FAMILIES: dict[str, FamilySpec] = {
         "delivery in the room with 1-2 pedestrians on the way, unseen from the start"),
     # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
-    # walls grown like the others and starts inside the room.
+    # walls grown like the others, starts inside the room, walls 5x costlier to cross
+    # (WALL_PLANNING_WEIGHT) and T at most 5 (horizon_max).
     "delivery-robot-v3": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN),
-                       sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6), bump_height=PEDESTRIAN_PLANNING_HEIGHT,
+        DeliveryConfig(walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN), w2=WALL_PLANNING_WEIGHT,
+                       sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
+                       bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
                        bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
                        start_clearance=0.0, near_start=0.5, start_low=ROOM_START[0], start_high=ROOM_START[1],
                        goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1], free_low=0.04, free_high=0.96,

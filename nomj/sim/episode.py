@@ -7,8 +7,9 @@ does inside (track a fixed plan, replan with an operator or an NLP) is its own b
 Per control step it records the robot's pose, the wheel commands, robot contacts (which object),
 the clearance to every wall and pedestrian, and every new plan. The episode ends on the first of:
 ``goal`` (within ``goal_tolerance`` of the target position, paper units), ``collision`` (a robot
-geom touches a wall or a pedestrian), ``left_arena`` (the robot's centre left the unit square,
-the paper's domain: possible only in the families without a room), ``nan`` (non-finite state),
+geom touches a wall or a pedestrian), ``left_arena`` (the robot's footprint left the unit square,
+the paper's domain, i.e. its centre is more than ``ROBOT_RADIUS`` outside: possible only in the
+families without a room), ``nan`` (non-finite state),
 ``fault`` (the controller raised; the message is kept), or ``timeout``. Nothing already recorded
 is lost on a fault.
 
@@ -46,6 +47,7 @@ class EpisodeConfig:
     control_dt: float = 0.05
     max_time: float = 60.0
     goal_tolerance: float = 0.03
+    #: end the episode on a collision or on leaving the arena (False: simulate on, e.g. to measure tracking)
     stop_on_collision: bool = True
     seed: int = 0
 
@@ -207,7 +209,8 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
             termination = "goal"
             records.append(record)
             break
-        if not (0.0 <= xy[0] <= L and 0.0 <= xy[1] <= L):
+        if config.stop_on_collision and not (-ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS
+                                             and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS):
             termination = "left_arena"
             records.append(record)
             break

@@ -242,13 +242,16 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
     return replace_validated(task, **changes)  # grown from validated walls and bumps
 
 
-def robot_view(task: Task) -> Task:
-    """The delivery task as the robot's planner sees it (families ``delivery-robot-v2`` and ``-v3``:
-    walls, the room's included, grown by :data:`ROBOT_PLANNING_MARGIN`, pedestrians as below)."""
+def robot_view(task: Task, pedestrian_height: float | None = None, pedestrian_margin: float | None = None) -> Task:
+    """The delivery task as the robot's planner sees it (families ``delivery-robot-v2`` and ``-v3``):
+    walls, the room's included, grown by ``ROBOT_PLANNING_MARGIN``; pedestrians grown by
+    ``pedestrian_margin`` with bump height ``pedestrian_height`` (the planner family's; by default
+    v2's ``PEDESTRIAN_PLANNING_MARGIN`` and ``PEDESTRIAN_PLANNING_HEIGHT``)."""
     from nomj.problems.registry import (PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN,
                                         ROBOT_PLANNING_MARGIN)
-    return inflate_task(task, ROBOT_PLANNING_MARGIN, pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN,
-                        pedestrian_height=PEDESTRIAN_PLANNING_HEIGHT)
+    return inflate_task(task, ROBOT_PLANNING_MARGIN,
+                        pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN if pedestrian_margin is None else pedestrian_margin,
+                        pedestrian_height=PEDESTRIAN_PLANNING_HEIGHT if pedestrian_height is None else pedestrian_height)
 
 
 def planning_margin(units: Units = DEFAULT_UNITS, extra: float = 0.0) -> float:

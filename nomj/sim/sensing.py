@@ -95,7 +95,8 @@ class LidarSensor:
     clustered along the ring, and every cluster is handed to the planner as a pedestrian of the
     assumed size. The record keeps the same estimates the planner gets; attributing each to the
     nearest true pedestrian (``visible``) or to none (``phantoms``) is for the record and the
-    renderer only and never reaches the controller.
+    renderer only and never reaches the controller. ``returns`` counts the rays that returned off
+    the floor, ``hits`` those left after the walls were discarded.
 
     Args:
         noise: std of Gaussian range noise, meters.
@@ -151,6 +152,7 @@ class LidarSensor:
 
     def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
         pts = self.hits(scene, data)
+        returns = len(pts)
         if len(scene.wall_boxes) and len(pts):
             b = scene.wall_boxes
             dx = np.maximum(np.maximum(b[None, :, 0] - pts[:, None, 0], 0), pts[:, None, 0] - b[None, :, 1])
@@ -181,4 +183,5 @@ class LidarSensor:
             phantoms += 1
         n = len(scene.pedestrian_mocap)
         return visible, {"visible": sorted(set(ids)), "estimates": [e.tolist() for e in estimates],
-                         "phantoms": phantoms, "states": self.memory.states(n, ids), "hits": int(len(pts))}
+                         "phantoms": phantoms, "states": self.memory.states(n, ids), "returns": returns,
+                         "hits": int(len(pts))}

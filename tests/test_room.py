@@ -1,0 +1,189 @@
+"""The room (issue 9): boundary walls, leaving the arena, pedestrians on the way, a robot that
+does not rock, a lidar that sees what a real one would, and a main job that meets a pedestrian."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nomj.controllers.open_loop import OpenLoop
+from nomj.plan import Plan
+from nomj.problems import ROOM_WALLS, UNICYCLE, DeliveryTask, Wall, make
+from nomj.problems.paths import distance_to_path, segment_hits_box, shortest_path
+from nomj.sim.episode import EpisodeConfig, run_episode
+from nomj.sim.scene import ROBOT_RADIUS, SceneOptions, build_scene, grow_wall
+from nomj.sim.sensing import LidarSensor, RadiusSensor
+
+
+def _tilt_deg(records) -> float:
+    """Largest angle (deg) between the chassis' up axis and the vertical."""
+    return max(math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (r["qpos"][4] ** 2 + r["qpos"][5] ** 2)))))
+               for r in records)
+
+
+def _straight(x0, heading, speed=0.6, horizon=2.0, n=40):
+    """Accelerate to ``speed`` over the first quarter along ``heading``, then cruise (paper units)."""
+    u = np.zeros((n, 2))
+    u[: n // 4, 1] = speed / (horizon / 4)
+    x0 = (x0[0], x0[1], heading, 0.0)
+    return Plan(controls=u, states=UNICYCLE.rollout_numpy(x0, u, horizon / n), horizon=horizon), x0
+
+
+# ---- the room --------------------------------------------------------------------------------
+def test_room_families_have_the_four_boundary_walls_and_starts_inside():
+    for fid in ("delivery-v2", "delivery-onpath-v1"):
+        for task in make(fid).sample_tasks(50, seed=1):
+            assert [w.as_tuple() for w in task.walls[:4]] == [tuple(w) for w in ROOM_WALLS]
+            for p in (task.x0[:2], task.target[:2]):  # start and target clear of every wall by > the robot
+                assert min(w.distance(p) for w in task.walls) > 2 * ROBOT_RADIUS / 10
+    # the old id keeps its three walls and no room
+    assert len(make("delivery-v1").walls) == 3
+
+
+def test_planner_view_grows_the_room_outwards_and_matches_the_family():
+    """robot_view's walls (scene.grow_wall) are the walls delivery-robot-v3 trains on."""
+    from nomj.eval.episodes import EpisodeSpec, planning_view, sample_task
+    spec = EpisodeSpec(family="delivery-onpath-v1", seed=4)
+    _, task = sample_task(spec)
+    view = planning_view(spec)(task)
+    fam = make("delivery-robot-v3")
+    np.testing.assert_allclose([w.as_tuple() for w in view.walls], [w.as_tuple() for w in fam.walls], atol=1e-6)
+    bottom = grow_wall(Wall(*ROOM_WALLS[0]), 0.05)
+    assert bottom.y_bottom == pytest.approx(ROOM_WALLS[0][2] - 0.05) and bottom.y_top == pytest.approx(0.07)
+    inner = grow_wall(Wall(0.01, 0.2, 0.3, 0.4), 0.05)
+    assert inner.x_left == 0.0  # a side inside the square stops at its edge
+    assert [b.sigma for b in view.bumps] == pytest.approx([fam.config.sigma] * len(view.bumps))
+    assert [b.height for b in view.bumps] == pytest.approx([fam.config.bump_height] * len(view.bumps))
+
+
+def test_a_robot_driven_at_a_boundary_wall_ends_as_a_wall_collision():
+    room = make("delivery-v2").sample_tasks(1, seed=0)[0]
+    plan, x0 = _straight((0.5, 0.9), math.pi / 2)  # up, into the top wall
+    task = dataclasses.replace(room, x0=x0, bumps=())
+    res = run_episode(build_scene(task), OpenLoop(plan=plan), config=EpisodeConfig(max_time=30.0))
+    m = res.metrics
+    assert m["termination"] == "collision" and m["collision_with"] == "wall_1", m
+    assert res.records[-1]["state"][1] < 0.98  # stopped at the wall's face, inside the room
+
+
+def test_a_plan_that_leaves_an_arena_without_walls_ends_as_left_arena():
+    plan, x0 = _straight((0.5, 0.9), math.pi / 2)
+    task = DeliveryTask(x0, (0.5, 0.1, 0.0, 0.0), tuple(Wall(*w) for w in make("delivery-v1").config.walls))
+    res = run_episode(build_scene(task), OpenLoop(plan=plan), config=EpisodeConfig(max_time=30.0))
+    m = res.metrics
+    assert m["termination"] == "left_arena" and not m["success"], m
+    assert 1.0 + ROBOT_RADIUS / 10 < res.records[-1]["state"][1] < 1.05
+
+
+# ---- pedestrians on the way ------------------------------------------------------------------
+def test_shortest_path_goes_around_a_wall_and_not_through_it():
+    wall = (0.4, 0.6, 0.0, 0.7)
+    path = shortest_path((0.2, 0.2), (0.8, 0.2), [wall], clearance=0.05)
+    grown = (0.35, 0.65, -0.05, 0.75)
+    assert not any(segment_hits_box(a, b, grown) for a, b in zip(path[:-1], path[1:]))
+    length = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+    assert length == pytest.approx(2 * math.hypot(0.15, 0.55) + 0.3, rel=1e-4)  # over the grown top corners
+    # a start inside a grown wall may leave it
+    out = shortest_path((0.37, 0.2), (0.1, 0.2), [wall], clearance=0.05)
+    assert len(out) == 2
+
+
+def test_onpath_sampler_puts_a_hidden_pedestrian_on_the_reference_path():
+    problem = make("delivery-onpath-v1")
+    c = problem.config
+    for task in problem.sample_tasks(200, seed=7):
+        assert c.min_bumps <= len(task.bumps) <= c.max_bumps and task.bumps
+        path = problem.reference_path(task.x0, task.target)
+        for b in task.bumps:
+            assert distance_to_path(b.center, path) <= c.path_offset + 1e-9
+            assert np.max(np.abs(np.subtract(b.center, task.x0[:2]))) > c.hidden_radius  # unseen from the start
+            assert math.dist(b.center, task.target[:2]) > c.target_clearance
+            assert min(w.distance(b.center) for w in task.walls) >= c.wall_clearance * c.sigma
+    # the paper's placement stays its own family
+    paper = make("delivery-v2").sample_tasks(200, seed=7)
+    assert any(len(t.bumps) == 0 for t in paper)
+
+
+def test_route_guess_finds_the_way_around_the_walls_that_the_zero_guess_misses():
+    from nomj.controllers.mpc import plan_collides
+    from nomj.solvers import NLPSolver
+    problem = make("delivery-robot-v3")
+    solver = NLPSolver(problem, "ipopt")
+    task = dataclasses.replace(problem.sample_tasks(1, seed=0)[0], x0=(0.12, 0.12, 0.0, 0.0),
+                               target=(0.6, 0.9, math.pi / 2, 0.0), bumps=())
+    best = solver.solve_multistart(task, k=3)
+    assert best.success and plan_collides(task, best) is None
+    assert np.linalg.norm(best.states[-1, :2] - np.array(task.target[:2])) < 0.02
+
+
+# ---- a robot, and a lidar ---------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def no_pedestrian_pair():
+    """The same seeded room task without pedestrians, NO-MPC under radius and lidar sensing."""
+    from nomj.controllers.mpc import NOMPC
+    from nomj.eval.episodes import EpisodeSpec, make_planner, planning_view, sample_task
+    torch.set_num_threads(1)
+    spec = EpisodeSpec(family="delivery-v2", seed=11)
+    _, task = sample_task(spec)
+    task = dataclasses.replace(task, bumps=())
+    planner = make_planner(spec)
+    out = {}
+    for kind, sensor, rays in (("radius", RadiusSensor(0.15), 0), ("lidar", LidarSensor(), 72)):
+        scene = build_scene(task, options=SceneOptions(lidar_rays=rays, lidar_range=1.5))
+        ctrl = NOMPC(planner, task_view=planning_view(spec), keep_better=True)
+        out[kind] = run_episode(scene, ctrl, config=EpisodeConfig(max_time=30.0), sensor=sensor)
+    return out
+
+
+def test_lidar_and_radius_episodes_without_pedestrians_execute_the_same_trajectory(no_pedestrian_pair):
+    radius, lidar = no_pedestrian_pair["radius"], no_pedestrian_pair["lidar"]
+    assert len(radius.records) == len(lidar.records) > 100
+    np.testing.assert_allclose([r["qpos"] for r in lidar.records], [r["qpos"] for r in radius.records], atol=1e-9)
+    assert all(r["detections"]["estimates"] == [] for r in lidar.records if "detections" in r)
+    assert any(r["detections"]["returns"] > 0 for r in lidar.records if "detections" in r)  # it sees the walls
+    assert lidar.metrics["interaction"] is False
+
+
+def test_the_base_does_not_rock(no_pedestrian_pair):
+    for res in no_pedestrian_pair.values():
+        assert _tilt_deg(res.records) < 2.0
+
+
+def test_lidar_drops_returns_and_discards_floor_hits():
+    import mujoco
+    task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0, 0), tuple(Wall(*w) for w in ROOM_WALLS))
+    scene = build_scene(task, options=SceneOptions(lidar_rays=90, lidar_range=7.0))  # corners 6.8 m away
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    assert len(LidarSensor().hits(scene, data)) == 90          # the room's walls, all around
+    dropped = LidarSensor(dropout=0.5, seed=1).hits(scene, data)
+    assert 25 < len(dropped) < 65
+    # tilt the ring 15 deg: the rays on the low side now meet the floor, which is not an obstacle
+    q = data.qpos[scene.root_qpos + 3:scene.root_qpos + 7]
+    q[:] = [math.cos(math.radians(7.5)), 0.0, math.sin(math.radians(7.5)), 0.0]
+    mujoco.mj_forward(scene.model, data)
+    visible, det = LidarSensor()(scene, data, np.array([5.0, 5.0, 0.0, 0.0]))
+    assert visible == [] and det["phantoms"] == 0 and det["hits"] < 90
+    with pytest.raises(ValueError, match="lidar_dropout"):
+        LidarSensor(dropout=1.0)
+    with pytest.raises(ValueError, match="lidar_noise"):
+        LidarSensor(noise=float("nan"))
+
+
+# ---- the main job ---------------------------------------------------------------------------
+def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
+    from nomj.eval.episodes import EpisodeSpec, run, summary
+    torch.set_num_threads(1)
+    ep = run(EpisodeSpec(video=False), out_root=tmp_path, progress=False)
+    m = ep.metrics
+    assert ep.task.bumps and m["interaction"] and m["first_detection_t"] > 0
+    assert m["success"], m
+    t_seen = m["first_detection_t"]
+    assert any(p["t"] >= t_seen for p in ep.result.plans)  # a new plan after the detection
+    assert _tilt_deg(ep.result.records) < 2.0
+    xy = np.array([r["state"][:2] for r in ep.result.records])
+    assert xy.min() > 0.02 and xy.max() < 0.98  # inside the room all the way
+    text = summary(ep)
+    assert "seen" in text and "replanned" in text
