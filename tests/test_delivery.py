@@ -113,8 +113,9 @@ def test_no_mpc_and_nlp_mpc_share_one_interface():
         a = ctrl.act(_obs(0.0, task.x0))
         assert isinstance(a, Action) and a.wheel_speeds.shape == (2,) and a.replanned and a.plan is not None
         b = ctrl.act(_obs(0.1, task.x0))  # before Δt (0.8 s): no replan
-        c = ctrl.act(_obs(0.1, task.x0, visible=[0]))  # a new detection: replan at once
-        d = ctrl.act(_obs(0.9, task.x0, visible=[0]))  # Δt elapsed: replan
+        ped = (Bump((0.3, 0.3), 0.02),)
+        c = ctrl.act(_obs(0.1, task.x0, ped, visible=[0]))  # a new detection: replan at once
+        d = ctrl.act(_obs(0.9, task.x0, ped, visible=[0]))  # Δt elapsed: replan
         assert (b.replanned, c.replanned, d.replanned) == (False, True, True)
         actions[cls.name] = a.wheel_speeds
     np.testing.assert_allclose(actions["no-mpc"], actions["nlp-mpc"])
@@ -197,28 +198,28 @@ def test_plan_collision_check_and_safety_layer():
 
 
 def test_no_mpc_replans_around_a_pedestrian_on_its_path():
-    """The shipped delivery operator, in MuJoCo, with radius sensing: a pedestrian stands on the
-    straight line to the target; it is unseen at the start, detected on the way, avoided."""
-    from nomj.planners import OperatorPlanner
-    from nomj.sim.scene import robot_view
-    from nomj.training import shipped_checkpoint
+    """The shipped delivery operator, in MuJoCo, in the room, with radius sensing: a pedestrian
+    stands on the straight line to the target; it is unseen at the start, detected on the way,
+    avoided, and the robot stays in the room."""
+    from nomj.eval.episodes import EpisodeSpec, make_planner, planning_view
 
     torch.set_num_threads(1)
-    planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v2"))
-    walls = make("delivery-v1").walls
-    task = DeliveryTask((0.88, 0.08, np.pi / 2, 0.0), (0.9, 0.92, np.pi / 2, 0.0), walls, (Bump((0.88, 0.5), 0.02),))
-    ctrl = NOMPC(planner, task_view=robot_view)
+    spec = EpisodeSpec(family="delivery-onpath-v1")
+    walls = make("delivery-onpath-v1").walls
+    task = DeliveryTask((0.78, 0.12, np.pi / 2, 0.0), (0.78, 0.88, np.pi / 2, 0.0), walls, (Bump((0.78, 0.5), 0.02),))
+    ctrl = NOMPC(make_planner(spec), task_view=planning_view(spec), keep_better=True)
     res = run_episode(build_scene(task), ctrl, config=EpisodeConfig(max_time=80.0), sensor=RadiusSensor(R))
     m = res.metrics
     assert m["termination"] == "goal", m
-    assert m["min_clearance_m"] > 0.0 and m["min_clearance_with"] == "ped_0"
+    assert m["min_clearance_m"] > 0.0 and m["interaction"] and m["pedestrians_seen"] == [0]
     seen = [i for i, r in enumerate(res.records) if r.get("detections", {}).get("visible")]
     assert seen and res.records[0]["detections"]["visible"] == []  # unseen at the start, seen later
     # the robot was heading straight at it: at the pedestrian's y it passes at least one
     # pedestrian-plus-robot radius to the side
     xy = np.array([r["state"][:2] for r in res.records])
     k = int(np.argmin(np.abs(xy[:, 1] - 0.5)))
-    assert abs(xy[k, 0] - 0.88) > 1.5 * 0.02 + 0.018
+    assert abs(xy[k, 0] - 0.78) > 1.5 * 0.02 + 0.018
+    assert xy.min() > 0.02 and xy.max() < 0.98
 
 
 def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():

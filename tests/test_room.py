@@ -106,6 +106,22 @@ def test_onpath_sampler_puts_a_hidden_pedestrian_on_the_reference_path():
     assert any(len(t.bumps) == 0 for t in paper)
 
 
+def test_robot_family_puts_near_start_pedestrians_ahead_on_the_way():
+    problem = make("delivery-robot-v3")
+    c = problem.config
+    ahead = 0
+    tasks = problem.sample_tasks(400, seed=3)
+    for task in tasks:
+        start, goal = np.array(task.x0[:2]), np.array(task.target[:2])
+        e = (goal - start) / np.linalg.norm(goal - start)
+        for b in task.bumps:
+            rel = np.array(b.center) - start
+            along, side = rel @ e, abs(rel @ np.array([-e[1], e[0]]))
+            ahead += bool(1.5 * c.sigma <= along <= c.near_start_radius and side <= c.path_offset + 1e-12)
+    n = sum(len(t.bumps) for t in tasks)
+    assert 0.35 * n < ahead < 0.65 * n  # near_start = 0.5 of them, the rest anywhere in the box
+
+
 def test_route_guess_finds_the_way_around_the_walls_that_the_zero_guess_misses():
     from nomj.controllers.mpc import plan_collides
     from nomj.solvers import NLPSolver

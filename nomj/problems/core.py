@@ -681,6 +681,11 @@ class DeliveryConfig:
                                    "pedestrian is visible only when it is near (0 = the paper's placement)")
     near_start_radius: float = documented(0.15, "half-width of the box around the start for near-start pedestrians "
                                           "(the sensing range R)")
+    near_start_placement: str = documented("box", "near-start pedestrians: 'box' (uniform in the box around the "
+                                           "start) or 'ahead' (on the straight line to the target, U[1.5 sigma, "
+                                           "near_start_radius] from the start, offset sideways by U[-path_offset, "
+                                           "path_offset]; the full reference path costs ~1 ms a task, too slow for "
+                                           "training batches)")
     start_region: str = documented("box",
         "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
         "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
@@ -753,6 +758,8 @@ class DeliveryProblem(Problem):
                              f"got {c.bump_normalization!r}")
         if c.start_region not in ("box", "free", "mixed"):
             raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
+        if c.near_start_placement not in ("box", "ahead"):
+            raise ValueError(f"near_start_placement: must be 'box' or 'ahead', got {c.near_start_placement!r}")
         if c.pedestrian_placement not in ("box", "path"):
             raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
         if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
@@ -792,10 +799,16 @@ class DeliveryProblem(Problem):
             x0 = self._sample_start(rng, ())
             start = np.asarray(x0[:2])
             bumps = []
+            heading = (goal - start) / max(float(np.hypot(*(goal - start))), 1e-9)
             for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
                 near = rng.uniform() < c.near_start
-                for _attempt in range(10_000):
-                    if near:
+                for attempt in range(10_000):
+                    if near and c.near_start_placement == "ahead" and attempt < 200:  # on the way (else: box)
+                        d = rng.uniform(1.5 * c.sigma, c.near_start_radius)
+                        center = start + d * heading + rng.uniform(-c.path_offset, c.path_offset) * np.array(
+                            [-heading[1], heading[0]])
+                        ok = bool(np.all((center >= 0) & (center <= 1))) and np.hypot(*(center - goal)) > 1.5 * c.sigma
+                    elif near:
                         center = start + rng.uniform(-c.near_start_radius, c.near_start_radius, 2)
                         ok = bool(np.all((center >= 0) & (center <= 1)))
                     else:
