@@ -13,7 +13,7 @@ from nomj.plan import Plan
 from nomj.problems import ROOM_WALLS, UNICYCLE, DeliveryTask, Wall, make
 from nomj.problems.paths import distance_to_path, segment_hits_box, shortest_path
 from nomj.sim.episode import EpisodeConfig, run_episode
-from nomj.sim.scene import ROBOT_RADIUS, SceneOptions, build_scene, grow_wall
+from nomj.sim.scene import ROBOT_RADIUS, SceneOptions, build_scene
 from nomj.sim.sensing import LidarSensor, RadiusSensor
 
 
@@ -43,16 +43,16 @@ def test_room_families_have_the_four_boundary_walls_and_starts_inside():
 
 
 def test_planner_view_grows_the_room_outwards_and_matches_the_family():
-    """robot_view's walls (scene.grow_wall) are the walls delivery-robot-v3 trains on."""
+    """robot_view's walls (Wall.grown) are the walls delivery-robot-v3 trains on."""
     from nomj.eval.episodes import EpisodeSpec, planning_view, sample_task
     spec = EpisodeSpec(family="delivery-onpath-v1", seed=4)
     _, task = sample_task(spec)
     view = planning_view(spec)(task)
     fam = make("delivery-robot-v3")
     np.testing.assert_allclose([w.as_tuple() for w in view.walls], [w.as_tuple() for w in fam.walls], atol=1e-6)
-    bottom = grow_wall(Wall(*ROOM_WALLS[0]), 0.05)
+    bottom = Wall(*ROOM_WALLS[0]).grown(0.05)
     assert bottom.y_bottom == pytest.approx(ROOM_WALLS[0][2] - 0.05) and bottom.y_top == pytest.approx(0.07)
-    inner = grow_wall(Wall(0.01, 0.2, 0.3, 0.4), 0.05)
+    inner = Wall(0.01, 0.2, 0.3, 0.4).grown(0.05)
     assert inner.x_left == 0.0  # a side inside the square stops at its edge
     assert [b.sigma for b in view.bumps] == pytest.approx([fam.config.sigma] * len(view.bumps))
     assert [b.height for b in view.bumps] == pytest.approx([fam.config.bump_height] * len(view.bumps))

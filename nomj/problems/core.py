@@ -737,7 +737,11 @@ class DeliveryProblem(Problem):
       ``c ~ U([0.25, 0.8]²)``, ``σ = 0.02``, resampled while within 3σ of a wall;
       ``bump_normalization`` selects the paper's density or a peak-1 bump (see issue 5);
     * start and target are not stated by the paper: nomj draws the start in ``[0, 0.1]²`` and the
-      target in ``[0.9, 1]²``, headings ``U[0, π/2]``, zero speeds.
+      target in ``[0.9, 1]²``, headings ``U[0, π/2]``, zero speeds;
+    * the room families (``delivery-v2``, ``delivery-onpath-v1``, ``delivery-robot-v3``) add the
+      four boundary walls :data:`ROOM_WALLS` and move start and target inside the room;
+      ``pedestrian_placement = 'path'`` stands pedestrians on the walls-only shortest route
+      (:meth:`reference_path`), where the robot meets them.
     """
 
     task_type = DeliveryTask

@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
+from .tasks import Wall
 from .core import (DELIVERY_WALLS, ROOM_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
                    LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig, UnicycleProblem)
 
@@ -56,14 +57,8 @@ _GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - 
 
 
 def _grown(walls, margin):
-    """Walls grown by ``margin`` as ``nomj.sim.scene.grow_wall`` grows them (a test keeps the two
-    equal): sides inside the unit square stop at its edge, sides outside grow on. Rounded for JSON."""
-    def lo(v):
-        return v - margin if v < 0.0 else max(0.0, v - margin)
-
-    def hi(v):
-        return v + margin if v > 1.0 else min(1.0, v + margin)
-    return tuple(tuple(round(v, 6) for v in (lo(a), hi(b), lo(c), hi(d))) for a, b, c, d in walls)
+    """Walls grown by ``margin`` (:meth:`Wall.grown`, the rule the planner's view uses), rounded for JSON."""
+    return tuple(tuple(round(v, 6) for v in Wall(*w).grown(margin).as_tuple()) for w in walls)
 
 
 #: Start and target boxes inside the room (the paper's corners, [0, 0.1]² and [0.9, 1]², lie in

@@ -101,6 +101,16 @@ class Wall:
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.x_left, self.x_right, self.y_bottom, self.y_top)
 
+    def grown(self, margin: float) -> "Wall":
+        """The wall grown by ``margin`` on every side: a side inside the unit square stops at its
+        edge, a side outside it (a room's boundary wall) grows on."""
+        def lo(v):
+            return v - margin if v < 0.0 else max(0.0, v - margin)
+
+        def hi(v):
+            return v + margin if v > 1.0 else min(1.0, v + margin)
+        return Wall(lo(self.x_left), hi(self.x_right), lo(self.y_bottom), hi(self.y_top))
+
     def distance(self, p) -> float:
         """Euclidean distance from a planar point to the rectangle (0 inside)."""
         dx = max(self.x_left - p[0], 0.0, p[0] - self.x_right)

@@ -202,17 +202,6 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
-def grow_wall(w: Wall, margin: float) -> Wall:
-    """``w`` grown by ``margin``: a side inside the unit square stops at its edge, a side outside it
-    (a room's boundary wall) grows on."""
-    def lo(v):
-        return v - margin if v < 0.0 else max(0.0, v - margin)
-
-    def hi(v):
-        return v + margin if v > 1.0 else min(1.0, v + margin)
-    return Wall(lo(w.x_left), hi(w.x_right), lo(w.y_bottom), hi(w.y_top))
-
-
 def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5,
                  pedestrian_margin: float | None = None, pedestrian_height: float | None = None):
     """The task as the planner should see it: obstacles grown by ``margin`` (paper units).
@@ -234,7 +223,7 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
         return task
     changes = {}
     if hasattr(task, "walls"):
-        changes["walls"] = tuple(grow_wall(w, margin) for w in task.walls)
+        changes["walls"] = tuple(w.grown(margin) for w in task.walls)
     if hasattr(task, "bumps"):
         changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + ped_margin / pedestrian_radius_factor,
                                                      height=b.height if pedestrian_height is None else pedestrian_height)
