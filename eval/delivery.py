@@ -62,9 +62,11 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
     seeds = [seed + i for i in range(episodes)]
     ref_solver = NLPSolver(make(planner_family(base)), "ipopt")
     ref_times = {}
+    cache = _ReferenceCache(make(planner_family(base)))
     for s in tqdm(seeds, desc="reference T* (NLP, full information)", disable=not progress, leave=False):
         _, task = sample_task(dataclasses.replace(base, seed=s))
-        ref_times[s] = reference_time(dataclasses.replace(base, seed=s), task, ref_solver)
+        ref_times[s] = cache.get(task, s, lambda: reference_time(dataclasses.replace(base, seed=s), task, ref_solver))
+    cache.save()
     rows, latencies = [], {}
     for name in controllers:
         spec0 = dataclasses.replace(base, controller=name)
@@ -99,6 +101,35 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
                for name in controllers}
     return {"rows": rows, "summary": summary, "episodes": episodes, "seed": seed,
             "spec": dataclasses.asdict(base)}
+
+
+class _ReferenceCache:
+    """``T*`` per (task, seed, planner config), kept in ``runs/cache/reference_times.json``: the
+    multi-start NLP costs ~1 s a task, and several evaluations of one seed range share it. The
+    key hashes the task's JSON and the planner family's resolved config, so a changed family or
+    sampler never reads a stale entry."""
+
+    def __init__(self, problem, path=Path("runs") / "cache" / "reference_times.json"):
+        import hashlib
+        self.path, self._hash = Path(path), hashlib.sha256
+        self.salt = json.dumps([problem.family_id, dataclasses.asdict(problem.config)], sort_keys=True, default=str)
+        try:
+            self.table = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            self.table = {}
+
+    def get(self, task, seed, compute):
+        key = self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
+        if key not in self.table:
+            self.table[key] = compute()
+        return self.table[key]
+
+    def save(self):
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps(self.table))
+        except OSError:  # a read-only place: the cache is an optimization only
+            pass
 
 
 def summarize(rows, latencies) -> dict:

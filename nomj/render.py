@@ -120,7 +120,7 @@ COLORS = {
     "start": (1.0, 0.55, 0.0, 0.9),          # start: orange
     "active": (0.85, 0.15, 0.15, 1.0),       # influential pedestrians: red
     "inactive": (1.0, 0.7, 0.8, 1.0),        # no longer influential: pink
-    "unseen": (0.55, 0.55, 0.6, 0.55),       # not yet detected
+    "unseen": (0.45, 0.45, 0.5, 1.0),        # not yet detected: dark grey
 }
 
 
@@ -239,6 +239,9 @@ class EpisodeRenderer:
         self.renderer.update_scene(d, camera=self.camera, scene_option=self.option)
         if pedestrian_states:
             self.color_pedestrians(pedestrian_states)
+            for j, state in pedestrian_states.items():  # a red ring marks a pedestrian the robot sees now
+                if state == "active" and pedestrians is not None and j < len(pedestrians):
+                    self.ring(pedestrians[j], self.scene.pedestrian_radii[j] + 0.25, COLORS["active"], width=4.0)
         if start_xy is not None:
             self.disc(start_xy, 0.2, COLORS["start"])
         if target_xy is not None:
