@@ -138,6 +138,7 @@ class MPCController:
         self.safety_calls = 0
         self.kept = 0
         self._last_bumps = None
+        self._replans = 0
 
     def view(self, obs: Observation) -> DeliveryTask:
         """The planner's task: current state (heading as :func:`heading_near_target`), target,
@@ -158,8 +159,15 @@ class MPCController:
         pedestrians changed, or when the new plan is worse than the previous tail."""
         return plan
 
+    #: replans between two recoveries for a plan that falls short (each costs a few cold solves)
+    recover_every = 4
+
     def _short(self, plan: Plan, view: DeliveryTask) -> bool:
-        """Whether the plan's predicted end falls short of the target by more than ``recover_distance``."""
+        """Whether the plan's predicted end falls short of the target by more than ``recover_distance``
+        (checked on every ``recover_every``-th replan only)."""
+        self._replans = getattr(self, "_replans", 0) + 1
+        if self._replans % self.recover_every != 1:
+            return False
         return bool(np.hypot(*(np.asarray(plan.states)[-1, :2] - np.asarray(view.target[:2]))) > self.recover_distance)
 
     def _replan(self, obs: Observation) -> dict:

@@ -28,8 +28,8 @@ PLANNER_FAMILY = {"delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "del
 DEFAULT_FAMILY = "delivery-onpath-v1"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
 #: which a pedestrian on the way becomes visible within range and the robot replans around it;
-#: ``tests/test_delivery.py`` checks that it has a detection.
-MAIN_SEED = 0
+#: ``tests/test_room.py`` checks that it has a detection and a replan.
+MAIN_SEED = 3
 
 
 

@@ -106,8 +106,8 @@ def test_onpath_sampler_puts_a_hidden_pedestrian_on_the_reference_path():
     assert any(len(t.bumps) == 0 for t in paper)
 
 
-def test_robot_family_puts_near_start_pedestrians_ahead_on_the_way():
-    problem = make("delivery-robot-v3")
+def test_near_start_placement_ahead_puts_pedestrians_on_the_way():
+    problem = make("delivery-robot-v3", near_start_placement="ahead")
     c = problem.config
     ahead = 0
     tasks = problem.sample_tasks(400, seed=3)

@@ -137,16 +137,14 @@ FAMILIES: dict[str, FamilySpec] = {
     # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
     # walls grown like the others, starts inside the room, walls 5x costlier to cross
-    # (WALL_PLANNING_WEIGHT), T at most 5 (horizon_max), and the near-start pedestrians ahead on
-    # the way (near_start_placement = "ahead"): with v2's uniform box, an operator fine-tuned for the
-    # room planned straight through a pedestrian on its route once it saw it.
+    # (WALL_PLANNING_WEIGHT) and T at most 5 (horizon_max).
     "delivery-robot-v3": FamilySpec(
         DeliveryProblem,
         DeliveryConfig(walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN), w2=WALL_PLANNING_WEIGHT,
                        sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
                        bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
                        bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
-                       start_clearance=0.0, near_start=0.5, near_start_placement="ahead",
+                       start_clearance=0.0, near_start=0.5,
                        start_low=ROOM_START[0], start_high=ROOM_START[1],
                        goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1], free_low=0.04, free_high=0.96,
                        horizon_max=5.0),
