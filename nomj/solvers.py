@@ -200,7 +200,7 @@ class NLPSolver:
         need not satisfy the dynamics.
         """
         from .problems.paths import shortest_path
-        p, N = self.problem, self.problem.n_steps
+        N = self.problem.n_steps
         x0 = np.asarray(task.x0, float)
         target = np.asarray(task.target, float)
         # pedestrians as squares of half-width berth·σ: the route goes around them where their bump is
