@@ -316,7 +316,7 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
     t_seen = m["first_detection_t"]
     rec = next(r for r in run.result.records if r.get("detections", {}).get("visible"))
     j = rec["detections"]["visible"][0]
-    centre = np.asarray(rec.get("pedestrians", [run.task.bumps[j].center])[j]) / (L if "pedestrians" in rec else 1.0)
+    centre = np.asarray(rec["pedestrians"][j]) / L  # where it stood when seen (records keep SI positions)
     radius = 1.5 * run.task.bumps[j].sigma  # the pedestrian's disc (scene builder's rule)
 
     def clearance(plan) -> float:  # closest approach of the plan's predicted path, m (robot and pedestrian discs)
