@@ -22,7 +22,8 @@ win. This guards against the planner's bad local answers: measured in issue 5, w
 IPOPT sometimes collapses to ``T = t_min`` when a pedestrian appears (the running barrier
 vanishes with the horizon; the robot then stands still until the episode times out). For the
 NLP, the first solve, a solve after the visible pedestrians changed, a warm-started solve
-more than 10 % worse than the tail and a plan that ends short of the target are repeated from cold starts (``recover_starts``, the zero
+more than 10 % worse than the tail and (every ``recover_every``-th replan) a plan that ends
+short of the target are repeated from cold starts (``recover_starts``: route guesses, the zero
 guess and random guesses; the best converged plan is kept) before the comparison.
 """
 
@@ -165,7 +166,7 @@ class MPCController:
     def _short(self, plan: Plan, view: DeliveryTask) -> bool:
         """Whether the plan's predicted end falls short of the target by more than ``recover_distance``
         (checked on every ``recover_every``-th replan only)."""
-        self._replans = getattr(self, "_replans", 0) + 1
+        self._replans += 1
         if self._replans % self.recover_every != 1:
             return False
         return bool(np.hypot(*(np.asarray(plan.states)[-1, :2] - np.asarray(view.target[:2]))) > self.recover_distance)
