@@ -94,16 +94,11 @@ def planning_view(spec: EpisodeSpec):
     pedestrians of the planner family (its height, and its σ, the true σ grown by the margin)."""
     import functools
 
-    from nomj.problems import FAMILIES
+    from nomj.problems import FAMILIES, resolve
     from nomj.sim.scene import robot_view
-    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve_family(spec)].config
+    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
     return functools.partial(robot_view, pedestrian_height=planner.bump_height,
                              pedestrian_margin=1.5 * (planner.sigma - truth.sigma))
-
-
-def resolve_family(spec: EpisodeSpec) -> str:
-    from nomj.problems import resolve
-    return resolve(spec.family)
 
 
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
