@@ -13,13 +13,17 @@ from nomj.config import documented
 import dataclasses
 import datetime as _dt
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from nomj.sim.physics import Disturbances, PhysicsParams
+
 CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
+#: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
+FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
 PLANNER_FAMILY = {"delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
@@ -67,6 +71,26 @@ class EpisodeSpec:
     width: int = documented(640, "video width")
     height: int = documented(480, "video height")
     camera: str = documented("top", "video camera: top or chase")
+    physics: PhysicsParams = field(default_factory=PhysicsParams, metadata={"help": "the MuJoCo model's mismatch"})
+    disturbances: Disturbances = field(default_factory=Disturbances,
+                                       metadata={"help": "the loop's mismatch: delays, noise, dropout, pushes, patches"})
+    fault_injection: str = documented("", "harness self-test only: nan-plan (the planner returns NaN controls), "
+                                          "solver-failure (the planner raises) or kill-worker (the sweep worker dies)")
+
+    def __post_init__(self):  # specs read back from JSON carry dicts
+        if isinstance(self.physics, dict):
+            object.__setattr__(self, "physics", PhysicsParams(**self.physics))
+        if isinstance(self.disturbances, dict):
+            object.__setattr__(self, "disturbances", Disturbances(**self.disturbances))
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EpisodeSpec":
+        """The spec of ``dataclasses.asdict(spec)`` (a ``config.json``'s ``episode``), every name checked."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"episode spec: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
+        return cls(**d)
 
     def validate(self):
         if self.controller not in CONTROLLERS:
@@ -82,6 +106,11 @@ class EpisodeSpec:
                              f"{DEFAULT_FAMILY}")
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
+        if self.fault_injection not in FAULTS:
+            raise ValueError(f"fault_injection: must be one of {', '.join(repr(f) for f in FAULTS)}, "
+                             f"got {self.fault_injection!r}")
+        if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
+            raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
 
 
 def planner_family(spec: EpisodeSpec) -> str:
@@ -114,10 +143,34 @@ def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {kind!r}")
 
 
+class FaultyPlanner:
+    """A planner that fails on purpose (``EpisodeSpec.fault_injection``), to test the harness:
+    ``nan-plan`` returns the inner plan with NaN controls and states, ``solver-failure`` raises."""
+
+    def __init__(self, inner, fault: str):
+        self.inner, self.fault = inner, fault
+        self.problem = getattr(inner, "problem", None)
+
+    def __call__(self, task, *args, **kwargs):
+        if self.fault == "solver-failure":
+            raise RuntimeError("injected solver failure (fault_injection = 'solver-failure')")
+        plan = self.inner(task, *args, **kwargs)
+        return dataclasses.replace(plan, controls=np.full_like(plan.controls, np.nan),
+                                   states=np.full_like(plan.states, np.nan), status="injected NaN plan")
+
+
 def make_controller(spec: EpisodeSpec, units, planner=None):
     """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
     from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
     from nomj.controllers.open_loop import OpenLoop
+    if spec.fault_injection in ("nan-plan", "solver-failure"):
+        if spec.controller == "no-mpc+nlp":
+            no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"),
+                                                                  make_planner(spec, "ipopt"))
+            planner = (FaultyPlanner(no, spec.fault_injection), nlp)
+        else:
+            kind = {"open-loop": spec.planner or "operator", "no-mpc": "operator"}.get(spec.controller, "ipopt")
+            planner = FaultyPlanner(planner or make_planner(spec, kind), spec.fault_injection)
     view = planning_view(spec)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
@@ -218,15 +271,21 @@ def default_time_limit(problem, units=None) -> float:
     return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
 
 
-def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True) -> EpisodeRun:
-    """Run, record and (optionally) render one episode under ``out_root/<id>/``."""
+def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True,
+        t_ref: float | None = None) -> EpisodeRun:
+    """Run, record and (optionally) render one episode under ``out_root/<id>/``.
+
+    ``t_ref``: the task's reference time T* (s) when already known (sweeps compute it once per
+    task); otherwise it is solved here for the default time limit."""
     from nomj.problems import make
     from nomj.sim.episode import EpisodeConfig, run_episode, write_run
-    from nomj.sim.physics import NOMINAL
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.units import DEFAULT_UNITS
 
     spec.validate()
+    if spec.fault_injection == "kill-worker":
+        raise ValueError("fault_injection: 'kill-worker' kills a sweep worker; it runs only inside a sweep "
+                         "(nomj stress / nomj eval delivery)")
     problem, task = sample_task(spec)
     units = DEFAULT_UNITS
     options = SceneOptions(lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
@@ -237,17 +296,22 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
     if not max_time:  # the limit `nomj eval delivery` gives the same task: from the NLP's optimal T*
         if problem.free_time:
             from .delivery import episode_time_limit, reference_time
-            max_time = episode_time_limit(spec, reference_time(spec, task))
+            if t_ref is None:
+                t_ref = reference_time(spec, task)
+            max_time = episode_time_limit(spec, t_ref)
         else:
             max_time = default_time_limit(problem, units)
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
                            seed=spec.seed)
     sensor = make_sensor(spec)
-    result = run_episode(scene, controller, NOMINAL, config, sensor=sensor,
-                         pedestrian_motion=pedestrian_motion(task, units), progress=progress)
+    result = run_episode(scene, controller, spec.physics, config, sensor=sensor,
+                         pedestrian_motion=pedestrian_motion(task, units), progress=progress,
+                         disturbances=spec.disturbances)
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
     metrics["sensing"] = spec.sensing
+    metrics["reference_time_s"] = t_ref
+    metrics["max_time_s"] = max_time
     metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
     metrics["safety_calls"] = getattr(controller, "safety_calls", 0)
     metrics["kept_previous"] = getattr(controller, "kept", 0)
@@ -259,10 +323,10 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
         resolved = {"episode": {**dataclasses.asdict(spec), "sensing_radius_m": spec.sensing_radius * units.length},
-                    "episode_config": dataclasses.asdict(config), "physics": dataclasses.asdict(NOMINAL),
+                    "episode_config": dataclasses.asdict(config),
                     "units": dataclasses.asdict(units), "problem_config": dataclasses.asdict(problem.config),
                     "planner_family": planner_family(spec)}
-        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "fallbacks", "safety_calls",
+        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "reference_time_s", "max_time_s", "fallbacks", "safety_calls",
                                                         "kept_previous", "cold_restarts", "executed_cost")})
         write_run(run_dir, result, task, resolved)
         if spec.video:

@@ -53,24 +53,44 @@ def _key_values(pairs, what: str) -> dict:
     return out
 
 
-def add_dataclass_args(parser, cls, prefix: str = "", skip=()):
-    """One ``--field`` option per dataclass field, help text from the field's metadata."""
+def _nested(f) -> type | None:
+    """The dataclass type of a field whose default is a dataclass instance (e.g. ``physics``)."""
+    factory = f.default_factory
+    return factory if factory is not dataclasses.MISSING and dataclasses.is_dataclass(factory) else None
+
+
+def add_dataclass_args(parser, cls, prefix: str = "", skip=(), dest_prefix: str = ""):
+    """One ``--field`` option per dataclass field, help text from the field's metadata; a field
+    holding a dataclass (``EpisodeSpec.physics``) becomes an argument group of its own fields."""
     for f in dataclasses.fields(cls):
         if f.name in skip:
             continue
+        sub = _nested(f)
+        if sub is not None:
+            group = parser.add_argument_group(f"{f.name} ({f.metadata.get('help', '')})")
+            add_dataclass_args(group, sub, prefix, dest_prefix=f"{dest_prefix}{f.name}.")
+            continue
         default = f.default
         flag = "--" + prefix + f.name.replace("_", "-")
+        dest = dest_prefix + f.name
         if isinstance(default, bool):
-            parser.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction, default=default,
+            parser.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=default,
                                 help=f.metadata.get("help", ""))
         else:
             kind = type(default) if default is not None else str
-            parser.add_argument(flag, dest=f.name, type=kind, default=default,
+            parser.add_argument(flag, dest=dest, type=kind, default=default, metavar=f.name.upper(),
                                 help=f"{f.metadata.get('help', '')} (default: {default})".strip())
 
 
-def _dataclass_from_args(cls, args, skip=()):
-    return cls(**{f.name: getattr(args, f.name) for f in dataclasses.fields(cls) if f.name not in skip})
+def _dataclass_from_args(cls, args, skip=(), dest_prefix: str = ""):
+    values = {}
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        sub = _nested(f)
+        values[f.name] = (_dataclass_from_args(sub, args, dest_prefix=f"{dest_prefix}{f.name}.") if sub
+                          else getattr(args, dest_prefix + f.name))
+    return cls(**values)
 
 
 def _cmd_train(args) -> int:

@@ -160,15 +160,15 @@ def test_physics_params_write_the_model_arrays_they_name():
     assert m.geom_size[scene.wheel_geoms[0], 0] == pytest.approx(0.08)
     with pytest.raises(ValueError, match="mass_scale"):
         PhysicsParams(mass_scale=0.0)
-    with pytest.raises(ValueError, match="latency_steps"):
-        PhysicsParams(latency_steps=-1)
 
 
 def test_latency_delays_the_response():
+    from nomj.sim.physics import Disturbances
     task = UnicycleTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0, 0))
     cfg = EpisodeConfig(max_time=0.5, goal_tolerance=1e-9)
     now = run_episode(build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(), cfg)
-    late = run_episode(build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(latency_steps=6), cfg)
+    late = run_episode(build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(), cfg,
+                       disturbances=Disturbances(action_delay=6))
     moved = lambda r: abs(r.records[-1]["qpos"][0] - 5.0)  # noqa: E731
     assert moved(now) > 0.1 and moved(late) < 0.5 * moved(now)
     assert late.records[3]["applied"] == [0.0, 0.0] and now.records[3]["applied"] == [10.0, 10.0]

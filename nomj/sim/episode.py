@@ -20,6 +20,7 @@ visible to the sensor; None without a sensor), when (``first_detection_t``), how
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -34,7 +35,7 @@ import numpy as np
 from nomj.plan import Plan
 from nomj.problems.tasks import Bump, Wall, task_from_dict
 
-from .physics import NOMINAL, PhysicsParams
+from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
 TERMINATIONS = ("goal", "collision", "left_arena", "timeout", "nan", "fault")
@@ -131,165 +132,341 @@ def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tupl
     return best, name
 
 
-def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
-                config: EpisodeConfig = EpisodeConfig(), sensor=None, pedestrian_motion=None,
-                progress: bool = False) -> EpisodeResult:
-    """Simulate one episode.
+class Simulation:
+    """The one step loop: MuJoCo physics, the scenario's mismatch, sensing, terminations, records.
 
-    Args:
-        scene: the compiled world (:func:`~nomj.sim.scene.build_scene`).
-        controller: an object with ``reset(task)`` and ``act(Observation) -> Action``.
-        physics: physics parameters, applied to the model first.
-        config: rates, limits, tolerances.
-        sensor: optional ``sensor(scene, data, state_si) -> (visible bumps, detections dict)``;
-            without one the controller sees every bump (full information).
-        pedestrian_motion: optional ``f(t) -> (n_ped, 2)`` SI positions of the mocap pedestrians.
-        progress: show a progress bar over simulated time.
+    :func:`run_episode` drives it with a controller, :class:`nomj.envs.DeliveryEnv` with an agent's
+    actions; both get the same physics, disturbances, observations and terminations.
 
-    Returns:
-        The :class:`EpisodeResult`: metrics, per-step records and every plan.
+    * :meth:`reset` applies the physics, places the robot and returns the first
+      :class:`Observation`;
+    * :meth:`step` applies wheel commands (command noise, action delay), pushes, floor patches and
+      pedestrian motion, advances one control period and returns the next observation, or None
+      when the episode ended (:attr:`termination`).
+
+    Each control step appends one record (:attr:`records`); the record of the last step has no
+    command. Disturbances (:class:`~nomj.sim.physics.Disturbances`) act here, each at one place:
+    state noise on the measurement, dropout and stuck tracks on the detections, the observation
+    delay on what the controller receives, command noise then the action delay on the command,
+    pushes as ``xfrc_applied`` on the chassis, patches as the floor's friction under the robot.
+    Every random stream is seeded from ``config.seed`` and its own index, so switching one
+    disturbance on never changes the draws of another.
     """
-    physics.apply(scene)
-    model = scene.model
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    rng = np.random.default_rng(config.seed)
-    units = scene.units
-    L, v_scale = units.length, units.speed
-    walls, bumps, _, target = task_geometry(scene.task)
-    substeps = max(1, int(round(config.control_dt / model.opt.timestep)))
-    control_dt = substeps * model.opt.timestep
-    latency: list[np.ndarray] = []
-    records: list[dict] = []
-    plans: list[dict] = []
-    replan_latencies: list[float] = []
-    termination, fault, collision_with = "timeout", None, None
-    min_clear = math.inf
-    min_clear_with = None
-    path_len = 0.0
-    last_xy = None
-    seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
-    bar = None
-    if progress:
-        from tqdm import tqdm
-        bar = tqdm(total=round(config.max_time, 2), unit="sim s", desc="episode", leave=False)
-    wall_t0 = time.perf_counter()
-    try:
-        controller.reset(scene.task)
-    except Exception as exc:  # noqa: BLE001 - a controller fault is a recorded outcome
-        termination, fault = "fault", f"{type(exc).__name__}: {exc}"
-    step = 0
-    while termination != "fault":
+
+    def __init__(self, scene: Scene, physics: PhysicsParams = NOMINAL, disturbances: Disturbances = CLEAN,
+                 config: EpisodeConfig = EpisodeConfig(), sensor=None, pedestrian_motion=None):
+        self.scene, self.physics, self.disturbances, self.config = scene, physics, disturbances, config
+        self.sensor, self.pedestrian_motion = sensor, pedestrian_motion
+
+    # -- setup ------------------------------------------------------------------------------
+    def reset(self) -> Observation | None:
+        scene, config, dist = self.scene, self.config, self.disturbances
+        self.physics.apply(scene)
+        self.model = scene.model
+        self.data = mujoco.MjData(self.model)
+        mujoco.mj_forward(self.model, self.data)
+        if self.sensor is not None and hasattr(self.sensor, "reset"):
+            self.sensor.reset()
+        rngs = [np.random.default_rng([config.seed, k]) for k in range(4)]
+        self._rng_state, self._rng_cmd, self._rng_det, self._rng_push = rngs
+        self.walls, self.bumps, _, self.target = task_geometry(scene.task)
+        self.substeps = max(1, int(round(config.control_dt / self.model.opt.timestep)))
+        self.control_dt = self.substeps * self.model.opt.timestep
+        self.patches = slip_patches(scene, dist)
+        self._on_patch = False
+        self._pending_cmds: list[np.ndarray] = []
+        self._observations: list[Observation] = []
+        self._last_reported: list[Bump] = []
+        self._push_steps, self._push = 0, np.zeros(2)
+        self._push_p = 1.0 - math.exp(-dist.push_rate * self.control_dt) if dist.push_force > 0 else 0.0
+        self._push_len = max(1, int(round(dist.push_duration / self.control_dt)))
+        self.records: list[dict] = []
+        self.termination: str | None = None
+        self.fault: str | None = None
+        self.collision_with: str | None = None
+        self.min_clear, self.min_clear_with = math.inf, None
+        self.path_len, self._last_xy = 0.0, None
+        self.seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
+        self.pushes = 0
+        self.steps = 0
+        return self.observe()
+
+    # -- one control step -------------------------------------------------------------------
+    def observe(self) -> Observation | None:
+        """Record the current state; end the episode or return what the controller sees now."""
+        scene, data, config = self.scene, self.data, self.config
+        units = scene.units
+        L = units.length
         t = data.time
         s_si = robot_state(scene, data)
         if not math.isfinite(float(data.qpos.sum() + data.qvel.sum())):
-            termination = "nan"
-            break
+            self.termination = "nan"
+            return None
         xy = (float(s_si[0]), float(s_si[1]))
-        if last_xy is not None:
-            path_len += math.hypot(xy[0] - last_xy[0], xy[1] - last_xy[1])
-        last_xy = xy
+        if self._last_xy is not None:
+            self.path_len += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
+        self._last_xy = xy
         contacts = robot_contacts(scene, data)
         gap, gap_with = min_clearance(scene, data, xy[0], xy[1])
-        if gap < min_clear:
-            min_clear, min_clear_with = gap, gap_with
-        state_paper = [s_si[0] / L, s_si[1] / L, s_si[2], s_si[3] / v_scale]
-        dist_goal = math.hypot(state_paper[0] - target[0], state_paper[1] - target[1])
+        if gap < self.min_clear:
+            self.min_clear, self.min_clear_with = gap, gap_with
+        state_paper = [s_si[0] / L, s_si[1] / L, s_si[2], s_si[3] / units.speed]
+        dist_goal = math.hypot(state_paper[0] - self.target[0], state_paper[1] - self.target[1])
         record = {"t": round(t, 6), "qpos": data.qpos.tolist(), "state": state_paper,
                   "dist_goal": dist_goal, "contacts": contacts,
                   "min_clearance": gap if gap_with is not None else None}
         if scene.pedestrian_mocap:
             record["pedestrians"] = data.mocap_pos[list(scene.pedestrian_mocap), :2].tolist()
+        self.records.append(record)
         if contacts and config.stop_on_collision:
-            collision_with = contacts[0][1]
-            termination = "collision"
-            records.append(record)
-            break
-        if dist_goal <= config.goal_tolerance:
-            termination = "goal"
-            records.append(record)
-            break
-        if config.stop_on_collision and not (-ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS
-                                             and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS):
-            termination = "left_arena"
-            records.append(record)
-            break
-        if t >= config.max_time:
-            records.append(record)
-            break
+            self.collision_with = contacts[0][1]
+            self.termination = "collision"
+        elif dist_goal <= config.goal_tolerance:
+            self.termination = "goal"
+        elif config.stop_on_collision and not (-ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS
+                                               and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS):
+            self.termination = "left_arena"
+        elif t >= config.max_time:
+            self.termination = "timeout"
+        if self.termination:
+            return None
+        dist = self.disturbances
         measured = s_si
-        if physics.state_noise:
+        if dist.state_noise:
             measured = s_si.copy()
-            measured[:3] += rng.normal(0.0, physics.state_noise, 3)
-        if sensor is not None:
-            visible, detections = sensor(scene, data, measured)
+            measured[:3] += self._rng_state.normal(0.0, dist.state_noise, 3)
+        if self.sensor is not None:
+            visible, detections = self.sensor(scene, data, measured)
             for j in detections.get("visible", ()):
-                if j not in seen:
+                if j not in self.seen:
                     c = data.mocap_pos[scene.pedestrian_mocap[j], :2]
-                    seen[j] = (float(t), math.hypot(xy[0] - c[0], xy[1] - c[1]))
+                    self.seen[j] = (float(t), math.hypot(xy[0] - c[0], xy[1] - c[1]))
+            visible = self._disturb_detections(list(visible), record)
         else:
-            visible, detections = bumps, {}
+            visible, detections = self.bumps, {}
+        record["detections"] = detections
         state_obs = np.array(state_paper) if measured is s_si else units.state_to_paper(measured)
-        obs = Observation(t=t, state=state_obs, state_si=measured, target=target,
-                          walls=walls, bumps=tuple(visible), detections=detections)
+        obs = Observation(t=t, state=state_obs, state_si=measured, target=self.target,
+                          walls=self.walls, bumps=tuple(visible), detections=detections)
+        if dist.observation_delay:
+            self._observations.append(obs)
+            if len(self._observations) > dist.observation_delay + 1:
+                self._observations.pop(0)
+            old = self._observations[0]  # k steps ago (the first observation until k steps have passed)
+            obs = dataclasses.replace(old, t=t)
+            record["observed_t"] = old.t
+        return obs
+
+    def _disturb_detections(self, visible: list, record: dict) -> list:
+        dist = self.disturbances
+        if dist.detection_dropout:
+            keep = self._rng_det.random(len(visible)) >= dist.detection_dropout
+            if not keep.all():
+                record["dropped"] = int((~keep).sum())
+            visible = [b for b, k in zip(visible, keep) if k]
+        if dist.detection_stuck and self._last_reported:
+            stuck = self._rng_det.random(len(visible)) < dist.detection_stuck
+            old = np.array([b.center for b in self._last_reported])
+            for i in np.flatnonzero(stuck):
+                b = visible[i]
+                d = np.hypot(*(old - np.asarray(b.center)).T)
+                k = int(np.argmin(d))
+                if d[k] < 0.1:  # the same track (within 1 m): report where it was last reported
+                    visible[i] = dataclasses.replace(b, center=self._last_reported[k].center)
+                    record["stuck"] = record.get("stuck", 0) + 1
+        self._last_reported = list(visible)
+        return visible
+
+    def step(self, wheel_speeds, info: dict | None = None) -> Observation | None:
+        """Apply wheel speeds (rad/s, left/right) for one control period; the next observation."""
+        scene, data, dist = self.scene, self.data, self.disturbances
+        record = self.records[-1]
+        cmd = np.asarray(wheel_speeds, dtype=float).reshape(-1)
+        if cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
+            self.termination = "fault"
+            self.fault = f"the controller returned a non-finite or malformed wheel command {cmd.tolist()}"
+            return None
+        if dist.command_noise:
+            cmd = cmd + self._rng_cmd.normal(0.0, dist.command_noise, 2)
+        self._pending_cmds.append(cmd)
+        applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else np.zeros(2)
+        data.ctrl[list(scene.wheel_actuators)] = applied
+        record.update({"cmd": cmd.tolist(), "applied": applied.tolist(),
+                       **{k: v for k, v in (info or {}).items() if _jsonable(v)}})
+        if self._push_p:
+            if self._push_steps == 0 and self._rng_push.random() < self._push_p:
+                ang = self._rng_push.uniform(0, 2 * math.pi)
+                self._push = dist.push_force * np.array([math.cos(ang), math.sin(ang)])
+                self._push_steps = self._push_len
+                self.pushes += 1
+            data.xfrc_applied[scene.robot_body, :2] = self._push if self._push_steps else 0.0
+            if self._push_steps:
+                record["push"] = self._push.tolist()
+                self._push_steps -= 1
+        if self.patches is not None:
+            x, y = self._last_xy
+            inside = bool(np.any((self.patches[:, 0] <= x) & (x <= self.patches[:, 1]) &
+                                 (self.patches[:, 2] <= y) & (y <= self.patches[:, 3])))
+            if inside != self._on_patch:
+                PhysicsParams.set_friction(scene, dist.slip_friction if inside else self.physics.floor_friction)
+                self._on_patch = inside
+            if inside:
+                record["on_patch"] = True
+        if self.pedestrian_motion is not None and scene.pedestrian_mocap:
+            pos = self.pedestrian_motion(data.time + self.control_dt)
+            for j, mocap in enumerate(scene.pedestrian_mocap):
+                data.mocap_pos[mocap, :2] = pos[j]
+        mujoco.mj_step(self.model, data, nstep=self.substeps)
+        self.steps += 1
+        return self.observe()
+
+    def end_with_fault(self, message: str) -> None:
+        self.termination, self.fault = "fault", message
+
+    def metrics(self) -> dict[str, Any]:
+        final = self.records[-1] if self.records else None
+        termination = self.termination or "timeout"
+        t = float(self.data.time)
+        return {
+            "termination": termination,
+            "success": termination == "goal",
+            "collision": termination == "collision",
+            "collision_with": self.collision_with,
+            "time_to_goal_s": t if termination == "goal" else None,
+            "sim_time_s": t,
+            "path_length_m": self.path_len,
+            "min_clearance_m": None if self.min_clear == math.inf else float(self.min_clear),
+            "min_clearance_with": self.min_clear_with,
+            "final_distance": final["dist_goal"] if final else None,
+            "final_state": final["state"] if final else None,
+            "control_steps": self.steps,
+            "fault": self.fault,
+            "interaction": (len(self.seen) > 0) if self.sensor is not None else None,
+            "pedestrians_seen": sorted(self.seen),
+            "first_detection_t": min((v[0] for v in self.seen.values()), default=None),
+            "first_detection_distance_m": min(self.seen.values())[1] if self.seen else None,
+            "pushes": self.pushes,
+            "slip_patches": self.patches.tolist() if self.patches is not None else None,
+        }
+
+
+def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
+    """SI boxes ``[x0, x1, y0, y1]`` of the slippery patches: centred at fractions ``k/(n+1)`` of the
+    walls-only route from start to target (where the robot drives; a function of the task alone)."""
+    if not disturbances.slip_friction or not disturbances.slip_patches:
+        return None
+    from nomj.problems.paths import point_at_fraction, shortest_path
+    walls, _, x0, target = task_geometry(scene.task)
+    try:
+        path = shortest_path(x0[:2], target[:2], walls, 0.05)
+    except ValueError:  # no route: a straight line
+        path = np.array([x0[:2], target[:2]])
+    n, h = disturbances.slip_patches, disturbances.slip_patch_size / 2
+    centres = [point_at_fraction(path, (k + 1) / (n + 1))[0] for k in range(n)]
+    L = scene.units.length
+    return np.array([[c[0] - h, c[0] + h, c[1] - h, c[1] + h] for c in centres]) * L
+
+
+def plan_gaps(records: list[dict], plans: list[dict], units) -> dict:
+    """The plan-vs-physics gap: for each plan, the distance (m) between its predicted positions and
+    the executed ones over the part of it that was followed (from its start to the next plan or
+    its horizon, whichever comes first), at the control steps; max and mean over all plans. For
+    an episode with a single plan (open loop), also the final deviation: the distance between the
+    plan's final predicted position and where the robot was at the plan's horizon (or when the
+    episode ended, if earlier). Plans and records share the sim clock; plans live in paper units,
+    converted with the scene's ``units``."""
+    if not plans or not records:
+        return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": None}
+    length = units.length
+    t_rec = np.array([r["t"] for r in records])
+    xy_rec = np.array([r["state"][:2] for r in records])
+    gaps = []
+    final = None
+    for i, p in enumerate(plans):
+        states = np.asarray(p["states"], dtype=float)
+        t_grid = units.to_si_time(np.arange(len(states)) * p["horizon"] / max(len(states) - 1, 1))
+        t0 = p["t"]
+        t_end = t0 + t_grid[-1]
+        if i + 1 < len(plans):
+            t_end = min(t_end, plans[i + 1]["t"])
+        sel = (t_rec >= t0 - 1e-9) & (t_rec <= t_end + 1e-9)
+        if not sel.any():
+            continue
+        tau = t_rec[sel] - t0
+        pred = np.stack([np.interp(tau, t_grid, states[:, 0]), np.interp(tau, t_grid, states[:, 1])], 1)
+        gaps.append(np.hypot(*(pred - xy_rec[sel]).T) * length)
+        if len(plans) == 1:
+            k = int(np.flatnonzero(sel)[-1])
+            final = float(np.hypot(*(states[-1, :2] - xy_rec[k])) * length)
+    if not gaps:
+        return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": final}
+    g = np.concatenate(gaps)
+    return {"gap_max_m": float(g.max()), "gap_mean_m": float(g.mean()), "gap_final_m": final}
+
+
+def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
+                config: EpisodeConfig = EpisodeConfig(), sensor=None, pedestrian_motion=None,
+                progress: bool = False, disturbances: Disturbances = CLEAN) -> EpisodeResult:
+    """Simulate one episode: a :class:`Simulation` driven by a controller.
+
+    Args:
+        scene: the compiled world (:func:`~nomj.sim.scene.build_scene`).
+        controller: an object with ``reset(task)`` and ``act(Observation) -> Action``.
+        physics: the model's mismatch, applied to the model first.
+        config: rates, limits, tolerances.
+        sensor: optional ``sensor(scene, data, state_si) -> (visible bumps, detections dict)``;
+            without one the controller sees every bump (full information).
+        pedestrian_motion: optional ``f(t) -> (n_ped, 2)`` SI positions of the mocap pedestrians.
+        progress: show a progress bar over simulated time.
+        disturbances: the loop's mismatch (delays, noise, dropout, pushes, patches).
+
+    Returns:
+        The :class:`EpisodeResult`: metrics (with the plan-vs-physics gap), per-step records and
+        every plan.
+    """
+    sim = Simulation(scene, physics, disturbances, config, sensor, pedestrian_motion)
+    plans: list[dict] = []
+    replan_latencies: list[float] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=round(config.max_time, 2), unit="sim s", desc="episode", leave=False)
+    wall_t0 = time.perf_counter()
+    obs = sim.reset()
+    try:
+        controller.reset(scene.task)
+    except Exception as exc:  # noqa: BLE001 - a controller fault is a recorded outcome
+        sim.end_with_fault(f"{type(exc).__name__}: {exc}")
+        obs = None
+    while obs is not None:
         t_act = time.perf_counter()
         try:
             action = controller.act(obs)
         except Exception as exc:  # noqa: BLE001
-            termination, fault = "fault", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}"
-            records.append(record)
+            sim.end_with_fault(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
             break
         if action.replanned:
             replan_latencies.append(time.perf_counter() - t_act)
             if action.plan is not None:
-                plans.append({"t": t, "step": step, **action.plan.to_dict()})
-        cmd = np.asarray(action.wheel_speeds, dtype=float)
-        if physics.control_noise:
-            cmd = cmd + rng.normal(0.0, physics.control_noise, 2)
-        latency.append(cmd)
-        applied = latency.pop(0) if len(latency) > physics.latency_steps else np.zeros(2)
-        data.ctrl[list(scene.wheel_actuators)] = applied
-        record.update({"cmd": cmd.tolist(), "applied": applied.tolist(), "detections": detections,
-                       "replanned": action.replanned, **{k: v for k, v in action.info.items() if _jsonable(v)}})
-        records.append(record)
-        if pedestrian_motion is not None and scene.pedestrian_mocap:
-            pos = pedestrian_motion(t + control_dt)
-            for j, mocap in enumerate(scene.pedestrian_mocap):
-                data.mocap_pos[mocap, :2] = pos[j]
-        mujoco.mj_step(model, data, nstep=substeps)
-        step += 1
-        if bar is not None and step % 25 == 0:
-            bar.n = round(min(data.time, config.max_time), 2)
+                plans.append({"t": obs.t, "step": sim.steps, **action.plan.to_dict()})
+        sim.records[-1]["replanned"] = action.replanned
+        obs = sim.step(action.wheel_speeds, action.info)
+        if bar is not None and sim.steps % 25 == 0:
+            bar.n = round(min(sim.data.time, config.max_time), 2)
             bar.refresh()
     wall = time.perf_counter() - wall_t0
     if bar is not None:
         bar.close()
-    final = records[-1] if records else None
-    metrics: dict[str, Any] = {
-        "termination": termination,
-        "success": termination == "goal",
-        "collision": termination == "collision",
-        "collision_with": collision_with,
-        "time_to_goal_s": float(data.time) if termination == "goal" else None,
-        "sim_time_s": float(data.time),
-        "path_length_m": path_len,
-        "min_clearance_m": None if min_clear == math.inf else float(min_clear),
-        "min_clearance_with": min_clear_with,
-        "final_distance": final["dist_goal"] if final else None,
-        "final_state": final["state"] if final else None,
-        "control_steps": step,
+    metrics = sim.metrics()
+    metrics.update({
         "wall_time_s": wall,
-        "real_time_factor": float(data.time) / wall if wall > 0 else None,
+        "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
         "replans": len(replan_latencies),
         "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
         "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
-        "fault": fault,
-        "interaction": (len(seen) > 0) if sensor is not None else None,
-        "pedestrians_seen": sorted(seen),
-        "first_detection_t": min((v[0] for v in seen.values()), default=None),
-        "first_detection_distance_m": min(seen.values())[1] if seen else None,
-    }
-    return EpisodeResult(metrics, records, plans, replan_latencies)
+        **plan_gaps(sim.records, plans, scene.units),
+    })
+    return EpisodeResult(metrics, sim.records, plans, replan_latencies)
 
 
 def _jsonable(v) -> bool:

@@ -1,66 +1,98 @@
-"""Physics parameters of a run, applied to ``MjModel`` arrays without rebuilding the model."""
+"""What the world does differently from the model a plan was made for: the scenario's mismatch.
+
+Two frozen dataclasses make the scenario spec of every run (``nomj episode``, ``nomj eval``,
+``nomj stress``, the Gymnasium env; CLI flags are generated from the fields):
+
+* :class:`PhysicsParams` — the MuJoCo model: floor friction, masses, wheel radius, actuator gain,
+  torque limit, timestep. :meth:`PhysicsParams.apply` writes them into the model arrays (from the
+  scene's stored nominal copies, so applying twice, or applying the nominal, is exact).
+* :class:`Disturbances` — the loop around the model: action and observation delays, state and
+  command noise, detection dropout and stuck detections, random pushes on the chassis, slippery
+  floor patches. :class:`~nomj.sim.episode.Simulation` applies them, each at one place.
+
+Every field changes only what it names (``tests/test_stress.py`` checks each one, and that the
+nominal values restore the model). The wheel-radius error is the one that needed care: MuJoCo's
+broad phase uses ``geom_rbound``/``geom_aabb``, computed at compile time, so growing ``geom_size``
+alone left the wheel colliding as the old bounding sphere (``sqrt(r² + h²)`` = 0.0825 m): at
++8 % the grown wheel (0.0864 m) lost and regained floor contact every few steps and the robot
+barely moved (nomj issue 10's "1 of 30"). :meth:`PhysicsParams.apply` updates the bounds and the
+robot's resting height with the radius.
+"""
 
 from __future__ import annotations
-
-from nomj.config import documented
 
 import math
 from dataclasses import dataclass, fields
 
+from nomj.config import documented
 
 
+def _check_finite(obj) -> None:
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
+
+
+def _check(obj, positive=(), non_negative=(), integers=(), probabilities=()) -> None:
+    _check_finite(obj)
+    for name in positive:
+        if getattr(obj, name) <= 0:
+            raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)!r}")
+    for name in non_negative:
+        if getattr(obj, name) < 0:
+            raise ValueError(f"{name}: must be >= 0, got {getattr(obj, name)!r}")
+    for name in integers:
+        v = getattr(obj, name)
+        if not isinstance(v, int) or v < 0:
+            raise ValueError(f"{name}: must be a non-negative integer, got {v!r}")
+    for name in probabilities:
+        if not 0 <= getattr(obj, name) < 1:
+            raise ValueError(f"{name}: must lie in [0, 1), got {getattr(obj, name)!r}")
 
 
 @dataclass(frozen=True)
 class PhysicsParams:
-    """What the world does differently from the model the plan was made for.
-
-    Nominal values reproduce ``scenes/robot.xml``. Each field is applied by :meth:`apply` to the
-    model arrays it names (from the scene's stored nominal copies, so applying twice is safe).
-    """
+    """The MuJoCo model's mismatch. Nominal values reproduce ``scenes/robot.xml``."""
 
     floor_friction: float = documented(1.0, "sliding friction of floor and wheels (geom_friction[:, 0] of both)")
     mass_scale: float = documented(1.0, "robot body masses and inertias times this (body_mass, body_inertia)")
-    wheel_radius_error: float = documented(0.0, "true wheel radius = nominal x (1 + error); the tracker keeps the nominal one (geom_size)")
+    wheel_radius_error: float = documented(0.0, "true wheel radius = nominal x (1 + error); the tracker keeps the "
+                                                "nominal one (geom_size, with the collision bounds and ride height)")
     actuator_gain: float = documented(1.0, "wheel servo gain kv times this (actuator_gainprm, actuator_biasprm)")
     force_limit: float = documented(4.0, "wheel torque limit, N·m (actuator_forcerange)")
-    latency_steps: int = documented(0, "control latency: commands act this many control steps late")
-    control_noise: float = documented(0.0, "std of Gaussian noise on wheel speed commands, rad/s")
-    state_noise: float = documented(0.0, "std of Gaussian noise on the measured position (m) and heading (rad)")
     timestep: float = documented(0.005, "physics timestep, s (opt.timestep)")
 
     def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
-        positive = ("mass_scale", "actuator_gain", "force_limit", "timestep")
-        for name in positive:
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name}: must be > 0, got {getattr(self, name)!r}")
-        for name in ("floor_friction", "control_noise", "state_noise"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0, got {getattr(self, name)!r}")
-        if not isinstance(self.latency_steps, int) or self.latency_steps < 0:
-            raise ValueError(f"latency_steps: must be a non-negative integer, got {self.latency_steps!r}")
+        _check(self, positive=("mass_scale", "actuator_gain", "force_limit", "timestep"),
+               non_negative=("floor_friction",))
         if not -0.5 < self.wheel_radius_error < 0.5:
             raise ValueError(f"wheel_radius_error: must lie in (-0.5, 0.5), got {self.wheel_radius_error!r}")
+        if self.timestep > 0.05:
+            raise ValueError(f"timestep: must be <= 0.05 s (one control period), got {self.timestep!r}")
 
     def apply(self, scene) -> None:
         """Write these parameters into ``scene.model`` (from the nominal copies)."""
         m, nom = scene.model, scene.nominal
-        m.geom_friction[:] = nom["geom_friction"]
-        floor = scene._floor
-        for g in (floor, *scene.wheel_geoms):
-            m.geom_friction[g, 0] = self.floor_friction
+        self.set_friction(scene, self.floor_friction)
         robot_bodies = [b for b in range(m.nbody) if m.body_rootid[b] == scene.robot_body]
         m.body_mass[:] = nom["body_mass"]
         m.body_inertia[:] = nom["body_inertia"]
         m.body_mass[robot_bodies] *= self.mass_scale
         m.body_inertia[robot_bodies] *= self.mass_scale
         m.geom_size[:] = nom["geom_size"]
+        m.geom_rbound[:] = nom["geom_rbound"]
+        m.geom_aabb[:] = nom["geom_aabb"]
+        m.qpos0[:] = nom["qpos0"]
+        scale = 1.0 + self.wheel_radius_error
         for g in scene.wheel_geoms:
-            m.geom_size[g, 0] *= 1.0 + self.wheel_radius_error
+            r, h = m.geom_size[g, 0] * scale, m.geom_size[g, 1]
+            m.geom_size[g, 0] = r
+            m.geom_rbound[g] = math.hypot(r, h)  # the broad phase's bounding sphere (cylinder)
+            m.geom_aabb[g, 3:5] = r  # local box half-sizes (x, y; z is the half-height)
+        # the axle rides higher (lower) by the radius error: start at rest on the wheels
+        r_nom = float(nom["geom_size"][scene.wheel_geoms[0], 0])
+        m.qpos0[scene.root_qpos + 2] += r_nom * self.wheel_radius_error
         m.actuator_gainprm[:] = nom["actuator_gainprm"]
         m.actuator_biasprm[:] = nom["actuator_biasprm"]
         for a in scene.wheel_actuators:
@@ -69,5 +101,46 @@ class PhysicsParams:
             m.actuator_forcerange[a] = (-self.force_limit, self.force_limit)
         m.opt.timestep = self.timestep
 
+    @staticmethod
+    def set_friction(scene, mu: float) -> None:
+        """Sliding friction of the floor and both wheels (the robot is the only body on the floor)."""
+        m = scene.model
+        m.geom_friction[:] = scene.nominal["geom_friction"]
+        for g in (scene._floor, *scene.wheel_geoms):
+            m.geom_friction[g, 0] = mu
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """The loop's mismatch: what happens between the model and the controller. All off by default."""
+
+    action_delay: int = documented(0, "wheel commands act this many control steps late (zeros before)")
+    observation_delay: int = documented(0, "the controller sees the state and detections of this many control "
+                                           "steps ago")
+    state_noise: float = documented(0.0, "std of Gaussian noise on the measured position (m) and heading (rad)")
+    command_noise: float = documented(0.0, "std of Gaussian noise on the applied wheel speeds, rad/s")
+    detection_dropout: float = documented(0.0, "probability that a detected pedestrian is missing from a control "
+                                               "step's detections")
+    detection_stuck: float = documented(0.0, "probability that a detected pedestrian is reported at its previously "
+                                             "reported position (a stuck track)")
+    push_rate: float = documented(0.2, "pushes per second (Poisson), when push_force > 0")
+    push_force: float = documented(0.0, "horizontal force of a push on the chassis, N, random direction "
+                                        "(xfrc_applied; 0 = no pushes)")
+    push_duration: float = documented(0.1, "duration of a push, s (rounded to whole control steps, at least one)")
+    slip_friction: float = documented(0.0, "floor friction inside the slippery patches (0 = no patches)")
+    slip_patches: int = documented(3, "number of slippery square patches, centred on the walls-only route")
+    slip_patch_size: float = documented(0.15, "side of a slippery patch, paper units")
+
+    def __post_init__(self):
+        _check(self, non_negative=("state_noise", "command_noise", "push_rate", "push_force", "slip_friction"),
+               positive=("push_duration", "slip_patch_size"),
+               integers=("action_delay", "observation_delay", "slip_patches"),
+               probabilities=("detection_dropout", "detection_stuck"))
+
+    @property
+    def active(self) -> bool:
+        return self != Disturbances()
+
 
 NOMINAL = PhysicsParams()
+CLEAN = Disturbances()
