@@ -13,6 +13,7 @@ import csv
 import dataclasses
 import datetime as _dt
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -48,62 +49,34 @@ def episode_time_limit(spec, t_ref: float | None) -> float:
 
 
 def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: bool = True,
-             out_dir=None, video: bool = False) -> dict:
-    """Run ``episodes`` seeded episodes per controller; returns rows and a summary per controller."""
-    from tqdm import tqdm
-
-    from nomj.problems import make
-    from nomj.solvers import NLPSolver
-
-    from .episodes import EpisodeSpec, make_planner, planner_family, run, sample_task
+             out_dir=None, video: bool = False, workers: int | None = 1, backend: str = "pool",
+             address: str | None = None, resume: bool = True) -> dict:
+    """``episodes`` seeded episodes per controller, as a nominal sweep (:mod:`nomj.eval.sweep`):
+    every finished episode is a row of ``out_dir/rows.jsonl`` at once, and a re-run resumes.
+    Returns the rows and a summary per controller."""
+    from .episodes import EpisodeSpec
+    from .sweep import Job, run_sweep
 
     base = base or EpisodeSpec()
     base = dataclasses.replace(base, video=video)
+    if episodes < 1:
+        raise ValueError(f"episodes: must be >= 1, got {episodes}")
+    if not controllers:
+        raise ValueError("controller: no controller given")
     seeds = [seed + i for i in range(episodes)]
-    ref_solver = NLPSolver(make(planner_family(base)), "ipopt")
-    ref_times = {}
-    cache = _ReferenceCache(make(planner_family(base)))
-    for s in tqdm(seeds, desc="reference T* (NLP, full information)", disable=not progress, leave=False):
-        _, task = sample_task(dataclasses.replace(base, seed=s))
-        ref_times[s] = cache.get(task, s, lambda: reference_time(dataclasses.replace(base, seed=s), task, ref_solver))
-    cache.save()
-    rows, latencies = [], {}
-    for name in controllers:
-        spec0 = dataclasses.replace(base, controller=name)
-        spec0.validate()
-        if name == "no-mpc+nlp":
-            planner = (make_planner(spec0, "operator"), make_planner(spec0, "ipopt"))
-        elif name == "open-loop":
-            planner = None
-        else:
-            planner = make_planner(spec0, "operator" if name == "no-mpc" else "ipopt")
-        lat = latencies.setdefault(name, [])
-        for s in tqdm(seeds, desc=name, disable=not progress):
-            spec = dataclasses.replace(spec0, seed=s, max_time=episode_time_limit(spec0, ref_times.get(s)))
-            ep = run(spec, out_root=out_dir or "runs", progress=False, planner=planner, write=video)
-            m = ep.metrics
-            lat.extend(ep.result.replan_latencies)
-            t_ref = ref_times.get(s)
-            score = (t_ref / m["time_to_goal_s"]) if (m["success"] and t_ref and m["time_to_goal_s"]) else 0.0
-            rows.append({"controller": name, "seed": s, "success": m["success"], "termination": m["termination"],
-                         "collision_with": m["collision_with"] or "", "time_to_goal_s": m["time_to_goal_s"],
-                         "reference_time_s": t_ref, "score": score, "path_length_m": m["path_length_m"],
-                         "min_clearance_m": m["min_clearance_m"], "executed_cost": m["executed_cost"],
-                         "final_distance": m["final_distance"], "replans": m["replans"],
-                         "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
-                         "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
-                         "kept_previous": m["kept_previous"], "cold_restarts": m["cold_restarts"],
-                         "real_time_factor": m["real_time_factor"],
-                         "n_pedestrians": len(ep.task.bumps), "interaction": m["interaction"],
-                         "first_detection_t": m["first_detection_t"],
-                         "first_detection_distance_m": m["first_detection_distance_m"]})
-    summary = {name: summarize([r for r in rows if r["controller"] == name], latencies.get(name, []))
-               for name in controllers}
+    jobs = [Job(dataclasses.replace(base, controller=name, seed=s), {"setting": "nominal"})
+            for name in controllers for s in seeds]
+    out_dir = Path(out_dir) if out_dir else default_out_dir()
+    meta = {"command": "eval delivery", "controllers": list(controllers), "episodes": episodes, "seed": seed,
+            "base": dataclasses.asdict(base)}
+    rows = run_sweep(jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress,
+                     resume=resume, meta=meta)
+    summary = {name: summarize([r for r in rows if r["controller"] == name]) for name in controllers}
     return {"rows": rows, "summary": summary, "episodes": episodes, "seed": seed,
-            "spec": dataclasses.asdict(base)}
+            "spec": dataclasses.asdict(base), "out_dir": str(out_dir)}
 
 
-class _ReferenceCache:
+class ReferenceCache:
     """``T*`` per (task, seed, planner config), kept in ``runs/cache/reference_times.json``: the
     multi-start NLP costs ~1 s a task, and several evaluations of one seed range share it. The
     key hashes the task's JSON and the planner family's resolved config, so a changed family or
@@ -118,8 +91,11 @@ class _ReferenceCache:
         except (OSError, ValueError):
             self.table = {}
 
+    def key(self, task, seed) -> str:
+        return self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
+
     def get(self, task, seed, compute):
-        key = self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
+        key = self.key(task, seed)
         if key not in self.table:
             self.table[key] = compute()
         return self.table[key]
@@ -127,24 +103,39 @@ class _ReferenceCache:
     def save(self):
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.write_text(json.dumps(self.table))
+            try:  # merge with what another process saved meanwhile
+                table = {**json.loads(self.path.read_text()), **self.table}
+            except (OSError, ValueError):
+                table = self.table
+            tmp = self.path.with_suffix(f".tmp{os.getpid()}")
+            tmp.write_text(json.dumps(table))
+            tmp.replace(self.path)
         except OSError:  # a read-only place: the cache is an optimization only
             pass
 
 
-def summarize(rows, latencies) -> dict:
+def summarize(rows) -> dict:
+    """Rates and means of a controller's rows (fault rows count as failures). Replan latency:
+    the median of the episodes' medians and the 99th percentile of their 99th percentiles."""
     n = len(rows)
     succ = [r for r in rows if r["success"]]
     col = [r for r in rows if r["termination"] == "collision"]
 
-    def mean(key, rs):
-        vals = [r[key] for r in rs if r[key] is not None]
-        return float(np.mean(vals)) if vals else None
+    def vals(key, rs):
+        return [r[key] for r in rs if r.get(key) is not None]
 
-    lat = np.array(latencies) * 1e3 if latencies else np.array([r["replan_ms_p50"] for r in rows
-                                                               if r["replan_ms_p50"] is not None])
-    met = [r for r in rows if r["interaction"]]
-    sensed = [r for r in rows if r["interaction"] is not None]
+    def mean(key, rs):
+        v = vals(key, rs)
+        return float(np.mean(v)) if v else None
+
+    def total(key):
+        return int(sum(vals(key, rows)))
+
+    p50, p99 = vals("replan_ms_p50", rows), vals("replan_ms_p99", rows)
+    met = [r for r in rows if r.get("interaction")]
+    sensed = [r for r in rows if r.get("interaction") is not None]
+    clear = vals("min_clearance_m", rows)
+    rtf = vals("real_time_factor", rows)
     return {
         "episodes": n, "success_rate": len(succ) / n if n else 0.0, "collision_rate": len(col) / n if n else 0.0,
         # episodes in which a pedestrian became visible (None with full information: nothing is sensed)
@@ -157,27 +148,25 @@ def summarize(rows, latencies) -> dict:
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
         "mean_time_to_goal_s": mean("time_to_goal_s", succ), "mean_path_length_m": mean("path_length_m", succ),
-        "median_min_clearance_m": float(np.median([r["min_clearance_m"] for r in rows if r["min_clearance_m"] is not None]))
-        if rows else None,
+        "median_min_clearance_m": float(np.median(clear)) if clear else None,
         "mean_executed_cost": mean("executed_cost", succ), "mean_score": mean("score", rows),
-        "replan_latency_ms_p50": float(np.median(lat)) if len(lat) else None,
-        "replan_latency_ms_p99": float(np.percentile(lat, 99)) if len(lat) else None,
-        "median_real_time_factor": float(np.median([r["real_time_factor"] for r in rows])),
-        "fallbacks": int(sum(r["fallbacks"] for r in rows)),
-        "safety_calls": int(sum(r["safety_calls"] for r in rows)),
-        "kept_previous": int(sum(r["kept_previous"] for r in rows)),
-        "cold_restarts": int(sum(r["cold_restarts"] for r in rows)),
+        "median_gap_max_m": float(np.median(vals("gap_max_m", rows))) if vals("gap_max_m", rows) else None,
+        "replan_latency_ms_p50": float(np.median(p50)) if p50 else None,
+        "replan_latency_ms_p99": float(np.percentile(p99, 99)) if p99 else None,
+        "median_real_time_factor": float(np.median(rtf)) if rtf else None,
+        "fallbacks": total("fallbacks"), "safety_calls": total("safety_calls"),
+        "kept_previous": total("kept_previous"), "cold_restarts": total("cold_restarts"),
     }
 
 
 def markdown(report: dict) -> str:
     s = report["summary"]
     head = ("| controller | success | interaction | success with interaction | collisions (wall / ped) | "
-            "left room | timeouts | time to goal s | path m | min clearance m (median) | executed J | score | "
-            "replan ms p50 | p99 | RTF |")
+            "left room | timeouts | faults | time to goal s | path m | min clearance m (median) | executed J | score | "
+            "plan gap m (median of max) | replan ms p50 | p99 | RTF |")
     lines = [f"nomj eval delivery: {report['spec']['family']}, {report['episodes']} seeded episodes (seeds "
              f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
-             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 15]
+             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 17]
 
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
@@ -188,10 +177,11 @@ def markdown(report: dict) -> str:
             f"{100 * m['success_rate_interaction']:.0f} % of {m['interactions']}"
         lines.append(f"| {name} | {100 * m['success_rate']:.0f} % | {inter} | {inter_s} | "
                      f"{100 * m['collision_rate']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
-                     f"{m['left_arena']} | {m['timeouts']} | "
+                     f"{m['left_arena']} | {m['timeouts']} | {m['faults']} | "
                      f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
                      f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
-                     f"{f(m['mean_score'], '.3f')} | {f(m['replan_latency_ms_p50'], '.3f')} | "
+                     f"{f(m['mean_score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
+                     f"{f(m['replan_latency_ms_p50'], '.3f')} | "
                      f"{f(m['replan_latency_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |")
     names = list(s)
     if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_latency_ms_p50"] and s["nlp-mpc"]["replan_latency_ms_p50"]:
@@ -207,13 +197,18 @@ def markdown(report: dict) -> str:
 def write(report: dict, out_dir) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    with open(out / "episodes.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(report["rows"][0]))
-        w.writeheader()
-        w.writerows(report["rows"])
+    write_csv(report["rows"], out / "episodes.csv")
     (out / "summary.md").write_text(markdown(report) + "\n")
     (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
     return out
+
+
+def write_csv(rows, path) -> None:
+    fields = list(dict.fromkeys(k for r in rows for k in r if k != "fault_detail"))
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(rows)
 
 
 def default_out_dir() -> Path:

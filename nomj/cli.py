@@ -208,11 +208,35 @@ def _cmd_eval_delivery(args) -> int:
     base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
     controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
     out_dir = Path(args.out) if args.out else default_out_dir()
-    report = evaluate(controllers, args.episodes, seed=args.seed, base=base, out_dir=out_dir, video=args.video)
+    try:
+        report = evaluate(controllers, args.episodes, seed=args.seed, base=base, out_dir=out_dir, video=args.video,
+                          workers=args.workers, backend=args.backend, address=args.address, resume=args.resume)
+    except KeyboardInterrupt:
+        return _interrupted(out_dir)
     write(report, out_dir)
     print(markdown(report))
     print(f"\nwrote {out_dir}/summary.md, episodes.csv, report.json")
     return 0
+
+
+def _interrupted(out_dir) -> int:
+    rows = out_dir / "rows.jsonl"
+    n = sum(1 for _ in open(rows)) if rows.exists() else 0
+    print(f"\ninterrupted: {n} finished episodes are in {rows}; run the same command again to resume",
+          file=sys.stderr)
+    return 130
+
+
+def _add_sweep_args(p) -> None:
+    import os
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="episode processes (default: the number of cores; 0 = in this process)")
+    p.add_argument("--backend", default="pool", choices=["pool", "ray"],
+                   help="pool: processes of this machine; ray: Ray tasks (pip install 'nomj[ray]')")
+    p.add_argument("--address", default=None, help="ray: address of a running cluster (default: start a local one)")
+    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
+                   help="skip episodes already in the folder's rows.jsonl (default; --no-resume refuses a "
+                        "folder that holds a sweep)")
 
 
 def _cmd_bench_operators(args) -> int:
@@ -305,6 +329,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)")
     p.add_argument("--out", default=None, help="output folder (default runs/eval/delivery-<time>)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=("controller",))
     p.set_defaults(func=_cmd_eval_delivery, video=False)
 

@@ -1,25 +1,38 @@
-"""Gymnasium API: ``nomj/Delivery-v1``, the MuJoCo delivery task with distance-limited sensing.
+"""Gymnasium API: the MuJoCo delivery task with distance-limited sensing, on nomj's one step loop.
 
-Use ``gymnasium.make("nomj.envs:nomj/Delivery-v1")`` (gymnasium imports this module, which
-registers the id), or ``import nomj.envs`` and then ``gymnasium.make("nomj/Delivery-v1")``.
+Two ids: ``nomj/Delivery-v1`` (the ``delivery-v1`` family: Appendix D's walls, no room, the
+paper's pedestrian placement) and ``nomj/Delivery-v2`` (``delivery-onpath-v1``: the room, one or
+two pedestrians on the way). Use ``gymnasium.make("nomj.envs:nomj/Delivery-v2")`` (gymnasium
+imports this module, which registers the ids), or ``import nomj.envs`` first.
 
-* ``reset(seed=s)`` samples the ``delivery-v1`` task of seed s (walls of Appendix D, up to two
-  pedestrians), builds the MuJoCo world and places the robot at the start.
+The scenario is an :class:`~nomj.eval.episodes.EpisodeSpec`, the same spec as ``nomj episode``
+and ``nomj stress``: ``gymnasium.make(id, spec=...)`` or keyword overrides of its fields
+(``sensing="lidar"``, ``physics=PhysicsParams(floor_friction=0.5)``,
+``disturbances=Disturbances(observation_delay=2)``, ``pedestrian_speed=0.05`` ...). Physics,
+disturbances, sensing and terminations are those of :class:`~nomj.sim.episode.Simulation`, the
+loop that ``run_episode`` drives.
+
+* ``reset(seed=s)`` samples the task of seed s (without a seed: one drawn from the env's RNG),
+  builds the MuJoCo world, applies the physics and places the robot at the start.
 * ``step(action)``: ``action = (u, a)``, the unicycle's steering rate and acceleration in paper
-  units. The commanded speed integrates ``a``; ``(v, u)`` are turned into wheel speeds by the
-  differential-drive inverse kinematics; MuJoCo advances one control period (0.05 s).
-* observation (float32, 14): robot state ``(x, y, φ, v)``, target ``(x, y, φ, v)``, then per
-  pedestrian slot ``(c_x, c_y, visible)``; a slot is zero until its pedestrian is within
-  ``‖c − x‖∞ ≤ R`` (the paper's sensing rule), and keeps the last seen position afterwards.
-* reward: the negative increment of the delivery cost functional on the robot's view of the task
-  (``delivery-robot-v2``: ``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode
-  ends), so that the return of an episode is ``-J``.
-* ``terminated`` at the target (``info["success"] = True``) or on a collision; ``truncated`` at
-  the time limit.
+  units. The commanded speed integrates ``a``; ``(v, u)`` become wheel speeds by the
+  differential-drive inverse kinematics; the loop advances one control period (0.05 s).
+* observation (float32, ``8 + 3·max_bumps``): the measured robot state ``(x, y, φ, v)`` (with
+  the scenario's state noise and observation delay), the target ``(x, y, φ, v)``, then per
+  pedestrian slot ``(c_x, c_y, visible)``: a detection takes the slot of the track it continues
+  (within 1 m of its last position) or the first free one; a slot keeps its last position when
+  its pedestrian is out of sight (``visible = 0``) and is all zero until first seen.
+* reward: the negative increment of the planner family's delivery cost on the robot's view of
+  the task (``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode ends), so that
+  the return of an episode is ``-J``.
+* ``terminated`` at the target (``info["success"] = True``), on a collision, on leaving the room
+  or on a non-finite state; ``truncated`` at the time limit (``spec.max_time``, 90 s when 0: the
+  env solves no reference NLP).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import gymnasium as gym
@@ -27,6 +40,7 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
+ENV_IDS = {"nomj/Delivery-v1": "delivery-v1", "nomj/Delivery-v2": "delivery-onpath-v1"}
 ENV_ID = "nomj/Delivery-v1"
 
 
@@ -35,17 +49,27 @@ class DeliveryEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, sensing_radius: float = 0.15, max_time: float = 90.0, control_dt: float = 0.05,
-                 goal_tolerance: float = 0.03, u_max: float = 10.0, a_max: float = 10.0,
-                 render_mode: str | None = None):
+    def __init__(self, spec=None, u_max: float = 10.0, a_max: float = 10.0, render_mode: str | None = None,
+                 **overrides):
+        from nomj.eval.episodes import EpisodeSpec, planner_family
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
-        self.problem = make("delivery-v1")
-        self.cost_problem = make("delivery-robot-v2")
+        if spec is None:
+            spec = EpisodeSpec(**{"family": "delivery-v1", "video": False, **overrides})
+        elif isinstance(spec, dict):
+            spec = EpisodeSpec.from_dict({**spec, **overrides})
+        elif overrides:
+            spec = dataclasses.replace(spec, **overrides)
+        spec.validate()
+        self.scenario = spec
+        self.problem = make(spec.family)
+        if not self.problem.free_time:
+            raise ValueError(f"family: the env runs the free-time delivery families, not {spec.family!r}")
+        self.cost_problem = make(planner_family(spec))
         self.units = DEFAULT_UNITS
-        self.sensing_radius, self.max_time, self.control_dt = sensing_radius, max_time, control_dt
-        self.goal_tolerance, self.render_mode = goal_tolerance, render_mode
+        self.max_time = spec.max_time or 90.0
+        self.render_mode = render_mode
         self.max_bumps = self.problem.config.max_bumps
         self.action_space = spaces.Box(np.array([-u_max, -a_max], np.float32), np.array([u_max, a_max], np.float32))
         n = 8 + 3 * self.max_bumps
@@ -56,82 +80,79 @@ class DeliveryEnv(gym.Env):
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        import mujoco
+        from nomj.eval.episodes import make_sensor, pedestrian_motion, planning_view, sample_task
+        from nomj.sim.episode import EpisodeConfig, Simulation
+        from nomj.sim.scene import SceneOptions, build_scene
 
-        from nomj.sim.physics import NOMINAL
-        from nomj.sim.scene import build_scene, robot_view
-        from nomj.sim.sensing import RadiusSensor
-
-        self.task = self.problem.sample(self.np_random)
-        self.view = robot_view(self.task)
+        spec = self.scenario
+        task_seed = int(seed) if seed is not None else int(self.np_random.integers(2 ** 31))
+        spec = dataclasses.replace(spec, seed=task_seed)
+        _, self.task = sample_task(spec)
+        self.view = planning_view(spec)(self.task)
         self.env_t = self.cost_problem.tensors([self.view], dtype=torch.float64)
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        self.scene = build_scene(self.task, self.units)
-        NOMINAL.apply(self.scene)
-        self.data = mujoco.MjData(self.scene.model)
-        mujoco.mj_forward(self.scene.model, self.data)
-        self.sensor = RadiusSensor(self.sensing_radius)
-        self.substeps = max(1, round(self.control_dt / self.scene.model.opt.timestep))
+        options_ = SceneOptions(lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
+                                lidar_range=spec.sensing_radius * self.units.length)
+        self.scene = build_scene(self.task, self.units, options_)
+        config = EpisodeConfig(control_dt=spec.control_dt, max_time=self.max_time,
+                               goal_tolerance=spec.goal_tolerance, seed=task_seed)
+        self.sim = Simulation(self.scene, spec.physics, spec.disturbances, config, make_sensor(spec),
+                              pedestrian_motion(self.task, self.units))
         self.v_cmd = 0.0
-        self.seen = np.zeros((self.max_bumps, 3))
-        self.path = []
-        return self._observe(), self._info(False, None)
-
-    def _state_si(self):
-        from nomj.sim.episode import robot_state
-        return robot_state(self.scene, self.data)
+        self.slots = np.zeros((self.max_bumps, 3))
+        self._obs = self.sim.reset()
+        return self._observe(), self._info()
 
     def _observe(self):
-        s_si = self._state_si()
-        state = self.units.state_to_paper(s_si)
-        visible, det = self.sensor(self.scene, self.data, s_si)
-        self.seen[:, 2] = 0.0
-        for j in det["visible"]:
-            c = self.data.mocap_pos[self.scene.pedestrian_mocap[j], :2] / self.units.length
-            self.seen[j] = (c[0], c[1], 1.0)
-        self._state = state
-        return np.concatenate([state, np.asarray(self.task.target), self.seen.ravel()]).astype(np.float32)
+        obs = self._obs
+        if obs is not None:
+            self._state = np.asarray(obs.state, dtype=float)
+            self.slots[:, 2] = 0.0
+            for b in obs.bumps:
+                c = np.asarray(b.center, dtype=float)
+                known = [k for k in range(self.max_bumps) if self.slots[k].any()]
+                d = [np.hypot(*(self.slots[k, :2] - c)) for k in known]
+                if d and min(d) < 0.1:
+                    k = known[int(np.argmin(d))]
+                else:
+                    free = [k for k in range(self.max_bumps) if not self.slots[k].any()]
+                    if not free:
+                        continue
+                    k = free[0]
+                self.slots[k] = (c[0], c[1], 1.0)
+        return np.concatenate([self._state, np.asarray(self.task.target), self.slots.ravel()]).astype(np.float32)
 
-    def _info(self, success, collision_with):
-        d = math.hypot(self._state_or_x0()[0] - self.task.target[0], self._state_or_x0()[1] - self.task.target[1])
-        return {"success": bool(success), "collision_with": collision_with, "distance": d,
-                "time": float(self.data.time)}
-
-    def _state_or_x0(self):
-        return getattr(self, "_state", np.asarray(self.task.x0))
+    def _info(self):
+        s = self._state if self._obs is not None or hasattr(self, "_state") else np.asarray(self.task.x0)
+        return {"success": self.sim.termination == "goal", "termination": self.sim.termination,
+                "collision_with": self.sim.collision_with,
+                "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),
+                "time": float(self.sim.data.time)}
 
     def step(self, action):
-        import mujoco
-
         from nomj.problems.ops import TorchOps
-        from nomj.sim.episode import robot_contacts
         from nomj.sim.tracking import diff_drive_ik
 
         a = np.clip(np.asarray(action, dtype=float), self.action_space.low, self.action_space.high)
-        dt_paper = float(self.units.to_paper_time(self.control_dt))
+        dt_paper = float(self.units.to_paper_time(self.sim.control_dt))
         self.v_cmd += a[1] * dt_paper
-        omega = a[0] / self.units.time
-        wheels = diff_drive_ik(self.v_cmd * self.units.speed, omega)
-        self.data.ctrl[list(self.scene.wheel_actuators)] = wheels
-        x_before = torch.as_tensor(self._state[None, None], dtype=torch.float64)
-        mujoco.mj_step(self.scene.model, self.data, nstep=self.substeps)
+        wheels = diff_drive_ik(self.v_cmd * self.units.speed, a[0] / self.units.time)
+        x_before = torch.as_tensor(np.asarray(self._state)[None, None], dtype=torch.float64)
+        self._obs = self.sim.step(wheels)
         obs = self._observe()
         c = self.cost_problem.config
         B = float(self.cost_problem.barrier(0.0, x_before, self.env_t, TorchOps)[0, 0])
         reward = -(c.w1 * float(a @ a) + c.w2 * B + c.w4) * dt_paper
-        contacts = robot_contacts(self.scene, self.data)
-        dist = math.hypot(self._state[0] - self.task.target[0], self._state[1] - self.task.target[1])
-        success = dist <= self.goal_tolerance
-        collision = contacts[0][1] if contacts else None
-        terminated = bool(success or collision)
-        truncated = bool(not terminated and self.data.time >= self.max_time)
-        if terminated or truncated:
-            err = self._state - np.asarray(self.task.target)
+        end = self.sim.termination
+        truncated = end == "timeout"
+        terminated = end is not None and not truncated
+        if end is not None:
+            true_state = np.asarray(self.sim.records[-1]["state"])
+            err = true_state - np.asarray(self.task.target)
             reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps ** 2)
-        self.path.append(self.data.qpos[:2].copy())
-        return obs, float(reward), terminated, truncated, self._info(success, collision)
+        return obs, float(reward), terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -139,9 +160,10 @@ class DeliveryEnv(gym.Env):
         from nomj.render import EpisodeRenderer
         if self._renderer is None:
             self._renderer = EpisodeRenderer(self.scene, 640, 480)
-        return self._renderer.frame(self.data.qpos, path_xy=self.path,
+        path = [np.asarray(r["qpos"][:2]) for r in self.sim.records]
+        return self._renderer.frame(self.sim.data.qpos, path_xy=path,
                                     target_xy=np.asarray(self.task.target[:2]) * self.units.length,
-                                    sensing_radius=self.sensing_radius * self.units.length)
+                                    sensing_radius=self.scenario.sensing_radius * self.units.length)
 
     def close(self):
         if self._renderer is not None:
@@ -150,9 +172,11 @@ class DeliveryEnv(gym.Env):
 
 
 def register() -> None:
-    """Register ``nomj/Delivery-v1`` with gymnasium (idempotent)."""
-    if ENV_ID not in gym.registry:
-        gym.register(id=ENV_ID, entry_point="nomj.envs:DeliveryEnv", max_episode_steps=1800)
+    """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent)."""
+    for env_id, family in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="nomj.envs:DeliveryEnv", max_episode_steps=1800,
+                         kwargs={"family": family})
 
 
 register()

@@ -173,6 +173,28 @@ def test_gymnasium_env_passes_check_env():
     assert obs[3] > 0.05 and "success" in info  # the robot drives forward
 
 
+def test_gymnasium_env_takes_the_scenario_spec():
+    """The env runs the one step loop with the spec's physics and disturbances: an action delay of
+    k steps leaves the robot at rest for k steps, where the nominal env has moved."""
+    import gymnasium as gym
+
+    from nomj.sim.physics import Disturbances, PhysicsParams
+
+    def speeds(**kw):
+        env = gym.make("nomj.envs:nomj/Delivery-v2", **kw)
+        env.reset(seed=3)
+        out = [env.step(np.array([0.0, 5.0], np.float32))[0][3] for _ in range(8)]
+        assert env.unwrapped.sim.disturbances == kw.get("disturbances", Disturbances())
+        env.close()
+        return np.array(out)
+
+    nominal = speeds()
+    late = speeds(disturbances=Disturbances(action_delay=6), physics=PhysicsParams(mass_scale=1.2))
+    assert nominal[5] > 0.05 and abs(late[5]) < 0.01
+    with pytest.raises(ValueError, match="sensing"):
+        gym.make("nomj.envs:nomj/Delivery-v2", sensing="sonar")
+
+
 def test_plan_collision_check_and_safety_layer():
     from nomj.controllers.mpc import SafeNOMPC, plan_collides
     wall = Wall(0.4, 0.6, 0.45, 0.55)

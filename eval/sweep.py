@@ -1,0 +1,454 @@
+"""Sweeps that lose nothing: many episodes, one row each, appended the moment it is finished.
+
+A sweep is a list of jobs, each an :class:`~nomj.eval.episodes.EpisodeSpec` and the labels it is
+reported under (axis, level, setting). Its folder holds:
+
+* ``rows.jsonl`` — one JSON row per finished episode, keyed by :func:`spec_key` (a hash of the
+  full spec, physics and disturbances included), written by the main process only, flushed and
+  fsynced per row. A re-run skips every key already there (resume is the default for an
+  existing folder), so Ctrl-C, a killed main process or a killed worker leave every finished
+  row on disk and resuming gives the rows of an uninterrupted sweep (episodes are deterministic
+  functions of their spec; only the timing fields of :data:`TIMING_FIELDS` differ). A torn last
+  line (the process killed mid-write) is cut off on resume.
+* ``sweep.json`` — what the sweep was asked to do (the CLI's arguments, the base spec, the jobs'
+  labels), written before any work starts.
+
+Reference times ``T*`` (the full-information NLP on the robot's view of the task) are solved once
+per task, in the same workers, before the episodes, and cached by task hash in
+``runs/cache/reference_times.json`` (:class:`~nomj.eval.delivery.ReferenceCache`).
+
+Backends: ``pool`` — worker processes of this machine (spawned, one torch thread each); a worker
+that dies (segfault, OOM kill, ``os._exit``) is replaced, and its episode is recorded as a fault
+with the exit code; ``ray`` — the same episode function as Ray tasks on a local or remote Ray
+cluster (``pip install 'nomj[ray]'``), a crashed task recorded the same way. Both give the same
+rows on the same jobs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import signal
+import time
+import traceback
+from collections import deque
+from pathlib import Path
+
+#: row fields that measure this machine, not the episode: excluded when rows are compared
+TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99")
+ROW_VERSION = 1
+BACKENDS = ("pool", "ray")
+
+_IN_WORKER = False
+_PLANNERS: dict = {}
+
+
+def spec_key(spec) -> str:
+    """A stable hash of the full episode spec (and the row format's version)."""
+    payload = json.dumps({"row_version": ROW_VERSION, "spec": dataclasses.asdict(spec)}, sort_keys=True, default=str)
+    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+@dataclasses.dataclass
+class Job:
+    """One episode of a sweep: its spec, the labels it is reported under, its key."""
+
+    spec: object
+    labels: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def key(self) -> str:
+        return spec_key(self.spec)
+
+
+# ---- what a worker runs ---------------------------------------------------------------------
+def _planner(spec):
+    """The planner(s) of a spec's controller, built once per worker process and reused."""
+    from .episodes import make_planner, planner_family
+    kind = {"no-mpc": ("operator",), "nlp-mpc": ("ipopt",), "no-mpc+nlp": ("operator", "ipopt"),
+            "open-loop": (spec.planner or "operator",)}[spec.controller]
+    key = (planner_family(spec), spec.checkpoint, kind)
+    if key not in _PLANNERS:
+        built = tuple(make_planner(spec, k) for k in kind)
+        _PLANNERS[key] = built if len(built) > 1 else built[0]
+    return _PLANNERS[key]
+
+
+def episode_row(payload: dict) -> dict:
+    """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
+    an episode's own failure: a fault is a row."""
+    from .episodes import EpisodeSpec, run
+    spec = EpisodeSpec.from_dict(payload["spec"])
+    if spec.fault_injection == "kill-worker" and _IN_WORKER:
+        os._exit(7)
+    t0 = time.perf_counter()
+    try:
+        ep = run(spec, out_root=payload.get("video_root") or "runs", progress=False, planner=_planner(spec),
+                 write=bool(spec.video), t_ref=payload.get("t_ref"))
+    except Exception as exc:  # noqa: BLE001 - a failed episode is a recorded outcome
+        return fault_row(payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}",
+                         time.perf_counter() - t0)
+    m = ep.metrics
+    t_ref = m.get("reference_time_s")
+    score = (t_ref / m["time_to_goal_s"]) if (m["success"] and t_ref and m["time_to_goal_s"]) else 0.0
+    row = _row_head(payload)
+    row.update({
+        "success": m["success"], "termination": m["termination"], "collision_with": m["collision_with"] or "",
+        "fault": (m["fault"] or "").split("\n")[0], "time_to_goal_s": m["time_to_goal_s"],
+        "reference_time_s": t_ref, "max_time_s": m.get("max_time_s"), "score": score,
+        "path_length_m": m["path_length_m"], "min_clearance_m": m["min_clearance_m"],
+        "executed_cost": m["executed_cost"], "final_distance": m["final_distance"],
+        "gap_max_m": m["gap_max_m"], "gap_mean_m": m["gap_mean_m"], "gap_final_m": m["gap_final_m"],
+        "replans": m["replans"], "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
+        "kept_previous": m["kept_previous"], "cold_restarts": m["cold_restarts"],
+        "n_pedestrians": len(ep.task.bumps), "interaction": m["interaction"],
+        "first_detection_t": m["first_detection_t"], "first_detection_distance_m": m["first_detection_distance_m"],
+        "pushes": m["pushes"], "run_dir": str(ep.run_dir) if ep.run_dir else "",
+        "wall_time_s": time.perf_counter() - t0, "real_time_factor": m["real_time_factor"],
+        "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
+    })
+    return row
+
+
+def _row_head(payload: dict) -> dict:
+    spec = payload["spec"]
+    return {"key": payload["key"], **payload.get("labels", {}), "controller": spec["controller"],
+            "seed": spec["seed"], "family": spec["family"], "sensing": spec["sensing"]}
+
+
+def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
+    """The row of an episode that did not finish: ``termination = "fault"`` and why."""
+    row = _row_head(payload)
+    row.update({"success": False, "termination": "fault", "collision_with": "", "fault": reason.split("\n")[0],
+                "fault_detail": reason, "score": 0.0, "wall_time_s": wall})
+    return row
+
+
+def reference_entry(payload: dict) -> float | None:
+    """``T*`` (s) of the task of ``payload["spec"]`` (a worker job of the reference phase)."""
+    from .delivery import reference_time
+    from .episodes import EpisodeSpec, sample_task
+    spec = EpisodeSpec.from_dict(payload["spec"])
+    _, task = sample_task(spec)
+    return reference_time(spec, task)
+
+
+_FUNCTIONS = {"episode": episode_row, "reference": reference_entry}
+
+
+def _call(name: str, payload: dict):
+    global _IN_WORKER
+    _IN_WORKER = True
+    return _FUNCTIONS[name](payload)
+
+
+def _worker_main(conn, threads: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    import torch
+    torch.set_num_threads(threads)
+    while True:
+        try:
+            msg = conn.recv()
+        except (EOFError, OSError):  # the main process is gone
+            return
+        if msg is None:
+            return
+        name, payload = msg
+        try:
+            out = ("ok", _call(name, payload))
+        except Exception as exc:  # noqa: BLE001
+            out = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}")
+        conn.send(out)
+
+
+# ---- backends -------------------------------------------------------------------------------
+class ProcessPool:
+    """``workers`` spawned processes; :meth:`map` yields ``(item, status, value)`` as jobs finish.
+    ``status`` is ``"ok"``, ``"error"`` (the function raised; value = traceback) or ``"died"``
+    (the worker process ended; value = its exit code) — the worker is then replaced."""
+
+    def __init__(self, workers: int, threads: int = 1):
+        import multiprocessing as mp
+        self.ctx = mp.get_context("spawn")
+        self.n, self.threads = workers, threads
+        self.procs: list = []
+
+    def _start(self):
+        parent, child = self.ctx.Pipe()
+        p = self.ctx.Process(target=_worker_main, args=(child, self.threads), daemon=True)
+        p.start()
+        child.close()
+        return [p, parent, None]
+
+    def map(self, name: str, items):
+        from multiprocessing.connection import wait
+        todo = deque(items)
+        self.procs = [self._start() for _ in range(min(self.n, len(todo)))]
+        try:
+            for w in self.procs:
+                self._assign(w, name, todo)
+            while any(w[2] is not None for w in self.procs):
+                busy = [w for w in self.procs if w[2] is not None]
+                handles = {}
+                for w in busy:
+                    handles[w[1]] = w
+                    handles[w[0].sentinel] = w
+                for h in wait(list(handles)):
+                    w = handles[h]
+                    if w[2] is None:
+                        continue
+                    item = w[2]
+                    if h is w[1]:
+                        try:
+                            status, value = w[1].recv()
+                        except (EOFError, OSError):
+                            w[0].join(5)
+                            status, value = "died", w[0].exitcode
+                    else:
+                        if w[1].poll():  # a result that arrived just before the exit
+                            status, value = w[1].recv()
+                        else:
+                            w[0].join(5)
+                            status, value = "died", w[0].exitcode
+                    if status == "died":
+                        w[1].close()
+                        w[:] = self._start()
+                    else:
+                        w[2] = None
+                    yield item, status, value
+                    self._assign(w, name, todo)
+        finally:
+            self.close()
+
+    @staticmethod
+    def _assign(w, name, todo):
+        if todo and w[2] is None:
+            item = todo.popleft()
+            w[1].send((name, item))
+            w[2] = item
+
+    def close(self):
+        for p, conn, _ in self.procs:
+            try:
+                conn.send(None)
+            except (OSError, ValueError):
+                pass
+        for p, conn, _ in self.procs:
+            p.join(0.5)
+            if p.is_alive():
+                p.kill()
+                p.join(1)
+            conn.close()
+        self.procs = []
+
+
+class InlinePool:
+    """Jobs in this process, one after another (``--workers 0``: debugging, profiling)."""
+
+    def map(self, name, items):
+        for item in items:
+            try:
+                yield item, "ok", _FUNCTIONS[name](item)
+            except Exception as exc:  # noqa: BLE001
+                yield item, "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
+
+    def close(self):
+        pass
+
+
+def _ray_task(name: str, payload: dict):
+    import torch
+    torch.set_num_threads(1)
+    return _call(name, payload)
+
+
+class RayPool:
+    """The same jobs as Ray tasks (``max_retries=0``: a crashed worker is a recorded fault, not a
+    silent re-run). Starts a local Ray instance with ``workers`` CPUs, or joins ``address``."""
+
+    def __init__(self, workers: int, address: str | None = None):
+        try:
+            import ray
+        except ImportError as exc:
+            raise ValueError("backend: 'ray' needs Ray: pip install 'nomj[ray]'") from exc
+        self.ray = ray
+        self.started = not ray.is_initialized()
+        if self.started:
+            kw = {"address": address} if address else {"num_cpus": workers}
+            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
+                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}}, **kw)
+        self.remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
+
+    def map(self, name, items):
+        ray = self.ray
+        refs = {self.remote.remote(name, item): item for item in items}
+        try:
+            while refs:
+                done, _ = ray.wait(list(refs), num_returns=1)
+                for ref in done:
+                    item = refs.pop(ref)
+                    try:
+                        yield item, "ok", ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:
+                        yield item, "error", str(exc)
+                    except (ray.exceptions.WorkerCrashedError, ray.exceptions.RayError) as exc:
+                        yield item, "died", f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+        finally:
+            for ref in refs:
+                ray.cancel(ref, force=True)
+
+    def close(self):
+        if self.started:
+            self.ray.shutdown()
+
+
+def make_pool(backend: str, workers: int, address: str | None = None):
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "ray":
+        return RayPool(max(workers, 1), address)
+    if address:
+        raise ValueError("address: only the ray backend joins a cluster")
+    return InlinePool() if workers == 0 else ProcessPool(workers)
+
+
+# ---- the sweep ------------------------------------------------------------------------------
+class RowLog:
+    """``rows.jsonl``: read the finished keys (cutting a torn last line), append rows durably."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.rows: list[dict] = []
+        if self.path.exists():
+            raw = self.path.read_bytes()
+            good = raw if raw.endswith(b"\n") or not raw else raw[:raw.rfind(b"\n") + 1]
+            if len(good) != len(raw):
+                self.path.write_bytes(good)
+            for line in good.decode().splitlines():
+                if line.strip():
+                    self.rows.append(json.loads(line))
+        self.keys = {r["key"] for r in self.rows}
+
+    def append(self, row: dict) -> None:
+        with open(self.path, "a") as fh:
+            fh.write(json.dumps(row, default=str) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+        self.rows.append(row)
+        self.keys.add(row["key"])
+
+
+def check_out_dir(out_dir, resume: bool) -> Path:
+    """Create (or, resuming, reuse) the sweep folder; refuse a non-empty one without resume."""
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"out: {str(out)!r} exists and is not a folder")
+    if out.exists() and (out / "rows.jsonl").exists() and not resume:
+        raise ValueError(f"out: {str(out)!r} already holds a sweep; resume it (the default) or choose another folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise ValueError(f"out: cannot write to {str(out)!r}: {exc}") from exc
+    return out
+
+
+def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str = "pool",
+              address: str | None = None, progress: bool = True, resume: bool = True,
+              meta: dict | None = None, video_root=None) -> list[dict]:
+    """Run every job not already in ``out_dir/rows.jsonl``; return all rows of ``jobs``.
+
+    Validates every spec, the backend and the folder before any work starts."""
+    from tqdm import tqdm
+
+    from .delivery import ReferenceCache
+    from .episodes import planner_family, sample_task
+
+    workers = (os.cpu_count() or 1) if workers is None else workers
+    if workers < 0:
+        raise ValueError(f"workers: must be >= 0, got {workers}")
+    for job in jobs:
+        job.spec.validate()
+    keys = [j.key for j in jobs]
+    if len(set(keys)) != len(keys):
+        raise ValueError("jobs: two jobs have the same spec (a sweep runs each episode once)")
+    out = check_out_dir(out_dir, resume)
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError as exc:
+            raise ValueError("backend: 'ray' needs Ray: pip install 'nomj[ray]'") from exc
+    elif backend not in BACKENDS:
+        raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    log = RowLog(out / "rows.jsonl")
+    (out / "sweep.json").write_text(json.dumps({**(meta or {}), "jobs": len(jobs)}, indent=2, default=str))
+    todo = [j for j in jobs if j.key not in log.keys]
+    if progress and len(todo) < len(jobs):
+        print(f"resuming {out}: {len(jobs) - len(todo)} of {len(jobs)} episodes already done")
+    if not todo:
+        return _rows_of(log, keys)
+
+    # reference times, once per task (the cache is keyed by task and planner config)
+    from nomj.problems import make
+    t_ref: dict[str, float | None] = {}
+    caches: dict[str, ReferenceCache] = {}
+    ref_jobs: dict[str, dict] = {}
+    task_of: dict[str, str] = {}
+    for j in todo:
+        spec = j.spec
+        if spec.max_time or not make(spec.family).free_time:
+            continue
+        fam = planner_family(spec)
+        cache = caches.setdefault(fam, ReferenceCache(make(fam)))
+        _, task = sample_task(spec)
+        tkey = cache.key(task, spec.seed)
+        task_of[j.key] = tkey
+        if tkey in cache.table:
+            t_ref[tkey] = cache.table[tkey]
+        elif tkey not in ref_jobs:
+            ref_jobs[tkey] = {"spec": dataclasses.asdict(spec), "tkey": tkey, "fam": fam}
+    pool = make_pool(backend, workers, address)
+    try:
+        if ref_jobs:
+            bar = tqdm(total=len(ref_jobs), desc="reference T* (NLP, full information)", disable=not progress,
+                       leave=False)
+            for item, status, value in pool.map("reference", list(ref_jobs.values())):
+                value = value if status == "ok" else None
+                t_ref[item["tkey"]] = value
+                caches[item["fam"]].table[item["tkey"]] = value
+                bar.update()
+            bar.close()
+            for cache in caches.values():
+                cache.save()
+        payloads = [{"spec": dataclasses.asdict(j.spec), "labels": j.labels, "key": j.key,
+                     "t_ref": t_ref.get(task_of.get(j.key)), "video_root": str(video_root or out)} for j in todo]
+        bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", disable=not progress)
+        for item, status, value in pool.map("episode", payloads):
+            if status == "ok":
+                row = value
+            elif status == "died":
+                row = fault_row(item, f"worker died (exit code {value})")
+            else:
+                row = fault_row(item, f"worker error: {value}")
+            log.append(row)
+            bar.update()
+        bar.close()
+    finally:
+        pool.close()
+        for cache in caches.values():
+            cache.save()
+    return _rows_of(log, keys)
+
+
+def _rows_of(log: RowLog, keys: list[str]) -> list[dict]:
+    by_key = {r["key"]: r for r in log.rows}
+    return [by_key[k] for k in keys if k in by_key]
+
+
+def comparable(row: dict) -> dict:
+    """A row without the fields that measure the machine (:data:`TIMING_FIELDS`)."""
+    return {k: v for k, v in row.items() if k not in TIMING_FIELDS and k != "fault_detail"}
