@@ -204,11 +204,11 @@ def write(report: dict, out_dir) -> Path:
 
 
 def write_csv(rows, path) -> None:
-    fields = list(dict.fromkeys(k for r in rows for k in r if k != "fault_detail"))
+    fields = list(dict.fromkeys(k for r in rows for k in r if k not in ("fault_detail", "spec")))
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows({k: json.dumps(v) if isinstance(v, dict) else v for k, v in r.items()} for r in rows)
 
 
 def default_out_dir() -> Path:

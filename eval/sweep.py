@@ -113,9 +113,12 @@ def episode_row(payload: dict) -> dict:
 
 
 def _row_head(payload: dict) -> dict:
+    from .episodes import EpisodeSpec
+    from .stress import axis_values
     spec = payload["spec"]
     return {"key": payload["key"], **payload.get("labels", {}), "controller": spec["controller"],
-            "seed": spec["seed"], "family": spec["family"], "sensing": spec["sensing"]}
+            "seed": spec["seed"], "family": spec["family"], "sensing": spec["sensing"],
+            "axes": axis_values(EpisodeSpec.from_dict(spec)), "spec": spec}
 
 
 def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:

@@ -219,6 +219,72 @@ def _cmd_eval_delivery(args) -> int:
     return 0
 
 
+_STRESS_SKIP = ("controller", "video", "fps", "speed", "width", "height", "camera")
+
+
+def _cmd_stress(args) -> int:
+    import datetime as _dt
+
+    import torch
+
+    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.stress import PRESETS, axes_table, parse_axes, stress_jobs
+    from nomj.eval.sweep import run_sweep
+
+    if args.list:
+        print(axes_table())
+        print(f"\npresets: {', '.join(PRESETS)} = every axis at its easy / medium / hard level")
+        return 0
+    torch.set_num_threads(1)
+    # everything is validated before any work starts: names, values, the folder
+    base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=_STRESS_SKIP), video=False)
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    if args.preset and args.preset not in PRESETS:
+        raise ValueError(f"preset: must be one of {', '.join(PRESETS)}, got {args.preset!r}")
+    axes = parse_axes(args.axes)
+    grid = tuple(a.strip() for a in args.grid.split(",")) if args.grid else None
+    if grid is not None and len(grid) != 2:
+        raise ValueError(f"grid: two comma-separated axes, got {args.grid!r}")
+    if args.episodes < 1:
+        raise ValueError(f"episodes: must be >= 1, got {args.episodes}")
+    if args.videos < 0:
+        raise ValueError(f"videos: must be >= 0, got {args.videos}")
+    if not controllers:
+        raise ValueError("controllers: no controller given")
+    seeds = [base.seed + i for i in range(args.episodes)]
+    jobs = stress_jobs(base, controllers, seeds, axes=axes, preset=args.preset, grid=grid)
+    name = args.preset or ("grid-" + "-".join(grid) if grid else "axes")
+    out_dir = Path(args.out) if args.out else Path("runs") / "stress" / \
+        f"{name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    meta = {"command": "stress", "argv": "nomj " + " ".join(sys.argv[1:]), "preset": args.preset, "axes": axes,
+            "grid": grid, "controllers": controllers, "seeds": [seeds[0], seeds[-1]],
+            "base": dataclasses.asdict(base)}
+    print(f"nomj stress: {len(jobs)} episodes ({len(controllers)} controllers x {len(jobs) // max(len(controllers), 1) // len(seeds)} "
+          f"settings x {len(seeds)} seeds) -> {out_dir}")
+    try:
+        rows = run_sweep(jobs, out_dir, workers=args.workers, backend=args.backend, address=args.address,
+                         progress=not args.quiet, resume=args.resume, meta=meta)
+    except KeyboardInterrupt:
+        return _interrupted(out_dir)
+    ok = sum(r["success"] for r in rows)
+    print(f"{len(rows)} episodes, {ok} reached the goal; rows: {out_dir / 'rows.jsonl'}")
+    if args.report:
+        from nomj.eval.report import build
+        info = build(out_dir, videos=args.videos, progress=not args.quiet)
+        print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures)")
+    return 0
+
+
+def _cmd_report(args) -> int:
+    from nomj.eval.report import build
+    if args.videos < 0:
+        raise ValueError(f"videos: must be >= 0, got {args.videos}")
+    info = build(args.run_dir, videos=args.videos)
+    print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures"
+          + (f", {len(info['videos'])} videos" if info["videos"] else "") + ")")
+    return 0
+
+
 def _interrupted(out_dir) -> int:
     rows = out_dir / "rows.jsonl"
     n = sum(1 for _ in open(rows)) if rows.exists() else 0
@@ -332,6 +398,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=("controller",))
     p.set_defaults(func=_cmd_eval_delivery, video=False)
+
+    p = sub.add_parser("stress", help="stress-test plans under physics mismatch: a sweep, its rows and a report")
+    p.add_argument("--list", action="store_true", help="print the axes, their levels and the presets, then exit")
+    p.add_argument("--preset", default=None, help="easy, medium or hard: each axis alone up to the preset's level, "
+                                                  "then the presets combined up to it")
+    p.add_argument("--axes", default="all", help="comma-separated axes (default: all; see --list)")
+    p.add_argument("--grid", default=None, metavar="A,B", help="also every pair of levels of two axes (a heat map)")
+    p.add_argument("--controllers", default="no-mpc,open-loop",
+                   help="comma-separated controllers run on the same (task, physics, seed) (default: no-mpc,open-loop; "
+                        "nlp-mpc takes ~1 min an episode)")
+    p.add_argument("--episodes", type=int, default=30, help="seeds per setting, from --seed (default 30)")
+    p.add_argument("--out", default=None, help="sweep folder (default runs/stress/<name>-<time>)")
+    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
+                   help="write report.md/report.html when done (default)")
+    p.add_argument("--videos", type=int, default=0, help="render the K worst episodes into the report")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_sweep_args(p)
+    add_dataclass_args(p, EpisodeSpec, skip=_STRESS_SKIP)
+    p.set_defaults(func=_cmd_stress, video=False)
+
+    p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")
+    p.add_argument("run_dir")
+    p.add_argument("--videos", type=int, default=0, help="render the K worst episodes and link them")
+    p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")
