@@ -245,7 +245,7 @@ def figure_gaps(rows, controllers, out: Path) -> Path:
                 y += 1
         y += 0.5
     if data:
-        bp = ax.boxplot(data, positions=pos, vert=False, widths=0.7, patch_artist=True, showfliers=True)
+        bp = ax.boxplot(data, positions=pos, orientation="horizontal", widths=0.7, patch_artist=True, showfliers=True)
         for patch, col in zip(bp["boxes"], colors):
             patch.set_facecolor(col)
             patch.set_alpha(0.5)

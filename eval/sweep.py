@@ -248,14 +248,22 @@ class ProcessPool:
 
 
 class InlinePool:
-    """Jobs in this process, one after another (``--workers 0``: debugging, profiling)."""
+    """Jobs in this process, one after another (``--workers 0``: debugging, profiling). Torch runs
+    on one thread meanwhile, as in the workers: operator outputs depend on the thread count in
+    the last bits, and rows must not depend on the backend."""
 
     def map(self, name, items):
-        for item in items:
-            try:
-                yield item, "ok", _FUNCTIONS[name](item)
-            except Exception as exc:  # noqa: BLE001
-                yield item, "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
+        import torch
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            for item in items:
+                try:
+                    yield item, "ok", _FUNCTIONS[name](item)
+                except Exception as exc:  # noqa: BLE001
+                    yield item, "error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
+        finally:
+            torch.set_num_threads(threads)
 
     def close(self):
         pass

@@ -305,6 +305,22 @@ def _add_sweep_args(p) -> None:
                         "folder that holds a sweep)")
 
 
+def _cmd_bench_rollout(args) -> int:
+    import torch
+
+    from nomj.eval.rollout import bench_rollout, format_rollout
+    torch.set_num_threads(1)
+    if args.plans < 1 or args.params < 1 or args.threads < 1:
+        raise ValueError("plans/params/threads: must be >= 1")
+    report = bench_rollout(args.plans, args.params, seed=args.seed, nthread=args.threads)
+    print(format_rollout(report))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote {out}")
+    return 0
+
+
 def _cmd_bench_operators(args) -> int:
     from nomj.eval.operators import bench_operators, format_operators
 
@@ -370,6 +386,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="who makes the plans (default: the shipped operator)")
     p.add_argument("--out", default="runs/bench/world.json")
     p.set_defaults(func=_cmd_bench_world)
+    p = bsub.add_parser("rollout", help="open-loop mismatch sweep: mujoco.rollout vs a Python mj_step loop")
+    p.add_argument("--plans", type=int, default=1000, help="(plan, physics) pairs (default 1000)")
+    p.add_argument("--params", type=int, default=10, help="physics parameter sets per plan (default 10)")
+    p.add_argument("--seed", type=int, default=7000, help="first task seed (default 7000)")
+    p.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
+    p.add_argument("--out", default="runs/bench/rollout.json")
+    p.set_defaults(func=_cmd_bench_rollout)
     p = bsub.add_parser("operators", help="delivery operator: the paper's attention form vs the efficient form")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--out", default="runs/bench/operators.json")

@@ -15,14 +15,20 @@ nominal values restore the model). The wheel-radius error is the one that needed
 broad phase uses ``geom_rbound``/``geom_aabb``, computed at compile time, so growing ``geom_size``
 alone left the wheel colliding as the old bounding sphere (``sqrt(r² + h²)`` = 0.0825 m): at
 +8 % the grown wheel (0.0864 m) lost and regained floor contact every few steps and the robot
-barely moved (nomj issue 10's "1 of 30"). :meth:`PhysicsParams.apply` updates the bounds and the
-robot's resting height with the radius.
+barely moved (nomj issue 10's "1 of 30"). :meth:`PhysicsParams.apply` updates the bounds, the
+robot's resting height and the casters' mounting (their floor clearance stays as designed) with
+the radius; the result matches a model compiled with that radius to 0.5 % in rolling speed. The
+rolling speed grows less than the radius (+3 % at +8 % for the same wheel speed): MuJoCo's soft
+wheel-floor contact creeps, and a larger wheel creeps more; that is the simulator's physics, not
+the parameter's application.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields
+
+import mujoco
 
 from nomj.config import documented
 
@@ -84,15 +90,22 @@ class PhysicsParams:
         m.geom_rbound[:] = nom["geom_rbound"]
         m.geom_aabb[:] = nom["geom_aabb"]
         m.qpos0[:] = nom["qpos0"]
+        m.geom_pos[:] = nom["geom_pos"]
         scale = 1.0 + self.wheel_radius_error
         for g in scene.wheel_geoms:
             r, h = m.geom_size[g, 0] * scale, m.geom_size[g, 1]
             m.geom_size[g, 0] = r
             m.geom_rbound[g] = math.hypot(r, h)  # the broad phase's bounding sphere (cylinder)
             m.geom_aabb[g, 3:5] = r  # local box half-sizes (x, y; z is the half-height)
-        # the axle rides higher (lower) by the radius error: start at rest on the wheels
-        r_nom = float(nom["geom_size"][scene.wheel_geoms[0], 0])
-        m.qpos0[scene.root_qpos + 2] += r_nom * self.wheel_radius_error
+        # the axle rides higher (lower) by the radius error: start at rest on the wheels, and keep
+        # the casters' designed floor clearance (else wheels 2.5 % smaller leave the robot on its
+        # frictionless casters, wheels in the air)
+        lift = float(nom["geom_size"][scene.wheel_geoms[0], 0]) * self.wheel_radius_error
+        m.qpos0[scene.root_qpos + 2] += lift
+        for name in ("caster_front", "caster_rear"):
+            g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+            if g >= 0:
+                m.geom_pos[g, 2] -= lift
         m.actuator_gainprm[:] = nom["actuator_gainprm"]
         m.actuator_biasprm[:] = nom["actuator_biasprm"]
         for a in scene.wheel_actuators:

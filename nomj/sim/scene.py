@@ -197,7 +197,7 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
                             for k in range(options.lidar_rays)))
     scene.nominal = {name: getattr(model, name).copy() for name in
                      ("geom_friction", "body_mass", "body_inertia", "geom_size", "actuator_gainprm",
-                      "actuator_biasprm", "actuator_forcerange", "geom_rbound", "geom_aabb", "qpos0")}
+                      "actuator_biasprm", "actuator_forcerange", "geom_rbound", "geom_aabb", "qpos0", "geom_pos")}
     scene.nominal["timestep"] = float(model.opt.timestep)
     return scene
 
