@@ -77,13 +77,15 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
 
 
 class ReferenceCache:
-    """``T*`` per (task, seed, planner config), kept in ``runs/cache/reference_times.json``: the
+    """``T*`` per (task, seed, planner config), kept in ``$NOMJ_CACHE/reference_times.json``
+    (``NOMJ_CACHE`` defaults to ``runs/cache``): the
     multi-start NLP costs ~1 s a task, and several evaluations of one seed range share it. The
     key hashes the task's JSON and the planner family's resolved config, so a changed family or
     sampler never reads a stale entry."""
 
-    def __init__(self, problem, path=Path("runs") / "cache" / "reference_times.json"):
+    def __init__(self, problem, path=None):
         import hashlib
+        path = path or Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache")) / "reference_times.json"
         self.path, self._hash = Path(path), hashlib.sha256
         self.salt = json.dumps([problem.family_id, dataclasses.asdict(problem.config)], sort_keys=True, default=str)
         try:

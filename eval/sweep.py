@@ -131,11 +131,18 @@ def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
 
 def reference_entry(payload: dict) -> float | None:
     """``T*`` (s) of the task of ``payload["spec"]`` (a worker job of the reference phase)."""
+    from nomj.problems import make
+    from nomj.solvers import NLPSolver
+
     from .delivery import reference_time
-    from .episodes import EpisodeSpec, sample_task
+    from .episodes import EpisodeSpec, planner_family, sample_task
     spec = EpisodeSpec.from_dict(payload["spec"])
     _, task = sample_task(spec)
-    return reference_time(spec, task)
+    fam = planner_family(spec)
+    key = ("reference", fam)
+    if key not in _PLANNERS:  # the NLP is built once per worker and re-solved (building it costs ~0.3 s)
+        _PLANNERS[key] = NLPSolver(make(fam), "ipopt")
+    return reference_time(spec, task, _PLANNERS[key])
 
 
 _FUNCTIONS = {"episode": episode_row, "reference": reference_entry}

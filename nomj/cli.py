@@ -321,6 +321,17 @@ def _cmd_bench_rollout(args) -> int:
     return 0
 
 
+def _cmd_bench_sweep(args) -> int:
+    from nomj.eval.bench_sweep import bench_sweep, format_sweep
+    report = bench_sweep(args.episodes, args.kill_episodes, args.seed)
+    print(format_sweep(report))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2))
+    print(f"\nwrote {out}")
+    return 0
+
+
 def _cmd_bench_operators(args) -> int:
     from nomj.eval.operators import bench_operators, format_operators
 
@@ -393,6 +404,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
     p.add_argument("--out", default="runs/bench/rollout.json")
     p.set_defaults(func=_cmd_bench_rollout)
+    p = bsub.add_parser("sweep", help="sweep wall time, parallel efficiency, kill-and-resume (one run)")
+    p.add_argument("--episodes", type=int, default=200)
+    p.add_argument("--kill-episodes", type=int, default=60)
+    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--out", default="runs/bench/sweep.json")
+    p.set_defaults(func=_cmd_bench_sweep)
     p = bsub.add_parser("operators", help="delivery operator: the paper's attention form vs the efficient form")
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--out", default="runs/bench/operators.json")
@@ -439,6 +456,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=_STRESS_SKIP)
+    for action in p._actions:  # seeds apart from those anything was tuned on (3, 0-6, 1000-1029)
+        if action.dest == "seed":
+            action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)
 
     p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")

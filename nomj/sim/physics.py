@@ -38,6 +38,8 @@ def _check_finite(obj) -> None:
         v = getattr(obj, f.name)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
+        if isinstance(f.default, float) and isinstance(v, int):  # 1 and 1.0: one spec, one sweep key
+            object.__setattr__(obj, f.name, float(v))
 
 
 def _check(obj, positive=(), non_negative=(), integers=(), probabilities=()) -> None:
