@@ -262,6 +262,7 @@ class EpisodeRun:
     metrics: dict
     result: object
     task: object
+    spec: object = None
 
 
 def default_time_limit(problem, units=None) -> float:
@@ -337,7 +338,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                                   progress=progress)
             metrics["video"] = info
         (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
-    return EpisodeRun(run_dir, metrics, result, task)
+    return EpisodeRun(run_dir, metrics, result, task, spec)
 
 
 def summary(run: EpisodeRun) -> str:
@@ -353,12 +354,31 @@ def summary(run: EpisodeRun) -> str:
              if m.get("min_clearance_m") is not None else "  min clearance: no obstacles",
              f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
              f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x"]
+    if m.get("gap_max_m") is not None:
+        lines.append(f"  plan-vs-physics gap: max {m['gap_max_m']:.3f} m, mean {m['gap_mean_m']:.3f} m over the "
+                     "followed parts of the plans" + (f"; final deviation {m['gap_final_m']:.3f} m"
+                                                      if m.get("gap_final_m") is not None else ""))
+    lines += mismatch_lines(run.spec)
     lines += encounter_lines(run)
     if m.get("video"):
         v = m["video"]
         lines.append(f"  video: {v['path']} ({v['frames']} frames, rendered at {v['render_fps']:.1f} fps "
                      f"via MUJOCO_GL={v['backend']})")
     return "\n".join(lines)
+
+
+def mismatch_lines(spec) -> list[str]:
+    """The scenario's physics and disturbances that differ from nominal (one line each group)."""
+    if spec is None:
+        return []
+    out = []
+    for name, obj in (("physics", spec.physics), ("disturbances", spec.disturbances)):
+        default = type(obj)()
+        diff = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
+                if getattr(obj, f.name) != getattr(default, f.name)}
+        if diff:
+            out.append(f"  {name}: " + ", ".join(f"{k} = {v}" for k, v in diff.items()))
+    return out
 
 
 def encounter_lines(run: EpisodeRun) -> list[str]:
