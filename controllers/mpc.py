@@ -232,7 +232,7 @@ class MPCController:
 
     def act(self, obs: Observation) -> Action:
         if self.terminal_radius > 0 and np.hypot(*(obs.state[:2] - obs.target[:2])) <= self.terminal_radius:
-            return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"})
+            return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"}, clip=True)
         # what any sensor can tell: how many pedestrians it reports now (the lidar knows no identities;
         # the record's attributed ids are ground truth and never reach the controller)
         key = len(obs.bumps)
@@ -246,10 +246,10 @@ class MPCController:
             self.next_replan = obs.t + float(self.units.to_si_time(self.replan_every))
             self.visible_key = key
         if self.tracker is None:
-            return Action(np.zeros(2), None, replanned, info)
+            return Action(np.zeros(2), None, replanned, info, clip=True)
         wheels, track = self.tracker.command(obs.t, obs.state_si)
         info["ref"] = track["ref"].tolist()
-        return Action(wheels, self.plan, replanned, info)
+        return Action(wheels, self.plan, replanned, info, clip=True)  # the tracker saturates at the servo range
 
 
 class NOMPC(MPCController):

@@ -40,4 +40,5 @@ class OpenLoop:
     def act(self, obs: Observation) -> Action:
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
-        return Action(wheel_speeds=wheels, plan=self.plan, replanned=new, info={"ref": info["ref"].tolist()})
+        return Action(wheel_speeds=wheels, plan=self.plan, replanned=new, info={"ref": info["ref"].tolist()},
+                      clip=True)  # the tracker saturates at the servo range

@@ -109,9 +109,8 @@ class ReferenceCache:
                 table = {**json.loads(self.path.read_text()), **self.table}
             except (OSError, ValueError):
                 table = self.table
-            tmp = self.path.with_suffix(f".tmp{os.getpid()}")
-            tmp.write_text(json.dumps(table))
-            tmp.replace(self.path)
+            from nomj.jsonio import write_json
+            write_json(self.path, table, indent=None)
         except OSError:  # a read-only place: the cache is an optimization only
             pass
 
@@ -201,7 +200,8 @@ def write(report: dict, out_dir) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_csv(report["rows"], out / "episodes.csv")
     (out / "summary.md").write_text(markdown(report) + "\n")
-    (out / "report.json").write_text(json.dumps(report, indent=2, default=str))
+    from nomj.jsonio import write_json
+    write_json(out / "report.json", report)
     return out
 
 

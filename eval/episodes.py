@@ -77,11 +77,16 @@ class EpisodeSpec:
     fault_injection: str = documented("", "harness self-test only: nan-plan (the planner returns NaN controls), "
                                           "solver-failure (the planner raises) or kill-worker (the sweep worker dies)")
 
-    def __post_init__(self):  # specs read back from JSON carry dicts
-        if isinstance(self.physics, dict):
-            object.__setattr__(self, "physics", PhysicsParams(**self.physics))
-        if isinstance(self.disturbances, dict):
-            object.__setattr__(self, "disturbances", Disturbances(**self.disturbances))
+    def __post_init__(self):  # specs read back from JSON carry dicts; every spec is checked at birth
+        for name, cls in (("physics", PhysicsParams), ("disturbances", Disturbances)):
+            v = getattr(self, name)
+            if isinstance(v, dict):
+                known = {f.name for f in dataclasses.fields(cls)}
+                unknown = sorted(set(v) - known)
+                if unknown:
+                    raise ValueError(f"{name}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+                object.__setattr__(self, name, cls(**v))
+        self.validate()
 
     @classmethod
     def from_dict(cls, d: dict) -> "EpisodeSpec":
@@ -92,7 +97,37 @@ class EpisodeSpec:
             raise ValueError(f"episode spec: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
         return cls(**d)
 
+    #: (low, high) of every number a user can set; ``None``: unbounded on that side (finite always)
+    RANGES = {"seed": (0, 2 ** 63 - 1), "sensing_radius": (1e-6, 1.5), "lidar_rays": (1, 1440),
+              "lidar_noise": (0.0, 1.0), "lidar_dropout": (0.0, 0.999), "replan_every": (1e-3, 2.5),
+              "terminal_radius": (0.0, 1.5), "pedestrian_speed": (0.0, 5.0), "max_time": (0.0, 3600.0),
+              "control_dt": (0.005, 1.0), "goal_tolerance": (1e-6, 0.5), "fps": (1, 120), "speed": (0.05, 100.0),
+              "width": (16, 4096), "height": (16, 4096)}
+
     def validate(self):
+        """Check every field (type, finiteness, range, names); the message names the field."""
+        for f in dataclasses.fields(self):
+            v, d = getattr(self, f.name), f.default
+            if isinstance(d, bool) and not isinstance(v, bool):
+                raise ValueError(f"{f.name}: must be true or false, got {v!r}")
+            if isinstance(d, (int, float)) and not isinstance(d, bool):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or (isinstance(d, int) and not isinstance(v, int)):
+                    raise ValueError(f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}")
+                if not np.isfinite(v):
+                    raise ValueError(f"{f.name}: must be finite, got {v!r}")
+                lo, hi = self.RANGES.get(f.name, (None, None))
+                if (lo is not None and v < lo) or (hi is not None and v > hi):
+                    raise ValueError(f"{f.name}: must lie in [{lo}, {hi}], got {v!r}")
+            if isinstance(d, str) and not isinstance(v, str):
+                raise ValueError(f"{f.name}: must be a string, got {v!r}")
+        if self.camera not in ("top", "chase"):
+            raise ValueError(f"camera: must be 'top' or 'chase', got {self.camera!r}")
+        if self.planner not in ("", "operator", "ipopt", "fatrop"):
+            raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {self.planner!r}")
+        if self.planner and self.controller != "open-loop":
+            raise ValueError(f"planner: only the open-loop controller takes a planner; {self.controller} has its own")
+        if self.checkpoint and not Path(self.checkpoint).is_file():
+            raise ValueError(f"checkpoint: no such file {self.checkpoint!r}")
         if self.controller not in CONTROLLERS:
             raise ValueError(f"controller: unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
         if self.sensing not in SENSORS:
@@ -337,7 +372,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                                   sensing_radius=spec.sensing_radius * units.length if spec.sensing != "full" else None,
                                   progress=progress)
             metrics["video"] = info
-        (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+        from nomj.jsonio import write_json
+        write_json(run_dir / "metrics.json", metrics)
     return EpisodeRun(run_dir, metrics, result, task, spec)
 
 

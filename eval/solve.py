@@ -200,5 +200,6 @@ def format_report(r: dict) -> str:
 def write_report(report: dict, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=2))
+    from nomj.jsonio import write_json
+    write_json(path, report)
     return path

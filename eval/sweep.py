@@ -36,6 +36,8 @@ import traceback
 from collections import deque
 from pathlib import Path
 
+from nomj.jsonio import dumps, write_json
+
 #: row fields that measure this machine, not the episode: excluded when rows are compared
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99")
 ROW_VERSION = 1
@@ -344,14 +346,17 @@ class RowLog:
             good = raw if raw.endswith(b"\n") or not raw else raw[:raw.rfind(b"\n") + 1]
             if len(good) != len(raw):
                 self.path.write_bytes(good)
-            for line in good.decode().splitlines():
+            for i, line in enumerate(good.decode().splitlines(), 1):
                 if line.strip():
-                    self.rows.append(json.loads(line))
+                    try:
+                        self.rows.append(json.loads(line))
+                    except ValueError as exc:
+                        raise ValueError(f"{self.path}:{i}: not a JSON row ({exc}); fix or remove the line") from None
         self.keys = {r["key"] for r in self.rows}
 
     def append(self, row: dict) -> None:
         with open(self.path, "a") as fh:
-            fh.write(json.dumps(row, default=str) + "\n")
+            fh.write(dumps(row) + "\n")
             fh.flush()
             os.fsync(fh.fileno())
         self.rows.append(row)
@@ -403,7 +408,7 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
     elif backend not in BACKENDS:
         raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
     log = RowLog(out / "rows.jsonl")
-    (out / "sweep.json").write_text(json.dumps({**(meta or {}), "jobs": len(jobs)}, indent=2, default=str))
+    write_json(out / "sweep.json", {**(meta or {}), "jobs": len(jobs)})
     todo = [j for j in jobs if j.key not in log.keys]
     if progress and len(todo) < len(jobs):
         print(f"resuming {out}: {len(jobs) - len(todo)} of {len(jobs)} episodes already done")

@@ -9,6 +9,31 @@ import sys
 from pathlib import Path
 
 
+def _int_in(lo: int, hi: int | None = None):
+    """An argparse type: an integer in [lo, hi] (argparse names the flag; exit 2)."""
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
+        if v < lo or (hi is not None and v > hi):
+            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
+        return v
+    return parse
+
+
+def _float_in(lo: float, hi: float):
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not (lo <= v <= hi):  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi}], got {text}")
+        return v
+    return parse
+
+
 def _cmd_families(args) -> int:
     from nomj.problems import FAMILIES, config_help, make
 
@@ -94,6 +119,8 @@ def _dataclass_from_args(cls, args, skip=(), dest_prefix: str = ""):
 
 
 def _cmd_train(args) -> int:
+    import torch
+
     from nomj.operators import default_operator
     from nomj.problems import make
     from nomj.training import TrainConfig, train
@@ -104,12 +131,25 @@ def _cmd_train(args) -> int:
     if args.init:  # fine-tune: the architecture and weights of another checkpoint, this family's problem
         from nomj.training import load_checkpoint
         _, operator, meta, _ = load_checkpoint(args.init)
+        try:  # the operator must fit this family's tasks (dimensions, bump and wall slots)
+            with torch.no_grad():
+                operator.plan(problem, problem.tensors(problem.sample_tasks(2, seed=0)))
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(f"init: the operator of {args.init} ({meta['family']}) does not fit {problem.family_id} "
+                             f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
         print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
     else:
         operator = default_operator(problem, **_key_values(args.operator, "--operator"))
     if args.resume:  # the run continues with the checkpoint's own operator
         from nomj.training import load_checkpoint
         _, operator, meta, _ = load_checkpoint(args.resume, family=problem.family_id)
+        asked = dataclasses.asdict(problem.config)
+        differ = [k for k in _key_values(args.set, "--set") if json.dumps(meta["problem_config"].get(k), default=str)
+                  != json.dumps(asked[k], default=str)]
+        if differ:
+            raise ValueError(f"set: the resumed run was trained with " + ", ".join(
+                f"{k}={meta['problem_config'].get(k)!r}" for k in differ) + "; a resume continues its own config "
+                "(drop --set, or start a new run with --init)")
         print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
     out = args.out or f"runs/train/{problem.family_id}/model.pt"
     n_params = sum(p.numel() for p in operator.parameters())
@@ -190,7 +230,8 @@ def _cmd_bench_world(args) -> int:
     print(text)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    from nomj.jsonio import write_json
+    write_json(out, report)
     print(f"\nwrote {out}")
     return 0
 
@@ -295,7 +336,7 @@ def _interrupted(out_dir) -> int:
 
 def _add_sweep_args(p) -> None:
     import os
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+    p.add_argument("--workers", type=_int_in(0, 512), default=os.cpu_count() or 1,
                    help="episode processes (default: the number of cores; 0 = in this process)")
     p.add_argument("--backend", default="pool", choices=["pool", "ray"],
                    help="pool: processes of this machine; ray: Ray tasks (pip install 'nomj[ray]')")
@@ -316,7 +357,8 @@ def _cmd_bench_rollout(args) -> int:
     print(format_rollout(report))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    from nomj.jsonio import write_json
+    write_json(out, report)
     print(f"\nwrote {out}")
     return 0
 
@@ -327,7 +369,8 @@ def _cmd_bench_sweep(args) -> int:
     print(format_sweep(report))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    from nomj.jsonio import write_json
+    write_json(out, report)
     print(f"\nwrote {out}")
     return 0
 
@@ -339,7 +382,8 @@ def _cmd_bench_operators(args) -> int:
     print(format_operators(report))
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
+    from nomj.jsonio import write_json
+    write_json(out, report)
     return 0
 
 
@@ -347,6 +391,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nomj",
         description="nomj: learned solution operators for optimal control, executed in MuJoCo.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks for errors too")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -369,10 +414,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("dataset", help="solve a family's sampled tasks with multi-start IPOPT (a teacher for train)")
     p.add_argument("family", help="family id (see `nomj families`)")
-    p.add_argument("--n", type=int, default=2000, help="number of tasks (default 2000)")
-    p.add_argument("--seed", type=int, default=12345, help="task seed (default 12345, apart from training seeds)")
-    p.add_argument("--multistart", type=int, default=4, help="IPOPT starts per task, best kept (default 4)")
-    p.add_argument("--workers", type=int, default=1, help="solver processes (default 1)")
+    p.add_argument("--n", type=_int_in(1), default=2000, help="number of tasks (default 2000)")
+    p.add_argument("--seed", type=_int_in(0), default=12345, help="task seed (default 12345, apart from training seeds)")
+    p.add_argument("--multistart", type=_int_in(1, 64), default=4, help="IPOPT starts per task, best kept (default 4)")
+    p.add_argument("--workers", type=_int_in(1, 512), default=1, help="solver processes (default 1)")
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
     p.add_argument("--out", default=None, help="output .npz (default runs/data/FAMILY.npz)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
@@ -384,34 +429,34 @@ def build_parser() -> argparse.ArgumentParser:
     p = bsub.add_parser("solve", help="operator vs IPOPT / fatrop / multi-start IPOPT on the same tasks")
     p.add_argument("family", help="family id, e.g. unicycle-v1")
     p.add_argument("--checkpoint", default=None, help="operator checkpoint (default: the shipped one)")
-    p.add_argument("--tasks", type=int, default=100, help="held-out tasks (default: 100)")
-    p.add_argument("--seed", type=int, default=2024, help="seed of the held-out tasks (default: 2024)")
-    p.add_argument("--multistart", type=int, default=8, help="starts of the reference IPOPT (0 = off; default 8)")
+    p.add_argument("--tasks", type=_int_in(1), default=100, help="held-out tasks (default: 100)")
+    p.add_argument("--seed", type=_int_in(0), default=2024, help="seed of the held-out tasks (default: 2024)")
+    p.add_argument("--multistart", type=_int_in(0, 64), default=8, help="starts of the reference IPOPT (0 = off; default 8)")
     p.add_argument("--solvers", default="ipopt,fatrop", help="NLP solvers, comma separated")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    p.add_argument("--threads", type=_int_in(0, 512), default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--out", default=None, help="JSON report path (default runs/bench/solve-FAMILY.json)")
     p.set_defaults(func=_cmd_bench_solve)
     p = bsub.add_parser("world", help="MuJoCo tracking accuracy, real-time factor, video fps")
-    p.add_argument("--plans", type=int, default=20, help="seeded unicycle plans to replay (default 20)")
+    p.add_argument("--plans", type=_int_in(1), default=20, help="seeded unicycle plans to replay (default 20)")
     p.add_argument("--planner", default="operator", choices=["operator", "ipopt"],
                    help="who makes the plans (default: the shipped operator)")
     p.add_argument("--out", default="runs/bench/world.json")
     p.set_defaults(func=_cmd_bench_world)
     p = bsub.add_parser("rollout", help="open-loop mismatch sweep: mujoco.rollout vs a Python mj_step loop")
-    p.add_argument("--plans", type=int, default=1000, help="(plan, physics) pairs (default 1000)")
-    p.add_argument("--params", type=int, default=10, help="physics parameter sets per plan (default 10)")
-    p.add_argument("--seed", type=int, default=7000, help="first task seed (default 7000)")
-    p.add_argument("--threads", type=int, default=2, help="rollout threads (default 2)")
+    p.add_argument("--plans", type=_int_in(1), default=1000, help="(plan, physics) pairs (default 1000)")
+    p.add_argument("--params", type=_int_in(1, 10), default=10, help="physics parameter sets per plan (default 10)")
+    p.add_argument("--seed", type=_int_in(0), default=7000, help="first task seed (default 7000)")
+    p.add_argument("--threads", type=_int_in(1, 512), default=2, help="rollout threads (default 2)")
     p.add_argument("--out", default="runs/bench/rollout.json")
     p.set_defaults(func=_cmd_bench_rollout)
     p = bsub.add_parser("sweep", help="sweep wall time, parallel efficiency, kill-and-resume (one run)")
-    p.add_argument("--episodes", type=int, default=200)
-    p.add_argument("--kill-episodes", type=int, default=60)
-    p.add_argument("--seed", type=int, default=5000)
+    p.add_argument("--episodes", type=_int_in(1), default=200)
+    p.add_argument("--kill-episodes", type=_int_in(3), default=60)
+    p.add_argument("--seed", type=_int_in(0), default=5000)
     p.add_argument("--out", default="runs/bench/sweep.json")
     p.set_defaults(func=_cmd_bench_sweep)
     p = bsub.add_parser("operators", help="delivery operator: the paper's attention form vs the efficient form")
-    p.add_argument("--batch", type=int, default=256)
+    p.add_argument("--batch", type=_int_in(1), default=256)
     p.add_argument("--out", default="runs/bench/operators.json")
     p.set_defaults(func=_cmd_bench_operators)
 
@@ -423,18 +468,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_episode)
 
-    p.add_argument("--threads", type=int, default=1,
+    p.add_argument("--threads", type=_int_in(1, 512), default=1,
                    help="torch threads (default 1: batch-1 operator inference is fastest single-threaded)")
 
     ev = sub.add_parser("eval", help="closed-loop evaluations over seeded episodes")
     esub = ev.add_subparsers(dest="eval_command", metavar="EVAL")
     esub.required = True
     p = esub.add_parser("delivery", help="controllers on the same seeded delivery tasks: Markdown + CSV")
-    p.add_argument("--episodes", type=int, default=100, help="seeded episodes per controller (default 100)")
+    p.add_argument("--episodes", type=_int_in(1), default=100, help="seeded episodes per controller (default 100)")
     p.add_argument("--controller", dest="controller_list", default="no-mpc,nlp-mpc",
                    help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)")
     p.add_argument("--out", default=None, help="output folder (default runs/eval/delivery-<time>)")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    p.add_argument("--threads", type=_int_in(1, 512), default=1, help="torch threads (default 1)")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=("controller",))
     p.set_defaults(func=_cmd_eval_delivery, video=False)
@@ -448,11 +493,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controllers", default="no-mpc,open-loop",
                    help="comma-separated controllers run on the same (task, physics, seed) (default: no-mpc,open-loop; "
                         "nlp-mpc takes ~1 min an episode)")
-    p.add_argument("--episodes", type=int, default=30, help="seeds per setting, from --seed (default 30)")
+    p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per setting, from --seed (default 30)")
     p.add_argument("--out", default=None, help="sweep folder (default runs/stress/<name>-<time>)")
     p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
                    help="write report.md/report.html when done (default)")
-    p.add_argument("--videos", type=int, default=0, help="render the K worst episodes into the report")
+    p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes into the report")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=_STRESS_SKIP)
@@ -463,16 +508,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")
     p.add_argument("run_dir")
-    p.add_argument("--videos", type=int, default=0, help="render the K worst episodes and link them")
+    p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes and link them")
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")
     p.add_argument("--out", default=None, help="video path, .mp4 or .gif (default RUN_DIR/video.mp4)")
-    p.add_argument("--fps", type=int, default=20)
-    p.add_argument("--speed", type=float, default=4.0, help="simulated seconds per video second")
-    p.add_argument("--width", type=int, default=640)
-    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fps", type=_int_in(1, 120), default=20)
+    p.add_argument("--speed", type=_float_in(0.05, 100.0), default=4.0, help="simulated seconds per video second")
+    p.add_argument("--width", type=_int_in(16, 4096), default=640)
+    p.add_argument("--height", type=_int_in(16, 4096), default=480)
     p.add_argument("--camera", default="top", choices=["top", "chase"])
     p.set_defaults(func=_cmd_render)
 
@@ -480,6 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    from nomj.render import RenderBackendError, sanitize_mujoco_gl
+    sanitize_mujoco_gl()  # before anything imports mujoco: a bad MUJOCO_GL must not break --no-video
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "family_config", None):
@@ -489,12 +536,13 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # `nomj families | head`
         sys.stderr.close()
         return 0
-    except Exception as exc:
-        from nomj.render import RenderBackendError
-        if not isinstance(exc, (ValueError, RenderBackendError)):
+    except (ValueError, RenderBackendError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        # bad input, a missing file or a missing system package: one clear message, exit 2; tracebacks
+        # are for bugs (and with --debug)
+        if args.debug:
             raise
-        # bad input or a missing system package: a clear message, no traceback
-        print(f"nomj {args.command}: error: {exc}", file=sys.stderr)
+        text = str(exc) if not isinstance(exc, OSError) else f"{exc.strerror or exc}: {exc.filename}"
+        print(f"nomj {args.command}: error: {text}", file=sys.stderr)
         return 2
 
 

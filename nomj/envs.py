@@ -17,17 +17,32 @@ loop that ``run_episode`` drives.
 * ``step(action)``: ``action = (u, a)``, the unicycle's steering rate and acceleration in paper
   units. The commanded speed integrates ``a``; ``(v, u)`` become wheel speeds by the
   differential-drive inverse kinematics; the loop advances one control period (0.05 s).
-* observation (float32, ``8 + 3·max_bumps``): the measured robot state ``(x, y, φ, v)`` (with
-  the scenario's state noise and observation delay), the target ``(x, y, φ, v)``, then per
-  pedestrian slot ``(c_x, c_y, visible)``: a detection takes the slot of the track it continues
-  (within 1 m of its last position) or the first free one; a slot keeps its last position when
-  its pedestrian is out of sight (``visible = 0``) and is all zero until first seen.
+* observation: a ``Box`` of float32, ``8 + 3·max_bumps`` entries with finite bounds (values are
+  clipped into them; headings wrapped to [-π, π]):
+
+  ======  ==================  =============  ==================================================
+  index   entry               bounds         meaning
+  ======  ==================  =============  ==================================================
+  0, 1    x, y                [-0.5, 1.5]    measured robot position, paper units (the room is
+                                             the unit square); state noise and observation delay
+                                             of the scenario apply
+  2       φ                   [-π, π]        measured heading
+  3       v                   [-V, V]        measured forward speed, paper units (V = 6.4, the
+                                             wheels' top speed, 3.2 m/s)
+  4–7     target x, y, φ, v   as 0–3         the target pose
+  8+3k    c_x, c_y of slot k  [-0.5, 1.5]    a detected pedestrian: a detection takes the slot
+                                             of the track it continues (within 1 m of its last
+                                             position) or the first free one; a slot keeps its
+                                             last position out of sight, zero until first seen
+  10+3k   visible             [0, 1]         1 while slot k's pedestrian is detected
+  ======  ==================  =============  ==================================================
 * reward: the negative increment of the planner family's delivery cost on the robot's view of
   the task (``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode ends), so that
   the return of an episode is ``-J``.
 * ``terminated`` at the target (``info["success"] = True``), on a collision, on leaving the room
   or on a non-finite state; ``truncated`` at the time limit (``spec.max_time``, 90 s when 0: the
-  env solves no reference NLP).
+  env solves no reference NLP). ``step`` after either raises until ``reset``; a non-finite or
+  misshapen action raises ``ValueError``; wheel speeds saturate at the servo range.
 """
 
 from __future__ import annotations
@@ -42,6 +57,7 @@ from gymnasium import spaces
 
 ENV_IDS = {"nomj/Delivery-v1": "delivery-v1", "nomj/Delivery-v2": "delivery-onpath-v1"}
 ENV_ID = "nomj/Delivery-v1"
+V_MAX = 6.4  # paper units: 40 rad/s x 0.08 m = 3.2 m/s
 
 
 class DeliveryEnv(gym.Env):
@@ -55,6 +71,11 @@ class DeliveryEnv(gym.Env):
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
+        for name, v in (("u_max", u_max), ("a_max", a_max)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
         if spec is None:
             spec = EpisodeSpec(**{"family": "delivery-v1", "video": False, **overrides})
         elif isinstance(spec, dict):
@@ -72,8 +93,10 @@ class DeliveryEnv(gym.Env):
         self.render_mode = render_mode
         self.max_bumps = self.problem.config.max_bumps
         self.action_space = spaces.Box(np.array([-u_max, -a_max], np.float32), np.array([u_max, a_max], np.float32))
-        n = 8 + 3 * self.max_bumps
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float32)
+        pose_lo, pose_hi = [-0.5, -0.5, -math.pi, -V_MAX], [1.5, 1.5, math.pi, V_MAX]
+        low = np.array(pose_lo * 2 + [-0.5, -0.5, 0.0] * self.max_bumps, np.float32)
+        high = np.array(pose_hi * 2 + [1.5, 1.5, 1.0] * self.max_bumps, np.float32)
+        self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._renderer = None
         self.scene = None
 
@@ -103,6 +126,7 @@ class DeliveryEnv(gym.Env):
         self.v_cmd = 0.0
         self.slots = np.zeros((self.max_bumps, 3))
         self._obs = self.sim.reset()
+        self._done = False
         return self._observe(), self._info()
 
     def _observe(self):
@@ -122,7 +146,9 @@ class DeliveryEnv(gym.Env):
                         continue
                     k = free[0]
                 self.slots[k] = (c[0], c[1], 1.0)
-        return np.concatenate([self._state, np.asarray(self.task.target), self.slots.ravel()]).astype(np.float32)
+        out = np.concatenate([self._state, np.asarray(self.task.target), self.slots.ravel()])
+        out[[2, 6]] = (out[[2, 6]] + math.pi) % (2 * math.pi) - math.pi
+        return np.clip(out, self.observation_space.low, self.observation_space.high).astype(np.float32)
 
     def _info(self):
         s = self._state if self._obs is not None or hasattr(self, "_state") else np.asarray(self.task.x0)
@@ -135,12 +161,17 @@ class DeliveryEnv(gym.Env):
         from nomj.problems.ops import TorchOps
         from nomj.sim.tracking import diff_drive_ik
 
-        a = np.clip(np.asarray(action, dtype=float), self.action_space.low, self.action_space.high)
+        if self.scene is None or getattr(self, "_done", True):
+            raise RuntimeError("step: the episode has ended (or was never started); call reset() first")
+        a = np.asarray(action, dtype=float)
+        if a.shape != (2,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action: must be 2 finite numbers (steering rate, acceleration), got {action!r}")
+        a = np.clip(a, self.action_space.low, self.action_space.high)
         dt_paper = float(self.units.to_paper_time(self.sim.control_dt))
-        self.v_cmd += a[1] * dt_paper
+        self.v_cmd = float(np.clip(self.v_cmd + a[1] * dt_paper, -V_MAX, V_MAX))
         wheels = diff_drive_ik(self.v_cmd * self.units.speed, a[0] / self.units.time)
         x_before = torch.as_tensor(np.asarray(self._state)[None, None], dtype=torch.float64)
-        self._obs = self.sim.step(wheels)
+        self._obs = self.sim.step(wheels, clip=True)
         obs = self._observe()
         c = self.cost_problem.config
         B = float(self.cost_problem.barrier(0.0, x_before, self.env_t, TorchOps)[0, 0])
@@ -149,6 +180,7 @@ class DeliveryEnv(gym.Env):
         truncated = end == "timeout"
         terminated = end is not None and not truncated
         if end is not None:
+            self._done = True
             true_state = np.asarray(self.sim.records[-1]["state"])
             err = true_state - np.asarray(self.task.target)
             reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps ** 2)

@@ -45,6 +45,28 @@ class RenderBackendError(RuntimeError):
     """No OpenGL backend could create a context."""
 
 
+#: values of MUJOCO_GL that mujoco accepts on Linux (anything else makes ``import mujoco`` raise)
+VALID_MUJOCO_GL = ("", "egl", "osmesa", "glfw", "glx", "enable", "enabled", "on", "true", "1",
+                   "disable", "disabled", "off", "false", "0")
+_REJECTED_GL: str | None = None
+
+
+def sanitize_mujoco_gl() -> str | None:
+    """Remove a ``MUJOCO_GL`` that mujoco would reject at import (before anything imports it), so
+    that work without video runs; :func:`select_gl_backend` then reports it with the install hints.
+    Returns the rejected value, if any."""
+    global _REJECTED_GL
+    value = os.environ.get("MUJOCO_GL")
+    if value is not None and value.strip().lower() not in VALID_MUJOCO_GL and "mujoco" not in sys.modules:
+        _REJECTED_GL = value
+        del os.environ["MUJOCO_GL"]
+    return _REJECTED_GL
+
+
+def _hints(backends) -> list[str]:
+    return [f"    install: {INSTALL_HINTS[b]}" for b in backends if b in INSTALL_HINTS]
+
+
 def _env_for(backend: str) -> dict:
     env = {"MUJOCO_GL": backend}
     if backend in ("egl", "osmesa"):
@@ -75,6 +97,11 @@ def select_gl_backend(candidates=None) -> str:
     Raises:
         RenderBackendError: none works; the message lists each attempt and what to install.
     """
+    if _REJECTED_GL is not None:
+        raise RenderBackendError("\n".join(
+            [f"MUJOCO_GL={_REJECTED_GL!r} is not a GL backend mujoco knows; headless ones are egl and osmesa "
+             "(unset MUJOCO_GL and nomj picks the first that works):", *_hints(CANDIDATES),
+             "Or run without video (--no-video)."]))
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
     if "mujoco" in sys.modules:
         from mujoco.rendering.classic import gl_context
@@ -89,6 +116,12 @@ def select_gl_backend(candidates=None) -> str:
     if chosen:
         if chosen in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
+            if "mujoco" not in sys.modules:  # a user's choice that cannot work: say so, with the hint
+                reason = probe_backend(chosen)
+                if reason is not None:
+                    raise RenderBackendError("\n".join(
+                        [f"MUJOCO_GL={chosen} (set by you) cannot create a context: {reason}", *_hints([chosen]),
+                         "Unset MUJOCO_GL to let nomj try egl then osmesa, or run without video (--no-video)."]))
         return chosen
     if candidates is None:
         env_list = os.environ.get("NOMJ_GL_CANDIDATES", "")

@@ -173,14 +173,16 @@ def save_checkpoint(path, problem: Problem, operator: OperatorBase, train_config
         "metrics": metrics or {},
         "step": step,
     }
-    payload = {"meta_json": json.dumps(meta), "state_dict": operator.state_dict()}
+    from .jsonio import dumps
+    payload = {"meta_json": dumps(meta), "state_dict": operator.state_dict()}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
         payload["scheduler"] = scheduler.state_dict() if scheduler is not None else None
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
     os.replace(tmp, path)  # never leave a half-written checkpoint behind
-    path.with_suffix(path.suffix + ".json").write_text(json.dumps(meta, indent=2))
+    from .jsonio import write_json
+    write_json(path.with_suffix(path.suffix + ".json"), meta)
     return path
 
 
@@ -200,8 +202,14 @@ def load_checkpoint(path, family: str | None = None):
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint: no such file {str(path)!r}")
-    payload = torch.load(path, map_location="cpu", weights_only=True)
-    meta = json.loads(payload["meta_json"])
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        meta = json.loads(payload["meta_json"])
+    except Exception as exc:  # noqa: BLE001 - truncated, empty, text or foreign files
+        raise ValueError(f"checkpoint {str(path)!r}: not a readable nomj checkpoint (truncated, empty or another "
+                         f"format: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from exc
+    if not isinstance(meta, dict) or "state_dict" not in payload:
+        raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
         raise ValueError(f"checkpoint {path.name}: format version {version} is not the supported "
@@ -214,7 +222,11 @@ def load_checkpoint(path, family: str | None = None):
                              f"not {expected!r}")
     problem = make_from_config(meta["family"], meta["problem_config"])
     operator = build_operator(meta["operator"])
-    operator.load_state_dict(payload["state_dict"])
+    try:
+        operator.load_state_dict(payload["state_dict"])
+    except RuntimeError as exc:
+        raise ValueError(f"checkpoint {path.name}: its weights do not fit its operator config: "
+                         f"{str(exc).splitlines()[0]}") from exc
     operator.eval()
     return problem, operator, meta, payload
 

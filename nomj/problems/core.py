@@ -94,6 +94,7 @@ class Problem:
 
     def validate_config(self):
         c = self.config
+        _check_types(c)
         if not isinstance(c.n_steps, int) or c.n_steps < 1:
             raise ValueError(f"n_steps: must be a positive integer, got {c.n_steps!r}")
         if hasattr(c, "horizon") and not (math.isfinite(c.horizon) and c.horizon > 0):
@@ -288,6 +289,33 @@ def _env_barrier(problem, t, x, env, ops, dim: int, normalization: str, sharpnes
         bounds = [ops.item(env["wall"], i) for i in range(4)]
         total = total + rectangle_walls(pts, *bounds, ops.item(env["wall_w"]), sharpness, ops)
     return total
+
+
+def _check_types(config) -> None:
+    """Every field has its default's type (bool, int, float, str, a tuple of as many numbers) and
+    every number is finite: ``--set max_bumps=true`` or ``--set horizon=abc`` name their field."""
+    import dataclasses
+    for f in dataclasses.fields(config):
+        d, v = f.default, getattr(config, f.name)
+        if d is dataclasses.MISSING or d is None:
+            continue
+        if isinstance(d, bool):
+            ok, what = isinstance(v, bool), "true or false"
+        elif isinstance(d, int):
+            ok, what = isinstance(v, int) and not isinstance(v, bool), "an integer"
+        elif isinstance(d, float):
+            ok = isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            what = "a finite number"
+        elif isinstance(d, str):
+            ok, what = isinstance(v, str), "a string"
+        elif isinstance(d, tuple) and d and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in d):
+            ok = (isinstance(v, (tuple, list)) and len(v) == len(d) and
+                  all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v))
+            what = f"{len(d)} finite numbers"
+        else:
+            continue
+        if not ok:
+            raise ValueError(f"{f.name}: must be {what}, got {v!r}")
 
 
 def _check_fields(config, positive=(), nonneg=(), unit_interval=()):
@@ -775,6 +803,13 @@ class DeliveryProblem(Problem):
                              f"got {c.path_fraction_low}")
         if not c.free_low < c.free_high:
             raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
+        _check_fields(c, unit_interval=("near_start",))
+        for lo, hi in (("start_low", "start_high"), ("goal_low", "goal_high")):
+            a, b = getattr(c, lo), getattr(c, hi)
+            if not all(0 <= x <= 1 for x in (*a, *b)):
+                raise ValueError(f"{lo}/{hi}: must lie in the unit square [0, 1]^2, got {a} / {b}")
+            if not all(x <= y for x, y in zip(a, b)):
+                raise ValueError(f"{lo}: must be <= {hi} = {b} componentwise, got {a}")
 
     @property
     def intrinsic_dim(self) -> int:

@@ -79,6 +79,8 @@ class Action:
     plan: Plan | None = None
     replanned: bool = False
     info: dict = field(default_factory=dict)
+    #: saturate wheel speeds outside the actuator range (else such a command is a recorded fault)
+    clip: bool = False
 
 
 @dataclass
@@ -277,15 +279,32 @@ class Simulation:
         self._last_reported = list(visible)
         return visible
 
-    def step(self, wheel_speeds, info: dict | None = None) -> Observation | None:
-        """Apply wheel speeds (rad/s, left/right) for one control period; the next observation."""
+    def step(self, wheel_speeds, info: dict | None = None, clip: bool = False) -> Observation | None:
+        """Apply wheel speeds (rad/s, left/right) for one control period; the next observation.
+
+        A command that is not two finite numbers ends the episode as a ``fault`` (step and value in
+        the reason); one outside the actuator's range too, unless ``clip`` (saturate it)."""
         scene, data, dist = self.scene, self.data, self.disturbances
         record = self.records[-1]
-        cmd = np.asarray(wheel_speeds, dtype=float).reshape(-1)
-        if cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
-            self.termination = "fault"
-            self.fault = f"the controller returned a non-finite or malformed wheel command {cmd.tolist()}"
+        try:
+            cmd = np.asarray(wheel_speeds, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            cmd = None
+        if cmd is None or cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
+            shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
+            kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
+            self.end_with_fault(f"step {self.steps} (t = {self.data.time:.2f} s): the controller returned a {kind} "
+                                f"wheel command {shown} (expected 2 finite wheel speeds, rad/s)")
             return None
+        lo, hi = self.model.actuator_ctrlrange[scene.wheel_actuators[0]]
+        if np.any(cmd < lo) or np.any(cmd > hi):
+            if not clip:
+                self.end_with_fault(f"step {self.steps} (t = {self.data.time:.2f} s): wheel command {cmd.tolist()} "
+                                    f"outside the actuator range [{lo:g}, {hi:g}] rad/s (an Action with clip=True "
+                                    "saturates instead)")
+                return None
+            cmd = np.clip(cmd, lo, hi)
+            record["clipped"] = True
         if dist.command_noise:
             cmd = cmd + self._rng_cmd.normal(0.0, dist.command_noise, 2)
         self._pending_cmds.append(cmd)
@@ -445,12 +464,15 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
         except Exception as exc:  # noqa: BLE001
             sim.end_with_fault(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
             break
+        if not isinstance(action, Action):
+            sim.end_with_fault(f"step {sim.steps}: the controller returned {type(action).__name__}, not an Action")
+            break
         if action.replanned:
             replan_latencies.append(time.perf_counter() - t_act)
             if action.plan is not None:
                 plans.append({"t": obs.t, "step": sim.steps, **action.plan.to_dict()})
         sim.records[-1]["replanned"] = action.replanned
-        obs = sim.step(action.wheel_speeds, action.info)
+        obs = sim.step(action.wheel_speeds, action.info, clip=bool(getattr(action, "clip", False)))
         if bar is not None and sim.steps % 25 == 0:
             bar.n = round(min(sim.data.time, config.max_time), 2)
             bar.refresh()
@@ -477,25 +499,30 @@ def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
     """``metrics.json``, ``episode.jsonl`` (one record per control step, then plans), ``config.json``."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2))
-    with open(run_dir / "episode.jsonl", "w") as fh:
-        for r in result.records:
-            fh.write(json.dumps({"type": "step", **r}) + "\n")
-        for p in result.plans:
-            fh.write(json.dumps({"type": "plan", **p}) + "\n")
-    (run_dir / "config.json").write_text(json.dumps({**config, "task": task.to_dict()}, indent=2, default=str))
+    from nomj.jsonio import dumps, write_json, write_text
+    lines = [dumps({"type": "step", **r}) for r in result.records] + [dumps({"type": "plan", **p}) for p in result.plans]
+    write_text(run_dir / "episode.jsonl", "".join(line + "\n" for line in lines))
+    write_json(run_dir / "config.json", {**config, "task": task.to_dict()})
+    write_json(run_dir / "metrics.json", result.metrics)  # last: a run with metrics.json is complete
     return run_dir
 
 
 def read_run(run_dir):
     """(task, config, step records, plans) of a run directory written by :func:`write_run`."""
+    from nomj.jsonio import read_json, read_jsonl
     run_dir = Path(run_dir)
-    if not (run_dir / "episode.jsonl").is_file():
-        raise ValueError(f"run_dir: {str(run_dir)!r} has no episode.jsonl (not a nomj run directory)")
-    config = json.loads((run_dir / "config.json").read_text())
+    for name in ("episode.jsonl", "config.json"):
+        if not (run_dir / name).is_file():
+            raise ValueError(f"run_dir: {str(run_dir)!r} has no {name} (not a complete nomj run directory)")
+    config = read_json(run_dir / "config.json")
+    if "task" not in config:
+        raise ValueError(f"{run_dir / 'config.json'}: no task in it (not written by nomj)")
     steps, plans = [], []
-    with open(run_dir / "episode.jsonl") as fh:
-        for line in fh:
-            r = json.loads(line)
-            (steps if r.pop("type") == "step" else plans).append(r)
+    for r in read_jsonl(run_dir / "episode.jsonl"):
+        (steps if r.pop("type", None) == "step" else plans).append(r)
+    if (run_dir / "metrics.json").is_file():
+        expected = read_json(run_dir / "metrics.json").get("control_steps")
+        if isinstance(expected, int) and len(steps) < expected:
+            raise ValueError(f"{run_dir / 'episode.jsonl'}: {len(steps)} step records, but metrics.json counts "
+                             f"{expected} control steps: the file is truncated")
     return task_from_dict(config["task"]), config, steps, plans

@@ -118,6 +118,28 @@ def task_geometry(task: Task) -> tuple[tuple[Wall, ...], tuple[Bump, ...], np.nd
     return walls, bumps, x0, target
 
 
+def check_start_and_target(task: Task, units: Units = DEFAULT_UNITS) -> None:
+    """A start or target the robot cannot stand on is the task's error, not the controller's:
+    the position must lie in the unit square (the room), outside every wall, and for delivery
+    tasks the robot's footprint must clear the walls (and, at the start, the pedestrians)."""
+    walls, bumps, x0, target = task_geometry(task)
+    r = ROBOT_RADIUS / units.length
+    footprint = isinstance(task, DeliveryTask)
+    for name, p in (("x0", x0), ("target", target)):
+        if not (0.0 <= p[0] <= 1.0 and 0.0 <= p[1] <= 1.0):
+            raise ValueError(f"task.{name}: ({p[0]:.3f}, {p[1]:.3f}) lies outside the unit square (the room)")
+        for i, w in enumerate(walls):
+            d = w.distance(p[:2])
+            if d <= 0.0 or (footprint and d < r):
+                where = "inside" if d <= 0 else f"{d * units.length:.2f} m from (the robot's radius is {ROBOT_RADIUS} m)"
+                raise ValueError(f"task.{name}: ({p[0]:.3f}, {p[1]:.3f}) is {where} walls[{i}] "
+                                 f"{w.as_tuple()}: the robot cannot stand there")
+    if footprint:
+        for j, b in enumerate(bumps):
+            if np.hypot(*(np.asarray(b.center) - x0[:2])) < 1.5 * b.sigma + r:
+                raise ValueError(f"task.x0: the robot would start inside pedestrian bumps[{j}] at {b.center}")
+
+
 def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions = SceneOptions()) -> Scene:
     """Compile the MuJoCo world of a planar task (unicycle, delivery or maze).
 
@@ -132,6 +154,7 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     if not isinstance(task, (UnicycleTask, DeliveryTask, MazeTask)):
         raise ValueError(f"task: MuJoCo scenes exist for planar unicycle, delivery and maze tasks, "
                          f"not {type(task).__name__}")
+    check_start_and_target(task, units)
     spec = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml"))
     L = units.length
     floor = spec.geom("floor")
