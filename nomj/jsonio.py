@@ -6,7 +6,7 @@ non-finite float with ``null`` and lists the replaced keys under ``"_nonfinite"`
 held them (the reason, e.g. ``{"cost": null, "_nonfinite": {"cost": "nan"}}``); numpy scalars and
 arrays become plain JSON. :func:`write_json`/:func:`write_text` write a temporary file beside the
 target and rename it over (a reader never sees half a file); :func:`read_jsonl` names the file
-and line of a bad line.
+and line of a bad line (reading accepts the ``NaN`` of files written by older versions).
 """
 
 from __future__ import annotations
@@ -78,9 +78,11 @@ def _reject(name):
     raise ValueError(f"non-standard JSON constant {name}")
 
 
-def loads(text: str, where: str = "JSON"):
+def loads(text: str, where: str = "JSON", strict: bool = False):
+    """Parse JSON, naming ``where`` on an error. Lenient by default: files of older nomj versions
+    hold ``NaN``; ``strict`` rejects it, as strict parsers do."""
     try:
-        return json.loads(text, parse_constant=_reject)
+        return json.loads(text, parse_constant=_reject) if strict else json.loads(text)
     except ValueError as exc:
         raise ValueError(f"{where}: not valid JSON ({exc})") from None
 

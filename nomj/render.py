@@ -52,15 +52,29 @@ _REJECTED_GL: str | None = None
 
 
 def sanitize_mujoco_gl() -> str | None:
-    """Remove a ``MUJOCO_GL`` that mujoco would reject at import (before anything imports it), so
-    that work without video runs; :func:`select_gl_backend` then reports it with the install hints.
-    Returns the rejected value, if any."""
-    global _REJECTED_GL
+    """Before anything imports mujoco: remove a ``MUJOCO_GL`` that would break ``import mujoco``
+    (a value mujoco rejects, or a backend whose libraries are missing: mujoco loads the backend at
+    import), so that work without video runs; :func:`select_gl_backend` then reports it with the
+    install hints. A set backend is probed once in a subprocess. Returns the rejected value."""
+    global _REJECTED_GL, _REJECTED_REASON
     value = os.environ.get("MUJOCO_GL")
-    if value is not None and value.strip().lower() not in VALID_MUJOCO_GL and "mujoco" not in sys.modules:
-        _REJECTED_GL = value
+    if value is None or "mujoco" in sys.modules:
+        return _REJECTED_GL
+    v = value.strip().lower()
+    if v not in VALID_MUJOCO_GL:
+        _REJECTED_GL, _REJECTED_REASON = value, "not a GL backend mujoco knows"
+    elif v in ("egl", "osmesa", "glfw", "glx"):
+        reason = probe_backend(v)
+        if reason is not None:
+            _REJECTED_GL, _REJECTED_REASON = value, f"it cannot create a context ({reason})"
+    if _REJECTED_GL is not None:
         del os.environ["MUJOCO_GL"]
+        if os.environ.get("PYOPENGL_PLATFORM", "").lower() == v:
+            del os.environ["PYOPENGL_PLATFORM"]
     return _REJECTED_GL
+
+
+_REJECTED_REASON = ""
 
 
 def _hints(backends) -> list[str]:
@@ -99,8 +113,8 @@ def select_gl_backend(candidates=None) -> str:
     """
     if _REJECTED_GL is not None:
         raise RenderBackendError("\n".join(
-            [f"MUJOCO_GL={_REJECTED_GL!r} is not a GL backend mujoco knows; headless ones are egl and osmesa "
-             "(unset MUJOCO_GL and nomj picks the first that works):", *_hints(CANDIDATES),
+            [f"MUJOCO_GL={_REJECTED_GL!r} (set by you): {_REJECTED_REASON}; the headless backends are egl and "
+             "osmesa (unset MUJOCO_GL and nomj picks the first that works):", *_hints(CANDIDATES),
              "Or run without video (--no-video)."]))
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
     if "mujoco" in sys.modules:
