@@ -167,7 +167,8 @@ def figure_presets(rows, controllers, presets, out: Path) -> Path:
         st = [level_stats([r for r in rows if r["controller"] == c and r.get("setting") == s]) for s in settings]
         for ax, key, ci in ((axs[0], "success", "success_ci"), (axs[1], "collision", "collision_ci")):
             y = np.array([s[key] for s in st])
-            err = np.array([[y[i] - s[ci][0], s[ci][1] - y[i]] for i, s in enumerate(st)]).T
+            err = np.clip(np.nan_to_num(np.array([[y[i] - s[ci][0], s[ci][1] - y[i]] for i, s in enumerate(st)]).T),
+                          0.0, None)
             ax.bar(np.arange(len(settings)) + k * w, y, w, yerr=err, capsize=3, label=c)
     for ax, title in zip(axs, ("success rate", "collision rate")):
         ax.set_xticks(np.arange(len(settings)) + w * (len(controllers) - 1) / 2, [s.replace("preset:", "") for s in settings])

@@ -272,6 +272,9 @@ def _cmd_stress(args) -> int:
     from nomj.eval.stress import PRESETS, axes_table, parse_axes, stress_jobs
     from nomj.eval.sweep import run_sweep
 
+    if args.videos and args.report:
+        from nomj.render import select_gl_backend
+        select_gl_backend()
     if args.list:
         print(axes_table())
         print(f"\npresets: {', '.join(PRESETS)} = every axis at its easy / medium / hard level")
@@ -317,6 +320,9 @@ def _cmd_stress(args) -> int:
 
 
 def _cmd_report(args) -> int:
+    if args.videos:  # before anything imports mujoco
+        from nomj.render import select_gl_backend
+        select_gl_backend()
     from nomj.eval.report import build
     if args.videos < 0:
         raise ValueError(f"videos: must be >= 0, got {args.videos}")

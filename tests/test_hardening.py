@@ -230,3 +230,12 @@ def test_a_bad_mujoco_gl_does_not_break_work_without_video(tmp_path):
                          capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "MUJOCO_GL='nonsense'" in bad.stderr and "install" in bad.stderr
     assert "Traceback" not in bad.stderr
+
+
+def test_building_the_cli_does_not_import_mujoco():
+    """mujoco reads MUJOCO_GL once, at import: the CLI must be able to choose a GL backend after
+    parsing its arguments, so nothing on the parser's import path may import mujoco."""
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    code = "import sys, nomj.cli; nomj.cli.build_parser(); print('mujoco' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip() == "False", out.stderr

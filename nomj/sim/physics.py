@@ -28,8 +28,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-import mujoco
-
 from nomj.config import documented
 
 
@@ -104,6 +102,7 @@ class PhysicsParams:
         # frictionless casters, wheels in the air)
         lift = float(nom["geom_size"][scene.wheel_geoms[0], 0]) * self.wheel_radius_error
         m.qpos0[scene.root_qpos + 2] += lift
+        import mujoco  # here, not at import: the CLI must choose a GL backend before mujoco loads
         for name in ("caster_front", "caster_rear"):
             g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
             if g >= 0:
