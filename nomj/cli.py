@@ -175,8 +175,12 @@ def _cmd_dataset(args) -> int:
 
 def _cmd_bench_solve(args) -> int:
     from nomj.eval.solve import bench_solve, format_report, write_report
+    from nomj.solvers import SOLVERS
     from nomj.training import load_checkpoint, shipped_checkpoint
 
+    bad = [s for s in args.solvers.split(",") if s not in SOLVERS]
+    if bad:
+        raise ValueError(f"solvers: unknown solver {', '.join(bad)}; valid: {', '.join(SOLVERS)}")
     if args.threads:
         import torch
         torch.set_num_threads(args.threads)
