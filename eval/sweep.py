@@ -197,7 +197,9 @@ class ProcessPool:
     def map(self, name: str, items):
         from multiprocessing.connection import wait
         todo = deque(items)
-        self.procs = [self._start() for _ in range(min(self.n, len(todo)))]
+        while len(self.procs) < min(self.n, len(todo)):  # workers stay up between maps (spawn costs ~4 s)
+            self.procs.append(self._start())
+        done = False
         try:
             for w in self.procs:
                 self._assign(w, name, todo)
@@ -231,8 +233,10 @@ class ProcessPool:
                         w[2] = None
                     yield item, status, value
                     self._assign(w, name, todo)
+            done = True
         finally:
-            self.close()
+            if not done:  # interrupted (Ctrl-C, the consumer stopped): no worker keeps running
+                self.close()
 
     @staticmethod
     def _assign(w, name, todo):
