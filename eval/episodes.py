@@ -26,7 +26,9 @@ CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
-PLANNER_FAMILY = {"delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
+MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2")
+PLANNER_FAMILY = {**{f: f for f in MAZE_FAMILIES},
+                  "delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
                   "delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
 DEFAULT_FAMILY = "delivery-onpath-v1"
@@ -34,6 +36,8 @@ DEFAULT_FAMILY = "delivery-onpath-v1"
 #: which a pedestrian on the way becomes visible within range and the robot replans around it;
 #: ``tests/test_room.py`` checks that it has a detection and a replan.
 MAIN_SEED = 3
+#: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
+MAZE_TIME_LIMIT = 120.0
 
 
 
@@ -136,6 +140,12 @@ class EpisodeSpec:
         fid = resolve(self.family)
         if fid not in PLANNER_FAMILY:
             raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
+        if fid in MAZE_FAMILIES:
+            from nomj.problems import make
+            allowed = ("open-loop", "no-mpc") if make(fid).config.start == "free" else ("open-loop",)
+            if self.controller not in allowed:
+                raise ValueError(f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
+                                 f"robot's position: the free-start family maze5-v2), not {self.controller}")
         if self.controller != "open-loop" and fid == "unicycle-v1":
             raise ValueError(f"controller: {self.controller} runs the free-time delivery tasks; use --family "
                              f"{DEFAULT_FAMILY}")
@@ -153,12 +163,21 @@ def planner_family(spec: EpisodeSpec) -> str:
     return PLANNER_FAMILY[resolve(spec.family)]
 
 
+def is_maze(spec: EpisodeSpec) -> bool:
+    from nomj.problems import resolve
+    return resolve(spec.family) in MAZE_FAMILIES
+
+
 def planning_view(spec: EpisodeSpec):
     """``task -> task`` the planners of ``spec`` see: :func:`nomj.sim.scene.robot_view` with the
-    pedestrians of the planner family (its height, and its σ, the true σ grown by the margin)."""
+    pedestrians of the planner family (its height, and its σ, the true σ grown by the margin).
+    Mazes: the task itself (the maze operators are trained on the true walls; the corridors are
+    5.5 robot diameters wide at 5x5)."""
     import functools
 
     from nomj.problems import FAMILIES, resolve
+    if is_maze(spec):
+        return lambda task: task
     from nomj.sim.scene import robot_view
     planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
     return functools.partial(robot_view, pedestrian_height=planner.bump_height,
@@ -207,6 +226,12 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
             kind = {"open-loop": spec.planner or "operator", "no-mpc": "operator"}.get(spec.controller, "ipopt")
             planner = FaultyPlanner(planner or make_planner(spec, kind), spec.fault_injection)
     view = planning_view(spec)
+    if is_maze(spec):
+        from .maze import MazeOpenLoop, MazeReplanner
+        kind = spec.planner or "operator"
+        if spec.controller == "open-loop":
+            return MazeOpenLoop(planner or make_planner(spec, kind), units)
+        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
@@ -221,6 +246,8 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
 
 def make_sensor(spec: EpisodeSpec):
     from nomj.sim.sensing import LidarSensor, RadiusSensor
+    if is_maze(spec):  # mazes have no pedestrians: nothing to sense
+        return None
     if spec.sensing == "radius":
         return RadiusSensor(spec.sensing_radius)
     if spec.sensing == "lidar":
@@ -244,6 +271,8 @@ def sample_task(spec: EpisodeSpec):
 
 def pedestrian_motion(task, units):
     """SI positions of the pedestrians at SI time t (constant velocity, paper units)."""
+    if not getattr(task, "bumps", ()):
+        return None
     c0 = np.array([b.center for b in task.bumps], dtype=float)
     v = np.array([b.velocity if b.velocity is not None else (0.0, 0.0) for b in task.bumps], dtype=float)
     if not np.any(v):
@@ -335,6 +364,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
             if t_ref is None:
                 t_ref = reference_time(spec, task)
             max_time = episode_time_limit(spec, t_ref)
+        elif is_maze(spec):
+            max_time = MAZE_TIME_LIMIT
         else:
             max_time = default_time_limit(problem, units)
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
@@ -345,7 +376,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                          disturbances=spec.disturbances)
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
-    metrics["sensing"] = spec.sensing
+    metrics["sensing"] = "none" if is_maze(spec) else spec.sensing
     metrics["reference_time_s"] = t_ref
     metrics["max_time_s"] = max_time
     metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
@@ -353,7 +384,11 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
     metrics["kept_previous"] = getattr(controller, "kept", 0)
     metrics["cold_restarts"] = getattr(controller, "recoveries", 0)
     plan_problem = make(planner_family(spec))
-    metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
+    if is_maze(spec):  # a single-integrator cost does not apply to the wheeled robot's states
+        metrics["executed_cost"] = None
+        metrics["plan_wall_crossings"] = getattr(controller, "crossings", 0)
+    else:
+        metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
     run_dir = None
     if write:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
@@ -364,6 +399,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                     "planner_family": planner_family(spec)}
         result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "reference_time_s", "max_time_s", "fallbacks", "safety_calls",
                                                         "kept_previous", "cold_restarts", "executed_cost")})
+        if "plan_wall_crossings" in metrics:
+            result.metrics["plan_wall_crossings"] = metrics["plan_wall_crossings"]
         write_run(run_dir, result, task, resolved)
         if spec.video:
             from nomj.render import render_episode

@@ -119,6 +119,14 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
         if name != "NO":
             out["methods"][name]["latency"] = _percentiles([p.wall_s for p in plans])
             out["methods"][name]["mean_iterations"] = float(np.mean([p.iterations for p in plans]))
+    if tasks and hasattr(tasks[0], "walls") and not hasattr(tasks[0], "bumps"):  # mazes: crossings, ∫B
+        from .maze import obstacle_loss, wall_crossing
+        for name, plans in all_methods.items():
+            cross = [wall_crossing(p.states, t.walls) is not None for t, p in zip(tasks, plans)]
+            loss = [obstacle_loss(problem, t, p.states, p.horizon) for t, p in zip(tasks, plans)]
+            out["methods"][name].update({"wall_crossing_rate": float(np.mean(cross)),
+                                         "mean_obstacle_loss": float(np.mean(loss)),
+                                         "median_obstacle_loss": float(np.median(loss))})
     no_costs = np.array([p.cost for p in no_plans])
     for name, plans in methods.items():
         gap = np.array([p.cost for p in plans]) - no_costs
@@ -186,6 +194,12 @@ def format_report(r: dict) -> str:
               f"NO throughput at batch 1000: {nt['throughput_plans_per_s']:,.0f} plans/s",
               "speed-up of NO (batch 1, end to end) over: " + ", ".join(
                   f"{k} {v:.0f}x" for k, v in r["speedup_vs_no_batch1"].items())]
+    if "wall_crossing_rate" in r["methods"]["NO"]:
+        lines += ["", "| method | paths crossing a wall | mean ∫B dt | median ∫B dt |", "|---|---|---|---|"]
+        for name, m in r["methods"].items():
+            lines.append(f"| {name} | {100 * m['wall_crossing_rate']:.0f} % | {m['mean_obstacle_loss']:.4g} | "
+                         f"{m['median_obstacle_loss']:.4g} |")
+        lines.append("(a crossing: the Euler path enters a wall rectangle shrunk by 0.002; a failure whatever the cost)")
     for name, m in r["methods"].items():
         if name != "NO":
             lines.append(f"NO mean cost / {name} mean cost = {m['no_cost_ratio']:.4f}; "

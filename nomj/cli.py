@@ -385,6 +385,34 @@ def _cmd_bench_sweep(args) -> int:
     return 0
 
 
+def _cmd_eval_maze(args) -> int:
+    import datetime as _dt
+
+    from nomj.eval.delivery import write_csv
+    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.maze import evaluate, markdown
+    from nomj.jsonio import write_json
+
+    base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=("controller",)), video=False)
+    controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
+    for c in controllers:  # names checked before any work
+        dataclasses.replace(base, controller=c)
+    out_dir = Path(args.out) if args.out else Path("runs") / "eval" / \
+        f"maze-{base.family}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    try:
+        report = evaluate(controllers, args.episodes, base.seed, base, out_dir, workers=args.workers,
+                          backend=args.backend, address=args.address, resume=args.resume)
+    except KeyboardInterrupt:
+        return _interrupted(out_dir)
+    text = markdown(report)
+    print(text)
+    (out_dir / "summary.md").write_text(text + "\n")
+    write_csv(report["rows"], out_dir / "episodes.csv")
+    write_json(out_dir / "report.json", report)
+    print(f"\nwrote {out_dir}/summary.md, episodes.csv, report.json")
+    return 0
+
+
 def _cmd_bench_operators(args) -> int:
     from nomj.eval.operators import bench_operators, format_operators
 
@@ -520,6 +548,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes and link them")
     p.set_defaults(func=_cmd_report)
+
+    p = esub.add_parser("maze", help="maze episodes in MuJoCo: open loop and closed loop on the same mazes")
+    p.add_argument("--episodes", type=_int_in(1), default=50, help="seeded mazes per controller (default 50)")
+    p.add_argument("--controller", dest="controller_list", default="open-loop,no-mpc",
+                   help="comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)")
+    p.add_argument("--out", default=None, help="output folder (default runs/eval/maze-FAMILY-<time>)")
+    _add_sweep_args(p)
+    add_dataclass_args(p, EpisodeSpec, skip=("controller",))
+    for action in p._actions:
+        if action.dest == "family":
+            action.default, action.help = "maze5-v2", "maze family (default maze5-v2: closed maze, start anywhere)"
+        if action.dest == "seed":
+            action.default, action.help = 8000, "first maze seed (default 8000)"
+    p.set_defaults(func=_cmd_eval_maze, video=False)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")

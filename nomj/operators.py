@@ -30,7 +30,7 @@ def featurize(problem: Problem, env: dict) -> tuple[torch.Tensor, torch.Tensor, 
       global ``x0``;
     * unicycle: token ``[c_j, h_j, σ_j²]``; global ``[x0, target]``;
     * maze: token ``[x_left, x_right, y_bottom, y_top]`` per wall rectangle; no global (start and
-      target are fixed, as in the paper);
+      target are fixed, as in the paper); free-start mazes (``start='free'``): global ``x0``;
     * delivery: the 12-d token of Appendix D for every wall and visible pedestrian
       ``[centre (2), width, height, x0 (4), target (4)]`` (a pedestrian's width and height are
       ``4σ``, its 2σ-disc); global ``[x0, target]``. The heading enters as ``(cos φ, sin φ)``
@@ -43,8 +43,9 @@ def featurize(problem: Problem, env: dict) -> tuple[torch.Tensor, torch.Tensor, 
     if isinstance(problem, LQRProblem):
         tok, mask = empty
         return tok, mask, env["lqr"][:, :4]
-    if isinstance(problem, MazeProblem):
-        return env["wall"], env["wall_w"], torch.zeros(B, 0, device=dev, dtype=dt)
+    if isinstance(problem, MazeProblem):  # free-start mazes (v2) also see x0; the target is fixed
+        glob = env["x0"] if problem.config.start == "free" else torch.zeros(B, 0, device=dev, dtype=dt)
+        return env["wall"], env["wall_w"], glob
     if isinstance(problem, (BumpsProblem, UnicycleProblem)):
         parts = [env["bump_c"], env["bump_h"].unsqueeze(-1), env["bump_sigma"].unsqueeze(-1) ** 2]
         if "bump_v" in env:

@@ -46,8 +46,10 @@ class OperatorPlanner:
         key = (tuple(tok.shape), tuple(mask.shape), tuple(glob.shape), tok.dtype)
         fn = self._traced.get(key)
         if fn is None:  # the trace is specialized to this shape on purpose (the key)
-            fn = self._traced[key] = self._trace(self.operator, (tok, mask, glob))
-        return fn(tok, mask, glob)
+            module = self.operator if self.problem.free_time else _ControlsOnly(self.operator)
+            fn = self._traced[key] = self._trace(module, (tok, mask, glob))
+        out = fn(tok, mask, glob)
+        return out if self.problem.free_time else (out, None)
 
     def plan_and_score(self, task: Task, others: list[Plan]) -> tuple[Plan, list[float]]:
         """The plan for ``task`` and the costs J (under ``task``, from its x0) of that plan and of
@@ -109,6 +111,17 @@ class OperatorPlanner:
         from .training import load_checkpoint
         problem, operator, _, _ = load_checkpoint(path, family=family)
         return cls(problem, operator, compiled=compiled)
+
+
+class _ControlsOnly(torch.nn.Module):
+    """A fixed-time operator's controls alone (its ``T`` is None, which TorchScript cannot return)."""
+
+    def __init__(self, operator):
+        super().__init__()
+        self.operator = operator
+
+    def forward(self, tok, mask, glob):
+        return self.operator(tok, mask, glob)[0]
 
 
 class _PlanAndScore(torch.nn.Module):

@@ -57,8 +57,10 @@ class NLPSolver:
         template = problem.sample(np.random.default_rng(0))
         n_b = max_bumps if max_bumps is not None else getattr(problem.config, "max_bumps",
                                                              getattr(problem.config, "n_bumps", 0))
+        # walls: the family's maximum when it has one (mazes), else the sampled template's count
         self._pad = {"max_bumps": n_b, "max_walls": max_walls if max_walls is not None else
-                     len(getattr(template, "walls", ()))}
+                     getattr(problem, "max_walls", len(getattr(template, "walls", ())))}
+        self._options, self._larger = options or {}, {}
         self._template = problem.arrays([template], **self._pad)
         self._build(options or {})
 
@@ -242,6 +244,12 @@ class NLPSolver:
             A :class:`~nomj.plan.Plan` with cost evaluated by the problem's torch cost, solver
             status, iterations and wall time.
         """
+        n_walls = len(getattr(task, "walls", ()))
+        if n_walls > self._pad["max_walls"]:  # more walls than the family's maximum: a wider NLP, built once
+            if n_walls not in self._larger:
+                self._larger[n_walls] = NLPSolver(self.problem, self.solver_name, self._pad["max_bumps"], n_walls,
+                                                  self.horizon_bounds, self._options)
+            return self._larger[n_walls].solve(task, warm_start, guess)
         params = self.parameters(task)
         if guess is None:
             if warm_start is not None:

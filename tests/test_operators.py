@@ -55,7 +55,7 @@ def test_deepsets_permutation_invariance(op_factory):
 
 
 def test_maze_operator_permutation_invariance_and_padding():
-    problem = make("maze5")
+    problem = make("maze5-v1")
     op = MazeOperator(n_steps=problem.n_steps, width=32, enc_layers=2, head_layers=2)
     tasks = problem.sample_tasks(3, seed=2)
     tok, mask, glob = featurize(problem, problem.tensors(tasks))

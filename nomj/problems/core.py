@@ -496,6 +496,16 @@ class MazeConfig:
         "weight of |x(T)|^2 ('large'; not stated; nomj: 100)")
     sharpness: float = documented(100.0,
         'sigmoid sharpness lambda of eq. wall (not stated; nomj: 100)')
+    start: str = documented("corner",
+        "'corner': x0 = (1, 1), target (0, 0) (the paper); 'free': x0 uniform in a free cell (jitter "
+        "+-0.25 cell), target the centre of room (0, 0), and the maze closed by boundary walls (a room "
+        "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)")
+
+
+#: Boundary walls of the ``start='free'`` mazes: inner faces 0.005 inside the unit square (the maze
+#: grid fills it), 0.4 deep outside (as the delivery room, :data:`ROOM_WALLS`).
+MAZE_ROOM_WALLS = ((-0.4, 1.4, -0.4, 0.005), (-0.4, 1.4, 0.995, 1.4), (-0.4, 0.005, -0.4, 1.4),
+                   (0.995, 1.4, -0.4, 1.4))
 
 
 
@@ -521,6 +531,25 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
             raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
         _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"),
                       unit_interval=("loop_factor",))
+        if c.start not in ("corner", "free"):
+            raise ValueError(f"start: must be 'corner' or 'free', got {c.start!r}")
+
+    #: the most merged wall rectangles of a maze of each size: the maximum over 20,000 seeded
+    #: mazes (seed 2026) plus one; the NLP baseline pads its wall parameters to it (seed 0's maze
+    #: has 12 walls at 9x9, held-out mazes up to 16)
+    MAX_WALLS = {5: 5, 7: 10, 9: 17}
+
+    @property
+    def max_walls(self) -> int:
+        """Wall rectangles a task of this family can have (sizes outside :data:`MAX_WALLS`: the
+        bound pillars + uncarved connectors of the grid, which every merged rectangle contains)."""
+        n = self.config.size
+        extra = len(MAZE_ROOM_WALLS) if self.config.start == "free" else 0
+        if n in self.MAX_WALLS:
+            return self.MAX_WALLS[n] + extra
+        rooms, pillars = ((n + 1) // 2) ** 2, ((n - 1) // 2) ** 2
+        connectors = 2 * ((n + 1) // 2) * ((n - 1) // 2)
+        return pillars + connectors - (rooms - 1) + extra
 
     @property
     def intrinsic_dim(self) -> int:
@@ -533,8 +562,18 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         return 0
 
     def sample(self, rng) -> MazeTask:
-        maze = generate_maze(self.config.size, self.config.size, rng, loop_factor=self.config.loop_factor)
-        return MazeTask((1.0, 1.0), (0.0, 0.0), tuple(maze.walls()), maze.grid_strings())
+        c = self.config
+        maze = generate_maze(c.size, c.size, rng, loop_factor=c.loop_factor)
+        if c.start == "corner":
+            return MazeTask((1.0, 1.0), (0.0, 0.0), tuple(maze.walls()), maze.grid_strings())
+        grid = maze.grid_strings()  # rows bottom-up, '0' free
+        free = [(x, y) for y, row in enumerate(grid) for x, ch in enumerate(row) if ch == "0" and (x, y) != (0, 0)]
+        cx, cy = free[int(rng.integers(len(free)))]
+        jx, jy = rng.uniform(-0.25, 0.25, 2)
+        n = c.size
+        x0 = ((cx + 0.5 + jx) / n, (cy + 0.5 + jy) / n)
+        walls = tuple(maze.walls()) + tuple(Wall(*w) for w in MAZE_ROOM_WALLS)
+        return MazeTask(x0, (0.5 / n, 0.5 / n), walls, grid)
 
     def arrays(self, tasks, max_bumps=None, max_walls=None):
         tasks = [self.check_task(t) for t in tasks]

@@ -87,6 +87,9 @@ FAMILIES: dict[str, FamilySpec] = {
                            "2D single integrator through a random 7x7 maze"),
     "maze9-v1": FamilySpec(MazeProblem, MazeConfig(size=9), ("paper:6.2", "single-integrator", "walls"),
                            "2D single integrator through a random 9x9 maze"),
+    "maze5-v2": FamilySpec(MazeProblem, MazeConfig(size=5, start="free"), ("nomj", "single-integrator", "walls"),
+                           "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
+                           "the replanning family of MuJoCo maze episodes"),
     "unicycle-v1": FamilySpec(UnicycleProblem, UnicycleConfig(), ("paper:6.3", "unicycle", "stationary"),
                               "unicycle to a sampled pose among 2 Gaussian bumps"),
     "delivery-v1": FamilySpec(DeliveryProblem, DeliveryConfig(), ("paper:6.4", "unicycle", "free-time", "walls"),

@@ -1,0 +1,209 @@
+"""Mazes end to end: wall crossings and obstacle loss of plans, maze paths for the wheeled robot.
+
+* :func:`wall_crossing` — whether a planned path passes through a wall (the polyline of its
+  Euler states enters a wall rectangle shrunk by ``tol``): a crossing is a failure whatever the
+  cost says, since the sigmoid barrier only makes walls expensive;
+* :func:`obstacle_loss` — ``∫ B(x) dt`` of a plan under the family's barrier;
+* :func:`time_parameterize` — a single-integrator maze path (the operator's or the NLP's states)
+  becomes a unicycle reference the robot can follow: the path resampled by arc length, its speed
+  limited by ``v_max``, by the lateral acceleration ``a_lat`` in its turns and by ``a_max`` along
+  it (forward–backward passes), headings from the tangent; the result is a
+  :class:`~nomj.plan.Plan` in paper units that :class:`~nomj.sim.tracking.PlanTracker` tracks;
+* :class:`MazeOpenLoop` and :class:`MazeReplanner` — the maze controllers of ``nomj episode
+  --family maze5-v1/maze5-v2``: plan once from the start, or replan from the measured position
+  every ``replan_every`` (paper time; the paper's Δt = 0.04) with a free-start operator (v2).
+
+Scale: the unit square is 10 m (:mod:`nomj.units`), so a 5×5 maze has 2 m corridors, 7×7 1.43 m
+and 9×9 1.11 m; the robot is 0.36 m across.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from nomj.plan import Plan
+from nomj.problems.paths import segment_hits_box
+
+#: robot limits of the maze reference (SI): top speed, acceleration, lateral acceleration
+V_MAX, A_MAX, A_LAT = 0.8, 0.6, 0.4
+
+
+def wall_crossing(states, walls, tol: float = 0.002) -> int | None:
+    """Index of the first segment of the path ``states[:, :2]`` that enters a wall shrunk by
+    ``tol`` (paper units), or None."""
+    xy = np.asarray(states, dtype=float)[:, :2]
+    boxes = [w.as_tuple() if hasattr(w, "as_tuple") else tuple(w) for w in walls]
+    for k in range(len(xy) - 1):
+        for b in boxes:
+            if segment_hits_box(xy[k], xy[k + 1], b, eps=tol):
+                return k
+    return None
+
+
+def obstacle_loss(problem, task, states, horizon: float) -> float:
+    """``∫ B(x) dt`` along the plan's Euler states (left-point rule, the cost's quadrature)."""
+    from nomj.problems.ops import TorchOps
+    env = problem.tensors([task], dtype=torch.float64)
+    x = torch.as_tensor(np.asarray(states, dtype=float)[None, :-1])
+    B = problem.barrier(0.0, x, env, TorchOps)
+    dt = horizon / (len(states) - 1)
+    return float(B.sum() * dt)
+
+
+def time_parameterize(xy, units, v0: float = 0.0, v_max: float = V_MAX, a_max: float = A_MAX,
+                      a_lat: float = A_LAT, ds: float = 0.05, dt: float = 0.1) -> Plan:
+    """A unicycle reference along the path ``xy`` (paper units), within the robot's limits (SI).
+
+    Returns a Plan whose states ``(x, y, φ, v)`` are on a uniform grid of ``dt`` seconds and whose
+    controls are the heading rate and acceleration between them (paper units)."""
+    L = units.length
+    p = np.asarray(xy, dtype=float)[:, :2] * L
+    seg = np.hypot(*np.diff(p, axis=0).T)
+    keep = np.concatenate([[True], seg > 1e-6])
+    p = p[keep]
+    if len(p) < 2:
+        p = np.vstack([p, p + 1e-6])
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(p, axis=0).T))])
+    n = max(2, int(math.ceil(s[-1] / ds)) + 1)
+    grid = np.linspace(0.0, s[-1], n)
+    q = np.stack([np.interp(grid, s, p[:, 0]), np.interp(grid, s, p[:, 1])], 1)
+    h = grid[1] - grid[0]
+    d = np.gradient(q, h, axis=0)
+    heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+    kappa = np.abs(np.gradient(heading, h))
+    v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
+    v[0], v[-1] = min(v0, v[0]), 0.0
+    for i in range(1, n):  # acceleration limit forward, deceleration limit backward
+        v[i] = min(v[i], math.sqrt(v[i - 1] ** 2 + 2 * a_max * h))
+    for i in range(n - 2, -1, -1):
+        v[i] = min(v[i], math.sqrt(v[i + 1] ** 2 + 2 * a_max * h))
+    v_mid = np.maximum(0.5 * (v[1:] + v[:-1]), 1e-3)
+    t = np.concatenate([[0.0], np.cumsum(h / v_mid)])
+    m = max(2, int(math.ceil(t[-1] / dt)) + 1)
+    tg = np.linspace(0.0, t[-1], m)
+    x, y = np.interp(tg, t, q[:, 0]), np.interp(tg, t, q[:, 1])
+    phi, vel = np.interp(tg, t, heading), np.interp(tg, t, v)
+    states = np.stack([x / L, y / L, phi, vel / units.speed], 1)
+    dtp = float(units.to_paper_time(tg[1] - tg[0]))
+    controls = np.stack([np.diff(phi) / dtp, np.diff(states[:, 3]) / dtp], 1)
+    return Plan(controls=controls, states=states, horizon=dtp * (m - 1), source="maze-path")
+
+
+def path_limits(plan: Plan, units) -> tuple[float, float]:
+    """Largest speed (m/s) and acceleration (m/s², along the path) of a reference."""
+    v = plan.states[:, 3] * units.speed
+    dt = float(units.to_si_time(plan.dt))
+    return float(np.abs(v).max()), float(np.abs(np.diff(v) / dt).max())
+
+
+class MazeOpenLoop:
+    """Plan the maze path once from the task's start, time-parameterize it, track it."""
+
+    name = "open-loop"
+
+    def __init__(self, planner, units):
+        self.planner, self.units = planner, units
+
+    def reset(self, task):
+        from nomj.sim.tracking import PlanTracker
+        self.task = task
+        self.path = self.planner(task)
+        self.plan = time_parameterize(self.path.states, self.units)
+        self.tracker = PlanTracker(self.plan, self.units)
+        self._new = True
+        self.crossings = int(wall_crossing(self.path.states, task.walls) is not None)
+
+    def act(self, obs):
+        from nomj.sim.episode import Action
+        wheels, info = self.tracker.command(obs.t, obs.state_si)
+        new, self._new = self._new, False
+        return Action(wheels, self.path if new else None, new, {"ref": info["ref"].tolist()}, clip=True)
+
+
+class MazeReplanner(MazeOpenLoop):
+    """Closed loop: every ``replan_every`` (paper time) re-plan from the measured position with a
+    free-start maze operator, re-time from the current speed, track the new reference. Counts the
+    followed plans that cross a wall (``crossings``)."""
+
+    name = "no-mpc"
+
+    def __init__(self, planner, units, replan_every: float = 0.04):
+        super().__init__(planner, units)
+        self.replan_every = replan_every
+
+    def reset(self, task):
+        self.task = task
+        self.tracker, self.next_replan, self.crossings, self.replans = None, 0.0, 0, 0
+
+    def act(self, obs):
+        import dataclasses
+
+        from nomj.sim.episode import Action
+        from nomj.sim.tracking import PlanTracker
+        replanned = False
+        if self.tracker is None or obs.t >= self.next_replan - 1e-9:
+            here = dataclasses.replace(self.task, x0=(float(obs.state[0]), float(obs.state[1])))
+            path = self.planner(here)
+            self.crossings += int(wall_crossing(path.states, self.task.walls) is not None)
+            v0 = max(0.0, float(obs.state_si[3]))
+            self.plan = time_parameterize(path.states, self.units, v0=v0)
+            self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
+            self.path, replanned = path, True
+            self.replans += 1
+            self.next_replan = obs.t + float(self.units.to_si_time(self.replan_every))
+        wheels, info = self.tracker.command(obs.t, obs.state_si)
+        return Action(wheels, self.path if replanned else None, replanned, {"ref": info["ref"].tolist()}, clip=True)
+
+
+# ---- nomj eval maze ---------------------------------------------------------------------------
+def evaluate(controllers, episodes: int, seed: int, base, out_dir, workers=None, backend="pool", address=None,
+             progress: bool = True, resume: bool = True) -> dict:
+    """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode."""
+    import dataclasses
+
+    from .sweep import Job, run_sweep
+    jobs = [Job(dataclasses.replace(base, controller=c, seed=seed + i, video=False), {"setting": "nominal"})
+            for c in controllers for i in range(episodes)]
+    meta = {"command": "eval maze", "controllers": list(controllers), "episodes": episodes, "seed": seed,
+            "base": dataclasses.asdict(base)}
+    rows = run_sweep(jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress,
+                     resume=resume, meta=meta)
+    return {"rows": rows, "summary": {c: summarize([r for r in rows if r["controller"] == c]) for c in controllers},
+            "episodes": episodes, "seed": seed, "family": base.family}
+
+
+def summarize(rows) -> dict:
+    from .report import wilson
+    n = len(rows)
+    k = sum(bool(r["success"]) for r in rows)
+    ok = [r for r in rows if r["success"]]
+    crossing = [r for r in rows if (r.get("plan_wall_crossings") or 0) > 0]
+    rtf = [r["real_time_factor"] for r in rows if r.get("real_time_factor")]
+    return {"episodes": n, "success_rate": k / n if n else 0.0, "success_ci": wilson(k, n),
+            "wall_collisions": sum(r["termination"] == "collision" for r in rows),
+            "timeouts": sum(r["termination"] == "timeout" for r in rows),
+            "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+            "episodes_with_crossing_plans": len(crossing),
+            "mean_time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in ok])) if ok else None,
+            "median_real_time_factor": float(np.median(rtf)) if rtf else None,
+            "median_gap_max_m": float(np.median([r["gap_max_m"] for r in rows if r.get("gap_max_m") is not None]))
+            if any(r.get("gap_max_m") is not None for r in rows) else None}
+
+
+def markdown(report: dict) -> str:
+    lines = [f"nomj eval maze: {report['family']} in MuJoCo, {report['episodes']} seeded mazes (seeds {report['seed']}.."
+             f"{report['seed'] + report['episodes'] - 1}); success = reach the goal room's centre within δ = 0.3 m "
+             "without touching a wall", "",
+             "| controller | success [95 % CI] | wall collisions | timeouts | faults | episodes with a plan crossing a wall "
+             "| time to goal s | plan gap m (median of max) | RTF |", "|---|---|---|---|---|---|---|---|---|"]
+    for c, m in report["summary"].items():
+        lo, hi = m["success_ci"]
+        t = "-" if m["mean_time_to_goal_s"] is None else f"{m['mean_time_to_goal_s']:.1f}"
+        g = "-" if m["median_gap_max_m"] is None else f"{m['median_gap_max_m']:.3f}"
+        r = "-" if m["median_real_time_factor"] is None else f"{m['median_real_time_factor']:.0f}"
+        lines.append(f"| {c} | {100 * m['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {m['wall_collisions']} | "
+                     f"{m['timeouts']} | {m['faults']} | {m['episodes_with_crossing_plans']} | {t} | {g} | {r} |")
+    return "\n".join(lines)
