@@ -26,7 +26,7 @@ CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
-MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2")
+MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2", "maze7-v2", "maze9-v2")
 PLANNER_FAMILY = {**{f: f for f in MAZE_FAMILIES},
                   "delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
                   "delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
@@ -38,6 +38,9 @@ DEFAULT_FAMILY = "delivery-onpath-v1"
 MAIN_SEED = 3
 #: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
 MAZE_TIME_LIMIT = 120.0
+#: maze planners see the walls grown by this much (paper units; 0 = the true walls: growing them
+#: by the robot radius, 0.018, or 0.03 changed nothing on 16 selection mazes, seeds 8000-8015)
+MAZE_WALL_MARGIN = 0.0
 
 
 
@@ -177,7 +180,9 @@ def planning_view(spec: EpisodeSpec):
 
     from nomj.problems import FAMILIES, resolve
     if is_maze(spec):
-        return lambda task: task
+        from nomj.problems.tasks import replace_validated
+        margin = MAZE_WALL_MARGIN
+        return lambda task: replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
     from nomj.sim.scene import robot_view
     planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
     return functools.partial(robot_view, pedestrian_height=planner.bump_height,
@@ -230,8 +235,8 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
         from .maze import MazeOpenLoop, MazeReplanner
         kind = spec.planner or "operator"
         if spec.controller == "open-loop":
-            return MazeOpenLoop(planner or make_planner(spec, kind), units)
-        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every)
+            return MazeOpenLoop(planner or make_planner(spec, kind), units, view)
+        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every, view)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,

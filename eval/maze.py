@@ -54,7 +54,7 @@ def obstacle_loss(problem, task, states, horizon: float) -> float:
 
 
 def time_parameterize(xy, units, v0: float = 0.0, v_max: float = V_MAX, a_max: float = A_MAX,
-                      a_lat: float = A_LAT, ds: float = 0.05, dt: float = 0.1) -> Plan:
+                      a_lat: float = A_LAT, ds: float = 0.05, dt: float = 0.1, look: float = 0.25) -> Plan:
     """A unicycle reference along the path ``xy`` (paper units), within the robot's limits (SI).
 
     Returns a Plan whose states ``(x, y, φ, v)`` are on a uniform grid of ``dt`` seconds and whose
@@ -71,7 +71,12 @@ def time_parameterize(xy, units, v0: float = 0.0, v_max: float = V_MAX, a_max: f
     grid = np.linspace(0.0, s[-1], n)
     q = np.stack([np.interp(grid, s, p[:, 0]), np.interp(grid, s, p[:, 1])], 1)
     h = grid[1] - grid[0]
-    d = np.gradient(q, h, axis=0)
+    # heading: the chord over +-look (m), not the local tangent: the first Euler steps of a
+    # 500-step single-integrator plan wiggle by millimetres, and a robot that turns to every wiggle
+    # at each replan spins in place (measured: closed loop timed out near the start)
+    k = max(1, int(round(look / h)))
+    ahead, behind = q[np.minimum(np.arange(n) + k, n - 1)], q[np.maximum(np.arange(n) - k, 0)]
+    d = ahead - behind
     heading = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
     kappa = np.abs(np.gradient(heading, h))
     v = np.minimum(v_max, np.sqrt(a_lat / np.maximum(kappa, 1e-9)))
@@ -92,6 +97,14 @@ def time_parameterize(xy, units, v0: float = 0.0, v_max: float = V_MAX, a_max: f
     return Plan(controls=controls, states=states, horizon=dtp * (m - 1), source="maze-path")
 
 
+def to_target(states, target) -> np.ndarray:
+    """The plan's path with the target appended: a fixed-time plan ends near the target, not on it
+    (``w_T |x(T) - x_T|²`` is a soft terminal cost; ~0.05 paper units = 0.5 m for the shipped
+    maze operator, more than δ = 0.3 m), so the robot drives the last short stretch straight."""
+    xy = np.asarray(states, dtype=float)[:, :2]
+    return np.vstack([xy, np.asarray(target, dtype=float)[None, :2]])
+
+
 def path_limits(plan: Plan, units) -> tuple[float, float]:
     """Largest speed (m/s) and acceleration (m/s², along the path) of a reference."""
     v = plan.states[:, 3] * units.speed
@@ -104,14 +117,15 @@ class MazeOpenLoop:
 
     name = "open-loop"
 
-    def __init__(self, planner, units):
+    def __init__(self, planner, units, task_view=None):
         self.planner, self.units = planner, units
+        self.view = task_view or (lambda task: task)
 
     def reset(self, task):
         from nomj.sim.tracking import PlanTracker
         self.task = task
-        self.path = self.planner(task)
-        self.plan = time_parameterize(self.path.states, self.units)
+        self.path = self.planner(self.view(task))
+        self.plan = time_parameterize(to_target(self.path.states, task.target), self.units)
         self.tracker = PlanTracker(self.plan, self.units)
         self._new = True
         self.crossings = int(wall_crossing(self.path.states, task.walls) is not None)
@@ -130,9 +144,20 @@ class MazeReplanner(MazeOpenLoop):
 
     name = "no-mpc"
 
-    def __init__(self, planner, units, replan_every: float = 0.04):
-        super().__init__(planner, units)
+    #: within this distance of the target (paper units, 1.2 m), with a straight line of sight that
+    #: clears every wall by the robot's radius, drive straight at it instead of replanning: the
+    #: maze operators, trained ~30 min on 2 CPU cores from random starts, dither near the goal
+    #: (their fixed-time plans from 1 m away loop back and forth before arriving)
+    terminal_radius = 0.12
+
+    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None):
+        super().__init__(planner, units, task_view)
         self.replan_every = replan_every
+
+    def _line_of_sight(self, p, q) -> bool:
+        from nomj.sim.scene import ROBOT_RADIUS
+        r = ROBOT_RADIUS / self.units.length
+        return not any(segment_hits_box(p, q, w.as_tuple(), eps=-r) for w in self.task.walls)
 
     def reset(self, task):
         self.task = task
@@ -145,11 +170,15 @@ class MazeReplanner(MazeOpenLoop):
         from nomj.sim.tracking import PlanTracker
         replanned = False
         if self.tracker is None or obs.t >= self.next_replan - 1e-9:
-            here = dataclasses.replace(self.task, x0=(float(obs.state[0]), float(obs.state[1])))
-            path = self.planner(here)
+            pos = np.array([float(obs.state[0]), float(obs.state[1])])
+            goal = np.asarray(self.task.target, dtype=float)[:2]
+            if np.hypot(*(goal - pos)) < self.terminal_radius and self._line_of_sight(pos, goal):
+                path = Plan(controls=np.zeros((1, 2)), states=np.stack([pos, goal]), horizon=1.0, source="straight")
+            else:
+                path = self.planner(self.view(dataclasses.replace(self.task, x0=tuple(pos))))
             self.crossings += int(wall_crossing(path.states, self.task.walls) is not None)
             v0 = max(0.0, float(obs.state_si[3]))
-            self.plan = time_parameterize(path.states, self.units, v0=v0)
+            self.plan = time_parameterize(to_target(path.states, self.task.target), self.units, v0=v0)
             self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
             self.path, replanned = path, True
             self.replans += 1

@@ -72,3 +72,15 @@ def test_a_maze_episode_runs_end_to_end(tmp_path):
     assert (ep.run_dir / "episode.jsonl").is_file()
     with pytest.raises(ValueError, match="controller"):
         EpisodeSpec(family="maze5-v1", controller="no-mpc")
+
+
+def test_a_gymnasium_robotics_maze_map_becomes_a_world():
+    from nomj.problems.maze import task_from_maze_map
+    from nomj.sim.scene import build_scene
+    u_maze = [[1, 1, 1, 1, 1], [1, "r", 0, 0, 1], [1, 1, 1, 0, 1], [1, "g", 0, 0, 1], [1, 1, 1, 1, 1]]
+    task = task_from_maze_map(u_maze)
+    assert task.x0 == pytest.approx((0.3, 0.7)) and task.target == pytest.approx((0.3, 0.3))
+    scene = build_scene(task)
+    assert len(scene.wall_geoms) == len(task.walls) >= 4
+    with pytest.raises(ValueError, match="maze_map"):
+        task_from_maze_map([[1, 1], [1, "x"]])

@@ -181,3 +181,34 @@ def walls_to_grid(walls, width: int, height: int) -> np.ndarray:
         my = (yc > wall.y_bottom) & (yc < wall.y_top)
         grid[np.ix_(my, mx)] = 0
     return grid
+
+
+def task_from_maze_map(maze_map):
+    """A :class:`~nomj.problems.tasks.MazeTask` from a Gymnasium-Robotics ``maze_map`` (rows
+    top-down; ``1`` wall, ``0`` free, ``'r'`` reset/start, ``'g'`` goal; ``'c'`` combined cells
+    count as free). The map's cells are square: the longer side spans the unit square (10 m in
+    MuJoCo), the shorter one its fraction. Start and target are the centres of the ``r`` and ``g``
+    cells; the map's own border walls close the maze."""
+    from .tasks import MazeTask
+    rows = [list(r) for r in maze_map]
+    if not rows or len({len(r) for r in rows}) != 1:
+        raise ValueError("maze_map: must be a non-empty list of equally long rows")
+    valid = {0, 1, "0", "1", "r", "g", "c", "R", "G", "C"}
+    bad = {repr(v) for r in rows for v in r if v not in valid}
+    if bad:
+        raise ValueError(f"maze_map: cells must be 0, 1, 'r', 'g' or 'c', got {', '.join(sorted(bad))}")
+    grid = np.array([[0 if str(v) == "1" else 1 for v in r] for r in rows[::-1]], dtype=np.int8)  # bottom-up
+    h, w = grid.shape
+    n = max(h, w)
+
+    def centre(mark):
+        cells = [(x, h - 1 - y) for y, r in enumerate(rows) for x, v in enumerate(r) if str(v).lower() == mark]
+        if len(cells) != 1:
+            raise ValueError(f"maze_map: needs exactly one {mark!r} cell, found {len(cells)}")
+        x, y = cells[0]
+        return ((x + 0.5) / n, (y + 0.5) / n)
+
+    walls = tuple(Wall(v.x_left * w / n, v.x_right * w / n, v.y_bottom * h / n, v.y_top * h / n)
+                  for v in grid_to_walls(grid))
+    strings = tuple("".join("0" if v else "1" for v in row) for row in grid)
+    return MazeTask(centre("r"), centre("g"), walls, strings)

@@ -90,6 +90,10 @@ FAMILIES: dict[str, FamilySpec] = {
     "maze5-v2": FamilySpec(MazeProblem, MazeConfig(size=5, start="free"), ("nomj", "single-integrator", "walls"),
                            "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
                            "the replanning family of MuJoCo maze episodes"),
+    "maze7-v2": FamilySpec(MazeProblem, MazeConfig(size=7, start="free"), ("nomj", "single-integrator", "walls"),
+                           "7x7 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
+    "maze9-v2": FamilySpec(MazeProblem, MazeConfig(size=9, start="free"), ("nomj", "single-integrator", "walls"),
+                           "9x9 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
     "unicycle-v1": FamilySpec(UnicycleProblem, UnicycleConfig(), ("paper:6.3", "unicycle", "stationary"),
                               "unicycle to a sampled pose among 2 Gaussian bumps"),
     "delivery-v1": FamilySpec(DeliveryProblem, DeliveryConfig(), ("paper:6.4", "unicycle", "free-time", "walls"),
