@@ -145,7 +145,7 @@ class EpisodeSpec:
             raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
         if fid in MAZE_FAMILIES:
             from nomj.problems import make
-            allowed = ("open-loop", "no-mpc") if make(fid).config.start == "free" else ("open-loop",)
+            allowed = ("open-loop", "no-mpc", "no-mpc+nlp") if make(fid).config.start == "free" else ("open-loop",)
             if self.controller not in allowed:
                 raise ValueError(f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
                                  f"robot's position: the free-start family maze5-v2), not {self.controller}")
@@ -236,6 +236,10 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
         kind = spec.planner or "operator"
         if spec.controller == "open-loop":
             return MazeOpenLoop(planner or make_planner(spec, kind), units, view)
+        if spec.controller == "no-mpc+nlp":
+            no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"),
+                                                                  make_planner(spec, "ipopt"))
+            return MazeReplanner(no, units, spec.replan_every, view, fallback=nlp)
         return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every, view)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)

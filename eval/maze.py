@@ -140,7 +140,10 @@ class MazeOpenLoop:
 class MazeReplanner(MazeOpenLoop):
     """Closed loop: every ``replan_every`` (paper time) re-plan from the measured position with a
     free-start maze operator, re-time from the current speed, track the new reference. Counts the
-    followed plans that cross a wall (``crossings``)."""
+    followed plans that cross a wall (``crossings``). With a ``fallback`` planner (controller
+    ``no-mpc+nlp``), an operator plan that crosses a wall is re-solved by the NLP started on the
+    shortest route through the maze (:meth:`~nomj.solvers.NLPSolver.maze_route_guess`), and the
+    NLP's plan is used when it crosses none (``fallbacks`` counts the calls)."""
 
     name = "no-mpc"
 
@@ -150,9 +153,9 @@ class MazeReplanner(MazeOpenLoop):
     #: (their fixed-time plans from 1 m away loop back and forth before arriving)
     terminal_radius = 0.12
 
-    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None):
+    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None, fallback=None):
         super().__init__(planner, units, task_view)
-        self.replan_every = replan_every
+        self.replan_every, self.fallback = replan_every, fallback
 
     def _line_of_sight(self, p, q) -> bool:
         from nomj.sim.scene import ROBOT_RADIUS
@@ -161,7 +164,7 @@ class MazeReplanner(MazeOpenLoop):
 
     def reset(self, task):
         self.task = task
-        self.tracker, self.next_replan, self.crossings, self.replans = None, 0.0, 0, 0
+        self.tracker, self.next_replan, self.crossings, self.replans, self.fallbacks = None, 0.0, 0, 0, 0
 
     def act(self, obs):
         import dataclasses
@@ -175,7 +178,14 @@ class MazeReplanner(MazeOpenLoop):
             if np.hypot(*(goal - pos)) < self.terminal_radius and self._line_of_sight(pos, goal):
                 path = Plan(controls=np.zeros((1, 2)), states=np.stack([pos, goal]), horizon=1.0, source="straight")
             else:
-                path = self.planner(self.view(dataclasses.replace(self.task, x0=tuple(pos))))
+                here = self.view(dataclasses.replace(self.task, x0=tuple(pos)))
+                path = self.planner(here)
+                if self.fallback is not None and wall_crossing(path.states, self.task.walls) is not None:
+                    solver = getattr(self.fallback, "solver", None)  # the NLP from a route through the maze
+                    safer = solver.solve_multistart(here, k=2) if solver is not None else self.fallback(here)
+                    self.fallbacks += 1
+                    if wall_crossing(safer.states, self.task.walls) is None:
+                        path = safer
             self.crossings += int(wall_crossing(path.states, self.task.walls) is not None)
             v0 = max(0.0, float(obs.state_si[3]))
             self.plan = time_parameterize(to_target(path.states, self.task.target), self.units, v0=v0)

@@ -184,8 +184,27 @@ class NLPSolver:
         return self._pack(states, u, T, slack)
 
     def has_route_guess(self, task: Task) -> bool:
-        """Whether :meth:`route_guess` applies: a free-time unicycle task among walls (delivery)."""
-        return bool(getattr(task, "walls", ())) and self.problem.free_time and self.problem.nx == 4
+        """Whether :meth:`route_guess` applies: a free-time unicycle task among walls (delivery), or
+        a fixed-time single integrator among walls (mazes, :meth:`maze_route_guess`)."""
+        if not getattr(task, "walls", ()):
+            return False
+        return (self.problem.free_time and self.problem.nx == 4) or (not self.problem.free_time and self.problem.nx == 2)
+
+    def maze_route_guess(self, task: Task, clearance: float = 0.03):
+        """Decision vector along the shortest route through the maze's free space (walls grown by
+        ``clearance``; :func:`nomj.problems.paths.shortest_path`) at constant speed over the fixed
+        horizon — the same remedy as :meth:`route_guess`: zero and random starts run straight into
+        the walls, where the flat sigmoid leaves IPOPT no gradient out (measured on maze5-v2 at
+        w_B = 1000: 2 of 12 multi-start plans crossed a wall)."""
+        from .problems.paths import shortest_path
+        N, T = self.problem.n_steps, float(self.problem.config.horizon)
+        x0, target = np.asarray(task.x0, float)[:2], np.asarray(task.target, float)[:2]
+        path = shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance)
+        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+        arc = np.linspace(0.0, cum[-1], N + 1)
+        states = np.stack([np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1])], 1)
+        controls = np.diff(states, axis=0) / (T / N)
+        return self._pack(states, controls, T)
 
     def route_guess(self, task: Task, clearance: float = 0.02, speed: float = 0.5, approach: float = 0.1,
                     berth: float = 2.5):
@@ -281,7 +300,14 @@ class NLPSolver:
         rng = np.random.default_rng(seed)
         N, nu = self.problem.n_steps, self.problem.nu
         plans = []
-        if self.has_route_guess(task):  # routes at several speeds first: IPOPT is sensitive to the timing
+        if self.has_route_guess(task) and self.problem.nx == 2:  # mazes: routes at two clearances first
+            plans = []
+            for c in (0.03, 0.06)[:max(k - 1, 1)]:
+                try:
+                    plans.append(self.solve(task, guess=self.maze_route_guess(task, clearance=c)))
+                except ValueError:  # no route at this clearance
+                    pass
+        elif self.has_route_guess(task):  # routes at several speeds first: IPOPT is sensitive to the timing
             plans = [self.solve(task, guess=self.route_guess(task, speed=v)) for v in ROUTE_SPEEDS[:max(k - 1, 1)]]
         plans.insert(min(len(plans), 2), self.solve(task))  # the zero guess
         for _ in range(k - len(plans)):

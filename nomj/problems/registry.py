@@ -65,6 +65,11 @@ def _grown(walls, margin):
 #: or against its walls): the robot starts ≥ 0.62 m from a wall face and 0.12 m outside the
 #: planner's grown walls; targets keep 0.3 m more from the grown walls, out of their barrier's tail
 #: (with w2 = 2000, NLP-MPC stopped 0.36 m short of a target 0.19 m from a grown wall).
+#: Wall weight w_B of the closed, free-start mazes (maze*-v2), against the paper's unstated "large"
+#: (nomj's v1: 100). At w_B = 100 a plan that crosses a 0.2-wide wall quickly pays about what a
+#: detour costs in ∫|u|²: multi-start IPOPT's plans crossed a wall in 3 of 12 5x5 mazes, the
+#: operator's in about half (measured); a robot's walls are hard.
+MAZE_ROBOT_WALL_WEIGHT = 1000.0
 ROOM_START = ((0.08, 0.08), (0.16, 0.16))
 ROOM_GOAL = ((0.82, 0.82), (0.9, 0.9))
 _ROOM = dict(walls=ROOM_WALLS + DELIVERY_WALLS, start_low=ROOM_START[0], start_high=ROOM_START[1],
@@ -87,12 +92,13 @@ FAMILIES: dict[str, FamilySpec] = {
                            "2D single integrator through a random 7x7 maze"),
     "maze9-v1": FamilySpec(MazeProblem, MazeConfig(size=9), ("paper:6.2", "single-integrator", "walls"),
                            "2D single integrator through a random 9x9 maze"),
-    "maze5-v2": FamilySpec(MazeProblem, MazeConfig(size=5, start="free"), ("nomj", "single-integrator", "walls"),
+    # w_B: a robot's walls are hard (see MAZE_ROBOT_WALL_WEIGHT)
+    "maze5-v2": FamilySpec(MazeProblem, MazeConfig(size=5, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
                            "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
                            "the replanning family of MuJoCo maze episodes"),
-    "maze7-v2": FamilySpec(MazeProblem, MazeConfig(size=7, start="free"), ("nomj", "single-integrator", "walls"),
+    "maze7-v2": FamilySpec(MazeProblem, MazeConfig(size=7, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
                            "7x7 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
-    "maze9-v2": FamilySpec(MazeProblem, MazeConfig(size=9, start="free"), ("nomj", "single-integrator", "walls"),
+    "maze9-v2": FamilySpec(MazeProblem, MazeConfig(size=9, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
                            "9x9 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
     "unicycle-v1": FamilySpec(UnicycleProblem, UnicycleConfig(), ("paper:6.3", "unicycle", "stationary"),
                               "unicycle to a sampled pose among 2 Gaussian bumps"),
