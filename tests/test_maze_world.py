@@ -84,3 +84,14 @@ def test_a_gymnasium_robotics_maze_map_becomes_a_world():
     assert len(scene.wall_geoms) == len(task.walls) >= 4
     with pytest.raises(ValueError, match="maze_map"):
         task_from_maze_map([[1, 1], [1, "x"]])
+
+
+def test_the_maze_nlp_starts_on_a_route_and_crosses_no_wall():
+    from nomj.eval.maze import wall_crossing
+    p = make("maze5-v2")
+    solver = NLPSolver(p, "ipopt")
+    for t in p.sample_tasks(3, seed=77):
+        guess = solver.maze_route_guess(t)
+        assert guess.shape == solver.initial_guess(t).shape
+        plan = solver.solve_multistart(t, k=3, seed=0)
+        assert plan.success and wall_crossing(plan.states, t.walls) is None
