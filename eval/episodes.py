@@ -239,8 +239,9 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
         if spec.controller == "no-mpc+nlp":
             no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"),
                                                                   make_planner(spec, "ipopt"))
-            return MazeReplanner(no, units, spec.replan_every, view, fallback=nlp)
-        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every, view)
+            return MazeReplanner(no, units, spec.replan_every, view, fallback=nlp, keep_better=spec.keep_better)
+        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every, view,
+                             keep_better=spec.keep_better)
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
     kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,

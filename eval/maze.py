@@ -105,6 +105,17 @@ def to_target(states, target) -> np.ndarray:
     return np.vstack([xy, np.asarray(target, dtype=float)[None, :2]])
 
 
+def length(xy) -> float:
+    return float(np.hypot(*np.diff(np.asarray(xy)[:, :2], axis=0).T).sum())
+
+
+def remaining(route, pos) -> np.ndarray:
+    """The part of a route after its point nearest to ``pos``, starting at ``pos``."""
+    route = np.asarray(route)[:, :2]
+    k = int(np.argmin(np.hypot(*(route - np.asarray(pos)[:2]).T)))
+    return np.vstack([np.asarray(pos)[None, :2], route[min(k + 1, len(route) - 1):]])
+
+
 def path_limits(plan: Plan, units) -> tuple[float, float]:
     """Largest speed (m/s) and acceleration (m/s², along the path) of a reference."""
     v = plan.states[:, 3] * units.speed
@@ -153,9 +164,15 @@ class MazeReplanner(MazeOpenLoop):
     #: (their fixed-time plans from 1 m away loop back and forth before arriving)
     terminal_radius = 0.12
 
-    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None, fallback=None):
+    #: keep the remaining route unless the new plan's path is shorter by more than this fraction:
+    #: re-planned from each new position, the shipped operator switched between routes and the robot
+    #: dithered (21 of 50 closed-loop episodes timed out; selection seeds 8000-8015)
+    switch_margin = 0.05
+
+    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None, fallback=None,
+                 keep_better: bool = True):
         super().__init__(planner, units, task_view)
-        self.replan_every, self.fallback = replan_every, fallback
+        self.replan_every, self.fallback, self.keep_better = replan_every, fallback, keep_better
 
     def _line_of_sight(self, p, q) -> bool:
         from nomj.sim.scene import ROBOT_RADIUS
@@ -165,6 +182,7 @@ class MazeReplanner(MazeOpenLoop):
     def reset(self, task):
         self.task = task
         self.tracker, self.next_replan, self.crossings, self.replans, self.fallbacks = None, 0.0, 0, 0, 0
+        self.kept, self._route = 0, None
 
     def act(self, obs):
         import dataclasses
@@ -186,9 +204,16 @@ class MazeReplanner(MazeOpenLoop):
                     self.fallbacks += 1
                     if wall_crossing(safer.states, self.task.walls) is None:
                         path = safer
-            self.crossings += int(wall_crossing(path.states, self.task.walls) is not None)
+            xy = to_target(path.states, self.task.target)
+            if self.keep_better and getattr(self, "_route", None) is not None and path.source != "straight":
+                rest = remaining(self._route, pos)
+                if (wall_crossing(rest, self.task.walls) is None
+                        and length(rest) <= (1.0 + self.switch_margin) * length(xy)):
+                    xy, self.kept = rest, self.kept + 1  # the route already followed is no longer
+            self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
+            self._route = xy
             v0 = max(0.0, float(obs.state_si[3]))
-            self.plan = time_parameterize(to_target(path.states, self.task.target), self.units, v0=v0)
+            self.plan = time_parameterize(xy, self.units, v0=v0)
             self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
             self.path, replanned = path, True
             self.replans += 1
