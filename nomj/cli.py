@@ -413,6 +413,20 @@ def _cmd_eval_maze(args) -> int:
     return 0
 
 
+def _cmd_reproduce(args) -> int:
+    import torch
+
+    from nomj.eval.reproduce import listing, reproduce
+    if args.list or not args.experiment:
+        print(listing())
+        return 0
+    torch.set_num_threads(1)
+    res = reproduce(args.experiment, out_dir=args.out, full=args.full)
+    print((res["out"] / "results.md").read_text())
+    print(f"wrote {res['out']}/results.md, results.json and {len(res['figures'])} figures")
+    return 0
+
+
 def _cmd_bench_operators(args) -> int:
     from nomj.eval.operators import bench_operators, format_operators
 
@@ -562,6 +576,13 @@ def build_parser() -> argparse.ArgumentParser:
         if action.dest == "seed":
             action.default, action.help = 8000, "first maze seed (default 8000)"
     p.set_defaults(func=_cmd_eval_maze, video=False)
+
+    p = sub.add_parser("reproduce", help="regenerate an experiment of the paper: figures, claims and verdicts")
+    p.add_argument("experiment", nargs="?", default=None, help="experiment name (see --list)")
+    p.add_argument("--list", action="store_true", help="name the experiments and which are reproducible")
+    p.add_argument("--full", action="store_true", help="the paper's sizes (where an experiment has them)")
+    p.add_argument("--out", default=None, help="output folder (default runs/reproduce/EXPERIMENT)")
+    p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")

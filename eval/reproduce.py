@@ -1,0 +1,250 @@
+"""``nomj reproduce EXPERIMENT``: an experiment of the paper regenerated, its claims beside nomj's numbers.
+
+Each experiment evaluates shipped checkpoints on held-out seeds against the NLP references,
+writes figures (matplotlib, Agg) and ``results.md`` / ``results.json`` under
+``runs/reproduce/EXPERIMENT/``, and states every claim of the paper it touches with nomj's figure
+and a verdict computed from the measured numbers (:class:`Claim`): *holds*, *does not hold*, or
+*holds with nomj's changes* (and why).
+
+Implemented so far: ``unicycle`` (§Unicycle: NO vs NLP on 100 tasks, the five-instance figure,
+the cost-gap histogram, timing) and ``maze`` (§Maze Navigation on nomj's closed mazes). The other
+experiments of nomj issue 13 (LQR and bump scaling laws, the N_b = 1 studies, moving and 3-D
+bumps, the delivery MPC snapshot grid) are listed by ``--list`` as not yet reproducible.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class Claim:
+    """A claim of the paper, nomj's measured figure, and the verdict a rule computes from it."""
+
+    claim: str
+    figure: str
+    holds: bool
+    note: str = ""
+    changed: bool = False  # holds only with a documented nomj change (errata, closed mazes, ...)
+
+    @property
+    def verdict(self) -> str:
+        if not self.holds:
+            return "does not hold"
+        return "holds with nomj's changes" if self.changed else "holds"
+
+
+@dataclass
+class Experiment:
+    name: str
+    summary: str
+    run: Callable | None
+    minutes: float  # default size on 2 cores, measured
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+# ---- unicycle -------------------------------------------------------------------------------
+def unicycle_claims(n_better: int, n_tasks: int, speedup: float) -> list[Claim]:
+    """The §Unicycle claims, judged from the measured numbers."""
+    frac = n_better / n_tasks
+    return [
+        Claim("NO reaches a lower cost than (zero-start) IPOPT on about 15 of 100 tasks",
+              f"NO lower on {n_better} of {n_tasks} ({100 * frac:.0f} %)", abs(frac - 0.15) <= 0.10,
+              "holds when within 10 points of 15 %" + ("; here NO is better more often than the paper saw"
+                                                        if frac > 0.25 else "")),
+        Claim("NO plans orders of magnitude faster than IPOPT", f"batch-1 speed-up {speedup:.0f}x", speedup >= 10.0,
+              "holds at >= 10x"),
+    ]
+
+
+def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    from nomj.problems import make
+    from nomj.solvers import NLPSolver
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    from .solve import operator_plans, time_operator
+    n = n_tasks or 100
+    problem, operator, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
+    tasks = problem.sample_tasks(n, seed=2024)
+    no = operator_plans(problem, operator, tasks)
+    solver = NLPSolver(make("unicycle-v1"), "ipopt")
+    nlp = [solver.solve(t) for t in tasks]
+    gap = np.array([p.cost for p in nlp]) - np.array([p.cost for p in no])
+    timing = time_operator(problem, operator, tasks[: min(20, n)], repeats=2, batch=min(1000, 10 * n))
+    speedup = float(np.median([p.wall_s for p in nlp]) * 1e3 / timing["batch1_end_to_end"]["median_ms"])
+    plt = _plt()
+    fig, axs = plt.subplots(1, 5, figsize=(16, 3.4))
+    for ax, i in zip(axs, range(5)):
+        t = tasks[i]
+        for b in t.bumps:
+            ax.add_patch(plt.Circle(b.center, 2 * b.sigma, color="0.8"))
+        ax.plot(*no[i].states[:, :2].T, label=f"NO J={no[i].cost:.3g}")
+        ax.plot(*nlp[i].states[:, :2].T, "--", label=f"IPOPT J={nlp[i].cost:.3g}")
+        ax.plot(*t.target[:2], "k*")
+        ax.set_aspect("equal")
+        ax.set_xlim(-0.1, 1.1)
+        ax.set_ylim(-0.1, 1.1)
+        ax.legend(fontsize=7)
+    fig.suptitle("unicycle-v1: NO and zero-start IPOPT on five held-out instances (grey: 2σ of each bump)")
+    fig.tight_layout()
+    f1 = out / "unicycle_instances.png"
+    fig.savefig(f1, dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.hist(gap, bins=30)
+    ax.axvline(0, color="k")
+    ax.set_xlabel("J(IPOPT) - J(NO)  (> 0: NO better)")
+    ax.set_ylabel("tasks")
+    ax.set_title(f"cost gap on {n} held-out tasks: NO better on {int((gap > 0).sum())}")
+    fig.tight_layout()
+    f2 = out / "unicycle_gap_histogram.png"
+    fig.savefig(f2, dpi=90)
+    plt.close(fig)
+    claims = unicycle_claims(int((gap > 0).sum()), n, speedup)
+    return {"figures": [str(f1), str(f2)], "claims": claims,
+            "numbers": {"tasks": n, "no_better": int((gap > 0).sum()), "gap_mean": float(gap.mean()),
+                        "gap_median": float(np.median(gap)), "no_mean_cost": float(np.mean([p.cost for p in no])),
+                        "ipopt_mean_cost": float(np.mean([p.cost for p in nlp])), "speedup_batch1": speedup}}
+
+
+# ---- maze -----------------------------------------------------------------------------------
+def maze_claims(crossing: dict, loss: dict) -> list[Claim]:
+    """§Maze Navigation's claims from the NO crossing rate and median ∫B per maze size."""
+    sizes = sorted(crossing)
+    out = [Claim("5x5: all NO paths lie in free space", f"NO paths crossing a wall at 5x5: {100 * crossing[5]:.0f} %",
+                 crossing[5] == 0.0, "nomj's closed maze5-v2 (the paper's open maze admits paths around it)",
+                 changed=True)]
+    if len(sizes) > 1:
+        grows = all(loss[a] < loss[b] for a, b in zip(sizes, sizes[1:]))
+        more = all(crossing[a] <= crossing[b] for a, b in zip(sizes, sizes[1:]))
+        out.append(Claim("the obstacle loss grows with the maze size",
+                         ", ".join(f"{s}x{s}: {loss[s]:.3g}" for s in sizes) + " (median ∫B dt of NO)", grows,
+                         "closed mazes, nomj's w_B = 1000", changed=True))
+        out.append(Claim("larger mazes: more NO paths cross walls",
+                         ", ".join(f"{s}x{s}: {100 * crossing[s]:.0f} %" for s in sizes), more,
+                         "closed mazes", changed=True))
+    return out
+
+
+def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    from nomj.solvers import NLPSolver
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    from .maze import obstacle_loss, wall_crossing
+    from .solve import operator_plans
+    n = n_tasks or 30
+    plt = _plt()
+    crossing, loss, trajs, numbers = {}, {}, {}, {}
+    for size in (5, 7):
+        fam = f"maze{size}-v2"
+        problem, operator, _, _ = load_checkpoint(shipped_checkpoint(fam), family=fam)
+        tasks = problem.sample_tasks(n, seed=2024)
+        no = operator_plans(problem, operator, tasks)
+        solver = NLPSolver(problem, "ipopt")
+        ms = [solver.solve_multistart(t, k=3, seed=i) for i, t in enumerate(tasks)]
+        cr = [wall_crossing(p.states, t.walls) is not None for p, t in zip(no, tasks)]
+        lo = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(no, tasks)]
+        lo_ms = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(ms, tasks)]
+        crossing[size], loss[size] = float(np.mean(cr)), float(np.median(lo))
+        trajs[size] = (tasks[:3], no[:3], ms[:3])
+        numbers[fam] = {"tasks": n, "no_crossing_rate": crossing[size],
+                        "nlp_crossing_rate": float(np.mean([wall_crossing(p.states, t.walls) is not None
+                                                            for p, t in zip(ms, tasks)])),
+                        "no_median_obstacle_loss": loss[size], "nlp_median_obstacle_loss": float(np.median(lo_ms)),
+                        "no_mean_cost": float(np.mean([p.cost for p in no])),
+                        "nlp_mean_cost": float(np.mean([p.cost for p in ms]))}
+        numbers[fam]["_loss"] = (lo, lo_ms)
+    fig, axs = plt.subplots(2, 3, figsize=(10, 6.6))
+    for r, size in enumerate(sorted(trajs)):
+        for c, (t, a, b) in enumerate(zip(*trajs[size])):
+            ax = axs[r][c]
+            for w in t.walls:
+                ax.add_patch(plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom,
+                                           color="0.3"))
+            ax.plot(*a.states.T, label="NO")
+            ax.plot(*b.states.T, "--", label="IPOPT multi-start")
+            ax.plot(*t.x0, "go")
+            ax.plot(*t.target, "r*")
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1)
+            ax.set_aspect("equal")
+            ax.set_title(f"{size}x{size}", fontsize=9)
+    axs[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    f1 = out / "maze_trajectories.png"
+    fig.savefig(f1, dpi=90)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 3.6))
+    data, labels = [], []
+    for size in sorted(trajs):
+        lo, lo_ms = numbers[f"maze{size}-v2"].pop("_loss")
+        data += [np.maximum(lo, 1e-7), np.maximum(lo_ms, 1e-7)]
+        labels += [f"NO {size}x{size}", f"NLP {size}x{size}"]
+    ax.boxplot(data, tick_labels=labels)
+    ax.set_yscale("log")
+    ax.set_ylabel("obstacle loss ∫B dt")
+    ax.set_title("obstacle loss per maze size (held-out mazes)")
+    fig.tight_layout()
+    f2 = out / "maze_obstacle_loss.png"
+    fig.savefig(f2, dpi=90)
+    plt.close(fig)
+    return {"figures": [str(f1), str(f2)], "claims": maze_claims(crossing, loss), "numbers": numbers}
+
+
+EXPERIMENTS = {e.name: e for e in (
+    Experiment("unicycle", "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram", run_unicycle, 1.0),
+    Experiment("maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0),
+    Experiment("lqr-scaling", "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs N (not yet reproducible)", None, 0),
+    Experiment("bumps-2d-nb1", "N_b = 1 studies (not yet reproducible)", None, 0),
+    Experiment("bumps-2d", "N_b = 2, 3 and the two-bump sweep (not yet reproducible)", None, 0),
+    Experiment("bumps-scaling", "relative MSE vs N for several N_b (not yet reproducible)", None, 0),
+    Experiment("bumps-moving", "moving bumps, 2D and 3D (not yet reproducible)", None, 0),
+    Experiment("bumps-3d", "stationary 3D bumps (not yet reproducible)", None, 0),
+    Experiment("delivery", "the MPC snapshot grid (not yet reproducible)", None, 0),
+)}
+
+
+def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    if name not in EXPERIMENTS:
+        raise ValueError(f"experiment: unknown {name!r}; valid: {', '.join(EXPERIMENTS)}")
+    exp = EXPERIMENTS[name]
+    if exp.run is None:
+        raise ValueError(f"experiment: {name} is not reproducible yet (nomj issue 13); implemented: "
+                         f"{', '.join(k for k, e in EXPERIMENTS.items() if e.run)}")
+    out = Path(out_dir or Path("runs") / "reproduce" / name)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    res = exp.run(out, full=full, n_tasks=n_tasks, progress=progress)
+    res["wall_s"] = time.perf_counter() - t0
+    lines = [f"# nomj reproduce {name}", "", exp.summary, "",
+             "| the paper's claim | nomj's figure | verdict | note |", "|---|---|---|---|"]
+    lines += [f"| {c.claim} | {c.figure} | {c.verdict} | {c.note} |" for c in res["claims"]]
+    lines += ["", *[f"![{Path(f).stem}]({Path(f).name})" for f in res["figures"]], "",
+              f"wall time {res['wall_s']:.0f} s"]
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    from nomj.jsonio import write_json
+    write_json(out / "results.json", {**res, "claims": [{**dataclasses.asdict(c), "verdict": c.verdict}
+                                                        for c in res["claims"]]})
+    res["out"] = out
+    return res
+
+
+def listing() -> str:
+    return "\n".join(f"{'ready' if e.run else 'todo ':5s}  {e.name:14s} {e.summary}" +
+                     (f" (~{e.minutes:g} min)" if e.run else "") for e in EXPERIMENTS.values())
+
+
+__all__ = ["Claim", "EXPERIMENTS", "reproduce", "listing", "json"]

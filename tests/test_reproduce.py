@@ -1,0 +1,37 @@
+"""nomj reproduce: verdicts computed from measured numbers, figures written as real PNGs."""
+
+import json
+
+import pytest
+
+from nomj.eval.reproduce import EXPERIMENTS, listing, maze_claims, reproduce, unicycle_claims
+
+
+def test_verdicts_follow_the_numbers():
+    near, far = unicycle_claims(14, 100, 50.0)[0], unicycle_claims(53, 100, 50.0)[0]
+    assert near.verdict == "holds" and far.verdict == "does not hold"
+    assert unicycle_claims(14, 100, 3.0)[1].verdict == "does not hold"
+    free = maze_claims({5: 0.0, 7: 0.2}, {5: 1e-4, 7: 1e-2})
+    assert [c.verdict for c in free] == ["holds with nomj's changes"] * 3
+    crossing = maze_claims({5: 0.4, 7: 0.2}, {5: 1e-2, 7: 1e-4})
+    assert [c.verdict for c in crossing] == ["does not hold"] * 3
+
+
+def test_unicycle_experiment_end_to_end_at_a_tiny_size(tmp_path):
+    import matplotlib.image
+    res = reproduce("unicycle", out_dir=tmp_path, n_tasks=5, progress=False)
+    for f in res["figures"]:
+        img = matplotlib.image.imread(f)
+        assert img.shape[0] > 200 and img.shape[1] > 400
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["numbers"]["tasks"] == 5 and {c["verdict"] for c in data["claims"]} <= {
+        "holds", "does not hold", "holds with nomj's changes"}
+    assert "| the paper's claim |" in (tmp_path / "results.md").read_text()
+
+
+def test_unknown_and_unimplemented_experiments_are_named():
+    with pytest.raises(ValueError, match="experiment"):
+        reproduce("lqr-scalingz")
+    with pytest.raises(ValueError, match="not reproducible yet"):
+        reproduce("lqr-scaling")
+    assert "ready" in listing() and set(EXPERIMENTS) >= {"unicycle", "maze", "lqr-scaling"}
