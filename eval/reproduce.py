@@ -7,9 +7,11 @@ and a verdict computed from the measured numbers (:class:`Claim`): *holds*, *doe
 *holds with nomj's changes* (and why).
 
 Implemented so far: ``unicycle`` (§Unicycle: NO vs NLP on 100 tasks, the five-instance figure,
-the cost-gap histogram, timing) and ``maze`` (§Maze Navigation on nomj's closed mazes). The other
-experiments of nomj issue 13 (LQR and bump scaling laws, the N_b = 1 studies, moving and 3-D
-bumps, the delivery MPC snapshot grid) are listed by ``--list`` as not yet reproducible.
+the cost-gap histogram, timing), ``maze`` (§Maze Navigation on nomj's closed mazes) and
+``lqr-scaling`` (§Scaling Laws: one training per DOF and training-set size N, relative MSE
+against the corrected closed form, log-log fits). The other experiments of nomj issue 13 (bump
+scaling laws, the N_b = 1 studies, moving and 3-D bumps, the delivery MPC snapshot grid) are
+listed by ``--list`` as not yet reproducible.
 """
 
 from __future__ import annotations
@@ -204,10 +206,92 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, progress
     return {"figures": [str(f1), str(f2)], "claims": maze_claims(crossing, loss), "numbers": numbers}
 
 
+# ---- LQR scaling laws ------------------------------------------------------------------------
+def loglog_fit(n, err) -> tuple[float, float]:
+    """Least-squares ``log err = a + slope · log n``; returns ``(slope, a)``."""
+    x, y = np.log(np.asarray(n, float)), np.log(np.asarray(err, float))
+    slope, a = np.polyfit(x, y, 1)
+    return float(slope), float(a)
+
+
+def lqr_claims(slopes: dict) -> list[Claim]:
+    dofs = sorted(slopes)
+    neg = all(slopes[d] < 0 for d in dofs)
+    flatter = all(slopes[a] < slopes[b] for a, b in zip(dofs, dofs[1:]))
+    fig = ", ".join(f"DOF {d}: {slopes[d]:+.2f}" for d in dofs)
+    return [Claim("the relative MSE decreases with the training-set size N (a negative log-log slope) for every DOF",
+                  fig, neg, "slopes of least-squares log-log fits; CPU-sized runs (2,000 optimizer steps each, "
+                  "--full: 6,000) flatten from N = 128, where the optimizer, not the data, limits them"),
+            Claim("the decay is less steep as the DOF grows", fig, flatter,
+                  "holds when the slope increases (towards 0) with the DOF"),
+            Claim("the paper's closed form of the optimal control", "nomj's corrected form (ζ = √(q/r), "
+                  "B = λ tanh(ζT)/(2√(qr)), absolute terminal cost)", True,
+                  "the references are computed with the corrected form (nomj.problems.lqr)", changed=True)]
+
+
+def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    import torch
+
+    from nomj.operators import default_operator
+    from nomj.problems import make
+    from nomj.problems.lqr import optimal_control
+    from nomj.training import TrainConfig, train
+
+    grid = (8, 32, 128, 512, 2048, 8192) if full else (8, 32, 128, 512, 2048)
+    steps = 6000 if full else 2000
+    n_val = n_tasks or 256
+    results: dict = {}
+    for dof in (2, 3, 4):
+        problem = make(f"lqr{dof}-v1")
+        held = problem.sample_tasks(n_val, seed=424242)
+        t = np.arange(problem.n_steps) * problem.config.horizon / problem.n_steps
+        u_star = np.stack([optimal_control(t, k.x0, k.xi, k.q, k.r, k.lam, problem.config.horizon) for k in held])
+        env = problem.tensors(held, dtype=torch.float64)
+        J_star = problem.cost(env, torch.as_tensor(u_star[..., None])).numpy()
+        for n in grid:
+            torch.manual_seed(0)
+            op = default_operator(problem)
+            cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps,
+                              progress=False, seed=0, decay_steps=max(steps // 10, 1))
+            train(problem, cfg, op)
+            op.eval()
+            with torch.no_grad():
+                from .solve import operator_plans
+                plans = operator_plans(problem, op, held)
+            u = np.stack([p.controls[:, 0] for p in plans])
+            rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star ** 2, 1), 1e-12)))
+            J = np.array([p.cost for p in plans])
+            results.setdefault(dof, []).append({"N": n, "relative_mse": rel,
+                                                "relative_cost_error": float(np.mean((J - J_star) / np.abs(J_star)))})
+    slopes = {d: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for d, rs in results.items()}
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
+    for d, rs in results.items():
+        n = np.array([r["N"] for r in rs])
+        for ax, key in zip(axs, ("relative_mse", "relative_cost_error")):
+            y = np.maximum([r[key] for r in rs], 1e-12)
+            ax.loglog(n, y, "o-", label=f"DOF {d}" + (f" (slope {slopes[d]:+.2f})" if key == "relative_mse" else ""))
+    axs[0].set_ylabel("relative MSE of u vs the closed form")
+    axs[1].set_ylabel("relative cost error (J - J*)/J*")
+    for ax in axs:
+        ax.set_xlabel("training-set size N")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle(f"LQR scaling laws (held-out {n_val} tasks, {steps} steps per run)")
+    fig.tight_layout()
+    f1 = out / "lqr_scaling.png"
+    fig.savefig(f1, dpi=90)
+    plt.close(fig)
+    return {"figures": [str(f1)], "claims": lqr_claims(slopes),
+            "numbers": {"slopes": {str(d): v for d, v in slopes.items()},
+                        "runs": {str(d): rs for d, rs in results.items()}, "steps": steps}}
+
+
 EXPERIMENTS = {e.name: e for e in (
     Experiment("unicycle", "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram", run_unicycle, 1.0),
     Experiment("maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0),
-    Experiment("lqr-scaling", "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs N (not yet reproducible)", None, 0),
+    Experiment("lqr-scaling", "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs the training-set size N, log-log fits",
+               run_lqr_scaling, 6.0),
     Experiment("bumps-2d-nb1", "N_b = 1 studies (not yet reproducible)", None, 0),
     Experiment("bumps-2d", "N_b = 2, 3 and the two-bump sweep (not yet reproducible)", None, 0),
     Experiment("bumps-scaling", "relative MSE vs N for several N_b (not yet reproducible)", None, 0),

@@ -17,6 +17,17 @@ def test_verdicts_follow_the_numbers():
     assert [c.verdict for c in crossing] == ["does not hold"] * 3
 
 
+def test_the_loglog_fit_recovers_a_known_slope():
+    import numpy as np
+
+    from nomj.eval.reproduce import lqr_claims, loglog_fit
+    n = np.array([8, 32, 128, 512, 2048])
+    slope, a = loglog_fit(n, 3.0 * n ** -0.7 * np.exp(np.random.default_rng(0).normal(0, 0.01, 5)))
+    assert slope == pytest.approx(-0.7, abs=0.02) and a == pytest.approx(np.log(3.0), abs=0.1)
+    assert [c.verdict for c in lqr_claims({2: -0.9, 3: -0.6, 4: -0.3})][:2] == ["holds", "holds"]
+    assert [c.verdict for c in lqr_claims({2: 0.01, 3: -0.2, 4: -0.18})][:2] == ["does not hold"] * 2
+
+
 def test_unicycle_experiment_end_to_end_at_a_tiny_size(tmp_path):
     import matplotlib.image
     res = reproduce("unicycle", out_dir=tmp_path, n_tasks=5, progress=False)
@@ -33,5 +44,5 @@ def test_unknown_and_unimplemented_experiments_are_named():
     with pytest.raises(ValueError, match="experiment"):
         reproduce("lqr-scalingz")
     with pytest.raises(ValueError, match="not reproducible yet"):
-        reproduce("lqr-scaling")
+        reproduce("bumps-3d")
     assert "ready" in listing() and set(EXPERIMENTS) >= {"unicycle", "maze", "lqr-scaling"}
