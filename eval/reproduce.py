@@ -9,9 +9,9 @@ and a verdict computed from the measured numbers (:class:`Claim`): *holds*, *doe
 Implemented so far: ``unicycle`` (§Unicycle: NO vs NLP on 100 tasks, the five-instance figure,
 the cost-gap histogram, timing), ``maze`` (§Maze Navigation on nomj's closed mazes) and
 ``lqr-scaling`` (§Scaling Laws: one training per DOF and training-set size N, relative MSE
-against the corrected closed form, log-log fits). The other experiments of nomj issue 13 (bump
-scaling laws, the N_b = 1 studies, moving and 3-D bumps, the delivery MPC snapshot grid) are
-listed by ``--list`` as not yet reproducible.
+against the corrected closed form, log-log fits) and ``delivery`` (§MPC: the snapshot grid of
+the first 15 plans, in MuJoCo). The other experiments of nomj issue 13 (bump scaling laws, the
+N_b = 1 studies, moving and 3-D bumps) are listed by ``--list`` as not yet reproducible.
 """
 
 from __future__ import annotations
@@ -287,6 +287,61 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, p
                         "runs": {str(d): rs for d, rs in results.items()}, "steps": steps}}
 
 
+# ---- delivery MPC snapshots ----------------------------------------------------------------
+def delivery_claims(clearances: list[float]) -> list[Claim]:
+    ok = [c for c in clearances if c is not None]
+    return [Claim("NO-MPC replans around a pedestrian once it is sensed (Fig. MPC snapshots)",
+                  "first plan after the detection clears the pedestrian by " +
+                  ", ".join(f"{c:+.2f} m" for c in ok) if ok else "no detection in these instances",
+                  bool(ok) and all(c > 0 for c in ok),
+                  "MuJoCo robot, nomj's room family delivery-onpath-v1 (the paper's analytic model has no room)",
+                  changed=True)]
+
+
+def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    from .episodes import MAIN_SEED, EpisodeSpec, run
+    plt = _plt()
+    seeds = (MAIN_SEED, 5003)
+    figures, clearances = [], []
+    for seed in seeds:
+        ep = run(EpisodeSpec(seed=seed, video=False), write=False, progress=False)
+        plans = ep.result.plans[:15]
+        recs = {round(r["t"], 6): r for r in ep.result.records}
+        fig, axs = plt.subplots(3, 5, figsize=(15, 9))
+        for ax, p in zip(axs.flat, plans):
+            for w in ep.task.walls:
+                ax.add_patch(plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom,
+                                           color="0.4"))
+            rec = recs.get(round(p["t"], 6), {})
+            seen = set(rec.get("detections", {}).get("visible", []))
+            for j, b in enumerate(ep.task.bumps):
+                ax.add_patch(plt.Circle(b.center, 1.5 * b.sigma, color="tab:red" if j in seen else "0.75"))
+            st = np.asarray(p["states"])
+            ax.plot(*st[:, :2].T, color="tab:blue")
+            ax.plot(*np.asarray(rec.get("state", st[0]))[:2], "ko", ms=4)
+            ax.plot(*ep.task.target[:2], "g*")
+            ax.set_xlim(0, 1)
+            ax.set_ylim(0, 1)
+            ax.set_aspect("equal")
+            ax.set_title(f"t = {p['t']:.1f} s", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+        for ax in list(axs.flat)[len(plans):]:
+            ax.axis("off")
+        fig.suptitle(f"delivery-onpath-v1 seed {seed}: the first {len(plans)} NO-MPC plans (red: pedestrian seen)")
+        fig.tight_layout()
+        f = out / f"delivery_snapshots_s{seed}.png"
+        fig.savefig(f, dpi=80)
+        plt.close(fig)
+        figures.append(str(f))
+        from .episodes import encounter_lines
+        line = [x for x in encounter_lines(ep) if "the new plan" in x]
+        if line:
+            clearances.append(float(line[0].split("the new plan")[1].split("m")[0]))
+    return {"figures": figures, "claims": delivery_claims(clearances), "numbers": {"seeds": list(seeds),
+                                                                                 "clearance_after_m": clearances}}
+
+
 EXPERIMENTS = {e.name: e for e in (
     Experiment("unicycle", "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram", run_unicycle, 1.0),
     Experiment("maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0),
@@ -297,7 +352,7 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("bumps-scaling", "relative MSE vs N for several N_b (not yet reproducible)", None, 0),
     Experiment("bumps-moving", "moving bumps, 2D and 3D (not yet reproducible)", None, 0),
     Experiment("bumps-3d", "stationary 3D bumps (not yet reproducible)", None, 0),
-    Experiment("delivery", "the MPC snapshot grid (not yet reproducible)", None, 0),
+    Experiment("delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2),
 )}
 
 

@@ -46,3 +46,12 @@ def test_unknown_and_unimplemented_experiments_are_named():
     with pytest.raises(ValueError, match="not reproducible yet"):
         reproduce("bumps-3d")
     assert "ready" in listing() and set(EXPERIMENTS) >= {"unicycle", "maze", "lqr-scaling"}
+
+
+def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
+    import matplotlib.image
+    res = reproduce("delivery", out_dir=tmp_path, progress=False)
+    assert len(res["figures"]) == 2
+    for f in res["figures"]:
+        assert matplotlib.image.imread(f).shape[:2] == (720, 1200)
+    assert res["claims"][0].verdict in ("holds with nomj's changes", "does not hold")
