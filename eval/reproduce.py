@@ -287,6 +287,81 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, p
                         "runs": {str(d): rs for d, rs in results.items()}, "steps": steps}}
 
 
+# ---- bump scaling laws -----------------------------------------------------------------------
+def bumps_claims(slopes: dict, gap_slopes: dict | None = None) -> list[Claim]:
+    ks = sorted(slopes)
+    fig = ", ".join(f"N_b = {k}: {slopes[k]:+.2f}" for k in ks)
+    extra = []
+    if gap_slopes:
+        extra = [Claim("(nomj) NO's cost approaches the NLP's as N grows",
+                       ", ".join(f"N_b = {k}: {gap_slopes[k]:+.2f}" for k in ks) + " (log-log slope of the cost gap)",
+                       all(gap_slopes[k] < 0 for k in ks),
+                       "the control MSE against one NLP optimum is a poor yardstick where several paths around the "
+                       "bumps are near-optimal; the cost gap is not", changed=True)]
+    return extra + [Claim("the relative MSE decreases with N (a negative log-log slope) for every number of bumps", fig,
+                  all(slopes[k] < 0 for k in ks), "against per-instance multi-start IPOPT references; CPU-sized runs"),
+            Claim("the decay is less steep with more bumps", fig,
+                  all(slopes[a] < slopes[b] for a, b in zip(ks, ks[1:])), "")]
+
+
+def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+    import torch
+
+    from nomj.operators import default_operator
+    from nomj.problems import make
+    from nomj.solvers import NLPSolver
+    from nomj.training import TrainConfig, train
+
+    from .solve import operator_plans
+    grid = (8, 32, 128, 512, 2048, 8192) if full else (8, 32, 128, 512, 2048)
+    steps = 6000 if full else 2000
+    n_val = n_tasks or 128
+    results: dict = {}
+    for k in (1, 2, 3):
+        problem = make("bumps2d-v1", n_bumps=k)
+        held = problem.sample_tasks(n_val, seed=434343)
+        solver = NLPSolver(problem, "ipopt")
+        ref_plans = [solver.solve_multistart(t, k=4, seed=i) for i, t in enumerate(held)]
+        ref = np.stack([p.controls for p in ref_plans])
+        J_ref = np.array([p.cost for p in ref_plans])
+        for n in grid:
+            torch.manual_seed(0)
+            op = default_operator(problem)
+            cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps,
+                              progress=False, seed=0, decay_steps=max(steps // 10, 1))
+            train(problem, cfg, op)
+            op.eval()
+            with torch.no_grad():
+                plans = operator_plans(problem, op, held)
+            u = np.stack([p.controls for p in plans])
+            rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref ** 2, (1, 2)), 1e-12)))
+            J = np.array([p.cost for p in plans])
+            results.setdefault(k, []).append({"N": n, "relative_mse": rel,
+                                              "relative_cost_gap": float(np.mean((J - J_ref) / np.abs(J_ref)))})
+    slopes = {k: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for k, rs in results.items()}
+    plt = _plt()
+    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
+    for k, rs in results.items():
+        axs[0].loglog([r["N"] for r in rs], [r["relative_mse"] for r in rs], "o-", label=f"N_b = {k} (slope {slopes[k]:+.2f})")
+        axs[1].semilogx([r["N"] for r in rs], [r["relative_cost_gap"] for r in rs], "o-", label=f"N_b = {k}")
+    axs[0].set_ylabel("relative MSE of u vs multi-start IPOPT")
+    axs[1].set_ylabel("relative cost gap (J_NO - J_NLP)/J_NLP")
+    for ax in axs:
+        ax.set_xlabel("training-set size N")
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    fig.suptitle(f"bumps2d scaling ({n_val} held-out tasks, {steps} steps per run)", fontsize=10)
+    fig.tight_layout()
+    f1 = out / "bumps_scaling.png"
+    fig.savefig(f1, dpi=90)
+    plt.close(fig)
+    gap_slopes = {k: loglog_fit([r["N"] for r in rs], [max(r["relative_cost_gap"], 1e-9) for r in rs])[0]
+                  for k, rs in results.items()}
+    return {"figures": [str(f1)], "claims": bumps_claims(slopes, gap_slopes),
+            "numbers": {"slopes": {str(k): v for k, v in slopes.items()},
+                        "runs": {str(k): rs for k, rs in results.items()}, "steps": steps}}
+
+
 # ---- delivery MPC snapshots ----------------------------------------------------------------
 def delivery_claims(clearances: list[float]) -> list[Claim]:
     ok = [c for c in clearances if c is not None]
@@ -349,7 +424,8 @@ EXPERIMENTS = {e.name: e for e in (
                run_lqr_scaling, 6.0),
     Experiment("bumps-2d-nb1", "N_b = 1 studies (not yet reproducible)", None, 0),
     Experiment("bumps-2d", "N_b = 2, 3 and the two-bump sweep (not yet reproducible)", None, 0),
-    Experiment("bumps-scaling", "relative MSE vs N for several N_b (not yet reproducible)", None, 0),
+    Experiment("bumps-scaling", "relative MSE vs N for N_b = 1, 2, 3 against per-instance multi-start IPOPT",
+               run_bumps_scaling, 2.0),
     Experiment("bumps-moving", "moving bumps, 2D and 3D (not yet reproducible)", None, 0),
     Experiment("bumps-3d", "stationary 3D bumps (not yet reproducible)", None, 0),
     Experiment("delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2),

@@ -55,3 +55,9 @@ def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
     for f in res["figures"]:
         assert matplotlib.image.imread(f).shape[:2] == (720, 1200)
     assert res["claims"][0].verdict in ("holds with nomj's changes", "does not hold")
+
+
+def test_bump_claims_judge_the_cost_gap_too():
+    from nomj.eval.reproduce import bumps_claims
+    c = bumps_claims({1: 0.2, 2: 0.1, 3: 0.3}, {1: -0.5, 2: -0.4, 3: -0.3})
+    assert c[0].verdict == "holds with nomj's changes" and c[1].verdict == "does not hold"
