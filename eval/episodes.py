@@ -12,7 +12,6 @@ from nomj.config import documented
 
 import dataclasses
 import datetime as _dt
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 

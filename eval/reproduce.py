@@ -206,7 +206,26 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, progress
     return {"figures": [str(f1), str(f2)], "claims": maze_claims(crossing, loss), "numbers": numbers}
 
 
-# ---- LQR scaling laws ------------------------------------------------------------------------
+# ---- scaling laws (LQR, bumps) ---------------------------------------------------------------
+def scaling_grid(full: bool) -> tuple[tuple[int, ...], int]:
+    """Training-set sizes N and optimizer steps per run: CPU-sized, or ``--full``."""
+    return ((8, 32, 128, 512, 2048, 8192), 6000) if full else ((8, 32, 128, 512, 2048), 2000)
+
+
+def trained_on(problem, n: int, steps: int):
+    """The family's default operator trained on a fixed set of ``n`` tasks (seeded: reproducible)."""
+    import torch
+
+    from nomj.operators import default_operator
+    from nomj.training import TrainConfig, train
+    torch.manual_seed(0)
+    op = default_operator(problem)
+    cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps, progress=False,
+                      seed=0, decay_steps=max(steps // 10, 1))
+    train(problem, cfg, op)
+    return op.eval()
+
+
 def loglog_fit(n, err) -> tuple[float, float]:
     """Least-squares ``log err = a + slope · log n``; returns ``(slope, a)``."""
     x, y = np.log(np.asarray(n, float)), np.log(np.asarray(err, float))
@@ -232,13 +251,11 @@ def lqr_claims(slopes: dict) -> list[Claim]:
 def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
     import torch
 
-    from nomj.operators import default_operator
     from nomj.problems import make
     from nomj.problems.lqr import optimal_control
-    from nomj.training import TrainConfig, train
 
-    grid = (8, 32, 128, 512, 2048, 8192) if full else (8, 32, 128, 512, 2048)
-    steps = 6000 if full else 2000
+    from .solve import operator_plans
+    grid, steps = scaling_grid(full)
     n_val = n_tasks or 256
     results: dict = {}
     for dof in (2, 3, 4):
@@ -249,15 +266,7 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, p
         env = problem.tensors(held, dtype=torch.float64)
         J_star = problem.cost(env, torch.as_tensor(u_star[..., None])).numpy()
         for n in grid:
-            torch.manual_seed(0)
-            op = default_operator(problem)
-            cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps,
-                              progress=False, seed=0, decay_steps=max(steps // 10, 1))
-            train(problem, cfg, op)
-            op.eval()
-            with torch.no_grad():
-                from .solve import operator_plans
-                plans = operator_plans(problem, op, held)
+            plans = operator_plans(problem, trained_on(problem, n, steps), held)
             u = np.stack([p.controls[:, 0] for p in plans])
             rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star ** 2, 1), 1e-12)))
             J = np.array([p.cost for p in plans])
@@ -305,16 +314,11 @@ def bumps_claims(slopes: dict, gap_slopes: dict | None = None) -> list[Claim]:
 
 
 def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
-    import torch
-
-    from nomj.operators import default_operator
     from nomj.problems import make
     from nomj.solvers import NLPSolver
-    from nomj.training import TrainConfig, train
 
     from .solve import operator_plans
-    grid = (8, 32, 128, 512, 2048, 8192) if full else (8, 32, 128, 512, 2048)
-    steps = 6000 if full else 2000
+    grid, steps = scaling_grid(full)
     n_val = n_tasks or 128
     results: dict = {}
     for k in (1, 2, 3):
@@ -325,14 +329,7 @@ def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None,
         ref = np.stack([p.controls for p in ref_plans])
         J_ref = np.array([p.cost for p in ref_plans])
         for n in grid:
-            torch.manual_seed(0)
-            op = default_operator(problem)
-            cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps,
-                              progress=False, seed=0, decay_steps=max(steps // 10, 1))
-            train(problem, cfg, op)
-            op.eval()
-            with torch.no_grad():
-                plans = operator_plans(problem, op, held)
+            plans = operator_plans(problem, trained_on(problem, n, steps), held)
             u = np.stack([p.controls for p in plans])
             rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref ** 2, (1, 2)), 1e-12)))
             J = np.array([p.cost for p in plans])

@@ -14,7 +14,6 @@ on). Ratios are measured side by side in this run; nothing is compared across ru
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time

@@ -147,7 +147,7 @@ def _cmd_train(args) -> int:
         differ = [k for k in _key_values(args.set, "--set") if json.dumps(meta["problem_config"].get(k), default=str)
                   != json.dumps(asked[k], default=str)]
         if differ:
-            raise ValueError(f"set: the resumed run was trained with " + ", ".join(
+            raise ValueError("set: the resumed run was trained with " + ", ".join(
                 f"{k}={meta['problem_config'].get(k)!r}" for k in differ) + "; a resume continues its own config "
                 "(drop --set, or start a new run with --init)")
         print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
@@ -231,13 +231,7 @@ def _cmd_bench_world(args) -> int:
 
     report = bench_world(args.plans, planner=args.planner)
     text = format_world(report)
-    print(text)
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from nomj.jsonio import write_json
-    write_json(out, report)
-    print(f"\nwrote {out}")
-    return 0
+    return _print_and_write(text, report, args.out)
 
 
 def _cmd_eval_delivery(args) -> int:
@@ -356,6 +350,15 @@ def _add_sweep_args(p) -> None:
                         "folder that holds a sweep)")
 
 
+def _print_and_write(text: str, report: dict, out) -> int:
+    """A benchmark's table to the terminal, its report to ``out`` (strict JSON)."""
+    from nomj.jsonio import write_json
+    print(text)
+    write_json(Path(out), report)
+    print(f"\nwrote {out}")
+    return 0
+
+
 def _cmd_bench_rollout(args) -> int:
     import torch
 
@@ -364,25 +367,13 @@ def _cmd_bench_rollout(args) -> int:
     if args.plans < 1 or args.params < 1 or args.threads < 1:
         raise ValueError("plans/params/threads: must be >= 1")
     report = bench_rollout(args.plans, args.params, seed=args.seed, nthread=args.threads)
-    print(format_rollout(report))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from nomj.jsonio import write_json
-    write_json(out, report)
-    print(f"\nwrote {out}")
-    return 0
+    return _print_and_write(format_rollout(report), report, args.out)
 
 
 def _cmd_bench_sweep(args) -> int:
     from nomj.eval.bench_sweep import bench_sweep, format_sweep
     report = bench_sweep(args.episodes, args.kill_episodes, args.seed)
-    print(format_sweep(report))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from nomj.jsonio import write_json
-    write_json(out, report)
-    print(f"\nwrote {out}")
-    return 0
+    return _print_and_write(format_sweep(report), report, args.out)
 
 
 def _cmd_eval_maze(args) -> int:
@@ -431,12 +422,7 @@ def _cmd_bench_operators(args) -> int:
     from nomj.eval.operators import bench_operators, format_operators
 
     report = bench_operators(batch=args.batch)
-    print(format_operators(report))
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    from nomj.jsonio import write_json
-    write_json(out, report)
-    return 0
+    return _print_and_write(format_operators(report), report, args.out)
 
 
 def build_parser() -> argparse.ArgumentParser:

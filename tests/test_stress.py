@@ -5,7 +5,6 @@ reports, and mujoco.rollout = stepping in Python."""
 import dataclasses
 import json
 
-import mujoco
 import numpy as np
 import pytest
 

@@ -21,7 +21,6 @@ visible to the sensor; None without a sensor), when (``first_detection_t``), how
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import time
 import traceback
