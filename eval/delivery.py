@@ -96,12 +96,6 @@ class ReferenceCache:
     def key(self, task, seed) -> str:
         return self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
 
-    def get(self, task, seed, compute):
-        key = self.key(task, seed)
-        if key not in self.table:
-            self.table[key] = compute()
-        return self.table[key]
-
     def save(self):
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -426,7 +426,8 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
 def summary(run: EpisodeRun) -> str:
     m = run.metrics
     lines = [f"run: {run.run_dir}",
-             f"  {m['controller']} with {m['sensing']} sensing: {m['termination']}"
+             f"  {m['controller']} " + (f"with {m['sensing']} sensing" if m['sensing'] != "none" else "(no sensing)")
+             + f": {m['termination']}"
              + (f" ({m['collision_with']})" if m.get("collision_with") else "")
              + (f" in {m['time_to_goal_s']:.1f} s" if m.get("time_to_goal_s") else ""),
              f"  path {m['path_length_m']:.2f} m, final distance to target {m['final_distance']:.4f} (paper units), "

@@ -47,7 +47,8 @@ def physics_models(scene, params_list) -> list:
     for p in params_list:
         p.apply(scene)
         models.append(copy.copy(scene.model))
-    params_list[0].__class__().apply(scene)  # leave the scene nominal
+    from nomj.sim.physics import NOMINAL
+    NOMINAL.apply(scene)  # leave the scene nominal
     return models
 
 

@@ -38,14 +38,20 @@ class Axis:
         return self.levels[0]
 
     def value(self, spec):
-        obj, _, name = self.target.rpartition(".")
-        return getattr(getattr(spec, obj) if obj else spec, name)
+        group, name = self._path
+        return getattr(getattr(spec, group) if group else spec, name)
 
     def apply(self, spec, value):
-        obj, _, name = self.target.rpartition(".")
-        if obj:
-            return dataclasses.replace(spec, **{obj: dataclasses.replace(getattr(spec, obj), **{name: value})})
+        group, name = self._path
+        if group:
+            return dataclasses.replace(spec, **{group: dataclasses.replace(getattr(spec, group), **{name: value})})
         return dataclasses.replace(spec, **{name: value})
+
+    @property
+    def _path(self) -> tuple[str, str]:
+        """``("physics", "floor_friction")``; ``("", field)`` for a field of the episode spec itself."""
+        group, _, name = self.target.rpartition(".")
+        return group, name
 
 
 AXES = {a.name: a for a in (

@@ -406,10 +406,9 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
         raise ValueError("jobs: two jobs have the same spec (a sweep runs each episode once)")
     out = check_out_dir(out_dir, resume)
     if backend == "ray":
-        try:
-            import ray  # noqa: F401
-        except ImportError as exc:
-            raise ValueError("backend: 'ray' needs Ray: pip install 'nomj[ray]'") from exc
+        import importlib.util
+        if importlib.util.find_spec("ray") is None:
+            raise ValueError("backend: 'ray' needs Ray: pip install 'nomj[ray]'")
     elif backend not in BACKENDS:
         raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
     log = RowLog(out / "rows.jsonl")
@@ -426,15 +425,22 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
     caches: dict[str, ReferenceCache] = {}
     ref_jobs: dict[str, dict] = {}
     task_of: dict[str, str] = {}
+    problems: dict = {}
+    task_keys: dict = {}  # (family, seed, pedestrian speed) -> cache key: one task under every physics setting
     for j in todo:
         spec = j.spec
-        if spec.max_time or not make(spec.family).free_time:
+        if spec.family not in problems:
+            problems[spec.family] = make(spec.family)
+        if spec.max_time or not problems[spec.family].free_time:
             continue
         fam = planner_family(spec)
-        cache = caches.setdefault(fam, ReferenceCache(make(fam)))
-        _, task = sample_task(spec)
-        tkey = cache.key(task, spec.seed)
-        task_of[j.key] = tkey
+        if fam not in caches:
+            caches[fam] = ReferenceCache(make(fam))
+        cache = caches[fam]
+        ident = (spec.family, spec.seed, spec.pedestrian_speed)
+        if ident not in task_keys:
+            task_keys[ident] = cache.key(sample_task(spec)[1], spec.seed)
+        tkey = task_of[j.key] = task_keys[ident]
         if tkey in cache.table:
             t_ref[tkey] = cache.table[tkey]
         elif tkey not in ref_jobs:

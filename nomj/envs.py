@@ -125,6 +125,7 @@ class DeliveryEnv(gym.Env):
                               pedestrian_motion(self.task, self.units))
         self.v_cmd = 0.0
         self.slots = np.zeros((self.max_bumps, 3))
+        self._state = np.asarray(self.task.x0, dtype=float)  # until the first observation
         self._obs = self.sim.reset()
         self._done = False
         return self._observe(), self._info()
@@ -151,7 +152,7 @@ class DeliveryEnv(gym.Env):
         return np.clip(out, self.observation_space.low, self.observation_space.high).astype(np.float32)
 
     def _info(self):
-        s = self._state if self._obs is not None or hasattr(self, "_state") else np.asarray(self.task.x0)
+        s = self._state  # the last observed state (set by every _observe)
         return {"success": self.sim.termination == "goal", "termination": self.sim.termination,
                 "collision_with": self.sim.collision_with,
                 "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),

@@ -49,6 +49,7 @@ class RenderBackendError(RuntimeError):
 VALID_MUJOCO_GL = ("", "egl", "osmesa", "glfw", "glx", "enable", "enabled", "on", "true", "1",
                    "disable", "disabled", "off", "false", "0")
 _REJECTED_GL: str | None = None
+_REJECTED_REASON = ""
 
 
 def sanitize_mujoco_gl() -> str | None:
@@ -72,9 +73,6 @@ def sanitize_mujoco_gl() -> str | None:
         if os.environ.get("PYOPENGL_PLATFORM", "").lower() == v:
             del os.environ["PYOPENGL_PLATFORM"]
     return _REJECTED_GL
-
-
-_REJECTED_REASON = ""
 
 
 def _hints(backends) -> list[str]:

@@ -151,10 +151,6 @@ class Disturbances:
                integers=("action_delay", "observation_delay", "slip_patches"),
                probabilities=("detection_dropout", "detection_stuck"))
 
-    @property
-    def active(self) -> bool:
-        return self != Disturbances()
-
 
 NOMINAL = PhysicsParams()
 CLEAN = Disturbances()
