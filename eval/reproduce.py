@@ -17,7 +17,6 @@ N_b = 1 studies, moving and 3-D bumps) are listed by ``--list`` as not yet repro
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,37 +24,17 @@ from typing import Callable
 
 import numpy as np
 
-
-@dataclass
-class Claim:
-    """A claim of the paper, nomj's measured figure, and the verdict a rule computes from it."""
-
-    claim: str
-    figure: str
-    holds: bool
-    note: str = ""
-    changed: bool = False  # holds only with a documented nomj change (errata, closed mazes, ...)
-
-    @property
-    def verdict(self) -> str:
-        if not self.holds:
-            return "does not hold"
-        return "holds with nomj's changes" if self.changed else "holds"
+from . import reproduce_bumps as bumps
+from .claims import Claim, loglog_fit, scaling_grid, show_training, trained_operator
+from .claims import plt as pyplot
 
 
 @dataclass
 class Experiment:
     name: str
     summary: str
-    run: Callable | None
+    run: Callable
     minutes: float  # default size on 2 cores, measured
-
-
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
 
 
 # ---- unicycle -------------------------------------------------------------------------------
@@ -72,7 +51,7 @@ def unicycle_claims(n_better: int, n_tasks: int, speedup: float) -> list[Claim]:
     ]
 
 
-def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
@@ -87,7 +66,7 @@ def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, prog
     gap = np.array([p.cost for p in nlp]) - np.array([p.cost for p in no])
     timing = time_operator(problem, operator, tasks[: min(20, n)], repeats=2, batch=min(1000, 10 * n))
     speedup = float(np.median([p.wall_s for p in nlp]) * 1e3 / timing["batch1_end_to_end"]["median_ms"])
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(1, 5, figsize=(16, 3.4))
     for ax, i in zip(axs, range(5)):
         t = tasks[i]
@@ -141,14 +120,14 @@ def maze_claims(crossing: dict, loss: dict) -> list[Claim]:
     return out
 
 
-def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
 
     from .maze import obstacle_loss, wall_crossing
     from .solve import operator_plans
     n = n_tasks or 30
-    plt = _plt()
+    plt = pyplot()
     crossing, loss, trajs, numbers = {}, {}, {}, {}
     for size in (5, 7):
         fam = f"maze{size}-v2"
@@ -207,32 +186,6 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, progress
 
 
 # ---- scaling laws (LQR, bumps) ---------------------------------------------------------------
-def scaling_grid(full: bool) -> tuple[tuple[int, ...], int]:
-    """Training-set sizes N and optimizer steps per run: CPU-sized, or ``--full``."""
-    return ((8, 32, 128, 512, 2048, 8192), 6000) if full else ((8, 32, 128, 512, 2048), 2000)
-
-
-def trained_on(problem, n: int, steps: int):
-    """The family's default operator trained on a fixed set of ``n`` tasks (seeded: reproducible)."""
-    import torch
-
-    from nomj.operators import default_operator
-    from nomj.training import TrainConfig, train
-    torch.manual_seed(0)
-    op = default_operator(problem)
-    cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(32, n), n_val=64, eval_every=steps, progress=False,
-                      seed=0, decay_steps=max(steps // 10, 1))
-    train(problem, cfg, op)
-    return op.eval()
-
-
-def loglog_fit(n, err) -> tuple[float, float]:
-    """Least-squares ``log err = a + slope · log n``; returns ``(slope, a)``."""
-    x, y = np.log(np.asarray(n, float)), np.log(np.asarray(err, float))
-    slope, a = np.polyfit(x, y, 1)
-    return float(slope), float(a)
-
-
 def lqr_claims(slopes: dict) -> list[Claim]:
     dofs = sorted(slopes)
     neg = all(slopes[d] < 0 for d in dofs)
@@ -248,14 +201,15 @@ def lqr_claims(slopes: dict) -> list[Claim]:
                   "the references are computed with the corrected form (nomj.problems.lqr)", changed=True)]
 
 
-def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     import torch
 
     from nomj.problems import make
     from nomj.problems.lqr import optimal_control
 
     from .solve import operator_plans
-    grid, steps = scaling_grid(full)
+    grid, default_steps = scaling_grid(full)
+    steps = steps or default_steps
     n_val = n_tasks or 256
     results: dict = {}
     for dof in (2, 3, 4):
@@ -266,14 +220,14 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, p
         env = problem.tensors(held, dtype=torch.float64)
         J_star = problem.cost(env, torch.as_tensor(u_star[..., None])).numpy()
         for n in grid:
-            plans = operator_plans(problem, trained_on(problem, n, steps), held)
+            plans = operator_plans(problem, trained_operator(problem, n, steps), held)
             u = np.stack([p.controls[:, 0] for p in plans])
             rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star ** 2, 1), 1e-12)))
             J = np.array([p.cost for p in plans])
             results.setdefault(dof, []).append({"N": n, "relative_mse": rel,
                                                 "relative_cost_error": float(np.mean((J - J_star) / np.abs(J_star)))})
     slopes = {d: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for d, rs in results.items()}
-    plt = _plt()
+    plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
     for d, rs in results.items():
         n = np.array([r["N"] for r in rs])
@@ -296,69 +250,6 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, p
                         "runs": {str(d): rs for d, rs in results.items()}, "steps": steps}}
 
 
-# ---- bump scaling laws -----------------------------------------------------------------------
-def bumps_claims(slopes: dict, gap_slopes: dict | None = None) -> list[Claim]:
-    ks = sorted(slopes)
-    fig = ", ".join(f"N_b = {k}: {slopes[k]:+.2f}" for k in ks)
-    extra = []
-    if gap_slopes:
-        extra = [Claim("(nomj) NO's cost approaches the NLP's as N grows",
-                       ", ".join(f"N_b = {k}: {gap_slopes[k]:+.2f}" for k in ks) + " (log-log slope of the cost gap)",
-                       all(gap_slopes[k] < 0 for k in ks),
-                       "the control MSE against one NLP optimum is a poor yardstick where several paths around the "
-                       "bumps are near-optimal; the cost gap is not", changed=True)]
-    return extra + [Claim("the relative MSE decreases with N (a negative log-log slope) for every number of bumps", fig,
-                  all(slopes[k] < 0 for k in ks), "against per-instance multi-start IPOPT references; CPU-sized runs"),
-            Claim("the decay is less steep with more bumps", fig,
-                  all(slopes[a] < slopes[b] for a, b in zip(ks, ks[1:])), "")]
-
-
-def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
-    from nomj.problems import make
-    from nomj.solvers import NLPSolver
-
-    from .solve import operator_plans
-    grid, steps = scaling_grid(full)
-    n_val = n_tasks or 128
-    results: dict = {}
-    for k in (1, 2, 3):
-        problem = make("bumps2d-v1", n_bumps=k)
-        held = problem.sample_tasks(n_val, seed=434343)
-        solver = NLPSolver(problem, "ipopt")
-        ref_plans = [solver.solve_multistart(t, k=4, seed=i) for i, t in enumerate(held)]
-        ref = np.stack([p.controls for p in ref_plans])
-        J_ref = np.array([p.cost for p in ref_plans])
-        for n in grid:
-            plans = operator_plans(problem, trained_on(problem, n, steps), held)
-            u = np.stack([p.controls for p in plans])
-            rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref ** 2, (1, 2)), 1e-12)))
-            J = np.array([p.cost for p in plans])
-            results.setdefault(k, []).append({"N": n, "relative_mse": rel,
-                                              "relative_cost_gap": float(np.mean((J - J_ref) / np.abs(J_ref)))})
-    slopes = {k: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for k, rs in results.items()}
-    plt = _plt()
-    fig, axs = plt.subplots(1, 2, figsize=(11, 4))
-    for k, rs in results.items():
-        axs[0].loglog([r["N"] for r in rs], [r["relative_mse"] for r in rs], "o-", label=f"N_b = {k} (slope {slopes[k]:+.2f})")
-        axs[1].semilogx([r["N"] for r in rs], [r["relative_cost_gap"] for r in rs], "o-", label=f"N_b = {k}")
-    axs[0].set_ylabel("relative MSE of u vs multi-start IPOPT")
-    axs[1].set_ylabel("relative cost gap (J_NO - J_NLP)/J_NLP")
-    for ax in axs:
-        ax.set_xlabel("training-set size N")
-        ax.legend(fontsize=8)
-        ax.grid(alpha=0.3, which="both")
-    fig.suptitle(f"bumps2d scaling ({n_val} held-out tasks, {steps} steps per run)", fontsize=10)
-    fig.tight_layout()
-    f1 = out / "bumps_scaling.png"
-    fig.savefig(f1, dpi=90)
-    plt.close(fig)
-    gap_slopes = {k: loglog_fit([r["N"] for r in rs], [max(r["relative_cost_gap"], 1e-9) for r in rs])[0]
-                  for k, rs in results.items()}
-    return {"figures": [str(f1)], "claims": bumps_claims(slopes, gap_slopes),
-            "numbers": {"slopes": {str(k): v for k, v in slopes.items()},
-                        "runs": {str(k): rs for k, rs in results.items()}, "steps": steps}}
-
-
 # ---- delivery MPC snapshots ----------------------------------------------------------------
 def delivery_claims(clearances: list[float]) -> list[Claim]:
     ok = [c for c in clearances if c is not None]
@@ -370,9 +261,9 @@ def delivery_claims(clearances: list[float]) -> list[Claim]:
                   changed=True)]
 
 
-def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from .episodes import MAIN_SEED, EpisodeSpec, run
-    plt = _plt()
+    plt = pyplot()
     seeds = (MAIN_SEED, 5003)
     figures, clearances = [], []
     for seed in seeds:
@@ -419,27 +310,34 @@ EXPERIMENTS = {e.name: e for e in (
     Experiment("maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0),
     Experiment("lqr-scaling", "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs the training-set size N, log-log fits",
                run_lqr_scaling, 6.0),
-    Experiment("bumps-2d-nb1", "N_b = 1 studies (not yet reproducible)", None, 0),
-    Experiment("bumps-2d", "N_b = 2, 3 and the two-bump sweep (not yet reproducible)", None, 0),
+    Experiment("bumps-2d-nb1", "§2D Stationary, N_b = 1: bump height, initial state, w_t in {0.5, ..., 2.5}",
+               bumps.run_bumps_nb1, 4.0),
+    Experiment("bumps-2d", "§2D Stationary, N_b = 2, 3 instances and the overlapping -> separated two-bump sweep",
+               bumps.run_bumps_2d, 1.5),
     Experiment("bumps-scaling", "relative MSE vs N for N_b = 1, 2, 3 against per-instance multi-start IPOPT",
-               run_bumps_scaling, 2.0),
-    Experiment("bumps-moving", "moving bumps, 2D and 3D (not yet reproducible)", None, 0),
-    Experiment("bumps-3d", "stationary 3D bumps (not yet reproducible)", None, 0),
+               bumps.run_bumps_scaling, 2.0),
+    Experiment("bumps-moving", "§2D/3D Moving: N_b = 2, 3 against the instantaneous frozen-bump predictions",
+               bumps.run_bumps_moving, 4.0),
+    Experiment("bumps-3d", "§3D: stationary N_b = 2, 3 with XY / YZ / XZ projections", bumps.run_bumps_3d, 2.0),
     Experiment("delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2),
 )}
 
 
-def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None = None, progress: bool = True) -> dict:
+def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None = None, steps: int | None = None,
+              progress: bool = True) -> dict:
+    """Run one experiment; ``n_tasks`` (held-out instances) and ``steps`` (optimizer steps per
+    training) shrink it below its default size, for tests and quick looks."""
     if name not in EXPERIMENTS:
         raise ValueError(f"experiment: unknown {name!r}; valid: {', '.join(EXPERIMENTS)}")
+    for field, v in (("n_tasks", n_tasks), ("steps", steps)):
+        if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
+            raise ValueError(f"{field}: must be a positive integer, got {v!r}")
     exp = EXPERIMENTS[name]
-    if exp.run is None:
-        raise ValueError(f"experiment: {name} is not reproducible yet (nomj issue 13); implemented: "
-                         f"{', '.join(k for k, e in EXPERIMENTS.items() if e.run)}")
     out = Path(out_dir or Path("runs") / "reproduce" / name)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    res = exp.run(out, full=full, n_tasks=n_tasks, progress=progress)
+    with show_training(progress):
+        res = exp.run(out, full=full, n_tasks=n_tasks, steps=steps)
     res["wall_s"] = time.perf_counter() - t0
     lines = [f"# nomj reproduce {name}", "", exp.summary, "",
              "| the paper's claim | nomj's figure | verdict | note |", "|---|---|---|---|"]
@@ -455,8 +353,9 @@ def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None =
 
 
 def listing() -> str:
-    return "\n".join(f"{'ready' if e.run else 'todo ':5s}  {e.name:14s} {e.summary}" +
-                     (f" (~{e.minutes:g} min)" if e.run else "") for e in EXPERIMENTS.values())
+    return "\n".join(f"{e.name:14s} {e.summary} (~{e.minutes:g} min on 2 cores)" for e in EXPERIMENTS.values())
 
 
-__all__ = ["Claim", "EXPERIMENTS", "reproduce", "listing", "json"]
+__all__ = ["Claim", "EXPERIMENTS", "reproduce", "listing", "loglog_fit", "bumps_claims"]
+
+bumps_claims = bumps.bumps_claims

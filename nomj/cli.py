@@ -412,7 +412,7 @@ def _cmd_reproduce(args) -> int:
         print(listing())
         return 0
     torch.set_num_threads(1)
-    res = reproduce(args.experiment, out_dir=args.out, full=args.full)
+    res = reproduce(args.experiment, out_dir=args.out, full=args.full, n_tasks=args.tasks, steps=args.steps)
     print((res["out"] / "results.md").read_text())
     print(f"wrote {res['out']}/results.md, results.json and {len(res['figures'])} figures")
     return 0
@@ -565,9 +565,13 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="regenerate an experiment of the paper: figures, claims and verdicts")
     p.add_argument("experiment", nargs="?", default=None, help="experiment name (see --list)")
-    p.add_argument("--list", action="store_true", help="name the experiments and which are reproducible")
+    p.add_argument("--list", action="store_true", help="name the experiments, with their default wall time")
     p.add_argument("--full", action="store_true", help="the paper's sizes (where an experiment has them)")
     p.add_argument("--out", default=None, help="output folder (default runs/reproduce/EXPERIMENT)")
+    p.add_argument("--tasks", type=_int_in(1, 100_000), default=None,
+                   help="held-out instances per setting (default: the experiment's size)")
+    p.add_argument("--steps", type=_int_in(1, 10_000_000), default=None,
+                   help="optimizer steps per training (default: the experiment's CPU size; --full: the paper's)")
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
