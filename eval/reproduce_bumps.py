@@ -188,6 +188,7 @@ def run_bumps_nb1(out: Path, full: bool = False, n_tasks: int | None = None, ste
     for ax in axs:
         _frame(ax)
         ax.plot(0, 0, "s", color="purple")
+    for ax in axs[::2]:
         ax.legend(fontsize=7, loc="lower right")
     fig.suptitle("bumps2d N_b = 1: NO (solid) and multi-start IPOPT (dotted); disc = 1.5 σ", fontsize=10)
     fig.tight_layout()
