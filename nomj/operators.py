@@ -16,7 +16,7 @@ import math
 import torch
 from torch import nn
 
-from .problems.core import (BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem,
+from .problems import (BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem,
                             UnicycleProblem)
 
 

@@ -1,8 +1,17 @@
-"""The paper's analytic control problems: dynamics, environment functions, costs, samplers."""
+"""The paper's analytic control problems: dynamics, environment functions, costs, samplers.
 
-from .core import (DELIVERY_WALLS, ROOM_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem,
-                   LQRConfig, LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig,
-                   UnicycleProblem, config_help)
+One module per family, its config beside its problem: :mod:`.bumps`, :mod:`.maze` (with the
+maze generator), :mod:`.unicycle`, :mod:`.delivery`, :mod:`.lqr` (with the corrected closed
+form); the shared base class, the environment-batch layout and the helpers in :mod:`.base`;
+the versioned families in :mod:`.registry`.
+"""
+
+from .base import Problem, config_help
+from .bumps import BumpsConfig, BumpsProblem
+from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
+from .lqr import LQRConfig, LQRProblem
+from .maze import MazeConfig, MazeProblem
+from .unicycle import UnicycleConfig, UnicycleProblem
 from .dynamics import UNICYCLE, Dynamics, single_integrator, single_integrator_dynamics, unicycle
 from .maze import Maze, generate_maze, grid_to_walls, walls_to_grid
 from .registry import ALIASES, FAMILIES, FamilySpec, make, make_from_config, resolve

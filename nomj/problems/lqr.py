@@ -25,7 +25,17 @@ Where this departs from the paper's text, and why:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+from nomj.config import documented
+
+from .base import Problem
+from .dynamics import single_integrator_dynamics
+from .ops import TorchOps
+from .tasks import LQRTask
+
 
 
 def closed_form(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0,
@@ -63,3 +73,83 @@ def optimal_cost(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: floa
     cz, sz = np.cosh(zeta * horizon), np.sinh(zeta * horizon)
     v = np.sqrt(q * r) * ((x0 ** 2 + y ** 2) * cz - 2.0 * x0 * y) / sz
     return float(v + lam * abs(y - xi))
+
+
+# --------------------------------------------------------------------------------------------
+# Scalar LQR (paper §Scaling Laws)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class LQRConfig:
+    dof: int = documented(2,
+        '2: (xi, x0); 3: (r, xi, x0), q = 1; 4: (q, r, xi, x0) (lambda = 1 in all)')
+    n_steps: int = documented(400,
+        'Euler steps (not stated by the paper; nomj: 400, where the exact discrete optimum is within '
+        '0.3 % (relative L2) of the closed form; at 100 it is 1.2 % away)')
+    horizon: float = documented(1.0,
+        'terminal time T (not stated by the paper; nomj: 1)')
+    xi_low: float = documented(-0.5,
+        'xi ~ U[xi_low, xi_high] (paper: [-0.5, 1.5])')
+    xi_high: float = documented(1.5,
+        'upper end of xi')
+    x0_low: float = documented(0.5,
+        'x0 ~ U[x0_low, x0_high] (paper: [0.5, 1])')
+    x0_high: float = documented(1.0,
+        'upper end of x0')
+    coef_low: float = documented(0.5,
+        'varying q, r ~ U[coef_low, coef_high] (paper: [0.5, 1])')
+    coef_high: float = documented(1.0,
+        'upper end of q, r')
+
+
+
+
+class LQRProblem(Problem):
+    """Scalar LQR with absolute-value terminal cost (paper §Scaling Laws; see :mod:`nomj.problems.lqr`).
+
+    * state ``x ∈ R``, control ``u = ẋ``;
+    * cost ``J = ∫_0^T (q x² + r u²) dt + λ |x(T) - ξ|`` — the paper prints ``λ(x(T) - ξ)²`` but its
+      closed form (and its remark on the absolute-value term) belong to ``λ|x(T) - ξ|``;
+    * DOF 2: ``ξ ~ U[-0.5, 1.5]``, ``x0 ~ U[0.5, 1]``, ``q = r = λ = 1``; DOF 3 also ``r ~ U[0.5, 1]``
+      (q = 1); DOF 4 also ``q ~ U[0.5, 1]``;
+    * ``T = 1`` and ``N = 400`` are nomj's choices (not stated): Euler's first-order error puts the
+      exact discrete optimum 1.2 % (relative L2) from the closed form at N = 100, 0.3 % at N = 400.
+    """
+
+    task_type = LQRTask
+    dynamics = single_integrator_dynamics(1)
+
+    def validate_config(self):
+        super().validate_config()
+        if self.config.dof not in (2, 3, 4):
+            raise ValueError(f"dof: must be 2, 3 or 4, got {self.config.dof!r}")
+
+    @property
+    def intrinsic_dim(self) -> int:
+        return self.config.dof - 1  # ξ, then r, then q; the paper's DOF is k + d
+
+    @property
+    def initial_dim(self) -> int:
+        return 1
+
+    def sample(self, rng) -> LQRTask:
+        c = self.config
+        xi = rng.uniform(c.xi_low, c.xi_high)
+        x0 = rng.uniform(c.x0_low, c.x0_high)
+        r = rng.uniform(c.coef_low, c.coef_high) if c.dof >= 3 else 1.0
+        q = rng.uniform(c.coef_low, c.coef_high) if c.dof >= 4 else 1.0
+        return LQRTask(x0=x0, xi=xi, q=q, r=r, lam=1.0)
+
+    def arrays(self, tasks, max_bumps=None, max_walls=None):
+        tasks = [self.check_task(t) for t in tasks]
+        return {"x0": np.array([[t.x0] for t in tasks]), "target": np.array([[t.xi] for t in tasks]),
+                "lqr": np.array([[t.x0, t.xi, t.q, t.r, t.lam] for t in tasks])}
+
+    def integrand(self, t, x, u, env, ops):
+        _, _, q, r, _ = ops.split(env["lqr"])
+        if ops is TorchOps:  # per-task coefficients (B,) against (B, N) trajectories
+            q, r = q.unsqueeze(-1), r.unsqueeze(-1)
+        return q * ops.split(x)[0] ** 2 + r * ops.split(u)[0] ** 2
+
+    def terminal(self, x_final, env, horizon, ops):
+        lam = ops.split(env["lqr"])[4]
+        return lam * ops.abs(ops.split(x_final - env["target"])[0])

@@ -21,7 +21,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tasks import Wall
+from nomj.config import documented
+
+from .base import Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, _pad_walls
+from .dynamics import single_integrator_dynamics
+from .tasks import MazeTask, Wall
+
+
+
 
 _MOVES = ((2, 0), (-2, 0), (0, 2), (0, -2))
 
@@ -212,3 +219,116 @@ def task_from_maze_map(maze_map):
                   for v in grid_to_walls(grid))
     strings = tuple("".join("0" if v else "1" for v in row) for row in grid)
     return MazeTask(centre("r"), centre("g"), walls, strings)
+
+
+# --------------------------------------------------------------------------------------------
+# Maze (paper §Maze Navigation, eq. Loss_maze)
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MazeConfig:
+    size: int = documented(5,
+        'maze width = height (odd; paper: 5, 7, 9)')
+    loop_factor: float = documented(0.4,
+        'loop coefficient of Algorithm maze (paper: 0.4)')
+    n_steps: int = documented(500,
+        'Euler steps N_t (paper Table hyper: 500)')
+    horizon: float = documented(1.0,
+        'terminal time T (not stated by the paper; nomj: 1)')
+    w_r: float = documented(1.0,
+        'weight of the kinetic energy (not stated; nomj: 1)')
+    w_B: float = documented(100.0,
+        "weight of the wall barrier ('large'; not stated; nomj: 100)")
+    w_T: float = documented(100.0,
+        "weight of |x(T)|^2 ('large'; not stated; nomj: 100)")
+    sharpness: float = documented(100.0,
+        'sigmoid sharpness lambda of eq. wall (not stated; nomj: 100)')
+    start: str = documented("corner",
+        "'corner': x0 = (1, 1), target (0, 0) (the paper); 'free': x0 uniform in a free cell (jitter "
+        "+-0.25 cell), target the centre of room (0, 0), and the maze closed by boundary walls (a room "
+        "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)")
+
+
+#: Boundary walls of the ``start='free'`` mazes: inner faces 0.005 inside the unit square (the maze
+#: grid fills it), 0.4 deep outside (as the delivery room, :data:`ROOM_WALLS`).
+MAZE_ROOM_WALLS = ((-0.4, 1.4, -0.4, 0.005), (-0.4, 1.4, 0.995, 1.4), (-0.4, 0.005, -0.4, 1.4),
+                   (0.995, 1.4, -0.4, 1.4))
+
+
+
+
+class MazeProblem(_QuadraticBarrierCost, Problem):
+    """Single integrator through a random maze (paper eq. ``Loss_maze``, Algorithm ``maze``).
+
+    * state ``x ∈ [0,1]²``, control ``u = ẋ``; start ``x0 = (1, 1)``, target ``(0, 0)`` (paper);
+    * cost ``J = w_r ∫ ½|u|² dt + w_B ∫ B(x) dt + w_T |x(T)|²``, B the sum of sigmoid walls;
+    * tasks: a ``size × size`` maze (Algorithm ``maze``, loop factor 0.4) merged into rectangles;
+    * the paper gives no weights, horizon or sharpness for this task: nomj uses ``w_r = 1``,
+      ``w_B = w_T = 100``, ``T = 1``, ``λ = 100`` (wall transition width 0.01, a tenth of a 9×9
+      cell), and ``N_t = 500`` (Table ``hyper``).
+    """
+
+    task_type = MazeTask
+    dynamics = single_integrator_dynamics(2)
+
+    def validate_config(self):
+        super().validate_config()
+        c = self.config
+        if not isinstance(c.size, int) or c.size < 3:
+            raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
+        _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"),
+                      unit_interval=("loop_factor",))
+        if c.start not in ("corner", "free"):
+            raise ValueError(f"start: must be 'corner' or 'free', got {c.start!r}")
+
+    #: the most merged wall rectangles of a maze of each size: the maximum over 20,000 seeded
+    #: mazes (seed 2026) plus one; the NLP baseline pads its wall parameters to it (seed 0's maze
+    #: has 12 walls at 9x9, held-out mazes up to 16)
+    MAX_WALLS = {5: 5, 7: 10, 9: 17}
+
+    @property
+    def max_walls(self) -> int:
+        """Wall rectangles a task of this family can have (sizes outside :data:`MAX_WALLS`: the
+        bound pillars + uncarved connectors of the grid, which every merged rectangle contains)."""
+        n = self.config.size
+        extra = len(MAZE_ROOM_WALLS) if self.config.start == "free" else 0
+        if n in self.MAX_WALLS:
+            return self.MAX_WALLS[n] + extra
+        rooms, pillars = ((n + 1) // 2) ** 2, ((n - 1) // 2) ** 2
+        connectors = 2 * ((n + 1) // 2) * ((n - 1) // 2)
+        return pillars + connectors - (rooms - 1) + extra
+
+    @property
+    def intrinsic_dim(self) -> int:
+        # A maze is discrete: count the room-connecting wall cells that DFS may carve.
+        n = self.config.size // 2 + 1
+        return 2 * n * (n - 1)
+
+    @property
+    def initial_dim(self) -> int:
+        return 0
+
+    def sample(self, rng) -> MazeTask:
+        c = self.config
+        maze = generate_maze(c.size, c.size, rng, loop_factor=c.loop_factor)
+        if c.start == "corner":
+            return MazeTask((1.0, 1.0), (0.0, 0.0), tuple(maze.walls()), maze.grid_strings())
+        grid = maze.grid_strings()  # rows bottom-up, '0' free
+        free = [(x, y) for y, row in enumerate(grid) for x, ch in enumerate(row) if ch == "0" and (x, y) != (0, 0)]
+        cx, cy = free[int(rng.integers(len(free)))]
+        jx, jy = rng.uniform(-0.25, 0.25, 2)
+        n = c.size
+        x0 = ((cx + 0.5 + jx) / n, (cy + 0.5 + jy) / n)
+        walls = tuple(maze.walls()) + tuple(Wall(*w) for w in MAZE_ROOM_WALLS)
+        return MazeTask(x0, (0.5 / n, 0.5 / n), walls, grid)
+
+    def arrays(self, tasks, max_bumps=None, max_walls=None):
+        tasks = [self.check_task(t) for t in tasks]
+        out = {"x0": np.array([t.x0 for t in tasks]), "target": np.array([t.target for t in tasks])}
+        out.update(_pad_walls(tasks, max_walls))
+        return out
+
+    def barrier(self, t, x, env, ops):
+        return _env_barrier(self, t, x, env, ops, 2, "density", self.config.sharpness)
+
+    def weights(self):
+        return self.config.w_r, self.config.w_B, self.config.w_T

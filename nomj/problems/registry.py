@@ -11,9 +11,13 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
+from .base import Problem
+from .bumps import BumpsConfig, BumpsProblem
+from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
+from .lqr import LQRConfig, LQRProblem
+from .maze import MazeConfig, MazeProblem
 from .tasks import Wall
-from .core import (DELIVERY_WALLS, ROOM_WALLS, BumpsConfig, BumpsProblem, DeliveryConfig, DeliveryProblem, LQRConfig,
-                   LQRProblem, MazeConfig, MazeProblem, Problem, UnicycleConfig, UnicycleProblem)
+from .unicycle import UnicycleConfig, UnicycleProblem
 
 
 @dataclass(frozen=True)

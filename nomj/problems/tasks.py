@@ -74,7 +74,7 @@ class Bump:
 
 
 #: Walls lie in this square (paper units) and overlap the unit square: a room's boundary walls
-#: reach outside the unit square (``nomj.problems.core.ROOM_WALLS``).
+#: reach outside the unit square (``nomj.problems.delivery.ROOM_WALLS``).
 WALL_BOUNDS = (-0.5, 1.5)
 
 

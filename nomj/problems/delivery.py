@@ -1,0 +1,316 @@
+"""Free-terminal-time unicycle delivery in a walled room (paper §MPC, eq. free_time_loss, Appendix D)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nomj.config import documented
+
+from .barriers import BUMP_NORMALIZATIONS
+from .dynamics import UNICYCLE
+from .tasks import (Bump, DeliveryTask, Wall)
+
+from .base import (Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm)
+
+
+# --------------------------------------------------------------------------------------------
+# Free-terminal-time delivery (paper §MPC, eq. free_time_loss, Appendix D)
+# --------------------------------------------------------------------------------------------
+#: Appendix D's three fixed walls, read as [x_left, x_right, y_bottom, y_top].
+DELIVERY_WALLS = ((0.1, 0.25, 0.4, 0.43), (0.5, 0.7, 0.67, 0.7), (0.6, 0.63, 0.2, 0.3))
+#: Thickness of the room's boundary walls inside the unit square, paper units (0.2 m).
+ROOM_WALL_THICKNESS = 0.02
+#: How far the boundary walls reach outside the unit square (4 m): the room is cut out of a solid.
+ROOM_WALL_OUTSIDE = 0.4
+#: The room (issue 9): four boundary walls whose inner faces lie ``ROOM_WALL_THICKNESS`` inside the
+#: unit square, so that the paper's domain is a room a robot cannot leave (free interior
+#: ``[0.02, 0.98]²``). They reach ``ROOM_WALL_OUTSIDE`` beyond it: the sigmoid barrier is flat and
+#: vanishes behind a wall, and behind thin (0.02 and 0.12) walls IPOPT found plans that left the
+#: room through them, to fix the terminal heading outside or driven out by a pedestrian's bump
+#: (measured on ``delivery-robot-v3``); no plan crosses 0.5 of wall.
+_lo, _hi = -ROOM_WALL_OUTSIDE, 1.0 + ROOM_WALL_OUTSIDE
+ROOM_WALLS = ((_lo, _hi, _lo, ROOM_WALL_THICKNESS), (_lo, _hi, 1.0 - ROOM_WALL_THICKNESS, _hi),
+              (_lo, ROOM_WALL_THICKNESS, _lo, _hi), (1.0 - ROOM_WALL_THICKNESS, _hi, _lo, _hi))
+
+
+@dataclass(frozen=True)
+class DeliveryConfig:
+    n_steps: int = documented(80,
+        'Euler steps N_t (paper App. D: 80)')
+    w1: float = documented(1.0,
+        'weight of ∫|u|^2 (paper: 1)')
+    w2: float = documented(400.0,
+        'weight of ∫B (paper: 400)')
+    w3: float = documented(200.0,
+        'weight of ||x(T) - x_T|| (paper: 200)')
+    w4: float = documented(2.0,
+        'weight of T (paper: 2)')
+    walls: tuple = documented(DELIVERY_WALLS,
+        'known walls [x_left, x_right, y_bottom, y_top] (paper App. D: three walls)')
+    max_bumps: int = documented(2,
+        'number of pedestrians ~ U{0..max_bumps} (paper: up to 2)')
+    sigma: float = documented(0.02,
+        'pedestrian bump std (paper: 0.02)')
+    center_low: float = documented(0.25,
+        'pedestrian centres ~ U([center_low, center_high]^2) (paper: [0.25, 0.8])')
+    center_high: float = documented(0.8,
+        'upper end of the centre box')
+    wall_clearance: float = documented(3.0,
+        'a pedestrian overlaps a wall (and is resampled) when its centre is within wall_clearance*sigma of it (the paper does not define overlap; nomj: 3 sigma)')
+    sharpness: float = documented(100.0,
+        'sigmoid sharpness lambda of the walls (not stated; nomj: 100)')
+    bump_normalization: str = documented("density",
+        "'density' (paper eq. gauss, peak 1/(2 pi sigma^2) ≈ 398) or 'peak' (peak 1)")
+    start_low: tuple[float, float] = documented((0.0, 0.0),
+        'start (x, y) ~ U(start_low, start_high) (not stated; nomj: [0, 0.1]^2), v0 = 0')
+    start_high: tuple[float, float] = documented((0.1, 0.1),
+        'upper corner of the start box')
+    goal_low: tuple[float, float] = documented((0.9, 0.9),
+        'target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0')
+    goal_high: tuple[float, float] = documented((1.0, 1.0),
+        'upper corner of the target box')
+    bump_height: float = documented(1.0, "pedestrian bump height h (paper: 1)")
+    near_start: float = documented(0.0, "probability that a pedestrian is placed near the start, "
+                                   "||c - x0||_inf <= near_start_radius (outside its 1.5 sigma disc) instead of "
+                                   "U([center_low, center_high]^2): the situation MPC replans in, where a "
+                                   "pedestrian is visible only when it is near (0 = the paper's placement)")
+    near_start_radius: float = documented(0.15, "half-width of the box around the start for near-start pedestrians "
+                                          "(the sensing range R)")
+    near_start_placement: str = documented("box", "near-start pedestrians: 'box' (uniform in the box around the "
+                                           "start) or 'ahead' (on the straight line to the target, U[1.5 sigma, "
+                                           "near_start_radius] from the start, offset sideways by U[-path_offset, "
+                                           "path_offset]; the full reference path costs ~1 ms a task, too slow for "
+                                           "training batches)")
+    start_region: str = documented("box",
+        "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
+        "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
+        "controller replans from; 'mixed': each task draws 'box' or 'free' with probability 1/2")
+    start_speed_high: float = documented(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
+    start_clearance: float = documented(0.03, "'free' starts keep this distance from walls and pedestrian centres")
+    heading_low: float = documented(0.0,
+        'start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])')
+    heading_high: float = documented(math.pi / 2,
+        'upper end of the headings')
+    norm_eps: float = documented(1e-3,
+        "||e|| is evaluated as sqrt(|e|^2 + eps^2): differentiable at e = 0, and IPOPT converges "
+        "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2")
+    min_bumps: int = documented(0, "number of pedestrians ~ U{min_bumps..max_bumps} (paper: 0)")
+    pedestrian_placement: str = documented("box",
+        "'box': centres ~ U([center_low, center_high]^2) (the paper); 'path': on the way — at an arc-length "
+        "fraction U[path_fraction_low, path_fraction_high] of the shortest path from start to target among "
+        "the walls grown by path_clearance (nomj.problems.paths), offset sideways by U[-path_offset, path_offset]")
+    path_clearance: float = documented(0.06, "'path' placement: the reference path keeps this distance from every wall "
+                                       "(the robot radius plus a planner's berth, 0.6 m)")
+    path_offset: float = documented(0.03, "'path' placement: largest sideways offset of a pedestrian from the reference "
+                                    "path (0.3 m: the pedestrian's disc still covers the path)")
+    path_fraction_low: float = documented(0.2, "'path' placement: pedestrians stand beyond this fraction of the path")
+    path_fraction_high: float = documented(0.85, "'path' placement: ... and before this one")
+    hidden_radius: float = documented(0.0, "pedestrians keep ||c - x0||_inf > hidden_radius (with the sensing range "
+                                      "R = 0.15 below it, no pedestrian is visible from the start; 0 = no constraint)")
+    target_clearance: float = documented(0.0, "pedestrians keep this distance from the target position (0 = none)")
+    horizon_max: float = documented(20.0, "upper bound of T in the NLP baselines. The Euler grid (N steps) sees the "
+                                    "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
+                                    "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)")
+    free_low: float = documented(0.0, "'free' starts: (x, y) ~ U([free_low, free_high]^2) away from obstacles")
+    free_high: float = documented(1.0, "upper end of the 'free' start square")
+
+
+
+
+class DeliveryProblem(Problem):
+    """Free-terminal-time unicycle delivery (paper eq. ``free_time_loss``, Appendix D).
+
+    * state ``(x, y, φ, v)``, control ``(u, a)``, and the terminal time ``T > 0`` is a decision
+      variable (``Δt = T/N``, ``N = 80``);
+    * cost ``J = w1 ∫|u|² dt + w2 ∫B dt + w3 ‖x(T) - x_T‖ + w4 T`` with ``w1 = 1``, ``w2 = 400``,
+      ``w3 = 200``, ``w4 = 2`` (paper). Note the paper writes ``|u|²`` without the ½ of eq. ``car``
+      and a non-squared norm over the full state; nomj keeps both, smoothing the norm as
+      ``√(|e|² + ε²)`` with ε = 1e-3: the exact norm has a kink at the target where the optimum
+      sits, and IPOPT hit its iteration limit on 5 of 6 sampled tasks with ε = 1e-6 but converged on
+      all of them with ε = 1e-3 (the smoothing changes J by at most ``w3·ε = 0.2``);
+    * B: the three fixed walls of Appendix D (sigmoid, λ = 100) plus up to two pedestrians,
+      ``c ~ U([0.25, 0.8]²)``, ``σ = 0.02``, resampled while within 3σ of a wall;
+      ``bump_normalization`` selects the paper's density or a peak-1 bump (see issue 5);
+    * start and target are not stated by the paper: nomj draws the start in ``[0, 0.1]²`` and the
+      target in ``[0.9, 1]²``, headings ``U[0, π/2]``, zero speeds;
+    * the room families (``delivery-v2``, ``delivery-onpath-v1``, ``delivery-robot-v3``) add the
+      four boundary walls :data:`ROOM_WALLS` and move start and target inside the room;
+      ``pedestrian_placement = 'path'`` stands pedestrians on the walls-only shortest route
+      (:meth:`reference_path`), where the robot meets them.
+    """
+
+    task_type = DeliveryTask
+    dynamics = UNICYCLE
+    free_time = True
+
+    def validate_config(self):
+        super().validate_config()
+        c = self.config
+        for i, w in enumerate(c.walls):
+            Wall(*w).validated(f"walls[{i}]")
+        if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
+            raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
+        _check_fields(c, positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
+                      nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"))
+        if c.bump_normalization not in BUMP_NORMALIZATIONS:
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
+                             f"got {c.bump_normalization!r}")
+        if c.start_region not in ("box", "free", "mixed"):
+            raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
+        if c.near_start_placement not in ("box", "ahead"):
+            raise ValueError(f"near_start_placement: must be 'box' or 'ahead', got {c.near_start_placement!r}")
+        if c.pedestrian_placement not in ("box", "path"):
+            raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
+        if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
+            raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
+        _check_fields(c, nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
+                      unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"))
+        if not c.path_fraction_low <= c.path_fraction_high:
+            raise ValueError(f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, "
+                             f"got {c.path_fraction_low}")
+        if not c.free_low < c.free_high:
+            raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
+        _check_fields(c, unit_interval=("near_start",))
+        for lo, hi in (("start_low", "start_high"), ("goal_low", "goal_high")):
+            a, b = getattr(c, lo), getattr(c, hi)
+            if not all(0 <= x <= 1 for x in (*a, *b)):
+                raise ValueError(f"{lo}/{hi}: must lie in the unit square [0, 1]^2, got {a} / {b}")
+            if not all(x <= y for x, y in zip(a, b)):
+                raise ValueError(f"{lo}: must be <= {hi} = {b} componentwise, got {a}")
+
+    @property
+    def intrinsic_dim(self) -> int:
+        # 2 per pedestrian centre (σ and h are fixed; the walls are fixed)
+        return 2 * self.config.max_bumps
+
+    @property
+    def initial_dim(self) -> int:
+        return 6  # start (x, y, φ) and target (x, y, φ)
+
+    @property
+    def walls(self) -> tuple[Wall, ...]:
+        return tuple(Wall(*w) for w in self.config.walls)
+
+    def overlaps_wall(self, center) -> bool:
+        limit = self.config.wall_clearance * self.config.sigma
+        return any(w.distance(center) < limit for w in self.walls)
+
+    def sample(self, rng) -> DeliveryTask:
+        c = self.config
+        goal = rng.uniform(c.goal_low, c.goal_high)
+        target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
+        if c.pedestrian_placement == "path":
+            return self._sample_on_path(rng, target)
+        if c.near_start > 0:  # the start first, then pedestrians that may stand near it
+            x0 = self._sample_start(rng, ())
+            start = np.asarray(x0[:2])
+            bumps = []
+            heading = (goal - start) / max(float(np.hypot(*(goal - start))), 1e-9)
+            for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
+                near = rng.uniform() < c.near_start
+                for attempt in range(10_000):
+                    if near and c.near_start_placement == "ahead" and attempt < 200:  # on the way (else: box)
+                        d = rng.uniform(1.5 * c.sigma, c.near_start_radius)
+                        center = start + d * heading + rng.uniform(-c.path_offset, c.path_offset) * np.array(
+                            [-heading[1], heading[0]])
+                        ok = bool(np.all((center >= 0) & (center <= 1))) and np.hypot(*(center - goal)) > 1.5 * c.sigma
+                    elif near:
+                        center = start + rng.uniform(-c.near_start_radius, c.near_start_radius, 2)
+                        ok = bool(np.all((center >= 0) & (center <= 1)))
+                    else:
+                        center = rng.uniform(c.center_low, c.center_high, 2)
+                        ok = True
+                    if ok and not self.overlaps_wall(center) and np.hypot(*(center - start)) > 1.5 * c.sigma:
+                        break
+                else:
+                    raise RuntimeError("delivery sampler: no pedestrian position clear of the walls and the start")
+                bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
+            return DeliveryTask(x0, target, self.walls, tuple(bumps))
+        bumps = []
+        for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
+            for _attempt in range(10_000):
+                center = rng.uniform(c.center_low, c.center_high, 2)
+                if not self.overlaps_wall(center):
+                    break
+            else:
+                raise RuntimeError("delivery sampler: no pedestrian position clear of the walls")
+            bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
+        return DeliveryTask(self._sample_start(rng, bumps), target, self.walls, tuple(bumps))
+
+    def reference_path(self, x0, target) -> np.ndarray:
+        """The walls-only route from ``x0`` to ``target`` that ``'path'`` placement puts pedestrians on:
+        the shortest path among the walls grown by ``path_clearance`` (:mod:`nomj.problems.paths`)."""
+        from .paths import shortest_path
+        return shortest_path(x0[:2], target[:2], self.walls, self.config.path_clearance)
+
+    def _sample_on_path(self, rng, target) -> DeliveryTask:
+        """Pedestrians on the way (``pedestrian_placement = 'path'``): each on the reference path, hidden
+        from the start, clear of the walls, the target and each other. A start whose path offers no
+        such place (it runs along walls) is drawn again."""
+        from .paths import point_at_fraction
+        c = self.config
+        goal = np.asarray(target[:2])
+        for _task_attempt in range(1000):
+            x0 = self._sample_start(rng, ())
+            start = np.asarray(x0[:2])
+            path = self.reference_path(start, goal)
+            bumps: list[Bump] = []
+            for _ in range(int(rng.integers(c.min_bumps, c.max_bumps + 1))):
+                for _attempt in range(200):
+                    point, tangent = point_at_fraction(path, rng.uniform(c.path_fraction_low, c.path_fraction_high))
+                    center = point + rng.uniform(-c.path_offset, c.path_offset) * np.array([-tangent[1], tangent[0]])
+                    ok = (bool(np.all((center >= 0) & (center <= 1))) and not self.overlaps_wall(center)
+                          and np.max(np.abs(center - start)) > c.hidden_radius
+                          and np.hypot(*(center - goal)) > c.target_clearance
+                          and all(np.hypot(*(center - np.asarray(b.center))) > 4 * c.sigma for b in bumps))
+                    if ok:
+                        bumps.append(Bump(tuple(float(v) for v in center), c.sigma, c.bump_height))
+                        break
+                else:
+                    break  # this path has no room for the pedestrian: draw another start
+            else:
+                return DeliveryTask(x0, target, self.walls, tuple(bumps))
+        raise RuntimeError("delivery sampler: no start whose path has room for its pedestrians (clear of the walls, "
+                           "the start and the target); relax wall_clearance, hidden_radius or target_clearance")
+
+    def _sample_start(self, rng, bumps) -> tuple:
+        c = self.config
+        region = c.start_region
+        if region == "mixed":
+            region = "free" if rng.uniform() < 0.5 else "box"
+        if region == "free":
+            for _attempt in range(10_000):
+                start = rng.uniform(c.free_low, c.free_high, 2)
+                clear = all(w.distance(start) >= c.start_clearance for w in self.walls) and all(
+                    np.hypot(*(start - np.asarray(b.center))) >= c.start_clearance + 2 * c.sigma for b in bumps)
+                if clear:
+                    break
+            heading = rng.uniform(-math.pi, math.pi)
+        else:
+            start = rng.uniform(c.start_low, c.start_high)
+            heading = rng.uniform(c.heading_low, c.heading_high)
+        speed = rng.uniform(0.0, c.start_speed_high) if c.start_speed_high > 0 else 0.0
+        return (start[0], start[1], heading, speed)
+
+    def arrays(self, tasks, max_bumps=None, max_walls=None):
+        tasks = [self.check_task(t) for t in tasks]
+        out = {"x0": np.array([t.x0 for t in tasks]), "target": np.array([t.target for t in tasks])}
+        out.update(_pad_walls(tasks, max_walls))
+        out.update(_pad_bumps(tasks, 2, max_bumps if max_bumps is not None else self.config.max_bumps,
+                              moving=any(b.velocity is not None for t in tasks for b in t.bumps)))
+        return out
+
+    def barrier(self, t, x, env, ops):
+        return _env_barrier(self, t, x, env, ops, 2, self.config.bump_normalization, self.config.sharpness)
+
+    def integrand(self, t, x, u, env, ops):
+        c = self.config
+        return c.w1 * _sq_norm(ops.split(u)) + c.w2 * self.barrier(t, x, env, ops)
+
+    def terminal(self, x_final, env, horizon, ops):
+        c = self.config
+        dist = ops.sqrt(_sq_norm(ops.split(x_final - env["target"])) + c.norm_eps ** 2)
+        return c.w3 * dist + c.w4 * horizon
