@@ -19,35 +19,6 @@ from pathlib import Path
 import numpy as np
 
 
-def reference_time(spec, task, solver=None) -> float | None:
-    """``T*`` (s) of the full-information NLP on the robot's view of the task."""
-    from nomj.problems import make
-    from nomj.solvers import NLPSolver
-    from nomj.units import DEFAULT_UNITS
-
-    from .episodes import planner_family, planning_view
-
-    problem = make(planner_family(spec))
-    solver = solver or NLPSolver(problem, "ipopt")
-    plan = solver.solve_multistart(planning_view(spec)(task), k=4, seed=spec.seed)
-    if not plan.success:
-        return None
-    return float(DEFAULT_UNITS.to_si_time(plan.horizon))
-
-
-def episode_time_limit(spec, t_ref: float | None) -> float:
-    """The episode's time limit, s: ``spec.max_time`` when set, else the default of
-    :func:`nomj.eval.episodes.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
-    full-information optimum alone takes longer — the same limit for every controller."""
-    from nomj.problems import make
-
-    from .episodes import default_time_limit
-    if spec.max_time:
-        return spec.max_time
-    default = default_time_limit(make(spec.family))
-    return max(default, 1.5 * t_ref + 20.0) if t_ref else default
-
-
 def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: bool = True,
              out_dir=None, video: bool = False, workers: int | None = 1, backend: str = "pool",
              address: str | None = None, resume: bool = True) -> dict:

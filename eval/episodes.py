@@ -8,185 +8,20 @@ room, one or two pedestrians on the way); the planner works on the *robot's view
 
 from __future__ import annotations
 
-from nomj.config import documented
 
 import dataclasses
 import datetime as _dt
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from nomj.sim.physics import Disturbances, PhysicsParams
 
-CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
-#: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
-FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
-SENSORS = ("radius", "lidar", "full")
-#: The family whose operator/NLP plans for the robot in a task of the key family.
-MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2", "maze7-v2", "maze9-v2")
-PLANNER_FAMILY = {**{f: f for f in MAZE_FAMILIES},
-                  "delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
-                  "delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
-#: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
-DEFAULT_FAMILY = "delivery-onpath-v1"
-#: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
-#: which a pedestrian on the way becomes visible within range and the robot replans around it;
-#: ``tests/test_room.py`` checks that it has a detection and a replan.
-MAIN_SEED = 3
-#: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
-MAZE_TIME_LIMIT = 120.0
-#: maze planners see the walls grown by this much (paper units; 0 = the true walls: growing them
-#: by the robot radius, 0.018, or 0.03 changed nothing on 16 selection mazes, seeds 8000-8015)
-MAZE_WALL_MARGIN = 0.0
-
-
-
-
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """Everything that defines an episode run; written as ``config.json`` beside the results."""
-
-    family: str = documented(DEFAULT_FAMILY, "task family: delivery-onpath-v1 (the room, pedestrians on the way), "
-                             "delivery-v2 (the room, the paper's pedestrian placement), delivery-v1 (no room) or "
-                             "unicycle-v1")
-    controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
-    seed: int = documented(MAIN_SEED, "seed of the task (and of sensor/physics noise)")
-    planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")
-    checkpoint: str = documented("", "operator checkpoint (default: the shipped one of the planner family)")
-    sensing: str = documented("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
-    sensing_radius: float = documented(0.15, "R, paper units (1.5 m); lidar range too")
-    lidar_rays: int = documented(72, "lidar: number of rangefinders in the ring")
-    lidar_noise: float = documented(0.0, "lidar: std of range noise, m")
-    lidar_dropout: float = documented(0.0, "lidar: probability that a ray's return is dropped")
-    replan_every: float = documented(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
-    replan_on_detection: bool = documented(True, "MPC: also replan when the visible pedestrians change")
-    terminal_radius: float = documented(0.0, "MPC: a terminal controller drives straight at the target within this "
-                                "distance (paper units; 0 = off, the planner runs to the end)")
-    keep_better: bool = documented(True, "MPC: follow the lower-cost of the new plan and the previous plan's tail "
-                                   "(J under the current view; NLP-MPC re-solves from cold starts first)")
-    pedestrian_speed: float = documented(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
-    max_time: float = documented(0.0, "episode time limit, s (0 = as nomj eval: max(95 s, 1.5 T* + 20 s) with T* "
-                                      "the full-information NLP's optimal time; fixed-time tasks 1.5 x the horizon + 20 s)")
-    control_dt: float = documented(0.05, "tracking control period, s")
-    goal_tolerance: float = documented(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
-    video: bool = documented(True, "render video.mp4")
-    fps: int = documented(20, "video frame rate")
-    speed: float = documented(4.0, "video: simulated seconds per video second")
-    width: int = documented(640, "video width")
-    height: int = documented(480, "video height")
-    camera: str = documented("top", "video camera: top or chase")
-    physics: PhysicsParams = field(default_factory=PhysicsParams, metadata={"help": "the MuJoCo model's mismatch"})
-    disturbances: Disturbances = field(default_factory=Disturbances,
-                                       metadata={"help": "the loop's mismatch: delays, noise, dropout, pushes, patches"})
-    fault_injection: str = documented("", "harness self-test only: nan-plan (the planner returns NaN controls), "
-                                          "solver-failure (the planner raises) or kill-worker (the sweep worker dies)")
-
-    def __post_init__(self):  # specs read back from JSON carry dicts; every spec is checked at birth
-        for name, cls in (("physics", PhysicsParams), ("disturbances", Disturbances)):
-            v = getattr(self, name)
-            if isinstance(v, dict):
-                known = {f.name for f in dataclasses.fields(cls)}
-                unknown = sorted(set(v) - known)
-                if unknown:
-                    raise ValueError(f"{name}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
-                object.__setattr__(self, name, cls(**v))
-        self.validate()
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "EpisodeSpec":
-        """The spec of ``dataclasses.asdict(spec)`` (a ``config.json``'s ``episode``), every name checked."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"episode spec: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
-        return cls(**d)
-
-    #: (low, high) of every number a user can set; ``None``: unbounded on that side (finite always)
-    RANGES = {"seed": (0, 2 ** 63 - 1), "sensing_radius": (1e-6, 1.5), "lidar_rays": (1, 1440),
-              "lidar_noise": (0.0, 1.0), "lidar_dropout": (0.0, 0.999), "replan_every": (1e-3, 2.5),
-              "terminal_radius": (0.0, 1.5), "pedestrian_speed": (0.0, 5.0), "max_time": (0.0, 3600.0),
-              "control_dt": (0.005, 1.0), "goal_tolerance": (1e-6, 0.5), "fps": (1, 120), "speed": (0.05, 100.0),
-              "width": (16, 4096), "height": (16, 4096)}
-
-    def validate(self):
-        """Check every field (type, finiteness, range, names); the message names the field."""
-        for f in dataclasses.fields(self):
-            v, d = getattr(self, f.name), f.default
-            if isinstance(d, bool) and not isinstance(v, bool):
-                raise ValueError(f"{f.name}: must be true or false, got {v!r}")
-            if isinstance(d, (int, float)) and not isinstance(d, bool):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or (isinstance(d, int) and not isinstance(v, int)):
-                    raise ValueError(f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}")
-                if not np.isfinite(v):
-                    raise ValueError(f"{f.name}: must be finite, got {v!r}")
-                lo, hi = self.RANGES.get(f.name, (None, None))
-                if (lo is not None and v < lo) or (hi is not None and v > hi):
-                    raise ValueError(f"{f.name}: must lie in [{lo}, {hi}], got {v!r}")
-            if isinstance(d, str) and not isinstance(v, str):
-                raise ValueError(f"{f.name}: must be a string, got {v!r}")
-        if self.camera not in ("top", "chase"):
-            raise ValueError(f"camera: must be 'top' or 'chase', got {self.camera!r}")
-        if self.planner not in ("", "operator", "ipopt", "fatrop"):
-            raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {self.planner!r}")
-        if self.planner and self.controller != "open-loop":
-            raise ValueError(f"planner: only the open-loop controller takes a planner; {self.controller} has its own")
-        if self.checkpoint and not Path(self.checkpoint).is_file():
-            raise ValueError(f"checkpoint: no such file {self.checkpoint!r}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller: unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
-        if self.sensing not in SENSORS:
-            raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
-        from nomj.problems import resolve
-        fid = resolve(self.family)
-        if fid not in PLANNER_FAMILY:
-            raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
-        if fid in MAZE_FAMILIES:
-            from nomj.problems import make
-            allowed = ("open-loop", "no-mpc", "no-mpc+nlp") if make(fid).config.start == "free" else ("open-loop",)
-            if self.controller not in allowed:
-                raise ValueError(f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
-                                 f"robot's position: the free-start family maze5-v2), not {self.controller}")
-        if self.controller != "open-loop" and fid == "unicycle-v1":
-            raise ValueError(f"controller: {self.controller} runs the free-time delivery tasks; use --family "
-                             f"{DEFAULT_FAMILY}")
-        if not self.sensing_radius > 0:
-            raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
-        if self.fault_injection not in FAULTS:
-            raise ValueError(f"fault_injection: must be one of {', '.join(repr(f) for f in FAULTS)}, "
-                             f"got {self.fault_injection!r}")
-        if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
-            raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
-
-
-def planner_family(spec: EpisodeSpec) -> str:
-    from nomj.problems import resolve
-    return PLANNER_FAMILY[resolve(spec.family)]
-
-
-def is_maze(spec: EpisodeSpec) -> bool:
-    from nomj.problems import resolve
-    return resolve(spec.family) in MAZE_FAMILIES
-
-
-def planning_view(spec: EpisodeSpec):
-    """``task -> task`` the planners of ``spec`` see: :func:`nomj.sim.scene.robot_view` with the
-    pedestrians of the planner family (its height, and its σ, the true σ grown by the margin).
-    Mazes: the task itself (the maze operators are trained on the true walls; the corridors are
-    5.5 robot diameters wide at 5x5)."""
-    import functools
-
-    from nomj.problems import FAMILIES, resolve
-    if is_maze(spec):
-        from nomj.problems.tasks import replace_validated
-        margin = MAZE_WALL_MARGIN
-        return lambda task: replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
-    from nomj.sim.scene import robot_view
-    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
-    return functools.partial(robot_view, pedestrian_height=planner.bump_height,
-                             pedestrian_margin=1.5 * (planner.sigma - truth.sigma))
-
+from .limits import time_limit
+# the episode API is importable from here: the spec and what derives from it live in .spec
+from .spec import (CONTROLLERS, DEFAULT_FAMILY, FAULTS, MAIN_SEED, MAZE_FAMILIES, MAZE_WALL_MARGIN,  # noqa: F401
+                   PLANNER_FAMILY, SENSORS, EpisodeSpec, is_maze, planner_family, planning_view, sample_task)
 
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.planners import NLPPlanner, OperatorPlanner
@@ -231,7 +66,7 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
             planner = FaultyPlanner(planner or make_planner(spec, kind), spec.fault_injection)
     view = planning_view(spec)
     if is_maze(spec):
-        from .maze import MazeOpenLoop, MazeReplanner
+        from nomj.controllers.maze import MazeOpenLoop, MazeReplanner
         kind = spec.planner or "operator"
         if spec.controller == "open-loop":
             return MazeOpenLoop(planner or make_planner(spec, kind), units, view)
@@ -262,20 +97,6 @@ def make_sensor(spec: EpisodeSpec):
     if spec.sensing == "lidar":
         return LidarSensor(noise=spec.lidar_noise, dropout=spec.lidar_dropout, seed=spec.seed)
     return None
-
-
-def sample_task(spec: EpisodeSpec):
-    """The seeded task of an episode (pedestrian velocities drawn after the task, same seed)."""
-    from nomj.problems import make
-    problem = make(spec.family)
-    rng = np.random.default_rng(spec.seed)
-    task = problem.sample(rng)
-    if spec.pedestrian_speed > 0 and getattr(task, "bumps", ()):
-        bumps = tuple(dataclasses.replace(b, velocity=tuple(rng.uniform(-spec.pedestrian_speed,
-                                                                         spec.pedestrian_speed, 2)))
-                      for b in task.bumps)
-        task = dataclasses.replace(task, bumps=bumps)
-    return problem, task
 
 
 def pedestrian_motion(task, units):
@@ -338,13 +159,6 @@ class EpisodeRun:
     spec: object = None
 
 
-def default_time_limit(problem, units=None) -> float:
-    """1.5 x the horizon (free-time problems: 2.5 paper units, 50 s) + 20 s."""
-    from nomj.units import DEFAULT_UNITS
-    units = units or DEFAULT_UNITS
-    return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
-
-
 def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True,
         t_ref: float | None = None) -> EpisodeRun:
     """Run, record and (optionally) render one episode under ``out_root/<id>/``.
@@ -366,17 +180,7 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
                            lidar_range=spec.sensing_radius * units.length)
     scene = build_scene(task, units, options)
     controller = make_controller(spec, units, planner)
-    max_time = spec.max_time
-    if not max_time:  # the limit `nomj eval delivery` gives the same task: from the NLP's optimal T*
-        if problem.free_time:
-            from .delivery import episode_time_limit, reference_time
-            if t_ref is None:
-                t_ref = reference_time(spec, task)
-            max_time = episode_time_limit(spec, t_ref)
-        elif is_maze(spec):
-            max_time = MAZE_TIME_LIMIT
-        else:
-            max_time = default_time_limit(problem, units)
+    max_time, t_ref = time_limit(spec, problem, task, t_ref)
     config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
                            seed=spec.seed)
     sensor = make_sensor(spec)

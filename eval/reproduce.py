@@ -124,7 +124,9 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: i
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
 
-    from .maze import obstacle_loss, wall_crossing
+    from nomj.controllers.maze import wall_crossing
+
+    from .maze import obstacle_loss
     from .solve import operator_plans
     n = n_tasks or 30
     plt = pyplot()

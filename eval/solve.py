@@ -119,7 +119,8 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
             out["methods"][name]["latency"] = _percentiles([p.wall_s for p in plans])
             out["methods"][name]["mean_iterations"] = float(np.mean([p.iterations for p in plans]))
     if tasks and hasattr(tasks[0], "walls") and not hasattr(tasks[0], "bumps"):  # mazes: crossings, ∫B
-        from .maze import obstacle_loss, wall_crossing
+        from nomj.controllers.maze import wall_crossing
+        from .maze import obstacle_loss
         for name, plans in all_methods.items():
             cross = [wall_crossing(p.states, t.walls) is not None for t, p in zip(tasks, plans)]
             loss = [obstacle_loss(problem, t, p.states, p.horizon) for t, p in zip(tasks, plans)]

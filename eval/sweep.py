@@ -137,7 +137,7 @@ def reference_entry(payload: dict) -> float | None:
     from nomj.problems import make
     from nomj.solvers import NLPSolver
 
-    from .delivery import reference_time
+    from .limits import reference_time
     from .episodes import EpisodeSpec, planner_family, sample_task
     spec = EpisodeSpec.from_dict(payload["spec"])
     _, task = sample_task(spec)

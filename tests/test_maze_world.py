@@ -29,7 +29,7 @@ def test_the_nlp_pads_walls_to_the_family_maximum():
 
 
 def test_a_path_built_to_cross_a_wall_is_detected():
-    from nomj.eval.maze import wall_crossing
+    from nomj.controllers.maze import wall_crossing
     walls = (Wall(0.4, 0.6, 0.0, 0.5),)
     through = np.stack([np.linspace(0.1, 0.9, 50), np.full(50, 0.3)], 1)
     around = np.concatenate([np.stack([np.full(20, 0.1), np.linspace(0.3, 0.8, 20)], 1),
@@ -52,7 +52,7 @@ def test_the_mjcf_maze_has_one_box_per_merged_wall_at_scale():
 
 
 def test_time_parameterization_keeps_the_robot_limits():
-    from nomj.eval.maze import A_MAX, V_MAX, path_limits, time_parameterize
+    from nomj.controllers.maze import A_MAX, V_MAX, path_limits, time_parameterize
     t = np.linspace(0, 1, 400)
     zigzag = np.stack([0.1 + 0.8 * t, 0.5 + 0.2 * np.sign(np.sin(12 * t)) * np.abs(np.sin(12 * t)) ** 0.3], 1)
     plan = time_parameterize(zigzag, DEFAULT_UNITS)
@@ -87,7 +87,7 @@ def test_a_gymnasium_robotics_maze_map_becomes_a_world():
 
 
 def test_the_maze_nlp_starts_on_a_route_and_crosses_no_wall():
-    from nomj.eval.maze import wall_crossing
+    from nomj.controllers.maze import wall_crossing
     p = make("maze5-v2")
     solver = NLPSolver(p, "ipopt")
     for t in p.sample_tasks(3, seed=77):

@@ -1,0 +1,57 @@
+"""The time-limit policy of an episode, one definition for ``nomj episode``, the sweeps and
+``nomj eval delivery``: free-time tasks get ``max(default, 1.5·T* + 20 s)`` from the NLP's
+full-information optimum T*, mazes :data:`MAZE_TIME_LIMIT`, fixed-horizon tasks 1.5 × T + 20 s.
+"""
+
+from __future__ import annotations
+
+from .spec import is_maze, planner_family, planning_view
+
+#: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
+MAZE_TIME_LIMIT = 120.0
+
+
+def default_time_limit(problem, units=None) -> float:
+    """1.5 x the horizon (free-time problems: 2.5 paper units, 50 s) + 20 s."""
+    from nomj.units import DEFAULT_UNITS
+    units = units or DEFAULT_UNITS
+    return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
+
+
+def reference_time(spec, task, solver=None) -> float | None:
+    """``T*`` (s) of the full-information NLP on the robot's view of the task."""
+    from nomj.problems import make
+    from nomj.solvers import NLPSolver
+    from nomj.units import DEFAULT_UNITS
+
+    problem = make(planner_family(spec))
+    solver = solver or NLPSolver(problem, "ipopt")
+    plan = solver.solve_multistart(planning_view(spec)(task), k=4, seed=spec.seed)
+    if not plan.success:
+        return None
+    return float(DEFAULT_UNITS.to_si_time(plan.horizon))
+
+
+def episode_time_limit(spec, t_ref: float | None) -> float:
+    """The episode's time limit, s: ``spec.max_time`` when set, else the default of
+    :func:`nomj.eval.episodes.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
+    full-information optimum alone takes longer — the same limit for every controller."""
+    from nomj.problems import make
+    if spec.max_time:
+        return spec.max_time
+    default = default_time_limit(make(spec.family))
+    return max(default, 1.5 * t_ref + 20.0) if t_ref else default
+
+
+def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, float | None]:
+    """``(max_time, T*)`` of an episode: ``spec.max_time`` when set; free-time tasks
+    :func:`episode_time_limit` (T* solved here unless given); mazes :data:`MAZE_TIME_LIMIT`;
+    others :func:`default_time_limit`."""
+    if spec.max_time:
+        return spec.max_time, t_ref
+    if problem.free_time:
+        t_ref = reference_time(spec, task) if t_ref is None else t_ref
+        return episode_time_limit(spec, t_ref), t_ref
+    if is_maze(spec):
+        return MAZE_TIME_LIMIT, t_ref
+    return default_time_limit(problem), t_ref
