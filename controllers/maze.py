@@ -41,8 +41,17 @@ def wall_crossing(states, walls, tol: float = 0.002) -> int | None:
     return None
 
 
-def time_parameterize(xy, units, v0: float = 0.0, v_max: float = V_MAX, a_max: float = A_MAX,
-                      a_lat: float = A_LAT, ds: float = 0.05, dt: float = 0.1, look: float = 0.25) -> Plan:
+def time_parameterize(
+    xy,
+    units,
+    v0: float = 0.0,
+    v_max: float = V_MAX,
+    a_max: float = A_MAX,
+    a_lat: float = A_LAT,
+    ds: float = 0.05,
+    dt: float = 0.1,
+    look: float = 0.25,
+) -> Plan:
     """A unicycle reference along the path ``xy`` (paper units), within the robot's limits (SI).
 
     Returns a Plan whose states ``(x, y, φ, v)`` are on a uniform grid of ``dt`` seconds and whose
@@ -101,7 +110,7 @@ def remaining(route, pos) -> np.ndarray:
     """The part of a route after its point nearest to ``pos``, starting at ``pos``."""
     route = np.asarray(route)[:, :2]
     k = int(np.argmin(np.hypot(*(route - np.asarray(pos)[:2]).T)))
-    return np.vstack([np.asarray(pos)[None, :2], route[min(k + 1, len(route) - 1):]])
+    return np.vstack([np.asarray(pos)[None, :2], route[min(k + 1, len(route) - 1) :]])
 
 
 def path_limits(plan: Plan, units) -> tuple[float, float]:
@@ -122,6 +131,7 @@ class MazeOpenLoop:
 
     def reset(self, task):
         from nomj.sim.tracking import PlanTracker
+
         self.task = task
         self.path = self.planner(self.view(task))
         self.plan = time_parameterize(to_target(self.path.states, task.target), self.units)
@@ -131,6 +141,7 @@ class MazeOpenLoop:
 
     def act(self, obs):
         from nomj.sim.episode import Action
+
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
         return Action(wheels, self.path if new else None, new, {"ref": info["ref"].tolist()}, clip=True)
@@ -157,13 +168,15 @@ class MazeReplanner(MazeOpenLoop):
     #: dithered (21 of 50 closed-loop episodes timed out; selection seeds 8000-8015)
     switch_margin = 0.05
 
-    def __init__(self, planner, units, replan_every: float = 0.04, task_view=None, fallback=None,
-                 keep_better: bool = True):
+    def __init__(
+        self, planner, units, replan_every: float = 0.04, task_view=None, fallback=None, keep_better: bool = True
+    ):
         super().__init__(planner, units, task_view)
         self.replan_every, self.fallback, self.keep_better = replan_every, fallback, keep_better
 
     def _line_of_sight(self, p, q) -> bool:
         from nomj.sim.scene import ROBOT_RADIUS
+
         r = ROBOT_RADIUS / self.units.length
         return not any(segment_hits_box(p, q, w.as_tuple(), eps=-r) for w in self.task.walls)
 
@@ -177,6 +190,7 @@ class MazeReplanner(MazeOpenLoop):
 
         from nomj.sim.episode import Action
         from nomj.sim.tracking import PlanTracker
+
         replanned = False
         if self.tracker is None or obs.t >= self.next_replan - 1e-9:
             pos = np.array([float(obs.state[0]), float(obs.state[1])])
@@ -195,8 +209,9 @@ class MazeReplanner(MazeOpenLoop):
             xy = to_target(path.states, self.task.target)
             if self.keep_better and getattr(self, "_route", None) is not None and path.source != "straight":
                 rest = remaining(self._route, pos)
-                if (wall_crossing(rest, self.task.walls) is None
-                        and length(rest) <= (1.0 + self.switch_margin) * length(xy)):
+                if wall_crossing(rest, self.task.walls) is None and length(rest) <= (1.0 + self.switch_margin) * length(
+                    xy
+                ):
                     xy, self.kept = rest, self.kept + 1  # the route already followed is no longer
             self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
             self._route = xy

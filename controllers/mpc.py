@@ -87,6 +87,7 @@ def plan_costs(problem, task: DeliveryTask, plans) -> list[float]:
     (:func:`nomj.solvers.evaluate_costs`: the problem's own cost, the number the operator is
     trained on and the NLP minimizes)."""
     from nomj.solvers import evaluate_costs
+
     return evaluate_costs(problem, task, plans)
 
 
@@ -114,10 +115,19 @@ class MPCController:
 
     name = "mpc"
 
-    def __init__(self, planner, units: Units = DEFAULT_UNITS, replan_every: float = 0.04,
-                 replan_on_detection: bool = True, task_view=None, gains: TrackingGains = TrackingGains(),
-                 warm_start: bool = False, fallback=None, terminal_radius: float = 0.0,
-                 keep_better: bool = False):
+    def __init__(
+        self,
+        planner,
+        units: Units = DEFAULT_UNITS,
+        replan_every: float = 0.04,
+        replan_on_detection: bool = True,
+        task_view=None,
+        gains: TrackingGains = TrackingGains(),
+        warm_start: bool = False,
+        fallback=None,
+        terminal_radius: float = 0.0,
+        keep_better: bool = False,
+    ):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
         self.planner, self.units, self.replan_every = planner, units, replan_every
@@ -145,8 +155,9 @@ class MPCController:
         """The planner's task: current state (heading as :func:`heading_near_target`), target,
         known walls, visible pedestrians (then ``task_view``)."""
         state = heading_near_target(obs.state, obs.target)
-        task = DeliveryTask(tuple(float(v) for v in state), tuple(float(v) for v in obs.target),
-                            self.task.walls, tuple(obs.bumps))
+        task = DeliveryTask(
+            tuple(float(v) for v in state), tuple(float(v) for v in obs.target), self.task.walls, tuple(obs.bumps)
+        )
         return self.task_view(task) if self.task_view else task
 
     recover_tol = 0.1  # relative excess over the tail's cost that triggers :meth:`recover`
@@ -189,9 +200,15 @@ class MPCController:
                 if changed or not plan.success or self._short(plan, view):  # first plan: a second attempt
                     plan = self.recover(view, plan, float("inf"))
             else:
-                new_cost, tail_cost = costs if costs is not None else plan_costs(self.planner.problem, view, [plan, tail])
-                if (changed or not plan.success or new_cost > (1.0 + self.recover_tol) * tail_cost
-                        or self._short(plan, view)):
+                new_cost, tail_cost = (
+                    costs if costs is not None else plan_costs(self.planner.problem, view, [plan, tail])
+                )
+                if (
+                    changed
+                    or not plan.success
+                    or new_cost > (1.0 + self.recover_tol) * tail_cost
+                    or self._short(plan, view)
+                ):
                     recovered = self.recover(view, plan, tail_cost)
                     if recovered is not plan:
                         plan, new_cost = recovered, plan_costs(self.planner.problem, view, [recovered])[0]
@@ -223,6 +240,7 @@ class MPCController:
     def terminal_command(self, obs: Observation) -> np.ndarray:
         """Drive straight at the target position: speed ∝ distance (capped), turn toward the bearing."""
         from nomj.sim.tracking import diff_drive_ik
+
         x, y, phi, _ = obs.state_si
         tx, ty = np.asarray(obs.target[:2]) * self.units.length
         dist = float(np.hypot(tx - x, ty - y))

@@ -22,8 +22,14 @@ class OpenLoop:
 
     name = "open-loop"
 
-    def __init__(self, planner=None, plan: Plan | None = None, units: Units = DEFAULT_UNITS,
-                 gains: TrackingGains = TrackingGains(), task_view=None):
+    def __init__(
+        self,
+        planner=None,
+        plan: Plan | None = None,
+        units: Units = DEFAULT_UNITS,
+        gains: TrackingGains = TrackingGains(),
+        task_view=None,
+    ):
         if planner is None and plan is None:
             raise ValueError("planner/plan: OpenLoop needs a planner or a plan")
         self.planner, self.fixed_plan, self.units, self.gains = planner, plan, units, gains
@@ -40,5 +46,6 @@ class OpenLoop:
     def act(self, obs: Observation) -> Action:
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
-        return Action(wheel_speeds=wheels, plan=self.plan, replanned=new, info={"ref": info["ref"].tolist()},
-                      clip=True)  # the tracker saturates at the servo range
+        return Action(
+            wheel_speeds=wheels, plan=self.plan, replanned=new, info={"ref": info["ref"].tolist()}, clip=True
+        )  # the tracker saturates at the servo range

@@ -23,8 +23,24 @@ from pathlib import Path
 
 def _sweep(out, seeds, workers, cache, seed0, extra=()):
     env = {**os.environ, "NOMJ_CACHE": str(cache)}
-    cmd = [sys.executable, "-m", "nomj", "eval", "delivery", "--controller", "no-mpc", "--episodes", str(seeds),
-           "--seed", str(seed0), "--workers", str(workers), "--out", str(out), *extra]
+    cmd = [
+        sys.executable,
+        "-m",
+        "nomj",
+        "eval",
+        "delivery",
+        "--controller",
+        "no-mpc",
+        "--episodes",
+        str(seeds),
+        "--seed",
+        str(seed0),
+        "--workers",
+        str(workers),
+        "--out",
+        str(out),
+        *extra,
+    ]
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
@@ -36,8 +52,23 @@ def _rows(folder):
 
 def _kill_after(out, seeds, cache, seed0, n_rows, sig):
     env = {**os.environ, "NOMJ_CACHE": str(cache)}
-    cmd = [sys.executable, "-m", "nomj", "eval", "delivery", "--controller", "no-mpc", "--episodes", str(seeds),
-           "--seed", str(seed0), "--workers", "2", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "nomj",
+        "eval",
+        "delivery",
+        "--controller",
+        "no-mpc",
+        "--episodes",
+        str(seeds),
+        "--seed",
+        str(seed0),
+        "--workers",
+        "2",
+        "--out",
+        str(out),
+    ]
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rows = Path(out) / "rows.jsonl"
     while p.poll() is None:
@@ -51,6 +82,7 @@ def _kill_after(out, seeds, cache, seed0, n_rows, sig):
 
 def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) -> dict:
     from .sweep import comparable
+
     tmp = Path(tempfile.mkdtemp(prefix="nomj-bench-sweep-"))
     cache = tmp / "cache"
     out = {"episodes": episodes, "seed": seed}
@@ -59,8 +91,9 @@ def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) 
     out["cached_workers1_s"] = _sweep(tmp / "warm1", episodes, 1, cache, seed)
     out["parallel_efficiency"] = out["cached_workers1_s"] / (2 * out["cached_workers2_s"])
     same = [comparable(r) for r in _rows(tmp / "warm2")] == [comparable(r) for r in _rows(tmp / "warm1")]
-    out["rows_identical_workers1_vs_2"] = sorted(map(json.dumps, (comparable(r) for r in _rows(tmp / "warm2")))) == \
-        sorted(map(json.dumps, (comparable(r) for r in _rows(tmp / "warm1"))))
+    out["rows_identical_workers1_vs_2"] = sorted(
+        map(json.dumps, (comparable(r) for r in _rows(tmp / "warm2")))
+    ) == sorted(map(json.dumps, (comparable(r) for r in _rows(tmp / "warm1"))))
     out["rows_in_same_order"] = same
     # kill and resume (the first kill_episodes seeds, whose T* are cached)
     ref = tmp / "uninterrupted"
@@ -72,21 +105,24 @@ def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) 
     a, b = _rows(ref), _rows(k)
     out["killed_rows"] = len(b)
     out["killed_duplicates"] = len(b) - len({r["key"] for r in b})
-    out["killed_equals_uninterrupted"] = sorted(map(json.dumps, map(comparable, a))) == \
-        sorted(map(json.dumps, map(comparable, b)))
+    out["killed_equals_uninterrupted"] = sorted(map(json.dumps, map(comparable, a))) == sorted(
+        map(json.dumps, map(comparable, b))
+    )
     out["tmp"] = str(tmp)
     return out
 
 
 def format_sweep(r: dict) -> str:
-    return "\n".join([
-        f"nomj bench sweep: NO-MPC, nominal physics, no video, seeds {r['seed']}..{r['seed'] + r['episodes'] - 1}",
-        f"  {r['episodes']} episodes, --workers 2, empty T* cache: {r['cold_workers2_s']:.1f} s",
-        f"  {r['episodes']} episodes, --workers 2, cached T*:     {r['cached_workers2_s']:.1f} s",
-        f"  {r['episodes']} episodes, --workers 1, cached T*:     {r['cached_workers1_s']:.1f} s",
-        f"  parallel efficiency t1 / (2 t2): {100 * r['parallel_efficiency']:.0f} %; rows identical for 1 and 2 "
-        f"workers: {r['rows_identical_workers1_vs_2']}",
-        f"  kill and resume ({r['rows_after_sigint']} rows kept after SIGINT, {r['rows_after_sigkill']} after "
-        f"SIGKILL): {r['killed_rows']} rows, {r['killed_duplicates']} duplicates, identical to an uninterrupted "
-        f"sweep: {r['killed_equals_uninterrupted']}",
-    ])
+    return "\n".join(
+        [
+            f"nomj bench sweep: NO-MPC, nominal physics, no video, seeds {r['seed']}..{r['seed'] + r['episodes'] - 1}",
+            f"  {r['episodes']} episodes, --workers 2, empty T* cache: {r['cold_workers2_s']:.1f} s",
+            f"  {r['episodes']} episodes, --workers 2, cached T*:     {r['cached_workers2_s']:.1f} s",
+            f"  {r['episodes']} episodes, --workers 1, cached T*:     {r['cached_workers1_s']:.1f} s",
+            f"  parallel efficiency t1 / (2 t2): {100 * r['parallel_efficiency']:.0f} %; rows identical for 1 and 2 "
+            f"workers: {r['rows_identical_workers1_vs_2']}",
+            f"  kill and resume ({r['rows_after_sigint']} rows kept after SIGINT, {r['rows_after_sigkill']} after "
+            f"SIGKILL): {r['killed_rows']} rows, {r['killed_duplicates']} duplicates, identical to an uninterrupted "
+            f"sweep: {r['killed_equals_uninterrupted']}",
+        ]
+    )

@@ -40,8 +40,10 @@ class Claim:
 def plt():
     """matplotlib's pyplot on the Agg backend (no display needed)."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as pyplot
+
     return pyplot
 
 
@@ -80,8 +82,16 @@ def cache_dir() -> Path:
     return Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache"))
 
 
-def trained_operator(problem, n: int, steps: int, lr: float = 1e-4, batch_size: int = 32,
-                     decay_rate: float = 0.9, decay_every: int | None = None, seed: int = 0):
+def trained_operator(
+    problem,
+    n: int,
+    steps: int,
+    lr: float = 1e-4,
+    batch_size: int = 32,
+    decay_rate: float = 0.9,
+    decay_every: int | None = None,
+    seed: int = 0,
+):
     """The family's default operator trained on a fixed, seeded set of ``n`` tasks.
 
     A run is cached under ``$NOMJ_CACHE/operators/`` as a regular checkpoint (with its config),
@@ -92,11 +102,26 @@ def trained_operator(problem, n: int, steps: int, lr: float = 1e-4, batch_size: 
 
     from nomj.operators import default_operator
     from nomj.training import TrainConfig, load_checkpoint, save_checkpoint, train
-    cfg = TrainConfig(steps=steps, n_train=n, batch_size=min(batch_size, n), lr=lr, n_val=64, eval_every=steps,
-                      progress=False, seed=seed, decay_steps=decay_every or max(steps // 10, 1),
-                      decay_rate=decay_rate)
-    key = hashlib.sha256(json.dumps([problem.family_id, dataclasses.asdict(problem.config),
-                                     dataclasses.asdict(cfg)], sort_keys=True, default=str).encode()).hexdigest()
+
+    cfg = TrainConfig(
+        steps=steps,
+        n_train=n,
+        batch_size=min(batch_size, n),
+        lr=lr,
+        n_val=64,
+        eval_every=steps,
+        progress=False,
+        seed=seed,
+        decay_steps=decay_every or max(steps // 10, 1),
+        decay_rate=decay_rate,
+    )
+    key = hashlib.sha256(
+        json.dumps(
+            [problem.family_id, dataclasses.asdict(problem.config), dataclasses.asdict(cfg)],
+            sort_keys=True,
+            default=str,
+        ).encode()
+    ).hexdigest()
     path = cache_dir() / "operators" / f"{problem.family_id}-{key[:16]}.pt"
     if path.is_file():
         try:
@@ -116,6 +141,7 @@ def trained_operator(problem, n: int, steps: int, lr: float = 1e-4, batch_size: 
 def nlp_references(problem, tasks, k: int = 4) -> list:
     """Per-instance references: multi-start IPOPT (best of ``k`` starts), the NLP built once."""
     from nomj.solvers import NLPSolver
+
     solver = NLPSolver(problem, "ipopt")
     return [solver.solve_multistart(t, k=k, seed=i) for i, t in enumerate(tasks)]
 

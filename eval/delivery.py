@@ -19,9 +19,19 @@ from pathlib import Path
 import numpy as np
 
 
-def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: bool = True,
-             out_dir=None, video: bool = False, workers: int | None = 1, backend: str = "pool",
-             address: str | None = None, resume: bool = True) -> dict:
+def evaluate(
+    controllers,
+    episodes: int,
+    seed: int = 0,
+    base=None,
+    progress: bool = True,
+    out_dir=None,
+    video: bool = False,
+    workers: int | None = 1,
+    backend: str = "pool",
+    address: str | None = None,
+    resume: bool = True,
+) -> dict:
     """``episodes`` seeded episodes per controller, as a nominal sweep (:mod:`nomj.eval.sweep`):
     every finished episode is a row of ``out_dir/rows.jsonl`` at once, and a re-run resumes.
     Returns the rows and a summary per controller."""
@@ -35,16 +45,31 @@ def evaluate(controllers, episodes: int, seed: int = 0, base=None, progress: boo
     if not controllers:
         raise ValueError("controller: no controller given")
     seeds = [seed + i for i in range(episodes)]
-    jobs = [Job(dataclasses.replace(base, controller=name, seed=s), {"setting": "nominal"})
-            for name in controllers for s in seeds]
+    jobs = [
+        Job(dataclasses.replace(base, controller=name, seed=s), {"setting": "nominal"})
+        for name in controllers
+        for s in seeds
+    ]
     out_dir = Path(out_dir) if out_dir else default_out_dir()
-    meta = {"command": "eval delivery", "controllers": list(controllers), "episodes": episodes, "seed": seed,
-            "base": dataclasses.asdict(base)}
-    rows = run_sweep(jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress,
-                     resume=resume, meta=meta)
+    meta = {
+        "command": "eval delivery",
+        "controllers": list(controllers),
+        "episodes": episodes,
+        "seed": seed,
+        "base": dataclasses.asdict(base),
+    }
+    rows = run_sweep(
+        jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress, resume=resume, meta=meta
+    )
     summary = {name: summarize([r for r in rows if r["controller"] == name]) for name in controllers}
-    return {"rows": rows, "summary": summary, "episodes": episodes, "seed": seed,
-            "spec": dataclasses.asdict(base), "out_dir": str(out_dir)}
+    return {
+        "rows": rows,
+        "summary": summary,
+        "episodes": episodes,
+        "seed": seed,
+        "spec": dataclasses.asdict(base),
+        "out_dir": str(out_dir),
+    }
 
 
 class ReferenceCache:
@@ -56,6 +81,7 @@ class ReferenceCache:
 
     def __init__(self, problem, path=None):
         import hashlib
+
         path = path or Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache")) / "reference_times.json"
         self.path, self._hash = Path(path), hashlib.sha256
         self.salt = json.dumps([problem.family_id, dataclasses.asdict(problem.config)], sort_keys=True, default=str)
@@ -75,6 +101,7 @@ class ReferenceCache:
             except (OSError, ValueError):
                 table = self.table
             from nomj.jsonio import write_json
+
             write_json(self.path, table, indent=None)
         except OSError:  # a read-only place: the cache is an optimization only
             pass
@@ -103,7 +130,9 @@ def summarize(rows) -> dict:
     clear = vals("min_clearance_m", rows)
     rtf = vals("real_time_factor", rows)
     return {
-        "episodes": n, "success_rate": len(succ) / n if n else 0.0, "collision_rate": len(col) / n if n else 0.0,
+        "episodes": n,
+        "success_rate": len(succ) / n if n else 0.0,
+        "collision_rate": len(col) / n if n else 0.0,
         # episodes in which a pedestrian became visible (None with full information: nothing is sensed)
         "interaction_rate": len(met) / len(sensed) if sensed else None,
         "interactions": len(met),
@@ -113,50 +142,74 @@ def summarize(rows) -> dict:
         "collisions_pedestrian": sum(r["collision_with"].startswith("ped") for r in col),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
-        "mean_time_to_goal_s": mean("time_to_goal_s", succ), "mean_path_length_m": mean("path_length_m", succ),
+        "mean_time_to_goal_s": mean("time_to_goal_s", succ),
+        "mean_path_length_m": mean("path_length_m", succ),
         "median_min_clearance_m": float(np.median(clear)) if clear else None,
-        "mean_executed_cost": mean("executed_cost", succ), "mean_score": mean("score", rows),
+        "mean_executed_cost": mean("executed_cost", succ),
+        "mean_score": mean("score", rows),
         "median_gap_max_m": float(np.median(vals("gap_max_m", rows))) if vals("gap_max_m", rows) else None,
         "replan_latency_ms_p50": float(np.median(p50)) if p50 else None,
         "replan_latency_ms_p99": float(np.percentile(p99, 99)) if p99 else None,
         "median_real_time_factor": float(np.median(rtf)) if rtf else None,
-        "fallbacks": total("fallbacks"), "safety_calls": total("safety_calls"),
-        "kept_previous": total("kept_previous"), "cold_restarts": total("cold_restarts"),
+        "fallbacks": total("fallbacks"),
+        "safety_calls": total("safety_calls"),
+        "kept_previous": total("kept_previous"),
+        "cold_restarts": total("cold_restarts"),
     }
 
 
 def markdown(report: dict) -> str:
     s = report["summary"]
-    head = ("| controller | success | interaction | success with interaction | collisions (wall / ped) | "
-            "left room | timeouts | faults | time to goal s | path m | min clearance m (median) | executed J | score | "
-            "plan gap m (median of max) | replan ms p50 | p99 | RTF |")
-    lines = [f"nomj eval delivery: {report['spec']['family']}, {report['episodes']} seeded episodes (seeds "
-             f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
-             f"R = {report['spec']['sensing_radius']}", "", head, "|" + "---|" * 17]
+    head = (
+        "| controller | success | interaction | success with interaction | collisions (wall / ped) | "
+        "left room | timeouts | faults | time to goal s | path m | min clearance m (median) | executed J | score | "
+        "plan gap m (median of max) | replan ms p50 | p99 | RTF |"
+    )
+    lines = [
+        f"nomj eval delivery: {report['spec']['family']}, {report['episodes']} seeded episodes (seeds "
+        f"{report['seed']}..{report['seed'] + report['episodes'] - 1}), sensing {report['spec']['sensing']}, "
+        f"R = {report['spec']['sensing_radius']}",
+        "",
+        head,
+        "|" + "---|" * 17,
+    ]
 
     def f(v, fmt):
         return "-" if v is None else format(v, fmt)
 
     for name, m in s.items():
         inter = "-" if m["interaction_rate"] is None else f"{100 * m['interaction_rate']:.0f} %"
-        inter_s = "-" if m["success_rate_interaction"] is None else \
-            f"{100 * m['success_rate_interaction']:.0f} % of {m['interactions']}"
-        lines.append(f"| {name} | {100 * m['success_rate']:.0f} % | {inter} | {inter_s} | "
-                     f"{100 * m['collision_rate']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
-                     f"{m['left_arena']} | {m['timeouts']} | {m['faults']} | "
-                     f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
-                     f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
-                     f"{f(m['mean_score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
-                     f"{f(m['replan_latency_ms_p50'], '.3f')} | "
-                     f"{f(m['replan_latency_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |")
+        inter_s = (
+            "-"
+            if m["success_rate_interaction"] is None
+            else f"{100 * m['success_rate_interaction']:.0f} % of {m['interactions']}"
+        )
+        lines.append(
+            f"| {name} | {100 * m['success_rate']:.0f} % | {inter} | {inter_s} | "
+            f"{100 * m['collision_rate']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
+            f"{m['left_arena']} | {m['timeouts']} | {m['faults']} | "
+            f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
+            f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
+            f"{f(m['mean_score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
+            f"{f(m['replan_latency_ms_p50'], '.3f')} | "
+            f"{f(m['replan_latency_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |"
+        )
     names = list(s)
-    if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_latency_ms_p50"] and s["nlp-mpc"]["replan_latency_ms_p50"]:
+    if (
+        "no-mpc" in s
+        and "nlp-mpc" in s
+        and s["no-mpc"]["replan_latency_ms_p50"]
+        and s["nlp-mpc"]["replan_latency_ms_p50"]
+    ):
         ratio = s["nlp-mpc"]["replan_latency_ms_p50"] / s["no-mpc"]["replan_latency_ms_p50"]
         lines += ["", f"NLP-MPC / NO-MPC median replan latency: {ratio:.0f}x (same run, same tasks)"]
-    lines += ["", "interaction = a pedestrian became visible to the sensor during the episode; "
-              "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
-              "max(95 s, 1.5 T* + 20 s); NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
-              f"(keep_better = {report['spec'].get('keep_better')}); controllers: {', '.join(names)}"]
+    lines += [
+        "",
+        "interaction = a pedestrian became visible to the sensor during the episode; "
+        "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
+        "max(95 s, 1.5 T* + 20 s); NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
+        f"(keep_better = {report['spec'].get('keep_better')}); controllers: {', '.join(names)}",
+    ]
     return "\n".join(lines)
 
 
@@ -166,6 +219,7 @@ def write(report: dict, out_dir) -> Path:
     write_csv(report["rows"], out / "episodes.csv")
     (out / "summary.md").write_text(markdown(report) + "\n")
     from nomj.jsonio import write_json
+
     write_json(out / "report.json", report)
     return out
 

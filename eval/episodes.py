@@ -8,7 +8,6 @@ room, one or two pedestrians on the way); the planner works on the *robot's view
 
 from __future__ import annotations
 
-
 import dataclasses
 import datetime as _dt
 from dataclasses import dataclass
@@ -17,11 +16,25 @@ from pathlib import Path
 import numpy as np
 import torch
 
-
 from .limits import time_limit
+
 # the episode API is importable from here: the spec and what derives from it live in .spec
-from .spec import (CONTROLLERS, DEFAULT_FAMILY, FAULTS, MAIN_SEED, MAZE_FAMILIES, MAZE_WALL_MARGIN,  # noqa: F401
-                   PLANNER_FAMILY, SENSORS, EpisodeSpec, is_maze, planner_family, planning_view, sample_task)
+from .spec import (  # noqa: F401
+    CONTROLLERS,
+    DEFAULT_FAMILY,
+    FAULTS,
+    MAIN_SEED,
+    MAZE_FAMILIES,
+    MAZE_WALL_MARGIN,
+    PLANNER_FAMILY,
+    SENSORS,
+    EpisodeSpec,
+    is_maze,
+    planner_family,
+    planning_view,
+    sample_task,
+)
+
 
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.planners import NLPPlanner, OperatorPlanner
@@ -48,18 +61,24 @@ class FaultyPlanner:
         if self.fault == "solver-failure":
             raise RuntimeError("injected solver failure (fault_injection = 'solver-failure')")
         plan = self.inner(task, *args, **kwargs)
-        return dataclasses.replace(plan, controls=np.full_like(plan.controls, np.nan),
-                                   states=np.full_like(plan.states, np.nan), status="injected NaN plan")
+        return dataclasses.replace(
+            plan,
+            controls=np.full_like(plan.controls, np.nan),
+            states=np.full_like(plan.states, np.nan),
+            status="injected NaN plan",
+        )
 
 
 def make_controller(spec: EpisodeSpec, units, planner=None):
     """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
     from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
     from nomj.controllers.open_loop import OpenLoop
+
     if spec.fault_injection in ("nan-plan", "solver-failure"):
         if spec.controller == "no-mpc+nlp":
-            no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"),
-                                                                  make_planner(spec, "ipopt"))
+            no, nlp = (
+                planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
+            )
             planner = (FaultyPlanner(no, spec.fault_injection), nlp)
         else:
             kind = {"open-loop": spec.planner or "operator", "no-mpc": "operator"}.get(spec.controller, "ipopt")
@@ -67,29 +86,41 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
     view = planning_view(spec)
     if is_maze(spec):
         from nomj.controllers.maze import MazeOpenLoop, MazeReplanner
+
         kind = spec.planner or "operator"
         if spec.controller == "open-loop":
             return MazeOpenLoop(planner or make_planner(spec, kind), units, view)
         if spec.controller == "no-mpc+nlp":
-            no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"),
-                                                                  make_planner(spec, "ipopt"))
+            no, nlp = (
+                planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
+            )
             return MazeReplanner(no, units, spec.replan_every, view, fallback=nlp, keep_better=spec.keep_better)
-        return MazeReplanner(planner or make_planner(spec, "operator"), units, spec.replan_every, view,
-                             keep_better=spec.keep_better)
+        return MazeReplanner(
+            planner or make_planner(spec, "operator"), units, spec.replan_every, view, keep_better=spec.keep_better
+        )
     if spec.controller == "open-loop":
         return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
-    kw = dict(units=units, replan_every=spec.replan_every, replan_on_detection=spec.replan_on_detection,
-              task_view=view, terminal_radius=spec.terminal_radius, keep_better=spec.keep_better)
+    kw = dict(
+        units=units,
+        replan_every=spec.replan_every,
+        replan_on_detection=spec.replan_on_detection,
+        task_view=view,
+        terminal_radius=spec.terminal_radius,
+        keep_better=spec.keep_better,
+    )
     if spec.controller == "no-mpc":
         return NOMPC(planner or make_planner(spec, "operator"), **kw)
     if spec.controller == "no-mpc+nlp":
-        no, nlp = planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
+        no, nlp = (
+            planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
+        )
         return SafeNOMPC(no, fallback=nlp, **kw)
     return NLPMPC(planner or make_planner(spec, "ipopt"), **kw)
 
 
 def make_sensor(spec: EpisodeSpec):
     from nomj.sim.sensing import LidarSensor, RadiusSensor
+
     if is_maze(spec):  # mazes have no pedestrians: nothing to sense
         return None
     if spec.sensing == "radius":
@@ -159,8 +190,14 @@ class EpisodeRun:
     spec: object = None
 
 
-def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None, write: bool = True,
-        t_ref: float | None = None) -> EpisodeRun:
+def run(
+    spec: EpisodeSpec,
+    out_root="runs",
+    progress: bool = True,
+    planner=None,
+    write: bool = True,
+    t_ref: float | None = None,
+) -> EpisodeRun:
     """Run, record and (optionally) render one episode under ``out_root/<id>/``.
 
     ``t_ref``: the task's reference time T* (s) when already known (sweeps compute it once per
@@ -172,21 +209,32 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
 
     spec.validate()
     if spec.fault_injection == "kill-worker":
-        raise ValueError("fault_injection: 'kill-worker' kills a sweep worker; it runs only inside a sweep "
-                         "(nomj stress / nomj eval delivery)")
+        raise ValueError(
+            "fault_injection: 'kill-worker' kills a sweep worker; it runs only inside a sweep "
+            "(nomj stress / nomj eval delivery)"
+        )
     problem, task = sample_task(spec)
     units = DEFAULT_UNITS
-    options = SceneOptions(lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
-                           lidar_range=spec.sensing_radius * units.length)
+    options = SceneOptions(
+        lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0, lidar_range=spec.sensing_radius * units.length
+    )
     scene = build_scene(task, units, options)
     controller = make_controller(spec, units, planner)
     max_time, t_ref = time_limit(spec, problem, task, t_ref)
-    config = EpisodeConfig(control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance,
-                           seed=spec.seed)
+    config = EpisodeConfig(
+        control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance, seed=spec.seed
+    )
     sensor = make_sensor(spec)
-    result = run_episode(scene, controller, spec.physics, config, sensor=sensor,
-                         pedestrian_motion=pedestrian_motion(task, units), progress=progress,
-                         disturbances=spec.disturbances)
+    result = run_episode(
+        scene,
+        controller,
+        spec.physics,
+        config,
+        sensor=sensor,
+        pedestrian_motion=pedestrian_motion(task, units),
+        progress=progress,
+        disturbances=spec.disturbances,
+    )
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
     metrics["sensing"] = "none" if is_maze(spec) else spec.sensing
@@ -206,51 +254,88 @@ def run(spec: EpisodeSpec, out_root="runs", progress: bool = True, planner=None,
     if write:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
-        resolved = {"episode": {**dataclasses.asdict(spec), "sensing_radius_m": spec.sensing_radius * units.length},
-                    "episode_config": dataclasses.asdict(config),
-                    "units": dataclasses.asdict(units), "problem_config": dataclasses.asdict(problem.config),
-                    "planner_family": planner_family(spec)}
-        result.metrics.update({k: metrics[k] for k in ("controller", "sensing", "reference_time_s", "max_time_s", "fallbacks", "safety_calls",
-                                                        "kept_previous", "cold_restarts", "executed_cost")})
+        resolved = {
+            "episode": {**dataclasses.asdict(spec), "sensing_radius_m": spec.sensing_radius * units.length},
+            "episode_config": dataclasses.asdict(config),
+            "units": dataclasses.asdict(units),
+            "problem_config": dataclasses.asdict(problem.config),
+            "planner_family": planner_family(spec),
+        }
+        result.metrics.update(
+            {
+                k: metrics[k]
+                for k in (
+                    "controller",
+                    "sensing",
+                    "reference_time_s",
+                    "max_time_s",
+                    "fallbacks",
+                    "safety_calls",
+                    "kept_previous",
+                    "cold_restarts",
+                    "executed_cost",
+                )
+            }
+        )
         if "plan_wall_crossings" in metrics:
             result.metrics["plan_wall_crossings"] = metrics["plan_wall_crossings"]
         write_run(run_dir, result, task, resolved)
         if spec.video:
             from nomj.render import render_episode
-            info = render_episode(scene, result.records, result.plans, run_dir / "video.mp4", fps=spec.fps,
-                                  speed=spec.speed, width=spec.width, height=spec.height, camera=spec.camera,
-                                  sensing_radius=spec.sensing_radius * units.length if spec.sensing != "full" else None,
-                                  progress=progress)
+
+            info = render_episode(
+                scene,
+                result.records,
+                result.plans,
+                run_dir / "video.mp4",
+                fps=spec.fps,
+                speed=spec.speed,
+                width=spec.width,
+                height=spec.height,
+                camera=spec.camera,
+                sensing_radius=spec.sensing_radius * units.length if spec.sensing != "full" else None,
+                progress=progress,
+            )
             metrics["video"] = info
         from nomj.jsonio import write_json
+
         write_json(run_dir / "metrics.json", metrics)
     return EpisodeRun(run_dir, metrics, result, task, spec)
 
 
 def summary(run: EpisodeRun) -> str:
     m = run.metrics
-    lines = [f"run: {run.run_dir}",
-             f"  {m['controller']} " + (f"with {m['sensing']} sensing" if m['sensing'] != "none" else "(no sensing)")
-             + f": {m['termination']}"
-             + (f" ({m['collision_with']})" if m.get("collision_with") else "")
-             + (f" in {m['time_to_goal_s']:.1f} s" if m.get("time_to_goal_s") else ""),
-             f"  path {m['path_length_m']:.2f} m, final distance to target {m['final_distance']:.4f} (paper units), "
-             f"executed cost J = {m['executed_cost']:.4g}" if m.get("executed_cost") is not None else
-             f"  path {m['path_length_m']:.2f} m",
-             f"  min clearance {m['min_clearance_m']:.3f} m ({m['min_clearance_with']})"
-             if m.get("min_clearance_m") is not None else "  min clearance: no obstacles",
-             f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
-             f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x"]
+    lines = [
+        f"run: {run.run_dir}",
+        f"  {m['controller']} "
+        + (f"with {m['sensing']} sensing" if m["sensing"] != "none" else "(no sensing)")
+        + f": {m['termination']}"
+        + (f" ({m['collision_with']})" if m.get("collision_with") else "")
+        + (f" in {m['time_to_goal_s']:.1f} s" if m.get("time_to_goal_s") else ""),
+        f"  path {m['path_length_m']:.2f} m, final distance to target {m['final_distance']:.4f} (paper units), "
+        f"executed cost J = {m['executed_cost']:.4g}"
+        if m.get("executed_cost") is not None
+        else f"  path {m['path_length_m']:.2f} m",
+        f"  min clearance {m['min_clearance_m']:.3f} m ({m['min_clearance_with']})"
+        if m.get("min_clearance_m") is not None
+        else "  min clearance: no obstacles",
+        f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
+        f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x",
+    ]
     if m.get("gap_max_m") is not None:
-        lines.append(f"  plan-vs-physics gap: max {m['gap_max_m']:.3f} m, mean {m['gap_mean_m']:.3f} m over the "
-                     "followed parts of the plans" + (f"; final deviation {m['gap_final_m']:.3f} m"
-                                                      if m.get("gap_final_m") is not None else ""))
+        lines.append(
+            f"  plan-vs-physics gap: max {m['gap_max_m']:.3f} m, mean {m['gap_mean_m']:.3f} m over the "
+            "followed parts of the plans"
+            + (f"; final deviation {m['gap_final_m']:.3f} m" if m.get("gap_final_m") is not None else "")
+        )
     lines += mismatch_lines(run.spec)
     lines += encounter_lines(run)
     if m.get("video"):
         v = m["video"]
-        lines.append(f"  video: {v['path']} ({v['frames']} frames, rendered at {v['render_fps']:.1f} fps "
-                     f"via MUJOCO_GL={v['backend']})")
+        lines.append(
+            f"  video: {v['path']} ({v['frames']} frames, rendered at {v['render_fps']:.1f} fps "
+            f"via MUJOCO_GL={v['backend']})"
+        )
     return "\n".join(lines)
 
 
@@ -261,8 +346,11 @@ def mismatch_lines(spec) -> list[str]:
     out = []
     for name, obj in (("physics", spec.physics), ("disturbances", spec.disturbances)):
         default = type(obj)()
-        diff = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)
-                if getattr(obj, f.name) != getattr(default, f.name)}
+        diff = {
+            f.name: getattr(obj, f.name)
+            for f in dataclasses.fields(obj)
+            if getattr(obj, f.name) != getattr(default, f.name)
+        }
         if diff:
             out.append(f"  {name}: " + ", ".join(f"{k} = {v}" for k, v in diff.items()))
     return out
@@ -278,6 +366,7 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
         return ["  no pedestrian came within sensing range"]
     from nomj.sim.scene import ROBOT_RADIUS
     from nomj.units import DEFAULT_UNITS
+
     L = DEFAULT_UNITS.length
     t_seen = m["first_detection_t"]
     rec = next(r for r in run.result.records if r.get("detections", {}).get("visible"))
@@ -291,16 +380,28 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
 
     before = [p for p in run.result.plans if p["t"] < t_seen - 1e-9]
     after = [p for p in run.result.plans if p["t"] >= t_seen - 1e-9]
-    lines = [f"  pedestrian ped_{j} seen at t = {t_seen:.1f} s, {m['first_detection_distance_m']:.2f} m away "
-             f"({len(m['pedestrians_seen'])} of {len(run.task.bumps)} pedestrians seen in the episode)"]
+    lines = [
+        f"  pedestrian ped_{j} seen at t = {t_seen:.1f} s, {m['first_detection_distance_m']:.2f} m away "
+        f"({len(m['pedestrians_seen'])} of {len(run.task.bumps)} pedestrians seen in the episode)"
+    ]
     if before and after:
-        lines.append(f"  replanned at t = {after[0]['t']:.1f} s: the plan before passed {clearance(before[-1]):+.2f} m "
-                     f"from it, the new plan {clearance(after[0]):+.2f} m (negative: through it)")
+        lines.append(
+            f"  replanned at t = {after[0]['t']:.1f} s: the plan before passed {clearance(before[-1]):+.2f} m "
+            f"from it, the new plan {clearance(after[0]):+.2f} m (negative: through it)"
+        )
     return lines
 
 
-def rerender(run_dir, out=None, fps: int = 20, speed: float = 4.0, width: int = 640, height: int = 480,
-             camera: str = "top", progress: bool = True) -> dict:
+def rerender(
+    run_dir,
+    out=None,
+    fps: int = 20,
+    speed: float = 4.0,
+    width: int = 640,
+    height: int = 480,
+    camera: str = "top",
+    progress: bool = True,
+) -> dict:
     """Render a recorded run again (``nomj render RUN_DIR``)."""
     from nomj.render import render_episode
     from nomj.sim.episode import read_run
@@ -314,5 +415,16 @@ def rerender(run_dir, out=None, fps: int = 20, speed: float = 4.0, width: int = 
     scene = build_scene(task, units, options)
     out = Path(out) if out else Path(run_dir) / "video.mp4"
     radius = ep.get("sensing_radius_m") if ep.get("sensing", "full") != "full" else None
-    return render_episode(scene, steps, plans, out, fps=fps, speed=speed, width=width, height=height,
-                          camera=camera, progress=progress, sensing_radius=radius)
+    return render_episode(
+        scene,
+        steps,
+        plans,
+        out,
+        fps=fps,
+        speed=speed,
+        width=width,
+        height=height,
+        camera=camera,
+        progress=progress,
+        sensing_radius=radius,
+    )

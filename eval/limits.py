@@ -14,6 +14,7 @@ MAZE_TIME_LIMIT = 120.0
 def default_time_limit(problem, units=None) -> float:
     """1.5 x the horizon (free-time problems: 2.5 paper units, 50 s) + 20 s."""
     from nomj.units import DEFAULT_UNITS
+
     units = units or DEFAULT_UNITS
     return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
 
@@ -37,6 +38,7 @@ def episode_time_limit(spec, t_ref: float | None) -> float:
     :func:`nomj.eval.episodes.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
     full-information optimum alone takes longer — the same limit for every controller."""
     from nomj.problems import make
+
     if spec.max_time:
         return spec.max_time
     default = default_time_limit(make(spec.family))

@@ -10,10 +10,10 @@ import numpy as np
 import torch
 
 
-
 def obstacle_loss(problem, task, states, horizon: float) -> float:
     """``∫ B(x) dt`` along the plan's Euler states (left-point rule, the cost's quadrature)."""
     from nomj.problems.ops import TorchOps
+
     env = problem.tensors([task], dtype=torch.float64)
     x = torch.as_tensor(np.asarray(states, dtype=float)[None, :-1])
     B = problem.barrier(0.0, x, env, TorchOps)
@@ -21,53 +21,89 @@ def obstacle_loss(problem, task, states, horizon: float) -> float:
     return float(B.sum() * dt)
 
 
-
 # ---- nomj eval maze ---------------------------------------------------------------------------
-def evaluate(controllers, episodes: int, seed: int, base, out_dir, workers=None, backend="pool", address=None,
-             progress: bool = True, resume: bool = True) -> dict:
+def evaluate(
+    controllers,
+    episodes: int,
+    seed: int,
+    base,
+    out_dir,
+    workers=None,
+    backend="pool",
+    address=None,
+    progress: bool = True,
+    resume: bool = True,
+) -> dict:
     """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode."""
     import dataclasses
 
     from .sweep import Job, run_sweep
-    jobs = [Job(dataclasses.replace(base, controller=c, seed=seed + i, video=False), {"setting": "nominal"})
-            for c in controllers for i in range(episodes)]
-    meta = {"command": "eval maze", "controllers": list(controllers), "episodes": episodes, "seed": seed,
-            "base": dataclasses.asdict(base)}
-    rows = run_sweep(jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress,
-                     resume=resume, meta=meta)
-    return {"rows": rows, "summary": {c: summarize([r for r in rows if r["controller"] == c]) for c in controllers},
-            "episodes": episodes, "seed": seed, "family": base.family}
+
+    jobs = [
+        Job(dataclasses.replace(base, controller=c, seed=seed + i, video=False), {"setting": "nominal"})
+        for c in controllers
+        for i in range(episodes)
+    ]
+    meta = {
+        "command": "eval maze",
+        "controllers": list(controllers),
+        "episodes": episodes,
+        "seed": seed,
+        "base": dataclasses.asdict(base),
+    }
+    rows = run_sweep(
+        jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress, resume=resume, meta=meta
+    )
+    return {
+        "rows": rows,
+        "summary": {c: summarize([r for r in rows if r["controller"] == c]) for c in controllers},
+        "episodes": episodes,
+        "seed": seed,
+        "family": base.family,
+    }
 
 
 def summarize(rows) -> dict:
     from .report import wilson
+
     n = len(rows)
     k = sum(bool(r["success"]) for r in rows)
     ok = [r for r in rows if r["success"]]
     crossing = [r for r in rows if (r.get("plan_wall_crossings") or 0) > 0]
     rtf = [r["real_time_factor"] for r in rows if r.get("real_time_factor")]
-    return {"episodes": n, "success_rate": k / n if n else 0.0, "success_ci": wilson(k, n),
-            "wall_collisions": sum(r["termination"] == "collision" for r in rows),
-            "timeouts": sum(r["termination"] == "timeout" for r in rows),
-            "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
-            "episodes_with_crossing_plans": len(crossing),
-            "mean_time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in ok])) if ok else None,
-            "median_real_time_factor": float(np.median(rtf)) if rtf else None,
-            "median_gap_max_m": float(np.median([r["gap_max_m"] for r in rows if r.get("gap_max_m") is not None]))
-            if any(r.get("gap_max_m") is not None for r in rows) else None}
+    return {
+        "episodes": n,
+        "success_rate": k / n if n else 0.0,
+        "success_ci": wilson(k, n),
+        "wall_collisions": sum(r["termination"] == "collision" for r in rows),
+        "timeouts": sum(r["termination"] == "timeout" for r in rows),
+        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+        "episodes_with_crossing_plans": len(crossing),
+        "mean_time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in ok])) if ok else None,
+        "median_real_time_factor": float(np.median(rtf)) if rtf else None,
+        "median_gap_max_m": float(np.median([r["gap_max_m"] for r in rows if r.get("gap_max_m") is not None]))
+        if any(r.get("gap_max_m") is not None for r in rows)
+        else None,
+    }
 
 
 def markdown(report: dict) -> str:
-    lines = [f"nomj eval maze: {report['family']} in MuJoCo, {report['episodes']} seeded mazes (seeds {report['seed']}.."
-             f"{report['seed'] + report['episodes'] - 1}); success = reach the goal room's centre within δ = 0.3 m "
-             "without touching a wall", "",
-             "| controller | success [95 % CI] | wall collisions | timeouts | faults | episodes with a plan crossing a wall "
-             "| time to goal s | plan gap m (median of max) | RTF |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"nomj eval maze: {report['family']} in MuJoCo, {report['episodes']} seeded mazes (seeds {report['seed']}.."
+        f"{report['seed'] + report['episodes'] - 1}); success = reach the goal room's centre within δ = 0.3 m "
+        "without touching a wall",
+        "",
+        "| controller | success [95 % CI] | wall collisions | timeouts | faults | episodes with a plan crossing a wall "
+        "| time to goal s | plan gap m (median of max) | RTF |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for c, m in report["summary"].items():
         lo, hi = m["success_ci"]
         t = "-" if m["mean_time_to_goal_s"] is None else f"{m['mean_time_to_goal_s']:.1f}"
         g = "-" if m["median_gap_max_m"] is None else f"{m['median_gap_max_m']:.3f}"
         r = "-" if m["median_real_time_factor"] is None else f"{m['median_real_time_factor']:.0f}"
-        lines.append(f"| {c} | {100 * m['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {m['wall_collisions']} | "
-                     f"{m['timeouts']} | {m['faults']} | {m['episodes_with_crossing_plans']} | {t} | {g} | {r} |")
+        lines.append(
+            f"| {c} | {100 * m['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {m['wall_collisions']} | "
+            f"{m['timeouts']} | {m['faults']} | {m['episodes_with_crossing_plans']} | {t} | {g} | {r} |"
+        )
     return "\n".join(lines)

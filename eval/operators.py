@@ -40,23 +40,37 @@ def bench_operators(threads=(1, 2), batch: int = 256, repeats: int = 50, seed: i
             torch.manual_seed(0)
             op = default_operator(problem, attention=form).eval()
             with torch.inference_mode():
-                t1 = _time(lambda: op(*feats1), repeats)
-                tb = _time(lambda: op(*featsb), max(5, repeats // 10))
-            out["rows"].append({"form": form, "threads": n_threads, "batch1_ms": t1 * 1e3,
-                                "per_task_ms_at_batch": tb / batch * 1e3,
-                                "params": sum(p.numel() for p in op.parameters())})
+                t1 = _time(lambda op=op: op(*feats1), repeats)
+                tb = _time(lambda op=op: op(*featsb), max(5, repeats // 10))
+            out["rows"].append(
+                {
+                    "form": form,
+                    "threads": n_threads,
+                    "batch1_ms": t1 * 1e3,
+                    "per_task_ms_at_batch": tb / batch * 1e3,
+                    "params": sum(p.numel() for p in op.parameters()),
+                }
+            )
     return out
 
 
 def format_operators(r: dict) -> str:
-    lines = [f"nomj bench operators: delivery operator, N = {r['n_steps']} time queries, batch {r['batch']}",
-             "", "| form | threads | batch-1 forward ms | per task ms at batch | parameters |", "|---|---|---|---|---|"]
+    lines = [
+        f"nomj bench operators: delivery operator, N = {r['n_steps']} time queries, batch {r['batch']}",
+        "",
+        "| form | threads | batch-1 forward ms | per task ms at batch | parameters |",
+        "|---|---|---|---|---|",
+    ]
     for row in r["rows"]:
-        lines.append(f"| {row['form']} | {row['threads']} | {row['batch1_ms']:.3f} | {row['per_task_ms_at_batch']:.4f} | "
-                     f"{row['params']:,} |")
+        lines.append(
+            f"| {row['form']} | {row['threads']} | {row['batch1_ms']:.3f} | {row['per_task_ms_at_batch']:.4f} | "
+            f"{row['params']:,} |"
+        )
     by = {(row["form"], row["threads"]): row for row in r["rows"]}
     for n in sorted({row["threads"] for row in r["rows"]}):
         p, c = by[("paper", n)], by[("cross", n)]
-        lines.append(f"threads {n}: cross is {p['batch1_ms'] / c['batch1_ms']:.1f}x faster at batch 1, "
-                     f"{p['per_task_ms_at_batch'] / c['per_task_ms_at_batch']:.1f}x per task at batch {r['batch']}")
+        lines.append(
+            f"threads {n}: cross is {p['batch1_ms'] / c['batch1_ms']:.1f}x faster at batch 1, "
+            f"{p['per_task_ms_at_batch'] / c['per_task_ms_at_batch']:.1f}x per task at batch {r['batch']}"
+        )
     return "\n".join(lines)

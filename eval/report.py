@@ -55,6 +55,7 @@ def read_sweep(run_dir) -> tuple[dict, list[dict]]:
     if not rows_path.is_file():
         raise ValueError(f"run_dir: {str(run_dir)!r} has no rows.jsonl (not a nomj sweep folder)")
     from .sweep import RowLog
+
     rows = RowLog(rows_path).rows
     meta_path = run_dir / "sweep.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
@@ -63,17 +64,22 @@ def read_sweep(run_dir) -> tuple[dict, list[dict]]:
 
 def _nominal_values():
     from .stress import AXES
+
     return {name: a.nominal for name, a in AXES.items()}
 
 
 def axis_levels(rows) -> dict[str, list]:
     """For each axis varied alone in the rows, its levels (nominal first, then in grid order)."""
     from .stress import AXES
+
     nom = _nominal_values()
     out = {}
     for name, axis in AXES.items():
-        vals = {r["axes"][name] for r in rows if "axes" in r and r["axes"][name] != nom[name]
-                and all(r["axes"][o] == nom[o] for o in nom if o != name)}
+        vals = {
+            r["axes"][name]
+            for r in rows
+            if "axes" in r and r["axes"][name] != nom[name] and all(r["axes"][o] == nom[o] for o in nom if o != name)
+        }
         if vals:
             order = {v: i for i, v in enumerate(axis.levels)}
             out[name] = [axis.nominal] + sorted(vals, key=lambda v: (order.get(v, 99), v))
@@ -82,8 +88,11 @@ def axis_levels(rows) -> dict[str, list]:
 
 def _alone(rows, name, value):
     nom = _nominal_values()
-    return [r for r in rows if "axes" in r and r["axes"][name] == value
-            and all(r["axes"][o] == nom[o] for o in nom if o != name)]
+    return [
+        r
+        for r in rows
+        if "axes" in r and r["axes"][name] == value and all(r["axes"][o] == nom[o] for o in nom if o != name)
+    ]
 
 
 def level_stats(rs) -> dict:
@@ -92,11 +101,19 @@ def level_stats(rs) -> dict:
     c = sum(r["termination"] == "collision" for r in rs)
     score = bootstrap_mean([r.get("score") for r in rs])
     gap = bootstrap_mean([r.get("gap_max_m") for r in rs])
-    return {"n": n, "success": k / n if n else float("nan"), "success_ci": wilson(k, n),
-            "collision": c / n if n else float("nan"), "collision_ci": wilson(c, n),
-            "score": score[0], "score_ci": score[1:], "gap": gap[0], "gap_ci": gap[1:],
-            "timeouts": sum(r["termination"] == "timeout" for r in rs),
-            "faults": sum(r["termination"] in ("fault", "nan") for r in rs)}
+    return {
+        "n": n,
+        "success": k / n if n else float("nan"),
+        "success_ci": wilson(k, n),
+        "collision": c / n if n else float("nan"),
+        "collision_ci": wilson(c, n),
+        "score": score[0],
+        "score_ci": score[1:],
+        "gap": gap[0],
+        "gap_ci": gap[1:],
+        "timeouts": sum(r["termination"] == "timeout" for r in rs),
+        "faults": sum(r["termination"] in ("fault", "nan") for r in rs),
+    }
 
 
 def _grid_axes(rows):
@@ -115,13 +132,19 @@ def _grid_axes(rows):
 # ---- figures --------------------------------------------------------------------------------
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
-METRICS = (("success", "success rate", "success_ci"), ("collision", "collision rate", "collision_ci"),
-           ("score", "score (T*/T, 0 on failure)", "score_ci"), ("gap", "plan-vs-physics gap, max (m)", "gap_ci"))
+METRICS = (
+    ("success", "success rate", "success_ci"),
+    ("collision", "collision rate", "collision_ci"),
+    ("score", "score (T*/T, 0 on failure)", "score_ci"),
+    ("gap", "plan-vs-physics gap, max (m)", "gap_ci"),
+)
 
 
 def figure_curves(rows, controllers, levels, metric, out: Path) -> Path:
@@ -132,6 +155,7 @@ def figure_curves(rows, controllers, levels, metric, out: Path) -> Path:
     nrow = math.ceil(len(names) / ncol)
     fig, axs = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False, sharey=metric != "gap")
     from .stress import AXES
+
     for i, name in enumerate(names):
         ax = axs[i // ncol][i % ncol]
         xs = np.arange(len(levels[name]))
@@ -140,7 +164,7 @@ def figure_curves(rows, controllers, levels, metric, out: Path) -> Path:
             y = np.array([s[key] for s in st], dtype=float)
             lo = np.array([s[ci][0] for s in st], dtype=float)
             hi = np.array([s[ci][1] for s in st], dtype=float)
-            line, = ax.plot(xs, y, marker="o", label=c)
+            (line,) = ax.plot(xs, y, marker="o", label=c)
             ax.fill_between(xs, lo, hi, alpha=0.2, color=line.get_color())
         ax.set_xticks(xs, [f"{v:g}" for v in levels[name]])
         ax.set_title(f"{name} ({AXES[name].unit})", fontsize=9)
@@ -167,11 +191,14 @@ def figure_presets(rows, controllers, presets, out: Path) -> Path:
         st = [level_stats([r for r in rows if r["controller"] == c and r.get("setting") == s]) for s in settings]
         for ax, key, ci in ((axs[0], "success", "success_ci"), (axs[1], "collision", "collision_ci")):
             y = np.array([s[key] for s in st])
-            err = np.clip(np.nan_to_num(np.array([[y[i] - s[ci][0], s[ci][1] - y[i]] for i, s in enumerate(st)]).T),
-                          0.0, None)
+            err = np.clip(
+                np.nan_to_num(np.array([[y[i] - s[ci][0], s[ci][1] - y[i]] for i, s in enumerate(st)]).T), 0.0, None
+            )
             ax.bar(np.arange(len(settings)) + k * w, y, w, yerr=err, capsize=3, label=c)
     for ax, title in zip(axs, ("success rate", "collision rate")):
-        ax.set_xticks(np.arange(len(settings)) + w * (len(controllers) - 1) / 2, [s.replace("preset:", "") for s in settings])
+        ax.set_xticks(
+            np.arange(len(settings)) + w * (len(controllers) - 1) / 2, [s.replace("preset:", "") for s in settings]
+        )
         ax.set_ylim(0, 1.05)
         ax.set_title(title, fontsize=10)
         ax.grid(alpha=0.3, axis="y")
@@ -185,9 +212,11 @@ def figure_presets(rows, controllers, presets, out: Path) -> Path:
 
 def figure_heatmap(rows, controllers, levels, grid, out: Path) -> Path:
     plt = _plt()
-    fig, axs = plt.subplots(1, len(controllers), figsize=(4.6 * len(controllers), 3.8 if grid else 0.32 * len(levels) + 1.6),
-                            squeeze=False)
+    fig, axs = plt.subplots(
+        1, len(controllers), figsize=(4.6 * len(controllers), 3.8 if grid else 0.32 * len(levels) + 1.6), squeeze=False
+    )
     from .stress import AXES
+
     nom = _nominal_values()
     for ax, c in zip(axs[0], controllers):
         rc = [r for r in rows if r["controller"] == c and "axes" in r]
@@ -197,8 +226,13 @@ def figure_heatmap(rows, controllers, levels, grid, out: Path) -> Path:
             M = np.full((len(la), len(lb)), np.nan)
             for i, va in enumerate(la):
                 for j, vb in enumerate(lb):
-                    rs = [r for r in rc if r["axes"][a] == va and r["axes"][b] == vb
-                          and all(r["axes"][o] == nom[o] for o in nom if o not in grid)]
+                    rs = [
+                        r
+                        for r in rc
+                        if r["axes"][a] == va
+                        and r["axes"][b] == vb
+                        and all(r["axes"][o] == nom[o] for o in nom if o not in grid)
+                    ]
                     if rs:
                         M[i, j] = np.mean([r["success"] for r in rs])
             ax.set_xticks(range(len(lb)), [f"{v:g}" for v in lb])
@@ -236,8 +270,11 @@ def figure_gaps(rows, controllers, out: Path) -> Path:
     y = 0
     for s in settings:
         for k, c in enumerate(controllers):
-            g = [r["gap_max_m"] for r in rows if r.get("setting") == s and r["controller"] == c
-                 and r.get("gap_max_m") is not None]
+            g = [
+                r["gap_max_m"]
+                for r in rows
+                if r.get("setting") == s and r["controller"] == c and r.get("gap_max_m") is not None
+            ]
             if g:
                 data.append(g)
                 pos.append(y)
@@ -263,8 +300,7 @@ def figure_gaps(rows, controllers, out: Path) -> Path:
 
 # ---- the report -----------------------------------------------------------------------------
 def worst_rows(rows, k: int) -> list[dict]:
-    return sorted(rows, key=lambda r: (bool(r["success"]), r.get("score") or 0.0,
-                                       -(r.get("gap_max_m") or 0.0)))[:k]
+    return sorted(rows, key=lambda r: (bool(r["success"]), r.get("score") or 0.0, -(r.get("gap_max_m") or 0.0)))[:k]
 
 
 def render_videos(run_dir: Path, rows, k: int, progress: bool = True) -> dict[str, str]:
@@ -274,6 +310,7 @@ def render_videos(run_dir: Path, rows, k: int, progress: bool = True) -> dict[st
     from nomj.render import select_gl_backend
 
     from .episodes import EpisodeSpec, run
+
     select_gl_backend()
     out = {}
     for r in worst_rows([r for r in rows if "spec" in r], k):
@@ -300,28 +337,56 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
     figures = []
     if levels:
         for metric, label, _ in METRICS:
-            figures.append((figure_curves(rows, controllers, levels, metric, figdir / f"robustness_{metric}.png"),
-                            f"Robustness: {label} per axis"))
+            figures.append(
+                (
+                    figure_curves(rows, controllers, levels, metric, figdir / f"robustness_{metric}.png"),
+                    f"Robustness: {label} per axis",
+                )
+            )
     if presets:
         figures.append((figure_presets(rows, controllers, presets, figdir / "presets.png"), "Combined presets"))
     if grid or levels:
-        figures.append((figure_heatmap(rows, controllers, levels, grid, figdir / "heatmap.png"),
-                        f"Success over {grid[0]} x {grid[1]}" if grid else "Success over axis x level"))
+        figures.append(
+            (
+                figure_heatmap(rows, controllers, levels, grid, figdir / "heatmap.png"),
+                f"Success over {grid[0]} x {grid[1]}" if grid else "Success over axis x level",
+            )
+        )
     figures.append((figure_gaps(rows, controllers, figdir / "gaps.png"), "Plan-vs-physics gap distributions"))
     video_links = render_videos(run_dir, rows, videos, progress) if videos else {}
 
     blocks: list[tuple] = [("h1", f"nomj stress report: {run_dir.name}")]
     base = meta.get("base", {})
-    blocks.append(("p", f"{len(rows)} episodes; controllers {', '.join(controllers)}; family "
-                        f"{base.get('family', '?')}, sensing {base.get('sensing', '?')}; seeds "
-                        f"{min(r['seed'] for r in rows)}..{max(r['seed'] for r in rows)}; command: "
-                        f"`{meta.get('argv', meta.get('command', '?'))}`"))
-    blocks.append(("p", "Each setting runs the same (task, seed) for every controller. Intervals are 95 %: "
-                        "Wilson for rates, bootstrap of the mean for score and gap. The gap is the largest "
-                        "distance between a plan's predicted positions and the executed ones over the part of "
-                        "the plan that was followed; open loop also reports the final deviation."))
-    header = ["setting", "controller", "n", "success [95 % CI]", "collisions", "timeouts", "faults", "score",
-              "gap max m (median)", "final dev. m (median)"]
+    blocks.append(
+        (
+            "p",
+            f"{len(rows)} episodes; controllers {', '.join(controllers)}; family "
+            f"{base.get('family', '?')}, sensing {base.get('sensing', '?')}; seeds "
+            f"{min(r['seed'] for r in rows)}..{max(r['seed'] for r in rows)}; command: "
+            f"`{meta.get('argv', meta.get('command', '?'))}`",
+        )
+    )
+    blocks.append(
+        (
+            "p",
+            "Each setting runs the same (task, seed) for every controller. Intervals are 95 %: "
+            "Wilson for rates, bootstrap of the mean for score and gap. The gap is the largest "
+            "distance between a plan's predicted positions and the executed ones over the part of "
+            "the plan that was followed; open loop also reports the final deviation.",
+        )
+    )
+    header = [
+        "setting",
+        "controller",
+        "n",
+        "success [95 % CI]",
+        "collisions",
+        "timeouts",
+        "faults",
+        "score",
+        "gap max m (median)",
+        "final dev. m (median)",
+    ]
     table = []
     for s in dict.fromkeys(r.get("setting", "?") for r in rows):
         for c in controllers:
@@ -331,10 +396,20 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
             st = level_stats(rs)
             gm = [r["gap_max_m"] for r in rs if r.get("gap_max_m") is not None]
             gf = [r["gap_final_m"] for r in rs if r.get("gap_final_m") is not None]
-            table.append([s, c, str(st["n"]), f"{100 * st['success']:.0f} % [{100 * st['success_ci'][0]:.0f}, "
-                          f"{100 * st['success_ci'][1]:.0f}]", f"{100 * st['collision']:.0f} %", str(st["timeouts"]),
-                          str(st["faults"]), f"{st['score']:.3f}", f"{np.median(gm):.3f}" if gm else "-",
-                          f"{np.median(gf):.3f}" if gf else "-"])
+            table.append(
+                [
+                    s,
+                    c,
+                    str(st["n"]),
+                    f"{100 * st['success']:.0f} % [{100 * st['success_ci'][0]:.0f}, {100 * st['success_ci'][1]:.0f}]",
+                    f"{100 * st['collision']:.0f} %",
+                    str(st["timeouts"]),
+                    str(st["faults"]),
+                    f"{st['score']:.3f}",
+                    f"{np.median(gm):.3f}" if gm else "-",
+                    f"{np.median(gf):.3f}" if gf else "-",
+                ]
+            )
     blocks.append(("h2", "Settings"))
     blocks.append(("table", header, table))
     blocks.append(("h2", "Figures"))
@@ -343,15 +418,36 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
     faults = [r for r in rows if r["termination"] in ("fault", "nan")]
     if faults:
         blocks.append(("h2", "Faults"))
-        blocks.append(("table", ["setting", "controller", "seed", "reason"],
-                       [[r.get("setting", "?"), r["controller"], str(r["seed"]), r.get("fault") or r["termination"]]
-                        for r in faults]))
+        blocks.append(
+            (
+                "table",
+                ["setting", "controller", "seed", "reason"],
+                [
+                    [r.get("setting", "?"), r["controller"], str(r["seed"]), r.get("fault") or r["termination"]]
+                    for r in faults
+                ],
+            )
+        )
     worst = worst_rows(rows, max(videos, 10))
     blocks.append(("h2", "Worst episodes"))
-    blocks.append(("table", ["setting", "controller", "seed", "termination", "score", "gap max m", "video"],
-                   [[r.get("setting", "?"), r["controller"], str(r["seed"]), r["termination"],
-                     f"{r.get('score') or 0:.3f}", f"{r['gap_max_m']:.3f}" if r.get("gap_max_m") is not None else "-",
-                     ("link", video_links[r["key"]]) if r["key"] in video_links else "-"] for r in worst]))
+    blocks.append(
+        (
+            "table",
+            ["setting", "controller", "seed", "termination", "score", "gap max m", "video"],
+            [
+                [
+                    r.get("setting", "?"),
+                    r["controller"],
+                    str(r["seed"]),
+                    r["termination"],
+                    f"{r.get('score') or 0:.3f}",
+                    f"{r['gap_max_m']:.3f}" if r.get("gap_max_m") is not None else "-",
+                    ("link", video_links[r["key"]]) if r["key"] in video_links else "-",
+                ]
+                for r in worst
+            ],
+        )
+    )
     if not videos:
         blocks.append(("p", f"Render them with `nomj report {run_dir} --videos K`."))
     md_path, html_path = run_dir / "report.md", run_dir / "report.html"
@@ -393,16 +489,28 @@ def _html(blocks) -> str:
             body.append(f"<p>{esc(b[1])}</p>")
         elif b[0] == "table":
             head = "".join(f"<th>{esc(h)}</th>" for h in b[1])
-            rows = "".join("<tr>" + "".join(
-                f'<td><a href="{esc(c[1])}">video</a></td>' if isinstance(c, tuple) else f"<td>{esc(str(c))}</td>"
-                for c in row) + "</tr>" for row in b[2])
+            rows = "".join(
+                "<tr>"
+                + "".join(
+                    f'<td><a href="{esc(c[1])}">video</a></td>' if isinstance(c, tuple) else f"<td>{esc(str(c))}</td>"
+                    for c in row
+                )
+                + "</tr>"
+                for row in b[2]
+            )
             body.append(f"<table><thead><tr>{head}</tr></thead><tbody>{rows}</tbody></table>")
         elif b[0] == "img":
             data = base64.b64encode(Path(b[1]).read_bytes()).decode()
-            body.append(f'<figure><img src="data:image/png;base64,{data}" alt="{esc(b[2])}">'
-                        f"<figcaption>{esc(b[2])}</figcaption></figure>")
-    style = ("body{font-family:sans-serif;max-width:1500px;margin:2em auto;padding:0 1em}"
-             "table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;padding:2px 6px}"
-             "img{max-width:100%}figure{margin:1em 0}")
-    return f"<!doctype html><html><head><meta charset='utf-8'><title>nomj report</title><style>{style}</style>" \
-           f"</head><body>{''.join(body)}</body></html>\n"
+            body.append(
+                f'<figure><img src="data:image/png;base64,{data}" alt="{esc(b[2])}">'
+                f"<figcaption>{esc(b[2])}</figcaption></figure>"
+            )
+    style = (
+        "body{font-family:sans-serif;max-width:1500px;margin:2em auto;padding:0 1em}"
+        "table{border-collapse:collapse;font-size:13px}td,th{border:1px solid #ccc;padding:2px 6px}"
+        "img{max-width:100%}figure{margin:1em 0}"
+    )
+    return (
+        f"<!doctype html><html><head><meta charset='utf-8'><title>nomj report</title><style>{style}</style>"
+        f"</head><body>{''.join(body)}</body></html>\n"
+    )

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -42,12 +42,19 @@ def unicycle_claims(n_better: int, n_tasks: int, speedup: float) -> list[Claim]:
     """The §Unicycle claims, judged from the measured numbers."""
     frac = n_better / n_tasks
     return [
-        Claim("NO reaches a lower cost than (zero-start) IPOPT on about 15 of 100 tasks",
-              f"NO lower on {n_better} of {n_tasks} ({100 * frac:.0f} %)", abs(frac - 0.15) <= 0.10,
-              "holds when within 10 points of 15 %" + ("; here NO is better more often than the paper saw"
-                                                        if frac > 0.25 else "")),
-        Claim("NO plans orders of magnitude faster than IPOPT", f"batch-1 speed-up {speedup:.0f}x", speedup >= 10.0,
-              "holds at >= 10x"),
+        Claim(
+            "NO reaches a lower cost than (zero-start) IPOPT on about 15 of 100 tasks",
+            f"NO lower on {n_better} of {n_tasks} ({100 * frac:.0f} %)",
+            abs(frac - 0.15) <= 0.10,
+            "holds when within 10 points of 15 %"
+            + ("; here NO is better more often than the paper saw" if frac > 0.25 else ""),
+        ),
+        Claim(
+            "NO plans orders of magnitude faster than IPOPT",
+            f"batch-1 speed-up {speedup:.0f}x",
+            speedup >= 10.0,
+            "holds at >= 10x",
+        ),
     ]
 
 
@@ -57,6 +64,7 @@ def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, step
     from nomj.training import load_checkpoint, shipped_checkpoint
 
     from .solve import operator_plans, time_operator
+
     n = n_tasks or 100
     problem, operator, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
     tasks = problem.sample_tasks(n, seed=2024)
@@ -95,39 +103,66 @@ def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, step
     fig.savefig(f2, dpi=90)
     plt.close(fig)
     claims = unicycle_claims(int((gap > 0).sum()), n, speedup)
-    return {"figures": [str(f1), str(f2)], "claims": claims,
-            "numbers": {"tasks": n, "no_better": int((gap > 0).sum()), "gap_mean": float(gap.mean()),
-                        "gap_median": float(np.median(gap)), "no_mean_cost": float(np.mean([p.cost for p in no])),
-                        "ipopt_mean_cost": float(np.mean([p.cost for p in nlp])), "speedup_batch1": speedup}}
+    return {
+        "figures": [str(f1), str(f2)],
+        "claims": claims,
+        "numbers": {
+            "tasks": n,
+            "no_better": int((gap > 0).sum()),
+            "gap_mean": float(gap.mean()),
+            "gap_median": float(np.median(gap)),
+            "no_mean_cost": float(np.mean([p.cost for p in no])),
+            "ipopt_mean_cost": float(np.mean([p.cost for p in nlp])),
+            "speedup_batch1": speedup,
+        },
+    }
 
 
 # ---- maze -----------------------------------------------------------------------------------
 def maze_claims(crossing: dict, loss: dict) -> list[Claim]:
     """§Maze Navigation's claims from the NO crossing rate and median ∫B per maze size."""
     sizes = sorted(crossing)
-    out = [Claim("5x5: all NO paths lie in free space", f"NO paths crossing a wall at 5x5: {100 * crossing[5]:.0f} %",
-                 crossing[5] == 0.0, "nomj's closed maze5-v2 (the paper's open maze admits paths around it)",
-                 changed=True)]
+    out = [
+        Claim(
+            "5x5: all NO paths lie in free space",
+            f"NO paths crossing a wall at 5x5: {100 * crossing[5]:.0f} %",
+            crossing[5] == 0.0,
+            "nomj's closed maze5-v2 (the paper's open maze admits paths around it)",
+            changed=True,
+        )
+    ]
     if len(sizes) > 1:
         grows = all(loss[a] < loss[b] for a, b in zip(sizes, sizes[1:]))
         more = all(crossing[a] <= crossing[b] for a, b in zip(sizes, sizes[1:]))
-        out.append(Claim("the obstacle loss grows with the maze size",
-                         ", ".join(f"{s}x{s}: {loss[s]:.3g}" for s in sizes) + " (median ∫B dt of NO)", grows,
-                         "closed mazes, nomj's w_B = 1000", changed=True))
-        out.append(Claim("larger mazes: more NO paths cross walls",
-                         ", ".join(f"{s}x{s}: {100 * crossing[s]:.0f} %" for s in sizes), more,
-                         "closed mazes", changed=True))
+        out.append(
+            Claim(
+                "the obstacle loss grows with the maze size",
+                ", ".join(f"{s}x{s}: {loss[s]:.3g}" for s in sizes) + " (median ∫B dt of NO)",
+                grows,
+                "closed mazes, nomj's w_B = 1000",
+                changed=True,
+            )
+        )
+        out.append(
+            Claim(
+                "larger mazes: more NO paths cross walls",
+                ", ".join(f"{s}x{s}: {100 * crossing[s]:.0f} %" for s in sizes),
+                more,
+                "closed mazes",
+                changed=True,
+            )
+        )
     return out
 
 
 def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
+    from nomj.controllers.maze import wall_crossing
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
 
-    from nomj.controllers.maze import wall_crossing
-
     from .maze import obstacle_loss
     from .solve import operator_plans
+
     n = n_tasks or 30
     plt = pyplot()
     crossing, loss, trajs, numbers = {}, {}, {}, {}
@@ -143,20 +178,26 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: i
         lo_ms = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(ms, tasks)]
         crossing[size], loss[size] = float(np.mean(cr)), float(np.median(lo))
         trajs[size] = (tasks[:3], no[:3], ms[:3])
-        numbers[fam] = {"tasks": n, "no_crossing_rate": crossing[size],
-                        "nlp_crossing_rate": float(np.mean([wall_crossing(p.states, t.walls) is not None
-                                                            for p, t in zip(ms, tasks)])),
-                        "no_median_obstacle_loss": loss[size], "nlp_median_obstacle_loss": float(np.median(lo_ms)),
-                        "no_mean_cost": float(np.mean([p.cost for p in no])),
-                        "nlp_mean_cost": float(np.mean([p.cost for p in ms]))}
+        numbers[fam] = {
+            "tasks": n,
+            "no_crossing_rate": crossing[size],
+            "nlp_crossing_rate": float(
+                np.mean([wall_crossing(p.states, t.walls) is not None for p, t in zip(ms, tasks)])
+            ),
+            "no_median_obstacle_loss": loss[size],
+            "nlp_median_obstacle_loss": float(np.median(lo_ms)),
+            "no_mean_cost": float(np.mean([p.cost for p in no])),
+            "nlp_mean_cost": float(np.mean([p.cost for p in ms])),
+        }
         numbers[fam]["_loss"] = (lo, lo_ms)
     fig, axs = plt.subplots(2, 3, figsize=(10, 6.6))
     for r, size in enumerate(sorted(trajs)):
         for c, (t, a, b) in enumerate(zip(*trajs[size])):
             ax = axs[r][c]
             for w in t.walls:
-                ax.add_patch(plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom,
-                                           color="0.3"))
+                ax.add_patch(
+                    plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom, color="0.3")
+                )
             ax.plot(*a.states.T, label="NO")
             ax.plot(*b.states.T, "--", label="IPOPT multi-start")
             ax.plot(*t.x0, "go")
@@ -193,14 +234,28 @@ def lqr_claims(slopes: dict) -> list[Claim]:
     neg = all(slopes[d] < 0 for d in dofs)
     flatter = all(slopes[a] < slopes[b] for a, b in zip(dofs, dofs[1:]))
     fig = ", ".join(f"DOF {d}: {slopes[d]:+.2f}" for d in dofs)
-    return [Claim("the relative MSE decreases with the training-set size N (a negative log-log slope) for every DOF",
-                  fig, neg, "slopes of least-squares log-log fits; CPU-sized runs (2,000 optimizer steps each, "
-                  "--full: 6,000) flatten from N = 128, where the optimizer, not the data, limits them"),
-            Claim("the decay is less steep as the DOF grows", fig, flatter,
-                  "holds when the slope increases (towards 0) with the DOF"),
-            Claim("the paper's closed form of the optimal control", "nomj's corrected form (ζ = √(q/r), "
-                  "B = λ tanh(ζT)/(2√(qr)), absolute terminal cost)", True,
-                  "the references are computed with the corrected form (nomj.problems.lqr)", changed=True)]
+    return [
+        Claim(
+            "the relative MSE decreases with the training-set size N (a negative log-log slope) for every DOF",
+            fig,
+            neg,
+            "slopes of least-squares log-log fits; CPU-sized runs (2,000 optimizer steps each, "
+            "--full: 6,000) flatten from N = 128, where the optimizer, not the data, limits them",
+        ),
+        Claim(
+            "the decay is less steep as the DOF grows",
+            fig,
+            flatter,
+            "holds when the slope increases (towards 0) with the DOF",
+        ),
+        Claim(
+            "the paper's closed form of the optimal control",
+            "nomj's corrected form (ζ = √(q/r), B = λ tanh(ζT)/(2√(qr)), absolute terminal cost)",
+            True,
+            "the references are computed with the corrected form (nomj.problems.lqr)",
+            changed=True,
+        ),
+    ]
 
 
 def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
@@ -210,6 +265,7 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, s
     from nomj.problems.lqr import optimal_control
 
     from .solve import operator_plans
+
     grid, default_steps = scaling_grid(full)
     steps = steps or default_steps
     n_val = n_tasks or 256
@@ -224,10 +280,11 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, s
         for n in grid:
             plans = operator_plans(problem, trained_operator(problem, n, steps), held)
             u = np.stack([p.controls[:, 0] for p in plans])
-            rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star ** 2, 1), 1e-12)))
+            rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star**2, 1), 1e-12)))
             J = np.array([p.cost for p in plans])
-            results.setdefault(dof, []).append({"N": n, "relative_mse": rel,
-                                                "relative_cost_error": float(np.mean((J - J_star) / np.abs(J_star)))})
+            results.setdefault(dof, []).append(
+                {"N": n, "relative_mse": rel, "relative_cost_error": float(np.mean((J - J_star) / np.abs(J_star)))}
+            )
     slopes = {d: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for d, rs in results.items()}
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
@@ -247,24 +304,36 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, s
     f1 = out / "lqr_scaling.png"
     fig.savefig(f1, dpi=90)
     plt.close(fig)
-    return {"figures": [str(f1)], "claims": lqr_claims(slopes),
-            "numbers": {"slopes": {str(d): v for d, v in slopes.items()},
-                        "runs": {str(d): rs for d, rs in results.items()}, "steps": steps}}
+    return {
+        "figures": [str(f1)],
+        "claims": lqr_claims(slopes),
+        "numbers": {
+            "slopes": {str(d): v for d, v in slopes.items()},
+            "runs": {str(d): rs for d, rs in results.items()},
+            "steps": steps,
+        },
+    }
 
 
 # ---- delivery MPC snapshots ----------------------------------------------------------------
 def delivery_claims(clearances: list[float]) -> list[Claim]:
     ok = [c for c in clearances if c is not None]
-    return [Claim("NO-MPC replans around a pedestrian once it is sensed (Fig. MPC snapshots)",
-                  "first plan after the detection clears the pedestrian by " +
-                  ", ".join(f"{c:+.2f} m" for c in ok) if ok else "no detection in these instances",
-                  bool(ok) and all(c > 0 for c in ok),
-                  "MuJoCo robot, nomj's room family delivery-onpath-v1 (the paper's analytic model has no room)",
-                  changed=True)]
+    return [
+        Claim(
+            "NO-MPC replans around a pedestrian once it is sensed (Fig. MPC snapshots)",
+            "first plan after the detection clears the pedestrian by " + ", ".join(f"{c:+.2f} m" for c in ok)
+            if ok
+            else "no detection in these instances",
+            bool(ok) and all(c > 0 for c in ok),
+            "MuJoCo robot, nomj's room family delivery-onpath-v1 (the paper's analytic model has no room)",
+            changed=True,
+        )
+    ]
 
 
 def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from .episodes import MAIN_SEED, EpisodeSpec, run
+
     plt = pyplot()
     seeds = (MAIN_SEED, 5003)
     figures, clearances = [], []
@@ -275,8 +344,9 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
         fig, axs = plt.subplots(3, 5, figsize=(15, 9))
         for ax, p in zip(axs.flat, plans):
             for w in ep.task.walls:
-                ax.add_patch(plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom,
-                                           color="0.4"))
+                ax.add_patch(
+                    plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom, color="0.4")
+                )
             rec = recs.get(round(p["t"], 6), {})
             seen = set(rec.get("detections", {}).get("visible", []))
             for j, b in enumerate(ep.task.bumps):
@@ -291,7 +361,7 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
             ax.set_title(f"t = {p['t']:.1f} s", fontsize=8)
             ax.set_xticks([])
             ax.set_yticks([])
-        for ax in list(axs.flat)[len(plans):]:
+        for ax in list(axs.flat)[len(plans) :]:
             ax.axis("off")
         fig.suptitle(f"delivery-onpath-v1 seed {seed}: the first {len(plans)} NO-MPC plans (red: pedestrian seen)")
         fig.tight_layout()
@@ -300,33 +370,75 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
         plt.close(fig)
         figures.append(str(f))
         from .episodes import encounter_lines
+
         line = [x for x in encounter_lines(ep) if "the new plan" in x]
         if line:
             clearances.append(float(line[0].split("the new plan")[1].split("m")[0]))
-    return {"figures": figures, "claims": delivery_claims(clearances), "numbers": {"seeds": list(seeds),
-                                                                                 "clearance_after_m": clearances}}
+    return {
+        "figures": figures,
+        "claims": delivery_claims(clearances),
+        "numbers": {"seeds": list(seeds), "clearance_after_m": clearances},
+    }
 
 
-EXPERIMENTS = {e.name: e for e in (
-    Experiment("unicycle", "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram", run_unicycle, 1.0),
-    Experiment("maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0),
-    Experiment("lqr-scaling", "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs the training-set size N, log-log fits",
-               run_lqr_scaling, 6.0),
-    Experiment("bumps-2d-nb1", "§2D Stationary, N_b = 1: bump height, initial state, w_t in {0.5, ..., 2.5}",
-               bumps.run_bumps_nb1, 4.0),
-    Experiment("bumps-2d", "§2D Stationary, N_b = 2, 3 instances and the overlapping -> separated two-bump sweep",
-               bumps.run_bumps_2d, 1.5),
-    Experiment("bumps-scaling", "relative MSE vs N for N_b = 1, 2, 3 against per-instance multi-start IPOPT",
-               bumps.run_bumps_scaling, 2.0),
-    Experiment("bumps-moving", "§2D/3D Moving: N_b = 2, 3 against the instantaneous frozen-bump predictions",
-               bumps.run_bumps_moving, 4.0),
-    Experiment("bumps-3d", "§3D: stationary N_b = 2, 3 with XY / YZ / XZ projections", bumps.run_bumps_3d, 2.0),
-    Experiment("delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2),
-)}
+EXPERIMENTS = {
+    e.name: e
+    for e in (
+        Experiment(
+            "unicycle",
+            "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram",
+            run_unicycle,
+            1.0,
+        ),
+        Experiment(
+            "maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0
+        ),
+        Experiment(
+            "lqr-scaling",
+            "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs the training-set size N, log-log fits",
+            run_lqr_scaling,
+            6.0,
+        ),
+        Experiment(
+            "bumps-2d-nb1",
+            "§2D Stationary, N_b = 1: bump height, initial state, w_t in {0.5, ..., 2.5}",
+            bumps.run_bumps_nb1,
+            4.0,
+        ),
+        Experiment(
+            "bumps-2d",
+            "§2D Stationary, N_b = 2, 3 instances and the overlapping -> separated two-bump sweep",
+            bumps.run_bumps_2d,
+            1.5,
+        ),
+        Experiment(
+            "bumps-scaling",
+            "relative MSE vs N for N_b = 1, 2, 3 against per-instance multi-start IPOPT",
+            bumps.run_bumps_scaling,
+            2.0,
+        ),
+        Experiment(
+            "bumps-moving",
+            "§2D/3D Moving: N_b = 2, 3 against the instantaneous frozen-bump predictions",
+            bumps.run_bumps_moving,
+            4.0,
+        ),
+        Experiment("bumps-3d", "§3D: stationary N_b = 2, 3 with XY / YZ / XZ projections", bumps.run_bumps_3d, 2.0),
+        Experiment(
+            "delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2
+        ),
+    )
+}
 
 
-def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None = None, steps: int | None = None,
-              progress: bool = True) -> dict:
+def reproduce(
+    name: str,
+    out_dir=None,
+    full: bool = False,
+    n_tasks: int | None = None,
+    steps: int | None = None,
+    progress: bool = True,
+) -> dict:
     """Run one experiment; ``n_tasks`` (held-out instances) and ``steps`` (optimizer steps per
     training) shrink it below its default size, for tests and quick looks."""
     if name not in EXPERIMENTS:
@@ -341,15 +453,28 @@ def reproduce(name: str, out_dir=None, full: bool = False, n_tasks: int | None =
     with show_training(progress):
         res = exp.run(out, full=full, n_tasks=n_tasks, steps=steps)
     res["wall_s"] = time.perf_counter() - t0
-    lines = [f"# nomj reproduce {name}", "", exp.summary, "",
-             "| the paper's claim | nomj's figure | verdict | note |", "|---|---|---|---|"]
+    lines = [
+        f"# nomj reproduce {name}",
+        "",
+        exp.summary,
+        "",
+        "| the paper's claim | nomj's figure | verdict | note |",
+        "|---|---|---|---|",
+    ]
     lines += [f"| {c.claim} | {c.figure} | {c.verdict} | {c.note} |" for c in res["claims"]]
-    lines += ["", *[f"![{Path(f).stem}]({Path(f).name})" for f in res["figures"]], "",
-              f"wall time {res['wall_s']:.0f} s"]
+    lines += [
+        "",
+        *[f"![{Path(f).stem}]({Path(f).name})" for f in res["figures"]],
+        "",
+        f"wall time {res['wall_s']:.0f} s",
+    ]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     from nomj.jsonio import write_json
-    write_json(out / "results.json", {**res, "claims": [{**dataclasses.asdict(c), "verdict": c.verdict}
-                                                        for c in res["claims"]]})
+
+    write_json(
+        out / "results.json",
+        {**res, "claims": [{**dataclasses.asdict(c), "verdict": c.verdict} for c in res["claims"]]},
+    )
     res["out"] = out
     return res
 

@@ -49,16 +49,19 @@ def operator_for(problem, full: bool, n: int, steps: int | None):
 
 def plans_of(problem, operator, tasks):
     from .solve import operator_plans
+
     return operator_plans(problem, operator, tasks)
 
 
 def draw_bumps(ax, bumps, t: float = 0.0, dims=(0, 1)):
     """Each bump as a disc of 1.5 σ at its centre at time ``t``, darker for a higher bump."""
     import matplotlib.patches as mp
+
     for b in bumps:
         c = np.asarray(b.center) + (np.asarray(b.velocity) * t if b.velocity is not None else 0.0)
-        ax.add_patch(mp.Circle(c[list(dims)], DISC * b.sigma, color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.8,
-                               lw=0))
+        ax.add_patch(
+            mp.Circle(c[list(dims)], DISC * b.sigma, color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.8, lw=0)
+        )
 
 
 def _frame(ax, dims=(0, 1), labels="xyz"):
@@ -93,24 +96,36 @@ def crosses_segment(states, p, q) -> bool:
     p, q = np.asarray(p, float)[:2], np.asarray(q, float)[:2]
 
     def orient(a, b, c):
-        return np.sign((b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0]))
+        return np.sign(
+            (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+        )
+
     a, b = xy[:-1], xy[1:]
     return bool(np.any((orient(a, b, p) != orient(a, b, q)) & (orient(p, q, a) != orient(p, q, b))))
 
 
 def gap_summary(gaps) -> dict:
     g = np.asarray(gaps)
-    return {"median": float(np.median(g)), "mean": float(np.mean(g)),
-            "near_optimal": float(np.mean(g <= NEAR_OPTIMAL)), "tasks": int(len(g))}
+    return {
+        "median": float(np.median(g)),
+        "mean": float(np.mean(g)),
+        "near_optimal": float(np.mean(g <= NEAR_OPTIMAL)),
+        "tasks": int(len(g)),
+    }
 
 
 def gap_claim(name: str, summaries: dict) -> Claim:
-    fig = "; ".join(f"{k}: median {100 * s['median']:.1f} %, {100 * s['near_optimal']:.0f} % within "
-                    f"{100 * NEAR_OPTIMAL:.0f} %" for k, s in summaries.items())
-    return Claim(f"{name}: the operator's plans are near-optimal on unseen instances",
-                 fig, all(s["median"] <= NEAR_OPTIMAL for s in summaries.values()),
-                 f"relative cost gap to per-instance multi-start IPOPT; holds when the median is within "
-                 f"{100 * NEAR_OPTIMAL:.0f} % for every setting (the paper shows trajectories, not gaps)")
+    fig = "; ".join(
+        f"{k}: median {100 * s['median']:.1f} %, {100 * s['near_optimal']:.0f} % within {100 * NEAR_OPTIMAL:.0f} %"
+        for k, s in summaries.items()
+    )
+    return Claim(
+        f"{name}: the operator's plans are near-optimal on unseen instances",
+        fig,
+        all(s["median"] <= NEAR_OPTIMAL for s in summaries.values()),
+        f"relative cost gap to per-instance multi-start IPOPT; holds when the median is within "
+        f"{100 * NEAR_OPTIMAL:.0f} % for every setting (the paper shows trajectories, not gaps)",
+    )
 
 
 # ---- N_b = 1 parameter studies ------------------------------------------------------------------
@@ -125,16 +140,24 @@ def nb1_claims(heights, clearance_no, clearance_nlp, side_match: float, wts, end
     dev = float(np.max(np.abs(np.asarray(clearance_no) - np.asarray(clearance_nlp))))
     end = np.asarray(end_no)
     return [
-        Claim("a higher bump pushes the trajectory further from it (Fig. 1b-decay, left)",
-              f"Spearman ρ(h, closest approach) = {rho:+.2f}; NO vs IPOPT closest approach differ by at most "
-              f"{dev:.3f}", rho >= 0.8 and dev <= 0.05,
-              "holds when ρ >= 0.8 and NO follows IPOPT within 0.05"),
-        Claim("the trajectory adapts to the initial state (middle)",
-              f"NO passes the bump on IPOPT's side from {100 * side_match:.0f} % of the starts",
-              side_match >= 0.8, "holds at >= 80 % of the seven starts"),
-        Claim("a larger terminal weight w_t brings x(T) closer to the target (right)",
-              "|x(T)| = " + ", ".join(f"{e:.3f}" for e in end) + f" for w_t = {', '.join(f'{w:g}' for w in wts)}",
-              bool(np.all(np.diff(end) < 0)), "holds when |x(T)| decreases strictly with w_t"),
+        Claim(
+            "a higher bump pushes the trajectory further from it (Fig. 1b-decay, left)",
+            f"Spearman ρ(h, closest approach) = {rho:+.2f}; NO vs IPOPT closest approach differ by at most {dev:.3f}",
+            rho >= 0.8 and dev <= 0.05,
+            "holds when ρ >= 0.8 and NO follows IPOPT within 0.05",
+        ),
+        Claim(
+            "the trajectory adapts to the initial state (middle)",
+            f"NO passes the bump on IPOPT's side from {100 * side_match:.0f} % of the starts",
+            side_match >= 0.8,
+            "holds at >= 80 % of the seven starts",
+        ),
+        Claim(
+            "a larger terminal weight w_t brings x(T) closer to the target (right)",
+            "|x(T)| = " + ", ".join(f"{e:.3f}" for e in end) + f" for w_t = {', '.join(f'{w:g}' for w in wts)}",
+            bool(np.all(np.diff(end) < 0)),
+            "holds when |x(T)| decreases strictly with w_t",
+        ),
         gap_claim("N_b = 1", gaps),
     ]
 
@@ -142,6 +165,7 @@ def nb1_claims(heights, clearance_no, clearance_nlp, side_match: float, wts, end
 def run_bumps_nb1(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
     from nomj.problems.tasks import Bump, BumpsTask
+
     plt = pyplot()
     n_val = n_tasks or 64
     ops, probs, gaps = {}, {}, {}
@@ -149,8 +173,9 @@ def run_bumps_nb1(out: Path, full: bool = False, n_tasks: int | None = None, ste
         probs[w] = make("bumps2d-v1", n_bumps=1, w_t=w)
         ops[w] = operator_for(probs[w], full, N_PAPER_NB1, steps)
         held = probs[w].sample_tasks(n_val, seed=515151)
-        gaps[f"w_t = {w:g}"] = gap_summary(relative_gaps(plans_of(probs[w], ops[w], held),
-                                                         nlp_references(probs[w], held)))
+        gaps[f"w_t = {w:g}"] = gap_summary(
+            relative_gaps(plans_of(probs[w], ops[w], held), nlp_references(probs[w], held))
+        )
     p1, op1 = probs[1.0], ops[1.0]
     heights = np.round(np.arange(1, 11) / 10, 2)
     h_tasks = [BumpsTask(NB1_X0, (Bump(height=float(h), **NB1_BUMP),)) for h in heights]
@@ -193,12 +218,21 @@ def run_bumps_nb1(out: Path, full: bool = False, n_tasks: int | None = None, ste
     fig.suptitle("bumps2d N_b = 1: NO (solid) and multi-start IPOPT (dotted); disc = 1.5 σ", fontsize=10)
     fig.tight_layout()
     f1 = save(fig, out / "bumps_nb1_studies.png")
-    return {"figures": [f1], "claims": nb1_claims(heights, clear_no, clear_ref, float(np.mean(sides)), NB1_WT,
-                                                 end_no, gaps),
-            "numbers": {"heights": heights.tolist(), "closest_approach_no": clear_no,
-                        "closest_approach_ipopt": clear_ref, "start_side_match": sides,
-                        "w_t": list(NB1_WT), "end_distance_no": end_no, "end_distance_ipopt": end_ref,
-                        "held_out_gaps": gaps, "training": recipe(full, N_PAPER_NB1, steps)}}
+    return {
+        "figures": [f1],
+        "claims": nb1_claims(heights, clear_no, clear_ref, float(np.mean(sides)), NB1_WT, end_no, gaps),
+        "numbers": {
+            "heights": heights.tolist(),
+            "closest_approach_no": clear_no,
+            "closest_approach_ipopt": clear_ref,
+            "start_side_match": sides,
+            "w_t": list(NB1_WT),
+            "end_distance_no": end_no,
+            "end_distance_ipopt": end_ref,
+            "held_out_gaps": gaps,
+            "training": recipe(full, N_PAPER_NB1, steps),
+        },
+    }
 
 
 # ---- N_b = 2, 3 and the two-bump sweep ----------------------------------------------------------
@@ -217,6 +251,7 @@ def operator_nb(problem, k: int, full: bool, steps: int | None):
     """N_b = 2 at the default size: the shipped ``bumps2d-v1`` checkpoint; otherwise trained."""
     if k == 2 and not full and steps is None:
         from nomj.training import load_checkpoint, shipped_checkpoint
+
         return load_checkpoint(shipped_checkpoint("bumps2d-v1"), family="bumps2d-v1")[1]
     return operator_for(problem, full, N_PAPER, steps)
 
@@ -224,13 +259,19 @@ def operator_nb(problem, k: int, full: bool, steps: int | None):
 def bumps2d_claims(between_no, between_ref, gaps: dict) -> list[Claim]:
     agree = float(np.mean(np.asarray(between_no) == np.asarray(between_ref)))
     return [
-        Claim("overlapping bumps are avoided together; once separated the path goes between them",
-              f"NO passes between at separation 0: {between_no[0]}, at the widest: {between_no[-1]}; "
-              f"first between at s = {SWEEP_SEPARATIONS[between_no.index(True)] if True in between_no else '-'}",
-              (not between_no[0]) and between_no[-1], "two unit-height bumps, σ = 0.07, moved apart across the path"),
-        Claim("the model identifies the shortest, lowest-energy passage",
-              f"NO makes IPOPT's choice (around / between) at {100 * agree:.0f} % of the {len(between_no)} separations",
-              agree >= 0.8, "holds at >= 80 %"),
+        Claim(
+            "overlapping bumps are avoided together; once separated the path goes between them",
+            f"NO passes between at separation 0: {between_no[0]}, at the widest: {between_no[-1]}; "
+            f"first between at s = {SWEEP_SEPARATIONS[between_no.index(True)] if True in between_no else '-'}",
+            (not between_no[0]) and between_no[-1],
+            "two unit-height bumps, σ = 0.07, moved apart across the path",
+        ),
+        Claim(
+            "the model identifies the shortest, lowest-energy passage",
+            f"NO makes IPOPT's choice (around / between) at {100 * agree:.0f} % of the {len(between_no)} separations",
+            agree >= 0.8,
+            "holds at >= 80 %",
+        ),
         gap_claim("N_b = 2, 3", gaps),
     ]
 
@@ -238,6 +279,7 @@ def bumps2d_claims(between_no, between_ref, gaps: dict) -> list[Claim]:
 def run_bumps_2d(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
     from nomj.problems.tasks import Bump, BumpsTask
+
     plt = pyplot()
     n_val = n_tasks or 64
     figures, gaps, ops = [], {}, {}
@@ -256,8 +298,9 @@ def run_bumps_2d(out: Path, full: bool = False, n_tasks: int | None = None, step
             ax.plot(*a.states[-1, :2], "s", color="purple", ms=4)
             _frame(ax)
             ax.legend(fontsize=6, loc="lower right")
-        fig.suptitle(f"bumps2d N_b = {k}: ten held-out instances, NO (red) and multi-start IPOPT (green), T = 3",
-                     fontsize=10)
+        fig.suptitle(
+            f"bumps2d N_b = {k}: ten held-out instances, NO (red) and multi-start IPOPT (green), T = 3", fontsize=10
+        )
         fig.tight_layout()
         figures.append(save(fig, out / f"bumps2d_nb{k}_instances.png"))
     p2 = make("bumps2d-v1", n_bumps=2)
@@ -276,12 +319,20 @@ def run_bumps_2d(out: Path, full: bool = False, n_tasks: int | None = None, step
     fig.suptitle("two unit-height bumps moved apart across the path: NO (red), multi-start IPOPT (green)", fontsize=9)
     fig.tight_layout()
     figures.append(save(fig, out / "bumps2d_separation_sweep.png"))
-    return {"figures": figures, "claims": bumps2d_claims(between_no, between_ref, gaps),
-            "numbers": {"held_out_gaps": gaps, "separations": list(SWEEP_SEPARATIONS),
-                        "between_no": between_no, "between_ipopt": between_ref,
-                        "sweep_cost_no": [p.cost for p in no], "sweep_cost_ipopt": [p.cost for p in ref],
-                        "operators": {"2": "shipped bumps2d-v1" if not full and steps is None else "trained",
-                                      "3": "trained"}, "training": recipe(full, N_PAPER, steps)}}
+    return {
+        "figures": figures,
+        "claims": bumps2d_claims(between_no, between_ref, gaps),
+        "numbers": {
+            "held_out_gaps": gaps,
+            "separations": list(SWEEP_SEPARATIONS),
+            "between_no": between_no,
+            "between_ipopt": between_ref,
+            "sweep_cost_no": [p.cost for p in no],
+            "sweep_cost_ipopt": [p.cost for p in ref],
+            "operators": {"2": "shipped bumps2d-v1" if not full and steps is None else "trained", "3": "trained"},
+            "training": recipe(full, N_PAPER, steps),
+        },
+    }
 
 
 # ---- bump scaling laws -----------------------------------------------------------------------
@@ -290,21 +341,34 @@ def bumps_claims(slopes: dict, gap_slopes: dict | None = None) -> list[Claim]:
     fig = ", ".join(f"N_b = {k}: {slopes[k]:+.2f}" for k in ks)
     extra = []
     if gap_slopes:
-        extra = [Claim("(nomj) NO's cost approaches the NLP's as N grows",
-                       ", ".join(f"N_b = {k}: {gap_slopes[k]:+.2f}" for k in ks) + " (log-log slope of the cost gap)",
-                       all(gap_slopes[k] < 0 for k in ks),
-                       "the control MSE against one NLP optimum is a poor yardstick where several paths around the "
-                       "bumps are near-optimal; the cost gap is not", changed=True)]
-    return extra + [Claim("the relative MSE decreases with N (a negative log-log slope) for every number of bumps", fig,
-                  all(slopes[k] < 0 for k in ks), "against per-instance multi-start IPOPT references; CPU-sized runs"),
-            Claim("the decay is less steep with more bumps", fig,
-                  all(slopes[a] < slopes[b] for a, b in zip(ks, ks[1:])), "")]
+        extra = [
+            Claim(
+                "(nomj) NO's cost approaches the NLP's as N grows",
+                ", ".join(f"N_b = {k}: {gap_slopes[k]:+.2f}" for k in ks) + " (log-log slope of the cost gap)",
+                all(gap_slopes[k] < 0 for k in ks),
+                "the control MSE against one NLP optimum is a poor yardstick where several paths around the "
+                "bumps are near-optimal; the cost gap is not",
+                changed=True,
+            )
+        ]
+    return extra + [
+        Claim(
+            "the relative MSE decreases with N (a negative log-log slope) for every number of bumps",
+            fig,
+            all(slopes[k] < 0 for k in ks),
+            "against per-instance multi-start IPOPT references; CPU-sized runs",
+        ),
+        Claim(
+            "the decay is less steep with more bumps", fig, all(slopes[a] < slopes[b] for a, b in zip(ks, ks[1:])), ""
+        ),
+    ]
 
 
 def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
 
     from .solve import operator_plans
+
     grid, default_steps = scaling_grid(full)
     steps = steps or default_steps
     n_val = n_tasks or 128
@@ -318,15 +382,18 @@ def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None,
         for n in grid:
             plans = operator_plans(problem, trained_operator(problem, n, steps), held)
             u = np.stack([p.controls for p in plans])
-            rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref ** 2, (1, 2)), 1e-12)))
+            rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref**2, (1, 2)), 1e-12)))
             J = np.array([p.cost for p in plans])
-            results.setdefault(k, []).append({"N": n, "relative_mse": rel,
-                                              "relative_cost_gap": float(np.mean((J - J_ref) / np.abs(J_ref)))})
+            results.setdefault(k, []).append(
+                {"N": n, "relative_mse": rel, "relative_cost_gap": float(np.mean((J - J_ref) / np.abs(J_ref)))}
+            )
     slopes = {k: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for k, rs in results.items()}
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
     for k, rs in results.items():
-        axs[0].loglog([r["N"] for r in rs], [r["relative_mse"] for r in rs], "o-", label=f"N_b = {k} (slope {slopes[k]:+.2f})")
+        axs[0].loglog(
+            [r["N"] for r in rs], [r["relative_mse"] for r in rs], "o-", label=f"N_b = {k} (slope {slopes[k]:+.2f})"
+        )
         axs[1].semilogx([r["N"] for r in rs], [r["relative_cost_gap"] for r in rs], "o-", label=f"N_b = {k}")
     axs[0].set_ylabel("relative MSE of u vs multi-start IPOPT")
     axs[1].set_ylabel("relative cost gap (J_NO - J_NLP)/J_NLP")
@@ -339,13 +406,19 @@ def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None,
     f1 = out / "bumps_scaling.png"
     fig.savefig(f1, dpi=90)
     plt.close(fig)
-    gap_slopes = {k: loglog_fit([r["N"] for r in rs], [max(r["relative_cost_gap"], 1e-9) for r in rs])[0]
-                  for k, rs in results.items()}
-    return {"figures": [str(f1)], "claims": bumps_claims(slopes, gap_slopes),
-            "numbers": {"slopes": {str(k): v for k, v in slopes.items()},
-                        "runs": {str(k): rs for k, rs in results.items()}, "steps": steps}}
-
-
+    gap_slopes = {
+        k: loglog_fit([r["N"] for r in rs], [max(r["relative_cost_gap"], 1e-9) for r in rs])[0]
+        for k, rs in results.items()
+    }
+    return {
+        "figures": [str(f1)],
+        "claims": bumps_claims(slopes, gap_slopes),
+        "numbers": {
+            "slopes": {str(k): v for k, v in slopes.items()},
+            "runs": {str(k): rs for k, rs in results.items()},
+            "steps": steps,
+        },
+    }
 
 
 # ---- 3-D drawing ---------------------------------------------------------------------------------
@@ -357,8 +430,14 @@ def draw_spheres(ax, bumps, t: float = 0.0):
     for b in bumps:
         c = np.asarray(b.center) + (np.asarray(b.velocity) * t if b.velocity is not None else 0.0)
         r = DISC * b.sigma
-        ax.plot_surface(c[0] + r * np.cos(u) * np.sin(v), c[1] + r * np.sin(u) * np.sin(v), c[2] + r * np.cos(v),
-                        color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.35, linewidth=0)
+        ax.plot_surface(
+            c[0] + r * np.cos(u) * np.sin(v),
+            c[1] + r * np.sin(u) * np.sin(v),
+            c[2] + r * np.cos(v),
+            color=str(0.85 - 0.5 * min(b.height, 1.0)),
+            alpha=0.35,
+            linewidth=0,
+        )
 
 
 def frame3d(ax, elev=25, azim=45):
@@ -386,40 +465,68 @@ def frozen_predictions(problem, task, plan, times=SNAPSHOTS) -> list[dict]:
 
     from nomj.problems import make
     from nomj.problems.tasks import Bump, BumpsTask
+
     c = problem.config
     dt = c.horizon / c.n_steps
     env = {k: v.double() for k, v in problem.tensors([task]).items()}
     out = []
     for t in times:
         k = int(round(t / dt))
-        frozen = make(f"bumps{c.dim}d-v1", n_bumps=c.n_bumps, horizon=c.horizon - k * dt, n_steps=c.n_steps - k,
-                      start="box", w_t=c.w_t, bump_normalization=c.bump_normalization)
-        bumps = tuple(Bump(tuple(np.asarray(b.center) + np.asarray(b.velocity) * k * dt), b.sigma, b.height)
-                      for b in task.bumps)
+        frozen = make(
+            f"bumps{c.dim}d-v1",
+            n_bumps=c.n_bumps,
+            horizon=c.horizon - k * dt,
+            n_steps=c.n_steps - k,
+            start="box",
+            w_t=c.w_t,
+            bump_normalization=c.bump_normalization,
+        )
+        bumps = tuple(
+            Bump(tuple(np.asarray(b.center) + np.asarray(b.velocity) * k * dt), b.sigma, b.height) for b in task.bumps
+        )
         ref = nlp_references(frozen, [BumpsTask(tuple(plan.states[k]), bumps)])[0]
         u = torch.as_tensor(np.concatenate([plan.controls[:k], ref.controls]))[None]
-        out.append({"t": k * dt, "k": k, "states": ref.states, "cost_composite": float(problem.cost(env, u)[0]),
-                    "end_distance": float(np.linalg.norm(ref.states[-1] - plan.states[-1]))})
+        out.append(
+            {
+                "t": k * dt,
+                "k": k,
+                "states": ref.states,
+                "cost_composite": float(problem.cost(env, u)[0]),
+                "end_distance": float(np.linalg.norm(ref.states[-1] - plan.states[-1])),
+            }
+        )
     return out
 
 
 def moving_claims(excess: dict, end: dict, gaps: dict) -> list[Claim]:
     first = {k: v[0] for k, v in excess.items()}
     return [
-        Claim("early frozen-bump predictions (t = 0.4) are globally suboptimal; the operator, given the bumps' "
-              "motion, anticipates", "; ".join(f"{k}: following the t = 0.4 frozen prediction costs "
-                                                f"{100 * v:+.1f} % (median) against NO" for k, v in first.items()),
-              all(v > 0 for v in first.values()),
-              "composite cost (NO's plan to t, then the frozen prediction) in the true moving field"),
-        Claim("later frozen predictions end where the operator's plan ends",
-              "; ".join(f"{k}: median |x_frozen(T) - x_NO(T)| {v[0]:.3f} at t = 0.4 → {v[-1]:.3f} at t = 2.4"
-                        for k, v in end.items()), all(v[-1] < v[0] for v in end.values()), ""),
+        Claim(
+            "early frozen-bump predictions (t = 0.4) are globally suboptimal; the operator, given the bumps' "
+            "motion, anticipates",
+            "; ".join(
+                f"{k}: following the t = 0.4 frozen prediction costs {100 * v:+.1f} % (median) against NO"
+                for k, v in first.items()
+            ),
+            all(v > 0 for v in first.values()),
+            "composite cost (NO's plan to t, then the frozen prediction) in the true moving field",
+        ),
+        Claim(
+            "later frozen predictions end where the operator's plan ends",
+            "; ".join(
+                f"{k}: median |x_frozen(T) - x_NO(T)| {v[0]:.3f} at t = 0.4 → {v[-1]:.3f} at t = 2.4"
+                for k, v in end.items()
+            ),
+            all(v[-1] < v[0] for v in end.values()),
+            "",
+        ),
         gap_claim("moving bumps", gaps),
     ]
 
 
 def run_bumps_moving(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
+
     plt = pyplot()
     n_val = n_tasks or 32
     figures, gaps, excess, end, numbers = [], {}, {}, {}, {}
@@ -434,8 +541,11 @@ def run_bumps_moving(out: Path, full: bool = False, n_tasks: int | None = None, 
         rel = np.array([[(f["cost_composite"] - p.cost) / abs(p.cost) for f in fs] for fs, p in zip(frozen, no)])
         dist = np.array([[f["end_distance"] for f in fs] for fs in frozen])
         excess[name], end[name] = np.median(rel, 0).tolist(), np.median(dist, 0).tolist()
-        numbers[name] = {"excess_median": excess[name], "end_distance_median": end[name],
-                         "excess_q25_q75": np.percentile(rel, [25, 75], 0).tolist()}
+        numbers[name] = {
+            "excess_median": excess[name],
+            "end_distance_median": end[name],
+            "excess_q25_q75": np.percentile(rel, [25, 75], 0).tolist(),
+        }
         i = int(np.argmax(rel[:, 0]))
         figures.append(_snapshot_figure(plt, out, name, dim, held[i], no[i], frozen[i]))
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -449,8 +559,9 @@ def run_bumps_moving(out: Path, full: bool = False, n_tasks: int | None = None, 
         ax.set_xlabel("snapshot time t")
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"moving bumps: frozen-bump predictions against the operator ({n_val} held-out tasks each)",
-                 fontsize=10)
+    fig.suptitle(
+        f"moving bumps: frozen-bump predictions against the operator ({n_val} held-out tasks each)", fontsize=10
+    )
     fig.tight_layout()
     figures.insert(0, save(fig, out / "moving_frozen_summary.png"))
     numbers.update({"snapshots": list(SNAPSHOTS), "held_out_gaps": gaps, "training": recipe(full, N_PAPER, steps)})
@@ -484,26 +595,39 @@ def _snapshot_figure(plt, out, name, dim, task, plan, frozen) -> str:
             ax.plot(*st[-1], "s", color="purple", ms=4)
             ax.plot(*fs[-1], "s", color="green", ms=4)
             if k < len(plan.controls):
-                ax.annotate("", st[k] + 0.12 * plan.controls[k][list(dims)], st[k],
-                            arrowprops=dict(arrowstyle="->", color="orange"))
+                ax.annotate(
+                    "",
+                    st[k] + 0.12 * plan.controls[k][list(dims)],
+                    st[k],
+                    arrowprops=dict(arrowstyle="->", color="orange"),
+                )
             _frame(ax, dims)
             ax.set_title(f"t = {t:.1f} {label}", fontsize=8)
-    fig.suptitle(f"moving bumps {name}: NO plan (red: up to t) and the frozen-bump prediction at t (green dashed); "
-                 f"the held-out instance where the t = 0.4 prediction costs most", fontsize=9)
+    fig.suptitle(
+        f"moving bumps {name}: NO plan (red: up to t) and the frozen-bump prediction at t (green dashed); "
+        f"the held-out instance where the t = 0.4 prediction costs most",
+        fontsize=9,
+    )
     fig.tight_layout()
     return save(fig, out / f"moving_{name.replace(' ', '').replace('=', '')}_snapshots.png", dpi=75)
 
 
 # ---- stationary 3D bumps -------------------------------------------------------------------------
 def bumps3d_claims(gaps: dict, ends: dict) -> list[Claim]:
-    return [gap_claim("3D N_b = 2, 3", gaps),
-            Claim("the operator's trajectories reach the terminal state the NLP reaches",
-                  "; ".join(f"{k}: median |x_NO(T) - x_IPOPT(T)| = {v:.3f}" for k, v in ends.items()),
-                  all(v <= 0.02 for v in ends.values()), "holds at <= 0.02 (2 % of the cube)")]
+    return [
+        gap_claim("3D N_b = 2, 3", gaps),
+        Claim(
+            "the operator's trajectories reach the terminal state the NLP reaches",
+            "; ".join(f"{k}: median |x_NO(T) - x_IPOPT(T)| = {v:.3f}" for k, v in ends.items()),
+            all(v <= 0.02 for v in ends.values()),
+            "holds at <= 0.02 (2 % of the cube)",
+        ),
+    ]
 
 
 def run_bumps_3d(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
+
     plt = pyplot()
     n_val = n_tasks or 64
     figures, gaps, ends = [], {}, {}
@@ -534,9 +658,15 @@ def run_bumps_3d(out: Path, full: bool = False, n_tasks: int | None = None, step
             _frame(ax, dims)
             ax.set_title(label, fontsize=9)
             ax.legend(fontsize=7)
-        fig.suptitle(f"bumps3d {name}: a held-out instance from three angles and its projections "
-                     "(NO red, multi-start IPOPT green; spheres of 1.5 σ)", fontsize=10)
+        fig.suptitle(
+            f"bumps3d {name}: a held-out instance from three angles and its projections "
+            "(NO red, multi-start IPOPT green; spheres of 1.5 σ)",
+            fontsize=10,
+        )
         fig.tight_layout()
         figures.append(save(fig, out / f"bumps3d_nb{k}.png", dpi=80))
-    return {"figures": figures, "claims": bumps3d_claims(gaps, ends),
-            "numbers": {"held_out_gaps": gaps, "end_distance_median": ends, "training": recipe(full, N_PAPER, steps)}}
+    return {
+        "figures": figures,
+        "claims": bumps3d_claims(gaps, ends),
+        "numbers": {"held_out_gaps": gaps, "end_distance_median": ends, "training": recipe(full, N_PAPER, steps)},
+    }

@@ -25,6 +25,7 @@ STATE = mujoco.mjtState.mjSTATE_FULLPHYSICS
 def feedforward_wheels(plan, units, timestep: float, n_steps: int | None = None) -> np.ndarray:
     """``(n_steps, 2)`` wheel speeds (rad/s) replaying ``plan`` blind at the physics rate."""
     from nomj.sim.tracking import diff_drive_ik
+
     T_si = float(units.to_si_time(plan.horizon))
     n = int(round(T_si / timestep)) if n_steps is None else n_steps
     t = (np.arange(n) + 0.5) * timestep  # the command of step k acts over [k dt, (k+1) dt]
@@ -48,6 +49,7 @@ def physics_models(scene, params_list) -> list:
         p.apply(scene)
         models.append(copy.copy(scene.model))
     from nomj.sim.physics import NOMINAL
+
     NOMINAL.apply(scene)  # leave the scene nominal
     return models
 
@@ -64,6 +66,7 @@ def rollout_open_loop(models, wheels: np.ndarray, nthread: int = 2):
     """``(n_models, n_steps, nstate)`` states of every model replaying ``wheels`` (``(n_steps, 2)``
     or per model ``(n_models, n_steps, 2)``) from each model's initial state."""
     from mujoco import rollout
+
     x0 = np.stack([initial_state(m) for m in models])
     ctrl = np.broadcast_to(wheels, (len(models),) + wheels.shape[-2:]).astype(float)
     datas = [mujoco.MjData(models[0]) for _ in range(max(1, nthread))]
@@ -91,8 +94,9 @@ def final_deviation(state: np.ndarray, plan, units) -> np.ndarray:
     return np.hypot(*(xy - plan.states[-1, :2] * units.length).T)
 
 
-def bench_rollout(n_plans: int = 1000, n_params: int = 10, seed: int = 7000, nthread: int = 2,
-                  progress: bool = True) -> dict:
+def bench_rollout(
+    n_plans: int = 1000, n_params: int = 10, seed: int = 7000, nthread: int = 2, progress: bool = True
+) -> dict:
     """``n_plans`` (plan, physics) pairs: ``n_plans / n_params`` operator plans of
     ``delivery-onpath-v1`` tasks, each under ``n_params`` parameter sets of the friction, mass and
     wheel-radius axes; through ``mujoco.rollout`` and stepped in Python, same run, same states."""
@@ -134,24 +138,46 @@ def bench_rollout(n_plans: int = 1000, n_params: int = 10, seed: int = 7000, nth
         steps += len(models) * len(wheels)
         max_diff = max(max_diff, float(np.abs(a[..., 1:] - b[..., 1:]).max()))
         dev[i] = final_deviation(a, plan, U)
-    return {"plans": n_tasks * len(sets), "tasks": n_tasks, "param_sets": [p.__dict__ for p in sets],
-            "physics_steps": steps, "rollout_s": t_roll, "python_s": t_py, "speedup": t_py / t_roll,
-            "nthread": nthread, "rollout_us_per_step": t_roll / steps * 1e6, "python_us_per_step": t_py / steps * 1e6,
-            "max_state_difference": max_diff,
-            "final_deviation_m_median": np.median(dev, 0).tolist(), "seed": seed}
+    return {
+        "plans": n_tasks * len(sets),
+        "tasks": n_tasks,
+        "param_sets": [p.__dict__ for p in sets],
+        "physics_steps": steps,
+        "rollout_s": t_roll,
+        "python_s": t_py,
+        "speedup": t_py / t_roll,
+        "nthread": nthread,
+        "rollout_us_per_step": t_roll / steps * 1e6,
+        "python_us_per_step": t_py / steps * 1e6,
+        "max_state_difference": max_diff,
+        "final_deviation_m_median": np.median(dev, 0).tolist(),
+        "seed": seed,
+    }
 
 
 def format_rollout(r: dict) -> str:
-    lines = [f"nomj bench rollout: {r['plans']} open-loop (plan, physics) pairs = {r['tasks']} operator plans x "
-             f"{len(r['param_sets'])} parameter sets, {r['physics_steps']:,} physics steps",
-             f"  mujoco.rollout ({r['nthread']} threads): {r['rollout_s']:.1f} s ({r['rollout_us_per_step']:.1f} us/step)",
-             f"  Python mj_step loop:      {r['python_s']:.1f} s ({r['python_us_per_step']:.1f} us/step)",
-             f"  speedup {r['speedup']:.2f}x (same run, same models and commands; largest state difference "
-             f"{r['max_state_difference']:.1e})",
-             "  median final deviation of the blind plan (m) per parameter set:"]
+    lines = [
+        f"nomj bench rollout: {r['plans']} open-loop (plan, physics) pairs = {r['tasks']} operator plans x "
+        f"{len(r['param_sets'])} parameter sets, {r['physics_steps']:,} physics steps",
+        f"  mujoco.rollout ({r['nthread']} threads): {r['rollout_s']:.1f} s ({r['rollout_us_per_step']:.1f} us/step)",
+        f"  Python mj_step loop:      {r['python_s']:.1f} s ({r['python_us_per_step']:.1f} us/step)",
+        f"  speedup {r['speedup']:.2f}x (same run, same models and commands; largest state difference "
+        f"{r['max_state_difference']:.1e})",
+        "  median final deviation of the blind plan (m) per parameter set:",
+    ]
     for p, d in zip(r["param_sets"], r["final_deviation_m_median"]):
-        changed = {k: v for k, v in p.items() if v != {"floor_friction": 1.0, "mass_scale": 1.0,
-                                                           "wheel_radius_error": 0.0, "actuator_gain": 1.0,
-                                                           "force_limit": 4.0, "timestep": 0.005}[k]}
+        changed = {
+            k: v
+            for k, v in p.items()
+            if v
+            != {
+                "floor_friction": 1.0,
+                "mass_scale": 1.0,
+                "wheel_radius_error": 0.0,
+                "actuator_gain": 1.0,
+                "force_limit": 4.0,
+                "timestep": 0.005,
+            }[k]
+        }
         lines.append(f"    {changed or 'nominal'}: {d:.3f}")
     return "\n".join(lines)

@@ -40,9 +40,16 @@ def cpu_model() -> str:
 
 def versions() -> dict:
     import casadi
+
     import nomj
-    return {"nomj": nomj.__version__, "torch": torch.__version__, "casadi": casadi.__version__,
-            "numpy": np.__version__, "python": platform.python_version()}
+
+    return {
+        "nomj": nomj.__version__,
+        "torch": torch.__version__,
+        "casadi": casadi.__version__,
+        "numpy": np.__version__,
+        "python": platform.python_version(),
+    }
 
 
 def operator_plans(problem: Problem, operator, tasks) -> list[Plan]:
@@ -55,8 +62,16 @@ def operator_plans(problem: Problem, operator, tasks) -> list[Plan]:
         T64 = T.double() if T is not None else None
         J, xs = problem.cost(env64, u64, T64, return_states=True)
     horizons = T64.numpy() if T64 is not None else np.full(len(tasks), problem.config.horizon)
-    return [Plan(controls=u64[i].numpy(), states=xs[i].numpy(), horizon=float(horizons[i]), cost=float(J[i]),
-                 source="operator") for i in range(len(tasks))]
+    return [
+        Plan(
+            controls=u64[i].numpy(),
+            states=xs[i].numpy(),
+            horizon=float(horizons[i]),
+            cost=float(J[i]),
+            source="operator",
+        )
+        for i in range(len(tasks))
+    ]
 
 
 def _percentiles(samples_s) -> dict:
@@ -88,8 +103,12 @@ def time_operator(problem: Problem, operator, tasks, repeats: int = 3, batch: in
             t0 = time.perf_counter()
             operator.plan(problem, env)
             runs.append(time.perf_counter() - t0)
-    return {"batch1_end_to_end": _percentiles(end_to_end), "batch1_forward": _percentiles(forward),
-            f"batch{batch}_s": float(np.median(runs)), "throughput_plans_per_s": batch / float(np.median(runs))}
+    return {
+        "batch1_end_to_end": _percentiles(end_to_end),
+        "batch1_forward": _percentiles(forward),
+        f"batch{batch}_s": float(np.median(runs)),
+        "throughput_plans_per_s": batch / float(np.median(runs)),
+    }
 
 
 def reference_controls(problem: Problem, task, plan_ref: Plan | None) -> np.ndarray:
@@ -111,7 +130,8 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
     for name, plans in all_methods.items():
         costs = np.array([p.cost for p in plans])
         out["methods"][name] = {
-            "mean_cost": float(costs.mean()), "median_cost": float(np.median(costs)),
+            "mean_cost": float(costs.mean()),
+            "median_cost": float(np.median(costs)),
             "failures": int(sum(not p.success for p in plans)),
             "mean_terminal_error": float(np.mean([terminal_error(problem, t, p) for t, p in zip(tasks, plans)])),
         }
@@ -120,13 +140,19 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
             out["methods"][name]["mean_iterations"] = float(np.mean([p.iterations for p in plans]))
     if tasks and hasattr(tasks[0], "walls") and not hasattr(tasks[0], "bumps"):  # mazes: crossings, ∫B
         from nomj.controllers.maze import wall_crossing
+
         from .maze import obstacle_loss
+
         for name, plans in all_methods.items():
             cross = [wall_crossing(p.states, t.walls) is not None for t, p in zip(tasks, plans)]
             loss = [obstacle_loss(problem, t, p.states, p.horizon) for t, p in zip(tasks, plans)]
-            out["methods"][name].update({"wall_crossing_rate": float(np.mean(cross)),
-                                         "mean_obstacle_loss": float(np.mean(loss)),
-                                         "median_obstacle_loss": float(np.median(loss))})
+            out["methods"][name].update(
+                {
+                    "wall_crossing_rate": float(np.mean(cross)),
+                    "mean_obstacle_loss": float(np.mean(loss)),
+                    "median_obstacle_loss": float(np.median(loss)),
+                }
+            )
     no_costs = np.array([p.cost for p in no_plans])
     for name, plans in methods.items():
         gap = np.array([p.cost for p in plans]) - no_costs
@@ -140,20 +166,37 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
             u_ref = reference_controls(problem, task, ref_plans[i] if ref_plans else None)
             errs.append(np.linalg.norm(plan.controls - u_ref) / max(np.linalg.norm(u_ref), 1e-12))
     if errs:
-        out["no_relative_control_error"] = {"mean": float(np.mean(errs)), "median": float(np.median(errs)),
-                                            "vs": "closed form" if isinstance(problem, LQRProblem) else reference}
+        out["no_relative_control_error"] = {
+            "mean": float(np.mean(errs)),
+            "median": float(np.median(errs)),
+            "vs": "closed form" if isinstance(problem, LQRProblem) else reference,
+        }
     return out
 
 
-def bench_solve(problem: Problem, operator, n_tasks: int = 100, seed: int = 2024, multistart: int = 8,
-                solvers=("ipopt", "fatrop"), progress: bool = True) -> dict:
+def bench_solve(
+    problem: Problem,
+    operator,
+    n_tasks: int = 100,
+    seed: int = 2024,
+    multistart: int = 8,
+    solvers=("ipopt", "fatrop"),
+    progress: bool = True,
+) -> dict:
     """Run the whole comparison; returns the JSON-able report."""
     from tqdm import tqdm
 
     tasks = problem.sample_tasks(n_tasks, seed)
-    report = {"family": problem.family_id, "seed": seed, "n_tasks": n_tasks,
-              "torch_threads": torch.get_num_threads(), "cpu": cpu_model(), "cpu_count": os.cpu_count(),
-              "versions": versions(), "operator": operator.spec()}
+    report = {
+        "family": problem.family_id,
+        "seed": seed,
+        "n_tasks": n_tasks,
+        "torch_threads": torch.get_num_threads(),
+        "cpu": cpu_model(),
+        "cpu_count": os.cpu_count(),
+        "versions": versions(),
+        "operator": operator.spec(),
+    }
     no_plans = operator_plans(problem, operator, tasks)
     report["no_timing"] = time_operator(problem, operator, tasks)
     methods: dict[str, list[Plan]] = {}
@@ -169,42 +212,55 @@ def bench_solve(problem: Problem, operator, n_tasks: int = 100, seed: int = 2024
         methods[reference] = [solver.solve_multistart(t, multistart, seed=i) for i, t in enumerate(it)]
     report.update(compare(problem, tasks, no_plans, methods, reference))
     med_no = report["no_timing"]["batch1_end_to_end"]["median_ms"]
-    report["speedup_vs_no_batch1"] = {name: report["methods"][name]["latency"]["median_ms"] / med_no
-                                      for name in solvers}
+    report["speedup_vs_no_batch1"] = {
+        name: report["methods"][name]["latency"]["median_ms"] / med_no for name in solvers
+    }
     return report
 
 
 def format_report(r: dict) -> str:
     nt = r["no_timing"]
-    lines = [f"nomj bench solve {r['family']}: {r['n_tasks']} held-out tasks (seed {r['seed']}), "
-             f"{r['torch_threads']} torch threads, {r['cpu']}",
-             "",
-             "| method | mean J | median J | failures | terminal err | latency median ms | p99 ms | NO better |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"nomj bench solve {r['family']}: {r['n_tasks']} held-out tasks (seed {r['seed']}), "
+        f"{r['torch_threads']} torch threads, {r['cpu']}",
+        "",
+        "| method | mean J | median J | failures | terminal err | latency median ms | p99 ms | NO better |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for name, m in r["methods"].items():
         lat = m.get("latency")
         if name == "NO":
             lat = nt["batch1_end_to_end"]
         better = f"{100 * m['fraction_no_better']:.0f} %" if "fraction_no_better" in m else "-"
-        lines.append(f"| {name} | {m['mean_cost']:.4g} | {m['median_cost']:.4g} | {m['failures']} | "
-                     f"{m['mean_terminal_error']:.3g} | {lat['median_ms']:.3f} | {lat['p99_ms']:.3f} | {better} |")
-    lines += ["",
-              f"NO batch-1 forward only: median {nt['batch1_forward']['median_ms']:.3f} ms, "
-              f"p99 {nt['batch1_forward']['p99_ms']:.3f} ms",
-              f"NO throughput at batch 1000: {nt['throughput_plans_per_s']:,.0f} plans/s",
-              "speed-up of NO (batch 1, end to end) over: " + ", ".join(
-                  f"{k} {v:.0f}x" for k, v in r["speedup_vs_no_batch1"].items())]
+        lines.append(
+            f"| {name} | {m['mean_cost']:.4g} | {m['median_cost']:.4g} | {m['failures']} | "
+            f"{m['mean_terminal_error']:.3g} | {lat['median_ms']:.3f} | {lat['p99_ms']:.3f} | {better} |"
+        )
+    lines += [
+        "",
+        f"NO batch-1 forward only: median {nt['batch1_forward']['median_ms']:.3f} ms, "
+        f"p99 {nt['batch1_forward']['p99_ms']:.3f} ms",
+        f"NO throughput at batch 1000: {nt['throughput_plans_per_s']:,.0f} plans/s",
+        "speed-up of NO (batch 1, end to end) over: "
+        + ", ".join(f"{k} {v:.0f}x" for k, v in r["speedup_vs_no_batch1"].items()),
+    ]
     if "wall_crossing_rate" in r["methods"]["NO"]:
         lines += ["", "| method | paths crossing a wall | mean ∫B dt | median ∫B dt |", "|---|---|---|---|"]
         for name, m in r["methods"].items():
-            lines.append(f"| {name} | {100 * m['wall_crossing_rate']:.0f} % | {m['mean_obstacle_loss']:.4g} | "
-                         f"{m['median_obstacle_loss']:.4g} |")
-        lines.append("(a crossing: the Euler path enters a wall rectangle shrunk by 0.002; a failure whatever the cost)")
+            lines.append(
+                f"| {name} | {100 * m['wall_crossing_rate']:.0f} % | {m['mean_obstacle_loss']:.4g} | "
+                f"{m['median_obstacle_loss']:.4g} |"
+            )
+        lines.append(
+            "(a crossing: the Euler path enters a wall rectangle shrunk by 0.002; a failure whatever the cost)"
+        )
     for name, m in r["methods"].items():
         if name != "NO":
-            lines.append(f"NO mean cost / {name} mean cost = {m['no_cost_ratio']:.4f}; "
-                         f"gap (NLP - NO): mean {m['gap_nlp_minus_no']['mean']:.4g}, "
-                         f"median {m['gap_nlp_minus_no']['median']:.4g}")
+            lines.append(
+                f"NO mean cost / {name} mean cost = {m['no_cost_ratio']:.4f}; "
+                f"gap (NLP - NO): mean {m['gap_nlp_minus_no']['mean']:.4g}, "
+                f"median {m['gap_nlp_minus_no']['median']:.4g}"
+            )
     if "no_relative_control_error" in r:
         e = r["no_relative_control_error"]
         lines.append(f"NO relative L2 control error vs {e['vs']}: mean {e['mean']:.3g}, median {e['median']:.3g}")
@@ -215,5 +271,6 @@ def write_report(report: dict, path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     from nomj.jsonio import write_json
+
     write_json(path, report)
     return path

@@ -20,9 +20,13 @@ FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
 MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2", "maze7-v2", "maze9-v2")
-PLANNER_FAMILY = {**{f: f for f in MAZE_FAMILIES},
-                  "delivery-onpath-v1": "delivery-robot-v3", "delivery-v2": "delivery-robot-v3",
-                  "delivery-v1": "delivery-robot-v2", "unicycle-v1": "unicycle-v1"}
+PLANNER_FAMILY = {
+    **{f: f for f in MAZE_FAMILIES},
+    "delivery-onpath-v1": "delivery-robot-v3",
+    "delivery-v2": "delivery-robot-v3",
+    "delivery-v1": "delivery-robot-v2",
+    "unicycle-v1": "unicycle-v1",
+}
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
 DEFAULT_FAMILY = "delivery-onpath-v1"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
@@ -34,35 +38,51 @@ MAIN_SEED = 3
 MAZE_WALL_MARGIN = 0.0
 
 
-
-
 @dataclass(frozen=True)
 class EpisodeSpec:
     """Everything that defines an episode run; written as ``config.json`` beside the results."""
 
-    family: str = documented(DEFAULT_FAMILY, "task family: delivery-onpath-v1 (the room, pedestrians on the way), "
-                             "delivery-v2 (the room, the paper's pedestrian placement), delivery-v1 (no room) or "
-                             "unicycle-v1")
+    family: str = documented(
+        DEFAULT_FAMILY,
+        "task family: delivery-onpath-v1 (the room, pedestrians on the way), "
+        "delivery-v2 (the room, the paper's pedestrian placement), delivery-v1 (no room) or "
+        "unicycle-v1",
+    )
     controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
     seed: int = documented(MAIN_SEED, "seed of the task (and of sensor/physics noise)")
     planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")
     checkpoint: str = documented("", "operator checkpoint (default: the shipped one of the planner family)")
-    sensing: str = documented("radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)")
+    sensing: str = documented(
+        "radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)"
+    )
     sensing_radius: float = documented(0.15, "R, paper units (1.5 m); lidar range too")
     lidar_rays: int = documented(72, "lidar: number of rangefinders in the ring")
     lidar_noise: float = documented(0.0, "lidar: std of range noise, m")
     lidar_dropout: float = documented(0.0, "lidar: probability that a ray's return is dropped")
     replan_every: float = documented(0.04, "MPC: paper time between replans (the paper's Δt = 0.04 = 0.8 s)")
     replan_on_detection: bool = documented(True, "MPC: also replan when the visible pedestrians change")
-    terminal_radius: float = documented(0.0, "MPC: a terminal controller drives straight at the target within this "
-                                "distance (paper units; 0 = off, the planner runs to the end)")
-    keep_better: bool = documented(True, "MPC: follow the lower-cost of the new plan and the previous plan's tail "
-                                   "(J under the current view; NLP-MPC re-solves from cold starts first)")
-    pedestrian_speed: float = documented(0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)")
-    max_time: float = documented(0.0, "episode time limit, s (0 = as nomj eval: max(95 s, 1.5 T* + 20 s) with T* "
-                                      "the full-information NLP's optimal time; fixed-time tasks 1.5 x the horizon + 20 s)")
+    terminal_radius: float = documented(
+        0.0,
+        "MPC: a terminal controller drives straight at the target within this "
+        "distance (paper units; 0 = off, the planner runs to the end)",
+    )
+    keep_better: bool = documented(
+        True,
+        "MPC: follow the lower-cost of the new plan and the previous plan's tail "
+        "(J under the current view; NLP-MPC re-solves from cold starts first)",
+    )
+    pedestrian_speed: float = documented(
+        0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)"
+    )
+    max_time: float = documented(
+        0.0,
+        "episode time limit, s (0 = as nomj eval: max(95 s, 1.5 T* + 20 s) with T* "
+        "the full-information NLP's optimal time; fixed-time tasks 1.5 x the horizon + 20 s)",
+    )
     control_dt: float = documented(0.05, "tracking control period, s")
-    goal_tolerance: float = documented(0.03, "δ: success within this distance of the target position, paper units (0.3 m)")
+    goal_tolerance: float = documented(
+        0.03, "δ: success within this distance of the target position, paper units (0.3 m)"
+    )
     video: bool = documented(True, "render video.mp4")
     fps: int = documented(20, "video frame rate")
     speed: float = documented(4.0, "video: simulated seconds per video second")
@@ -70,10 +90,14 @@ class EpisodeSpec:
     height: int = documented(480, "video height")
     camera: str = documented("top", "video camera: top or chase")
     physics: PhysicsParams = field(default_factory=PhysicsParams, metadata={"help": "the MuJoCo model's mismatch"})
-    disturbances: Disturbances = field(default_factory=Disturbances,
-                                       metadata={"help": "the loop's mismatch: delays, noise, dropout, pushes, patches"})
-    fault_injection: str = documented("", "harness self-test only: nan-plan (the planner returns NaN controls), "
-                                          "solver-failure (the planner raises) or kill-worker (the sweep worker dies)")
+    disturbances: Disturbances = field(
+        default_factory=Disturbances, metadata={"help": "the loop's mismatch: delays, noise, dropout, pushes, patches"}
+    )
+    fault_injection: str = documented(
+        "",
+        "harness self-test only: nan-plan (the planner returns NaN controls), "
+        "solver-failure (the planner raises) or kill-worker (the sweep worker dies)",
+    )
 
     def __post_init__(self):  # specs read back from JSON carry dicts; every spec is checked at birth
         for name, cls in (("physics", PhysicsParams), ("disturbances", Disturbances)):
@@ -82,12 +106,14 @@ class EpisodeSpec:
                 known = {f.name for f in dataclasses.fields(cls)}
                 unknown = sorted(set(v) - known)
                 if unknown:
-                    raise ValueError(f"{name}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}")
+                    raise ValueError(
+                        f"{name}: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(known))}"
+                    )
                 object.__setattr__(self, name, cls(**v))
         self.validate()
 
     @classmethod
-    def from_dict(cls, d: dict) -> "EpisodeSpec":
+    def from_dict(cls, d: dict) -> EpisodeSpec:
         """The spec of ``dataclasses.asdict(spec)`` (a ``config.json``'s ``episode``), every name checked."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
@@ -96,11 +122,23 @@ class EpisodeSpec:
         return cls(**d)
 
     #: (low, high) of every number a user can set; ``None``: unbounded on that side (finite always)
-    RANGES = {"seed": (0, 2 ** 63 - 1), "sensing_radius": (1e-6, 1.5), "lidar_rays": (1, 1440),
-              "lidar_noise": (0.0, 1.0), "lidar_dropout": (0.0, 0.999), "replan_every": (1e-3, 2.5),
-              "terminal_radius": (0.0, 1.5), "pedestrian_speed": (0.0, 5.0), "max_time": (0.0, 3600.0),
-              "control_dt": (0.005, 1.0), "goal_tolerance": (1e-6, 0.5), "fps": (1, 120), "speed": (0.05, 100.0),
-              "width": (16, 4096), "height": (16, 4096)}
+    RANGES = {
+        "seed": (0, 2**63 - 1),
+        "sensing_radius": (1e-6, 1.5),
+        "lidar_rays": (1, 1440),
+        "lidar_noise": (0.0, 1.0),
+        "lidar_dropout": (0.0, 0.999),
+        "replan_every": (1e-3, 2.5),
+        "terminal_radius": (0.0, 1.5),
+        "pedestrian_speed": (0.0, 5.0),
+        "max_time": (0.0, 3600.0),
+        "control_dt": (0.005, 1.0),
+        "goal_tolerance": (1e-6, 0.5),
+        "fps": (1, 120),
+        "speed": (0.05, 100.0),
+        "width": (16, 4096),
+        "height": (16, 4096),
+    }
 
     def validate(self):
         """Check every field (type, finiteness, range, names); the message names the field."""
@@ -109,8 +147,14 @@ class EpisodeSpec:
             if isinstance(d, bool) and not isinstance(v, bool):
                 raise ValueError(f"{f.name}: must be true or false, got {v!r}")
             if isinstance(d, (int, float)) and not isinstance(d, bool):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or (isinstance(d, int) and not isinstance(v, int)):
-                    raise ValueError(f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}")
+                if (
+                    isinstance(v, bool)
+                    or not isinstance(v, (int, float))
+                    or (isinstance(d, int) and not isinstance(v, int))
+                ):
+                    raise ValueError(
+                        f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}"
+                    )
                 if not np.isfinite(v):
                     raise ValueError(f"{f.name}: must be finite, got {v!r}")
                 lo, hi = self.RANGES.get(f.name, (None, None))
@@ -131,34 +175,42 @@ class EpisodeSpec:
         if self.sensing not in SENSORS:
             raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
         from nomj.problems import resolve
+
         fid = resolve(self.family)
         if fid not in PLANNER_FAMILY:
             raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
         if fid in MAZE_FAMILIES:
             from nomj.problems import make
+
             allowed = ("open-loop", "no-mpc", "no-mpc+nlp") if make(fid).config.start == "free" else ("open-loop",)
             if self.controller not in allowed:
-                raise ValueError(f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
-                                 f"robot's position: the free-start family maze5-v2), not {self.controller}")
+                raise ValueError(
+                    f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
+                    f"robot's position: the free-start family maze5-v2), not {self.controller}"
+                )
         if self.controller != "open-loop" and fid == "unicycle-v1":
-            raise ValueError(f"controller: {self.controller} runs the free-time delivery tasks; use --family "
-                             f"{DEFAULT_FAMILY}")
+            raise ValueError(
+                f"controller: {self.controller} runs the free-time delivery tasks; use --family {DEFAULT_FAMILY}"
+            )
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
         if self.fault_injection not in FAULTS:
-            raise ValueError(f"fault_injection: must be one of {', '.join(repr(f) for f in FAULTS)}, "
-                             f"got {self.fault_injection!r}")
+            raise ValueError(
+                f"fault_injection: must be one of {', '.join(repr(f) for f in FAULTS)}, got {self.fault_injection!r}"
+            )
         if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
             raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
 
 
 def planner_family(spec: EpisodeSpec) -> str:
     from nomj.problems import resolve
+
     return PLANNER_FAMILY[resolve(spec.family)]
 
 
 def is_maze(spec: EpisodeSpec) -> bool:
     from nomj.problems import resolve
+
     return resolve(spec.family) in MAZE_FAMILIES
 
 
@@ -170,25 +222,33 @@ def planning_view(spec: EpisodeSpec):
     import functools
 
     from nomj.problems import FAMILIES, resolve
+
     if is_maze(spec):
         from nomj.problems.tasks import replace_validated
+
         margin = MAZE_WALL_MARGIN
-        return lambda task: replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
+        return lambda task: (
+            replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
+        )
     from nomj.sim.scene import robot_view
+
     planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
-    return functools.partial(robot_view, pedestrian_height=planner.bump_height,
-                             pedestrian_margin=1.5 * (planner.sigma - truth.sigma))
+    return functools.partial(
+        robot_view, pedestrian_height=planner.bump_height, pedestrian_margin=1.5 * (planner.sigma - truth.sigma)
+    )
 
 
 def sample_task(spec: EpisodeSpec):
     """The seeded task of an episode (pedestrian velocities drawn after the task, same seed)."""
     from nomj.problems import make
+
     problem = make(spec.family)
     rng = np.random.default_rng(spec.seed)
     task = problem.sample(rng)
     if spec.pedestrian_speed > 0 and getattr(task, "bumps", ()):
-        bumps = tuple(dataclasses.replace(b, velocity=tuple(rng.uniform(-spec.pedestrian_speed,
-                                                                         spec.pedestrian_speed, 2)))
-                      for b in task.bumps)
+        bumps = tuple(
+            dataclasses.replace(b, velocity=tuple(rng.uniform(-spec.pedestrian_speed, spec.pedestrian_speed, 2)))
+            for b in task.bumps
+        )
         task = dataclasses.replace(task, bumps=bumps)
     return problem, task

@@ -69,8 +69,13 @@ class Job:
 def _planner(spec):
     """The planner(s) of a spec's controller, built once per worker process and reused."""
     from .episodes import make_planner, planner_family
-    kind = {"no-mpc": ("operator",), "nlp-mpc": ("ipopt",), "no-mpc+nlp": ("operator", "ipopt"),
-            "open-loop": (spec.planner or "operator",)}[spec.controller]
+
+    kind = {
+        "no-mpc": ("operator",),
+        "nlp-mpc": ("ipopt",),
+        "no-mpc+nlp": ("operator", "ipopt"),
+        "open-loop": (spec.planner or "operator",),
+    }[spec.controller]
     key = (planner_family(spec), spec.checkpoint, kind)
     if key not in _PLANNERS:
         built = tuple(make_planner(spec, k) for k in kind)
@@ -82,53 +87,97 @@ def episode_row(payload: dict) -> dict:
     """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
     from .episodes import EpisodeSpec, run
+
     spec = EpisodeSpec.from_dict(payload["spec"])
     if spec.fault_injection == "kill-worker" and _IN_WORKER:
         os._exit(7)
     t0 = time.perf_counter()
     try:
-        ep = run(spec, out_root=payload.get("video_root") or "runs", progress=False, planner=_planner(spec),
-                 write=bool(spec.video), t_ref=payload.get("t_ref"))
+        ep = run(
+            spec,
+            out_root=payload.get("video_root") or "runs",
+            progress=False,
+            planner=_planner(spec),
+            write=bool(spec.video),
+            t_ref=payload.get("t_ref"),
+        )
     except Exception as exc:  # noqa: BLE001 - a failed episode is a recorded outcome
-        return fault_row(payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}",
-                         time.perf_counter() - t0)
+        return fault_row(
+            payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}", time.perf_counter() - t0
+        )
     m = ep.metrics
     t_ref = m.get("reference_time_s")
     score = (t_ref / m["time_to_goal_s"]) if (m["success"] and t_ref and m["time_to_goal_s"]) else 0.0
     row = _row_head(payload)
-    row.update({
-        "success": m["success"], "termination": m["termination"], "collision_with": m["collision_with"] or "",
-        "fault": (m["fault"] or "").split("\n")[0], "time_to_goal_s": m["time_to_goal_s"],
-        "reference_time_s": t_ref, "max_time_s": m.get("max_time_s"), "score": score,
-        "path_length_m": m["path_length_m"], "min_clearance_m": m["min_clearance_m"],
-        "executed_cost": m["executed_cost"], "final_distance": m["final_distance"],
-        "gap_max_m": m["gap_max_m"], "gap_mean_m": m["gap_mean_m"], "gap_final_m": m["gap_final_m"],
-        "replans": m["replans"], "fallbacks": m["fallbacks"], "safety_calls": m["safety_calls"],
-        "kept_previous": m["kept_previous"], "cold_restarts": m["cold_restarts"],
-        "n_pedestrians": len(getattr(ep.task, "bumps", ())), "interaction": m["interaction"],
-        "plan_wall_crossings": m.get("plan_wall_crossings"),
-        "first_detection_t": m["first_detection_t"], "first_detection_distance_m": m["first_detection_distance_m"],
-        "pushes": m["pushes"], "run_dir": str(ep.run_dir) if ep.run_dir else "",
-        "wall_time_s": time.perf_counter() - t0, "real_time_factor": m["real_time_factor"],
-        "replan_ms_p50": m["replan_latency_ms_p50"], "replan_ms_p99": m["replan_latency_ms_p99"],
-    })
+    row.update(
+        {
+            "success": m["success"],
+            "termination": m["termination"],
+            "collision_with": m["collision_with"] or "",
+            "fault": (m["fault"] or "").split("\n")[0],
+            "time_to_goal_s": m["time_to_goal_s"],
+            "reference_time_s": t_ref,
+            "max_time_s": m.get("max_time_s"),
+            "score": score,
+            "path_length_m": m["path_length_m"],
+            "min_clearance_m": m["min_clearance_m"],
+            "executed_cost": m["executed_cost"],
+            "final_distance": m["final_distance"],
+            "gap_max_m": m["gap_max_m"],
+            "gap_mean_m": m["gap_mean_m"],
+            "gap_final_m": m["gap_final_m"],
+            "replans": m["replans"],
+            "fallbacks": m["fallbacks"],
+            "safety_calls": m["safety_calls"],
+            "kept_previous": m["kept_previous"],
+            "cold_restarts": m["cold_restarts"],
+            "n_pedestrians": len(getattr(ep.task, "bumps", ())),
+            "interaction": m["interaction"],
+            "plan_wall_crossings": m.get("plan_wall_crossings"),
+            "first_detection_t": m["first_detection_t"],
+            "first_detection_distance_m": m["first_detection_distance_m"],
+            "pushes": m["pushes"],
+            "run_dir": str(ep.run_dir) if ep.run_dir else "",
+            "wall_time_s": time.perf_counter() - t0,
+            "real_time_factor": m["real_time_factor"],
+            "replan_ms_p50": m["replan_latency_ms_p50"],
+            "replan_ms_p99": m["replan_latency_ms_p99"],
+        }
+    )
     return row
 
 
 def _row_head(payload: dict) -> dict:
     from .episodes import EpisodeSpec
     from .stress import axis_values
+
     spec = payload["spec"]
-    return {"key": payload["key"], **payload.get("labels", {}), "controller": spec["controller"],
-            "seed": spec["seed"], "family": spec["family"], "sensing": spec["sensing"],
-            "axes": axis_values(EpisodeSpec.from_dict(spec)), "spec": spec}
+    return {
+        "key": payload["key"],
+        **payload.get("labels", {}),
+        "controller": spec["controller"],
+        "seed": spec["seed"],
+        "family": spec["family"],
+        "sensing": spec["sensing"],
+        "axes": axis_values(EpisodeSpec.from_dict(spec)),
+        "spec": spec,
+    }
 
 
 def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
     """The row of an episode that did not finish: ``termination = "fault"`` and why."""
     row = _row_head(payload)
-    row.update({"success": False, "termination": "fault", "collision_with": "", "fault": reason.split("\n")[0],
-                "fault_detail": reason, "score": 0.0, "wall_time_s": wall})
+    row.update(
+        {
+            "success": False,
+            "termination": "fault",
+            "collision_with": "",
+            "fault": reason.split("\n")[0],
+            "fault_detail": reason,
+            "score": 0.0,
+            "wall_time_s": wall,
+        }
+    )
     return row
 
 
@@ -137,8 +186,9 @@ def reference_entry(payload: dict) -> float | None:
     from nomj.problems import make
     from nomj.solvers import NLPSolver
 
-    from .limits import reference_time
     from .episodes import EpisodeSpec, planner_family, sample_task
+    from .limits import reference_time
+
     spec = EpisodeSpec.from_dict(payload["spec"])
     _, task = sample_task(spec)
     fam = planner_family(spec)
@@ -160,6 +210,7 @@ def _call(name: str, payload: dict):
 def _worker_main(conn, threads: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     import torch
+
     torch.set_num_threads(threads)
     while True:
         try:
@@ -184,6 +235,7 @@ class ProcessPool:
 
     def __init__(self, workers: int, threads: int = 1):
         import multiprocessing as mp
+
         self.ctx = mp.get_context("spawn")
         self.n, self.threads = workers, threads
         self.procs: list = []
@@ -197,6 +249,7 @@ class ProcessPool:
 
     def map(self, name: str, items):
         from multiprocessing.connection import wait
+
         todo = deque(items)
         while len(self.procs) < min(self.n, len(todo)):  # workers stay up between maps (spawn costs ~4 s)
             self.procs.append(self._start())
@@ -247,7 +300,7 @@ class ProcessPool:
             w[2] = item
 
     def close(self):
-        for p, conn, _ in self.procs:
+        for _proc, conn, _ in self.procs:
             try:
                 conn.send(None)
             except (OSError, ValueError):
@@ -268,6 +321,7 @@ class InlinePool:
 
     def map(self, name, items):
         import torch
+
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
@@ -285,6 +339,7 @@ class InlinePool:
 
 def _ray_task(name: str, payload: dict):
     import torch
+
     torch.set_num_threads(1)
     return _call(name, payload)
 
@@ -302,8 +357,13 @@ class RayPool:
         self.started = not ray.is_initialized()
         if self.started:
             kw = {"address": address} if address else {"num_cpus": workers}
-            ray.init(include_dashboard=False, log_to_driver=False, configure_logging=False,
-                     runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}}, **kw)
+            ray.init(
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}},
+                **kw,
+            )
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
 
     def map(self, name, items):
@@ -348,7 +408,7 @@ class RowLog:
         self.rows: list[dict] = []
         if self.path.exists():
             raw = self.path.read_bytes()
-            good = raw if raw.endswith(b"\n") or not raw else raw[:raw.rfind(b"\n") + 1]
+            good = raw if raw.endswith(b"\n") or not raw else raw[: raw.rfind(b"\n") + 1]
             if len(good) != len(raw):
                 self.path.write_bytes(good)
             for i, line in enumerate(good.decode().splitlines(), 1):
@@ -385,9 +445,17 @@ def check_out_dir(out_dir, resume: bool) -> Path:
     return out
 
 
-def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str = "pool",
-              address: str | None = None, progress: bool = True, resume: bool = True,
-              meta: dict | None = None, video_root=None) -> list[dict]:
+def run_sweep(
+    jobs: list[Job],
+    out_dir,
+    workers: int | None = None,
+    backend: str = "pool",
+    address: str | None = None,
+    progress: bool = True,
+    resume: bool = True,
+    meta: dict | None = None,
+    video_root=None,
+) -> list[dict]:
     """Run every job not already in ``out_dir/rows.jsonl``; return all rows of ``jobs``.
 
     Validates every spec, the backend and the folder before any work starts."""
@@ -407,6 +475,7 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
     out = check_out_dir(out_dir, resume)
     if backend == "ray":
         import importlib.util
+
         if importlib.util.find_spec("ray") is None:
             raise ValueError("backend: 'ray' needs Ray: pip install 'nomj[ray]'")
     elif backend not in BACKENDS:
@@ -421,6 +490,7 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
 
     # reference times, once per task (the cache is keyed by task and planner config)
     from nomj.problems import make
+
     t_ref: dict[str, float | None] = {}
     caches: dict[str, ReferenceCache] = {}
     ref_jobs: dict[str, dict] = {}
@@ -448,8 +518,9 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
     pool = make_pool(backend, workers, address)
     try:
         if ref_jobs:
-            bar = tqdm(total=len(ref_jobs), desc="reference T* (NLP, full information)", disable=not progress,
-                       leave=False)
+            bar = tqdm(
+                total=len(ref_jobs), desc="reference T* (NLP, full information)", disable=not progress, leave=False
+            )
             for item, status, value in pool.map("reference", list(ref_jobs.values())):
                 value = value if status == "ok" else None
                 t_ref[item["tkey"]] = value
@@ -458,8 +529,16 @@ def run_sweep(jobs: list[Job], out_dir, workers: int | None = None, backend: str
             bar.close()
             for cache in caches.values():
                 cache.save()
-        payloads = [{"spec": dataclasses.asdict(j.spec), "labels": j.labels, "key": j.key,
-                     "t_ref": t_ref.get(task_of.get(j.key)), "video_root": str(video_root or out)} for j in todo]
+        payloads = [
+            {
+                "spec": dataclasses.asdict(j.spec),
+                "labels": j.labels,
+                "key": j.key,
+                "t_ref": t_ref.get(task_of.get(j.key)),
+                "video_root": str(video_root or out),
+            }
+            for j in todo
+        ]
         bar = tqdm(total=len(jobs), initial=len(jobs) - len(todo), desc="episodes", disable=not progress)
         for item, status, value in pool.map("episode", payloads):
             if status == "ok":

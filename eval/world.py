@@ -34,15 +34,21 @@ def tracking_errors(n_plans: int = 20, seed: int = 0, planner: str = "operator",
     for task in tqdm(problem.sample_tasks(n_plans, seed), desc="tracking", disable=not progress, leave=False):
         ctrl = OpenLoop(plan_fn)
         scene = build_scene(task)
-        res = run_episode(scene, ctrl, config=EpisodeConfig(max_time=horizon_s, stop_on_collision=False,
-                                                            goal_tolerance=1e-9))
+        res = run_episode(
+            scene, ctrl, config=EpisodeConfig(max_time=horizon_s, stop_on_collision=False, goal_tolerance=1e-9)
+        )
         end = ctrl.plan.states[-1, :2] * DEFAULT_UNITS.length
         errors.append(float(np.linalg.norm(np.array(res.records[-1]["qpos"][:2]) - end)))
         rtfs.append(res.metrics["real_time_factor"])
     e = np.array(errors) / DEFAULT_UNITS.length * 100
-    return {"plans": n_plans, "planner": planner, "max_error_pct_arena": float(e.max()),
-            "mean_error_pct_arena": float(e.mean()), "max_error_m": float(max(errors)),
-            "all_within_2pct": bool(e.max() <= 2.0)}
+    return {
+        "plans": n_plans,
+        "planner": planner,
+        "max_error_pct_arena": float(e.max()),
+        "mean_error_pct_arena": float(e.mean()),
+        "max_error_m": float(max(errors)),
+        "all_within_2pct": bool(e.max() <= 2.0),
+    }
 
 
 def maze_real_time_factor(seconds: float = 60.0, seed: int = 0) -> dict:
@@ -64,10 +70,14 @@ def maze_real_time_factor(seconds: float = 60.0, seed: int = 0) -> dict:
     scene = build_scene(task)
     cfg = EpisodeConfig(max_time=seconds, stop_on_collision=False, goal_tolerance=1e-9)
     res = run_episode(scene, OpenLoop(plan=plan), config=cfg)
-    return {"scene": f"maze9 seed {seed}: {len(maze.walls)} wall boxes, ngeom {scene.model.ngeom}",
-            "sim_s": res.metrics["sim_time_s"], "wall_s": res.metrics["wall_time_s"],
-            "real_time_factor": res.metrics["real_time_factor"], "control_dt_s": cfg.control_dt,
-            "timestep_s": float(scene.model.opt.timestep)}
+    return {
+        "scene": f"maze9 seed {seed}: {len(maze.walls)} wall boxes, ngeom {scene.model.ngeom}",
+        "sim_s": res.metrics["sim_time_s"],
+        "wall_s": res.metrics["wall_time_s"],
+        "real_time_factor": res.metrics["real_time_factor"],
+        "control_dt_s": cfg.control_dt,
+        "timestep_s": float(scene.model.opt.timestep),
+    }
 
 
 def video_fps(frames: int = 60, width: int = 640, height: int = 480) -> dict:
@@ -75,8 +85,8 @@ def video_fps(frames: int = 60, width: int = 640, height: int = 480) -> dict:
 
     backend = select_gl_backend()
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.problems import make
     from nomj.planners import NLPPlanner
+    from nomj.problems import make
     from nomj.sim.episode import EpisodeConfig, run_episode
     from nomj.sim.scene import build_scene
 
@@ -92,24 +102,29 @@ def video_fps(frames: int = 60, width: int = 640, height: int = 480) -> dict:
         er.frame(recs[0]["qpos"])  # warm-up (shader compilation)
         t0 = time.perf_counter()
         for i in idx:
-            er.frame(recs[i]["qpos"], path_xy=xy[:i + 1], plan_xy=plan_xy, target_xy=np.array(task.target[:2]) * 10)
+            er.frame(recs[i]["qpos"], path_xy=xy[: i + 1], plan_xy=plan_xy, target_xy=np.array(task.target[:2]) * 10)
         el = time.perf_counter() - t0
     return {"backend": backend, "frames": frames, "size": f"{width}x{height}", "fps": frames / el}
 
 
 def bench_world(n_plans: int = 20, planner: str = "operator", progress: bool = True) -> dict:
-    return {"tracking": tracking_errors(n_plans, planner=planner, progress=progress),
-            "maze_rtf": maze_real_time_factor(), "video": video_fps()}
+    return {
+        "tracking": tracking_errors(n_plans, planner=planner, progress=progress),
+        "maze_rtf": maze_real_time_factor(),
+        "video": video_fps(),
+    }
 
 
 def format_world(r: dict) -> str:
     t, m, v = r["tracking"], r["maze_rtf"], r["video"]
-    return "\n".join([
-        "nomj bench world",
-        f"tracking: {t['plans']} unicycle plans ({t['planner']}) replayed open-loop, nominal physics: final "
-        f"position vs analytic rollout max {t['max_error_pct_arena']:.2f} % of the arena "
-        f"({t['max_error_m']:.3f} m), mean {t['mean_error_pct_arena']:.2f} %; all within 2 %: {t['all_within_2pct']}",
-        f"real-time factor (no rendering), {m['scene']}: {m['real_time_factor']:.0f}x "
-        f"({m['sim_s']:.0f} sim s in {m['wall_s']:.2f} s; timestep {m['timestep_s']} s, control {m['control_dt_s']} s)",
-        f"video: {v['fps']:.1f} fps at {v['size']} via MUJOCO_GL={v['backend']} ({v['frames']} frames with overlays)",
-    ])
+    return "\n".join(
+        [
+            "nomj bench world",
+            f"tracking: {t['plans']} unicycle plans ({t['planner']}) replayed open-loop, nominal physics: final "
+            f"position vs analytic rollout max {t['max_error_pct_arena']:.2f} % of the arena "
+            f"({t['max_error_m']:.3f} m), mean {t['mean_error_pct_arena']:.2f} %; all within 2 %: {t['all_within_2pct']}",
+            f"real-time factor (no rendering), {m['scene']}: {m['real_time_factor']:.0f}x "
+            f"({m['sim_s']:.0f} sim s in {m['wall_s']:.2f} s; timestep {m['timestep_s']} s, control {m['control_dt_s']} s)",
+            f"video: {v['fps']:.1f} fps at {v['size']} via MUJOCO_GL={v['backend']} ({v['frames']} frames with overlays)",
+        ]
+    )

@@ -11,6 +11,7 @@ from pathlib import Path
 
 def _int_in(lo: int, hi: int | None = None):
     """An argparse type: an integer in [lo, hi] (argparse names the flag; exit 2)."""
+
     def parse(text: str) -> int:
         try:
             v = int(text)
@@ -19,6 +20,7 @@ def _int_in(lo: int, hi: int | None = None):
         if v < lo or (hi is not None and v > hi):
             raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
         return v
+
     return parse
 
 
@@ -31,6 +33,7 @@ def _float_in(lo: float, hi: float):
         if not (lo <= v <= hi):  # NaN fails too
             raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi}], got {text}")
         return v
+
     return parse
 
 
@@ -51,11 +54,15 @@ def _cmd_families(args) -> int:
     for fid, spec in FAMILIES.items():
         p = make(fid)
         horizon = "free" if p.free_time else f"{p.config.horizon:g}"
-        print(f"{fid:20s} {p.nx:3d} {p.nu:3d} {p.intrinsic_dim:4d} {p.initial_dim:3d} {p.n_steps:4d} {horizon:>6s}  "
-              f"{','.join(spec.tags)}")
+        print(
+            f"{fid:20s} {p.nx:3d} {p.nu:3d} {p.intrinsic_dim:4d} {p.initial_dim:3d} {p.n_steps:4d} {horizon:>6s}  "
+            f"{','.join(spec.tags)}"
+        )
         print(f"{'':20s} {'':3s} {'':3s} {'':4s} {'':3s} {'':4s} {'':6s}  {spec.summary}")
-    print("\nnx, nu: state and control dimensions; k: intrinsic dimension of the environment B "
-          "(paper §2.1, e.g. (D+2)·N_b);\nd: sampled scalars of the initial/target state; T: horizon ('free' = decision variable).")
+    print(
+        "\nnx, nu: state and control dimensions; k: intrinsic dimension of the environment B "
+        "(paper §2.1, e.g. (D+2)·N_b);\nd: sampled scalars of the initial/target state; T: horizon ('free' = decision variable)."
+    )
     print("Show a family's config with: nomj families --config ID")
     return 0
 
@@ -99,12 +106,19 @@ def add_dataclass_args(parser, cls, prefix: str = "", skip=(), dest_prefix: str 
         flag = "--" + prefix + f.name.replace("_", "-")
         dest = dest_prefix + f.name
         if isinstance(default, bool):
-            parser.add_argument(flag, dest=dest, action=argparse.BooleanOptionalAction, default=default,
-                                help=f.metadata.get("help", ""))
+            parser.add_argument(
+                flag, dest=dest, action=argparse.BooleanOptionalAction, default=default, help=f.metadata.get("help", "")
+            )
         else:
             kind = type(default) if default is not None else str
-            parser.add_argument(flag, dest=dest, type=kind, default=default, metavar=f.name.upper(),
-                                help=f"{f.metadata.get('help', '')} (default: {default})".strip())
+            parser.add_argument(
+                flag,
+                dest=dest,
+                type=kind,
+                default=default,
+                metavar=f.name.upper(),
+                help=f"{f.metadata.get('help', '')} (default: {default})".strip(),
+            )
 
 
 def _dataclass_from_args(cls, args, skip=(), dest_prefix: str = ""):
@@ -113,8 +127,11 @@ def _dataclass_from_args(cls, args, skip=(), dest_prefix: str = ""):
         if f.name in skip:
             continue
         sub = _nested(f)
-        values[f.name] = (_dataclass_from_args(sub, args, dest_prefix=f"{dest_prefix}{f.name}.") if sub
-                          else getattr(args, dest_prefix + f.name))
+        values[f.name] = (
+            _dataclass_from_args(sub, args, dest_prefix=f"{dest_prefix}{f.name}.")
+            if sub
+            else getattr(args, dest_prefix + f.name)
+        )
     return cls(**values)
 
 
@@ -130,34 +147,46 @@ def _cmd_train(args) -> int:
     config.validate()
     if args.init:  # fine-tune: the architecture and weights of another checkpoint, this family's problem
         from nomj.training import load_checkpoint
+
         _, operator, meta, _ = load_checkpoint(args.init)
         try:  # the operator must fit this family's tasks (dimensions, bump and wall slots)
             with torch.no_grad():
                 operator.plan(problem, problem.tensors(problem.sample_tasks(2, seed=0)))
         except Exception as exc:  # noqa: BLE001
-            raise ValueError(f"init: the operator of {args.init} ({meta['family']}) does not fit {problem.family_id} "
-                             f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}") from exc
+            raise ValueError(
+                f"init: the operator of {args.init} ({meta['family']}) does not fit {problem.family_id} "
+                f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            ) from exc
         print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
     else:
         operator = default_operator(problem, **_key_values(args.operator, "--operator"))
     if args.resume:  # the run continues with the checkpoint's own operator
         from nomj.training import load_checkpoint
+
         _, operator, meta, _ = load_checkpoint(args.resume, family=problem.family_id)
         asked = dataclasses.asdict(problem.config)
-        differ = [k for k in _key_values(args.set, "--set") if json.dumps(meta["problem_config"].get(k), default=str)
-                  != json.dumps(asked[k], default=str)]
+        differ = [
+            k
+            for k in _key_values(args.set, "--set")
+            if json.dumps(meta["problem_config"].get(k), default=str) != json.dumps(asked[k], default=str)
+        ]
         if differ:
-            raise ValueError("set: the resumed run was trained with " + ", ".join(
-                f"{k}={meta['problem_config'].get(k)!r}" for k in differ) + "; a resume continues its own config "
-                "(drop --set, or start a new run with --init)")
+            raise ValueError(
+                "set: the resumed run was trained with "
+                + ", ".join(f"{k}={meta['problem_config'].get(k)!r}" for k in differ)
+                + "; a resume continues its own config "
+                "(drop --set, or start a new run with --init)"
+            )
         print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
     out = args.out or f"runs/train/{problem.family_id}/model.pt"
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
     result = train(problem, config, operator, out=out, resume=args.resume)
     hist = result["history"]
-    print(f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
-          f"{hist[-1]['val_cost']:.4g} (best {result['best_val_cost']:.4g}); checkpoint {out}")
+    print(
+        f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
+        f"{hist[-1]['val_cost']:.4g} (best {result['best_val_cost']:.4g}); checkpoint {out}"
+    )
     return 0
 
 
@@ -167,8 +196,9 @@ def _cmd_dataset(args) -> int:
 
     problem = make(args.family, **_key_values(args.set, "--set"))
     out = args.out or f"runs/data/{problem.family_id}.npz"
-    path = solve_dataset(problem, args.n, out, seed=args.seed, multistart=args.multistart, workers=args.workers,
-                         progress=args.progress)
+    path = solve_dataset(
+        problem, args.n, out, seed=args.seed, multistart=args.multistart, workers=args.workers, progress=args.progress
+    )
     print(f"wrote {path}")
     return 0
 
@@ -183,11 +213,18 @@ def _cmd_bench_solve(args) -> int:
         raise ValueError(f"solvers: unknown solver {', '.join(bad)}; valid: {', '.join(SOLVERS)}")
     if args.threads:
         import torch
+
         torch.set_num_threads(args.threads)
     ckpt = args.checkpoint or shipped_checkpoint(args.family)
     problem, operator, meta, _ = load_checkpoint(ckpt, family=args.family)
-    report = bench_solve(problem, operator, n_tasks=args.tasks, seed=args.seed, multistart=args.multistart,
-                         solvers=tuple(args.solvers.split(",")))
+    report = bench_solve(
+        problem,
+        operator,
+        n_tasks=args.tasks,
+        seed=args.seed,
+        multistart=args.multistart,
+        solvers=tuple(args.solvers.split(",")),
+    )
     report["checkpoint"] = str(ckpt)
     text = format_report(report)
     print(text)
@@ -199,14 +236,16 @@ def _cmd_bench_solve(args) -> int:
 
 
 def _cmd_episode(args) -> int:
+    import torch
+
     from nomj.eval.episodes import EpisodeSpec, run, summary
 
-    import torch
     torch.set_num_threads(args.threads)
     spec = _dataclass_from_args(EpisodeSpec, args)
     spec.validate()
     if spec.video:  # choose the GL backend before anything imports mujoco's GL layer
         from nomj.render import select_gl_backend
+
         select_gl_backend()
     print(summary(run(spec, out_root=args.runs, progress=not args.quiet)))
     return 0
@@ -214,18 +253,29 @@ def _cmd_episode(args) -> int:
 
 def _cmd_render(args) -> int:
     from nomj.render import select_gl_backend
+
     select_gl_backend()
     from nomj.eval.episodes import rerender
 
-    info = rerender(args.run_dir, out=args.out, fps=args.fps, speed=args.speed, width=args.width,
-                    height=args.height, camera=args.camera)
-    print(f"wrote {info['path']}: {info['frames']} frames, rendered at {info['render_fps']:.1f} fps "
-          f"via MUJOCO_GL={info['backend']}")
+    info = rerender(
+        args.run_dir,
+        out=args.out,
+        fps=args.fps,
+        speed=args.speed,
+        width=args.width,
+        height=args.height,
+        camera=args.camera,
+    )
+    print(
+        f"wrote {info['path']}: {info['frames']} frames, rendered at {info['render_fps']:.1f} fps "
+        f"via MUJOCO_GL={info['backend']}"
+    )
     return 0
 
 
 def _cmd_bench_world(args) -> int:
     from nomj.render import select_gl_backend
+
     select_gl_backend()
     from nomj.eval.world import bench_world, format_world
 
@@ -243,13 +293,24 @@ def _cmd_eval_delivery(args) -> int:
     torch.set_num_threads(args.threads)
     if args.video:
         from nomj.render import select_gl_backend
+
         select_gl_backend()
     base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
     controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
     out_dir = Path(args.out) if args.out else default_out_dir()
     try:
-        report = evaluate(controllers, args.episodes, seed=args.seed, base=base, out_dir=out_dir, video=args.video,
-                          workers=args.workers, backend=args.backend, address=args.address, resume=args.resume)
+        report = evaluate(
+            controllers,
+            args.episodes,
+            seed=args.seed,
+            base=base,
+            out_dir=out_dir,
+            video=args.video,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            resume=args.resume,
+        )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     write(report, out_dir)
@@ -272,6 +333,7 @@ def _cmd_stress(args) -> int:
 
     if args.videos and args.report:
         from nomj.render import select_gl_backend
+
         select_gl_backend()
     if args.list:
         print(axes_table())
@@ -296,22 +358,43 @@ def _cmd_stress(args) -> int:
     seeds = [base.seed + i for i in range(args.episodes)]
     jobs = stress_jobs(base, controllers, seeds, axes=axes, preset=args.preset, grid=grid)
     name = args.preset or ("grid-" + "-".join(grid) if grid else "axes")
-    out_dir = Path(args.out) if args.out else Path("runs") / "stress" / \
-        f"{name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
-    meta = {"command": "stress", "argv": "nomj " + " ".join(sys.argv[1:]), "preset": args.preset, "axes": axes,
-            "grid": grid, "controllers": controllers, "seeds": [seeds[0], seeds[-1]],
-            "base": dataclasses.asdict(base)}
-    print(f"nomj stress: {len(jobs)} episodes ({len(controllers)} controllers x {len(jobs) // max(len(controllers), 1) // len(seeds)} "
-          f"settings x {len(seeds)} seeds) -> {out_dir}")
+    out_dir = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / "stress" / f"{name}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    )
+    meta = {
+        "command": "stress",
+        "argv": "nomj " + " ".join(sys.argv[1:]),
+        "preset": args.preset,
+        "axes": axes,
+        "grid": grid,
+        "controllers": controllers,
+        "seeds": [seeds[0], seeds[-1]],
+        "base": dataclasses.asdict(base),
+    }
+    print(
+        f"nomj stress: {len(jobs)} episodes ({len(controllers)} controllers x {len(jobs) // max(len(controllers), 1) // len(seeds)} "
+        f"settings x {len(seeds)} seeds) -> {out_dir}"
+    )
     try:
-        rows = run_sweep(jobs, out_dir, workers=args.workers, backend=args.backend, address=args.address,
-                         progress=not args.quiet, resume=args.resume, meta=meta)
+        rows = run_sweep(
+            jobs,
+            out_dir,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            progress=not args.quiet,
+            resume=args.resume,
+            meta=meta,
+        )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     ok = sum(r["success"] for r in rows)
     print(f"{len(rows)} episodes, {ok} reached the goal; rows: {out_dir / 'rows.jsonl'}")
     if args.report:
         from nomj.eval.report import build
+
         info = build(out_dir, videos=args.videos, progress=not args.quiet)
         print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures)")
     return 0
@@ -320,39 +403,57 @@ def _cmd_stress(args) -> int:
 def _cmd_report(args) -> int:
     if args.videos:  # before anything imports mujoco
         from nomj.render import select_gl_backend
+
         select_gl_backend()
     from nomj.eval.report import build
+
     if args.videos < 0:
         raise ValueError(f"videos: must be >= 0, got {args.videos}")
     info = build(args.run_dir, videos=args.videos)
-    print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures"
-          + (f", {len(info['videos'])} videos" if info["videos"] else "") + ")")
+    print(
+        f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures"
+        + (f", {len(info['videos'])} videos" if info["videos"] else "")
+        + ")"
+    )
     return 0
 
 
 def _interrupted(out_dir) -> int:
     rows = out_dir / "rows.jsonl"
     n = sum(1 for _ in open(rows)) if rows.exists() else 0
-    print(f"\ninterrupted: {n} finished episodes are in {rows}; run the same command again to resume",
-          file=sys.stderr)
+    print(f"\ninterrupted: {n} finished episodes are in {rows}; run the same command again to resume", file=sys.stderr)
     return 130
 
 
 def _add_sweep_args(p) -> None:
     import os
-    p.add_argument("--workers", type=_int_in(0, 512), default=os.cpu_count() or 1,
-                   help="episode processes (default: the number of cores; 0 = in this process)")
-    p.add_argument("--backend", default="pool", choices=["pool", "ray"],
-                   help="pool: processes of this machine; ray: Ray tasks (pip install 'nomj[ray]')")
+
+    p.add_argument(
+        "--workers",
+        type=_int_in(0, 512),
+        default=os.cpu_count() or 1,
+        help="episode processes (default: the number of cores; 0 = in this process)",
+    )
+    p.add_argument(
+        "--backend",
+        default="pool",
+        choices=["pool", "ray"],
+        help="pool: processes of this machine; ray: Ray tasks (pip install 'nomj[ray]')",
+    )
     p.add_argument("--address", default=None, help="ray: address of a running cluster (default: start a local one)")
-    p.add_argument("--resume", action=argparse.BooleanOptionalAction, default=True,
-                   help="skip episodes already in the folder's rows.jsonl (default; --no-resume refuses a "
-                        "folder that holds a sweep)")
+    p.add_argument(
+        "--resume",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="skip episodes already in the folder's rows.jsonl (default; --no-resume refuses a "
+        "folder that holds a sweep)",
+    )
 
 
 def _print_and_write(text: str, report: dict, out) -> int:
     """A benchmark's table to the terminal, its report to ``out`` (strict JSON)."""
     from nomj.jsonio import write_json
+
     print(text)
     write_json(Path(out), report)
     print(f"\nwrote {out}")
@@ -363,6 +464,7 @@ def _cmd_bench_rollout(args) -> int:
     import torch
 
     from nomj.eval.rollout import bench_rollout, format_rollout
+
     torch.set_num_threads(1)
     if args.plans < 1 or args.params < 1 or args.threads < 1:
         raise ValueError("plans/params/threads: must be >= 1")
@@ -372,6 +474,7 @@ def _cmd_bench_rollout(args) -> int:
 
 def _cmd_bench_sweep(args) -> int:
     from nomj.eval.bench_sweep import bench_sweep, format_sweep
+
     report = bench_sweep(args.episodes, args.kill_episodes, args.seed)
     return _print_and_write(format_sweep(report), report, args.out)
 
@@ -388,11 +491,23 @@ def _cmd_eval_maze(args) -> int:
     controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
     for c in controllers:  # names checked before any work
         dataclasses.replace(base, controller=c)
-    out_dir = Path(args.out) if args.out else Path("runs") / "eval" / \
-        f"maze-{base.family}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    out_dir = (
+        Path(args.out)
+        if args.out
+        else Path("runs") / "eval" / f"maze-{base.family}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+    )
     try:
-        report = evaluate(controllers, args.episodes, base.seed, base, out_dir, workers=args.workers,
-                          backend=args.backend, address=args.address, resume=args.resume)
+        report = evaluate(
+            controllers,
+            args.episodes,
+            base.seed,
+            base,
+            out_dir,
+            workers=args.workers,
+            backend=args.backend,
+            address=args.address,
+            resume=args.resume,
+        )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     text = markdown(report)
@@ -408,6 +523,7 @@ def _cmd_reproduce(args) -> int:
     import torch
 
     from nomj.eval.reproduce import listing, reproduce
+
     if args.list or not args.experiment:
         print(listing())
         return 0
@@ -427,15 +543,20 @@ def _cmd_bench_operators(args) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="nomj",
-        description="nomj: learned solution operators for optimal control, executed in MuJoCo.")
+        prog="nomj", description="nomj: learned solution operators for optimal control, executed in MuJoCo."
+    )
     parser.add_argument("--debug", action="store_true", help="show tracebacks for errors too")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
     p = sub.add_parser("families", help="list the registered problem families")
-    p.add_argument("--config", dest="family_config", metavar="ID", default=None,
-                   help="print the resolved default config of one family, with field docs")
+    p.add_argument(
+        "--config",
+        dest="family_config",
+        metavar="ID",
+        default=None,
+        help="print the resolved default config of one family, with field docs",
+    )
     p.set_defaults(func=_cmd_families, config=False)
 
     from nomj.training import TrainConfig
@@ -453,7 +574,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("dataset", help="solve a family's sampled tasks with multi-start IPOPT (a teacher for train)")
     p.add_argument("family", help="family id (see `nomj families`)")
     p.add_argument("--n", type=_int_in(1), default=2000, help="number of tasks (default 2000)")
-    p.add_argument("--seed", type=_int_in(0), default=12345, help="task seed (default 12345, apart from training seeds)")
+    p.add_argument(
+        "--seed", type=_int_in(0), default=12345, help="task seed (default 12345, apart from training seeds)"
+    )
     p.add_argument("--multistart", type=_int_in(1, 64), default=4, help="IPOPT starts per task, best kept (default 4)")
     p.add_argument("--workers", type=_int_in(1, 512), default=1, help="solver processes (default 1)")
     p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
@@ -469,15 +592,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint", default=None, help="operator checkpoint (default: the shipped one)")
     p.add_argument("--tasks", type=_int_in(1), default=100, help="held-out tasks (default: 100)")
     p.add_argument("--seed", type=_int_in(0), default=2024, help="seed of the held-out tasks (default: 2024)")
-    p.add_argument("--multistart", type=_int_in(0, 64), default=8, help="starts of the reference IPOPT (0 = off; default 8)")
+    p.add_argument(
+        "--multistart", type=_int_in(0, 64), default=8, help="starts of the reference IPOPT (0 = off; default 8)"
+    )
     p.add_argument("--solvers", default="ipopt,fatrop", help="NLP solvers, comma separated")
     p.add_argument("--threads", type=_int_in(0, 512), default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--out", default=None, help="JSON report path (default runs/bench/solve-FAMILY.json)")
     p.set_defaults(func=_cmd_bench_solve)
     p = bsub.add_parser("world", help="MuJoCo tracking accuracy, real-time factor, video fps")
     p.add_argument("--plans", type=_int_in(1), default=20, help="seeded unicycle plans to replay (default 20)")
-    p.add_argument("--planner", default="operator", choices=["operator", "ipopt"],
-                   help="who makes the plans (default: the shipped operator)")
+    p.add_argument(
+        "--planner",
+        default="operator",
+        choices=["operator", "ipopt"],
+        help="who makes the plans (default: the shipped operator)",
+    )
     p.add_argument("--out", default="runs/bench/world.json")
     p.set_defaults(func=_cmd_bench_world)
     p = bsub.add_parser("rollout", help="open-loop mismatch sweep: mujoco.rollout vs a Python mj_step loop")
@@ -506,16 +635,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_episode)
 
-    p.add_argument("--threads", type=_int_in(1, 512), default=1,
-                   help="torch threads (default 1: batch-1 operator inference is fastest single-threaded)")
+    p.add_argument(
+        "--threads",
+        type=_int_in(1, 512),
+        default=1,
+        help="torch threads (default 1: batch-1 operator inference is fastest single-threaded)",
+    )
 
     ev = sub.add_parser("eval", help="closed-loop evaluations over seeded episodes")
     esub = ev.add_subparsers(dest="eval_command", metavar="EVAL")
     esub.required = True
     p = esub.add_parser("delivery", help="controllers on the same seeded delivery tasks: Markdown + CSV")
     p.add_argument("--episodes", type=_int_in(1), default=100, help="seeded episodes per controller (default 100)")
-    p.add_argument("--controller", dest="controller_list", default="no-mpc,nlp-mpc",
-                   help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)")
+    p.add_argument(
+        "--controller",
+        dest="controller_list",
+        default="no-mpc,nlp-mpc",
+        help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)",
+    )
     p.add_argument("--out", default=None, help="output folder (default runs/eval/delivery-<time>)")
     p.add_argument("--threads", type=_int_in(1, 512), default=1, help="torch threads (default 1)")
     _add_sweep_args(p)
@@ -524,17 +661,27 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("stress", help="stress-test plans under physics mismatch: a sweep, its rows and a report")
     p.add_argument("--list", action="store_true", help="print the axes, their levels and the presets, then exit")
-    p.add_argument("--preset", default=None, help="easy, medium or hard: each axis alone up to the preset's level, "
-                                                  "then the presets combined up to it")
+    p.add_argument(
+        "--preset",
+        default=None,
+        help="easy, medium or hard: each axis alone up to the preset's level, then the presets combined up to it",
+    )
     p.add_argument("--axes", default="all", help="comma-separated axes (default: all; see --list)")
     p.add_argument("--grid", default=None, metavar="A,B", help="also every pair of levels of two axes (a heat map)")
-    p.add_argument("--controllers", default="no-mpc,open-loop",
-                   help="comma-separated controllers run on the same (task, physics, seed) (default: no-mpc,open-loop; "
-                        "nlp-mpc takes ~1 min an episode)")
+    p.add_argument(
+        "--controllers",
+        default="no-mpc,open-loop",
+        help="comma-separated controllers run on the same (task, physics, seed) (default: no-mpc,open-loop; "
+        "nlp-mpc takes ~1 min an episode)",
+    )
     p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per setting, from --seed (default 30)")
     p.add_argument("--out", default=None, help="sweep folder (default runs/stress/<name>-<time>)")
-    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
-                   help="write report.md/report.html when done (default)")
+    p.add_argument(
+        "--report",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write report.md/report.html when done (default)",
+    )
     p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes into the report")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_sweep_args(p)
@@ -551,8 +698,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = esub.add_parser("maze", help="maze episodes in MuJoCo: open loop and closed loop on the same mazes")
     p.add_argument("--episodes", type=_int_in(1), default=50, help="seeded mazes per controller (default 50)")
-    p.add_argument("--controller", dest="controller_list", default="open-loop,no-mpc",
-                   help="comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)")
+    p.add_argument(
+        "--controller",
+        dest="controller_list",
+        default="open-loop,no-mpc",
+        help="comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)",
+    )
     p.add_argument("--out", default=None, help="output folder (default runs/eval/maze-FAMILY-<time>)")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=("controller",))
@@ -568,10 +719,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--list", action="store_true", help="name the experiments, with their default wall time")
     p.add_argument("--full", action="store_true", help="the paper's sizes (where an experiment has them)")
     p.add_argument("--out", default=None, help="output folder (default runs/reproduce/EXPERIMENT)")
-    p.add_argument("--tasks", type=_int_in(1, 100_000), default=None,
-                   help="held-out instances per setting (default: the experiment's size)")
-    p.add_argument("--steps", type=_int_in(1, 10_000_000), default=None,
-                   help="optimizer steps per training (default: the experiment's CPU size; --full: the paper's)")
+    p.add_argument(
+        "--tasks",
+        type=_int_in(1, 100_000),
+        default=None,
+        help="held-out instances per setting (default: the experiment's size)",
+    )
+    p.add_argument(
+        "--steps",
+        type=_int_in(1, 10_000_000),
+        default=None,
+        help="optimizer steps per training (default: the experiment's CPU size; --full: the paper's)",
+    )
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
@@ -589,6 +748,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     from nomj.render import RenderBackendError, sanitize_mujoco_gl
+
     sanitize_mujoco_gl()  # before anything imports mujoco: a bad MUJOCO_GL must not break --no-video
     parser = build_parser()
     args = parser.parse_args(argv)

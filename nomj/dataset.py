@@ -34,9 +34,11 @@ def _solve_chunk(args):
     family, config, task_json, multistart, seed = args
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
+
     torch.set_num_threads(1)
     from .problems import make_from_config, task_from_json
     from .solvers import NLPSolver
+
     problem = make_from_config(family, config)
     solver = _solver_cache.get(family)
     if solver is None:
@@ -52,8 +54,16 @@ def _solve_chunk(args):
 _solver_cache: dict = {}
 
 
-def solve_dataset(problem, n: int, out, seed: int = 12345, multistart: int = 4, workers: int = 1,
-                  chunk: int = 20, progress: bool = True) -> Path:
+def solve_dataset(
+    problem,
+    n: int,
+    out,
+    seed: int = 12345,
+    multistart: int = 4,
+    workers: int = 1,
+    chunk: int = 20,
+    progress: bool = True,
+) -> Path:
     """Sample ``n`` tasks of ``problem`` (seed ``seed``), solve each with the NLP, write ``out``.
 
     Args:
@@ -76,25 +86,33 @@ def solve_dataset(problem, n: int, out, seed: int = 12345, multistart: int = 4, 
     tasks = problem.sample_tasks(n, seed)
     task_json = [t.to_json() for t in tasks]
     config = dataclasses.asdict(problem.config)
-    items = [(problem.family_id, config, task_json[i:i + chunk], multistart, seed + i)
-             for i in range(0, n, chunk)]
-    meta = {"version": DATASET_VERSION, "family": problem.family_id, "problem_config": config,
-            "solver": "ipopt", "multistart": multistart, "seed": seed, "n": n}
+    items = [(problem.family_id, config, task_json[i : i + chunk], multistart, seed + i) for i in range(0, n, chunk)]
+    meta = {
+        "version": DATASET_VERSION,
+        "family": problem.family_id,
+        "problem_config": config,
+        "solver": "ipopt",
+        "multistart": multistart,
+        "seed": seed,
+        "n": n,
+    }
     results: list = []
     t0 = time.perf_counter()
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=n, desc=f"solve {problem.family_id}", unit="task")
     ctx = mp.get_context("spawn")
     with ctx.Pool(workers) as pool:
         for part in pool.imap(_solve_chunk, items):  # in order, so results line up with task_json
             results.extend(part)
-            _write(out, task_json[:len(results)], results, dict(meta, wall_s=time.perf_counter() - t0))
+            _write(out, task_json[: len(results)], results, dict(meta, wall_s=time.perf_counter() - t0))
             if bar is not None:
                 bar.update(len(part))
-                bar.set_postfix(ok=f"{np.mean([r[3] for r in results]):.0%}",
-                                J=f"{np.median([r[2] for r in results]):.3g}")
+                bar.set_postfix(
+                    ok=f"{np.mean([r[3] for r in results]):.0%}", J=f"{np.median([r[2] for r in results]):.3g}"
+                )
     if bar is not None:
         bar.close()
     return out
@@ -102,9 +120,15 @@ def solve_dataset(problem, n: int, out, seed: int = 12345, multistart: int = 4, 
 
 def _write(out: Path, task_json, results, meta):
     tmp = out.with_name(out.name + ".tmp.npz")
-    np.savez_compressed(tmp, tasks=np.array(task_json), controls=np.stack([r[0] for r in results]),
-                        horizon=np.array([r[1] for r in results]), cost=np.array([r[2] for r in results]),
-                        success=np.array([r[3] for r in results]), meta=np.array(json.dumps(meta)))
+    np.savez_compressed(
+        tmp,
+        tasks=np.array(task_json),
+        controls=np.stack([r[0] for r in results]),
+        horizon=np.array([r[1] for r in results]),
+        cost=np.array([r[2] for r in results]),
+        success=np.array([r[3] for r in results]),
+        meta=np.array(json.dumps(meta)),
+    )
     os.replace(tmp, out)
 
 
@@ -115,6 +139,7 @@ def load_dataset(path, problem=None) -> dict:
     and ``meta``.
     """
     from .problems import task_from_json
+
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"teacher: no such file {str(path)!r}")
@@ -128,7 +153,9 @@ def load_dataset(path, problem=None) -> dict:
         if meta["family"] != problem.family_id:
             raise ValueError(f"teacher {path.name}: solved for family {meta['family']!r}, not {problem.family_id!r}")
         if data["controls"].shape[1:] != (problem.n_steps, problem.nu):
-            raise ValueError(f"teacher {path.name}: controls of shape {data['controls'].shape[1:]}, the problem "
-                             f"has (n_steps, nu) = {(problem.n_steps, problem.nu)}")
+            raise ValueError(
+                f"teacher {path.name}: controls of shape {data['controls'].shape[1:]}, the problem "
+                f"has (n_steps, nu) = {(problem.n_steps, problem.nu)}"
+            )
     data["tasks"], data["meta"] = tasks, meta
     return data

@@ -65,8 +65,9 @@ class DeliveryEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
-    def __init__(self, spec=None, u_max: float = 10.0, a_max: float = 10.0, render_mode: str | None = None,
-                 **overrides):
+    def __init__(
+        self, spec=None, u_max: float = 10.0, a_max: float = 10.0, render_mode: str | None = None, **overrides
+    ):
         from nomj.eval.episodes import EpisodeSpec, planner_family
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
@@ -108,7 +109,7 @@ class DeliveryEnv(gym.Env):
         from nomj.sim.scene import SceneOptions, build_scene
 
         spec = self.scenario
-        task_seed = int(seed) if seed is not None else int(self.np_random.integers(2 ** 31))
+        task_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         spec = dataclasses.replace(spec, seed=task_seed)
         _, self.task = sample_task(spec)
         self.view = planning_view(spec)(self.task)
@@ -116,13 +117,22 @@ class DeliveryEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        options_ = SceneOptions(lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
-                                lidar_range=spec.sensing_radius * self.units.length)
+        options_ = SceneOptions(
+            lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
+            lidar_range=spec.sensing_radius * self.units.length,
+        )
         self.scene = build_scene(self.task, self.units, options_)
-        config = EpisodeConfig(control_dt=spec.control_dt, max_time=self.max_time,
-                               goal_tolerance=spec.goal_tolerance, seed=task_seed)
-        self.sim = Simulation(self.scene, spec.physics, spec.disturbances, config, make_sensor(spec),
-                              pedestrian_motion(self.task, self.units))
+        config = EpisodeConfig(
+            control_dt=spec.control_dt, max_time=self.max_time, goal_tolerance=spec.goal_tolerance, seed=task_seed
+        )
+        self.sim = Simulation(
+            self.scene,
+            spec.physics,
+            spec.disturbances,
+            config,
+            make_sensor(spec),
+            pedestrian_motion(self.task, self.units),
+        )
         self.v_cmd = 0.0
         self.slots = np.zeros((self.max_bumps, 3))
         self._state = np.asarray(self.task.x0, dtype=float)  # until the first observation
@@ -153,10 +163,13 @@ class DeliveryEnv(gym.Env):
 
     def _info(self):
         s = self._state  # the last observed state (set by every _observe)
-        return {"success": self.sim.termination == "goal", "termination": self.sim.termination,
-                "collision_with": self.sim.collision_with,
-                "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),
-                "time": float(self.sim.data.time)}
+        return {
+            "success": self.sim.termination == "goal",
+            "termination": self.sim.termination,
+            "collision_with": self.sim.collision_with,
+            "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),
+            "time": float(self.sim.data.time),
+        }
 
     def step(self, action):
         from nomj.problems.ops import TorchOps
@@ -184,19 +197,23 @@ class DeliveryEnv(gym.Env):
             self._done = True
             true_state = np.asarray(self.sim.records[-1]["state"])
             err = true_state - np.asarray(self.task.target)
-            reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps ** 2)
+            reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps**2)
         return obs, float(reward), terminated, truncated, self._info()
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
         from nomj.render import EpisodeRenderer
+
         if self._renderer is None:
             self._renderer = EpisodeRenderer(self.scene, 640, 480)
         path = [np.asarray(r["qpos"][:2]) for r in self.sim.records]
-        return self._renderer.frame(self.sim.data.qpos, path_xy=path,
-                                    target_xy=np.asarray(self.task.target[:2]) * self.units.length,
-                                    sensing_radius=self.scenario.sensing_radius * self.units.length)
+        return self._renderer.frame(
+            self.sim.data.qpos,
+            path_xy=path,
+            target_xy=np.asarray(self.task.target[:2]) * self.units.length,
+            sensing_radius=self.scenario.sensing_radius * self.units.length,
+        )
 
     def close(self):
         if self._renderer is not None:
@@ -208,8 +225,9 @@ def register() -> None:
     """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent)."""
     for env_id, family in ENV_IDS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point="nomj.envs:DeliveryEnv", max_episode_steps=1800,
-                         kwargs={"family": family})
+            gym.register(
+                id=env_id, entry_point="nomj.envs:DeliveryEnv", max_episode_steps=1800, kwargs={"family": family}
+            )
 
 
 register()

@@ -16,8 +16,7 @@ import math
 import torch
 from torch import nn
 
-from .problems import (BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem,
-                            UnicycleProblem)
+from .problems import BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem, UnicycleProblem
 
 
 # --------------------------------------------------------------------------------------------
@@ -54,8 +53,9 @@ def featurize(problem: Problem, env: dict) -> tuple[torch.Tensor, torch.Tensor, 
         return torch.cat(parts, -1), env["bump_mask"], glob
     if isinstance(problem, DeliveryProblem):
         w = env["wall"]
-        wall_geom = torch.stack([(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2,
-                                 w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1)
+        wall_geom = torch.stack(
+            [(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2, w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1
+        )
         s4 = 4.0 * env["bump_sigma"].unsqueeze(-1)
         bump_geom = torch.cat([env["bump_c"], s4, s4], -1)
         geom = torch.cat([wall_geom, bump_geom], 1)
@@ -155,14 +155,39 @@ class DeepSetsOperator(OperatorBase):
             trades time against energy instead of moving the path (see :func:`default_operator`).
     """
 
-    def __init__(self, token_dim: int, global_dim: int, nu: int, n_steps: int, enc_width: int = 200,
-                 enc_layers: int = 2, head_width: int = 200, head_layers: int = 2,
-                 time_mode: str = "query", out_scale: float = 1.0, free_time: bool = False,
-                 t_min: float = 0.05, u_bound: float = 0.0, time_scaled: bool = False):
-        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps,
-                         enc_width=enc_width, enc_layers=enc_layers, head_width=head_width,
-                         head_layers=head_layers, time_mode=time_mode, out_scale=out_scale,
-                         free_time=free_time, t_min=t_min, u_bound=u_bound, time_scaled=time_scaled)
+    def __init__(
+        self,
+        token_dim: int,
+        global_dim: int,
+        nu: int,
+        n_steps: int,
+        enc_width: int = 200,
+        enc_layers: int = 2,
+        head_width: int = 200,
+        head_layers: int = 2,
+        time_mode: str = "query",
+        out_scale: float = 1.0,
+        free_time: bool = False,
+        t_min: float = 0.05,
+        u_bound: float = 0.0,
+        time_scaled: bool = False,
+    ):
+        super().__init__(
+            token_dim=token_dim,
+            global_dim=global_dim,
+            nu=nu,
+            n_steps=n_steps,
+            enc_width=enc_width,
+            enc_layers=enc_layers,
+            head_width=head_width,
+            head_layers=head_layers,
+            time_mode=time_mode,
+            out_scale=out_scale,
+            free_time=free_time,
+            t_min=t_min,
+            u_bound=u_bound,
+            time_scaled=time_scaled,
+        )
         if time_mode not in ("query", "grid"):
             raise ValueError(f"time_mode: must be 'query' or 'grid', got {time_mode!r}")
         if free_time and time_mode != "grid":
@@ -200,7 +225,7 @@ class DeepSetsOperator(OperatorBase):
             u = self.u_bound * torch.tanh(u / self.u_bound)
         if self.time_scaled:
             Tc = T.reshape(-1, 1)
-            u = torch.stack([u[..., 0] / Tc, u[..., 1] / Tc ** 2], -1)
+            u = torch.stack([u[..., 0] / Tc, u[..., 1] / Tc**2], -1)
         return u, T
 
 
@@ -218,13 +243,35 @@ class MazeOperator(OperatorBase):
     Padding walls are masked out of attention and pooling.
     """
 
-    def __init__(self, token_dim: int = 4, global_dim: int = 0, nu: int = 2, n_steps: int = 500,
-                 width: int = 300, enc_layers: int = 4, head_layers: int = 4, heads: int = 2,
-                 n_attn: int = 1, fourier_features: int = 64, fourier_scale: float = 1.5 * math.pi,
-                 seed: int = 0):
-        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps, width=width,
-                         enc_layers=enc_layers, head_layers=head_layers, heads=heads, n_attn=n_attn,
-                         fourier_features=fourier_features, fourier_scale=fourier_scale, seed=seed)
+    def __init__(
+        self,
+        token_dim: int = 4,
+        global_dim: int = 0,
+        nu: int = 2,
+        n_steps: int = 500,
+        width: int = 300,
+        enc_layers: int = 4,
+        head_layers: int = 4,
+        heads: int = 2,
+        n_attn: int = 1,
+        fourier_features: int = 64,
+        fourier_scale: float = 1.5 * math.pi,
+        seed: int = 0,
+    ):
+        super().__init__(
+            token_dim=token_dim,
+            global_dim=global_dim,
+            nu=nu,
+            n_steps=n_steps,
+            width=width,
+            enc_layers=enc_layers,
+            head_layers=head_layers,
+            heads=heads,
+            n_attn=n_attn,
+            fourier_features=fourier_features,
+            fourier_scale=fourier_scale,
+            seed=seed,
+        )
         self.nu, self.n_steps = nu, n_steps
         self.encoder = mlp([token_dim] + [width] * enc_layers, final_activation=True)
         self.attn = nn.ModuleList(nn.MultiheadAttention(width, heads, batch_first=True) for _ in range(n_attn))
@@ -325,14 +372,41 @@ class DeliveryOperator(OperatorBase):
 
     free_time = True
 
-    def __init__(self, token_dim: int = 12, global_dim: int = 8, nu: int = 2, n_steps: int = 80,
-                 d_model: int = 32, heads: int = 4, layers: int = 2, fourier_features: int = 64,
-                 fourier_scale: float = 1.5 * math.pi, mlp_width: int = 64, u_max: float = 10.0,
-                 a_max: float = 10.0, attention: str = "cross", t_min: float = 0.05, seed: int = 0):
-        super().__init__(token_dim=token_dim, global_dim=global_dim, nu=nu, n_steps=n_steps, d_model=d_model,
-                         heads=heads, layers=layers, fourier_features=fourier_features,
-                         fourier_scale=fourier_scale, mlp_width=mlp_width, u_max=u_max, a_max=a_max,
-                         attention=attention, t_min=t_min, seed=seed)
+    def __init__(
+        self,
+        token_dim: int = 12,
+        global_dim: int = 8,
+        nu: int = 2,
+        n_steps: int = 80,
+        d_model: int = 32,
+        heads: int = 4,
+        layers: int = 2,
+        fourier_features: int = 64,
+        fourier_scale: float = 1.5 * math.pi,
+        mlp_width: int = 64,
+        u_max: float = 10.0,
+        a_max: float = 10.0,
+        attention: str = "cross",
+        t_min: float = 0.05,
+        seed: int = 0,
+    ):
+        super().__init__(
+            token_dim=token_dim,
+            global_dim=global_dim,
+            nu=nu,
+            n_steps=n_steps,
+            d_model=d_model,
+            heads=heads,
+            layers=layers,
+            fourier_features=fourier_features,
+            fourier_scale=fourier_scale,
+            mlp_width=mlp_width,
+            u_max=u_max,
+            a_max=a_max,
+            attention=attention,
+            t_min=t_min,
+            seed=seed,
+        )
         if attention not in ("paper", "cross"):
             raise ValueError(f"attention: must be 'paper' or 'cross', got {attention!r}")
         self.n_steps, self.attention = n_steps, attention
@@ -340,8 +414,9 @@ class DeliveryOperator(OperatorBase):
         self.time = FourierTime(fourier_features, fourier_scale, seed)
         self.query = nn.Linear(fourier_features, d_model)
         if attention == "paper":
-            enc_layer = nn.TransformerEncoderLayer(d_model, heads, dim_feedforward=2 * d_model, dropout=0.0,
-                                                   batch_first=True)
+            enc_layer = nn.TransformerEncoderLayer(
+                d_model, heads, dim_feedforward=2 * d_model, dropout=0.0, batch_first=True
+            )
             self.encoder = nn.TransformerEncoder(enc_layer, layers, enable_nested_tensor=False)
         else:
             self.obstacle_blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
@@ -358,8 +433,9 @@ class DeliveryOperator(OperatorBase):
         q = self.query(self.time(self.s_grid.to(obs.dtype)))  # (N, d)
         N = q.shape[0]
         if self.attention == "paper":
-            seq = torch.cat([q.view(1, N, 1, -1).expand(B, -1, -1, -1),
-                             obs.unsqueeze(1).expand(-1, N, -1, -1)], 2).reshape(B * N, 1 + M, -1)
+            seq = torch.cat(
+                [q.view(1, N, 1, -1).expand(B, -1, -1, -1), obs.unsqueeze(1).expand(-1, N, -1, -1)], 2
+            ).reshape(B * N, 1 + M, -1)
             seq_pad = torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=pad.device), pad], 1)
             seq_pad = seq_pad.unsqueeze(1).expand(-1, N, -1).reshape(B * N, 1 + M)
             h = self.encoder(seq, src_key_padding_mask=seq_pad)
@@ -420,8 +496,16 @@ def default_operator(problem: Problem, **overrides) -> OperatorBase:
         if architecture not in ("deepsets", "attention"):
             raise ValueError(f"architecture: must be 'deepsets' or 'attention', got {architecture!r}")
         if architecture == "deepsets":
-            kw.update(enc_width=128, enc_layers=2, head_width=256, head_layers=4, time_mode="grid",
-                      free_time=True, u_bound=10.0, time_scaled=True)
+            kw.update(
+                enc_width=128,
+                enc_layers=2,
+                head_width=256,
+                head_layers=4,
+                time_mode="grid",
+                free_time=True,
+                u_bound=10.0,
+                time_scaled=True,
+            )
             kw.update(overrides)
             return DeepSetsOperator(**kw)
         kw.update(overrides)

@@ -49,7 +49,7 @@ class Plan:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Plan":
+    def from_dict(cls, d: dict) -> Plan:
         d = dict(d)
         d["controls"] = np.asarray(d["controls"], dtype=float)
         d["states"] = np.asarray(d["states"], dtype=float)

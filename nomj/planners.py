@@ -40,6 +40,7 @@ class OperatorPlanner:
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""
         from .operators import featurize
+
         tok, mask, glob = featurize(self.problem, env)
         if not self.compiled:
             return self.operator(tok, mask, glob)
@@ -62,8 +63,11 @@ class OperatorPlanner:
         with torch.inference_mode():
             env = self.problem.tensors([task])
             keys = tuple(sorted(env))
-            u_o = torch.as_tensor(np.stack([np.asarray(p.controls, np.float32) for p in others])) if others \
+            u_o = (
+                torch.as_tensor(np.stack([np.asarray(p.controls, np.float32) for p in others]))
+                if others
                 else torch.zeros(0, self.problem.n_steps, self.problem.nu)
+            )
             T_o = torch.tensor([p.horizon for p in others], dtype=torch.float32)
             args = tuple(env[k] for k in keys) + (u_o, T_o)
             key = ("score", keys) + tuple((tuple(a.shape), a.dtype) for a in args)
@@ -71,8 +75,13 @@ class OperatorPlanner:
             if fn is None:
                 fn = self._traced[key] = self._trace(_PlanAndScore(self.problem, self.operator, keys), args)
             u, T, xs, J = fn(*args)
-        plan = Plan(controls=u[0].double().numpy(), states=xs.double().numpy(), horizon=float(T[0]),
-                    source="operator", wall_s=time.perf_counter() - t0)
+        plan = Plan(
+            controls=u[0].double().numpy(),
+            states=xs.double().numpy(),
+            horizon=float(T[0]),
+            source="operator",
+            wall_s=time.perf_counter() - t0,
+        )
         return plan, J.tolist()
 
     def _trace(self, module, args):
@@ -82,6 +91,7 @@ class OperatorPlanner:
         measured 0.83 ms per call after a 50 s compile, the frozen trace 0.37 ms (same load).
         """
         import warnings
+
         with torch.no_grad(), warnings.catch_warnings():  # tracing needs normal (not inference-mode) tensors
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -92,7 +102,7 @@ class OperatorPlanner:
                 traced = torch.jit.trace(module, example, check_trace=False)
                 return torch.jit.optimize_for_inference(torch.jit.freeze(traced.eval()))
             except Exception as exc:  # run eagerly what TorchScript cannot trace
-                warnings.warn(f"OperatorPlanner: tracing failed ({exc}); running eagerly")
+                warnings.warn(f"OperatorPlanner: tracing failed ({exc}); running eagerly", stacklevel=2)
                 return module
 
     def __call__(self, task: Task, warm_start: Plan | None = None) -> Plan:
@@ -107,8 +117,9 @@ class OperatorPlanner:
         return Plan(controls=u64.numpy(), states=xs.numpy(), horizon=horizon, source="operator", wall_s=wall)
 
     @classmethod
-    def from_checkpoint(cls, path, family: str | None = None, compiled: bool = True) -> "OperatorPlanner":
+    def from_checkpoint(cls, path, family: str | None = None, compiled: bool = True) -> OperatorPlanner:
         from .training import load_checkpoint
+
         problem, operator, _, _ = load_checkpoint(path, family=family)
         return cls(problem, operator, compiled=compiled)
 
@@ -133,8 +144,9 @@ class _PlanAndScore(torch.nn.Module):
 
     def forward(self, *args):
         from .operators import featurize
-        env = dict(zip(self.keys, args[:len(self.keys)]))
-        u_o, T_o = args[len(self.keys):]
+
+        env = dict(zip(self.keys, args[: len(self.keys)]))
+        u_o, T_o = args[len(self.keys) :]
         u, T = self.operator(*featurize(self.problem, env))
         u_all, T_all = torch.cat([u, u_o]), torch.cat([T, T_o])
         n = u_all.shape[0]

@@ -33,12 +33,7 @@ INSTALL_HINTS = {
     "glfw": "GLFW needs a display (X11/Wayland); on a headless machine use egl or osmesa",
     "glx": "GLX needs an X display; on a headless machine use egl or osmesa",
 }
-_PROBE = (
-    "import mujoco\n"
-    "ctx = mujoco.GLContext(16, 16)\n"
-    "ctx.make_current()\n"
-    "ctx.free()\n"
-)
+_PROBE = "import mujoco\nctx = mujoco.GLContext(16, 16)\nctx.make_current()\nctx.free()\n"
 
 
 class RenderBackendError(RuntimeError):
@@ -46,8 +41,23 @@ class RenderBackendError(RuntimeError):
 
 
 #: values of MUJOCO_GL that mujoco accepts on Linux (anything else makes ``import mujoco`` raise)
-VALID_MUJOCO_GL = ("", "egl", "osmesa", "glfw", "glx", "enable", "enabled", "on", "true", "1",
-                   "disable", "disabled", "off", "false", "0")
+VALID_MUJOCO_GL = (
+    "",
+    "egl",
+    "osmesa",
+    "glfw",
+    "glx",
+    "enable",
+    "enabled",
+    "on",
+    "true",
+    "1",
+    "disable",
+    "disabled",
+    "off",
+    "false",
+    "0",
+)
 _REJECTED_GL: str | None = None
 _REJECTED_REASON = ""
 
@@ -90,8 +100,7 @@ def probe_backend(backend: str, timeout: float = 60.0) -> str | None:
     """Try a backend in a subprocess; None if it works, else the reason it failed."""
     env = {**os.environ, **_env_for(backend)}
     try:
-        out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
-                             timeout=timeout)
+        out = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return f"timed out after {timeout:.0f} s"
     if out.returncode == 0:
@@ -110,13 +119,20 @@ def select_gl_backend(candidates=None) -> str:
         RenderBackendError: none works; the message lists each attempt and what to install.
     """
     if _REJECTED_GL is not None:
-        raise RenderBackendError("\n".join(
-            [f"MUJOCO_GL={_REJECTED_GL!r} (set by you): {_REJECTED_REASON}; the headless backends are egl and "
-             "osmesa (unset MUJOCO_GL and nomj picks the first that works):", *_hints(CANDIDATES),
-             "Or run without video (--no-video)."]))
+        raise RenderBackendError(
+            "\n".join(
+                [
+                    f"MUJOCO_GL={_REJECTED_GL!r} (set by you): {_REJECTED_REASON}; the headless backends are egl and "
+                    "osmesa (unset MUJOCO_GL and nomj picks the first that works):",
+                    *_hints(CANDIDATES),
+                    "Or run without video (--no-video).",
+                ]
+            )
+        )
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
     if "mujoco" in sys.modules:
         from mujoco.rendering.classic import gl_context
+
         imported_with = getattr(gl_context, "_MUJOCO_GL", "")
         if imported_with in CANDIDATES + ("glfw", "glx"):
             return imported_with
@@ -124,16 +140,23 @@ def select_gl_backend(candidates=None) -> str:
             raise RenderBackendError(
                 "mujoco was imported before nomj chose a GL backend, with MUJOCO_GL unset (GLFW, which "
                 "needs a display). Set MUJOCO_GL=egl (or osmesa) before importing mujoco, or call "
-                "nomj.render.select_gl_backend() first.")
+                "nomj.render.select_gl_backend() first."
+            )
     if chosen:
         if chosen in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
             if "mujoco" not in sys.modules:  # a user's choice that cannot work: say so, with the hint
                 reason = probe_backend(chosen)
                 if reason is not None:
-                    raise RenderBackendError("\n".join(
-                        [f"MUJOCO_GL={chosen} (set by you) cannot create a context: {reason}", *_hints([chosen]),
-                         "Unset MUJOCO_GL to let nomj try egl then osmesa, or run without video (--no-video)."]))
+                    raise RenderBackendError(
+                        "\n".join(
+                            [
+                                f"MUJOCO_GL={chosen} (set by you) cannot create a context: {reason}",
+                                *_hints([chosen]),
+                                "Unset MUJOCO_GL to let nomj try egl then osmesa, or run without video (--no-video).",
+                            ]
+                        )
+                    )
         return chosen
     if candidates is None:
         env_list = os.environ.get("NOMJ_GL_CANDIDATES", "")
@@ -158,14 +181,14 @@ def select_gl_backend(candidates=None) -> str:
 # Overlays and the renderer
 # --------------------------------------------------------------------------------------------
 COLORS = {
-    "path": (0.05, 0.25, 0.95, 1.0),         # executed path: solid blue
-    "plan": (0.0, 0.85, 0.95, 1.0),          # current MPC prediction: dashed cyan
-    "sensing": (0.55, 0.75, 1.0, 0.35),      # sensing range: light blue
-    "target": (0.1, 0.75, 0.2, 0.9),         # target: green
-    "start": (1.0, 0.55, 0.0, 0.9),          # start: orange
-    "active": (0.85, 0.15, 0.15, 1.0),       # influential pedestrians: red
-    "inactive": (1.0, 0.7, 0.8, 1.0),        # no longer influential: pink
-    "unseen": (0.45, 0.45, 0.5, 1.0),        # not yet detected: dark grey
+    "path": (0.05, 0.25, 0.95, 1.0),  # executed path: solid blue
+    "plan": (0.0, 0.85, 0.95, 1.0),  # current MPC prediction: dashed cyan
+    "sensing": (0.55, 0.75, 1.0, 0.35),  # sensing range: light blue
+    "target": (0.1, 0.75, 0.2, 0.9),  # target: green
+    "start": (1.0, 0.55, 0.0, 0.9),  # start: orange
+    "active": (0.85, 0.15, 0.15, 1.0),  # influential pedestrians: red
+    "inactive": (1.0, 0.7, 0.8, 1.0),  # no longer influential: pink
+    "unseen": (0.45, 0.45, 0.5, 1.0),  # not yet detected: dark grey
 }
 
 
@@ -219,8 +242,14 @@ class EpisodeRenderer:
         if scn.ngeom >= scn.maxgeom:
             return None
         g = scn.geoms[scn.ngeom]
-        self.mujoco.mjv_initGeom(g, kind, np.asarray(size, float), np.asarray(pos, float),
-                                 np.eye(3).ravel() if mat is None else mat, np.asarray(rgba, np.float32))
+        self.mujoco.mjv_initGeom(
+            g,
+            kind,
+            np.asarray(size, float),
+            np.asarray(pos, float),
+            np.eye(3).ravel() if mat is None else mat,
+            np.asarray(rgba, np.float32),
+        )
         g.category = self.mujoco.mjtCatBit.mjCAT_DECOR
         scn.ngeom += 1
         return g
@@ -230,8 +259,9 @@ class EpisodeRenderer:
         # frames 5x slower once the path had a few hundred segments
         g = self._add(self.mujoco.mjtGeom.mjGEOM_LINE, [width, 0, 0], a, rgba)
         if g is not None:
-            self.mujoco.mjv_connector(g, self.mujoco.mjtGeom.mjGEOM_LINE, width,
-                                      np.asarray(a, float), np.asarray(b, float))
+            self.mujoco.mjv_connector(
+                g, self.mujoco.mjtGeom.mjGEOM_LINE, width, np.asarray(a, float), np.asarray(b, float)
+            )
 
     def polyline(self, points_xy, rgba, width=3.0, z=0.02, dashed=False, max_segments=300):
         pts = np.asarray(points_xy, float)
@@ -257,8 +287,9 @@ class EpisodeRenderer:
             self.polyline(corners, rgba, width, z)
             return
         ang = np.linspace(0, 2 * np.pi, segments + 1)
-        self.polyline(np.stack([center_xy[0] + radius * np.cos(ang), center_xy[1] + radius * np.sin(ang)], 1),
-                      rgba, width, z)
+        self.polyline(
+            np.stack([center_xy[0] + radius * np.cos(ang), center_xy[1] + radius * np.sin(ang)], 1), rgba, width, z
+        )
 
     def color_pedestrians(self, states: dict[int, str]):
         """Recolour pedestrian geoms in the scene by state ('active', 'inactive', 'unseen')."""
@@ -272,8 +303,18 @@ class EpisodeRenderer:
                     g.rgba[:] = COLORS[state]
 
     # ---- frames -----------------------------------------------------------------------------
-    def frame(self, qpos, path_xy=(), plan_xy=(), target_xy=None, start_xy=None, sensing_radius=None,
-              pedestrians=None, pedestrian_states=None, sensing_square=True) -> np.ndarray:
+    def frame(
+        self,
+        qpos,
+        path_xy=(),
+        plan_xy=(),
+        target_xy=None,
+        start_xy=None,
+        sensing_radius=None,
+        pedestrians=None,
+        pedestrian_states=None,
+        sensing_square=True,
+    ) -> np.ndarray:
         """One RGB frame for robot configuration ``qpos`` with overlays (positions in meters)."""
         m, d = self.scene.model, self.data
         d.qpos[:] = qpos
@@ -308,6 +349,7 @@ def write_video(frames, path, fps: int) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     if path.suffix == ".gif":
         import imageio.v3 as iio
+
         iio.imwrite(path, np.stack(frames), duration=1000.0 / fps, loop=0)
     elif path.suffix == ".mp4":
         with imageio.get_writer(path, fps=fps, codec="libx264", quality=7, macro_block_size=16) as w:
@@ -318,8 +360,19 @@ def write_video(frames, path, fps: int) -> Path:
     return path
 
 
-def render_episode(scene, records, plans, path, fps: int = 20, speed: float = 4.0, width: int = 640,
-                   height: int = 480, camera: str = "top", sensing_radius=None, progress: bool = True) -> dict:
+def render_episode(
+    scene,
+    records,
+    plans,
+    path,
+    fps: int = 20,
+    speed: float = 4.0,
+    width: int = 640,
+    height: int = 480,
+    camera: str = "top",
+    sensing_radius=None,
+    progress: bool = True,
+) -> dict:
     """Render a recorded episode to a video with the overlays of the paper's MPC figure.
 
     Args:
@@ -346,8 +399,9 @@ def render_episode(scene, records, plans, path, fps: int = 20, speed: float = 4.
     idx = np.minimum(np.searchsorted(times, frame_times), len(records) - 1)
     plan_times = np.array([p["t"] for p in plans]) if plans else np.array([])
     from nomj.sim.scene import task_geometry
+
     walls, bumps, x0, target = task_geometry(scene.task)
-    xy = np.array([r["qpos"][scene.root_qpos:scene.root_qpos + 2] for r in records])
+    xy = np.array([r["qpos"][scene.root_qpos : scene.root_qpos + 2] for r in records])
     frames = []
     t0 = time.perf_counter()
     with EpisodeRenderer(scene, width, height, camera) as er:
@@ -361,17 +415,29 @@ def render_episode(scene, records, plans, path, fps: int = 20, speed: float = 4.
             ped_states = None
             if scene.pedestrian_geoms and "detections" in r and r["detections"]:
                 ped_states = {int(j): s for j, s in r["detections"].get("states", {}).items()}
-            frames.append(er.frame(r["qpos"], path_xy=xy[:i + 1], plan_xy=plan_xy, target_xy=target[:2] * L,
-                                   start_xy=x0[:2] * L, sensing_radius=sensing_radius,
-                                   pedestrians=r.get("pedestrians"), pedestrian_states=ped_states))
+            frames.append(
+                er.frame(
+                    r["qpos"],
+                    path_xy=xy[: i + 1],
+                    plan_xy=plan_xy,
+                    target_xy=target[:2] * L,
+                    start_xy=x0[:2] * L,
+                    sensing_radius=sensing_radius,
+                    pedestrians=r.get("pedestrians"),
+                    pedestrian_states=ped_states,
+                )
+            )
         backend = er.backend
     render_s = time.perf_counter() - t0
     write_video(frames, path, fps)
-    return {"frames": len(frames), "render_fps": len(frames) / render_s if render_s > 0 else None,
-            "backend": backend, "path": str(path)}
+    return {
+        "frames": len(frames),
+        "render_fps": len(frames) / render_s if render_s > 0 else None,
+        "backend": backend,
+        "path": str(path),
+    }
 
 
 def _yaw(quat) -> float:
     w, x, y, z = quat
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-

@@ -19,7 +19,7 @@ Default initial guess: ``u = 0`` and states held at ``x0`` (the paper's "u_guess
 from __future__ import annotations
 
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
@@ -46,8 +46,15 @@ class NLPSolver:
         options: extra solver options (merged over nomj's defaults).
     """
 
-    def __init__(self, problem: Problem, solver: str = "ipopt", max_bumps: int | None = None,
-                 max_walls: int | None = None, horizon_bounds=None, options: dict | None = None):
+    def __init__(
+        self,
+        problem: Problem,
+        solver: str = "ipopt",
+        max_bumps: int | None = None,
+        max_walls: int | None = None,
+        horizon_bounds=None,
+        options: dict | None = None,
+    ):
         if solver not in SOLVERS:
             raise ValueError(f"solver: must be one of {SOLVERS}, got {solver!r}")
         if not ca.has_nlpsol(solver):
@@ -55,11 +62,18 @@ class NLPSolver:
         self.problem, self.solver_name = problem, solver
         self.horizon_bounds = horizon_bounds or (0.05, float(getattr(problem.config, "horizon_max", 20.0)))
         template = problem.sample(np.random.default_rng(0))
-        n_b = max_bumps if max_bumps is not None else getattr(problem.config, "max_bumps",
-                                                             getattr(problem.config, "n_bumps", 0))
+        n_b = (
+            max_bumps
+            if max_bumps is not None
+            else getattr(problem.config, "max_bumps", getattr(problem.config, "n_bumps", 0))
+        )
         # walls: the family's maximum when it has one (mazes), else the sampled template's count
-        self._pad = {"max_bumps": n_b, "max_walls": max_walls if max_walls is not None else
-                     getattr(problem, "max_walls", len(getattr(template, "walls", ())))}
+        self._pad = {
+            "max_bumps": n_b,
+            "max_walls": max_walls
+            if max_walls is not None
+            else getattr(problem, "max_walls", len(getattr(template, "walls", ()))),
+        }
         self._options, self._larger = options or {}, {}
         self._template = problem.arrays([template], **self._pad)
         self._build(options or {})
@@ -121,12 +135,21 @@ class NLPSolver:
 
         nlp = {"x": ca.vertcat(*w), "p": P, "f": J, "g": ca.vertcat(*g)}
         if self.solver_name == "ipopt":
-            opts = {"expand": True, "print_time": False, "error_on_fail": False,
-                    "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 1000, "tol": 1e-8}}
+            opts = {
+                "expand": True,
+                "print_time": False,
+                "error_on_fail": False,
+                "ipopt": {"print_level": 0, "sb": "yes", "max_iter": 1000, "tol": 1e-8},
+            }
         else:
-            opts = {"expand": True, "print_time": False, "error_on_fail": False,
-                    "structure_detection": "auto", "equality": equality,
-                    "fatrop": {"print_level": 0, "max_iter": 1000, "tol": 1e-8}}
+            opts = {
+                "expand": True,
+                "print_time": False,
+                "error_on_fail": False,
+                "structure_detection": "auto",
+                "equality": equality,
+                "fatrop": {"print_level": 0, "max_iter": 1000, "tol": 1e-8},
+            }
         for k, v in options.items():
             if isinstance(v, dict) and isinstance(opts.get(k), dict):
                 opts[k].update(v)
@@ -135,9 +158,11 @@ class NLPSolver:
         self.solver = ca.nlpsol("nlp", self.solver_name, nlp, opts)
         self._lbw, self._ubw = np.array(lbw), np.array(ubw)
         self._lbg, self._ubg = np.array(lbg), np.array(ubg)
-        self._unpack = ca.Function("unpack", [nlp["x"]],
-                                   [ca.horzcat(*Xs).T, ca.horzcat(*Us).T,
-                                    Ts[0] if free else ca.MX(float(p.config.horizon))])
+        self._unpack = ca.Function(
+            "unpack",
+            [nlp["x"]],
+            [ca.horzcat(*Xs).T, ca.horzcat(*Us).T, Ts[0] if free else ca.MX(float(p.config.horizon))],
+        )
         self._pack = self._make_pack(free, lqr)
         self.n_vars, self.n_constraints = nlp["x"].shape[0], nlp["g"].shape[0]
 
@@ -166,8 +191,10 @@ class NLPSolver:
         arrays = self.problem.arrays([task], **self._pad)
         for k in self._keys:
             if arrays[k].shape != self._template[k].shape:
-                raise ValueError(f"task: {k} has shape {arrays[k].shape[1:]}, the NLP was built for "
-                                 f"{self._template[k].shape[1:]} (max_bumps/max_walls)")
+                raise ValueError(
+                    f"task: {k} has shape {arrays[k].shape[1:]}, the NLP was built for "
+                    f"{self._template[k].shape[1:]} (max_bumps/max_walls)"
+                )
         vals = self.problem.casadi_env_values(arrays, 0)
         return np.concatenate([np.asarray(vals[k]).ravel(order="F") for k in self._keys])
 
@@ -188,7 +215,9 @@ class NLPSolver:
         a fixed-time single integrator among walls (mazes, :meth:`maze_route_guess`)."""
         if not getattr(task, "walls", ()):
             return False
-        return (self.problem.free_time and self.problem.nx == 4) or (not self.problem.free_time and self.problem.nx == 2)
+        return (self.problem.free_time and self.problem.nx == 4) or (
+            not self.problem.free_time and self.problem.nx == 2
+        )
 
     def maze_route_guess(self, task: Task, clearance: float = 0.03):
         """Decision vector along the shortest route through the maze's free space (walls grown by
@@ -197,6 +226,7 @@ class NLPSolver:
         the walls, where the flat sigmoid leaves IPOPT no gradient out (measured on maze5-v2 at
         w_B = 1000: 2 of 12 multi-start plans crossed a wall)."""
         from .problems.paths import shortest_path
+
         N, T = self.problem.n_steps, float(self.problem.config.horizon)
         x0, target = np.asarray(task.x0, float)[:2], np.asarray(task.target, float)[:2]
         path = shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance)
@@ -206,8 +236,9 @@ class NLPSolver:
         controls = np.diff(states, axis=0) / (T / N)
         return self._pack(states, controls, T)
 
-    def route_guess(self, task: Task, clearance: float = 0.02, speed: float = 0.5, approach: float = 0.1,
-                    berth: float = 2.5):
+    def route_guess(
+        self, task: Task, clearance: float = 0.02, speed: float = 0.5, approach: float = 0.1, berth: float = 2.5
+    ):
         """Decision vector along the shortest route around the task's walls (kept ``clearance`` off
         them; :func:`nomj.problems.paths.shortest_path`) that arrives along the target heading (its
         last ``approach`` straight), at rest at both ends (a smoothstep in arc length),
@@ -221,6 +252,7 @@ class NLPSolver:
         need not satisfy the dynamics.
         """
         from .problems.paths import shortest_path
+
         N = self.problem.n_steps
         x0 = np.asarray(task.x0, float)
         target = np.asarray(task.target, float)
@@ -228,8 +260,14 @@ class NLPSolver:
         # low (IPOPT started through a bump's centre was pushed out of the room by its gradient; started
         # at 1.5σ + 0.02 it stood still rather than pass)
         obstacles = [w.as_tuple() for w in task.walls] + [
-            (b.center[0] - berth * b.sigma, b.center[0] + berth * b.sigma, b.center[1] - berth * b.sigma,
-             b.center[1] + berth * b.sigma) for b in getattr(task, "bumps", ())]
+            (
+                b.center[0] - berth * b.sigma,
+                b.center[0] + berth * b.sigma,
+                b.center[1] - berth * b.sigma,
+                b.center[1] + berth * b.sigma,
+            )
+            for b in getattr(task, "bumps", ())
+        ]
         # arrive along the target heading: through a point `approach` behind the target, when free
         behind = target[:2] - approach * np.array([np.cos(target[2]), np.sin(target[2])])
         if all(w.distance(behind) > clearance for w in task.walls):
@@ -241,12 +279,13 @@ class NLPSolver:
         total = float(lengths.sum())
         T = float(np.clip(total / speed, *self.horizon_bounds))
         tau = np.linspace(0.0, 1.0, N + 1)
-        arc = (3 * tau ** 2 - 2 * tau ** 3) * total
+        arc = (3 * tau**2 - 2 * tau**3) * total
         cum = np.concatenate([[0.0], np.cumsum(lengths)])
         k = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(lengths) - 1)
         heading = np.unwrap(np.concatenate([[x0[2]], np.arctan2(seg[k, 1], seg[k, 0])]))[1:]
-        states = np.stack([np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1]), heading,
-                           np.gradient(arc, T / N)], 1)
+        states = np.stack(
+            [np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1]), heading, np.gradient(arc, T / N)], 1
+        )
         states[0] = x0
         controls = np.diff(states[:, 2:4], axis=0) / (T / N)
         return self._pack(states, controls, T)
@@ -266,14 +305,19 @@ class NLPSolver:
         n_walls = len(getattr(task, "walls", ()))
         if n_walls > self._pad["max_walls"]:  # more walls than the family's maximum: a wider NLP, built once
             if n_walls not in self._larger:
-                self._larger[n_walls] = NLPSolver(self.problem, self.solver_name, self._pad["max_bumps"], n_walls,
-                                                  self.horizon_bounds, self._options)
+                self._larger[n_walls] = NLPSolver(
+                    self.problem, self.solver_name, self._pad["max_bumps"], n_walls, self.horizon_bounds, self._options
+                )
             return self._larger[n_walls].solve(task, warm_start, guess)
         params = self.parameters(task)
         if guess is None:
             if warm_start is not None:
-                guess = self._pack(warm_start.states, warm_start.controls, warm_start.horizon,
-                                   abs(warm_start.states[-1, 0] - getattr(task, "xi", 0.0)))
+                guess = self._pack(
+                    warm_start.states,
+                    warm_start.controls,
+                    warm_start.horizon,
+                    abs(warm_start.states[-1, 0] - getattr(task, "xi", 0.0)),
+                )
             else:
                 guess = self.initial_guess(task)
         t0 = time.perf_counter()
@@ -281,10 +325,16 @@ class NLPSolver:
         wall = time.perf_counter() - t0
         stats = self.solver.stats()
         X, U, T = (np.asarray(v) for v in self._unpack(sol["x"]))
-        plan = Plan(controls=U.reshape(-1, self.problem.nu), states=X.reshape(-1, self.problem.nx),
-                    horizon=float(np.ravel(T)[0]), source=self.solver_name, status=str(stats.get("return_status", "")),
-                    success=bool(stats.get("success", False)), iterations=int(stats.get("iter_count", -1)),
-                    wall_s=wall)
+        plan = Plan(
+            controls=U.reshape(-1, self.problem.nu),
+            states=X.reshape(-1, self.problem.nx),
+            horizon=float(np.ravel(T)[0]),
+            source=self.solver_name,
+            status=str(stats.get("return_status", "")),
+            success=bool(stats.get("success", False)),
+            iterations=int(stats.get("iter_count", -1)),
+            wall_s=wall,
+        )
         plan.cost = evaluate_cost(self.problem, task, plan)
         return plan
 
@@ -302,13 +352,13 @@ class NLPSolver:
         plans = []
         if self.has_route_guess(task) and self.problem.nx == 2:  # mazes: routes at two clearances first
             plans = []
-            for c in (0.03, 0.06)[:max(k - 1, 1)]:
+            for c in (0.03, 0.06)[: max(k - 1, 1)]:
                 try:
                     plans.append(self.solve(task, guess=self.maze_route_guess(task, clearance=c)))
                 except ValueError:  # no route at this clearance
                     pass
         elif self.has_route_guess(task):  # routes at several speeds first: IPOPT is sensitive to the timing
-            plans = [self.solve(task, guess=self.route_guess(task, speed=v)) for v in ROUTE_SPEEDS[:max(k - 1, 1)]]
+            plans = [self.solve(task, guess=self.route_guess(task, speed=v)) for v in ROUTE_SPEEDS[: max(k - 1, 1)]]
         plans.insert(min(len(plans), 2), self.solve(task))  # the zero guess
         for _ in range(k - len(plans)):
             walk = np.cumsum(rng.normal(size=(N, nu)), 0) / np.sqrt(N)
@@ -343,5 +393,6 @@ def solve_many(solver: NLPSolver, tasks: Sequence[Task], progress: bool = False,
     it = tasks
     if progress:
         from tqdm import tqdm
+
         it = tqdm(tasks, desc=desc or solver.solver_name, leave=False)
     return [solver.solve(t) for t in it]

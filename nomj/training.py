@@ -11,8 +11,6 @@ format version, the resolved problem and training configs, and the training metr
 
 from __future__ import annotations
 
-from nomj.config import documented
-
 import dataclasses
 import json
 import math
@@ -24,12 +22,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from nomj.config import documented
+
 from .operators import OperatorBase, build_operator, default_operator
 from .problems import Problem, make_from_config
 
 FORMAT_VERSION = 1
-
-
 
 
 @dataclass(frozen=True)
@@ -48,18 +46,31 @@ class TrainConfig:
     grad_clip: float = documented(10.0, "clip the gradient norm (0 = off)")
     time_budget_s: float = documented(0.0, "stop after this many seconds (0 = no limit)")
     threads: int = documented(0, "torch threads (0 = torch's default)")
-    consistency_weight: float = documented(0.0, "free-time problems: weight of the time-to-go consistency loss "
-                                   "(restarted from x_k of its own plan, T' should be T(1 - k/N) and u'(0) = u_k)")
-    restart_weight: float = documented(0.0, "free-time problems: weight of the cost J of the plans restarted from "
-                               "states x_k on the operator's own plans (on-policy initial states)")
-    sharpness_start: float = documented(0.0, "wall problems: start training at this sigmoid sharpness lambda and "
-                                "anneal geometrically to the family's value (0 = off); see anneal_fraction")
+    consistency_weight: float = documented(
+        0.0,
+        "free-time problems: weight of the time-to-go consistency loss "
+        "(restarted from x_k of its own plan, T' should be T(1 - k/N) and u'(0) = u_k)",
+    )
+    restart_weight: float = documented(
+        0.0,
+        "free-time problems: weight of the cost J of the plans restarted from "
+        "states x_k on the operator's own plans (on-policy initial states)",
+    )
+    sharpness_start: float = documented(
+        0.0,
+        "wall problems: start training at this sigmoid sharpness lambda and "
+        "anneal geometrically to the family's value (0 = off); see anneal_fraction",
+    )
     anneal_fraction: float = documented(0.5, "fraction of the steps over which the sharpness is annealed")
-    teacher: str = documented("", "solver-labelled dataset (`nomj dataset`) to regress toward early in training; "
-                              "'' = the paper's cost-only training")
+    teacher: str = documented(
+        "",
+        "solver-labelled dataset (`nomj dataset`) to regress toward early in training; "
+        "'' = the paper's cost-only training",
+    )
     teacher_weight: float = documented(100.0, "initial weight of the teacher regression term (fades linearly to 0)")
-    teacher_fraction: float = documented(0.3, "fraction of the steps after which the teacher term is 0 and the "
-                                         "loss is the paper's cost J alone")
+    teacher_fraction: float = documented(
+        0.3, "fraction of the steps after which the teacher term is 0 and the loss is the paper's cost J alone"
+    )
     progress: bool = documented(True, "show a progress bar")
 
     def validate(self):
@@ -72,8 +83,10 @@ class TrainConfig:
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
         if self.teacher_weight < 0 or not 0 <= self.teacher_fraction <= 1:
-            raise ValueError(f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
-                             f"{self.teacher_weight!r}, {self.teacher_fraction!r}")
+            raise ValueError(
+                f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
+                f"{self.teacher_weight!r}, {self.teacher_fraction!r}"
+            )
         if self.n_train < 0 or self.n_val < 1:
             raise ValueError(f"n_train/n_val: need n_train >= 0 and n_val >= 1, got {self.n_train}, {self.n_val}")
 
@@ -130,6 +143,7 @@ class TeacherTerm:
 
     def __init__(self, problem: Problem, path, length: float = 0.05):
         from .dataset import load_dataset
+
         data = load_dataset(path, problem)
         keep = data["success"] & np.isfinite(data["cost"]) & (data["horizon"] > 0)
         if problem.free_time:
@@ -150,7 +164,7 @@ class TeacherTerm:
         env = {k: v[idx] for k, v in self.env.items()}
         u, T = operator.plan(problem, env)
         xs = problem.rollout(env, u, T)
-        err = ((xs[..., self.pos] - self.states[idx][..., self.pos]) ** 2).sum(-1).mean(-1) / self.length ** 2
+        err = ((xs[..., self.pos] - self.states[idx][..., self.pos]) ** 2).sum(-1).mean(-1) / self.length**2
         if self.free_time and T is not None:
             err = err + (torch.log(T) - self.logT[idx]) ** 2
         return err.mean()
@@ -159,8 +173,16 @@ class TeacherTerm:
 # --------------------------------------------------------------------------------------------
 # Checkpoints
 # --------------------------------------------------------------------------------------------
-def save_checkpoint(path, problem: Problem, operator: OperatorBase, train_config: TrainConfig | None = None,
-                    metrics: dict | None = None, optimizer=None, scheduler=None, step: int = 0):
+def save_checkpoint(
+    path,
+    problem: Problem,
+    operator: OperatorBase,
+    train_config: TrainConfig | None = None,
+    metrics: dict | None = None,
+    optimizer=None,
+    scheduler=None,
+    step: int = 0,
+):
     """Write a checkpoint (and ``<path>.json`` with everything but the weights)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -174,6 +196,7 @@ def save_checkpoint(path, problem: Problem, operator: OperatorBase, train_config
         "step": step,
     }
     from .jsonio import dumps
+
     payload = {"meta_json": dumps(meta), "state_dict": operator.state_dict()}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
@@ -182,6 +205,7 @@ def save_checkpoint(path, problem: Problem, operator: OperatorBase, train_config
     torch.save(payload, tmp)
     os.replace(tmp, path)  # never leave a half-written checkpoint behind
     from .jsonio import write_json
+
     write_json(path.with_suffix(path.suffix + ".json"), meta)
     return path
 
@@ -206,27 +230,31 @@ def load_checkpoint(path, family: str | None = None):
         payload = torch.load(path, map_location="cpu", weights_only=True)
         meta = json.loads(payload["meta_json"])
     except Exception as exc:  # noqa: BLE001 - truncated, empty, text or foreign files
-        raise ValueError(f"checkpoint {str(path)!r}: not a readable nomj checkpoint (truncated, empty or another "
-                         f"format: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})") from exc
+        raise ValueError(
+            f"checkpoint {str(path)!r}: not a readable nomj checkpoint (truncated, empty or another "
+            f"format: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from exc
     if not isinstance(meta, dict) or "state_dict" not in payload:
         raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
-        raise ValueError(f"checkpoint {path.name}: format version {version} is not the supported "
-                         f"version {FORMAT_VERSION}")
+        raise ValueError(
+            f"checkpoint {path.name}: format version {version} is not the supported version {FORMAT_VERSION}"
+        )
     if family is not None:
         from .problems import resolve
+
         expected = resolve(family)
         if meta["family"] != expected:
-            raise ValueError(f"checkpoint {path.name}: trained for family {meta['family']!r}, "
-                             f"not {expected!r}")
+            raise ValueError(f"checkpoint {path.name}: trained for family {meta['family']!r}, not {expected!r}")
     problem = make_from_config(meta["family"], meta["problem_config"])
     operator = build_operator(meta["operator"])
     try:
         operator.load_state_dict(payload["state_dict"])
     except RuntimeError as exc:
-        raise ValueError(f"checkpoint {path.name}: its weights do not fit its operator config: "
-                         f"{str(exc).splitlines()[0]}") from exc
+        raise ValueError(
+            f"checkpoint {path.name}: its weights do not fit its operator config: {str(exc).splitlines()[0]}"
+        ) from exc
     operator.eval()
     return problem, operator, meta, payload
 
@@ -237,6 +265,7 @@ CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
 
 def shipped_checkpoint(family: str) -> Path:
     from .problems import resolve
+
     fid = resolve(family)
     path = CHECKPOINT_DIR / f"{fid}.pt"
     if not path.is_file():
@@ -248,8 +277,14 @@ def shipped_checkpoint(family: str) -> Path:
 # --------------------------------------------------------------------------------------------
 # Training loop
 # --------------------------------------------------------------------------------------------
-def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None = None, out: str | None = None,
-          resume: str | None = None, callback=None) -> dict:
+def train(
+    problem: Problem,
+    config: TrainConfig,
+    operator: OperatorBase | None = None,
+    out: str | None = None,
+    resume: str | None = None,
+    callback=None,
+) -> dict:
     """Algorithm ``training``: minimize the mean cost of the operator's plans.
 
     Args:
@@ -329,8 +364,10 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
     bar = None
     if config.progress:
         from tqdm import tqdm
-        bar = tqdm(total=config.steps, initial=start_step, desc=f"train {problem.family_id}", unit="step",
-                   dynamic_ncols=True)
+
+        bar = tqdm(
+            total=config.steps, initial=start_step, desc=f"train {problem.family_id}", unit="step", dynamic_ncols=True
+        )
     loss_ema = None
     step = start_step
     for step in range(start_step + 1, config.steps + 1):
@@ -339,7 +376,7 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
         if train_env is not None:
             if cursor + config.batch_size > config.n_train:  # new epoch: reshuffle Γ
                 order, cursor = rng.permutation(config.n_train), 0
-            idx = torch.as_tensor(order[cursor:cursor + config.batch_size])
+            idx = torch.as_tensor(order[cursor : cursor + config.batch_size])
             cursor += config.batch_size
             env = {k: v[idx] for k, v in train_env.items()}
         else:
@@ -368,8 +405,15 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
         out_of_time = config.time_budget_s and time.perf_counter() - t0 > config.time_budget_s
         if step % config.eval_every == 0 or step == config.steps or out_of_time:
             val = evaluate()
-            history.append({"step": step, "val_cost": val, "train_loss": loss_ema,
-                            "wall_s": time.perf_counter() - t0, "lr": sched.get_last_lr()[0]})
+            history.append(
+                {
+                    "step": step,
+                    "val_cost": val,
+                    "train_loss": loss_ema,
+                    "wall_s": time.perf_counter() - t0,
+                    "lr": sched.get_last_lr()[0],
+                }
+            )
             metrics = {"history": history, "best_val_cost": min(best, val), "steps": step}
             annealing = annealed and problem is not final_problem
             if out and val < best and not annealing:
@@ -391,5 +435,10 @@ def train(problem: Problem, config: TrainConfig, operator: OperatorBase | None =
     if bar is not None:
         bar.close()
     operator.eval()
-    return {"history": history, "best_val_cost": best, "steps": step,
-            "wall_s": time.perf_counter() - t0, "operator": operator}
+    return {
+        "history": history,
+        "best_val_cost": best,
+        "steps": step,
+        "wall_s": time.perf_counter() - t0,
+        "operator": operator,
+    }

@@ -65,7 +65,7 @@ class Units:
     def controls_to_si(self, u):
         """Unicycle controls ``(u, a)``: paper -> SI (rad/s, m/s²)."""
         u = np.asarray(u, dtype=float)
-        return np.stack([u[..., 0] / self.time, u[..., 1] * self.length / self.time ** 2], -1)
+        return np.stack([u[..., 0] / self.time, u[..., 1] * self.length / self.time**2], -1)
 
 
 #: The mapping every nomj component uses unless told otherwise.

@@ -1,4 +1,3 @@
-
 # Choose the GL backend before anything imports mujoco (mujoco reads MUJOCO_GL at import).
 from nomj.render import RenderBackendError, select_gl_backend
 

@@ -10,8 +10,9 @@ from nomj.problems.barriers import gaussian_bumps, rectangle_walls
 from nomj.problems.ops import CasadiOps, TorchOps
 
 
-@pytest.mark.parametrize("dyn", [UNICYCLE, single_integrator_dynamics(2), single_integrator_dynamics(3)],
-                         ids=lambda d: d.name)
+@pytest.mark.parametrize(
+    "dyn", [UNICYCLE, single_integrator_dynamics(2), single_integrator_dynamics(3)], ids=lambda d: d.name
+)
 def test_dynamics_torch_matches_casadi(dyn, rng):
     xs = rng.normal(size=(50, dyn.nx)) * 3
     us = rng.normal(size=(50, dyn.nu)) * 3
@@ -35,16 +36,28 @@ def test_gaussian_bumps_torch_matches_casadi(dim, normalization, rng):
     pts = rng.uniform(0, 1, (40, dim))
     t = rng.uniform(0, 3, 40)
     T = TorchOps
-    bt = gaussian_bumps(T.points(torch.as_tensor(pts)[None]),
-                        [T.item(torch.as_tensor(c)[None], d) for d in range(dim)],
-                        T.item(torch.as_tensor(s)[None]), T.item(torch.as_tensor(h)[None]), T,
-                        t=T.time_point(torch.as_tensor(t)[None]),
-                        velocities=[T.item(torch.as_tensor(v)[None], d) for d in range(dim)],
-                        normalization=normalization)[0].numpy()
+    bt = gaussian_bumps(
+        T.points(torch.as_tensor(pts)[None]),
+        [T.item(torch.as_tensor(c)[None], d) for d in range(dim)],
+        T.item(torch.as_tensor(s)[None]),
+        T.item(torch.as_tensor(h)[None]),
+        T,
+        t=T.time_point(torch.as_tensor(t)[None]),
+        velocities=[T.item(torch.as_tensor(v)[None], d) for d in range(dim)],
+        normalization=normalization,
+    )[0].numpy()
     x, ts = ca.SX.sym("x", dim), ca.SX.sym("t")
     C = CasadiOps
-    expr = gaussian_bumps(C.points(x), [ca.DM(c[:, d]) for d in range(dim)], ca.DM(s), ca.DM(h), C,
-                          t=ts, velocities=[ca.DM(v[:, d]) for d in range(dim)], normalization=normalization)
+    expr = gaussian_bumps(
+        C.points(x),
+        [ca.DM(c[:, d]) for d in range(dim)],
+        ca.DM(s),
+        ca.DM(h),
+        C,
+        t=ts,
+        velocities=[ca.DM(v[:, d]) for d in range(dim)],
+        normalization=normalization,
+    )
     f = ca.Function("b", [x, ts], [expr])
     bc = np.array([float(f(pts[i], t[i])) for i in range(40)])
     assert np.max(np.abs(bt - bc)) < 1e-10 * max(1.0, np.max(np.abs(bc)))
@@ -62,17 +75,28 @@ def test_walls_torch_matches_casadi(rng):
     pts = rng.uniform(-0.2, 1.2, (200, 2))
     T = TorchOps
     wt = torch.as_tensor(walls)[None]
-    bt = rectangle_walls(T.points(torch.as_tensor(pts)[None]), *[T.item(wt, i) for i in range(4)],
-                         T.item(torch.ones(1, 3, dtype=torch.float64)), 100.0, T)[0].numpy()
+    bt = rectangle_walls(
+        T.points(torch.as_tensor(pts)[None]),
+        *[T.item(wt, i) for i in range(4)],
+        T.item(torch.ones(1, 3, dtype=torch.float64)),
+        100.0,
+        T,
+    )[0].numpy()
     x = ca.SX.sym("x", 2)
-    expr = rectangle_walls(CasadiOps.points(x), *[ca.DM(walls[:, i]) for i in range(4)], ca.DM.ones(3), 100.0,
-                           CasadiOps)
+    expr = rectangle_walls(
+        CasadiOps.points(x), *[ca.DM(walls[:, i]) for i in range(4)], ca.DM.ones(3), 100.0, CasadiOps
+    )
     f = ca.Function("w", [x], [expr])
     bc = np.array([float(f(p)) for p in pts])
     assert np.max(np.abs(bt - bc)) < 1e-10
     sig = lambda z: 1 / (1 + np.exp(-z))  # noqa: E731 - the textbook form, fine in this range
-    ref = sum(sig(100 * (pts[:, 0] - a)) * sig(100 * (b - pts[:, 0])) * sig(100 * (pts[:, 1] - c))
-              * sig(100 * (d - pts[:, 1])) for a, b, c, d in walls)
+    ref = sum(
+        sig(100 * (pts[:, 0] - a))
+        * sig(100 * (b - pts[:, 0]))
+        * sig(100 * (pts[:, 1] - c))
+        * sig(100 * (d - pts[:, 1]))
+        for a, b, c, d in walls
+    )
     assert np.max(np.abs(bt - ref)) < 1e-10
 
 

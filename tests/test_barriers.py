@@ -15,8 +15,14 @@ def _bump(points, c, s, h=1.0, normalization="density"):
     pts = torch.as_tensor(points)[None]
     dim = pts.shape[-1]
     cc = torch.as_tensor([c])[None]
-    return gaussian_bumps(T.points(pts), [T.item(cc, d) for d in range(dim)], T.item(torch.tensor([[s]])),
-                          T.item(torch.tensor([[h]])), T, normalization=normalization)[0].numpy()
+    return gaussian_bumps(
+        T.points(pts),
+        [T.item(cc, d) for d in range(dim)],
+        T.item(torch.tensor([[s]])),
+        T.item(torch.tensor([[h]])),
+        T,
+        normalization=normalization,
+    )[0].numpy()
 
 
 def test_gaussian_density_integrates_to_one_2d():
@@ -40,7 +46,8 @@ def test_gaussian_density_integrates_to_one_3d():
 def test_peak_normalization_has_height_h_at_centre():
     assert _bump(np.array([[0.3, 0.4]]), (0.3, 0.4), 0.02, h=0.7, normalization="peak")[0] == pytest.approx(0.7)
     assert _bump(np.array([[0.3, 0.4]]), (0.3, 0.4), 0.02, normalization="density")[0] == pytest.approx(
-        1 / (2 * np.pi * 0.02 ** 2))
+        1 / (2 * np.pi * 0.02**2)
+    )
 
 
 def _walls(points, rect, lam=100.0):

@@ -18,8 +18,11 @@ def test_help_lists_subcommands():
 def test_families_prints_every_family_with_dimensions():
     out = _nomj("families")
     assert out.returncode == 0, out.stderr
-    lines = {line.split()[0]: line.split() for line in out.stdout.splitlines()
-             if len(line.split()) > 2 and line.split()[0] in FAMILIES and line.split()[1].isdigit()}
+    lines = {
+        line.split()[0]: line.split()
+        for line in out.stdout.splitlines()
+        if len(line.split()) > 2 and line.split()[0] in FAMILIES and line.split()[1].isdigit()
+    }
     assert set(lines) == set(FAMILIES)
     for fid, cols in lines.items():
         p = make(fid)

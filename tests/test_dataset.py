@@ -50,8 +50,18 @@ def test_teacher_term_pulls_the_operator_to_the_solver_plans(lqr_data):
     with torch.no_grad():
         before = float(teacher.loss(problem, op, idx))
     # teacher weight 1e4, J's weight 1: the regression dominates the first steps
-    cfg = TrainConfig(steps=60, batch_size=12, lr=3e-3, eval_every=60, n_train=0, n_val=8, progress=False,
-                      teacher=str(path), teacher_weight=1e4, teacher_fraction=1.0)
+    cfg = TrainConfig(
+        steps=60,
+        batch_size=12,
+        lr=3e-3,
+        eval_every=60,
+        n_train=0,
+        n_val=8,
+        progress=False,
+        teacher=str(path),
+        teacher_weight=1e4,
+        teacher_fraction=1.0,
+    )
     op = train(problem, cfg, op)["operator"]
     with torch.no_grad():
         after = float(teacher.loss(problem, op, idx))

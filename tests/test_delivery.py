@@ -70,9 +70,9 @@ def test_lidar_ignores_known_walls_and_far_objects():
     data = mujoco.MjData(scene.model)
     mujoco.mj_forward(scene.model, data)
     sensor = LidarSensor()
-    assert len(sensor.hits(scene, data)) > 5          # the wall is hit ...
+    assert len(sensor.hits(scene, data)) > 5  # the wall is hit ...
     visible, _ = sensor(scene, data, robot_state(scene, data))
-    assert visible == []                               # ... but it is the known map, and the pedestrian is out of range
+    assert visible == []  # ... but it is the known map, and the pedestrian is out of range
 
 
 def test_shift_plan_keeps_the_tail():
@@ -80,8 +80,9 @@ def test_shift_plan_keeps_the_tail():
     plan = Plan(controls=u, states=UNICYCLE.rollout_numpy((0, 0, 0, 0), u, 2.0 / 40), horizon=2.0)
     tail = shift_plan(plan, 0.5)
     assert tail.horizon == pytest.approx(1.5) and tail.states.shape == plan.states.shape
-    np.testing.assert_allclose(tail.states[0], np.array([np.interp(0.5, plan.times, plan.states[:, i])
-                                                         for i in range(4)]))
+    np.testing.assert_allclose(
+        tail.states[0], np.array([np.interp(0.5, plan.times, plan.states[:, i]) for i in range(4)])
+    )
     np.testing.assert_allclose(tail.states[-1], plan.states[-1])
 
 
@@ -97,8 +98,15 @@ class _FixedPlanner:
 
 def _obs(t, x0, bumps=(), visible=()):
     state = np.asarray(x0, float)
-    return Observation(t=t, state=state, state_si=DEFAULT_UNITS.state_to_si(state), target=np.array([0.9, 0.9, 0, 0]),
-                       walls=(), bumps=bumps, detections={"visible": list(visible)})
+    return Observation(
+        t=t,
+        state=state,
+        state_si=DEFAULT_UNITS.state_to_si(state),
+        target=np.array([0.9, 0.9, 0, 0]),
+        walls=(),
+        bumps=bumps,
+        detections={"visible": list(visible)},
+    )
 
 
 def test_no_mpc_and_nlp_mpc_share_one_interface():
@@ -139,6 +147,7 @@ def test_mpc_falls_back_and_records_it():
 
 def test_executed_cost_of_an_euler_trajectory_is_its_J():
     from nomj.eval.episodes import executed_cost
+
     problem = make("delivery-robot-v2")
     rng = np.random.default_rng(0)
     n, T = 80, 2.0
@@ -197,6 +206,7 @@ def test_gymnasium_env_takes_the_scenario_spec():
 
 def test_plan_collision_check_and_safety_layer():
     from nomj.controllers.mpc import SafeNOMPC, plan_collides
+
     wall = Wall(0.4, 0.6, 0.45, 0.55)
     task = DeliveryTask((0.1, 0.5, 0.0, 0.0), (0.9, 0.5, 0.0, 0.0), (wall,))
     n = 80
@@ -213,18 +223,32 @@ def test_plan_collision_check_and_safety_layer():
     safe = _FixedPlanner(detour)
     ctrl = SafeNOMPC(_FixedPlanner(through), fallback=safe)
     ctrl.reset(task)
-    a = ctrl.act(Observation(t=0.0, state=np.array(task.x0), state_si=DEFAULT_UNITS.state_to_si(task.x0),
-                             target=np.array(task.target), walls=task.walls, bumps=(), detections={}))
+    a = ctrl.act(
+        Observation(
+            t=0.0,
+            state=np.array(task.x0),
+            state_si=DEFAULT_UNITS.state_to_si(task.x0),
+            target=np.array(task.target),
+            walls=task.walls,
+            bumps=(),
+            detections={},
+        )
+    )
     assert safe.calls == 1 and a.info["safety"] == "wall_0: replaced" and a.plan is not None
     np.testing.assert_allclose(a.plan.controls, detour.controls)
 
 
-@pytest.mark.parametrize("controller", [
-    "no-mpc+nlp",
-    # the shipped operator alone plans through a pedestrian met head-on (issue 9: 23 % of on-path
-    # episodes end on a pedestrian); strict, so that a better operator turns this red
-    pytest.param("no-mpc", marks=pytest.mark.xfail(strict=True, reason="the operator plans through the pedestrian")),
-])
+@pytest.mark.parametrize(
+    "controller",
+    [
+        "no-mpc+nlp",
+        # the shipped operator alone plans through a pedestrian met head-on (issue 9: 23 % of on-path
+        # episodes end on a pedestrian); strict, so that a better operator turns this red
+        pytest.param(
+            "no-mpc", marks=pytest.mark.xfail(strict=True, reason="the operator plans through the pedestrian")
+        ),
+    ],
+)
 def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller):
     """The shipped delivery operator, in MuJoCo, in the room, with radius sensing: a pedestrian
     stands on the straight line to the target; it is unseen at the start, detected on the way,
@@ -252,6 +276,7 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller):
 
 def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
     from nomj.eval.episodes import EpisodeSpec, pedestrian_motion, sample_task
+
     spec = EpisodeSpec(seed=3, pedestrian_speed=0.1)
     _, task = sample_task(spec)
     while not task.bumps:
@@ -275,8 +300,13 @@ def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
     # a pedestrian walking past a robot at rest: unseen far away, seen when within R (‖·‖∞)
     ped = Bump((0.2, 0.5), 0.02, velocity=(0.2, 0.0))
     task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (ped,))
-    res = run_episode(build_scene(task), Still(), config=EpisodeConfig(max_time=60.0, stop_on_collision=False),
-                      sensor=RadiusSensor(R), pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS))
+    res = run_episode(
+        build_scene(task),
+        Still(),
+        config=EpisodeConfig(max_time=60.0, stop_on_collision=False),
+        sensor=RadiusSensor(R),
+        pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS),
+    )
     for r in res.records[:-1]:
         x_ped = r["pedestrians"][0][0] / 10
         gap = abs(x_ped - r["state"][0])
@@ -299,6 +329,7 @@ class _SequencePlanner:
                 def solve_multistart(self, task, k=3, seed=0):
                     outer.cold_calls += 1
                     return cold
+
             self.solver = _Solver()
 
     def __call__(self, task, warm_start=None):
@@ -311,7 +342,7 @@ def _straight_plans():
     x0 = (0.1, 0.1, np.pi / 4, 0.0)
     n, T = 80, 2.0
     u = np.zeros((n, 2))
-    u[: n // 2, 1], u[n // 2:, 1] = 1.13, -1.13  # accelerate, then brake: about 1.13 along the diagonal
+    u[: n // 2, 1], u[n // 2 :, 1] = 1.13, -1.13  # accelerate, then brake: about 1.13 along the diagonal
     good = Plan(controls=u, states=UNICYCLE.rollout_numpy(x0, u, T / n), horizon=T)
     still = np.zeros((n, 2))
     bad = Plan(controls=still, states=UNICYCLE.rollout_numpy(x0, still, 0.05 / n), horizon=0.05)  # T collapsed
@@ -320,6 +351,7 @@ def _straight_plans():
 
 def test_keep_better_follows_the_previous_tail_when_the_new_plan_costs_more():
     from nomj.controllers.mpc import plan_costs
+
     problem = make("delivery-robot-v2")
     task, good, bad = _straight_plans()
     assert plan_costs(problem, task, [good])[0] < 0.1 * plan_costs(problem, task, [bad])[0]

@@ -47,8 +47,9 @@ def test_single_integrator_rollout_is_euler(rng):
         assert torch.allclose(xs[:, k + 1], x, atol=1e-12)
 
 
-@pytest.mark.parametrize("dyn", [UNICYCLE, single_integrator_dynamics(2), single_integrator_dynamics(3)],
-                         ids=lambda d: d.name)
+@pytest.mark.parametrize(
+    "dyn", [UNICYCLE, single_integrator_dynamics(2), single_integrator_dynamics(3)], ids=lambda d: d.name
+)
 def test_loop_free_rollout_is_the_euler_recursion(dyn, rng):
     x0 = torch.as_tensor(rng.normal(size=(5, dyn.nx)))
     u = torch.as_tensor(rng.normal(size=(5, 80, dyn.nu)) * 2)

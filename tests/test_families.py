@@ -60,6 +60,7 @@ def test_dimensions_are_consistent(problem):
 def test_resolved_config_rebuilds_the_same_problem(problem):
     cfg = dataclasses.asdict(problem.config)
     import json
+
     again = make_from_config(problem.family_id, json.loads(json.dumps(cfg)))
     assert again.config == problem.config
 
@@ -130,6 +131,7 @@ def test_robot_delivery_mixes_box_and_free_starts_and_places_pedestrians_near_th
 
 def test_heading_representative_is_within_pi_of_the_target():
     from nomj.controllers.mpc import heading_near_target
+
     target = np.array([0.9, 0.9, 0.3, 0.0])
     for phi in (-3.1, 3.1, 0.3 + 2 * np.pi * 3, -7.0):
         out = heading_near_target(np.array([0.1, 0.2, phi, 0.5]), target)

@@ -23,6 +23,7 @@ SHIPPED = ROOT / "nomj" / "checkpoints"
 def _strict(text: str):
     def reject(name):
         raise ValueError(f"non-standard JSON constant {name}")
+
     return json.loads(text, parse_constant=reject)
 
 
@@ -107,9 +108,17 @@ def test_bad_arguments_of_other_commands_name_their_field(argv, field, capsys, t
 def test_a_corrupted_checkpoint_is_named(kind, capsys, tmp_path):
     bad = tmp_path / f"{kind}.pt"
     good = (SHIPPED / "delivery-robot-v3.pt").read_bytes()
-    bad.write_bytes({"empty": b"", "text": b"hello, I am not a checkpoint\n", "truncated": good[:len(good) // 2],
-                     "json": b'{"meta_json": 1}'}[kind])
-    _exit2(["episode", "--no-video", "--checkpoint", str(bad), "--runs", str(tmp_path), "--quiet"], "checkpoint", capsys)
+    bad.write_bytes(
+        {
+            "empty": b"",
+            "text": b"hello, I am not a checkpoint\n",
+            "truncated": good[: len(good) // 2],
+            "json": b'{"meta_json": 1}',
+        }[kind]
+    )
+    _exit2(
+        ["episode", "--no-video", "--checkpoint", str(bad), "--runs", str(tmp_path), "--quiet"], "checkpoint", capsys
+    )
 
 
 def test_render_names_a_missing_config_and_a_truncated_record(tmp_path, capsys):
@@ -141,10 +150,18 @@ class _Cmd:
         return Action(cmd, clip=self.clip) if self.action or self.k <= self.after else cmd
 
 
-@pytest.mark.parametrize("cmd,what", [([1.0, 2.0, 3.0], "malformed"), ([np.nan, 1.0], "non-finite"),
-                                      ([None, 1.0], "non-finite"), (None, "malformed"),
-                                      ([np.inf, 0.0], "non-finite"), ("fast", "malformed"),
-                                      ([1e12, 1e12], "outside the actuator range")])
+@pytest.mark.parametrize(
+    "cmd,what",
+    [
+        ([1.0, 2.0, 3.0], "malformed"),
+        ([np.nan, 1.0], "non-finite"),
+        ([None, 1.0], "non-finite"),
+        (None, "malformed"),
+        ([np.inf, 0.0], "non-finite"),
+        ("fast", "malformed"),
+        ([1e12, 1e12], "outside the actuator range"),
+    ],
+)
 def test_a_bad_command_is_a_fault_with_step_value_and_records(cmd, what):
     task = UnicycleTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0))
     res = run_episode(build_scene(task), _Cmd(cmd, after=7), config=EpisodeConfig(max_time=5.0))
@@ -156,18 +173,23 @@ def test_a_bad_command_is_a_fault_with_step_value_and_records(cmd, what):
 def test_clip_saturates_instead_and_a_non_action_is_a_fault():
     task = UnicycleTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0))
     res = run_episode(build_scene(task), _Cmd([1e12, 1e12], after=2, clip=True), config=EpisodeConfig(max_time=1.0))
-    assert res.metrics["termination"] == "timeout" and res.records[3]["cmd"] == [40.0, 40.0] and res.records[3]["clipped"]
+    assert (
+        res.metrics["termination"] == "timeout" and res.records[3]["cmd"] == [40.0, 40.0] and res.records[3]["clipped"]
+    )
     res = run_episode(build_scene(task), _Cmd([1.0, 1.0], after=2, action=False), config=EpisodeConfig(max_time=1.0))
     assert res.metrics["termination"] == "fault" and "not an Action" in res.metrics["fault"] and len(res.records) == 3
 
 
-@pytest.mark.parametrize("x0,target,field", [
-    ((0.5, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),      # inside the wall
-    ((0.1, 0.1, 0, 0), (0.5, 0.5, 0, 0), "target"),  # inside the wall
-    ((0.41, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),     # the footprint overlaps it
-    ((1.3, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),      # outside the room
-    ((0.1, 0.1, 0, 0), (0.9, -0.2, 0, 0), "target"),
-])
+@pytest.mark.parametrize(
+    "x0,target,field",
+    [
+        ((0.5, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),  # inside the wall
+        ((0.1, 0.1, 0, 0), (0.5, 0.5, 0, 0), "target"),  # inside the wall
+        ((0.41, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),  # the footprint overlaps it
+        ((1.3, 0.5, 0, 0), (0.9, 0.9, 0, 0), "x0"),  # outside the room
+        ((0.1, 0.1, 0, 0), (0.9, -0.2, 0, 0), "target"),
+    ],
+)
 def test_a_start_or_target_the_robot_cannot_stand_on_is_refused(x0, target, field):
     task = DeliveryTask(x0, target, (Wall(0.42, 0.58, 0.4, 0.6),))
     with pytest.raises(ValueError, match=f"task.{field}"):
@@ -177,6 +199,7 @@ def test_a_start_or_target_the_robot_cannot_stand_on_is_refused(x0, target, fiel
 # ---- gymnasium -------------------------------------------------------------------------------
 def test_gymnasium_conventions():
     import gymnasium as gym
+
     env = gym.make("nomj.envs:nomj/Delivery-v2").unwrapped
     space = env.observation_space
     assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
@@ -201,16 +224,35 @@ def test_gymnasium_conventions():
     with pytest.raises(RuntimeError, match="reset"):
         env.step(np.zeros(2, np.float32))
     from nomj.envs import DeliveryEnv
-    for kw, field in ((dict(u_max=0), "u_max"), (dict(control_dt=0), "control_dt"),
-                      (dict(max_time=math.nan), "max_time"), (dict(render_mode="human"), "render_mode")):
+
+    for kw, field in (
+        (dict(u_max=0), "u_max"),
+        (dict(control_dt=0), "control_dt"),
+        (dict(max_time=math.nan), "max_time"),
+        (dict(render_mode="human"), "render_mode"),
+    ):
         with pytest.raises(ValueError, match=field):
             DeliveryEnv(**kw)
 
 
 # ---- files -----------------------------------------------------------------------------------
 def test_every_file_of_a_faulty_run_is_strict_json(tmp_path):
-    assert main(["episode", "--no-video", "--fault-injection", "nan-plan", "--max-time", "5", "--runs", str(tmp_path),
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "episode",
+                "--no-video",
+                "--fault-injection",
+                "nan-plan",
+                "--max-time",
+                "5",
+                "--runs",
+                str(tmp_path),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     run_dir = next(tmp_path.iterdir())
     metrics = _strict((run_dir / "metrics.json").read_text())
     assert metrics["termination"] == "fault" and "non-finite" in metrics["fault"]
@@ -223,11 +265,21 @@ def test_every_file_of_a_faulty_run_is_strict_json(tmp_path):
 
 def test_a_bad_mujoco_gl_does_not_break_work_without_video(tmp_path):
     env = {**os.environ, "MUJOCO_GL": "nonsense"}
-    ok = subprocess.run([sys.executable, "-m", "nomj", "episode", "--no-video", "--max-time", "2", "--quiet",
-                         "--runs", str(tmp_path)], env=env, capture_output=True, text=True, timeout=300)
+    ok = subprocess.run(
+        [sys.executable, "-m", "nomj", "episode", "--no-video", "--max-time", "2", "--quiet", "--runs", str(tmp_path)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert ok.returncode == 0, ok.stderr
-    bad = subprocess.run([sys.executable, "-m", "nomj", "render", str(next(tmp_path.iterdir()))], env=env,
-                         capture_output=True, text=True, timeout=300)
+    bad = subprocess.run(
+        [sys.executable, "-m", "nomj", "render", str(next(tmp_path.iterdir()))],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert bad.returncode == 2 and "MUJOCO_GL='nonsense'" in bad.stderr and "install" in bad.stderr
     assert "Traceback" not in bad.stderr
 

@@ -9,8 +9,7 @@ from nomj.problems import make
 from nomj.problems.lqr import closed_form, optimal_control, optimal_cost
 
 # (x0, xi, q, r, lam): xi inside the clamp, above it, below it, and a DOF-4-like instance
-CASES = [(0.8, 0.4, 1.0, 1.0, 1.0), (0.6, 1.5, 1.0, 1.0, 1.0), (0.9, -0.5, 1.0, 0.6, 1.0),
-         (0.7, 1.2, 0.7, 0.55, 1.0)]
+CASES = [(0.8, 0.4, 1.0, 1.0, 1.0), (0.6, 1.5, 1.0, 1.0, 1.0), (0.9, -0.5, 1.0, 0.6, 1.0), (0.7, 1.2, 0.7, 0.55, 1.0)]
 
 
 def _clamp_state(x0, xi, q, r, lam, T=1.0):
@@ -26,8 +25,7 @@ def test_cases_cover_both_regimes():
 
 def _fine_cost(u, x0, xi, q, r, lam, T=1.0):
     problem = make("lqr4", horizon=T)
-    env = {"x0": torch.tensor([[x0]]), "target": torch.tensor([[xi]]),
-           "lqr": torch.tensor([[x0, xi, q, r, lam]])}
+    env = {"x0": torch.tensor([[x0]]), "target": torch.tensor([[xi]]), "lqr": torch.tensor([[x0, xi, q, r, lam]])}
     return float(problem.cost({k: v.double() for k, v in env.items()}, torch.as_tensor(u)[None, :, None]))
 
 
@@ -51,7 +49,7 @@ def _direct_solve(case, n, T=1.0):
     dt = T / n
     opti.subject_to(X[0] == x0)
     opti.subject_to(X[1:] == X[:-1] + dt * U)
-    opti.subject_to(s >= X[n] - xi)       # s = |x(T) - ξ| exactly, without a kink for IPOPT
+    opti.subject_to(s >= X[n] - xi)  # s = |x(T) - ξ| exactly, without a kink for IPOPT
     opti.subject_to(s >= xi - X[n])
     opti.minimize(dt * ca.sumsqr(np.sqrt(q) * X[:-1]) + dt * r * ca.sumsqr(U) + lam * s)
     opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "tol": 1e-12, "sb": "yes"})

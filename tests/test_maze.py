@@ -39,24 +39,24 @@ def test_loop_factor_zero_gives_a_perfect_maze(size):
         maze = generate_maze(size, size, np.random.default_rng(seed), loop_factor=0.0)
         rooms = _rooms(maze)
         assert all(maze.grid[y, x] == 1 for x, y in rooms)
-        assert set(rooms) <= _reachable(maze.grid, maze.start)        # connected
-        assert _passages(maze.grid) == len(rooms) - 1                 # a spanning tree: no loops
-        assert maze.grid[1::2, 1::2].sum() == 0                       # pillars stay walls
+        assert set(rooms) <= _reachable(maze.grid, maze.start)  # connected
+        assert _passages(maze.grid) == len(rooms) - 1  # a spanning tree: no loops
+        assert maze.grid[1::2, 1::2].sum() == 0  # pillars stay walls
 
 
 def test_loops_appear_with_positive_loop_factor():
     rng = np.random.default_rng(3)
     maze = generate_maze(9, 9, rng, loop_factor=0.4)
     rooms = _rooms(maze)
-    opened = int(maze.grid.sum()) - (2 * len(rooms) - 1)   # beyond the spanning tree
+    opened = int(maze.grid.sum()) - (2 * len(rooms) - 1)  # beyond the spanning tree
     assert opened == int(0.4 * (9 // 2) ** 2)  # ⌊λN⌋ walls opened, N = ⌊w/2⌋⌊h/2⌋ = 16 → 6
-    assert _passages(maze.grid) > len(rooms) - 1             # so the room graph has cycles
+    assert _passages(maze.grid) > len(rooms) - 1  # so the room graph has cycles
     assert set(rooms) <= _reachable(maze.grid, maze.start)
 
 
 def test_start_end_open_sizes_odd_and_seeded():
     a = generate_maze(8, 6, np.random.default_rng(11))
-    assert a.grid.shape == (7, 9)                   # even sizes incremented
+    assert a.grid.shape == (7, 9)  # even sizes incremented
     assert a.grid[a.start[1], a.start[0]] == 1 and a.grid[a.end[1], a.end[0]] == 1
     assert a.start == (8, 6) and a.end == (0, 0)
     b = generate_maze(8, 6, np.random.default_rng(11))
@@ -86,8 +86,8 @@ def test_maze_map_export_matches_gymnasium_robotics_convention():
     maze = generate_maze(5, 5, np.random.default_rng(0))
     mm = maze.to_maze_map()
     assert len(mm) == 5 and all(len(r) == 5 for r in mm)
-    assert mm[0][4] == "r"          # start (4, 4) is in the top row, listed first
-    assert mm[4][0] == "g"          # goal (0, 0) bottom-left, listed last
+    assert mm[0][4] == "r"  # start (4, 4) is in the top row, listed first
+    assert mm[4][0] == "g"  # goal (0, 0) bottom-left, listed last
     for y in range(5):
         for x in range(5):
             v = mm[4 - y][x]

@@ -19,8 +19,11 @@ def test_the_nlp_pads_walls_to_the_family_maximum():
     assert solver._pad["max_walls"] == p.max_walls >= len(many.walls)
     assert solver.parameters(many).shape == solver.parameters(tasks[0]).shape
     # a task beyond the family's maximum still solves (a wider NLP, built once)
-    extra = MazeTask(many.x0, many.target, many.walls + tuple(Wall(0.0, 0.01, y, y + 0.01) for y in
-                                                               np.linspace(0.3, 0.6, p.max_walls)))
+    extra = MazeTask(
+        many.x0,
+        many.target,
+        many.walls + tuple(Wall(0.0, 0.01, y, y + 0.01) for y in np.linspace(0.3, 0.6, p.max_walls)),
+    )
     small = make("maze5-v1")
     s5 = NLPSolver(small, "ipopt", options={"ipopt": {"max_iter": 3}})
     big = MazeTask((1.0, 1.0), (0.0, 0.0), tuple(Wall(0.0, 0.01, y, y + 0.01) for y in np.linspace(0.1, 0.8, 8)))
@@ -30,10 +33,15 @@ def test_the_nlp_pads_walls_to_the_family_maximum():
 
 def test_a_path_built_to_cross_a_wall_is_detected():
     from nomj.controllers.maze import wall_crossing
+
     walls = (Wall(0.4, 0.6, 0.0, 0.5),)
     through = np.stack([np.linspace(0.1, 0.9, 50), np.full(50, 0.3)], 1)
-    around = np.concatenate([np.stack([np.full(20, 0.1), np.linspace(0.3, 0.8, 20)], 1),
-                             np.stack([np.linspace(0.1, 0.9, 30), np.full(30, 0.8)], 1)])
+    around = np.concatenate(
+        [
+            np.stack([np.full(20, 0.1), np.linspace(0.3, 0.8, 20)], 1),
+            np.stack([np.linspace(0.1, 0.9, 30), np.full(30, 0.8)], 1),
+        ]
+    )
     grazing = np.stack([np.linspace(0.1, 0.9, 50), np.full(50, 0.501)], 1)  # along the face
     assert wall_crossing(through, walls) is not None
     assert wall_crossing(around, walls) is None and wall_crossing(grazing, walls) is None
@@ -41,6 +49,7 @@ def test_a_path_built_to_cross_a_wall_is_detected():
 
 def test_the_mjcf_maze_has_one_box_per_merged_wall_at_scale():
     from nomj.sim.scene import build_scene
+
     task = make("maze5-v2").sample_tasks(1, seed=3)[0]
     scene = build_scene(task)
     assert len(scene.wall_geoms) == len(task.walls)  # maze rectangles + the 4 boundary walls
@@ -53,6 +62,7 @@ def test_the_mjcf_maze_has_one_box_per_merged_wall_at_scale():
 
 def test_time_parameterization_keeps_the_robot_limits():
     from nomj.controllers.maze import A_MAX, V_MAX, path_limits, time_parameterize
+
     t = np.linspace(0, 1, 400)
     zigzag = np.stack([0.1 + 0.8 * t, 0.5 + 0.2 * np.sign(np.sin(12 * t)) * np.abs(np.sin(12 * t)) ** 0.3], 1)
     plan = time_parameterize(zigzag, DEFAULT_UNITS)
@@ -64,6 +74,7 @@ def test_time_parameterization_keeps_the_robot_limits():
 
 def test_a_maze_episode_runs_end_to_end(tmp_path):
     from nomj.eval.episodes import EpisodeSpec, run
+
     spec = EpisodeSpec(family="maze5-v2", controller="open-loop", planner="ipopt", seed=4, max_time=6.0, video=False)
     ep = run(spec, out_root=tmp_path, progress=False)
     m = ep.metrics
@@ -77,6 +88,7 @@ def test_a_maze_episode_runs_end_to_end(tmp_path):
 def test_a_gymnasium_robotics_maze_map_becomes_a_world():
     from nomj.problems.maze import task_from_maze_map
     from nomj.sim.scene import build_scene
+
     u_maze = [[1, 1, 1, 1, 1], [1, "r", 0, 0, 1], [1, 1, 1, 0, 1], [1, "g", 0, 0, 1], [1, 1, 1, 1, 1]]
     task = task_from_maze_map(u_maze)
     assert task.x0 == pytest.approx((0.3, 0.7)) and task.target == pytest.approx((0.3, 0.3))
@@ -88,6 +100,7 @@ def test_a_gymnasium_robotics_maze_map_becomes_a_world():
 
 def test_the_maze_nlp_starts_on_a_route_and_crosses_no_wall():
     from nomj.controllers.maze import wall_crossing
+
     p = make("maze5-v2")
     solver = NLPSolver(p, "ipopt")
     for t in p.sample_tasks(3, seed=77):

@@ -9,6 +9,7 @@ from nomj.problems import make
 
 def _small(problem):
     from nomj.problems import MazeProblem
+
     if isinstance(problem, MazeProblem):
         return default_operator(problem, width=32, enc_layers=2, head_layers=2)
     if problem.free_time:
@@ -37,10 +38,14 @@ def _permuted(tokens, mask, seed):
     return tokens[:, perm], mask[:, perm]
 
 
-@pytest.mark.parametrize("op_factory", [
-    lambda p: default_operator(p, enc_width=32, head_width=32),
-    lambda p: default_operator(p, enc_width=32, head_width=32, time_mode="query"),
-], ids=["deepsets-grid", "deepsets-query"])
+@pytest.mark.parametrize(
+    "op_factory",
+    [
+        lambda p: default_operator(p, enc_width=32, head_width=32),
+        lambda p: default_operator(p, enc_width=32, head_width=32, time_mode="query"),
+    ],
+    ids=["deepsets-grid", "deepsets-query"],
+)
 def test_deepsets_permutation_invariance(op_factory):
     problem = make("bumps2d", n_bumps=5)
     op = op_factory(problem)
@@ -101,6 +106,7 @@ def test_compiled_planner_matches_the_eager_operator(architecture):
     import numpy as np
 
     from nomj.planners import OperatorPlanner
+
     problem = make("delivery-robot-v2")
     op = default_operator(problem, architecture=architecture)
     fast, eager = OperatorPlanner(problem, op, compiled=True), OperatorPlanner(problem, op, compiled=False)
@@ -118,6 +124,7 @@ def test_compiled_planner_matches_the_eager_operator(architecture):
 
 def test_time_scaled_controls_retime_a_path_at_rest():
     from nomj.operators import DeepSetsOperator
+
     problem = make("delivery-robot-v2")
     scaled = default_operator(problem)  # deepsets, time_scaled
     raw = DeepSetsOperator(**{**scaled.spec()["kwargs"], "time_scaled": False})
@@ -127,7 +134,7 @@ def test_time_scaled_controls_retime_a_path_at_rest():
     u, T = scaled.plan(problem, env)
     w, T2 = raw.plan(problem, env)
     torch.testing.assert_close(T, T2)
-    torch.testing.assert_close(u * torch.stack([T, T ** 2], -1)[:, None], w)
+    torch.testing.assert_close(u * torch.stack([T, T**2], -1)[:, None], w)
     # the same normalized outputs over twice the horizon trace the same path, only slower
     u_slow = w / torch.stack([2 * T, (2 * T) ** 2], -1)[:, None]
     xs = problem.rollout(env, u, T)
@@ -141,6 +148,7 @@ def test_plan_and_score_matches_the_plan_and_the_problem_cost():
 
     from nomj.controllers.mpc import plan_costs, shift_plan
     from nomj.planners import OperatorPlanner
+
     problem = make("delivery-robot-v2")
     planner = OperatorPlanner(problem, default_operator(problem))
     tasks = problem.sample_tasks(4, seed=9)

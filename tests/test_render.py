@@ -33,24 +33,36 @@ def _blue_pixels(img):
 
 def test_frames_differ_and_show_the_path_overlay(gl_backend):
     from nomj.render import EpisodeRenderer
+
     scene, res, _ = _episode()
     xy = np.array([r["qpos"][:2] for r in res.records])
     with EpisodeRenderer(scene, 320, 240) as er:
         first = er.frame(res.records[0]["qpos"])
         last_plain = er.frame(res.records[-1]["qpos"])
         last = er.frame(res.records[-1]["qpos"], path_xy=xy)
-    assert first.shape == (240, 320, 3) and first.std() > 5          # not a blank image
+    assert first.shape == (240, 320, 3) and first.std() > 5  # not a blank image
     assert np.abs(first.astype(int) - last_plain.astype(int)).sum() > 1000  # the robot moved
-    assert _blue_pixels(last) > 50 + _blue_pixels(last_plain)       # the executed path is drawn in blue
+    assert _blue_pixels(last) > 50 + _blue_pixels(last_plain)  # the executed path is drawn in blue
 
 
 @pytest.mark.parametrize("suffix", [".mp4", ".gif"])
 def test_render_episode_writes_a_real_video(gl_backend, tmp_path, suffix):
     import imageio.v3 as iio
+
     from nomj.render import render_episode
+
     scene, res, _ = _episode()
-    info = render_episode(scene, res.records, res.plans, tmp_path / f"v{suffix}", fps=10, speed=10.0,
-                          width=320, height=240, progress=False)
+    info = render_episode(
+        scene,
+        res.records,
+        res.plans,
+        tmp_path / f"v{suffix}",
+        fps=10,
+        speed=10.0,
+        width=320,
+        height=240,
+        progress=False,
+    )
     frames = iio.imread(tmp_path / f"v{suffix}", index=None)
     assert len(frames) == info["frames"] >= 10
     assert frames.shape[1:3] == (240, 320) and info["backend"] == gl_backend
@@ -59,9 +71,28 @@ def test_render_episode_writes_a_real_video(gl_backend, tmp_path, suffix):
 def test_nomj_render_rerenders_a_recorded_run(gl_backend, tmp_path):
     scene, res, task = _episode()
     run_dir = write_run(tmp_path / "run", res, task, {"units": {"length": 10.0, "time": 20.0}})
-    out = subprocess.run([sys.executable, "-m", "nomj", "render", str(run_dir), "--fps", "5", "--speed", "20",
-                          "--width", "160", "--height", "120", "--out", str(tmp_path / "again.gif")],
-                         capture_output=True, text=True, timeout=300)
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "nomj",
+            "render",
+            str(run_dir),
+            "--fps",
+            "5",
+            "--speed",
+            "20",
+            "--width",
+            "160",
+            "--height",
+            "120",
+            "--out",
+            str(tmp_path / "again.gif"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert out.returncode == 0, out.stderr
     assert (tmp_path / "again.gif").stat().st_size > 1000 and "MUJOCO_GL=" in out.stdout
 

@@ -20,9 +20,10 @@ def test_verdicts_follow_the_numbers():
 def test_the_loglog_fit_recovers_a_known_slope():
     import numpy as np
 
-    from nomj.eval.reproduce import lqr_claims, loglog_fit
+    from nomj.eval.reproduce import loglog_fit, lqr_claims
+
     n = np.array([8, 32, 128, 512, 2048])
-    slope, a = loglog_fit(n, 3.0 * n ** -0.7 * np.exp(np.random.default_rng(0).normal(0, 0.01, 5)))
+    slope, a = loglog_fit(n, 3.0 * n**-0.7 * np.exp(np.random.default_rng(0).normal(0, 0.01, 5)))
     assert slope == pytest.approx(-0.7, abs=0.02) and a == pytest.approx(np.log(3.0), abs=0.1)
     assert [c.verdict for c in lqr_claims({2: -0.9, 3: -0.6, 4: -0.3})][:2] == ["holds", "holds"]
     assert [c.verdict for c in lqr_claims({2: 0.01, 3: -0.2, 4: -0.18})][:2] == ["does not hold"] * 2
@@ -30,13 +31,17 @@ def test_the_loglog_fit_recovers_a_known_slope():
 
 def test_unicycle_experiment_end_to_end_at_a_tiny_size(tmp_path):
     import matplotlib.image
+
     res = reproduce("unicycle", out_dir=tmp_path, n_tasks=5, progress=False)
     for f in res["figures"]:
         img = matplotlib.image.imread(f)
         assert img.shape[0] > 200 and img.shape[1] > 400
     data = json.loads((tmp_path / "results.json").read_text())
     assert data["numbers"]["tasks"] == 5 and {c["verdict"] for c in data["claims"]} <= {
-        "holds", "does not hold", "holds with nomj's changes"}
+        "holds",
+        "does not hold",
+        "holds with nomj's changes",
+    }
     assert "| the paper's claim |" in (tmp_path / "results.md").read_text()
 
 
@@ -45,13 +50,23 @@ def test_unknown_experiments_and_bad_sizes_are_named():
         reproduce("lqr-scalingz")
     with pytest.raises(ValueError, match="steps"):
         reproduce("bumps-3d", steps=0)
-    assert set(EXPERIMENTS) == {"unicycle", "maze", "lqr-scaling", "bumps-2d-nb1", "bumps-2d", "bumps-scaling",
-                                "bumps-moving", "bumps-3d", "delivery"}
+    assert set(EXPERIMENTS) == {
+        "unicycle",
+        "maze",
+        "lqr-scaling",
+        "bumps-2d-nb1",
+        "bumps-2d",
+        "bumps-scaling",
+        "bumps-moving",
+        "bumps-3d",
+        "delivery",
+    }
     assert all(name in listing() for name in EXPERIMENTS)
 
 
 def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
     import matplotlib.image
+
     res = reproduce("delivery", out_dir=tmp_path, progress=False)
     assert len(res["figures"]) == 2
     for f in res["figures"]:
@@ -61,6 +76,7 @@ def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
 
 def test_bump_claims_judge_the_cost_gap_too():
     from nomj.eval.reproduce import bumps_claims
+
     c = bumps_claims({1: 0.2, 2: 0.1, 3: 0.3}, {1: -0.5, 2: -0.4, 3: -0.3})
     assert c[0].verdict == "holds with nomj's changes" and c[1].verdict == "does not hold"
 
@@ -68,6 +84,7 @@ def test_bump_claims_judge_the_cost_gap_too():
 @pytest.mark.parametrize("name,n_figures", [("bumps-2d-nb1", 1), ("bumps-2d", 3), ("bumps-moving", 5), ("bumps-3d", 2)])
 def test_bump_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name, n_figures):
     import matplotlib.image
+
     monkeypatch.setenv("NOMJ_CACHE", str(tmp_path / "cache"))
     res = reproduce(name, out_dir=tmp_path / "out", n_tasks=2, steps=5, progress=False)
     assert len(res["figures"]) == n_figures
@@ -75,8 +92,9 @@ def test_bump_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name,
         img = matplotlib.image.imread(f)
         assert img.ndim == 3 and img.shape[0] >= 150 and img.shape[1] >= 600
     data = json.loads((tmp_path / "out" / "results.json").read_text())
-    assert data["claims"] and all(c["verdict"] in ("holds", "does not hold", "holds with nomj's changes")
-                                  for c in data["claims"])
+    assert data["claims"] and all(
+        c["verdict"] in ("holds", "does not hold", "holds with nomj's changes") for c in data["claims"]
+    )
     assert list((tmp_path / "cache" / "operators").glob("*.pt"))  # the trainings were cached
 
 
@@ -85,6 +103,7 @@ def test_a_trained_operator_is_cached_and_reloaded(tmp_path, monkeypatch):
 
     from nomj.eval.claims import trained_operator
     from nomj.problems import make
+
     monkeypatch.setenv("NOMJ_CACHE", str(tmp_path))
     p = make("bumps2d-v1", n_bumps=1)
     a = trained_operator(p, 8, 3)
@@ -102,6 +121,7 @@ def test_bump_geometry_helpers():
     import numpy as np
 
     from nomj.eval.reproduce_bumps import crosses_segment, nearest_approach, rank_correlation, sweep_centers
+
     line = np.array([[1.0, 1.0], [0.0, 0.0]])
     assert crosses_segment(line, (0.6, 0.4), (0.4, 0.6))
     assert not crosses_segment(line, (0.6, 0.4), (0.55, 0.45))
@@ -116,6 +136,7 @@ def test_bump_geometry_helpers():
 
 def test_bump_verdicts_follow_the_numbers():
     from nomj.eval.reproduce_bumps import bumps2d_claims, bumps3d_claims, moving_claims, nb1_claims
+
     good = {"s": {"median": 0.01, "near_optimal": 0.9}}
     bad = {"s": {"median": 0.2, "near_optimal": 0.1}}
     h = [0.1, 0.5, 1.0]

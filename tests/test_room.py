@@ -19,8 +19,9 @@ from nomj.sim.sensing import LidarSensor, RadiusSensor
 
 def _tilt_deg(records) -> float:
     """Largest angle (deg) between the chassis' up axis and the vertical."""
-    return max(math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (r["qpos"][4] ** 2 + r["qpos"][5] ** 2)))))
-               for r in records)
+    return max(
+        math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (r["qpos"][4] ** 2 + r["qpos"][5] ** 2))))) for r in records
+    )
 
 
 def _straight(x0, heading, speed=0.6, horizon=2.0, n=40):
@@ -45,6 +46,7 @@ def test_room_families_have_the_four_boundary_walls_and_starts_inside():
 def test_planner_view_grows_the_room_outwards_and_matches_the_family():
     """robot_view's walls (Wall.grown) are the walls delivery-robot-v3 trains on."""
     from nomj.eval.episodes import EpisodeSpec, planning_view, sample_task
+
     spec = EpisodeSpec(family="delivery-onpath-v1", seed=4)
     _, task = sample_task(spec)
     view = planning_view(spec)(task)
@@ -125,10 +127,12 @@ def test_near_start_placement_ahead_puts_pedestrians_on_the_way():
 def test_route_guess_finds_the_way_around_the_walls_that_the_zero_guess_misses():
     from nomj.controllers.mpc import plan_collides
     from nomj.solvers import NLPSolver
+
     problem = make("delivery-robot-v3")
     solver = NLPSolver(problem, "ipopt")
-    task = dataclasses.replace(problem.sample_tasks(1, seed=0)[0], x0=(0.12, 0.12, 0.0, 0.0),
-                               target=(0.6, 0.9, math.pi / 2, 0.0), bumps=())
+    task = dataclasses.replace(
+        problem.sample_tasks(1, seed=0)[0], x0=(0.12, 0.12, 0.0, 0.0), target=(0.6, 0.9, math.pi / 2, 0.0), bumps=()
+    )
     best = solver.solve_multistart(task, k=3)
     assert best.success and plan_collides(task, best) is None
     assert np.linalg.norm(best.states[-1, :2] - np.array(task.target[:2])) < 0.02
@@ -140,6 +144,7 @@ def no_pedestrian_pair():
     """The same seeded room task without pedestrians, NO-MPC under radius and lidar sensing."""
     from nomj.controllers.mpc import NOMPC
     from nomj.eval.episodes import EpisodeSpec, make_planner, planning_view, sample_task
+
     torch.set_num_threads(1)
     spec = EpisodeSpec(family="delivery-v2", seed=11)
     _, task = sample_task(spec)
@@ -169,15 +174,16 @@ def test_the_base_does_not_rock(no_pedestrian_pair):
 
 def test_lidar_drops_returns_and_discards_floor_hits():
     import mujoco
+
     task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0, 0), tuple(Wall(*w) for w in ROOM_WALLS))
     scene = build_scene(task, options=SceneOptions(lidar_rays=90, lidar_range=7.0))  # corners 6.8 m away
     data = mujoco.MjData(scene.model)
     mujoco.mj_forward(scene.model, data)
-    assert len(LidarSensor().hits(scene, data)) == 90          # the room's walls, all around
+    assert len(LidarSensor().hits(scene, data)) == 90  # the room's walls, all around
     dropped = LidarSensor(dropout=0.5, seed=1).hits(scene, data)
     assert 25 < len(dropped) < 65
     # tilt the ring 15 deg: the rays on the low side now meet the floor, which is not an obstacle
-    q = data.qpos[scene.root_qpos + 3:scene.root_qpos + 7]
+    q = data.qpos[scene.root_qpos + 3 : scene.root_qpos + 7]
     q[:] = [math.cos(math.radians(7.5)), 0.0, math.sin(math.radians(7.5)), 0.0]
     mujoco.mj_forward(scene.model, data)
     visible, det = LidarSensor()(scene, data, np.array([5.0, 5.0, 0.0, 0.0]))
@@ -191,6 +197,7 @@ def test_lidar_drops_returns_and_discards_floor_hits():
 # ---- the main job ---------------------------------------------------------------------------
 def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
     from nomj.eval.episodes import EpisodeSpec, run, summary
+
     torch.set_num_threads(1)
     ep = run(EpisodeSpec(video=False), out_root=tmp_path, progress=False)
     m = ep.metrics

@@ -22,14 +22,15 @@ def test_golden_structure_unicycle_scene():
     m = build_scene(task).model
     # free root (7 qpos / 6 dof) + two wheel hinges; pedestrians are mocap bodies (no dofs)
     assert (m.nq, m.nv, m.nu) == (9, 8, 2)
-    assert m.nbody == 1 + 3 + 2          # world, robot + 2 wheels, 2 pedestrians
-    assert m.ngeom == 1 + 6 + 2          # floor, chassis/mast/2 casters/2 wheels, 2 pedestrians
+    assert m.nbody == 1 + 3 + 2  # world, robot + 2 wheels, 2 pedestrians
+    assert m.ngeom == 1 + 6 + 2  # floor, chassis/mast/2 casters/2 wheels, 2 pedestrians
     assert m.nmocap == 2
 
 
 def test_golden_structure_delivery_and_maze_scenes():
-    task = DeliveryTask((0.05, 0.05, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0),
-                        tuple(Wall(*w) for w in make("delivery-v1").config.walls))
+    task = DeliveryTask(
+        (0.05, 0.05, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0), tuple(Wall(*w) for w in make("delivery-v1").config.walls)
+    )
     m = build_scene(task).model
     assert (m.nq, m.nv, m.nu, m.nbody, m.ngeom) == (9, 8, 2, 4, 1 + 6 + 3)
     room = make("delivery-onpath-v1").sample_tasks(1, seed=0)[0]
@@ -42,16 +43,20 @@ def test_golden_structure_delivery_and_maze_scenes():
 
 def test_scene_geometry_follows_units_and_sigma_rule():
     units = Units(length=8.0, time=10.0)
-    task = DeliveryTask((0.1, 0.2, 0.5, 0.0), (0.9, 0.9, 0.0, 0.0), (Wall(0.5, 0.7, 0.67, 0.7),),
-                        (make("delivery").sample_tasks(30, 1)[-1].bumps or ())[:1])
+    task = DeliveryTask(
+        (0.1, 0.2, 0.5, 0.0),
+        (0.9, 0.9, 0.0, 0.0),
+        (Wall(0.5, 0.7, 0.67, 0.7),),
+        (make("delivery").sample_tasks(30, 1)[-1].bumps or ())[:1],
+    )
     scene = build_scene(task, units)
     m, d = scene.model, mujoco.MjData(scene.model)
     mujoco.mj_forward(m, d)
     wall = scene.wall_geoms[0]
     np.testing.assert_allclose(m.geom_size[wall, :2], [0.1 * 8.0, 0.015 * 8.0])
     np.testing.assert_allclose(d.geom_xpos[wall, :2], [0.6 * 8.0, 0.685 * 8.0])
-    np.testing.assert_allclose(d.qpos[:2], [0.8, 1.6])                     # start pose in meters
-    assert math.isclose(2 * math.atan2(d.qpos[6], d.qpos[3]), 0.5)        # heading
+    np.testing.assert_allclose(d.qpos[:2], [0.8, 1.6])  # start pose in meters
+    assert math.isclose(2 * math.atan2(d.qpos[6], d.qpos[3]), 0.5)  # heading
     if task.bumps:
         assert m.geom_size[scene.pedestrian_geoms[0], 0] == pytest.approx(1.5 * task.bumps[0].sigma * 8.0)
 
@@ -61,7 +66,7 @@ def test_units_round_trip():
     s = np.array([0.3, 0.7, 1.2, 0.9])
     np.testing.assert_allclose(u.state_to_paper(u.state_to_si(s)), s)
     assert u.state_to_si(s)[3] == pytest.approx(0.9 * u.length / u.time)
-    np.testing.assert_allclose(u.controls_to_si([[2.0, 3.0]])[0], [2.0 / u.time, 3.0 * u.length / u.time ** 2])
+    np.testing.assert_allclose(u.controls_to_si([[2.0, 3.0]])[0], [2.0 / u.time, 3.0 * u.length / u.time**2])
     with pytest.raises(ValueError, match="units"):
         Units(length=0.0)
 
@@ -88,8 +93,9 @@ def test_nominal_tracking_ends_where_the_analytic_rollout_ends():
     for task in problem.sample_tasks(3, seed=21):
         scene = build_scene(task)
         ctrl = OpenLoop(planner)
-        res = run_episode(scene, ctrl, config=EpisodeConfig(max_time=20.0, stop_on_collision=False,
-                                                            goal_tolerance=1e-9))
+        res = run_episode(
+            scene, ctrl, config=EpisodeConfig(max_time=20.0, stop_on_collision=False, goal_tolerance=1e-9)
+        )
         end = ctrl.plan.states[-1, :2] * DEFAULT_UNITS.length
         final = np.array(res.records[-1]["qpos"][:2])
         assert np.linalg.norm(final - end) < 0.02 * DEFAULT_UNITS.length  # 2 % of the arena
@@ -122,6 +128,7 @@ class _Constant:
 
     def act(self, obs):
         from nomj.sim.episode import Action
+
         return Action(self.wheels)
 
 
@@ -138,8 +145,8 @@ def _spin_up_slip(friction):
 
 def test_doubling_friction_reduces_wheel_slip():
     low, high = _spin_up_slip(0.4), _spin_up_slip(0.8)
-    assert low > 0.5                   # 25 N at each rim spins the wheels out on a μ = 0.4 floor
-    assert high < 0.7 * low            # and they grip measurably better with twice the friction
+    assert low > 0.5  # 25 N at each rim spins the wheels out on a μ = 0.4 floor
+    assert high < 0.7 * low  # and they grip measurably better with twice the friction
 
 
 def test_physics_params_write_the_model_arrays_they_name():
@@ -164,11 +171,13 @@ def test_physics_params_write_the_model_arrays_they_name():
 
 def test_latency_delays_the_response():
     from nomj.sim.physics import Disturbances
+
     task = UnicycleTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0, 0))
     cfg = EpisodeConfig(max_time=0.5, goal_tolerance=1e-9)
     now = run_episode(build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(), cfg)
-    late = run_episode(build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(), cfg,
-                       disturbances=Disturbances(action_delay=6))
+    late = run_episode(
+        build_scene(task), _Constant([10.0, 10.0]), PhysicsParams(), cfg, disturbances=Disturbances(action_delay=6)
+    )
     moved = lambda r: abs(r.records[-1]["qpos"][0] - 5.0)  # noqa: E731
     assert moved(now) > 0.1 and moved(late) < 0.5 * moved(now)
     assert late.records[3]["applied"] == [0.0, 0.0] and now.records[3]["applied"] == [10.0, 10.0]
@@ -208,6 +217,7 @@ def test_goal_termination_and_metrics():
 def test_robot_planning_view_is_the_grown_delivery_task():
     from nomj.problems.registry import PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN, ROBOT_PLANNING_MARGIN
     from nomj.sim.scene import planning_margin, robot_view
+
     assert ROBOT_PLANNING_MARGIN == pytest.approx(planning_margin(extra=0.3))
     tasks = make("delivery-v1").sample_tasks(6, seed=0)
     assert any(t.bumps for t in tasks)

@@ -34,12 +34,18 @@ def _open_floor():
     return UnicycleTask((0.5, 0.5, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0))
 
 
-def _run(physics=PhysicsParams(), disturbances=Disturbances(), schedule=lambda k: (8.0, 8.0), t=2.0, task=None,
-         sensor=None):
+def _run(
+    physics=PhysicsParams(), disturbances=Disturbances(), schedule=lambda k: (8.0, 8.0), t=2.0, task=None, sensor=None
+):
     ctrl = Recorder(schedule)
-    res = run_episode(build_scene(task or _open_floor()), ctrl, physics,
-                      EpisodeConfig(max_time=t, goal_tolerance=1e-9, seed=1), sensor=sensor,
-                      disturbances=disturbances)
+    res = run_episode(
+        build_scene(task or _open_floor()),
+        ctrl,
+        physics,
+        EpisodeConfig(max_time=t, goal_tolerance=1e-9, seed=1),
+        sensor=sensor,
+        disturbances=disturbances,
+    )
     return res, ctrl
 
 
@@ -105,25 +111,37 @@ def test_state_and_command_noise_have_their_std_and_separate_streams():
 
 
 def _pedestrian_task(velocity=None):
-    return DeliveryTask((0.4, 0.4, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0), (),
-                        (Bump((0.45, 0.42), 0.02, velocity=velocity),))
+    return DeliveryTask(
+        (0.4, 0.4, 0.0, 0.0), (0.95, 0.95, 0.0, 0.0), (), (Bump((0.45, 0.42), 0.02, velocity=velocity),)
+    )
 
 
 def test_detection_dropout_and_stuck_tracks():
     still = lambda k: (0.0, 0.0)  # noqa: E731
-    res, ctrl = _run(disturbances=Disturbances(detection_dropout=0.4), schedule=still, t=10.0,
-                     task=_pedestrian_task(), sensor=RadiusSensor(0.15))
+    res, ctrl = _run(
+        disturbances=Disturbances(detection_dropout=0.4),
+        schedule=still,
+        t=10.0,
+        task=_pedestrian_task(),
+        sensor=RadiusSensor(0.15),
+    )
     missing = np.mean([len(o.bumps) == 0 for o in ctrl.seen])
     assert missing == pytest.approx(0.4, abs=0.07)
     assert res.metrics["interaction"] is True  # the sensor saw it; the controller missed some steps
 
     # a walking pedestrian: a stuck track repeats the previous report instead of the new position
     from nomj.eval.episodes import pedestrian_motion
+
     task = _pedestrian_task(velocity=(0.05, 0.0))
     ctrl = Recorder(still)
-    run_episode(build_scene(task), ctrl, config=EpisodeConfig(max_time=10.0, goal_tolerance=1e-9, seed=2),
-                sensor=RadiusSensor(0.15), pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS),
-                disturbances=Disturbances(detection_stuck=0.3))
+    run_episode(
+        build_scene(task),
+        ctrl,
+        config=EpisodeConfig(max_time=10.0, goal_tolerance=1e-9, seed=2),
+        sensor=RadiusSensor(0.15),
+        pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS),
+        disturbances=Disturbances(detection_stuck=0.3),
+    )
     xs = np.array([o.bumps[0].center[0] for o in ctrl.seen if o.bumps])
     assert np.mean(np.diff(xs) == 0) == pytest.approx(0.3, abs=0.07)
     assert xs[-1] > xs[0] + 0.02  # it still moves on between stuck steps
@@ -163,6 +181,7 @@ def test_slippery_patches_change_the_floor_friction_under_the_robot_only():
 def test_every_axis_names_a_spec_field_and_presets_set_all_of_them():
     from nomj.eval.episodes import EpisodeSpec
     from nomj.eval.stress import AXES, PRESETS, axis_values, preset_spec
+
     base = EpisodeSpec()
     assert axis_values(base) == {n: a.nominal for n, a in AXES.items()}
     for i, p in enumerate(PRESETS, start=1):
@@ -192,13 +211,18 @@ def test_plan_gap_measures_the_followed_part_of_each_plan():
 def _jobs(n=4, **kw):
     from nomj.eval.episodes import EpisodeSpec
     from nomj.eval.sweep import Job
+
     base = EpisodeSpec(video=False, max_time=6.0, **kw)
-    return [Job(dataclasses.replace(base, seed=5000 + i, physics=PhysicsParams(floor_friction=f)), {"setting": f"f{f}"})
-            for i in range(n) for f in (1.0, 0.5)]
+    return [
+        Job(dataclasses.replace(base, seed=5000 + i, physics=PhysicsParams(floor_friction=f)), {"setting": f"f{f}"})
+        for i in range(n)
+        for f in (1.0, 0.5)
+    ]
 
 
 def test_resumed_sweep_gives_the_rows_of_an_uninterrupted_one(tmp_path, monkeypatch):
     from nomj.eval.sweep import comparable, run_sweep
+
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(3)
     whole = run_sweep(jobs, tmp_path / "whole", workers=2, progress=False)
@@ -216,20 +240,27 @@ def test_resumed_sweep_gives_the_rows_of_an_uninterrupted_one(tmp_path, monkeypa
 
 def test_faults_are_recorded_and_the_sweep_finishes(tmp_path, monkeypatch):
     from nomj.eval.sweep import run_sweep
+
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(1)[:1]
     for fault in ("nan-plan", "solver-failure", "kill-worker"):
-        jobs += [dataclasses.replace(j, spec=dataclasses.replace(j.spec, fault_injection=fault),
-                                     labels={"setting": fault}) for j in _jobs(1)[:1]]
+        jobs += [
+            dataclasses.replace(j, spec=dataclasses.replace(j.spec, fault_injection=fault), labels={"setting": fault})
+            for j in _jobs(1)[:1]
+        ]
     rows = {r["setting"]: r for r in run_sweep(jobs, tmp_path / "sweep", workers=2, progress=False)}
     assert rows["f1.0"]["termination"] != "fault"
     assert rows["nan-plan"]["termination"] == "fault" and "non-finite" in rows["nan-plan"]["fault"]
-    assert rows["solver-failure"]["termination"] == "fault" and "injected solver failure" in rows["solver-failure"]["fault"]
+    assert (
+        rows["solver-failure"]["termination"] == "fault"
+        and "injected solver failure" in rows["solver-failure"]["fault"]
+    )
     assert rows["kill-worker"]["termination"] == "fault" and "worker died (exit code 7)" in rows["kill-worker"]["fault"]
 
 
 def test_bad_names_are_refused_before_any_work(tmp_path):
     from nomj.cli import main
+
     out = tmp_path / "s"
     assert main(["stress", "--controllers", "no-mpc,mpc9", "--episodes", "2", "--out", str(out), "--quiet"]) == 2
     assert main(["stress", "--axes", "friction,gravity", "--episodes", "2", "--out", str(out), "--quiet"]) == 2
@@ -241,10 +272,14 @@ def test_bad_names_are_refused_before_any_work(tmp_path):
 def test_ray_backend_gives_the_rows_of_the_process_pool(tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'nomj[ray]')")
     from nomj.eval.sweep import comparable, run_sweep
+
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(2)
-    jobs.append(dataclasses.replace(jobs[0], spec=dataclasses.replace(jobs[0].spec, fault_injection="kill-worker"),
-                                    labels={"setting": "kill"}))
+    jobs.append(
+        dataclasses.replace(
+            jobs[0], spec=dataclasses.replace(jobs[0].spec, fault_injection="kill-worker"), labels={"setting": "kill"}
+        )
+    )
     pool = run_sweep(jobs, tmp_path / "pool", workers=2, progress=False)
     ray_rows = run_sweep(jobs, tmp_path / "ray", workers=2, backend="ray", progress=False)
     strip = lambda r: {k: v for k, v in comparable(r).items() if k != "fault"}  # noqa: E731
@@ -259,6 +294,7 @@ def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
     from nomj.eval.report import axis_levels, build
     from nomj.eval.stress import stress_jobs
     from nomj.eval.sweep import run_sweep
+
     monkeypatch.chdir(tmp_path)
     base = EpisodeSpec(video=False, max_time=5.0)
     axes = ["friction", "action_delay", "slip"]
@@ -277,6 +313,7 @@ def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
 def test_rollout_equals_stepping_in_python():
     from nomj.eval.rollout import feedforward_wheels, physics_models, python_rollout, rollout_open_loop
     from nomj.plan import Plan
+
     scene = build_scene(_open_floor())
     states = np.zeros((11, 4))
     states[:, 0] = np.linspace(0.5, 0.7, 11)
@@ -292,8 +329,25 @@ def test_rollout_equals_stepping_in_python():
 
 def test_episode_flags_reach_the_run_config(tmp_path):
     from nomj.cli import main
-    assert main(["episode", "--no-video", "--floor-friction", "0.6", "--action-delay", "2", "--max-time", "3",
-                 "--runs", str(tmp_path), "--quiet"]) == 0
+
+    assert (
+        main(
+            [
+                "episode",
+                "--no-video",
+                "--floor-friction",
+                "0.6",
+                "--action-delay",
+                "2",
+                "--max-time",
+                "3",
+                "--runs",
+                str(tmp_path),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     cfg = json.loads(next(tmp_path.glob("*/config.json")).read_text())
     assert cfg["episode"]["physics"]["floor_friction"] == 0.6
     assert cfg["episode"]["disturbances"]["action_delay"] == 2

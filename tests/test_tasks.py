@@ -5,8 +5,20 @@ import math
 import numpy as np
 import pytest
 
-from nomj.problems import (DELIVERY_WALLS, FAMILIES, Bump, BumpsTask, DeliveryTask, LQRTask, MazeTask,
-                           UnicycleTask, Wall, make, task_from_dict, task_from_json)
+from nomj.problems import (
+    DELIVERY_WALLS,
+    FAMILIES,
+    Bump,
+    BumpsTask,
+    DeliveryTask,
+    LQRTask,
+    MazeTask,
+    UnicycleTask,
+    Wall,
+    make,
+    task_from_dict,
+    task_from_json,
+)
 
 
 @pytest.mark.parametrize("family", sorted(FAMILIES))
@@ -32,28 +44,31 @@ def test_appendix_d_walls_are_rectangles_only_in_the_x_left_x_right_reading():
     assert [w.as_tuple() for w in task.walls] == [tuple(map(float, w)) for w in DELIVERY_WALLS]
 
 
-@pytest.mark.parametrize("build, field", [
-    (lambda: BumpsTask((0.5, math.nan), ()), "x0"),
-    (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3), 0.0),)), r"bumps\[0\].sigma"),
-    (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3), 0.1), Bump((0.3, 0.3), -1.0))), r"bumps\[1\].sigma"),
-    (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3, 0.3), 0.1),)), r"bumps\[0\].center"),
-    (lambda: BumpsTask((0.5, 0.5, 0.5, 0.5), ()), "x0"),
-    (lambda: UnicycleTask((0, 0, 0), (1, 1, 0, 0)), "x0"),
-    (lambda: UnicycleTask((0, 0, 0, 0), (1, 1, float("inf"), 0)), "target"),
-    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.1, 0.2, 0.3, 1.6),)), r"walls\[0\]"),
-    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(1.1, 1.2, 0.3, 0.4),)), r"walls\[0\].*overlap"),
-    (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.3, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
-    (lambda: MazeTask((1, 1), (0, 0), (Wall(-0.6, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
-    (lambda: LQRTask(x0=1.0, xi=0.0, r=0.0), "r"),
-    (lambda: LQRTask(x0=math.nan, xi=0.0), "x0"),
-    (lambda: task_from_dict({"kind": "teleport"}), "kind"),
-    (lambda: task_from_dict({"kind": "lqr", "x0": 1, "xi": 0, "speed": 3}), "speed"),
-    (lambda: make("unicycle-v9"), "family"),
-    (lambda: make("unicycle", w_B=-1.0), "w_B"),
-    (lambda: make("unicycle", wheel_radius=1.0), "wheel_radius"),
-    (lambda: make("delivery", bump_normalization="gauss"), "bump_normalization"),
-    (lambda: make("bumps2d", sigma_low=0.0), "sigma_low"),
-])
+@pytest.mark.parametrize(
+    "build, field",
+    [
+        (lambda: BumpsTask((0.5, math.nan), ()), "x0"),
+        (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3), 0.0),)), r"bumps\[0\].sigma"),
+        (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3), 0.1), Bump((0.3, 0.3), -1.0))), r"bumps\[1\].sigma"),
+        (lambda: BumpsTask((0.5, 0.5), (Bump((0.3, 0.3, 0.3), 0.1),)), r"bumps\[0\].center"),
+        (lambda: BumpsTask((0.5, 0.5, 0.5, 0.5), ()), "x0"),
+        (lambda: UnicycleTask((0, 0, 0), (1, 1, 0, 0)), "x0"),
+        (lambda: UnicycleTask((0, 0, 0, 0), (1, 1, float("inf"), 0)), "target"),
+        (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.1, 0.2, 0.3, 1.6),)), r"walls\[0\]"),
+        (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(1.1, 1.2, 0.3, 0.4),)), r"walls\[0\].*overlap"),
+        (lambda: DeliveryTask((0, 0, 0, 0), (1, 1, 0, 0), (Wall(0.3, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
+        (lambda: MazeTask((1, 1), (0, 0), (Wall(-0.6, 0.2, 0.3, 0.4),)), r"walls\[0\]"),
+        (lambda: LQRTask(x0=1.0, xi=0.0, r=0.0), "r"),
+        (lambda: LQRTask(x0=math.nan, xi=0.0), "x0"),
+        (lambda: task_from_dict({"kind": "teleport"}), "kind"),
+        (lambda: task_from_dict({"kind": "lqr", "x0": 1, "xi": 0, "speed": 3}), "speed"),
+        (lambda: make("unicycle-v9"), "family"),
+        (lambda: make("unicycle", w_B=-1.0), "w_B"),
+        (lambda: make("unicycle", wheel_radius=1.0), "wheel_radius"),
+        (lambda: make("delivery", bump_normalization="gauss"), "bump_normalization"),
+        (lambda: make("bumps2d", sigma_low=0.0), "sigma_low"),
+    ],
+)
 def test_bad_input_raises_value_error_naming_the_field(build, field):
     with pytest.raises(ValueError, match=field):
         build()

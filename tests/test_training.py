@@ -62,8 +62,11 @@ def test_resume_continues_from_the_last_state(tmp_path):
     out = str(tmp_path / "l.pt")
     cfg = TrainConfig(steps=40, eval_every=20, n_train=64, n_val=32, progress=False, lr=1e-3)
     train(problem, cfg, default_operator(problem), out=out)
-    result = train(problem, TrainConfig(steps=80, eval_every=20, n_train=64, n_val=32, progress=False, lr=1e-3),
-                   resume=out + ".last")
+    result = train(
+        problem,
+        TrainConfig(steps=80, eval_every=20, n_train=64, n_val=32, progress=False, lr=1e-3),
+        resume=out + ".last",
+    )
     assert [h["step"] for h in result["history"]] == [0, 20, 40, 60, 80]
 
 

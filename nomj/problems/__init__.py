@@ -9,13 +9,22 @@ the versioned families in :mod:`.registry`.
 from .base import Problem, config_help
 from .bumps import BumpsConfig, BumpsProblem
 from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
-from .lqr import LQRConfig, LQRProblem
-from .maze import MazeConfig, MazeProblem
-from .unicycle import UnicycleConfig, UnicycleProblem
 from .dynamics import UNICYCLE, Dynamics, single_integrator, single_integrator_dynamics, unicycle
-from .maze import Maze, generate_maze, grid_to_walls, walls_to_grid
+from .lqr import LQRConfig, LQRProblem
+from .maze import Maze, MazeConfig, MazeProblem, generate_maze, grid_to_walls, walls_to_grid
 from .registry import ALIASES, FAMILIES, FamilySpec, make, make_from_config, resolve
-from .tasks import (Bump, BumpsTask, DeliveryTask, LQRTask, MazeTask, Task, UnicycleTask, Wall,
-                    task_from_dict, task_from_json)
+from .tasks import (
+    Bump,
+    BumpsTask,
+    DeliveryTask,
+    LQRTask,
+    MazeTask,
+    Task,
+    UnicycleTask,
+    Wall,
+    task_from_dict,
+    task_from_json,
+)
+from .unicycle import UnicycleConfig, UnicycleProblem
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -25,8 +25,9 @@ def stable_sigmoid(z, ops=TorchOps):
     return 0.5 * (1.0 + ops.tanh(0.5 * z))
 
 
-def gaussian_bumps(points, centers, sigmas, heights, ops=TorchOps, t=None, velocities=None,
-                   normalization: str = "density"):
+def gaussian_bumps(
+    points, centers, sigmas, heights, ops=TorchOps, t=None, velocities=None, normalization: str = "density"
+):
     """Gaussian mixture ``Σ_j h_j N(x; c_j(t), σ_j² I)`` (paper eqs. ``gauss``, ``moving_gauss``).
 
     Args:
@@ -50,15 +51,14 @@ def gaussian_bumps(points, centers, sigmas, heights, ops=TorchOps, t=None, veloc
     for d in range(dim):
         c = centers[d] if velocities is None else centers[d] + velocities[d] * t
         sq = sq + (points[d] - c) ** 2
-    var = sigmas ** 2
+    var = sigmas**2
     value = heights * ops.exp(-sq / (2.0 * var))
     if normalization == "density":
         value = value / (2.0 * ops.pi * var) ** (dim / 2.0)
     return ops.sum_items(value)
 
 
-def rectangle_walls(points, x_left, x_right, y_bottom, y_top, weights, sharpness: float,
-                    ops=TorchOps):
+def rectangle_walls(points, x_left, x_right, y_bottom, y_top, weights, sharpness: float, ops=TorchOps):
     """Sum of sigmoid rectangle barriers (paper eq. ``wall``).
 
     ``B_j(x) = σ(λ(x - a_j))·σ(λ(b_j - x))·σ(λ(y - c_j))·σ(λ(d_j - y))`` with the rectangle
@@ -74,6 +74,10 @@ def rectangle_walls(points, x_left, x_right, y_bottom, y_top, weights, sharpness
     """
     x, y = points[0], points[1]
     lam = sharpness
-    value = (stable_sigmoid(lam * (x - x_left), ops) * stable_sigmoid(lam * (x_right - x), ops)
-             * stable_sigmoid(lam * (y - y_bottom), ops) * stable_sigmoid(lam * (y_top - y), ops))
+    value = (
+        stable_sigmoid(lam * (x - x_left), ops)
+        * stable_sigmoid(lam * (x_right - x), ops)
+        * stable_sigmoid(lam * (y - y_bottom), ops)
+        * stable_sigmoid(lam * (y_top - y), ops)
+    )
     return ops.sum_items(weights * value)

@@ -27,18 +27,17 @@ key                shape            meaning
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import fields
-from typing import Sequence
 
 import casadi as ca
 import numpy as np
 import torch
 
-
 from .barriers import gaussian_bumps, rectangle_walls
 from .dynamics import Dynamics
 from .ops import CasadiOps, TorchOps
-from .tasks import (Task)
+from .tasks import Task
 
 
 def config_help(config) -> dict[str, str]:
@@ -110,19 +109,18 @@ class Problem:
 
     def check_task(self, task: Task) -> Task:
         if not isinstance(task, self.task_type):
-            raise ValueError(f"task: {self.family_id} expects a {self.task_type.__name__}, "
-                             f"got {type(task).__name__}")
+            raise ValueError(f"task: {self.family_id} expects a {self.task_type.__name__}, got {type(task).__name__}")
         return task
 
     # ---- batching --------------------------------------------------------------------------
-    def arrays(self, tasks: Sequence[Task], max_bumps: int | None = None,
-               max_walls: int | None = None) -> dict[str, np.ndarray]:
+    def arrays(
+        self, tasks: Sequence[Task], max_bumps: int | None = None, max_walls: int | None = None
+    ) -> dict[str, np.ndarray]:
         """Padded float64 environment batch (layout in the module docstring)."""
         raise NotImplementedError
 
     def tensors(self, tasks: Sequence[Task], dtype=torch.float32, device=None, **pad) -> dict:
-        return {k: torch.as_tensor(v, dtype=dtype, device=device)
-                for k, v in self.arrays(tasks, **pad).items()}
+        return {k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in self.arrays(tasks, **pad).items()}
 
     # ---- cost (shared definition) -------------------------------------------------------------
     def integrand(self, t, x, u, env, ops):
@@ -147,8 +145,11 @@ class Problem:
         """Left points ``t_k = k·T/N`` (k = 0..N-1): ``(N,)``, or ``(B, N)`` for a batch of T."""
         n = n_steps or self.n_steps
         T = self.horizon_of(horizon)
-        k = torch.arange(n, dtype=torch.float64 if not isinstance(T, torch.Tensor) else T.dtype,
-                         device=T.device if isinstance(T, torch.Tensor) else None)
+        k = torch.arange(
+            n,
+            dtype=torch.float64 if not isinstance(T, torch.Tensor) else T.dtype,
+            device=T.device if isinstance(T, torch.Tensor) else None,
+        )
         if isinstance(T, torch.Tensor):
             return T.reshape(-1, 1) * k / n
         return k * (T / n)
@@ -225,8 +226,7 @@ class Problem:
         X = self.casadi_rollout(env["x0"], U, horizon / n)
         J = self.casadi_objective(X, U, env, horizon)
         keys = list(env)
-        return ca.Function("J", [U, T, *[env[k] for k in keys]], [J, X],
-                           ["U", "T", *keys], ["J", "X"])
+        return ca.Function("J", [U, T, *[env[k] for k in keys]], [J, X], ["U", "T", *keys], ["J", "X"])
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,7 +267,7 @@ def _pad_walls(tasks, max_walls: int | None) -> dict[str, np.ndarray]:
 
 
 def _sq_norm(components):
-    return sum(c ** 2 for c in components)
+    return sum(c**2 for c in components)
 
 
 def _env_barrier(problem, t, x, env, ops, dim: int, normalization: str, sharpness: float | None):
@@ -277,10 +277,16 @@ def _env_barrier(problem, t, x, env, ops, dim: int, normalization: str, sharpnes
     if "bump_c" in env:
         centers = [ops.item(env["bump_c"], d) for d in range(dim)]
         vel = [ops.item(env["bump_v"], d) for d in range(dim)] if "bump_v" in env else None
-        total = total + gaussian_bumps(pts[:dim], centers, ops.item(env["bump_sigma"]),
-                                       ops.item(env["bump_h"]), ops,
-                                       t=ops.time_point(t) if vel is not None else None,
-                                       velocities=vel, normalization=normalization)
+        total = total + gaussian_bumps(
+            pts[:dim],
+            centers,
+            ops.item(env["bump_sigma"]),
+            ops.item(env["bump_h"]),
+            ops,
+            t=ops.time_point(t) if vel is not None else None,
+            velocities=vel,
+            normalization=normalization,
+        )
     if "wall" in env:
         bounds = [ops.item(env["wall"], i) for i in range(4)]
         total = total + rectangle_walls(pts, *bounds, ops.item(env["wall_w"]), sharpness, ops)
@@ -291,6 +297,7 @@ def _check_types(config) -> None:
     """Every field has its default's type (bool, int, float, str, a tuple of as many numbers) and
     every number is finite: ``--set max_bumps=true`` or ``--set horizon=abc`` name their field."""
     import dataclasses
+
     for f in dataclasses.fields(config):
         d, v = f.default, getattr(config, f.name)
         if d is dataclasses.MISSING or d is None:
@@ -305,8 +312,11 @@ def _check_types(config) -> None:
         elif isinstance(d, str):
             ok, what = isinstance(v, str), "a string"
         elif isinstance(d, tuple) and d and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in d):
-            ok = (isinstance(v, (tuple, list)) and len(v) == len(d) and
-                  all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v))
+            ok = (
+                isinstance(v, (tuple, list))
+                and len(v) == len(d)
+                and all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v)
+            )
             what = f"{len(d)} finite numbers"
         else:
             continue

@@ -9,10 +9,9 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
+from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
 from .dynamics import single_integrator_dynamics
-from .tasks import (Bump, BumpsTask)
-
-from .base import (Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, _pad_bumps)
+from .tasks import Bump, BumpsTask
 
 
 # --------------------------------------------------------------------------------------------
@@ -22,38 +21,23 @@ from .base import (Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, 
 class BumpsConfig:
     """Single integrator among Gaussian bumps, stationary or moving."""
 
-    dim: int = documented(2,
-        'state dimension D (2 or 3)')
-    n_bumps: int = documented(2,
-        'number of Gaussian bumps N_b')
-    moving: bool = documented(False,
-        'bumps translate with constant velocity (eq. moving_gauss)')
-    n_steps: int = documented(30,
-        'Euler steps N_t (paper Table hyper: 30)')
-    horizon: float = documented(3.0,
-        'terminal time T (paper figures: T = 3)')
-    w_t: float = documented(1.0,
-        'terminal weight w_t on |x(T)|^2 (paper: w_t = 1 in the main runs)')
-    center_low: float = documented(0.3,
-        'bump centres ~ U([center_low, center_high]^D) (paper: [0.3, 0.6])')
-    center_high: float = documented(0.6,
-        'upper end of the centre box')
-    sigma_low: float = documented(0.05,
-        'sigma ~ U[sigma_low, sigma_high] (paper: [0.05, 0.1])')
-    sigma_high: float = documented(0.1,
-        'upper end of sigma')
-    height_low: float = documented(0.1,
-        'h ~ U[height_low, height_high] (paper: [0.1, 1])')
-    height_high: float = documented(1.0,
-        'upper end of h')
-    speed: float = documented(0.15,
-        'moving bumps: v ~ U([-speed, speed]^D) (paper: 0.15)')
-    start: str = documented("l-shape",
-        "x0 region: 'l-shape' = ([0.5,1]x[0.9,1]) u ([0.9,1]x[0.5,1]) (paper, 2D), 'box' = [0.9,1]^D")
-    bump_normalization: str = documented("density",
-        "'density' (paper eq. gauss) or 'peak' (peak-1 bumps)")
-
-
+    dim: int = documented(2, "state dimension D (2 or 3)")
+    n_bumps: int = documented(2, "number of Gaussian bumps N_b")
+    moving: bool = documented(False, "bumps translate with constant velocity (eq. moving_gauss)")
+    n_steps: int = documented(30, "Euler steps N_t (paper Table hyper: 30)")
+    horizon: float = documented(3.0, "terminal time T (paper figures: T = 3)")
+    w_t: float = documented(1.0, "terminal weight w_t on |x(T)|^2 (paper: w_t = 1 in the main runs)")
+    center_low: float = documented(0.3, "bump centres ~ U([center_low, center_high]^D) (paper: [0.3, 0.6])")
+    center_high: float = documented(0.6, "upper end of the centre box")
+    sigma_low: float = documented(0.05, "sigma ~ U[sigma_low, sigma_high] (paper: [0.05, 0.1])")
+    sigma_high: float = documented(0.1, "upper end of sigma")
+    height_low: float = documented(0.1, "h ~ U[height_low, height_high] (paper: [0.1, 1])")
+    height_high: float = documented(1.0, "upper end of h")
+    speed: float = documented(0.15, "moving bumps: v ~ U([-speed, speed]^D) (paper: 0.15)")
+    start: str = documented(
+        "l-shape", "x0 region: 'l-shape' = ([0.5,1]x[0.9,1]) u ([0.9,1]x[0.5,1]) (paper, 2D), 'box' = [0.9,1]^D"
+    )
+    bump_normalization: str = documented("density", "'density' (paper eq. gauss) or 'peak' (peak-1 bumps)")
 
 
 class BumpsProblem(_QuadraticBarrierCost, Problem):
@@ -85,8 +69,7 @@ class BumpsProblem(_QuadraticBarrierCost, Problem):
         if c.start not in ("l-shape", "box") or (c.start == "l-shape" and c.dim != 2):
             raise ValueError(f"start: must be 'box' or (2D only) 'l-shape', got {c.start!r}")
         if c.bump_normalization not in BUMP_NORMALIZATIONS:
-            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
-                             f"got {c.bump_normalization!r}")
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
 
     @property
     def intrinsic_dim(self) -> int:

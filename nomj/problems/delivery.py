@@ -10,11 +10,9 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
+from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm
 from .dynamics import UNICYCLE
-from .tasks import (Bump, DeliveryTask, Wall)
-
-from .base import (Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm)
-
+from .tasks import Bump, DeliveryTask, Wall
 
 # --------------------------------------------------------------------------------------------
 # Free-terminal-time delivery (paper §MPC, eq. free_time_loss, Appendix D)
@@ -32,92 +30,111 @@ ROOM_WALL_OUTSIDE = 0.4
 #: room through them, to fix the terminal heading outside or driven out by a pedestrian's bump
 #: (measured on ``delivery-robot-v3``); no plan crosses 0.5 of wall.
 _lo, _hi = -ROOM_WALL_OUTSIDE, 1.0 + ROOM_WALL_OUTSIDE
-ROOM_WALLS = ((_lo, _hi, _lo, ROOM_WALL_THICKNESS), (_lo, _hi, 1.0 - ROOM_WALL_THICKNESS, _hi),
-              (_lo, ROOM_WALL_THICKNESS, _lo, _hi), (1.0 - ROOM_WALL_THICKNESS, _hi, _lo, _hi))
+ROOM_WALLS = (
+    (_lo, _hi, _lo, ROOM_WALL_THICKNESS),
+    (_lo, _hi, 1.0 - ROOM_WALL_THICKNESS, _hi),
+    (_lo, ROOM_WALL_THICKNESS, _lo, _hi),
+    (1.0 - ROOM_WALL_THICKNESS, _hi, _lo, _hi),
+)
 
 
 @dataclass(frozen=True)
 class DeliveryConfig:
-    n_steps: int = documented(80,
-        'Euler steps N_t (paper App. D: 80)')
-    w1: float = documented(1.0,
-        'weight of ∫|u|^2 (paper: 1)')
-    w2: float = documented(400.0,
-        'weight of ∫B (paper: 400)')
-    w3: float = documented(200.0,
-        'weight of ||x(T) - x_T|| (paper: 200)')
-    w4: float = documented(2.0,
-        'weight of T (paper: 2)')
-    walls: tuple = documented(DELIVERY_WALLS,
-        'known walls [x_left, x_right, y_bottom, y_top] (paper App. D: three walls)')
-    max_bumps: int = documented(2,
-        'number of pedestrians ~ U{0..max_bumps} (paper: up to 2)')
-    sigma: float = documented(0.02,
-        'pedestrian bump std (paper: 0.02)')
-    center_low: float = documented(0.25,
-        'pedestrian centres ~ U([center_low, center_high]^2) (paper: [0.25, 0.8])')
-    center_high: float = documented(0.8,
-        'upper end of the centre box')
-    wall_clearance: float = documented(3.0,
-        'a pedestrian overlaps a wall (and is resampled) when its centre is within wall_clearance*sigma of it (the paper does not define overlap; nomj: 3 sigma)')
-    sharpness: float = documented(100.0,
-        'sigmoid sharpness lambda of the walls (not stated; nomj: 100)')
-    bump_normalization: str = documented("density",
-        "'density' (paper eq. gauss, peak 1/(2 pi sigma^2) ≈ 398) or 'peak' (peak 1)")
-    start_low: tuple[float, float] = documented((0.0, 0.0),
-        'start (x, y) ~ U(start_low, start_high) (not stated; nomj: [0, 0.1]^2), v0 = 0')
-    start_high: tuple[float, float] = documented((0.1, 0.1),
-        'upper corner of the start box')
-    goal_low: tuple[float, float] = documented((0.9, 0.9),
-        'target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0')
-    goal_high: tuple[float, float] = documented((1.0, 1.0),
-        'upper corner of the target box')
+    n_steps: int = documented(80, "Euler steps N_t (paper App. D: 80)")
+    w1: float = documented(1.0, "weight of ∫|u|^2 (paper: 1)")
+    w2: float = documented(400.0, "weight of ∫B (paper: 400)")
+    w3: float = documented(200.0, "weight of ||x(T) - x_T|| (paper: 200)")
+    w4: float = documented(2.0, "weight of T (paper: 2)")
+    walls: tuple = documented(
+        DELIVERY_WALLS, "known walls [x_left, x_right, y_bottom, y_top] (paper App. D: three walls)"
+    )
+    max_bumps: int = documented(2, "number of pedestrians ~ U{0..max_bumps} (paper: up to 2)")
+    sigma: float = documented(0.02, "pedestrian bump std (paper: 0.02)")
+    center_low: float = documented(0.25, "pedestrian centres ~ U([center_low, center_high]^2) (paper: [0.25, 0.8])")
+    center_high: float = documented(0.8, "upper end of the centre box")
+    wall_clearance: float = documented(
+        3.0,
+        "a pedestrian overlaps a wall (and is resampled) when its centre is within wall_clearance*sigma of it (the paper does not define overlap; nomj: 3 sigma)",
+    )
+    sharpness: float = documented(100.0, "sigmoid sharpness lambda of the walls (not stated; nomj: 100)")
+    bump_normalization: str = documented(
+        "density", "'density' (paper eq. gauss, peak 1/(2 pi sigma^2) ≈ 398) or 'peak' (peak 1)"
+    )
+    start_low: tuple[float, float] = documented(
+        (0.0, 0.0), "start (x, y) ~ U(start_low, start_high) (not stated; nomj: [0, 0.1]^2), v0 = 0"
+    )
+    start_high: tuple[float, float] = documented((0.1, 0.1), "upper corner of the start box")
+    goal_low: tuple[float, float] = documented(
+        (0.9, 0.9), "target (x, y) ~ U(goal_low, goal_high) (not stated; nomj: [0.9, 1]^2), v_T = 0"
+    )
+    goal_high: tuple[float, float] = documented((1.0, 1.0), "upper corner of the target box")
     bump_height: float = documented(1.0, "pedestrian bump height h (paper: 1)")
-    near_start: float = documented(0.0, "probability that a pedestrian is placed near the start, "
-                                   "||c - x0||_inf <= near_start_radius (outside its 1.5 sigma disc) instead of "
-                                   "U([center_low, center_high]^2): the situation MPC replans in, where a "
-                                   "pedestrian is visible only when it is near (0 = the paper's placement)")
-    near_start_radius: float = documented(0.15, "half-width of the box around the start for near-start pedestrians "
-                                          "(the sensing range R)")
-    near_start_placement: str = documented("box", "near-start pedestrians: 'box' (uniform in the box around the "
-                                           "start) or 'ahead' (on the straight line to the target, U[1.5 sigma, "
-                                           "near_start_radius] from the start, offset sideways by U[-path_offset, "
-                                           "path_offset]; the full reference path costs ~1 ms a task, too slow for "
-                                           "training batches)")
-    start_region: str = documented("box",
+    near_start: float = documented(
+        0.0,
+        "probability that a pedestrian is placed near the start, "
+        "||c - x0||_inf <= near_start_radius (outside its 1.5 sigma disc) instead of "
+        "U([center_low, center_high]^2): the situation MPC replans in, where a "
+        "pedestrian is visible only when it is near (0 = the paper's placement)",
+    )
+    near_start_radius: float = documented(
+        0.15, "half-width of the box around the start for near-start pedestrians (the sensing range R)"
+    )
+    near_start_placement: str = documented(
+        "box",
+        "near-start pedestrians: 'box' (uniform in the box around the "
+        "start) or 'ahead' (on the straight line to the target, U[1.5 sigma, "
+        "near_start_radius] from the start, offset sideways by U[-path_offset, "
+        "path_offset]; the full reference path costs ~1 ms a task, too slow for "
+        "training batches)",
+    )
+    start_region: str = documented(
+        "box",
         "'box': start (x, y) ~ U(start_low, start_high); 'free': uniform over the unit square away "
         "from walls and pedestrians (start_clearance), headings U[-pi, pi] — the states an MPC "
-        "controller replans from; 'mixed': each task draws 'box' or 'free' with probability 1/2")
+        "controller replans from; 'mixed': each task draws 'box' or 'free' with probability 1/2",
+    )
     start_speed_high: float = documented(0.0, "start speed v0 ~ U[0, start_speed_high] (default 0: at rest)")
     start_clearance: float = documented(0.03, "'free' starts keep this distance from walls and pedestrian centres")
-    heading_low: float = documented(0.0,
-        'start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])')
-    heading_high: float = documented(math.pi / 2,
-        'upper end of the headings')
-    norm_eps: float = documented(1e-3,
+    heading_low: float = documented(0.0, "start and target headings ~ U[heading_low, heading_high] (nomj: [0, pi/2])")
+    heading_high: float = documented(math.pi / 2, "upper end of the headings")
+    norm_eps: float = documented(
+        1e-3,
         "||e|| is evaluated as sqrt(|e|^2 + eps^2): differentiable at e = 0, and IPOPT converges "
-        "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2")
+        "(with eps = 1e-6 it stalls at its iteration limit on most tasks); changes J by at most w3*eps = 0.2",
+    )
     min_bumps: int = documented(0, "number of pedestrians ~ U{min_bumps..max_bumps} (paper: 0)")
-    pedestrian_placement: str = documented("box",
+    pedestrian_placement: str = documented(
+        "box",
         "'box': centres ~ U([center_low, center_high]^2) (the paper); 'path': on the way — at an arc-length "
         "fraction U[path_fraction_low, path_fraction_high] of the shortest path from start to target among "
-        "the walls grown by path_clearance (nomj.problems.paths), offset sideways by U[-path_offset, path_offset]")
-    path_clearance: float = documented(0.06, "'path' placement: the reference path keeps this distance from every wall "
-                                       "(the robot radius plus a planner's berth, 0.6 m)")
-    path_offset: float = documented(0.03, "'path' placement: largest sideways offset of a pedestrian from the reference "
-                                    "path (0.3 m: the pedestrian's disc still covers the path)")
+        "the walls grown by path_clearance (nomj.problems.paths), offset sideways by U[-path_offset, path_offset]",
+    )
+    path_clearance: float = documented(
+        0.06,
+        "'path' placement: the reference path keeps this distance from every wall "
+        "(the robot radius plus a planner's berth, 0.6 m)",
+    )
+    path_offset: float = documented(
+        0.03,
+        "'path' placement: largest sideways offset of a pedestrian from the reference "
+        "path (0.3 m: the pedestrian's disc still covers the path)",
+    )
     path_fraction_low: float = documented(0.2, "'path' placement: pedestrians stand beyond this fraction of the path")
     path_fraction_high: float = documented(0.85, "'path' placement: ... and before this one")
-    hidden_radius: float = documented(0.0, "pedestrians keep ||c - x0||_inf > hidden_radius (with the sensing range "
-                                      "R = 0.15 below it, no pedestrian is visible from the start; 0 = no constraint)")
+    hidden_radius: float = documented(
+        0.0,
+        "pedestrians keep ||c - x0||_inf > hidden_radius (with the sensing range "
+        "R = 0.15 below it, no pedestrian is visible from the start; 0 = no constraint)",
+    )
     target_clearance: float = documented(0.0, "pedestrians keep this distance from the target position (0 = none)")
-    horizon_max: float = documented(20.0, "upper bound of T in the NLP baselines. The Euler grid (N steps) sees the "
-                                    "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
-                                    "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)")
+    horizon_max: float = documented(
+        20.0,
+        "upper bound of T in the NLP baselines. The Euler grid (N steps) sees the "
+        "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
+        "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)",
+    )
     free_low: float = documented(0.0, "'free' starts: (x, y) ~ U([free_low, free_high]^2) away from obstacles")
     free_high: float = documented(1.0, "upper end of the 'free' start square")
-
-
 
 
 class DeliveryProblem(Problem):
@@ -153,11 +170,13 @@ class DeliveryProblem(Problem):
             Wall(*w).validated(f"walls[{i}]")
         if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
             raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
-        _check_fields(c, positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
-                      nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"))
+        _check_fields(
+            c,
+            positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
+            nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"),
+        )
         if c.bump_normalization not in BUMP_NORMALIZATIONS:
-            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, "
-                             f"got {c.bump_normalization!r}")
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
         if c.start_region not in ("box", "free", "mixed"):
             raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
         if c.near_start_placement not in ("box", "ahead"):
@@ -166,11 +185,15 @@ class DeliveryProblem(Problem):
             raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
         if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
             raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
-        _check_fields(c, nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
-                      unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"))
+        _check_fields(
+            c,
+            nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
+            unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"),
+        )
         if not c.path_fraction_low <= c.path_fraction_high:
-            raise ValueError(f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, "
-                             f"got {c.path_fraction_low}")
+            raise ValueError(
+                f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, got {c.path_fraction_low}"
+            )
         if not c.free_low < c.free_high:
             raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
         _check_fields(c, unit_interval=("near_start",))
@@ -214,8 +237,11 @@ class DeliveryProblem(Problem):
                 for attempt in range(10_000):
                     if near and c.near_start_placement == "ahead" and attempt < 200:  # on the way (else: box)
                         d = rng.uniform(1.5 * c.sigma, c.near_start_radius)
-                        center = start + d * heading + rng.uniform(-c.path_offset, c.path_offset) * np.array(
-                            [-heading[1], heading[0]])
+                        center = (
+                            start
+                            + d * heading
+                            + rng.uniform(-c.path_offset, c.path_offset) * np.array([-heading[1], heading[0]])
+                        )
                         ok = bool(np.all((center >= 0) & (center <= 1))) and np.hypot(*(center - goal)) > 1.5 * c.sigma
                     elif near:
                         center = start + rng.uniform(-c.near_start_radius, c.near_start_radius, 2)
@@ -244,6 +270,7 @@ class DeliveryProblem(Problem):
         """The walls-only route from ``x0`` to ``target`` that ``'path'`` placement puts pedestrians on:
         the shortest path among the walls grown by ``path_clearance`` (:mod:`nomj.problems.paths`)."""
         from .paths import shortest_path
+
         return shortest_path(x0[:2], target[:2], self.walls, self.config.path_clearance)
 
     def _sample_on_path(self, rng, target) -> DeliveryTask:
@@ -251,6 +278,7 @@ class DeliveryProblem(Problem):
         from the start, clear of the walls, the target and each other. A start whose path offers no
         such place (it runs along walls) is drawn again."""
         from .paths import point_at_fraction
+
         c = self.config
         goal = np.asarray(target[:2])
         for _task_attempt in range(1000):
@@ -262,10 +290,13 @@ class DeliveryProblem(Problem):
                 for _attempt in range(200):
                     point, tangent = point_at_fraction(path, rng.uniform(c.path_fraction_low, c.path_fraction_high))
                     center = point + rng.uniform(-c.path_offset, c.path_offset) * np.array([-tangent[1], tangent[0]])
-                    ok = (bool(np.all((center >= 0) & (center <= 1))) and not self.overlaps_wall(center)
-                          and np.max(np.abs(center - start)) > c.hidden_radius
-                          and np.hypot(*(center - goal)) > c.target_clearance
-                          and all(np.hypot(*(center - np.asarray(b.center))) > 4 * c.sigma for b in bumps))
+                    ok = (
+                        bool(np.all((center >= 0) & (center <= 1)))
+                        and not self.overlaps_wall(center)
+                        and np.max(np.abs(center - start)) > c.hidden_radius
+                        and np.hypot(*(center - goal)) > c.target_clearance
+                        and all(np.hypot(*(center - np.asarray(b.center))) > 4 * c.sigma for b in bumps)
+                    )
                     if ok:
                         bumps.append(Bump(tuple(float(v) for v in center), c.sigma, c.bump_height))
                         break
@@ -273,8 +304,10 @@ class DeliveryProblem(Problem):
                     break  # this path has no room for the pedestrian: draw another start
             else:
                 return DeliveryTask(x0, target, self.walls, tuple(bumps))
-        raise RuntimeError("delivery sampler: no start whose path has room for its pedestrians (clear of the walls, "
-                           "the start and the target); relax wall_clearance, hidden_radius or target_clearance")
+        raise RuntimeError(
+            "delivery sampler: no start whose path has room for its pedestrians (clear of the walls, "
+            "the start and the target); relax wall_clearance, hidden_radius or target_clearance"
+        )
 
     def _sample_start(self, rng, bumps) -> tuple:
         c = self.config
@@ -285,7 +318,8 @@ class DeliveryProblem(Problem):
             for _attempt in range(10_000):
                 start = rng.uniform(c.free_low, c.free_high, 2)
                 clear = all(w.distance(start) >= c.start_clearance for w in self.walls) and all(
-                    np.hypot(*(start - np.asarray(b.center))) >= c.start_clearance + 2 * c.sigma for b in bumps)
+                    np.hypot(*(start - np.asarray(b.center))) >= c.start_clearance + 2 * c.sigma for b in bumps
+                )
                 if clear:
                     break
             heading = rng.uniform(-math.pi, math.pi)
@@ -299,8 +333,14 @@ class DeliveryProblem(Problem):
         tasks = [self.check_task(t) for t in tasks]
         out = {"x0": np.array([t.x0 for t in tasks]), "target": np.array([t.target for t in tasks])}
         out.update(_pad_walls(tasks, max_walls))
-        out.update(_pad_bumps(tasks, 2, max_bumps if max_bumps is not None else self.config.max_bumps,
-                              moving=any(b.velocity is not None for t in tasks for b in t.bumps)))
+        out.update(
+            _pad_bumps(
+                tasks,
+                2,
+                max_bumps if max_bumps is not None else self.config.max_bumps,
+                moving=any(b.velocity is not None for t in tasks for b in t.bumps),
+            )
+        )
         return out
 
     def barrier(self, t, x, env, ops):
@@ -312,5 +352,5 @@ class DeliveryProblem(Problem):
 
     def terminal(self, x_final, env, horizon, ops):
         c = self.config
-        dist = ops.sqrt(_sq_norm(ops.split(x_final - env["target"])) + c.norm_eps ** 2)
+        dist = ops.sqrt(_sq_norm(ops.split(x_final - env["target"])) + c.norm_eps**2)
         return c.w3 * dist + c.w4 * horizon

@@ -7,8 +7,8 @@ the torch/numpy path to predict reference states).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import torch
@@ -50,7 +50,7 @@ def unicycle_euler_rollout(x0, u, dt):
     dt = dt if not isinstance(dt, torch.Tensor) or dt.ndim == 0 else dt.reshape(-1, 1)
     phi0, v0 = x0[:, 2:3], x0[:, 3:4]
     steer, accel = u[..., 0], u[..., 1]
-    phi = torch.cat([phi0, phi0 + torch.cumsum(dt * steer, 1)], 1)      # (B, N+1)
+    phi = torch.cat([phi0, phi0 + torch.cumsum(dt * steer, 1)], 1)  # (B, N+1)
     v = torch.cat([v0, v0 + torch.cumsum(dt * accel, 1)], 1)
     dx = dt * v[:, :-1] * torch.cos(phi[:, :-1])
     dy = dt * v[:, :-1] * torch.sin(phi[:, :-1])
@@ -108,8 +108,9 @@ class Dynamics:
     def rollout_numpy(self, x0, u, dt) -> np.ndarray:
         """Forward-Euler rollout of one plan in float64 numpy: ``(N, nu)`` -> ``(N + 1, nx)``."""
         with torch.no_grad():
-            xs = self.rollout(torch.as_tensor(np.asarray(x0, float))[None],
-                              torch.as_tensor(np.asarray(u, float))[None], float(dt))
+            xs = self.rollout(
+                torch.as_tensor(np.asarray(x0, float))[None], torch.as_tensor(np.asarray(u, float))[None], float(dt)
+            )
         return xs[0].numpy()
 
     def casadi(self, x, u):

@@ -37,9 +37,7 @@ from .ops import TorchOps
 from .tasks import LQRTask
 
 
-
-def closed_form(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0,
-                horizon: float = 1.0):
+def closed_form(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0, horizon: float = 1.0):
     """Return ``(zeta, eta, y_star)`` of the optimal solution (see module docstring)."""
     zeta = np.sqrt(q / r)
     cz, sz = np.cosh(zeta * horizon), np.sinh(zeta * horizon)
@@ -50,28 +48,29 @@ def closed_form(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float
     return float(zeta), float(eta), y_star
 
 
-def optimal_control(t, x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0,
-                    horizon: float = 1.0) -> np.ndarray:
+def optimal_control(
+    t, x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0, horizon: float = 1.0
+) -> np.ndarray:
     """``u*(t) = ζ(x0 sinh(ζt) + η cosh(ζt))`` at times ``t``."""
     zeta, eta, _ = closed_form(x0, xi, q, r, lam, horizon)
     t = np.asarray(t, dtype=float)
     return zeta * (x0 * np.sinh(zeta * t) + eta * np.cosh(zeta * t))
 
 
-def optimal_state(t, x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0,
-                  horizon: float = 1.0) -> np.ndarray:
+def optimal_state(
+    t, x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0, horizon: float = 1.0
+) -> np.ndarray:
     """``x*(t) = x0 cosh(ζt) + η sinh(ζt)``."""
     zeta, eta, _ = closed_form(x0, xi, q, r, lam, horizon)
     t = np.asarray(t, dtype=float)
     return x0 * np.cosh(zeta * t) + eta * np.sinh(zeta * t)
 
 
-def optimal_cost(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0,
-                 horizon: float = 1.0) -> float:
+def optimal_cost(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: float = 1.0, horizon: float = 1.0) -> float:
     """Exact optimal cost ``V(y*) + λ|y* - ξ|``."""
     zeta, _, y = closed_form(x0, xi, q, r, lam, horizon)
     cz, sz = np.cosh(zeta * horizon), np.sinh(zeta * horizon)
-    v = np.sqrt(q * r) * ((x0 ** 2 + y ** 2) * cz - 2.0 * x0 * y) / sz
+    v = np.sqrt(q * r) * ((x0**2 + y**2) * cz - 2.0 * x0 * y) / sz
     return float(v + lam * abs(y - xi))
 
 
@@ -80,27 +79,19 @@ def optimal_cost(x0: float, xi: float, q: float = 1.0, r: float = 1.0, lam: floa
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class LQRConfig:
-    dof: int = documented(2,
-        '2: (xi, x0); 3: (r, xi, x0), q = 1; 4: (q, r, xi, x0) (lambda = 1 in all)')
-    n_steps: int = documented(400,
-        'Euler steps (not stated by the paper; nomj: 400, where the exact discrete optimum is within '
-        '0.3 % (relative L2) of the closed form; at 100 it is 1.2 % away)')
-    horizon: float = documented(1.0,
-        'terminal time T (not stated by the paper; nomj: 1)')
-    xi_low: float = documented(-0.5,
-        'xi ~ U[xi_low, xi_high] (paper: [-0.5, 1.5])')
-    xi_high: float = documented(1.5,
-        'upper end of xi')
-    x0_low: float = documented(0.5,
-        'x0 ~ U[x0_low, x0_high] (paper: [0.5, 1])')
-    x0_high: float = documented(1.0,
-        'upper end of x0')
-    coef_low: float = documented(0.5,
-        'varying q, r ~ U[coef_low, coef_high] (paper: [0.5, 1])')
-    coef_high: float = documented(1.0,
-        'upper end of q, r')
-
-
+    dof: int = documented(2, "2: (xi, x0); 3: (r, xi, x0), q = 1; 4: (q, r, xi, x0) (lambda = 1 in all)")
+    n_steps: int = documented(
+        400,
+        "Euler steps (not stated by the paper; nomj: 400, where the exact discrete optimum is within "
+        "0.3 % (relative L2) of the closed form; at 100 it is 1.2 % away)",
+    )
+    horizon: float = documented(1.0, "terminal time T (not stated by the paper; nomj: 1)")
+    xi_low: float = documented(-0.5, "xi ~ U[xi_low, xi_high] (paper: [-0.5, 1.5])")
+    xi_high: float = documented(1.5, "upper end of xi")
+    x0_low: float = documented(0.5, "x0 ~ U[x0_low, x0_high] (paper: [0.5, 1])")
+    x0_high: float = documented(1.0, "upper end of x0")
+    coef_low: float = documented(0.5, "varying q, r ~ U[coef_low, coef_high] (paper: [0.5, 1])")
+    coef_high: float = documented(1.0, "upper end of q, r")
 
 
 class LQRProblem(Problem):
@@ -141,8 +132,11 @@ class LQRProblem(Problem):
 
     def arrays(self, tasks, max_bumps=None, max_walls=None):
         tasks = [self.check_task(t) for t in tasks]
-        return {"x0": np.array([[t.x0] for t in tasks]), "target": np.array([[t.xi] for t in tasks]),
-                "lqr": np.array([[t.x0, t.xi, t.q, t.r, t.lam] for t in tasks])}
+        return {
+            "x0": np.array([[t.x0] for t in tasks]),
+            "target": np.array([[t.xi] for t in tasks]),
+            "lqr": np.array([[t.x0, t.xi, t.q, t.r, t.lam] for t in tasks]),
+        }
 
     def integrand(self, t, x, u, env, ops):
         _, _, q, r, _ = ops.split(env["lqr"])

@@ -23,12 +23,9 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, _pad_walls
+from .base import Problem, _check_fields, _env_barrier, _pad_walls, _QuadraticBarrierCost
 from .dynamics import single_integrator_dynamics
 from .tasks import MazeTask, Wall
-
-
-
 
 _MOVES = ((2, 0), (-2, 0), (0, 2), (0, -2))
 
@@ -84,8 +81,9 @@ def _snap_even(v: int, limit: int) -> int:
     return v - (v % 2)
 
 
-def generate_maze(width: int, height: int, rng: np.random.Generator, start=None, end=None,
-                  loop_factor: float = 0.4) -> Maze:
+def generate_maze(
+    width: int, height: int, rng: np.random.Generator, start=None, end=None, loop_factor: float = 0.4
+) -> Maze:
     """Randomized DFS maze with loops (paper Algorithm ``maze``).
 
     Args:
@@ -197,6 +195,7 @@ def task_from_maze_map(maze_map):
     MuJoCo), the shorter one its fraction. Start and target are the centres of the ``r`` and ``g``
     cells; the map's own border walls close the maze."""
     from .tasks import MazeTask
+
     rows = [list(r) for r in maze_map]
     if not rows or len({len(r) for r in rows}) != 1:
         raise ValueError("maze_map: must be a non-empty list of equally long rows")
@@ -215,8 +214,9 @@ def task_from_maze_map(maze_map):
         x, y = cells[0]
         return ((x + 0.5) / n, (y + 0.5) / n)
 
-    walls = tuple(Wall(v.x_left * w / n, v.x_right * w / n, v.y_bottom * h / n, v.y_top * h / n)
-                  for v in grid_to_walls(grid))
+    walls = tuple(
+        Wall(v.x_left * w / n, v.x_right * w / n, v.y_bottom * h / n, v.y_top * h / n) for v in grid_to_walls(grid)
+    )
     strings = tuple("".join("0" if v else "1" for v in row) for row in grid)
     return MazeTask(centre("r"), centre("g"), walls, strings)
 
@@ -226,34 +226,25 @@ def task_from_maze_map(maze_map):
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class MazeConfig:
-    size: int = documented(5,
-        'maze width = height (odd; paper: 5, 7, 9)')
-    loop_factor: float = documented(0.4,
-        'loop coefficient of Algorithm maze (paper: 0.4)')
-    n_steps: int = documented(500,
-        'Euler steps N_t (paper Table hyper: 500)')
-    horizon: float = documented(1.0,
-        'terminal time T (not stated by the paper; nomj: 1)')
-    w_r: float = documented(1.0,
-        'weight of the kinetic energy (not stated; nomj: 1)')
-    w_B: float = documented(100.0,
-        "weight of the wall barrier ('large'; not stated; nomj: 100)")
-    w_T: float = documented(100.0,
-        "weight of |x(T)|^2 ('large'; not stated; nomj: 100)")
-    sharpness: float = documented(100.0,
-        'sigmoid sharpness lambda of eq. wall (not stated; nomj: 100)')
-    start: str = documented("corner",
+    size: int = documented(5, "maze width = height (odd; paper: 5, 7, 9)")
+    loop_factor: float = documented(0.4, "loop coefficient of Algorithm maze (paper: 0.4)")
+    n_steps: int = documented(500, "Euler steps N_t (paper Table hyper: 500)")
+    horizon: float = documented(1.0, "terminal time T (not stated by the paper; nomj: 1)")
+    w_r: float = documented(1.0, "weight of the kinetic energy (not stated; nomj: 1)")
+    w_B: float = documented(100.0, "weight of the wall barrier ('large'; not stated; nomj: 100)")
+    w_T: float = documented(100.0, "weight of |x(T)|^2 ('large'; not stated; nomj: 100)")
+    sharpness: float = documented(100.0, "sigmoid sharpness lambda of eq. wall (not stated; nomj: 100)")
+    start: str = documented(
+        "corner",
         "'corner': x0 = (1, 1), target (0, 0) (the paper); 'free': x0 uniform in a free cell (jitter "
         "+-0.25 cell), target the centre of room (0, 0), and the maze closed by boundary walls (a room "
-        "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)")
+        "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)",
+    )
 
 
 #: Boundary walls of the ``start='free'`` mazes: inner faces 0.005 inside the unit square (the maze
 #: grid fills it), 0.4 deep outside (as the delivery room, :data:`ROOM_WALLS`).
-MAZE_ROOM_WALLS = ((-0.4, 1.4, -0.4, 0.005), (-0.4, 1.4, 0.995, 1.4), (-0.4, 0.005, -0.4, 1.4),
-                   (0.995, 1.4, -0.4, 1.4))
-
-
+MAZE_ROOM_WALLS = ((-0.4, 1.4, -0.4, 0.005), (-0.4, 1.4, 0.995, 1.4), (-0.4, 0.005, -0.4, 1.4), (0.995, 1.4, -0.4, 1.4))
 
 
 class MazeProblem(_QuadraticBarrierCost, Problem):
@@ -275,8 +266,7 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         c = self.config
         if not isinstance(c.size, int) or c.size < 3:
             raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
-        _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"),
-                      unit_interval=("loop_factor",))
+        _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"), unit_interval=("loop_factor",))
         if c.start not in ("corner", "free"):
             raise ValueError(f"start: must be 'corner' or 'free', got {c.start!r}")
 

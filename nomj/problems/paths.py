@@ -67,8 +67,10 @@ def shortest_path(start, goal, walls, clearance: float, bounds=(0.0, 1.0)) -> np
         w = w.as_tuple() if hasattr(w, "as_tuple") else tuple(w)
         boxes.append((w[0] - clearance, w[1] + clearance, w[2] - clearance, w[3] + clearance))
     # an endpoint inside a grown box may leave (or enter) it along its own edges, nothing else may
-    own = {0: {b for b, box in enumerate(boxes) if _inside(start, box)},
-           1: {b for b, box in enumerate(boxes) if _inside(goal, box)}}
+    own = {
+        0: {b for b, box in enumerate(boxes) if _inside(start, box)},
+        1: {b for b, box in enumerate(boxes) if _inside(goal, box)},
+    }
     lo, hi = bounds
     nodes = [start, goal]
     push = 1e-6

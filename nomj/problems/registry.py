@@ -8,8 +8,8 @@ registers itself on import; this dict is the whole list.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from .base import Problem
 from .bumps import BumpsConfig, BumpsProblem
@@ -56,8 +56,10 @@ WALL_PLANNING_WEIGHT = 2000.0
 #: floor for the 0.36 m robot, left no way in the planner's view, and the NLP stood still or drove
 #: through a wall).
 ROOM_PEDESTRIAN_MARGIN = 0.04
-_GROWN_WALLS = tuple((a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN,
-                      d + ROBOT_PLANNING_MARGIN) for a, b, c, d in DELIVERY_WALLS)
+_GROWN_WALLS = tuple(
+    (a - ROBOT_PLANNING_MARGIN, b + ROBOT_PLANNING_MARGIN, c - ROBOT_PLANNING_MARGIN, d + ROBOT_PLANNING_MARGIN)
+    for a, b, c, d in DELIVERY_WALLS
+)
 
 
 def _grown(walls, margin):
@@ -76,38 +78,89 @@ def _grown(walls, margin):
 MAZE_ROBOT_WALL_WEIGHT = 1000.0
 ROOM_START = ((0.08, 0.08), (0.16, 0.16))
 ROOM_GOAL = ((0.82, 0.82), (0.9, 0.9))
-_ROOM = dict(walls=ROOM_WALLS + DELIVERY_WALLS, start_low=ROOM_START[0], start_high=ROOM_START[1],
-             goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1])
+_ROOM = dict(
+    walls=ROOM_WALLS + DELIVERY_WALLS,
+    start_low=ROOM_START[0],
+    start_high=ROOM_START[1],
+    goal_low=ROOM_GOAL[0],
+    goal_high=ROOM_GOAL[1],
+)
 
 FAMILIES: dict[str, FamilySpec] = {
-    "bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2), ("paper:6.1.1", "single-integrator", "stationary"),
-                             "2D single integrator, 2 stationary Gaussian bumps"),
-    "bumps3d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=3, start="box"), ("paper:6.1.3", "single-integrator", "stationary"),
-                             "3D single integrator, 2 stationary Gaussian bumps"),
-    "moving-bumps2d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=2, moving=True, start="box"),
-                                    ("paper:6.1.2", "single-integrator", "moving"),
-                                    "2D single integrator, 2 bumps moving at constant velocity"),
-    "moving-bumps3d-v1": FamilySpec(BumpsProblem, BumpsConfig(dim=3, moving=True, start="box"),
-                                    ("paper:6.1.3", "single-integrator", "moving"),
-                                    "3D single integrator, 2 bumps moving at constant velocity"),
-    "maze5-v1": FamilySpec(MazeProblem, MazeConfig(size=5), ("paper:6.2", "single-integrator", "walls"),
-                           "2D single integrator through a random 5x5 maze"),
-    "maze7-v1": FamilySpec(MazeProblem, MazeConfig(size=7), ("paper:6.2", "single-integrator", "walls"),
-                           "2D single integrator through a random 7x7 maze"),
-    "maze9-v1": FamilySpec(MazeProblem, MazeConfig(size=9), ("paper:6.2", "single-integrator", "walls"),
-                           "2D single integrator through a random 9x9 maze"),
+    "bumps2d-v1": FamilySpec(
+        BumpsProblem,
+        BumpsConfig(dim=2),
+        ("paper:6.1.1", "single-integrator", "stationary"),
+        "2D single integrator, 2 stationary Gaussian bumps",
+    ),
+    "bumps3d-v1": FamilySpec(
+        BumpsProblem,
+        BumpsConfig(dim=3, start="box"),
+        ("paper:6.1.3", "single-integrator", "stationary"),
+        "3D single integrator, 2 stationary Gaussian bumps",
+    ),
+    "moving-bumps2d-v1": FamilySpec(
+        BumpsProblem,
+        BumpsConfig(dim=2, moving=True, start="box"),
+        ("paper:6.1.2", "single-integrator", "moving"),
+        "2D single integrator, 2 bumps moving at constant velocity",
+    ),
+    "moving-bumps3d-v1": FamilySpec(
+        BumpsProblem,
+        BumpsConfig(dim=3, moving=True, start="box"),
+        ("paper:6.1.3", "single-integrator", "moving"),
+        "3D single integrator, 2 bumps moving at constant velocity",
+    ),
+    "maze5-v1": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=5),
+        ("paper:6.2", "single-integrator", "walls"),
+        "2D single integrator through a random 5x5 maze",
+    ),
+    "maze7-v1": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=7),
+        ("paper:6.2", "single-integrator", "walls"),
+        "2D single integrator through a random 7x7 maze",
+    ),
+    "maze9-v1": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=9),
+        ("paper:6.2", "single-integrator", "walls"),
+        "2D single integrator through a random 9x9 maze",
+    ),
     # w_B: a robot's walls are hard (see MAZE_ROBOT_WALL_WEIGHT)
-    "maze5-v2": FamilySpec(MazeProblem, MazeConfig(size=5, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
-                           "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
-                           "the replanning family of MuJoCo maze episodes"),
-    "maze7-v2": FamilySpec(MazeProblem, MazeConfig(size=7, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
-                           "7x7 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
-    "maze9-v2": FamilySpec(MazeProblem, MazeConfig(size=9, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT), ("nomj", "single-integrator", "walls"),
-                           "9x9 maze closed by walls, start anywhere in free space, goal room (0, 0)"),
-    "unicycle-v1": FamilySpec(UnicycleProblem, UnicycleConfig(), ("paper:6.3", "unicycle", "stationary"),
-                              "unicycle to a sampled pose among 2 Gaussian bumps"),
-    "delivery-v1": FamilySpec(DeliveryProblem, DeliveryConfig(), ("paper:6.4", "unicycle", "free-time", "walls"),
-                              "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians"),
+    "maze5-v2": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=5, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
+        ("nomj", "single-integrator", "walls"),
+        "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
+        "the replanning family of MuJoCo maze episodes",
+    ),
+    "maze7-v2": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=7, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
+        ("nomj", "single-integrator", "walls"),
+        "7x7 maze closed by walls, start anywhere in free space, goal room (0, 0)",
+    ),
+    "maze9-v2": FamilySpec(
+        MazeProblem,
+        MazeConfig(size=9, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
+        ("nomj", "single-integrator", "walls"),
+        "9x9 maze closed by walls, start anywhere in free space, goal room (0, 0)",
+    ),
+    "unicycle-v1": FamilySpec(
+        UnicycleProblem,
+        UnicycleConfig(),
+        ("paper:6.3", "unicycle", "stationary"),
+        "unicycle to a sampled pose among 2 Gaussian bumps",
+    ),
+    "delivery-v1": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(),
+        ("paper:6.4", "unicycle", "free-time", "walls"),
+        "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians",
+    ),
     # The delivery task as the MuJoCo robot's planner sees it (issue 5): Appendix D's walls and
     # σ = 0.02 pedestrians grown by ROBOT_PLANNING_MARGIN (walls on every side; σ' = σ + margin/1.5,
     # so that the 1.5σ' disc is the pedestrian's 1.5σ disc grown by the margin), peak-1 bumps
@@ -115,11 +168,18 @@ FAMILIES: dict[str, FamilySpec] = {
     # anywhere in free space, moving or not, headings U[-π, π] — the states MPC replans from.
     "delivery-robot-v1": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
-                       sigma=round(0.02 + ROBOT_PLANNING_MARGIN / 1.5, 6), bump_normalization="peak",
-                       wall_clearance=1.0, start_region="free", start_speed_high=1.5, start_clearance=0.0),
+        DeliveryConfig(
+            walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
+            sigma=round(0.02 + ROBOT_PLANNING_MARGIN / 1.5, 6),
+            bump_normalization="peak",
+            wall_clearance=1.0,
+            start_region="free",
+            start_speed_high=1.5,
+            start_clearance=0.0,
+        ),
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
-        "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps"),
+        "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps",
+    ),
     # v2 (issue 5): starts half from v1's box, half anywhere in free space ('mixed': the box
     # teaches the route around the walls that MPC episodes take, the free half the states MPC
     # replans from — 'free' alone ended 58 % of analytic MPC episodes in a collision (44 % on a wall), 'box' alone
@@ -128,18 +188,29 @@ FAMILIES: dict[str, FamilySpec] = {
     # visible pedestrians always do in MPC (with the paper's placement 1 % did).
     "delivery-robot-v2": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
-                       sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6), bump_height=PEDESTRIAN_PLANNING_HEIGHT,
-                       bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
-                       start_clearance=0.0, near_start=0.5),
+        DeliveryConfig(
+            walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
+            sigma=round(0.02 + PEDESTRIAN_PLANNING_MARGIN / 1.5, 6),
+            bump_height=PEDESTRIAN_PLANNING_HEIGHT,
+            bump_normalization="peak",
+            wall_clearance=1.0,
+            start_region="mixed",
+            start_speed_high=1.5,
+            start_clearance=0.0,
+            near_start=0.5,
+        ),
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
         "the robot planner's view of delivery-v1: walls grown by the robot radius, wider and taller "
-        "peak-1 pedestrians, box + free starts"),
+        "peak-1 pedestrians, box + free starts",
+    ),
     # The room (issue 9): Appendix D's walls inside four boundary walls, start and target boxes
     # moved inside the room; the paper's pedestrian placement.
-    "delivery-v2": FamilySpec(DeliveryProblem, DeliveryConfig(**_ROOM),
-                              ("paper:6.4", "unicycle", "free-time", "walls", "room"),
-                              "delivery-v1 in a room with four boundary walls, the paper's pedestrian placement"),
+    "delivery-v2": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(**_ROOM),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room"),
+        "delivery-v1 in a room with four boundary walls, the paper's pedestrian placement",
+    ),
     # Pedestrians on the way (issue 9): 1-2 pedestrians on the walls-only shortest route from the
     # start to the target, hidden from the start (R = 0.15 < 0.2), clear of the target, so that the
     # robot meets them only when it is close and must change its plan; 1.2 m (6σ) from every wall,
@@ -147,33 +218,64 @@ FAMILIES: dict[str, FamilySpec] = {
     # place on most paths through this room.
     "delivery-onpath-v1": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(**_ROOM, min_bumps=1, pedestrian_placement="path", hidden_radius=0.2, target_clearance=0.1,
-                       wall_clearance=6.0),
+        DeliveryConfig(
+            **_ROOM,
+            min_bumps=1,
+            pedestrian_placement="path",
+            hidden_radius=0.2,
+            target_clearance=0.1,
+            wall_clearance=6.0,
+        ),
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
-        "delivery in the room with 1-2 pedestrians on the way, unseen from the start"),
+        "delivery in the room with 1-2 pedestrians on the way, unseen from the start",
+    ),
     # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
     # walls grown like the others, starts inside the room, walls 5x costlier to cross
     # (WALL_PLANNING_WEIGHT) and T at most 5 (horizon_max).
     "delivery-robot-v3": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN), w2=WALL_PLANNING_WEIGHT,
-                       sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
-                       bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
-                       bump_normalization="peak", wall_clearance=1.0, start_region="mixed", start_speed_high=1.5,
-                       start_clearance=0.0, near_start=0.5,
-                       start_low=ROOM_START[0], start_high=ROOM_START[1],
-                       goal_low=ROOM_GOAL[0], goal_high=ROOM_GOAL[1], free_low=0.04, free_high=0.96,
-                       horizon_max=5.0),
+        DeliveryConfig(
+            walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN),
+            w2=WALL_PLANNING_WEIGHT,
+            sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
+            bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
+            bump_normalization="peak",
+            wall_clearance=1.0,
+            start_region="mixed",
+            start_speed_high=1.5,
+            start_clearance=0.0,
+            near_start=0.5,
+            start_low=ROOM_START[0],
+            start_high=ROOM_START[1],
+            goal_low=ROOM_GOAL[0],
+            goal_high=ROOM_GOAL[1],
+            free_low=0.04,
+            free_high=0.96,
+            horizon_max=5.0,
+        ),
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
         "the robot planner's view of the room families: all walls grown by the robot radius, wider and "
-        "taller peak-1 pedestrians, box + free starts in the room"),
-    "lqr2-v1": FamilySpec(LQRProblem, LQRConfig(dof=2), ("paper:6.5", "lqr", "closed-form"),
-                          "scalar LQR, abs terminal cost, varying (xi, x0)"),
-    "lqr3-v1": FamilySpec(LQRProblem, LQRConfig(dof=3), ("paper:6.5", "lqr", "closed-form"),
-                          "scalar LQR, abs terminal cost, varying (r, xi, x0)"),
-    "lqr4-v1": FamilySpec(LQRProblem, LQRConfig(dof=4), ("paper:6.5", "lqr", "closed-form"),
-                          "scalar LQR, abs terminal cost, varying (q, r, xi, x0)"),
+        "taller peak-1 pedestrians, box + free starts in the room",
+    ),
+    "lqr2-v1": FamilySpec(
+        LQRProblem,
+        LQRConfig(dof=2),
+        ("paper:6.5", "lqr", "closed-form"),
+        "scalar LQR, abs terminal cost, varying (xi, x0)",
+    ),
+    "lqr3-v1": FamilySpec(
+        LQRProblem,
+        LQRConfig(dof=3),
+        ("paper:6.5", "lqr", "closed-form"),
+        "scalar LQR, abs terminal cost, varying (r, xi, x0)",
+    ),
+    "lqr4-v1": FamilySpec(
+        LQRProblem,
+        LQRConfig(dof=4),
+        ("paper:6.5", "lqr", "closed-form"),
+        "scalar LQR, abs terminal cost, varying (q, r, xi, x0)",
+    ),
 }
 
 #: Short names a user may type; each resolves to the newest version of a family.

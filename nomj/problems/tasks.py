@@ -15,7 +15,6 @@ checks this.
 from __future__ import annotations
 
 import copy
-
 import json
 import math
 from dataclasses import asdict, dataclass, fields
@@ -61,7 +60,7 @@ class Bump:
     height: float = 1.0
     velocity: tuple[float, ...] | None = None
 
-    def validated(self, name: str, dim: int) -> "Bump":
+    def validated(self, name: str, dim: int) -> Bump:
         center = _check_vector(f"{name}.center", self.center, dim)
         sigma = _check_scalar(f"{name}.sigma", self.sigma, positive=True)
         height = _check_scalar(f"{name}.height", self.height, nonneg=True)
@@ -87,7 +86,7 @@ class Wall:
     y_bottom: float
     y_top: float
 
-    def validated(self, name: str) -> "Wall":
+    def validated(self, name: str) -> Wall:
         vals = _check_vector(name, (self.x_left, self.x_right, self.y_bottom, self.y_top), 4)
         xl, xr, yb, yt = vals
         if not (xl < xr and yb < yt):
@@ -101,14 +100,16 @@ class Wall:
     def as_tuple(self) -> tuple[float, float, float, float]:
         return (self.x_left, self.x_right, self.y_bottom, self.y_top)
 
-    def grown(self, margin: float) -> "Wall":
+    def grown(self, margin: float) -> Wall:
         """The wall grown by ``margin`` on every side: a side inside the unit square stops at its
         edge, a side outside it (a room's boundary wall) grows on."""
+
         def lo(v):
             return v - margin if v < 0.0 else max(0.0, v - margin)
 
         def hi(v):
             return v + margin if v > 1.0 else min(1.0, v + margin)
+
         return Wall(lo(self.x_left), hi(self.x_right), lo(self.y_bottom), hi(self.y_top))
 
     def distance(self, p) -> float:
@@ -145,7 +146,7 @@ class Task:
         return cls(**kwargs)
 
 
-def replace_validated(task: "Task", **changes) -> "Task":
+def replace_validated(task: Task, **changes) -> Task:
     """``dataclasses.replace`` without re-validation, for changes built from already validated
     parts (e.g. obstacles grown by a margin); every user-facing construction validates."""
     new = copy.copy(task)

@@ -10,10 +10,9 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
+from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
 from .dynamics import UNICYCLE
-from .tasks import (Bump, UnicycleTask)
-
-from .base import (Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, _pad_bumps)
+from .tasks import Bump, UnicycleTask
 
 
 # --------------------------------------------------------------------------------------------
@@ -21,40 +20,24 @@ from .base import (Problem, _QuadraticBarrierCost, _check_fields, _env_barrier, 
 # --------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class UnicycleConfig:
-    n_bumps: int = documented(2,
-        'number of Gaussian bumps (not stated by the paper; nomj: 2)')
-    n_steps: int = documented(30,
-        'Euler steps N_t (paper Table hyper: 30)')
-    horizon: float = documented(1.0,
-        'terminal time T (not stated by the paper; nomj: 1)')
-    w_r: float = documented(1.0,
-        'weight of the control energy (paper: 1)')
-    w_B: float = documented(50.0,
-        'weight of the bump barrier (paper: 50)')
-    w_t: float = documented(200.0,
-        'weight of |x(T) - x_T|^2 (paper: 200)')
-    x0: tuple[float, float, float, float] = documented((0.0, 0.0, math.pi / 2, 0.0),
-        'initial state (x, y, phi, v) (paper: (0, 0, pi/2, 0))')
-    target_low: float = documented(0.9,
-        '(x_T, y_T) ~ U([target_low, target_high]^2) (paper: [0.9, 1])')
-    target_high: float = documented(1.0,
-        'upper end of the target box')
-    center_low: float = documented(0.3,
-        'bump centres ~ U([center_low, center_high]^2) (not stated; nomj: [0.3, 0.6])')
-    center_high: float = documented(0.6,
-        'upper end of the centre box')
-    sigma_low: float = documented(0.05,
-        'sigma ~ U[sigma_low, sigma_high] (as the bump families: [0.05, 0.1])')
-    sigma_high: float = documented(0.1,
-        'upper end of sigma')
-    height_low: float = documented(0.1,
-        'h ~ U[height_low, height_high] (as the bump families: [0.1, 1])')
-    height_high: float = documented(1.0,
-        'upper end of h')
-    bump_normalization: str = documented("density",
-        "'density' (paper eq. gauss) or 'peak'")
-
-
+    n_bumps: int = documented(2, "number of Gaussian bumps (not stated by the paper; nomj: 2)")
+    n_steps: int = documented(30, "Euler steps N_t (paper Table hyper: 30)")
+    horizon: float = documented(1.0, "terminal time T (not stated by the paper; nomj: 1)")
+    w_r: float = documented(1.0, "weight of the control energy (paper: 1)")
+    w_B: float = documented(50.0, "weight of the bump barrier (paper: 50)")
+    w_t: float = documented(200.0, "weight of |x(T) - x_T|^2 (paper: 200)")
+    x0: tuple[float, float, float, float] = documented(
+        (0.0, 0.0, math.pi / 2, 0.0), "initial state (x, y, phi, v) (paper: (0, 0, pi/2, 0))"
+    )
+    target_low: float = documented(0.9, "(x_T, y_T) ~ U([target_low, target_high]^2) (paper: [0.9, 1])")
+    target_high: float = documented(1.0, "upper end of the target box")
+    center_low: float = documented(0.3, "bump centres ~ U([center_low, center_high]^2) (not stated; nomj: [0.3, 0.6])")
+    center_high: float = documented(0.6, "upper end of the centre box")
+    sigma_low: float = documented(0.05, "sigma ~ U[sigma_low, sigma_high] (as the bump families: [0.05, 0.1])")
+    sigma_high: float = documented(0.1, "upper end of sigma")
+    height_low: float = documented(0.1, "h ~ U[height_low, height_high] (as the bump families: [0.1, 1])")
+    height_high: float = documented(1.0, "upper end of h")
+    bump_normalization: str = documented("density", "'density' (paper eq. gauss) or 'peak'")
 
 
 class UnicycleProblem(_QuadraticBarrierCost, Problem):
@@ -95,9 +78,14 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
         c = self.config
         xy = rng.uniform(c.target_low, c.target_high, 2)
         phi = rng.uniform(-math.pi, math.pi)
-        bumps = tuple(Bump(tuple(rng.uniform(c.center_low, c.center_high, 2)),
-                           rng.uniform(c.sigma_low, c.sigma_high),
-                           rng.uniform(c.height_low, c.height_high)) for _ in range(c.n_bumps))
+        bumps = tuple(
+            Bump(
+                tuple(rng.uniform(c.center_low, c.center_high, 2)),
+                rng.uniform(c.sigma_low, c.sigma_high),
+                rng.uniform(c.height_low, c.height_high),
+            )
+            for _ in range(c.n_bumps)
+        )
         return UnicycleTask(tuple(c.x0), (xy[0], xy[1], phi, 0.0), bumps)
 
     def arrays(self, tasks, max_bumps=None, max_walls=None):

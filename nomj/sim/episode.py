@@ -53,8 +53,10 @@ class EpisodeConfig:
 
     def __post_init__(self):
         if not (self.control_dt > 0 and self.max_time > 0 and self.goal_tolerance > 0):
-            raise ValueError("control_dt/max_time/goal_tolerance: must be > 0, got "
-                             f"{self.control_dt}, {self.max_time}, {self.goal_tolerance}")
+            raise ValueError(
+                "control_dt/max_time/goal_tolerance: must be > 0, got "
+                f"{self.control_dt}, {self.max_time}, {self.goal_tolerance}"
+            )
 
 
 @dataclass
@@ -92,10 +94,10 @@ class EpisodeResult:
 
 def robot_state(scene: Scene, data: mujoco.MjData) -> np.ndarray:
     """``(x, y, φ, v)`` of the robot in SI: planar position, yaw, forward speed."""
-    q = data.qpos[scene.root_qpos:scene.root_qpos + 7]
+    q = data.qpos[scene.root_qpos : scene.root_qpos + 7]
     w, x, y, z = q[3:7]
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    vel = data.qvel[scene.root_qvel:scene.root_qvel + 3]  # world-frame linear velocity of the root
+    vel = data.qvel[scene.root_qvel : scene.root_qvel + 3]  # world-frame linear velocity of the root
     v = vel[0] * math.cos(yaw) + vel[1] * math.sin(yaw)
     return np.array([q[0], q[1], yaw, v])
 
@@ -104,10 +106,11 @@ def robot_contacts(scene: Scene, data: mujoco.MjData) -> list[tuple[str, str]]:
     """(kind, geom name) of every wall or pedestrian the robot touches now."""
     if data.ncon == 0:
         return []
-    pairs = data.contact.geom[:data.ncon]
+    pairs = data.contact.geom[: data.ncon]
     kinds = scene.geom_kinds[pairs]
-    hit = ((kinds[:, 0] == 1) & (kinds[:, 1] >= 2) & (kinds[:, 1] <= 3)) | \
-          ((kinds[:, 1] == 1) & (kinds[:, 0] >= 2) & (kinds[:, 0] <= 3))
+    hit = ((kinds[:, 0] == 1) & (kinds[:, 1] >= 2) & (kinds[:, 1] <= 3)) | (
+        (kinds[:, 1] == 1) & (kinds[:, 0] >= 2) & (kinds[:, 0] <= 3)
+    )
     out = []
     for (g1, g2), (k1, k2) in zip(pairs[hit], kinds[hit]):
         other, kind = (g2, k2) if k1 == 1 else (g1, k1)
@@ -154,8 +157,15 @@ class Simulation:
     disturbance on never changes the draws of another.
     """
 
-    def __init__(self, scene: Scene, physics: PhysicsParams = NOMINAL, disturbances: Disturbances = CLEAN,
-                 config: EpisodeConfig = EpisodeConfig(), sensor=None, pedestrian_motion=None):
+    def __init__(
+        self,
+        scene: Scene,
+        physics: PhysicsParams = NOMINAL,
+        disturbances: Disturbances = CLEAN,
+        config: EpisodeConfig = EpisodeConfig(),
+        sensor=None,
+        pedestrian_motion=None,
+    ):
         self.scene, self.physics, self.disturbances, self.config = scene, physics, disturbances, config
         self.sensor, self.pedestrian_motion = sensor, pedestrian_motion
 
@@ -213,9 +223,14 @@ class Simulation:
             self.min_clear, self.min_clear_with = gap, gap_with
         state_paper = [s_si[0] / L, s_si[1] / L, s_si[2], s_si[3] / units.speed]
         dist_goal = math.hypot(state_paper[0] - self.target[0], state_paper[1] - self.target[1])
-        record = {"t": round(t, 6), "qpos": data.qpos.tolist(), "state": state_paper,
-                  "dist_goal": dist_goal, "contacts": contacts,
-                  "min_clearance": gap if gap_with is not None else None}
+        record = {
+            "t": round(t, 6),
+            "qpos": data.qpos.tolist(),
+            "state": state_paper,
+            "dist_goal": dist_goal,
+            "contacts": contacts,
+            "min_clearance": gap if gap_with is not None else None,
+        }
         if scene.pedestrian_mocap:
             record["pedestrians"] = data.mocap_pos[list(scene.pedestrian_mocap), :2].tolist()
         self.records.append(record)
@@ -224,8 +239,9 @@ class Simulation:
             self.termination = "collision"
         elif dist_goal <= config.goal_tolerance:
             self.termination = "goal"
-        elif config.stop_on_collision and not (-ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS
-                                               and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS):
+        elif config.stop_on_collision and not (
+            -ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS
+        ):
             self.termination = "left_arena"
         elif t >= config.max_time:
             self.termination = "timeout"
@@ -247,8 +263,15 @@ class Simulation:
             visible, detections = self.bumps, {}
         record["detections"] = detections
         state_obs = np.array(state_paper) if measured is s_si else units.state_to_paper(measured)
-        obs = Observation(t=t, state=state_obs, state_si=measured, target=self.target,
-                          walls=self.walls, bumps=tuple(visible), detections=detections)
+        obs = Observation(
+            t=t,
+            state=state_obs,
+            state_si=measured,
+            target=self.target,
+            walls=self.walls,
+            bumps=tuple(visible),
+            detections=detections,
+        )
         if dist.observation_delay:
             self._observations.append(obs)
             if len(self._observations) > dist.observation_delay + 1:
@@ -292,15 +315,19 @@ class Simulation:
         if cmd is None or cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
             shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
             kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
-            self.end_with_fault(f"step {self.steps} (t = {self.data.time:.2f} s): the controller returned a {kind} "
-                                f"wheel command {shown} (expected 2 finite wheel speeds, rad/s)")
+            self.end_with_fault(
+                f"step {self.steps} (t = {self.data.time:.2f} s): the controller returned a {kind} "
+                f"wheel command {shown} (expected 2 finite wheel speeds, rad/s)"
+            )
             return None
         lo, hi = self.model.actuator_ctrlrange[scene.wheel_actuators[0]]
         if np.any(cmd < lo) or np.any(cmd > hi):
             if not clip:
-                self.end_with_fault(f"step {self.steps} (t = {self.data.time:.2f} s): wheel command {cmd.tolist()} "
-                                    f"outside the actuator range [{lo:g}, {hi:g}] rad/s (an Action with clip=True "
-                                    "saturates instead)")
+                self.end_with_fault(
+                    f"step {self.steps} (t = {self.data.time:.2f} s): wheel command {cmd.tolist()} "
+                    f"outside the actuator range [{lo:g}, {hi:g}] rad/s (an Action with clip=True "
+                    "saturates instead)"
+                )
                 return None
             cmd = np.clip(cmd, lo, hi)
             record["clipped"] = True
@@ -309,8 +336,13 @@ class Simulation:
         self._pending_cmds.append(cmd)
         applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else np.zeros(2)
         data.ctrl[list(scene.wheel_actuators)] = applied
-        record.update({"cmd": cmd.tolist(), "applied": applied.tolist(),
-                       **{k: v for k, v in (info or {}).items() if _jsonable(v)}})
+        record.update(
+            {
+                "cmd": cmd.tolist(),
+                "applied": applied.tolist(),
+                **{k: v for k, v in (info or {}).items() if _jsonable(v)},
+            }
+        )
         if self._push_p:
             if self._push_steps == 0 and self._rng_push.random() < self._push_p:
                 ang = self._rng_push.uniform(0, 2 * math.pi)
@@ -323,8 +355,14 @@ class Simulation:
                 self._push_steps -= 1
         if self.patches is not None:
             x, y = self._last_xy
-            inside = bool(np.any((self.patches[:, 0] <= x) & (x <= self.patches[:, 1]) &
-                                 (self.patches[:, 2] <= y) & (y <= self.patches[:, 3])))
+            inside = bool(
+                np.any(
+                    (self.patches[:, 0] <= x)
+                    & (x <= self.patches[:, 1])
+                    & (self.patches[:, 2] <= y)
+                    & (y <= self.patches[:, 3])
+                )
+            )
             if inside != self._on_patch:
                 PhysicsParams.set_friction(scene, dist.slip_friction if inside else self.physics.floor_friction)
                 self._on_patch = inside
@@ -374,6 +412,7 @@ def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
     if not disturbances.slip_friction or not disturbances.slip_patches:
         return None
     from nomj.problems.paths import point_at_fraction, shortest_path
+
     walls, _, x0, target = task_geometry(scene.task)
     try:
         path = shortest_path(x0[:2], target[:2], walls, 0.05)
@@ -422,9 +461,16 @@ def plan_gaps(records: list[dict], plans: list[dict], units) -> dict:
     return {"gap_max_m": float(g.max()), "gap_mean_m": float(g.mean()), "gap_final_m": final}
 
 
-def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
-                config: EpisodeConfig = EpisodeConfig(), sensor=None, pedestrian_motion=None,
-                progress: bool = False, disturbances: Disturbances = CLEAN) -> EpisodeResult:
+def run_episode(
+    scene: Scene,
+    controller,
+    physics: PhysicsParams = NOMINAL,
+    config: EpisodeConfig = EpisodeConfig(),
+    sensor=None,
+    pedestrian_motion=None,
+    progress: bool = False,
+    disturbances: Disturbances = CLEAN,
+) -> EpisodeResult:
     """Simulate one episode: a :class:`Simulation` driven by a controller.
 
     Args:
@@ -448,6 +494,7 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
     bar = None
     if progress:
         from tqdm import tqdm
+
         bar = tqdm(total=round(config.max_time, 2), unit="sim s", desc="episode", leave=False)
     wall_t0 = time.perf_counter()
     obs = sim.reset()
@@ -479,14 +526,16 @@ def run_episode(scene: Scene, controller, physics: PhysicsParams = NOMINAL,
     if bar is not None:
         bar.close()
     metrics = sim.metrics()
-    metrics.update({
-        "wall_time_s": wall,
-        "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
-        "replans": len(replan_latencies),
-        "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
-        "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
-        **plan_gaps(sim.records, plans, scene.units),
-    })
+    metrics.update(
+        {
+            "wall_time_s": wall,
+            "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
+            "replans": len(replan_latencies),
+            "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
+            "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
+            **plan_gaps(sim.records, plans, scene.units),
+        }
+    )
     return EpisodeResult(metrics, sim.records, plans, replan_latencies)
 
 
@@ -499,7 +548,10 @@ def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     from nomj.jsonio import dumps, write_json, write_text
-    lines = [dumps({"type": "step", **r}) for r in result.records] + [dumps({"type": "plan", **p}) for p in result.plans]
+
+    lines = [dumps({"type": "step", **r}) for r in result.records] + [
+        dumps({"type": "plan", **p}) for p in result.plans
+    ]
     write_text(run_dir / "episode.jsonl", "".join(line + "\n" for line in lines))
     write_json(run_dir / "config.json", {**config, "task": task.to_dict()})
     write_json(run_dir / "metrics.json", result.metrics)  # last: a run with metrics.json is complete
@@ -509,6 +561,7 @@ def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
 def read_run(run_dir):
     """(task, config, step records, plans) of a run directory written by :func:`write_run`."""
     from nomj.jsonio import read_json, read_jsonl
+
     run_dir = Path(run_dir)
     for name in ("episode.jsonl", "config.json"):
         if not (run_dir / name).is_file():
@@ -522,6 +575,8 @@ def read_run(run_dir):
     if (run_dir / "metrics.json").is_file():
         expected = read_json(run_dir / "metrics.json").get("control_steps")
         if isinstance(expected, int) and len(steps) < expected:
-            raise ValueError(f"{run_dir / 'episode.jsonl'}: {len(steps)} step records, but metrics.json counts "
-                             f"{expected} control steps: the file is truncated")
+            raise ValueError(
+                f"{run_dir / 'episode.jsonl'}: {len(steps)} step records, but metrics.json counts "
+                f"{expected} control steps: the file is truncated"
+            )
     return task_from_dict(config["task"]), config, steps, plans

@@ -63,15 +63,19 @@ class PhysicsParams:
 
     floor_friction: float = documented(1.0, "sliding friction of floor and wheels (geom_friction[:, 0] of both)")
     mass_scale: float = documented(1.0, "robot body masses and inertias times this (body_mass, body_inertia)")
-    wheel_radius_error: float = documented(0.0, "true wheel radius = nominal x (1 + error); the tracker keeps the "
-                                                "nominal one (geom_size, with the collision bounds and ride height)")
+    wheel_radius_error: float = documented(
+        0.0,
+        "true wheel radius = nominal x (1 + error); the tracker keeps the "
+        "nominal one (geom_size, with the collision bounds and ride height)",
+    )
     actuator_gain: float = documented(1.0, "wheel servo gain kv times this (actuator_gainprm, actuator_biasprm)")
     force_limit: float = documented(4.0, "wheel torque limit, N·m (actuator_forcerange)")
     timestep: float = documented(0.005, "physics timestep, s (opt.timestep)")
 
     def __post_init__(self):
-        _check(self, positive=("mass_scale", "actuator_gain", "force_limit", "timestep"),
-               non_negative=("floor_friction",))
+        _check(
+            self, positive=("mass_scale", "actuator_gain", "force_limit", "timestep"), non_negative=("floor_friction",)
+        )
         if not -0.5 < self.wheel_radius_error < 0.5:
             raise ValueError(f"wheel_radius_error: must lie in (-0.5, 0.5), got {self.wheel_radius_error!r}")
         if self.timestep > 0.05:
@@ -103,6 +107,7 @@ class PhysicsParams:
         lift = float(nom["geom_size"][scene.wheel_geoms[0], 0]) * self.wheel_radius_error
         m.qpos0[scene.root_qpos + 2] += lift
         import mujoco  # here, not at import: the CLI must choose a GL backend before mujoco loads
+
         for name in ("caster_front", "caster_rear"):
             g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
             if g >= 0:
@@ -129,27 +134,34 @@ class Disturbances:
     """The loop's mismatch: what happens between the model and the controller. All off by default."""
 
     action_delay: int = documented(0, "wheel commands act this many control steps late (zeros before)")
-    observation_delay: int = documented(0, "the controller sees the state and detections of this many control "
-                                           "steps ago")
+    observation_delay: int = documented(
+        0, "the controller sees the state and detections of this many control steps ago"
+    )
     state_noise: float = documented(0.0, "std of Gaussian noise on the measured position (m) and heading (rad)")
     command_noise: float = documented(0.0, "std of Gaussian noise on the applied wheel speeds, rad/s")
-    detection_dropout: float = documented(0.0, "probability that a detected pedestrian is missing from a control "
-                                               "step's detections")
-    detection_stuck: float = documented(0.0, "probability that a detected pedestrian is reported at its previously "
-                                             "reported position (a stuck track)")
+    detection_dropout: float = documented(
+        0.0, "probability that a detected pedestrian is missing from a control step's detections"
+    )
+    detection_stuck: float = documented(
+        0.0, "probability that a detected pedestrian is reported at its previously reported position (a stuck track)"
+    )
     push_rate: float = documented(0.2, "pushes per second (Poisson), when push_force > 0")
-    push_force: float = documented(0.0, "horizontal force of a push on the chassis, N, random direction "
-                                        "(xfrc_applied; 0 = no pushes)")
+    push_force: float = documented(
+        0.0, "horizontal force of a push on the chassis, N, random direction (xfrc_applied; 0 = no pushes)"
+    )
     push_duration: float = documented(0.1, "duration of a push, s (rounded to whole control steps, at least one)")
     slip_friction: float = documented(0.0, "floor friction inside the slippery patches (0 = no patches)")
     slip_patches: int = documented(3, "number of slippery square patches, centred on the walls-only route")
     slip_patch_size: float = documented(0.15, "side of a slippery patch, paper units")
 
     def __post_init__(self):
-        _check(self, non_negative=("state_noise", "command_noise", "push_rate", "push_force", "slip_friction"),
-               positive=("push_duration", "slip_patch_size"),
-               integers=("action_delay", "observation_delay", "slip_patches"),
-               probabilities=("detection_dropout", "detection_stuck"))
+        _check(
+            self,
+            non_negative=("state_noise", "command_noise", "push_rate", "push_force", "slip_friction"),
+            positive=("push_duration", "slip_patch_size"),
+            integers=("action_delay", "observation_delay", "slip_patches"),
+            probabilities=("detection_dropout", "detection_stuck"),
+        )
 
 
 NOMINAL = PhysicsParams()

@@ -26,10 +26,9 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+import nomj.scenes
 from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall, replace_validated
 from nomj.units import DEFAULT_UNITS, Units
-
-import nomj.scenes
 
 #: The MJCF assets (the top-level ``scenes/`` folder, installed as ``nomj.scenes``).
 SCENES_DIR = Path(nomj.scenes.__file__).resolve().parent
@@ -131,9 +130,13 @@ def check_start_and_target(task: Task, units: Units = DEFAULT_UNITS) -> None:
         for i, w in enumerate(walls):
             d = w.distance(p[:2])
             if d <= 0.0 or (footprint and d < r):
-                where = "inside" if d <= 0 else f"{d * units.length:.2f} m from (the robot's radius is {ROBOT_RADIUS} m)"
-                raise ValueError(f"task.{name}: ({p[0]:.3f}, {p[1]:.3f}) is {where} walls[{i}] "
-                                 f"{w.as_tuple()}: the robot cannot stand there")
+                where = (
+                    "inside" if d <= 0 else f"{d * units.length:.2f} m from (the robot's radius is {ROBOT_RADIUS} m)"
+                )
+                raise ValueError(
+                    f"task.{name}: ({p[0]:.3f}, {p[1]:.3f}) is {where} walls[{i}] "
+                    f"{w.as_tuple()}: the robot cannot stand there"
+                )
     if footprint:
         for j, b in enumerate(bumps):
             if np.hypot(*(np.asarray(b.center) - x0[:2])) < 1.5 * b.sigma + r:
@@ -152,8 +155,9 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
         The :class:`Scene`, with the robot placed at the task's start pose.
     """
     if not isinstance(task, (UnicycleTask, DeliveryTask, MazeTask)):
-        raise ValueError(f"task: MuJoCo scenes exist for planar unicycle, delivery and maze tasks, "
-                         f"not {type(task).__name__}")
+        raise ValueError(
+            f"task: MuJoCo scenes exist for planar unicycle, delivery and maze tasks, not {type(task).__name__}"
+        )
     check_start_and_target(task, units)
     spec = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml"))
     L = units.length
@@ -166,29 +170,48 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
 
     for i, w in enumerate(walls):
         spec.worldbody.add_geom(
-            name=f"wall_{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+            name=f"wall_{i}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
             pos=[(w.x_left + w.x_right) / 2 * L, (w.y_bottom + w.y_top) / 2 * L, WALL_HEIGHT / 2],
             size=[(w.x_right - w.x_left) / 2 * L, (w.y_top - w.y_bottom) / 2 * L, WALL_HEIGHT / 2],
-            contype=4, conaffinity=2, group=1, material="wall")
+            contype=4,
+            conaffinity=2,
+            group=1,
+            material="wall",
+        )
     radii = []
     for j, b in enumerate(bumps):
         r = options.pedestrian_radius_factor * b.sigma * L
         radii.append(r)
-        body = spec.worldbody.add_body(name=f"ped_{j}", mocap=True,
-                                       pos=[b.center[0] * L, b.center[1] * L, PEDESTRIAN_HEIGHT / 2])
-        body.add_geom(name=f"ped_{j}", type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, PEDESTRIAN_HEIGHT / 2, 0],
-                      contype=8, conaffinity=2, group=2, material="pedestrian")
+        body = spec.worldbody.add_body(
+            name=f"ped_{j}", mocap=True, pos=[b.center[0] * L, b.center[1] * L, PEDESTRIAN_HEIGHT / 2]
+        )
+        body.add_geom(
+            name=f"ped_{j}",
+            type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+            size=[r, PEDESTRIAN_HEIGHT / 2, 0],
+            contype=8,
+            conaffinity=2,
+            group=2,
+            material="pedestrian",
+        )
     if options.lidar_rays:
         robot = spec.body("robot")
         for k in range(options.lidar_rays):
             ang = 2 * np.pi * k / options.lidar_rays
             # rangefinders measure along the site's +z axis: point it horizontally outwards
-            site = robot.add_site(name=f"lidar_{k}", pos=[0, 0, 0.3], size=[0.01, 0, 0],
-                                  xyaxes=[-np.sin(ang), np.cos(ang), 0, 0, 0, 1])
+            site = robot.add_site(
+                name=f"lidar_{k}", pos=[0, 0, 0.3], size=[0.01, 0, 0], xyaxes=[-np.sin(ang), np.cos(ang), 0, 0, 0, 1]
+            )
             site.group = 4
-            spec.add_sensor(name=f"lidar_{k}", type=mujoco.mjtSensor.mjSENS_RANGEFINDER,
-                            objtype=mujoco.mjtObj.mjOBJ_SITE, objname=f"lidar_{k}", cutoff=options.lidar_range,
-                            intprm=[1, 0, 0])  # output: distance only (bit mjRAYDATA_DIST)
+            spec.add_sensor(
+                name=f"lidar_{k}",
+                type=mujoco.mjtSensor.mjSENS_RANGEFINDER,
+                objtype=mujoco.mjtObj.mjOBJ_SITE,
+                objname=f"lidar_{k}",
+                cutoff=options.lidar_range,
+                intprm=[1, 0, 0],
+            )  # output: distance only (bit mjRAYDATA_DIST)
     robot = spec.body("robot")
     robot.pos = [x0[0] * L, x0[1] * L, WHEEL_RADIUS]
     robot.quat = [np.cos(x0[2] / 2), 0, 0, np.sin(x0[2] / 2)]
@@ -204,29 +227,59 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     robot_bodies = {b for b in range(model.nbody) if b == robot_id or model.body_rootid[b] == robot_id}
     robot_geoms = frozenset(g for g in range(model.ngeom) if model.geom_bodyid[g] in robot_bodies)
     root = jid("robot_root")
-    ped_mocap = tuple(int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"ped_{j}")])
-                      for j in range(len(bumps)))
+    ped_mocap = tuple(
+        int(model.body_mocapid[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"ped_{j}")])
+        for j in range(len(bumps))
+    )
     scene = Scene(
-        model=model, task=task, units=units, options=options, robot_body=robot_id,
-        root_qpos=int(model.jnt_qposadr[root]), root_qvel=int(model.jnt_dofadr[root]),
+        model=model,
+        task=task,
+        units=units,
+        options=options,
+        robot_body=robot_id,
+        root_qpos=int(model.jnt_qposadr[root]),
+        root_qvel=int(model.jnt_dofadr[root]),
         wheel_joints=(jid("wheel_left"), jid("wheel_right")),
-        wheel_actuators=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
-                              for n in ("wheel_left", "wheel_right")),
-        wheel_geoms=(gid("wheel_left"), gid("wheel_right")), robot_geoms=robot_geoms,
+        wheel_actuators=tuple(
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("wheel_left", "wheel_right")
+        ),
+        wheel_geoms=(gid("wheel_left"), gid("wheel_right")),
+        robot_geoms=robot_geoms,
         wall_geoms=tuple(gid(f"wall_{i}") for i in range(len(walls))),
         pedestrian_geoms=tuple(gid(f"ped_{j}") for j in range(len(bumps))),
-        pedestrian_mocap=ped_mocap, pedestrian_radii=tuple(radii),
-        lidar_sensors=tuple(mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"lidar_{k}")
-                            for k in range(options.lidar_rays)))
-    scene.nominal = {name: getattr(model, name).copy() for name in
-                     ("geom_friction", "body_mass", "body_inertia", "geom_size", "actuator_gainprm",
-                      "actuator_biasprm", "actuator_forcerange", "geom_rbound", "geom_aabb", "qpos0", "geom_pos")}
+        pedestrian_mocap=ped_mocap,
+        pedestrian_radii=tuple(radii),
+        lidar_sensors=tuple(
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"lidar_{k}") for k in range(options.lidar_rays)
+        ),
+    )
+    scene.nominal = {
+        name: getattr(model, name).copy()
+        for name in (
+            "geom_friction",
+            "body_mass",
+            "body_inertia",
+            "geom_size",
+            "actuator_gainprm",
+            "actuator_biasprm",
+            "actuator_forcerange",
+            "geom_rbound",
+            "geom_aabb",
+            "qpos0",
+            "geom_pos",
+        )
+    }
     scene.nominal["timestep"] = float(model.opt.timestep)
     return scene
 
 
-def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.5,
-                 pedestrian_margin: float | None = None, pedestrian_height: float | None = None):
+def inflate_task(
+    task: Task,
+    margin: float,
+    pedestrian_radius_factor: float = 1.5,
+    pedestrian_margin: float | None = None,
+    pedestrian_height: float | None = None,
+):
     """The task as the planner should see it: obstacles grown by ``margin`` (paper units).
 
     The paper plans for a point. A real robot has a footprint of radius ``ROBOT_RADIUS``; growing
@@ -248,9 +301,14 @@ def inflate_task(task: Task, margin: float, pedestrian_radius_factor: float = 1.
     if hasattr(task, "walls"):
         changes["walls"] = tuple(w.grown(margin) for w in task.walls)
     if hasattr(task, "bumps"):
-        changes["bumps"] = tuple(dataclasses.replace(b, sigma=b.sigma + ped_margin / pedestrian_radius_factor,
-                                                     height=b.height if pedestrian_height is None else pedestrian_height)
-                                 for b in task.bumps)
+        changes["bumps"] = tuple(
+            dataclasses.replace(
+                b,
+                sigma=b.sigma + ped_margin / pedestrian_radius_factor,
+                height=b.height if pedestrian_height is None else pedestrian_height,
+            )
+            for b in task.bumps
+        )
     return replace_validated(task, **changes)  # grown from validated walls and bumps
 
 
@@ -259,11 +317,14 @@ def robot_view(task: Task, pedestrian_height: float | None = None, pedestrian_ma
     walls, the room's included, grown by ``ROBOT_PLANNING_MARGIN``; pedestrians grown by
     ``pedestrian_margin`` with bump height ``pedestrian_height`` (the planner family's; by default
     v2's ``PEDESTRIAN_PLANNING_MARGIN`` and ``PEDESTRIAN_PLANNING_HEIGHT``)."""
-    from nomj.problems.registry import (PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN,
-                                        ROBOT_PLANNING_MARGIN)
-    return inflate_task(task, ROBOT_PLANNING_MARGIN,
-                        pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN if pedestrian_margin is None else pedestrian_margin,
-                        pedestrian_height=PEDESTRIAN_PLANNING_HEIGHT if pedestrian_height is None else pedestrian_height)
+    from nomj.problems.registry import PEDESTRIAN_PLANNING_HEIGHT, PEDESTRIAN_PLANNING_MARGIN, ROBOT_PLANNING_MARGIN
+
+    return inflate_task(
+        task,
+        ROBOT_PLANNING_MARGIN,
+        pedestrian_margin=PEDESTRIAN_PLANNING_MARGIN if pedestrian_margin is None else pedestrian_margin,
+        pedestrian_height=PEDESTRIAN_PLANNING_HEIGHT if pedestrian_height is None else pedestrian_height,
+    )
 
 
 def planning_margin(units: Units = DEFAULT_UNITS, extra: float = 0.0) -> float:

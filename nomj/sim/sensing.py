@@ -17,7 +17,6 @@ Both record a per-pedestrian state for the renderer: ``active`` (visible now), `
 
 from __future__ import annotations
 
-
 import mujoco
 import numpy as np
 
@@ -111,9 +110,17 @@ class LidarSensor:
 
     kind = "lidar"
 
-    def __init__(self, noise: float = 0.0, dropout: float = 0.0, cluster_gap: float = 0.25,
-                 wall_tolerance: float = 0.05, ground_height: float = 0.05, assumed_sigma: float = 0.02,
-                 pedestrian_radius_factor: float = 1.5, seed: int = 0):
+    def __init__(
+        self,
+        noise: float = 0.0,
+        dropout: float = 0.0,
+        cluster_gap: float = 0.25,
+        wall_tolerance: float = 0.05,
+        ground_height: float = 0.05,
+        assumed_sigma: float = 0.02,
+        pedestrian_radius_factor: float = 1.5,
+        seed: int = 0,
+    ):
         if not (np.isfinite(noise) and noise >= 0):
             raise ValueError(f"lidar_noise: must be a finite number >= 0 (m), got {noise!r}")
         if not 0 <= dropout < 1:
@@ -182,6 +189,11 @@ class LidarSensor:
                     continue
             phantoms += 1
         n = len(scene.pedestrian_mocap)
-        return visible, {"visible": sorted(set(ids)), "estimates": [e.tolist() for e in estimates],
-                         "phantoms": phantoms, "states": self.memory.states(n, ids), "returns": returns,
-                         "hits": int(len(pts))}
+        return visible, {
+            "visible": sorted(set(ids)),
+            "estimates": [e.tolist() for e in estimates],
+            "phantoms": phantoms,
+            "states": self.memory.states(n, ids),
+            "returns": returns,
+            "hits": int(len(pts)),
+        }

@@ -51,8 +51,14 @@ class PlanTracker:
         hold_final: after the plan's horizon, keep regulating to its last state with zero feed-forward.
     """
 
-    def __init__(self, plan: Plan, units: Units = DEFAULT_UNITS, gains: TrackingGains = TrackingGains(),
-                 t0: float = 0.0, hold_final: bool = True):
+    def __init__(
+        self,
+        plan: Plan,
+        units: Units = DEFAULT_UNITS,
+        gains: TrackingGains = TrackingGains(),
+        t0: float = 0.0,
+        hold_final: bool = True,
+    ):
         self.plan, self.units, self.gains, self.t0, self.hold_final = plan, units, gains, t0, hold_final
         self._states_si = units.state_to_si(plan.states)
         self._controls_si = units.controls_to_si(plan.controls)
