@@ -13,7 +13,6 @@ import csv
 import dataclasses
 import datetime as _dt
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -70,41 +69,6 @@ def evaluate(
         "spec": dataclasses.asdict(base),
         "out_dir": str(out_dir),
     }
-
-
-class ReferenceCache:
-    """``T*`` per (task, seed, planner config), kept in ``$NOMJ_CACHE/reference_times.json``
-    (``NOMJ_CACHE`` defaults to ``runs/cache``): the
-    multi-start NLP costs ~1 s a task, and several evaluations of one seed range share it. The
-    key hashes the task's JSON and the planner family's resolved config, so a changed family or
-    sampler never reads a stale entry."""
-
-    def __init__(self, problem, path=None):
-        import hashlib
-
-        path = path or Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache")) / "reference_times.json"
-        self.path, self._hash = Path(path), hashlib.sha256
-        self.salt = json.dumps([problem.family_id, dataclasses.asdict(problem.config)], sort_keys=True, default=str)
-        try:
-            self.table = json.loads(self.path.read_text())
-        except (OSError, ValueError):
-            self.table = {}
-
-    def key(self, task, seed) -> str:
-        return self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
-
-    def save(self):
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            try:  # merge with what another process saved meanwhile
-                table = {**json.loads(self.path.read_text()), **self.table}
-            except (OSError, ValueError):
-                table = self.table
-            from nomj.jsonio import write_json
-
-            write_json(self.path, table, indent=None)
-        except OSError:  # a read-only place: the cache is an optimization only
-            pass
 
 
 def summarize(rows) -> dict:

@@ -5,6 +5,11 @@ full-information optimum T*, mazes :data:`MAZE_TIME_LIMIT`, fixed-horizon tasks 
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import os
+from pathlib import Path
+
 from .spec import is_maze, planner_family, planning_view
 
 #: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
@@ -57,3 +62,38 @@ def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, 
     if is_maze(spec):
         return MAZE_TIME_LIMIT, t_ref
     return default_time_limit(problem), t_ref
+
+
+class ReferenceCache:
+    """``T*`` per (task, seed, planner config), kept in ``$NOMJ_CACHE/reference_times.json``
+    (``NOMJ_CACHE`` defaults to ``runs/cache``): the
+    multi-start NLP costs ~1 s a task, and several evaluations of one seed range share it. The
+    key hashes the task's JSON and the planner family's resolved config, so a changed family or
+    sampler never reads a stale entry."""
+
+    def __init__(self, problem, path=None):
+        import hashlib
+
+        path = path or Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache")) / "reference_times.json"
+        self.path, self._hash = Path(path), hashlib.sha256
+        self.salt = json.dumps([problem.family_id, dataclasses.asdict(problem.config)], sort_keys=True, default=str)
+        try:
+            self.table = json.loads(self.path.read_text())
+        except (OSError, ValueError):
+            self.table = {}
+
+    def key(self, task, seed) -> str:
+        return self._hash(f"{self.salt}|{task.to_json()}|{seed}".encode()).hexdigest()
+
+    def save(self):
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            try:  # merge with what another process saved meanwhile
+                table = {**json.loads(self.path.read_text()), **self.table}
+            except (OSError, ValueError):
+                table = self.table
+            from nomj.jsonio import write_json
+
+            write_json(self.path, table, indent=None)
+        except OSError:  # a read-only place: the cache is an optimization only
+            pass

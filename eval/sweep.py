@@ -15,7 +15,7 @@ reported under (axis, level, setting). Its folder holds:
 
 Reference times ``T*`` (the full-information NLP on the robot's view of the task) are solved once
 per task, in the same workers, before the episodes, and cached by task hash in
-``runs/cache/reference_times.json`` (:class:`~nomj.eval.delivery.ReferenceCache`).
+``runs/cache/reference_times.json`` (:class:`~nomj.eval.limits.ReferenceCache`).
 
 Backends: ``pool`` — worker processes of this machine (spawned, one torch thread each); a worker
 that dies (segfault, OOM kill, ``os._exit``) is replaced, and its episode is recorded as a fault
@@ -148,8 +148,8 @@ def episode_row(payload: dict) -> dict:
 
 
 def _row_head(payload: dict) -> dict:
+    from .axes import axis_values
     from .episodes import EpisodeSpec
-    from .stress import axis_values
 
     spec = payload["spec"]
     return {
@@ -461,8 +461,8 @@ def run_sweep(
     Validates every spec, the backend and the folder before any work starts."""
     from tqdm import tqdm
 
-    from .delivery import ReferenceCache
     from .episodes import planner_family, sample_task
+    from .limits import ReferenceCache
 
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 0:

@@ -1,0 +1,145 @@
+"""The stress axes: each names one field of the scenario spec and its four levels (nominal, then
+the presets ``easy``, ``medium``, ``hard``); the table ``nomj stress --list`` prints. Used by
+``nomj stress`` (:mod:`nomj.eval.stress`), the sweep rows (every row carries each axis's value)
+and the reports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+PRESETS = ("easy", "medium", "hard")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One mismatch axis: the spec field it sets and its levels (nominal, easy, medium, hard)."""
+
+    name: str
+    target: str  # "physics.<field>", "disturbances.<field>" or an EpisodeSpec field
+    levels: tuple
+    unit: str
+    doc: str
+
+    @property
+    def nominal(self):
+        return self.levels[0]
+
+    def value(self, spec):
+        group, name = self._path
+        return getattr(getattr(spec, group) if group else spec, name)
+
+    def apply(self, spec, value):
+        group, name = self._path
+        if group:
+            return dataclasses.replace(spec, **{group: dataclasses.replace(getattr(spec, group), **{name: value})})
+        return dataclasses.replace(spec, **{name: value})
+
+    @property
+    def _path(self) -> tuple[str, str]:
+        """``("physics", "floor_friction")``; ``("", field)`` for a field of the episode spec itself."""
+        group, _, name = self.target.rpartition(".")
+        return group, name
+
+
+AXES = {
+    a.name: a
+    for a in (
+        Axis("friction", "physics.floor_friction", (1.0, 0.7, 0.5, 0.3), "μ", "floor and wheel sliding friction"),
+        Axis("mass", "physics.mass_scale", (1.0, 1.25, 1.5, 2.0), "x", "robot masses and inertias scaled"),
+        Axis(
+            "wheel_radius",
+            "physics.wheel_radius_error",
+            (0.0, 0.02, 0.05, 0.08),
+            "rel.",
+            "true wheel radius error; the controller keeps the nominal radius",
+        ),
+        Axis("actuator_gain", "physics.actuator_gain", (1.0, 0.75, 0.5, 0.3), "x", "wheel velocity-servo gain scaled"),
+        Axis("force_limit", "physics.force_limit", (4.0, 2.5, 1.5, 1.0), "N·m", "wheel torque limit"),
+        Axis("timestep", "physics.timestep", (0.005, 0.01, 0.0125, 0.025), "s", "physics timestep"),
+        Axis(
+            "action_delay",
+            "disturbances.action_delay",
+            (0, 1, 2, 4),
+            "steps",
+            "wheel commands act k control steps late",
+        ),
+        Axis(
+            "observation_delay",
+            "disturbances.observation_delay",
+            (0, 1, 2, 4),
+            "steps",
+            "state and detections reach the controller k control steps late",
+        ),
+        Axis(
+            "state_noise",
+            "disturbances.state_noise",
+            (0.0, 0.01, 0.02, 0.05),
+            "m, rad",
+            "Gaussian noise on the measured position and heading",
+        ),
+        Axis(
+            "command_noise",
+            "disturbances.command_noise",
+            (0.0, 0.5, 1.0, 2.0),
+            "rad/s",
+            "Gaussian noise on the applied wheel speeds",
+        ),
+        Axis(
+            "detection_dropout",
+            "disturbances.detection_dropout",
+            (0.0, 0.1, 0.3, 0.5),
+            "p",
+            "a detected pedestrian is missing from a step's detections",
+        ),
+        Axis(
+            "detection_stuck",
+            "disturbances.detection_stuck",
+            (0.0, 0.1, 0.3, 0.5),
+            "p",
+            "a detected pedestrian keeps its previously reported position (matters for moving pedestrians "
+            "and noisy lidar)",
+        ),
+        Axis(
+            "push",
+            "disturbances.push_force",
+            (0.0, 10.0, 20.0, 40.0),
+            "N",
+            "random pushes on the chassis, 0.1 s, 0.2 per second on average",
+        ),
+        Axis(
+            "slip",
+            "disturbances.slip_friction",
+            (0.0, 0.5, 0.3, 0.15),
+            "μ",
+            "friction inside 3 slippery patches on the route (0 = no patches)",
+        ),
+        Axis(
+            "pedestrian_speed",
+            "pedestrian_speed",
+            (0.0, 0.1, 0.25, 0.5),
+            "paper units",
+            "pedestrian velocity ~ U([-s, s]²) (0.5 = up to 0.25 m/s per component)",
+        ),
+    )
+}
+
+
+def axis_values(spec) -> dict:
+    """The value of every axis in a spec (what the report groups rows by)."""
+    return {name: axis.value(spec) for name, axis in AXES.items()}
+
+
+def preset_spec(spec, preset: str):
+    """``spec`` with every axis at the preset's level."""
+    i = _preset_index(preset)
+    for axis in AXES.values():
+        spec = axis.apply(spec, axis.levels[i])
+    return spec
+
+
+def _preset_index(preset: str) -> int:
+    if preset not in PRESETS:
+        raise ValueError(f"preset: must be one of {', '.join(PRESETS)}, got {preset!r}")
+    return PRESETS.index(preset) + 1
