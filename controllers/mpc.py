@@ -276,12 +276,6 @@ class NOMPC(MPCController):
     name = "no-mpc"
 
 
-class SafeNOMPC(MPCController):
-    """NO-MPC with a safety layer: an NLP replaces the operator's plan when that plan collides."""
-
-    name = "no-mpc+nlp"
-
-
 class NLPMPC(MPCController):
     """MPC with the casadi NLP as planner, warm-started from the shifted previous solution.
 

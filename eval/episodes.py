@@ -69,38 +69,35 @@ class FaultyPlanner:
         )
 
 
-def make_controller(spec: EpisodeSpec, units, planner=None):
-    """The controller of ``spec`` (a prebuilt ``planner`` is reused, e.g. across eval episodes)."""
-    from nomj.controllers.mpc import NLPMPC, NOMPC, SafeNOMPC
-    from nomj.controllers.open_loop import OpenLoop
+@dataclass(frozen=True)
+class Planners:
+    """What a controller plans with: its planner and, for ``no-mpc+nlp``, the NLP safety layer."""
 
-    if spec.fault_injection in ("nan-plan", "solver-failure"):
-        if spec.controller == "no-mpc+nlp":
-            no, nlp = (
-                planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
-            )
-            planner = (FaultyPlanner(no, spec.fault_injection), nlp)
-        else:
-            kind = {"open-loop": spec.planner or "operator", "no-mpc": "operator"}.get(spec.controller, "ipopt")
-            planner = FaultyPlanner(planner or make_planner(spec, kind), spec.fault_injection)
-    view = planning_view(spec)
-    if is_maze(spec):
-        from nomj.controllers.maze import MazeOpenLoop, MazeReplanner
+    main: object
+    fallback: object = None
 
-        kind = spec.planner or "operator"
-        if spec.controller == "open-loop":
-            return MazeOpenLoop(planner or make_planner(spec, kind), units, view)
-        if spec.controller == "no-mpc+nlp":
-            no, nlp = (
-                planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
-            )
-            return MazeReplanner(no, units, spec.replan_every, view, fallback=nlp, keep_better=spec.keep_better)
-        return MazeReplanner(
-            planner or make_planner(spec, "operator"), units, spec.replan_every, view, keep_better=spec.keep_better
-        )
-    if spec.controller == "open-loop":
-        return OpenLoop(planner or make_planner(spec, spec.planner or "operator"), units=units, task_view=view)
-    kw = dict(
+
+#: controller -> (its planner's kind, its safety layer's kind); None = ``spec.planner`` (open loop)
+PLANNER_KINDS = {
+    "open-loop": (None, None),
+    "no-mpc": ("operator", None),
+    "no-mpc+nlp": ("operator", "ipopt"),
+    "nlp-mpc": ("ipopt", None),
+}
+
+
+def planner_kinds(spec: EpisodeSpec) -> tuple[str, str | None]:
+    main, fallback = PLANNER_KINDS[spec.controller]
+    return main or spec.planner or "operator", fallback
+
+
+def make_planners(spec: EpisodeSpec) -> Planners:
+    main, fallback = planner_kinds(spec)
+    return Planners(make_planner(spec, main), make_planner(spec, fallback) if fallback else None)
+
+
+def _mpc_options(spec: EpisodeSpec, units, view) -> dict:
+    return dict(
         units=units,
         replan_every=spec.replan_every,
         replan_on_detection=spec.replan_on_detection,
@@ -108,14 +105,56 @@ def make_controller(spec: EpisodeSpec, units, planner=None):
         terminal_radius=spec.terminal_radius,
         keep_better=spec.keep_better,
     )
-    if spec.controller == "no-mpc":
-        return NOMPC(planner or make_planner(spec, "operator"), **kw)
-    if spec.controller == "no-mpc+nlp":
-        no, nlp = (
-            planner if isinstance(planner, tuple) else (make_planner(spec, "operator"), make_planner(spec, "ipopt"))
-        )
-        return SafeNOMPC(no, fallback=nlp, **kw)
-    return NLPMPC(planner or make_planner(spec, "ipopt"), **kw)
+
+
+def _open_loop(p: Planners, spec, units, view):
+    from nomj.controllers.open_loop import OpenLoop
+
+    return OpenLoop(p.main, units=units, task_view=view)
+
+
+def _no_mpc(p: Planners, spec, units, view):
+    from nomj.controllers.mpc import NOMPC
+
+    return NOMPC(p.main, fallback=p.fallback, **_mpc_options(spec, units, view))
+
+
+def _nlp_mpc(p: Planners, spec, units, view):
+    from nomj.controllers.mpc import NLPMPC
+
+    return NLPMPC(p.main, **_mpc_options(spec, units, view))
+
+
+def _maze_open_loop(p: Planners, spec, units, view):
+    from nomj.controllers.maze import MazeOpenLoop
+
+    return MazeOpenLoop(p.main, units, view)
+
+
+def _maze_replanner(p: Planners, spec, units, view):
+    from nomj.controllers.maze import MazeReplanner
+
+    return MazeReplanner(p.main, units, spec.replan_every, view, fallback=p.fallback, keep_better=spec.keep_better)
+
+
+#: (maze family?, controller) -> the controller's builder; ``EpisodeSpec.validate`` admits no other pair
+CONTROLLER_BUILDERS = {
+    (False, "open-loop"): _open_loop,
+    (False, "no-mpc"): _no_mpc,
+    (False, "no-mpc+nlp"): _no_mpc,  # with the NLP as safety layer
+    (False, "nlp-mpc"): _nlp_mpc,
+    (True, "open-loop"): _maze_open_loop,
+    (True, "no-mpc"): _maze_replanner,
+    (True, "no-mpc+nlp"): _maze_replanner,  # with the NLP for plans that cross a wall
+}
+
+
+def make_controller(spec: EpisodeSpec, units, planners: Planners | None = None):
+    """The controller of ``spec`` (prebuilt ``planners`` are reused, e.g. across a sweep's episodes)."""
+    planners = planners or make_planners(spec)
+    if spec.fault_injection in ("nan-plan", "solver-failure"):
+        planners = Planners(FaultyPlanner(planners.main, spec.fault_injection), planners.fallback)
+    return CONTROLLER_BUILDERS[(is_maze(spec), spec.controller)](planners, spec, units, planning_view(spec))
 
 
 def make_sensor(spec: EpisodeSpec):
@@ -194,7 +233,7 @@ def run(
     spec: EpisodeSpec,
     out_root="runs",
     progress: bool = True,
-    planner=None,
+    planners: Planners | None = None,
     write: bool = True,
     t_ref: float | None = None,
 ) -> EpisodeRun:
@@ -219,7 +258,7 @@ def run(
         lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0, lidar_range=spec.sensing_radius * units.length
     )
     scene = build_scene(task, units, options)
-    controller = make_controller(spec, units, planner)
+    controller = make_controller(spec, units, planners)
     max_time, t_ref = time_limit(spec, problem, task, t_ref)
     config = EpisodeConfig(
         control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance, seed=spec.seed

@@ -58,7 +58,7 @@ def draw_bumps(ax, bumps, t: float = 0.0, dims=(0, 1)):
     import matplotlib.patches as mp
 
     for b in bumps:
-        c = np.asarray(b.center) + (np.asarray(b.velocity) * t if b.velocity is not None else 0.0)
+        c = b.center_at(t)
         ax.add_patch(
             mp.Circle(c[list(dims)], DISC * b.sigma, color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.8, lw=0)
         )
@@ -237,23 +237,16 @@ def run_bumps_nb1(out: Path, full: bool = False, n_tasks: int | None = None, ste
 
 # ---- N_b = 2, 3 and the two-bump sweep ----------------------------------------------------------
 SWEEP_X0 = (0.95, 0.9)
-SWEEP_SIGMA = 0.07
-SWEEP_SEPARATIONS = tuple(np.round(np.linspace(0.0, 0.5, 11), 3))
+SWEEP_SIGMA = 0.05
+#: up to 0.4 apart: every centre stays inside the training box U([0.3, 0.6]^2)
+SWEEP_SEPARATIONS = tuple(np.round(np.linspace(0.0, 0.4, 11), 3))
+SWEEP_MIDDLE = 0.45
 
 
 def sweep_centers(s: float):
-    """Two centres ``s`` apart about (0.5, 0.5), across the start→origin diagonal."""
+    """Two centres ``s`` apart about (0.45, 0.45), across the start→origin diagonal."""
     d = np.array([1.0, -1.0]) / np.sqrt(2.0) * s / 2
-    return tuple(0.5 + d), tuple(0.5 - d)
-
-
-def operator_nb(problem, k: int, full: bool, steps: int | None):
-    """N_b = 2 at the default size: the shipped ``bumps2d-v1`` checkpoint; otherwise trained."""
-    if k == 2 and not full and steps is None:
-        from nomj.training import load_checkpoint, shipped_checkpoint
-
-        return load_checkpoint(shipped_checkpoint("bumps2d-v1"), family="bumps2d-v1")[1]
-    return operator_for(problem, full, N_PAPER, steps)
+    return tuple(SWEEP_MIDDLE + d), tuple(SWEEP_MIDDLE - d)
 
 
 def bumps2d_claims(between_no, between_ref, gaps: dict) -> list[Claim]:
@@ -264,7 +257,7 @@ def bumps2d_claims(between_no, between_ref, gaps: dict) -> list[Claim]:
             f"NO passes between at separation 0: {between_no[0]}, at the widest: {between_no[-1]}; "
             f"first between at s = {SWEEP_SEPARATIONS[between_no.index(True)] if True in between_no else '-'}",
             (not between_no[0]) and between_no[-1],
-            "two unit-height bumps, σ = 0.07, moved apart across the path",
+            "two unit-height bumps, σ = 0.05, moved apart across the path (centres inside the training box)",
         ),
         Claim(
             "the model identifies the shortest, lowest-energy passage",
@@ -285,7 +278,7 @@ def run_bumps_2d(out: Path, full: bool = False, n_tasks: int | None = None, step
     figures, gaps, ops = [], {}, {}
     for k in (2, 3):
         problem = make("bumps2d-v1", n_bumps=k)
-        ops[k] = operator_nb(problem, k, full, steps)
+        ops[k] = operator_for(problem, full, N_PAPER, steps)
         held = problem.sample_tasks(n_val, seed=525252 + k)
         no, ref = plans_of(problem, ops[k], held), nlp_references(problem, held)
         gaps[f"N_b = {k}"] = gap_summary(relative_gaps(no, ref))
@@ -329,7 +322,6 @@ def run_bumps_2d(out: Path, full: bool = False, n_tasks: int | None = None, step
             "between_ipopt": between_ref,
             "sweep_cost_no": [p.cost for p in no],
             "sweep_cost_ipopt": [p.cost for p in ref],
-            "operators": {"2": "shipped bumps2d-v1" if not full and steps is None else "trained", "3": "trained"},
             "training": recipe(full, N_PAPER, steps),
         },
     }
@@ -428,7 +420,7 @@ PROJECTIONS = (("XY", (0, 1)), ("YZ", (1, 2)), ("XZ", (0, 2)))
 def draw_spheres(ax, bumps, t: float = 0.0):
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 16), np.linspace(0, np.pi, 9))
     for b in bumps:
-        c = np.asarray(b.center) + (np.asarray(b.velocity) * t if b.velocity is not None else 0.0)
+        c = b.center_at(t)
         r = DISC * b.sigma
         ax.plot_surface(
             c[0] + r * np.cos(u) * np.sin(v),
@@ -481,9 +473,7 @@ def frozen_predictions(problem, task, plan, times=SNAPSHOTS) -> list[dict]:
             w_t=c.w_t,
             bump_normalization=c.bump_normalization,
         )
-        bumps = tuple(
-            Bump(tuple(np.asarray(b.center) + np.asarray(b.velocity) * k * dt), b.sigma, b.height) for b in task.bumps
-        )
+        bumps = tuple(Bump(tuple(b.center_at(k * dt)), b.sigma, b.height) for b in task.bumps)
         ref = nlp_references(frozen, [BumpsTask(tuple(plan.states[k]), bumps)])[0]
         u = torch.as_tensor(np.concatenate([plan.controls[:k], ref.controls]))[None]
         out.append(

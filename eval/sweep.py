@@ -66,20 +66,13 @@ class Job:
 
 
 # ---- what a worker runs ---------------------------------------------------------------------
-def _planner(spec):
-    """The planner(s) of a spec's controller, built once per worker process and reused."""
-    from .episodes import make_planner, planner_family
+def _planners(spec):
+    """The planners of a spec's controller, built once per worker process and reused."""
+    from .episodes import make_planners, planner_family, planner_kinds
 
-    kind = {
-        "no-mpc": ("operator",),
-        "nlp-mpc": ("ipopt",),
-        "no-mpc+nlp": ("operator", "ipopt"),
-        "open-loop": (spec.planner or "operator",),
-    }[spec.controller]
-    key = (planner_family(spec), spec.checkpoint, kind)
+    key = (planner_family(spec), spec.checkpoint, planner_kinds(spec))
     if key not in _PLANNERS:
-        built = tuple(make_planner(spec, k) for k in kind)
-        _PLANNERS[key] = built if len(built) > 1 else built[0]
+        _PLANNERS[key] = make_planners(spec)
     return _PLANNERS[key]
 
 
@@ -97,7 +90,7 @@ def episode_row(payload: dict) -> dict:
             spec,
             out_root=payload.get("video_root") or "runs",
             progress=False,
-            planner=_planner(spec),
+            planners=_planners(spec),
             write=bool(spec.video),
             t_ref=payload.get("t_ref"),
         )

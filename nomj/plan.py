@@ -47,10 +47,3 @@ class Plan:
         d["controls"] = np.asarray(self.controls).tolist()
         d["states"] = np.asarray(self.states).tolist()
         return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> Plan:
-        d = dict(d)
-        d["controls"] = np.asarray(d["controls"], dtype=float)
-        d["states"] = np.asarray(d["states"], dtype=float)
-        return cls(**d)

@@ -387,12 +387,3 @@ def evaluate_costs(problem: Problem, task: Task, plans: Sequence[Plan]) -> list[
     T = torch.tensor([p.horizon for p in plans], dtype=torch.float64) if problem.free_time else None
     with torch.inference_mode():
         return problem.cost(env, u, T).tolist()
-
-
-def solve_many(solver: NLPSolver, tasks: Sequence[Task], progress: bool = False, desc: str = "") -> list[Plan]:
-    it = tasks
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(tasks, desc=desc or solver.solver_name, leave=False)
-    return [solver.solve(t) for t in it]

@@ -205,7 +205,7 @@ def test_gymnasium_env_takes_the_scenario_spec():
 
 
 def test_plan_collision_check_and_safety_layer():
-    from nomj.controllers.mpc import SafeNOMPC, plan_collides
+    from nomj.controllers.mpc import NOMPC, plan_collides
 
     wall = Wall(0.4, 0.6, 0.45, 0.55)
     task = DeliveryTask((0.1, 0.5, 0.0, 0.0), (0.9, 0.5, 0.0, 0.0), (wall,))
@@ -221,7 +221,7 @@ def test_plan_collision_check_and_safety_layer():
     assert plan_collides(task, detour) is None
     assert plan_collides(DeliveryTask(task.x0, task.target, (), (Bump((0.5, 0.5), 0.02),)), through) == "ped_0"
     safe = _FixedPlanner(detour)
-    ctrl = SafeNOMPC(_FixedPlanner(through), fallback=safe)
+    ctrl = NOMPC(_FixedPlanner(through), fallback=safe)
     ctrl.reset(task)
     a = ctrl.act(
         Observation(

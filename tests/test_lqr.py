@@ -80,3 +80,17 @@ def test_paper_formula_is_wrong_and_ours_is_right():
     u_paper = zeta_p * (x0 * np.sinh(zeta_p * t) + eta * np.cosh(zeta_p * t))
     case = (x0, xi, q, r, lam)
     assert _fine_cost(optimal_control(t, *case), *case) < _fine_cost(u_paper, *case) - 1e-2
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_closed_form_state_integrates_its_control(case):
+    """x*(t) of the closed form is the integral of u*(t) from x0 (ẋ = u), and ends at the y* the
+    cost is evaluated at: a wrong ζ, η or clamp breaks one of the two."""
+    from nomj.problems.lqr import optimal_state
+
+    t = np.linspace(0.0, 1.0, 4001)
+    x = optimal_state(t, *case)
+    u = optimal_control(t, *case)
+    integral = case[0] + np.concatenate([[0.0], np.cumsum((u[1:] + u[:-1]) / 2 * np.diff(t))])
+    assert np.max(np.abs(x - integral)) < 1e-6
+    assert x[-1] == pytest.approx(closed_form(*case, 1.0)[2], abs=1e-9)

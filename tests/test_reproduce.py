@@ -131,7 +131,7 @@ def test_bump_geometry_helpers():
     assert rank_correlation([1, 2, 3], [5, 7, 9]) == pytest.approx(1.0)
     assert rank_correlation([1, 2, 3], [9, 7, 5]) == pytest.approx(-1.0)
     a, b = sweep_centers(0.2)
-    assert np.linalg.norm(np.subtract(a, b)) == pytest.approx(0.2) and np.mean([a, b], 0) == pytest.approx(0.5)
+    assert np.linalg.norm(np.subtract(a, b)) == pytest.approx(0.2) and np.mean([a, b], 0) == pytest.approx(0.45)
 
 
 def test_bump_verdicts_follow_the_numbers():

@@ -270,7 +270,7 @@ def _sq_norm(components):
     return sum(c**2 for c in components)
 
 
-def _env_barrier(problem, t, x, env, ops, dim: int, normalization: str, sharpness: float | None):
+def _env_barrier(t, x, env, ops, dim: int, normalization: str, sharpness: float | None):
     """Walls + bumps: the B(t, x) of every obstacle problem."""
     pts = ops.points(x)
     total = 0.0

@@ -116,7 +116,7 @@ class BumpsProblem(_QuadraticBarrierCost, Problem):
         return out
 
     def barrier(self, t, x, env, ops):
-        return _env_barrier(self, t, x, env, ops, self.config.dim, self.config.bump_normalization, None)
+        return _env_barrier(t, x, env, ops, self.config.dim, self.config.bump_normalization, None)
 
     def weights(self):
         return 1.0, 1.0, self.config.w_t

@@ -344,7 +344,7 @@ class DeliveryProblem(Problem):
         return out
 
     def barrier(self, t, x, env, ops):
-        return _env_barrier(self, t, x, env, ops, 2, self.config.bump_normalization, self.config.sharpness)
+        return _env_barrier(t, x, env, ops, 2, self.config.bump_normalization, self.config.sharpness)
 
     def integrand(self, t, x, u, env, ops):
         c = self.config

@@ -318,7 +318,7 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         return out
 
     def barrier(self, t, x, env, ops):
-        return _env_barrier(self, t, x, env, ops, 2, "density", self.config.sharpness)
+        return _env_barrier(t, x, env, ops, 2, "density", self.config.sharpness)
 
     def weights(self):
         return self.config.w_r, self.config.w_B, self.config.w_T

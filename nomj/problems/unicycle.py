@@ -95,7 +95,7 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
         return out
 
     def barrier(self, t, x, env, ops):
-        return _env_barrier(self, t, x, env, ops, 2, self.config.bump_normalization, None)
+        return _env_barrier(t, x, env, ops, 2, self.config.bump_normalization, None)
 
     def weights(self):
         return self.config.w_r, self.config.w_B, self.config.w_t

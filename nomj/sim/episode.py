@@ -37,8 +37,6 @@ from nomj.problems.tasks import Bump, Wall, task_from_dict
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
-TERMINATIONS = ("goal", "collision", "left_arena", "timeout", "nan", "fault")
-
 
 @dataclass(frozen=True)
 class EpisodeConfig:

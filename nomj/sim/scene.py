@@ -74,21 +74,10 @@ class Scene:
     lidar_sensors: tuple[int, ...] = ()
     nominal: dict = field(default_factory=dict)
 
-    def geom_kind(self, geom_id: int) -> str:
-        if geom_id in self.robot_geoms:
-            return "robot"
-        if geom_id in self._wall_set:
-            return "wall"
-        if geom_id in self._ped_set:
-            return "pedestrian"
-        return "floor" if geom_id == self._floor else "other"
-
     #: codes of :attr:`geom_kinds`
     KINDS = ("other", "robot", "wall", "pedestrian", "floor")
 
     def __post_init__(self):
-        self._wall_set = frozenset(self.wall_geoms)
-        self._ped_set = frozenset(self.pedestrian_geoms)
         self._floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
         kinds = np.zeros(self.model.ngeom, dtype=np.int8)
         kinds[list(self.robot_geoms)] = 1
