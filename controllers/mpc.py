@@ -35,12 +35,14 @@ import numpy as np
 
 from nomj.plan import Plan
 from nomj.problems import DeliveryTask
+from nomj.problems.delivery import T_MIN
+from nomj.problems.tasks import DISC_FACTOR
 from nomj.sim.episode import Action, Observation
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
 
 
-def shift_plan(plan: Plan, elapsed: float, min_horizon: float = 0.05) -> Plan:
+def shift_plan(plan: Plan, elapsed: float, min_horizon: float = T_MIN) -> Plan:
     """The tail of ``plan`` after ``elapsed`` (paper time), resampled on a grid of the same size."""
     n = len(plan.controls)
     elapsed = max(0.0, float(elapsed))
@@ -52,7 +54,7 @@ def shift_plan(plan: Plan, elapsed: float, min_horizon: float = 0.05) -> Plan:
     return Plan(controls=plan.controls[idx].copy(), states=states, horizon=horizon, source=plan.source)
 
 
-def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: float = 1.5) -> str | None:
+def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: float = DISC_FACTOR) -> str | None:
     """The first obstacle of the planner's view that the plan's predicted states enter, or None.
 
     The view's obstacles are already grown by the robot's radius, so the predicted states are
@@ -237,6 +239,10 @@ class MPCController:
         self.tracker = PlanTracker(plan, self.units, self.gains, t0=obs.t)
         return info
 
+    #: the terminal controller: forward speed ``min(gain · distance, max)`` (1/s, m/s), slowed by the
+    #: cosine of the bearing error, and turn rate ``gain · bearing`` (1/s)
+    terminal_speed_gain, terminal_speed_max, terminal_turn_gain = 0.8, 0.5, 2.5
+
     def terminal_command(self, obs: Observation) -> np.ndarray:
         """Drive straight at the target position: speed ∝ distance (capped), turn toward the bearing."""
         from nomj.sim.tracking import diff_drive_ik
@@ -245,8 +251,8 @@ class MPCController:
         tx, ty = np.asarray(obs.target[:2]) * self.units.length
         dist = float(np.hypot(tx - x, ty - y))
         bearing = (np.arctan2(ty - y, tx - x) - phi + np.pi) % (2 * np.pi) - np.pi
-        v = min(0.8 * dist, 0.5) * max(np.cos(bearing), 0.0)
-        return diff_drive_ik(v, 2.5 * bearing)
+        v = min(self.terminal_speed_gain * dist, self.terminal_speed_max) * max(np.cos(bearing), 0.0)
+        return diff_drive_ik(v, self.terminal_turn_gain * bearing)
 
     def act(self, obs: Observation) -> Action:
         if self.terminal_radius > 0 and np.hypot(*(obs.state[:2] - obs.target[:2])) <= self.terminal_radius:

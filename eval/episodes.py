@@ -411,7 +411,7 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
     rec = next(r for r in run.result.records if r.get("detections", {}).get("visible"))
     j = rec["detections"]["visible"][0]
     centre = np.asarray(rec["pedestrians"][j]) / L  # where it stood when seen (records keep SI positions)
-    radius = 1.5 * run.task.bumps[j].sigma  # the pedestrian's disc (scene builder's rule)
+    radius = run.task.bumps[j].disc_radius
 
     def clearance(plan) -> float:  # closest approach of the plan's predicted path, m (robot and pedestrian discs)
         xy = np.asarray(plan["states"])[:, :2]

@@ -14,6 +14,10 @@ from .spec import is_maze, planner_family, planning_view
 
 #: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
 MAZE_TIME_LIMIT = 120.0
+#: an episode may take this many times its reference time (T, or the NLP's T*) ...
+TIME_LIMIT_FACTOR = 1.5
+#: ... plus this, s: time to turn, accelerate and replan that the analytic optimum does not spend
+TIME_LIMIT_MARGIN_S = 20.0
 
 
 def default_time_limit(problem, units=None) -> float:
@@ -21,7 +25,7 @@ def default_time_limit(problem, units=None) -> float:
     from nomj.units import DEFAULT_UNITS
 
     units = units or DEFAULT_UNITS
-    return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * 1.5 + 20.0
+    return float(units.to_si_time(getattr(problem.config, "horizon", 2.5))) * TIME_LIMIT_FACTOR + TIME_LIMIT_MARGIN_S
 
 
 def reference_time(spec, task, solver=None) -> float | None:
@@ -47,7 +51,7 @@ def episode_time_limit(spec, t_ref: float | None) -> float:
     if spec.max_time:
         return spec.max_time
     default = default_time_limit(make(spec.family))
-    return max(default, 1.5 * t_ref + 20.0) if t_ref else default
+    return max(default, TIME_LIMIT_FACTOR * t_ref + TIME_LIMIT_MARGIN_S) if t_ref else default
 
 
 def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, float | None]:

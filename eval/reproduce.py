@@ -350,7 +350,7 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
             rec = recs.get(round(p["t"], 6), {})
             seen = set(rec.get("detections", {}).get("visible", []))
             for j, b in enumerate(ep.task.bumps):
-                ax.add_patch(plt.Circle(b.center, 1.5 * b.sigma, color="tab:red" if j in seen else "0.75"))
+                ax.add_patch(plt.Circle(b.center, b.disc_radius, color="tab:red" if j in seen else "0.75"))
             st = np.asarray(p["states"])
             ax.plot(*st[:, :2].T, color="tab:blue")
             ax.plot(*np.asarray(rec.get("state", st[0]))[:2], "ko", ms=4)

@@ -31,8 +31,6 @@ from .claims import plt as pyplot
 N_PAPER, N_PAPER_NB1 = 1600, 500
 #: a near-optimal plan: within this relative cost of the multi-start IPOPT reference
 NEAR_OPTIMAL = 0.05
-#: the paper draws each bump as a disc of 1.5 σ
-DISC = 1.5
 
 
 def recipe(full: bool, n: int, steps: int | None = None) -> dict:
@@ -60,7 +58,7 @@ def draw_bumps(ax, bumps, t: float = 0.0, dims=(0, 1)):
     for b in bumps:
         c = b.center_at(t)
         ax.add_patch(
-            mp.Circle(c[list(dims)], DISC * b.sigma, color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.8, lw=0)
+            mp.Circle(c[list(dims)], b.disc_radius, color=str(0.85 - 0.5 * min(b.height, 1.0)), alpha=0.8, lw=0)
         )
 
 
@@ -421,7 +419,7 @@ def draw_spheres(ax, bumps, t: float = 0.0):
     u, v = np.meshgrid(np.linspace(0, 2 * np.pi, 16), np.linspace(0, np.pi, 9))
     for b in bumps:
         c = b.center_at(t)
-        r = DISC * b.sigma
+        r = b.disc_radius
         ax.plot_surface(
             c[0] + r * np.cos(u) * np.sin(v),
             c[1] + r * np.sin(u) * np.sin(v),

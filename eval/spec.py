@@ -12,6 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from nomj.config import documented
+from nomj.problems.delivery import SENSING_RADIUS
+from nomj.problems.tasks import DISC_FACTOR
 from nomj.sim.physics import Disturbances, PhysicsParams
 
 CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
@@ -55,7 +57,7 @@ class EpisodeSpec:
     sensing: str = documented(
         "radius", "radius (paper, ‖c − x‖∞ ≤ R), lidar (rangefinder ring) or full (no sensing limit)"
     )
-    sensing_radius: float = documented(0.15, "R, paper units (1.5 m); lidar range too")
+    sensing_radius: float = documented(SENSING_RADIUS, "R, paper units (1.5 m); lidar range too")
     lidar_rays: int = documented(72, "lidar: number of rangefinders in the ring")
     lidar_noise: float = documented(0.0, "lidar: std of range noise, m")
     lidar_dropout: float = documented(0.0, "lidar: probability that a ray's return is dropped")
@@ -234,7 +236,7 @@ def planning_view(spec: EpisodeSpec):
 
     planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
     return functools.partial(
-        robot_view, pedestrian_height=planner.bump_height, pedestrian_margin=1.5 * (planner.sigma - truth.sigma)
+        robot_view, pedestrian_height=planner.bump_height, pedestrian_margin=DISC_FACTOR * (planner.sigma - truth.sigma)
     )
 
 

@@ -102,7 +102,12 @@ def video_fps(frames: int = 60, width: int = 640, height: int = 480) -> dict:
         er.frame(recs[0]["qpos"])  # warm-up (shader compilation)
         t0 = time.perf_counter()
         for i in idx:
-            er.frame(recs[i]["qpos"], path_xy=xy[: i + 1], plan_xy=plan_xy, target_xy=np.array(task.target[:2]) * 10)
+            er.frame(
+                recs[i]["qpos"],
+                path_xy=xy[: i + 1],
+                plan_xy=plan_xy,
+                target_xy=np.array(task.target[:2]) * scene.units.length,
+            )
         el = time.perf_counter() - t0
     return {"backend": backend, "frames": frames, "size": f"{width}x{height}", "fps": frames / el}
 

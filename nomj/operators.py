@@ -16,7 +16,7 @@ import math
 import torch
 from torch import nn
 
-from .problems import BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem, UnicycleProblem
+from .problems import T_MIN, BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem, UnicycleProblem
 
 
 # --------------------------------------------------------------------------------------------
@@ -168,7 +168,7 @@ class DeepSetsOperator(OperatorBase):
         time_mode: str = "query",
         out_scale: float = 1.0,
         free_time: bool = False,
-        t_min: float = 0.05,
+        t_min: float = T_MIN,
         u_bound: float = 0.0,
         time_scaled: bool = False,
     ):
@@ -339,7 +339,7 @@ class TerminalTimeNet(nn.Module):
     ``t_min`` is added after the softplus so that T stays bounded away from 0.
     """
 
-    def __init__(self, token_dim: int = 12, width: int = 32, t_min: float = 0.05):
+    def __init__(self, token_dim: int = 12, width: int = 32, t_min: float = T_MIN):
         super().__init__()
         self.net = mlp([token_dim, width, width, 1])
         self.t_min = t_min
@@ -387,7 +387,7 @@ class DeliveryOperator(OperatorBase):
         u_max: float = 10.0,
         a_max: float = 10.0,
         attention: str = "cross",
-        t_min: float = 0.05,
+        t_min: float = T_MIN,
         seed: int = 0,
     ):
         super().__init__(

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from .plan import Plan
-from .problems import LQRProblem, Problem, Task
+from .problems import T_MIN, LQRProblem, Problem, Task
 from .problems.ops import CasadiOps
 
 SOLVERS = ("ipopt", "fatrop")
@@ -41,7 +41,7 @@ class NLPSolver:
         problem: the family.
         solver: ``"ipopt"`` or ``"fatrop"``.
         max_bumps, max_walls: padding of the parameter vector; tasks with more items are rejected.
-        horizon_bounds: bounds on T (free-time problems; default ``(0.05, horizon_max)`` of the
+        horizon_bounds: bounds on T (free-time problems; default ``(T_MIN, horizon_max)`` of the
             family's config, 20 where it has none).
         options: extra solver options (merged over nomj's defaults).
     """
@@ -60,7 +60,7 @@ class NLPSolver:
         if not ca.has_nlpsol(solver):
             raise ValueError(f"solver: casadi has no {solver!r} plugin in this installation")
         self.problem, self.solver_name = problem, solver
-        self.horizon_bounds = horizon_bounds or (0.05, float(getattr(problem.config, "horizon_max", 20.0)))
+        self.horizon_bounds = horizon_bounds or (T_MIN, float(getattr(problem.config, "horizon_max", 20.0)))
         template = problem.sample(np.random.default_rng(0))
         n_b = (
             max_bumps

@@ -8,7 +8,7 @@ the versioned families in :mod:`.registry`.
 
 from .base import Problem, config_help
 from .bumps import BumpsConfig, BumpsProblem
-from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
+from .delivery import DELIVERY_WALLS, ROOM_WALLS, SENSING_RADIUS, T_MIN, DeliveryConfig, DeliveryProblem
 from .dynamics import UNICYCLE, Dynamics, single_integrator, single_integrator_dynamics, unicycle
 from .lqr import LQRConfig, LQRProblem
 from .maze import Maze, MazeConfig, MazeProblem, generate_maze, grid_to_walls, walls_to_grid

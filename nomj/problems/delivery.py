@@ -12,11 +12,16 @@ from nomj.config import documented
 from .barriers import BUMP_NORMALIZATIONS
 from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm
 from .dynamics import UNICYCLE
-from .tasks import Bump, DeliveryTask, Wall
+from .tasks import DISC_FACTOR, Bump, DeliveryTask, Wall
 
 # --------------------------------------------------------------------------------------------
 # Free-terminal-time delivery (paper §MPC, eq. free_time_loss, Appendix D)
 # --------------------------------------------------------------------------------------------
+#: The paper's sensing range R (§MPC): a pedestrian is visible when ``‖c − x‖∞ ≤ R``, paper units (1.5 m).
+SENSING_RADIUS = 0.15
+#: The shortest terminal time a free-time plan may have, paper units (1 s): the NLP's lower bound
+#: on T, the operators' floor on their predicted T, and where a shifted plan's remaining time stops.
+T_MIN = 0.05
 #: Appendix D's three fixed walls, read as [x_left, x_right, y_bottom, y_top].
 DELIVERY_WALLS = ((0.1, 0.25, 0.4, 0.43), (0.5, 0.7, 0.67, 0.7), (0.6, 0.63, 0.2, 0.3))
 #: Thickness of the room's boundary walls inside the unit square, paper units (0.2 m).
@@ -77,7 +82,7 @@ class DeliveryConfig:
         "pedestrian is visible only when it is near (0 = the paper's placement)",
     )
     near_start_radius: float = documented(
-        0.15, "half-width of the box around the start for near-start pedestrians (the sensing range R)"
+        SENSING_RADIUS, "half-width of the box around the start for near-start pedestrians (the sensing range R)"
     )
     near_start_placement: str = documented(
         "box",
@@ -236,20 +241,23 @@ class DeliveryProblem(Problem):
                 near = rng.uniform() < c.near_start
                 for attempt in range(10_000):
                     if near and c.near_start_placement == "ahead" and attempt < 200:  # on the way (else: box)
-                        d = rng.uniform(1.5 * c.sigma, c.near_start_radius)
+                        d = rng.uniform(DISC_FACTOR * c.sigma, c.near_start_radius)
                         center = (
                             start
                             + d * heading
                             + rng.uniform(-c.path_offset, c.path_offset) * np.array([-heading[1], heading[0]])
                         )
-                        ok = bool(np.all((center >= 0) & (center <= 1))) and np.hypot(*(center - goal)) > 1.5 * c.sigma
+                        ok = (
+                            bool(np.all((center >= 0) & (center <= 1)))
+                            and np.hypot(*(center - goal)) > DISC_FACTOR * c.sigma
+                        )
                     elif near:
                         center = start + rng.uniform(-c.near_start_radius, c.near_start_radius, 2)
                         ok = bool(np.all((center >= 0) & (center <= 1)))
                     else:
                         center = rng.uniform(c.center_low, c.center_high, 2)
                         ok = True
-                    if ok and not self.overlaps_wall(center) and np.hypot(*(center - start)) > 1.5 * c.sigma:
+                    if ok and not self.overlaps_wall(center) and np.hypot(*(center - start)) > DISC_FACTOR * c.sigma:
                         break
                 else:
                     raise RuntimeError("delivery sampler: no pedestrian position clear of the walls and the start")

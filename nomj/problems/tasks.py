@@ -51,6 +51,11 @@ def _check_scalar(name: str, value, positive: bool = False, nonneg: bool = False
     return v
 
 
+#: A bump is drawn, sensed and collided with as a disc of ``DISC_FACTOR · σ`` (the radius at which
+#: the paper draws its bumps): nomj's pedestrians are that disc.
+DISC_FACTOR = 1.5
+
+
 @dataclass(frozen=True)
 class Bump:
     """One Gaussian bump ("pedestrian"): centre ``c`` at t = 0, std ``σ``, height ``h``, velocity ``v``."""
@@ -66,6 +71,11 @@ class Bump:
         height = _check_scalar(f"{name}.height", self.height, nonneg=True)
         velocity = None if self.velocity is None else _check_vector(f"{name}.velocity", self.velocity, dim)
         return Bump(center, sigma, height, velocity)
+
+    @property
+    def disc_radius(self) -> float:
+        """Radius of the bump's disc (a pedestrian's body), ``DISC_FACTOR · σ``."""
+        return DISC_FACTOR * self.sigma
 
     def center_at(self, t: float) -> np.ndarray:
         c = np.asarray(self.center)

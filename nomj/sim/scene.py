@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 import nomj.scenes
-from nomj.problems.tasks import Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall, replace_validated
+from nomj.problems.tasks import DISC_FACTOR, Bump, DeliveryTask, MazeTask, Task, UnicycleTask, Wall, replace_validated
 from nomj.units import DEFAULT_UNITS, Units
 
 #: The MJCF assets (the top-level ``scenes/`` folder, installed as ``nomj.scenes``).
@@ -46,7 +46,7 @@ PEDESTRIAN_HEIGHT = 1.7
 class SceneOptions:
     """Options of the scene builder."""
 
-    pedestrian_radius_factor: float = 1.5
+    pedestrian_radius_factor: float = DISC_FACTOR
     arena_margin: float = 0.1
     lidar_rays: int = 0
     lidar_range: float = 2.0
@@ -128,7 +128,7 @@ def check_start_and_target(task: Task, units: Units = DEFAULT_UNITS) -> None:
                 )
     if footprint:
         for j, b in enumerate(bumps):
-            if np.hypot(*(np.asarray(b.center) - x0[:2])) < 1.5 * b.sigma + r:
+            if np.hypot(*(np.asarray(b.center) - x0[:2])) < b.disc_radius + r:
                 raise ValueError(f"task.x0: the robot would start inside pedestrian bumps[{j}] at {b.center}")
 
 
@@ -265,7 +265,7 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
 def inflate_task(
     task: Task,
     margin: float,
-    pedestrian_radius_factor: float = 1.5,
+    pedestrian_radius_factor: float = DISC_FACTOR,
     pedestrian_margin: float | None = None,
     pedestrian_height: float | None = None,
 ):

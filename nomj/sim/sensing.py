@@ -20,7 +20,8 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
-from nomj.problems.tasks import Bump
+from nomj.problems.delivery import SENSING_RADIUS
+from nomj.problems.tasks import DISC_FACTOR, Bump
 
 from .scene import Scene
 
@@ -40,7 +41,7 @@ class RadiusSensor:
 
     kind = "radius"
 
-    def __init__(self, radius: float = 0.15):
+    def __init__(self, radius: float = SENSING_RADIUS):
         if not radius > 0:
             raise ValueError(f"sensing radius: must be > 0, got {radius!r}")
         self.radius = radius
@@ -118,7 +119,7 @@ class LidarSensor:
         wall_tolerance: float = 0.05,
         ground_height: float = 0.05,
         assumed_sigma: float = 0.02,
-        pedestrian_radius_factor: float = 1.5,
+        pedestrian_radius_factor: float = DISC_FACTOR,
         seed: int = 0,
     ):
         if not (np.isfinite(noise) and noise >= 0):
