@@ -23,8 +23,7 @@ import numpy as np
 import torch
 
 from nomj.plan import Plan
-from nomj.problems import LQRProblem, Problem
-from nomj.problems.lqr import optimal_control
+from nomj.problems import Problem
 from nomj.solvers import NLPSolver
 
 
@@ -112,10 +111,8 @@ def time_operator(problem: Problem, operator, tasks, repeats: int = 3, batch: in
 
 
 def reference_controls(problem: Problem, task, plan_ref: Plan | None) -> np.ndarray:
-    if isinstance(problem, LQRProblem):
-        t = np.arange(problem.n_steps) * problem.config.horizon / problem.n_steps
-        return optimal_control(t, task.x0, task.xi, task.q, task.r, task.lam, problem.config.horizon)[:, None]
-    return plan_ref.controls
+    exact = problem.closed_form_controls(task)
+    return exact if exact is not None else plan_ref.controls
 
 
 def terminal_error(problem: Problem, task, plan: Plan) -> float:
@@ -162,14 +159,14 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
     ref_plans = methods.get(reference) if reference else None
     errs = []
     for i, (task, plan) in enumerate(zip(tasks, no_plans)):
-        if isinstance(problem, LQRProblem) or ref_plans is not None:
+        if problem.closed_form_controls(task) is not None or ref_plans is not None:
             u_ref = reference_controls(problem, task, ref_plans[i] if ref_plans else None)
             errs.append(np.linalg.norm(plan.controls - u_ref) / max(np.linalg.norm(u_ref), 1e-12))
     if errs:
         out["no_relative_control_error"] = {
             "mean": float(np.mean(errs)),
             "median": float(np.median(errs)),
-            "vs": "closed form" if isinstance(problem, LQRProblem) else reference,
+            "vs": "closed form" if problem.closed_form_controls(tasks[0]) is not None else reference,
         }
     return out
 
@@ -205,7 +202,7 @@ def bench_solve(
         it = tqdm(tasks, desc=f"{name} (zero init)", leave=False, disable=not progress)
         methods[name] = [solver.solve(t) for t in it]
     reference = None
-    if multistart and not isinstance(problem, LQRProblem):
+    if multistart and problem.closed_form_controls(tasks[0]) is None:  # the closed form is the reference
         solver = NLPSolver(problem, "ipopt")
         it = tqdm(tasks, desc=f"ipopt multi-start x{multistart}", leave=False, disable=not progress)
         reference = f"ipopt-multistart{multistart}"

@@ -16,61 +16,23 @@ import math
 import torch
 from torch import nn
 
-from .problems import T_MIN, BumpsProblem, DeliveryProblem, LQRProblem, MazeProblem, Problem, UnicycleProblem
+from .problems import T_MIN, Problem
 
 
 # --------------------------------------------------------------------------------------------
 # Features
 # --------------------------------------------------------------------------------------------
 def featurize(problem: Problem, env: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Tokens, mask and global features of an environment batch.
-
-    * bumps: token ``B̂_j = [c_j, h_j, σ_j²]`` (the paper's §Numerics), plus ``v_j`` when moving;
-      global ``x0``;
-    * unicycle: token ``[c_j, h_j, σ_j²]``; global ``[x0, target]``;
-    * maze: token ``[x_left, x_right, y_bottom, y_top]`` per wall rectangle; no global (start and
-      target are fixed, as in the paper); free-start mazes (``start='free'``): global ``x0``;
-    * delivery: the 12-d token of Appendix D for every wall and visible pedestrian
-      ``[centre (2), width, height, x0 (4), target (4)]`` (a pedestrian's width and height are
-      ``4σ``, its 2σ-disc); global ``[x0, target]``. The heading enters as ``(cos φ, sin φ)``
-      nowhere: the paper feeds raw states and so does nomj;
-    * LQR: no token; global ``[x0, ξ, q, r]``.
-    """
-    B = env["x0"].shape[0]
-    dev, dt = env["x0"].device, env["x0"].dtype
-    empty = (torch.zeros(B, 0, 1, device=dev, dtype=dt), torch.zeros(B, 0, device=dev, dtype=dt))
-    if isinstance(problem, LQRProblem):
-        tok, mask = empty
-        return tok, mask, env["lqr"][:, :4]
-    if isinstance(problem, MazeProblem):  # free-start mazes (v2) also see x0; the target is fixed
-        glob = env["x0"] if problem.config.start == "free" else torch.zeros(B, 0, device=dev, dtype=dt)
-        return env["wall"], env["wall_w"], glob
-    if isinstance(problem, (BumpsProblem, UnicycleProblem)):
-        parts = [env["bump_c"], env["bump_h"].unsqueeze(-1), env["bump_sigma"].unsqueeze(-1) ** 2]
-        if "bump_v" in env:
-            parts.append(env["bump_v"])
-        glob = env["x0"] if isinstance(problem, BumpsProblem) else torch.cat([env["x0"], env["target"]], -1)
-        return torch.cat(parts, -1), env["bump_mask"], glob
-    if isinstance(problem, DeliveryProblem):
-        w = env["wall"]
-        wall_geom = torch.stack(
-            [(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2, w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1
-        )
-        s4 = 4.0 * env["bump_sigma"].unsqueeze(-1)
-        bump_geom = torch.cat([env["bump_c"], s4, s4], -1)
-        geom = torch.cat([wall_geom, bump_geom], 1)
-        states = torch.cat([env["x0"], env["target"]], -1)
-        tok = torch.cat([geom, states.unsqueeze(1).expand(-1, geom.shape[1], -1)], -1)
-        mask = torch.cat([env["wall_w"], env["bump_mask"]], 1)
-        return tok, mask, states
-    raise TypeError(f"no featurizer for {type(problem).__name__}")
+    """Tokens, mask and global features of an environment batch: what the family says it gives
+    its operators (:meth:`nomj.problems.Problem.features`)."""
+    return problem.features(env)
 
 
 def feature_dims(problem: Problem) -> tuple[int, int]:
     """``(token_dim, global_dim)`` of :func:`featurize` for a problem."""
     env = problem.tensors(problem.sample_tasks(1, seed=0))
     tok, _, glob = featurize(problem, env)
-    return (0 if isinstance(problem, LQRProblem) else tok.shape[-1]), glob.shape[-1]
+    return (tok.shape[-1] if problem.has_tokens else 0), glob.shape[-1]
 
 
 def mlp(sizes: list[int], final_activation: bool = False) -> nn.Sequential:
@@ -466,56 +428,11 @@ def build_operator(spec: dict) -> OperatorBase:
 
 
 def default_operator(problem: Problem, **overrides) -> OperatorBase:
-    """The operator nomj uses for a family, sized after the paper's Table ``hyper``.
-
-    Bumps: g1 and g2 with 2 layers of 200. Unicycle: the table's 300 wide, 4 + 2 layers. Maze:
-    Appendix C. LQR: a 3-layer 64-wide g1 (no obstacles). Every family uses ``time_mode="grid"``
-    by default except the maze operator (Fourier time, as the paper).
-
-    Delivery: ``architecture="deepsets"`` (default) — a DeepSets grid operator with a terminal-time
-    output and time-scaled controls (g2: 2 x 128 over the 12-d tokens, g1: 4 x 256 -> 80 x 2
-    controls + T); ``architecture="attention"`` — Appendix D's ControlNet + TerminalTimeNet
-    (:class:`DeliveryOperator`). nomj departs from Appendix D here because of what it measured on
-    2 CPU cores (issue 5): the DeepSets form trains ~6x more steps per second (30 vs ~5 at batch
-    128) and plans in 0.2 ms instead of 0.7 ms at batch 1. In closed loop (analytic model, 100
-    tasks) the DeepSets form reached 70 % success without wall collisions after 7 minutes of
-    training, the attention form 65 % with 33 % wall collisions after ~75 minutes — on different
-    start distributions (mixed / free), so that comparison mixes architecture and data; the
-    shipped DeepSets operator (30 minutes, delivery-robot-v2) reaches 99 %. The attention form was
-    not retrained on delivery-robot-v2.
-    """
+    """The operator nomj uses for a family: the class and size the family names
+    (:meth:`nomj.problems.Problem.operator_recipe`; ``architecture=`` picks among a family's
+    forms), sized to its features; ``overrides`` replace constructor arguments."""
+    name, kw = problem.operator_recipe(overrides.pop("architecture", None))
     tok_dim, glob_dim = feature_dims(problem)
-    n, nu = problem.n_steps, problem.nu
-    if isinstance(problem, MazeProblem):
-        kw = dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n)
-        kw.update(overrides)
-        return MazeOperator(**kw)
-    if isinstance(problem, DeliveryProblem):
-        kw = dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n)
-        architecture = overrides.pop("architecture", "deepsets")
-        if architecture not in ("deepsets", "attention"):
-            raise ValueError(f"architecture: must be 'deepsets' or 'attention', got {architecture!r}")
-        if architecture == "deepsets":
-            kw.update(
-                enc_width=128,
-                enc_layers=2,
-                head_width=256,
-                head_layers=4,
-                time_mode="grid",
-                free_time=True,
-                u_bound=10.0,
-                time_scaled=True,
-            )
-            kw.update(overrides)
-            return DeepSetsOperator(**kw)
-        kw.update(overrides)
-        return DeliveryOperator(**kw)
-    if isinstance(problem, UnicycleProblem):
-        kw = dict(enc_width=300, enc_layers=2, head_width=300, head_layers=4)
-    elif isinstance(problem, LQRProblem):
-        kw = dict(enc_layers=0, head_width=64, head_layers=3)
-    else:
-        kw = dict(enc_width=200, enc_layers=2, head_width=200, head_layers=2)
-    kw.update(dict(token_dim=tok_dim, global_dim=glob_dim, nu=nu, n_steps=n, time_mode="grid"))
+    kw = {"token_dim": tok_dim, "global_dim": glob_dim, "nu": problem.nu, "n_steps": problem.n_steps, **kw}
     kw.update(overrides)
-    return DeepSetsOperator(**kw)
+    return OPERATORS[name](**kw)

@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from .plan import Plan
-from .problems import T_MIN, LQRProblem, Problem, Task
+from .problems import T_MIN, Problem, Task
 from .problems.ops import CasadiOps
 
 SOLVERS = ("ipopt", "fatrop")
@@ -85,7 +85,7 @@ class NLPSolver:
         env = p.casadi_env(self._template, sym=ca.MX)
         self._keys = list(env)
         P = ca.vertcat(*[ca.vec(env[k]) for k in self._keys])
-        lqr = isinstance(p, LQRProblem)
+        lqr = p.terminal_slack
 
         w, lbw, ubw, g, lbg, ubg, equality = [], [], [], [], [], [], []
         Xs, Us, Ts = [], [], []
@@ -205,9 +205,7 @@ class NLPSolver:
         u = np.zeros((N, p.nu)) if controls is None else np.asarray(controls, float).reshape(N, p.nu)
         x0 = p.arrays([task])["x0"][0]
         states = p.dynamics.rollout_numpy(x0, u, T / N) if controls is not None else np.tile(x0, (N + 1, 1))
-        slack = 0.0
-        if isinstance(p, LQRProblem):
-            slack = abs(states[-1, 0] - task.xi)
+        slack = p.slack_guess(task, states)
         return self._pack(states, u, T, slack)
 
     def has_route_guess(self, task: Task) -> bool:

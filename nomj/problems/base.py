@@ -87,6 +87,32 @@ class Problem:
         """d: free scalars of the sampled initial/target state (0 when fixed)."""
         raise NotImplementedError
 
+    # ---- what the operators and the NLP need of a family --------------------------------------
+    #: whether the operator sees per-obstacle tokens (False: the global vector alone, LQR)
+    has_tokens = True
+
+    def features(self, env: dict):
+        """``(tokens (B, M, F), mask (B, M), global (B, G))`` the operators consume."""
+        raise NotImplementedError
+
+    def operator_recipe(self, architecture: str | None = None) -> tuple[str, dict]:
+        """The default operator of the family: its class name in :data:`nomj.operators.OPERATORS`
+        and its size (the paper's Table ``hyper``: g1 and g2 with 2 layers of 200 for the bumps)."""
+        if architecture is not None:
+            raise ValueError(f"architecture: {self.family_id} has one operator architecture, got {architecture!r}")
+        return "DeepSetsOperator", dict(enc_width=200, enc_layers=2, head_width=200, head_layers=2, time_mode="grid")
+
+    def closed_form_controls(self, task) -> np.ndarray | None:
+        """The exact optimal controls ``(N, nu)`` where the family has a closed form, else None."""
+        return None
+
+    #: the NLP carries a slack for a non-smooth terminal term (LQR's ``λ|x_N − ξ|``)
+    terminal_slack = False
+
+    def slack_guess(self, task, states) -> float:
+        """Initial value of that slack for the Euler states of an initial guess."""
+        return 0.0
+
     def validate_config(self):
         c = self.config
         _check_types(c)
@@ -264,6 +290,14 @@ def _pad_walls(tasks, max_walls: int | None) -> dict[str, np.ndarray]:
             w[i, j] = wall.as_tuple()
             wt[i, j] = 1.0
     return {"wall": w, "wall_w": wt}
+
+
+def _bump_tokens(env):
+    """``[c_j, h_j, σ_j²]`` per bump, plus ``v_j`` for moving bumps."""
+    parts = [env["bump_c"], env["bump_h"].unsqueeze(-1), env["bump_sigma"].unsqueeze(-1) ** 2]
+    if "bump_v" in env:
+        parts.append(env["bump_v"])
+    return torch.cat(parts, -1)
 
 
 def _sq_norm(components):

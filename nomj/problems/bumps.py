@@ -9,7 +9,7 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
+from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
 from .dynamics import single_integrator_dynamics
 from .tasks import Bump, BumpsTask
 
@@ -53,6 +53,10 @@ class BumpsProblem(_QuadraticBarrierCost, Problem):
     """
 
     task_type = BumpsTask
+
+    def features(self, env):
+        """Token ``B̂_j = [c_j, h_j, σ_j²]`` (the paper's §Numerics), plus ``v_j`` when moving; global ``x0``."""
+        return _bump_tokens(env), env["bump_mask"], env["x0"]
 
     def __init__(self, family_id, config: BumpsConfig):
         self.dynamics = single_integrator_dynamics(config.dim)

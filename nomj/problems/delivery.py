@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from nomj.config import documented
 
@@ -165,6 +166,40 @@ class DeliveryProblem(Problem):
     """
 
     task_type = DeliveryTask
+
+    def features(self, env):
+        """Appendix D's 12-d token for every wall and visible pedestrian, ``[centre (2), width,
+        height, x0 (4), target (4)]`` (a pedestrian is its 4σ box); global ``[x0, target]``."""
+        w = env["wall"]
+        wall_geom = torch.stack(
+            [(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2, w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1
+        )
+        s4 = 4.0 * env["bump_sigma"].unsqueeze(-1)
+        geom = torch.cat([wall_geom, torch.cat([env["bump_c"], s4, s4], -1)], 1)
+        states = torch.cat([env["x0"], env["target"]], -1)
+        tok = torch.cat([geom, states.unsqueeze(1).expand(-1, geom.shape[1], -1)], -1)
+        return tok, torch.cat([env["wall_w"], env["bump_mask"]], 1), states
+
+    def operator_recipe(self, architecture=None):
+        """``"deepsets"`` (default): a DeepSets grid operator with a terminal-time output and
+        time-scaled controls (g2: 2 x 128, g1: 4 x 256); ``"attention"``: Appendix D's ControlNet +
+        TerminalTimeNet. Why nomj departs from Appendix D: README, departures."""
+        architecture = architecture or "deepsets"
+        if architecture == "attention":
+            return "DeliveryOperator", {}
+        if architecture != "deepsets":
+            raise ValueError(f"architecture: must be 'deepsets' or 'attention', got {architecture!r}")
+        return "DeepSetsOperator", dict(
+            enc_width=128,
+            enc_layers=2,
+            head_width=256,
+            head_layers=4,
+            time_mode="grid",
+            free_time=True,
+            u_bound=10.0,
+            time_scaled=True,
+        )
+
     dynamics = UNICYCLE
     free_time = True
 

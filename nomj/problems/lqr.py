@@ -107,6 +107,26 @@ class LQRProblem(Problem):
     """
 
     task_type = LQRTask
+    has_tokens = False
+    terminal_slack = True
+
+    def features(self, env):
+        """No token; global ``[x0, ξ, q, r]``."""
+        B = env["x0"].shape[0]
+        return env["x0"].new_zeros(B, 0, 1), env["x0"].new_zeros(B, 0), env["lqr"][:, :4]
+
+    def operator_recipe(self, architecture=None):
+        """No obstacles: a 3-layer, 64-wide g1."""
+        super().operator_recipe(architecture)
+        return "DeepSetsOperator", dict(enc_layers=0, head_width=64, head_layers=3, time_mode="grid")
+
+    def closed_form_controls(self, task):
+        t = np.arange(self.n_steps) * self.config.horizon / self.n_steps
+        return optimal_control(t, task.x0, task.xi, task.q, task.r, task.lam, self.config.horizon)[:, None]
+
+    def slack_guess(self, task, states):
+        return abs(float(states[-1, 0]) - task.xi)
+
     dynamics = single_integrator_dynamics(1)
 
     def validate_config(self):

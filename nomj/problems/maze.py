@@ -259,6 +259,19 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
     """
 
     task_type = MazeTask
+
+    def features(self, env):
+        """Token ``[x_left, x_right, y_bottom, y_top]`` per wall; no global (start and target are
+        fixed, as in the paper), except free-start mazes (``start='free'``): global ``x0``."""
+        B = env["x0"].shape[0]
+        glob = env["x0"] if self.config.start == "free" else env["x0"].new_zeros(B, 0)
+        return env["wall"], env["wall_w"], glob
+
+    def operator_recipe(self, architecture=None):
+        """Appendix C: Fourier time features and self-attention over the walls."""
+        super().operator_recipe(architecture)
+        return "MazeOperator", {}
+
     dynamics = single_integrator_dynamics(2)
 
     def validate_config(self):

@@ -6,11 +6,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
+from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
 from .dynamics import UNICYCLE
 from .tasks import Bump, UnicycleTask
 
@@ -53,6 +54,16 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
     """
 
     task_type = UnicycleTask
+
+    def features(self, env):
+        """Token ``[c_j, h_j, σ_j²]``; global ``[x0, target]``."""
+        return _bump_tokens(env), env["bump_mask"], torch.cat([env["x0"], env["target"]], -1)
+
+    def operator_recipe(self, architecture=None):
+        """Table ``hyper``'s unicycle column: 300 wide, 4 + 2 layers."""
+        super().operator_recipe(architecture)
+        return "DeepSetsOperator", dict(enc_width=300, enc_layers=2, head_width=300, head_layers=4, time_mode="grid")
+
     dynamics = UNICYCLE
 
     def validate_config(self):
