@@ -114,12 +114,8 @@ class Problem:
         return 0.0
 
     def validate_config(self):
-        c = self.config
-        _check_types(c)
-        if not isinstance(c.n_steps, int) or c.n_steps < 1:
-            raise ValueError(f"n_steps: must be a positive integer, got {c.n_steps!r}")
-        if hasattr(c, "horizon") and not (math.isfinite(c.horizon) and c.horizon > 0):
-            raise ValueError(f"horizon: must be > 0, got {c.horizon!r}")
+        """The config validates itself (``config.validate()``, also run at its construction)."""
+        self.config.validate()
 
     def __repr__(self):
         return f"{type(self).__name__}({self.family_id!r}, {self.config})"
@@ -325,6 +321,15 @@ def _env_barrier(t, x, env, ops, dim: int, normalization: str, sharpness: float 
         bounds = [ops.item(env["wall"], i) for i in range(4)]
         total = total + rectangle_walls(pts, *bounds, ops.item(env["wall_w"]), sharpness, ops)
     return total
+
+
+def check_common(c) -> None:
+    """The checks every family's config shares: field types, ``n_steps``, ``horizon``."""
+    _check_types(c)
+    if not isinstance(c.n_steps, int) or c.n_steps < 1:
+        raise ValueError(f"n_steps: must be a positive integer, got {c.n_steps!r}")
+    if hasattr(c, "horizon") and not (math.isfinite(c.horizon) and c.horizon > 0):
+        raise ValueError(f"horizon: must be > 0, got {c.horizon!r}")
 
 
 def _check_types(config) -> None:

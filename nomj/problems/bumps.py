@@ -9,7 +9,7 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
+from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost, check_common
 from .dynamics import single_integrator_dynamics
 from .tasks import Bump, BumpsTask
 
@@ -39,6 +39,23 @@ class BumpsConfig:
     )
     bump_normalization: str = documented("density", "'density' (paper eq. gauss) or 'peak' (peak-1 bumps)")
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError naming the first bad field."""
+        check_common(self)
+        c = self
+        if c.dim not in (2, 3):
+            raise ValueError(f"dim: must be 2 or 3, got {c.dim!r}")
+        if not isinstance(c.n_bumps, int) or c.n_bumps < 0:
+            raise ValueError(f"n_bumps: must be a non-negative integer, got {c.n_bumps!r}")
+        _check_fields(c, positive=("sigma_low", "sigma_high"), nonneg=("w_t", "speed", "height_low"))
+        if c.start not in ("l-shape", "box") or (c.start == "l-shape" and c.dim != 2):
+            raise ValueError(f"start: must be 'box' or (2D only) 'l-shape', got {c.start!r}")
+        if c.bump_normalization not in BUMP_NORMALIZATIONS:
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
+
 
 class BumpsProblem(_QuadraticBarrierCost, Problem):
     """Single integrator among Gaussian bumps (paper eqs. ``Loss_gauss``, ``gauss``, ``moving_gauss``).
@@ -61,19 +78,6 @@ class BumpsProblem(_QuadraticBarrierCost, Problem):
     def __init__(self, family_id, config: BumpsConfig):
         self.dynamics = single_integrator_dynamics(config.dim)
         super().__init__(family_id, config)
-
-    def validate_config(self):
-        super().validate_config()
-        c = self.config
-        if c.dim not in (2, 3):
-            raise ValueError(f"dim: must be 2 or 3, got {c.dim!r}")
-        if not isinstance(c.n_bumps, int) or c.n_bumps < 0:
-            raise ValueError(f"n_bumps: must be a non-negative integer, got {c.n_bumps!r}")
-        _check_fields(c, positive=("sigma_low", "sigma_high"), nonneg=("w_t", "speed", "height_low"))
-        if c.start not in ("l-shape", "box") or (c.start == "l-shape" and c.dim != 2):
-            raise ValueError(f"start: must be 'box' or (2D only) 'l-shape', got {c.start!r}")
-        if c.bump_normalization not in BUMP_NORMALIZATIONS:
-            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
 
     @property
     def intrinsic_dim(self) -> int:

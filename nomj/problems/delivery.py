@@ -11,7 +11,7 @@ import torch
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm
+from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm, check_common
 from .dynamics import UNICYCLE
 from .tasks import DISC_FACTOR, Bump, DeliveryTask, Wall
 
@@ -142,6 +142,51 @@ class DeliveryConfig:
     free_low: float = documented(0.0, "'free' starts: (x, y) ~ U([free_low, free_high]^2) away from obstacles")
     free_high: float = documented(1.0, "upper end of the 'free' start square")
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError naming the first bad field."""
+        check_common(self)
+        c = self
+        for i, w in enumerate(c.walls):
+            Wall(*w).validated(f"walls[{i}]")
+        if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
+            raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
+        _check_fields(
+            c,
+            positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
+            nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"),
+        )
+        if c.bump_normalization not in BUMP_NORMALIZATIONS:
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
+        if c.start_region not in ("box", "free", "mixed"):
+            raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
+        if c.near_start_placement not in ("box", "ahead"):
+            raise ValueError(f"near_start_placement: must be 'box' or 'ahead', got {c.near_start_placement!r}")
+        if c.pedestrian_placement not in ("box", "path"):
+            raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
+        if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
+            raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
+        _check_fields(
+            c,
+            nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
+            unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"),
+        )
+        if not c.path_fraction_low <= c.path_fraction_high:
+            raise ValueError(
+                f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, got {c.path_fraction_low}"
+            )
+        if not c.free_low < c.free_high:
+            raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
+        _check_fields(c, unit_interval=("near_start",))
+        for lo, hi in (("start_low", "start_high"), ("goal_low", "goal_high")):
+            a, b = getattr(c, lo), getattr(c, hi)
+            if not all(0 <= x <= 1 for x in (*a, *b)):
+                raise ValueError(f"{lo}/{hi}: must lie in the unit square [0, 1]^2, got {a} / {b}")
+            if not all(x <= y for x, y in zip(a, b)):
+                raise ValueError(f"{lo}: must be <= {hi} = {b} componentwise, got {a}")
+
 
 class DeliveryProblem(Problem):
     """Free-terminal-time unicycle delivery (paper eq. ``free_time_loss``, Appendix D).
@@ -202,47 +247,6 @@ class DeliveryProblem(Problem):
 
     dynamics = UNICYCLE
     free_time = True
-
-    def validate_config(self):
-        super().validate_config()
-        c = self.config
-        for i, w in enumerate(c.walls):
-            Wall(*w).validated(f"walls[{i}]")
-        if not isinstance(c.max_bumps, int) or c.max_bumps < 0:
-            raise ValueError(f"max_bumps: must be a non-negative integer, got {c.max_bumps!r}")
-        _check_fields(
-            c,
-            positive=("sigma", "sharpness", "norm_eps", "bump_height", "near_start_radius", "horizon_max"),
-            nonneg=("w1", "w2", "w3", "w4", "wall_clearance", "near_start"),
-        )
-        if c.bump_normalization not in BUMP_NORMALIZATIONS:
-            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}, got {c.bump_normalization!r}")
-        if c.start_region not in ("box", "free", "mixed"):
-            raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
-        if c.near_start_placement not in ("box", "ahead"):
-            raise ValueError(f"near_start_placement: must be 'box' or 'ahead', got {c.near_start_placement!r}")
-        if c.pedestrian_placement not in ("box", "path"):
-            raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
-        if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
-            raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
-        _check_fields(
-            c,
-            nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
-            unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"),
-        )
-        if not c.path_fraction_low <= c.path_fraction_high:
-            raise ValueError(
-                f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, got {c.path_fraction_low}"
-            )
-        if not c.free_low < c.free_high:
-            raise ValueError(f"free_low: must be < free_high = {c.free_high}, got {c.free_low}")
-        _check_fields(c, unit_interval=("near_start",))
-        for lo, hi in (("start_low", "start_high"), ("goal_low", "goal_high")):
-            a, b = getattr(c, lo), getattr(c, hi)
-            if not all(0 <= x <= 1 for x in (*a, *b)):
-                raise ValueError(f"{lo}/{hi}: must lie in the unit square [0, 1]^2, got {a} / {b}")
-            if not all(x <= y for x, y in zip(a, b)):
-                raise ValueError(f"{lo}: must be <= {hi} = {b} componentwise, got {a}")
 
     @property
     def intrinsic_dim(self) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem
+from .base import Problem, check_common
 from .dynamics import single_integrator_dynamics
 from .ops import TorchOps
 from .tasks import LQRTask
@@ -93,6 +93,15 @@ class LQRConfig:
     coef_low: float = documented(0.5, "varying q, r ~ U[coef_low, coef_high] (paper: [0.5, 1])")
     coef_high: float = documented(1.0, "upper end of q, r")
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError naming the first bad field."""
+        check_common(self)
+        if self.dof not in (2, 3, 4):
+            raise ValueError(f"dof: must be 2, 3 or 4, got {self.dof!r}")
+
 
 class LQRProblem(Problem):
     """Scalar LQR with absolute-value terminal cost (paper §Scaling Laws; see :mod:`nomj.problems.lqr`).
@@ -128,11 +137,6 @@ class LQRProblem(Problem):
         return abs(float(states[-1, 0]) - task.xi)
 
     dynamics = single_integrator_dynamics(1)
-
-    def validate_config(self):
-        super().validate_config()
-        if self.config.dof not in (2, 3, 4):
-            raise ValueError(f"dof: must be 2, 3 or 4, got {self.config.dof!r}")
 
     @property
     def intrinsic_dim(self) -> int:

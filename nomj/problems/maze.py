@@ -23,7 +23,7 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem, _check_fields, _env_barrier, _pad_walls, _QuadraticBarrierCost
+from .base import Problem, _check_fields, _env_barrier, _pad_walls, _QuadraticBarrierCost, check_common
 from .dynamics import single_integrator_dynamics
 from .tasks import MazeTask, Wall
 
@@ -241,6 +241,19 @@ class MazeConfig:
         "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)",
     )
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError naming the first bad field."""
+        check_common(self)
+        c = self
+        if not isinstance(c.size, int) or c.size < 3:
+            raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
+        _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"), unit_interval=("loop_factor",))
+        if c.start not in ("corner", "free"):
+            raise ValueError(f"start: must be 'corner' or 'free', got {c.start!r}")
+
 
 #: Boundary walls of the ``start='free'`` mazes: inner faces 0.005 inside the unit square (the maze
 #: grid fills it), 0.4 deep outside (as the delivery room, :data:`ROOM_WALLS`).
@@ -273,15 +286,6 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         return "MazeOperator", {}
 
     dynamics = single_integrator_dynamics(2)
-
-    def validate_config(self):
-        super().validate_config()
-        c = self.config
-        if not isinstance(c.size, int) or c.size < 3:
-            raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
-        _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"), unit_interval=("loop_factor",))
-        if c.start not in ("corner", "free"):
-            raise ValueError(f"start: must be 'corner' or 'free', got {c.start!r}")
 
     #: the most merged wall rectangles of a maze of each size: the maximum over 20,000 seeded
     #: mazes (seed 2026) plus one; the NLP baseline pads its wall parameters to it (seed 0's maze

@@ -11,7 +11,7 @@ import torch
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost
+from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost, check_common
 from .dynamics import UNICYCLE
 from .tasks import Bump, UnicycleTask
 
@@ -40,6 +40,21 @@ class UnicycleConfig:
     height_high: float = documented(1.0, "upper end of h")
     bump_normalization: str = documented("density", "'density' (paper eq. gauss) or 'peak'")
 
+    def __post_init__(self):
+        self.validate()
+
+    def validate(self):
+        """Raise ValueError naming the first bad field."""
+        check_common(self)
+        c = self
+        if not isinstance(c.n_bumps, int) or c.n_bumps < 0:
+            raise ValueError(f"n_bumps: must be a non-negative integer, got {c.n_bumps!r}")
+        if len(c.x0) != 4 or not all(math.isfinite(v) for v in c.x0):
+            raise ValueError(f"x0: expected 4 finite numbers, got {c.x0!r}")
+        _check_fields(c, positive=("sigma_low", "sigma_high"), nonneg=("w_r", "w_B", "w_t"))
+        if c.bump_normalization not in BUMP_NORMALIZATIONS:
+            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}")
+
 
 class UnicycleProblem(_QuadraticBarrierCost, Problem):
     """Unicycle steering to a sampled pose among Gaussian bumps (paper eq. ``car``, eq. ``uni_dyn``).
@@ -65,17 +80,6 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
         return "DeepSetsOperator", dict(enc_width=300, enc_layers=2, head_width=300, head_layers=4, time_mode="grid")
 
     dynamics = UNICYCLE
-
-    def validate_config(self):
-        super().validate_config()
-        c = self.config
-        if not isinstance(c.n_bumps, int) or c.n_bumps < 0:
-            raise ValueError(f"n_bumps: must be a non-negative integer, got {c.n_bumps!r}")
-        if len(c.x0) != 4 or not all(math.isfinite(v) for v in c.x0):
-            raise ValueError(f"x0: expected 4 finite numbers, got {c.x0!r}")
-        _check_fields(c, positive=("sigma_low", "sigma_high"), nonneg=("w_r", "w_B", "w_t"))
-        if c.bump_normalization not in BUMP_NORMALIZATIONS:
-            raise ValueError(f"bump_normalization: must be one of {BUMP_NORMALIZATIONS}")
 
     @property
     def intrinsic_dim(self) -> int:
