@@ -35,3 +35,46 @@ def test_unknown_family_is_a_clear_error():
     assert out.returncode == 2
     assert "unknown family 'segway'" in out.stderr and "unicycle-v1" in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_the_main_job_runs_end_to_end(tmp_path):
+    """The README's main command (`nomj episode`), without its video: the seeded delivery episode
+    reaches the goal after seeing a pedestrian and replanning around it."""
+    import json
+
+    out = _nomj("episode", "--no-video", "--quiet", "--runs", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    (run,) = tmp_path.iterdir()
+    metrics = json.loads((run / "metrics.json").read_text())
+    config = json.loads((run / "config.json").read_text())
+    assert metrics["success"] and metrics["termination"] == "goal"
+    assert config["episode"]["seed"] == 3 and config["episode"]["controller"] == "no-mpc"
+    assert "seen at t =" in out.stdout and "the new plan +" in out.stdout
+    steps = (run / "episode.jsonl").read_text().splitlines()
+    assert len(steps) > 100 and not (run / "video.mp4").exists()
+
+
+def test_eval_delivery_at_a_tiny_size(tmp_path):
+    import json
+
+    out = _nomj(
+        "eval",
+        "delivery",
+        "--episodes",
+        "2",
+        "--controller",
+        "no-mpc",
+        "--workers",
+        "0",
+        "--seed",
+        "9000",
+        "--no-video",
+        "--out",
+        str(tmp_path / "ev"),
+    )
+    assert out.returncode == 0, out.stderr
+    rows = [json.loads(line) for line in (tmp_path / "ev" / "rows.jsonl").read_text().splitlines()]
+    assert sorted(r["seed"] for r in rows) == [9000, 9001] and {r["controller"] for r in rows} == {"no-mpc"}
+    assert all(r["termination"] in ("goal", "collision", "timeout", "left_arena") for r in rows)
+    rate = sum(r["success"] for r in rows) / 2
+    assert f"{100 * rate:.0f} %" in out.stdout

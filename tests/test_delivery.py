@@ -174,12 +174,15 @@ def test_gymnasium_env_passes_check_env():
     obs2, _ = env.reset(seed=4)
     np.testing.assert_array_equal(obs, obs2)
     assert obs.shape == (14,) and info["success"] is False
-    total = 0.0
+    u = env.unwrapped
+    c, dt = u.cost_problem.config, float(u.units.to_paper_time(u.sim.control_dt))
+    free_space = -(c.w1 * 4.0 + c.w4) * dt  # the reward of |a|^2 = 4 where the barrier is 0
+    rewards = []
     for _ in range(40):
         obs, r, term, trunc, info = env.step(np.array([0.0, 2.0], np.float32))
-        total += r
-        assert r < 0
-    assert obs[3] > 0.05 and "success" in info  # the robot drives forward
+        rewards.append(r)
+    assert max(rewards) <= free_space + 1e-12 and np.isclose(rewards, free_space, rtol=1e-3).sum() >= 20
+    assert obs[3] > 0.05 and info["success"] is False and not term  # driving forward, not there yet
 
 
 def test_gymnasium_env_takes_the_scenario_spec():

@@ -54,7 +54,10 @@ def test_dimensions_are_consistent(problem):
     arrays = problem.arrays([task])
     assert arrays["x0"].shape == (1, problem.nx)
     assert arrays["target"].shape == (1, problem.nx)
-    assert problem.intrinsic_dim >= 0 and problem.initial_dim >= 0
+    tok, mask, glob = problem.features(problem.tensors([task]))
+    n_obstacles = len(getattr(task, "bumps", ())) + len(getattr(task, "walls", ()))
+    assert tok.shape[:2] == mask.shape and glob.shape[0] == 1  # padding (delivery: up to max_bumps) is masked
+    assert int(mask.sum()) == (n_obstacles if problem.has_tokens else 0)
 
 
 def test_resolved_config_rebuilds_the_same_problem(problem):
@@ -67,7 +70,9 @@ def test_resolved_config_rebuilds_the_same_problem(problem):
 
 def test_aliases_resolve_to_versioned_ids():
     assert resolve("unicycle") == "unicycle-v1"
-    assert resolve("delivery-v1") == "delivery-v1"
+    assert resolve("maze5") == "maze5-v2"  # an alias names the latest version
+    with pytest.raises(ValueError, match="unicycle-v1"):
+        resolve("unicycle-v7")
 
 
 def test_intrinsic_dimensions_follow_the_paper():

@@ -9,6 +9,7 @@ from nomj.solvers import NLPSolver
 from nomj.units import DEFAULT_UNITS
 
 
+@pytest.mark.slow
 def test_the_nlp_pads_walls_to_the_family_maximum():
     p = make("maze9-v1")
     tasks = p.sample_tasks(60, seed=2024)
@@ -98,6 +99,7 @@ def test_a_gymnasium_robotics_maze_map_becomes_a_world():
         task_from_maze_map([[1, 1], [1, "x"]])
 
 
+@pytest.mark.slow
 def test_the_maze_nlp_starts_on_a_route_and_crosses_no_wall():
     from nomj.controllers.maze import wall_crossing
 

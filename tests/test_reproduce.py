@@ -64,6 +64,7 @@ def test_unknown_experiments_and_bad_sizes_are_named():
     assert all(name in listing() for name in EXPERIMENTS)
 
 
+@pytest.mark.slow
 def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
     import matplotlib.image
 
@@ -81,7 +82,10 @@ def test_bump_claims_judge_the_cost_gap_too():
     assert c[0].verdict == "holds with nomj's changes" and c[1].verdict == "does not hold"
 
 
-@pytest.mark.parametrize("name,n_figures", [("bumps-2d-nb1", 1), ("bumps-2d", 3), ("bumps-moving", 5), ("bumps-3d", 2)])
+@pytest.mark.parametrize(
+    "name,n_figures",
+    [("bumps-2d-nb1", 1), ("bumps-2d", 3), pytest.param("bumps-moving", 5, marks=pytest.mark.slow), ("bumps-3d", 2)],
+)
 def test_bump_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name, n_figures):
     import matplotlib.image
 

@@ -220,6 +220,7 @@ def _jobs(n=4, **kw):
     ]
 
 
+@pytest.mark.slow
 def test_resumed_sweep_gives_the_rows_of_an_uninterrupted_one(tmp_path, monkeypatch):
     from nomj.eval.sweep import comparable, run_sweep
 
@@ -269,6 +270,7 @@ def test_bad_names_are_refused_before_any_work(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_rows_of_the_process_pool(tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'nomj[ray]')")
     from nomj.eval.sweep import comparable, run_sweep
@@ -287,6 +289,7 @@ def test_ray_backend_gives_the_rows_of_the_process_pool(tmp_path, monkeypatch):
     assert ray_rows[-1]["termination"] == "fault" and ray_rows[-1]["fault"]
 
 
+@pytest.mark.slow
 def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
     import matplotlib.image
 
