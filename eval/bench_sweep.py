@@ -21,26 +21,15 @@ import time
 from pathlib import Path
 
 
-def _sweep(out, seeds, workers, cache, seed0, extra=()):
+def _command(out, seeds, workers, cache, seed0):
+    """``nomj eval delivery`` (NO-MPC) as a user runs it, with its own cache folder."""
     env = {**os.environ, "NOMJ_CACHE": str(cache)}
-    cmd = [
-        sys.executable,
-        "-m",
-        "nomj",
-        "eval",
-        "delivery",
-        "--controller",
-        "no-mpc",
-        "--episodes",
-        str(seeds),
-        "--seed",
-        str(seed0),
-        "--workers",
-        str(workers),
-        "--out",
-        str(out),
-        *extra,
-    ]
+    args = ["eval", "delivery", "--controller", "no-mpc", "--episodes", str(seeds), "--seed", str(seed0)]
+    return [sys.executable, "-m", "nomj", *args, "--workers", str(workers), "--out", str(out)], env
+
+
+def _sweep(out, seeds, workers, cache, seed0):
+    cmd, env = _command(out, seeds, workers, cache, seed0)
     t0 = time.perf_counter()
     subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - t0
@@ -51,24 +40,7 @@ def _rows(folder):
 
 
 def _kill_after(out, seeds, cache, seed0, n_rows, sig):
-    env = {**os.environ, "NOMJ_CACHE": str(cache)}
-    cmd = [
-        sys.executable,
-        "-m",
-        "nomj",
-        "eval",
-        "delivery",
-        "--controller",
-        "no-mpc",
-        "--episodes",
-        str(seeds),
-        "--seed",
-        str(seed0),
-        "--workers",
-        "2",
-        "--out",
-        str(out),
-    ]
+    cmd, env = _command(out, seeds, 2, cache, seed0)
     p = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     rows = Path(out) / "rows.jsonl"
     while p.poll() is None:

@@ -26,16 +26,14 @@ def evaluate(
     progress: bool = True,
     out_dir=None,
     video: bool = False,
-    workers: int | None = 1,
-    backend: str = "pool",
-    address: str | None = None,
-    resume: bool = True,
+    **sweep,
 ) -> dict:
     """``episodes`` seeded episodes per controller, as a nominal sweep (:mod:`nomj.eval.sweep`):
     every finished episode is a row of ``out_dir/rows.jsonl`` at once, and a re-run resumes.
+    ``sweep``: :func:`~nomj.eval.sweep.run_sweep`'s options (workers, backend, address, resume).
     Returns the rows and a summary per controller."""
     from .episodes import EpisodeSpec
-    from .sweep import Job, run_sweep
+    from .sweep import nominal_sweep
 
     base = base or EpisodeSpec()
     base = dataclasses.replace(base, video=video)
@@ -43,23 +41,8 @@ def evaluate(
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
     if not controllers:
         raise ValueError("controller: no controller given")
-    seeds = [seed + i for i in range(episodes)]
-    jobs = [
-        Job(dataclasses.replace(base, controller=name, seed=s), {"setting": "nominal"})
-        for name in controllers
-        for s in seeds
-    ]
     out_dir = Path(out_dir) if out_dir else default_out_dir()
-    meta = {
-        "command": "eval delivery",
-        "controllers": list(controllers),
-        "episodes": episodes,
-        "seed": seed,
-        "base": dataclasses.asdict(base),
-    }
-    rows = run_sweep(
-        jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress, resume=resume, meta=meta
-    )
+    rows = nominal_sweep("eval delivery", controllers, episodes, seed, base, out_dir, progress=progress, **sweep)
     summary = {name: summarize([r for r in rows if r["controller"] == name]) for name in controllers}
     return {
         "rows": rows,

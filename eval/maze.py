@@ -28,32 +28,17 @@ def evaluate(
     seed: int,
     base,
     out_dir,
-    workers=None,
-    backend="pool",
-    address=None,
     progress: bool = True,
-    resume: bool = True,
+    **sweep,
 ) -> dict:
-    """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode."""
+    """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode;
+    ``sweep``: :func:`~nomj.eval.sweep.run_sweep`'s options (workers, backend, address, resume)."""
     import dataclasses
 
-    from .sweep import Job, run_sweep
+    from .sweep import nominal_sweep
 
-    jobs = [
-        Job(dataclasses.replace(base, controller=c, seed=seed + i, video=False), {"setting": "nominal"})
-        for c in controllers
-        for i in range(episodes)
-    ]
-    meta = {
-        "command": "eval maze",
-        "controllers": list(controllers),
-        "episodes": episodes,
-        "seed": seed,
-        "base": dataclasses.asdict(base),
-    }
-    rows = run_sweep(
-        jobs, out_dir, workers=workers, backend=backend, address=address, progress=progress, resume=resume, meta=meta
-    )
+    base = dataclasses.replace(base, video=False)
+    rows = nominal_sweep("eval maze", controllers, episodes, seed, base, out_dir, progress=progress, **sweep)
     return {
         "rows": rows,
         "summary": {c: summarize([r for r in rows if r["controller"] == c]) for c in controllers},

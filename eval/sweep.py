@@ -438,6 +438,24 @@ def check_out_dir(out_dir, resume: bool) -> Path:
     return out
 
 
+def nominal_sweep(command: str, controllers, episodes: int, seed: int, base, out_dir, **run_kw) -> list[dict]:
+    """``episodes`` seeded episodes (seeds ``seed..seed+episodes-1``) per controller of ``base``,
+    the same tasks for each controller, as a sweep labelled ``setting = nominal``: the rows."""
+    jobs = [
+        Job(dataclasses.replace(base, controller=c, seed=seed + i), {"setting": "nominal"})
+        for c in controllers
+        for i in range(episodes)
+    ]
+    meta = {
+        "command": command,
+        "controllers": list(controllers),
+        "episodes": episodes,
+        "seed": seed,
+        "base": dataclasses.asdict(base),
+    }
+    return run_sweep(jobs, out_dir, meta=meta, **run_kw)
+
+
 def run_sweep(
     jobs: list[Job],
     out_dir,

@@ -306,10 +306,7 @@ def _cmd_eval_delivery(args) -> int:
             base=base,
             out_dir=out_dir,
             video=args.video,
-            workers=args.workers,
-            backend=args.backend,
-            address=args.address,
-            resume=args.resume,
+            **_sweep_options(args),
         )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
@@ -378,16 +375,7 @@ def _cmd_stress(args) -> int:
         f"settings x {len(seeds)} seeds) -> {out_dir}"
     )
     try:
-        rows = run_sweep(
-            jobs,
-            out_dir,
-            workers=args.workers,
-            backend=args.backend,
-            address=args.address,
-            progress=not args.quiet,
-            resume=args.resume,
-            meta=meta,
-        )
+        rows = run_sweep(jobs, out_dir, progress=not args.quiet, meta=meta, **_sweep_options(args))
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     ok = sum(r["success"] for r in rows)
@@ -503,10 +491,7 @@ def _cmd_eval_maze(args) -> int:
             base.seed,
             base,
             out_dir,
-            workers=args.workers,
-            backend=args.backend,
-            address=args.address,
-            resume=args.resume,
+            **_sweep_options(args),
         )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
@@ -539,6 +524,27 @@ def _cmd_bench_operators(args) -> int:
 
     report = bench_operators(batch=args.batch)
     return _print_and_write(format_operators(report), report, args.out)
+
+
+def _sweep_options(args) -> dict:
+    """The sweep flags of ``_add_sweep_args`` as :func:`nomj.eval.sweep.run_sweep`'s options."""
+    return dict(workers=args.workers, backend=args.backend, address=args.address, resume=args.resume)
+
+
+def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help, out):
+    """An ``nomj eval`` subcommand: seeded episodes per controller as a sweep, the spec's flags."""
+    from nomj.eval.episodes import EpisodeSpec
+
+    p = esub.add_parser(name, help=help)
+    p.add_argument(
+        "--episodes", type=_int_in(1), default=episodes, help=f"seeded {what} per controller (default {episodes})"
+    )
+    p.add_argument("--controller", dest="controller_list", default=controllers, help=controllers_help)
+    p.add_argument("--out", default=None, help=f"output folder (default {out})")
+    _add_sweep_args(p)
+    add_dataclass_args(p, EpisodeSpec, skip=("controller",))
+    p.set_defaults(video=False)
+    return p
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -645,19 +651,18 @@ def build_parser() -> argparse.ArgumentParser:
     ev = sub.add_parser("eval", help="closed-loop evaluations over seeded episodes")
     esub = ev.add_subparsers(dest="eval_command", metavar="EVAL")
     esub.required = True
-    p = esub.add_parser("delivery", help="controllers on the same seeded delivery tasks: Markdown + CSV")
-    p.add_argument("--episodes", type=_int_in(1), default=100, help="seeded episodes per controller (default 100)")
-    p.add_argument(
-        "--controller",
-        dest="controller_list",
-        default="no-mpc,nlp-mpc",
-        help="comma-separated controllers (no-mpc, nlp-mpc, open-loop)",
+    p = _eval_parser(
+        esub,
+        "delivery",
+        "controllers on the same seeded delivery tasks: Markdown + CSV",
+        100,
+        "episodes",
+        "no-mpc,nlp-mpc",
+        "comma-separated controllers (no-mpc, nlp-mpc, open-loop)",
+        "runs/eval/delivery-<time>",
     )
-    p.add_argument("--out", default=None, help="output folder (default runs/eval/delivery-<time>)")
     p.add_argument("--threads", type=_int_in(1, 512), default=1, help="torch threads (default 1)")
-    _add_sweep_args(p)
-    add_dataclass_args(p, EpisodeSpec, skip=("controller",))
-    p.set_defaults(func=_cmd_eval_delivery, video=False)
+    p.set_defaults(func=_cmd_eval_delivery)
 
     p = sub.add_parser("stress", help="stress-test plans under physics mismatch: a sweep, its rows and a report")
     p.add_argument("--list", action="store_true", help="print the axes, their levels and the presets, then exit")
@@ -696,17 +701,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes and link them")
     p.set_defaults(func=_cmd_report)
 
-    p = esub.add_parser("maze", help="maze episodes in MuJoCo: open loop and closed loop on the same mazes")
-    p.add_argument("--episodes", type=_int_in(1), default=50, help="seeded mazes per controller (default 50)")
-    p.add_argument(
-        "--controller",
-        dest="controller_list",
-        default="open-loop,no-mpc",
-        help="comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)",
+    p = _eval_parser(
+        esub,
+        "maze",
+        "maze episodes in MuJoCo: open loop and closed loop on the same mazes",
+        50,
+        "mazes",
+        "open-loop,no-mpc",
+        "comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)",
+        "runs/eval/maze-FAMILY-<time>",
     )
-    p.add_argument("--out", default=None, help="output folder (default runs/eval/maze-FAMILY-<time>)")
-    _add_sweep_args(p)
-    add_dataclass_args(p, EpisodeSpec, skip=("controller",))
     for action in p._actions:
         if action.dest == "family":
             action.default, action.help = "maze5-v2", "maze family (default maze5-v2: closed maze, start anywhere)"

@@ -62,6 +62,8 @@ class TorchOps:
         return t.unsqueeze(-1)
 
 
+# TorchOps and CasadiOps are intentional twins: the same interface, method for method, on torch
+# tensors and on casadi symbols; their repeated shape is the price of one definition of every cost.
 class CasadiOps:
     """Symbolic evaluation on casadi SX/MX expressions (one task, one time point)."""
 

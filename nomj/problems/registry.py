@@ -16,7 +16,7 @@ from .bumps import BumpsConfig, BumpsProblem
 from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
 from .lqr import LQRConfig, LQRProblem
 from .maze import MazeConfig, MazeProblem
-from .tasks import Wall
+from .tasks import DISC_FACTOR, Wall
 from .unicycle import UnicycleConfig, UnicycleProblem
 
 
@@ -111,44 +111,26 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.1.3", "single-integrator", "moving"),
         "3D single integrator, 2 bumps moving at constant velocity",
     ),
-    "maze5-v1": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=5),
-        ("paper:6.2", "single-integrator", "walls"),
-        "2D single integrator through a random 5x5 maze",
-    ),
-    "maze7-v1": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=7),
-        ("paper:6.2", "single-integrator", "walls"),
-        "2D single integrator through a random 7x7 maze",
-    ),
-    "maze9-v1": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=9),
-        ("paper:6.2", "single-integrator", "walls"),
-        "2D single integrator through a random 9x9 maze",
-    ),
+    **{
+        f"maze{n}-v1": FamilySpec(
+            MazeProblem,
+            MazeConfig(size=n),
+            ("paper:6.2", "single-integrator", "walls"),
+            f"2D single integrator through a random {n}x{n} maze",
+        )
+        for n in (5, 7, 9)
+    },
     # w_B: a robot's walls are hard (see MAZE_ROBOT_WALL_WEIGHT)
-    "maze5-v2": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=5, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
-        ("nomj", "single-integrator", "walls"),
-        "5x5 maze closed by walls, start anywhere in free space, goal room (0, 0): "
-        "the replanning family of MuJoCo maze episodes",
-    ),
-    "maze7-v2": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=7, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
-        ("nomj", "single-integrator", "walls"),
-        "7x7 maze closed by walls, start anywhere in free space, goal room (0, 0)",
-    ),
-    "maze9-v2": FamilySpec(
-        MazeProblem,
-        MazeConfig(size=9, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
-        ("nomj", "single-integrator", "walls"),
-        "9x9 maze closed by walls, start anywhere in free space, goal room (0, 0)",
-    ),
+    **{
+        f"maze{n}-v2": FamilySpec(
+            MazeProblem,
+            MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
+            ("nomj", "single-integrator", "walls"),
+            f"{n}x{n} maze closed by walls, start anywhere in free space, goal room (0, 0)"
+            + (": the replanning family of MuJoCo maze episodes" if n == 5 else ""),
+        )
+        for n in (5, 7, 9)
+    },
     "unicycle-v1": FamilySpec(
         UnicycleProblem,
         UnicycleConfig(),
@@ -170,7 +152,7 @@ FAMILIES: dict[str, FamilySpec] = {
         DeliveryProblem,
         DeliveryConfig(
             walls=tuple(tuple(round(v, 6) for v in w) for w in _GROWN_WALLS),
-            sigma=round(0.02 + ROBOT_PLANNING_MARGIN / 1.5, 6),
+            sigma=round(0.02 + ROBOT_PLANNING_MARGIN / DISC_FACTOR, 6),
             bump_normalization="peak",
             wall_clearance=1.0,
             start_region="free",
@@ -258,24 +240,15 @@ FAMILIES: dict[str, FamilySpec] = {
         "the robot planner's view of the room families: all walls grown by the robot radius, wider and "
         "taller peak-1 pedestrians, box + free starts in the room",
     ),
-    "lqr2-v1": FamilySpec(
-        LQRProblem,
-        LQRConfig(dof=2),
-        ("paper:6.5", "lqr", "closed-form"),
-        "scalar LQR, abs terminal cost, varying (xi, x0)",
-    ),
-    "lqr3-v1": FamilySpec(
-        LQRProblem,
-        LQRConfig(dof=3),
-        ("paper:6.5", "lqr", "closed-form"),
-        "scalar LQR, abs terminal cost, varying (r, xi, x0)",
-    ),
-    "lqr4-v1": FamilySpec(
-        LQRProblem,
-        LQRConfig(dof=4),
-        ("paper:6.5", "lqr", "closed-form"),
-        "scalar LQR, abs terminal cost, varying (q, r, xi, x0)",
-    ),
+    **{
+        f"lqr{dof}-v1": FamilySpec(
+            LQRProblem,
+            LQRConfig(dof=dof),
+            ("paper:6.5", "lqr", "closed-form"),
+            f"scalar LQR, abs terminal cost, varying {varying}",
+        )
+        for dof, varying in ((2, "(xi, x0)"), (3, "(r, xi, x0)"), (4, "(q, r, xi, x0)"))
+    },
 }
 
 #: Short names a user may type; each resolves to the newest version of a family.
