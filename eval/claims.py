@@ -60,9 +60,15 @@ def loglog_fit(n, err) -> tuple[float, float]:
     return float(slope), float(a)
 
 
+#: the training of each run of a scaling law (all but the steps): the CPU recipe of
+#: :mod:`nomj.eval.reproduce_bumps` (at the paper's l_r = 1e-4 and 2,000 steps the curves
+#: flattened from N = 128: the optimizer, not the data, limited them)
+SCALING_TRAINING = dict(batch_size=64, lr=3e-3, decay_rate=0.8)
+
+
 def scaling_grid(full: bool) -> tuple[tuple[int, ...], int]:
     """Training-set sizes N and optimizer steps per run: CPU-sized, or ``--full``."""
-    return ((8, 32, 128, 512, 2048, 8192), 6000) if full else ((8, 32, 128, 512, 2048), 2000)
+    return ((8, 32, 128, 512, 2048, 8192), 20_000) if full else ((8, 32, 128, 512, 2048), 6000)
 
 
 _SHOW_TRAINING = [False]

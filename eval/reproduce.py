@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import reproduce_bumps as bumps
-from .claims import Claim, loglog_fit, scaling_grid, show_training, trained_operator
+from .claims import SCALING_TRAINING, Claim, loglog_fit, scaling_grid, show_training, trained_operator
 from .claims import plt as pyplot
 
 
@@ -239,8 +239,8 @@ def lqr_claims(slopes: dict) -> list[Claim]:
             "the relative MSE decreases with the training-set size N (a negative log-log slope) for every DOF",
             fig,
             neg,
-            "slopes of least-squares log-log fits; CPU-sized runs (2,000 optimizer steps each, "
-            "--full: 6,000) flatten from N = 128, where the optimizer, not the data, limits them",
+            "slopes of least-squares log-log fits; CPU-sized runs (6,000 Adam steps each at l_r = 3e-3, "
+            "--full: 20,000)",
         ),
         Claim(
             "the decay is less steep as the DOF grows",
@@ -278,7 +278,7 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, s
         env = problem.tensors(held, dtype=torch.float64)
         J_star = problem.cost(env, torch.as_tensor(u_star[..., None])).numpy()
         for n in grid:
-            plans = operator_plans(problem, trained_operator(problem, n, steps), held)
+            plans = operator_plans(problem, trained_operator(problem, n, steps, **SCALING_TRAINING), held)
             u = np.stack([p.controls[:, 0] for p in plans])
             rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star**2, 1), 1e-12)))
             J = np.array([p.cost for p in plans])

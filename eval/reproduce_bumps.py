@@ -24,7 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .claims import Claim, loglog_fit, nlp_references, relative_gaps, save, scaling_grid, trained_operator
+from .claims import (
+    SCALING_TRAINING,
+    Claim,
+    loglog_fit,
+    nlp_references,
+    relative_gaps,
+    save,
+    scaling_grid,
+    trained_operator,
+)
 from .claims import plt as pyplot
 
 #: the paper's training-set sizes (§2D Stationary: n = 500 for N_b = 1; Table hyper: 1600)
@@ -370,7 +379,7 @@ def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None,
         ref = np.stack([p.controls for p in ref_plans])
         J_ref = np.array([p.cost for p in ref_plans])
         for n in grid:
-            plans = operator_plans(problem, trained_operator(problem, n, steps), held)
+            plans = operator_plans(problem, trained_operator(problem, n, steps, **SCALING_TRAINING), held)
             u = np.stack([p.controls for p in plans])
             rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref**2, (1, 2)), 1e-12)))
             J = np.array([p.cost for p in plans])
