@@ -22,15 +22,7 @@ def obstacle_loss(problem, task, states, horizon: float) -> float:
 
 
 # ---- nomj eval maze ---------------------------------------------------------------------------
-def evaluate(
-    controllers,
-    episodes: int,
-    seed: int,
-    base,
-    out_dir,
-    progress: bool = True,
-    **sweep,
-) -> dict:
+def evaluate(controllers, episodes: int, seed: int, base, out_dir, progress: bool = True, **sweep) -> dict:
     """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode;
     ``sweep``: :func:`~nomj.eval.sweep.run_sweep`'s options (workers, backend, address, resume)."""
     import dataclasses

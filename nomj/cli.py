@@ -485,14 +485,7 @@ def _cmd_eval_maze(args) -> int:
         else Path("runs") / "eval" / f"maze-{base.family}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
     )
     try:
-        report = evaluate(
-            controllers,
-            args.episodes,
-            base.seed,
-            base,
-            out_dir,
-            **_sweep_options(args),
-        )
+        report = evaluate(controllers, args.episodes, base.seed, base, out_dir, **_sweep_options(args))
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     text = markdown(report)
