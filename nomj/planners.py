@@ -28,6 +28,9 @@ class OperatorPlanner:
             attention delivery operator (~80 small ops) measured 1.13 ms eager vs 0.37 ms frozen
             on a loaded 2-core machine; the DeepSets operator, a few large ops, 0.39 vs 0.36 ms.
             Outputs agree to 1e-5 (tested). ``False`` runs the module eagerly.
+            A plain plan (``planner(task)``) of a DeepSets operator in grid mode runs the numpy
+            fast path instead (:mod:`nomj.fastpath`), the fastest batch-1 path measured by
+            ``nomj bench latency``; ``plan_and_score`` (the keep-better replan) stays traced torch.
     """
 
     name = "operator"
@@ -36,6 +39,13 @@ class OperatorPlanner:
         self.problem, self.operator = problem, operator.eval()
         self.compiled = compiled
         self._traced: dict = {}
+        self._fast = None
+        if compiled:
+            from .fastpath import NumpyDeepSets
+            from .operators import DeepSetsOperator
+
+            if isinstance(operator, DeepSetsOperator) and operator.time_mode == "grid":
+                self._fast = NumpyDeepSets(operator)
 
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""
@@ -107,6 +117,16 @@ class OperatorPlanner:
 
     def __call__(self, task: Task, warm_start: Plan | None = None) -> Plan:
         t0 = time.perf_counter()
+        if self._fast is not None:
+            from .fastpath import numpy_features
+
+            u, T = self._fast(*numpy_features(self.problem, task))
+            horizon = float(T[0]) if T is not None else float(self.problem.config.horizon)
+            u64 = u[0].astype(np.float64)
+            x0 = self.problem.arrays([task])["x0"][0]
+            xs = self.problem.dynamics.rollout_numpy(x0, u64, horizon / u64.shape[0])
+            wall = time.perf_counter() - t0
+            return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=wall)
         with torch.inference_mode():
             env = self.problem.tensors([task])
             u, T = self.forward(env)

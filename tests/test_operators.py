@@ -118,8 +118,12 @@ def test_compiled_planner_matches_the_eager_operator(architecture):
         np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-5)
         np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-5)
         assert a.horizon == pytest.approx(b.horizon, abs=1e-5)
-    assert counts == {0, 1, 2}  # one trace serves every obstacle count (tasks are padded)
-    assert len(fast._traced) == 1
+    assert counts == {0, 1, 2}  # tasks are padded: one trace (or the numpy path) serves every obstacle count
+    # deepsets: plain plans take the numpy fast path and trace nothing; attention: one trace
+    assert (fast._fast is not None, len(fast._traced)) == ((True, 0) if architecture == "deepsets" else (False, 1))
+    for task in tasks[:3]:  # the keep-better replan stays traced torch and agrees with the fast plan
+        plan, costs = fast.plan_and_score(task, [])
+        np.testing.assert_allclose(plan.controls, fast(task).controls, rtol=0, atol=1e-5)
 
 
 def test_time_scaled_controls_retime_a_path_at_rest():
@@ -162,3 +166,26 @@ def test_plan_and_score_matches_the_plan_and_the_problem_cost():
         np.testing.assert_allclose(costs, plan_costs(problem, task, [ref, tail]), rtol=1e-4)
     alone, (c,) = planner.plan_and_score(tasks[0], [])
     assert c == pytest.approx(plan_costs(problem, tasks[0], [alone])[0], rel=1e-4)
+
+
+@pytest.mark.parametrize("family", ["unicycle-v1", "moving-bumps3d-v1", "lqr3-v1", "delivery-robot-v3"])
+def test_the_numpy_fast_path_computes_the_operators_outputs(family):
+    import numpy as np
+
+    from nomj.fastpath import NumpyDeepSets, numpy_features
+
+    problem = make(family)
+    torch.manual_seed(1)
+    op = default_operator(problem).eval()
+    for p in op.parameters():  # not a fresh init's near-zero outputs: weights of a trained scale
+        p.data.mul_(3.0)
+    fast = NumpyDeepSets(op)
+    for task in problem.sample_tasks(5, seed=9):
+        with torch.inference_mode():
+            u, T = op.plan(problem, problem.tensors([task]))
+        uf, Tf = fast(*numpy_features(problem, task))
+        scale = float(u.abs().max())
+        assert scale > 1e-3 and np.abs(uf - u.numpy()).max() <= 1e-5 * max(scale, 1.0)
+        assert (T is None and Tf is None) or abs(float(Tf[0]) - float(T[0])) <= 1e-5 * float(T[0])
+    with pytest.raises(ValueError, match="operator"):
+        NumpyDeepSets(default_operator(make("maze5-v2")))

@@ -288,12 +288,26 @@ def _pad_walls(tasks, max_walls: int | None) -> dict[str, np.ndarray]:
     return {"wall": w, "wall_w": wt}
 
 
+# The features are written once for torch tensors and numpy arrays (the operators' numpy fast
+# path, nomj.fastpath): these three helpers are all they need beyond indexing and arithmetic.
+def _cat(parts, axis: int):
+    return torch.cat(parts, axis) if isinstance(parts[0], torch.Tensor) else np.concatenate(parts, axis)
+
+
+def _empty(like, *shape):
+    return like.new_zeros(*shape) if isinstance(like, torch.Tensor) else np.zeros(shape, like.dtype)
+
+
+def _expand(x, *shape):
+    return x.expand(*shape) if isinstance(x, torch.Tensor) else np.broadcast_to(x, shape)
+
+
 def _bump_tokens(env):
     """``[c_j, h_j, σ_j²]`` per bump, plus ``v_j`` for moving bumps."""
-    parts = [env["bump_c"], env["bump_h"].unsqueeze(-1), env["bump_sigma"].unsqueeze(-1) ** 2]
+    parts = [env["bump_c"], env["bump_h"][..., None], env["bump_sigma"][..., None] ** 2]
     if "bump_v" in env:
         parts.append(env["bump_v"])
-    return torch.cat(parts, -1)
+    return _cat(parts, -1)
 
 
 def _sq_norm(components):

@@ -6,12 +6,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _check_fields, _env_barrier, _pad_bumps, _pad_walls, _sq_norm, check_common
+from .base import Problem, _cat, _check_fields, _env_barrier, _expand, _pad_bumps, _pad_walls, _sq_norm, check_common
 from .dynamics import UNICYCLE
 from .tasks import DISC_FACTOR, Bump, DeliveryTask, Wall
 
@@ -216,14 +215,21 @@ class DeliveryProblem(Problem):
         """Appendix D's 12-d token for every wall and visible pedestrian, ``[centre (2), width,
         height, x0 (4), target (4)]`` (a pedestrian is its 4σ box); global ``[x0, target]``."""
         w = env["wall"]
-        wall_geom = torch.stack(
-            [(w[..., 0] + w[..., 1]) / 2, (w[..., 2] + w[..., 3]) / 2, w[..., 1] - w[..., 0], w[..., 3] - w[..., 2]], -1
+        wall_geom = _cat(
+            [
+                (w[..., :1] + w[..., 1:2]) / 2,
+                (w[..., 2:3] + w[..., 3:]) / 2,
+                w[..., 1:2] - w[..., :1],
+                w[..., 3:] - w[..., 2:3],
+            ],
+            -1,
         )
-        s4 = 4.0 * env["bump_sigma"].unsqueeze(-1)
-        geom = torch.cat([wall_geom, torch.cat([env["bump_c"], s4, s4], -1)], 1)
-        states = torch.cat([env["x0"], env["target"]], -1)
-        tok = torch.cat([geom, states.unsqueeze(1).expand(-1, geom.shape[1], -1)], -1)
-        return tok, torch.cat([env["wall_w"], env["bump_mask"]], 1), states
+        s4 = 4.0 * env["bump_sigma"][..., None]
+        geom = _cat([wall_geom, _cat([env["bump_c"], s4, s4], -1)], 1)
+        states = _cat([env["x0"], env["target"]], -1)
+        B, M = geom.shape[:2]
+        tok = _cat([geom, _expand(states[:, None, :], B, M, states.shape[-1])], -1)
+        return tok, _cat([env["wall_w"], env["bump_mask"]], 1), states
 
     def operator_recipe(self, architecture=None):
         """``"deepsets"`` (default): a DeepSets grid operator with a terminal-time output and

@@ -31,7 +31,7 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem, check_common
+from .base import Problem, _empty, check_common
 from .dynamics import single_integrator_dynamics
 from .ops import TorchOps
 from .tasks import LQRTask
@@ -122,7 +122,7 @@ class LQRProblem(Problem):
     def features(self, env):
         """No token; global ``[x0, ξ, q, r]``."""
         B = env["x0"].shape[0]
-        return env["x0"].new_zeros(B, 0, 1), env["x0"].new_zeros(B, 0), env["lqr"][:, :4]
+        return _empty(env["x0"], B, 0, 1), _empty(env["x0"], B, 0), env["lqr"][:, :4]
 
     def operator_recipe(self, architecture=None):
         """No obstacles: a 3-layer, 64-wide g1."""

@@ -23,7 +23,7 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem, _check_fields, _env_barrier, _pad_walls, _QuadraticBarrierCost, check_common
+from .base import Problem, _check_fields, _empty, _env_barrier, _pad_walls, _QuadraticBarrierCost, check_common
 from .dynamics import single_integrator_dynamics
 from .tasks import MazeTask, Wall
 
@@ -277,7 +277,7 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         """Token ``[x_left, x_right, y_bottom, y_top]`` per wall; no global (start and target are
         fixed, as in the paper), except free-start mazes (``start='free'``): global ``x0``."""
         B = env["x0"].shape[0]
-        glob = env["x0"] if self.config.start == "free" else env["x0"].new_zeros(B, 0)
+        glob = env["x0"] if self.config.start == "free" else _empty(env["x0"], B, 0)
         return env["wall"], env["wall_w"], glob
 
     def operator_recipe(self, architecture=None):

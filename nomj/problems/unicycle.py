@@ -6,12 +6,20 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _bump_tokens, _check_fields, _env_barrier, _pad_bumps, _QuadraticBarrierCost, check_common
+from .base import (
+    Problem,
+    _bump_tokens,
+    _cat,
+    _check_fields,
+    _env_barrier,
+    _pad_bumps,
+    _QuadraticBarrierCost,
+    check_common,
+)
 from .dynamics import UNICYCLE
 from .tasks import Bump, UnicycleTask
 
@@ -72,7 +80,7 @@ class UnicycleProblem(_QuadraticBarrierCost, Problem):
 
     def features(self, env):
         """Token ``[c_j, h_j, σ_j²]``; global ``[x0, target]``."""
-        return _bump_tokens(env), env["bump_mask"], torch.cat([env["x0"], env["target"]], -1)
+        return _bump_tokens(env), env["bump_mask"], _cat([env["x0"], env["target"]], -1)
 
     def operator_recipe(self, architecture=None):
         """Table ``hyper``'s unicycle column: 300 wide, 4 + 2 layers."""
