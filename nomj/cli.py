@@ -448,6 +448,13 @@ def _print_and_write(text: str, report: dict, out) -> int:
     return 0
 
 
+def _cmd_bench_latency(args) -> int:
+    from nomj.eval.latency import bench_latency, format_latency
+
+    report = bench_latency(n_tasks=args.tasks, episodes=args.episodes)
+    return _print_and_write(format_latency(report), report, args.out)
+
+
 def _cmd_bench_rollout(args) -> int:
     import torch
 
@@ -598,6 +605,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=_int_in(0, 512), default=0, help="torch threads (0 = torch's default)")
     p.add_argument("--out", default=None, help="JSON report path (default runs/bench/solve-FAMILY.json)")
     p.set_defaults(func=_cmd_bench_solve)
+    p = bsub.add_parser(
+        "latency", help="plan latency per family and CPU path, replans NO vs NLP, episodes per second (one JSON)"
+    )
+    p.add_argument("--tasks", type=_int_in(1, 10_000), default=20, help="tasks per family (default 20)")
+    p.add_argument("--episodes", type=_int_in(1, 1000), default=10, help="NO-MPC episodes for the rate (default 10)")
+    p.add_argument("--out", default="runs/bench/latency.json", help="JSON report (default runs/bench/latency.json)")
+    p.set_defaults(func=_cmd_bench_latency)
+
     p = bsub.add_parser("world", help="MuJoCo tracking accuracy, real-time factor, video fps")
     p.add_argument("--plans", type=_int_in(1), default=20, help="seeded unicycle plans to replay (default 20)")
     p.add_argument(

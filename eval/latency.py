@@ -1,0 +1,222 @@
+"""``nomj bench latency``: the amortization claim at the limit of the hardware, side by side, one JSON.
+
+* **plan latency** per family at batch 1, end to end (a task in, controls out), for each CPU
+  path of the operator — eager PyTorch, the frozen TorchScript trace, the numpy fast path
+  (:mod:`nomj.fastpath`, DeepSets operators) — and the NLP (IPOPT from the paper's zero start,
+  built once) on the same tasks; the ratio uses the fastest path;
+* **replan latency**: the controllers' own replan (view, tail shift, keep-better score, tracker
+  set-up) of NO-MPC and of warm-started NLP-MPC at the same observations — those of NO-MPC
+  episodes — and the share of a NO-MPC replan spent in the operator's call;
+* **episodes per second** of NO-MPC (no video) on one core, the planners built once, with the
+  reference time T* given (as a sweep's cache gives it) and with T* solved per episode.
+
+Every number is measured in this run, on the same tasks and states.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+
+LATENCY_FAMILIES = ("unicycle-v1", "bumps2d-v1", "lqr2-v1", "delivery-robot-v3", "maze5-v2")
+
+
+def _med_us(fn, items, repeats: int) -> dict:
+    for it in items[:3]:
+        fn(it)
+    samples = []
+    for _ in range(repeats):
+        for it in items:
+            t0 = time.perf_counter()
+            fn(it)
+            samples.append(time.perf_counter() - t0)
+    a = np.asarray(samples) * 1e6
+    return {"median_us": float(np.median(a)), "p99_us": float(np.percentile(a, 99))}
+
+
+def plan_latency(family: str, n_tasks: int = 20, repeats: int = 20, seed: int = 4242, nlp_tasks: int = 10) -> dict:
+    from nomj.fastpath import NumpyDeepSets, numpy_features
+    from nomj.planners import OperatorPlanner
+    from nomj.solvers import NLPSolver
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    problem, op, _, _ = load_checkpoint(shipped_checkpoint(family), family=family)
+    tasks = problem.sample_tasks(n_tasks, seed=seed)
+    traced = OperatorPlanner(problem, op, compiled=True)
+    out = {"family": family, "tasks": n_tasks, "paths": {}}
+    with torch.inference_mode():
+
+        def eager(task):
+            u, T = op.plan(problem, problem.tensors([task]))
+            return u.numpy()
+
+        def torchscript(task):
+            u, T = traced.forward(problem.tensors([task]))
+            return u.numpy()
+
+        out["paths"]["eager"] = _med_us(eager, tasks, repeats)
+        out["paths"]["torchscript"] = _med_us(torchscript, tasks, repeats)
+    try:
+        fast = NumpyDeepSets(op)
+        out["paths"]["numpy"] = _med_us(lambda t: fast(*numpy_features(problem, t)), tasks, repeats)
+    except ValueError:
+        pass  # not a DeepSets operator: no numpy path
+    best = min(out["paths"], key=lambda k: out["paths"][k]["median_us"])
+    solver = NLPSolver(problem, "ipopt")
+    walls = [solver.solve(t).wall_s for t in tasks[:nlp_tasks]]
+    out.update(
+        best=best,
+        ipopt_zero_start_median_us=float(np.median(walls) * 1e6),
+        speedup_vs_ipopt=float(np.median(walls) * 1e6 / out["paths"][best]["median_us"]),
+    )
+    return out
+
+
+class _Timed:
+    """A planner whose calls are timed (the operator's share of a replan)."""
+
+    def __init__(self, inner):
+        self.inner, self.problem, self.seconds = inner, inner.problem, []
+        self.solver = getattr(inner, "solver", None)
+
+    def _time(self, fn, *a, **k):
+        t0 = time.perf_counter()
+        r = fn(*a, **k)
+        self.seconds.append(time.perf_counter() - t0)
+        return r
+
+    def __call__(self, *a, **k):
+        return self._time(self.inner, *a, **k)
+
+    def plan_and_score(self, *a, **k):
+        return self._time(self.inner.plan_and_score, *a, **k)
+
+
+def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
+    """NO-MPC and warm-started NLP-MPC replans at the observations of NO-MPC episodes."""
+    import dataclasses
+
+    from nomj.sim.episode import EpisodeConfig, Simulation
+    from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.units import DEFAULT_UNITS
+
+    from .episodes import EpisodeSpec, make_controller, make_planners, make_sensor, sample_task
+
+    spec = EpisodeSpec(video=False)
+    no_planners = make_planners(spec)
+    nlp_planners = make_planners(dataclasses.replace(spec, controller="nlp-mpc"))
+    no_t, nlp_t, share = [], [], []
+    for seed in seeds:
+        s = dataclasses.replace(spec, seed=seed)
+        _, task = sample_task(s)
+        scene = build_scene(task, DEFAULT_UNITS, SceneOptions())
+        timed = _Timed(no_planners.main)
+        no = make_controller(s, DEFAULT_UNITS, dataclasses.replace(no_planners, main=timed))
+        nlp = make_controller(dataclasses.replace(s, controller="nlp-mpc"), DEFAULT_UNITS, nlp_planners)
+        sim = Simulation(scene, s.physics, s.disturbances, EpisodeConfig(max_time=60.0, seed=seed), make_sensor(s))
+        obs = sim.reset()
+        no.reset(task)
+        nlp.reset(task)
+        count = 0
+        while obs is not None and count < max_replans:
+            due = no.tracker is None or obs.t >= no.next_replan - 1e-9
+            if due:
+                before = len(timed.seconds)
+                t0 = time.perf_counter()
+                no._replan(obs)
+                dt = time.perf_counter() - t0
+                no_t.append(dt)
+                count += 1
+                share.append(sum(timed.seconds[before:]) / dt)
+                t0 = time.perf_counter()
+                nlp._replan(obs)
+                nlp_t.append(time.perf_counter() - t0)
+                no.next_replan = obs.t + float(DEFAULT_UNITS.to_si_time(no.replan_every))
+            wheels, _ = no.tracker.command(obs.t, obs.state_si) if no.tracker is not None else (np.zeros(2), None)
+            obs = sim.step(wheels, clip=True)
+    no_ms, nlp_ms = np.asarray(no_t) * 1e3, np.asarray(nlp_t) * 1e3
+    return {
+        "seeds": list(seeds),
+        "replans": len(no_t),
+        "no_mpc_ms": {"p50": float(np.median(no_ms)), "p99": float(np.percentile(no_ms, 99))},
+        "nlp_mpc_warm_ms": {"p50": float(np.median(nlp_ms)), "p99": float(np.percentile(nlp_ms, 99))},
+        "ratio_p50": float(np.median(nlp_ms) / np.median(no_ms)),
+        "operator_share_of_no_replan_p50": float(np.median(share)),
+    }
+
+
+def episode_rate(n: int = 10, seed: int = 5000) -> dict:
+    """NO-MPC episodes per second on one core (no video), planners built once."""
+    import dataclasses
+
+    from .episodes import EpisodeSpec, make_planners, run
+    from .limits import reference_time
+
+    spec = EpisodeSpec(video=False)
+    planners = make_planners(spec)
+    specs = [dataclasses.replace(spec, seed=seed + i) for i in range(n)]
+    from .episodes import sample_task
+
+    t0 = time.perf_counter()
+    t_refs = [reference_time(s, sample_task(s)[1]) for s in specs]
+    t_ref_s = time.perf_counter() - t0
+    run(specs[0], write=False, progress=False, planners=planners, t_ref=t_refs[0])  # warm-up (traces)
+    t0 = time.perf_counter()
+    outcomes = [
+        run(s, write=False, progress=False, planners=planners, t_ref=t).metrics["termination"]
+        for s, t in zip(specs, t_refs)
+    ]
+    wall = time.perf_counter() - t0
+    return {
+        "episodes": n,
+        "seed": seed,
+        "episodes_per_s_per_core_t_ref_given": n / wall,
+        "episodes_per_s_per_core_t_ref_solved": n / (wall + t_ref_s),
+        "mean_episode_s": wall / n,
+        "mean_t_ref_solve_s": t_ref_s / n,
+        "terminations": outcomes,
+    }
+
+
+def bench_latency(families=LATENCY_FAMILIES, n_tasks: int = 20, episodes: int = 10) -> dict:
+    from .solve import cpu_model, versions
+
+    torch.set_num_threads(1)
+    return {
+        "machine": {"cpu": cpu_model(), "torch_threads": 1, **versions()},
+        "plan_latency": [plan_latency(f, n_tasks=n_tasks) for f in families],
+        "replan": replan_latency(),
+        "episodes": episode_rate(episodes),
+    }
+
+
+def format_latency(r: dict) -> str:
+    lines = [
+        "plan latency, batch 1, end to end (µs, median; the fastest path in bold):",
+        "| family | eager | torchscript | numpy | IPOPT zero start | speed-up |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in r["plan_latency"]:
+        cells = []
+        for k in ("eager", "torchscript", "numpy"):
+            v = row["paths"].get(k)
+            s = "-" if v is None else f"{v['median_us']:.0f}"
+            cells.append(f"**{s}**" if k == row["best"] else s)
+        lines.append(
+            f"| {row['family']} | {' | '.join(cells)} | {row['ipopt_zero_start_median_us'] / 1e3:.1f} ms | "
+            f"{row['speedup_vs_ipopt']:.0f}x |"
+        )
+    rp, ep = r["replan"], r["episodes"]
+    lines += [
+        "",
+        f"replan at the same observations ({rp['replans']} replans, seeds {rp['seeds']}): NO-MPC p50 "
+        f"{rp['no_mpc_ms']['p50']:.2f} ms (p99 {rp['no_mpc_ms']['p99']:.2f}), NLP-MPC warm p50 "
+        f"{rp['nlp_mpc_warm_ms']['p50']:.2f} ms (p99 {rp['nlp_mpc_warm_ms']['p99']:.2f}): {rp['ratio_p50']:.0f}x; "
+        f"the operator's call is {100 * rp['operator_share_of_no_replan_p50']:.0f} % of a NO-MPC replan",
+        f"NO-MPC episodes, one core, no video: {ep['episodes_per_s_per_core_t_ref_given']:.1f}/s with T* given "
+        f"({ep['mean_episode_s'] * 1e3:.0f} ms an episode), {ep['episodes_per_s_per_core_t_ref_solved']:.2f}/s "
+        f"solving T* ({ep['mean_t_ref_solve_s']:.2f} s a task)",
+    ]
+    return "\n".join(lines)
