@@ -173,6 +173,9 @@ class MPCController:
         pedestrians changed, or when the new plan is worse than the previous tail."""
         return plan
 
+    #: cold starts of the safety layer when its warm-started solve still collides
+    safety_starts = 3
+
     #: replans between two recoveries for a plan that falls short (each costs a few cold solves)
     recover_every = 4
 
@@ -223,8 +226,15 @@ class MPCController:
             if hit:
                 self.safety_calls += 1
                 safe = self.fallback(view, warm_start=plan)
-                info["safety"] = f"{hit}: " + ("replaced" if safe.success and not plan_collides(view, safe) else "kept")
-                if safe.success and not plan_collides(view, safe):
+                solver = getattr(self.fallback, "solver", None)
+                if not (safe.success and not plan_collides(view, safe)) and solver is not None:
+                    # warm-started from a plan through the pedestrian, IPOPT can converge on that
+                    # side of it; cold starts find the way around (which side is a knife edge
+                    # when the pedestrian stands on the straight line)
+                    safe = solver.solve_multistart(view, k=self.safety_starts, seed=self.safety_calls)
+                ok = safe.success and not plan_collides(view, safe)
+                info["safety"] = f"{hit}: " + ("replaced" if ok else "kept")
+                if ok:
                     plan = safe
         if not plan.success:
             self.fallbacks += 1

@@ -67,9 +67,13 @@ class OperatorPlanner:
         ``others`` (plans on the same grid, e.g. the previous plan's tail) — in one traced call.
 
         Featurization, the operator, the Euler rollout and the problem's own cost are traced
-        together (float32), which is what makes a replan with the keep-better rule cheap.
+        together (float32), which is what makes a replan with the keep-better rule cheap; with
+        the numpy fast path (DeepSets operators) they are evaluated in numpy instead — the
+        network in float32, the rollout and the cost (the same definition) in float64.
         """
         t0 = time.perf_counter()
+        if self._fast is not None:
+            return self._plan_and_score_numpy(task, others, t0)
         with torch.inference_mode():
             env = self.problem.tensors([task])
             keys = tuple(sorted(env))
@@ -91,6 +95,25 @@ class OperatorPlanner:
             horizon=float(T[0]),
             source="operator",
             wall_s=time.perf_counter() - t0,
+        )
+        return plan, J.tolist()
+
+    def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float) -> tuple[Plan, list[float]]:
+        arrays = self.problem.arrays([task])
+        u, T = self._fast(*self.problem.features({k: v.astype(np.float32) for k, v in arrays.items()}))
+        u_all = u.astype(np.float64)
+        if others:
+            u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
+        n = len(u_all)
+        env = {k: np.broadcast_to(v, (n, *v.shape[1:])) for k, v in arrays.items()}
+        if T is not None:
+            T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]])
+            horizon = float(T_all[0])
+        else:
+            T_all, horizon = None, float(self.problem.config.horizon)
+        J, xs = self.problem.cost(env, u_all, T_all, return_states=True)
+        plan = Plan(
+            controls=u_all[0], states=xs[0], horizon=horizon, source="operator", wall_s=time.perf_counter() - t0
         )
         return plan, J.tolist()
 

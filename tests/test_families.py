@@ -143,3 +143,22 @@ def test_heading_representative_is_within_pi_of_the_target():
         assert abs(out[2] - 0.3) <= np.pi + 1e-12
         assert np.isclose(np.cos(out[2]), np.cos(phi)) and np.isclose(np.sin(out[2]), np.sin(phi))
         np.testing.assert_array_equal(out[[0, 1, 3]], [0.1, 0.2, 0.5])
+
+
+def test_the_numpy_cost_is_the_torch_cost(problem):
+    """One definition, three backends: the numpy evaluation (the fast path) of the cost and the
+    Euler states equals the torch one to rounding."""
+    tasks = problem.sample_tasks(3, seed=2)
+    rng = np.random.default_rng(0)
+    u = rng.normal(0, 0.5, (3, problem.n_steps, problem.nu))
+    T = rng.uniform(0.5, 2.0, 3) if problem.free_time else None
+    Jt, xt = problem.cost(
+        problem.tensors(tasks, dtype=torch.float64),
+        torch.as_tensor(u),
+        None if T is None else torch.as_tensor(T),
+        return_states=True,
+    )
+    Jn, xn = problem.cost(problem.arrays(tasks), u, T, return_states=True)
+    assert isinstance(Jn, np.ndarray) and Jn.shape == (3,)
+    np.testing.assert_allclose(Jn, Jt.numpy(), rtol=1e-12)
+    np.testing.assert_allclose(xn, xt.numpy(), rtol=0, atol=1e-12)

@@ -36,7 +36,7 @@ import torch
 
 from .barriers import gaussian_bumps, rectangle_walls
 from .dynamics import Dynamics
-from .ops import CasadiOps, TorchOps
+from .ops import CasadiOps, NumpyOps, ops_for
 from .tasks import Task
 
 
@@ -190,14 +190,19 @@ class Problem:
             horizon: terminal time ``(B,)`` for free-time problems; ignored otherwise.
             return_states: also return the Euler states.
         """
+        ops = ops_for(u)  # torch (training, evaluation) or numpy (the fast path): one definition
         T = self.horizon_of(horizon)
         n = u.shape[1]
         dt = T / n
         xs = self.dynamics.rollout(env["x0"], u, dt)
-        t = self.time_grid(horizon, n).to(u.dtype)
-        running = self.integrand(t, xs[:, :-1], u, env, TorchOps)
-        dt_col = dt.reshape(-1, 1) if isinstance(dt, torch.Tensor) else dt
-        J = (running * dt_col).sum(-1) + self.terminal(xs[:, -1], env, T, TorchOps)
+        if ops is NumpyOps:
+            k = np.arange(n, dtype=u.dtype) / n
+            t = np.asarray(T, dtype=u.dtype).reshape(-1, 1) * k if getattr(T, "ndim", 0) else k * T
+        else:
+            t = self.time_grid(horizon, n).to(u.dtype)
+        running = self.integrand(t, xs[:, :-1], u, env, ops)
+        dt_col = dt.reshape(-1, 1) if getattr(dt, "ndim", 0) else dt
+        J = (running * dt_col).sum(-1) + self.terminal(xs[:, -1], env, T, ops)
         return (J, xs) if return_states else J
 
     # ---- casadi ----------------------------------------------------------------------------

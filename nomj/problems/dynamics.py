@@ -34,9 +34,11 @@ def unicycle(x, u, ops=None):
 
 
 def single_integrator_euler_rollout(x0, u, dt):
-    """Forward-Euler rollout of ``ẋ = u``: a cumulative sum (the same recursion, no Python loop)."""
-    dt_u = dt.unsqueeze(-1) if isinstance(dt, torch.Tensor) and dt.ndim == 2 else dt
-    return torch.cat([x0.unsqueeze(1), x0.unsqueeze(1) + torch.cumsum(dt_u * u, dim=1)], 1)
+    """Forward-Euler rollout of ``ẋ = u``: a cumulative sum (the same recursion, no Python loop);
+    torch or numpy."""
+    ops = ops_for(u)
+    dt_u = dt[..., None] if getattr(dt, "ndim", 0) == 2 else dt
+    return ops.cat([x0[:, None], x0[:, None] + ops.cumsum(dt_u * u, 1)], 1)
 
 
 def unicycle_euler_rollout(x0, u, dt):
@@ -47,16 +49,17 @@ def unicycle_euler_rollout(x0, u, dt):
     is a pair of cumulative sums followed by a third. The result is the same recursion (tested
     against the step-by-step loop to 1e-12), at a fraction of the cost for N = 80 steps.
     """
-    dt = dt if not isinstance(dt, torch.Tensor) or dt.ndim == 0 else dt.reshape(-1, 1)
+    ops = ops_for(u)
+    dt = dt if getattr(dt, "ndim", 0) == 0 else dt.reshape(-1, 1)
     phi0, v0 = x0[:, 2:3], x0[:, 3:4]
     steer, accel = u[..., 0], u[..., 1]
-    phi = torch.cat([phi0, phi0 + torch.cumsum(dt * steer, 1)], 1)  # (B, N+1)
-    v = torch.cat([v0, v0 + torch.cumsum(dt * accel, 1)], 1)
-    dx = dt * v[:, :-1] * torch.cos(phi[:, :-1])
-    dy = dt * v[:, :-1] * torch.sin(phi[:, :-1])
-    x = torch.cat([x0[:, 0:1], x0[:, 0:1] + torch.cumsum(dx, 1)], 1)
-    y = torch.cat([x0[:, 1:2], x0[:, 1:2] + torch.cumsum(dy, 1)], 1)
-    return torch.stack([x, y, phi, v], -1)
+    phi = ops.cat([phi0, phi0 + ops.cumsum(dt * steer, 1)], 1)  # (B, N+1)
+    v = ops.cat([v0, v0 + ops.cumsum(dt * accel, 1)], 1)
+    dx = dt * v[:, :-1] * ops.cos(phi[:, :-1])
+    dy = dt * v[:, :-1] * ops.sin(phi[:, :-1])
+    x = ops.cat([x0[:, 0:1], x0[:, 0:1] + ops.cumsum(dx, 1)], 1)
+    y = ops.cat([x0[:, 1:2], x0[:, 1:2] + ops.cumsum(dy, 1)], 1)
+    return ops.stack([x, y, phi, v])
 
 
 @dataclass(frozen=True)
@@ -88,7 +91,7 @@ class Dynamics:
         Returns:
             States ``(B, N + 1, nx)`` at the grid points ``t_k = k·dt``.
         """
-        if isinstance(dt, torch.Tensor) and dt.ndim > 0:
+        if getattr(dt, "ndim", 0) > 0:
             dt = dt.reshape(-1, 1)
         if self.fast_rollout is not None:
             return self.fast_rollout(x0, u, dt)

@@ -33,7 +33,7 @@ from nomj.config import documented
 
 from .base import Problem, _empty, check_common
 from .dynamics import single_integrator_dynamics
-from .ops import TorchOps
+from .ops import CasadiOps
 from .tasks import LQRTask
 
 
@@ -164,8 +164,8 @@ class LQRProblem(Problem):
 
     def integrand(self, t, x, u, env, ops):
         _, _, q, r, _ = ops.split(env["lqr"])
-        if ops is TorchOps:  # per-task coefficients (B,) against (B, N) trajectories
-            q, r = q.unsqueeze(-1), r.unsqueeze(-1)
+        if ops is not CasadiOps:  # per-task coefficients (B,) against (B, N) trajectories
+            q, r = q[..., None], r[..., None]
         return q * ops.split(x)[0] ** 2 + r * ops.split(u)[0] ** 2
 
     def terminal(self, x_final, env, horizon, ops):

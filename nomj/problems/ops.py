@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 
 import casadi as ca
+import numpy as np
 import torch
 
 
@@ -61,9 +62,59 @@ class TorchOps:
     def time_point(t):
         return t.unsqueeze(-1)
 
+    cat = staticmethod(torch.cat)
+    cumsum = staticmethod(torch.cumsum)
 
-# TorchOps and CasadiOps are intentional twins: the same interface, method for method, on torch
-# tensors and on casadi symbols; their repeated shape is the price of one definition of every cost.
+
+# TorchOps, NumpyOps and CasadiOps are intentional twins: the same interface, method for method,
+# on torch tensors, numpy arrays and casadi symbols; their repeated shape is the price of one
+# definition of every dynamics and cost (numpy: the batch-1 fast path of nomj.fastpath).
+class NumpyOps:
+    """Batched evaluation on numpy arrays (same layout as :class:`TorchOps`, no autograd)."""
+
+    name = "numpy"
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    exp = staticmethod(np.exp)
+    tanh = staticmethod(np.tanh)
+    sqrt = staticmethod(np.sqrt)
+    abs = staticmethod(np.abs)
+    pi = math.pi
+
+    @staticmethod
+    def split(x):
+        return [x[..., i] for i in range(x.shape[-1])]
+
+    @staticmethod
+    def stack(components):
+        return np.stack(list(components), axis=-1)
+
+    @staticmethod
+    def points(x):
+        return [x[..., i, None] for i in range(x.shape[-1])]
+
+    @staticmethod
+    def item(param, component=None):
+        p = param if component is None else param[..., component]
+        return p[..., None, :]
+
+    @staticmethod
+    def sum_items(e):
+        return e.sum(-1)
+
+    @staticmethod
+    def time_point(t):
+        return t[..., None]
+
+    @staticmethod
+    def cat(parts, dim):
+        return np.concatenate(parts, axis=dim)
+
+    @staticmethod
+    def cumsum(x, dim):
+        return np.cumsum(x, axis=dim)
+
+
 class CasadiOps:
     """Symbolic evaluation on casadi SX/MX expressions (one task, one time point)."""
 
@@ -106,6 +157,8 @@ def ops_for(x):
     """The backend matching an array or symbol."""
     if isinstance(x, torch.Tensor):
         return TorchOps
+    if isinstance(x, np.ndarray):
+        return NumpyOps
     if isinstance(x, (ca.SX, ca.MX, ca.DM)):
         return CasadiOps
-    raise TypeError(f"no nomj backend for {type(x).__name__}; expected torch.Tensor or casadi SX/MX")
+    raise TypeError(f"no nomj backend for {type(x).__name__}; expected torch.Tensor, numpy.ndarray or casadi SX/MX")
