@@ -36,7 +36,7 @@ import numpy as np
 from nomj.plan import Plan
 from nomj.problems import DeliveryTask
 from nomj.problems.delivery import T_MIN
-from nomj.problems.tasks import DISC_FACTOR
+from nomj.problems.tasks import DISC_FACTOR, replace_validated
 from nomj.sim.episode import Action, Observation
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
@@ -157,8 +157,13 @@ class MPCController:
         """The planner's task: current state (heading as :func:`heading_near_target`), target,
         known walls, visible pedestrians (then ``task_view``)."""
         state = heading_near_target(obs.state, obs.target)
-        task = DeliveryTask(
-            tuple(float(v) for v in state), tuple(float(v) for v in obs.target), self.task.walls, tuple(obs.bumps)
+        # the episode's validated task with the measured state and the sensed pedestrians (those
+        # validated: a sensor's estimate could be off): the known walls are not re-validated
+        task = replace_validated(
+            self.task,
+            x0=tuple(float(v) for v in state),
+            target=tuple(float(v) for v in obs.target),
+            bumps=tuple(b.validated(f"bumps[{i}]", 2) for i, b in enumerate(obs.bumps)),
         )
         return self.task_view(task) if self.task_view else task
 

@@ -20,6 +20,7 @@ The robot's footprint radius (:data:`ROBOT_RADIUS`, 0.18 m) must enter planning:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -262,6 +263,12 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
+@functools.lru_cache(maxsize=256)
+def _grown_walls(walls: tuple, margin: float) -> tuple:
+    """The walls grown by ``margin`` (cached: an episode's walls do not change between replans)."""
+    return tuple(w.grown(margin) for w in walls)
+
+
 def inflate_task(
     task: Task,
     margin: float,
@@ -288,7 +295,7 @@ def inflate_task(
         return task
     changes = {}
     if hasattr(task, "walls"):
-        changes["walls"] = tuple(w.grown(margin) for w in task.walls)
+        changes["walls"] = _grown_walls(task.walls, margin)
     if hasattr(task, "bumps"):
         changes["bumps"] = tuple(
             dataclasses.replace(
