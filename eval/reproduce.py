@@ -34,7 +34,7 @@ class Experiment:
     name: str
     summary: str
     run: Callable
-    minutes: float  # default size on 2 cores, measured
+    minutes: float  # default size, cold cache, on this project's 2-core machine (measured 2026-12-14)
 
 
 # ---- unicycle -------------------------------------------------------------------------------
@@ -388,22 +388,22 @@ EXPERIMENTS = {
             "unicycle",
             "§Unicycle: NO vs zero-start IPOPT on 100 tasks, five instances, the gap histogram",
             run_unicycle,
-            1.0,
+            0.1,
         ),
         Experiment(
-            "maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 3.0
+            "maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 0.5
         ),
         Experiment(
             "lqr-scaling",
             "§Scaling Laws: LQR DOF 2/3/4, relative MSE vs the training-set size N, log-log fits",
             run_lqr_scaling,
-            6.0,
+            3.2,
         ),
         Experiment(
             "bumps-2d-nb1",
             "§2D Stationary, N_b = 1: bump height, initial state, w_t in {0.5, ..., 2.5}",
             bumps.run_bumps_nb1,
-            4.0,
+            3.2,
         ),
         Experiment(
             "bumps-2d",
@@ -415,17 +415,17 @@ EXPERIMENTS = {
             "bumps-scaling",
             "relative MSE vs N for N_b = 1, 2, 3 against per-instance multi-start IPOPT",
             bumps.run_bumps_scaling,
-            2.0,
+            5.6,
         ),
         Experiment(
             "bumps-moving",
             "§2D/3D Moving: N_b = 2, 3 against the instantaneous frozen-bump predictions",
             bumps.run_bumps_moving,
-            4.0,
+            3.5,
         ),
-        Experiment("bumps-3d", "§3D: stationary N_b = 2, 3 with XY / YZ / XZ projections", bumps.run_bumps_3d, 2.0),
+        Experiment("bumps-3d", "§3D: stationary N_b = 2, 3 with XY / YZ / XZ projections", bumps.run_bumps_3d, 1.6),
         Experiment(
-            "delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.2
+            "delivery", "§MPC: the first 15 NO-MPC plans of two MuJoCo episodes (snapshot grid)", run_delivery, 0.1
         ),
     )
 }
@@ -461,7 +461,8 @@ def reproduce(
         "| the paper's claim | nomj's figure | verdict | note |",
         "|---|---|---|---|",
     ]
-    lines += [f"| {c.claim} | {c.figure} | {c.verdict} | {c.note} |" for c in res["claims"]]
+    cell = lambda text: str(text).replace("|", "\\|")  # a norm's bars must not split the cell
+    lines += [f"| {cell(c.claim)} | {cell(c.figure)} | {c.verdict} | {cell(c.note)} |" for c in res["claims"]]
     lines += [
         "",
         *[f"![{Path(f).stem}]({Path(f).name})" for f in res["figures"]],

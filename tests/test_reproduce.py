@@ -1,6 +1,7 @@
 """nomj reproduce: verdicts computed from measured numbers, figures written as real PNGs."""
 
 import json
+import re
 
 import pytest
 
@@ -100,6 +101,9 @@ def test_bump_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name,
         c["verdict"] in ("holds", "does not hold", "holds with nomj's changes") for c in data["claims"]
     )
     assert list((tmp_path / "cache" / "operators").glob("*.pt"))  # the trainings were cached
+    rows = [line for line in (tmp_path / "out" / "results.md").read_text().splitlines() if line.startswith("| ")]
+    assert len(rows) == 1 + len(data["claims"])  # the header and a row a claim
+    assert all(len(re.split(r"(?<!\\)\|", line)) == 6 for line in rows)  # 4 cells: a norm's bars are escaped
 
 
 def test_a_trained_operator_is_cached_and_reloaded(tmp_path, monkeypatch):
