@@ -100,15 +100,21 @@ def robot_state(scene: Scene, data: mujoco.MjData) -> np.ndarray:
     return np.array([q[0], q[1], yaw, v])
 
 
+#: ``_ROBOT_HITS[k1, k2]``: a contact between geoms of kinds k1 and k2 (``Scene.KINDS``) is the
+#: robot touching a wall or a pedestrian
+_ROBOT_HITS = np.zeros((5, 5), dtype=bool)
+_ROBOT_HITS[1, 2:4] = _ROBOT_HITS[2:4, 1] = True
+
+
 def robot_contacts(scene: Scene, data: mujoco.MjData) -> list[tuple[str, str]]:
     """(kind, geom name) of every wall or pedestrian the robot touches now."""
     if data.ncon == 0:
         return []
     pairs = data.contact.geom[: data.ncon]
     kinds = scene.geom_kinds[pairs]
-    hit = ((kinds[:, 0] == 1) & (kinds[:, 1] >= 2) & (kinds[:, 1] <= 3)) | (
-        (kinds[:, 1] == 1) & (kinds[:, 0] >= 2) & (kinds[:, 0] <= 3)
-    )
+    hit = _ROBOT_HITS[kinds[:, 0], kinds[:, 1]]
+    if not hit.any():  # the usual step: wheels and casters on the floor
+        return []
     out = []
     for (g1, g2), (k1, k2) in zip(pairs[hit], kinds[hit]):
         other, kind = (g2, k2) if k1 == 1 else (g1, k1)
@@ -181,6 +187,7 @@ class Simulation:
         self.walls, self.bumps, _, self.target = task_geometry(scene.task)
         self.substeps = max(1, int(round(config.control_dt / self.model.opt.timestep)))
         self.control_dt = self.substeps * self.model.opt.timestep
+        self._ctrl_range = tuple(float(v) for v in self.model.actuator_ctrlrange[scene.wheel_actuators[0]])
         self.patches = slip_patches(scene, dist)
         self._on_patch = False
         self._pending_cmds: list[np.ndarray] = []
@@ -310,7 +317,7 @@ class Simulation:
             cmd = np.asarray(wheel_speeds, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             cmd = None
-        if cmd is None or cmd.shape != (2,) or not np.all(np.isfinite(cmd)):
+        if cmd is None or cmd.shape != (2,) or not (math.isfinite(cmd[0]) and math.isfinite(cmd[1])):
             shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
             kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
             self.end_with_fault(
@@ -318,8 +325,8 @@ class Simulation:
                 f"wheel command {shown} (expected 2 finite wheel speeds, rad/s)"
             )
             return None
-        lo, hi = self.model.actuator_ctrlrange[scene.wheel_actuators[0]]
-        if np.any(cmd < lo) or np.any(cmd > hi):
+        lo, hi = self._ctrl_range
+        if not (lo <= cmd[0] <= hi and lo <= cmd[1] <= hi):
             if not clip:
                 self.end_with_fault(
                     f"step {self.steps} (t = {self.data.time:.2f} s): wheel command {cmd.tolist()} "

@@ -53,13 +53,13 @@ class RadiusSensor:
     def __call__(self, scene: Scene, data: mujoco.MjData, state_si):
         L = scene.units.length
         bumps = scene.task.bumps  # the task's own bumps: σ and h of each pedestrian
-        x = np.asarray(state_si[:2]) / L
+        x, y = float(state_si[0]) / L, float(state_si[1]) / L
         visible, ids = [], []
         for j, mocap in enumerate(scene.pedestrian_mocap):
-            c = data.mocap_pos[mocap, :2] / L
-            if np.max(np.abs(c - x)) <= self.radius:
+            cx, cy = (float(v) / L for v in data.mocap_pos[mocap, :2])
+            if max(abs(cx - x), abs(cy - y)) <= self.radius:  # ‖c − x‖∞ ≤ R
                 ids.append(j)
-                visible.append(Bump((float(c[0]), float(c[1])), bumps[j].sigma, bumps[j].height))
+                visible.append(Bump((cx, cy), bumps[j].sigma, bumps[j].height))
         return visible, {"visible": ids, "states": self.memory.states(len(bumps), ids)}
 
 
