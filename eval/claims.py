@@ -156,3 +156,29 @@ def relative_gaps(plans, refs) -> np.ndarray:
     """``(J - J_ref) / |J_ref|`` per task (> 0: the reference is better)."""
     J, R = np.array([p.cost for p in plans]), np.array([p.cost for p in refs])
     return (J - R) / np.maximum(np.abs(R), 1e-12)
+
+
+def scaling_runs(problems: dict, references, n_val: int, seed: int, full: bool, steps: int | None):
+    """One scaling law: for each setting (``problems``: label -> problem) and each training-set
+    size N of :func:`scaling_grid`, an operator trained on N tasks, evaluated on ``n_val``
+    held-out tasks against ``references(problem, tasks) -> (u_ref (B, N, nu), J_ref (B,))``.
+
+    Returns ``({label: [{"N", "relative_mse", "relative_cost_gap"}, ...]}, steps, slopes)``; the
+    slopes are the least-squares log-log fits of the relative MSE."""
+    from .solve import operator_plans
+
+    grid, default_steps = scaling_grid(full)
+    steps = steps or default_steps
+    results: dict = {}
+    for label, problem in problems.items():
+        held = problem.sample_tasks(n_val, seed=seed)
+        u_ref, J_ref = references(problem, held)
+        for n in grid:
+            plans = operator_plans(problem, trained_operator(problem, n, steps, **SCALING_TRAINING), held)
+            u = np.stack([p.controls for p in plans])
+            rel = float(np.mean(np.sum((u - u_ref) ** 2, (1, 2)) / np.maximum(np.sum(u_ref**2, (1, 2)), 1e-12)))
+            J = np.array([p.cost for p in plans])
+            gap = float(np.mean((J - J_ref) / np.abs(J_ref)))
+            results.setdefault(label, []).append({"N": n, "relative_mse": rel, "relative_cost_gap": gap})
+    slopes = {k: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for k, rs in results.items()}
+    return results, steps, slopes

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from . import reproduce_bumps as bumps
-from .claims import SCALING_TRAINING, Claim, loglog_fit, scaling_grid, show_training, trained_operator
+from .claims import Claim, loglog_fit, scaling_runs, show_training
 from .claims import plt as pyplot
 
 
@@ -262,35 +262,21 @@ def run_lqr_scaling(out: Path, full: bool = False, n_tasks: int | None = None, s
     import torch
 
     from nomj.problems import make
-    from nomj.problems.lqr import optimal_control
 
-    from .solve import operator_plans
-
-    grid, default_steps = scaling_grid(full)
-    steps = steps or default_steps
     n_val = n_tasks or 256
-    results: dict = {}
-    for dof in (2, 3, 4):
-        problem = make(f"lqr{dof}-v1")
-        held = problem.sample_tasks(n_val, seed=424242)
-        t = np.arange(problem.n_steps) * problem.config.horizon / problem.n_steps
-        u_star = np.stack([optimal_control(t, k.x0, k.xi, k.q, k.r, k.lam, problem.config.horizon) for k in held])
+
+    def closed_form(problem, held):
+        u_star = np.stack([problem.closed_form_controls(k) for k in held])
         env = problem.tensors(held, dtype=torch.float64)
-        J_star = problem.cost(env, torch.as_tensor(u_star[..., None])).numpy()
-        for n in grid:
-            plans = operator_plans(problem, trained_operator(problem, n, steps, **SCALING_TRAINING), held)
-            u = np.stack([p.controls[:, 0] for p in plans])
-            rel = float(np.mean(np.sum((u - u_star) ** 2, 1) / np.maximum(np.sum(u_star**2, 1), 1e-12)))
-            J = np.array([p.cost for p in plans])
-            results.setdefault(dof, []).append(
-                {"N": n, "relative_mse": rel, "relative_cost_error": float(np.mean((J - J_star) / np.abs(J_star)))}
-            )
-    slopes = {d: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for d, rs in results.items()}
+        return u_star, problem.cost(env, torch.as_tensor(u_star)).numpy()
+
+    problems = {dof: make(f"lqr{dof}-v1") for dof in (2, 3, 4)}
+    results, steps, slopes = scaling_runs(problems, closed_form, n_val, 424242, full, steps)
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(10, 3.8))
     for d, rs in results.items():
         n = np.array([r["N"] for r in rs])
-        for ax, key in zip(axs, ("relative_mse", "relative_cost_error")):
+        for ax, key in zip(axs, ("relative_mse", "relative_cost_gap")):
             y = np.maximum([r[key] for r in rs], 1e-12)
             ax.loglog(n, y, "o-", label=f"DOF {d}" + (f" (slope {slopes[d]:+.2f})" if key == "relative_mse" else ""))
     axs[0].set_ylabel("relative MSE of u vs the closed form")

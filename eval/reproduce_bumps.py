@@ -24,16 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .claims import (
-    SCALING_TRAINING,
-    Claim,
-    loglog_fit,
-    nlp_references,
-    relative_gaps,
-    save,
-    scaling_grid,
-    trained_operator,
-)
+from .claims import Claim, loglog_fit, nlp_references, relative_gaps, save, scaling_runs, trained_operator
 from .claims import plt as pyplot
 
 #: the paper's training-set sizes (§2D Stationary: n = 500 for N_b = 1; Table hyper: 1600)
@@ -366,27 +357,14 @@ def bumps_claims(slopes: dict, gap_slopes: dict | None = None) -> list[Claim]:
 def run_bumps_scaling(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.problems import make
 
-    from .solve import operator_plans
-
-    grid, default_steps = scaling_grid(full)
-    steps = steps or default_steps
     n_val = n_tasks or 128
-    results: dict = {}
-    for k in (1, 2, 3):
-        problem = make("bumps2d-v1", n_bumps=k)
-        held = problem.sample_tasks(n_val, seed=434343)
-        ref_plans = nlp_references(problem, held)
-        ref = np.stack([p.controls for p in ref_plans])
-        J_ref = np.array([p.cost for p in ref_plans])
-        for n in grid:
-            plans = operator_plans(problem, trained_operator(problem, n, steps, **SCALING_TRAINING), held)
-            u = np.stack([p.controls for p in plans])
-            rel = float(np.mean(np.sum((u - ref) ** 2, (1, 2)) / np.maximum(np.sum(ref**2, (1, 2)), 1e-12)))
-            J = np.array([p.cost for p in plans])
-            results.setdefault(k, []).append(
-                {"N": n, "relative_mse": rel, "relative_cost_gap": float(np.mean((J - J_ref) / np.abs(J_ref)))}
-            )
-    slopes = {k: loglog_fit([r["N"] for r in rs], [r["relative_mse"] for r in rs])[0] for k, rs in results.items()}
+
+    def multistart(problem, held):
+        refs = nlp_references(problem, held)
+        return np.stack([p.controls for p in refs]), np.array([p.cost for p in refs])
+
+    problems = {k: make("bumps2d-v1", n_bumps=k) for k in (1, 2, 3)}
+    results, steps, slopes = scaling_runs(problems, multistart, n_val, 434343, full, steps)
     plt = pyplot()
     fig, axs = plt.subplots(1, 2, figsize=(11, 4))
     for k, rs in results.items():

@@ -85,9 +85,16 @@ def test_bump_claims_judge_the_cost_gap_too():
 
 @pytest.mark.parametrize(
     "name,n_figures",
-    [("bumps-2d-nb1", 1), ("bumps-2d", 3), pytest.param("bumps-moving", 5, marks=pytest.mark.slow), ("bumps-3d", 2)],
+    [
+        ("bumps-2d-nb1", 1),
+        ("bumps-2d", 3),
+        pytest.param("bumps-moving", 5, marks=pytest.mark.slow),
+        ("bumps-3d", 2),
+        ("lqr-scaling", 1),
+        ("bumps-scaling", 1),
+    ],
 )
-def test_bump_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name, n_figures):
+def test_training_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, name, n_figures):
     import matplotlib.image
 
     monkeypatch.setenv("NOMJ_CACHE", str(tmp_path / "cache"))
