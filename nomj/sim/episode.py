@@ -124,14 +124,15 @@ def robot_contacts(scene: Scene, data: mujoco.MjData) -> list[tuple[str, str]]:
 
 def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tuple[float, str | None]:
     """Smallest gap (m) between the robot's footprint disc and any wall box or pedestrian cylinder, and its name."""
-    best, name = math.inf, None
-    b = scene.wall_boxes
-    if len(b):
-        dx = np.maximum(np.maximum(b[:, 0] - x, 0.0), x - b[:, 1])
-        dy = np.maximum(np.maximum(b[:, 2] - y, 0.0), y - b[:, 3])
+    best, name, best_d2 = math.inf, None, math.inf
+    for i, (xl, xr, yb, yt) in enumerate(scene.wall_box_tuples):  # a few boxes: plain floats beat numpy
+        dx = max(xl - x, 0.0, x - xr)
+        dy = max(yb - y, 0.0, y - yt)
         d2 = dx * dx + dy * dy
-        i = int(np.argmin(d2))
-        best, name = math.sqrt(float(d2[i])) - ROBOT_RADIUS, f"wall_{i}"
+        if d2 < best_d2:
+            best_d2, name = d2, f"wall_{i}"
+    if name is not None:
+        best = math.sqrt(best_d2) - ROBOT_RADIUS
     for j, mocap in enumerate(scene.pedestrian_mocap):
         c = data.mocap_pos[mocap]
         gap = math.hypot(x - c[0], y - c[1]) - ROBOT_RADIUS - scene.pedestrian_radii[j]

@@ -89,6 +89,8 @@ class Scene:
         walls = task_geometry(self.task)[0]
         #: wall boxes in SI, rows ``[x_left, x_right, y_bottom, y_top]``
         self.wall_boxes = np.array([w.as_tuple() for w in walls], dtype=float).reshape(-1, 4) * self.units.length
+        #: the same boxes as tuples of floats (the per-step clearance loops over a handful of them)
+        self.wall_box_tuples = tuple(tuple(float(v) for v in b) for b in self.wall_boxes)
 
     def geom_label(self, geom_id: int) -> str:
         return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, geom_id) or str(geom_id)
