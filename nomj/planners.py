@@ -21,16 +21,12 @@ class OperatorPlanner:
     Args:
         problem: the family the operator was trained on.
         operator: the network.
-        compiled: run the forward pass through a TorchScript trace, frozen and optimized for
-            inference (built on the first call for each input shape; a planner always plans one
-            task, and tasks are padded to the family's obstacle count, so one trace serves an
-            episode). Eager PyTorch spends most of a batch-1 forward in per-op dispatch: the
-            attention delivery operator (~80 small ops) measured 1.13 ms eager vs 0.37 ms frozen
-            on a loaded 2-core machine; the DeepSets operator, a few large ops, 0.39 vs 0.36 ms.
-            Outputs agree to 1e-5 (tested). ``False`` runs the module eagerly.
-            A plain plan (``planner(task)``) of a DeepSets operator in grid mode runs the numpy
-            fast path instead (:mod:`nomj.fastpath`), the fastest batch-1 path measured by
-            ``nomj bench latency``; ``plan_and_score`` (the keep-better replan) stays traced torch.
+        compiled: the fastest CPU path ``nomj bench latency`` measured: DeepSets operators in
+            grid mode run in numpy (:mod:`nomj.fastpath`; plans and keep-better replans), the
+            others through a TorchScript trace, frozen and optimized for inference (built on the
+            first call for each input shape; tasks are padded to the family's obstacle count, so
+            one trace serves an episode). Outputs agree with the eager module to 1e-5 (tested).
+            ``False`` runs the module eagerly.
     """
 
     name = "operator"

@@ -121,7 +121,7 @@ def test_compiled_planner_matches_the_eager_operator(architecture):
     assert counts == {0, 1, 2}  # tasks are padded: one trace (or the numpy path) serves every obstacle count
     # deepsets: plain plans take the numpy fast path and trace nothing; attention: one trace
     assert (fast._fast is not None, len(fast._traced)) == ((True, 0) if architecture == "deepsets" else (False, 1))
-    for task in tasks[:3]:  # the keep-better replan stays traced torch and agrees with the fast plan
+    for task in tasks[:3]:  # the keep-better replan (numpy or traced) plans what the plain call plans
         plan, costs = fast.plan_and_score(task, [])
         np.testing.assert_allclose(plan.controls, fast(task).controls, rtol=0, atol=1e-5)
 
