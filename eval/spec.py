@@ -32,9 +32,10 @@ PLANNER_FAMILY = {
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
 DEFAULT_FAMILY = "delivery-onpath-v1"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
-#: which a pedestrian on the way becomes visible within range and the robot replans around it;
+#: which a pedestrian on the way becomes visible within range and the robot replans around it
+#: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned, 2026-12-14);
 #: ``tests/test_room.py`` checks that it has a detection and a replan.
-MAIN_SEED = 3
+MAIN_SEED = 7
 #: maze planners see the walls grown by this much (paper units; 0 = the true walls: growing them
 #: by the robot radius, 0.018, or 0.03 changed nothing on 16 selection mazes, seeds 8000-8015)
 MAZE_WALL_MARGIN = 0.0

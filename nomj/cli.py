@@ -699,7 +699,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=_STRESS_SKIP)
-    for action in p._actions:  # seeds apart from those anything was tuned on (3, 0-6, 1000-1029)
+    for action in p._actions:  # seeds apart from those anything was tuned on (0-15, 1000-1029, 4000-4049)
         if action.dest == "seed":
             action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)

@@ -3,6 +3,7 @@
 import subprocess
 import sys
 
+from nomj.eval.spec import MAIN_SEED
 from nomj.problems import FAMILIES, make
 
 
@@ -48,7 +49,7 @@ def test_the_main_job_runs_end_to_end(tmp_path):
     metrics = json.loads((run / "metrics.json").read_text())
     config = json.loads((run / "config.json").read_text())
     assert metrics["success"] and metrics["termination"] == "goal"
-    assert config["episode"]["seed"] == 3 and config["episode"]["controller"] == "no-mpc"
+    assert config["episode"]["seed"] == MAIN_SEED and config["episode"]["controller"] == "no-mpc"
     assert "seen at t =" in out.stdout and "the new plan +" in out.stdout
     steps = (run / "episode.jsonl").read_text().splitlines()
     assert len(steps) > 100 and not (run / "video.mp4").exists()
