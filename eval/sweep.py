@@ -261,18 +261,15 @@ class ProcessPool:
                     if w[2] is None:
                         continue
                     item = w[2]
-                    if h is w[1]:
-                        try:
-                            status, value = w[1].recv()
-                        except (EOFError, OSError):
-                            w[0].join(5)
-                            status, value = "died", w[0].exitcode
-                    else:
-                        if w[1].poll():  # a result that arrived just before the exit
-                            status, value = w[1].recv()
-                        else:
-                            w[0].join(5)
-                            status, value = "died", w[0].exitcode
+                    # the connection is readable (a result), or the process ended; poll() is also
+                    # true at the EOF of a dead worker, so a failed read is that worker's death
+                    try:
+                        if h is not w[1] and not w[1].poll():
+                            raise EOFError
+                        status, value = w[1].recv()
+                    except (EOFError, OSError):
+                        w[0].join(5)
+                        status, value = "died", w[0].exitcode
                     if status == "died":
                         w[1].close()
                         w[:] = self._start()
