@@ -1,0 +1,46 @@
+"""nomj bench latency at a tiny size: every path measured, the ratios consistent with the timings."""
+
+import numpy as np
+import pytest
+
+
+def test_plan_latency_measures_every_cpu_path_and_the_nlp():
+    from nomj.eval.latency import plan_latency
+
+    r = plan_latency("lqr2-v1", n_tasks=3, repeats=2, nlp_tasks=2)
+    assert set(r["paths"]) == {"eager", "torchscript", "numpy"}
+    best = min(r["paths"], key=lambda k: r["paths"][k]["median_us"])
+    assert r["best"] == best
+    assert r["speedup_vs_ipopt"] == pytest.approx(r["ipopt_zero_start_median_us"] / r["paths"][best]["median_us"])
+
+
+def test_replan_latency_times_both_controllers_at_the_same_observations():
+    from nomj.eval.latency import replan_latency
+
+    r = replan_latency(seeds=(5000,), max_replans=4)
+    assert r["replans"] == 4
+    assert r["no_mpc_ms"]["p50"] > 0 and r["nlp_mpc_warm_ms"]["p50"] > 0
+    assert r["ratio_p50"] == pytest.approx(r["nlp_mpc_warm_ms"]["p50"] / r["no_mpc_ms"]["p50"])
+    assert 0.0 < r["operator_share_of_no_replan_p50"] < 1.0
+
+
+def test_the_numpy_replan_scores_what_the_traced_one_scores():
+    """The keep-better costs of the numpy fast path equal the traced torch path's (float32) ones."""
+    from nomj.controllers.mpc import shift_plan
+    from nomj.eval.episodes import EpisodeSpec, make_planners
+    from nomj.eval.spec import planning_view
+    from nomj.problems import make
+
+    planner = make_planners(EpisodeSpec()).main
+    view = planning_view(EpisodeSpec())
+    for task in make("delivery-onpath-v1").sample_tasks(3, seed=11):
+        task = view(task)
+        tail = shift_plan(planner(task), 0.1)
+        plan_np, costs_np = planner.plan_and_score(task, [tail])
+        fast, planner._fast = planner._fast, None
+        try:
+            plan_t, costs_t = planner.plan_and_score(task, [tail])
+        finally:
+            planner._fast = fast
+        np.testing.assert_allclose(costs_np, costs_t, rtol=1e-4)
+        np.testing.assert_allclose(plan_np.states, plan_t.states, atol=1e-4)
