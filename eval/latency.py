@@ -151,13 +151,12 @@ def episode_rate(n: int = 10, seed: int = 5000) -> dict:
     """NO-MPC episodes per second on one core (no video), planners built once."""
     import dataclasses
 
-    from .episodes import EpisodeSpec, make_planners, run
+    from .episodes import EpisodeSpec, make_planners, run, sample_task
     from .limits import reference_time
 
     spec = EpisodeSpec(video=False)
     planners = make_planners(spec)
     specs = [dataclasses.replace(spec, seed=seed + i) for i in range(n)]
-    from .episodes import sample_task
 
     t0 = time.perf_counter()
     t_refs = [reference_time(s, sample_task(s)[1]) for s in specs]

@@ -76,7 +76,7 @@ class NumpyDeepSets:
         return u, T
 
 
-def numpy_features(problem, task, pad: dict | None = None):
-    """The family's operator features of one task, as float32 numpy arrays."""
-    arrays = {k: v.astype(np.float32) for k, v in problem.arrays([task], **(pad or {})).items()}
-    return problem.features(arrays)
+def numpy_features(problem, task=None, arrays: dict | None = None):
+    """The family's operator features of one task (or of its ``problem.arrays``), float32 numpy."""
+    arrays = problem.arrays([task]) if arrays is None else arrays
+    return problem.features({k: v.astype(np.float32) for k, v in arrays.items()})

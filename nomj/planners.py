@@ -95,8 +95,10 @@ class OperatorPlanner:
         return plan, J.tolist()
 
     def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float) -> tuple[Plan, list[float]]:
+        from .fastpath import numpy_features
+
         arrays = self.problem.arrays([task])
-        u, T = self._fast(*self.problem.features({k: v.astype(np.float32) for k, v in arrays.items()}))
+        u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
         u_all = u.astype(np.float64)
         if others:
             u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
@@ -139,11 +141,11 @@ class OperatorPlanner:
         if self._fast is not None:
             from .fastpath import numpy_features
 
-            u, T = self._fast(*numpy_features(self.problem, task))
+            arrays = self.problem.arrays([task])
+            u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
             horizon = float(T[0]) if T is not None else float(self.problem.config.horizon)
             u64 = u[0].astype(np.float64)
-            x0 = self.problem.arrays([task])["x0"][0]
-            xs = self.problem.dynamics.rollout_numpy(x0, u64, horizon / u64.shape[0])
+            xs = self.problem.dynamics.rollout_numpy(arrays["x0"][0], u64, horizon / u64.shape[0])
             wall = time.perf_counter() - t0
             return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=wall)
         with torch.inference_mode():

@@ -163,10 +163,14 @@ class Problem:
             return horizon
         return self.config.horizon
 
-    def time_grid(self, horizon=None, n_steps: int | None = None) -> torch.Tensor:
-        """Left points ``t_k = k·T/N`` (k = 0..N-1): ``(N,)``, or ``(B, N)`` for a batch of T."""
+    def time_grid(self, horizon=None, n_steps: int | None = None, numpy: bool = False):
+        """Left points ``t_k = k·T/N`` (k = 0..N-1): ``(N,)``, or ``(B, N)`` for a batch of T;
+        a torch tensor, or with ``numpy`` (the fast path) a float64 numpy array."""
         n = n_steps or self.n_steps
         T = self.horizon_of(horizon)
+        if numpy:
+            k = np.arange(n, dtype=np.float64) / n
+            return np.asarray(T, dtype=np.float64).reshape(-1, 1) * k if np.ndim(T) else k * T
         k = torch.arange(
             n,
             dtype=torch.float64 if not isinstance(T, torch.Tensor) else T.dtype,
@@ -195,11 +199,8 @@ class Problem:
         n = u.shape[1]
         dt = T / n
         xs = self.dynamics.rollout(env["x0"], u, dt)
-        if ops is NumpyOps:
-            k = np.arange(n, dtype=u.dtype) / n
-            t = np.asarray(T, dtype=u.dtype).reshape(-1, 1) * k if getattr(T, "ndim", 0) else k * T
-        else:
-            t = self.time_grid(horizon, n).to(u.dtype)
+        t = self.time_grid(horizon, n, numpy=ops is NumpyOps)
+        t = t.astype(u.dtype) if ops is NumpyOps else t.to(u.dtype)
         running = self.integrand(t, xs[:, :-1], u, env, ops)
         dt_col = dt.reshape(-1, 1) if getattr(dt, "ndim", 0) else dt
         J = (running * dt_col).sum(-1) + self.terminal(xs[:, -1], env, T, ops)

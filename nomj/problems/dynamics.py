@@ -110,6 +110,8 @@ class Dynamics:
 
     def rollout_numpy(self, x0, u, dt) -> np.ndarray:
         """Forward-Euler rollout of one plan in float64 numpy: ``(N, nu)`` -> ``(N + 1, nx)``."""
+        if self.fast_rollout is not None:  # written for torch and numpy alike
+            return self.fast_rollout(np.asarray(x0, float)[None], np.asarray(u, float)[None], float(dt))[0]
         with torch.no_grad():
             xs = self.rollout(
                 torch.as_tensor(np.asarray(x0, float))[None], torch.as_tensor(np.asarray(u, float))[None], float(dt)
