@@ -71,6 +71,50 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
     return None
 
 
+#: NO-MPC's side candidates (:func:`side_views`): where a ghost pedestrian stands beside a visible one,
+#: across the robot's line of sight, in units of the pedestrian's (grown) σ. Chosen on the selection
+#: seeds 4000-4099 of ``delivery-onpath-v1`` among (±1), (±2), (±1.5), (±1, ±2), (±1, ±2, ±3): 93-95 %
+#: each, against 81 % for the single forward pass; the set of four was kept.
+SIDE_OFFSETS = (-2.0, -1.0, 1.0, 2.0)
+
+
+def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list[DeliveryTask]:
+    """Variants of the planner's view that push a plan to one side of each visible pedestrian.
+
+    A single forward pass of the operator chooses one way around a pedestrian that has just
+    appeared ahead, and often no way at all: on ``delivery-onpath-v1`` (seeds 4000-4099) 18 of
+    NO-MPC's 19 failures were pedestrian collisions, the operator's plan at the first replan after
+    the detection passing within 0.01 of the centre (J = 137) where IPOPT went round at J = 31. A
+    pedestrian standing beside the one seen makes the obstacle wider on that side, and the
+    operator answers with the way round the other side — a family of plans at the price of one
+    batched forward pass, each then scored under the true view (:meth:`OperatorPlanner.plan_and_score`).
+
+    For visible pedestrian ``j`` at ``c`` (line of sight from the start, unit normal ``n``) and each
+    offset ``o``: a ghost at ``c + o·σ·n`` beside it, with as many of the other pedestrians as the
+    operator's ``max_bumps`` slots leave room for (nearest first); when that dropped some, also the
+    view with pedestrian ``j`` itself moved to ``c + o·σ·n``, the others kept.
+    """
+    x = np.asarray(view.x0[:2], dtype=float)
+    bumps = tuple(view.bumps)
+    out = []
+    for j, b in enumerate(bumps):
+        c = np.asarray(b.center, dtype=float)
+        d = c - x
+        dist = float(np.hypot(*d))
+        if dist < 1e-9:
+            continue
+        normal = np.array([-d[1], d[0]]) / dist
+        others = sorted((o for i, o in enumerate(bumps) if i != j), key=lambda o: np.hypot(*(np.asarray(o.center) - x)))
+        room = max(0, max_bumps - 2)
+        for off in offsets:
+            moved = dataclasses.replace(b, center=tuple(float(v) for v in c + off * b.sigma * normal))
+            if max_bumps >= 2:
+                out.append(replace_validated(view, bumps=(b, moved, *others[:room])))
+            if max_bumps < 2 or len(others) > room:
+                out.append(replace_validated(view, bumps=tuple(moved if i == j else o for i, o in enumerate(bumps))))
+    return out
+
+
 def heading_near_target(state, target) -> np.ndarray:
     """The state with its heading shifted by a multiple of 2π to within ±π of the target heading.
 
@@ -140,6 +184,9 @@ class MPCController:
         if keep_better and getattr(planner, "problem", None) is None:
             raise ValueError("keep_better: the planner has no .problem to evaluate plan costs with")
 
+    #: plan for :func:`side_views` of the view too and follow the cheapest (NO-MPC; needs ``plan_and_score``)
+    side_candidates = False
+
     def reset(self, task) -> None:
         self.task = task
         self.plan: Plan | None = None
@@ -198,11 +245,17 @@ class MPCController:
             tail = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
         view = self.view(obs)
         costs = None
-        if self.keep_better and tail is not None and hasattr(self.planner, "plan_and_score"):
-            plan, costs = self.planner.plan_and_score(view, [tail])  # one traced call (operators)
+        scored = hasattr(self.planner, "plan_and_score")
+        variants = side_views(view, self.planner.problem.config.max_bumps) if self.side_candidates and scored else ()
+        if self.keep_better and tail is not None and scored:
+            plan, costs = self.planner.plan_and_score(view, [tail], variants)  # one call (operators)
+        elif variants:
+            plan, _ = self.planner.plan_and_score(view, [], variants)
         else:
             plan = self.planner(view, warm_start=tail if self.warm_start else None)
         info = {"T": plan.horizon}
+        if variants:
+            info["candidate"] = f"{plan.extra.get('candidate', 0)} of {len(variants) + 1}"
         if self.keep_better:
             bumps = tuple(b.center for b in view.bumps)
             changed, self._last_bumps = bumps != self._last_bumps, bumps
@@ -292,9 +345,22 @@ class MPCController:
 
 
 class NOMPC(MPCController):
-    """MPC with the learned solution operator as planner."""
+    """MPC with the learned solution operator as planner.
+
+    Args:
+        side_candidates: when pedestrians are visible, the operator also plans for the
+            :func:`side_views` of the view (one batched call) and the plan of lowest J under the
+            true view is the new plan (before the keep-better comparison with the tail). A
+            departure from the paper's single forward pass, measured in README (room results).
+    """
 
     name = "no-mpc"
+
+    def __init__(self, planner, side_candidates: bool = False, **kwargs):
+        super().__init__(planner, **kwargs)
+        if side_candidates and getattr(planner, "problem", None) is None:
+            raise ValueError("side_candidates: the planner has no .problem to score candidates with")
+        self.side_candidates = side_candidates
 
 
 class NLPMPC(MPCController):

@@ -116,7 +116,7 @@ def _open_loop(p: Planners, spec, units, view):
 def _no_mpc(p: Planners, spec, units, view):
     from nomj.controllers.mpc import NOMPC
 
-    return NOMPC(p.main, fallback=p.fallback, **_mpc_options(spec, units, view))
+    return NOMPC(p.main, fallback=p.fallback, side_candidates=spec.side_candidates, **_mpc_options(spec, units, view))
 
 
 def _nlp_mpc(p: Planners, spec, units, view):

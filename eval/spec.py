@@ -74,6 +74,12 @@ class EpisodeSpec:
         "MPC: follow the lower-cost of the new plan and the previous plan's tail "
         "(J under the current view; NLP-MPC re-solves from cold starts first)",
     )
+    side_candidates: bool = documented(
+        True,
+        "NO-MPC: with pedestrians visible, also plan for views with a ghost pedestrian beside each one "
+        "(one batched forward pass) and follow the cheapest plan under the true view; "
+        "--no-side-candidates = the paper's single forward pass",
+    )
     pedestrian_speed: float = documented(
         0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)"
     )

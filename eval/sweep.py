@@ -26,6 +26,7 @@ rows on the same jobs.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -200,6 +201,28 @@ def _call(name: str, payload: dict):
     return _FUNCTIONS[name](payload)
 
 
+#: the BLAS / OpenMP thread pools of a worker, read by numpy's OpenBLAS and torch when the spawned
+#: process loads them: one thread each. Left at their defaults, two workers on two cores each ran
+#: OpenBLAS threads on the batched candidate plans and one replan an episode took ~32 ms instead of
+#: ~1 ms (the replan p99 of ``nomj eval delivery``; measured, 2026-12-14).
+THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def child_threads(threads: int):
+    """Processes spawned inside this block start with ``threads`` BLAS / OpenMP threads."""
+    saved = {k: os.environ.get(k) for k in THREAD_ENV}
+    os.environ.update({k: str(threads) for k in THREAD_ENV})
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
 def _worker_main(conn, threads: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     import torch
@@ -236,7 +259,8 @@ class ProcessPool:
     def _start(self):
         parent, child = self.ctx.Pipe()
         p = self.ctx.Process(target=_worker_main, args=(child, self.threads), daemon=True)
-        p.start()
+        with child_threads(self.threads):
+            p.start()
         child.close()
         return [p, parent, None]
 
@@ -351,7 +375,7 @@ class RayPool:
                 include_dashboard=False,
                 log_to_driver=False,
                 configure_logging=False,
-                runtime_env={"env_vars": {"OMP_NUM_THREADS": "1"}},
+                runtime_env={"env_vars": {k: "1" for k in THREAD_ENV}},
                 **kw,
             )
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)

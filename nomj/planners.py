@@ -5,6 +5,7 @@ Controllers receive a planner and never see networks or solvers directly.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
@@ -58,7 +59,7 @@ class OperatorPlanner:
         out = fn(tok, mask, glob)
         return out if self.problem.free_time else (out, None)
 
-    def plan_and_score(self, task: Task, others: list[Plan]) -> tuple[Plan, list[float]]:
+    def plan_and_score(self, task: Task, others: list[Plan], variants=()) -> tuple[Plan, list[float]]:
         """The plan for ``task`` and the costs J (under ``task``, from its x0) of that plan and of
         ``others`` (plans on the same grid, e.g. the previous plan's tail) — in one traced call.
 
@@ -66,10 +67,23 @@ class OperatorPlanner:
         together (float32), which is what makes a replan with the keep-better rule cheap; with
         the numpy fast path (DeepSets operators) they are evaluated in numpy instead — the
         network in float32, the rollout and the cost (the same definition) in float64.
+
+        ``variants``: other tasks with the same start (e.g. :func:`nomj.controllers.mpc.side_views`);
+        the operator plans for each as well (one batch on the fast path), every plan is scored under
+        ``task``, and the cheapest is returned (its index in ``[task, *variants]`` in ``plan.extra["candidate"]``;
+        0 = the plan for ``task`` itself); the costs are then that plan's and the others'.
         """
         t0 = time.perf_counter()
         if self._fast is not None:
-            return self._plan_and_score_numpy(task, others, t0)
+            return self._plan_and_score_numpy(task, others, t0, variants)
+        if variants:  # the traced path plans one task per call
+            from .solvers import evaluate_costs
+
+            plans = [self(t) for t in (task, *variants)]
+            costs = evaluate_costs(self.problem, task, plans + list(others))
+            best = int(np.argmin(costs[: len(plans)]))
+            plan = dataclasses.replace(plans[best], extra={"candidate": best}, wall_s=time.perf_counter() - t0)
+            return plan, [costs[best], *costs[len(plans) :]]
         with torch.inference_mode():
             env = self.problem.tensors([task])
             keys = tuple(sorted(env))
@@ -94,26 +108,38 @@ class OperatorPlanner:
         )
         return plan, J.tolist()
 
-    def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float) -> tuple[Plan, list[float]]:
+    def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float, variants=()) -> tuple[Plan, list[float]]:
         from .fastpath import numpy_features
 
         arrays = self.problem.arrays([task])
-        u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
+        if variants:  # one batch: the task and its variants, padded alike
+            slots = self.problem.arrays([task, *variants])
+            u, T = self._fast(*numpy_features(self.problem, arrays=slots))
+            arrays = {k: v[:1] for k, v in slots.items()}
+        else:
+            u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
+        k = len(u)  # plans of the operator, scored under ``task`` with the others
         u_all = u.astype(np.float64)
         if others:
             u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
         n = len(u_all)
-        env = {k: np.broadcast_to(v, (n, *v.shape[1:])) for k, v in arrays.items()}
+        env = {key: np.broadcast_to(v, (n, *v.shape[1:])) for key, v in arrays.items()}
         if T is not None:
             T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]])
-            horizon = float(T_all[0])
         else:
-            T_all, horizon = None, float(self.problem.config.horizon)
+            T_all = None
         J, xs = self.problem.cost(env, u_all, T_all, return_states=True)
+        best = int(np.argmin(J[:k])) if k > 1 else 0
+        horizon = float(T_all[best]) if T_all is not None else float(self.problem.config.horizon)
         plan = Plan(
-            controls=u_all[0], states=xs[0], horizon=horizon, source="operator", wall_s=time.perf_counter() - t0
+            controls=u_all[best],
+            states=xs[best],
+            horizon=horizon,
+            source="operator",
+            wall_s=time.perf_counter() - t0,
+            extra={"candidate": best} if variants else {},
         )
-        return plan, J.tolist()
+        return plan, [float(J[best]), *J[k:].tolist()]
 
     def _trace(self, module, args):
         """``module`` traced on ``args``, frozen and optimized for inference (eager if that fails).
