@@ -71,12 +71,6 @@ class TrainConfig:
     teacher_fraction: float = documented(
         0.3, "fraction of the steps after which the teacher term is 0 and the loss is the paper's cost J alone"
     )
-    extra_tasks: str = documented(
-        "",
-        "a JSON-lines file of tasks (`nomj views`: the states an MPC controller replans from) mixed into "
-        "every batch; the loss stays the cost J (DAgger-style initial states, no solver data); '' = none",
-    )
-    extra_fraction: float = documented(0.5, "share of each batch drawn from extra_tasks")
     progress: bool = documented(True, "show a progress bar")
 
     def validate(self):
@@ -93,8 +87,6 @@ class TrainConfig:
                 f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
                 f"{self.teacher_weight!r}, {self.teacher_fraction!r}"
             )
-        if not 0 < self.extra_fraction < 1:
-            raise ValueError(f"extra_fraction: must be in (0, 1), got {self.extra_fraction!r}")
         if self.n_train < 0 or self.n_val < 1:
             raise ValueError(f"n_train/n_val: need n_train >= 0 and n_val >= 1, got {self.n_train}, {self.n_val}")
 
@@ -102,26 +94,6 @@ class TrainConfig:
 def validation_seed(seed: int) -> int:
     """Held-out tasks never share a seed stream with training tasks."""
     return 1_000_003 + seed
-
-
-def load_extra_tasks(problem: Problem, path) -> list:
-    """The tasks of a JSON-lines file (:mod:`nomj.eval.views`), each checked against ``problem``."""
-    from .problems.tasks import task_from_json
-
-    path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"extra_tasks: no such file {str(path)!r}")
-    tasks = []
-    for i, line in enumerate(path.read_text().splitlines()):
-        if not line.strip():
-            continue
-        try:
-            tasks.append(problem.check_task(task_from_json(line)))
-        except (ValueError, TypeError, KeyError) as exc:
-            raise ValueError(f"extra_tasks: {path.name} line {i + 1}: {exc}") from exc
-    if len(tasks) < 10:
-        raise ValueError(f"extra_tasks: {path.name} holds {len(tasks)} tasks, need at least 10")
-    return tasks
 
 
 def batch_cost(problem: Problem, operator: OperatorBase, env: dict, return_states: bool = False):
@@ -349,16 +321,6 @@ def train(
     val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
     val_env = problem.tensors(val_tasks)
     train_env = problem.tensors(train_tasks) if train_tasks else None
-    extra_env = extra_val_env = None
-    n_extra = 0
-    if config.extra_tasks:  # the views of the file, a tenth (at most n_val) held out for the selection
-        extra = load_extra_tasks(problem, config.extra_tasks)
-        perm = np.random.default_rng(validation_seed(config.seed)).permutation(len(extra))
-        n_hold = max(1, min(config.n_val, len(extra) // 10))
-        extra_val_env = problem.tensors([extra[i] for i in perm[:n_hold]])
-        extra_env = problem.tensors([extra[i] for i in perm[n_hold:]])
-        n_extra = max(1, round(config.extra_fraction * config.batch_size))
-    n_family = config.batch_size - n_extra
 
     final_problem = problem
     target_sharpness = getattr(problem.config, "sharpness", None)
@@ -386,16 +348,12 @@ def train(
         if scheduler_state is not None:
             sched.load_state_dict(scheduler_state)
 
-    def evaluate() -> float:
-        """Held-out mean cost, always on the family's own problem (final sharpness); with extra
-        tasks, the mean of the family's held-out cost and that of the held-out views."""
+    def evaluate() -> float:  # always on the family's own problem (final sharpness)
         operator.eval()
         with torch.no_grad():
-            J = float(batch_cost(final_problem, operator, val_env)[0].mean())
-            if extra_val_env is not None:
-                J = 0.5 * (J + float(batch_cost(final_problem, operator, extra_val_env)[0].mean()))
+            J, _ = batch_cost(final_problem, operator, val_env)
         operator.train()
-        return J
+        return float(J.mean())
 
     best = min((h["val_cost"] for h in history), default=float("inf"))
     t0 = time.perf_counter()
@@ -416,16 +374,13 @@ def train(
         if annealed and (step % 100 == 1 or step == start_step + 1):
             problem = problem_at(step)
         if train_env is not None:
-            if cursor + n_family > config.n_train:  # new epoch: reshuffle Γ
+            if cursor + config.batch_size > config.n_train:  # new epoch: reshuffle Γ
                 order, cursor = rng.permutation(config.n_train), 0
-            idx = torch.as_tensor(order[cursor : cursor + n_family])
-            cursor += n_family
+            idx = torch.as_tensor(order[cursor : cursor + config.batch_size])
+            cursor += config.batch_size
             env = {k: v[idx] for k, v in train_env.items()}
         else:
-            env = problem.tensors([problem.sample(rng) for _ in range(n_family)])
-        if extra_env is not None:
-            idx = torch.as_tensor(rng.integers(0, len(extra_env["x0"]), n_extra))
-            env = {k: torch.cat([env[k], extra_env[k][idx]]) for k in env}
+            env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
         restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
         J, plan = batch_cost(problem, operator, env, return_states=restart)
         loss = J.mean()
