@@ -73,7 +73,7 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
 
 #: NO-MPC's side candidates (:func:`side_views`): where a ghost pedestrian stands beside a visible one,
 #: across the robot's line of sight, in units of the pedestrian's (grown) σ. Chosen on the selection
-#: seeds 4000-4099 of ``delivery-onpath-v1`` among (±1), (±2), (±1.5), (±1, ±2), (±1, ±2, ±3): 93-95 %
+#: seeds 4000-4099 of ``delivery-onpath-v1`` among (±1), (±2), (±1.5), (±1, ±2), (±1, ±2, ±3): 93-96 %
 #: each, against 81 % for the single forward pass; the set of four was kept.
 SIDE_OFFSETS = (-2.0, -1.0, 1.0, 2.0)
 

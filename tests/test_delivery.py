@@ -242,24 +242,25 @@ def test_plan_collision_check_and_safety_layer():
 
 
 @pytest.mark.parametrize(
-    "controller",
+    "controller, side",
     [
-        "no-mpc+nlp",
-        # the shipped operator alone plans through a pedestrian met head-on (issue 9: 23 % of on-path
-        # episodes end on a pedestrian); strict, so that a better operator turns this red
+        ("no-mpc+nlp", True),
+        ("no-mpc", True),  # the side candidates go round it
+        # the shipped operator's single forward pass plans through a pedestrian met head-on (issue 9:
+        # 13 % of on-path episodes end on a pedestrian); strict, so that a better operator turns this red
         pytest.param(
-            "no-mpc", marks=pytest.mark.xfail(strict=True, reason="the operator plans through the pedestrian")
+            "no-mpc", False, marks=pytest.mark.xfail(strict=True, reason="the operator plans through the pedestrian")
         ),
     ],
 )
-def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller):
+def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller, side):
     """The shipped delivery operator, in MuJoCo, in the room, with radius sensing: a pedestrian
     stands on the straight line to the target; it is unseen at the start, detected on the way,
     avoided, and the robot stays in the room."""
     from nomj.eval.episodes import EpisodeSpec, make_controller
 
     torch.set_num_threads(1)
-    spec = EpisodeSpec(family="delivery-onpath-v1", controller=controller)
+    spec = EpisodeSpec(family="delivery-onpath-v1", controller=controller, side_candidates=side)
     walls = make("delivery-onpath-v1").walls
     task = DeliveryTask((0.84, 0.12, np.pi / 2, 0.0), (0.84, 0.84, np.pi / 2, 0.0), walls, (Bump((0.84, 0.45), 0.02),))
     ctrl = make_controller(spec, DEFAULT_UNITS)

@@ -210,3 +210,69 @@ def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
     assert xy.min() > 0.02 and xy.max() < 0.98  # inside the room all the way
     text = summary(ep)
     assert "seen" in text and "replanned" in text
+
+
+# ---- NO-MPC's side candidates ------------------------------------------------------------------
+def test_side_views_put_a_ghost_beside_each_visible_pedestrian_across_the_line_of_sight():
+    from nomj.controllers.mpc import SIDE_OFFSETS, side_views
+    from nomj.problems import Bump
+
+    x0 = (0.2, 0.2, 0.0, 0.0)
+    ped = Bump((0.4, 0.2), 0.05)  # straight ahead along +x: the line of sight's normal is +y
+    one = DeliveryTask(x0, (0.9, 0.9, 0.0, 0.0), (), (ped,))
+    views = side_views(one, max_bumps=2)
+    assert len(views) == len(SIDE_OFFSETS)
+    for view, off in zip(views, SIDE_OFFSETS):
+        assert view.bumps[0] == ped and view.x0 == x0 and view.target == one.target
+        np.testing.assert_allclose(view.bumps[1].center, (0.4, 0.2 + off * 0.05), atol=1e-12)
+        assert view.bumps[1].sigma == ped.sigma
+    # two visible, two slots: the ghost views keep the pedestrian they flank, and the shifted views keep both
+    other = Bump((0.2, 0.5), 0.02)
+    two = dataclasses.replace(one, bumps=(ped, other))
+    views = side_views(two, max_bumps=2)
+    assert len(views) == 2 * 2 * len(SIDE_OFFSETS) and all(len(v.bumps) == 2 for v in views)
+    ghosts, shifted = views[0::2], views[1::2]  # per pedestrian and offset: the ghost view, the shifted one
+    for k, (g, sh) in enumerate(zip(ghosts, shifted)):
+        j = k // len(SIDE_OFFSETS)
+        flanked = (ped, other)[j]
+        assert g.bumps[0] == flanked and g.bumps[1] not in (ped, other)  # the other pedestrian dropped
+        assert sh.bumps[1 - j] == (ped, other)[1 - j] and sh.bumps[j] == g.bumps[1]  # j moved where the ghost stood
+    assert side_views(dataclasses.replace(one, bumps=()), max_bumps=2) == []
+
+
+def test_plan_and_score_returns_the_cheapest_candidate_under_the_true_view():
+    from nomj.controllers.mpc import plan_costs, shift_plan, side_views
+    from nomj.planners import OperatorPlanner
+    from nomj.training import shipped_checkpoint
+
+    planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v3"))
+    problem = planner.problem
+    tasks = [t for t in problem.sample_tasks(12, seed=21) if t.bumps][:4]
+    picked = set()
+    for task in tasks:
+        variants = side_views(task, problem.config.max_bumps)
+        tail = shift_plan(planner(task), 0.04)
+        plan, (c_plan, c_tail) = planner.plan_and_score(task, [tail], variants)
+        candidates = [planner(v) for v in (task, *variants)]
+        costs = plan_costs(problem, task, candidates)
+        best = plan.extra["candidate"]
+        picked.add(best)
+        assert c_plan == pytest.approx(min(costs), rel=1e-4) and costs[best] == pytest.approx(min(costs), rel=1e-4)
+        np.testing.assert_allclose(plan.controls, candidates[best].controls, atol=1e-5)
+        assert c_tail == pytest.approx(plan_costs(problem, task, [tail])[0], rel=1e-4)
+        assert c_plan <= costs[0] + 1e-6  # never worse than the single forward pass
+    assert picked - {0}  # some task is planned better by a candidate than by its own view
+
+
+def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_into():
+    """Seed 4010 (a selection seed): the single forward pass plans through the pedestrian it meets
+    head-on 1.7 m ahead (J 137 against IPOPT's 31); with the side candidates the robot goes round."""
+    from nomj.eval.episodes import EpisodeSpec, run
+
+    torch.set_num_threads(1)
+    outcomes = {}
+    for side in (False, True):
+        spec = EpisodeSpec(seed=4010, video=False, side_candidates=side)
+        outcomes[side] = run(spec, progress=False, write=False, t_ref=50.0).metrics
+    assert outcomes[False]["termination"] == "collision" and outcomes[False]["collision_with"].startswith("ped")
+    assert outcomes[True]["success"] and outcomes[True]["interaction"]
