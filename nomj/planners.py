@@ -122,8 +122,8 @@ class OperatorPlanner:
         u_all = u.astype(np.float64)
         if others:
             u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
-        n = len(u_all)
-        env = {key: np.broadcast_to(v, (n, *v.shape[1:])) for key, v in arrays.items()}
+        # the obstacles broadcast from the one task against the n plans; the rollout needs n starts
+        env = {**arrays, "x0": np.repeat(arrays["x0"], len(u_all), 0)}
         if T is not None:
             T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]])
         else:

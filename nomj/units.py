@@ -53,19 +53,22 @@ class Units:
     def to_paper_time(self, t):
         return np.asarray(t, dtype=float) / self.time
 
+    # the conversions scale by constant vectors (one array operation each; the same products and
+    # quotients, so the same floats, as converting component by component)
+    @property
+    def _state_scale(self) -> np.ndarray:
+        return np.array([self.length, self.length, 1.0, self.speed])
+
     def state_to_si(self, s):
         """Unicycle state ``(x, y, φ, v)``: paper -> SI (m, m, rad, m/s)."""
-        s = np.asarray(s, dtype=float)
-        return np.concatenate([s[..., :2] * self.length, s[..., 2:3], s[..., 3:4] * self.speed], -1)
+        return np.asarray(s, dtype=float) * self._state_scale
 
     def state_to_paper(self, s):
-        s = np.asarray(s, dtype=float)
-        return np.concatenate([s[..., :2] / self.length, s[..., 2:3], s[..., 3:4] / self.speed], -1)
+        return np.asarray(s, dtype=float) / self._state_scale
 
     def controls_to_si(self, u):
         """Unicycle controls ``(u, a)``: paper -> SI (rad/s, m/s²)."""
-        u = np.asarray(u, dtype=float)
-        return np.stack([u[..., 0] / self.time, u[..., 1] * self.length / self.time**2], -1)
+        return np.asarray(u, dtype=float) * np.array([1.0, self.length]) / np.array([self.time, self.time**2])
 
 
 #: The mapping every nomj component uses unless told otherwise.

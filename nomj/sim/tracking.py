@@ -63,8 +63,11 @@ class PlanTracker:
         self._states_si = units.state_to_si(plan.states)
         self._controls_si = units.controls_to_si(plan.controls)
         self._times_si = units.to_si_time(plan.times)
-        # unwrap so that interpolation never averages across ±π
-        self._states_si[:, 2] = np.unwrap(self._states_si[:, 2])
+        # unwrap so that interpolation never averages across ±π (planners' headings are continuous
+        # already, so the check is usually all there is to it)
+        phi = self._states_si[:, 2]
+        if len(phi) > 1 and not (np.abs(np.diff(phi)) < math.pi).all():
+            self._states_si[:, 2] = np.unwrap(phi)
 
     @property
     def end_time(self) -> float:
