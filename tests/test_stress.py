@@ -354,3 +354,31 @@ def test_episode_flags_reach_the_run_config(tmp_path):
     cfg = json.loads(next(tmp_path.glob("*/config.json")).read_text())
     assert cfg["episode"]["physics"]["floor_friction"] == 0.6
     assert cfg["episode"]["disturbances"]["action_delay"] == 2
+
+
+def test_sweep_workers_start_with_one_blas_thread(monkeypatch):
+    """Two workers on two cores with default OpenBLAS pools took ~32 ms for one replan an episode
+    (the batched side candidates); spawned workers must see one thread, and the parent its own."""
+    import multiprocessing as mp
+
+    from nomj.eval.sweep import THREAD_ENV, child_threads
+
+    monkeypatch.setenv("OPENBLAS_NUM_THREADS", "7")
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    with child_threads(1):
+        ctx = mp.get_context("spawn")
+        q = ctx.Queue()
+        p = ctx.Process(target=_report_env, args=(q, THREAD_ENV))
+        p.start()
+        seen = q.get(timeout=60)
+        p.join(60)
+    assert seen == {k: "1" for k in THREAD_ENV}
+    import os
+
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "7" and "OMP_NUM_THREADS" not in os.environ
+
+
+def _report_env(q, keys):
+    import os
+
+    q.put({k: os.environ.get(k) for k in keys})
