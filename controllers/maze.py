@@ -209,10 +209,13 @@ class MazeReplanner(MazeOpenLoop):
             xy = to_target(path.states, self.task.target)
             if self.keep_better and getattr(self, "_route", None) is not None and path.source != "straight":
                 rest = remaining(self._route, pos)
-                if wall_crossing(rest, self.task.walls) is None and length(rest) <= (1.0 + self.switch_margin) * length(
-                    xy
+                # a clear remaining route is kept unless the new one is clear too and shorter by the
+                # margin: a new plan through a wall never replaces a clear route, however short it is
+                if wall_crossing(rest, self.task.walls) is None and (
+                    wall_crossing(xy, self.task.walls) is not None
+                    or length(rest) <= (1.0 + self.switch_margin) * length(xy)
                 ):
-                    xy, self.kept = rest, self.kept + 1  # the route already followed is no longer
+                    xy, self.kept = rest, self.kept + 1
             self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
             self._route = xy
             v0 = max(0.0, float(obs.state_si[3]))

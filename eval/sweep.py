@@ -264,6 +264,11 @@ class ProcessPool:
         child.close()
         return [p, parent, None]
 
+    def warm(self, n: int) -> None:
+        """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up."""
+        while len(self.procs) < min(self.n, n):
+            self.procs.append(self._start())
+
     def map(self, name: str, items):
         from multiprocessing.connection import wait
 
@@ -491,11 +496,6 @@ def run_sweep(
     """Run every job not already in ``out_dir/rows.jsonl``; return all rows of ``jobs``.
 
     Validates every spec, the backend and the folder before any work starts."""
-    from tqdm import tqdm
-
-    from .episodes import planner_family, sample_task
-    from .limits import ReferenceCache
-
     workers = (os.cpu_count() or 1) if workers is None else workers
     if workers < 0:
         raise ValueError(f"workers: must be >= 0, got {workers}")
@@ -520,9 +520,24 @@ def run_sweep(
     if not todo:
         return _rows_of(log, keys)
 
-    # reference times, once per task (the cache is keyed by task and planner config)
+    pool = make_pool(backend, workers, address)
+    if hasattr(pool, "warm"):  # the workers start while the tasks below are drawn
+        pool.warm(len(todo))
+    try:
+        return _sweep(pool, log, jobs, todo, keys, out, video_root, progress)
+    finally:
+        pool.close()
+
+
+def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]:
+    from tqdm import tqdm
+
     from nomj.problems import make
 
+    from .episodes import planner_family, sample_task
+    from .limits import ReferenceCache
+
+    # reference times, once per task (the cache is keyed by task and planner config)
     t_ref: dict[str, float | None] = {}
     caches: dict[str, ReferenceCache] = {}
     ref_jobs: dict[str, dict] = {}
@@ -547,7 +562,6 @@ def run_sweep(
             t_ref[tkey] = cache.table[tkey]
         elif tkey not in ref_jobs:
             ref_jobs[tkey] = {"spec": dataclasses.asdict(spec), "tkey": tkey, "fam": fam}
-    pool = make_pool(backend, workers, address)
     try:
         if ref_jobs:
             bar = tqdm(
@@ -583,7 +597,6 @@ def run_sweep(
             bar.update()
         bar.close()
     finally:
-        pool.close()
         for cache in caches.values():
             cache.save()
     return _rows_of(log, keys)

@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+import copy
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -43,7 +44,9 @@ class Plan:
         return np.arange(len(self.states)) * self.dt
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        """Plain JSON-able data (what ``dataclasses.asdict`` gives, without deep-copying the arrays first)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["controls"] = np.asarray(self.controls).tolist()
         d["states"] = np.asarray(self.states).tolist()
+        d["extra"] = copy.deepcopy(self.extra)
         return d

@@ -92,12 +92,10 @@ class EpisodeResult:
 
 def robot_state(scene: Scene, data: mujoco.MjData) -> np.ndarray:
     """``(x, y, φ, v)`` of the robot in SI: planar position, yaw, forward speed."""
-    q = data.qpos[scene.root_qpos : scene.root_qpos + 7]
-    w, x, y, z = q[3:7]
+    px, py, _, w, x, y, z = data.qpos[scene.root_qpos : scene.root_qpos + 7].tolist()  # floats: cheap scalars
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    vel = data.qvel[scene.root_qvel : scene.root_qvel + 3]  # world-frame linear velocity of the root
-    v = vel[0] * math.cos(yaw) + vel[1] * math.sin(yaw)
-    return np.array([q[0], q[1], yaw, v])
+    vx, vy = data.qvel[scene.root_qvel : scene.root_qvel + 2].tolist()  # world-frame linear velocity of the root
+    return np.array([px, py, yaw, vx * math.cos(yaw) + vy * math.sin(yaw)])
 
 
 #: ``_ROBOT_HITS[k1, k2]``: a contact between geoms of kinds k1 and k2 (``Scene.KINDS``) is the
@@ -197,6 +195,8 @@ class Simulation:
         self._push_steps, self._push = 0, np.zeros(2)
         self._push_p = 1.0 - math.exp(-dist.push_rate * self.control_dt) if dist.push_force > 0 else 0.0
         self._push_len = max(1, int(round(dist.push_duration / self.control_dt)))
+        self._ped_rows = list(scene.pedestrian_mocap)
+        self._wheels = list(scene.wheel_actuators)
         self.records: list[dict] = []
         self.termination: str | None = None
         self.fault: str | None = None
@@ -219,7 +219,8 @@ class Simulation:
         if not math.isfinite(float(data.qpos.sum() + data.qvel.sum())):
             self.termination = "nan"
             return None
-        xy = (float(s_si[0]), float(s_si[1]))
+        sx, sy, syaw, sv = s_si.tolist()
+        xy = (sx, sy)
         if self._last_xy is not None:
             self.path_len += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
         self._last_xy = xy
@@ -227,7 +228,7 @@ class Simulation:
         gap, gap_with = min_clearance(scene, data, xy[0], xy[1])
         if gap < self.min_clear:
             self.min_clear, self.min_clear_with = gap, gap_with
-        state_paper = [s_si[0] / L, s_si[1] / L, s_si[2], s_si[3] / units.speed]
+        state_paper = [sx / L, sy / L, syaw, sv / units.speed]
         dist_goal = math.hypot(state_paper[0] - self.target[0], state_paper[1] - self.target[1])
         record = {
             "t": round(t, 6),
@@ -237,8 +238,8 @@ class Simulation:
             "contacts": contacts,
             "min_clearance": gap if gap_with is not None else None,
         }
-        if scene.pedestrian_mocap:
-            record["pedestrians"] = data.mocap_pos[list(scene.pedestrian_mocap), :2].tolist()
+        if self._ped_rows:
+            record["pedestrians"] = data.mocap_pos[self._ped_rows, :2].tolist()
         self.records.append(record)
         if contacts and config.stop_on_collision:
             self.collision_with = contacts[0][1]
@@ -318,7 +319,8 @@ class Simulation:
             cmd = np.asarray(wheel_speeds, dtype=float).reshape(-1)
         except (TypeError, ValueError):
             cmd = None
-        if cmd is None or cmd.shape != (2,) or not (math.isfinite(cmd[0]) and math.isfinite(cmd[1])):
+        c0, c1 = cmd.tolist() if cmd is not None and cmd.shape == (2,) else (math.nan, math.nan)
+        if cmd is None or cmd.shape != (2,) or not (math.isfinite(c0) and math.isfinite(c1)):
             shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
             kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
             self.end_with_fault(
@@ -327,7 +329,7 @@ class Simulation:
             )
             return None
         lo, hi = self._ctrl_range
-        if not (lo <= cmd[0] <= hi and lo <= cmd[1] <= hi):
+        if not (lo <= c0 <= hi and lo <= c1 <= hi):
             if not clip:
                 self.end_with_fault(
                     f"step {self.steps} (t = {self.data.time:.2f} s): wheel command {cmd.tolist()} "
@@ -341,7 +343,7 @@ class Simulation:
             cmd = cmd + self._rng_cmd.normal(0.0, dist.command_noise, 2)
         self._pending_cmds.append(cmd)
         applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else np.zeros(2)
-        data.ctrl[list(scene.wheel_actuators)] = applied
+        data.ctrl[self._wheels] = applied
         record.update(
             {
                 "cmd": cmd.tolist(),

@@ -56,7 +56,8 @@ class RadiusSensor:
         x, y = float(state_si[0]) / L, float(state_si[1]) / L
         visible, ids = [], []
         for j, mocap in enumerate(scene.pedestrian_mocap):
-            cx, cy = (float(v) / L for v in data.mocap_pos[mocap, :2])
+            cx, cy = data.mocap_pos[mocap, :2].tolist()
+            cx, cy = cx / L, cy / L
             if max(abs(cx - x), abs(cy - y)) <= self.radius:  # ‖c − x‖∞ ≤ R
                 ids.append(j)
                 visible.append(Bump((cx, cy), bumps[j].sigma, bumps[j].height))

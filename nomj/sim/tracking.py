@@ -92,13 +92,13 @@ class PlanTracker:
     def command(self, t: float, state_si) -> tuple[np.ndarray, dict]:
         """Wheel speed commands (rad/s) for the measured state ``(x, y, φ, v)`` in SI."""
         ref, omega_r = self.reference(t)
-        x, y, phi = float(state_si[0]), float(state_si[1]), float(state_si[2])
-        dx, dy = ref[0] - x, ref[1] - y
+        x, y, phi = state_si[:3].tolist() if isinstance(state_si, np.ndarray) else map(float, state_si[:3])
+        r_x, r_y, r_phi, v_r = ref.tolist()
+        dx, dy = r_x - x, r_y - y
         c, s = math.cos(phi), math.sin(phi)
         e_x, e_y = c * dx + s * dy, -s * dx + c * dy
-        e_phi = (ref[2] - phi + math.pi) % (2 * math.pi) - math.pi
+        e_phi = (r_phi - phi + math.pi) % (2 * math.pi) - math.pi
         g = self.gains
-        v_r = ref[3]
         v = v_r * math.cos(e_phi) + g.k_x * e_x
         omega = omega_r + v_r * (g.k_y * e_y + g.k_phi * math.sin(e_phi))
         if abs(v_r) < 1e-3:  # at rest (e.g. the plan's end): turn toward the heading directly
