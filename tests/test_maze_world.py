@@ -110,3 +110,45 @@ def test_the_maze_nlp_starts_on_a_route_and_crosses_no_wall():
         assert guess.shape == solver.initial_guess(t).shape
         plan = solver.solve_multistart(t, k=3, seed=0)
         assert plan.success and wall_crossing(plan.states, t.walls) is None
+
+
+class _Paths:
+    """A maze planner that answers with the given paths in turn (last one repeated)."""
+
+    def __init__(self, paths):
+        self.paths, self.calls = paths, 0
+
+    def __call__(self, task, warm_start=None):
+        from nomj.plan import Plan
+
+        xy = self.paths[min(self.calls, len(self.paths) - 1)]
+        self.calls += 1
+        return Plan(controls=np.zeros((len(xy) - 1, 2)), states=xy, horizon=1.0, source="operator")
+
+
+def test_the_maze_replanner_never_swaps_a_clear_route_for_a_shorter_one_through_a_wall():
+    from nomj.controllers.maze import MazeReplanner, wall_crossing
+    from nomj.sim.episode import Observation
+
+    wall = Wall(0.4, 0.6, 0.0, 0.5)
+    task = MazeTask(x0=(0.1, 0.3), target=(0.9, 0.3), walls=(wall,))
+    around = np.concatenate(
+        [
+            np.stack([np.full(20, 0.1), np.linspace(0.3, 0.8, 20)], 1),
+            np.stack([np.linspace(0.1, 0.9, 30), np.full(30, 0.8)], 1),
+            np.stack([np.full(20, 0.9), np.linspace(0.8, 0.3, 20)], 1),
+        ]
+    )
+    through = np.stack([np.linspace(0.1, 0.9, 50), np.full(50, 0.3)], 1)
+    assert wall_crossing(around, task.walls) is None and wall_crossing(through, task.walls) is not None
+    ctrl = MazeReplanner(_Paths([around, through]), DEFAULT_UNITS)
+    ctrl.reset(task)
+
+    def obs(t):
+        state = np.array([0.1, 0.3, 0.0, 0.0])
+        return Observation(t, state, DEFAULT_UNITS.state_to_si(state), np.array(task.target), task.walls, ())
+
+    ctrl.act(obs(0.0))
+    ctrl.act(obs(1.0))  # the replan answers through the wall: the clear route is kept
+    assert ctrl.kept == 1 and ctrl.crossings == 0
+    assert wall_crossing(ctrl._route, task.walls) is None
