@@ -30,6 +30,7 @@ guess and random guesses; the best converged plan is kept) before the comparison
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -38,6 +39,7 @@ from nomj.problems import DeliveryTask
 from nomj.problems.delivery import T_MIN
 from nomj.problems.tasks import DISC_FACTOR, replace_validated
 from nomj.sim.episode import Action, Observation
+from nomj.sim.scene import ROBOT_RADIUS
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
 
@@ -115,6 +117,27 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     return out
 
 
+def pedestrian_gap(plan: Plan, bumps, robot_radius: float) -> float:
+    """Smallest gap (paper units) between the robot's disc along the plan's predicted positions and
+    the pedestrians ``bumps`` as sensed (their disc of radius ``DISC_FACTOR·σ``); inf without any."""
+    if not bumps:
+        return math.inf
+    xy = np.asarray(plan.states)[:, :2]
+    return min(
+        float(np.min(np.hypot(xy[:, 0] - b.center[0], xy[:, 1] - b.center[1]))) - DISC_FACTOR * b.sigma - robot_radius
+        for b in bumps
+    )
+
+
+def safest_cheapest(costs, gaps, margin: float) -> int:
+    """Index of the option to follow: the lowest cost among those whose gap is at least ``margin``,
+    else (none is clear) the one with the largest gap."""
+    clear = [i for i, g in enumerate(gaps) if g >= margin]
+    if clear:
+        return min(clear, key=lambda i: costs[i])
+    return max(range(len(gaps)), key=lambda i: gaps[i])
+
+
 def heading_near_target(state, target) -> np.ndarray:
     """The state with its heading shifted by a multiple of 2π to within ±π of the target heading.
 
@@ -184,8 +207,13 @@ class MPCController:
         if keep_better and getattr(planner, "problem", None) is None:
             raise ValueError("keep_better: the planner has no .problem to evaluate plan costs with")
 
-    #: plan for :func:`side_views` of the view too and follow the cheapest (NO-MPC; needs ``plan_and_score``)
+    #: plan for :func:`side_views` of the view too and follow the cheapest clear option (NO-MPC; needs
+    #: the planner's ``plan_candidates``)
     side_candidates = False
+    #: with side candidates, the gap (paper units, 0.1 m) a plan's predicted robot disc must keep from
+    #: every visible pedestrian's disc to count as clear (the tracking error, the plan-vs-physics gap,
+    #: is ~0.03 m); chosen on seeds 4000-4299 among gaps of 0.002, 0.007 and 0.017 (284, 286, 286 of 300)
+    clearance_margin = 0.01
 
     def reset(self, task) -> None:
         self.task = task
@@ -246,16 +274,28 @@ class MPCController:
         view = self.view(obs)
         costs = None
         scored = hasattr(self.planner, "plan_and_score")
-        variants = side_views(view, self.planner.problem.config.max_bumps) if self.side_candidates and scored else ()
-        if self.keep_better and tail is not None and scored:
-            plan, costs = self.planner.plan_and_score(view, [tail], variants)  # one call (operators)
-        elif variants:
-            plan, _ = self.planner.plan_and_score(view, [], variants)
+        variants = ()
+        if self.side_candidates and hasattr(self.planner, "plan_candidates"):
+            variants = side_views(view, self.planner.problem.config.max_bumps)
+        take_tail = None  # with side candidates, whether to follow the tail is decided with the candidates
+        if variants:
+            keep = [tail] if self.keep_better and tail is not None else []
+            plans, all_costs = self.planner.plan_candidates(view, keep, variants)
+            options = plans + keep
+            radius = ROBOT_RADIUS / self.units.length
+            gaps = [pedestrian_gap(p, obs.bumps, radius) for p in options]
+            pick = safest_cheapest(all_costs, gaps, self.clearance_margin)
+            take_tail = pick == len(plans)
+            chosen = int(np.argmin(all_costs[: len(plans)])) if take_tail else pick  # the new plan reported
+            plan, costs = plans[chosen], (all_costs[chosen], *all_costs[len(plans) :])
+        elif self.keep_better and tail is not None and scored:
+            plan, costs = self.planner.plan_and_score(view, [tail])  # one call (operators)
         else:
             plan = self.planner(view, warm_start=tail if self.warm_start else None)
         info = {"T": plan.horizon}
         if variants:
             info["candidate"] = f"{plan.extra.get('candidate', 0)} of {len(variants) + 1}"
+            info["clear"] = bool(max(gaps) >= self.clearance_margin)
         if self.keep_better:
             bumps = tuple(b.center for b in view.bumps)
             changed, self._last_bumps = bumps != self._last_bumps, bumps
@@ -275,7 +315,8 @@ class MPCController:
                     recovered = self.recover(view, plan, tail_cost)
                     if recovered is not plan:
                         plan, new_cost = recovered, plan_costs(self.planner.problem, view, [recovered])[0]
-                if not plan.success or new_cost > tail_cost:  # follow the tail of the previous plan from here
+                if take_tail if take_tail is not None else (not plan.success or new_cost > tail_cost):
+                    # follow the tail of the previous plan from here
                     self.kept += 1
                     info.update(kept="previous", T=tail.horizon)
                     plan = dataclasses.replace(tail, success=True, status="kept", cost=tail_cost)

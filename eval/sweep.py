@@ -223,8 +223,25 @@ def child_threads(threads: int):
                 os.environ[k] = v
 
 
+def _exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this worker when its main process is gone (killed by a signal it cannot catch, the
+    worker would otherwise finish its episode — minutes of NLP-MPC — as an orphan)."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="nomj-parent-watch").start()
+
+
 def _worker_main(conn, threads: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
+    _exit_with_parent()
     import torch
 
     torch.set_num_threads(threads)

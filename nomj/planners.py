@@ -68,22 +68,19 @@ class OperatorPlanner:
         the numpy fast path (DeepSets operators) they are evaluated in numpy instead — the
         network in float32, the rollout and the cost (the same definition) in float64.
 
-        ``variants``: other tasks with the same start (e.g. :func:`nomj.controllers.mpc.side_views`);
-        the operator plans for each as well (one batch on the fast path), every plan is scored under
-        ``task``, and the cheapest is returned (its index in ``[task, *variants]`` in ``plan.extra["candidate"]``;
-        0 = the plan for ``task`` itself); the costs are then that plan's and the others'.
+        ``variants``: other tasks with the same start (:meth:`plan_candidates`); the cheapest of
+        the candidate plans under ``task`` is returned (its index in ``[task, *variants]`` in
+        ``plan.extra["candidate"]``; 0 = the plan for ``task`` itself), the costs then that plan's
+        and the others'.
         """
         t0 = time.perf_counter()
-        if self._fast is not None:
-            return self._plan_and_score_numpy(task, others, t0, variants)
-        if variants:  # the traced path plans one task per call
-            from .solvers import evaluate_costs
-
-            plans = [self(t) for t in (task, *variants)]
-            costs = evaluate_costs(self.problem, task, plans + list(others))
+        if variants:
+            plans, costs = self.plan_candidates(task, others, variants)
             best = int(np.argmin(costs[: len(plans)]))
-            plan = dataclasses.replace(plans[best], extra={"candidate": best}, wall_s=time.perf_counter() - t0)
+            plan = dataclasses.replace(plans[best], wall_s=time.perf_counter() - t0)
             return plan, [costs[best], *costs[len(plans) :]]
+        if self._fast is not None:
+            return self._plan_and_score_numpy(task, others, t0)
         with torch.inference_mode():
             env = self.problem.tensors([task])
             keys = tuple(sorted(env))
@@ -108,38 +105,60 @@ class OperatorPlanner:
         )
         return plan, J.tolist()
 
-    def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float, variants=()) -> tuple[Plan, list[float]]:
+    def plan_candidates(self, task: Task, others: list[Plan], variants) -> tuple[list[Plan], list[float]]:
+        """The operator's plans for ``task`` and for each of ``variants`` (other tasks from the same
+        start, e.g. :func:`nomj.controllers.mpc.side_views`), and the costs J under ``task`` of those
+        plans and then of ``others``. On the numpy fast path one batched forward pass and one
+        batched cost; ``plan.extra["candidate"]`` is each plan's index in ``[task, *variants]``."""
+        t0 = time.perf_counter()
+        tasks = [task, *variants]
+        if self._fast is None:  # the traced path plans one task per call
+            from .solvers import evaluate_costs
+
+            plans = [dataclasses.replace(self(t), extra={"candidate": i}) for i, t in enumerate(tasks)]
+            return plans, list(evaluate_costs(self.problem, task, plans + list(others)))
         from .fastpath import numpy_features
 
-        arrays = self.problem.arrays([task])
-        if variants:  # one batch: the task and its variants, padded alike
-            slots = self.problem.arrays([task, *variants])
-            u, T = self._fast(*numpy_features(self.problem, arrays=slots))
-            arrays = {k: v[:1] for k, v in slots.items()}
-        else:
-            u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
-        k = len(u)  # plans of the operator, scored under ``task`` with the others
+        slots = self.problem.arrays(tasks)  # one batch, padded alike
+        u, T = self._fast(*numpy_features(self.problem, arrays=slots))
+        arrays = {k: v[:1] for k, v in slots.items()}
+        J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
+        wall = time.perf_counter() - t0
+        plans = [
+            Plan(
+                controls=u_all[i],
+                states=xs[i],
+                horizon=float(T_all[i]) if T_all is not None else float(self.problem.config.horizon),
+                source="operator",
+                wall_s=wall,
+                extra={"candidate": i},
+            )
+            for i in range(len(tasks))
+        ]
+        return plans, J.tolist()
+
+    def _score_numpy(self, arrays: dict, u, T, others: list[Plan]):
+        """J and states under the one task of ``arrays`` of the operator's ``u`` (and ``T``) and of ``others``."""
         u_all = u.astype(np.float64)
         if others:
             u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
         # the obstacles broadcast from the one task against the n plans; the rollout needs n starts
         env = {**arrays, "x0": np.repeat(arrays["x0"], len(u_all), 0)}
-        if T is not None:
-            T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]])
-        else:
-            T_all = None
+        T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]]) if T is not None else None
         J, xs = self.problem.cost(env, u_all, T_all, return_states=True)
-        best = int(np.argmin(J[:k])) if k > 1 else 0
-        horizon = float(T_all[best]) if T_all is not None else float(self.problem.config.horizon)
+        return J, xs, T_all, u_all
+
+    def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float) -> tuple[Plan, list[float]]:
+        from .fastpath import numpy_features
+
+        arrays = self.problem.arrays([task])
+        u, T = self._fast(*numpy_features(self.problem, arrays=arrays))
+        J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
+        horizon = float(T_all[0]) if T_all is not None else float(self.problem.config.horizon)
         plan = Plan(
-            controls=u_all[best],
-            states=xs[best],
-            horizon=horizon,
-            source="operator",
-            wall_s=time.perf_counter() - t0,
-            extra={"candidate": best} if variants else {},
+            controls=u_all[0], states=xs[0], horizon=horizon, source="operator", wall_s=time.perf_counter() - t0
         )
-        return plan, [float(J[best]), *J[k:].tolist()]
+        return plan, J.tolist()
 
     def _trace(self, module, args):
         """``module`` traced on ``args``, frozen and optimized for inference (eager if that fails).

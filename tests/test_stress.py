@@ -382,3 +382,50 @@ def _report_env(q, keys):
     import os
 
     q.put({k: os.environ.get(k) for k in keys})
+
+
+def _child_that_watches(q):
+    from nomj.eval.sweep import _exit_with_parent
+
+    _exit_with_parent(poll_s=0.05)
+    q.put(__import__("os").getpid())
+    __import__("time").sleep(60)
+
+
+def _parent_of_a_watcher(q):
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    child = ctx.Process(target=_child_that_watches, args=(q,))
+    child.start()
+    child.join()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return "\nState:\tZ" not in f.read()  # a zombie has exited
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not __import__("os").path.isdir("/proc"), reason="needs /proc")
+def test_a_worker_exits_when_its_main_process_is_killed():
+    """A killed ``nomj eval`` left its workers computing their episodes as orphans (minutes of NLP-MPC)."""
+    import multiprocessing as mp
+    import os
+    import signal
+    import time
+
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    parent = ctx.Process(target=_parent_of_a_watcher, args=(q,))
+    parent.start()
+    child = q.get(timeout=60)
+    assert _alive(child)
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.join(10)
+    deadline = time.time() + 5
+    while _alive(child) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child)
