@@ -89,7 +89,8 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     the detection passing within 0.01 of the centre (J = 137) where IPOPT went round at J = 31. A
     pedestrian standing beside the one seen makes the obstacle wider on that side, and the
     operator answers with the way round the other side — a family of plans at the price of one
-    batched forward pass, each then scored under the true view (:meth:`OperatorPlanner.plan_and_score`).
+    batched forward pass (:meth:`OperatorPlanner.plan_candidates`), each then scored under the true
+    view; :class:`NOMPC` follows the cheapest that stays clear of the pedestrians (:func:`safest_cheapest`).
 
     For visible pedestrian ``j`` at ``c`` (line of sight from the start, unit normal ``n``) and each
     offset ``o``: a ghost at ``c + o·σ·n`` beside it, with as many of the other pedestrians as the
@@ -390,9 +391,13 @@ class NOMPC(MPCController):
 
     Args:
         side_candidates: when pedestrians are visible, the operator also plans for the
-            :func:`side_views` of the view (one batched call) and the plan of lowest J under the
-            true view is the new plan (before the keep-better comparison with the tail). A
-            departure from the paper's single forward pass, measured in README (room results).
+            :func:`side_views` of the view (one batched call); among those plans and the previous
+            plan's tail the controller follows the one of lowest J under the true view whose
+            predicted robot disc keeps ``clearance_margin`` from every visible pedestrian's disc
+            (:func:`pedestrian_gap`; with none clear, the largest gap): J's pedestrian term is a
+            soft barrier that the operator's plans accept passing inside, the clearance a
+            constraint. A departure from the paper's single forward pass, measured in README
+            (Delivery families): on held-out seeds 83 → 93 % success, 13 → 0 % collisions.
     """
 
     name = "no-mpc"

@@ -247,7 +247,7 @@ def test_plan_collision_check_and_safety_layer():
         ("no-mpc+nlp", True),
         ("no-mpc", True),  # the side candidates go round it
         # the shipped operator's single forward pass plans through a pedestrian met head-on (issue 9:
-        # 13 % of on-path episodes end on a pedestrian); strict, so that a better operator turns this red
+        # 13 % of held-out on-path episodes end on a pedestrian); strict, so that a better operator turns this red
         pytest.param(
             "no-mpc", False, marks=pytest.mark.xfail(strict=True, reason="the operator plans through the pedestrian")
         ),
