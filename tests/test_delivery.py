@@ -393,3 +393,56 @@ def test_nlp_mpc_recovers_from_a_bad_warm_started_solve_with_cold_starts():
     ctrl.reset(task)
     ctrl.act(_obs(0.0, task.x0))
     assert ctrl.act(_obs(0.9, task.x0)).info["kept"] == "previous"  # no cold starts: the tail
+
+
+def test_the_safest_cheapest_option_is_the_cheapest_clear_one_else_the_widest():
+    from nomj.controllers.mpc import pedestrian_gap, safest_cheapest
+
+    assert safest_cheapest([5.0, 1.0, 3.0], [0.2, -0.1, 0.05], margin=0.01) == 2  # the cheap one collides
+    assert safest_cheapest([5.0, 1.0, 3.0], [0.2, 0.3, 0.05], margin=0.01) == 1
+    assert safest_cheapest([5.0, 1.0, 3.0], [-0.2, -0.1, -0.3], margin=0.01) == 1  # none clear: the widest gap
+    xs = np.stack([np.linspace(0.0, 1.0, 11), np.full(11, 0.5), np.zeros(11), np.zeros(11)], 1)
+    plan = Plan(controls=np.zeros((10, 2)), states=xs, horizon=1.0)
+    ped = Bump((0.5, 0.6), 0.02)  # 0.1 from the path; disc 0.03, robot 0.018 -> gap 0.052
+    assert pedestrian_gap(plan, (ped,), 0.018) == pytest.approx(0.1 - 0.03 - 0.018)
+    assert pedestrian_gap(plan, (), 0.018) == float("inf")
+
+
+class _CandidatePlanner:
+    """Plans every candidate through the pedestrian (the operator's failure the clearance rule is for)."""
+
+    def __init__(self, problem, first, through):
+        self.problem, self.first, self.through, self.calls = problem, first, through, 0
+
+    def __call__(self, task, warm_start=None):
+        self.calls += 1
+        return self.first
+
+    def plan_and_score(self, task, others, variants=()):
+        return self.through, [1.0] + [100.0] * len(others)
+
+    def plan_candidates(self, task, others, variants):
+        plans = [self.through] * (1 + len(variants))
+        return plans, [1.0] * len(plans) + [100.0] * len(others)  # cheaper than the tail under J
+
+
+def test_no_mpc_follows_a_clear_tail_over_cheaper_candidates_through_a_pedestrian():
+    problem = make("delivery-robot-v3")
+    x0 = (0.1, 0.1, np.pi / 4, 0.0)
+    n, T = 80, 2.0
+    # the first plan bends around (0.5, 0.5); the candidates run straight through it
+    s = np.linspace(0, 1, n + 1)
+    detour = np.stack([0.1 + 0.8 * s, 0.1 + 0.8 * s + 0.3 * np.sin(np.pi * s), np.zeros(n + 1), np.zeros(n + 1)], 1)
+    first = Plan(controls=np.zeros((n, 2)), states=detour, horizon=T)
+    line = np.stack([0.1 + 0.8 * s, 0.1 + 0.8 * s, np.zeros(n + 1), np.zeros(n + 1)], 1)
+    through = Plan(controls=np.zeros((n, 2)), states=line, horizon=T)
+    ped = Bump((0.5, 0.5), 0.02)
+    for side, expect_kept in ((True, True), (False, False)):
+        ctrl = NOMPC(_CandidatePlanner(problem, first, through), keep_better=True, side_candidates=side)
+        ctrl.reset(DeliveryTask(x0, (0.9, 0.9, np.pi / 4, 0.0)))
+        ctrl.act(_obs(0.0, x0))  # nothing seen: the first plan
+        b = ctrl.act(_obs(0.9, x0, bumps=(ped,), visible=[0]))  # the pedestrian appears on the line
+        assert b.replanned
+        assert (b.info.get("kept") == "previous") == expect_kept, b.info
+        if side:
+            assert b.info["clear"] is True and "candidate" in b.info
