@@ -191,7 +191,7 @@ class MazeReplanner(MazeOpenLoop):
         from nomj.sim.episode import Action
         from nomj.sim.tracking import PlanTracker
 
-        replanned = False
+        replanned = new_plan = False  # asked the planner / follows a new reference
         if self.tracker is None or obs.t >= self.next_replan - 1e-9:
             pos = np.array([float(obs.state[0]), float(obs.state[1])])
             goal = np.asarray(self.task.target, dtype=float)[:2]
@@ -207,22 +207,30 @@ class MazeReplanner(MazeOpenLoop):
                     if wall_crossing(safer.states, self.task.walls) is None:
                         path = safer
             xy = to_target(path.states, self.task.target)
+            keep = False
             if self.keep_better and getattr(self, "_route", None) is not None and path.source != "straight":
                 rest = remaining(self._route, pos)
                 # a clear remaining route is kept unless the new one is clear too and shorter by the
                 # margin: a new plan through a wall never replaces a clear route, however short it is
-                if wall_crossing(rest, self.task.walls) is None and (
+                keep = wall_crossing(rest, self.task.walls) is None and (
                     wall_crossing(xy, self.task.walls) is not None
                     or length(rest) <= (1.0 + self.switch_margin) * length(xy)
-                ):
-                    xy, self.kept = rest, self.kept + 1
-            self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
-            self._route = xy
-            v0 = max(0.0, float(obs.state_si[3]))
-            self.plan = time_parameterize(xy, self.units, v0=v0)
-            self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
-            self.path, replanned = path, True
+                )
+            if keep:
+                # the route kept is followed on its own timing: re-timed from the measured position
+                # and speed at every replan, its reference restarted beside the robot each 0.8 s, and
+                # a robot facing away from the route never turned onto it (it stood at the start of
+                # 5 of 16 selection mazes, seeds 8000-8015, until the time limit)
+                self.kept += 1
+            else:
+                self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
+                self._route = xy
+                v0 = max(0.0, float(obs.state_si[3]))
+                self.plan = time_parameterize(xy, self.units, v0=v0)
+                self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
+                self.path, new_plan = path, True
+            replanned = True
             self.replans += 1
             self.next_replan = obs.t + float(self.units.to_si_time(self.replan_every))
         wheels, info = self.tracker.command(obs.t, obs.state_si)
-        return Action(wheels, self.path if replanned else None, replanned, {"ref": info["ref"].tolist()}, clip=True)
+        return Action(wheels, self.path if new_plan else None, replanned, {"ref": info["ref"].tolist()}, clip=True)

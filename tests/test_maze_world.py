@@ -149,6 +149,10 @@ def test_the_maze_replanner_never_swaps_a_clear_route_for_a_shorter_one_through_
         return Observation(t, state, DEFAULT_UNITS.state_to_si(state), np.array(task.target), task.walls, ())
 
     ctrl.act(obs(0.0))
-    ctrl.act(obs(1.0))  # the replan answers through the wall: the clear route is kept
+    tracker = ctrl.tracker
+    b = ctrl.act(obs(1.0))  # the replan answers through the wall: the clear route is kept
     assert ctrl.kept == 1 and ctrl.crossings == 0
     assert wall_crossing(ctrl._route, task.walls) is None
+    # ... on its own timing: no new reference restarted beside the robot (it never turned onto the
+    # route when re-timed from its position at every replan)
+    assert ctrl.tracker is tracker and b.replanned and b.plan is None
