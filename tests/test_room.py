@@ -209,7 +209,7 @@ def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
     xy = np.array([r["state"][:2] for r in ep.result.records])
     assert xy.min() > 0.02 and xy.max() < 0.98  # inside the room all the way
     text = summary(ep)
-    assert "seen" in text and "replanned" in text
+    assert "seen" in text and "replanned" in text and "side candidates: the new plan is candidate" in text
 
 
 # ---- NO-MPC's side candidates ------------------------------------------------------------------
