@@ -69,7 +69,8 @@ def solve_dataset(
     Args:
         problem: the family (its sampler and its NLP).
         n: number of tasks.
-        out: ``.npz`` path (rewritten after every chunk).
+        out: ``.npz`` path (rewritten after every chunk); a folder (existing, or written with a
+            trailing ``/``) gets ``<family>.npz`` inside it.
         seed: task seed (keep it apart from the training seed stream).
         multistart: IPOPT starts per task (best converged plan kept); 1 = zero guess only.
         workers: solver processes (each builds the NLP once).
@@ -81,7 +82,10 @@ def solve_dataset(
         raise ValueError(f"multistart: must be >= 1, got {multistart!r}")
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers!r}")
-    out = Path(out)
+    folder = str(out).endswith(("/", os.sep)) or Path(out).is_dir()
+    out = Path(out) / f"{problem.family_id}.npz" if folder else Path(out)
+    if out.suffix != ".npz":  # checked before any solve: a bad name must not cost the work
+        raise ValueError(f"out: a dataset is one .npz file (or a folder for it), got {str(out)!r}")
     out.parent.mkdir(parents=True, exist_ok=True)
     tasks = problem.sample_tasks(n, seed)
     task_json = [t.to_json() for t in tasks]

@@ -1,5 +1,7 @@
 """Solver-labelled datasets (`nomj dataset`) and the teacher term of training."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -39,6 +41,15 @@ def test_dataset_of_another_family_fails_naming_both(lqr_data, tmp_path):
         load_dataset(tmp_path / "missing.npz")
     with pytest.raises(ValueError, match="multistart"):
         solve_dataset(make("lqr2"), 2, tmp_path / "x.npz", multistart=0)
+    with pytest.raises(ValueError, match="out: a dataset is one .npz file"):
+        solve_dataset(make("lqr2"), 2, tmp_path / "x.txt", multistart=1)
+
+
+def test_a_dataset_written_to_a_folder_lands_inside_it(tmp_path):
+    for out in (tmp_path, str(tmp_path / "new") + "/"):  # an existing folder, a folder to be made
+        path = solve_dataset(make("lqr2"), 2, out, multistart=1, progress=False)
+        assert path.parent == Path(str(out).rstrip("/")) and path.name == "lqr2-v1.npz"
+        assert len(load_dataset(path)["tasks"]) == 2
 
 
 def test_teacher_term_pulls_the_operator_to_the_solver_plans(lqr_data):
