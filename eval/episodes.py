@@ -428,11 +428,12 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
             f"  replanned at t = {after[0]['t']:.1f} s: the plan before passed {clearance(before[-1]):+.2f} m "
             f"from it, the new plan {clearance(after[0]):+.2f} m (negative: through it)"
         )
-        k = after[0].get("extra", {}).get("candidate")
-        step = next((r for r in run.result.records if r.get("candidate") and r["t"] >= after[0]["t"] - 1e-9), None)
-        if k is not None and step is not None:
-            which = "the operator's plan for the view itself" if k == 0 else "planned for a view with a ghost beside it"
-            lines.append(f"  side candidates: the new plan is candidate {step['candidate']} ({which})")
+        rec = run.result.records[after[0]["step"]]  # the replan's own record
+        chosen = rec.get("candidate")  # "k of K"
+        if chosen is not None and not rec.get("kept"):  # a kept tail is no candidate
+            own = chosen.split()[0] == "0"
+            which = "the operator's plan for the view itself" if own else "planned for a view with a ghost beside it"
+            lines.append(f"  side candidates: the new plan is candidate {chosen} ({which})")
     return lines
 
 
