@@ -25,6 +25,15 @@ NLP, the first solve, a solve after the visible pedestrians changed, a warm-star
 more than 10 % worse than the tail and (every ``recover_every``-th replan) a plan that ends
 short of the target are repeated from cold starts (``recover_starts``: route guesses, the zero
 guess and random guesses; the best converged plan is kept) before the comparison.
+
+Pedestrian memory (``pedestrian_memory``, s): the paper's ``B_k`` holds the pedestrians visible
+now; with a memory, a pedestrian once sensed stays in the view at its last sensed position until
+it has not been sensed for that long, or until the robot is well inside sensing range of it and
+senses nothing there. Without it NLP-MPC thrashed: a pedestrian at the edge of the sensing box
+flickers in and out of view, each change cold-starts the NLP, and its answers alternate between a
+retreat and the way through (selection seeds: 24 episodes unfinished after 25 min; with a
+permanent memory 16 of 24 reached the target in 58 s). NO-MPC runs without one by default (it
+stalled more often beside remembered pedestrians: 269 vs 286 of 300 selection seeds).
 """
 
 from __future__ import annotations
@@ -197,6 +206,8 @@ class MPCController:
         fallback=None,
         terminal_radius: float = 0.0,
         keep_better: bool = False,
+        pedestrian_memory: float = 0.0,
+        sensing_radius: float = 0.15,
     ):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
@@ -205,6 +216,9 @@ class MPCController:
         self.warm_start, self.fallback = warm_start, fallback
         self.terminal_radius = terminal_radius
         self.keep_better = keep_better
+        if not pedestrian_memory >= 0:
+            raise ValueError(f"pedestrian_memory: must be >= 0 s, got {pedestrian_memory!r}")
+        self.memory_s, self.sensing_radius = float(pedestrian_memory), float(sensing_radius)
         if keep_better and getattr(planner, "problem", None) is None:
             raise ValueError("keep_better: the planner has no .problem to evaluate plan costs with")
 
@@ -228,6 +242,30 @@ class MPCController:
         self.kept = 0
         self._last_bumps = None
         self._replans = 0
+        self._memory: list = []
+        self._bumps: tuple = ()
+
+    #: pedestrian memory (``pedestrian_memory`` s): one sensed again within ``memory_match`` (paper
+    #: units) of a remembered one replaces it, and one remembered within ``memory_clear`` x R of the
+    #: robot but not sensed any more is forgotten (the sensor would see it there)
+    memory_match = 0.05
+    memory_clear = 0.8
+
+    def _remember(self, obs: Observation) -> tuple:
+        """The pedestrians of the planner's view: sensed now, and (``memory_s``) remembered."""
+        if not self.memory_s:
+            return tuple(obs.bumps)
+        x = np.asarray(obs.state[:2], dtype=float)
+        kept = []
+        for b, seen in self._memory:
+            c = np.asarray(b.center)
+            if obs.t - seen > self.memory_s or np.hypot(*(c - x)) < self.memory_clear * self.sensing_radius:
+                continue  # stale, or where the sensor looks and reports nothing near it
+            if any(np.hypot(*(c - np.asarray(o.center))) < self.memory_match for o in obs.bumps):
+                continue  # sensed again: the new estimate replaces it
+            kept.append((b, seen))
+        self._memory = [(b, obs.t) for b in obs.bumps] + kept
+        return tuple(b for b, _ in self._memory)
 
     def view(self, obs: Observation) -> DeliveryTask:
         """The planner's task: current state (heading as :func:`heading_near_target`), target,
@@ -239,7 +277,7 @@ class MPCController:
             self.task,
             x0=tuple(float(v) for v in state),
             target=tuple(float(v) for v in obs.target),
-            bumps=tuple(b.validated(f"bumps[{i}]", 2) for i, b in enumerate(obs.bumps)),
+            bumps=tuple(b.validated(f"bumps[{i}]", 2) for i, b in enumerate(self._bumps)),
         )
         return self.task_view(task) if self.task_view else task
 
@@ -284,7 +322,7 @@ class MPCController:
             plans, all_costs = self.planner.plan_candidates(view, keep, variants)
             options = plans + keep
             radius = ROBOT_RADIUS / self.units.length
-            gaps = [pedestrian_gap(p, obs.bumps, radius) for p in options]
+            gaps = [pedestrian_gap(p, self._bumps, radius) for p in options]
             pick = safest_cheapest(all_costs, gaps, self.clearance_margin)
             take_tail = pick == len(plans)
             chosen = int(np.argmin(all_costs[: len(plans)])) if take_tail else pick  # the new plan reported
@@ -369,7 +407,8 @@ class MPCController:
             return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"}, clip=True)
         # what any sensor can tell: how many pedestrians it reports now (the lidar knows no identities;
         # the record's attributed ids are ground truth and never reach the controller)
-        key = len(obs.bumps)
+        self._bumps = self._remember(obs)
+        key = len(self._bumps)
         due = self.tracker is None or obs.t >= self.next_replan - 1e-9
         event = self.replan_on_detection and key != self.visible_key and self.plan is not None
         info: dict = {}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as _dt
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,8 +97,25 @@ def make_planners(spec: EpisodeSpec) -> Planners:
     return Planners(make_planner(spec, main), make_planner(spec, fallback) if fallback else None)
 
 
+#: the pedestrian memory (s) of each MPC controller when ``EpisodeSpec.pedestrian_memory`` is -1.
+#: Chosen on selection seeds (radius sensing, ``delivery-onpath-v1``): NLP-MPC on 4000-4023 reached
+#: the target in 5 of 24 with 5 s, 16 with a permanent memory (22 of 24 given 300 s), and without
+#: memory the 24 episodes did not finish in 25 min (a pedestrian at the edge of the sensing box
+#: flickers in and out of view; each change cold-starts the NLP, and its answers alternate between
+#: a retreat and the way through); NO-MPC on 4000-4299: 286 of 300 without, 286 with 5 s, 269
+#: with a permanent memory (the operator stalls near remembered pedestrians behind or beside it).
+DEFAULT_MEMORY_S = {"nlp-mpc": math.inf}
+
+
+def _json_seconds(x: float):
+    return "inf" if math.isinf(x) else float(x)
+
+
 def _mpc_options(spec: EpisodeSpec, units, view) -> dict:
+    memory = spec.pedestrian_memory if spec.pedestrian_memory >= 0 else DEFAULT_MEMORY_S.get(spec.controller, 0.0)
     return dict(
+        pedestrian_memory=memory,
+        sensing_radius=spec.sensing_radius,
         units=units,
         replan_every=spec.replan_every,
         replan_on_detection=spec.replan_on_detection,
@@ -294,7 +312,12 @@ def run(
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
         run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
         resolved = {
-            "episode": {**dataclasses.asdict(spec), "sensing_radius_m": spec.sensing_radius * units.length},
+            "episode": {
+                **dataclasses.asdict(spec),
+                "sensing_radius_m": spec.sensing_radius * units.length,
+                # -1 resolved: the controller's memory, "inf" for ever (JSON has no infinity)
+                "pedestrian_memory_s": _json_seconds(getattr(controller, "memory_s", 0.0)),
+            },
             "episode_config": dataclasses.asdict(config),
             "units": dataclasses.asdict(units),
             "problem_config": dataclasses.asdict(problem.config),

@@ -80,6 +80,14 @@ class EpisodeSpec:
         "(one batched forward pass) and follow the cheapest plan under the true view; "
         "--no-side-candidates = the paper's single forward pass",
     )
+    pedestrian_memory: float = documented(
+        -1.0,
+        "MPC: seconds a sensed pedestrian stays in the planner's view after it was last sensed, at the "
+        "position last sensed (forgotten sooner when the robot is near it and senses nothing there); "
+        "0 = only the pedestrians sensed now (the paper's B_k); -1 = the controller's default: "
+        "NLP-MPC remembers for ever (a map of what it has seen), NO-MPC does not (both chosen on "
+        "selection seeds 4000-4299)",
+    )
     pedestrian_speed: float = documented(
         0.0, "moving pedestrians: velocity ~ U([-s, s]^2), paper units (0 = static, as the paper)"
     )
@@ -203,6 +211,10 @@ class EpisodeSpec:
             )
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
+        if self.pedestrian_memory < 0 and self.pedestrian_memory != -1:
+            raise ValueError(
+                f"pedestrian_memory: must be >= 0 s or -1 (the controller's default), got {self.pedestrian_memory!r}"
+            )
         if self.fault_injection not in FAULTS:
             raise ValueError(
                 f"fault_injection: must be one of {', '.join(repr(f) for f in FAULTS)}, got {self.fault_injection!r}"

@@ -276,3 +276,47 @@ def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_
         outcomes[side] = run(spec, progress=False, write=False, t_ref=50.0).metrics
     assert outcomes[False]["termination"] == "collision" and outcomes[False]["collision_with"].startswith("ped")
     assert outcomes[True]["success"] and outcomes[True]["interaction"]
+
+
+def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():
+    from nomj.controllers.mpc import MPCController
+    from nomj.problems.tasks import Bump
+    from nomj.sim.episode import Observation
+
+    def obs(t, x, bumps):
+        state = np.array([x[0], x[1], 0.0, 0.0])
+        return Observation(t, state, state, np.array([0.9, 0.9, 0.0, 0.0]), (), tuple(bumps))
+
+    ped = Bump((0.5, 0.5), 0.02)
+    paper = MPCController(lambda task, warm_start=None: None)
+    paper.reset(None)
+    assert paper._remember(obs(0.0, (0.36, 0.5), [ped])) == (ped,)
+    assert paper._remember(obs(0.1, (0.34, 0.5), [])) == ()  # the paper's B_k: sensed now only
+    mem = MPCController(lambda task, warm_start=None: None, pedestrian_memory=5.0, sensing_radius=0.15)
+    mem.reset(None)
+    mem._remember(obs(0.0, (0.36, 0.5), [ped]))
+    assert mem._remember(obs(1.0, (0.34, 0.5), [])) == (ped,)  # just out of range: remembered
+    moved = Bump((0.51, 0.5), 0.02)
+    assert mem._remember(obs(2.0, (0.36, 0.5), [moved])) == (moved,)  # sensed again: one pedestrian, new estimate
+    assert mem._remember(obs(6.9, (0.34, 0.5), [])) == (moved,)
+    assert mem._remember(obs(7.1, (0.34, 0.5), [])) == ()  # not sensed for more than 5 s
+    mem._remember(obs(8.0, (0.36, 0.5), [ped]))
+    assert mem._remember(obs(8.1, (0.45, 0.5), [])) == ()  # near it and sensing nothing there: gone
+    with pytest.raises(ValueError, match="pedestrian_memory"):
+        MPCController(lambda task, warm_start=None: None, pedestrian_memory=-1.0)
+
+
+def test_pedestrian_memory_defaults_per_controller_and_names_the_field_when_bad():
+    from nomj.eval.episodes import _mpc_options
+    from nomj.eval.spec import EpisodeSpec
+    from nomj.units import DEFAULT_UNITS
+
+    def memory(**kw):
+        return _mpc_options(EpisodeSpec(video=False, **kw), DEFAULT_UNITS, None)["pedestrian_memory"]
+
+    assert memory(controller="nlp-mpc") == math.inf  # a map of what it has seen
+    assert memory(controller="no-mpc") == 0.0  # the paper's B_k
+    assert memory(controller="no-mpc", pedestrian_memory=3.0) == 3.0
+    assert memory(controller="nlp-mpc", pedestrian_memory=0.0) == 0.0
+    with pytest.raises(ValueError, match="pedestrian_memory"):
+        EpisodeSpec(video=False, pedestrian_memory=-2.0).validate()
