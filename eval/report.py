@@ -440,7 +440,7 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
                     r["controller"],
                     str(r["seed"]),
                     r["termination"],
-                    f"{r.get('score') or 0:.3f}",
+                    f"{r['score']:.3f}" if r.get("score") is not None else "-",
                     f"{r['gap_max_m']:.3f}" if r.get("gap_max_m") is not None else "-",
                     ("link", video_links[r["key"]]) if r["key"] in video_links else "-",
                 ]

@@ -429,3 +429,16 @@ def test_a_worker_exits_when_its_main_process_is_killed():
     while _alive(child) and time.time() < deadline:
         time.sleep(0.05)
     assert not _alive(child)
+
+
+def test_a_row_without_a_reference_time_has_no_score_and_a_failure_with_one_scores_zero():
+    import dataclasses
+
+    from nomj.eval.spec import EpisodeSpec
+    from nomj.eval.sweep import episode_row
+
+    spec = dataclasses.asdict(EpisodeSpec(video=False, seed=5, max_time=1.0))  # fixed limit: T* never solved
+    unknown = episode_row({"spec": spec, "labels": {}, "key": "a"})
+    assert unknown["termination"] == "timeout" and unknown["score"] is None
+    known = episode_row({"spec": spec, "labels": {}, "key": "b", "t_ref": 30.0})
+    assert known["score"] == 0.0
