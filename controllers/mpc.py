@@ -45,7 +45,7 @@ import numpy as np
 
 from nomj.plan import Plan
 from nomj.problems import DeliveryTask
-from nomj.problems.delivery import T_MIN
+from nomj.problems.delivery import SENSING_RADIUS, T_MIN
 from nomj.problems.tasks import DISC_FACTOR, replace_validated
 from nomj.sim.episode import Action, Observation
 from nomj.sim.scene import ROBOT_RADIUS
@@ -190,6 +190,9 @@ class MPCController:
             (:func:`plan_collides`); its plan is used when it is collision-free.
         keep_better: follow whichever of the new plan and the previous plan's tail has the lower
             cost J under the current view (module docstring); needs ``planner.problem``.
+        pedestrian_memory: seconds a sensed pedestrian stays in the view after it was last sensed
+            (module docstring; 0 = the paper's ``B_k``, ``math.inf`` = for ever).
+        sensing_radius: R (paper units), for forgetting a remembered pedestrian the robot is near.
     """
 
     name = "mpc"
@@ -207,7 +210,7 @@ class MPCController:
         terminal_radius: float = 0.0,
         keep_better: bool = False,
         pedestrian_memory: float = 0.0,
-        sensing_radius: float = 0.15,
+        sensing_radius: float = SENSING_RADIUS,
     ):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")

@@ -101,8 +101,13 @@ def episode_row(payload: dict) -> dict:
         )
     m = ep.metrics
     t_ref = m.get("reference_time_s")
-    # T*/T on success, 0 on failure; unknown (None, shown "–") without T*, e.g. under a fixed --max-time
-    score = None if not t_ref else (t_ref / m["time_to_goal_s"]) if (m["success"] and m["time_to_goal_s"]) else 0.0
+    # T*/T on success, 0 on failure; unknown (None, shown "-") without T*, e.g. under a fixed --max-time
+    if not t_ref:
+        score = None
+    elif m["success"] and m["time_to_goal_s"]:
+        score = t_ref / m["time_to_goal_s"]
+    else:
+        score = 0.0
     row = _row_head(payload)
     row.update(
         {
