@@ -336,7 +336,10 @@ class MPCController:
             plan = self.planner(view, warm_start=tail if self.warm_start else None)
         info = {"T": plan.horizon}
         if variants:
-            info["candidate"] = f"{plan.extra.get('candidate', 0)} of {len(variants) + 1}"
+            info["candidate"] = f"{plan.extra.get('candidate', 0)} of {len(plans)}"
+            if "operator" in plan.extra:  # a companion operator's plan (OperatorEnsemble)
+                info["candidate_operator"] = plan.extra["operator"]
+                info["candidate_view"] = plan.extra["view"]
             info["clear"] = bool(max(gaps) >= self.clearance_margin)
         if self.keep_better:
             bumps = tuple(b.center for b in view.bumps)

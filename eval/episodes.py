@@ -1,6 +1,6 @@
 """Episode glue: family + controller + sensing + seed -> a simulated, recorded (and rendered) run.
 
-The task comes from the family (``delivery-onpath-v1`` by default: Appendix D's walls inside a
+The task comes from the family (``delivery-onpath-v2`` by default: Appendix D's walls inside a
 room, one or two pedestrians on the way); the planner works on the *robot's view* of it
 (:data:`PLANNER_FAMILY`: obstacles grown by the robot radius, see
 :func:`nomj.sim.scene.inflate_task`), with its shipped checkpoint.
@@ -27,6 +27,7 @@ from .spec import (  # noqa: F401
     MAIN_SEED,
     MAZE_FAMILIES,
     MAZE_WALL_MARGIN,
+    PLANNER_COMPANIONS,
     PLANNER_FAMILY,
     SENSORS,
     EpisodeSpec,
@@ -92,9 +93,25 @@ def planner_kinds(spec: EpisodeSpec) -> tuple[str, str | None]:
     return main or spec.planner or "operator", fallback
 
 
+def companion_families(spec: EpisodeSpec) -> tuple[str, ...]:
+    """The families whose shipped operators add candidates to NO-MPC's (:data:`PLANNER_COMPANIONS`)."""
+    if spec.controller not in ("no-mpc", "no-mpc+nlp") or not (spec.side_candidates and spec.companions):
+        return ()
+    return PLANNER_COMPANIONS.get(planner_family(spec), ())
+
+
 def make_planners(spec: EpisodeSpec) -> Planners:
     main, fallback = planner_kinds(spec)
-    return Planners(make_planner(spec, main), make_planner(spec, fallback) if fallback else None)
+    planner = make_planner(spec, main)
+    companions = companion_families(spec)
+    if companions:
+        from nomj.planners import OperatorEnsemble, OperatorPlanner
+        from nomj.training import shipped_checkpoint
+
+        planner = OperatorEnsemble(
+            planner, [OperatorPlanner.from_checkpoint(shipped_checkpoint(f), family=f) for f in companions]
+        )
+    return Planners(planner, make_planner(spec, fallback) if fallback else None)
 
 
 #: the pedestrian memory (s) of each MPC controller when ``EpisodeSpec.pedestrian_memory`` is -1.
@@ -322,6 +339,7 @@ def run(
             "units": dataclasses.asdict(units),
             "problem_config": dataclasses.asdict(problem.config),
             "planner_family": planner_family(spec),
+            "companion_families": list(companion_families(spec)),
         }
         result.metrics.update(
             {
@@ -454,8 +472,10 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
         rec = run.result.records[after[0]["step"]]  # the replan's own record
         chosen = rec.get("candidate")  # "k of K"
         if chosen is not None and not rec.get("kept"):  # a kept tail is no candidate
-            own = chosen.split()[0] == "0"
+            own = rec.get("candidate_view", int(chosen.split()[0])) == 0
             which = "the operator's plan for the view itself" if own else "planned for a view with a ghost beside it"
+            if rec.get("candidate_operator"):
+                which += f", by the companion operator of {rec['candidate_operator']}"
             lines.append(f"  side candidates: the new plan is candidate {chosen} ({which})")
     return lines
 

@@ -27,6 +27,7 @@ import numpy as np
 from . import reproduce_bumps as bumps
 from .claims import Claim, loglog_fit, scaling_runs, show_training
 from .claims import plt as pyplot
+from .spec import DEFAULT_FAMILY
 
 
 @dataclass
@@ -311,7 +312,7 @@ def delivery_claims(clearances: list[float]) -> list[Claim]:
             if ok
             else "no detection in these instances",
             bool(ok) and all(c > 0 for c in ok),
-            "MuJoCo robot, nomj's room family delivery-onpath-v1 (the paper's analytic model has no room)",
+            f"MuJoCo robot, nomj's room family {DEFAULT_FAMILY} (the paper's analytic model has no room)",
             changed=True,
         )
     ]
@@ -349,7 +350,7 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
             ax.set_yticks([])
         for ax in list(axs.flat)[len(plans) :]:
             ax.axis("off")
-        fig.suptitle(f"delivery-onpath-v1 seed {seed}: the first {len(plans)} NO-MPC plans (red: pedestrian seen)")
+        fig.suptitle(f"{DEFAULT_FAMILY} seed {seed}: the first {len(plans)} NO-MPC plans (red: pedestrian seen)")
         fig.tight_layout()
         f = out / f"delivery_snapshots_s{seed}.png"
         fig.savefig(f, dpi=80)

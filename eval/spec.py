@@ -24,13 +24,22 @@ SENSORS = ("radius", "lidar", "full")
 MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2", "maze7-v2", "maze9-v2")
 PLANNER_FAMILY = {
     **{f: f for f in MAZE_FAMILIES},
+    "delivery-onpath-v2": "delivery-robot-v4",
+    "delivery-v3": "delivery-robot-v4",
     "delivery-onpath-v1": "delivery-robot-v3",
     "delivery-v2": "delivery-robot-v3",
     "delivery-v1": "delivery-robot-v2",
     "unicycle-v1": "unicycle-v1",
 }
+#: Planner family -> the families whose shipped operators also propose NO-MPC's candidate plans
+#: (``EpisodeSpec.companions``; :class:`nomj.planners.OperatorEnsemble`). delivery-robot-v4's
+#: operator (w3 = 1000) passes the pedestrians that stalled v3's, but alone it ran into 18 of 300
+#: (selection seeds 4000-4299: 282 of 300 reached the target, 0 timeouts); v3's alone stalled
+#: (286, 12 timeouts, 2 collisions); with both operators' candidates, chosen by clearance and then
+#: J under v4's cost, 296 of 300 (4 collisions, 0 timeouts).
+PLANNER_COMPANIONS = {"delivery-robot-v4": ("delivery-robot-v3",)}
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
-DEFAULT_FAMILY = "delivery-onpath-v1"
+DEFAULT_FAMILY = "delivery-onpath-v2"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
 #: which a pedestrian on the way becomes visible within range and the robot replans around it
 #: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned, 2026-12-14);
@@ -47,8 +56,9 @@ class EpisodeSpec:
 
     family: str = documented(
         DEFAULT_FAMILY,
-        "task family: delivery-onpath-v1 (the room, pedestrians on the way), "
-        "delivery-v2 (the room, the paper's pedestrian placement), delivery-v1 (no room) or "
+        "task family: delivery-onpath-v2 (the room, pedestrians on the way), "
+        "delivery-v3 (the room, the paper's pedestrian placement), their earlier versions "
+        "delivery-onpath-v1 / delivery-v2 (w3 = 200, planner delivery-robot-v3), delivery-v1 (no room) or "
         "unicycle-v1",
     )
     controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
@@ -79,6 +89,12 @@ class EpisodeSpec:
         "NO-MPC: with pedestrians visible, also plan for views with a ghost pedestrian beside each one "
         "(one batched forward pass) and follow the cheapest plan under the true view; "
         "--no-side-candidates = the paper's single forward pass",
+    )
+    companions: bool = documented(
+        True,
+        "NO-MPC with side candidates: also take the candidates of the planner family's companion "
+        "operators (PLANNER_COMPANIONS; delivery-robot-v4: delivery-robot-v3's, trained at w3 = 200), "
+        "scored by the same J; --no-companions = the planner family's operator alone",
     )
     pedestrian_memory: float = documented(
         -1.0,

@@ -69,9 +69,9 @@ class Job:
 # ---- what a worker runs ---------------------------------------------------------------------
 def _planners(spec):
     """The planners of a spec's controller, built once per worker process and reused."""
-    from .episodes import make_planners, planner_family, planner_kinds
+    from .episodes import companion_families, make_planners, planner_family, planner_kinds
 
-    key = (planner_family(spec), spec.checkpoint, planner_kinds(spec))
+    key = (planner_family(spec), spec.checkpoint, planner_kinds(spec), companion_families(spec))
     if key not in _PLANNERS:
         _PLANNERS[key] = make_planners(spec)
     return _PLANNERS[key]

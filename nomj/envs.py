@@ -1,9 +1,11 @@
 """Gymnasium API: the MuJoCo delivery task with distance-limited sensing, on nomj's one step loop.
 
-Two ids: ``nomj/Delivery-v1`` (the ``delivery-v1`` family: Appendix D's walls, no room, the
-paper's pedestrian placement) and ``nomj/Delivery-v2`` (``delivery-onpath-v1``: the room, one or
-two pedestrians on the way). Use ``gymnasium.make("nomj.envs:nomj/Delivery-v2")`` (gymnasium
-imports this module, which registers the ids), or ``import nomj.envs`` first.
+Three ids: ``nomj/Delivery-v1`` (the ``delivery-v1`` family: Appendix D's walls, no room, the
+paper's pedestrian placement), ``nomj/Delivery-v2`` (``delivery-onpath-v1``: the room, one or
+two pedestrians on the way) and ``nomj/Delivery-v3`` (``delivery-onpath-v2``: the same tasks,
+the cost with w3 = 1000 and its planner ``delivery-robot-v4``). Use
+``gymnasium.make("nomj.envs:nomj/Delivery-v3")`` (gymnasium imports this module, which
+registers the ids), or ``import nomj.envs`` first.
 
 The scenario is an :class:`~nomj.eval.episodes.EpisodeSpec`, the same spec as ``nomj episode``
 and ``nomj stress``: ``gymnasium.make(id, spec=...)`` or keyword overrides of its fields
@@ -55,7 +57,11 @@ import numpy as np
 import torch
 from gymnasium import spaces
 
-ENV_IDS = {"nomj/Delivery-v1": "delivery-v1", "nomj/Delivery-v2": "delivery-onpath-v1"}
+ENV_IDS = {
+    "nomj/Delivery-v1": "delivery-v1",
+    "nomj/Delivery-v2": "delivery-onpath-v1",
+    "nomj/Delivery-v3": "delivery-onpath-v2",
+}
 ENV_ID = "nomj/Delivery-v1"
 V_MAX = 6.4  # paper units: 40 rad/s x 0.08 m = 3.2 m/s
 

@@ -210,6 +210,63 @@ class OperatorPlanner:
         return cls(problem, operator, compiled=compiled)
 
 
+class OperatorEnsemble:
+    """The candidate plans of several operators for the same views, scored under the first one's cost.
+
+    The first operator is the planner (its problem, its single-pass plans, its keep-better replans);
+    :meth:`plan_candidates` adds the plans the ``companions`` make for the same views, each scored
+    by J under the first operator's problem (one batched cost), so that a controller choosing among
+    candidates (:class:`nomj.controllers.mpc.NOMPC`) chooses among all of them by the same rule.
+    Operators trained on different costs answer the same view differently: nomj's room planner
+    ``delivery-robot-v4`` (w3 = 1000) passes a pedestrian where ``delivery-robot-v3``'s operator
+    (w3 = 200) stands still, and stands back where v4's plans run into it (README, Delivery families).
+
+    Args:
+        main: the planner whose problem defines J.
+        companions: operators on the same grid (``n_steps``, controls) for the same view; their own
+            families may differ from the main one in cost weights only.
+    """
+
+    name = "operator"
+
+    def __init__(self, main: OperatorPlanner, companions):
+        self.main, self.companions = main, tuple(companions)
+        self.problem = main.problem
+        for c in self.companions:
+            if (c.problem.n_steps, c.problem.nu) != (main.problem.n_steps, main.problem.nu):
+                raise ValueError(
+                    f"companions: {c.problem.family_id} plans on a grid of {c.problem.n_steps} x {c.problem.nu}, "
+                    f"{main.problem.family_id} on {main.problem.n_steps} x {main.problem.nu}"
+                )
+
+    def __call__(self, task: Task, *args, **kwargs) -> Plan:
+        return self.main(task, *args, **kwargs)
+
+    def plan_and_score(self, task: Task, others: list[Plan], variants=()) -> tuple[Plan, list[float]]:
+        """As :meth:`OperatorPlanner.plan_and_score`; with ``variants`` the cheapest of every operator's candidates."""
+        if not variants:
+            return self.main.plan_and_score(task, others)
+        plans, costs = self.plan_candidates(task, others, variants)
+        best = int(np.argmin(costs[: len(plans)]))
+        return plans[best], [costs[best], *costs[len(plans) :]]
+
+    def plan_candidates(self, task: Task, others: list[Plan], variants) -> tuple[list[Plan], list[float]]:
+        """The main operator's candidates, then each companion's (``extra["candidate"]`` numbers them
+        on; a companion's plan also carries ``extra["view"]``, its index in ``[task, *variants]``, and
+        ``extra["operator"]``, its family), and the costs J under the main problem of those plans and
+        then of ``others``."""
+        extra = []
+        for c in self.companions:
+            plans, _ = c.plan_candidates(task, [], variants)
+            extra += [
+                dataclasses.replace(p, extra={"view": v, "operator": c.problem.family_id}) for v, p in enumerate(plans)
+            ]
+        plans, costs = self.main.plan_candidates(task, [*extra, *others], variants)
+        n = len(plans)
+        extra = [dataclasses.replace(p, extra={**p.extra, "candidate": n + i}) for i, p in enumerate(extra)]
+        return plans + extra, costs
+
+
 class _ControlsOnly(torch.nn.Module):
     """A fixed-time operator's controls alone (its ``T`` is None, which TorchScript cannot return)."""
 

@@ -193,7 +193,7 @@ def test_gymnasium_env_takes_the_scenario_spec():
     from nomj.sim.physics import Disturbances, PhysicsParams
 
     def speeds(**kw):
-        env = gym.make("nomj.envs:nomj/Delivery-v2", **kw)
+        env = gym.make("nomj.envs:nomj/Delivery-v3", **kw)
         env.reset(seed=3)
         out = [env.step(np.array([0.0, 5.0], np.float32))[0][3] for _ in range(8)]
         assert env.unwrapped.sim.disturbances == kw.get("disturbances", Disturbances())
@@ -204,7 +204,7 @@ def test_gymnasium_env_takes_the_scenario_spec():
     late = speeds(disturbances=Disturbances(action_delay=6), physics=PhysicsParams(mass_scale=1.2))
     assert nominal[5] > 0.05 and abs(late[5]) < 0.01
     with pytest.raises(ValueError, match="sensing"):
-        gym.make("nomj.envs:nomj/Delivery-v2", sensing="sonar")
+        gym.make("nomj.envs:nomj/Delivery-v3", sensing="sonar")
 
 
 def test_plan_collision_check_and_safety_layer():

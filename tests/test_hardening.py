@@ -200,7 +200,7 @@ def test_a_start_or_target_the_robot_cannot_stand_on_is_refused(x0, target, fiel
 def test_gymnasium_conventions():
     import gymnasium as gym
 
-    env = gym.make("nomj.envs:nomj/Delivery-v2").unwrapped
+    env = gym.make("nomj.envs:nomj/Delivery-v3").unwrapped
     space = env.observation_space
     assert np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))
     obs, _ = env.reset(seed=11)

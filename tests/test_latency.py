@@ -31,7 +31,7 @@ def test_the_numpy_replan_scores_what_the_traced_one_scores():
     from nomj.eval.spec import planning_view
     from nomj.problems import make
 
-    planner = make_planners(EpisodeSpec()).main
+    planner = make_planners(EpisodeSpec(companions=False)).main
     view = planning_view(EpisodeSpec())
     for task in make("delivery-onpath-v1").sample_tasks(3, seed=11):
         task = view(task)

@@ -34,13 +34,31 @@ def _straight(x0, heading, speed=0.6, horizon=2.0, n=40):
 
 # ---- the room --------------------------------------------------------------------------------
 def test_room_families_have_the_four_boundary_walls_and_starts_inside():
-    for fid in ("delivery-v2", "delivery-onpath-v1"):
+    for fid in ("delivery-v2", "delivery-onpath-v1", "delivery-v3", "delivery-onpath-v2"):
         for task in make(fid).sample_tasks(50, seed=1):
             assert [w.as_tuple() for w in task.walls[:4]] == [tuple(w) for w in ROOM_WALLS]
             for p in (task.x0[:2], task.target[:2]):  # start and target clear of every wall by > the robot
                 assert min(w.distance(p) for w in task.walls) > 2 * ROBOT_RADIUS / 10
     # the old id keeps its three walls and no room
     assert len(make("delivery-v1").walls) == 3
+
+
+def test_the_w3_versions_keep_the_tasks_and_change_only_the_planner():
+    """delivery-onpath-v2 / delivery-v3 are the old tasks seed for seed, planned by delivery-robot-v4
+    (w3 = 1000, otherwise v3's view); the old ids keep delivery-robot-v3, and the default is new."""
+    from nomj.eval.episodes import DEFAULT_FAMILY, EpisodeSpec, planner_family
+    from nomj.problems.registry import ROBOT_TERMINAL_WEIGHT
+
+    for old, new in (("delivery-onpath-v1", "delivery-onpath-v2"), ("delivery-v2", "delivery-v3")):
+        pairs = zip(make(old).sample_tasks(30, seed=2), make(new).sample_tasks(30, seed=2))
+        assert all(a.to_json() == b.to_json() for a, b in pairs)
+        assert planner_family(EpisodeSpec(family=old)) == "delivery-robot-v3"
+        assert planner_family(EpisodeSpec(family=new)) == "delivery-robot-v4"
+        assert make(new).config.w3 == ROBOT_TERMINAL_WEIGHT == 5 * make(old).config.w3
+    v3, v4 = (dataclasses.asdict(make(f).config) for f in ("delivery-robot-v3", "delivery-robot-v4"))
+    changed = {k for k in v3 if v3[k] != v4[k]}
+    assert changed == {"w3", "near_start", "near_start_placement", "min_bumps"}, changed
+    assert v4["w3"] == ROBOT_TERMINAL_WEIGHT and DEFAULT_FAMILY == "delivery-onpath-v2"
 
 
 def test_planner_view_grows_the_room_outwards_and_matches_the_family():
@@ -276,6 +294,47 @@ def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_
         outcomes[side] = run(spec, progress=False, write=False, t_ref=50.0).metrics
     assert outcomes[False]["termination"] == "collision" and outcomes[False]["collision_with"].startswith("ped")
     assert outcomes[True]["success"] and outcomes[True]["interaction"]
+
+
+def test_companion_candidates_are_scored_under_the_main_cost():
+    """OperatorEnsemble: v4's candidates then v3's for the same views, every cost J under v4's problem."""
+    from nomj.controllers.mpc import side_views
+    from nomj.eval.episodes import EpisodeSpec, make_planners, planning_view, sample_task
+    from nomj.planners import OperatorEnsemble
+    from nomj.solvers import evaluate_costs
+
+    spec = EpisodeSpec(seed=4022)
+    planner = make_planners(spec).main
+    assert isinstance(planner, OperatorEnsemble) and planner.problem.family_id == "delivery-robot-v4"
+    assert not isinstance(make_planners(dataclasses.replace(spec, companions=False)).main, OperatorEnsemble)
+    task = planning_view(spec)(sample_task(spec)[1])
+    task = dataclasses.replace(task, bumps=task.bumps[:1], x0=(*task.bumps[0].center[:1], 0.2, 1.0, 0.3))
+    variants = side_views(task, 2)
+    plans, costs = planner.plan_candidates(task, [], variants)
+    k = len(variants) + 1
+    assert len(plans) == len(costs) == 2 * k
+    assert [p.extra["candidate"] for p in plans] == list(range(2 * k))
+    assert [p.extra.get("operator") for p in plans[k:]] == ["delivery-robot-v3"] * k
+    np.testing.assert_allclose(costs, evaluate_costs(planner.problem, task, plans), rtol=1e-4)
+    v3 = planner.companions[0]
+    assert not np.allclose(costs[k:], evaluate_costs(v3.problem, task, plans[k:]), rtol=1e-3)  # w3 differs
+
+
+@pytest.mark.parametrize(
+    "seed,alone,family",
+    [(4022, dict(companions=False), "delivery-onpath-v2"), (4169, {}, "delivery-onpath-v1")],
+    ids=["v4-alone-collides", "v3-alone-stalls"],
+)
+def test_both_operators_candidates_reach_the_target_where_either_alone_fails(seed, alone, family):
+    """Selection seeds: v4's operator alone runs into a pedestrian (4022), v3's alone stands still
+    beside one until the time limit (4169); the default, v4 with v3 as companion, reaches the target."""
+    from nomj.eval.episodes import EpisodeSpec, run
+
+    torch.set_num_threads(1)
+    single = run(EpisodeSpec(family=family, seed=seed, video=False, **alone), progress=False, write=False, t_ref=50.0)
+    assert single.metrics["termination"] == ("collision" if seed == 4022 else "timeout"), single.metrics
+    both = run(EpisodeSpec(seed=seed, video=False), progress=False, write=False, t_ref=50.0)
+    assert both.metrics["success"] and both.metrics["interaction"], both.metrics
 
 
 def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():

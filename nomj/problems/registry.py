@@ -86,6 +86,39 @@ _ROOM = dict(
     goal_high=ROOM_GOAL[1],
 )
 
+#: Terminal weight w3 of delivery-robot-v4 (the paper's 200). J's pedestrian term is a barrier
+#: integrated over time, so beside a pedestrian every plan that lasts pays it, and at w3 = 200 a
+#: plan with T at its floor that stays 2.9 m from the target (w3·0.29 = 58) was cheaper than
+#: passing: multi-start IPOPT (16 starts) stood still at a stalled NO-MPC state, as the operator
+#: did (7 % of held-out NO-MPC episodes ended so). At w3 = 1000 IPOPT passed on the open side.
+ROBOT_TERMINAL_WEIGHT = 1000.0
+
+#: delivery-onpath-v1's sampler (see the family's comment)
+_ONPATH = DeliveryConfig(
+    **_ROOM, min_bumps=1, pedestrian_placement="path", hidden_radius=0.2, target_clearance=0.1, wall_clearance=6.0
+)
+
+#: delivery-robot-v3's config (v4 derives from it)
+_ROBOT_V3 = DeliveryConfig(
+    walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN),
+    w2=WALL_PLANNING_WEIGHT,
+    sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
+    bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
+    bump_normalization="peak",
+    wall_clearance=1.0,
+    start_region="mixed",
+    start_speed_high=1.5,
+    start_clearance=0.0,
+    near_start=0.5,
+    start_low=ROOM_START[0],
+    start_high=ROOM_START[1],
+    goal_low=ROOM_GOAL[0],
+    goal_high=ROOM_GOAL[1],
+    free_low=0.04,
+    free_high=0.96,
+    horizon_max=5.0,
+)
+
 FAMILIES: dict[str, FamilySpec] = {
     "bumps2d-v1": FamilySpec(
         BumpsProblem,
@@ -200,16 +233,25 @@ FAMILIES: dict[str, FamilySpec] = {
     # place on most paths through this room.
     "delivery-onpath-v1": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(
-            **_ROOM,
-            min_bumps=1,
-            pedestrian_placement="path",
-            hidden_radius=0.2,
-            target_clearance=0.1,
-            wall_clearance=6.0,
-        ),
+        _ONPATH,
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
         "delivery in the room with 1-2 pedestrians on the way, unseen from the start",
+    ),
+    # The room families planned in delivery-robot-v4's view (issue 9): the same tasks seed for seed
+    # as delivery-onpath-v1 / delivery-v2 (w3 does not enter the sampler), with the cost's w3 =
+    # ROBOT_TERMINAL_WEIGHT; the reference time T* of the time limit and every figure change with
+    # the planner, so they are new versions and the old ids keep their planner (delivery-robot-v3).
+    "delivery-onpath-v2": FamilySpec(
+        DeliveryProblem,
+        dataclasses.replace(_ONPATH, w3=ROBOT_TERMINAL_WEIGHT),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
+        "delivery-onpath-v1's tasks with w3 = 1000, planned in delivery-robot-v4's view",
+    ),
+    "delivery-v3": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(**_ROOM, w3=ROBOT_TERMINAL_WEIGHT),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room"),
+        "delivery-v2's tasks with w3 = 1000, planned in delivery-robot-v4's view",
     ),
     # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
@@ -217,28 +259,21 @@ FAMILIES: dict[str, FamilySpec] = {
     # (WALL_PLANNING_WEIGHT) and T at most 5 (horizon_max).
     "delivery-robot-v3": FamilySpec(
         DeliveryProblem,
-        DeliveryConfig(
-            walls=_grown(ROOM_WALLS + DELIVERY_WALLS, ROBOT_PLANNING_MARGIN),
-            w2=WALL_PLANNING_WEIGHT,
-            sigma=round(0.02 + ROOM_PEDESTRIAN_MARGIN / 1.5, 6),
-            bump_height=PEDESTRIAN_PLANNING_HEIGHT * 400.0 / WALL_PLANNING_WEIGHT,
-            bump_normalization="peak",
-            wall_clearance=1.0,
-            start_region="mixed",
-            start_speed_high=1.5,
-            start_clearance=0.0,
-            near_start=0.5,
-            start_low=ROOM_START[0],
-            start_high=ROOM_START[1],
-            goal_low=ROOM_GOAL[0],
-            goal_high=ROOM_GOAL[1],
-            free_low=0.04,
-            free_high=0.96,
-            horizon_max=5.0,
-        ),
+        _ROBOT_V3,
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
         "the robot planner's view of the room families: all walls grown by the robot radius, wider and "
         "taller peak-1 pedestrians, box + free starts in the room",
+    ),
+    # v4 (issue 9): v3 with the terminal weight w3 = 1000 (ROBOT_TERMINAL_WEIGHT) and v3's last
+    # training sampler (at least one pedestrian, 70 % of them ahead of the start, met head-on).
+    "delivery-robot-v4": FamilySpec(
+        DeliveryProblem,
+        dataclasses.replace(
+            _ROBOT_V3, w3=ROBOT_TERMINAL_WEIGHT, near_start=0.7, near_start_placement="ahead", min_bumps=1
+        ),
+        ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
+        "delivery-robot-v3 with a 5x terminal weight (w3 = 1000): a plan that stands still beside a "
+        "pedestrian no longer beats one that passes it",
     ),
     **{
         f"lqr{dof}-v1": FamilySpec(
