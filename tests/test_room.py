@@ -212,6 +212,28 @@ def test_lidar_drops_returns_and_discards_floor_hits():
         LidarSensor(noise=float("nan"))
 
 
+def test_noisy_lidar_sees_walls_as_walls_and_one_pedestrian_as_one():
+    """With 0.2 m of range noise the wall filter and the clustering widen with the noise (3σ): near a
+    wall and a pedestrian the scans report the pedestrian once, and no phantoms (with the fixed
+    0.05 m / 0.25 m of before, 1-4 phantoms or fragments a scan)."""
+    import mujoco
+
+    from nomj.problems import Bump
+
+    walls = tuple(Wall(*w) for w in ROOM_WALLS)
+    task = DeliveryTask((0.12, 0.3, 0.0, 0.0), (0.9, 0.9, 0, 0), walls, (Bump((0.22, 0.3), 0.02, 1.0),))
+    scene = build_scene(task, options=SceneOptions(lidar_rays=72, lidar_range=1.5))
+    data = mujoco.MjData(scene.model)
+    mujoco.mj_forward(scene.model, data)
+    counts = {}
+    for label, kw in (("noisy", {}), ("fixed", dict(wall_tolerance=0.05, cluster_gap=0.25))):
+        sensor = LidarSensor(noise=0.2, dropout=0.1, seed=3, **kw)
+        counts[label] = [len(sensor(scene, data, np.array([1.2, 3.0, 0.0, 0.0]))[0]) for _ in range(40)]
+    assert np.mean(np.array(counts["noisy"]) == 1) >= 0.8, counts["noisy"]
+    assert np.mean(np.array(counts["fixed"]) == 1) < 0.5, counts["fixed"]  # the old defaults, for contrast
+    assert LidarSensor().wall_tolerance == 0.05 and LidarSensor().cluster_gap == 0.25  # noise-free unchanged
+
+
 # ---- the main job ---------------------------------------------------------------------------
 def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
     from nomj.eval.episodes import EpisodeSpec, run, summary

@@ -102,8 +102,14 @@ class LidarSensor:
     Args:
         noise: std of Gaussian range noise, meters.
         dropout: probability that a ray returns nothing (a missed return), independently per ray.
-        cluster_gap: hits closer than this (m) along the ring belong to one object.
-        wall_tolerance: hits within this distance (m) of a known wall are the wall.
+        cluster_gap: hits closer than this (m) along the ring belong to one object; default
+            ``0.25 + 3 · noise`` (with 0.2 m of noise a fixed 0.25 m split one pedestrian's returns
+            into 2-4 estimates whose number changed every step, each change a replan).
+        wall_tolerance: hits within this distance (m) of a known wall are the wall; default
+            ``max(0.05, 3 · noise)``: a return off a wall lands within three standard deviations of
+            its face (with 0.2 m of noise and a fixed 0.05 m, most wall returns became phantom
+            pedestrians, 5-11 of them around the robot, and NO-MPC stood still: 0 of 100 held-out
+            episodes reached the target, measured 2026-12-16).
         ground_height: hits lower than this (m, world z) are the floor.
         assumed_sigma: σ (paper units) given to each estimate; the sensor cannot measure the
             pedestrian's true extent from one side, so it assumes the delivery family's σ.
@@ -116,8 +122,8 @@ class LidarSensor:
         self,
         noise: float = 0.0,
         dropout: float = 0.0,
-        cluster_gap: float = 0.25,
-        wall_tolerance: float = 0.05,
+        cluster_gap: float | None = None,
+        wall_tolerance: float | None = None,
         ground_height: float = 0.05,
         assumed_sigma: float = 0.02,
         pedestrian_radius_factor: float = DISC_FACTOR,
@@ -127,6 +133,10 @@ class LidarSensor:
             raise ValueError(f"lidar_noise: must be a finite number >= 0 (m), got {noise!r}")
         if not 0 <= dropout < 1:
             raise ValueError(f"lidar_dropout: must lie in [0, 1), got {dropout!r}")
+        if cluster_gap is None:
+            cluster_gap = 0.25 + 3.0 * noise
+        if wall_tolerance is None:
+            wall_tolerance = max(0.05, 3.0 * noise)
         self.noise, self.dropout, self.cluster_gap, self.wall_tolerance = noise, dropout, cluster_gap, wall_tolerance
         self.ground_height = ground_height
         self.assumed_sigma, self.k = assumed_sigma, pedestrian_radius_factor
