@@ -442,7 +442,10 @@ class NOMPC(MPCController):
             (:func:`pedestrian_gap`; with none clear, the largest gap): J's pedestrian term is a
             soft barrier that the operator's plans accept passing inside, the clearance a
             constraint. A departure from the paper's single forward pass, measured in README
-            (Delivery families): on held-out seeds 83 → 93 % success, 13 → 0 % collisions.
+            (Delivery families): on held-out seeds 83 → 93 % success, 13 → 0 % collisions. With an
+            :class:`~nomj.planners.OperatorEnsemble` as planner (the default of
+            ``delivery-onpath-v2``: v4's operator with v3's as companion) the candidates are every
+            operator's, chosen by the same rule (77 → 99 %, 23 → 1 % collisions).
     """
 
     name = "no-mpc"

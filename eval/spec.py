@@ -42,7 +42,8 @@ PLANNER_COMPANIONS = {"delivery-robot-v4": ("delivery-robot-v3",)}
 DEFAULT_FAMILY = "delivery-onpath-v2"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
 #: which a pedestrian on the way becomes visible within range and the robot replans around it
-#: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned, 2026-12-14);
+#: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned, 2026-12-14; kept for
+#: delivery-onpath-v2, where it still has both, 2026-12-16);
 #: ``tests/test_room.py`` checks that it has a detection and a replan.
 MAIN_SEED = 7
 #: maze planners see the walls grown by this much (paper units; 0 = the true walls: growing them
