@@ -23,7 +23,7 @@ IPOPT sometimes collapses to ``T = t_min`` when a pedestrian appears (the runnin
 vanishes with the horizon; the robot then stands still until the episode times out). For the
 NLP, the first solve, a solve after the visible pedestrians changed, a warm-started solve
 more than 10 % worse than the tail and (every ``recover_every``-th replan) a plan that ends
-short of the target are repeated from cold starts (``recover_starts``: route guesses, the zero
+short of the target or brakes to rest far from it are repeated from cold starts (``recover_starts``: route guesses, the zero
 guess and random guesses; the best converged plan is kept) before the comparison.
 
 Pedestrian memory (``pedestrian_memory``, s): the paper's ``B_k`` holds the pedestrians visible
@@ -301,13 +301,28 @@ class MPCController:
     #: replans between two recoveries for a plan that falls short (each costs a few cold solves)
     recover_every = 4
 
+    #: a plan that slows down and moves the robot less than ``stall_distance`` (paper units) over its
+    #: first ``stall_window`` (paper time) while the robot is farther than ``recover_distance`` from the
+    #: target also triggers :meth:`recover`: under w3 = 1000 warm-started IPOPT kept converging to
+    #: plans that reach the target but brake to rest first, and MPC, following only their first
+    #: part, stood at the start (5 of full-information NLP-MPC's 9 timeouts on seeds 5000-5099)
+    stall_window, stall_distance = 0.1, 0.01
+
     def _short(self, plan: Plan, view: DeliveryTask) -> bool:
-        """Whether the plan's predicted end falls short of the target by more than ``recover_distance``
-        (checked on every ``recover_every``-th replan only)."""
+        """Whether the plan's predicted end falls short of the target by more than ``recover_distance``,
+        or the plan stalls (``stall_window``) far from it (checked on every ``recover_every``-th
+        replan only)."""
         self._replans += 1
         if self._replans % self.recover_every != 1:
             return False
-        return bool(np.hypot(*(np.asarray(plan.states)[-1, :2] - np.asarray(view.target[:2]))) > self.recover_distance)
+        xy, target = np.asarray(plan.states)[:, :2], np.asarray(view.target[:2])
+        if np.hypot(*(xy[-1] - target)) > self.recover_distance:
+            return True
+        k = min(len(xy) - 1, int(math.ceil(self.stall_window / plan.dt)))
+        far = np.hypot(*(xy[0] - target)) > self.recover_distance
+        speed = np.asarray(plan.states)[:, 3]
+        braking = speed[k] <= speed[0]  # not a plan that starts from rest and speeds up
+        return bool(far and braking and np.hypot(*(xy[k] - xy[0])) < self.stall_distance)
 
     def _replan(self, obs: Observation) -> dict:
         tail = None

@@ -359,6 +359,35 @@ def test_both_operators_candidates_reach_the_target_where_either_alone_fails(see
     assert both.metrics["success"] and both.metrics["interaction"], both.metrics
 
 
+def test_a_plan_that_brakes_to_rest_far_from_the_target_triggers_the_nlp_recovery():
+    """NLP-MPC's recovery check: a plan ending short of the target, or one that reaches it but
+    first stands still (brake-first local optimum of warm-started IPOPT), asks for cold starts;
+    a plan that moves on does not; the check runs on every recover_every-th replan only."""
+    from nomj.controllers.mpc import MPCController
+
+    x0, target = (0.2, 0.2, math.pi / 4, 0.0), (0.8, 0.8, math.pi / 4, 0.0)
+    view = DeliveryTask(x0, target, ())
+    dt = 1.414 / 80
+    moving, _ = _straight(x0[:2], math.pi / 4, speed=0.8485 / (1.414 * 0.875), horizon=1.414, n=80)
+    short, _ = _straight(x0[:2], math.pi / 4, speed=0.3, horizon=1.414, n=80)
+    u = np.zeros((80, 2))  # stand still for a quarter of the plan, then accelerate and cruise to the target
+    u[20:30, 1] = 0.8485 / (55 * dt) / (10 * dt)
+    brake = Plan(controls=u, states=UNICYCLE.rollout_numpy(x0, u, dt), horizon=1.414)
+    for p in (moving, brake):  # both reach the target
+        assert np.hypot(*(p.states[-1, :2] - np.asarray(target[:2]))) < 0.02
+
+    def check(plan):
+        c = MPCController(planner=None)
+        c.reset(view)
+        return c._short(plan, view)
+
+    assert not check(moving)
+    assert check(short) and check(brake)
+    c = MPCController(planner=None)
+    c.reset(view)
+    assert [c._short(brake, view) for _ in range(5)] == [True, False, False, False, True]
+
+
 def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():
     from nomj.controllers.mpc import MPCController
     from nomj.problems.tasks import Bump
