@@ -40,7 +40,8 @@ class NLPSolver:
     Args:
         problem: the family.
         solver: ``"ipopt"`` or ``"fatrop"``.
-        max_bumps, max_walls: padding of the parameter vector; tasks with more items are rejected.
+        max_bumps, max_walls: padding of the parameter vector; :meth:`solve` hands a task with
+            more items to a wider NLP, built once per size.
         horizon_bounds: bounds on T (free-time problems; default ``(T_MIN, horizon_max)`` of the
             family's config, 20 where it has none).
         options: extra solver options (merged over nomj's defaults).
@@ -300,13 +301,17 @@ class NLPSolver:
             A :class:`~nomj.plan.Plan` with cost evaluated by the problem's torch cost, solver
             status, iterations and wall time.
         """
-        n_walls = len(getattr(task, "walls", ()))
-        if n_walls > self._pad["max_walls"]:  # more walls than the family's maximum: a wider NLP, built once
-            if n_walls not in self._larger:
-                self._larger[n_walls] = NLPSolver(
-                    self.problem, self.solver_name, self._pad["max_bumps"], n_walls, self.horizon_bounds, self._options
+        n_walls = max(len(getattr(task, "walls", ())), self._pad["max_walls"])
+        n_bumps = max(len(getattr(task, "bumps", ())), self._pad["max_bumps"])
+        if (n_walls, n_bumps) != (self._pad["max_walls"], self._pad["max_bumps"]):
+            # more walls than the family's maximum, or more pedestrians than its max_bumps (a lidar's
+            # estimates or NLP-MPC's remembered pedestrians can be more): a wider NLP, built once
+            key = (n_walls, n_bumps)
+            if key not in self._larger:
+                self._larger[key] = NLPSolver(
+                    self.problem, self.solver_name, n_bumps, n_walls, self.horizon_bounds, self._options
                 )
-            return self._larger[n_walls].solve(task, warm_start, guess)
+            return self._larger[key].solve(task, warm_start, guess)
         params = self.parameters(task)
         if guess is None:
             if warm_start is not None:

@@ -28,7 +28,7 @@ def test_the_nlp_pads_walls_to_the_family_maximum():
     small = make("maze5-v1")
     s5 = NLPSolver(small, "ipopt", options={"ipopt": {"max_iter": 3}})
     big = MazeTask((1.0, 1.0), (0.0, 0.0), tuple(Wall(0.0, 0.01, y, y + 0.01) for y in np.linspace(0.1, 0.8, 8)))
-    assert s5.solve(big).controls.shape == (500, 2) and 8 in s5._larger
+    assert s5.solve(big).controls.shape == (500, 2) and (8, s5._pad["max_bumps"]) in s5._larger
     assert len(extra.walls) > p.max_walls
 
 

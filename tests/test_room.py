@@ -388,6 +388,27 @@ def test_a_plan_that_brakes_to_rest_far_from_the_target_triggers_the_nlp_recover
     assert [c._short(brake, view) for _ in range(5)] == [True, False, False, False, True]
 
 
+def test_the_nlp_plans_around_more_pedestrians_than_its_family_samples():
+    """A lidar's estimates or NLP-MPC's memory can hold more pedestrians than max_bumps (2): the
+    NLP hands such a view to a wider NLP, built once (before: 'bump_c has shape (3, 2), the NLP was
+    built for (2, 2)', 2 faults in 100 held-out NLP-MPC lidar episodes)."""
+    from nomj.problems import Bump
+    from nomj.solvers import NLPSolver
+
+    problem = make("delivery-robot-v4")
+    task = problem.sample_tasks(1, seed=3)[0]
+    bumps = tuple(
+        Bump(c, problem.config.sigma, problem.config.bump_height) for c in ((0.4, 0.3), (0.45, 0.5), (0.7, 0.6))
+    )
+    task = dataclasses.replace(task, bumps=bumps)
+    solver = NLPSolver(problem, "ipopt")
+    plan = solver.solve(task)
+    assert plan.success and (solver._pad["max_walls"], 3) in solver._larger
+    xy = plan.states[:, :2]
+    for b in bumps:  # every pedestrian is in the cost: the plan keeps out of each one's disc
+        assert np.min(np.hypot(*(xy - np.asarray(b.center)).T)) > b.sigma
+
+
 def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():
     from nomj.controllers.mpc import MPCController
     from nomj.problems.tasks import Bump
