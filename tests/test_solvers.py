@@ -89,5 +89,8 @@ def test_bad_solver_and_oversized_task_are_clear_errors():
         NLPSolver(make("unicycle"), "snopt")
     problem = make("unicycle")
     big = make("unicycle", n_bumps=4).sample_tasks(1, seed=0)[0]
-    with pytest.raises(ValueError, match="bump_c"):
-        NLPSolver(problem, "ipopt").solve(big)
+    solver = NLPSolver(problem, "ipopt")
+    with pytest.raises(ValueError, match="bump_c"):  # the parameter vector of this NLP has no room for it
+        solver.parameters(big)
+    assert solver.solve(big).controls.shape == (problem.n_steps, problem.nu)  # a wider NLP solves it
+    assert (solver._pad["max_walls"], 4) in solver._larger
