@@ -315,12 +315,12 @@ class MPCController:
         self._replans += 1
         if self._replans % self.recover_every != 1:
             return False
-        xy, target = np.asarray(plan.states)[:, :2], np.asarray(view.target[:2])
+        states, target = np.asarray(plan.states), np.asarray(view.target[:2])
+        xy, speed = states[:, :2], states[:, 3]
         if np.hypot(*(xy[-1] - target)) > self.recover_distance:
             return True
         k = min(len(xy) - 1, int(math.ceil(self.stall_window / plan.dt)))
         far = np.hypot(*(xy[0] - target)) > self.recover_distance
-        speed = np.asarray(plan.states)[:, 3]
         braking = speed[k] <= speed[0]  # not a plan that starts from rest and speeds up
         return bool(far and braking and np.hypot(*(xy[k] - xy[0])) < self.stall_distance)
 

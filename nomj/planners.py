@@ -242,13 +242,10 @@ class OperatorEnsemble:
     def __call__(self, task: Task, *args, **kwargs) -> Plan:
         return self.main(task, *args, **kwargs)
 
-    def plan_and_score(self, task: Task, others: list[Plan], variants=()) -> tuple[Plan, list[float]]:
-        """As :meth:`OperatorPlanner.plan_and_score`; with ``variants`` the cheapest of every operator's candidates."""
-        if not variants:
-            return self.main.plan_and_score(task, others)
-        plans, costs = self.plan_candidates(task, others, variants)
-        best = int(np.argmin(costs[: len(plans)]))
-        return plans[best], [costs[best], *costs[len(plans) :]]
+    def plan_and_score(self, task: Task, others: list[Plan]) -> tuple[Plan, list[float]]:
+        """The main operator's :meth:`OperatorPlanner.plan_and_score` (a replan without candidates;
+        with candidates the controller calls :meth:`plan_candidates`)."""
+        return self.main.plan_and_score(task, others)
 
     def plan_candidates(self, task: Task, others: list[Plan], variants) -> tuple[list[Plan], list[float]]:
         """The main operator's candidates, then each companion's (``extra["candidate"]`` numbers them
