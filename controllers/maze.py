@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from nomj.plan import Plan
-from nomj.problems.paths import segment_hits_box
+from nomj.problems.paths import segment_hits_box, segments_hit_boxes
 
 #: robot limits of the maze reference (SI): top speed, acceleration, lateral acceleration
 V_MAX, A_MAX, A_LAT = 0.8, 0.6, 0.4
@@ -34,11 +34,10 @@ def wall_crossing(states, walls, tol: float = 0.002) -> int | None:
     ``tol`` (paper units), or None."""
     xy = np.asarray(states, dtype=float)[:, :2]
     boxes = [w.as_tuple() if hasattr(w, "as_tuple") else tuple(w) for w in walls]
-    for k in range(len(xy) - 1):
-        for b in boxes:
-            if segment_hits_box(xy[k], xy[k + 1], b, eps=tol):
-                return k
-    return None
+    if not boxes or len(xy) < 2:
+        return None
+    hits = np.flatnonzero(segments_hit_boxes(xy[:-1], xy[1:], boxes, eps=tol).any(1))
+    return int(hits[0]) if len(hits) else None
 
 
 def time_parameterize(
@@ -102,6 +101,14 @@ def to_target(states, target) -> np.ndarray:
     return np.vstack([xy, np.asarray(target, dtype=float)[None, :2]])
 
 
+def _timed(path: Plan, target, units, v0: float = 0.0, xy=None) -> Plan:
+    """The reference the robot tracks along a planner's ``path`` (:func:`time_parameterize` of it
+    with the target appended), marked with the planner that made the path."""
+    plan = time_parameterize(to_target(path.states, target) if xy is None else xy, units, v0=v0)
+    plan.source = f"maze-path:{path.source}"
+    return plan
+
+
 def length(xy) -> float:
     return float(np.hypot(*np.diff(np.asarray(xy)[:, :2], axis=0).T).sum())
 
@@ -134,7 +141,7 @@ class MazeOpenLoop:
 
         self.task = task
         self.path = self.planner(self.view(task))
-        self.plan = time_parameterize(to_target(self.path.states, task.target), self.units)
+        self.plan = _timed(self.path, task.target, self.units)
         self.tracker = PlanTracker(self.plan, self.units)
         self._new = True
         self.crossings = int(wall_crossing(self.path.states, task.walls) is not None)
@@ -144,7 +151,9 @@ class MazeOpenLoop:
 
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
-        return Action(wheels, self.path if new else None, new, {"ref": info["ref"].tolist()}, clip=True)
+        # the episode records the reference the robot tracks (the path re-timed within its limits), so
+        # that its plan gap is the tracking error: the path's own clock (T = 1) is not the robot's
+        return Action(wheels, self.plan if new else None, new, {"ref": info["ref"].tolist()}, clip=True)
 
 
 class MazeReplanner(MazeOpenLoop):
@@ -226,11 +235,11 @@ class MazeReplanner(MazeOpenLoop):
                 self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
                 self._route = xy
                 v0 = max(0.0, float(obs.state_si[3]))
-                self.plan = time_parameterize(xy, self.units, v0=v0)
+                self.plan = _timed(path, self.task.target, self.units, v0=v0, xy=xy)
                 self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
                 self.path, new_plan = path, True
             replanned = True
             self.replans += 1
             self.next_replan = obs.t + float(self.units.to_si_time(self.replan_every))
         wheels, info = self.tracker.command(obs.t, obs.state_si)
-        return Action(wheels, self.path if new_plan else None, replanned, {"ref": info["ref"].tolist()}, clip=True)
+        return Action(wheels, self.plan if new_plan else None, replanned, {"ref": info["ref"].tolist()}, clip=True)

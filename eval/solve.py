@@ -102,9 +102,23 @@ def time_operator(problem: Problem, operator, tasks, repeats: int = 3, batch: in
             t0 = time.perf_counter()
             operator.plan(problem, env)
             runs.append(time.perf_counter() - t0)
+    # the path a controller plans through (nomj.planners.OperatorPlanner: the frozen trace, or
+    # numpy for DeepSets operators), a task in and a Plan with its states out
+    from nomj.planners import OperatorPlanner
+
+    planner = OperatorPlanner(problem, operator)
+    for task in tasks[:2]:
+        planner(task)
+    compiled = []
+    for _ in range(repeats):
+        for task in tasks:
+            t0 = time.perf_counter()
+            planner(task)
+            compiled.append(time.perf_counter() - t0)
     return {
         "batch1_end_to_end": _percentiles(end_to_end),
         "batch1_forward": _percentiles(forward),
+        "batch1_planner": _percentiles(compiled),
         f"batch{batch}_s": float(np.median(runs)),
         "throughput_plans_per_s": batch / float(np.median(runs)),
     }
@@ -208,7 +222,9 @@ def bench_solve(
         reference = f"ipopt-multistart{multistart}"
         methods[reference] = [solver.solve_multistart(t, multistart, seed=i) for i, t in enumerate(it)]
     report.update(compare(problem, tasks, no_plans, methods, reference))
-    med_no = report["no_timing"]["batch1_end_to_end"]["median_ms"]
+    # the faster of the eager call and the planner's compiled path, both end to end from a task
+    nt = report["no_timing"]
+    med_no = min(nt["batch1_end_to_end"]["median_ms"], nt["batch1_planner"]["median_ms"])
     report["speedup_vs_no_batch1"] = {
         name: report["methods"][name]["latency"]["median_ms"] / med_no for name in solvers
     }
@@ -227,7 +243,9 @@ def format_report(r: dict) -> str:
     for name, m in r["methods"].items():
         lat = m.get("latency")
         if name == "NO":
-            lat = nt["batch1_end_to_end"]
+            lat = min(
+                nt["batch1_end_to_end"], nt.get("batch1_planner", nt["batch1_end_to_end"]), key=lambda x: x["median_ms"]
+            )
         better = f"{100 * m['fraction_no_better']:.0f} %" if "fraction_no_better" in m else "-"
         lines.append(
             f"| {name} | {m['mean_cost']:.4g} | {m['median_cost']:.4g} | {m['failures']} | "
@@ -236,7 +254,9 @@ def format_report(r: dict) -> str:
     lines += [
         "",
         f"NO batch-1 forward only: median {nt['batch1_forward']['median_ms']:.3f} ms, "
-        f"p99 {nt['batch1_forward']['p99_ms']:.3f} ms",
+        f"p99 {nt['batch1_forward']['p99_ms']:.3f} ms; end to end eager "
+        f"{nt['batch1_end_to_end']['median_ms']:.3f} ms"
+        + (f", compiled planner {nt['batch1_planner']['median_ms']:.3f} ms" if "batch1_planner" in nt else ""),
         f"NO throughput at batch 1000: {nt['throughput_plans_per_s']:,.0f} plans/s",
         "speed-up of NO (batch 1, end to end) over: "
         + ", ".join(f"{k} {v:.0f}x" for k, v in r["speedup_vs_no_batch1"].items()),

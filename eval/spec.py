@@ -21,7 +21,7 @@ CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
 #: The family whose operator/NLP plans for the robot in a task of the key family.
-MAZE_FAMILIES = ("maze5-v1", "maze7-v1", "maze9-v1", "maze5-v2", "maze7-v2", "maze9-v2")
+MAZE_FAMILIES = tuple(f"maze{n}-v{v}" for v in (1, 2, 3) for n in (5, 7, 9))
 PLANNER_FAMILY = {
     **{f: f for f in MAZE_FAMILIES},
     "delivery-onpath-v2": "delivery-robot-v4",
@@ -220,7 +220,7 @@ class EpisodeSpec:
             if self.controller not in allowed:
                 raise ValueError(
                     f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
-                    f"robot's position: the free-start family maze5-v2), not {self.controller}"
+                    f"robot's position: the free-start families maze5-v2/v3), not {self.controller}"
                 )
         if self.controller != "open-loop" and fid == "unicycle-v1":
             raise ValueError(

@@ -572,8 +572,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="checkpoint path (default runs/train/FAMILY/model.pt)")
     p.add_argument("--resume", default=None, help="continue from a <checkpoint>.last file")
     p.add_argument("--init", default=None, help="start from the weights (and architecture) of a checkpoint")
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
-    p.add_argument("--operator", nargs="*", metavar="KEY=VALUE", help="override operator constructor arguments")
+    p.add_argument(
+        "--set", nargs="*", action="extend", metavar="KEY=VALUE", help="override problem config fields (repeatable)"
+    )
+    p.add_argument(
+        "--operator",
+        nargs="*",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="override operator constructor arguments (repeatable)",
+    )
     add_dataclass_args(p, TrainConfig)
     p.set_defaults(func=_cmd_train)
 
@@ -585,7 +593,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--multistart", type=_int_in(1, 64), default=4, help="IPOPT starts per task, best kept (default 4)")
     p.add_argument("--workers", type=_int_in(1, 512), default=1, help="solver processes (default 1)")
-    p.add_argument("--set", nargs="*", metavar="KEY=VALUE", help="override problem config fields")
+    p.add_argument(
+        "--set", nargs="*", action="extend", metavar="KEY=VALUE", help="override problem config fields (repeatable)"
+    )
     p.add_argument("--out", default=None, help="output .npz (default runs/data/FAMILY.npz)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
     p.set_defaults(func=_cmd_dataset)

@@ -258,6 +258,100 @@ class MazeOperator(OperatorBase):
         return self.head(torch.cat([cond, gamma], -1)), None
 
 
+class MazeRouteOperator(OperatorBase):
+    """nomj's maze operator: App. C's walls and Fourier time features, conditioned on the maze's
+    fewest-cells route, which it bends (``maze*-v3``).
+
+    Why a departure: which corridors to take is a discrete choice the cost's gradient cannot make
+    (a path that crosses a wall sits where the sigmoid is flat), and App. C's operator, trained
+    ~1.5 h on one core, crossed a wall in a quarter of held-out 5x5 mazes. A breadth-first search
+    on the maze's cells (microseconds; :func:`nomj.problems.maze.grid_route`) makes that choice;
+    the network does the continuous part, trained as the paper's on the cost alone (no solver data).
+
+    Input: the route at ``knots + 1`` points equally spaced in arc length, each with its 3x3 cells
+    (the family's ``route`` features), and the wall rectangles. Each route point is a token
+    ``[point, 3x3 cells, tangent, γ(τ)]`` (τ its arc-length fraction, γ App. C's Fourier features);
+    ``layers`` attention blocks let the points attend to each other and to the encoded walls; a
+    linear head (zero at init: the untrained operator follows the route) moves every point but the
+    first (x0). The moved points are re-timed at constant speed along their polyline (the optimum
+    of ``∫ ½|u|² dt`` along a given path, fixed T) and the controls are the Euler differences.
+    """
+
+    def __init__(
+        self,
+        token_dim: int = 4,
+        global_dim: int = 2,
+        nu: int = 2,
+        n_steps: int = 500,
+        knots: int = 40,
+        horizon: float = 1.0,
+        width: int = 128,
+        layers: int = 3,
+        heads: int = 4,
+        fourier_features: int = 16,
+        fourier_scale: float = 1.5 * math.pi,
+        seed: int = 0,
+    ):
+        super().__init__(
+            token_dim=token_dim,
+            global_dim=global_dim,
+            nu=nu,
+            n_steps=n_steps,
+            knots=knots,
+            horizon=horizon,
+            width=width,
+            layers=layers,
+            heads=heads,
+            fourier_features=fourier_features,
+            fourier_scale=fourier_scale,
+            seed=seed,
+        )
+        if nu != 2:
+            raise ValueError(f"nu: the maze route operator plans planar single-integrator paths, got nu={nu}")
+        self.knots, self.n_steps, self.horizon = knots, n_steps, horizon
+        self.point_dim = 11  # position + 3x3 cells (nomj.problems.maze.route_features)
+        if global_dim < (knots + 1) * self.point_dim:
+            raise ValueError(f"global_dim: {global_dim} cannot hold {knots + 1} route points of {self.point_dim}")
+        self.walls = mlp([token_dim, width, width], final_activation=True)
+        self.time = FourierTime(fourier_features, fourier_scale, seed)
+        self.points = mlp([self.point_dim + 2 + fourier_features, width, width], final_activation=True)
+        self.blocks = nn.ModuleList(AttentionBlock(width, heads, 2 * width) for _ in range(layers))
+        self.head = nn.Linear(width, 2)
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, tokens, mask, glob):
+        B, K1 = glob.shape[0], self.knots + 1
+        r = glob[:, glob.shape[1] - K1 * self.point_dim :].reshape(B, K1, self.point_dim)
+        pts = r[..., :2]
+        d = pts[:, 1:] - pts[:, :-1]
+        tangent = torch.cat([d[:, :1], 0.5 * (d[:, 1:] + d[:, :-1]), d[:, -1:]], 1) * self.knots
+        tau = torch.arange(K1, dtype=glob.dtype, device=glob.device) / self.knots
+        gamma = self.time(tau).unsqueeze(0).expand(B, -1, -1)
+        q = self.points(torch.cat([r, tangent, gamma], -1))
+        w = self.walls(tokens)
+        pad = torch.cat([torch.zeros(B, K1, dtype=torch.bool, device=glob.device), mask <= 0], 1)
+        for block in self.blocks:
+            q = block(q, torch.cat([q, w], 1), pad)
+        moved = pts + self.head(q) * (tau > 0).to(glob.dtype)[None, :, None]
+        states = self._retime(moved)
+        return (states[:, 1:] - states[:, :-1]) * (self.n_steps / self.horizon), None
+
+    def _retime(self, p):
+        """``n_steps + 1`` points equally spaced in arc length along the polyline ``p`` ``(B, K+1, 2)``
+        (differentiable in ``p``)."""
+        seg = p[:, 1:] - p[:, :-1]
+        length = torch.sqrt((seg**2).sum(-1) + 1e-12)
+        cum = torch.cat([torch.zeros_like(length[:, :1]), torch.cumsum(length, 1)], 1)
+        arc = cum[:, -1:] * (torch.arange(self.n_steps + 1, dtype=p.dtype, device=p.device) / self.n_steps)[None]
+        idx = (torch.searchsorted(cum.detach().contiguous(), arc.detach().contiguous(), right=True) - 1).clamp(
+            0, self.knots - 1
+        )
+        frac = ((arc - cum.gather(1, idx)) / length.gather(1, idx)).clamp(0.0, 1.0).unsqueeze(-1)
+        i2 = idx.unsqueeze(-1).expand(-1, -1, 2)
+        return p.gather(1, i2) + frac * seg.gather(1, i2)
+
+
 # --------------------------------------------------------------------------------------------
 # Delivery operator (paper Appendix D): ControlNet + TerminalTimeNet
 # --------------------------------------------------------------------------------------------
@@ -416,7 +510,7 @@ class DeliveryOperator(OperatorBase):
         return u, T
 
 
-OPERATORS = {cls.__name__: cls for cls in (DeepSetsOperator, MazeOperator, DeliveryOperator)}
+OPERATORS = {cls.__name__: cls for cls in (DeepSetsOperator, MazeOperator, MazeRouteOperator, DeliveryOperator)}
 
 
 def build_operator(spec: dict) -> OperatorBase:

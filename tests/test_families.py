@@ -70,7 +70,7 @@ def test_resolved_config_rebuilds_the_same_problem(problem):
 
 def test_aliases_resolve_to_versioned_ids():
     assert resolve("unicycle") == "unicycle-v1"
-    assert resolve("maze5") == "maze5-v2"  # an alias names the latest version
+    assert resolve("maze5") == "maze5-v3"  # an alias names the latest version
     with pytest.raises(ValueError, match="unicycle-v1"):
         resolve("unicycle-v7")
 

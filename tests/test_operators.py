@@ -10,6 +10,10 @@ from nomj.problems import make
 def _small(problem):
     from nomj.problems import MazeProblem
 
+    if isinstance(problem, MazeProblem) and problem.config.route_knots:
+        op = default_operator(problem, width=32, layers=1, heads=2)
+        torch.nn.init.normal_(op.head.weight, std=1e-3)  # zero at init: nothing upstream would get a gradient
+        return op
     if isinstance(problem, MazeProblem):
         return default_operator(problem, width=32, enc_layers=2, head_layers=2)
     if problem.free_time:
@@ -17,7 +21,7 @@ def _small(problem):
     return default_operator(problem, enc_width=32, head_width=32)
 
 
-FAMILIES = ["bumps2d", "moving-bumps3d", "unicycle", "maze5", "delivery", "lqr2"]
+FAMILIES = ["bumps2d", "moving-bumps3d", "unicycle", "maze5-v2", "maze5-v3", "delivery", "lqr2"]
 
 
 @pytest.mark.parametrize("family", FAMILIES)

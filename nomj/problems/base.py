@@ -106,6 +106,9 @@ class Problem:
         """The exact optimal controls ``(N, nu)`` where the family has a closed form, else None."""
         return None
 
+    #: environment keys only the operators read: no NLP parameter is made for them
+    operator_keys: tuple[str, ...] = ()
+
     #: the NLP carries a slack for a non-smooth terminal term (LQR's ``λ|x_N − ξ|``)
     terminal_slack = False
 
@@ -211,6 +214,8 @@ class Problem:
         """Symbols shaped like one task of ``arrays`` (the batch axis dropped), named by key."""
         out = {}
         for key, value in arrays.items():
+            if key in self.operator_keys:
+                continue
             shape = value.shape[1:]
             rows = shape[0] if len(shape) >= 1 else 1
             cols = shape[1] if len(shape) == 2 else 1

@@ -23,7 +23,7 @@ import numpy as np
 
 from nomj.config import documented
 
-from .base import Problem, _check_fields, _empty, _env_barrier, _pad_walls, _QuadraticBarrierCost, check_common
+from .base import Problem, _cat, _check_fields, _empty, _env_barrier, _pad_walls, _QuadraticBarrierCost, check_common
 from .dynamics import single_integrator_dynamics
 from .tasks import MazeTask, Wall
 
@@ -221,6 +221,92 @@ def task_from_maze_map(maze_map):
     return MazeTask(centre("r"), centre("g"), walls, strings)
 
 
+def _task_grid(task, size: int) -> np.ndarray:
+    """The task's cell grid (rows bottom-up, True free); rasterized from its walls when it has none."""
+    if task.grid:
+        return np.array([[ch == "0" for ch in row] for row in task.grid], dtype=bool)
+    return walls_to_grid(task.walls, size, size).astype(bool)
+
+
+def grid_route(grid: np.ndarray, start, goal) -> np.ndarray:
+    """The fewest-cells route through a maze grid (4-connected breadth-first search), as a polyline.
+
+    Args:
+        grid: ``(h, w)`` bool, True where free (rows bottom-up); cells are squares of side
+            ``1 / max(h, w)`` from the origin (the convention of :func:`task_from_maze_map`).
+        start, goal: planar points (paper units).
+
+    Returns:
+        ``(M, 2)``: ``start``, the centres of the cells the route passes after the start's own cell
+        (collinear centres merged), and ``goal``. A point in a wall cell (a robot against a wall)
+        starts from the nearest free cell; a goal that cannot be reached gives the straight segment.
+    """
+    grid = np.asarray(grid, dtype=bool)
+    h, w = grid.shape
+    cell = 1.0 / max(h, w)
+    free = np.argwhere(grid)  # (y, x)
+
+    def cell_of(p):
+        x, y = int(np.clip(p[0] // cell, 0, w - 1)), int(np.clip(p[1] // cell, 0, h - 1))
+        if grid[y, x]:
+            return x, y
+        centres = (free[:, ::-1] + 0.5) * cell
+        k = int(np.argmin(np.hypot(*(centres - np.asarray(p)[:2]).T)))
+        return int(free[k, 1]), int(free[k, 0])
+
+    start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
+    s, e = cell_of(start), cell_of(goal)
+    prev = {s: None}
+    frontier = [s]
+    while frontier and e not in prev:
+        nxt = []
+        for cx, cy in frontier:
+            for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+                n = (cx + dx, cy + dy)
+                if 0 <= n[0] < w and 0 <= n[1] < h and grid[n[1], n[0]] and n not in prev:
+                    prev[n] = (cx, cy)
+                    nxt.append(n)
+        frontier = nxt
+    if e not in prev:
+        return np.stack([start, goal])
+    cells = []
+    c = e
+    while c is not None:
+        cells.append(c)
+        c = prev[c]
+    cells = cells[::-1][1:-1]  # between the start's cell and the goal's
+    pts = [start] + [np.array([(cx + 0.5) * cell, (cy + 0.5) * cell]) for cx, cy in cells] + [goal]
+    keep = [pts[0]]
+    for i in range(1, len(pts) - 1):  # drop centres on a straight line between their neighbours
+        a, b, q = keep[-1], pts[i], pts[i + 1]
+        if abs((b[0] - a[0]) * (q[1] - a[1]) - (b[1] - a[1]) * (q[0] - a[0])) > 1e-12:
+            keep.append(b)
+    keep.append(pts[-1])
+    return np.stack(keep)
+
+
+def resample(path, n: int) -> np.ndarray:
+    """``n + 1`` points equally spaced in arc length along the polyline ``path``."""
+    path = np.asarray(path, float)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(path, axis=0).T))])
+    arc = np.linspace(0.0, cum[-1], n + 1)
+    return np.stack([np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1])], 1)
+
+
+def route_features(grid: np.ndarray, route: np.ndarray) -> np.ndarray:
+    """Per route point: its position, and the 3x3 cells around its cell (1 free, 0 wall or outside),
+    the local geometry a corner is cut in: ``(K + 1, 2 + 9)``."""
+    grid = np.asarray(grid, dtype=bool)
+    h, w = grid.shape
+    cell = 1.0 / max(h, w)
+    padded = np.zeros((h + 2, w + 2), dtype=float)
+    padded[1:-1, 1:-1] = grid
+    cx = np.clip((route[:, 0] // cell).astype(int), 0, w - 1) + 1
+    cy = np.clip((route[:, 1] // cell).astype(int), 0, h - 1) + 1
+    patch = [padded[cy + dy, cx + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
+    return np.concatenate([route, np.stack(patch, 1)], 1)
+
+
 # --------------------------------------------------------------------------------------------
 # Maze (paper §Maze Navigation, eq. Loss_maze)
 # --------------------------------------------------------------------------------------------
@@ -241,6 +327,12 @@ class MazeConfig:
         "the robot cannot leave; nomj maze*-v2, for closed-loop replanning from anywhere)",
     )
 
+    route_knots: int = documented(
+        0,
+        "0: the operator sees the walls (and x0), as the paper's App. C; K > 0: it also sees the "
+        "fewest-cells route through the maze at K + 1 points and bends it (nomj's MazeRouteOperator, maze*-v3)",
+    )
+
     def __post_init__(self):
         self.validate()
 
@@ -248,6 +340,8 @@ class MazeConfig:
         """Raise ValueError naming the first bad field."""
         check_common(self)
         c = self
+        if not isinstance(c.route_knots, int) or isinstance(c.route_knots, bool) or c.route_knots < 0:
+            raise ValueError(f"route_knots: must be an integer >= 0, got {c.route_knots!r}")
         if not isinstance(c.size, int) or c.size < 3:
             raise ValueError(f"size: must be an integer >= 3, got {c.size!r}")
         _check_fields(c, positive=("sharpness",), nonneg=("w_r", "w_B", "w_T"), unit_interval=("loop_factor",))
@@ -273,17 +367,33 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
 
     task_type = MazeTask
 
+    #: environment keys only the operator reads (the NLP takes no parameters for them)
+    operator_keys = ("route",)
+
     def features(self, env):
         """Token ``[x_left, x_right, y_bottom, y_top]`` per wall; no global (start and target are
-        fixed, as in the paper), except free-start mazes (``start='free'``): global ``x0``."""
+        fixed, as in the paper), except free-start mazes (``start='free'``): global ``x0``; with
+        ``route_knots`` K > 0 the global also holds the route's K + 1 points, each with its 3x3 cells
+        (:func:`route_features`), flattened."""
         B = env["x0"].shape[0]
-        glob = env["x0"] if self.config.start == "free" else _empty(env["x0"], B, 0)
-        return env["wall"], env["wall_w"], glob
+        parts = [env["x0"] if self.config.start == "free" else _empty(env["x0"], B, 0)]
+        if self.config.route_knots:
+            parts.append(env["route"].reshape(B, -1))
+        return env["wall"], env["wall_w"], _cat(parts, -1)
 
     def operator_recipe(self, architecture=None):
-        """Appendix C: Fourier time features and self-attention over the walls."""
+        """Appendix C: Fourier time features and self-attention over the walls; with
+        ``route_knots``, nomj's route-conditioned form of it (:class:`~nomj.operators.MazeRouteOperator`)."""
         super().operator_recipe(architecture)
+        if self.config.route_knots:
+            return "MazeRouteOperator", {"knots": self.config.route_knots, "horizon": self.config.horizon}
         return "MazeOperator", {}
+
+    def route(self, task) -> np.ndarray:
+        """The task's fewest-cells route (:func:`grid_route`) at ``route_knots + 1`` points equally
+        spaced in arc length, with their 3x3 cells: ``(K + 1, 11)``."""
+        grid = _task_grid(task, self.config.size)
+        return route_features(grid, resample(grid_route(grid, task.x0, task.target), self.config.route_knots))
 
     dynamics = single_integrator_dynamics(2)
 
@@ -332,6 +442,8 @@ class MazeProblem(_QuadraticBarrierCost, Problem):
         tasks = [self.check_task(t) for t in tasks]
         out = {"x0": np.array([t.x0 for t in tasks]), "target": np.array([t.target for t in tasks])}
         out.update(_pad_walls(tasks, max_walls))
+        if self.config.route_knots:
+            out["route"] = np.stack([self.route(t) for t in tasks])
         return out
 
     def barrier(self, t, x, env, ops):

@@ -44,6 +44,26 @@ def segment_hits_box(p, q, box, eps: float = 1e-7) -> bool:
     return True
 
 
+def segments_hit_boxes(p, q, boxes, eps: float = 1e-7) -> np.ndarray:
+    """:func:`segment_hits_box` for every segment ``p[i] → q[i]`` against every box, vectorized:
+    ``(S, M)`` bool for ``p``, ``q`` ``(S, 2)`` and ``boxes`` ``(M, 4)``."""
+    p, q = np.asarray(p, float).reshape(-1, 2), np.asarray(q, float).reshape(-1, 2)
+    b = np.asarray(boxes, float).reshape(-1, 4) + np.array([eps, -eps, eps, -eps])
+    t_lo = np.zeros((len(p), len(b)))
+    t_hi = np.ones((len(p), len(b)))
+    ok = np.ones((len(p), len(b)), dtype=bool)
+    for axis in (0, 1):
+        start, delta = p[:, axis, None], (q - p)[:, axis, None]
+        lo, hi = b[None, :, 2 * axis], b[None, :, 2 * axis + 1]
+        parallel = np.abs(delta) < _EPS
+        ok &= ~parallel | ((lo < start) & (start < hi))
+        safe = np.where(parallel, 1.0, delta)
+        a, c = (lo - start) / safe, (hi - start) / safe
+        t_lo = np.where(parallel, t_lo, np.maximum(t_lo, np.minimum(a, c)))
+        t_hi = np.where(parallel, t_hi, np.minimum(t_hi, np.maximum(a, c)))
+    return ok & (t_lo < t_hi)
+
+
 def _inside(p, box) -> bool:
     return box[0] < p[0] < box[1] and box[2] < p[1] < box[3]
 

@@ -76,6 +76,9 @@ def _grown(walls, margin):
 #: detour costs in ∫|u|²: multi-start IPOPT's plans crossed a wall in 3 of 12 5x5 mazes, the
 #: operator's in about half (measured); a robot's walls are hard.
 MAZE_ROBOT_WALL_WEIGHT = 1000.0
+#: Route points of the maze*-v3 operators: 8 per maze cell of the side (a 5x5 route of ~1.3 units
+#: has a point every 0.03, a sixth of a cell)
+MAZE_ROUTE_KNOTS = {5: 40, 7: 56, 9: 72}
 ROOM_START = ((0.08, 0.08), (0.16, 0.16))
 ROOM_GOAL = ((0.82, 0.82), (0.9, 0.9))
 _ROOM = dict(
@@ -160,6 +163,17 @@ FAMILIES: dict[str, FamilySpec] = {
             MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
             ("nomj", "single-integrator", "walls"),
             f"{n}x{n} maze closed by walls, start anywhere in free space, goal room (0, 0)"
+            + (": the replanning family of MuJoCo maze episodes" if n == 5 else ""),
+        )
+        for n in (5, 7, 9)
+    },
+    # the v2 mazes and cost; the operator also sees the fewest-cells route (MazeRouteOperator)
+    **{
+        f"maze{n}-v3": FamilySpec(
+            MazeProblem,
+            MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT, route_knots=MAZE_ROUTE_KNOTS[n]),
+            ("nomj", "single-integrator", "walls"),
+            f"maze{n}-v2's mazes and cost; the operator bends the fewest-cells route through the maze"
             + (": the replanning family of MuJoCo maze episodes" if n == 5 else ""),
         )
         for n in (5, 7, 9)
