@@ -20,7 +20,7 @@ import time
 import numpy as np
 import torch
 
-LATENCY_FAMILIES = ("unicycle-v1", "bumps2d-v1", "lqr2-v1", "delivery-robot-v3", "maze5-v2")
+LATENCY_FAMILIES = ("unicycle-v1", "bumps2d-v1", "lqr2-v1", "delivery-robot-v3", "maze5-v2", "maze5-v3")
 
 
 def _med_us(fn, items, repeats: int) -> dict:

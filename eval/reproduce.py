@@ -120,8 +120,10 @@ def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, step
 
 
 # ---- maze -----------------------------------------------------------------------------------
-def maze_claims(crossing: dict, loss: dict) -> list[Claim]:
-    """§Maze Navigation's claims from the NO crossing rate and median ∫B per maze size."""
+def maze_claims(crossing: dict, loss: dict, route_crossing: dict | None = None) -> list[Claim]:
+    """§Maze Navigation's claims from the NO crossing rate and median ∫B per maze size (App. C's
+    operator, ``maze*-v2``); ``route_crossing``: the crossing rates of nomj's route-conditioned
+    operator (``maze*-v3``) per size, judged against the first claim."""
     sizes = sorted(crossing)
     out = [
         Claim(
@@ -153,54 +155,82 @@ def maze_claims(crossing: dict, loss: dict) -> list[Claim]:
                 changed=True,
             )
         )
+    if route_crossing:
+        out.append(
+            Claim(
+                "5x5: all NO paths lie in free space (nomj's operator)",
+                "NO paths crossing a wall, route-conditioned operator: "
+                + ", ".join(f"{s}x{s}: {100 * route_crossing[s]:.0f} %" for s in sorted(route_crossing)),
+                route_crossing.get(5, 1.0) == 0.0,
+                "maze*-v3: the network bends the maze's fewest-cells route (a breadth-first search), "
+                "App. C's walls and time features as its other inputs",
+                changed=True,
+            )
+        )
     return out
 
 
 def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.controllers.maze import wall_crossing
     from nomj.solvers import NLPSolver
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import CHECKPOINT_DIR, load_checkpoint
 
     from .maze import obstacle_loss
     from .solve import operator_plans
 
     n = n_tasks or 30
     plt = pyplot()
-    crossing, loss, trajs, numbers = {}, {}, {}, {}
-    for size in (5, 7):
+    crossing, route_crossing, loss, trajs, numbers, boxes = {}, {}, {}, {}, {}, []
+    sizes = [s for s in (5, 7, 9) if (CHECKPOINT_DIR / f"maze{s}-v2.pt").is_file()]
+    for size in sizes:
         fam = f"maze{size}-v2"
-        problem, operator, _, _ = load_checkpoint(shipped_checkpoint(fam), family=fam)
+        problem, operator, _, _ = load_checkpoint(CHECKPOINT_DIR / f"{fam}.pt", family=fam)
         tasks = problem.sample_tasks(n, seed=2024)
-        no = operator_plans(problem, operator, tasks)
         solver = NLPSolver(problem, "ipopt")
         ms = [solver.solve_multistart(t, k=3, seed=i) for i, t in enumerate(tasks)]
-        cr = [wall_crossing(p.states, t.walls) is not None for p, t in zip(no, tasks)]
-        lo = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(no, tasks)]
-        lo_ms = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(ms, tasks)]
-        crossing[size], loss[size] = float(np.mean(cr)), float(np.median(lo))
-        trajs[size] = (tasks[:3], no[:3], ms[:3])
+        ms_loss = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(ms, tasks)]
+        plans = {"App. C": operator_plans(problem, operator, tasks)}
+        route = CHECKPOINT_DIR / f"maze{size}-v3.pt"
+        if route.is_file():  # the same tasks and cost (v3 = v2 + the route input)
+            rp, rop, _, _ = load_checkpoint(route, family=f"maze{size}-v3")
+            plans["route"] = operator_plans(rp, rop, tasks)
         numbers[fam] = {
             "tasks": n,
-            "no_crossing_rate": crossing[size],
             "nlp_crossing_rate": float(
                 np.mean([wall_crossing(p.states, t.walls) is not None for p, t in zip(ms, tasks)])
             ),
-            "no_median_obstacle_loss": loss[size],
-            "nlp_median_obstacle_loss": float(np.median(lo_ms)),
-            "no_mean_cost": float(np.mean([p.cost for p in no])),
+            "nlp_median_obstacle_loss": float(np.median(ms_loss)),
             "nlp_mean_cost": float(np.mean([p.cost for p in ms])),
         }
-        numbers[fam]["_loss"] = (lo, lo_ms)
-    fig, axs = plt.subplots(2, 3, figsize=(10, 6.6))
-    for r, size in enumerate(sorted(trajs)):
-        for c, (t, a, b) in enumerate(zip(*trajs[size])):
+        for name, no in plans.items():
+            cr = float(np.mean([wall_crossing(p.states, t.walls) is not None for p, t in zip(no, tasks)]))
+            lo = [obstacle_loss(problem, t, p.states, p.horizon) for p, t in zip(no, tasks)]
+            key = "no" if name == "App. C" else "route_no"
+            numbers[fam].update(
+                {
+                    f"{key}_crossing_rate": cr,
+                    f"{key}_median_obstacle_loss": float(np.median(lo)),
+                    f"{key}_mean_cost": float(np.mean([p.cost for p in no])),
+                }
+            )
+            (crossing if name == "App. C" else route_crossing)[size] = cr
+            if name == "App. C":
+                loss[size] = float(np.median(lo))
+            boxes.append((f"NO {name}\n{size}x{size}", lo))
+        boxes.append((f"NLP\n{size}x{size}", ms_loss))
+        trajs[size] = (tasks[:3], plans, ms[:3])
+    fig, axs = plt.subplots(len(sizes), 3, figsize=(10, 3.3 * len(sizes)), squeeze=False)
+    for r, size in enumerate(sizes):
+        tasks, plans, ms = trajs[size]
+        for c, t in enumerate(tasks):
             ax = axs[r][c]
             for w in t.walls:
                 ax.add_patch(
                     plt.Rectangle((w.x_left, w.y_bottom), w.x_right - w.x_left, w.y_top - w.y_bottom, color="0.3")
                 )
-            ax.plot(*a.states.T, label="NO")
-            ax.plot(*b.states.T, "--", label="IPOPT multi-start")
+            for name, no in plans.items():
+                ax.plot(*no[c].states.T, label=f"NO ({name})")
+            ax.plot(*ms[c].states.T, "--", label="IPOPT multi-start")
             ax.plot(*t.x0, "go")
             ax.plot(*t.target, "r*")
             ax.set_xlim(0, 1)
@@ -212,13 +242,9 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: i
     f1 = out / "maze_trajectories.png"
     fig.savefig(f1, dpi=90)
     plt.close(fig)
-    fig, ax = plt.subplots(figsize=(6, 3.6))
-    data, labels = [], []
-    for size in sorted(trajs):
-        lo, lo_ms = numbers[f"maze{size}-v2"].pop("_loss")
-        data += [np.maximum(lo, 1e-7), np.maximum(lo_ms, 1e-7)]
-        labels += [f"NO {size}x{size}", f"NLP {size}x{size}"]
-    ax.boxplot(data, tick_labels=labels)
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(boxes)), 3.8))
+    ax.boxplot([np.maximum(v, 1e-7) for _, v in boxes], tick_labels=[k for k, _ in boxes])
+    ax.tick_params(axis="x", labelsize=7)
     ax.set_yscale("log")
     ax.set_ylabel("obstacle loss ∫B dt")
     ax.set_title("obstacle loss per maze size (held-out mazes)")
@@ -226,7 +252,8 @@ def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: i
     f2 = out / "maze_obstacle_loss.png"
     fig.savefig(f2, dpi=90)
     plt.close(fig)
-    return {"figures": [str(f1), str(f2)], "claims": maze_claims(crossing, loss), "numbers": numbers}
+    claims = maze_claims(crossing, loss, route_crossing)
+    return {"figures": [str(f1), str(f2)], "claims": claims, "numbers": numbers}
 
 
 # ---- scaling laws (LQR, bumps) ---------------------------------------------------------------

@@ -222,6 +222,17 @@ class EpisodeSpec:
                     f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
                     f"robot's position: the free-start families maze5-v2/v3), not {self.controller}"
                 )
+            from nomj.training import CHECKPOINT_DIR
+
+            if (
+                self.planner in ("", "operator")
+                and not self.checkpoint
+                and not (CHECKPOINT_DIR / f"{fid}.pt").is_file()
+            ):
+                raise ValueError(
+                    f"family: no operator is shipped for {fid}; plan with --planner ipopt, give --checkpoint, "
+                    f"or run the shipped maze operator's family, --family maze{fid[4]}-v3"
+                )
         if self.controller != "open-loop" and fid == "unicycle-v1":
             raise ValueError(
                 f"controller: {self.controller} runs the free-time delivery tasks; use --family {DEFAULT_FAMILY}"

@@ -275,6 +275,10 @@ class MazeRouteOperator(OperatorBase):
     linear head (zero at init: the untrained operator follows the route) moves every point but the
     first (x0). The moved points are re-timed at constant speed along their polyline (the optimum
     of ``∫ ½|u|² dt`` along a given path, fixed T) and the controls are the Euler differences.
+
+    Size: width 64 and 2 blocks (78k parameters at 5x5): on 50 selection mazes (seed 777) it matched
+    width 128 with 3 blocks (435k) after 3-4k steps (mean J 1.036 vs 1.032 x multi-start IPOPT's)
+    at 0.34 against 0.79 ms per traced call.
     """
 
     def __init__(
@@ -285,8 +289,8 @@ class MazeRouteOperator(OperatorBase):
         n_steps: int = 500,
         knots: int = 40,
         horizon: float = 1.0,
-        width: int = 128,
-        layers: int = 3,
+        width: int = 64,
+        layers: int = 2,
         heads: int = 4,
         fourier_features: int = 16,
         fourier_scale: float = 1.5 * math.pi,

@@ -127,3 +127,24 @@ def test_the_traced_route_operator_matches_the_eager_one():
         a, b = traced(t), eager(t)
         np.testing.assert_allclose(a.controls, b.controls, atol=1e-4)
         assert np.abs(a.states - resample(p.route(t)[:, :2], p.n_steps)).max() > 1e-3  # bent
+
+
+def test_the_shipped_route_operator_drives_the_robot_through_a_maze_in_mujoco(tmp_path):
+    from nomj.eval.episodes import EpisodeSpec, run
+
+    spec = EpisodeSpec(family="maze5-v3", controller="no-mpc", seed=8005, max_time=60.0, video=False)
+    ep = run(spec, out_root=tmp_path, progress=False)
+    m = ep.metrics
+    assert m["termination"] == "goal" and m["plan_wall_crossings"] == 0
+    assert m["min_clearance_m"] > 0.1  # the base never touched a wall
+    # the recorded plans are the references the robot tracks: the gap is a tracking error, not
+    # the distance to a path on the single integrator's own clock
+    assert m["gap_max_m"] < 0.5 and m["replans"] > 3
+
+
+def test_a_maze_family_without_a_shipped_operator_says_how_to_plan():
+    from nomj.eval.episodes import EpisodeSpec
+
+    with pytest.raises(ValueError, match="family: no operator is shipped for maze5-v1.*--planner ipopt"):
+        EpisodeSpec(family="maze5-v1", controller="open-loop")
+    EpisodeSpec(family="maze5-v1", controller="open-loop", planner="ipopt")  # the NLP needs no checkpoint

@@ -16,6 +16,9 @@ def test_verdicts_follow_the_numbers():
     assert [c.verdict for c in free] == ["holds with nomj's changes"] * 3
     crossing = maze_claims({5: 0.4, 7: 0.2}, {5: 1e-2, 7: 1e-4})
     assert [c.verdict for c in crossing] == ["does not hold"] * 3
+    route = maze_claims({5: 0.4, 7: 0.2}, {5: 1e-2, 7: 1e-4}, {5: 0.0, 7: 0.02})
+    assert len(route) == 4 and route[-1].verdict == "holds with nomj's changes"
+    assert maze_claims({5: 0.4}, {5: 1e-2}, {5: 0.01})[-1].verdict == "does not hold"
 
 
 def test_the_loglog_fit_recovers_a_known_slope():
