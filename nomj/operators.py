@@ -272,9 +272,9 @@ class MazeRouteOperator(OperatorBase):
     (the family's ``route`` features), and the wall rectangles. Each route point is a token
     ``[point, 3x3 cells, tangent, γ(τ)]`` (τ its arc-length fraction, γ App. C's Fourier features);
     ``layers`` attention blocks let the points attend to each other and to the encoded walls; a
-    linear head (zero at init: the untrained operator follows the route) moves every point but the
-    first (x0). The moved points are re-timed at constant speed along their polyline (the optimum
-    of ``∫ ½|u|² dt`` along a given path, fixed T) and the controls are the Euler differences.
+    linear head (zero at init: the untrained operator follows the route at constant speed) moves
+    every point but the first (x0) and gives each of K equal time intervals its share of the arc
+    length (:meth:`_retime`); the controls are the Euler differences of the re-timed points.
 
     Size: width 64 and 2 blocks (78k parameters at 5x5): on 50 selection mazes (seed 777) it matched
     width 128 with 3 blocks (435k) after 3-4k steps (mean J 1.036 vs 1.032 x multi-start IPOPT's)
@@ -320,7 +320,7 @@ class MazeRouteOperator(OperatorBase):
         self.time = FourierTime(fourier_features, fourier_scale, seed)
         self.points = mlp([self.point_dim + 2 + fourier_features, width, width], final_activation=True)
         self.blocks = nn.ModuleList(AttentionBlock(width, heads, 2 * width) for _ in range(layers))
-        self.head = nn.Linear(width, 2)
+        self.head = nn.Linear(width, 3)  # the point's move (2) and its interval's share of the arc (1)
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
@@ -337,17 +337,32 @@ class MazeRouteOperator(OperatorBase):
         pad = torch.cat([torch.zeros(B, K1, dtype=torch.bool, device=glob.device), mask <= 0], 1)
         for block in self.blocks:
             q = block(q, torch.cat([q, w], 1), pad)
-        moved = pts + self.head(q) * (tau > 0).to(glob.dtype)[None, :, None]
-        states = self._retime(moved)
+        out = self.head(q)
+        moved = pts + out[..., :2] * (tau > 0).to(glob.dtype)[None, :, None]
+        # softplus(x + log(e - 1)) = 1 at x = 0: at init every time interval covers an equal arc
+        rate = nn.functional.softplus(out[:, : self.knots, 2] + math.log(math.e - 1.0))
+        states = self._retime(moved, rate)
         return (states[:, 1:] - states[:, :-1]) * (self.n_steps / self.horizon), None
 
-    def _retime(self, p):
-        """``n_steps + 1`` points equally spaced in arc length along the polyline ``p`` ``(B, K+1, 2)``
-        (differentiable in ``p``)."""
+    def _retime(self, p, rate):
+        """``n_steps + 1`` points along the polyline ``p`` ``(B, K+1, 2)``, the i-th at the arc length
+        ``S·F(i/N)``: ``F`` rises linearly over each of K equal time intervals, by the interval's
+        share of ``rate`` ``(B, K)`` (all equal: constant speed). Differentiable in both.
+
+        Why a speed profile: where the walls dominate the cost (7x7, 9x9: the barrier at a corridor's
+        centre costs more than the kinetic energy), the optimum does not move at constant speed: it
+        hurries through narrow corridors and waits where the walls are far (multi-start IPOPT on a
+        7x7 maze, seed 777 #6: median speed 0, J 0.67 against 1.43 for a constant-speed operator)."""
         seg = p[:, 1:] - p[:, :-1]
         length = torch.sqrt((seg**2).sum(-1) + 1e-12)
         cum = torch.cat([torch.zeros_like(length[:, :1]), torch.cumsum(length, 1)], 1)
-        arc = cum[:, -1:] * (torch.arange(self.n_steps + 1, dtype=p.dtype, device=p.device) / self.n_steps)[None]
+        share = rate / rate.sum(1, keepdim=True)
+        start = torch.cat([torch.zeros_like(share[:, :1]), torch.cumsum(share, 1)[:, :-1]], 1)
+        tk = torch.arange(self.n_steps + 1, dtype=p.dtype, device=p.device) * (self.knots / self.n_steps)
+        j = tk.floor().long().clamp(0, self.knots - 1)
+        frac_t = (tk - j.to(p.dtype))[None]
+        F = (start[:, j] + frac_t * share[:, j]).clamp(0.0, 1.0)
+        arc = cum[:, -1:] * F
         idx = (torch.searchsorted(cum.detach().contiguous(), arc.detach().contiguous(), right=True) - 1).clamp(
             0, self.knots - 1
         )
