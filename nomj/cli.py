@@ -731,7 +731,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     for action in p._actions:
         if action.dest == "family":
-            action.default, action.help = "maze5-v3", "maze family (default maze5-v3: closed maze, start anywhere, the route operator)"
+            action.default, action.help = (
+                "maze5-v3",
+                "maze family (default maze5-v3: closed maze, start anywhere, the route operator)",
+            )
         if action.dest == "seed":
             action.default, action.help = 8000, "first maze seed (default 8000)"
     p.set_defaults(func=_cmd_eval_maze, video=False)

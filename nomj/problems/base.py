@@ -222,11 +222,12 @@ class Problem:
             out[key] = sym.sym(key, rows, cols)
         return out
 
-    @staticmethod
-    def casadi_env_values(arrays: dict[str, np.ndarray], index: int) -> dict[str, np.ndarray]:
+    def casadi_env_values(self, arrays: dict[str, np.ndarray], index: int) -> dict[str, np.ndarray]:
         """Numeric values for :meth:`casadi_env` symbols from task ``index`` of a batch."""
         out = {}
         for k, v in arrays.items():
+            if k in self.operator_keys:
+                continue
             rows = v.shape[1] if v.ndim > 1 else 1
             cols = v.shape[2] if v.ndim > 2 else 1
             out[k] = np.asarray(v[index], dtype=float).reshape(rows, cols)
