@@ -2,7 +2,7 @@
 
 * **plan latency** per family at batch 1, end to end (a task in, controls out), for each CPU
   path of the operator — eager PyTorch, the frozen TorchScript trace, the numpy fast path
-  (:mod:`nomj.fastpath`, DeepSets operators) — and the NLP (IPOPT from the paper's zero start,
+  (:mod:`nomj.fastpath`, DeepSets and maze route operators) — and the NLP (IPOPT from the paper's zero start,
   built once) on the same tasks; the ratio uses the fastest path;
 * **replan latency**: the controllers' own replan (view, tail shift, keep-better score, tracker
   set-up) of NO-MPC and of warm-started NLP-MPC at the same observations — those of NO-MPC
@@ -37,7 +37,7 @@ def _med_us(fn, items, repeats: int) -> dict:
 
 
 def plan_latency(family: str, n_tasks: int = 20, repeats: int = 20, seed: int = 4242, nlp_tasks: int = 10) -> dict:
-    from nomj.fastpath import NumpyDeepSets, numpy_features
+    from nomj.fastpath import NumpyDeepSets, NumpyMazeRoute, numpy_features
     from nomj.planners import OperatorPlanner
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
@@ -58,11 +58,15 @@ def plan_latency(family: str, n_tasks: int = 20, repeats: int = 20, seed: int = 
 
         out["paths"]["eager"] = _med_us(eager, tasks, repeats)
         out["paths"]["torchscript"] = _med_us(torchscript, tasks, repeats)
-    try:
-        fast = NumpyDeepSets(op)
+    fast = None
+    for numpy_path in (NumpyDeepSets, NumpyMazeRoute):
+        try:
+            fast = numpy_path(op)
+            break
+        except ValueError:
+            pass  # not this kind of operator
+    if fast is not None:  # DeepSets (grid mode) and maze route operators have a numpy path
         out["paths"]["numpy"] = _med_us(lambda t: fast(*numpy_features(problem, t)), tasks, repeats)
-    except ValueError:
-        pass  # not a DeepSets operator: no numpy path
     best = min(out["paths"], key=lambda k: out["paths"][k]["median_us"])
     solver = NLPSolver(problem, "ipopt")
     walls = [solver.solve(t).wall_s for t in tasks[:nlp_tasks]]

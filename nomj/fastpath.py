@@ -80,3 +80,110 @@ def numpy_features(problem, task=None, arrays: dict | None = None):
     """The family's operator features of one task (or of its ``problem.arrays``), float32 numpy."""
     arrays = problem.arrays([task]) if arrays is None else arrays
     return problem.features({k: v.astype(np.float32) for k, v in arrays.items()})
+
+
+def _layer_norm(x: np.ndarray, ln) -> np.ndarray:
+    """LayerNorm over the last axis; the means as matrix products (faster than numpy's reductions here)."""
+    avg = np.full((x.shape[-1], 1), 1.0 / x.shape[-1], np.float32)
+    xc = x - x @ avg
+    xc *= ln[0] / np.sqrt((xc * xc) @ avg + np.float32(ln[2]))
+    xc += ln[1]
+    return xc
+
+
+def _norm(m: torch.nn.LayerNorm):
+    return (m.weight.detach().numpy().astype(np.float32), m.bias.detach().numpy().astype(np.float32), float(m.eps))
+
+
+def _lin(m: torch.nn.Linear):
+    return _linears(torch.nn.Sequential(m))[0]
+
+
+class NumpyMazeRoute:
+    """:class:`nomj.operators.MazeRouteOperator` evaluated in numpy float32 (the same attention
+    blocks, written as in :class:`nomj.operators.AttentionBlock`, and the same re-timing)."""
+
+    def __init__(self, operator):
+        from .operators import MazeRouteOperator
+
+        if not isinstance(operator, MazeRouteOperator):
+            raise ValueError("operator: NumpyMazeRoute takes a MazeRouteOperator")
+        op = operator
+        self.knots, self.n_steps, self.horizon, self.point_dim = op.knots, op.n_steps, op.horizon, op.point_dim
+        self.walls, self.points = _linears(op.walls), _linears(op.points)
+        self.freqs = op.time.freqs.detach().numpy().astype(np.float32)
+        self.blocks = [
+            dict(
+                heads=b.heads,
+                q=_lin(b.q),
+                kv=_lin(b.kv),
+                o=_lin(b.o),
+                n1=_norm(b.norm1),
+                n2=_norm(b.norm2),
+                ff=_linears(b.ff),
+            )
+            for b in op.blocks
+        ]
+        self.head = _lin(op.head)
+        K1 = self.knots + 1
+        tau = (np.arange(K1, dtype=np.float32) / self.knots)[:, None] * self.freqs
+        self.gamma = np.concatenate([np.cos(tau), np.sin(tau)], -1).astype(np.float32)
+        self.moves = (np.arange(K1) > 0).astype(np.float32)[None, :, None]
+        self.tk = np.arange(self.n_steps + 1) * (self.knots / self.n_steps)
+        self.k_grid = np.arange(self.knots + 1, dtype=np.float64)
+
+    @staticmethod
+    def _block(q, memory, pad, b):
+        B, N, d = q.shape
+        H = b["heads"]
+        Q = (q @ b["q"][0] + b["q"][1]).reshape(B, N, H, d // H).transpose(0, 2, 1, 3)
+        kv = (memory @ b["kv"][0] + b["kv"][1]).reshape(B, memory.shape[1], 2, H, d // H).transpose(2, 0, 3, 1, 4)
+        logits = Q @ kv[0].transpose(0, 1, 3, 2)
+        logits *= np.float32(1.0 / np.sqrt(d // H))
+        logits += pad[:, None, None, :]  # 0 or -inf
+        # softmax, shifted by the largest logit of all (one reduction, not one per row): every row
+        # keeps an entry >= exp(-87) unless its logits trail the largest by more (then per row)
+        ones = np.ones((logits.shape[-1], 1), np.float32)
+        att = np.exp(logits - logits.max())
+        total = att @ ones
+        if not total.all():
+            att = np.exp(logits - logits.max(-1, keepdims=True))
+            total = att @ ones
+        att /= total
+        out = (att @ kv[1]).transpose(0, 2, 1, 3).reshape(B, N, d)
+        q = _layer_norm(q + out @ b["o"][0] + b["o"][1], b["n1"])
+        return _layer_norm(q + _mlp(q, b["ff"], final_relu=False), b["n2"])
+
+    def __call__(self, tokens: np.ndarray, mask: np.ndarray, glob: np.ndarray):
+        """``(u (B, N, 2), None)`` from features (float32 arrays)."""
+        B, K1 = glob.shape[0], self.knots + 1
+        r = glob[:, glob.shape[1] - K1 * self.point_dim :].reshape(B, K1, self.point_dim)
+        pts = r[..., :2]
+        d = pts[:, 1:] - pts[:, :-1]
+        tangent = np.concatenate([d[:, :1], 0.5 * (d[:, 1:] + d[:, :-1]), d[:, -1:]], 1) * self.knots
+        gamma = np.broadcast_to(self.gamma, (B, K1, self.gamma.shape[1]))
+        q = _mlp(np.concatenate([r, tangent, gamma], -1).astype(np.float32), self.points, final_relu=True)
+        w = _mlp(tokens.astype(np.float32), self.walls, final_relu=True)
+        pad = np.concatenate([np.zeros((B, K1), np.float32), np.where(mask > 0, 0.0, -np.inf).astype(np.float32)], 1)
+        for b in self.blocks:
+            q = self._block(q, np.concatenate([q, w], 1), pad, b)
+        out = q @ self.head[0] + self.head[1]
+        moved = (pts + out[..., :2] * self.moves).astype(np.float64)
+        rate = np.logaddexp(0.0, out[:, : self.knots, 2].astype(np.float64) + np.log(np.e - 1.0))
+        states = self._retime(moved, rate)
+        return ((states[:, 1:] - states[:, :-1]) * (self.n_steps / self.horizon)).astype(np.float32), None
+
+    def _retime(self, p, rate):
+        """:meth:`MazeRouteOperator._retime` with ``np.interp``: the arc-length fraction F(t) is the
+        piecewise-linear interpolant of the cumulative shares, the points the polyline's at ``S·F``."""
+        length = np.sqrt((np.diff(p, axis=1) ** 2).sum(-1) + 1e-12)
+        cum = np.zeros((len(p), self.knots + 1))
+        np.cumsum(length, 1, out=cum[:, 1:])
+        cshare = np.zeros_like(cum)
+        np.cumsum(rate, 1, out=cshare[:, 1:])
+        out = np.empty((len(p), self.n_steps + 1, 2))
+        for i in range(len(p)):  # one polyline per plan
+            arc = cum[i, -1] * np.interp(self.tk, self.k_grid, cshare[i] / cshare[i, -1])
+            out[i, :, 0] = np.interp(arc, cum[i], p[i, :, 0])
+            out[i, :, 1] = np.interp(arc, cum[i], p[i, :, 1])
+        return out

@@ -38,11 +38,13 @@ class OperatorPlanner:
         self._traced: dict = {}
         self._fast = None
         if compiled:
-            from .fastpath import NumpyDeepSets
-            from .operators import DeepSetsOperator
+            from .fastpath import NumpyDeepSets, NumpyMazeRoute
+            from .operators import DeepSetsOperator, MazeRouteOperator
 
             if isinstance(operator, DeepSetsOperator) and operator.time_mode == "grid":
                 self._fast = NumpyDeepSets(operator)
+            elif isinstance(operator, MazeRouteOperator):
+                self._fast = NumpyMazeRoute(operator)
 
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""

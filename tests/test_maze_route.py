@@ -115,18 +115,23 @@ def test_the_vectorized_segment_test_agrees_with_the_scalar_one():
         assert 0.05 < fast.mean() < 0.5  # both hits and misses are exercised
 
 
-def test_the_traced_route_operator_matches_the_eager_one():
+def test_the_numpy_route_operator_matches_the_torch_one():
+    from nomj.fastpath import NumpyMazeRoute
     from nomj.operators import default_operator
     from nomj.planners import OperatorPlanner
 
     p = make("maze5-v3")
-    op = default_operator(p, width=32, layers=1, heads=2)
-    torch.nn.init.normal_(op.head.weight, std=0.05)  # bend the route, so that the re-timing is exercised
-    traced, eager = OperatorPlanner(p, op), OperatorPlanner(p, op, compiled=False)
-    for t in p.sample_tasks(3, seed=21):  # one trace serves mazes with other routes
-        a, b = traced(t), eager(t)
-        np.testing.assert_allclose(a.controls, b.controls, atol=1e-4)
+    op = default_operator(p, heads=2)
+    torch.nn.init.normal_(op.head.weight, std=0.05)  # bend the route and its timing
+    fast, eager = OperatorPlanner(p, op), OperatorPlanner(p, op, compiled=False)
+    assert isinstance(fast._fast, NumpyMazeRoute)
+    for t in p.sample_tasks(3, seed=21):
+        a, b = fast(t), eager(t)
+        # float32 both; the controls are state differences x N / T = x 500
+        np.testing.assert_allclose(a.states, b.states, atol=2e-6)
+        np.testing.assert_allclose(a.controls, b.controls, atol=1e-3)
         assert np.abs(a.states - resample(p.route(t)[:, :2], p.n_steps)).max() > 1e-3  # bent
+        assert np.std(np.hypot(*a.controls.T)) > 0.05  # and not at constant speed
 
 
 def test_the_shipped_route_operator_drives_the_robot_through_a_maze_in_mujoco(tmp_path):

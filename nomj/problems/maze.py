@@ -255,27 +255,31 @@ def grid_route(grid: np.ndarray, start, goal) -> np.ndarray:
         return int(free[k, 1]), int(free[k, 0])
 
     start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
-    s, e = cell_of(start), cell_of(goal)
-    prev = {s: None}
+    (sx, sy), (ex, ey) = cell_of(start), cell_of(goal)
+    # breadth-first search on flat cell indices (y * w + x); prev[i] = the cell it was reached from
+    free_flat = grid.ravel().tolist()
+    s, e = sy * w + sx, ey * w + ex
+    prev = [-2] * (h * w)
+    prev[s] = -1
     frontier = [s]
-    while frontier and e not in prev:
+    while frontier and prev[e] == -2:
         nxt = []
-        for cx, cy in frontier:
-            for dx, dy in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-                n = (cx + dx, cy + dy)
-                if 0 <= n[0] < w and 0 <= n[1] < h and grid[n[1], n[0]] and n not in prev:
-                    prev[n] = (cx, cy)
+        for c in frontier:
+            x = c % w
+            for n, ok in ((c + 1, x + 1 < w), (c - 1, x > 0), (c + w, c + w < h * w), (c - w, c >= w)):
+                if ok and prev[n] == -2 and free_flat[n]:
+                    prev[n] = c
                     nxt.append(n)
         frontier = nxt
-    if e not in prev:
+    if prev[e] == -2:
         return np.stack([start, goal])
     cells = []
     c = e
-    while c is not None:
+    while c != -1:
         cells.append(c)
         c = prev[c]
     cells = cells[::-1][1:-1]  # between the start's cell and the goal's
-    pts = [start] + [np.array([(cx + 0.5) * cell, (cy + 0.5) * cell]) for cx, cy in cells] + [goal]
+    pts = [start] + [np.array([(c % w + 0.5) * cell, (c // w + 0.5) * cell]) for c in cells] + [goal]
     keep = [pts[0]]
     for i in range(1, len(pts) - 1):  # drop centres on a straight line between their neighbours
         a, b, q = keep[-1], pts[i], pts[i + 1]
@@ -303,8 +307,11 @@ def route_features(grid: np.ndarray, route: np.ndarray) -> np.ndarray:
     padded[1:-1, 1:-1] = grid
     cx = np.clip((route[:, 0] // cell).astype(int), 0, w - 1) + 1
     cy = np.clip((route[:, 1] // cell).astype(int), 0, h - 1) + 1
-    patch = [padded[cy + dy, cx + dx] for dy in (-1, 0, 1) for dx in (-1, 0, 1)]
-    return np.concatenate([route, np.stack(patch, 1)], 1)
+    patch = padded[cy[:, None] + _PATCH_DY, cx[:, None] + _PATCH_DX]  # (K + 1, 9), rows dy = -1, 0, 1
+    return np.concatenate([route, patch], 1)
+
+
+_PATCH_DY, _PATCH_DX = np.repeat([-1, 0, 1], 3)[None], np.tile([-1, 0, 1], 3)[None]
 
 
 # --------------------------------------------------------------------------------------------
