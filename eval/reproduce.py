@@ -405,7 +405,10 @@ EXPERIMENTS = {
             0.1,
         ),
         Experiment(
-            "maze", "§Maze Navigation on nomj's closed mazes (5x5, 7x7): paths, crossings, obstacle loss", run_maze, 0.5
+            "maze",
+            "§Maze Navigation on nomj's closed mazes (5x5, 7x7, 9x9): paths, crossings, obstacle loss",
+            run_maze,
+            2.0,
         ),
         Experiment(
             "lqr-scaling",
