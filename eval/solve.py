@@ -103,7 +103,7 @@ def time_operator(problem: Problem, operator, tasks, repeats: int = 3, batch: in
             operator.plan(problem, env)
             runs.append(time.perf_counter() - t0)
     # the path a controller plans through (nomj.planners.OperatorPlanner: the frozen trace, or
-    # numpy for DeepSets operators), a task in and a Plan with its states out
+    # numpy for DeepSets and maze route operators), a task in and a Plan with its states out
     from nomj.planners import OperatorPlanner
 
     planner = OperatorPlanner(problem, operator)
