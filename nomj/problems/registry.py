@@ -162,8 +162,7 @@ FAMILIES: dict[str, FamilySpec] = {
             MazeProblem,
             MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
             ("nomj", "single-integrator", "walls"),
-            f"{n}x{n} maze closed by walls, start anywhere in free space, goal room (0, 0)"
-            + (": the replanning family of MuJoCo maze episodes" if n == 5 else ""),
+            f"{n}x{n} maze closed by walls, start anywhere in free space, goal room (0, 0); App. C's operator",
         )
         for n in (5, 7, 9)
     },
