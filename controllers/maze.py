@@ -101,11 +101,11 @@ def to_target(states, target) -> np.ndarray:
     return np.vstack([xy, np.asarray(target, dtype=float)[None, :2]])
 
 
-def _timed(path: Plan, target, units, v0: float = 0.0, xy=None) -> Plan:
-    """The reference the robot tracks along a planner's ``path`` (:func:`time_parameterize` of it
-    with the target appended), marked with the planner that made the path."""
-    plan = time_parameterize(to_target(path.states, target) if xy is None else xy, units, v0=v0)
-    plan.source = f"maze-path:{path.source}"
+def _timed(xy, source: str, units, v0: float = 0.0) -> Plan:
+    """The reference the robot tracks along the path ``xy`` (:func:`time_parameterize`), marked with
+    the planner that made the path."""
+    plan = time_parameterize(xy, units, v0=v0)
+    plan.source = f"maze-path:{source}"
     return plan
 
 
@@ -141,7 +141,7 @@ class MazeOpenLoop:
 
         self.task = task
         self.path = self.planner(self.view(task))
-        self.plan = _timed(self.path, task.target, self.units)
+        self.plan = _timed(to_target(self.path.states, task.target), self.path.source, self.units)
         self.tracker = PlanTracker(self.plan, self.units)
         self._new = True
         self.crossings = int(wall_crossing(self.path.states, task.walls) is not None)
@@ -235,7 +235,7 @@ class MazeReplanner(MazeOpenLoop):
                 self.crossings += int(wall_crossing(xy, self.task.walls) is not None)
                 self._route = xy
                 v0 = max(0.0, float(obs.state_si[3]))
-                self.plan = _timed(path, self.task.target, self.units, v0=v0, xy=xy)
+                self.plan = _timed(xy, path.source, self.units, v0=v0)
                 self.tracker = PlanTracker(self.plan, self.units, t0=obs.t)
                 self.path, new_plan = path, True
             replanned = True

@@ -222,13 +222,18 @@ def bench_solve(
         reference = f"ipopt-multistart{multistart}"
         methods[reference] = [solver.solve_multistart(t, multistart, seed=i) for i, t in enumerate(it)]
     report.update(compare(problem, tasks, no_plans, methods, reference))
-    # the faster of the eager call and the planner's compiled path, both end to end from a task
-    nt = report["no_timing"]
-    med_no = min(nt["batch1_end_to_end"]["median_ms"], nt["batch1_planner"]["median_ms"])
+    med_no = no_latency(report["no_timing"])["median_ms"]
     report["speedup_vs_no_batch1"] = {
         name: report["methods"][name]["latency"]["median_ms"] / med_no for name in solvers
     }
     return report
+
+
+def no_latency(timing: dict) -> dict:
+    """NO's batch-1 latency: the faster of the eager call and the planner's compiled path, both end
+    to end from a task (reports written before the planner path was timed have the eager one only)."""
+    paths = [timing["batch1_end_to_end"], timing.get("batch1_planner", timing["batch1_end_to_end"])]
+    return min(paths, key=lambda x: x["median_ms"])
 
 
 def format_report(r: dict) -> str:
@@ -243,9 +248,7 @@ def format_report(r: dict) -> str:
     for name, m in r["methods"].items():
         lat = m.get("latency")
         if name == "NO":
-            lat = min(
-                nt["batch1_end_to_end"], nt.get("batch1_planner", nt["batch1_end_to_end"]), key=lambda x: x["median_ms"]
-            )
+            lat = no_latency(nt)
         better = f"{100 * m['fraction_no_better']:.0f} %" if "fraction_no_better" in m else "-"
         lines.append(
             f"| {name} | {m['mean_cost']:.4g} | {m['median_cost']:.4g} | {m['failures']} | "

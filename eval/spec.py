@@ -231,7 +231,7 @@ class EpisodeSpec:
             ):
                 raise ValueError(
                     f"family: no operator is shipped for {fid}; plan with --planner ipopt, give --checkpoint, "
-                    f"or run the shipped maze operator's family, --family maze{fid[4]}-v3"
+                    f"or run the shipped maze operator's family, --family maze{make(fid).config.size}-v3"
                 )
         if self.controller != "open-loop" and fid == "unicycle-v1":
             raise ValueError(

@@ -224,14 +224,12 @@ class NLPSolver:
         horizon — the same remedy as :meth:`route_guess`: zero and random starts run straight into
         the walls, where the flat sigmoid leaves IPOPT no gradient out (measured on maze5-v2 at
         w_B = 1000: 2 of 12 multi-start plans crossed a wall)."""
+        from .problems.maze import resample
         from .problems.paths import shortest_path
 
         N, T = self.problem.n_steps, float(self.problem.config.horizon)
         x0, target = np.asarray(task.x0, float)[:2], np.asarray(task.target, float)[:2]
-        path = shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance)
-        cum = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
-        arc = np.linspace(0.0, cum[-1], N + 1)
-        states = np.stack([np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1])], 1)
+        states = resample(shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance), N)
         controls = np.diff(states, axis=0) / (T / N)
         return self._pack(states, controls, T)
 
