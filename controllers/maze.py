@@ -136,10 +136,10 @@ class MazeOpenLoop:
         self.planner, self.units = planner, units
         self.view = task_view or (lambda task: task)
 
-    def reset(self, task):
+    def reset(self, info):
         from nomj.sim.tracking import PlanTracker
 
-        self.task = task
+        task = self.task = getattr(info, "task", info)  # a TaskInfo, or a bare task
         self.path = self.planner(self.view(task))
         self.plan = _timed(to_target(self.path.states, task.target), self.path.source, self.units)
         self.tracker = PlanTracker(self.plan, self.units)
@@ -189,8 +189,8 @@ class MazeReplanner(MazeOpenLoop):
         r = ROBOT_RADIUS / self.units.length
         return not any(segment_hits_box(p, q, w.as_tuple(), eps=-r) for w in self.task.walls)
 
-    def reset(self, task):
-        self.task = task
+    def reset(self, info):
+        self.task = getattr(info, "task", info)  # a TaskInfo, or a bare task
         self.tracker, self.next_replan, self.crossings, self.replans, self.fallbacks = None, 0.0, 0, 0, 0
         self.kept, self._route = 0, None
 

@@ -233,8 +233,8 @@ class MPCController:
     #: is ~0.03 m); chosen on seeds 4000-4299 among gaps of 0.002, 0.007 and 0.017 (284, 286, 286 of 300)
     clearance_margin = 0.01
 
-    def reset(self, task) -> None:
-        self.task = task
+    def reset(self, info) -> None:
+        self.task = getattr(info, "task", info)  # a TaskInfo, or a bare task
         self.plan: Plan | None = None
         self.plan_t0 = 0.0
         self.tracker: PlanTracker | None = None

@@ -1,8 +1,12 @@
-"""Open-loop replay: plan once from the start state, then track that plan to its end."""
+"""Open-loop replay: plan once from the start state, then track that plan to its end.
+
+The plan is made at the first control step, from what the robot knows then: the known map and
+the pedestrians it senses at the start (under ``full`` sensing, all of them), never updated."""
 
 from __future__ import annotations
 
 from nomj.plan import Plan
+from nomj.problems.tasks import replace_validated
 from nomj.sim.episode import Action, Observation
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
@@ -37,13 +41,22 @@ class OpenLoop:
         self.plan: Plan | None = None
         self._new = False
 
-    def reset(self, task) -> None:
+    def reset(self, info) -> None:
+        self.task = getattr(info, "task", info)  # a TaskInfo, or a bare task
+        self.plan, self.tracker, self._new = self.fixed_plan, None, True
+
+    def _plan_now(self, obs: Observation) -> None:
+        task = self.task
+        if getattr(task, "bumps", None) is not None and obs.bumps and not task.bumps:
+            task = replace_validated(task, bumps=tuple(obs.bumps))  # those sensed at the start
         seen = self.task_view(task) if self.task_view else task
-        self.plan = self.fixed_plan if self.fixed_plan is not None else self.planner(seen)
-        self.tracker = PlanTracker(self.plan, self.units, self.gains)
-        self._new = True
+        self.plan = self.planner(seen)
 
     def act(self, obs: Observation) -> Action:
+        if self.tracker is None:
+            if self.plan is None:
+                self._plan_now(obs)
+            self.tracker = PlanTracker(self.plan, self.units, self.gains)
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
         return Action(

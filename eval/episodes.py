@@ -21,7 +21,6 @@ from .limits import time_limit
 
 # the episode API is importable from here: the spec and what derives from it live in .spec
 from .spec import (  # noqa: F401
-    CONTROLLERS,
     DEFAULT_FAMILY,
     FAULTS,
     MAIN_SEED,
@@ -34,7 +33,9 @@ from .spec import (  # noqa: F401
     is_maze,
     planner_family,
     planning_view,
+    resolve_controller,
     sample_task,
+    task_kinds,
 )
 
 
@@ -79,29 +80,30 @@ class Planners:
     fallback: object = None
 
 
-#: controller -> (its planner's kind, its safety layer's kind); None = ``spec.planner`` (open loop)
-PLANNER_KINDS = {
-    "open-loop": (None, None),
-    "no-mpc": ("operator", None),
-    "no-mpc+nlp": ("operator", "ipopt"),
-    "nlp-mpc": ("ipopt", None),
-}
-
-
-def planner_kinds(spec: EpisodeSpec) -> tuple[str, str | None]:
-    main, fallback = PLANNER_KINDS[spec.controller]
+def planner_kinds(spec: EpisodeSpec) -> tuple[str | None, str | None]:
+    """(the planner's kind, the safety layer's kind) of nomj's own controller of ``spec``;
+    (None, None) for a user's controller (it brings its own)."""
+    builtin = resolve_controller(spec.controller).builtin
+    if builtin is None:
+        return None, None
+    main, fallback = builtin.planners
     return main or spec.planner or "operator", fallback
 
 
 def companion_families(spec: EpisodeSpec) -> tuple[str, ...]:
     """The families whose shipped operators add candidates to NO-MPC's (:data:`PLANNER_COMPANIONS`)."""
-    if spec.controller not in ("no-mpc", "no-mpc+nlp") or not (spec.side_candidates and spec.companions):
+    if resolve_controller(spec.controller).name not in ("no-mpc", "no-mpc+nlp") or not (
+        spec.side_candidates and spec.companions
+    ):
         return ()
     return PLANNER_COMPANIONS.get(planner_family(spec), ())
 
 
-def make_planners(spec: EpisodeSpec) -> Planners:
+def make_planners(spec: EpisodeSpec) -> Planners | None:
+    """The planners of nomj's own controller of ``spec`` (None for a user's controller)."""
     main, fallback = planner_kinds(spec)
+    if main is None:
+        return None
     planner = make_planner(spec, main)
     companions = companion_families(spec)
     if companions:
@@ -129,7 +131,11 @@ def _json_seconds(x: float):
 
 
 def _mpc_options(spec: EpisodeSpec, units, view) -> dict:
-    memory = spec.pedestrian_memory if spec.pedestrian_memory >= 0 else DEFAULT_MEMORY_S.get(spec.controller, 0.0)
+    memory = (
+        spec.pedestrian_memory
+        if spec.pedestrian_memory >= 0
+        else DEFAULT_MEMORY_S.get(resolve_controller(spec.controller).name, 0.0)
+    )
     return dict(
         pedestrian_memory=memory,
         sensing_radius=spec.sensing_radius,
@@ -172,8 +178,9 @@ def _maze_replanner(p: Planners, spec, units, view):
     return MazeReplanner(p.main, units, spec.replan_every, view, fallback=p.fallback, keep_better=spec.keep_better)
 
 
-#: (maze family?, controller) -> the controller's builder; ``EpisodeSpec.validate`` admits no other pair
-CONTROLLER_BUILDERS = {
+#: (maze family?, nomj's controller) -> its builder; the registry
+#: (:data:`nomj.controllers.registry.BUILTINS`) says which families each runs
+_BUILDERS = {
     (False, "open-loop"): _open_loop,
     (False, "no-mpc"): _no_mpc,
     (False, "no-mpc+nlp"): _no_mpc,  # with the NLP as safety layer
@@ -185,11 +192,36 @@ CONTROLLER_BUILDERS = {
 
 
 def make_controller(spec: EpisodeSpec, units, planners: Planners | None = None):
-    """The controller of ``spec`` (prebuilt ``planners`` are reused, e.g. across a sweep's episodes)."""
+    """The controller of ``spec``: nomj's own (prebuilt ``planners`` are reused, e.g. across a
+    sweep's episodes) or a user's, built from its reference."""
+    resolved = resolve_controller(spec.controller)
+    if resolved.builtin is None:
+        return resolved.build()
     planners = planners or make_planners(spec)
     if spec.fault_injection in ("nan-plan", "solver-failure"):
         planners = Planners(FaultyPlanner(planners.main, spec.fault_injection), planners.fallback)
-    return CONTROLLER_BUILDERS[(is_maze(spec), spec.controller)](planners, spec, units, planning_view(spec))
+    return _BUILDERS[(is_maze(spec), resolved.name)](planners, spec, units, planning_view(spec))
+
+
+def task_info(spec: EpisodeSpec, task, units, max_time: float):
+    """What the controller of ``spec`` is told at reset (:class:`nomj.api.TaskInfo`): the known map,
+    start, target, limits; the pedestrians only under full sensing (the unicycle's bumps, the
+    problem's own obstacles, always)."""
+    from nomj.problems import resolve
+    from nomj.sim.interface import TaskInfo, known_task, robot_limits
+
+    return TaskInfo(
+        family=resolve(spec.family),
+        task=known_task(task, full=spec.sensing == "full"),
+        sensing="none" if is_maze(spec) else spec.sensing,
+        sensing_radius=spec.sensing_radius,
+        robot=robot_limits(),
+        units=units,
+        control_dt=spec.control_dt,
+        max_time=max_time,
+        goal_tolerance=spec.goal_tolerance,
+        seed=spec.seed,
+    )
 
 
 def make_sensor(spec: EpisodeSpec):
@@ -305,12 +337,14 @@ def run(
         spec.physics,
         config,
         sensor=sensor,
+        task_info=task_info(spec, task, units, max_time),
         pedestrian_motion=pedestrian_motion(task, units),
         progress=progress,
         disturbances=spec.disturbances,
     )
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
+    metrics["controller_identity"] = resolve_controller(spec.controller).identity()
     metrics["sensing"] = "none" if is_maze(spec) else spec.sensing
     metrics["reference_time_s"] = t_ref
     metrics["max_time_s"] = max_time
@@ -327,7 +361,7 @@ def run(
     run_dir = None
     if write:
         stamp = _dt.datetime.now().strftime("%Y%m%d-%H%M%S-%f")
-        run_dir = Path(out_root) / f"{problem.family_id}-{spec.controller}-s{spec.seed}-{stamp}"
+        run_dir = Path(out_root) / f"{problem.family_id}-{_slug(spec.controller)}-s{spec.seed}-{stamp}"
         resolved = {
             "episode": {
                 **dataclasses.asdict(spec),
@@ -346,6 +380,7 @@ def run(
                 k: metrics[k]
                 for k in (
                     "controller",
+                    "controller_identity",
                     "sensing",
                     "reference_time_s",
                     "max_time_s",
@@ -381,6 +416,15 @@ def run(
 
         write_json(run_dir / "metrics.json", metrics)
     return EpisodeRun(run_dir, metrics, result, task, spec)
+
+
+def _slug(name: str) -> str:
+    """A controller reference as a folder name (``examples/pursuit.py:Pursuit(speed=0.6)`` ->
+    ``pursuit.py-Pursuit-speed-0.6``)."""
+    import re
+
+    tail = name.replace("\\", "/").rsplit("/", 1)[-1]
+    return re.sub(r"[^A-Za-z0-9.+_-]+", "-", tail).strip("-")[:60] or "controller"
 
 
 def summary(run: EpisodeRun) -> str:

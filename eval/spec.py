@@ -16,7 +16,6 @@ from nomj.problems.delivery import SENSING_RADIUS
 from nomj.problems.tasks import DISC_FACTOR
 from nomj.sim.physics import Disturbances, PhysicsParams
 
-CONTROLLERS = ("open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc")
 #: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
 SENSORS = ("radius", "lidar", "full")
@@ -62,7 +61,11 @@ class EpisodeSpec:
         "delivery-onpath-v1 / delivery-v2 (w3 = 200, planner delivery-robot-v3), delivery-v1 (no room) or "
         "unicycle-v1",
     )
-    controller: str = documented("no-mpc", "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer) or nlp-mpc")
+    controller: str = documented(
+        "no-mpc",
+        "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer), nlp-mpc, a name an installed package "
+        "registers, or module:attr (a class or factory; parameters as module:attr(key=value, ...))",
+    )
     seed: int = documented(MAIN_SEED, "seed of the task (and of sensor/physics noise)")
     planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")
     checkpoint: str = documented("", "operator checkpoint (default: the shipped one of the planner family)")
@@ -200,12 +203,10 @@ class EpisodeSpec:
             raise ValueError(f"camera: must be 'top' or 'chase', got {self.camera!r}")
         if self.planner not in ("", "operator", "ipopt", "fatrop"):
             raise ValueError(f"planner: must be 'operator', 'ipopt' or 'fatrop', got {self.planner!r}")
-        if self.planner and self.controller != "open-loop":
+        if self.planner and parse_controller(self.controller)[0] != "open-loop":
             raise ValueError(f"planner: only the open-loop controller takes a planner; {self.controller} has its own")
         if self.checkpoint and not Path(self.checkpoint).is_file():
             raise ValueError(f"checkpoint: no such file {self.checkpoint!r}")
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"controller: unknown controller {self.controller!r}; valid: {', '.join(CONTROLLERS)}")
         if self.sensing not in SENSORS:
             raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
         from nomj.problems import resolve
@@ -213,19 +214,24 @@ class EpisodeSpec:
         fid = resolve(self.family)
         if fid not in PLANNER_FAMILY:
             raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
+        controller = resolve_controller(self.controller)
+        kinds = task_kinds(fid)
+        if not kinds & set(controller.tasks) and fid in MAZE_FAMILIES and "maze-free-start" in controller.tasks:
+            raise ValueError(
+                f"controller: {fid} runs open-loop (closed loop replans from the robot's position: the "
+                f"free-start families maze5-v2/v3), not {self.controller}"
+            )
+        from nomj.controllers.registry import check
+
+        check(controller, kinds, fid)
         if fid in MAZE_FAMILIES:
             from nomj.problems import make
-
-            allowed = ("open-loop", "no-mpc", "no-mpc+nlp") if make(fid).config.start == "free" else ("open-loop",)
-            if self.controller not in allowed:
-                raise ValueError(
-                    f"controller: {fid} runs {' or '.join(allowed)} (closed loop replans from the "
-                    f"robot's position: the free-start families maze5-v2/v3), not {self.controller}"
-                )
             from nomj.training import CHECKPOINT_DIR
 
+            main = controller.builtin.planners[0] if controller.builtin else None
             if (
-                self.planner in ("", "operator")
+                controller.builtin is not None
+                and (main or self.planner or "operator") == "operator"
                 and not self.checkpoint
                 and not (CHECKPOINT_DIR / f"{fid}.pt").is_file()
             ):
@@ -233,10 +239,6 @@ class EpisodeSpec:
                     f"family: no operator is shipped for {fid}; plan with --planner ipopt, give --checkpoint, "
                     f"or run the shipped maze operator's family, --family maze{make(fid).config.size}-v3"
                 )
-        if self.controller != "open-loop" and fid == "unicycle-v1":
-            raise ValueError(
-                f"controller: {self.controller} runs the free-time delivery tasks; use --family {DEFAULT_FAMILY}"
-            )
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
         if self.pedestrian_memory < 0 and self.pedestrian_memory != -1:
@@ -249,6 +251,31 @@ class EpisodeSpec:
             )
         if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
             raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
+
+
+def resolve_controller(ref: str):
+    """The registry's :class:`~nomj.controllers.registry.Resolved` of a controller reference."""
+    from nomj.controllers.registry import resolve
+
+    return resolve(ref)
+
+
+def parse_controller(ref: str):
+    from nomj.controllers.registry import parse
+
+    return parse(ref)
+
+
+def task_kinds(family: str) -> set[str]:
+    """The task kinds (:data:`nomj.controllers.registry.TASK_KINDS`) of a family's tasks."""
+    from nomj.problems import make, resolve
+
+    fid = resolve(family)
+    if fid in MAZE_FAMILIES:
+        return {"maze", "maze-free-start"} if make(fid).config.start == "free" else {"maze"}
+    if fid == "unicycle-v1":
+        return {"unicycle"}
+    return {"delivery"}
 
 
 def planner_family(spec: EpisodeSpec) -> str:
@@ -279,9 +306,11 @@ def planning_view(spec: EpisodeSpec):
         return lambda task: (
             replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
         )
+    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
+    if not hasattr(planner, "bump_height"):  # unicycle-v1: the bumps are the problem's own obstacles
+        return lambda task: task
     from nomj.sim.scene import robot_view
 
-    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
     return functools.partial(
         robot_view, pedestrian_height=planner.bump_height, pedestrian_margin=DISC_FACTOR * (planner.sigma - truth.sigma)
     )

@@ -136,12 +136,8 @@ def select_gl_backend(candidates=None) -> str:
         imported_with = getattr(gl_context, "_MUJOCO_GL", "")
         if imported_with in CANDIDATES + ("glfw", "glx"):
             return imported_with
-        if not chosen:
-            raise RenderBackendError(
-                "mujoco was imported before nomj chose a GL backend, with MUJOCO_GL unset (GLFW, which "
-                "needs a display). Set MUJOCO_GL=egl (or osmesa) before importing mujoco, or call "
-                "nomj.render.select_gl_backend() first."
-            )
+        if not chosen:  # mujoco bound GLFW (it needs a display): bind a headless backend instead
+            return _rebind_headless(candidates)
     if chosen:
         if chosen in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", chosen)
@@ -174,6 +170,37 @@ def select_gl_backend(candidates=None) -> str:
         if backend in INSTALL_HINTS:
             lines.append(f"    install: {INSTALL_HINTS[backend]}")
     lines.append("Set MUJOCO_GL to force a backend, or run without video (--no-video).")
+    raise RenderBackendError("\n".join(lines))
+
+
+def _rebind_headless(candidates=None) -> str:
+    """mujoco was imported with ``MUJOCO_GL`` unset, so its renderer would open a GLFW window: probe
+    the headless backends as :func:`select_gl_backend` does and bind the first that works as the
+    context class mujoco's ``Renderer`` creates (it looks ``gl_context.GLContext`` up per renderer).
+    PyOpenGL reads ``PYOPENGL_PLATFORM`` at its first import, so this works while nothing has imported
+    it yet; otherwise the message says to set ``MUJOCO_GL`` before importing mujoco."""
+    import importlib
+
+    from mujoco.rendering.classic import gl_context
+
+    if candidates is None:
+        env_list = os.environ.get("NOMJ_GL_CANDIDATES", "")
+        candidates = tuple(c.strip() for c in env_list.split(",") if c.strip()) or CANDIDATES
+    tried = []
+    for backend in candidates:
+        if "OpenGL" in sys.modules and os.environ.get("PYOPENGL_PLATFORM", "") != backend:
+            tried.append((backend, "PyOpenGL was already imported for another platform"))
+            continue
+        reason = probe_backend(backend)
+        if reason is None:
+            os.environ.update(_env_for(backend))
+            gl_context.GLContext = importlib.import_module(f"mujoco.{backend}").GLContext
+            gl_context._MUJOCO_GL = backend
+            return backend
+        tried.append((backend, reason))
+    lines = ["mujoco was imported before nomj chose a GL backend (MUJOCO_GL unset), and no headless backend binds:"]
+    lines += [f"  MUJOCO_GL={b}: {r}" for b, r in tried]
+    lines.append("Set MUJOCO_GL=egl (or osmesa) before importing mujoco, or run without video (--no-video).")
     raise RenderBackendError("\n".join(lines))
 
 

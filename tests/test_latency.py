@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import assert_float32_close
 
 
 def test_plan_latency_measures_every_cpu_path_and_the_nlp():
@@ -43,4 +44,4 @@ def test_the_numpy_replan_scores_what_the_traced_one_scores():
         finally:
             planner._fast = fast
         np.testing.assert_allclose(costs_np, costs_t, rtol=1e-4)
-        np.testing.assert_allclose(plan_np.states, plan_t.states, atol=1e-4)
+        assert_float32_close(plan_np.states, plan_t.states)

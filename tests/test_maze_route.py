@@ -4,6 +4,7 @@ that bends it, and the NLP that ignores it."""
 import numpy as np
 import pytest
 import torch
+from conftest import assert_float32_close
 
 from nomj.controllers.maze import wall_crossing
 from nomj.problems import make
@@ -127,9 +128,10 @@ def test_the_numpy_route_operator_matches_the_torch_one():
     assert isinstance(fast._fast, NumpyMazeRoute)
     for t in p.sample_tasks(3, seed=21):
         a, b = fast(t), eager(t)
-        # float32 both; the controls are state differences x N / T = x 500
-        np.testing.assert_allclose(a.states, b.states, atol=2e-6)
-        np.testing.assert_allclose(a.controls, b.controls, atol=1e-3)
+        # float32 both
+        assert_float32_close(a.states, b.states)
+        # the controls are state differences x N / T: their roundoff is the states' x 2 N / T
+        assert_float32_close(a.controls, b.controls, scale=2 * p.n_steps / a.horizon)
         assert np.abs(a.states - resample(p.route(t)[:, :2], p.n_steps)).max() > 1e-3  # bent
         assert np.std(np.hypot(*a.controls.T)) > 0.05  # and not at constant speed
 

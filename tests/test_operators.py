@@ -2,6 +2,7 @@
 
 import pytest
 import torch
+from conftest import assert_float32_close
 
 from nomj.operators import DeliveryOperator, MazeOperator, default_operator, featurize
 from nomj.problems import make
@@ -107,8 +108,6 @@ def test_every_parameter_gets_a_gradient(family):
 def test_compiled_planner_matches_the_eager_operator(architecture):
     import dataclasses
 
-    import numpy as np
-
     from nomj.planners import OperatorPlanner
 
     problem = make("delivery-robot-v2")
@@ -119,15 +118,15 @@ def test_compiled_planner_matches_the_eager_operator(architecture):
     for task in tasks + [dataclasses.replace(tasks[0], bumps=())]:
         a, b = fast(task), eager(task)
         counts.add(len(task.bumps))
-        np.testing.assert_allclose(a.controls, b.controls, rtol=0, atol=1e-5)
-        np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-5)
+        assert_float32_close(a.controls, b.controls)
+        assert_float32_close(a.states, b.states)
         assert a.horizon == pytest.approx(b.horizon, abs=1e-5)
     assert counts == {0, 1, 2}  # tasks are padded: one trace (or the numpy path) serves every obstacle count
     # deepsets: plain plans take the numpy fast path and trace nothing; attention: one trace
     assert (fast._fast is not None, len(fast._traced)) == ((True, 0) if architecture == "deepsets" else (False, 1))
     for task in tasks[:3]:  # the keep-better replan (numpy or traced) plans what the plain call plans
         plan, costs = fast.plan_and_score(task, [])
-        np.testing.assert_allclose(plan.controls, fast(task).controls, rtol=0, atol=1e-5)
+        assert_float32_close(plan.controls, fast(task).controls)
 
 
 def test_time_scaled_controls_retime_a_path_at_rest():
@@ -165,8 +164,8 @@ def test_plan_and_score_matches_the_plan_and_the_problem_cost():
         tail = shift_plan(prev, 0.04)
         plan, costs = planner.plan_and_score(task, [tail])
         ref = planner(task)
-        np.testing.assert_allclose(plan.controls, ref.controls, atol=1e-5)
-        np.testing.assert_allclose(plan.states, ref.states, atol=1e-4)
+        assert_float32_close(plan.controls, ref.controls)
+        assert_float32_close(plan.states, ref.states)
         np.testing.assert_allclose(costs, plan_costs(problem, task, [ref, tail]), rtol=1e-4)
     alone, (c,) = planner.plan_and_score(tasks[0], [])
     assert c == pytest.approx(plan_costs(problem, tasks[0], [alone])[0], rel=1e-4)

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import assert_float32_close
 
 from nomj.controllers.open_loop import OpenLoop
 from nomj.plan import Plan
@@ -298,7 +299,7 @@ def test_plan_and_score_returns_the_cheapest_candidate_under_the_true_view():
         best = plan.extra["candidate"]
         picked.add(best)
         assert c_plan == pytest.approx(min(costs), rel=1e-4) and costs[best] == pytest.approx(min(costs), rel=1e-4)
-        np.testing.assert_allclose(plan.controls, candidates[best].controls, atol=1e-5)
+        assert_float32_close(plan.controls, candidates[best].controls)
         assert c_tail == pytest.approx(plan_costs(problem, task, [tail])[0], rel=1e-4)
         assert c_plan <= costs[0] + 1e-6  # never worse than the single forward pass
     assert picked - {0}  # some task is planned better by a candidate than by its own view

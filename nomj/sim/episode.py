@@ -9,7 +9,7 @@ the clearance to every wall and pedestrian, and every new plan. The episode ends
 ``goal`` (within ``goal_tolerance`` of the target position, paper units), ``collision`` (a robot
 geom touches a wall or a pedestrian), ``left_arena`` (the robot's footprint left the unit square,
 the paper's domain, i.e. its centre is more than ``ROBOT_RADIUS`` outside: possible only in the
-families without a room), ``nan`` (non-finite state),
+families without a room; the paper's unicycle: it left the floor, :attr:`Scene.arena`), ``nan`` (non-finite state),
 ``fault`` (the controller raised; the message is kept), or ``timeout``. Nothing already recorded
 is lost on a fault.
 
@@ -31,11 +31,16 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from nomj.plan import Plan
-from nomj.problems.tasks import Bump, Wall, task_from_dict
+from nomj.problems.tasks import Bump, task_from_dict
 
+from .interface import Action, Observation, TaskInfo, known_task, robot_limits  # noqa: F401 (the loop's types)
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
+
+#: the fields of a sensor's detections record that a controller receives: measurements (the lidar's
+#: estimates, returns, hits); the record's attribution to true pedestrians (``visible``, ``states``,
+#: ``phantoms``) is for the record and the renderer only
+SENSOR_OUTPUT = ("estimates", "returns", "hits")
 
 
 @dataclass(frozen=True)
@@ -55,31 +60,6 @@ class EpisodeConfig:
                 "control_dt/max_time/goal_tolerance: must be > 0, got "
                 f"{self.control_dt}, {self.max_time}, {self.goal_tolerance}"
             )
-
-
-@dataclass
-class Observation:
-    """What a controller sees at a control step. Positions in paper units unless ``_si``."""
-
-    t: float
-    state: np.ndarray
-    state_si: np.ndarray
-    target: np.ndarray
-    walls: tuple[Wall, ...]
-    bumps: tuple[Bump, ...]
-    detections: dict = field(default_factory=dict)
-
-
-@dataclass
-class Action:
-    """A controller's answer: wheel speeds (rad/s, left/right) and its current plan."""
-
-    wheel_speeds: np.ndarray
-    plan: Plan | None = None
-    replanned: bool = False
-    info: dict = field(default_factory=dict)
-    #: saturate wheel speeds outside the actuator range (else such a command is a recorded fault)
-    clip: bool = False
 
 
 @dataclass
@@ -247,7 +227,7 @@ class Simulation:
         elif dist_goal <= config.goal_tolerance:
             self.termination = "goal"
         elif config.stop_on_collision and not (
-            -ROBOT_RADIUS <= xy[0] <= L + ROBOT_RADIUS and -ROBOT_RADIUS <= xy[1] <= L + ROBOT_RADIUS
+            scene.arena[0] <= xy[0] <= scene.arena[1] and scene.arena[0] <= xy[1] <= scene.arena[1]
         ):
             self.termination = "left_arena"
         elif t >= config.max_time:
@@ -266,6 +246,10 @@ class Simulation:
                     c = data.mocap_pos[scene.pedestrian_mocap[j], :2]
                     self.seen[j] = (float(t), math.hypot(xy[0] - c[0], xy[1] - c[1]))
             visible = self._disturb_detections(list(visible), record)
+        elif self._ped_rows and self.pedestrian_motion is not None:  # full information, where they are now
+            pos = data.mocap_pos[self._ped_rows, :2] / L
+            visible = tuple(dataclasses.replace(b, center=(float(p[0]), float(p[1]))) for b, p in zip(self.bumps, pos))
+            detections = {}
         else:
             visible, detections = self.bumps, {}
         record["detections"] = detections
@@ -277,7 +261,8 @@ class Simulation:
             target=self.target,
             walls=self.walls,
             bumps=tuple(visible),
-            detections=detections,
+            # what the sensor measured, not which true pedestrian it was (that is for the record)
+            detections={k: v for k, v in detections.items() if k in SENSOR_OUTPUT},
         )
         if dist.observation_delay:
             self._observations.append(obs)
@@ -478,12 +463,13 @@ def run_episode(
     pedestrian_motion=None,
     progress: bool = False,
     disturbances: Disturbances = CLEAN,
+    task_info=None,
 ) -> EpisodeResult:
     """Simulate one episode: a :class:`Simulation` driven by a controller.
 
     Args:
         scene: the compiled world (:func:`~nomj.sim.scene.build_scene`).
-        controller: an object with ``reset(task)`` and ``act(Observation) -> Action``.
+        controller: a :class:`nomj.api.Controller`: ``reset(TaskInfo)``, ``act(Observation) -> Action``.
         physics: the model's mismatch, applied to the model first.
         config: rates, limits, tolerances.
         sensor: optional ``sensor(scene, data, state_si) -> (visible bumps, detections dict)``;
@@ -491,6 +477,9 @@ def run_episode(
         pedestrian_motion: optional ``f(t) -> (n_ped, 2)`` SI positions of the mocap pedestrians.
         progress: show a progress bar over simulated time.
         disturbances: the loop's mismatch (delays, noise, dropout, pushes, patches).
+        task_info: what the controller is told at reset (:func:`nomj.eval.episodes.task_info`);
+            default: a :class:`nomj.api.TaskInfo` of the scene's task, its pedestrians only
+            without a sensor.
 
     Returns:
         The :class:`EpisodeResult`: metrics (with the plan-vs-physics gap), per-step records and
@@ -506,8 +495,21 @@ def run_episode(
         bar = tqdm(total=round(config.max_time, 2), unit="sim s", desc="episode", leave=False)
     wall_t0 = time.perf_counter()
     obs = sim.reset()
+    if task_info is None:
+        task_info = TaskInfo(
+            family="",
+            task=known_task(scene.task, full=sensor is None),
+            sensing=getattr(sensor, "kind", "full"),
+            sensing_radius=getattr(sensor, "radius", 0.0),
+            robot=robot_limits(),
+            units=scene.units,
+            control_dt=config.control_dt,
+            max_time=config.max_time,
+            goal_tolerance=config.goal_tolerance,
+            seed=config.seed,
+        )
     try:
-        controller.reset(scene.task)
+        controller.reset(task_info)
     except Exception as exc:  # noqa: BLE001 - a controller fault is a recorded outcome
         sim.end_with_fault(f"{type(exc).__name__}: {exc}")
         obs = None

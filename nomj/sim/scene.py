@@ -39,6 +39,8 @@ ROBOT_RADIUS = 0.18
 #: Wheel radius and half track of the robot, meters (``scenes/robot.xml``).
 WHEEL_RADIUS = 0.08
 HALF_TRACK = 0.17
+#: the wheel servos' command range, ±rad/s (``ctrlrange`` in ``scenes/robot.xml``; a test checks the two agree)
+WHEEL_SPEED_MAX = 40.0
 WALL_HEIGHT = 0.5
 PEDESTRIAN_HEIGHT = 1.7
 
@@ -91,9 +93,31 @@ class Scene:
         self.wall_boxes = np.array([w.as_tuple() for w in walls], dtype=float).reshape(-1, 4) * self.units.length
         #: the same boxes as tuples of floats (the per-step clearance loops over a handful of them)
         self.wall_box_tuples = tuple(tuple(float(v) for v in b) for b in self.wall_boxes)
+        #: (low, high), SI, of the square the robot's centre must stay in (else ``left_arena``): the unit
+        #: square grown by the robot's radius (its footprint still touches the paper's domain); for the
+        #: paper's unicycle, whose targets lie at the square's edge with any heading (its optima turn
+        #: outside the square: IPOPT's plan of seed 0 reaches x = 1.03), the floor the robot stands on
+        L = self.units.length
+        if isinstance(self.task, UnicycleTask):
+            m = floor_margin(self.task, self.options) * L
+            self.arena = (-m + ROBOT_RADIUS, L + m - ROBOT_RADIUS)
+        else:
+            self.arena = (-ROBOT_RADIUS, L + ROBOT_RADIUS)
 
     def geom_label(self, geom_id: int) -> str:
         return mujoco.mj_id2name(self.model, mujoco.mjtObj.mjOBJ_GEOM, geom_id) or str(geom_id)
+
+
+#: the paper's unicycle drives out of the unit square (module :class:`Scene` ``arena``): its floor
+#: extends this far (paper units) around the square, and the top camera frames all of it
+UNICYCLE_FLOOR_MARGIN = 0.25
+
+
+def floor_margin(task: Task, options: SceneOptions) -> float:
+    """How far (paper units) the floor extends beyond the unit square on each side."""
+    if isinstance(task, UnicycleTask):
+        return max(options.arena_margin, UNICYCLE_FLOOR_MARGIN)
+    return options.arena_margin
 
 
 def task_geometry(task: Task) -> tuple[tuple[Wall, ...], tuple[Bump, ...], np.ndarray, np.ndarray | None]:
@@ -154,10 +178,13 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     spec = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml"))
     L = units.length
     floor = spec.geom("floor")
-    half = 0.5 * L * (1 + 2 * options.arena_margin)
+    half = 0.5 * L * (1 + 2 * floor_margin(task, options))
     floor.pos = [0.5 * L, 0.5 * L, 0.0]
     floor.size = [half, half, 0.1]
-    spec.camera("top").pos = [0.5 * L, 0.5 * L, 1.35 * L]
+    # the room's families: 1.35 L frames the room with a little floor around it; a wider floor is
+    # framed whole (fovy 45 degrees: the camera's height is the half-extent / tan(22.5 degrees))
+    height = 1.35 * L if not isinstance(task, UnicycleTask) else 1.02 * half / np.tan(np.radians(22.5))
+    spec.camera("top").pos = [0.5 * L, 0.5 * L, height]
     walls, bumps, x0, _ = task_geometry(task)
 
     for i, w in enumerate(walls):

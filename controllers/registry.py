@@ -1,0 +1,280 @@
+"""The one controller registry: nomj's own controllers and a user's, found the same way.
+
+A controller reference (``EpisodeSpec.controller``) is one of
+
+* a registered name: nomj's own (:data:`BUILTINS`) or one an installed package declares in the
+  entry-point group ``nomj.controllers`` (``[project.entry-points."nomj.controllers"]
+  my-ctl = "my_pkg.ctl:MyController"`` in its ``pyproject.toml``);
+* ``module:attr`` — a class or factory in an importable module (the working directory is on the
+  path, as for ``python -m``) or ``path/to/file.py:attr``.
+
+Either may carry keyword parameters, ``name(key=value, ...)`` (Python literals; a bare word is a
+string), passed to the class or factory: ``examples.pursuit:PursuitController(speed=0.6)``.
+
+A controller's **identity** — its canonical name, parameters and version — is part of every
+sweep row's key (:func:`identity`): the ``version`` it declares (a class attribute or an attribute
+of the factory), else a hash of the source file that defines it, so a changed controller never
+resumes the rows of the old one. nomj's own controllers are hashed the same way.
+
+Each entry says which task kinds it runs (``delivery``, ``maze``, ``maze-free-start``, ``unicycle``;
+a user's controller may declare ``tasks``, default: all); :func:`check` refuses any other pair.
+"""
+
+from __future__ import annotations
+
+import ast
+import functools
+import hashlib
+import importlib
+import importlib.util
+import inspect
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ENTRY_POINT_GROUP = "nomj.controllers"
+#: the task kinds a controller can declare (``tasks``)
+TASK_KINDS = ("delivery", "maze", "maze-free-start", "unicycle")
+
+
+class ControllerError(ValueError):
+    """A controller reference that cannot be resolved, built or run on a family (names the field)."""
+
+
+@dataclass(frozen=True)
+class Builtin:
+    """One of nomj's own controllers.
+
+    Attributes:
+        name: the registered name.
+        description: one line for ``--help`` and the docs.
+        tasks: task kinds it runs.
+        planners: (its planner's kind, its safety layer's kind); ``None`` = ``EpisodeSpec.planner``.
+        module: the module whose source versions it (its identity's hash).
+    """
+
+    name: str
+    description: str
+    tasks: tuple[str, ...]
+    planners: tuple[str | None, str | None]
+    module: str
+
+
+BUILTINS: dict[str, Builtin] = {
+    b.name: b
+    for b in (
+        Builtin(
+            "open-loop",
+            "plan once at the start (the operator, or --planner ipopt/fatrop) and track the plan",
+            ("delivery", "maze", "unicycle"),
+            (None, None),
+            "nomj.controllers.open_loop",
+        ),
+        Builtin(
+            "no-mpc",
+            "the paper's NO-MPC: replan with the neural operator every 0.8 s and on detections",
+            ("delivery", "maze-free-start"),
+            ("operator", None),
+            "nomj.controllers.mpc",
+        ),
+        Builtin(
+            "no-mpc+nlp",
+            "NO-MPC with an NLP safety layer for plans that enter an obstacle",
+            ("delivery", "maze-free-start"),
+            ("operator", "ipopt"),
+            "nomj.controllers.mpc",
+        ),
+        Builtin(
+            "nlp-mpc",
+            "MPC with the casadi NLP (IPOPT, warm-started, cold-start recoveries) in the loop",
+            ("delivery",),
+            ("ipopt", None),
+            "nomj.controllers.mpc",
+        ),
+    )
+}
+
+
+@dataclass(frozen=True)
+class Resolved:
+    """A parsed and imported controller reference.
+
+    Attributes:
+        name: the canonical name (registered name or ``module:attr``).
+        params: keyword parameters (sorted by key).
+        builtin: the builtin entry, or None for a user's controller.
+        factory: the class or factory of a user's controller.
+        version: the declared version or a ``src-<hash>`` of its source.
+        tasks: task kinds it runs.
+    """
+
+    name: str
+    params: tuple = ()
+    builtin: Builtin | None = None
+    factory: Callable | None = field(default=None, compare=False)
+    version: str = ""
+    tasks: tuple[str, ...] = TASK_KINDS
+
+    @property
+    def canonical(self) -> str:
+        if not self.params:
+            return self.name
+        return f"{self.name}({', '.join(f'{k}={v!r}' for k, v in self.params)})"
+
+    def identity(self) -> dict:
+        """What a sweep row's key holds of the controller."""
+        return {"name": self.name, "params": {k: v for k, v in self.params}, "version": self.version}
+
+    def build(self):
+        """A new controller object of a user's reference (builtins are built by ``nomj.eval.episodes``)."""
+        try:
+            return self.factory(**dict(self.params))
+        except TypeError as exc:
+            raise ControllerError(f"controller: {self.canonical} could not be built: {exc}") from exc
+
+
+def parse(ref: str) -> tuple[str, tuple]:
+    """``"name(key=value, ...)"`` -> (name, sorted (key, value) pairs)."""
+    if not isinstance(ref, str) or not ref.strip():
+        raise ControllerError(f"controller: must be a name or module:attr, got {ref!r}")
+    ref = ref.strip()
+    if "(" not in ref:
+        return ref, ()
+    if not ref.endswith(")"):
+        raise ControllerError(f"controller: parameters go in parentheses at the end, name(key=value, ...); got {ref!r}")
+    name, args = ref[: ref.index("(")].strip(), ref[ref.index("(") :]
+    try:
+        call = ast.parse(f"_{args}", mode="eval").body
+    except SyntaxError as exc:
+        raise ControllerError(f"controller: cannot read the parameters of {ref!r} ({exc.msg})") from None
+    if not isinstance(call, ast.Call) or call.args:
+        raise ControllerError(f"controller: parameters must be key=value pairs, got {args!r}")
+    params = {}
+    for kw in call.keywords:
+        if kw.arg is None:
+            raise ControllerError(f"controller: parameters must be key=value pairs, got {args!r}")
+        if isinstance(kw.value, ast.Name):  # a bare word: a string
+            params[kw.arg] = kw.value.id
+            continue
+        try:
+            params[kw.arg] = ast.literal_eval(kw.value)
+        except ValueError:
+            raise ControllerError(
+                f"controller: parameter {kw.arg} of {name!r} must be a literal (number, string, bool, list), "
+                f"got {ast.unparse(kw.value)!r}"
+            ) from None
+    return name, tuple(sorted(params.items()))
+
+
+def _entry_points() -> dict:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def names() -> list[str]:
+    """Every registered name: nomj's own, then those of installed packages."""
+    return [*BUILTINS, *sorted(n for n in _entry_points() if n not in BUILTINS)]
+
+
+def _import_attr(name: str):
+    module_name, _, attr = name.partition(":")
+    if not module_name or not attr:
+        raise ControllerError(f"controller: {name!r} is not module:attr")
+    try:
+        if module_name.endswith(".py"):
+            path = Path(module_name).resolve()
+            if not path.is_file():
+                raise ControllerError(f"controller: no such file {module_name!r} (in {name!r})")
+            mod_name = "nomj_user_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
+            module = sys.modules.get(mod_name)
+            if module is None:
+                spec = importlib.util.spec_from_file_location(mod_name, path)
+                module = importlib.util.module_from_spec(spec)
+                sys.modules[mod_name] = module
+                try:
+                    spec.loader.exec_module(module)
+                except BaseException:
+                    del sys.modules[mod_name]
+                    raise
+        else:
+            if "" not in sys.path and os.getcwd() not in sys.path:  # as `python -m`: the working directory
+                sys.path.insert(0, os.getcwd())
+            module = importlib.import_module(module_name)
+    except ControllerError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any import failure is the reference's
+        raise ControllerError(
+            f"controller: cannot import {module_name!r} for {name!r} ({type(exc).__name__}: {exc})"
+        ) from None
+    obj = module
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise ControllerError(f"controller: module {module_name!r} has no attribute {attr!r}")
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise ControllerError(f"controller: {name!r} is not a class or factory (a {type(obj).__name__})")
+    return obj
+
+
+@functools.lru_cache(maxsize=64)
+def _source_hash(obj) -> str:
+    try:
+        src = Path(inspect.getsourcefile(obj)).read_bytes()
+    except (TypeError, OSError):
+        src = repr(obj).encode()
+    return "src-" + hashlib.sha256(src).hexdigest()[:12]
+
+
+def resolve(ref: str) -> Resolved:
+    """Parse and import a controller reference (module docstring); :class:`ControllerError` if it
+    cannot be, naming the reference and what is valid."""
+    name, params = parse(ref)
+    if name in BUILTINS:
+        b = BUILTINS[name]
+        if params:
+            raise ControllerError(
+                f"controller: {name} takes no parameters; its options are the episode spec's fields "
+                "(nomj episode --help)"
+            )
+        module = importlib.import_module(b.module)
+        return Resolved(name, (), b, None, _source_hash(module), b.tasks)
+    if ":" in name:
+        factory = _import_attr(name)
+    else:
+        eps = _entry_points()
+        if name not in eps:
+            raise ControllerError(
+                f"controller: unknown controller {name!r}; registered: {', '.join(names())}; "
+                "or give module:attr (a class or factory)"
+            )
+        try:
+            factory = eps[name].load()
+        except Exception as exc:  # noqa: BLE001
+            raise ControllerError(
+                f"controller: the entry point {name!r} ({eps[name].value}) failed to load ({type(exc).__name__}: {exc})"
+            ) from None
+    version = getattr(factory, "version", None)
+    if version is not None and not isinstance(version, (str, int)):
+        raise ControllerError(f"controller: {name}.version must be a string, got {version!r}")
+    tasks = tuple(getattr(factory, "tasks", TASK_KINDS))
+    unknown = sorted(set(tasks) - set(TASK_KINDS))
+    if unknown:
+        raise ControllerError(f"controller: {name}.tasks: unknown kind(s) {unknown}; valid: {', '.join(TASK_KINDS)}")
+    try:
+        inspect.signature(factory).bind(**dict(params))
+    except TypeError as exc:
+        raise ControllerError(f"controller: {name} does not take the parameters {dict(params)} ({exc})") from None
+    except ValueError:  # no signature (a builtin callable): checked when built
+        pass
+    return Resolved(name, params, None, factory, str(version) if version is not None else _source_hash(factory), tasks)
+
+
+def check(resolved: Resolved, kinds: set[str], family: str) -> None:
+    """Refuse a controller on a family whose task kinds it does not run."""
+    if not kinds & set(resolved.tasks):
+        raise ControllerError(
+            f"controller: {resolved.name} runs {', '.join(resolved.tasks)} tasks, not {family} ({', '.join(sorted(kinds))})"
+        )

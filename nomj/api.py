@@ -1,0 +1,103 @@
+"""The public controller API: what a controller receives, what it returns, and how nomj finds it.
+
+A controller is any object with two methods (:class:`Controller`)::
+
+    reset(info: TaskInfo) -> None       # once, before the first step
+    act(obs: Observation) -> Action     # every control period (EpisodeSpec.control_dt, 0.05 s)
+
+* :class:`TaskInfo` — what the robot is told before it moves: the family, the **known map** (the
+  walls), start and target, the robot's limits, the sensing, the time limit. Pedestrians are in it
+  only under ``full`` sensing (``info.pedestrians``); under ``radius`` and ``lidar`` sensing the
+  controller learns of them from observations alone. (The paper's unicycle family is the one
+  exception: its bumps are the problem's own obstacles, a part of the map.)
+* :class:`Observation` — per control step: time (s), the measured state (paper units and SI),
+  the target, the known walls, and the pedestrians **as sensed** (``bumps``: centre, σ, disc
+  radius ``bump.disc_radius``; radius sensing reports the true centres of those within range,
+  lidar reports estimates from clustered returns, full sensing all of them).
+* :class:`Action` — the two wheel speeds, rad/s (left, right), optionally the plan the controller
+  follows (drawn in videos, compared with the executed path) and whether it is new.
+
+Units: positions in paper units (the room is the unit square; 1 unit = ``units.length`` = 10 m),
+headings in rad, speeds ``v`` in paper units (1 = ``units.speed`` = 0.5 m/s), time in seconds in
+observations and paper time (1 = ``units.time`` = 20 s) inside plans. The ``_si`` fields are meters,
+rad and m/s.
+
+Controllers are found by name in one registry (:mod:`nomj.controllers.registry`): nomj's own
+(``open-loop``, ``no-mpc``, ``no-mpc+nlp``, ``nlp-mpc``), ``module:attr`` (a class or factory,
+parameters as ``module:attr(key=value, ...)``), or a name that an installed package registers in
+the entry-point group ``nomj.controllers``. A controller may declare ``version`` (a string: rows of
+a sweep are keyed by it; without one, by a hash of its module's source) and ``tasks`` (the task
+kinds it runs: ``delivery``, ``maze``, ``unicycle``; default all).
+
+A :class:`Planner` (``planner(task) -> Plan``, task = the robot's view: known walls, sensed
+pedestrians, the current state as ``x0``) runs inside nomj's own MPC and plan tracker with
+:func:`mpc` — as the neural operator does in NO-MPC.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+from nomj.plan import Plan
+from nomj.problems.tasks import Task
+
+# the types live with the step loop that makes and consumes them (nomj.sim.interface, which knows no
+# controllers); they are this API
+from nomj.sim.interface import Action, Observation, RobotLimits, TaskInfo, robot_limits  # noqa: E402, F401
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A closed-loop controller (module docstring)."""
+
+    def reset(self, info: TaskInfo) -> None: ...
+
+    def act(self, obs: Observation) -> Action: ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """``planner(task) -> Plan``: an open-loop plan for the robot's view of a task (paper units).
+
+    The view is a task of the planner family's type (``DeliveryTask``): ``x0`` the current state,
+    ``target``, the known walls grown by the robot's radius, the sensed pedestrians grown by the
+    planner family's margin. The plan's controls ``(φ̇, v̇)`` are piecewise constant on ``N`` steps
+    of ``horizon / N``; its ``states`` (``N + 1`` rows of ``(x, y, φ, v)``) are what the tracker follows.
+    """
+
+    def __call__(self, task: Task) -> Plan: ...
+
+
+def mpc(planner, problem=None, *, replan_every: float = 0.04, keep_better: bool = False, **options):
+    """nomj's receding-horizon controller (paper Algorithm ``mpc_inference``) around a user's planner.
+
+    Args:
+        planner: a :class:`Planner`; it may also take ``warm_start=`` (the previous plan, shifted).
+        problem: the planner family's problem (``nomj.problems.make("delivery-robot-v4")``), needed
+            only with ``keep_better`` (plans are compared by its cost J).
+        replan_every: paper time between replans (0.04 = 0.8 s).
+        keep_better: follow the cheaper of the new plan and the previous plan's tail.
+        **options: further options of :class:`nomj.controllers.mpc.MPCController`
+            (``pedestrian_memory``, ``replan_on_detection``, ``terminal_radius``, ``task_view``...).
+
+    Returns:
+        A :class:`Controller`. Its planner sees the known walls grown by the robot's radius and the
+        pedestrians as sensed (``task_view``: :func:`nomj.sim.scene.robot_view` by default).
+    """
+    from nomj.controllers.mpc import MPCController
+    from nomj.sim.scene import robot_view
+
+    if problem is not None and getattr(planner, "problem", None) is None:
+        planner = _WithProblem(planner, problem)
+    options.setdefault("task_view", robot_view)
+    return MPCController(planner, replan_every=replan_every, keep_better=keep_better, **options)
+
+
+@dataclass
+class _WithProblem:
+    planner: object
+    problem: object = field(default=None)
+
+    def __call__(self, task, *args, **kwargs):
+        return self.planner(task, *args, **kwargs)

@@ -1,0 +1,155 @@
+"""The types of the step loop's interface with a controller (the public API, :mod:`nomj.api`):
+what a controller is told at reset (:class:`TaskInfo`), sees each step (:class:`Observation`)
+and answers (:class:`Action`), and the robot's limits (:class:`RobotLimits`)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from nomj.plan import Plan
+from nomj.problems.tasks import Bump, Task, UnicycleTask, Wall
+from nomj.units import DEFAULT_UNITS, Units
+
+
+@dataclass(frozen=True)
+class RobotLimits:
+    """The wheeled robot of ``scenes/robot.xml`` (SI units).
+
+    Attributes:
+        radius_m: footprint radius (the chassis disc); contacts are counted on it.
+        wheel_radius_m: wheel radius.
+        half_track_m: half the distance between the wheels.
+        wheel_speed_max: the wheel servos' command range is ``[-wheel_speed_max, wheel_speed_max]``
+            rad/s (a command outside it is a fault unless ``Action.clip``).
+    """
+
+    radius_m: float
+    wheel_radius_m: float
+    half_track_m: float
+    wheel_speed_max: float
+
+    @property
+    def speed_max(self) -> float:
+        """Top forward speed, m/s (both wheels at ``wheel_speed_max``)."""
+        return self.wheel_speed_max * self.wheel_radius_m
+
+    @property
+    def turn_rate_max(self) -> float:
+        """Top turn rate on the spot, rad/s (wheels at ``±wheel_speed_max``)."""
+        return self.wheel_speed_max * self.wheel_radius_m / self.half_track_m
+
+    def wheel_speeds(self, v: float, omega: float) -> np.ndarray:
+        """(left, right) wheel speeds, rad/s, of forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s)."""
+        return np.array([v - omega * self.half_track_m, v + omega * self.half_track_m]) / self.wheel_radius_m
+
+
+def robot_limits() -> RobotLimits:
+    """The limits of nomj's robot (the scene's constants and its actuators' ``ctrlrange``)."""
+    from .scene import HALF_TRACK, ROBOT_RADIUS, WHEEL_RADIUS, WHEEL_SPEED_MAX
+
+    return RobotLimits(ROBOT_RADIUS, WHEEL_RADIUS, HALF_TRACK, WHEEL_SPEED_MAX)
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What a controller is told at ``reset``: the known map, start, target, limits, sensing.
+
+    Attributes:
+        family: the task family id (``delivery-onpath-v2``, ``maze5-v3``, ...).
+        task: the task as known before the robot moves, the same frozen type the planners take
+            (``DeliveryTask``, ``MazeTask``, ``UnicycleTask``): walls, ``x0``, ``target``, and as
+            ``bumps`` only the pedestrians the controller is told of (:attr:`pedestrians`).
+        sensing: ``radius``, ``lidar``, ``full`` (or ``none`` for mazes, which have no pedestrians).
+        sensing_radius: R, paper units (radius sensing: ``‖c − x‖∞ ≤ R``; the lidar's range).
+        robot: the robot's limits.
+        units: the paper-to-SI mapping.
+        control_dt: seconds between two ``act`` calls.
+        max_time: the episode's time limit, s.
+        goal_tolerance: success within this distance (paper units) of the target position.
+        seed: the episode's seed (a controller may seed its own randomness with it).
+    """
+
+    family: str
+    task: Task
+    sensing: str
+    sensing_radius: float
+    robot: RobotLimits
+    units: Units = DEFAULT_UNITS
+    control_dt: float = 0.05
+    max_time: float = 95.0
+    goal_tolerance: float = 0.03
+    seed: int = 0
+
+    @property
+    def walls(self) -> tuple[Wall, ...]:
+        """The known walls, paper units (a room's boundary walls included)."""
+        return tuple(getattr(self.task, "walls", ()))
+
+    @property
+    def x0(self) -> np.ndarray:
+        return np.asarray(self.task.x0, dtype=float)
+
+    @property
+    def target(self) -> np.ndarray:
+        return np.asarray(getattr(self.task, "target", np.zeros_like(self.x0)), dtype=float)
+
+    @property
+    def pedestrians(self) -> tuple[Bump, ...]:
+        """The pedestrians the controller is told of: all under ``full`` sensing, none otherwise."""
+        return tuple(getattr(self.task, "bumps", ()))
+
+
+@dataclass
+class Observation:
+    """What a controller sees at a control step (:mod:`nomj.api`). Paper units unless ``_si``.
+
+    Attributes:
+        t: simulated time, s (with an observation delay: the time now, the rest as measured earlier).
+        state: measured ``(x, y, φ, v)``, paper units (φ in rad, MuJoCo's yaw in [-π, π]).
+        state_si: the same in m, m, rad, m/s.
+        target: the target ``(x_T, y_T, φ_T, v_T)``, paper units.
+        walls: the known walls (axis-aligned boxes, paper units).
+        bumps: the pedestrians as sensed now (centre, σ; disc radius ``DISC_FACTOR·σ``): radius
+            sensing the true centres within range, lidar estimates of an assumed size, full
+            sensing all (with their velocities).
+        detections: the sensor's measurements (lidar: ``estimates`` in m, ``returns``, ``hits``).
+    """
+
+    t: float
+    state: np.ndarray
+    state_si: np.ndarray
+    target: np.ndarray
+    walls: tuple[Wall, ...]
+    bumps: tuple[Bump, ...]
+    detections: dict = field(default_factory=dict)
+
+
+@dataclass
+class Action:
+    """A controller's answer (:mod:`nomj.api`).
+
+    Attributes:
+        wheel_speeds: (left, right) wheel speed commands, rad/s, within ``±RobotLimits.wheel_speed_max``.
+        plan: the plan the controller follows (paper units; drawn in videos, compared with the path).
+        replanned: this step made a new plan (counted, timed as a replan).
+        info: JSON-able extras recorded with the step.
+        clip: saturate commands outside the servo range (else such a command is a recorded fault).
+    """
+
+    wheel_speeds: np.ndarray
+    plan: Plan | None = None
+    replanned: bool = False
+    info: dict = field(default_factory=dict)
+    #: saturate wheel speeds outside the actuator range (else such a command is a recorded fault)
+    clip: bool = False
+
+
+def known_task(task, full: bool):
+    """The task as a controller is told it at reset: without its pedestrians unless ``full``
+    (the paper's unicycle keeps its bumps: they are its map)."""
+    if full or isinstance(task, UnicycleTask) or not getattr(task, "bumps", ()):
+        return task
+    return dataclasses.replace(task, bumps=())
