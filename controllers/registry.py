@@ -130,9 +130,16 @@ class Resolved:
     def build(self):
         """A new controller object of a user's reference (builtins are built by ``nomj.eval.episodes``)."""
         try:
-            return self.factory(**dict(self.params))
+            obj = self.factory(**dict(self.params))
         except TypeError as exc:
             raise ControllerError(f"controller: {self.canonical} could not be built: {exc}") from exc
+        missing = [m for m in ("reset", "act") if not callable(getattr(obj, m, None))]
+        if missing:
+            raise ControllerError(
+                f"controller: {self.canonical} built a {type(obj).__name__} without {' and '.join(missing)}(); "
+                "a controller has reset(info) and act(observation) -> Action (nomj.api)"
+            )
+        return obj
 
 
 def parse(ref: str) -> tuple[str, tuple]:
@@ -168,6 +175,21 @@ def parse(ref: str) -> tuple[str, tuple]:
     return name, tuple(sorted(params.items()))
 
 
+def split(refs: str) -> list[str]:
+    """A comma-separated list of controller references (commas inside parentheses belong to a
+    reference's parameters): ``"no-mpc,m:C(a=1, b=2)"`` -> ``["no-mpc", "m:C(a=1, b=2)"]``."""
+    out, depth, cur = [], 0, ""
+    for ch in refs:
+        depth += (ch == "(") - (ch == ")")
+        if ch == "," and depth == 0:
+            out.append(cur.strip())
+            cur = ""
+        else:
+            cur += ch
+    out.append(cur.strip())
+    return [r for r in out if r]
+
+
 def _entry_points() -> dict:
     from importlib.metadata import entry_points
 
@@ -184,8 +206,10 @@ def _import_attr(name: str):
     if not module_name or not attr:
         raise ControllerError(f"controller: {name!r} is not module:attr")
     try:
+        # relative to the directory the user ran nomj in (a Ray worker runs elsewhere: NOMJ_WORKDIR)
+        base = os.environ.get("NOMJ_WORKDIR") or os.getcwd()
         if module_name.endswith(".py"):
-            path = Path(module_name).resolve()
+            path = (Path(base) / module_name).resolve()
             if not path.is_file():
                 raise ControllerError(f"controller: no such file {module_name!r} (in {name!r})")
             mod_name = "nomj_user_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
@@ -200,8 +224,8 @@ def _import_attr(name: str):
                     del sys.modules[mod_name]
                     raise
         else:
-            if "" not in sys.path and os.getcwd() not in sys.path:  # as `python -m`: the working directory
-                sys.path.insert(0, os.getcwd())
+            if base not in sys.path:  # as `python -m`: the working directory is importable
+                sys.path.insert(0, base)
             module = importlib.import_module(module_name)
     except ControllerError:
         raise

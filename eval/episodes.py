@@ -443,8 +443,13 @@ def summary(run: EpisodeRun) -> str:
         f"  min clearance {m['min_clearance_m']:.3f} m ({m['min_clearance_with']})"
         if m.get("min_clearance_m") is not None
         else "  min clearance: no obstacles",
-        f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50'] or 0:.3f} ms, "
-        f"p99 {m['replan_latency_ms_p99'] or 0:.3f} ms; real-time factor {m['real_time_factor']:.0f}x",
+        (
+            f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50']:.3f} ms, "
+            f"p99 {m['replan_latency_ms_p99']:.3f} ms"
+            if m["replans"]
+            else "  no plans (the controller reported none)"
+        )
+        + f"; real-time factor {m['real_time_factor']:.0f}x",
     ]
     if m.get("gap_max_m") is not None:
         lines.append(

@@ -41,7 +41,7 @@ from nomj.jsonio import dumps, write_json
 
 #: row fields that measure this machine, not the episode: excluded when rows are compared
 TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99")
-ROW_VERSION = 1
+ROW_VERSION = 2  # 2: the key holds the controller's identity
 BACKENDS = ("pool", "ray")
 
 _IN_WORKER = False
@@ -49,8 +49,20 @@ _PLANNERS: dict = {}
 
 
 def spec_key(spec) -> str:
-    """A stable hash of the full episode spec (and the row format's version)."""
-    payload = json.dumps({"row_version": ROW_VERSION, "spec": dataclasses.asdict(spec)}, sort_keys=True, default=str)
+    """A stable hash of everything that decides a row: the full episode spec, the controller's
+    identity (its canonical name, parameters and declared version or source hash:
+    :func:`nomj.controllers.registry.Resolved.identity`) and the row format's version."""
+    from .spec import resolve_controller
+
+    payload = json.dumps(
+        {
+            "row_version": ROW_VERSION,
+            "spec": dataclasses.asdict(spec),
+            "controller": resolve_controller(spec.controller).identity(),
+        },
+        sort_keys=True,
+        default=str,
+    )
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
@@ -68,9 +80,12 @@ class Job:
 
 # ---- what a worker runs ---------------------------------------------------------------------
 def _planners(spec):
-    """The planners of a spec's controller, built once per worker process and reused."""
+    """The planners of a spec's controller, built once per worker process and reused (None for a
+    user's controller)."""
     from .episodes import companion_families, make_planners, planner_family, planner_kinds
 
+    if planner_kinds(spec)[0] is None:
+        return None
     key = (planner_family(spec), spec.checkpoint, planner_kinds(spec), companion_families(spec))
     if key not in _PLANNERS:
         _PLANNERS[key] = make_planners(spec)
@@ -156,6 +171,7 @@ def _row_head(payload: dict) -> dict:
         "key": payload["key"],
         **payload.get("labels", {}),
         "controller": spec["controller"],
+        "controller_identity": payload.get("controller_identity"),
         "seed": spec["seed"],
         "family": spec["family"],
         "sensing": spec["sensing"],
@@ -403,7 +419,14 @@ class RayPool:
                 include_dashboard=False,
                 log_to_driver=False,
                 configure_logging=False,
-                runtime_env={"env_vars": {k: "1" for k in THREAD_ENV}},
+                # a user's controller (module:attr, file.py:attr) is found from the directory nomj runs in
+                runtime_env={
+                    "env_vars": {
+                        **{k: "1" for k in THREAD_ENV},
+                        "NOMJ_WORKDIR": os.getcwd(),
+                        "PYTHONPATH": os.pathsep.join(p for p in (os.getcwd(), os.environ.get("PYTHONPATH")) if p),
+                    }
+                },
                 **kw,
             )
         self.remote = ray.remote(num_cpus=1, max_retries=0)(_ray_task)
@@ -524,6 +547,12 @@ def run_sweep(
         raise ValueError(f"workers: must be >= 0, got {workers}")
     for job in jobs:
         job.spec.validate()
+    from .spec import resolve_controller
+
+    for ref in sorted({j.spec.controller for j in jobs}):  # a user's controller is built once here: errors now
+        resolved = resolve_controller(ref)
+        if resolved.builtin is None:
+            resolved.build()
     keys = [j.key for j in jobs]
     if len(set(keys)) != len(keys):
         raise ValueError("jobs: two jobs have the same spec (a sweep runs each episode once)")
@@ -559,6 +588,7 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
 
     from .episodes import planner_family, sample_task
     from .limits import ReferenceCache
+    from .spec import resolve_controller
 
     # reference times, once per task (the cache is keyed by task and planner config)
     t_ref: dict[str, float | None] = {}
@@ -603,6 +633,7 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
                 "spec": dataclasses.asdict(j.spec),
                 "labels": j.labels,
                 "key": j.key,
+                "controller_identity": resolve_controller(j.spec.controller).identity(),
                 "t_ref": t_ref.get(task_of.get(j.key)),
                 "video_root": str(video_root or out),
             }

@@ -296,7 +296,7 @@ def _cmd_eval_delivery(args) -> int:
 
         select_gl_backend()
     base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
-    controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
+    controllers = split_controllers(args.controller_list)
     out_dir = Path(args.out) if args.out else default_out_dir()
     try:
         report = evaluate(
@@ -306,6 +306,7 @@ def _cmd_eval_delivery(args) -> int:
             base=base,
             out_dir=out_dir,
             video=args.video,
+            progress=not args.quiet,
             **_sweep_options(args),
         )
     except KeyboardInterrupt:
@@ -339,7 +340,7 @@ def _cmd_stress(args) -> int:
     torch.set_num_threads(1)
     # everything is validated before any work starts: names, values, the folder
     base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=_STRESS_SKIP), video=False)
-    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    controllers = split_controllers(args.controllers)
     if args.preset and args.preset not in PRESETS:
         raise ValueError(f"preset: must be one of {', '.join(PRESETS)}, got {args.preset!r}")
     axes = parse_axes(args.axes)
@@ -483,7 +484,7 @@ def _cmd_eval_maze(args) -> int:
     from nomj.jsonio import write_json
 
     base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=("controller",)), video=False)
-    controllers = [c.strip() for c in args.controller_list.split(",") if c.strip()]
+    controllers = split_controllers(args.controller_list)
     for c in controllers:  # names checked before any work
         dataclasses.replace(base, controller=c)
     out_dir = (
@@ -492,7 +493,9 @@ def _cmd_eval_maze(args) -> int:
         else Path("runs") / "eval" / f"maze-{base.family}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
     )
     try:
-        report = evaluate(controllers, args.episodes, base.seed, base, out_dir, **_sweep_options(args))
+        report = evaluate(
+            controllers, args.episodes, base.seed, base, out_dir, progress=not args.quiet, **_sweep_options(args)
+        )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
     text = markdown(report)
@@ -531,6 +534,20 @@ def _sweep_options(args) -> dict:
     return dict(workers=args.workers, backend=args.backend, address=args.address, resume=args.resume)
 
 
+#: the controllers a --controller flag takes
+CONTROLLER_HELP = (
+    "open-loop, no-mpc, no-mpc+nlp, nlp-mpc, a name registered by an installed package (entry-point group "
+    "nomj.controllers), or module:attr / path/file.py:attr with parameters as 'module:attr(key=value, ...)' "
+    "(docs/controllers.md)"
+)
+
+
+def split_controllers(refs: str) -> list[str]:
+    from nomj.controllers.registry import split
+
+    return split(refs)
+
+
 def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help, out):
     """An ``nomj eval`` subcommand: seeded episodes per controller as a sweep, the spec's flags."""
     from nomj.eval.episodes import EpisodeSpec
@@ -541,6 +558,7 @@ def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help
     )
     p.add_argument("--controller", dest="controller_list", default=controllers, help=controllers_help)
     p.add_argument("--out", default=None, help=f"output folder (default {out})")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     _add_sweep_args(p)
     add_dataclass_args(p, EpisodeSpec, skip=("controller",))
     p.set_defaults(video=False)
@@ -676,7 +694,7 @@ def build_parser() -> argparse.ArgumentParser:
         100,
         "episodes",
         "no-mpc,nlp-mpc",
-        "comma-separated controllers (no-mpc, nlp-mpc, open-loop)",
+        "comma-separated controllers: " + CONTROLLER_HELP,
         "runs/eval/delivery-<time>",
     )
     p.add_argument("--threads", type=_int_in(1, 512), default=1, help="torch threads (default 1)")
@@ -695,7 +713,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--controllers",
         default="no-mpc,open-loop",
         help="comma-separated controllers run on the same (task, physics, seed) (default: no-mpc,open-loop; "
-        "nlp-mpc takes ~1 min an episode)",
+        "nlp-mpc takes ~1 min an episode): " + CONTROLLER_HELP,
     )
     p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per setting, from --seed (default 30)")
     p.add_argument("--out", default=None, help="sweep folder (default runs/stress/<name>-<time>)")
@@ -726,7 +744,8 @@ def build_parser() -> argparse.ArgumentParser:
         50,
         "mazes",
         "open-loop,no-mpc",
-        "comma-separated: open-loop (plan once), no-mpc (replan from the robot's position)",
+        "comma-separated: open-loop (plan once), no-mpc (replan from the robot's position), no-mpc+nlp "
+        "(with the NLP for plans that cross a wall), or a user's module:attr",
         "runs/eval/maze-FAMILY-<time>",
     )
     for action in p._actions:
