@@ -68,6 +68,33 @@ def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, 
     return default_time_limit(problem), t_ref
 
 
+def score(success: bool, time_to_goal_s: float | None, t_ref: float | None) -> float | None:
+    """``T*/T`` on success, 0 on failure; None (shown "-") without T*, e.g. under a fixed
+    ``--max-time``. One definition for the sweeps' rows and the Gym env's ``info``."""
+    if not t_ref:
+        return None
+    if success and time_to_goal_s:
+        return t_ref / time_to_goal_s
+    return 0.0
+
+
+def cached_time_limit(spec, problem, task) -> tuple[float, float | None]:
+    """:func:`time_limit` with T* read from (and written to) the :class:`ReferenceCache` of the
+    sweeps: the Gym env's resets of seeds a sweep has solved cost nothing."""
+    if spec.max_time or not problem.free_time:
+        return time_limit(spec, problem, task)
+    from nomj.problems import make
+
+    cache = ReferenceCache(make(planner_family(spec)))
+    key = cache.key(task, spec.seed)
+    if key in cache.table:
+        return time_limit(spec, problem, task, cache.table[key])
+    max_time, t_ref = time_limit(spec, problem, task)
+    cache.table[key] = t_ref
+    cache.save()
+    return max_time, t_ref
+
+
 class ReferenceCache:
     """``T*`` per (task, seed, planner config), kept in ``$NOMJ_CACHE/reference_times.json``
     (``NOMJ_CACHE`` defaults to ``runs/cache``): the

@@ -114,15 +114,11 @@ def episode_row(payload: dict) -> dict:
         return fault_row(
             payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}", time.perf_counter() - t0
         )
+    from .limits import score as episode_score
+
     m = ep.metrics
     t_ref = m.get("reference_time_s")
-    # T*/T on success, 0 on failure; unknown (None, shown "-") without T*, e.g. under a fixed --max-time
-    if not t_ref:
-        score = None
-    elif m["success"] and m["time_to_goal_s"]:
-        score = t_ref / m["time_to_goal_s"]
-    else:
-        score = 0.0
+    score = episode_score(m["success"], m["time_to_goal_s"], t_ref)
     row = _row_head(payload)
     row.update(
         {

@@ -1,56 +1,71 @@
 """Gymnasium API: the MuJoCo delivery task with distance-limited sensing, on nomj's one step loop.
 
-Three ids: ``nomj/Delivery-v1`` (the ``delivery-v1`` family: Appendix D's walls, no room, the
-paper's pedestrian placement), ``nomj/Delivery-v2`` (``delivery-onpath-v1``: the room, one or
-two pedestrians on the way) and ``nomj/Delivery-v3`` (``delivery-onpath-v2``: the same tasks,
-the cost with w3 = 1000 and its planner ``delivery-robot-v4``). Use
-``gymnasium.make("nomj.envs:nomj/Delivery-v3")`` (gymnasium imports this module, which
-registers the ids), or ``import nomj.envs`` first.
+Ids (``gymnasium.make("nomj.envs:ID")``, or ``import nomj.envs`` first):
+
+=====================  ====================  ===============================================
+id                     family (default)      interface
+=====================  ====================  ===============================================
+``nomj/Delivery-v4``   delivery-onpath-v2    ``Dict`` observation, wheel-speed actions
+``nomj/Delivery-v3``   delivery-onpath-v2    ``Box`` observation, ``(u, a)`` actions
+``nomj/Delivery-v2``   delivery-onpath-v1    as v3
+``nomj/Delivery-v1``   delivery-v1           as v3 (the paper's open floor)
+=====================  ====================  ===============================================
 
 The scenario is an :class:`~nomj.eval.episodes.EpisodeSpec`, the same spec as ``nomj episode``
-and ``nomj stress``: ``gymnasium.make(id, spec=...)`` or keyword overrides of its fields
-(``sensing="lidar"``, ``physics=PhysicsParams(floor_friction=0.5)``,
-``disturbances=Disturbances(observation_delay=2)``, ``pedestrian_speed=0.05`` ...). Physics,
-disturbances, sensing and terminations are those of :class:`~nomj.sim.episode.Simulation`, the
-loop that ``run_episode`` drives.
+and ``nomj eval``: ``gymnasium.make(id, spec=EpisodeSpec(...))`` or keyword overrides of its
+fields (``sensing="lidar"``, ``pedestrian_speed=0.25``, ``physics=PhysicsParams(floor_friction=0.5)``,
+``disturbances=Disturbances(observation_delay=2)``, ``max_time=60`` ...). The id's family is a
+default only: a spec's family wins, and a spec together with a different ``family=`` is refused.
+Physics, disturbances, sensing, terminations and the **time limit** are those of ``nomj eval``
+(``max(95 s, 1.5 T* + 20 s)``, T* the full-information NLP's optimum, unless ``max_time`` is set;
+T* is cached in ``$NOMJ_CACHE``), so one controller gives the same episode here and there.
 
-* ``reset(seed=s)`` samples the task of seed s (without a seed: one drawn from the env's RNG),
-  builds the MuJoCo world, applies the physics and places the robot at the start.
-* ``step(action)``: ``action = (u, a)``, the unicycle's steering rate and acceleration in paper
-  units. The commanded speed integrates ``a``; ``(v, u)`` become wheel speeds by the
-  differential-drive inverse kinematics; the loop advances one control period (0.05 s).
-* observation: a ``Box`` of float32, ``8 + 3·max_bumps`` entries with finite bounds (values are
-  clipped into them; headings wrapped to [-π, π]):
+* ``reset(seed=s)`` samples the task of seed s (an ``int`` ≥ 0; without one, a seed drawn from the
+  env's RNG). ``info["task_info"]`` is the :class:`nomj.api.TaskInfo` a controller gets at reset.
+* ``step(action)``:
 
-  ======  ==================  =============  ==================================================
-  index   entry               bounds         meaning
-  ======  ==================  =============  ==================================================
-  0, 1    x, y                [-0.5, 1.5]    measured robot position, paper units (the room is
-                                             the unit square); state noise and observation delay
-                                             of the scenario apply
-  2       φ                   [-π, π]        measured heading
-  3       v                   [-V, V]        measured forward speed, paper units (V = 6.4, the
-                                             wheels' top speed, 3.2 m/s)
-  4–7     target x, y, φ, v   as 0–3         the target pose
-  8+3k    c_x, c_y of slot k  [-0.5, 1.5]    a detected pedestrian: a detection takes the slot
-                                             of the track it continues (within 1 m of its last
-                                             position) or the first free one; a slot keeps its
-                                             last position out of sight, zero until first seen
-  10+3k   visible             [0, 1]         1 while slot k's pedestrian is detected
-  ======  ==================  =============  ==================================================
-* reward: the negative increment of the planner family's delivery cost on the robot's view of
-  the task (``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode ends), so that
-  the return of an episode is ``-J``.
-* ``terminated`` at the target (``info["success"] = True``), on a collision, on leaving the room
-  or on a non-finite state; ``truncated`` at the time limit (``spec.max_time``, 90 s when 0: the
-  env solves no reference NLP). ``step`` after either raises until ``reset``; a non-finite or
-  misshapen action raises ``ValueError``; wheel speeds saturate at the servo range.
+  - v4 (``action="wheels"``): the two wheel speeds, rad/s, in ``±RobotLimits.wheel_speed_max``
+    (40 rad/s, the servos' range) — exactly a controller's :class:`nomj.api.Action`;
+  - v1–v3 (``action="unicycle"``): ``(u, a)``, the unicycle's steering rate and acceleration in
+    paper units, bounded by what the robot can do (turn rate 18.8 rad/s, acceleration 12.7 m/s²:
+    :class:`~nomj.api.RobotLimits`); the commanded speed integrates ``a`` and the differential-drive
+    inverse kinematics turns ``(v, u)`` into wheel speeds.
+
+  ``info["observation"]`` is the :class:`nomj.api.Observation` a controller would get, so a
+  controller runs through the env as ``ctrl.act(info["observation"]).wheel_speeds``.
+* observation, v4: a ``Dict`` (paper units, float64):
+
+  ================== =============== ==================================================
+  key                shape           meaning
+  ================== =============== ==================================================
+  ``t``              (1,)            simulated time, s
+  ``state``          (4,)            measured (x, y, φ, v); noise and delay of the scenario apply
+  ``target``         (4,)            the target pose
+  ``walls``          (W, 4)          the known walls ``[x_left, x_right, y_bottom, y_top]``
+  ``wall_mask``      (W,)            1 for a wall, 0 for padding
+  ``pedestrians``    (P, 3)          sensed pedestrians ``[c_x, c_y, disc radius]`` (nearest first)
+  ``pedestrian_mask`` (P,)           1 for a sensed pedestrian, 0 for padding
+  ================== =============== ==================================================
+
+  ``W`` = :data:`MAX_WALLS`, ``P`` = :data:`MAX_SENSED` (more sensed pedestrians than that: the
+  nearest ``P``; ``info["dropped_pedestrians"]`` counts the rest).
+* observation, v1–v3: the ``Box`` of before (``8 + 3·max_bumps`` entries: state, target, and per
+  pedestrian slot ``c_x, c_y, visible``).
+* reward: the negative increment of the planner family's delivery cost on the robot's view of the
+  task (``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode ends), so that the
+  return of an episode is ``-J``.
+* ``terminated`` at the target, on a collision, on leaving the room, a fault or a non-finite state;
+  ``truncated`` at the time limit. The last ``info["episode"]`` holds the metrics ``nomj eval``
+  reports (success, termination, time to goal, T*, score, path length, min clearance, interaction,
+  first detection, ...). ``step`` after the end raises until ``reset``; a non-finite or misshapen
+  action raises ``ValueError``; wheel speeds saturate at the servo range.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 import gymnasium as gym
 import numpy as np
@@ -58,12 +73,16 @@ import torch
 from gymnasium import spaces
 
 ENV_IDS = {
-    "nomj/Delivery-v1": "delivery-v1",
-    "nomj/Delivery-v2": "delivery-onpath-v1",
-    "nomj/Delivery-v3": "delivery-onpath-v2",
+    "nomj/Delivery-v1": ("delivery-v1", "unicycle"),
+    "nomj/Delivery-v2": ("delivery-onpath-v1", "unicycle"),
+    "nomj/Delivery-v3": ("delivery-onpath-v2", "unicycle"),
+    "nomj/Delivery-v4": ("delivery-onpath-v2", "wheels"),
 }
-ENV_ID = "nomj/Delivery-v1"
+ENV_ID = "nomj/Delivery-v4"
 V_MAX = 6.4  # paper units: 40 rad/s x 0.08 m = 3.2 m/s
+#: v4 observation: padded rows of walls and of sensed pedestrians
+MAX_WALLS, MAX_SENSED = 16, 16
+ACTIONS = ("wheels", "unicycle")
 
 
 class DeliveryEnv(gym.Env):
@@ -72,48 +91,92 @@ class DeliveryEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(
-        self, spec=None, u_max: float = 10.0, a_max: float = 10.0, render_mode: str | None = None, **overrides
+        self,
+        spec=None,
+        render_mode: str | None = None,
+        action: str = "wheels",
+        u_max: float | None = None,
+        a_max: float | None = None,
+        default_family: str = "delivery-onpath-v2",
+        **overrides,
     ):
+        from nomj.api import robot_limits
         from nomj.eval.episodes import EpisodeSpec, planner_family
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
-        for name, v in (("u_max", u_max), ("a_max", a_max)):
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if action not in ACTIONS:
+            raise ValueError(f"action: must be one of {', '.join(ACTIONS)}, got {action!r}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
+        self.units, self.robot = DEFAULT_UNITS, robot_limits()
+        # the robot's own limits, in paper units: turn rate x time, acceleration x time² / length
+        u_top = self.robot.turn_rate_max * self.units.time
+        a_top = self.robot.accel_max * self.units.time**2 / self.units.length
+        u_max = u_top if u_max is None else u_max
+        a_max = a_top if a_max is None else a_max
+        for name, v in (("u_max", u_max), ("a_max", a_max)):
+            if isinstance(v, bool) or not (isinstance(v, numbers.Real) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if isinstance(spec, dict):
+            spec = EpisodeSpec.from_dict({"video": False, **spec})
         if spec is None:
-            spec = EpisodeSpec(**{"family": "delivery-v1", "video": False, **overrides})
-        elif isinstance(spec, dict):
-            spec = EpisodeSpec.from_dict({**spec, **overrides})
-        elif overrides:
-            spec = dataclasses.replace(spec, **overrides)
+            spec = EpisodeSpec(**{"family": default_family, "video": False, **overrides})
+        else:
+            if not isinstance(spec, EpisodeSpec):
+                raise ValueError(f"spec: must be an EpisodeSpec or a dict, got {type(spec).__name__}")
+            if "family" in overrides and overrides["family"] != spec.family:
+                raise ValueError(
+                    f"family: the spec says {spec.family!r} and family= says {overrides['family']!r}; give one"
+                )
+            spec = dataclasses.replace(spec, **overrides) if overrides else spec
         spec.validate()
         self.scenario = spec
         self.problem = make(spec.family)
         if not self.problem.free_time:
             raise ValueError(f"family: the env runs the free-time delivery families, not {spec.family!r}")
         self.cost_problem = make(planner_family(spec))
-        self.units = DEFAULT_UNITS
-        self.max_time = spec.max_time or 90.0
+        self.action_type = action
         self.render_mode = render_mode
         self.max_bumps = self.problem.config.max_bumps
-        self.action_space = spaces.Box(np.array([-u_max, -a_max], np.float32), np.array([u_max, a_max], np.float32))
-        pose_lo, pose_hi = [-0.5, -0.5, -math.pi, -V_MAX], [1.5, 1.5, math.pi, V_MAX]
-        low = np.array(pose_lo * 2 + [-0.5, -0.5, 0.0] * self.max_bumps, np.float32)
-        high = np.array(pose_hi * 2 + [1.5, 1.5, 1.0] * self.max_bumps, np.float32)
-        self.observation_space = spaces.Box(low, high, dtype=np.float32)
+        if action == "wheels":
+            w = self.robot.wheel_speed_max
+            self.action_space = spaces.Box(-w, w, (2,), np.float64)
+        else:
+            self.action_space = spaces.Box(np.array([-u_max, -a_max]), np.array([u_max, a_max]), dtype=np.float64)
+        if action == "wheels":
+            box = lambda shape, lo=-np.inf, hi=np.inf: spaces.Box(lo, hi, shape, np.float64)  # noqa: E731
+            self.observation_space = spaces.Dict(
+                {
+                    "t": box((1,), 0.0),
+                    "state": box((4,)),
+                    "target": box((4,)),
+                    "walls": box((MAX_WALLS, 4)),
+                    "wall_mask": box((MAX_WALLS,), 0.0, 1.0),
+                    "pedestrians": box((MAX_SENSED, 3)),
+                    "pedestrian_mask": box((MAX_SENSED,), 0.0, 1.0),
+                }
+            )
+        else:
+            pose_lo, pose_hi = [-0.5, -0.5, -math.pi, -V_MAX], [1.5, 1.5, math.pi, V_MAX]
+            low = np.array(pose_lo * 2 + [-0.5, -0.5, 0.0] * self.max_bumps, np.float32)
+            high = np.array(pose_hi * 2 + [1.5, 1.5, 1.0] * self.max_bumps, np.float32)
+            self.observation_space = spaces.Box(low, high, dtype=np.float32)
         self._renderer = None
         self.scene = None
 
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        super().reset(seed=seed)
-        from nomj.eval.episodes import make_sensor, pedestrian_motion, planning_view, sample_task
+        from nomj.eval.episodes import make_sensor, pedestrian_motion, planning_view, sample_task, task_info
+        from nomj.eval.limits import cached_time_limit
         from nomj.sim.episode import EpisodeConfig, Simulation
         from nomj.sim.scene import SceneOptions, build_scene
 
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
+            raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
+        if options:
+            raise ValueError(f"options: the env takes none, got {sorted(options)}")
+        super().reset(seed=None if seed is None else int(seed))
         spec = self.scenario
         task_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         spec = dataclasses.replace(spec, seed=task_seed)
@@ -128,6 +191,7 @@ class DeliveryEnv(gym.Env):
             lidar_range=spec.sensing_radius * self.units.length,
         )
         self.scene = build_scene(self.task, self.units, options_)
+        self.max_time, self.t_ref = cached_time_limit(spec, self.problem, self.task)
         config = EpisodeConfig(
             control_dt=spec.control_dt, max_time=self.max_time, goal_tolerance=spec.goal_tolerance, seed=task_seed
         )
@@ -144,12 +208,17 @@ class DeliveryEnv(gym.Env):
         self._state = np.asarray(self.task.x0, dtype=float)  # until the first observation
         self._obs = self.sim.reset()
         self._done = False
-        return self._observe(), self._info()
+        info = self._info()
+        info["task_info"] = task_info(spec, self.task, self.units, self.max_time)
+        return self._observe(), info
 
     def _observe(self):
         obs = self._obs
         if obs is not None:
             self._state = np.asarray(obs.state, dtype=float)
+        if self.action_type == "wheels":
+            return self._observe_dict(obs)
+        if obs is not None:
             self.slots[:, 2] = 0.0
             for b in obs.bumps:
                 c = np.asarray(b.center, dtype=float)
@@ -167,44 +236,97 @@ class DeliveryEnv(gym.Env):
         out[[2, 6]] = (out[[2, 6]] + math.pi) % (2 * math.pi) - math.pi
         return np.clip(out, self.observation_space.low, self.observation_space.high).astype(np.float32)
 
+    def _observe_dict(self, obs):
+        walls = np.zeros((MAX_WALLS, 4))
+        wall_mask = np.zeros(MAX_WALLS)
+        for i, w in enumerate(self.task.walls[:MAX_WALLS]):
+            walls[i], wall_mask[i] = w.as_tuple(), 1.0
+        peds = np.zeros((MAX_SENSED, 3))
+        ped_mask = np.zeros(MAX_SENSED)
+        self._dropped = 0
+        if obs is not None:
+            x = np.asarray(obs.state[:2])
+            sensed = sorted(obs.bumps, key=lambda b: float(np.hypot(*(np.asarray(b.center) - x))))
+            self._dropped = max(0, len(sensed) - MAX_SENSED)
+            for k, b in enumerate(sensed[:MAX_SENSED]):
+                peds[k], ped_mask[k] = (b.center[0], b.center[1], b.disc_radius), 1.0
+        return {
+            "t": np.array([float(self.sim.data.time)]),
+            "state": np.array(self._state, dtype=float),
+            "target": np.asarray(self.task.target, dtype=float),
+            "walls": walls,
+            "wall_mask": wall_mask,
+            "pedestrians": peds,
+            "pedestrian_mask": ped_mask,
+        }
+
     def _info(self):
         s = self._state  # the last observed state (set by every _observe)
-        return {
+        info = {
             "success": self.sim.termination == "goal",
             "termination": self.sim.termination,
             "collision_with": self.sim.collision_with,
             "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),
             "time": float(self.sim.data.time),
+            "observation": self._obs,
         }
+        if getattr(self, "_dropped", 0):
+            info["dropped_pedestrians"] = self._dropped
+        return info
 
     def step(self, action):
+        from nomj.eval.limits import score
         from nomj.problems.ops import TorchOps
         from nomj.sim.tracking import diff_drive_ik
 
         if self.scene is None or getattr(self, "_done", True):
             raise RuntimeError("step: the episode has ended (or was never started); call reset() first")
-        a = np.asarray(action, dtype=float)
+        try:
+            a = np.asarray(action, dtype=float)
+        except (TypeError, ValueError):
+            a = np.full(1, np.nan)
+        what = "wheel speeds, rad/s" if self.action_type == "wheels" else "steering rate, acceleration"
         if a.shape != (2,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action: must be 2 finite numbers (steering rate, acceleration), got {action!r}")
+            raise ValueError(f"action: must be 2 finite numbers ({what}), got {action!r}")
         a = np.clip(a, self.action_space.low, self.action_space.high)
         dt_paper = float(self.units.to_paper_time(self.sim.control_dt))
-        self.v_cmd = float(np.clip(self.v_cmd + a[1] * dt_paper, -V_MAX, V_MAX))
-        wheels = diff_drive_ik(self.v_cmd * self.units.speed, a[0] / self.units.time)
         x_before = torch.as_tensor(np.asarray(self._state)[None, None], dtype=torch.float64)
+        if self.action_type == "wheels":
+            wheels = a
+            r, h = self.robot.wheel_radius_m, self.robot.half_track_m
+            v = 0.5 * r * (a[0] + a[1]) / self.units.speed  # paper units
+            u = (r * (a[1] - a[0]) / (2 * h)) * self.units.time
+            acc = (v - self.v_cmd) / dt_paper
+            self.v_cmd = v
+            effort = u * u + acc * acc
+        else:
+            self.v_cmd = float(np.clip(self.v_cmd + a[1] * dt_paper, -V_MAX, V_MAX))
+            wheels = diff_drive_ik(self.v_cmd * self.units.speed, a[0] / self.units.time)
+            effort = float(a @ a)
         self._obs = self.sim.step(wheels, clip=True)
         obs = self._observe()
         c = self.cost_problem.config
-        B = float(self.cost_problem.barrier(0.0, x_before, self.env_t, TorchOps)[0, 0])
-        reward = -(c.w1 * float(a @ a) + c.w2 * B + c.w4) * dt_paper
+        t_before = torch.tensor([[float(self.units.to_paper_time(self.sim.data.time - self.sim.control_dt))]])
+        B = float(self.cost_problem.barrier(t_before.double(), x_before, self.env_t, TorchOps)[0, 0])
+        reward = -(c.w1 * effort + c.w2 * B + c.w4) * dt_paper
         end = self.sim.termination
         truncated = end == "timeout"
         terminated = end is not None and not truncated
+        info = self._info()
         if end is not None:
             self._done = True
             true_state = np.asarray(self.sim.records[-1]["state"])
             err = true_state - np.asarray(self.task.target)
             reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps**2)
-        return obs, float(reward), terminated, truncated, self._info()
+            m = self.sim.metrics()
+            m.update(
+                reference_time_s=self.t_ref,
+                max_time_s=self.max_time,
+                score=score(m["success"], m["time_to_goal_s"], self.t_ref),
+                n_pedestrians=len(self.task.bumps),
+            )
+            info["episode"] = m
+        return obs, float(reward), terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -228,11 +350,15 @@ class DeliveryEnv(gym.Env):
 
 
 def register() -> None:
-    """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent)."""
-    for env_id, family in ENV_IDS.items():
+    """Register the ids of :data:`ENV_IDS` with gymnasium (idempotent). No step limit: the
+    episode's own time limit (``nomj eval``'s) truncates it."""
+    for env_id, (family, action) in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(
-                id=env_id, entry_point="nomj.envs:DeliveryEnv", max_episode_steps=1800, kwargs={"family": family}
+                id=env_id,
+                entry_point="nomj.envs:DeliveryEnv",
+                max_episode_steps=None,
+                kwargs={"default_family": family, "action": action},
             )
 
 

@@ -5,6 +5,7 @@ and answers (:class:`Action`), and the robot's limits (:class:`RobotLimits`)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -16,7 +17,7 @@ from nomj.units import DEFAULT_UNITS, Units
 
 @dataclass(frozen=True)
 class RobotLimits:
-    """The wheeled robot of ``scenes/robot.xml`` (SI units).
+    """The wheeled robot of ``scenes/robot.xml`` (SI units), read off its compiled model.
 
     Attributes:
         radius_m: footprint radius (the chassis disc); contacts are counted on it.
@@ -24,16 +25,20 @@ class RobotLimits:
         half_track_m: half the distance between the wheels.
         wheel_speed_max: the wheel servos' command range is ``[-wheel_speed_max, wheel_speed_max]``
             rad/s (a command outside it is a fault unless ``Action.clip``).
+        wheel_torque_max: the servos' torque limit, N·m per wheel.
+        mass_kg: the robot's mass.
     """
 
     radius_m: float
     wheel_radius_m: float
     half_track_m: float
     wheel_speed_max: float
+    wheel_torque_max: float
+    mass_kg: float
 
     @property
     def speed_max(self) -> float:
-        """Top forward speed, m/s (both wheels at ``wheel_speed_max``)."""
+        """Top forward speed, m/s (both wheels at ``wheel_speed_max``; traction permitting)."""
         return self.wheel_speed_max * self.wheel_radius_m
 
     @property
@@ -41,16 +46,26 @@ class RobotLimits:
         """Top turn rate on the spot, rad/s (wheels at ``±wheel_speed_max``)."""
         return self.wheel_speed_max * self.wheel_radius_m / self.half_track_m
 
+    @property
+    def accel_max(self) -> float:
+        """Top forward acceleration the wheel torques give, m/s² (traction permitting)."""
+        return 2 * self.wheel_torque_max / self.wheel_radius_m / self.mass_kg
+
     def wheel_speeds(self, v: float, omega: float) -> np.ndarray:
         """(left, right) wheel speeds, rad/s, of forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s)."""
         return np.array([v - omega * self.half_track_m, v + omega * self.half_track_m]) / self.wheel_radius_m
 
 
+@functools.lru_cache(maxsize=1)
 def robot_limits() -> RobotLimits:
-    """The limits of nomj's robot (the scene's constants and its actuators' ``ctrlrange``)."""
-    from .scene import HALF_TRACK, ROBOT_RADIUS, WHEEL_RADIUS, WHEEL_SPEED_MAX
+    """The limits of nomj's robot: its geometry constants and, from its compiled model, the
+    actuators' ``ctrlrange`` and ``forcerange`` and its mass (compiled once)."""
+    from .scene import HALF_TRACK, ROBOT_RADIUS, WHEEL_RADIUS, robot_model
 
-    return RobotLimits(ROBOT_RADIUS, WHEEL_RADIUS, HALF_TRACK, WHEEL_SPEED_MAX)
+    model, actuators, body = robot_model()
+    ctrl = float(np.abs(model.actuator_ctrlrange[actuators]).min())
+    torque = float(np.abs(model.actuator_forcerange[actuators]).min())
+    return RobotLimits(ROBOT_RADIUS, WHEEL_RADIUS, HALF_TRACK, ctrl, torque, float(model.body_subtreemass[body]))
 
 
 @dataclass(frozen=True)
@@ -125,6 +140,14 @@ class Observation:
     walls: tuple[Wall, ...]
     bumps: tuple[Bump, ...]
     detections: dict = field(default_factory=dict)
+
+    def __eq__(self, other) -> bool:  # arrays compared by value
+        if not isinstance(other, Observation):
+            return NotImplemented
+        return all(
+            np.array_equal(a, b) if isinstance(a, np.ndarray) else a == b
+            for a, b in ((getattr(self, f.name), getattr(other, f.name)) for f in dataclasses.fields(self))
+        )
 
 
 @dataclass

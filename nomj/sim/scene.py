@@ -39,8 +39,6 @@ ROBOT_RADIUS = 0.18
 #: Wheel radius and half track of the robot, meters (``scenes/robot.xml``).
 WHEEL_RADIUS = 0.08
 HALF_TRACK = 0.17
-#: the wheel servos' command range, ±rad/s (``ctrlrange`` in ``scenes/robot.xml``; a test checks the two agree)
-WHEEL_SPEED_MAX = 40.0
 WALL_HEIGHT = 0.5
 PEDESTRIAN_HEIGHT = 1.7
 
@@ -157,6 +155,14 @@ def check_start_and_target(task: Task, units: Units = DEFAULT_UNITS) -> None:
         for j, b in enumerate(bumps):
             if np.hypot(*(np.asarray(b.center) - x0[:2])) < b.disc_radius + r:
                 raise ValueError(f"task.x0: the robot would start inside pedestrian bumps[{j}] at {b.center}")
+
+
+def robot_model():
+    """(model, wheel actuator ids, robot body id) of the arena with the robot alone: what the robot's
+    limits are read from (:func:`nomj.sim.interface.robot_limits`)."""
+    model = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml")).compile()
+    ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("wheel_left", "wheel_right")]
+    return model, ids, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot")
 
 
 def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions = SceneOptions()) -> Scene:

@@ -1,0 +1,101 @@
+"""Every (episode family, controller) pair the spec admits runs; every other is refused with exit 2.
+
+The pairs are read from the registries (the families ``nomj episode --family`` accepts, every
+controller of :func:`nomj.controllers.registry.names` and the example of ``examples/``), so a
+family or controller added later is walked too (dm_control's ``suite_test.py`` does the same over
+its domains and tasks). An admitted pair runs a short episode and must: not fault, write strict
+JSON (no NaN or Infinity), keep its records' time non-decreasing, and give the same records from
+the same seed twice.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+from nomj.cli import main as cli_main
+from nomj.controllers.registry import names
+from nomj.eval.episodes import PLANNER_FAMILY, EpisodeSpec, run
+
+EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"
+FAMILIES = sorted(PLANNER_FAMILY)
+CONTROLLERS = [*names(), EXAMPLE]
+#: simulated seconds per episode: long enough for a plan, a few replans and a detection or two
+SECONDS = 2.0
+
+
+def _admitted(family, controller):
+    try:
+        return EpisodeSpec(family=family, controller=controller, seed=0, max_time=SECONDS, video=False), None
+    except ValueError as exc:
+        return None, str(exc)
+
+
+def _strict(path: Path):
+    def refuse(name):
+        raise AssertionError(f"{path}: non-strict JSON constant {name}")
+
+    text = path.read_text()
+    if path.suffix == ".jsonl":
+        return [json.loads(line, parse_constant=refuse) for line in text.splitlines()]
+    return json.loads(text, parse_constant=refuse)
+
+
+def _comparable(records):
+    """Records without the fields that time this machine (a plan's ``wall_s``)."""
+    return [{k: v for k, v in r.items() if k != "wall_s"} for r in records]
+
+
+def test_the_walk_covers_every_family_and_controller():
+    from nomj.problems import FAMILIES as REGISTERED
+
+    assert {"unicycle-v1", "delivery-onpath-v2", "maze5-v3"} <= set(FAMILIES) <= set(REGISTERED)
+    assert {"open-loop", "no-mpc", "no-mpc+nlp", "nlp-mpc"} <= set(CONTROLLERS)
+    admitted = [(f, c) for f in FAMILIES for c in CONTROLLERS if _admitted(f, c)[0] is not None]
+    assert len(admitted) >= 25 and len(admitted) < len(FAMILIES) * len(CONTROLLERS)  # some pairs are refused
+    assert ("unicycle-v1", "open-loop") in admitted and ("unicycle-v1", EXAMPLE) in admitted
+
+
+#: the controllers with an NLP in the loop build casadi problems (up to 30 s for a 9x9 maze): their
+#: pairs run with the heavy tests (``pytest -m slow``; CI runs both)
+_NLP = ("nlp-mpc", "no-mpc+nlp")
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+@pytest.mark.parametrize(
+    "controller",
+    [pytest.param(c, marks=pytest.mark.slow) if c in _NLP else c for c in CONTROLLERS],
+    ids=lambda c: c.rsplit("/", 1)[-1],
+)
+def test_every_pair_runs_or_is_refused(family, controller, tmp_path):
+    spec, why = _admitted(family, controller)
+    if spec is None:  # the CLI refuses it with one line and exit 2, before any work
+        code = cli_main(
+            [
+                "episode",
+                "--family",
+                family,
+                "--controller",
+                controller,
+                "--no-video",
+                "--quiet",
+                "--runs",
+                str(tmp_path),
+            ]
+        )
+        assert code == 2 and not any(tmp_path.iterdir()), why
+        return
+    first = run(spec, out_root=tmp_path / "a", progress=False)
+    second = run(spec, out_root=tmp_path / "b", progress=False)
+    m = first.metrics
+    assert m["termination"] != "fault", m["fault"]
+    for name in ("metrics.json", "config.json", "episode.jsonl"):
+        _strict(first.run_dir / name)
+    records = _strict(first.run_dir / "episode.jsonl")
+    times = [r["t"] for r in records if r["type"] == "step"]
+    assert len(times) >= 2 and all(b >= a for a, b in zip(times, times[1:]))
+    assert times[-1] <= SECONDS + spec.control_dt + 1e-9 and all(math.isfinite(t) for t in times)
+    assert _comparable(records) == _comparable(_strict(second.run_dir / "episode.jsonl"))
