@@ -154,7 +154,12 @@ def markdown(report: dict) -> str:
         "",
         "interaction = a pedestrian became visible to the sensor during the episode; "
         "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
-        "max(95 s, 1.5 T* + 20 s); NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
+        + (
+            f"{report['spec']['max_time']:g} s (--max-time)"
+            if report["spec"].get("max_time")
+            else "max(95 s, 1.5 T* + 20 s)"
+        )
+        + "; NO-MPC and NLP-MPC follow the previous plan's tail when it costs less "
         f"(keep_better = {report['spec'].get('keep_better')}); controllers: {', '.join(names)}",
     ]
     return "\n".join(lines)

@@ -11,7 +11,7 @@ Figures (matplotlib, Agg backend, PNGs under ``RUN_DIR/figures/``, embedded in t
   success over axis × level;
 * gap distributions — the per-episode maximum gap of every setting.
 
-``--videos K`` re-runs the K worst episodes (failures first, then lowest score, then largest gap)
+``--videos K`` re-runs the K worst episodes (failures first, worst ending first, then lowest score, then largest gap)
 with video on — episodes are deterministic in their spec — and links them.
 """
 
@@ -299,8 +299,21 @@ def figure_gaps(rows, controllers, out: Path) -> Path:
 
 
 # ---- the report -----------------------------------------------------------------------------
+#: how bad an ending is, worst first (the order of the report's worst episodes)
+SEVERITY = ("fault", "collision", "left_arena", "nan", "timeout")
+
+
 def worst_rows(rows, k: int) -> list[dict]:
-    return sorted(rows, key=lambda r: (bool(r["success"]), r.get("score") or 0.0, -(r.get("gap_max_m") or 0.0)))[:k]
+    """The ``k`` worst rows: failures first (faults, collisions, leaving the room, timeouts), then the
+    lowest score, then the largest plan gap; a row without a plan gap (a controller that reports no
+    plans) ranks by the rest."""
+
+    def badness(r):
+        end = r.get("termination")
+        severity = SEVERITY.index(end) if end in SEVERITY else len(SEVERITY)
+        return (r.get("success") is True, severity, r.get("score") or 0.0, -(r.get("gap_max_m") or 0.0))
+
+    return sorted(rows, key=badness)[:k]
 
 
 def render_videos(run_dir: Path, rows, k: int, progress: bool = True) -> dict[str, str]:
@@ -329,6 +342,11 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
     if not rows:
         raise ValueError(f"run_dir: {str(run_dir)!r} has no finished episodes yet")
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
+    if videos:  # every controller to re-run must resolve before any figure is written
+        from .episodes import EpisodeSpec
+
+        for r in worst_rows([r for r in rows if "spec" in r], videos):
+            EpisodeSpec.from_dict(r["spec"])
     levels = axis_levels(rows)
     presets = [p for p in ("easy", "medium", "hard") if any(r.get("setting") == f"preset:{p}" for r in rows)]
     grid = _grid_axes(rows)

@@ -398,7 +398,7 @@ def _cmd_report(args) -> int:
 
     if args.videos < 0:
         raise ValueError(f"videos: must be >= 0, got {args.videos}")
-    info = build(args.run_dir, videos=args.videos)
+    info = build(args.run_dir, videos=args.videos, progress=not args.quiet)
     print(
         f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures"
         + (f", {len(info['videos'])} videos" if info["videos"] else "")
@@ -735,6 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")
     p.add_argument("run_dir")
     p.add_argument("--videos", type=_int_in(0, 1000), default=0, help="render the K worst episodes and link them")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=_cmd_report)
 
     p = _eval_parser(
