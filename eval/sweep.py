@@ -317,12 +317,15 @@ class ProcessPool:
             while any(w[2] is not None for w in self.procs):
                 busy = [w for w in self.procs if w[2] is not None]
                 handles = {}
-                for w in busy:
-                    handles[w[1]] = w
-                    handles[w[0].sentinel] = w
+                for w in busy:  # each handle remembers the process it belongs to
+                    handles[w[1]] = (w, w[0])
+                    handles[w[0].sentinel] = (w, w[0])
                 for h in wait(list(handles)):
-                    w = handles[h]
-                    if w[2] is None:
+                    w, proc = handles[h]
+                    # a dead worker's pipe and sentinel come ready together: once the first has
+                    # replaced the process (and the slot has a new job), the second is stale and must
+                    # not be read as the new process's death
+                    if w[0] is not proc or w[2] is None:
                         continue
                     item = w[2]
                     # the connection is readable (a result), or the process ended; poll() is also
@@ -478,7 +481,9 @@ class RowLog:
                         self.rows.append(json.loads(line))
                     except ValueError as exc:
                         raise ValueError(f"{self.path}:{i}: not a JSON row ({exc}); fix or remove the line") from None
-        self.keys = {r["key"] for r in self.rows}
+        #: finished keys; a row the harness lost (its worker died or raised) is not finished: a
+        #: re-run runs it again, and its new row replaces the old one
+        self.keys = {r["key"] for r in self.rows if not lost(r)}
 
     def append(self, row: dict) -> None:
         with open(self.path, "a") as fh:
@@ -486,7 +491,17 @@ class RowLog:
             fh.flush()
             os.fsync(fh.fileno())
         self.rows.append(row)
-        self.keys.add(row["key"])
+        if not lost(row):
+            self.keys.add(row["key"])
+
+
+#: the fault messages of rows whose episode the harness lost, not the episode's own outcome
+LOST = ("worker died", "worker error")
+
+
+def lost(row: dict) -> bool:
+    """Whether a row records the harness losing its episode (a worker that died or raised)."""
+    return row.get("termination") == "fault" and str(row.get("fault", "")).startswith(LOST)
 
 
 def check_out_dir(out_dir, resume: bool) -> Path:

@@ -442,3 +442,24 @@ def test_a_row_without_a_reference_time_has_no_score_and_a_failure_with_one_scor
     assert unknown["termination"] == "timeout" and unknown["score"] is None
     known = episode_row({"spec": spec, "labels": {}, "key": "b", "t_ref": 30.0})
     assert known["score"] == 0.0
+
+
+def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_path, monkeypatch):
+    """A worker's pipe and sentinel come ready together when it dies: the second must not be read
+    as the death of the worker that replaced it (which once turned a healthy episode into a fault)."""
+    from nomj.eval.sweep import run_sweep
+
+    monkeypatch.chdir(tmp_path)
+    healthy = [dataclasses.replace(j, labels={"setting": f"ok{i}"}) for i, j in enumerate(_jobs(3))]
+    kill = dataclasses.replace(
+        healthy[0], spec=dataclasses.replace(healthy[0].spec, fault_injection="kill-worker"), labels={"setting": "kill"}
+    )
+    jobs = [healthy[0], kill, *healthy[1:]]
+    for attempt in range(3):
+        rows = run_sweep(jobs, tmp_path / f"s{attempt}", workers=2, progress=False)
+        faults = [r["setting"] for r in rows if r["termination"] == "fault"]
+        assert faults == ["kill"], (attempt, faults)
+    before = (tmp_path / "s0" / "rows.jsonl").read_text().splitlines()
+    rows = run_sweep(jobs, tmp_path / "s0", workers=2, progress=False)  # the lost episode is retried, nothing else
+    after = (tmp_path / "s0" / "rows.jsonl").read_text().splitlines()
+    assert len(after) == len(before) + 1 and [r["setting"] for r in rows if r["termination"] == "fault"] == ["kill"]
