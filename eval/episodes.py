@@ -435,6 +435,7 @@ def summary(run: EpisodeRun) -> str:
         + (f"with {m['sensing']} sensing" if m["sensing"] != "none" else "(no sensing)")
         + f": {m['termination']}"
         + (f" ({m['collision_with']})" if m.get("collision_with") else "")
+        + (f": {m['fault'].splitlines()[0]}" if m.get("fault") else "")
         + (f" in {m['time_to_goal_s']:.1f} s" if m.get("time_to_goal_s") else ""),
         f"  path {m['path_length_m']:.2f} m, final distance to target {m['final_distance']:.4f} (paper units), "
         f"executed cost J = {m['executed_cost']:.4g}"

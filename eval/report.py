@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import base64
 import html
-import json
 import math
 from pathlib import Path
 
@@ -56,9 +55,17 @@ def read_sweep(run_dir) -> tuple[dict, list[dict]]:
         raise ValueError(f"run_dir: {str(run_dir)!r} has no rows.jsonl (not a nomj sweep folder)")
     from .sweep import RowLog
 
-    rows = RowLog(rows_path).rows
     meta_path = run_dir / "sweep.json"
-    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    if not meta_path.is_file():  # written before any work: a sweep folder without it is not whole
+        raise ValueError(
+            f"run_dir: {str(run_dir)!r} has rows.jsonl but no sweep.json (not a complete nomj sweep folder)"
+        )
+    from nomj.jsonio import read_json
+
+    meta = read_json(meta_path)
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_path}: not a sweep description")
+    rows = RowLog(rows_path, repair=False).rows
     return meta, rows
 
 

@@ -6,6 +6,7 @@ seeded task itself. The single scenario spec of ``nomj episode``, the sweeps and
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -192,7 +193,7 @@ class EpisodeSpec:
                     raise ValueError(
                         f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}"
                     )
-                if not np.isfinite(v):
+                if isinstance(v, float) and not np.isfinite(v):  # an int is finite (and may exceed a float)
                     raise ValueError(f"{f.name}: must be finite, got {v!r}")
                 lo, hi = self.RANGES.get(f.name, (None, None))
                 if (lo is not None and v < lo) or (hi is not None and v > hi):
@@ -224,6 +225,14 @@ class EpisodeSpec:
         from nomj.controllers.registry import check
 
         check(controller, kinds, fid)
+        if fid in MAZE_FAMILIES and self.sensing != "radius":  # radius: the default, which means nothing here
+            raise ValueError(f"sensing: mazes have no pedestrians to sense; sensing {self.sensing!r} does not apply")
+        if self.checkpoint:
+            trained = _checkpoint_family(self.checkpoint)
+            if trained != PLANNER_FAMILY[fid]:
+                raise ValueError(
+                    f"checkpoint: {self.checkpoint!r} was trained for {trained}; {fid} plans with {PLANNER_FAMILY[fid]}"
+                )
         if fid in MAZE_FAMILIES:
             from nomj.problems import make
             from nomj.training import CHECKPOINT_DIR
@@ -251,6 +260,25 @@ class EpisodeSpec:
             )
         if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
             raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
+        steps = self.control_dt / self.physics.timestep
+        if abs(steps - round(steps)) > 1e-6 * steps or round(steps) < 1:
+            raise ValueError(
+                f"control_dt: must be a whole number of physics timesteps ({self.physics.timestep:g} s), got "
+                f"{self.control_dt:g} s ({steps:.3g} steps); e.g. {max(1, round(steps)) * self.physics.timestep:g} s"
+            )
+
+
+def _checkpoint_family(path: str) -> str:
+    """The family a checkpoint was trained for (read once per file and modification time)."""
+    p = Path(path)
+    return _checkpoint_family_cached(str(p.resolve()), p.stat().st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _checkpoint_family_cached(path: str, mtime_ns: int) -> str:
+    from nomj.training import load_checkpoint
+
+    return load_checkpoint(path)[2]["family"]
 
 
 def resolve_controller(ref: str):

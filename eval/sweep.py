@@ -467,20 +467,29 @@ def make_pool(backend: str, workers: int, address: str | None = None):
 class RowLog:
     """``rows.jsonl``: read the finished keys (cutting a torn last line), append rows durably."""
 
-    def __init__(self, path):
+    def __init__(self, path, repair: bool = True):
+        """``repair``: cut a torn last line off the file (a writer resuming); a reader leaves the
+        file alone and skips it. Either way it says so."""
         self.path = Path(path)
         self.rows: list[dict] = []
+        self.torn = False
         if self.path.exists():
             raw = self.path.read_bytes()
             good = raw if raw.endswith(b"\n") or not raw else raw[: raw.rfind(b"\n") + 1]
             if len(good) != len(raw):
-                self.path.write_bytes(good)
-            for i, line in enumerate(good.decode().splitlines(), 1):
+                self.torn = True
+                action = "cut off" if repair else "left out (resume the sweep to repair the file)"
+                print(f"{self.path}: its last line is torn (a write was interrupted); {action}")
+                if repair:
+                    self.path.write_bytes(good)
+            for i, line in enumerate(good.decode(errors="replace").splitlines(), 1):
                 if line.strip():
                     try:
-                        self.rows.append(json.loads(line))
+                        row = json.loads(line)
                     except ValueError as exc:
                         raise ValueError(f"{self.path}:{i}: not a JSON row ({exc}); fix or remove the line") from None
+                    check_row(row, f"{self.path}:{i}")
+                    self.rows.append(row)
         #: finished keys; a row the harness lost (its worker died or raised) is not finished: a
         #: re-run runs it again, and its new row replaces the old one
         self.keys = {r["key"] for r in self.rows if not lost(r)}
@@ -493,6 +502,27 @@ class RowLog:
         self.rows.append(row)
         if not lost(row):
             self.keys.add(row["key"])
+
+
+#: every way an episode ends (nomj.sim.episode.Simulation)
+TERMINATIONS = ("goal", "collision", "left_arena", "timeout", "fault", "nan")
+
+
+def check_row(row, where: str) -> None:
+    """A row as its writer wrote it: a key, a boolean success that agrees with its termination,
+    finite numbers where numbers go; anything else is refused naming the file and line."""
+    if not isinstance(row, dict) or not isinstance(row.get("key"), str):
+        raise ValueError(f"{where}: not a sweep row (no key)")
+    if not isinstance(row.get("success"), bool):
+        raise ValueError(f"{where}: success must be true or false, got {row.get('success')!r}")
+    if row.get("termination") not in TERMINATIONS:
+        raise ValueError(f"{where}: termination {row.get('termination')!r} is not one of {', '.join(TERMINATIONS)}")
+    if row["success"] != (row["termination"] == "goal"):
+        raise ValueError(f"{where}: success {row['success']} disagrees with termination {row['termination']!r}")
+    for k in ("score", "time_to_goal_s", "min_clearance_m", "gap_max_m", "path_length_m"):
+        v = row.get(k)
+        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ValueError(f"{where}: {k} must be a number or null, got {v!r}")
 
 
 #: the fault messages of rows whose episode the harness lost, not the episode's own outcome
@@ -519,6 +549,38 @@ def check_out_dir(out_dir, resume: bool) -> Path:
     except OSError as exc:
         raise ValueError(f"out: cannot write to {str(out)!r}: {exc}") from exc
     return out
+
+
+def _differences(a, b, prefix="") -> list[str]:
+    if isinstance(a, dict) and isinstance(b, dict):
+        out = []
+        for k in sorted(set(a) | set(b)):
+            out += _differences(a.get(k), b.get(k), f"{prefix}{k}.")
+        return out
+    return [] if a == b else [f"{prefix[:-1]} {a!r} there, {b!r} here"]
+
+
+def check_same_sweep(out: Path, meta: dict, has_rows: bool) -> None:
+    """A sweep folder holds one sweep: refuse to add rows of another command or base spec (its
+    report would pool them as one), naming the first differences."""
+    path = out / "sweep.json"
+    if not has_rows or not path.is_file():
+        return
+    from nomj.jsonio import read_json
+
+    try:
+        old = read_json(path)
+    except ValueError as exc:
+        raise ValueError(f"out: {path} is not a sweep description ({exc}); choose another folder") from None
+    ignore = ("seed", "controller")  # a sweep's jobs differ in these; the rest is the sweep
+    base_old = {k: v for k, v in (old.get("base") or {}).items() if k not in ignore}
+    base_new = {k: v for k, v in (meta.get("base") or {}).items() if k not in ignore}
+    diff = _differences(
+        {"command": old.get("command"), "base": base_old}, {"command": meta.get("command"), "base": base_new}
+    )
+    if diff:
+        shown = "; ".join(diff[:3]) + (f"; and {len(diff) - 3} more" if len(diff) > 3 else "")
+        raise ValueError(f"out: {str(out)!r} holds another sweep ({shown}); choose another folder")
 
 
 def nominal_sweep(command: str, controllers, episodes: int, seed: int, base, out_dir, **run_kw) -> list[dict]:
@@ -576,6 +638,7 @@ def run_sweep(
     elif backend not in BACKENDS:
         raise ValueError(f"backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
     log = RowLog(out / "rows.jsonl")
+    check_same_sweep(out, meta or {}, bool(log.rows))
     write_json(out / "sweep.json", {**(meta or {}), "jobs": len(jobs)})
     todo = [j for j in jobs if j.key not in log.keys]
     if progress and len(todo) < len(jobs):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -121,6 +122,30 @@ def add_dataclass_args(parser, cls, prefix: str = "", skip=(), dest_prefix: str 
             )
 
 
+def _writable_dir(path, field: str) -> Path:
+    """Check, before any work, that ``path`` is (or can be made) a folder this process can write."""
+    path = Path(path)
+    probe = path
+    while not probe.exists():  # the nearest existing ancestor decides
+        probe = probe.parent
+    if not probe.is_dir():
+        raise ValueError(f"{field}: {str(probe)!r} is a file, not a folder (in {str(path)!r})")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise ValueError(f"{field}: cannot write to {str(probe)!r} (permission denied)")
+    return path
+
+
+def _writable_file(path, field: str, suffixes=None) -> Path:
+    """Check, before any work, that the file ``path`` can be written (its folder: :func:`_writable_dir`)."""
+    path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{field}: {str(path)!r} is a folder; give a file name")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{field}: {str(path)!r} must end in {' or '.join(suffixes)}")
+    _writable_dir(path.parent, field)
+    return path
+
+
 def _dataclass_from_args(cls, args, skip=(), dest_prefix: str = ""):
     values = {}
     for f in dataclasses.fields(cls):
@@ -179,6 +204,7 @@ def _cmd_train(args) -> int:
             )
         print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
     out = args.out or f"runs/train/{problem.family_id}/model.pt"
+    _writable_file(out, "out")
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
     result = train(problem, config, operator, out=out, resume=args.resume)
@@ -243,6 +269,7 @@ def _cmd_episode(args) -> int:
     torch.set_num_threads(args.threads)
     spec = _dataclass_from_args(EpisodeSpec, args)
     spec.validate()
+    _writable_dir(args.runs, "runs")
     if spec.video:  # choose the GL backend before anything imports mujoco's GL layer
         from nomj.render import select_gl_backend
 
@@ -252,6 +279,8 @@ def _cmd_episode(args) -> int:
 
 
 def _cmd_render(args) -> int:
+    if args.out:  # before any frame is rendered
+        _writable_file(args.out, "out", suffixes=(".mp4", ".gif"))
     from nomj.render import select_gl_backend
 
     select_gl_backend()
@@ -288,7 +317,7 @@ def _cmd_eval_delivery(args) -> int:
     import torch
 
     from nomj.eval.delivery import default_out_dir, evaluate, markdown, write
-    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.episodes import EpisodeSpec, task_kinds
 
     torch.set_num_threads(args.threads)
     if args.video:
@@ -296,6 +325,8 @@ def _cmd_eval_delivery(args) -> int:
 
         select_gl_backend()
     base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
+    if "delivery" not in task_kinds(base.family):
+        raise ValueError(f"family: nomj eval delivery runs the delivery families, not {base.family!r}")
     controllers = split_controllers(args.controller_list)
     out_dir = Path(args.out) if args.out else default_out_dir()
     try:
@@ -407,6 +438,17 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_checkpoint(args) -> int:
+    from nomj.training import load_checkpoint, stamp_checkpoint
+
+    for path in args.paths:
+        if args.stamp:
+            stamp_checkpoint(path)
+        _, _, meta, _ = load_checkpoint(path)
+        print(f"{path}: {meta['family']}, weights sha256 {meta['weights_sha256'][:16]}…, verified")
+    return 0
+
+
 def _interrupted(out_dir) -> int:
     rows = out_dir / "rows.jsonl"
     n = sum(1 for _ in open(rows)) if rows.exists() else 0
@@ -484,6 +526,12 @@ def _cmd_eval_maze(args) -> int:
     from nomj.jsonio import write_json
 
     base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=("controller",)), video=False)
+    from nomj.eval.spec import is_maze
+
+    if not is_maze(base):
+        raise ValueError(f"family: nomj eval maze runs the maze families (maze5-v3, ...), not {base.family!r}")
+    if base.sensing != "radius":  # the default, for a maze it means nothing
+        raise ValueError(f"sensing: mazes have no pedestrians to sense; --sensing {base.sensing} does not apply")
     controllers = split_controllers(args.controller_list)
     for c in controllers:  # names checked before any work
         dataclasses.replace(base, controller=c)
@@ -516,6 +564,8 @@ def _cmd_reproduce(args) -> int:
         print(listing())
         return 0
     torch.set_num_threads(1)
+    if args.out:
+        _writable_dir(args.out, "out")
     res = reproduce(args.experiment, out_dir=args.out, full=args.full, n_tasks=args.tasks, steps=args.steps)
     print((res["out"] / "results.md").read_text())
     print(f"wrote {res['out']}/results.md, results.json and {len(res['figures'])} figures")
@@ -777,6 +827,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="optimizer steps per training (default: the experiment's CPU size; --full: the paper's)",
     )
     p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("checkpoint", help="verify operator checkpoints (content hashes), or stamp old ones")
+    p.add_argument("paths", nargs="+", help="checkpoint files (.pt)")
+    p.add_argument(
+        "--stamp", action="store_true", help="add the content hashes to checkpoints of an older nomj (weights kept)"
+    )
+    p.set_defaults(func=_cmd_checkpoint)
 
     p = sub.add_parser("render", help="re-render a recorded episode (RUN_DIR from `nomj episode`)")
     p.add_argument("run_dir")

@@ -147,10 +147,16 @@ def load_dataset(path, problem=None) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"teacher: no such file {str(path)!r}")
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(str(z["meta"]))
-        data = {k: z[k] for k in ("controls", "horizon", "cost", "success")}
-        tasks = [task_from_json(str(s)) for s in z["tasks"]]
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            data = {k: z[k] for k in ("controls", "horizon", "cost", "success")}
+            tasks = [task_from_json(str(s)) for s in z["tasks"]]
+    except Exception as exc:  # noqa: BLE001 - truncated, text or foreign files
+        raise ValueError(
+            f"teacher {str(path)!r}: not a readable nomj dataset (truncated or another format: "
+            f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
+        ) from None
     if meta.get("version") != DATASET_VERSION:
         raise ValueError(f"teacher {path.name}: dataset version {meta.get('version')} is not {DATASET_VERSION}")
     if problem is not None:

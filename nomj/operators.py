@@ -547,5 +547,15 @@ def default_operator(problem: Problem, **overrides) -> OperatorBase:
     name, kw = problem.operator_recipe(overrides.pop("architecture", None))
     tok_dim, glob_dim = feature_dims(problem)
     kw = {"token_dim": tok_dim, "global_dim": glob_dim, "nu": problem.nu, "n_steps": problem.n_steps, **kw}
+    import inspect
+
+    accepted = set(inspect.signature(OPERATORS[name]).parameters) - {"self"}
+    for key, value in overrides.items():
+        if key not in accepted:
+            raise ValueError(f"operator: {name} has no argument {key!r}; valid: {', '.join(sorted(accepted))}")
+        default = kw.get(key, inspect.signature(OPERATORS[name]).parameters[key].default)
+        if isinstance(default, int) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"operator: {key} must be a positive integer, got {value!r}")
     kw.update(overrides)
     return OPERATORS[name](**kw)

@@ -82,6 +82,31 @@ class TrainConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name}: must be > 0, got {v!r}")
+        for f in dataclasses.fields(self):  # every number finite, of its field's type
+            v, d = getattr(self, f.name), f.default
+            if isinstance(d, bool) or not isinstance(d, (int, float)):
+                continue
+            if (
+                isinstance(v, bool)
+                or not isinstance(v, (int, float))
+                or (isinstance(d, int) and not isinstance(v, int))
+            ):
+                raise ValueError(f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}")
+            if isinstance(v, float) and not math.isfinite(v):
+                raise ValueError(f"{f.name}: must be finite, got {v!r}")
+        for name in (
+            "grad_clip",
+            "time_budget_s",
+            "threads",
+            "consistency_weight",
+            "restart_weight",
+            "sharpness_start",
+            "seed",
+        ):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name}: must be >= 0 (0 = off), got {getattr(self, name)!r}")
+        if not 0 < self.anneal_fraction <= 1:
+            raise ValueError(f"anneal_fraction: must lie in (0, 1], got {self.anneal_fraction!r}")
         if self.teacher_weight < 0 or not 0 <= self.teacher_fraction <= 1:
             raise ValueError(
                 f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
@@ -197,7 +222,9 @@ def save_checkpoint(
     }
     from .jsonio import dumps
 
-    payload = {"meta_json": dumps(meta), "state_dict": operator.state_dict()}
+    state = operator.state_dict()
+    meta["weights_sha256"] = weights_hash(state)
+    payload = {"meta_json": dumps(meta), "state_dict": state}
     if optimizer is not None:
         payload["optimizer"] = optimizer.state_dict()
         payload["scheduler"] = scheduler.state_dict() if scheduler is not None else None
@@ -206,8 +233,78 @@ def save_checkpoint(
     os.replace(tmp, path)  # never leave a half-written checkpoint behind
     from .jsonio import write_json
 
-    write_json(path.with_suffix(path.suffix + ".json"), meta)
+    write_json(path.with_suffix(path.suffix + ".json"), {**meta, "sha256": file_hash(path)})
     return path
+
+
+def weights_hash(state_dict) -> str:
+    """sha256 of a state dict's names, dtypes, shapes and bytes (in name order)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for name in sorted(state_dict):
+        t = state_dict[name].detach().cpu().contiguous()
+        h.update(f"{name}|{t.dtype}|{tuple(t.shape)}|".encode())
+        h.update(t.numpy().tobytes() if t.dtype != torch.bfloat16 else t.float().numpy().tobytes())
+    return h.hexdigest()
+
+
+def file_hash(path) -> str:
+    import hashlib
+
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def verify_checkpoint(path, meta: dict, state_dict) -> None:
+    """Refuse a checkpoint whose weights or file are not the ones written: the hash of its weights
+    inside it (``weights_sha256``) and, when its ``.json`` is beside it, the file's ``sha256``."""
+    path = Path(path)
+    stored = meta.get("weights_sha256")
+    if not stored:
+        raise ValueError(
+            f"checkpoint {str(path)!r}: carries no content hash (written by an older nomj); "
+            f"if you trust it, stamp it: nomj checkpoint --stamp {path}"
+        )
+    if weights_hash(state_dict) != stored:
+        raise ValueError(f"checkpoint {str(path)!r}: its weights do not match their hash: the file is corrupted")
+    side = path.with_suffix(path.suffix + ".json")
+    if side.is_file():
+        try:
+            expected = json.loads(side.read_text()).get("sha256")
+        except ValueError:
+            raise ValueError(f"checkpoint {str(path)!r}: its {side.name} is not JSON") from None
+        if expected and expected != file_hash(path):
+            raise ValueError(
+                f"checkpoint {str(path)!r}: the file does not match the sha256 in {side.name}: the file is corrupted "
+                "or was replaced"
+            )
+
+
+def stamp_checkpoint(path) -> dict:
+    """Add the content hashes to a checkpoint written before nomj kept them (the weights are not
+    changed); returns its meta."""
+    path = Path(path)
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    meta = json.loads(payload["meta_json"])
+    meta["weights_sha256"] = weights_hash(payload["state_dict"])
+    from .jsonio import dumps, write_json
+
+    payload["meta_json"] = dumps(meta)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    os.replace(tmp, path)
+    side = path.with_suffix(path.suffix + ".json")
+    old = json.loads(side.read_text()) if side.is_file() else {}
+    write_json(
+        side,
+        {
+            **old,
+            **{k: v for k, v in meta.items() if k not in old},
+            "weights_sha256": meta["weights_sha256"],
+            "sha256": file_hash(path),
+        },
+    )
+    return meta
 
 
 def load_checkpoint(path, family: str | None = None):
@@ -236,6 +333,7 @@ def load_checkpoint(path, family: str | None = None):
         ) from exc
     if not isinstance(meta, dict) or "state_dict" not in payload:
         raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
+    verify_checkpoint(path, meta, payload["state_dict"])
     version = meta.get("format_version")
     if version != FORMAT_VERSION:
         raise ValueError(

@@ -41,6 +41,23 @@ from .scene import ROBOT_RADIUS, Scene, task_geometry
 #: estimates, returns, hits); the record's attribution to true pedestrians (``visible``, ``states``,
 #: ``phantoms``) is for the record and the renderer only
 SENSOR_OUTPUT = ("estimates", "returns", "hits")
+_BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+#: MuJoCo's own warning texts (its default handler prints them and appends them to MUJOCO_LOG.TXT in
+#: the working directory): kept here, logged, and quoted in the fault they cause
+_MUJOCO_WARNINGS: list[str] = []
+
+
+def _mujoco_warning(message) -> None:
+    import logging
+
+    text = message.decode() if isinstance(message, bytes) else str(message)
+    del _MUJOCO_WARNINGS[:-9]
+    _MUJOCO_WARNINGS.append(text)
+    logging.getLogger("nomj.mujoco").warning(text)
+
+
+if mujoco.get_mju_user_warning() is None:
+    mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 @dataclass(frozen=True)
@@ -365,9 +382,34 @@ class Simulation:
             pos = self.pedestrian_motion(data.time + self.control_dt)
             for j, mocap in enumerate(scene.pedestrian_mocap):
                 data.mocap_pos[mocap, :2] = pos[j]
+        warned = data.warning[_BADQACC].number
+        t_before = data.time
         mujoco.mj_step(self.model, data, nstep=self.substeps)
         self.steps += 1
+        health = self._physics_health(t_before, warned)
+        if health is not None:
+            self.end_with_fault(health)
+            return None
         return self.observe()
+
+    def _physics_health(self, t_before: float, warned: int) -> str | None:
+        """Why the physics can no longer be trusted after this step, or None. MuJoCo answers a
+        NaN, Inf or huge acceleration by resetting ``data`` (a warning, the clock back at 0, the
+        robot at its start): that is a fault of the simulation, never a step of the episode."""
+        data = self.data
+        where = f"step {self.steps} (t = {t_before:.3f} s)"
+        if data.warning[_BADQACC].number > warned:
+            return (
+                f"{where}: physics unstable: MuJoCo found a NaN, Inf or huge acceleration (mjWARN_BADQACC, "
+                f"in dof {int(data.warning[_BADQACC].lastinfo)}) and reset the simulation"
+                + (f" ({_MUJOCO_WARNINGS[-1].strip()})" if _MUJOCO_WARNINGS else "")
+                + (f"; a push of {self.disturbances.push_force:g} N was acting" if self._push_steps else "")
+            )
+        if not data.time > t_before:
+            return f"{where}: physics clock did not advance ({t_before:.6f} -> {data.time:.6f} s)"
+        if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+            return f"{where}: physics state is not finite"
+        return None
 
     def end_with_fault(self, message: str) -> None:
         self.termination, self.fault = "fault", message
@@ -541,6 +583,7 @@ def run_episode(
             "wall_time_s": wall,
             "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
             "replans": len(replan_latencies),
+            "plans": len(plans),
             "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
             "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
             **plan_gaps(sim.records, plans, scene.units),
@@ -568,25 +611,61 @@ def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
     return run_dir
 
 
+def _check_record(r, where: str, kind: str) -> None:
+    t = r.get("t")
+    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        raise ValueError(f"{where}: {kind} record has no finite time t (got {t!r})")
+    states = r.get("state") if kind == "step" else r.get("states")
+    rows = [states] if kind == "step" else states
+    if not isinstance(rows, list) or not rows:
+        raise ValueError(f"{where}: {kind} record has no {'state' if kind == 'step' else 'states'}")
+    for row in rows:
+        if (
+            not isinstance(row, list)
+            or len(row) < 2
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in row)
+        ):
+            raise ValueError(f"{where}: {kind} record has a state that is not a list of finite numbers")
+
+
 def read_run(run_dir):
-    """(task, config, step records, plans) of a run directory written by :func:`write_run`."""
+    """(task, config, step records, plans) of a complete run directory written by :func:`write_run`.
+
+    Strict: ``metrics.json`` must be there (it is written last: a run without it did not finish),
+    every record must be a ``step`` or a ``plan`` with a finite time and finite states, step times
+    must not decrease, and the counts must be those ``metrics.json`` recorded."""
     from nomj.jsonio import read_json, read_jsonl
 
     run_dir = Path(run_dir)
-    for name in ("episode.jsonl", "config.json"):
+    for name in ("episode.jsonl", "config.json", "metrics.json"):
         if not (run_dir / name).is_file():
-            raise ValueError(f"run_dir: {str(run_dir)!r} has no {name} (not a complete nomj run directory)")
-    config = read_json(run_dir / "config.json")
-    if "task" not in config:
-        raise ValueError(f"{run_dir / 'config.json'}: no task in it (not written by nomj)")
-    steps, plans = [], []
-    for r in read_jsonl(run_dir / "episode.jsonl"):
-        (steps if r.pop("type", None) == "step" else plans).append(r)
-    if (run_dir / "metrics.json").is_file():
-        expected = read_json(run_dir / "metrics.json").get("control_steps")
-        if isinstance(expected, int) and len(steps) < expected:
             raise ValueError(
-                f"{run_dir / 'episode.jsonl'}: {len(steps)} step records, but metrics.json counts "
-                f"{expected} control steps: the file is truncated"
+                f"run_dir: {str(run_dir)!r} has no {name} (not a complete nomj run directory"
+                + ("; metrics.json is written last, so the run did not finish)" if name == "metrics.json" else ")")
             )
+    config = read_json(run_dir / "config.json")
+    if not isinstance(config, dict) or "task" not in config:
+        raise ValueError(f"{run_dir / 'config.json'}: no task in it (not written by nomj)")
+    metrics = read_json(run_dir / "metrics.json")
+    steps, plans = [], []
+    path = run_dir / "episode.jsonl"
+    for i, r in enumerate(read_jsonl(path), 1):
+        kind = r.pop("type", None) if isinstance(r, dict) else None
+        if kind not in ("step", "plan"):
+            raise ValueError(f"{path}:{i}: record type {kind!r}, expected 'step' or 'plan'")
+        _check_record(r, f"{path}:{i}", kind)
+        if kind == "step" and steps and r["t"] < steps[-1]["t"]:
+            raise ValueError(f"{path}:{i}: time runs backwards ({steps[-1]['t']} -> {r['t']} s)")
+        (steps if kind == "step" else plans).append(r)
+    expected = metrics.get("control_steps") if isinstance(metrics, dict) else None
+    if isinstance(expected, int) and len(steps) != expected + 1 and len(steps) != expected:
+        raise ValueError(
+            f"{path}: {len(steps)} step records, but metrics.json counts {expected} control steps: "
+            "the file is truncated or not this run's"
+        )
+    n_plans = metrics.get("plans") if isinstance(metrics, dict) else None
+    if isinstance(n_plans, int) and len(plans) != n_plans:
+        raise ValueError(f"{path}: {len(plans)} plan records, but metrics.json counts {n_plans}: the file is truncated")
+    if not steps:
+        raise ValueError(f"{path}: no step records")
     return task_from_dict(config["task"]), config, steps, plans

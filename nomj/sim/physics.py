@@ -42,6 +42,10 @@ def _check_finite(obj) -> None:
 
 def _check(obj, positive=(), non_negative=(), integers=(), probabilities=()) -> None:
     _check_finite(obj)
+    for name, (lo, hi) in getattr(obj, "RANGES", {}).items():
+        v = getattr(obj, name)
+        if not lo <= v <= hi:
+            raise ValueError(f"{name}: must lie in [{lo:g}, {hi:g}], got {v!r}")
     for name in positive:
         if getattr(obj, name) <= 0:
             raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)!r}")
@@ -70,7 +74,19 @@ class PhysicsParams:
     )
     actuator_gain: float = documented(1.0, "wheel servo gain kv times this (actuator_gainprm, actuator_biasprm)")
     force_limit: float = documented(4.0, "wheel torque limit, N·m (actuator_forcerange)")
-    timestep: float = documented(0.005, "physics timestep, s (opt.timestep)")
+    timestep: float = documented(
+        0.005, "physics timestep, s (opt.timestep); the control period must be a whole number of them"
+    )
+
+    #: the documented range of each field: beyond it the model is no robot of this kind (a 1e300 mass
+    #: scale ends in NaN at the first step) or the physics grinds (1e-7 s steps: 76 s per simulated s)
+    RANGES = {
+        "floor_friction": (0.0, 10.0),
+        "mass_scale": (0.05, 20.0),
+        "actuator_gain": (0.01, 100.0),
+        "force_limit": (0.01, 1000.0),
+        "timestep": (1e-4, 0.05),
+    }
 
     def __post_init__(self):
         _check(
@@ -153,6 +169,21 @@ class Disturbances:
     slip_friction: float = documented(0.0, "floor friction inside the slippery patches (0 = no patches)")
     slip_patches: int = documented(3, "number of slippery square patches, centred on the walls-only route")
     slip_patch_size: float = documented(0.15, "side of a slippery patch, paper units")
+
+    #: documented ranges (a push as large as 1e9 N is allowed: it is the test of the loop's
+    #: physics-health check, which ends such an episode as a fault naming the instability)
+    RANGES = {
+        "state_noise": (0.0, 10.0),
+        "command_noise": (0.0, 1000.0),
+        "push_rate": (0.0, 100.0),
+        "push_force": (0.0, 1e12),
+        "push_duration": (1e-3, 60.0),
+        "slip_friction": (0.0, 10.0),
+        "slip_patch_size": (1e-3, 1.0),
+        "action_delay": (0, 1000),
+        "observation_delay": (0, 1000),
+        "slip_patches": (0, 100),
+    }
 
     def __post_init__(self):
         _check(

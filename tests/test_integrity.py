@@ -1,0 +1,105 @@
+"""A row is never wrong: unstable physics, out-of-range numbers, corrupted checkpoints, mixed
+sweeps and torn files end in a recorded fault or one exit-2 line, never in a result that looks right."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import pytest
+
+from nomj.cli import main
+from nomj.eval.episodes import EpisodeSpec, run
+from nomj.sim.physics import Disturbances, PhysicsParams
+
+
+def test_an_unstable_simulation_is_a_fault_naming_it_and_the_clock_never_runs_back():
+    spec = EpisodeSpec(seed=7, max_time=30.0, video=False, disturbances=Disturbances(push_force=1e9))
+    ep = run(spec, write=False, progress=False)
+    m = ep.metrics
+    assert m["termination"] == "fault" and "physics unstable" in m["fault"] and "BADQACC" in m["fault"]
+    times = [r["t"] for r in ep.result.records]
+    assert all(b > a for a, b in zip(times, times[1:])) and times[-1] < 30.0
+    # with pushes every step it ends too (it once never did: the clock kept restarting at 0)
+    spec = dataclasses.replace(spec, max_time=5.0, disturbances=Disturbances(push_force=1e9, push_rate=100.0))
+    assert run(spec, write=False, progress=False).metrics["termination"] == "fault"
+
+
+@pytest.mark.parametrize(
+    "flag, value, field",
+    [
+        ("--mass-scale", "1e300", "mass_scale"),
+        ("--timestep", "1e-7", "timestep"),
+        ("--timestep", "0.003", "control_dt"),
+        ("--control-dt", "0.01", "control_dt"),  # with --timestep 0.05 below: shorter than one physics step
+        ("--seed", "18446744073709551616", "seed"),
+    ],
+)
+def test_numbers_outside_their_documented_range_are_one_line(flag, value, field, tmp_path, capsys):
+    extra = ["--timestep", "0.05"] if flag == "--control-dt" else []
+    assert main(["episode", flag, value, *extra, "--no-video", "--quiet", "--runs", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"error: {field}:" in err[0]
+
+
+def test_the_control_period_is_a_whole_number_of_physics_steps():
+    EpisodeSpec(control_dt=0.05, physics=PhysicsParams(timestep=0.0125))  # 4 steps: fine
+    with pytest.raises(ValueError, match="control_dt: must be a whole number"):
+        EpisodeSpec(control_dt=0.05, physics=PhysicsParams(timestep=0.003))
+    ep = run(EpisodeSpec(seed=3, max_time=1.0, video=False, physics=PhysicsParams(timestep=0.01)), write=False)
+    times = [r["t"] for r in ep.result.records]
+    assert times[1] - times[0] == pytest.approx(0.05)  # the period the spec records
+
+
+def test_a_gym_seed_must_be_a_plain_integer():
+    import gymnasium as gym
+
+    env = gym.make("nomj.envs:nomj/Delivery-v3", max_time=5.0)
+    for bad in (True, -1, 2.5, 2**64):
+        with pytest.raises(ValueError, match="seed"):
+            env.reset(seed=bad)
+
+
+def test_rows_record_a_sweep_that_cannot_be_mixed(tmp_path):
+    out = tmp_path / "sweep"
+    args = ["eval", "delivery", "--controller", "no-mpc", "--episodes", "1", "--max-time", "3", "--workers", "0"]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    assert main([*args, "--pedestrian-speed", "0.1", "--out", str(out), "--quiet"]) == 2
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 1
+    meta = json.loads((out / "sweep.json").read_text())
+    assert meta["base"]["pedestrian_speed"] == 0.0
+
+
+def test_a_checkpoint_with_one_flipped_byte_is_refused_naming_the_file(tmp_path, capsys):
+    import shutil
+
+    import torch
+
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    src = shipped_checkpoint("delivery-robot-v4")
+    load_checkpoint(src)  # the shipped one verifies
+    payload = torch.load(src, weights_only=True)
+    state = payload["state_dict"]
+    name = max(state, key=lambda k: state[k].numel())
+    raw = bytearray(src.read_bytes())
+    needle = state[name].numpy().tobytes()[:64]
+    at = raw.find(needle)  # a byte inside the largest weight tensor
+    assert at > 0
+    for i, where in enumerate((at + 8, len(raw) // 2)):
+        bad = tmp_path / f"copy{i}.pt"
+        data = bytearray(raw)
+        data[where] ^= 0x10
+        bad.write_bytes(bytes(data))
+        with pytest.raises(ValueError, match=str(bad.name)):
+            load_checkpoint(bad)
+        assert main(["episode", "--checkpoint", str(bad), "--no-video", "--quiet", "--runs", str(tmp_path)]) == 2
+        assert str(bad) in capsys.readouterr().err
+    twin = tmp_path / "twin.pt"  # a verbatim copy with its .json: fine; the .json of another file: refused
+    shutil.copy(src, twin)
+    shutil.copy(src.with_suffix(".pt.json"), tmp_path / "twin.pt.json")
+    load_checkpoint(twin)
+    other = shipped_checkpoint("delivery-robot-v3").with_suffix(".pt.json")
+    shutil.copy(other, tmp_path / "twin.pt.json")
+    with pytest.raises(ValueError, match="does not match the sha256"):
+        load_checkpoint(twin)
