@@ -53,9 +53,19 @@ def _kill_after(out, seeds, cache, seed0, n_rows, sig):
 
 
 def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) -> dict:
-    from .sweep import comparable
+
+    import shutil
 
     tmp = Path(tempfile.mkdtemp(prefix="nomj-bench-sweep-"))
+    try:
+        return _bench(tmp, episodes, kill_episodes, seed)
+    finally:  # the sweeps' folders are scratch: nothing is left in $TMPDIR
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _bench(tmp: Path, episodes: int, kill_episodes: int, seed: int) -> dict:
+    from .sweep import comparable
+
     cache = tmp / "cache"
     out = {"episodes": episodes, "seed": seed}
     out["cold_workers2_s"] = _sweep(tmp / "cold", episodes, 2, cache, seed)
@@ -80,7 +90,6 @@ def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) 
     out["killed_equals_uninterrupted"] = sorted(map(json.dumps, map(comparable, a))) == sorted(
         map(json.dumps, map(comparable, b))
     )
-    out["tmp"] = str(tmp)
     return out
 
 

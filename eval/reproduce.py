@@ -395,6 +395,9 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
     }
 
 
+#: experiments that evaluate the shipped checkpoints and train nothing (``--steps`` does not apply)
+USES_SHIPPED = ("unicycle", "maze", "delivery")
+
 EXPERIMENTS = {
     e.name: e
     for e in (
@@ -464,6 +467,8 @@ def reproduce(
         if v is not None and (not isinstance(v, int) or isinstance(v, bool) or v < 1):
             raise ValueError(f"{field}: must be a positive integer, got {v!r}")
     exp = EXPERIMENTS[name]
+    if steps is not None and name in USES_SHIPPED:
+        raise ValueError(f"steps: the {name} experiment trains nothing (it uses the shipped operators); drop --steps")
     out = Path(out_dir or Path("runs") / "reproduce" / name)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -103,3 +103,70 @@ def test_a_checkpoint_with_one_flipped_byte_is_refused_naming_the_file(tmp_path,
     shutil.copy(other, tmp_path / "twin.pt.json")
     with pytest.raises(ValueError, match="does not match the sha256"):
         load_checkpoint(twin)
+
+
+def _a_run(tmp_path):
+    ep = run(EpisodeSpec(seed=3, max_time=4.0, video=False), out_root=tmp_path / "runs", progress=False)
+    return ep.run_dir
+
+
+def test_render_refuses_a_run_that_is_not_whole(tmp_path, capsys):
+    import shutil
+
+    from nomj.sim.episode import read_run
+
+    good = _a_run(tmp_path)
+    read_run(good)
+    lines = (good / "episode.jsonl").read_text().splitlines()
+
+    def variant(name, text=None, drop_metrics=False):
+        d = tmp_path / name
+        shutil.copytree(good, d)
+        if text is not None:
+            (d / "episode.jsonl").write_text(text)
+        if drop_metrics:
+            (d / "metrics.json").unlink()
+        return d
+
+    steps = [ln for ln in lines if '"type": "step"' in ln or '"type":"step"' in ln]
+    cases = {
+        "no plans": ("\n".join(steps) + "\n", False, "plan records"),
+        "no metrics": ("\n".join(lines[:40]) + "\n", True, "metrics.json"),
+        "bad type": ("\n".join([lines[0].replace('"step"', '"stp"', 1), *lines[1:]]) + "\n", False, "record type"),
+        "nan time": (
+            "\n".join([lines[0], lines[1].replace('"t": 0.05', '"t": NaN', 1), *lines[2:]]) + "\n",
+            False,
+            "time",
+        ),
+    }
+    assert '"t": 0.05' in lines[1]
+    for name, (text, drop, match) in cases.items():
+        d = variant(name.replace(" ", "_"), text, drop)
+        with pytest.raises(ValueError, match=match):
+            read_run(d)
+        assert main(["render", str(d), "--out", str(tmp_path / f"{name}.mp4")]) == 2, name
+        assert not (tmp_path / f"{name}.mp4").exists()
+    assert main(["render", str(good), "--out", str(tmp_path / "x.avi")]) == 2
+    assert "must end in .mp4 or .gif" in capsys.readouterr().err
+
+
+def test_report_refuses_rows_that_lie_and_leaves_a_torn_file_alone(tmp_path):
+    out = tmp_path / "sweep"
+    args = ["eval", "delivery", "--controller", "no-mpc", "--episodes", "2", "--max-time", "3", "--workers", "0"]
+    assert main([*args, "--out", str(out), "--quiet"]) == 0
+    rows_path = out / "rows.jsonl"
+    good = rows_path.read_text()
+    assert main(["report", str(out), "--quiet"]) == 0
+    rows_path.write_text(good + good.splitlines()[0][:40])  # a torn last line: read around, not rewritten
+    assert main(["report", str(out), "--quiet"]) == 0 and rows_path.read_text() != good
+    row = json.loads(good.splitlines()[0])
+    for bad in (
+        {**row, "success": "yes"},
+        {**row, "success": True, "termination": "timeout"},
+        {**row, "score": "high"},
+    ):
+        rows_path.write_text(good + json.dumps(bad) + "\n")
+        assert main(["report", str(out), "--quiet"]) == 2
+    rows_path.write_text(good)
+    (out / "sweep.json").unlink()
+    assert main(["report", str(out), "--quiet"]) == 2

@@ -356,6 +356,14 @@ def check_common(c) -> None:
         raise ValueError(f"n_steps: must be a positive integer, got {c.n_steps!r}")
     if hasattr(c, "horizon") and not (math.isfinite(c.horizon) and c.horizon > 0):
         raise ValueError(f"horizon: must be > 0, got {c.horizon!r}")
+    import dataclasses
+
+    names = {f.name for f in dataclasses.fields(c)}
+    for low in sorted(n for n in names if n.endswith("_low")):  # every sampling range low <= high
+        high = low[: -len("_low")] + "_high"
+        lo, hi = getattr(c, low), getattr(c, high, None)
+        if high in names and isinstance(lo, (int, float)) and isinstance(hi, (int, float)) and lo > hi:
+            raise ValueError(f"{low}/{high}: the range is empty ({low} = {lo!r} > {high} = {hi!r})")
 
 
 def _check_types(config) -> None:
