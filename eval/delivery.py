@@ -153,7 +153,8 @@ def markdown(report: dict) -> str:
     lines += [
         "",
         "interaction = a pedestrian became visible to the sensor during the episode; "
-        "score = success x (T* of the full-information NLP) / (achieved time); time limit per episode "
+        "score = success x t_ref / clip(t, t_ref, 4 t_ref), t_ref the shortest route around the walls at 1 m/s "
+        "(docs/metrics.md); time limit per episode "
         + (
             f"{report['spec']['max_time']:g} s (--max-time)"
             if report["spec"].get("max_time")

@@ -68,14 +68,48 @@ def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, 
     return default_time_limit(problem), t_ref
 
 
+#: the reference speed of the bounded score, m/s: a brisk indoor delivery robot (nomj's maze
+#: controllers cruise at 0.8 m/s; people walk at 1.0-1.4 m/s)
+V_REF = 1.0
+#: the bounded score's clip: a success slower than SCORE_CLIP x t_ref still scores 1 / SCORE_CLIP
+SCORE_CLIP = 4.0
+
+
+def route_time(task, units=None) -> float:
+    """``t_ref`` of the bounded score, s: the shortest route from start to target around the known
+    walls, kept the robot's radius from them (:func:`nomj.problems.paths.shortest_path`), at
+    :data:`V_REF` — a function of the map alone, the same for every controller."""
+    import numpy as np
+
+    from nomj.problems.paths import shortest_path
+    from nomj.sim.scene import ROBOT_RADIUS, task_geometry
+    from nomj.units import DEFAULT_UNITS
+
+    units = units or DEFAULT_UNITS
+    walls, _, x0, target = task_geometry(task)
+    route = shortest_path(x0[:2], target[:2], walls, ROBOT_RADIUS / units.length, bounds=(-0.5, 1.5))
+    return float(np.hypot(*np.diff(route, axis=0).T).sum() * units.length / V_REF)
+
+
 def score(success: bool, time_to_goal_s: float | None, t_ref: float | None) -> float | None:
-    """``T*/T`` on success, 0 on failure; None (shown "-") without T*, e.g. under a fixed
-    ``--max-time``. One definition for the sweeps' rows and the Gym env's ``info``."""
-    if not t_ref:
+    """The bounded score (BARN's form): ``success x t_ref / clip(t, t_ref, SCORE_CLIP x t_ref)``,
+    in [1/SCORE_CLIP, 1] on success, 0 on failure; never above 1, so a fast reckless run cannot
+    outrank a safe one. ``t_ref``: :func:`route_time`. One definition for the sweeps' rows and the
+    Gym env's ``info``."""
+    if not t_ref or t_ref <= 0:
         return None
-    if success and time_to_goal_s:
-        return t_ref / time_to_goal_s
-    return 0.0
+    if not (success and time_to_goal_s):
+        return 0.0
+    return t_ref / min(max(time_to_goal_s, t_ref), SCORE_CLIP * t_ref)
+
+
+def t_star_ratio(success: bool, time_to_goal_s: float | None, t_star: float | None) -> float | None:
+    """``T*/T`` on success (T* the full-information NLP's optimal time), 0 on failure, None without
+    T*: how the achieved time compares with the optimum of the cost J (unbounded: J also weighs
+    control effort and the barrier, so a faster-than-optimal run exceeds 1)."""
+    if not t_star:
+        return None
+    return t_star / time_to_goal_s if success and time_to_goal_s else 0.0
 
 
 def cached_time_limit(spec, problem, task) -> tuple[float, float | None]:

@@ -149,7 +149,7 @@ def _plt():
 METRICS = (
     ("success", "success rate", "success_ci"),
     ("collision", "collision rate", "collision_ci"),
-    ("score", "score (T*/T, 0 on failure)", "score_ci"),
+    ("score", "score (bounded, 0 on failure)", "score_ci"),
     ("gap", "plan-vs-physics gap, max (m)", "gap_ci"),
 )
 

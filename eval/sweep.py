@@ -40,7 +40,16 @@ from pathlib import Path
 from nomj.jsonio import dumps, write_json
 
 #: row fields that measure this machine, not the episode: excluded when rows are compared
-TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99")
+TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99", "step_ms_p50", "step_ms_p99")
+#: the safety and comfort measurements of every row (:meth:`nomj.sim.episode.Simulation.metrics`)
+SAFETY_FIELDS = (
+    "min_wall_clearance_m",
+    "closest_pedestrian_m",
+    "personal_space_s",
+    "min_ttc_s",
+    "turning_rad",
+    "jerk_rms_mps3",
+)
 ROW_VERSION = 2  # 2: the key holds the controller's identity
 BACKENDS = ("pool", "ray")
 
@@ -114,11 +123,13 @@ def episode_row(payload: dict) -> dict:
         return fault_row(
             payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}", time.perf_counter() - t0
         )
+    from .limits import route_time, t_star_ratio
     from .limits import score as episode_score
 
     m = ep.metrics
     t_ref = m.get("reference_time_s")
-    score = episode_score(m["success"], m["time_to_goal_s"], t_ref)
+    t_route = route_time(ep.task)
+    score = episode_score(m["success"], m["time_to_goal_s"], t_route)
     row = _row_head(payload)
     row.update(
         {
@@ -130,6 +141,8 @@ def episode_row(payload: dict) -> dict:
             "reference_time_s": t_ref,
             "max_time_s": m.get("max_time_s"),
             "score": score,
+            "route_time_s": t_route,
+            "t_star_ratio": t_star_ratio(m["success"], m["time_to_goal_s"], t_ref),
             "path_length_m": m["path_length_m"],
             "min_clearance_m": m["min_clearance_m"],
             "executed_cost": m["executed_cost"],
@@ -148,6 +161,9 @@ def episode_row(payload: dict) -> dict:
             "first_detection_t": m["first_detection_t"],
             "first_detection_distance_m": m["first_detection_distance_m"],
             "pushes": m["pushes"],
+            **{k: m[k] for k in SAFETY_FIELDS},
+            "step_ms_p50": m["step_ms_p50"],
+            "step_ms_p99": m["step_ms_p99"],
             "run_dir": str(ep.run_dir) if ep.run_dir else "",
             "wall_time_s": time.perf_counter() - t0,
             "real_time_factor": m["real_time_factor"],
@@ -519,6 +535,8 @@ def check_row(row, where: str) -> None:
         raise ValueError(f"{where}: termination {row.get('termination')!r} is not one of {', '.join(TERMINATIONS)}")
     if row["success"] != (row["termination"] == "goal"):
         raise ValueError(f"{where}: success {row['success']} disagrees with termination {row['termination']!r}")
+    if isinstance(row.get("score"), (int, float)) and not isinstance(row["score"], bool) and not 0 <= row["score"] <= 1:
+        raise ValueError(f"{where}: score must lie in [0, 1], got {row['score']!r}")
     for k in ("score", "time_to_goal_s", "min_clearance_m", "gap_max_m", "path_length_m"):
         v = row.get(k)
         if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float))):

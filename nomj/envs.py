@@ -275,7 +275,7 @@ class DeliveryEnv(gym.Env):
         return info
 
     def step(self, action):
-        from nomj.eval.limits import score
+        from nomj.eval.limits import route_time, score, t_star_ratio
         from nomj.problems.ops import TorchOps
         from nomj.sim.tracking import diff_drive_ik
 
@@ -319,10 +319,13 @@ class DeliveryEnv(gym.Env):
             err = true_state - np.asarray(self.task.target)
             reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps**2)
             m = self.sim.metrics()
+            t_route = route_time(self.task)
             m.update(
                 reference_time_s=self.t_ref,
                 max_time_s=self.max_time,
-                score=score(m["success"], m["time_to_goal_s"], self.t_ref),
+                route_time_s=t_route,
+                score=score(m["success"], m["time_to_goal_s"], t_route),
+                t_star_ratio=t_star_ratio(m["success"], m["time_to_goal_s"], self.t_ref),
                 n_pedestrians=len(self.task.bumps),
             )
             info["episode"] = m

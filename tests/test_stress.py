@@ -431,17 +431,25 @@ def test_a_worker_exits_when_its_main_process_is_killed():
     assert not _alive(child)
 
 
-def test_a_row_without_a_reference_time_has_no_score_and_a_failure_with_one_scores_zero():
+def test_the_score_is_bounded_and_needs_no_solver():
     import dataclasses
 
-    from nomj.eval.spec import EpisodeSpec
+    from nomj.eval.limits import SCORE_CLIP, V_REF, route_time, score
+    from nomj.eval.spec import EpisodeSpec, sample_task
     from nomj.eval.sweep import episode_row
 
-    spec = dataclasses.asdict(EpisodeSpec(video=False, seed=5, max_time=1.0))  # fixed limit: T* never solved
-    unknown = episode_row({"spec": spec, "labels": {}, "key": "a"})
-    assert unknown["termination"] == "timeout" and unknown["score"] is None
-    known = episode_row({"spec": spec, "labels": {}, "key": "b", "t_ref": 30.0})
-    assert known["score"] == 0.0
+    spec = EpisodeSpec(video=False, seed=5, max_time=1.0)  # fixed limit: T* never solved
+    row = episode_row({"spec": dataclasses.asdict(spec), "labels": {}, "key": "a"})
+    assert row["termination"] == "timeout" and row["score"] == 0.0 and row["t_star_ratio"] is None
+    known = episode_row({"spec": dataclasses.asdict(spec), "labels": {}, "key": "b", "t_ref": 30.0})
+    assert known["t_star_ratio"] == 0.0
+    _, task = sample_task(spec)
+    t_ref = route_time(task)
+    straight = float(np.hypot(*(np.asarray(task.target[:2]) - task.x0[:2]))) * 10.0 / V_REF
+    assert t_ref > straight  # the route goes around the walls
+    assert score(True, 0.5 * t_ref, t_ref) == 1.0  # faster than the reference: 1, never more
+    assert score(True, 2 * t_ref, t_ref) == pytest.approx(0.5)
+    assert score(True, 100 * t_ref, t_ref) == pytest.approx(1 / SCORE_CLIP) and score(False, None, t_ref) == 0.0
 
 
 def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_path, monkeypatch):

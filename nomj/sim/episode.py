@@ -199,6 +199,8 @@ class Simulation:
         self.fault: str | None = None
         self.collision_with: str | None = None
         self.min_clear, self.min_clear_with = math.inf, None
+        self.min_wall = self.min_ped = self.min_ttc = math.inf
+        self.personal_s, self._ped_prev = 0.0, None
         self.path_len, self._last_xy = 0.0, None
         self.seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
         self.pushes = 0
@@ -225,6 +227,7 @@ class Simulation:
         gap, gap_with = min_clearance(scene, data, xy[0], xy[1])
         if gap < self.min_clear:
             self.min_clear, self.min_clear_with = gap, gap_with
+        self._safety(data, sx, sy, syaw, sv)
         state_paper = [sx / L, sy / L, syaw, sv / units.speed]
         dist_goal = math.hypot(state_paper[0] - self.target[0], state_paper[1] - self.target[1])
         record = {
@@ -289,6 +292,44 @@ class Simulation:
             obs = dataclasses.replace(old, t=t)
             record["observed_t"] = old.t
         return obs
+
+    #: a pedestrian's personal space (m, disc to disc): time spent closer is counted (``personal_space_s``)
+    PERSONAL_SPACE_M = 0.5
+    #: time-to-collision horizon, s: a pedestrian the robot would reach later than this is no threat
+    TTC_HORIZON_S = 10.0
+
+    def _safety(self, data, x: float, y: float, yaw: float, v: float) -> None:
+        """Per control step: the closest wall and pedestrian (disc to disc), time inside a
+        pedestrian's personal space, and the time to collision with each pedestrian if both kept
+        their velocities (robot: its heading and speed; pedestrian: its motion since the last step)."""
+        scene = self.scene
+        for i, (xl, xr, yb, yt) in enumerate(scene.wall_box_tuples):
+            d = math.hypot(max(xl - x, 0.0, x - xr), max(yb - y, 0.0, y - yt)) - ROBOT_RADIUS
+            self.min_wall = min(self.min_wall, d)
+        if not self._ped_rows:
+            return
+        pos = data.mocap_pos[self._ped_rows, :2]
+        ped_v = (pos - self._ped_prev) / self.control_dt if self._ped_prev is not None else np.zeros_like(pos)
+        self._ped_prev = pos.copy()
+        robot_v = np.array([v * math.cos(yaw), v * math.sin(yaw)])
+        close = False
+        for j in range(len(pos)):
+            rel = pos[j] - (x, y)
+            reach = ROBOT_RADIUS + scene.pedestrian_radii[j]
+            dist = float(math.hypot(*rel))
+            gap = dist - reach
+            self.min_ped = min(self.min_ped, gap)
+            close |= gap < self.PERSONAL_SPACE_M
+            w = ped_v[j] - robot_v  # the pedestrian's velocity relative to the robot
+            a, b, c = float(w @ w), float(rel @ w), dist * dist - reach * reach
+            if c <= 0:
+                self.min_ttc = 0.0
+            elif a > 1e-12 and b < 0 and b * b - a * c >= 0:  # approaching, and the discs will meet
+                ttc = (-b - math.sqrt(b * b - a * c)) / a
+                if ttc <= self.TTC_HORIZON_S:
+                    self.min_ttc = min(self.min_ttc, ttc)
+        if close and self.records:
+            self.personal_s += self.control_dt
 
     def _disturb_detections(self, visible: list, record: dict) -> list:
         dist = self.disturbances
@@ -438,7 +479,33 @@ class Simulation:
             "first_detection_distance_m": min(self.seen.values())[1] if self.seen else None,
             "pushes": self.pushes,
             "slip_patches": self.patches.tolist() if self.patches is not None else None,
+            "min_wall_clearance_m": None if self.min_wall == math.inf else float(self.min_wall),
+            "closest_pedestrian_m": None if self.min_ped == math.inf else float(self.min_ped),
+            "personal_space_s": float(self.personal_s) if self._ped_rows else None,
+            "min_ttc_s": None if self.min_ttc == math.inf else float(self.min_ttc),
+            **path_quality(self.records),
         }
+
+
+def path_quality(records: list[dict], smooth_s: float = 0.25) -> dict:
+    """Comfort of the executed path: ``turning_rad`` (the total absolute heading change: a straight
+    drive turns 0, every weave adds) and ``jerk_rms_mps3`` (RMS of the forward jerk, the speed's second
+    derivative at the control rate after a moving average of ``smooth_s``: the measured speed on
+    contacts jitters step to step)."""
+    if len(records) < 5:
+        return {"turning_rad": None, "jerk_rms_mps3": None}
+    t = np.array([r["t"] for r in records])
+    qpos = np.array([r["qpos"][:7] for r in records])
+    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
+    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    dt = float(np.median(np.diff(t)))
+    xy = qpos[:, :2]
+    speed = np.hypot(*np.diff(xy, axis=0).T) / np.maximum(np.diff(t), 1e-9)
+    k = max(1, int(round(smooth_s / max(dt, 1e-9))))
+    if len(speed) > k:
+        speed = np.convolve(speed, np.ones(k) / k, mode="valid")
+    jerk = np.diff(speed, 2) / dt**2 if len(speed) > 2 else np.zeros(1)
+    return {"turning_rad": float(np.abs(np.diff(yaw)).sum()), "jerk_rms_mps3": float(np.sqrt(np.mean(jerk**2)))}
 
 
 def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
@@ -555,6 +622,7 @@ def run_episode(
     except Exception as exc:  # noqa: BLE001 - a controller fault is a recorded outcome
         sim.end_with_fault(f"{type(exc).__name__}: {exc}")
         obs = None
+    step_s: list[float] = []
     while obs is not None:
         t_act = time.perf_counter()
         try:
@@ -562,6 +630,7 @@ def run_episode(
         except Exception as exc:  # noqa: BLE001
             sim.end_with_fault(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
             break
+        step_s.append(time.perf_counter() - t_act)
         if not isinstance(action, Action):
             sim.end_with_fault(f"step {sim.steps}: the controller returned {type(action).__name__}, not an Action")
             break
@@ -586,6 +655,9 @@ def run_episode(
             "plans": len(plans),
             "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
             "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
+            # the controller's compute per control step (every act call), the figure a real-time budget meets
+            "step_ms_p50": float(np.median(step_s) * 1e3) if step_s else None,
+            "step_ms_p99": float(np.percentile(step_s, 99) * 1e3) if step_s else None,
             **plan_gaps(sim.records, plans, scene.units),
         }
     )
