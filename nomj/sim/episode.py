@@ -303,7 +303,7 @@ class Simulation:
         pedestrian's personal space, and the time to collision with each pedestrian if both kept
         their velocities (robot: its heading and speed; pedestrian: its motion since the last step)."""
         scene = self.scene
-        for i, (xl, xr, yb, yt) in enumerate(scene.wall_box_tuples):
+        for xl, xr, yb, yt in scene.wall_box_tuples:
             d = math.hypot(max(xl - x, 0.0, x - xr), max(yb - y, 0.0, y - yt)) - ROBOT_RADIUS
             self.min_wall = min(self.min_wall, d)
         if not self._ped_rows:
