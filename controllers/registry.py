@@ -93,6 +93,28 @@ BUILTINS: dict[str, Builtin] = {
             ("ipopt", None),
             "nomj.controllers.mpc",
         ),
+        Builtin(
+            "route-pursuit",
+            "the classical stack: a route on the known map re-planned around sensed pedestrians, pure pursuit, "
+            "a repulsive field",
+            ("delivery", "maze", "unicycle"),
+            ("none", None),
+            "nomj.controllers.baselines",
+        ),
+        Builtin(
+            "dwa",
+            "the Dynamic Window Approach (Fox, Burgard and Thrun 1997) within the robot's limits",
+            ("delivery", "maze", "unicycle"),
+            ("none", None),
+            "nomj.controllers.baselines",
+        ),
+        Builtin(
+            "mppi",
+            "sampling MPC (MPPI, Williams et al. 2017) on the family's own cost J, batched, warm-started",
+            ("delivery",),
+            ("none", None),
+            "nomj.controllers.baselines",
+        ),
     )
 }
 

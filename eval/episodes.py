@@ -102,7 +102,7 @@ def companion_families(spec: EpisodeSpec) -> tuple[str, ...]:
 def make_planners(spec: EpisodeSpec) -> Planners | None:
     """The planners of nomj's own controller of ``spec`` (None for a user's controller)."""
     main, fallback = planner_kinds(spec)
-    if main is None:
+    if main in (None, "none"):  # a user's controller, or one of nomj's that plans on its own
         return None
     planner = make_planner(spec, main)
     companions = companion_families(spec)
@@ -178,6 +178,27 @@ def _maze_replanner(p: Planners, spec, units, view):
     return MazeReplanner(p.main, units, spec.replan_every, view, fallback=p.fallback, keep_better=spec.keep_better)
 
 
+def _route_pursuit(p, spec, units, view):
+    from nomj.controllers.baselines import RoutePursuit
+
+    return RoutePursuit()
+
+
+def _dwa(p, spec, units, view):
+    from nomj.controllers.baselines import DWA
+
+    return DWA()
+
+
+def _mppi(p, spec, units, view):
+    from nomj.controllers.baselines import MPPIPlanner
+    from nomj.controllers.mpc import MPCController
+    from nomj.problems import make
+
+    planner = MPPIPlanner(make(planner_family(spec)), seed=spec.seed)
+    return MPCController(planner, warm_start=True, **_mpc_options(spec, units, view))
+
+
 #: (maze family?, nomj's controller) -> its builder; the registry
 #: (:data:`nomj.controllers.registry.BUILTINS`) says which families each runs
 _BUILDERS = {
@@ -188,6 +209,11 @@ _BUILDERS = {
     (True, "open-loop"): _maze_open_loop,
     (True, "no-mpc"): _maze_replanner,
     (True, "no-mpc+nlp"): _maze_replanner,  # with the NLP for plans that cross a wall
+    (False, "route-pursuit"): _route_pursuit,
+    (True, "route-pursuit"): _route_pursuit,
+    (False, "dwa"): _dwa,
+    (True, "dwa"): _dwa,
+    (False, "mppi"): _mppi,
 }
 
 
@@ -198,6 +224,8 @@ def make_controller(spec: EpisodeSpec, units, planners: Planners | None = None):
     if resolved.builtin is None:
         return resolved.build()
     planners = planners or make_planners(spec)
+    if planners is None:  # plans on its own
+        return _BUILDERS[(is_maze(spec), resolved.name)](None, spec, units, planning_view(spec))
     if spec.fault_injection in ("nan-plan", "solver-failure"):
         planners = Planners(FaultyPlanner(planners.main, spec.fault_injection), planners.fallback)
     return _BUILDERS[(is_maze(spec), resolved.name)](planners, spec, units, planning_view(spec))

@@ -240,7 +240,7 @@ class EpisodeSpec:
             main = controller.builtin.planners[0] if controller.builtin else None
             if (
                 controller.builtin is not None
-                and (main or self.planner or "operator") == "operator"
+                and (main or self.planner or "operator") == "operator"  # "none": plans on its own
                 and not self.checkpoint
                 and not (CHECKPOINT_DIR / f"{fid}.pt").is_file()
             ):

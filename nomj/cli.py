@@ -438,6 +438,55 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _cmd_leaderboard(args) -> int:
+    import datetime as _dt
+
+    import torch
+
+    from nomj.controllers.registry import names
+    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.leaderboard import SCENARIOS, SUITE_VERSION, build, leaderboard_jobs, markdown_table
+    from nomj.eval.sweep import run_sweep
+
+    if args.list:
+        for name, (what, _) in SCENARIOS.items():
+            print(f"{name:16s} {what}")
+        return 0
+    torch.set_num_threads(1)
+    controllers = split_controllers(args.controllers) if args.controllers else names()
+    scenarios = [s.strip() for s in (args.scenarios or ",".join(SCENARIOS)).split(",") if s.strip()]
+    base = EpisodeSpec(video=False, max_time=args.max_time)
+    jobs, skipped = leaderboard_jobs(controllers, scenarios, args.episodes, args.seed, base)
+    if not jobs:
+        raise ValueError("controllers/scenarios: no controller runs any of the scenarios")
+    out_dir = (
+        Path(args.out) if args.out else Path("runs") / "leaderboard" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
+    )
+    meta = {
+        "command": "leaderboard",
+        "suite": SUITE_VERSION,
+        "argv": "nomj " + " ".join(sys.argv[1:]),
+        "controllers": controllers,
+        "scenarios": scenarios,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "skipped": skipped,
+        "base": dataclasses.asdict(base),
+    }
+    if not args.quiet:
+        print(
+            f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} scenarios x {args.episodes} seeds) -> {out_dir}"
+        )
+    try:
+        rows = run_sweep(jobs, out_dir, progress=not args.quiet, meta=meta, **_sweep_options(args))
+    except KeyboardInterrupt:
+        return _interrupted(out_dir)
+    info = build(out_dir, rows, controllers, scenarios, meta)
+    print(markdown_table(info["result"], scenarios))
+    print(f"wrote {info['markdown']}, {info['html']}, results.json, pareto.png")
+    return 0
+
+
 def _cmd_checkpoint(args) -> int:
     from nomj.training import load_checkpoint, stamp_checkpoint
 
@@ -781,6 +830,26 @@ def build_parser() -> argparse.ArgumentParser:
         if action.dest == "seed":
             action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)
+
+    p = sub.add_parser(
+        "leaderboard", help="every controller on the same seeded tasks of a fixed set of scenarios, ranked"
+    )
+    p.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated controllers (default: every one nomj registers): " + CONTROLLER_HELP,
+    )
+    p.add_argument("--scenarios", default=None, help="comma-separated scenarios (default: all; see --list)")
+    p.add_argument("--list", action="store_true", help="print the scenarios, then exit")
+    p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per (controller, scenario) (default 30)")
+    p.add_argument("--seed", type=_int_in(0), default=6000, help="first seed (default 6000: nothing was tuned on it)")
+    p.add_argument(
+        "--max-time", type=_float_in(0.0, 3600.0), default=0.0, help="fixed time limit, s (default: nomj eval's)"
+    )
+    p.add_argument("--out", default=None, help="sweep folder (default runs/leaderboard/<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_sweep_args(p)
+    p.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")
     p.add_argument("run_dir")

@@ -1,0 +1,232 @@
+"""``nomj leaderboard``: every controller on the same seeded tasks of a fixed, named set of scenarios.
+
+The set (:data:`SCENARIOS`, version ``v1``) holds the delivery room with pedestrians on the way
+(radius sensing), the paper's pedestrian placement, walking pedestrians, lidar, the medium stress
+preset and a maze. Every (controller, scenario) pair a controller runs is a job per seed of one
+sweep (:mod:`nomj.eval.sweep`: resumable, rows keyed by the controller's identity). The table
+ranks controllers by their mean bounded score over every episode they ran (95 % bootstrap
+interval), beside success (Wilson interval), collisions, timeouts, time to goal, path, the safety
+metrics and the compute per control step; per-scenario success follows; a Pareto figure plots
+success against time to goal and against the closest approach to a pedestrian.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+SUITE_VERSION = "v1"
+#: name -> (what it is, the base spec's changes); ``preset`` applies a stress preset
+SCENARIOS = {
+    "room": ("delivery-onpath-v2: the room, 1-2 pedestrians on the way, radius sensing", {}),
+    "paper-placement": ("delivery-v3: the room, the paper's pedestrian placement", {"family": "delivery-v3"}),
+    "walking": (
+        "delivery-onpath-v2 with pedestrians walking at up to 0.125 m/s a component",
+        {"pedestrian_speed": 0.25},
+    ),
+    "lidar": ("delivery-onpath-v2 sensed by the 72-ray lidar", {"sensing": "lidar"}),
+    "stress-medium": ("delivery-onpath-v2 under the medium stress preset (every axis at once)", {"preset": "medium"}),
+    "maze": ("maze5-v3: a closed 5x5 maze, start anywhere", {"family": "maze5-v3"}),
+}
+#: the controllers of a leaderboard run when none are named: every one nomj registers
+DEFAULT_SEED = 6000  # seeds nothing was tuned on (selection: 4000-4299; tables: 5000+; stress: 7000+)
+
+
+def scenario_spec(base, name: str):
+    from .axes import preset_spec
+
+    if name not in SCENARIOS:
+        raise ValueError(f"scenarios: unknown {name!r}; valid: {', '.join(SCENARIOS)}")
+    changes = dict(SCENARIOS[name][1])
+    preset = changes.pop("preset", None)
+    spec = dataclasses.replace(base, **changes)
+    return preset_spec(spec, preset) if preset else spec
+
+
+def leaderboard_jobs(controllers, scenarios, episodes: int, seed: int, base):
+    """One job per (controller, scenario it runs, seed); the pairs a controller does not run are skipped."""
+    from .sweep import Job
+
+    jobs, skipped = [], []
+    for c in controllers:
+        for name in scenarios:
+            spec = scenario_spec(dataclasses.replace(base, controller=c), name)
+            try:
+                spec.validate()
+            except ValueError as exc:
+                if "controller:" not in str(exc):
+                    raise
+                skipped.append((c, name))
+                continue
+            jobs += [Job(dataclasses.replace(spec, seed=seed + i), {"setting": name}) for i in range(episodes)]
+    return jobs, skipped
+
+
+def _median(v):
+    v = [x for x in v if x is not None]
+    return float(np.median(v)) if v else None
+
+
+def summarize(rows) -> dict:
+    from .report import bootstrap_mean, wilson
+
+    n = len(rows)
+    k = sum(r["success"] for r in rows)
+    lo, hi = wilson(k, n)
+    score, s_lo, s_hi = bootstrap_mean([r.get("score") or 0.0 for r in rows])
+    succ = [r for r in rows if r["success"]]
+    p99 = [r.get("step_ms_p99") for r in rows if r.get("step_ms_p99") is not None]
+    return {
+        "episodes": n,
+        "score": score,
+        "score_ci": (s_lo, s_hi),
+        "success": k / n if n else 0.0,
+        "success_ci": (lo, hi),
+        "collisions_wall": sum(
+            r["termination"] == "collision" and r["collision_with"].startswith("wall") for r in rows
+        ),
+        "collisions_pedestrian": sum(
+            r["termination"] == "collision" and r["collision_with"].startswith("ped") for r in rows
+        ),
+        "timeouts": sum(r["termination"] == "timeout" for r in rows),
+        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+        "time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in succ])) if succ else None,
+        "path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
+        "closest_pedestrian_m": _median([r.get("closest_pedestrian_m") for r in rows]),
+        "personal_space_s": _median([r.get("personal_space_s") for r in rows]),
+        "min_ttc_s": _median([r.get("min_ttc_s") for r in rows]),
+        "jerk_rms_mps3": _median([r.get("jerk_rms_mps3") for r in rows]),
+        "step_ms_p50": _median([r.get("step_ms_p50") for r in rows]),
+        "step_ms_p99": float(np.percentile(p99, 99)) if p99 else None,
+    }
+
+
+def rank(rows, controllers, scenarios) -> dict:
+    """Per controller: the summary over all its rows and per scenario; the ranking by mean score."""
+    out = {}
+    for c in controllers:
+        mine = [r for r in rows if r["controller"] == c]
+        if not mine:
+            continue
+        out[c] = {
+            "all": summarize(mine),
+            "scenarios": {
+                s: summarize([r for r in mine if r["setting"] == s])
+                for s in scenarios
+                if any(r["setting"] == s for r in mine)
+            },
+        }
+    order = sorted(out, key=lambda c: (-out[c]["all"]["score"], -out[c]["all"]["success"]))
+    return {"ranking": order, "controllers": out}
+
+
+def _fmt(v, f):
+    return "-" if v is None else format(v, f)
+
+
+def tables(result: dict, scenarios) -> list[tuple]:
+    head = [
+        "rank", "controller", "score [95 % CI]", "success [95 % CI]", "collisions wall / ped", "timeouts", "faults",
+        "time to goal s", "path m", "closest ped m (median)", "personal space s (median)", "min TTC s (median)",
+        "jerk m/s³ (median)", "compute ms/step p50", "p99", "episodes",
+    ]  # fmt: skip
+    body = []
+    for i, c in enumerate(result["ranking"], 1):
+        m = result["controllers"][c]["all"]
+        body.append(
+            [
+                str(i), c,
+                f"{m['score']:.3f} [{m['score_ci'][0]:.3f}, {m['score_ci'][1]:.3f}]",
+                f"{100 * m['success']:.0f} % [{100 * m['success_ci'][0]:.0f}, {100 * m['success_ci'][1]:.0f}]",
+                f"{m['collisions_wall']} / {m['collisions_pedestrian']}", str(m["timeouts"]), str(m["faults"]),
+                _fmt(m["time_to_goal_s"], ".1f"), _fmt(m["path_length_m"], ".2f"),
+                _fmt(m["closest_pedestrian_m"], ".3f"), _fmt(m["personal_space_s"], ".1f"), _fmt(m["min_ttc_s"], ".2f"),
+                _fmt(m["jerk_rms_mps3"], ".2f"), _fmt(m["step_ms_p50"], ".3f"), _fmt(m["step_ms_p99"], ".2f"),
+                str(m["episodes"]),
+            ]
+        )  # fmt: skip
+    per = [["controller", *scenarios]]
+    for c in result["ranking"]:
+        cells = [c]
+        for s in scenarios:
+            m = result["controllers"][c]["scenarios"].get(s)
+            cells.append("-" if m is None else f"{100 * m['success']:.0f} % ({m['score']:.2f})")
+        per.append(cells)
+    return [("table", head, body), ("h2", "Success (mean score) per scenario"), ("table", per[0], per[1:])]
+
+
+def pareto_figure(result: dict, out: Path) -> Path:
+    from .report import _plt
+
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    for c in result["ranking"]:
+        m = result["controllers"][c]["all"]
+        lo, hi = m["success_ci"]
+        for ax, x in zip(axes, (m["time_to_goal_s"], m["closest_pedestrian_m"])):
+            if x is None:
+                continue
+            ax.errorbar(
+                x,
+                100 * m["success"],
+                yerr=[[100 * (m["success"] - lo)], [100 * (hi - m["success"])]],
+                fmt="o",
+                capsize=3,
+            )
+            ax.annotate(
+                c.rsplit("/", 1)[-1][:28],
+                (x, 100 * m["success"]),
+                fontsize=7,
+                xytext=(4, 3),
+                textcoords="offset points",
+            )
+    axes[0].set_xlabel("mean time to goal, s (successes)")
+    axes[1].set_xlabel("median closest approach to a pedestrian, m (disc to disc)")
+    for ax in axes:
+        ax.set_ylabel("success, % (95 % interval)")
+        ax.grid(alpha=0.3)
+    fig.suptitle("nomj leaderboard: success against time and against closest approach")
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
+def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
+    """``leaderboard.md``, ``leaderboard.html``, ``results.json`` and ``pareto.png`` in ``out_dir``."""
+    from .report import _html, _markdown
+
+    out = Path(out_dir)
+    result = rank(rows, controllers, scenarios)
+    fig = pareto_figure(result, out / "pareto.png")
+    blocks = [
+        ("h1", f"nomj leaderboard ({SUITE_VERSION})"),
+        (
+            "p",
+            f"`{meta.get('argv', 'nomj leaderboard')}`: {meta['episodes']} seeded episodes per (controller, scenario), "
+            f"seeds {meta['seed']}..{meta['seed'] + meta['episodes'] - 1}, ranked by the mean bounded score (docs/metrics.md). "
+            "Scenarios: " + "; ".join(f"{s} = {SCENARIOS[s][0]}" for s in scenarios) + ". "
+            + (f"Not run (the controller does not run the scenario's family): {', '.join(f'{c} on {s}' for c, s in meta['skipped'])}." if meta.get("skipped") else ""),
+        ),
+        *tables(result, scenarios),
+        ("img", fig, "Pareto: success against time to goal and closest approach"),
+    ]  # fmt: skip
+    (out / "leaderboard.md").write_text(_markdown(blocks, out))
+    (out / "leaderboard.html").write_text(_html(blocks))
+    from nomj.jsonio import write_json
+
+    write_json(out / "results.json", {"meta": meta, **result})
+    return {"markdown": out / "leaderboard.md", "html": out / "leaderboard.html", "result": result}
+
+
+def markdown_table(result: dict, scenarios) -> str:
+    from .report import _markdown
+
+    return _markdown(tables(result, scenarios), Path("."))
+
+
+def load(path) -> dict:
+    return json.loads(Path(path).read_text())
