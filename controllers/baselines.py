@@ -372,12 +372,32 @@ class MPPIPlanner:
             )
         return controls, float(T)
 
-    def _costs(self, env, U, T):
+    #: the crash cost (MPPI's usual hard-constraint surrogate): per step of a rollout inside a
+    #: pedestrian's disc of the view (grown by the planner's berth) or a grown wall, this much per unit
+    #: of penetration. J's own barriers are soft: with them alone, plans passed through pedestrians
+    #: (selection seeds 4000-4029: 23 of 30 episodes ended in a pedestrian collision)
+    crash_weight = 1e4
+
+    def _costs(self, env, U, T, task=None):
         torch = self.torch
         with torch.inference_mode():
             u = torch.as_tensor(U)
             Tt = torch.as_tensor(T) if self.problem.free_time else None
-            return self.problem.cost(env, u, Tt).numpy()
+            J, xs = self.problem.cost(env, u, Tt, return_states=True)
+            J = J.numpy()
+        if task is None or not (getattr(task, "bumps", ()) or getattr(task, "walls", ())):
+            return J
+        xy = xs.numpy()[:, :, :2]
+        crash = np.zeros(len(J))
+        for b in getattr(task, "bumps", ()):
+            d = np.hypot(xy[..., 0] - b.center[0], xy[..., 1] - b.center[1])
+            crash += np.maximum(b.disc_radius - d, 0.0).sum(1)
+        for w in getattr(task, "walls", ()):
+            inside = np.minimum.reduce(
+                [xy[..., 0] - w.x_left, w.x_right - xy[..., 0], xy[..., 1] - w.y_bottom, w.y_top - xy[..., 1]]
+            )
+            crash += np.maximum(inside, 0.0).sum(1)
+        return J + self.crash_weight * crash
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
         import time
@@ -407,7 +427,7 @@ class MPPIPlanner:
             Ts = np.full(K + 1, T)
             if problem.free_time:
                 Ts[1:] = np.clip(T * np.exp(self.rng.normal(0.0, self.log_t_noise, K)), lo, hi)
-            J = self._costs(env, Us, Ts)
+            J = self._costs(env, Us, Ts, task)
             J = np.where(np.isfinite(J), J, np.inf)
             k = int(np.argmin(J))
             if J[k] < best_J:
@@ -417,7 +437,7 @@ class MPPIPlanner:
             w /= w.sum()
             U = (w[:, None, None] * Us).sum(0)
             T = float(np.exp((w * np.log(Ts)).sum())) if problem.free_time else T
-        J_mean = float(self._costs({k: v[:1] for k, v in env.items()}, U[None], np.array([T]))[0])
+        J_mean = float(self._costs({k: v[:1] for k, v in env.items()}, U[None], np.array([T]), task)[0])
         if J_mean < best_J:
             best_J, best_U, best_T = J_mean, U, T
         with torch.inference_mode():
