@@ -326,6 +326,7 @@ class MPPIPlanner:
         smooth: int = 8,
         lam: float = 0.05,
         guess_smooth: int = 1,
+        remember: bool = False,
         seed: int = 0,
     ):
         import torch
@@ -338,6 +339,9 @@ class MPPIPlanner:
         )
         self.noise, self.log_t_noise, self.smooth, self.lam = noise, log_t_noise, smooth, lam
         self.guess_smooth = int(guess_smooth)
+        #: warm-start each call from the last plan when the caller passes none (the maze replanner):
+        #: a cold start there costs 60 iterations, ~9 s on a 5x5 maze
+        self.remember, self._last = remember, None
         self.rng = np.random.default_rng(seed)
         self.torch = torch
 
@@ -406,6 +410,8 @@ class MPPIPlanner:
         t0 = time.perf_counter()
         problem = self.problem
         N, nu = problem.n_steps, problem.nu
+        if warm_start is None and self.remember and self._last is not None:
+            warm_start = self._last
         if warm_start is not None and len(warm_start.controls) == N:
             U, T, iters = np.asarray(warm_start.controls, float), float(warm_start.horizon), self.iterations
         else:
@@ -447,6 +453,8 @@ class MPPIPlanner:
                 torch.tensor([best_T], dtype=torch.float64) if problem.free_time else None,
             )
         states = np.asarray(xs[0].numpy() if hasattr(xs, "numpy") else xs[0])
-        return Plan(
+        plan = Plan(
             controls=best_U, states=states, horizon=best_T, cost=best_J, source="mppi", wall_s=time.perf_counter() - t0
         )
+        self._last = plan
+        return plan

@@ -111,7 +111,7 @@ BUILTINS: dict[str, Builtin] = {
         Builtin(
             "mppi",
             "sampling MPC (MPPI, Williams et al. 2017) on the family's own cost J, batched, warm-started",
-            ("delivery",),
+            ("delivery", "maze-free-start"),
             ("none", None),
             "nomj.controllers.baselines",
         ),

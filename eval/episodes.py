@@ -195,7 +195,11 @@ def _mppi(p, spec, units, view):
     from nomj.controllers.mpc import MPCController
     from nomj.problems import make
 
-    planner = MPPIPlanner(make(planner_family(spec)), seed=spec.seed)
+    planner = MPPIPlanner(make(planner_family(spec)), seed=spec.seed, remember=is_maze(spec))
+    if is_maze(spec):  # the maze replanner's loop (re-timed reference, route keeping) around MPPI's paths
+        from nomj.controllers.maze import MazeReplanner
+
+        return MazeReplanner(planner, units, spec.replan_every, view, keep_better=spec.keep_better)
     return MPCController(planner, warm_start=True, **_mpc_options(spec, units, view))
 
 
@@ -214,6 +218,7 @@ _BUILDERS = {
     (False, "dwa"): _dwa,
     (True, "dwa"): _dwa,
     (False, "mppi"): _mppi,
+    (True, "mppi"): _mppi,
 }
 
 

@@ -53,9 +53,8 @@ def leaderboard_jobs(controllers, scenarios, episodes: int, seed: int, base):
     jobs, skipped = [], []
     for c in controllers:
         for name in scenarios:
-            spec = scenario_spec(dataclasses.replace(base, controller=c), name)
             try:
-                spec.validate()
+                spec = scenario_spec(dataclasses.replace(base, controller=c), name)
             except ValueError as exc:
                 if "controller:" not in str(exc):
                     raise

@@ -64,8 +64,9 @@ class EpisodeSpec:
     )
     controller: str = documented(
         "no-mpc",
-        "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer), nlp-mpc, a name an installed package "
-        "registers, or module:attr (a class or factory; parameters as module:attr(key=value, ...))",
+        "open-loop, no-mpc, no-mpc+nlp (NO-MPC with an NLP safety layer), nlp-mpc, the baselines route-pursuit, "
+        "dwa, mppi, a name an installed package registers, or module:attr (a class or factory; parameters as "
+        "module:attr(key=value, ...))",
     )
     seed: int = documented(MAIN_SEED, "seed of the task (and of sensor/physics noise)")
     planner: str = documented("", "open-loop only: 'operator' (default) or 'ipopt'")

@@ -635,7 +635,7 @@ def _sweep_options(args) -> dict:
 
 #: the controllers a --controller flag takes
 CONTROLLER_HELP = (
-    "open-loop, no-mpc, no-mpc+nlp, nlp-mpc, a name registered by an installed package (entry-point group "
+    "open-loop, no-mpc, no-mpc+nlp, nlp-mpc, route-pursuit, dwa, mppi, a name registered by an installed package (entry-point group "
     "nomj.controllers), or module:attr / path/file.py:attr with parameters as 'module:attr(key=value, ...)' "
     "(docs/controllers.md)"
 )

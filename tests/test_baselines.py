@@ -77,11 +77,12 @@ def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path):
     from nomj.eval.leaderboard import load
 
     out = tmp_path / "lb"
-    args = ["leaderboard", "--controllers", "route-pursuit,dwa", "--scenarios", "room,maze", "--episodes", "2"]
+    args = ["leaderboard", "--controllers", "route-pursuit,dwa,mppi", "--scenarios", "room,maze", "--episodes", "2"]
     assert main([*args, "--max-time", "30", "--workers", "0", "--out", str(out), "--quiet"]) == 0
     res = load(out / "results.json")
     rows = [__import__("json").loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
-    assert len(rows) == 8 and all(0.0 <= r["score"] <= 1.0 for r in rows)
+    assert len(rows) == 10 and all(0.0 <= r["score"] <= 1.0 for r in rows)  # mppi runs no maze: skipped
     scores = [res["controllers"][c]["all"]["score"] for c in res["ranking"]]
-    assert scores == sorted(scores, reverse=True) and set(res["ranking"]) == {"route-pursuit", "dwa"}
+    assert scores == sorted(scores, reverse=True) and set(res["ranking"]) == {"route-pursuit", "dwa", "mppi"}
+    assert res["meta"]["skipped"] == [["mppi", "maze"]]
     assert (out / "leaderboard.html").is_file() and (out / "pareto.png").stat().st_size > 1000
