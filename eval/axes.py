@@ -36,11 +36,31 @@ class Axis:
             return dataclasses.replace(spec, **{group: dataclasses.replace(getattr(spec, group), **{name: value})})
         return dataclasses.replace(spec, **{name: value})
 
+    #: part of the presets (a preset sets every such axis at once)
+    in_presets = True
+
     @property
     def _path(self) -> tuple[str, str]:
         """``("physics", "floor_friction")``; ``("", field)`` for a field of the episode spec itself."""
         group, _, name = self.target.rpartition(".")
         return group, name
+
+
+class ComputeAxis(Axis):
+    """Compute honesty: level 0 is ``compute = "free"`` (the world waits for the controller), a level
+    s > 0 is ``compute = "measured"`` with ``compute_scale = s``: the controller's wall time x s
+    passes in simulated time before its command takes effect. Not part of the presets (they stress
+    the physics; this axis stresses the machine)."""
+
+    in_presets = False
+
+    def value(self, spec):
+        return 0.0 if spec.compute == "free" else float(spec.compute_scale)
+
+    def apply(self, spec, value):
+        if not value:
+            return dataclasses.replace(spec, compute="free", compute_scale=1.0)
+        return dataclasses.replace(spec, compute="measured", compute_scale=float(value))
 
 
 AXES = {
@@ -122,6 +142,14 @@ AXES = {
             "paper units",
             "pedestrian velocity ~ U([-s, s]²) (0.5 = up to 0.25 m/s per component)",
         ),
+        ComputeAxis(
+            "compute",
+            "compute_scale",
+            (0.0, 1.0, 10.0, 30.0),
+            "x",
+            "0 = free (the world waits); s > 0 = measured: wall time x s passes before a command acts "
+            "(10: an embedded ARM board against one core here); not in the presets",
+        ),
     )
 }
 
@@ -135,7 +163,8 @@ def preset_spec(spec, preset: str):
     """``spec`` with every axis at the preset's level."""
     i = _preset_index(preset)
     for axis in AXES.values():
-        spec = axis.apply(spec, axis.levels[i])
+        if axis.in_presets:
+            spec = axis.apply(spec, axis.levels[i])
     return spec
 
 

@@ -361,7 +361,12 @@ def run(
     controller = make_controller(spec, units, planners)
     max_time, t_ref = time_limit(spec, problem, task, t_ref)
     config = EpisodeConfig(
-        control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance, seed=spec.seed
+        control_dt=spec.control_dt,
+        max_time=max_time,
+        goal_tolerance=spec.goal_tolerance,
+        seed=spec.seed,
+        compute=spec.compute,
+        compute_scale=spec.compute_scale,
     )
     sensor = make_sensor(spec)
     result = run_episode(

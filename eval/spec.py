@@ -119,6 +119,15 @@ class EpisodeSpec:
         "the full-information NLP's optimal time; fixed-time tasks 1.5 x the horizon + 20 s)",
     )
     control_dt: float = documented(0.05, "tracking control period, s")
+    compute: str = documented(
+        "free",
+        "free (the world waits while the controller computes: the paper's setting) or measured (a command "
+        "takes effect after the controller's own wall time x compute_scale of simulated time; meanwhile the "
+        "robot keeps its previous command, braking at the start)",
+    )
+    compute_scale: float = documented(
+        1.0, "measured compute: wall time x this (e.g. 10 for a slower embedded CPU than the one it runs on)"
+    )
     goal_tolerance: float = documented(
         0.03, "δ: success within this distance of the target position, paper units (0.3 m)"
     )
@@ -172,6 +181,7 @@ class EpisodeSpec:
         "pedestrian_speed": (0.0, 5.0),
         "max_time": (0.0, 3600.0),
         "control_dt": (0.005, 1.0),
+        "compute_scale": (0.01, 1000.0),
         "goal_tolerance": (1e-6, 0.5),
         "fps": (1, 120),
         "speed": (0.05, 100.0),
@@ -211,6 +221,8 @@ class EpisodeSpec:
             raise ValueError(f"checkpoint: no such file {self.checkpoint!r}")
         if self.sensing not in SENSORS:
             raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
+        if self.compute not in ("free", "measured"):
+            raise ValueError(f"compute: must be 'free' or 'measured', got {self.compute!r}")
         from nomj.problems import resolve
 
         fid = resolve(self.family)

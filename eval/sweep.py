@@ -40,7 +40,16 @@ from pathlib import Path
 from nomj.jsonio import dumps, write_json
 
 #: row fields that measure this machine, not the episode: excluded when rows are compared
-TIMING_FIELDS = ("wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99", "step_ms_p50", "step_ms_p99")
+TIMING_FIELDS = (
+    "wall_time_s",
+    "real_time_factor",
+    "replan_ms_p50",
+    "replan_ms_p99",
+    "step_ms_p50",
+    "step_ms_p99",
+    "delay_ms_p50",
+    "delay_ms_p99",
+)
 #: the safety and comfort measurements of every row (:meth:`nomj.sim.episode.Simulation.metrics`)
 SAFETY_FIELDS = (
     "min_wall_clearance_m",
@@ -164,6 +173,9 @@ def episode_row(payload: dict) -> dict:
             **{k: m[k] for k in SAFETY_FIELDS},
             "step_ms_p50": m["step_ms_p50"],
             "step_ms_p99": m["step_ms_p99"],
+            "delay_ms_p50": m["delay_ms_p50"],
+            "delay_ms_p99": m["delay_ms_p99"],
+            "deadline_misses": m["deadline_misses"],
             "run_dir": str(ep.run_dir) if ep.run_dir else "",
             "wall_time_s": time.perf_counter() - t0,
             "real_time_factor": m["real_time_factor"],

@@ -131,6 +131,11 @@ class DeliveryEnv(gym.Env):
                 )
             spec = dataclasses.replace(spec, **overrides) if overrides else spec
         spec.validate()
+        if spec.compute != "free":
+            raise ValueError(
+                "compute: in the Gym env your code runs the loop; measured compute applies to nomj's runner "
+                "(nomj episode / eval / stress / leaderboard)"
+            )
         self.scenario = spec
         self.problem = make(spec.family)
         if not self.problem.free_time:

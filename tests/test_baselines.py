@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,17 +73,24 @@ def test_mppi_improves_on_its_cold_start_and_returns_its_best_sample():
     assert again.cost <= plan.cost + 1e-9
 
 
-def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path):
+def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch):
     from nomj.cli import main
     from nomj.eval.leaderboard import load
 
+    monkeypatch.chdir(tmp_path)
+    example = (Path(__file__).resolve().parents[1] / "examples" / "pursuit.py").read_text()
+    (tmp_path / "mine_delivery_only.py").write_text(
+        example.replace('tasks = ("delivery", "maze", "unicycle")', 'tasks = ("delivery",)')
+    )
     out = tmp_path / "lb"
-    args = ["leaderboard", "--controllers", "route-pursuit,dwa,mppi", "--scenarios", "room,maze", "--episodes", "2"]
+    args = ["leaderboard", "--controllers", "route-pursuit,dwa,mine_delivery_only:PursuitController", "--scenarios", "room,maze"]
+    args += ["--episodes", "2"]
     assert main([*args, "--max-time", "30", "--workers", "0", "--out", str(out), "--quiet"]) == 0
     res = load(out / "results.json")
     rows = [__import__("json").loads(line) for line in (out / "rows.jsonl").read_text().splitlines()]
-    assert len(rows) == 10 and all(0.0 <= r["score"] <= 1.0 for r in rows)  # mppi runs no maze: skipped
+    assert len(rows) == 10 and all(0.0 <= r["score"] <= 1.0 for r in rows)  # a user's delivery-only one: no maze
     scores = [res["controllers"][c]["all"]["score"] for c in res["ranking"]]
-    assert scores == sorted(scores, reverse=True) and set(res["ranking"]) == {"route-pursuit", "dwa", "mppi"}
-    assert res["meta"]["skipped"] == [["mppi", "maze"]]
+    assert scores == sorted(scores, reverse=True)
+    assert set(res["ranking"]) == {"route-pursuit", "dwa", "mine_delivery_only:PursuitController"}
+    assert res["meta"]["skipped"] == [["mine_delivery_only:PursuitController", "maze"]]
     assert (out / "leaderboard.html").is_file() and (out / "pareto.png").stat().st_size > 1000

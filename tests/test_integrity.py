@@ -170,3 +170,58 @@ def test_report_refuses_rows_that_lie_and_leaves_a_torn_file_alone(tmp_path):
     rows_path.write_text(good)
     (out / "sweep.json").unlink()
     assert main(["report", str(out), "--quiet"]) == 2
+
+
+class _Slow:
+    """Drives straight; each act call takes `sleep` seconds of wall time."""
+
+    def __init__(self, sleep):
+        self.sleep, self.calls = sleep, 0
+
+    def reset(self, info):
+        self.info = info
+
+    def act(self, obs):
+        import time
+
+        import numpy as np
+
+        from nomj.api import Action
+
+        self.calls += 1
+        time.sleep(self.sleep)
+        return Action(wheel_speeds=np.array([10.0, 10.0]))
+
+
+def test_measured_compute_costs_simulated_time(monkeypatch):
+    """Under ``compute = measured`` the world does not wait: a controller that thinks 0.12 s a call
+    (x compute_scale) acts on every third control period or so, the robot keeping its last command,
+    and starts late (at rest) — under ``free`` it acts every period."""
+    import nomj.eval.episodes as episodes
+
+    ctrls = {}
+
+    def make(spec, units, planners=None):
+        ctrls[spec.compute] = _Slow(0.012)
+        return ctrls[spec.compute]
+
+    monkeypatch.setattr(episodes, "make_controller", make)
+    base = EpisodeSpec(seed=3, max_time=3.0, video=False)
+    free = run(base, write=False, progress=False)
+    slow = run(dataclasses.replace(base, compute="measured", compute_scale=10.0), write=False, progress=False)
+    assert free.metrics["deadline_misses"] is None and ctrls["free"].calls == free.metrics["control_steps"]
+    m = slow.metrics
+    assert ctrls["measured"].calls < 0.5 * ctrls["free"].calls and m["deadline_misses"] == ctrls["measured"].calls
+    assert 100 <= m["delay_ms_p50"] <= 400
+    recs = slow.result.records[:-1]
+    held = [0.0, 0.0]  # braking at the start
+    for r in recs:  # a busy period holds the last command the controller gave, no new one
+        if r.get("busy"):
+            assert r["cmd"] == held
+        else:
+            held = r["cmd"]
+    assert recs[0]["busy"] and any(r.get("busy") and r["cmd"] == [10.0, 10.0] for r in recs)
+    times = [r["t"] for r in slow.result.records]
+    assert all(b > a for a, b in zip(times, times[1:]))
+    x_free, x_slow = free.result.records[10]["state"][0], slow.result.records[10]["state"][0]
+    assert abs(x_slow - slow.result.records[0]["state"][0]) < abs(x_free - free.result.records[0]["state"][0])

@@ -185,8 +185,10 @@ def test_every_axis_names_a_spec_field_and_presets_set_all_of_them():
     base = EpisodeSpec()
     assert axis_values(base) == {n: a.nominal for n, a in AXES.items()}
     for i, p in enumerate(PRESETS, start=1):
-        vals = axis_values(preset_spec(base, p))
-        assert vals == {n: a.levels[i] for n, a in AXES.items()}
+        vals = axis_values(preset_spec(base, p))  # the compute axis stresses the machine: in no preset
+        assert vals == {n: (a.levels[i] if a.in_presets else a.nominal) for n, a in AXES.items()}
+    assert not AXES["compute"].in_presets and AXES["compute"].apply(base, 10.0).compute == "measured"
+    assert AXES["compute"].value(AXES["compute"].apply(base, 10.0)) == 10.0
     with pytest.raises(ValueError, match="preset"):
         preset_spec(base, "brutal")
 

@@ -42,6 +42,8 @@ from .scene import ROBOT_RADIUS, Scene, task_geometry
 #: ``phantoms``) is for the record and the renderer only
 SENSOR_OUTPUT = ("estimates", "returns", "hits")
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+#: how a controller's compute time relates to simulated time (:class:`EpisodeConfig` ``compute``)
+COMPUTE_MODES = ("free", "measured")
 #: MuJoCo's own warning texts (its default handler prints them and appends them to MUJOCO_LOG.TXT in
 #: the working directory): kept here, logged, and quoted in the fault they cause
 _MUJOCO_WARNINGS: list[str] = []
@@ -67,11 +69,20 @@ class EpisodeConfig:
     control_dt: float = 0.05
     max_time: float = 60.0
     goal_tolerance: float = 0.03
+    #: ``free``: the world waits while the controller computes (the paper's setting); ``measured``:
+    #: a command takes effect after the controller's own wall time x ``compute_scale`` has passed in
+    #: simulated time, the robot meanwhile executing what it was doing (braking at the start)
+    compute: str = "free"
+    compute_scale: float = 1.0
     #: end the episode on a collision or on leaving the arena (False: simulate on, e.g. to measure tracking)
     stop_on_collision: bool = True
     seed: int = 0
 
     def __post_init__(self):
+        if self.compute not in COMPUTE_MODES:
+            raise ValueError(f"compute: must be one of {', '.join(COMPUTE_MODES)}, got {self.compute!r}")
+        if not (self.compute_scale > 0 and math.isfinite(self.compute_scale)):
+            raise ValueError(f"compute_scale: must be a finite number > 0, got {self.compute_scale!r}")
         if not (self.control_dt > 0 and self.max_time > 0 and self.goal_tolerance > 0):
             raise ValueError(
                 "control_dt/max_time/goal_tolerance: must be > 0, got "
@@ -351,11 +362,16 @@ class Simulation:
         self._last_reported = list(visible)
         return visible
 
-    def step(self, wheel_speeds, info: dict | None = None, clip: bool = False) -> Observation | None:
+    def step(
+        self, wheel_speeds, info: dict | None = None, clip: bool = False, late_substeps: int = 0
+    ) -> Observation | None:
         """Apply wheel speeds (rad/s, left/right) for one control period; the next observation.
 
-        A command that is not two finite numbers ends the episode as a ``fault`` (step and value in
-        the reason); one outside the actuator's range too, unless ``clip`` (saturate it)."""
+        ``late_substeps``: the command takes effect only after this many physics steps of the period
+        (the controller was still computing: compute mode ``measured``); until then the wheels keep
+        the command applied before. A command that is not two finite numbers ends the episode as a
+        ``fault`` (step and value in the reason); one outside the actuator's range too, unless
+        ``clip`` (saturate it)."""
         scene, data, dist = self.scene, self.data, self.disturbances
         record = self.records[-1]
         try:
@@ -386,7 +402,9 @@ class Simulation:
             cmd = cmd + self._rng_cmd.normal(0.0, dist.command_noise, 2)
         self._pending_cmds.append(cmd)
         applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else np.zeros(2)
-        data.ctrl[self._wheels] = applied
+        held = min(max(int(late_substeps), 0), self.substeps)
+        if not held:
+            data.ctrl[self._wheels] = applied
         record.update(
             {
                 "cmd": cmd.tolist(),
@@ -425,7 +443,12 @@ class Simulation:
                 data.mocap_pos[mocap, :2] = pos[j]
         warned = data.warning[_BADQACC].number
         t_before = data.time
-        mujoco.mj_step(self.model, data, nstep=self.substeps)
+        if held:  # the previous command for the first `held` physics steps, then the new one
+            record["late_substeps"] = held
+            mujoco.mj_step(self.model, data, nstep=held)
+            data.ctrl[self._wheels] = applied
+        if self.substeps - held:
+            mujoco.mj_step(self.model, data, nstep=self.substeps - held)
         self.steps += 1
         health = self._physics_health(t_before, warned)
         if health is not None:
@@ -623,6 +646,10 @@ def run_episode(
         sim.end_with_fault(f"{type(exc).__name__}: {exc}")
         obs = None
     step_s: list[float] = []
+    measured = config.compute == "measured"
+    delays: list[float] = []  # measured: seconds each command took to take effect
+    misses = 0  # measured: act calls whose compute outlasted a control period
+    last_cmd = np.zeros(2)  # what the wheels do while the controller is busy (at rest: brake)
     while obs is not None:
         t_act = time.perf_counter()
         try:
@@ -630,16 +657,33 @@ def run_episode(
         except Exception as exc:  # noqa: BLE001
             sim.end_with_fault(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
             break
-        step_s.append(time.perf_counter() - t_act)
+        wall = time.perf_counter() - t_act
+        step_s.append(wall)
         if not isinstance(action, Action):
             sim.end_with_fault(f"step {sim.steps}: the controller returned {type(action).__name__}, not an Action")
             break
         if action.replanned:
-            replan_latencies.append(time.perf_counter() - t_act)
+            replan_latencies.append(wall)
             if action.plan is not None:
                 plans.append({"t": obs.t, "step": sim.steps, **action.plan.to_dict()})
         sim.records[-1]["replanned"] = action.replanned
-        obs = sim.step(action.wheel_speeds, action.info, clip=bool(getattr(action, "clip", False)))
+        clip = bool(getattr(action, "clip", False))
+        late = 0
+        if measured:  # the world went on while the controller computed
+            busy = wall * config.compute_scale
+            delays.append(busy)
+            sim.records[-1]["compute_s"] = busy
+            misses += busy > sim.control_dt
+            while busy >= sim.control_dt and obs is not None:  # whole periods on the previous command
+                sim.records[-1]["busy"] = True
+                obs = sim.step(last_cmd, clip=True)
+                busy -= sim.control_dt
+            if obs is None:
+                break
+            late = int(math.ceil(busy / sim.model.opt.timestep - 1e-9))
+        obs = sim.step(action.wheel_speeds, action.info, clip=clip, late_substeps=late)
+        if sim.termination != "fault":
+            last_cmd = np.clip(np.asarray(action.wheel_speeds, dtype=float).reshape(2), *sim._ctrl_range)
         if bar is not None and sim.steps % 25 == 0:
             bar.n = round(min(sim.data.time, config.max_time), 2)
             bar.refresh()
@@ -658,6 +702,12 @@ def run_episode(
             # the controller's compute per control step (every act call), the figure a real-time budget meets
             "step_ms_p50": float(np.median(step_s) * 1e3) if step_s else None,
             "step_ms_p99": float(np.percentile(step_s, 99) * 1e3) if step_s else None,
+            "compute": config.compute,
+            "compute_scale": config.compute_scale,
+            # measured compute: the delay with which commands took effect, and the calls that outlasted a period
+            "delay_ms_p50": float(np.median(delays) * 1e3) if delays else None,
+            "delay_ms_p99": float(np.percentile(delays, 99) * 1e3) if delays else None,
+            "deadline_misses": misses if measured else None,
             **plan_gaps(sim.records, plans, scene.units),
         }
     )
