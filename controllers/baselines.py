@@ -73,7 +73,7 @@ class RoutePursuit:
     checked on selection seeds 4000–4029 (docs/results.md, "Baselines"), not tuned on them.
     """
 
-    version = "1"
+    version = "2"
     tasks = ("delivery", "maze", "unicycle")
 
     def __init__(
@@ -114,6 +114,19 @@ class RoutePursuit:
         blocked = straight and any(w for w in self.walls if _segment_in_box(p, goal, w, self.clearance))
         self.route = shortest_path(p, goal, self.walls, self.clearance, bounds=(-0.5, 1.5)) if blocked else route
 
+    def _visible_carrot(self, p: np.ndarray) -> np.ndarray:
+        """The pursuit point, the look-ahead halved until the straight line to it clears every wall
+        by the robot's radius: pure pursuit otherwise cuts the route's corners into the walls."""
+        from nomj.problems.paths import segments_hit_boxes
+
+        grown = np.array(self.walls, dtype=float).reshape(-1, 4) + self.robot_r * np.array([-1, 1, -1, 1])
+        look = self.lookahead
+        while True:
+            target, _ = carrot(self.route, p, look)
+            if look < 0.01 or not len(grown) or not segments_hit_boxes(p[None], target[None], grown).any():
+                return target
+            look *= 0.5
+
     def act(self, obs: Observation) -> Action:
         info = self.info
         p, heading = np.asarray(obs.state[:2], dtype=float), float(obs.state[2])
@@ -121,18 +134,26 @@ class RoutePursuit:
         if obs.t >= self._next or seen != self._seen:
             self._replan(p, obs.bumps)
             self._next, self._seen = obs.t + self.replan_s, seen
-        target, _ = carrot(self.route, p, self.lookahead)
+        target = self._visible_carrot(p)
         direction = target - p
         direction /= max(float(np.hypot(*direction)), 1e-9)
         slow = 1.0
-        for b in obs.bumps:
-            away = p - np.asarray(b.center, dtype=float)
+        # the repulsive field: from the sensed pedestrians, and from the walls (else a pedestrian's push
+        # drove the robot into the wall beside it: 10 of 11 failures on selection seeds 4000-4099)
+        near = [(np.asarray(b.center, dtype=float), b.disc_radius, True) for b in obs.bumps]
+        for x0, x1, y0, y1 in self.walls:
+            q = np.array([min(max(p[0], x0), x1), min(max(p[1], y0), y1)])
+            near.append((q, 0.0, False))
+        for c, radius, person in near:
+            away = p - c
             dist = float(np.hypot(*away))
-            gap = dist - b.disc_radius - self.robot_r
-            if gap < self.influence and dist > 1e-9:
-                w = (1.0 / max(gap, 2e-3) - 1.0 / self.influence) * self.lookahead * 0.5
+            gap = dist - radius - self.robot_r
+            reach = self.influence if person else 0.5 * self.influence
+            if gap < reach and dist > 1e-9:
+                w = (1.0 / max(gap, 2e-3) - 1.0 / reach) * self.lookahead * 0.5
                 direction = direction + w * away / dist
-                slow = min(slow, max(gap / self.influence, 0.3))
+                if person:
+                    slow = min(slow, max(gap / self.influence, 0.3))
         desired = math.atan2(direction[1], direction[0])
         err = (desired - heading + math.pi) % (2 * math.pi) - math.pi
         to_goal = float(np.hypot(*(np.asarray(obs.target[:2]) - p))) * info.units.length

@@ -64,6 +64,22 @@ def leaderboard_jobs(controllers, scenarios, episodes: int, seed: int, base):
     return jobs, skipped
 
 
+def board_rows(out_dir, controllers, scenarios) -> list[dict]:
+    """Every row of the board's folder that belongs on it: a listed controller whose identity
+    (parameters, version or source) is the current one, in a listed scenario; a controller run
+    with other episode counts keeps its own (the table shows each one's count)."""
+    from .spec import resolve_controller
+    from .sweep import RowLog, lost
+
+    current = {c: resolve_controller(c).identity() for c in controllers}
+    by_key = {}
+    for r in RowLog(Path(out_dir) / "rows.jsonl", repair=False).rows:
+        c = r.get("controller")
+        if c in current and r.get("controller_identity") == current[c] and r.get("setting") in scenarios:
+            by_key[r["key"]] = r
+    return [r for r in by_key.values() if not lost(r)]
+
+
 def _median(v):
     v = [x for x in v if x is not None]
     return float(np.median(v)) if v else None
@@ -205,8 +221,9 @@ def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
         ("h1", f"nomj leaderboard ({SUITE_VERSION})"),
         (
             "p",
-            f"`{meta.get('argv', 'nomj leaderboard')}`: {meta['episodes']} seeded episodes per (controller, scenario), "
-            f"seeds {meta['seed']}..{meta['seed'] + meta['episodes'] - 1}, ranked by the mean bounded score (docs/metrics.md). "
+            f"`{meta.get('argv', 'nomj leaderboard')}` (the last run on this board): seeded episodes from seed "
+            f"{meta['seed']} per (controller, scenario) (the episodes column counts each controller's), "
+            "ranked by the mean bounded score (docs/metrics.md). "
             "Scenarios: " + "; ".join(f"{s} = {SCENARIOS[s][0]}" for s in scenarios) + ". "
             + (f"Not run (the controller does not run the scenario's family): {', '.join(f'{c} on {s}' for c, s in meta['skipped'])}." if meta.get("skipped") else ""),
         ),

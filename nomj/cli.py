@@ -477,11 +477,20 @@ def _cmd_leaderboard(args) -> int:
         print(
             f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} scenarios x {args.episodes} seeds) -> {out_dir}"
         )
+    previous = []
+    if (out_dir / "sweep.json").is_file():  # controllers an earlier run put on this board stay on it
+        from nomj.jsonio import read_json
+
+        previous = [c for c in read_json(out_dir / "sweep.json").get("controllers", []) if c not in controllers]
+    meta["controllers"] = [*previous, *controllers]
     try:
-        rows = run_sweep(jobs, out_dir, progress=not args.quiet, meta=meta, **_sweep_options(args))
+        run_sweep(jobs, out_dir, progress=not args.quiet, meta=meta, **_sweep_options(args))
     except KeyboardInterrupt:
         return _interrupted(out_dir)
-    info = build(out_dir, rows, controllers, scenarios, meta)
+    from nomj.eval.leaderboard import board_rows
+
+    rows = board_rows(out_dir, meta["controllers"], scenarios)
+    info = build(out_dir, rows, meta["controllers"], scenarios, meta)
     print(markdown_table(info["result"], scenarios))
     print(f"wrote {info['markdown']}, {info['html']}, results.json, pareto.png")
     return 0
