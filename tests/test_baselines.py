@@ -83,7 +83,13 @@ def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch)
         example.replace('tasks = ("delivery", "maze", "unicycle")', 'tasks = ("delivery",)')
     )
     out = tmp_path / "lb"
-    args = ["leaderboard", "--controllers", "route-pursuit,dwa,mine_delivery_only:PursuitController", "--scenarios", "room,maze"]
+    args = [
+        "leaderboard",
+        "--controllers",
+        "route-pursuit,dwa,mine_delivery_only:PursuitController",
+        "--scenarios",
+        "room,maze",
+    ]
     args += ["--episodes", "2"]
     assert main([*args, "--max-time", "30", "--workers", "0", "--out", str(out), "--quiet"]) == 0
     res = load(out / "results.json")

@@ -225,3 +225,17 @@ def test_measured_compute_costs_simulated_time(monkeypatch):
     assert all(b > a for a, b in zip(times, times[1:]))
     x_free, x_slow = free.result.records[10]["state"][0], slow.result.records[10]["state"][0]
     assert abs(x_slow - slow.result.records[0]["state"][0]) < abs(x_free - free.result.records[0]["state"][0])
+
+
+def test_no_record_time_decreases_in_any_episode_of_a_stress_sweep():
+    from nomj.eval.stress import stress_jobs
+
+    base = EpisodeSpec(video=False, max_time=4.0)
+    jobs = stress_jobs(base, ["no-mpc"], [7], preset="hard")  # every axis at every level, the presets
+    assert len(jobs) > 40
+    for job in jobs:
+        spec = job.spec if job.spec.compute == "free" else dataclasses.replace(job.spec, compute_scale=1.0)
+        ep = run(spec, write=False, progress=False)
+        times = [r["t"] for r in ep.result.records]
+        assert all(b > a for a, b in zip(times, times[1:])), job.labels
+        assert ep.metrics["termination"] != "fault" or "physics" in (ep.metrics["fault"] or ""), job.labels
