@@ -217,3 +217,30 @@ def test_the_example_is_a_plain_public_api_user():
         for ln in imports
     ), imports
     assert dataclasses.is_dataclass(TaskInfo)
+
+
+def test_a_users_planner_runs_inside_nomjs_mpc(monkeypatch):
+    """nomj.api.mpc wraps any planner (task view -> Plan) in nomj's receding-horizon loop and tracker."""
+    import nomj.eval.episodes as episodes
+    from nomj.api import Planner, mpc
+    from nomj.plan import Plan
+    from nomj.problems import make
+    from nomj.problems.dynamics import UNICYCLE
+
+    calls = []
+
+    def straight(task, warm_start=None):  # a user's planner: drive at the target, 60 steps over T = 2
+        calls.append(task)
+        x0, target = np.asarray(task.x0, float), np.asarray(task.target, float)
+        heading = math.atan2(*(target[1::-1] - x0[1::-1]))
+        u = np.zeros((60, 2))
+        u[:3, 0] = (heading - x0[2]) / (3 * 2.0 / 60)
+        u[:10, 1], u[-10:, 1] = 1.0, -1.0
+        return Plan(controls=u, states=UNICYCLE.rollout_numpy(x0, u, 2.0 / 60), horizon=2.0, source="mine")
+
+    assert isinstance(straight, Planner)
+    ctrl = mpc(straight, make("delivery-robot-v4"), replan_every=0.04)
+    monkeypatch.setattr(episodes, "make_controller", lambda spec, units, planners=None: ctrl)
+    ep = run(EpisodeSpec(seed=3, max_time=6.0, video=False), write=False, progress=False)
+    assert ep.metrics["replans"] >= 7 and len(calls) == ep.metrics["replans"] and ep.metrics["path_length_m"] > 0.1
+    assert all(t.bumps == () or len(t.bumps) <= 2 for t in calls)  # sensed pedestrians only
