@@ -605,6 +605,12 @@ def check_same_sweep(out: Path, meta: dict, has_rows: bool) -> None:
     ignore = ("seed", "controller")  # a sweep's jobs differ in these; the rest is the sweep
     base_old = {k: v for k, v in (old.get("base") or {}).items() if k not in ignore}
     base_new = {k: v for k, v in (meta.get("base") or {}).items() if k not in ignore}
+    from .spec import EpisodeSpec
+
+    defaults = dataclasses.asdict(EpisodeSpec())
+    for k in set(base_new) - set(base_old):  # a field added to the spec since, at its default: the same sweep
+        if base_new[k] == defaults.get(k):
+            del base_new[k]
     diff = _differences(
         {"command": old.get("command"), "base": base_old}, {"command": meta.get("command"), "base": base_new}
     )
