@@ -1,39 +1,18 @@
 """MPC controllers for the delivery task (paper Algorithm ``mpc_inference``), NO or NLP inside.
 
 Every ``replan_every`` (paper time; the paper's Δt = 0.04) — and, with ``replan_on_detection``,
-whenever the number of visible pedestrians changes — the controller rebuilds the environment
-``B_k`` from the known walls and the pedestrians visible now, asks its planner for
-``(u_k(t), T_k)`` from the current state, and follows the plan with the tracking controller
-until the next replan ("apply the first segment"). The runner stops the episode within δ of the
-target.
+whenever the visible pedestrians change — the controller rebuilds ``B_k`` from the known walls
+and the pedestrians it senses (optionally remembered, ``pedestrian_memory``), asks its planner for
+``(u_k(t), T_k)`` from the current state and tracks the plan until the next replan.
 
 * :class:`NOMPC` — the planner is a learned operator (one forward pass per replan);
 * :class:`NLPMPC` — the planner is the casadi NLP of the same free-time problem, warm-started from
-  the previous solution shifted by the elapsed time; when IPOPT fails the controller keeps the
-  previous plan (``fallback: previous-plan``) or, with none, stops (``fallback: stop``), and
-  records which.
+  the previous solution shifted by the elapsed time, re-solved from cold starts when it falls short.
 
-Both can keep the better plan (``keep_better``): the new plan's cost J from the current state is
-compared with that of the previous plan's remaining tail under the same (current) view, and the
-lower one is followed. If nothing new is seen, following the tail is feasible and its cost only
-falls as time passes (the standard argument for MPC with a shifted candidate), so a replan can
-never make the plan worse; a newly seen pedestrian raises the tail's cost and lets the new plan
-win. This guards against the planner's bad local answers: measured in issue 5, warm-started
-IPOPT sometimes collapses to ``T = t_min`` when a pedestrian appears (the running barrier
-vanishes with the horizon; the robot then stands still until the episode times out). For the
-NLP, the first solve, a solve after the visible pedestrians changed, a warm-started solve
-more than 10 % worse than the tail and (every ``recover_every``-th replan) a plan that ends
-short of the target or brakes to rest far from it are repeated from cold starts (``recover_starts``: route guesses, the zero
-guess and random guesses; the best converged plan is kept) before the comparison.
-
-Pedestrian memory (``pedestrian_memory``, s): the paper's ``B_k`` holds the pedestrians visible
-now; with a memory, a pedestrian once sensed stays in the view at its last sensed position until
-it has not been sensed for that long, or until the robot is well inside sensing range of it and
-senses nothing there. Without it NLP-MPC thrashed: a pedestrian at the edge of the sensing box
-flickers in and out of view, each change cold-starts the NLP, and its answers alternate between a
-retreat and the way through (selection seeds: 24 episodes unfinished after 25 min; with a
-permanent memory 16 of 24 reached the target in 58 s). NO-MPC runs without one by default (it
-stalled more often beside remembered pedestrians: 269 vs 286 of 300 selection seeds).
+``keep_better`` follows the lower-cost of the new plan and the previous plan's tail under the
+current view (the standard shifted-candidate argument: a replan never makes the plan worse unless
+something new is seen). Why each rule exists, with its measurements: docs/results.md, "Design
+measurements of the MPC controllers".
 """
 
 from __future__ import annotations

@@ -267,11 +267,28 @@ def _import_attr(name: str):
 
 @functools.lru_cache(maxsize=64)
 def _source_hash(obj) -> str:
+    """``src-<hash>`` of the code of the file that defines ``obj``: its syntax tree without
+    docstrings (comments are not in it), so that editing prose does not retire a sweep's rows and
+    any change of code does."""
     try:
-        src = Path(inspect.getsourcefile(obj)).read_bytes()
+        src = Path(inspect.getsourcefile(obj)).read_text()
     except (TypeError, OSError):
-        src = repr(obj).encode()
-    return "src-" + hashlib.sha256(src).hexdigest()[:12]
+        return "src-" + hashlib.sha256(repr(obj).encode()).hexdigest()[:12]
+    try:
+        tree = ast.parse(src)
+    except SyntaxError:
+        return "src-" + hashlib.sha256(src.encode()).hexdigest()[:12]
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (
+            isinstance(body, list)
+            and body
+            and isinstance(body[0], ast.Expr)
+            and isinstance(getattr(body[0], "value", None), ast.Constant)
+            and isinstance(body[0].value.value, str)
+        ):
+            node.body = body[1:] or [ast.Pass()]
+    return "src-" + hashlib.sha256(ast.dump(tree).encode()).hexdigest()[:12]
 
 
 def resolve(ref: str) -> Resolved:

@@ -244,3 +244,16 @@ def test_a_users_planner_runs_inside_nomjs_mpc(monkeypatch):
     ep = run(EpisodeSpec(seed=3, max_time=6.0, video=False), write=False, progress=False)
     assert ep.metrics["replans"] >= 7 and len(calls) == ep.metrics["replans"] and ep.metrics["path_length_m"] > 0.1
     assert all(t.bumps == () or len(t.bumps) <= 2 for t in calls)  # sensed pedestrians only
+
+
+def test_a_docstring_edit_keeps_the_identity_a_code_edit_changes_it(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.chdir(tmp_path)
+    code = 'class C:\n    """{doc}"""\n\n    def reset(self, i):  # {comment}\n        return {ret}\n\n    def act(self, o):\n        pass\n'
+    versions = []
+    for i, (doc, comment, ret) in enumerate((("one", "a", 1), ("two", "b", 1), ("two", "b", 2))):
+        (tmp_path / f"v{i}.py").write_text(code.format(doc=doc, comment=comment, ret=ret))
+        versions.append(resolve(f"v{i}.py:C").version)
+        assert f"v{i}" not in sys.modules
+    assert versions[0] == versions[1] != versions[2]
