@@ -99,3 +99,24 @@ def test_every_pair_runs_or_is_refused(family, controller, tmp_path):
     assert len(times) >= 2 and all(b >= a for a, b in zip(times, times[1:]))
     assert times[-1] <= SECONDS + spec.control_dt + 1e-9 and all(math.isfinite(t) for t in times)
     assert _comparable(records) == _comparable(_strict(second.run_dir / "episode.jsonl"))
+
+
+def test_the_unicycle_floor_holds_the_papers_optima_and_the_camera_frames_it():
+    import math
+
+    import mujoco
+    import numpy as np
+
+    from nomj.eval.spec import sample_task
+    from nomj.sim.scene import build_scene
+
+    _, task = sample_task(EpisodeSpec(family="unicycle-v1", controller="open-loop", seed=0))
+    scene = build_scene(task)
+    m = scene.model
+    floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+    half = float(m.geom_size[floor, 0])
+    lo, hi = scene.arena
+    assert lo < 0 and hi > 10.3  # IPOPT's optimum of seed 0 reaches x = 1.03 (10.3 m)
+    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, "top")
+    seen = float(m.cam_pos[cam, 2]) * math.tan(math.radians(float(m.cam_fovy[cam]) / 2))
+    assert seen >= half and np.allclose(m.cam_pos[cam, :2], m.geom_pos[floor, :2])

@@ -106,3 +106,23 @@ def test_unavailable_backend_is_a_clear_error():
     assert out.returncode != 0
     assert "RenderBackendError" in out.stderr and "MUJOCO_GL=egl: RuntimeError" in out.stderr
     assert "install: Mesa EGL" in out.stderr and "--no-video" in out.stderr
+
+
+def test_rendering_works_when_mujoco_was_imported_first(gl_backend, tmp_path):
+    """Importing nomj.sim (and so mujoco) before nomj chooses a GL backend binds GLFW, which needs a
+    display: nomj then binds a headless backend itself instead of failing."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import nomj.sim.episode, mujoco\n"
+        "from nomj.eval.episodes import EpisodeSpec, run\n"
+        f"r = run(EpisodeSpec(seed=3, max_time=1.0, fps=5), out_root={str(tmp_path)!r}, progress=False)\n"
+        "print(r.metrics['video']['frames'], r.metrics['video']['backend'])\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    frames, backend = out.stdout.split()[-2:]
+    assert int(frames) >= 1 and backend in ("egl", "osmesa")
