@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import json
 import os
@@ -77,11 +78,45 @@ def spec_key(spec) -> str:
             "row_version": ROW_VERSION,
             "spec": dataclasses.asdict(spec),
             "controller": resolve_controller(spec.controller).identity(),
+            "operators": operator_hashes(spec),
         },
         sort_keys=True,
         default=str,
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+def operator_hashes(spec) -> dict:
+    """The content hashes of the operator checkpoints nomj's controller of ``spec`` plans with
+    (its planner family's, the companions'; ``spec.checkpoint`` when given): a retrained operator
+    never resumes the rows of the old one. Empty for controllers without an operator."""
+    from .episodes import companion_families, planner_family, planner_kinds
+
+    main, fallback = planner_kinds(spec)
+    if "operator" not in (main, fallback):
+        return {}
+    from nomj.training import shipped_checkpoint
+
+    out = {}
+    for i, fam in enumerate((planner_family(spec), *companion_families(spec))):
+        path = Path(spec.checkpoint) if (i == 0 and spec.checkpoint) else shipped_checkpoint(fam)
+        out[fam] = _weights_hash(str(path.resolve()), path.stat().st_mtime_ns)
+    return out
+
+
+@functools.lru_cache(maxsize=64)
+def _weights_hash(path: str, mtime_ns: int) -> str:
+    side = Path(path + ".json")
+    if side.is_file():
+        try:
+            h = json.loads(side.read_text()).get("weights_sha256")
+        except ValueError:
+            h = None
+        if h:
+            return h
+    import torch
+
+    return json.loads(torch.load(path, map_location="cpu", weights_only=True)["meta_json"]).get("weights_sha256", "")
 
 
 @dataclasses.dataclass

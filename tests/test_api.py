@@ -257,3 +257,17 @@ def test_a_docstring_edit_keeps_the_identity_a_code_edit_changes_it(tmp_path, mo
         versions.append(resolve(f"v{i}.py:C").version)
         assert f"v{i}" not in sys.modules
     assert versions[0] == versions[1] != versions[2]
+
+
+def test_a_rows_key_holds_the_operators_it_plans_with():
+    import json as _json
+
+    from nomj.eval.sweep import operator_hashes
+    from nomj.training import shipped_checkpoint
+
+    hashes = operator_hashes(EpisodeSpec())  # NO-MPC: the v4 operator and its companion v3
+    for fam in ("delivery-robot-v4", "delivery-robot-v3"):
+        side = shipped_checkpoint(fam).with_suffix(".pt.json")
+        assert hashes[fam] == _json.loads(side.read_text())["weights_sha256"]
+    assert operator_hashes(EpisodeSpec(controller="nlp-mpc")) == {}
+    assert operator_hashes(EpisodeSpec(controller="route-pursuit")) == {}
