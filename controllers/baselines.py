@@ -98,7 +98,8 @@ class RoutePursuit:
         self.base = shortest_path(info.x0[:2], info.target[:2], self.walls, self.clearance, bounds=(-0.5, 1.5))
         self.route, self._next, self._seen = self.base, 0.0, None
 
-    def _replan(self, p: np.ndarray, bumps) -> None:
+    def replan(self, p: np.ndarray, bumps) -> None:
+        """The route from ``p`` around the walls and the sensed pedestrians ``bumps``."""
         inside = lambda b, q: b[0] < q[0] < b[1] and b[2] < q[1] < b[3]  # noqa: E731
         boxes = []
         for wide, tight in zip(_pedestrian_boxes(bumps, self.berth), _pedestrian_boxes(bumps, self.robot_r * 0.5)):
@@ -110,8 +111,8 @@ class RoutePursuit:
         goal = self.info.target[:2]
         boxes = [b for b in boxes if not (b[0] < goal[0] < b[1] and b[2] < goal[1] < b[3])]
         route = shortest_path(p, goal, self.walls + boxes, self.clearance, bounds=(-0.5, 1.5))
-        straight = len(route) == 2
-        blocked = straight and any(w for w in self.walls if _segment_in_box(p, goal, w, self.clearance))
+        # no way around the pedestrians (shortest_path's straight fallback through a wall): the walls-only route
+        blocked = len(route) == 2 and any(_segment_in_box(p, goal, w, self.clearance) for w in self.walls)
         self.route = shortest_path(p, goal, self.walls, self.clearance, bounds=(-0.5, 1.5)) if blocked else route
 
     def _visible_carrot(self, p: np.ndarray) -> np.ndarray:
@@ -132,7 +133,7 @@ class RoutePursuit:
         p, heading = np.asarray(obs.state[:2], dtype=float), float(obs.state[2])
         seen = tuple(sorted((round(b.center[0], 2), round(b.center[1], 2)) for b in obs.bumps))
         if obs.t >= self._next or seen != self._seen:
-            self._replan(p, obs.bumps)
+            self.replan(p, obs.bumps)
             self._next, self._seen = obs.t + self.replan_s, seen
         target = self._visible_carrot(p)
         direction = target - p
@@ -274,7 +275,7 @@ class DWA:
         admissible &= clearance > 0
         seen = tuple(sorted((round(b.center[0], 2), round(b.center[1], 2)) for b in obs.bumps))
         if obs.t >= self._next or seen != self._seen:
-            self.router._replan(np.asarray(obs.state[:2], dtype=float), obs.bumps)
+            self.router.replan(np.asarray(obs.state[:2], dtype=float), obs.bumps)
             self._next, self._seen = obs.t + self.router.replan_s, seen
         goal, _ = carrot(self.router.route * L, np.array([x, y]), self.lookahead * L)
         end_heading = np.arctan2(goal[1] - py[:, -1], goal[0] - px[:, -1])
@@ -346,7 +347,6 @@ class MPPIPlanner:
         log_t_noise: float = 0.1,
         smooth: int = 8,
         lam: float = 0.05,
-        guess_smooth: int = 1,
         remember: bool = False,
         seed: int = 0,
     ):
@@ -359,7 +359,6 @@ class MPPIPlanner:
             cold_iterations,
         )
         self.noise, self.log_t_noise, self.smooth, self.lam = noise, log_t_noise, smooth, lam
-        self.guess_smooth = int(guess_smooth)
         #: warm-start each call from the last plan when the caller passes none (the maze replanner):
         #: a cold start there costs 60 iterations, ~9 s on a 5x5 maze
         self.remember, self._last = remember, None
@@ -367,34 +366,18 @@ class MPPIPlanner:
         self.torch = torch
 
     def _guess(self, task) -> tuple[np.ndarray, float]:
-        """The NLP's route guess (controls along the route around the walls) without building an NLP."""
-        from types import SimpleNamespace
-
-        from nomj.problems.delivery import T_MIN
-        from nomj.solvers import NLPSolver
+        """The NLP's route guess (controls along the route around the walls), with no NLP built."""
+        from nomj.solvers import default_horizon_bounds, maze_route_arrays, route_arrays
 
         p = self.problem
-        shim = SimpleNamespace(
-            problem=p,
-            horizon_bounds=(T_MIN, float(getattr(p.config, "horizon_max", 20.0))),
-            _pack=lambda states, controls, T, slack=0.0: (controls, T),
-        )
         try:
-            guess = NLPSolver.route_guess if p.free_time else NLPSolver.maze_route_guess
-            controls, T = guess(shim, task)
+            if p.free_time:
+                _, controls, T = route_arrays(p, task, default_horizon_bounds(p))
+            else:
+                _, controls, T = maze_route_arrays(p, task)
         except ValueError:
             controls, T = np.zeros((p.n_steps, p.nu)), float(getattr(p.config, "horizon", 1.0))
         controls = np.asarray(controls, float)
-        if p.free_time and p.nx == 4:  # the route's corners are heading jumps: spread each over a few steps
-            k = np.ones(self.guess_smooth) / self.guess_smooth
-            pad = self.guess_smooth // 2
-            controls = np.stack(
-                [
-                    np.convolve(np.pad(c, (pad, self.guess_smooth - 1 - pad), mode="edge"), k, "valid")
-                    for c in controls.T
-                ],
-                1,
-            )
         return controls, float(T)
 
     #: the crash cost (MPPI's usual hard-constraint surrogate): per step of a rollout inside a
@@ -442,9 +425,9 @@ class MPPIPlanner:
         env = {k: v.expand(K + 1, *v.shape[1:]) for k, v in env1.items()}
         kernel = np.ones(self.smooth) / self.smooth
         best_U, best_T, best_J = U.copy(), T, math.inf
-        from nomj.problems.delivery import T_MIN
+        from nomj.solvers import default_horizon_bounds
 
-        lo, hi = T_MIN, float(getattr(problem.config, "horizon_max", 20.0))
+        lo, hi = default_horizon_bounds(problem)
         for it in range(iters):
             sigma = self.noise * max(0.9**it, 0.1)  # annealed: wide first, then local
             eps = self.rng.normal(0.0, sigma, (K, N + self.smooth - 1, nu))

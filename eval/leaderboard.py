@@ -31,7 +31,7 @@ SCENARIOS = {
     "stress-medium": ("delivery-onpath-v2 under the medium stress preset (every axis at once)", {"preset": "medium"}),
     "maze": ("maze5-v3: a closed 5x5 maze, start anywhere", {"family": "maze5-v3"}),
 }
-#: the controllers of a leaderboard run when none are named: every one nomj registers
+#: the first seed of a board
 DEFAULT_SEED = 6000  # seeds nothing was tuned on (selection: 4000-4299; tables: 5000+; stress: 7000+)
 
 
@@ -236,6 +236,52 @@ def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
 
     write_json(out / "results.json", {"meta": meta, **result})
     return {"markdown": out / "leaderboard.md", "html": out / "leaderboard.html", "result": result}
+
+
+def run_board(
+    controllers,
+    scenarios,
+    episodes: int,
+    seed: int,
+    out_dir,
+    max_time: float = 0.0,
+    argv: str = "",
+    progress=True,
+    **sweep,
+) -> dict:
+    """Run the (controller, scenario, seed) jobs not yet in ``out_dir`` and write the board: every
+    current row of the folder, the controllers an earlier run put on it included (:func:`board_rows`)."""
+    from nomj.jsonio import read_json
+
+    from .episodes import EpisodeSpec
+    from .sweep import run_sweep
+
+    out = Path(out_dir)
+    base = EpisodeSpec(video=False, max_time=max_time)
+    jobs, skipped = leaderboard_jobs(controllers, scenarios, episodes, seed, base)
+    if not jobs:
+        raise ValueError("controllers/scenarios: no controller runs any of the scenarios")
+    previous = []
+    if (out / "sweep.json").is_file():  # controllers an earlier run put on this board stay on it
+        previous = [c for c in read_json(out / "sweep.json").get("controllers", []) if c not in controllers]
+    meta = {
+        "command": "leaderboard",
+        "suite": SUITE_VERSION,
+        "argv": argv or "nomj leaderboard",
+        "controllers": [*previous, *controllers],
+        "scenarios": list(scenarios),
+        "episodes": episodes,
+        "seed": seed,
+        "skipped": skipped,
+        "base": dataclasses.asdict(base),
+    }
+    if progress:
+        print(
+            f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} scenarios x "
+            f"{episodes} seeds) -> {out}"
+        )
+    run_sweep(jobs, out, progress=progress, meta=meta, **sweep)
+    return build(out, board_rows(out, meta["controllers"], scenarios), meta["controllers"], scenarios, meta)
 
 
 def markdown_table(result: dict, scenarios) -> str:

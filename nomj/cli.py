@@ -444,9 +444,7 @@ def _cmd_leaderboard(args) -> int:
     import torch
 
     from nomj.controllers.registry import names
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.leaderboard import SCENARIOS, SUITE_VERSION, build, leaderboard_jobs, markdown_table
-    from nomj.eval.sweep import run_sweep
+    from nomj.eval.leaderboard import SCENARIOS, markdown_table, run_board
 
     if args.list:
         for name, (what, _) in SCENARIOS.items():
@@ -455,42 +453,23 @@ def _cmd_leaderboard(args) -> int:
     torch.set_num_threads(1)
     controllers = split_controllers(args.controllers) if args.controllers else names()
     scenarios = [s.strip() for s in (args.scenarios or ",".join(SCENARIOS)).split(",") if s.strip()]
-    base = EpisodeSpec(video=False, max_time=args.max_time)
-    jobs, skipped = leaderboard_jobs(controllers, scenarios, args.episodes, args.seed, base)
-    if not jobs:
-        raise ValueError("controllers/scenarios: no controller runs any of the scenarios")
     out_dir = (
         Path(args.out) if args.out else Path("runs") / "leaderboard" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     )
-    meta = {
-        "command": "leaderboard",
-        "suite": SUITE_VERSION,
-        "argv": "nomj " + " ".join(sys.argv[1:]),
-        "controllers": controllers,
-        "scenarios": scenarios,
-        "episodes": args.episodes,
-        "seed": args.seed,
-        "skipped": skipped,
-        "base": dataclasses.asdict(base),
-    }
-    if not args.quiet:
-        print(
-            f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} scenarios x {args.episodes} seeds) -> {out_dir}"
-        )
-    previous = []
-    if (out_dir / "sweep.json").is_file():  # controllers an earlier run put on this board stay on it
-        from nomj.jsonio import read_json
-
-        previous = [c for c in read_json(out_dir / "sweep.json").get("controllers", []) if c not in controllers]
-    meta["controllers"] = [*previous, *controllers]
     try:
-        run_sweep(jobs, out_dir, progress=not args.quiet, meta=meta, **_sweep_options(args))
+        info = run_board(
+            controllers,
+            scenarios,
+            args.episodes,
+            args.seed,
+            out_dir,
+            max_time=args.max_time,
+            argv="nomj " + " ".join(sys.argv[1:]),
+            progress=not args.quiet,
+            **_sweep_options(args),
+        )
     except KeyboardInterrupt:
         return _interrupted(out_dir)
-    from nomj.eval.leaderboard import board_rows
-
-    rows = board_rows(out_dir, meta["controllers"], scenarios)
-    info = build(out_dir, rows, meta["controllers"], scenarios, meta)
     print(markdown_table(info["result"], scenarios))
     print(f"wrote {info['markdown']}, {info['html']}, results.json, pareto.png")
     return 0
@@ -588,8 +567,6 @@ def _cmd_eval_maze(args) -> int:
 
     if not is_maze(base):
         raise ValueError(f"family: nomj eval maze runs the maze families (maze5-v3, ...), not {base.family!r}")
-    if base.sensing != "radius":  # the default, for a maze it means nothing
-        raise ValueError(f"sensing: mazes have no pedestrians to sense; --sensing {base.sensing} does not apply")
     controllers = split_controllers(args.controller_list)
     for c in controllers:  # names checked before any work
         dataclasses.replace(base, controller=c)
@@ -851,7 +828,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenarios", default=None, help="comma-separated scenarios (default: all; see --list)")
     p.add_argument("--list", action="store_true", help="print the scenarios, then exit")
     p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per (controller, scenario) (default 30)")
-    p.add_argument("--seed", type=_int_in(0), default=6000, help="first seed (default 6000: nothing was tuned on it)")
+    from nomj.eval.leaderboard import DEFAULT_SEED
+
+    p.add_argument(
+        "--seed",
+        type=_int_in(0),
+        default=DEFAULT_SEED,
+        help=f"first seed (default {DEFAULT_SEED}: nothing was tuned on it)",
+    )
     p.add_argument(
         "--max-time", type=_float_in(0.0, 3600.0), default=0.0, help="fixed time limit, s (default: nomj eval's)"
     )

@@ -61,7 +61,7 @@ class NLPSolver:
         if not ca.has_nlpsol(solver):
             raise ValueError(f"solver: casadi has no {solver!r} plugin in this installation")
         self.problem, self.solver_name = problem, solver
-        self.horizon_bounds = horizon_bounds or (T_MIN, float(getattr(problem.config, "horizon_max", 20.0)))
+        self.horizon_bounds = horizon_bounds or default_horizon_bounds(problem)
         template = problem.sample(np.random.default_rng(0))
         n_b = (
             max_bumps
@@ -224,14 +224,7 @@ class NLPSolver:
         horizon — the same remedy as :meth:`route_guess`: zero and random starts run straight into
         the walls, where the flat sigmoid leaves IPOPT no gradient out (measured on maze5-v2 at
         w_B = 1000: 2 of 12 multi-start plans crossed a wall)."""
-        from .problems.maze import resample
-        from .problems.paths import shortest_path
-
-        N, T = self.problem.n_steps, float(self.problem.config.horizon)
-        x0, target = np.asarray(task.x0, float)[:2], np.asarray(task.target, float)[:2]
-        states = resample(shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance), N)
-        controls = np.diff(states, axis=0) / (T / N)
-        return self._pack(states, controls, T)
+        return self._pack(*maze_route_arrays(self.problem, task, clearance))
 
     def route_guess(
         self, task: Task, clearance: float = 0.02, speed: float = 0.5, approach: float = 0.1, berth: float = 2.5
@@ -248,43 +241,9 @@ class NLPSolver:
         the routes around. The multiple-shooting transcription takes the states as they are; they
         need not satisfy the dynamics.
         """
-        from .problems.paths import shortest_path
-
-        N = self.problem.n_steps
-        x0 = np.asarray(task.x0, float)
-        target = np.asarray(task.target, float)
-        # pedestrians as squares of half-width berth·σ: the route goes around them where their bump is
-        # low (IPOPT started through a bump's centre was pushed out of the room by its gradient; started
-        # at 1.5σ + 0.02 it stood still rather than pass)
-        obstacles = [w.as_tuple() for w in task.walls] + [
-            (
-                b.center[0] - berth * b.sigma,
-                b.center[0] + berth * b.sigma,
-                b.center[1] - berth * b.sigma,
-                b.center[1] + berth * b.sigma,
-            )
-            for b in getattr(task, "bumps", ())
-        ]
-        # arrive along the target heading: through a point `approach` behind the target, when free
-        behind = target[:2] - approach * np.array([np.cos(target[2]), np.sin(target[2])])
-        if all(w.distance(behind) > clearance for w in task.walls):
-            path = np.concatenate([shortest_path(x0[:2], behind, obstacles, clearance), target[None, :2]])
-        else:
-            path = shortest_path(x0[:2], target[:2], obstacles, clearance)
-        seg = np.diff(path, axis=0)
-        lengths = np.linalg.norm(seg, axis=1)
-        total = float(lengths.sum())
-        T = float(np.clip(total / speed, *self.horizon_bounds))
-        tau = np.linspace(0.0, 1.0, N + 1)
-        arc = (3 * tau**2 - 2 * tau**3) * total
-        cum = np.concatenate([[0.0], np.cumsum(lengths)])
-        k = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(lengths) - 1)
-        heading = np.unwrap(np.concatenate([[x0[2]], np.arctan2(seg[k, 1], seg[k, 0])]))[1:]
-        states = np.stack(
-            [np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1]), heading, np.gradient(arc, T / N)], 1
+        states, controls, T = route_arrays(
+            self.problem, task, self.horizon_bounds, clearance=clearance, speed=speed, approach=approach, berth=berth
         )
-        states[0] = x0
-        controls = np.diff(states[:, 2:4], axis=0) / (T / N)
         return self._pack(states, controls, T)
 
     def solve(self, task: Task, warm_start: Plan | None = None, guess=None) -> Plan:
@@ -371,6 +330,75 @@ class NLPSolver:
         best.extra["starts"] = k
         best.extra["start_costs"] = [p.cost for p in plans]
         return best
+
+
+def default_horizon_bounds(problem: Problem) -> tuple[float, float]:
+    """Bounds on T of a free-time problem: ``(T_MIN, config.horizon_max)``."""
+    return T_MIN, float(getattr(problem.config, "horizon_max", 20.0))
+
+
+def route_arrays(
+    problem: Problem,
+    task: Task,
+    horizon_bounds,
+    clearance: float = 0.02,
+    speed: float = 0.5,
+    approach: float = 0.1,
+    berth: float = 2.5,
+):
+    """``(states, controls, T)`` of :meth:`NLPSolver.route_guess` (its docstring says why): the
+    route around the walls, re-timed, with controls by finite differences; the NLP packs them
+    into its decision vector, MPPI starts from the controls."""
+    from .problems.paths import shortest_path
+
+    N = problem.n_steps
+    x0 = np.asarray(task.x0, float)
+    target = np.asarray(task.target, float)
+    # pedestrians as squares of half-width berth·σ: the route goes around them where their bump is
+    # low (IPOPT started through a bump's centre was pushed out of the room by its gradient; started
+    # at 1.5σ + 0.02 it stood still rather than pass)
+    obstacles = [w.as_tuple() for w in task.walls] + [
+        (
+            b.center[0] - berth * b.sigma,
+            b.center[0] + berth * b.sigma,
+            b.center[1] - berth * b.sigma,
+            b.center[1] + berth * b.sigma,
+        )
+        for b in getattr(task, "bumps", ())
+    ]
+    # arrive along the target heading: through a point `approach` behind the target, when free
+    behind = target[:2] - approach * np.array([np.cos(target[2]), np.sin(target[2])])
+    if all(w.distance(behind) > clearance for w in task.walls):
+        path = np.concatenate([shortest_path(x0[:2], behind, obstacles, clearance), target[None, :2]])
+    else:
+        path = shortest_path(x0[:2], target[:2], obstacles, clearance)
+    seg = np.diff(path, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    total = float(lengths.sum())
+    T = float(np.clip(total / speed, *horizon_bounds))
+    tau = np.linspace(0.0, 1.0, N + 1)
+    arc = (3 * tau**2 - 2 * tau**3) * total
+    cum = np.concatenate([[0.0], np.cumsum(lengths)])
+    k = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(lengths) - 1)
+    heading = np.unwrap(np.concatenate([[x0[2]], np.arctan2(seg[k, 1], seg[k, 0])]))[1:]
+    states = np.stack(
+        [np.interp(arc, cum, path[:, 0]), np.interp(arc, cum, path[:, 1]), heading, np.gradient(arc, T / N)], 1
+    )
+    states[0] = x0
+    controls = np.diff(states[:, 2:4], axis=0) / (T / N)
+    return states, controls, T
+
+
+def maze_route_arrays(problem: Problem, task: Task, clearance: float = 0.03):
+    """``(states, controls, T)`` of :meth:`NLPSolver.maze_route_guess`."""
+    from .problems.maze import resample
+    from .problems.paths import shortest_path
+
+    N, T = problem.n_steps, float(problem.config.horizon)
+    x0, target = np.asarray(task.x0, float)[:2], np.asarray(task.target, float)[:2]
+    states = resample(shortest_path(x0, target, [w.as_tuple() for w in task.walls], clearance), N)
+    controls = np.diff(states, axis=0) / (T / N)
+    return states, controls, T
 
 
 def evaluate_cost(problem: Problem, task: Task, plan: Plan) -> float:

@@ -128,8 +128,9 @@ def robot_contacts(scene: Scene, data: mujoco.MjData) -> list[tuple[str, str]]:
     return out
 
 
-def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tuple[float, str | None]:
-    """Smallest gap (m) between the robot's footprint disc and any wall box or pedestrian cylinder, and its name."""
+def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tuple[float, str | None, float]:
+    """Smallest gap (m) between the robot's footprint disc and any wall box or pedestrian cylinder,
+    its name, and the smallest gap to a wall alone (inf without walls)."""
     best, name, best_d2 = math.inf, None, math.inf
     for i, (xl, xr, yb, yt) in enumerate(scene.wall_box_tuples):  # a few boxes: plain floats beat numpy
         dx = max(xl - x, 0.0, x - xr)
@@ -139,12 +140,13 @@ def min_clearance(scene: Scene, data: mujoco.MjData, x: float, y: float) -> tupl
             best_d2, name = d2, f"wall_{i}"
     if name is not None:
         best = math.sqrt(best_d2) - ROBOT_RADIUS
+    wall = best
     for j, mocap in enumerate(scene.pedestrian_mocap):
         c = data.mocap_pos[mocap]
         gap = math.hypot(x - c[0], y - c[1]) - ROBOT_RADIUS - scene.pedestrian_radii[j]
         if gap < best:
             best, name = gap, f"ped_{j}"
-    return best, name
+    return best, name, wall
 
 
 class Simulation:
@@ -235,9 +237,10 @@ class Simulation:
             self.path_len += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
         self._last_xy = xy
         contacts = robot_contacts(scene, data)
-        gap, gap_with = min_clearance(scene, data, xy[0], xy[1])
+        gap, gap_with, wall_gap = min_clearance(scene, data, xy[0], xy[1])
         if gap < self.min_clear:
             self.min_clear, self.min_clear_with = gap, gap_with
+        self.min_wall = min(self.min_wall, wall_gap)
         self._safety(data, sx, sy, syaw, sv)
         state_paper = [sx / L, sy / L, syaw, sv / units.speed]
         dist_goal = math.hypot(state_paper[0] - self.target[0], state_paper[1] - self.target[1])
@@ -310,13 +313,10 @@ class Simulation:
     TTC_HORIZON_S = 10.0
 
     def _safety(self, data, x: float, y: float, yaw: float, v: float) -> None:
-        """Per control step: the closest wall and pedestrian (disc to disc), time inside a
-        pedestrian's personal space, and the time to collision with each pedestrian if both kept
-        their velocities (robot: its heading and speed; pedestrian: its motion since the last step)."""
+        """Per control step: the closest pedestrian (disc to disc), time inside a pedestrian's
+        personal space, and the time to collision with each pedestrian if both kept their velocities
+        (robot: its heading and speed; pedestrian: its motion since the last step)."""
         scene = self.scene
-        for xl, xr, yb, yt in scene.wall_box_tuples:
-            d = math.hypot(max(xl - x, 0.0, x - xr), max(yb - y, 0.0, y - yt)) - ROBOT_RADIUS
-            self.min_wall = min(self.min_wall, d)
         if not self._ped_rows:
             return
         pos = data.mocap_pos[self._ped_rows, :2]
@@ -518,11 +518,9 @@ def path_quality(records: list[dict], smooth_s: float = 0.25) -> dict:
     if len(records) < 5:
         return {"turning_rad": None, "jerk_rms_mps3": None}
     t = np.array([r["t"] for r in records])
-    qpos = np.array([r["qpos"][:7] for r in records])
-    w, x, y, z = qpos[:, 3], qpos[:, 4], qpos[:, 5], qpos[:, 6]
-    yaw = np.unwrap(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    yaw = np.unwrap([r["state"][2] for r in records])  # the recorded yaw (robot_state), in [-π, π]
     dt = float(np.median(np.diff(t)))
-    xy = qpos[:, :2]
+    xy = np.array([r["qpos"][:2] for r in records])  # SI
     speed = np.hypot(*np.diff(xy, axis=0).T) / np.maximum(np.diff(t), 1e-9)
     k = max(1, int(round(smooth_s / max(dt, 1e-9))))
     if len(speed) > k:

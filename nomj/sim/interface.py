@@ -53,7 +53,9 @@ class RobotLimits:
 
     def wheel_speeds(self, v: float, omega: float) -> np.ndarray:
         """(left, right) wheel speeds, rad/s, of forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s)."""
-        return np.array([v - omega * self.half_track_m, v + omega * self.half_track_m]) / self.wheel_radius_m
+        from .tracking import diff_drive_ik
+
+        return diff_drive_ik(v, omega, self.wheel_radius_m, self.half_track_m)
 
 
 @functools.lru_cache(maxsize=1)
