@@ -269,15 +269,12 @@ def make_sensor(spec: EpisodeSpec):
     return None
 
 
-def pedestrian_motion(task, units):
-    """SI positions of the pedestrians at SI time t (constant velocity, paper units)."""
-    if not getattr(task, "bumps", ()):
-        return None
-    c0 = np.array([b.center for b in task.bumps], dtype=float)
-    v = np.array([b.velocity if b.velocity is not None else (0.0, 0.0) for b in task.bumps], dtype=float)
-    if not np.any(v):
-        return None
-    return lambda t: (c0 + v * float(units.to_paper_time(t))) * units.length
+def pedestrian_motion(task, units, crowd=None, seed: int = 0, radii=()):
+    """How the task's pedestrians move (:func:`nomj.sim.crowd.pedestrian_motion`)."""
+    from nomj.sim.crowd import NO_CROWD
+    from nomj.sim.crowd import pedestrian_motion as motion
+
+    return motion(task, units, crowd or NO_CROWD, seed, radii)
 
 
 def _smooth(x, window: int):
@@ -376,7 +373,7 @@ def run(
         config,
         sensor=sensor,
         task_info=task_info(spec, task, units, max_time),
-        pedestrian_motion=pedestrian_motion(task, units),
+        pedestrian_motion=pedestrian_motion(task, units, spec.crowd, spec.seed, scene.pedestrian_radii),
         progress=progress,
         disturbances=spec.disturbances,
     )

@@ -15,6 +15,7 @@ import numpy as np
 from nomj.config import documented
 from nomj.problems.delivery import SENSING_RADIUS
 from nomj.problems.tasks import DISC_FACTOR
+from nomj.sim.crowd import CrowdParams
 from nomj.sim.physics import Disturbances, PhysicsParams
 
 #: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
@@ -141,6 +142,10 @@ class EpisodeSpec:
     disturbances: Disturbances = field(
         default_factory=Disturbances, metadata={"help": "the loop's mismatch: delays, noise, dropout, pushes, patches"}
     )
+    crowd: CrowdParams = field(
+        default_factory=CrowdParams,
+        metadata={"help": "people who walk: a crowd model moves the pedestrians (nomj.sim.crowd)"},
+    )
     fault_injection: str = documented(
         "",
         "harness self-test only: nan-plan (the planner returns NaN controls), "
@@ -148,7 +153,7 @@ class EpisodeSpec:
     )
 
     def __post_init__(self):  # specs read back from JSON carry dicts; every spec is checked at birth
-        for name, cls in (("physics", PhysicsParams), ("disturbances", Disturbances)):
+        for name, cls in (("physics", PhysicsParams), ("disturbances", Disturbances), ("crowd", CrowdParams)):
             v = getattr(self, name)
             if isinstance(v, dict):
                 known = {f.name for f in dataclasses.fields(cls)}
@@ -273,6 +278,16 @@ class EpisodeSpec:
             )
         if not isinstance(self.physics, PhysicsParams) or not isinstance(self.disturbances, Disturbances):
             raise ValueError("physics/disturbances: must be PhysicsParams/Disturbances")
+        if not isinstance(self.crowd, CrowdParams):
+            raise ValueError("crowd: must be CrowdParams")
+        if self.crowd.active:
+            if "delivery" not in kinds:
+                raise ValueError(f"crowd_model: a crowd walks in the delivery rooms, not in {fid}")
+            if self.pedestrian_speed:
+                raise ValueError(
+                    "pedestrian_speed: the crowd model moves the pedestrians; leave pedestrian_speed at 0 with "
+                    f"crowd_model {self.crowd.crowd_model!r}"
+                )
         steps = self.control_dt / self.physics.timestep
         if abs(steps - round(steps)) > 1e-6 * steps or round(steps) < 1:
             raise ValueError(
@@ -358,12 +373,22 @@ def planning_view(spec: EpisodeSpec):
 
 
 def sample_task(spec: EpisodeSpec):
-    """The seeded task of an episode (pedestrian velocities drawn after the task, same seed)."""
+    """The seeded task of an episode (pedestrian velocities drawn after the task, same seed; a crowd's
+    pedestrians replace the family's)."""
     from nomj.problems import make
 
     problem = make(spec.family)
     rng = np.random.default_rng(spec.seed)
     task = problem.sample(rng)
+    if spec.crowd.active:  # the crowd's own pedestrians, from a stream of their own (same start and target)
+        from nomj.sim.crowd import sample_pedestrians
+        from nomj.units import DEFAULT_UNITS
+
+        c = problem.config
+        bumps = sample_pedestrians(
+            task, spec.crowd, np.random.default_rng([spec.seed, 23]), DEFAULT_UNITS, c.sigma, c.bump_height, DISC_FACTOR
+        )
+        return problem, dataclasses.replace(task, bumps=bumps)
     if spec.pedestrian_speed > 0 and getattr(task, "bumps", ()):
         bumps = tuple(
             dataclasses.replace(b, velocity=tuple(rng.uniform(-spec.pedestrian_speed, spec.pedestrian_speed, 2)))

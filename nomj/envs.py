@@ -206,7 +206,7 @@ class DeliveryEnv(gym.Env):
             spec.disturbances,
             config,
             make_sensor(spec),
-            pedestrian_motion(self.task, self.units),
+            pedestrian_motion(self.task, self.units, spec.crowd, task_seed, self.scene.pedestrian_radii),
         )
         self.v_cmd = 0.0
         self.slots = np.zeros((self.max_bumps, 3))

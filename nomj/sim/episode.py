@@ -35,6 +35,7 @@ from nomj.problems.tasks import Bump, task_from_dict
 
 from .interface import Action, Observation, TaskInfo, known_task, robot_limits  # noqa: F401 (the loop's types)
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
+from .crowd import wall_overlaps
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
 #: the fields of a sensor's detections record that a controller receives: measurements (the lidar's
@@ -191,6 +192,8 @@ class Simulation:
         mujoco.mj_forward(self.model, self.data)
         if self.sensor is not None and hasattr(self.sensor, "reset"):
             self.sensor.reset()
+        if self.pedestrian_motion is not None and hasattr(self.pedestrian_motion, "reset"):
+            self.pedestrian_motion.reset()
         rngs = [np.random.default_rng([config.seed, k]) for k in range(4)]
         self._rng_state, self._rng_cmd, self._rng_det, self._rng_push = rngs
         self.walls, self.bumps, _, self.target = task_geometry(scene.task)
@@ -214,6 +217,7 @@ class Simulation:
         self.min_clear, self.min_clear_with = math.inf, None
         self.min_wall = self.min_ped = self.min_ttc = math.inf
         self.personal_s, self._ped_prev = 0.0, None
+        self.ped_wall_steps = 0  # control steps in which a pedestrian's disc overlapped a wall
         self.path_len, self._last_xy = 0.0, None
         self.seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
         self.pushes = 0
@@ -254,6 +258,11 @@ class Simulation:
         }
         if self._ped_rows:
             record["pedestrians"] = data.mocap_pos[self._ped_rows, :2].tolist()
+            if self.pedestrian_motion is not None:  # standing ones were placed clear of the walls
+                inside = wall_overlaps(data.mocap_pos[self._ped_rows, :2], scene.pedestrian_radii, self.walls, L)
+                if inside:
+                    self.ped_wall_steps += 1
+                    record["pedestrians_in_walls"] = inside
         self.records.append(record)
         if contacts and config.stop_on_collision:
             self.collision_with = contacts[0][1]
@@ -438,7 +447,9 @@ class Simulation:
             if inside:
                 record["on_patch"] = True
         if self.pedestrian_motion is not None and scene.pedestrian_mocap:
-            pos = self.pedestrian_motion(data.time + self.control_dt)
+            motion = self.pedestrian_motion
+            t_next = data.time + self.control_dt
+            pos = motion.positions(t_next, self._last_xy) if hasattr(motion, "positions") else motion(t_next)
             for j, mocap in enumerate(scene.pedestrian_mocap):
                 data.mocap_pos[mocap, :2] = pos[j]
         warned = data.warning[_BADQACC].number
@@ -506,6 +517,9 @@ class Simulation:
             "closest_pedestrian_m": None if self.min_ped == math.inf else float(self.min_ped),
             "personal_space_s": float(self.personal_s) if self._ped_rows else None,
             "min_ttc_s": None if self.min_ttc == math.inf else float(self.min_ttc),
+            "pedestrians": len(self._ped_rows),
+            # moving pedestrians: control steps in which one's disc overlapped a wall (a crowd model: 0)
+            "pedestrian_wall_steps": self.ped_wall_steps if self.pedestrian_motion is not None else None,
             **path_quality(self.records),
         }
 

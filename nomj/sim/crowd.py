@@ -1,0 +1,321 @@
+"""Pedestrians who walk like people: a crowd model that moves the mocap pedestrians every step.
+
+:class:`CrowdParams` is the scenario field (``EpisodeSpec.crowd``; stress sweeps, suites and the
+Gym env take it like the physics). With ``model = "jupedsim"`` the episode's pedestrians are drawn
+afresh in the room's free space (``crowd_min``..``crowd_max`` of them) and
+:class:`JuPedSimCrowd` walks them with JuPedSim's collision-free speed model (Tordeux et al. 2016,
+https://arxiv.org/abs/1512.05597; ``jupedsim.CollisionFreeSpeedModelV2``): each goes from goal to
+goal of its own, drawn in the free space, at its desired speed, on JuPedSim's routes round the walls,
+and keeps its distance from walls and from the other pedestrians. With ``crowd_sees_robot`` the robot is
+one more agent of the model at its MuJoCo position every step (it does not move in the model), so
+pedestrians slow down behind it and pass it; without, they walk through where it is, and the robot
+alone must keep clear. Robot-pedestrian contacts are MuJoCo's (the mocap discs collide with the
+robot's geoms); the crowd model never sees the robot's shape beyond its disc.
+
+Never inside a wall: JuPedSim keeps every agent's centre farther than its radius from the boundary of its
+walkable area, and the walkable area here is the free space shrunk by :data:`WALL_GAP`, so a
+pedestrian's disc never overlaps a wall. The episode loop counts the steps in which one does
+anyway (``pedestrian_wall_steps``; ``tests/test_crowd.py`` checks 0 over 100 crowd episodes).
+
+Why JuPedSim (measured 2026-12-17 on this 2-core machine, ``nomj bench crowd``): it is maintained
+(1.4.2, 2025), its models keep agents inside a polygon with holes and route them round the walls
+(a navigation mesh), and it stepped 12 agents through this room at tens of thousands of steps per
+second. pysocialforce (1.1.2) is unmaintained since 2020, has no routing (a goal behind a wall is
+walked at straight), configures the root logger and writes ``file.log`` into the working directory.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nomj.config import documented
+
+CROWD_MODELS = ("none", "jupedsim")
+#: the tiers of walking speed (m/s): slow, normal, and the literature's brisk walk
+SPEED_TIERS = (0.5, 1.0, 1.3)
+#: a pedestrian's disc keeps this much more from every wall than touching (m)
+WALL_GAP = 0.02
+#: JuPedSim's time step (s); the control period is cut into whole steps of at most this
+CROWD_DT = 0.01
+#: a pedestrian has reached its goal within this distance (m), and then draws the next one
+GOAL_REACHED_M = 0.4
+#: pedestrians start at least this far (m, disc to disc) from the robot, and this far from its target
+START_CLEAR_M, TARGET_CLEAR_M = 1.0, 0.5
+
+
+@dataclass(frozen=True)
+class CrowdParams:
+    """The crowd of an episode. ``model = "none"``: the family's own pedestrians (standing, or at
+    the constant velocity of ``pedestrian_speed``)."""
+
+    crowd_model: str = documented("none", "none (the family's pedestrians) or jupedsim (people who walk, module nomj.sim.crowd)")
+    crowd_min: int = documented(2, "jupedsim: number of pedestrians ~ U{crowd_min..crowd_max}")
+    crowd_max: int = documented(4, "jupedsim: ... at most this many (0-12)")
+    crowd_speed: float = documented(1.0, "jupedsim: desired walking speed, m/s (the tiers: 0.5, 1.0, 1.3)")
+    crowd_speed_spread: float = documented(0.1, "jupedsim: each pedestrian's desired speed x U[1 - spread, 1 + spread]")
+    crowd_sees_robot: bool = documented(
+        True, "jupedsim: pedestrians see the robot and yield to it (true) or walk as if it were not there (false)"
+    )
+    crowd_time_gap: float = documented(1.0, "jupedsim: the model's time gap T, s (how close pedestrians follow)")
+
+    RANGES = {
+        "crowd_min": (0, 12),
+        "crowd_max": (0, 12),
+        "crowd_speed": (0.05, 3.0),
+        "crowd_speed_spread": (0.0, 0.5),
+        "crowd_time_gap": (0.05, 5.0),
+    }
+
+    def __post_init__(self):
+        if self.crowd_model not in CROWD_MODELS:
+            raise ValueError(f"crowd_model: must be one of {', '.join(CROWD_MODELS)}, got {self.crowd_model!r}")
+        if not isinstance(self.crowd_sees_robot, bool):
+            raise ValueError(f"crowd_sees_robot: must be true or false, got {self.crowd_sees_robot!r}")
+        for name, (lo, hi) in self.RANGES.items():
+            v = getattr(self, name)
+            kind = int if name in ("crowd_min", "crowd_max") else (int, float)
+            if isinstance(v, bool) or not isinstance(v, kind) or not math.isfinite(v):
+                what = "an integer" if kind is int else "a finite number"
+                raise ValueError(f"{name}: must be {what}, got {v!r}")
+            if not lo <= v <= hi:
+                raise ValueError(f"{name}: must lie in [{lo:g}, {hi:g}], got {v!r}")
+            if kind is not int and isinstance(v, int):
+                object.__setattr__(self, name, float(v))
+        if self.crowd_min > self.crowd_max:
+            raise ValueError(
+                f"crowd_min: must be <= crowd_max = {self.crowd_max}, got {self.crowd_min}"
+            )
+
+    @property
+    def active(self) -> bool:
+        return self.crowd_model != "none"
+
+
+NO_CROWD = CrowdParams()
+
+
+# -- the free space --------------------------------------------------------------------------
+def free_space(walls, length: float, inset: float):
+    """The room's free space (SI, a shapely polygon): the unit square minus every wall, shrunk by
+    ``inset`` (m); the largest connected part."""
+    from shapely.geometry import MultiPolygon, box
+    from shapely.ops import unary_union
+
+    room = box(0.0, 0.0, length, length)
+    blocked = unary_union([box(w.x_left * length, w.y_bottom * length, w.x_right * length, w.y_top * length) for w in walls])
+    free = room.difference(blocked).buffer(-inset, join_style="mitre")
+    if isinstance(free, MultiPolygon):
+        free = max(free.geoms, key=lambda g: g.area)
+    if free.is_empty:
+        raise ValueError("crowd: the room has no free space a pedestrian fits in")
+    return free
+
+
+def _point_in(area, rng, clear_of=(), gap: float = 0.0, tries: int = 10_000):
+    from shapely.geometry import Point
+
+    x0, y0, x1, y1 = area.bounds
+    for _ in range(tries):
+        p = rng.uniform((x0, y0), (x1, y1))
+        if area.contains(Point(p)) and all(math.hypot(p[0] - q[0], p[1] - q[1]) >= g for q, g in clear_of):
+            return p
+    return None
+
+
+def sample_pedestrians(task, params: CrowdParams, rng, units, sigma: float, height: float, radius_factor: float):
+    """The crowd's pedestrians at t = 0 (paper-unit :class:`~nomj.problems.tasks.Bump`s, no
+    velocity: what they will do is the crowd model's): ``U{min..max}`` of them, uniform in the free
+    space, clear of each other, of the robot's start and of its target."""
+    from nomj.problems.tasks import Bump
+    from nomj.sim.scene import ROBOT_RADIUS
+
+    L = units.length
+    r = radius_factor * sigma * L
+    area = free_space(task.walls, L, r + WALL_GAP)
+    n = int(rng.integers(params.crowd_min, params.crowd_max + 1))
+    start, target = np.asarray(task.x0[:2]) * L, np.asarray(task.target[:2]) * L
+    placed: list = []
+    for _ in range(n):
+        clear = [(start, ROBOT_RADIUS + r + START_CLEAR_M), (target, r + TARGET_CLEAR_M)]
+        p = _point_in(area, rng, clear + [(q, 2 * r + 0.1) for q in placed])
+        if p is None:
+            break  # the room is full: fewer pedestrians
+        placed.append(p)
+    return tuple(Bump((float(p[0] / L), float(p[1] / L)), sigma, height) for p in placed)
+
+
+# -- the model -------------------------------------------------------------------------------
+class JuPedSimCrowd:
+    """``positions(t, robot_xy) -> (n, 2)`` SI positions of the pedestrians at time ``t`` (the
+    episode loop calls it once per control step, in order); :meth:`reset` starts over. Seeded:
+    the same task, parameters and seed walk the same way (JuPedSim's models are deterministic)."""
+
+    def __init__(self, task, params: CrowdParams, units, radii, seed: int, robot_radius: float):
+        self.task, self.params, self.units = task, params, units
+        self.radii = np.asarray(radii, dtype=float)
+        self.seed, self.robot_radius = seed, robot_radius
+        L = units.length
+        self.start = np.array([b.center for b in task.bumps], dtype=float).reshape(-1, 2) * L
+        # JuPedSim's walkable area is the free space less WALL_GAP; its model keeps every agent's
+        # centre farther than the agent's radius from its boundary. Goals and the robot's stand-in
+        # lie where a disc fits.
+        self.area = free_space(task.walls, L, WALL_GAP)
+        r = float(self.radii.max()) if len(self.radii) else 0.0
+        self.goal_area = free_space(task.walls, L, WALL_GAP + r + 0.2)
+        self.robot_area = free_space(task.walls, L, WALL_GAP + robot_radius + 0.01)
+        self.reset()
+
+    def reset(self) -> None:
+        import jupedsim as jps
+
+        p = self.params
+        self.rng = np.random.default_rng([self.seed, 17])
+        self.sim = jps.Simulation(model=jps.CollisionFreeSpeedModelV2(), geometry=self.area, dt=CROWD_DT)
+        self.t = 0.0
+        self.agents: list[int] = []
+        self.goals: list[np.ndarray] = []
+        speeds = p.crowd_speed * self.rng.uniform(1 - p.crowd_speed_spread, 1 + p.crowd_speed_spread, len(self.start))
+        for j, xy in enumerate(self.start):
+            goal = self._goal(xy)
+            journey, stage = self._journey(goal)
+            self.agents.append(
+                self.sim.add_agent(
+                    jps.CollisionFreeSpeedModelV2AgentParameters(
+                        position=(float(xy[0]), float(xy[1])),
+                        journey_id=journey,
+                        stage_id=stage,
+                        desired_speed=float(speeds[j]),
+                        radius=float(self.radii[j]),
+                        time_gap=p.crowd_time_gap,
+                    )
+                )
+            )
+            self.goals.append(goal)
+        self._robot_journey = None
+        self.robot_skipped = 0
+        self.positions_now = self.start.copy()
+
+    def _goal(self, xy) -> np.ndarray:
+        """A goal in the free space at least 2 m from ``xy`` (else anywhere in it)."""
+        g = _point_in(self.goal_area, self.rng, [(np.asarray(xy), 2.0)], tries=200)
+        return g if g is not None else _point_in(self.goal_area, self.rng)
+
+    def _journey(self, goal) -> tuple[int, int]:
+        import jupedsim as jps
+
+        stage = self.sim.add_waypoint_stage((float(goal[0]), float(goal[1])), GOAL_REACHED_M / 2)
+        return self.sim.add_journey(jps.JourneyDescription([stage])), stage
+
+    def _place_robot(self, robot_xy) -> int | None:
+        """The robot as a standing agent of the model where MuJoCo has it (added for one control
+        step, then removed: JuPedSim has no way to move an agent)."""
+        import jupedsim as jps
+        from shapely.geometry import Point
+
+        if robot_xy is None:
+            return None
+        pt = Point(float(robot_xy[0]), float(robot_xy[1]))
+        if not self.robot_area.contains(pt):  # beside a wall: the nearest point where its disc fits
+            from shapely.ops import nearest_points
+
+            pt = nearest_points(self.robot_area.buffer(-1e-3), pt)[0]
+        if self._robot_journey is None:
+            self._robot_journey = self._journey((pt.x, pt.y))
+        journey, stage = self._robot_journey
+        try:
+            return self.sim.add_agent(
+                jps.CollisionFreeSpeedModelV2AgentParameters(
+                    position=(pt.x, pt.y),
+                    journey_id=journey,
+                    stage_id=stage,
+                    desired_speed=0.0,
+                    radius=float(self.robot_radius),
+                )
+            )
+        except RuntimeError:  # a pedestrian overlaps the robot (MuJoCo counts that contact): not this step
+            self.robot_skipped += 1
+            return None
+
+    def positions(self, t: float, robot_xy=None) -> np.ndarray:
+        """Advance the model to time ``t`` (s) and return the pedestrians' positions there."""
+        if not self.agents:
+            return self.positions_now
+        n = int(round((t - self.t) / CROWD_DT))
+        if n > 0:
+            robot = self._place_robot(robot_xy) if self.params.crowd_sees_robot else None
+            if robot is not None:  # present for all but the last model step (a removal takes one)
+                if n > 1:
+                    self.sim.iterate(n - 1)
+                self.sim.mark_agent_for_removal(robot)
+                self.sim.iterate(1)
+            else:
+                self.sim.iterate(n)
+            self.t += n * CROWD_DT
+        pos = np.array([self.sim.agent(a).position for a in self.agents], dtype=float)
+        for j, a in enumerate(self.agents):
+            if math.hypot(*(pos[j] - self.goals[j])) <= GOAL_REACHED_M:
+                self.goals[j] = self._goal(pos[j])
+                journey, stage = self._journey(self.goals[j])
+                self.sim.switch_agent_journey(a, journey, stage)
+        self.positions_now = pos
+        return pos
+
+
+class ConstantVelocity:
+    """The family's own moving pedestrians: ``c + v t`` (paper units), through walls and all."""
+
+    def __init__(self, task, units):
+        self.c0 = np.array([b.center for b in task.bumps], dtype=float)
+        self.v = np.array([b.velocity if b.velocity is not None else (0.0, 0.0) for b in task.bumps], dtype=float)
+        self.units = units
+
+    def reset(self) -> None:
+        pass
+
+    def positions(self, t: float, robot_xy=None) -> np.ndarray:
+        return (self.c0 + self.v * float(self.units.to_paper_time(t))) * self.units.length
+
+    __call__ = positions
+
+
+def pedestrian_motion(task, units, params: CrowdParams = NO_CROWD, seed: int = 0, radii=()):
+    """How the pedestrians of a task move: the crowd model of ``params``, their constant velocities
+    (``pedestrian_speed``), or None when they stand still. ``radii``: their disc radii, m (the
+    scene's ``pedestrian_radii``)."""
+    if not getattr(task, "bumps", ()):
+        return None
+    if params.active:
+        from nomj.sim.scene import ROBOT_RADIUS
+
+        return JuPedSimCrowd(task, params, units, radii, seed, ROBOT_RADIUS)
+    motion = ConstantVelocity(task, units)
+    return motion if np.any(motion.v) else None
+
+
+def wall_overlaps(positions_si, radii, walls, length: float, tol: float = 1e-6) -> int:
+    """How many pedestrian discs overlap a wall (SI positions and radii; walls in paper units)."""
+    if not len(positions_si):
+        return 0
+    w = np.array([wl.as_tuple() for wl in walls], dtype=float) * length  # (W, 4)
+    p = np.asarray(positions_si, dtype=float)[:, None, :]
+    dx = np.maximum(np.maximum(w[None, :, 0] - p[..., 0], p[..., 0] - w[None, :, 1]), 0.0)
+    dy = np.maximum(np.maximum(w[None, :, 2] - p[..., 1], p[..., 1] - w[None, :, 3]), 0.0)
+    d = np.hypot(dx, dy)  # (P, W): 0 inside a wall
+    return int(np.sum(np.any(d < np.asarray(radii, dtype=float)[:, None] - tol, axis=1)))
+
+
+__all__ = [
+    "CROWD_MODELS",
+    "SPEED_TIERS",
+    "CrowdParams",
+    "JuPedSimCrowd",
+    "NO_CROWD",
+    "free_space",
+    "ConstantVelocity",
+    "pedestrian_motion",
+    "sample_pedestrians",
+    "wall_overlaps",
+]
