@@ -66,6 +66,9 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
 #: seeds 4000-4099 of ``delivery-onpath-v1`` among (±1), (±2), (±1.5), (±1, ±2), (±1, ±2, ±3): 93-96 %
 #: each, against 81 % for the single forward pass; the set of four was kept.
 SIDE_OFFSETS = (-2.0, -1.0, 1.0, 2.0)
+#: side views are made for the nearest this many visible pedestrians only (a crowd of 12 would
+#: otherwise ask for 96 views per replan; the room families have at most 2)
+SIDE_NEAREST = 4
 
 
 def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list[DeliveryTask]:
@@ -88,7 +91,10 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     x = np.asarray(view.x0[:2], dtype=float)
     bumps = tuple(view.bumps)
     out = []
+    nearest = sorted(range(len(bumps)), key=lambda i: np.hypot(*(np.asarray(bumps[i].center) - x)))[:SIDE_NEAREST]
     for j, b in enumerate(bumps):
+        if j not in nearest:
+            continue
         c = np.asarray(b.center, dtype=float)
         d = c - x
         dist = float(np.hypot(*d))
@@ -106,16 +112,23 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     return out
 
 
-def pedestrian_gap(plan: Plan, bumps, robot_radius: float) -> float:
+def pedestrian_gap(plan: Plan, bumps, robot_radius: float, prediction_horizon: float = 0.0) -> float:
     """Smallest gap (paper units) between the robot's disc along the plan's predicted positions and
-    the pedestrians ``bumps`` as sensed (their disc of radius ``DISC_FACTOR·σ``); inf without any."""
+    the pedestrians ``bumps`` as sensed (their disc of radius ``DISC_FACTOR·σ``); inf without any.
+    A pedestrian with a velocity is where J predicts it at each plan time
+    (:func:`nomj.problems.barriers.gaussian_bumps`: ``c + v·τ·tanh(t/τ)``, ``c + v·t`` at τ = 0)."""
     if not bumps:
         return math.inf
     xy = np.asarray(plan.states)[:, :2]
-    return min(
-        float(np.min(np.hypot(xy[:, 0] - b.center[0], xy[:, 1] - b.center[1]))) - DISC_FACTOR * b.sigma - robot_radius
-        for b in bumps
-    )
+    t = np.arange(len(xy)) * plan.dt
+    shift = prediction_horizon * np.tanh(t / prediction_horizon) if prediction_horizon > 0 else t
+    gaps = []
+    for b in bumps:
+        c = np.asarray(b.center, dtype=float)[None, :]
+        if b.velocity is not None:
+            c = c + shift[:, None] * np.asarray(b.velocity, dtype=float)[None, :]
+        gaps.append(float(np.min(np.hypot(*(xy - c).T))) - DISC_FACTOR * b.sigma - robot_radius)
+    return min(gaps)
 
 
 def safest_cheapest(costs, gaps, margin: float) -> int:
@@ -147,6 +160,49 @@ def plan_costs(problem, task: DeliveryTask, plans) -> list[float]:
     from nomj.solvers import evaluate_costs
 
     return evaluate_costs(problem, task, plans)
+
+
+class PedestrianTracks:
+    """Velocities of the sensed pedestrians, estimated from their tracks (never read from the truth).
+
+    Each observation's pedestrians are matched to the previous observation's by nearest neighbour
+    within ``gate`` (paper units per control step, 0.4 m: a walker at 1.3 m/s moves 0.07 m in one
+    0.05 s step); a matched one's velocity is the exponential average (``smoothing``, the newest
+    finite difference's weight) of its finite differences, a new one starts at rest. Velocities are
+    in paper units per paper time, what the moving-bump planner family's tasks take.
+    """
+
+    gate = 0.04
+    smoothing = 0.25
+
+    def __init__(self, units: Units = DEFAULT_UNITS):
+        self.units = units
+        self.reset()
+
+    def reset(self) -> None:
+        self._t: float | None = None
+        self._tracks: list[tuple[np.ndarray, np.ndarray]] = []  # (centre, velocity)
+
+    def update(self, t: float, bumps) -> tuple:
+        """The bumps sensed at SI time ``t`` with their estimated velocities."""
+        dt = float(self.units.to_paper_time(t - self._t)) if self._t is not None else 0.0
+        old = self._tracks
+        used: set[int] = set()
+        tracks, out = [], []
+        for b in bumps:
+            c = np.asarray(b.center, dtype=float)
+            v = np.zeros(2)
+            if old and dt > 0:
+                d = [np.hypot(*(c - oc)) if k not in used else np.inf for k, (oc, _) in enumerate(old)]
+                k = int(np.argmin(d))
+                if d[k] <= self.gate:
+                    used.add(k)
+                    oc, ov = old[k]
+                    v = (1 - self.smoothing) * ov + self.smoothing * (c - oc) / dt
+            tracks.append((c, v))
+            out.append(dataclasses.replace(b, velocity=(float(v[0]), float(v[1]))))
+        self._t, self._tracks = t, tracks
+        return tuple(out)
 
 
 class MPCController:
@@ -226,6 +282,9 @@ class MPCController:
         self._replans = 0
         self._memory: list = []
         self._bumps: tuple = ()
+        problem = getattr(self.planner, "problem", None)
+        moving = bool(getattr(getattr(problem, "config", None), "moving_pedestrians", False))
+        self.tracks = PedestrianTracks(self.units) if moving else None
 
     #: pedestrian memory (``pedestrian_memory`` s): one sensed again within ``memory_match`` (paper
     #: units) of a remembered one replaces it, and one remembered within ``memory_clear`` x R of the
@@ -319,7 +378,8 @@ class MPCController:
             plans, all_costs = self.planner.plan_candidates(view, keep, variants)
             options = plans + keep
             radius = ROBOT_RADIUS / self.units.length
-            gaps = [pedestrian_gap(p, self._bumps, radius) for p in options]
+            tau = getattr(self.planner.problem.config, "prediction_horizon", 0.0)
+            gaps = [pedestrian_gap(p, self._bumps, radius, tau) for p in options]
             pick = safest_cheapest(all_costs, gaps, self.clearance_margin)
             take_tail = pick == len(plans)
             chosen = int(np.argmin(all_costs[: len(plans)])) if take_tail else pick  # the new plan reported
@@ -407,7 +467,8 @@ class MPCController:
             return Action(self.terminal_command(obs), self.plan, False, {"mode": "terminal"}, clip=True)
         # what any sensor can tell: how many pedestrians it reports now (the lidar knows no identities;
         # the record's attributed ids are ground truth and never reach the controller)
-        self._bumps = self._remember(obs)
+        sensed = self.tracks.update(obs.t, obs.bumps) if self.tracks is not None else obs.bumps
+        self._bumps = self._remember(dataclasses.replace(obs, bumps=sensed) if self.tracks is not None else obs)
         key = len(self._bumps)
         due = self.tracker is None or obs.t >= self.next_replan - 1e-9
         event = self.replan_on_detection and key != self.visible_key and self.plan is not None

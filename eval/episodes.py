@@ -134,6 +134,8 @@ def _mpc_options(spec: EpisodeSpec, units, view) -> dict:
     memory = (
         spec.pedestrian_memory
         if spec.pedestrian_memory >= 0
+        else 0.0
+        if spec.crowd.active  # people who walk are not where they were seen: no map of them
         else DEFAULT_MEMORY_S.get(resolve_controller(spec.controller).name, 0.0)
     )
     return dict(

@@ -1,13 +1,13 @@
-"""``nomj leaderboard``: every controller on the same seeded tasks of a fixed, named set of scenarios.
+"""``nomj leaderboard``: every controller on the same seeded episodes of frozen suites.
 
-The set (:data:`SCENARIOS`, version ``v1``) holds the delivery room with pedestrians on the way
-(radius sensing), the paper's pedestrian placement, walking pedestrians, lidar, the medium stress
-preset and a maze. Every (controller, scenario) pair a controller runs is a job per seed of one
-sweep (:mod:`nomj.eval.sweep`: resumable, rows keyed by the controller's identity). The table
-ranks controllers by their mean bounded score over every episode they ran (95 % bootstrap
-interval), beside success (Wilson interval), collisions, timeouts, time to goal, path, the safety
-metrics and the compute per control step; per-scenario success follows; a Pareto figure plots
-success against time to goal and against the closest approach to a pedestrian.
+The board runs suites (:mod:`nomj.eval.suites`: ``static-v1``, ``walking-v1``, ``crowd-v1``,
+``stress-medium-v1``, ``maze-v1`` by default) on their ``test`` seeds. Every (controller, suite) pair
+a controller runs is a job per seed of one sweep (:mod:`nomj.eval.sweep`: resumable, rows keyed by
+the controller's identity and the suite's digest). The table ranks controllers by their mean
+bounded score over every episode they ran (95 % bootstrap interval), beside success (Wilson
+interval), collisions, timeouts, time to goal, path, the safety metrics and the compute per control
+step; per-suite success follows; a Pareto figure plots success against time to goal and against the
+closest approach to a pedestrian.
 """
 
 from __future__ import annotations
@@ -18,49 +18,34 @@ from pathlib import Path
 
 import numpy as np
 
-SUITE_VERSION = "v1"
-#: name -> (what it is, the base spec's changes); ``preset`` applies a stress preset
-SCENARIOS = {
-    "room": ("delivery-onpath-v2: the room, 1-2 pedestrians on the way, radius sensing", {}),
-    "paper-placement": ("delivery-v3: the room, the paper's pedestrian placement", {"family": "delivery-v3"}),
-    "walking": (
-        "delivery-onpath-v2 with pedestrians walking at up to 0.125 m/s a component",
-        {"pedestrian_speed": 0.25},
-    ),
-    "lidar": ("delivery-onpath-v2 sensed by the 72-ray lidar", {"sensing": "lidar"}),
-    "stress-medium": ("delivery-onpath-v2 under the medium stress preset (every axis at once)", {"preset": "medium"}),
-    "maze": ("maze5-v3: a closed 5x5 maze, start anywhere", {"family": "maze5-v3"}),
-}
-#: the first seed of a board
-DEFAULT_SEED = 6000  # seeds nothing was tuned on (selection: 4000-4299; tables: 5000+; stress: 7000+)
+from .suites import DEFAULT_SUITES, SUITES
+from .suites import get as get_suite
+
+#: the board's version: v1 ran six ad-hoc scenarios from seed 6000; v2 runs the frozen suites
+SUITE_VERSION = "v2"
+#: the suites' test split starts here (nothing was tuned on it: selection is 4000-4299)
+DEFAULT_SEED = 6000
 
 
-def scenario_spec(base, name: str):
-    from .axes import preset_spec
-
-    if name not in SCENARIOS:
-        raise ValueError(f"scenarios: unknown {name!r}; valid: {', '.join(SCENARIOS)}")
-    changes = dict(SCENARIOS[name][1])
-    preset = changes.pop("preset", None)
-    spec = dataclasses.replace(base, **changes)
-    return preset_spec(spec, preset) if preset else spec
-
-
-def leaderboard_jobs(controllers, scenarios, episodes: int, seed: int, base):
-    """One job per (controller, scenario it runs, seed); the pairs a controller does not run are skipped."""
+def leaderboard_jobs(controllers, suites, episodes: int, seed: int | None, base, split: str = "test"):
+    """One job per (controller, suite it runs, seed of the split); the pairs a controller does not
+    run are skipped."""
     from .sweep import Job
 
     jobs, skipped = [], []
-    for c in controllers:
-        for name in scenarios:
+    for name in suites:
+        suite = get_suite(name)
+        seeds = suite.seed_list(split, episodes, seed)
+        labels = {"setting": name, "suite_digest": suite.digest(), "split": split}
+        for c in controllers:
             try:
-                spec = scenario_spec(dataclasses.replace(base, controller=c), name)
+                spec = suite.spec(base, controller=c)
             except ValueError as exc:
                 if "controller:" not in str(exc):
                     raise
                 skipped.append((c, name))
                 continue
-            jobs += [Job(dataclasses.replace(spec, seed=seed + i), {"setting": name}) for i in range(episodes)]
+            jobs += [Job(dataclasses.replace(spec, seed=s), labels) for s in seeds]
     return jobs, skipped
 
 
@@ -72,10 +57,11 @@ def board_rows(out_dir, controllers, scenarios) -> list[dict]:
     from .sweep import RowLog, lost
 
     current = {c: resolve_controller(c).identity() for c in controllers}
+    digests = {s: get_suite(s).digest() for s in scenarios}
     by_key = {}
     for r in RowLog(Path(out_dir) / "rows.jsonl", repair=False).rows:
-        c = r.get("controller")
-        if c in current and r.get("controller_identity") == current[c] and r.get("setting") in scenarios:
+        c, s = r.get("controller"), r.get("setting")
+        if c in current and r.get("controller_identity") == current[c] and s in digests and r.get("suite_digest") == digests[s]:
             by_key[r["key"]] = r
     return [r for r in by_key.values() if not lost(r)]
 
@@ -221,10 +207,10 @@ def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
         ("h1", f"nomj leaderboard ({SUITE_VERSION})"),
         (
             "p",
-            f"`{meta.get('argv', 'nomj leaderboard')}` (the last run on this board): seeded episodes from seed "
-            f"{meta['seed']} per (controller, scenario) (the episodes column counts each controller's), "
-            "ranked by the mean bounded score (docs/metrics.md). "
-            "Scenarios: " + "; ".join(f"{s} = {SCENARIOS[s][0]}" for s in scenarios) + ". "
+            f"`{meta.get('argv', 'nomj leaderboard')}` (the last run on this board): the {meta.get('split', 'test')} "
+            f"seeds of each suite from seed {meta['seed']} per (controller, suite) (the episodes column counts "
+            "each controller's), ranked by the mean bounded score (docs/metrics.md). "
+            "Suites (nomj suite show NAME): " + "; ".join(f"{s} = {SUITES[s].summary} (digest {SUITES[s].digest()[:12]})" for s in scenarios) + ". "
             + (f"Not run (the controller does not run the scenario's family): {', '.join(f'{c} on {s}' for c, s in meta['skipped'])}." if meta.get("skipped") else ""),
         ),
         *tables(result, scenarios),
@@ -242,11 +228,12 @@ def run_board(
     controllers,
     scenarios,
     episodes: int,
-    seed: int,
+    seed: int | None,
     out_dir,
     max_time: float = 0.0,
     argv: str = "",
     progress=True,
+    split: str = "test",
     **sweep,
 ) -> dict:
     """Run the (controller, scenario, seed) jobs not yet in ``out_dir`` and write the board: every
@@ -258,7 +245,8 @@ def run_board(
 
     out = Path(out_dir)
     base = EpisodeSpec(video=False, max_time=max_time)
-    jobs, skipped = leaderboard_jobs(controllers, scenarios, episodes, seed, base)
+    jobs, skipped = leaderboard_jobs(controllers, scenarios, episodes, seed, base, split)
+    seed = seed if seed is not None else get_suite(scenarios[0]).seeds[split][0]
     if not jobs:
         raise ValueError("controllers/scenarios: no controller runs any of the scenarios")
     previous = []
@@ -270,6 +258,8 @@ def run_board(
         "argv": argv or "nomj leaderboard",
         "controllers": [*previous, *controllers],
         "scenarios": list(scenarios),
+        "suites": {s: get_suite(s).definition() | {"digest": get_suite(s).digest()} for s in scenarios},
+        "split": split,
         "episodes": episodes,
         "seed": seed,
         "skipped": skipped,
@@ -277,7 +267,7 @@ def run_board(
     }
     if progress:
         print(
-            f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} scenarios x "
+            f"nomj leaderboard: {len(jobs)} episodes ({len(controllers)} controllers x {len(scenarios)} suites x "
             f"{episodes} seeds) -> {out}"
         )
     run_sweep(jobs, out, progress=progress, meta=meta, **sweep)

@@ -29,13 +29,17 @@ def default_time_limit(problem, units=None) -> float:
 
 
 def reference_time(spec, task, solver=None) -> float | None:
-    """``T*`` (s) of the full-information NLP on the robot's view of the task."""
+    """``T*`` (s) of the full-information NLP on the robot's view of the task. With a crowd model the
+    NLP sees the walls alone: people who walk are not where they stood at t = 0, so their initial
+    places would only make T* a function of a snapshot."""
     from nomj.problems import make
     from nomj.solvers import NLPSolver
     from nomj.units import DEFAULT_UNITS
 
     problem = make(planner_family(spec))
     solver = solver or NLPSolver(problem, "ipopt")
+    if spec.crowd.active:
+        task = dataclasses.replace(task, bumps=())
     plan = solver.solve_multistart(planning_view(spec)(task), k=4, seed=spec.seed)
     if not plan.success:
         return None

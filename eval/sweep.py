@@ -67,14 +67,16 @@ _IN_WORKER = False
 _PLANNERS: dict = {}
 
 
-def spec_key(spec) -> str:
+def spec_key(spec, suite: str | None = None) -> str:
     """A stable hash of everything that decides a row: the full episode spec, the controller's
     identity (its canonical name, parameters and declared version or source hash:
-    :func:`nomj.controllers.registry.Resolved.identity`) and the row format's version."""
+    :func:`nomj.controllers.registry.Resolved.identity`), the row format's version, and the digest of
+    the suite the row was run for (:meth:`nomj.eval.suites.Suite.digest`), when it was."""
     from .spec import resolve_controller
 
     payload = json.dumps(
         {
+            **({"suite": suite} if suite else {}),
             "row_version": ROW_VERSION,
             "spec": dataclasses.asdict(spec),
             "controller": resolve_controller(spec.controller).identity(),
@@ -128,7 +130,7 @@ class Job:
 
     @property
     def key(self) -> str:
-        return spec_key(self.spec)
+        return spec_key(self.spec, self.labels.get("suite_digest"))
 
 
 # ---- what a worker runs ---------------------------------------------------------------------
@@ -752,7 +754,7 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
         if fam not in caches:
             caches[fam] = ReferenceCache(make(fam))
         cache = caches[fam]
-        ident = (spec.family, spec.seed, spec.pedestrian_speed)
+        ident = (spec.family, spec.seed, spec.pedestrian_speed, json.dumps(dataclasses.asdict(spec.crowd), sort_keys=True))
         if ident not in task_keys:
             task_keys[ident] = cache.key(sample_task(spec)[1], spec.seed)
         tkey = task_of[j.key] = task_keys[ident]

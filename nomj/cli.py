@@ -174,6 +174,13 @@ def _cmd_train(args) -> int:
         from nomj.training import load_checkpoint
 
         _, operator, meta, _ = load_checkpoint(args.init)
+        from nomj.operators import feature_dims, widen_tokens
+
+        token_dim = feature_dims(problem)[0]
+        have = operator.spec()["kwargs"].get("token_dim")
+        if have is not None and token_dim > have and hasattr(problem, "TOKEN_INSERT"):
+            operator = widen_tokens(operator, token_dim, problem.TOKEN_INSERT)
+            print(f"widened the operator's tokens {have} -> {token_dim} (new features at {problem.TOKEN_INSERT}, zero weights)")
         try:  # the operator must fit this family's tasks (dimensions, bump and wall slots)
             with torch.no_grad():
                 operator.plan(problem, problem.tensors(problem.sample_tasks(2, seed=0)))
@@ -438,24 +445,71 @@ def _cmd_report(args) -> int:
     return 0
 
 
+def _board_args(p) -> None:
+    p.add_argument(
+        "--controllers",
+        default=None,
+        help="comma-separated controllers (default: every one nomj registers): " + CONTROLLER_HELP,
+    )
+    p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per (controller, suite) (default 30)")
+    p.add_argument(
+        "--split",
+        choices=("test", "selection", "train"),
+        default="test",
+        help="which of the suite's seeds (default test: report there; choose settings on selection)",
+    )
+    p.add_argument("--seed", type=_int_in(0), default=None, help="first seed, inside the split (default: its first)")
+    p.add_argument(
+        "--max-time", type=_float_in(0.0, 3600.0), default=0.0, help="fixed time limit, s (default: nomj eval's)"
+    )
+    p.add_argument("--out", default=None, help="sweep folder (default runs/leaderboard/<time>)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_sweep_args(p)
+
+
+def _cmd_suite_list(args) -> int:
+    from nomj.eval.suites import SUITES
+
+    for name, suite in SUITES.items():
+        print(f"{name:18s} {suite.digest()[:12]}  {suite.summary}")
+    return 0
+
+
+def _cmd_suite_show(args) -> int:
+    from nomj.eval.suites import describe, get
+
+    suite = get(args.name)
+    if args.json:
+        print(json.dumps({**suite.definition(), "digest": suite.digest()}, indent=2))
+    else:
+        print(describe(suite))
+    return 0
+
+
 def _cmd_leaderboard(args) -> int:
     import datetime as _dt
 
     import torch
 
     from nomj.controllers.registry import names
-    from nomj.eval.leaderboard import SCENARIOS, markdown_table, run_board
+    from nomj.eval.leaderboard import markdown_table, run_board
+    from nomj.eval.suites import DEFAULT_SUITES, SUITES
 
-    if args.list:
-        for name, (what, _) in SCENARIOS.items():
-            print(f"{name:16s} {what}")
+    if getattr(args, "list", False):
+        for name, suite in SUITES.items():
+            print(f"{name:18s} {suite.summary}")
         return 0
     torch.set_num_threads(1)
     controllers = split_controllers(args.controllers) if args.controllers else names()
-    scenarios = [s.strip() for s in (args.scenarios or ",".join(SCENARIOS)).split(",") if s.strip()]
-    out_dir = (
-        Path(args.out) if args.out else Path("runs") / "leaderboard" / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
-    )
+    if getattr(args, "suite", None):
+        scenarios = [args.suite]
+    else:
+        scenarios = [s.strip() for s in (args.suites or ",".join(DEFAULT_SUITES)).split(",") if s.strip()]
+    unknown = [s for s in scenarios if s not in SUITES]
+    if unknown:
+        raise ValueError(f"suites: unknown {', '.join(unknown)}; valid: {', '.join(SUITES)} (nomj suite list)")
+    board = "suite" if getattr(args, "suite", None) else "leaderboard"
+    out_dir = Path(args.out) if args.out else Path("runs") / board / _dt.datetime.now().strftime("%Y%m%d-%H%M%S")
     try:
         info = run_board(
             controllers,
@@ -466,6 +520,7 @@ def _cmd_leaderboard(args) -> int:
             max_time=args.max_time,
             argv="nomj " + " ".join(sys.argv[1:]),
             progress=not args.quiet,
+            split=args.split,
             **_sweep_options(args),
         )
     except KeyboardInterrupt:
@@ -818,31 +873,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_stress, video=False)
 
     p = sub.add_parser(
-        "leaderboard", help="every controller on the same seeded tasks of a fixed set of scenarios, ranked"
+        "leaderboard", help="every controller on the same seeded episodes of the frozen suites, ranked"
     )
+    _board_args(p)
     p.add_argument(
-        "--controllers",
+        "--suites",
+        "--scenarios",
+        dest="suites",
         default=None,
-        help="comma-separated controllers (default: every one nomj registers): " + CONTROLLER_HELP,
+        help="comma-separated suites (default: all; nomj suite list)",
     )
-    p.add_argument("--scenarios", default=None, help="comma-separated scenarios (default: all; see --list)")
-    p.add_argument("--list", action="store_true", help="print the scenarios, then exit")
-    p.add_argument("--episodes", type=_int_in(1), default=30, help="seeds per (controller, scenario) (default 30)")
-    from nomj.eval.leaderboard import DEFAULT_SEED
-
-    p.add_argument(
-        "--seed",
-        type=_int_in(0),
-        default=DEFAULT_SEED,
-        help=f"first seed (default {DEFAULT_SEED}: nothing was tuned on it)",
-    )
-    p.add_argument(
-        "--max-time", type=_float_in(0.0, 3600.0), default=0.0, help="fixed time limit, s (default: nomj eval's)"
-    )
-    p.add_argument("--out", default=None, help="sweep folder (default runs/leaderboard/<time>)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    _add_sweep_args(p)
+    p.add_argument("--list", action="store_true", help="print the suites, then exit")
     p.set_defaults(func=_cmd_leaderboard)
+
+    p = sub.add_parser("suite", help="the frozen suites: list, show one, run controllers on one")
+    suite_sub = p.add_subparsers(dest="suite_command", required=True, metavar="list|show|run")
+    q = suite_sub.add_parser("list", help="the suites and what each one is")
+    q.set_defaults(func=_cmd_suite_list)
+    q = suite_sub.add_parser("show", help="a suite's definition: digest, seed splits, the spec it runs")
+    q.add_argument("name")
+    q.add_argument("--json", action="store_true", help="the definition as JSON")
+    q.set_defaults(func=_cmd_suite_show)
+    q = suite_sub.add_parser("run", help="controllers on a suite's seeds (a one-suite leaderboard)")
+    q.add_argument("suite")
+    _board_args(q)
+    q.set_defaults(func=_cmd_leaderboard)
 
     p = sub.add_parser("report", help="report.md + report.html with figures of a sweep folder (nomj stress / eval)")
     p.add_argument("run_dir")

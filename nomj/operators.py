@@ -540,6 +540,25 @@ def build_operator(spec: dict) -> OperatorBase:
     return OPERATORS[name](**spec.get("kwargs", {}))
 
 
+def widen_tokens(operator: OperatorBase, token_dim: int, at: int) -> OperatorBase:
+    """The operator with ``token_dim - old`` more token features inserted at index ``at``, their
+    input weights zero: it computes exactly what it did, and fine-tuning learns to use the new
+    features (delivery-robot-crowd-v1 from delivery-robot-v4: the pedestrians' velocities)."""
+    spec = operator.spec()
+    old = spec["kwargs"]["token_dim"]
+    if not isinstance(operator, DeepSetsOperator) or not operator.use_encoder:
+        raise ValueError(f"init: only a DeepSets operator with an encoder can take more token features, not {spec['class']}")
+    if token_dim <= old:
+        raise ValueError(f"init: token_dim must grow, {old} -> {token_dim}")
+    wide = build_operator({**spec, "kwargs": {**spec["kwargs"], "token_dim": token_dim}})
+    state = operator.state_dict()
+    w = state["g2.0.weight"]
+    extra = torch.zeros(w.shape[0], token_dim - old, dtype=w.dtype)
+    state["g2.0.weight"] = torch.cat([w[:, :at], extra, w[:, at:]], 1)
+    wide.load_state_dict(state)
+    return wide
+
+
 def default_operator(problem: Problem, **overrides) -> OperatorBase:
     """The operator nomj uses for a family: the class and size the family names
     (:meth:`nomj.problems.Problem.operator_recipe`; ``architecture=`` picks among a family's

@@ -26,7 +26,15 @@ def stable_sigmoid(z, ops=TorchOps):
 
 
 def gaussian_bumps(
-    points, centers, sigmas, heights, ops=TorchOps, t=None, velocities=None, normalization: str = "density"
+    points,
+    centers,
+    sigmas,
+    heights,
+    ops=TorchOps,
+    t=None,
+    velocities=None,
+    normalization: str = "density",
+    prediction_horizon: float = 0.0,
 ):
     """Gaussian mixture ``Σ_j h_j N(x; c_j(t), σ_j² I)`` (paper eqs. ``gauss``, ``moving_gauss``).
 
@@ -40,6 +48,10 @@ def gaussian_bumps(
         t: time point (``ops.time_point`` layout); needed with ``velocities``.
         velocities: list of D velocity components ``v_j``: ``c_j(t) = c_j + v_j·t``.
         normalization: ``"density"`` (paper) or ``"peak"``; see :data:`BUMP_NORMALIZATIONS`.
+        prediction_horizon: τ > 0 saturates the constant-velocity prediction smoothly,
+            ``c_j(t) = c_j + v_j·τ·tanh(t/τ)`` (≈ ``c_j + v_j·t`` for t ≪ τ, at most ``v_j·τ`` away):
+            a departure from eq. ``moving_gauss`` for pedestrians whose velocity is an estimate
+            that holds for seconds, not for a whole plan (0 = the paper's unbounded line).
 
     Returns:
         B at each point, reduced over items.
@@ -49,7 +61,12 @@ def gaussian_bumps(
     dim = len(points)
     sq = 0.0
     for d in range(dim):
-        c = centers[d] if velocities is None else centers[d] + velocities[d] * t
+        if velocities is None:
+            c = centers[d]
+        elif prediction_horizon > 0:
+            c = centers[d] + velocities[d] * (prediction_horizon * ops.tanh(t / prediction_horizon))
+        else:
+            c = centers[d] + velocities[d] * t
         sq = sq + (points[d] - c) ** 2
     var = sigmas**2
     value = heights * ops.exp(-sq / (2.0 * var))

@@ -326,7 +326,7 @@ def _sq_norm(components):
     return sum(c**2 for c in components)
 
 
-def _env_barrier(t, x, env, ops, dim: int, normalization: str, sharpness: float | None):
+def _env_barrier(t, x, env, ops, dim: int, normalization: str, sharpness: float | None, prediction: float = 0.0):
     """Walls + bumps: the B(t, x) of every obstacle problem."""
     pts = ops.points(x)
     total = 0.0
@@ -342,6 +342,7 @@ def _env_barrier(t, x, env, ops, dim: int, normalization: str, sharpness: float 
             t=ops.time_point(t) if vel is not None else None,
             velocities=vel,
             normalization=normalization,
+            prediction_horizon=prediction,
         )
     if "wall" in env:
         bounds = [ops.item(env["wall"], i) for i in range(4)]

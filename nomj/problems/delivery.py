@@ -10,7 +10,18 @@ import numpy as np
 from nomj.config import documented
 
 from .barriers import BUMP_NORMALIZATIONS
-from .base import Problem, _cat, _check_fields, _env_barrier, _expand, _pad_bumps, _pad_walls, _sq_norm, check_common
+from .base import (
+    Problem,
+    _cat,
+    _check_fields,
+    _empty,
+    _env_barrier,
+    _expand,
+    _pad_bumps,
+    _pad_walls,
+    _sq_norm,
+    check_common,
+)
 from .dynamics import UNICYCLE
 from .tasks import DISC_FACTOR, Bump, DeliveryTask, Wall
 
@@ -138,6 +149,21 @@ class DeliveryConfig:
         "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
         "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)",
     )
+    moving_pedestrians: bool = documented(
+        False,
+        "pedestrians move at constant velocity in J (the paper's moving bumps, eq. moving_gauss): every task "
+        "carries velocities (0 when unknown) and the operator's pedestrian tokens take them (2 more features)",
+    )
+    prediction_horizon: float = documented(
+        0.0,
+        "moving pedestrians: their predicted displacement saturates as v tau tanh(t / tau), tau in paper time "
+        "(0 = the paper's c + v t for the whole plan; nomj.problems.barriers.gaussian_bumps)",
+    )
+    pedestrian_speed_high: float = documented(
+        0.0,
+        "moving pedestrians, the sampler: each walks in a uniform direction at a speed ~ U[0, this], paper "
+        "units (2.6 = 1.3 m/s)",
+    )
     free_low: float = documented(0.0, "'free' starts: (x, y) ~ U([free_low, free_high]^2) away from obstacles")
     free_high: float = documented(1.0, "upper end of the 'free' start square")
 
@@ -169,7 +195,14 @@ class DeliveryConfig:
             raise ValueError(f"min_bumps: must be an integer in [0, max_bumps = {c.max_bumps}], got {c.min_bumps!r}")
         _check_fields(
             c,
-            nonneg=("path_clearance", "path_offset", "hidden_radius", "target_clearance"),
+            nonneg=(
+                "path_clearance",
+                "path_offset",
+                "hidden_radius",
+                "target_clearance",
+                "prediction_horizon",
+                "pedestrian_speed_high",
+            ),
             unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"),
         )
         if not c.path_fraction_low <= c.path_fraction_high:
@@ -210,10 +243,15 @@ class DeliveryProblem(Problem):
     """
 
     task_type = DeliveryTask
+    #: where the velocity features sit in a moving-pedestrian token (``nomj train --init`` widens a
+    #: fixed-pedestrian operator's tokens there, :func:`nomj.operators.widen_tokens`)
+    TOKEN_INSERT = 4
 
     def features(self, env):
         """Appendix D's 12-d token for every wall and visible pedestrian, ``[centre (2), width,
-        height, x0 (4), target (4)]`` (a pedestrian is its 4σ box); global ``[x0, target]``."""
+        height, x0 (4), target (4)]`` (a pedestrian is its 4σ box); global ``[x0, target]``. With
+        ``moving_pedestrians`` the token is 14-d: ``[centre, width, height, velocity (2), x0,
+        target]`` (walls: velocity 0)."""
         w = env["wall"]
         wall_geom = _cat(
             [
@@ -226,6 +264,8 @@ class DeliveryProblem(Problem):
         )
         s4 = 4.0 * env["bump_sigma"][..., None]
         geom = _cat([wall_geom, _cat([env["bump_c"], s4, s4], -1)], 1)
+        if self.config.moving_pedestrians:  # [..., vx, vy]: walls stand still
+            geom = _cat([geom, _cat([_empty(w, *w.shape[:2], 2), env["bump_v"]], 1)], -1)
         states = _cat([env["x0"], env["target"]], -1)
         B, M = geom.shape[:2]
         tok = _cat([geom, _expand(states[:, None, :], B, M, states.shape[-1])], -1)
@@ -272,6 +312,10 @@ class DeliveryProblem(Problem):
         return any(w.distance(center) < limit for w in self.walls)
 
     def sample(self, rng) -> DeliveryTask:
+        task = self._sample(rng)
+        return self._with_velocities(task, rng)
+
+    def _sample(self, rng) -> DeliveryTask:
         c = self.config
         goal = rng.uniform(c.goal_low, c.goal_high)
         target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
@@ -391,13 +435,25 @@ class DeliveryProblem(Problem):
                 tasks,
                 2,
                 max_bumps if max_bumps is not None else self.config.max_bumps,
-                moving=any(b.velocity is not None for t in tasks for b in t.bumps),
+                moving=self.config.moving_pedestrians or any(b.velocity is not None for t in tasks for b in t.bumps),
             )
         )
         return out
 
     def barrier(self, t, x, env, ops):
-        return _env_barrier(t, x, env, ops, 2, self.config.bump_normalization, self.config.sharpness)
+        c = self.config
+        return _env_barrier(t, x, env, ops, 2, c.bump_normalization, c.sharpness, c.prediction_horizon)
+
+    def _with_velocities(self, task: DeliveryTask, rng) -> DeliveryTask:
+        """The sampler's pedestrians walking (``pedestrian_speed_high`` > 0): uniform directions, speeds."""
+        c = self.config
+        if not (c.moving_pedestrians and c.pedestrian_speed_high > 0 and task.bumps):
+            return task
+        bumps = []
+        for b in task.bumps:
+            ang, speed = rng.uniform(-math.pi, math.pi), rng.uniform(0.0, c.pedestrian_speed_high)
+            bumps.append(Bump(b.center, b.sigma, b.height, (speed * math.cos(ang), speed * math.sin(ang))))
+        return DeliveryTask(task.x0, task.target, task.walls, tuple(bumps))
 
     def integrand(self, t, x, u, env, ops):
         c = self.config

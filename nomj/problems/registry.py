@@ -96,6 +96,9 @@ _ROOM = dict(
 #: did (7 % of held-out NO-MPC episodes ended so). At w3 = 1000 IPOPT passed on the open side.
 ROBOT_TERMINAL_WEIGHT = 1000.0
 
+#: the most pedestrians of a crowd (nomj.sim.crowd.CrowdParams.crowd_max)
+CROWD_MAX_PEDESTRIANS = 12
+
 #: delivery-onpath-v1's sampler (see the family's comment)
 _ONPATH = DeliveryConfig(
     **_ROOM, min_bumps=1, pedestrian_placement="path", hidden_radius=0.2, target_clearance=0.1, wall_clearance=6.0
@@ -287,6 +290,35 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
         "delivery-robot-v3 with a 5x terminal weight (w3 = 1000): a plan that stands still beside a "
         "pedestrian no longer beats one that passes it",
+    ),
+    # People who walk (issue 27): the room of delivery-v3 (start and target boxes, w3 = 1000) whose
+    # pedestrians a crowd model places and walks (EpisodeSpec.crowd; without one: 0-12 standing in
+    # the paper's box), planned in delivery-robot-crowd-v1's view.
+    "delivery-crowd-v1": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(**_ROOM, w3=ROBOT_TERMINAL_WEIGHT, max_bumps=CROWD_MAX_PEDESTRIANS),
+        ("unicycle", "free-time", "walls", "room", "crowd"),
+        "the room with 0-12 pedestrians, walked by a crowd model, planned in delivery-robot-crowd-v1's view",
+    ),
+    # The planner of the crowds (issue 27): delivery-robot-v4's view with up to 12 pedestrians that
+    # move (tokens with velocities, the paper's moving bumps), their predicted displacement
+    # saturating at 3 s (prediction_horizon 0.15); trained on walkers up to 1.4 m/s, 30 % of them
+    # ahead of the start.
+    "delivery-robot-crowd-v1": FamilySpec(
+        DeliveryProblem,
+        dataclasses.replace(
+            _ROBOT_V3,
+            w3=ROBOT_TERMINAL_WEIGHT,
+            near_start=0.3,
+            near_start_placement="ahead",
+            min_bumps=1,
+            max_bumps=CROWD_MAX_PEDESTRIANS,
+            moving_pedestrians=True,
+            prediction_horizon=0.15,
+            pedestrian_speed_high=2.8,
+        ),
+        ("unicycle", "free-time", "walls", "room", "robot-view", "moving"),
+        "delivery-robot-v4 with up to 12 moving pedestrians (tokens with velocities)",
     ),
     **{
         f"lqr{dof}-v1": FamilySpec(
