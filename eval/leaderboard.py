@@ -173,7 +173,7 @@ def pareto_figure(result: dict, out: Path) -> Path:
             ax.errorbar(
                 x,
                 100 * m["success"],
-                yerr=[[100 * (m["success"] - lo)], [100 * (hi - m["success"])]],
+                yerr=[[100 * max(m["success"] - lo, 0.0)], [100 * max(hi - m["success"], 0.0)]],
                 fmt="o",
                 capsize=3,
             )

@@ -151,10 +151,12 @@ def sample_pedestrians(task, params: CrowdParams, rng, units, sigma: float, heig
 class JuPedSimCrowd:
     """``positions(t, robot_xy) -> (n, 2)`` SI positions of the pedestrians at time ``t`` (the
     episode loop calls it once per control step, in order); :meth:`reset` starts over. Seeded:
-    the same task, parameters and seed walk the same way (JuPedSim's models are deterministic)."""
+    the same task, parameters and seed walk the same way (JuPedSim's models are deterministic).
+    ``first_goals``: each pedestrian's first goal, SI (default: drawn like the later ones)."""
 
-    def __init__(self, task, params: CrowdParams, units, radii, seed: int, robot_radius: float):
+    def __init__(self, task, params: CrowdParams, units, radii, seed: int, robot_radius: float, first_goals=None):
         self.task, self.params, self.units = task, params, units
+        self.first_goals = None if first_goals is None else np.asarray(first_goals, dtype=float).reshape(-1, 2)
         self.radii = np.asarray(radii, dtype=float)
         self.seed, self.robot_radius = seed, robot_radius
         L = units.length
@@ -179,7 +181,7 @@ class JuPedSimCrowd:
         self.goals: list[np.ndarray] = []
         speeds = p.crowd_speed * self.rng.uniform(1 - p.crowd_speed_spread, 1 + p.crowd_speed_spread, len(self.start))
         for j, xy in enumerate(self.start):
-            goal = self._goal(xy)
+            goal = self.first_goals[j] if self.first_goals is not None else self._goal(xy)
             journey, stage = self._journey(goal)
             self.agents.append(
                 self.sim.add_agent(
