@@ -112,15 +112,20 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     return out
 
 
-def pedestrian_gap(plan: Plan, bumps, robot_radius: float, prediction_horizon: float = 0.0) -> float:
+def pedestrian_gap(
+    plan: Plan, bumps, robot_radius: float, prediction_horizon: float = 0.0, within: float | None = None
+) -> float:
     """Smallest gap (paper units) between the robot's disc along the plan's predicted positions and
     the pedestrians ``bumps`` as sensed (their disc of radius ``DISC_FACTOR·σ``); inf without any.
     A pedestrian with a velocity is where J predicts it at each plan time
-    (:func:`nomj.problems.barriers.gaussian_bumps`: ``c + v·τ·tanh(t/τ)``, ``c + v·t`` at τ = 0)."""
+    (:func:`nomj.problems.barriers.gaussian_bumps`: ``c + v·τ·tanh(t/τ)``, ``c + v·t`` at τ = 0).
+    ``within``: only the plan's first ``within`` (paper time), where a prediction still holds."""
     if not bumps:
         return math.inf
     xy = np.asarray(plan.states)[:, :2]
     t = np.arange(len(xy)) * plan.dt
+    if within is not None:
+        xy, t = xy[t <= within + 1e-12], t[t <= within + 1e-12]
     shift = prediction_horizon * np.tanh(t / prediction_horizon) if prediction_horizon > 0 else t
     gaps = []
     for b in bumps:
@@ -278,6 +283,7 @@ class MPCController:
         self.fallbacks = 0
         self.safety_calls = 0
         self.kept = 0
+        self.brakes = 0
         self._last_bumps = None
         self._replans = 0
         self._memory: list = []
@@ -368,6 +374,7 @@ class MPCController:
             tail = shift_plan(self.plan, float(self.units.to_paper_time(obs.t - self.plan_t0)))
         view = self.view(obs)
         costs = None
+        info: dict = {}
         scored = hasattr(self.planner, "plan_and_score")
         variants = ()
         if self.side_candidates and hasattr(self.planner, "plan_candidates"):
@@ -375,20 +382,29 @@ class MPCController:
         take_tail = None  # with side candidates, whether to follow the tail is decided with the candidates
         if variants:
             keep = [tail] if self.keep_better and tail is not None else []
-            plans, all_costs = self.planner.plan_candidates(view, keep, variants)
-            options = plans + keep
+            brake = [self.brake_plan(view)] if self.tracks is not None else []  # moving pedestrians
+            plans, all_costs = self.planner.plan_candidates(view, keep + brake, variants)
+            options = plans + keep + brake
             radius = ROBOT_RADIUS / self.units.length
             tau = getattr(self.planner.problem.config, "prediction_horizon", 0.0)
-            gaps = [pedestrian_gap(p, self._bumps, radius, tau) for p in options]
+            gaps = [pedestrian_gap(p, self._bumps, radius, tau, within=tau or None) for p in options]
             pick = safest_cheapest(all_costs, gaps, self.clearance_margin)
-            take_tail = pick == len(plans)
+            if brake and pick == len(options) - 1:  # stopping is the only clear option
+                info["brake"] = True
+                self.brakes += 1
+                plans.append(brake[0])
+                pick = len(plans) - 1
+                all_costs = [*all_costs[: len(plans) - 1], all_costs[-1], *all_costs[len(plans) - 1 : -1]]
+            elif brake:
+                all_costs = all_costs[:-1]
+            take_tail = bool(keep) and pick == len(plans)
             chosen = int(np.argmin(all_costs[: len(plans)])) if take_tail else pick  # the new plan reported
             plan, costs = plans[chosen], (all_costs[chosen], *all_costs[len(plans) :])
         elif self.keep_better and tail is not None and scored:
             plan, costs = self.planner.plan_and_score(view, [tail])  # one call (operators)
         else:
             plan = self.planner(view, warm_start=tail if self.warm_start else None)
-        info = {"T": plan.horizon}
+        info = {"T": plan.horizon, **info}
         if variants:
             info["candidate"] = f"{plan.extra.get('candidate', 0)} of {len(plans)}"
             if "operator" in plan.extra:  # a companion operator's plan (OperatorEnsemble)
@@ -446,6 +462,27 @@ class MPCController:
         self.plan, self.plan_t0 = plan, obs.t
         self.tracker = PlanTracker(plan, self.units, self.gains, t0=obs.t)
         return info
+
+    #: the braking candidate of moving crowds: decelerate at this rate (paper units: 40 = 1 m/s²) to
+    #: rest and stand, over this horizon (paper time: 0.1 = 2 s)
+    brake_decel, brake_horizon = 40.0, 0.1
+
+    def brake_plan(self, view: DeliveryTask) -> Plan:
+        """A plan that brakes to rest on the spot (:data:`brake_decel`) and stands: a candidate of its
+        own when the pedestrians move, chosen only when no plan that moves on keeps clear of them."""
+        from nomj.problems.dynamics import UNICYCLE
+
+        n = self.planner.problem.config.n_steps
+        dt = self.brake_horizon / n
+        x0 = np.asarray(view.x0, dtype=float)
+        u = np.zeros((n, 2))
+        v = float(x0[3])
+        for k in range(n):
+            a = -np.sign(v) * min(self.brake_decel, abs(v) / dt)
+            u[k, 1] = a
+            v += a * dt
+        states = UNICYCLE.rollout_numpy(tuple(x0), u, dt)
+        return Plan(controls=u, states=np.asarray(states), horizon=self.brake_horizon, source="brake")
 
     #: the terminal controller: forward speed ``min(gain · distance, max)`` (1/s, m/s), slowed by the
     #: cosine of the bearing error, and turn rate ``gain · bearing`` (1/s)

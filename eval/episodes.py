@@ -389,6 +389,7 @@ def run(
     metrics["safety_calls"] = getattr(controller, "safety_calls", 0)
     metrics["kept_previous"] = getattr(controller, "kept", 0)
     metrics["cold_restarts"] = getattr(controller, "recoveries", 0)
+    metrics["brakes"] = getattr(controller, "brakes", 0)
     plan_problem = make(planner_family(spec))
     if is_maze(spec):  # a single-integrator cost does not apply to the wheeled robot's states
         metrics["executed_cost"] = None

@@ -96,8 +96,16 @@ class Suite:
         return dataclasses.replace(base, **kw)
 
 
-def _crowd(lo: int, hi: int, speed: float, sees_robot: bool = True) -> dict:
-    return {"crowd_model": "jupedsim", "crowd_min": lo, "crowd_max": hi, "crowd_speed": speed, "crowd_sees_robot": sees_robot}
+#: the walkers' attention: the probability that one sees the robot and yields to it. Chosen on
+#: selection seeds 4000-4015 of the crowd (8-12 at 1.3 m/s, lidar): route-pursuit / DWA reached
+#: the goal in 10 / 5 of 10 with 1.0 (everyone yields: a reactive controller needs no plan),
+#: 3 / 0 of 12 at 0.5, 7 / 3 of 16 at 0.8, 11 / 4 of 16 at 0.9 (the value kept: 1 walker in 10 does
+#: not look up); with 0 (the robot invisible) route-pursuit reached it in 0 of 10.
+ATTENTION = 0.9
+
+
+def _crowd(lo: int, hi: int, speed: float, attention: float = 1.0) -> dict:
+    return {"crowd_model": "jupedsim", "crowd_min": lo, "crowd_max": hi, "crowd_speed": speed, "crowd_attention": attention}
 
 
 SUITES: dict[str, Suite] = {
@@ -110,13 +118,15 @@ SUITES: dict[str, Suite] = {
         ),
         Suite(
             "walking-v1",
-            "the room (delivery-crowd-v1), 2-6 people walking at 1.0 m/s who see the robot, radius sensing",
-            {"family": "delivery-crowd-v1", "sensing": "radius", "crowd": _crowd(2, 6, 1.0)},
+            "the room (delivery-crowd-v1), 2-6 people walking at 1.0 m/s, 9 in 10 of whom see the robot, radius "
+            "sensing",
+            {"family": "delivery-crowd-v1", "sensing": "radius", "crowd": _crowd(2, 6, 1.0, ATTENTION)},
         ),
         Suite(
             "crowd-v1",
-            "the room (delivery-crowd-v1), 8-12 people walking at 1.3 m/s who see the robot, 72-ray lidar",
-            {"family": "delivery-crowd-v1", "sensing": "lidar", "crowd": _crowd(8, 12, 1.3)},
+            "the room (delivery-crowd-v1), 8-12 people walking at 1.3 m/s, 9 in 10 of whom see the robot, 72-ray "
+            "lidar",
+            {"family": "delivery-crowd-v1", "sensing": "lidar", "crowd": _crowd(8, 12, 1.3, ATTENTION)},
         ),
         Suite(
             "stress-medium-v1",

@@ -85,7 +85,7 @@ def _corridor_episode(sees_robot: bool):
     walls = make("delivery-crowd-v1").walls
     task = DeliveryTask((0.5, 0.12, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), walls, (Bump((0.85, 0.12), 0.02, 1.0),))
     scene = build_scene(task)
-    params = CrowdParams(crowd_model="jupedsim", crowd_speed=1.0, crowd_speed_spread=0.0, crowd_sees_robot=sees_robot)
+    params = CrowdParams(crowd_model="jupedsim", crowd_speed=1.0, crowd_speed_spread=0.0, crowd_attention=float(sees_robot))
     crowd = JuPedSimCrowd(task, params, U, scene.pedestrian_radii, 0, ROBOT_RADIUS, first_goals=[(1.5, 1.2)])
 
     class Still:

@@ -6,10 +6,10 @@ afresh in the room's free space (``crowd_min``..``crowd_max`` of them) and
 :class:`JuPedSimCrowd` walks them with JuPedSim's collision-free speed model (Tordeux et al. 2016,
 https://arxiv.org/abs/1512.05597; ``jupedsim.CollisionFreeSpeedModelV2``): each goes from goal to
 goal of its own, drawn in the free space, at its desired speed, on JuPedSim's routes round the walls,
-and keeps its distance from walls and from the other pedestrians. With ``crowd_sees_robot`` the robot is
-one more agent of the model at its MuJoCo position every step (it does not move in the model), so
-pedestrians slow down behind it and pass it; without, they walk through where it is, and the robot
-alone must keep clear. Robot-pedestrian contacts are MuJoCo's (the mocap discs collide with the
+and keeps its distance from walls and from the other pedestrians. For a pedestrian who sees the robot
+(``crowd_attention``: the probability that one does) the robot is one more agent of the model at its
+MuJoCo position every step (it does not move in the model), so the pedestrian slows down behind it
+and passes it; one who does not walks through where it is, and the robot alone must keep clear. Robot-pedestrian contacts are MuJoCo's (the mocap discs collide with the
 robot's geoms); the crowd model never sees the robot's shape beyond its disc.
 
 Never inside a wall: JuPedSim keeps every agent's centre farther than its radius from the boundary of its
@@ -56,8 +56,10 @@ class CrowdParams:
     crowd_max: int = documented(4, "jupedsim: ... at most this many (0-12)")
     crowd_speed: float = documented(1.0, "jupedsim: desired walking speed, m/s (the tiers: 0.5, 1.0, 1.3)")
     crowd_speed_spread: float = documented(0.1, "jupedsim: each pedestrian's desired speed x U[1 - spread, 1 + spread]")
-    crowd_sees_robot: bool = documented(
-        True, "jupedsim: pedestrians see the robot and yield to it (true) or walk as if it were not there (false)"
+    crowd_attention: float = documented(
+        1.0,
+        "jupedsim: the probability that a pedestrian sees the robot and yields to it (1: all do; 0: the robot is "
+        "invisible, they walk as if it were not there; drawn per pedestrian and episode)",
     )
     crowd_time_gap: float = documented(1.0, "jupedsim: the model's time gap T, s (how close pedestrians follow)")
 
@@ -67,13 +69,12 @@ class CrowdParams:
         "crowd_speed": (0.05, 3.0),
         "crowd_speed_spread": (0.0, 0.5),
         "crowd_time_gap": (0.05, 5.0),
+        "crowd_attention": (0.0, 1.0),
     }
 
     def __post_init__(self):
         if self.crowd_model not in CROWD_MODELS:
             raise ValueError(f"crowd_model: must be one of {', '.join(CROWD_MODELS)}, got {self.crowd_model!r}")
-        if not isinstance(self.crowd_sees_robot, bool):
-            raise ValueError(f"crowd_sees_robot: must be true or false, got {self.crowd_sees_robot!r}")
         for name, (lo, hi) in self.RANGES.items():
             v = getattr(self, name)
             kind = int if name in ("crowd_min", "crowd_max") else (int, float)
@@ -148,10 +149,69 @@ def sample_pedestrians(task, params: CrowdParams, rng, units, sigma: float, heig
 
 
 # -- the model -------------------------------------------------------------------------------
+class _Group:
+    """One JuPedSim simulation: the pedestrians of one attention group walk in it; everyone else
+    (the other group, and the robot for those who see it) stands in it as an agent placed where
+    they are, for one control step (JuPedSim cannot move an agent; the collision-free speed model
+    perceives positions only, so a standing stand-in is perceived exactly as the walker)."""
+
+    def __init__(self, area, members):
+        import jupedsim as jps
+
+        self.sim = jps.Simulation(model=jps.CollisionFreeSpeedModelV2(), geometry=area, dt=CROWD_DT)
+        self.members = list(members)  # pedestrian indices
+        self.ids: list[int] = []
+        self._stand_journey = None
+        self.skipped = 0
+
+    def journey(self, goal) -> tuple[int, int]:
+        import jupedsim as jps
+
+        stage = self.sim.add_waypoint_stage((float(goal[0]), float(goal[1])), GOAL_REACHED_M / 2)
+        return self.sim.add_journey(jps.JourneyDescription([stage])), stage
+
+    def stand(self, xy, radius: float) -> int | None:
+        import jupedsim as jps
+
+        if self._stand_journey is None:
+            self._stand_journey = self.journey(xy)
+        journey, stage = self._stand_journey
+        try:
+            return self.sim.add_agent(
+                jps.CollisionFreeSpeedModelV2AgentParameters(
+                    position=(float(xy[0]), float(xy[1])),
+                    journey_id=journey,
+                    stage_id=stage,
+                    desired_speed=0.0,
+                    radius=float(radius),
+                )
+            )
+        except RuntimeError:  # it overlaps a walker of this group now (MuJoCo counts a robot contact)
+            self.skipped += 1
+            return None
+
+    def advance(self, n: int, standing) -> None:
+        """``n`` model steps with the ``standing`` (position, radius) present for all but the last
+        (a removal takes effect in the next step)."""
+        ids = [i for i in (self.stand(xy, r) for xy, r in standing) if i is not None]
+        if ids and n > 1:
+            self.sim.iterate(n - 1)
+        for i in ids:
+            self.sim.mark_agent_for_removal(i)
+        self.sim.iterate(1 if ids else n)
+
+    def positions(self) -> np.ndarray:
+        return np.array([self.sim.agent(a).position for a in self.ids], dtype=float).reshape(-1, 2)
+
+
 class JuPedSimCrowd:
     """``positions(t, robot_xy) -> (n, 2)`` SI positions of the pedestrians at time ``t`` (the
     episode loop calls it once per control step, in order); :meth:`reset` starts over. Seeded:
     the same task, parameters and seed walk the same way (JuPedSim's models are deterministic).
+
+    Each pedestrian sees the robot with probability ``crowd_attention`` (drawn once per episode).
+    Those who see it walk in one JuPedSim simulation where the robot stands, the others in a
+    second one without it; each group perceives the other as standing agents where they are.
     ``first_goals``: each pedestrian's first goal, SI (default: drawn like the later ones)."""
 
     def __init__(self, task, params: CrowdParams, units, radii, seed: int, robot_radius: float, first_goals=None):
@@ -175,93 +235,79 @@ class JuPedSimCrowd:
 
         p = self.params
         self.rng = np.random.default_rng([self.seed, 17])
-        self.sim = jps.Simulation(model=jps.CollisionFreeSpeedModelV2(), geometry=self.area, dt=CROWD_DT)
+        n = len(self.start)
+        speeds = p.crowd_speed * self.rng.uniform(1 - p.crowd_speed_spread, 1 + p.crowd_speed_spread, n)
+        self.sees = self.rng.random(n) < p.crowd_attention
+        self.groups = [
+            _Group(self.area, [j for j in range(n) if self.sees[j] == seeing]) for seeing in (True, False)
+        ]
+        self.groups = [g for g in self.groups if g.members]
         self.t = 0.0
-        self.agents: list[int] = []
-        self.goals: list[np.ndarray] = []
-        speeds = p.crowd_speed * self.rng.uniform(1 - p.crowd_speed_spread, 1 + p.crowd_speed_spread, len(self.start))
-        for j, xy in enumerate(self.start):
-            goal = self.first_goals[j] if self.first_goals is not None else self._goal(xy)
-            journey, stage = self._journey(goal)
-            self.agents.append(
-                self.sim.add_agent(
-                    jps.CollisionFreeSpeedModelV2AgentParameters(
-                        position=(float(xy[0]), float(xy[1])),
-                        journey_id=journey,
-                        stage_id=stage,
-                        desired_speed=float(speeds[j]),
-                        radius=float(self.radii[j]),
-                        time_gap=p.crowd_time_gap,
+        self.goals: list[np.ndarray] = [np.zeros(2)] * n
+        self.where: dict[int, tuple[_Group, int]] = {}
+        for g in self.groups:
+            for j in g.members:
+                xy = self.start[j]
+                goal = self.first_goals[j] if self.first_goals is not None else self._goal(xy)
+                journey, stage = g.journey(goal)
+                g.ids.append(
+                    g.sim.add_agent(
+                        jps.CollisionFreeSpeedModelV2AgentParameters(
+                            position=(float(xy[0]), float(xy[1])),
+                            journey_id=journey,
+                            stage_id=stage,
+                            desired_speed=float(speeds[j]),
+                            radius=float(self.radii[j]),
+                            time_gap=p.crowd_time_gap,
+                        )
                     )
                 )
-            )
-            self.goals.append(goal)
-        self._robot_journey = None
-        self.robot_skipped = 0
+                self.goals[j] = goal
+                self.where[j] = (g, len(g.ids) - 1)
         self.positions_now = self.start.copy()
+
+    @property
+    def robot_skipped(self) -> int:
+        return sum(g.skipped for g in self.groups)
 
     def _goal(self, xy) -> np.ndarray:
         """A goal in the free space at least 2 m from ``xy`` (else anywhere in it)."""
         g = _point_in(self.goal_area, self.rng, [(np.asarray(xy), 2.0)], tries=200)
         return g if g is not None else _point_in(self.goal_area, self.rng)
 
-    def _journey(self, goal) -> tuple[int, int]:
-        import jupedsim as jps
-
-        stage = self.sim.add_waypoint_stage((float(goal[0]), float(goal[1])), GOAL_REACHED_M / 2)
-        return self.sim.add_journey(jps.JourneyDescription([stage])), stage
-
-    def _place_robot(self, robot_xy) -> int | None:
-        """The robot as a standing agent of the model where MuJoCo has it (added for one control
-        step, then removed: JuPedSim has no way to move an agent)."""
-        import jupedsim as jps
+    def _robot_spot(self, robot_xy):
+        """Where the robot stands in the model: where MuJoCo has it, or beside a wall the nearest
+        point where its disc fits."""
         from shapely.geometry import Point
 
-        if robot_xy is None:
-            return None
         pt = Point(float(robot_xy[0]), float(robot_xy[1]))
-        if not self.robot_area.contains(pt):  # beside a wall: the nearest point where its disc fits
+        if not self.robot_area.contains(pt):
             from shapely.ops import nearest_points
 
             pt = nearest_points(self.robot_area.buffer(-1e-3), pt)[0]
-        if self._robot_journey is None:
-            self._robot_journey = self._journey((pt.x, pt.y))
-        journey, stage = self._robot_journey
-        try:
-            return self.sim.add_agent(
-                jps.CollisionFreeSpeedModelV2AgentParameters(
-                    position=(pt.x, pt.y),
-                    journey_id=journey,
-                    stage_id=stage,
-                    desired_speed=0.0,
-                    radius=float(self.robot_radius),
-                )
-            )
-        except RuntimeError:  # a pedestrian overlaps the robot (MuJoCo counts that contact): not this step
-            self.robot_skipped += 1
-            return None
+        return (pt.x, pt.y)
 
     def positions(self, t: float, robot_xy=None) -> np.ndarray:
         """Advance the model to time ``t`` (s) and return the pedestrians' positions there."""
-        if not self.agents:
+        if not self.groups:
             return self.positions_now
         n = int(round((t - self.t) / CROWD_DT))
         if n > 0:
-            robot = self._place_robot(robot_xy) if self.params.crowd_sees_robot else None
-            if robot is not None:  # present for all but the last model step (a removal takes one)
-                if n > 1:
-                    self.sim.iterate(n - 1)
-                self.sim.mark_agent_for_removal(robot)
-                self.sim.iterate(1)
-            else:
-                self.sim.iterate(n)
+            now = self.positions_now
+            for g in self.groups:
+                standing = [(now[j], self.radii[j]) for j in range(len(now)) if j not in g.members]
+                if robot_xy is not None and self.sees[g.members[0]]:
+                    standing.append((self._robot_spot(robot_xy), self.robot_radius))
+                g.advance(n, standing)
             self.t += n * CROWD_DT
-        pos = np.array([self.sim.agent(a).position for a in self.agents], dtype=float)
-        for j, a in enumerate(self.agents):
+        pos = self.positions_now.copy()
+        for g in self.groups:
+            pos[g.members] = g.positions()
+        for j, (g, k) in self.where.items():
             if math.hypot(*(pos[j] - self.goals[j])) <= GOAL_REACHED_M:
                 self.goals[j] = self._goal(pos[j])
-                journey, stage = self._journey(self.goals[j])
-                self.sim.switch_agent_journey(a, journey, stage)
+                journey, stage = g.journey(self.goals[j])
+                g.sim.switch_agent_journey(g.ids[k], journey, stage)
         self.positions_now = pos
         return pos
 
