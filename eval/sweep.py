@@ -59,6 +59,8 @@ SAFETY_FIELDS = (
     "min_ttc_s",
     "turning_rad",
     "jerk_rms_mps3",
+    "pedestrians",
+    "pedestrian_wall_steps",
 )
 ROW_VERSION = 2  # 2: the key holds the controller's identity
 BACKENDS = ("pool", "ray")
@@ -213,6 +215,7 @@ def episode_row(payload: dict) -> dict:
             "delay_ms_p50": m["delay_ms_p50"],
             "delay_ms_p99": m["delay_ms_p99"],
             "deadline_misses": m["deadline_misses"],
+            "brakes": m.get("brakes", 0),
             "run_dir": str(ep.run_dir) if ep.run_dir else "",
             "wall_time_s": time.perf_counter() - t0,
             "real_time_factor": m["real_time_factor"],

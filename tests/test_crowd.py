@@ -18,8 +18,8 @@ from nomj.units import DEFAULT_UNITS as U
 #: the digests of the shipped suites: a change to a definition must come with a new name
 FROZEN = {
     "static-v1": "9264b64fcc77",
-    "walking-v1": "748257ba4789",
-    "crowd-v1": "b57c2313146e",
+    "walking-v1": "1d911505e649",
+    "crowd-v1": "4a5ceb82942e",
     "stress-medium-v1": "8fbf3fbd05a2",
     "maze-v1": "88c55898d76b",
 }

@@ -80,10 +80,12 @@ def test_every_metric_of_the_tables_and_rows_is_defined():
 
 def test_every_spec_field_is_documented():
     from nomj.eval.spec import EpisodeSpec
+    from nomj.sim.crowd import CrowdParams
     from nomj.sim.physics import Disturbances, PhysicsParams
 
     text = (DOCS / "spec.md").read_text()
-    for cls, prefix in ((EpisodeSpec, ""), (PhysicsParams, "physics."), (Disturbances, "disturbances.")):
+    groups = ((EpisodeSpec, ""), (PhysicsParams, "physics."), (Disturbances, "disturbances."), (CrowdParams, "crowd."))
+    for cls, prefix in groups:
         for f in dataclasses.fields(cls):
             assert f"`{prefix}{f.name}`" in text, f.name
 
