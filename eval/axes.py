@@ -63,6 +63,20 @@ class ComputeAxis(Axis):
         return dataclasses.replace(spec, compute="measured", compute_scale=float(value))
 
 
+class CrowdAxis(Axis):
+    """A field of the crowd model (``crowd.<field>``): meaningful only where a crowd walks, so a spec
+    without one is refused. Not part of the presets (they stress the physics)."""
+
+    in_presets = False
+
+    def apply(self, spec, value):
+        if not spec.crowd.active:
+            raise ValueError(
+                f"axes: {self.name} stresses a crowd; give --crowd-model jupedsim (e.g. --family delivery-crowd-v1)"
+            )
+        return super().apply(spec, value)
+
+
 AXES = {
     a.name: a
     for a in (
@@ -149,6 +163,13 @@ AXES = {
             "x",
             "0 = free (the world waits); s > 0 = measured: wall time x s passes before a command acts "
             "(10: an embedded ARM board against one core here); not in the presets",
+        ),
+        CrowdAxis(
+            "attention",
+            "crowd.crowd_attention",
+            (1.0, 0.9, 0.7, 0.5),
+            "p",
+            "crowds only: the probability that a walker sees the robot and yields to it; not in the presets",
         ),
     )
 }

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .suites import DEFAULT_SUITES, SUITES
+from .suites import SUITES
 from .suites import get as get_suite
 
 #: the board's version: v1 ran six ad-hoc scenarios from seed 6000; v2 runs the frozen suites
@@ -61,7 +61,12 @@ def board_rows(out_dir, controllers, scenarios) -> list[dict]:
     by_key = {}
     for r in RowLog(Path(out_dir) / "rows.jsonl", repair=False).rows:
         c, s = r.get("controller"), r.get("setting")
-        if c in current and r.get("controller_identity") == current[c] and s in digests and r.get("suite_digest") == digests[s]:
+        if (
+            c in current
+            and r.get("controller_identity") == current[c]
+            and s in digests
+            and r.get("suite_digest") == digests[s]
+        ):
             by_key[r["key"]] = r
     return [r for r in by_key.values() if not lost(r)]
 

@@ -75,7 +75,9 @@ class Suite:
             raise ValueError(f"seed: {self.name}'s {split} seeds are {lo}-{hi - 1}, got {start}")
         n = hi - start if episodes is None else episodes
         if not 1 <= n <= hi - start:
-            raise ValueError(f"episodes: {self.name}'s {split} split has {hi - start} seeds from {start}, asked for {n}")
+            raise ValueError(
+                f"episodes: {self.name}'s {split} split has {hi - start} seeds from {start}, asked for {n}"
+            )
         return list(range(start, start + n))
 
     def spec(self, base, controller: str | None = None, seed: int | None = None):
@@ -105,7 +107,13 @@ ATTENTION = 0.9
 
 
 def _crowd(lo: int, hi: int, speed: float, attention: float = 1.0) -> dict:
-    return {"crowd_model": "jupedsim", "crowd_min": lo, "crowd_max": hi, "crowd_speed": speed, "crowd_attention": attention}
+    return {
+        "crowd_model": "jupedsim",
+        "crowd_min": lo,
+        "crowd_max": hi,
+        "crowd_speed": speed,
+        "crowd_attention": attention,
+    }
 
 
 SUITES: dict[str, Suite] = {
@@ -124,8 +132,7 @@ SUITES: dict[str, Suite] = {
         ),
         Suite(
             "crowd-v1",
-            "the room (delivery-crowd-v1), 8-12 people walking at 1.3 m/s, 9 in 10 of whom see the robot, 72-ray "
-            "lidar",
+            "the room (delivery-crowd-v1), 8-12 people walking at 1.3 m/s, 9 in 10 of whom see the robot, 72-ray lidar",
             {"family": "delivery-crowd-v1", "sensing": "lidar", "crowd": _crowd(8, 12, 1.3, ATTENTION)},
         ),
         Suite(

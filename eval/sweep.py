@@ -757,7 +757,12 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
         if fam not in caches:
             caches[fam] = ReferenceCache(make(fam))
         cache = caches[fam]
-        ident = (spec.family, spec.seed, spec.pedestrian_speed, json.dumps(dataclasses.asdict(spec.crowd), sort_keys=True))
+        ident = (
+            spec.family,
+            spec.seed,
+            spec.pedestrian_speed,
+            json.dumps(dataclasses.asdict(spec.crowd), sort_keys=True),
+        )
         if ident not in task_keys:
             task_keys[ident] = cache.key(sample_task(spec)[1], spec.seed)
         tkey = task_of[j.key] = task_keys[ident]

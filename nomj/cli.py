@@ -180,7 +180,9 @@ def _cmd_train(args) -> int:
         have = operator.spec()["kwargs"].get("token_dim")
         if have is not None and token_dim > have and hasattr(problem, "TOKEN_INSERT"):
             operator = widen_tokens(operator, token_dim, problem.TOKEN_INSERT)
-            print(f"widened the operator's tokens {have} -> {token_dim} (new features at {problem.TOKEN_INSERT}, zero weights)")
+            print(
+                f"widened the operator's tokens {have} -> {token_dim} (new features at {problem.TOKEN_INSERT}, zero weights)"
+            )
         try:  # the operator must fit this family's tasks (dimensions, bump and wall slots)
             with torch.no_grad():
                 operator.plan(problem, problem.tensors(problem.sample_tasks(2, seed=0)))
@@ -872,9 +874,7 @@ def build_parser() -> argparse.ArgumentParser:
             action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)
 
-    p = sub.add_parser(
-        "leaderboard", help="every controller on the same seeded episodes of the frozen suites, ranked"
-    )
+    p = sub.add_parser("leaderboard", help="every controller on the same seeded episodes of the frozen suites, ranked")
     _board_args(p)
     p.add_argument(
         "--suites",

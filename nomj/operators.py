@@ -547,7 +547,9 @@ def widen_tokens(operator: OperatorBase, token_dim: int, at: int) -> OperatorBas
     spec = operator.spec()
     old = spec["kwargs"]["token_dim"]
     if not isinstance(operator, DeepSetsOperator) or not operator.use_encoder:
-        raise ValueError(f"init: only a DeepSets operator with an encoder can take more token features, not {spec['class']}")
+        raise ValueError(
+            f"init: only a DeepSets operator with an encoder can take more token features, not {spec['class']}"
+        )
     if token_dim <= old:
         raise ValueError(f"init: token_dim must grow, {old} -> {token_dim}")
     wide = build_operator({**spec, "kwargs": {**spec["kwargs"], "token_dim": token_dim}})

@@ -76,16 +76,18 @@ def test_a_crowd_walks_at_its_desired_speed_from_goal_to_goal():
 
 def _corridor_episode(sees_robot: bool):
     """One pedestrian walking straight at a robot that stands still."""
-    from nomj.problems.tasks import Bump, DeliveryTask
     from nomj.problems import make
+    from nomj.problems.tasks import Bump, DeliveryTask
     from nomj.sim.episode import EpisodeConfig, run_episode
-    from nomj.sim.scene import build_scene
     from nomj.sim.interface import Action
+    from nomj.sim.scene import build_scene
 
     walls = make("delivery-crowd-v1").walls
     task = DeliveryTask((0.5, 0.12, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), walls, (Bump((0.85, 0.12), 0.02, 1.0),))
     scene = build_scene(task)
-    params = CrowdParams(crowd_model="jupedsim", crowd_speed=1.0, crowd_speed_spread=0.0, crowd_attention=float(sees_robot))
+    params = CrowdParams(
+        crowd_model="jupedsim", crowd_speed=1.0, crowd_speed_spread=0.0, crowd_attention=float(sees_robot)
+    )
     crowd = JuPedSimCrowd(task, params, U, scene.pedestrian_radii, 0, ROBOT_RADIUS, first_goals=[(1.5, 1.2)])
 
     class Still:
@@ -169,3 +171,21 @@ def test_the_suites_are_frozen_and_their_digest_keys_every_row():
     with pytest.raises(ValueError, match="static-v1's test seeds are 6000-6499"):
         get("static-v1").seed_list("test", 2, 100)
     assert math.isfinite(len(get("crowd-v1").seed_list("selection")))
+
+
+def test_the_gym_env_and_the_stress_sweeps_take_the_crowd():
+    import gymnasium as gym
+
+    from nomj.eval.axes import AXES
+
+    crowd = CrowdParams(crowd_model="jupedsim", crowd_min=6, crowd_max=6, crowd_speed=1.3)
+    env = gym.make("nomj.envs:nomj/Delivery-v4", family="delivery-crowd-v1", crowd=crowd)
+    env.reset(seed=6003)
+    sim = env.unwrapped.sim
+    start = sim.data.mocap_pos[sim._ped_rows, :2].copy()
+    for _ in range(40):  # 2 s standing still
+        env.step(np.zeros(2))
+    moved = np.hypot(*(sim.data.mocap_pos[sim._ped_rows, :2] - start).T)
+    env.close()
+    assert len(moved) == 6 and np.median(moved) > 1.0  # ~1.3 m/s for 2 s, less where they meet
+    assert "crowd_attention" in {a.target.split(".")[-1] for a in AXES.values()}

@@ -51,7 +51,9 @@ class CrowdParams:
     """The crowd of an episode. ``model = "none"``: the family's own pedestrians (standing, or at
     the constant velocity of ``pedestrian_speed``)."""
 
-    crowd_model: str = documented("none", "none (the family's pedestrians) or jupedsim (people who walk, module nomj.sim.crowd)")
+    crowd_model: str = documented(
+        "none", "none (the family's pedestrians) or jupedsim (people who walk, module nomj.sim.crowd)"
+    )
     crowd_min: int = documented(2, "jupedsim: number of pedestrians ~ U{crowd_min..crowd_max}")
     crowd_max: int = documented(4, "jupedsim: ... at most this many (0-12)")
     crowd_speed: float = documented(1.0, "jupedsim: desired walking speed, m/s (the tiers: 0.5, 1.0, 1.3)")
@@ -86,9 +88,7 @@ class CrowdParams:
             if kind is not int and isinstance(v, int):
                 object.__setattr__(self, name, float(v))
         if self.crowd_min > self.crowd_max:
-            raise ValueError(
-                f"crowd_min: must be <= crowd_max = {self.crowd_max}, got {self.crowd_min}"
-            )
+            raise ValueError(f"crowd_min: must be <= crowd_max = {self.crowd_max}, got {self.crowd_min}")
 
     @property
     def active(self) -> bool:
@@ -106,7 +106,9 @@ def free_space(walls, length: float, inset: float):
     from shapely.ops import unary_union
 
     room = box(0.0, 0.0, length, length)
-    blocked = unary_union([box(w.x_left * length, w.y_bottom * length, w.x_right * length, w.y_top * length) for w in walls])
+    blocked = unary_union(
+        [box(w.x_left * length, w.y_bottom * length, w.x_right * length, w.y_top * length) for w in walls]
+    )
     free = room.difference(blocked).buffer(-inset, join_style="mitre")
     if isinstance(free, MultiPolygon):
         free = max(free.geoms, key=lambda g: g.area)
@@ -238,9 +240,7 @@ class JuPedSimCrowd:
         n = len(self.start)
         speeds = p.crowd_speed * self.rng.uniform(1 - p.crowd_speed_spread, 1 + p.crowd_speed_spread, n)
         self.sees = self.rng.random(n) < p.crowd_attention
-        self.groups = [
-            _Group(self.area, [j for j in range(n) if self.sees[j] == seeing]) for seeing in (True, False)
-        ]
+        self.groups = [_Group(self.area, [j for j in range(n) if self.sees[j] == seeing]) for seeing in (True, False)]
         self.groups = [g for g in self.groups if g.members]
         self.t = 0.0
         self.goals: list[np.ndarray] = [np.zeros(2)] * n
@@ -345,7 +345,7 @@ def pedestrian_motion(task, units, params: CrowdParams = NO_CROWD, seed: int = 0
 
 def wall_overlaps(positions_si, radii, walls, length: float, tol: float = 1e-6) -> int:
     """How many pedestrian discs overlap a wall (SI positions and radii; walls in paper units)."""
-    if not len(positions_si):
+    if not len(positions_si) or not len(walls):
         return 0
     w = np.array([wl.as_tuple() for wl in walls], dtype=float) * length  # (W, 4)
     p = np.asarray(positions_si, dtype=float)[:, None, :]

@@ -33,9 +33,9 @@ import numpy as np
 
 from nomj.problems.tasks import Bump, task_from_dict
 
+from .crowd import wall_overlaps
 from .interface import Action, Observation, TaskInfo, known_task, robot_limits  # noqa: F401 (the loop's types)
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
-from .crowd import wall_overlaps
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
 #: the fields of a sensor's detections record that a controller receives: measurements (the lidar's
