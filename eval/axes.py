@@ -68,6 +68,7 @@ class CrowdAxis(Axis):
     without one is refused. Not part of the presets (they stress the physics)."""
 
     in_presets = False
+    crowd_only = True
 
     def apply(self, spec, value):
         if not spec.crowd.active:

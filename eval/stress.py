@@ -38,7 +38,8 @@ def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, 
     ``grid = (A, B)``, every pair of levels of two axes. Labels: ``setting`` (a readable name)."""
     from .sweep import Job
 
-    axes = list(AXES) if axes is None else axes
+    if axes is None:  # every axis that applies (the crowd's only where a crowd walks)
+        axes = [n for n, a in AXES.items() if not (getattr(a, "crowd_only", False) and not base.crowd.active)]
     top = _preset_index(preset) if preset else 3
     settings = [("nominal", base)]
     for name in axes:

@@ -322,6 +322,13 @@ def _cmd_bench_world(args) -> int:
     return _print_and_write(text, report, args.out)
 
 
+def _cmd_bench_crowd(args) -> int:
+    from nomj.eval.crowd_bench import bench_crowd, format_crowd
+
+    report = bench_crowd(args.tasks, args.seconds)
+    return _print_and_write(format_crowd(report), report, args.out)
+
+
 def _cmd_eval_delivery(args) -> int:
     import torch
 
@@ -793,6 +800,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--out", default="runs/bench/world.json")
     p.set_defaults(func=_cmd_bench_world)
+    p = bsub.add_parser("crowd", help="the pedestrian models side by side: speed, wall overlaps, goals reached")
+    p.add_argument("--tasks", type=_int_in(1), default=5, help="seeded crowd-v1 rooms (default 5)")
+    p.add_argument("--seconds", type=_float_in(1.0, 600.0), default=30.0, help="simulated seconds each (default 30)")
+    p.add_argument("--out", default="runs/bench/crowd.json")
+    p.set_defaults(func=_cmd_bench_crowd)
     p = bsub.add_parser("rollout", help="open-loop mismatch sweep: mujoco.rollout vs a Python mj_step loop")
     p.add_argument("--plans", type=_int_in(1), default=1000, help="(plan, physics) pairs (default 1000)")
     p.add_argument("--params", type=_int_in(1, 10), default=10, help="physics parameter sets per plan (default 10)")

@@ -87,8 +87,8 @@ def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch)
         "leaderboard",
         "--controllers",
         "route-pursuit,dwa,mine_delivery_only:PursuitController",
-        "--scenarios",
-        "room,maze",
+        "--suites",
+        "static-v1,maze-v1",
     ]
     args += ["--episodes", "2"]
     assert main([*args, "--max-time", "30", "--workers", "0", "--out", str(out), "--quiet"]) == 0
@@ -98,5 +98,9 @@ def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch)
     scores = [res["controllers"][c]["all"]["score"] for c in res["ranking"]]
     assert scores == sorted(scores, reverse=True)
     assert set(res["ranking"]) == {"route-pursuit", "dwa", "mine_delivery_only:PursuitController"}
-    assert res["meta"]["skipped"] == [["mine_delivery_only:PursuitController", "maze"]]
+    assert res["meta"]["skipped"] == [["mine_delivery_only:PursuitController", "maze-v1"]]
+    from nomj.eval.suites import get
+
+    assert {r["suite_digest"] for r in rows if r["setting"] == "maze-v1"} == {get("maze-v1").digest()}
+    assert sorted({r["seed"] for r in rows}) == [6000, 6001]  # the suites' test seeds
     assert (out / "leaderboard.html").is_file() and (out / "pareto.png").stat().st_size > 1000
