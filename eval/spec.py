@@ -32,6 +32,7 @@ PLANNER_FAMILY = {
     "delivery-v1": "delivery-robot-v2",
     "unicycle-v1": "unicycle-v1",
     "delivery-crowd-v1": "delivery-robot-crowd-v1",
+    "delivery-office-v1": "delivery-robot-crowd-v1",
 }
 #: Planner family -> the families whose shipped operators also propose NO-MPC's candidate plans
 #: (``EpisodeSpec.companions``; :class:`nomj.planners.OperatorEnsemble`). delivery-robot-v4's

@@ -149,6 +149,11 @@ class DeliveryConfig:
         "walls only at its nodes: with T large, one step of length v T/N jumps a wall at no "
         "barrier cost, and IPOPT found such plans (T = 13, through a wall; delivery-robot-v3)",
     )
+    layout: str = documented(
+        "fixed",
+        "'fixed': the walls of this config; 'floorplan': a generated floor plan inside them "
+        "(nomj.problems.floorplan: rooms, corridor, doorways, furniture, start and target), new every task",
+    )
     moving_pedestrians: bool = documented(
         False,
         "pedestrians move at constant velocity in J (the paper's moving bumps, eq. moving_gauss): every task "
@@ -189,6 +194,8 @@ class DeliveryConfig:
             raise ValueError(f"start_region: must be 'box', 'free' or 'mixed', got {c.start_region!r}")
         if c.near_start_placement not in ("box", "ahead"):
             raise ValueError(f"near_start_placement: must be 'box' or 'ahead', got {c.near_start_placement!r}")
+        if c.layout not in ("fixed", "floorplan"):
+            raise ValueError(f"layout: must be 'fixed' or 'floorplan', got {c.layout!r}")
         if c.pedestrian_placement not in ("box", "path"):
             raise ValueError(f"pedestrian_placement: must be 'box' or 'path', got {c.pedestrian_placement!r}")
         if not isinstance(c.min_bumps, int) or isinstance(c.min_bumps, bool) or not 0 <= c.min_bumps <= c.max_bumps:
@@ -317,6 +324,8 @@ class DeliveryProblem(Problem):
 
     def _sample(self, rng) -> DeliveryTask:
         c = self.config
+        if c.layout == "floorplan":
+            return self._sample_floorplan(rng)
         goal = rng.uniform(c.goal_low, c.goal_high)
         target = (goal[0], goal[1], rng.uniform(c.heading_low, c.heading_high), 0.0)
         if c.pedestrian_placement == "path":
@@ -362,6 +371,16 @@ class DeliveryProblem(Problem):
                 raise RuntimeError("delivery sampler: no pedestrian position clear of the walls")
             bumps.append(Bump(tuple(center), c.sigma, c.bump_height))
         return DeliveryTask(self._sample_start(rng, bumps), target, self.walls, tuple(bumps))
+
+    def _sample_floorplan(self, rng) -> DeliveryTask:
+        """A generated layout (:func:`nomj.problems.floorplan.generate`) inside the config's walls, its
+        start and target; pedestrians come from a crowd model (``EpisodeSpec.crowd``), none of its own."""
+        from .floorplan import generate
+
+        fp = generate(rng)
+        x0 = (*fp.start, fp.start_heading, 0.0)
+        target = (*fp.target, fp.target_heading, 0.0)
+        return DeliveryTask(x0, target, self.walls + fp.walls, ())
 
     def reference_path(self, x0, target) -> np.ndarray:
         """The walls-only route from ``x0`` to ``target`` that ``'path'`` placement puts pedestrians on:

@@ -300,6 +300,15 @@ FAMILIES: dict[str, FamilySpec] = {
         ("unicycle", "free-time", "walls", "room", "crowd"),
         "the room with 0-12 pedestrians, walked by a crowd model, planned in delivery-robot-crowd-v1's view",
     ),
+    # Rooms nobody drew (issue 28): a generated floor plan inside the room's boundary walls every
+    # task (nomj.problems.floorplan), its pedestrians from a crowd model; planned in
+    # delivery-robot-crowd-v1's view (walls are tokens of the operator).
+    "delivery-office-v1": FamilySpec(
+        DeliveryProblem,
+        DeliveryConfig(walls=ROOM_WALLS, w3=ROBOT_TERMINAL_WEIGHT, layout="floorplan", max_bumps=0),
+        ("unicycle", "free-time", "walls", "room", "generated"),
+        "a generated floor plan (rooms, corridor, doorways, furniture) in the room, pedestrians from a crowd model",
+    ),
     # The planner of the crowds (issue 27): delivery-robot-v4's view with up to 12 pedestrians that
     # move (tokens with velocities, the paper's moving bumps), their predicted displacement
     # saturating at 3 s (prediction_horizon 0.15); trained on walkers up to 1.4 m/s, 30 % of them

@@ -1,0 +1,68 @@
+"""Generated floor plans (nomj.problems.floorplan): always usable, seeded, measured."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nomj.problems import make
+from nomj.problems.delivery import ROOM_WALLS
+from nomj.problems.floorplan import FloorPlanConfig, check, difficulty, generate, route
+from nomj.problems.tasks import Wall
+
+BOUNDARY = tuple(Wall(*w) for w in ROOM_WALLS)
+
+
+def _unusable(seeds) -> list:
+    return [(s, why) for s in seeds if (why := check(generate(np.random.default_rng(s)), BOUNDARY))]
+
+
+def test_generated_layouts_have_a_route_and_a_free_start():
+    assert _unusable(range(100)) == []
+
+
+@pytest.mark.slow
+def test_no_layout_of_10000_seeds_is_unusable():
+    assert _unusable(range(10_000)) == []
+
+
+def test_layouts_are_seeded_and_varied():
+    a, b = generate(np.random.default_rng(5)), generate(np.random.default_rng(5))
+    assert a == b
+    plans = [generate(np.random.default_rng(s)) for s in range(60)]
+    assert len({p.spaces for p in plans}) >= 4 and sum(p.furniture for p in plans) > 60
+    assert all(p.doors >= p.spaces - 1 for p in plans)  # a spanning tree of doorways at least
+
+
+def test_the_office_family_samples_generated_layouts_and_runs_an_episode():
+    from nomj.eval.episodes import EpisodeSpec, run
+
+    problem = make("delivery-office-v1")
+    t1, t2 = problem.sample_tasks(2, seed=0)
+    assert t1.walls[:4] == BOUNDARY and len(t1.walls) > 4 and t1.walls != t2.walls
+    crowd = {"crowd_model": "jupedsim", "crowd_min": 3, "crowd_max": 3}
+    spec = EpisodeSpec(family="delivery-office-v1", controller="route-pursuit", seed=4, crowd=crowd, video=False)
+    ep = run(spec, write=False, progress=False)
+    assert ep.metrics["pedestrians"] == 3 and ep.metrics["pedestrian_wall_steps"] == 0
+    assert ep.metrics["termination"] in ("goal", "collision", "timeout")
+
+
+def test_difficulty_measures_rank_a_cluttered_layout_harder():
+    open_room = BOUNDARY
+    clutter = BOUNDARY + tuple(Wall(x, x + 0.05, y, y + 0.05) for x in (0.25, 0.5, 0.75) for y in (0.25, 0.5, 0.75))
+    start, target = (0.1, 0.1), (0.9, 0.9)
+    d_open = difficulty(open_room, route(open_room, start, target))
+    d_clut = difficulty(clutter, route(clutter, start, target))
+    assert d_clut["closest_obstacle"] < d_open["closest_obstacle"]
+    assert d_clut["dispersion"] > d_open["dispersion"]
+    assert d_clut["characteristic_dimension"] < d_open["characteristic_dimension"]
+    assert d_clut["route_turns"] > d_open["route_turns"] == pytest.approx(0.0)
+
+
+def test_floorplan_fields_are_checked():
+    with pytest.raises(ValueError, match="door_low: must leave the robot"):
+        FloorPlanConfig(door_low=0.04, door_high=0.05)
+    with pytest.raises(ValueError, match="rooms_x_max"):
+        FloorPlanConfig(rooms_x_max=0)
+    with pytest.raises(ValueError, match="layout: must be"):
+        make("delivery-office-v1", layout="maze")
