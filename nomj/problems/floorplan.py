@@ -185,7 +185,7 @@ def generate(rng, config: FloorPlanConfig = FloorPlanConfig()) -> FloorPlan:
         elif rng.uniform() < c.extra_door_p:
             doors.append(int(e))
     walls, door_zones = [], []
-    for e, (a, b, kind, at_, s0, s1) in enumerate(edges):
+    for e, (_a, _b, kind, at_, s0, s1) in enumerate(edges):
         s0, s1 = s0 + (t if s0 > lo else 0.0), s1 - (t if s1 < hi else 0.0)  # not into the crossing walls
         pieces = [(s0, s1)]
         if e in doors:
