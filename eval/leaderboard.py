@@ -111,7 +111,7 @@ def summarize(rows) -> dict:
 
 
 def rank(rows, controllers, scenarios) -> dict:
-    """Per controller: the summary over all its rows and per scenario; the ranking by mean score."""
+    """Per controller: the summary over all its rows and per suite; the ranking by mean score."""
     out = {}
     for c in controllers:
         mine = [r for r in rows if r["controller"] == c]
@@ -161,7 +161,7 @@ def tables(result: dict, scenarios) -> list[tuple]:
             m = result["controllers"][c]["scenarios"].get(s)
             cells.append("-" if m is None else f"{100 * m['success']:.0f} % ({m['score']:.2f})")
         per.append(cells)
-    return [("table", head, body), ("h2", "Success (mean score) per scenario"), ("table", per[0], per[1:])]
+    return [("table", head, body), ("h2", "Success (mean score) per suite"), ("table", per[0], per[1:])]
 
 
 def pareto_figure(result: dict, out: Path) -> Path:
