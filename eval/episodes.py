@@ -279,6 +279,19 @@ def pedestrian_motion(task, units, crowd=None, seed: int = 0, radii=()):
     return motion(task, units, crowd or NO_CROWD, seed, radii)
 
 
+def layout_measures(problem, task) -> dict | None:
+    """A generated layout's difficulty measures (:func:`nomj.problems.floorplan.difficulty`, along the
+    walls-only route) with its counts; None for the fixed layouts."""
+    if getattr(problem.config, "layout", "fixed") != "floorplan":
+        return None
+    from nomj.problems.floorplan import difficulty, route
+
+    path = route(task.walls, task.x0[:2], task.target[:2])
+    if path is None:
+        return None
+    return {**difficulty(task.walls, path), "walls": len(task.walls)}
+
+
 def _smooth(x, window: int):
     if window <= 1:
         return x
@@ -390,6 +403,7 @@ def run(
     metrics["kept_previous"] = getattr(controller, "kept", 0)
     metrics["cold_restarts"] = getattr(controller, "recoveries", 0)
     metrics["brakes"] = getattr(controller, "brakes", 0)
+    metrics["layout"] = layout_measures(problem, task)
     plan_problem = make(planner_family(spec))
     if is_maze(spec):  # a single-integrator cost does not apply to the wheeled robot's states
         metrics["executed_cost"] = None

@@ -141,6 +141,12 @@ SUITES: dict[str, Suite] = {
             {"family": "delivery-onpath-v2", "sensing": "radius", **STRESS_MEDIUM},
         ),
         Suite("maze-v1", "maze5-v3: a closed 5x5 maze, start anywhere", {"family": "maze5-v3"}),
+        Suite(
+            "office-v1",
+            "generated floor plans (delivery-office-v1: rooms, corridor, doorways, furniture), 2-6 people walking "
+            "at 1.0 m/s, 9 in 10 of whom see the robot, radius sensing; a seed's layout is its own",
+            {"family": "delivery-office-v1", "sensing": "radius", "crowd": _crowd(2, 6, 1.0, ATTENTION)},
+        ),
     )
 }
 DEFAULT_SUITES = tuple(SUITES)

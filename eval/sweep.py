@@ -216,6 +216,7 @@ def episode_row(payload: dict) -> dict:
             "delay_ms_p99": m["delay_ms_p99"],
             "deadline_misses": m["deadline_misses"],
             "brakes": m.get("brakes", 0),
+            "layout": m.get("layout"),
             "run_dir": str(ep.run_dir) if ep.run_dir else "",
             "wall_time_s": time.perf_counter() - t0,
             "real_time_factor": m["real_time_factor"],

@@ -22,6 +22,7 @@ FROZEN = {
     "crowd-v1": "4a5ceb82942e",
     "stress-medium-v1": "8fbf3fbd05a2",
     "maze-v1": "88c55898d76b",
+    "office-v1": "277837994701",
 }
 
 

@@ -66,3 +66,19 @@ def test_floorplan_fields_are_checked():
         FloorPlanConfig(rooms_x_max=0)
     with pytest.raises(ValueError, match="layout: must be"):
         make("delivery-office-v1", layout="maze")
+
+
+def test_a_row_of_a_generated_layout_records_its_difficulty():
+    import dataclasses
+
+    from nomj.eval.spec import EpisodeSpec
+    from nomj.eval.sweep import episode_row
+
+    spec = EpisodeSpec(family="delivery-office-v1", controller="route-pursuit", seed=2, max_time=3.0, video=False)
+    row = episode_row({"spec": dataclasses.asdict(spec), "labels": {"setting": "office"}, "key": "k"})
+    assert set(row["layout"]) >= {"closest_obstacle", "dispersion", "characteristic_dimension", "route_length"}
+    assert row["layout"]["route_length"] > 0.2
+    fixed = episode_row(
+        {"spec": dataclasses.asdict(EpisodeSpec(seed=2, max_time=2.0, video=False)), "labels": {}, "key": "k"}
+    )
+    assert fixed["layout"] is None
