@@ -305,6 +305,60 @@ def figure_gaps(rows, controllers, out: Path) -> Path:
     return out
 
 
+#: the difficulty measures of a generated layout (a row's ``layout``), as plotted
+DIFFICULTY = ("closest_obstacle", "dispersion", "characteristic_dimension", "route_length", "route_turns")
+
+
+def spearman(x, y) -> float | None:
+    """Spearman's rank correlation (average ranks for ties); None with fewer than 3 points or no spread."""
+    x, y = np.asarray(x, float), np.asarray(y, float)
+    if len(x) < 3:
+        return None
+
+    def ranks(v):
+        order = np.argsort(v, kind="mergesort")
+        r = np.empty(len(v))
+        r[order] = np.arange(len(v))
+        for u in np.unique(v):  # ties: their mean rank
+            m = v == u
+            r[m] = r[m].mean()
+        return r
+
+    rx, ry = ranks(x), ranks(y)
+    if rx.std() == 0 or ry.std() == 0:
+        return None
+    return float(np.corrcoef(rx, ry)[0, 1])
+
+
+def figure_difficulty(rows, controllers, out: Path, bins: int = 4) -> Path:
+    """Success against each difficulty measure of generated layouts: per controller, the success of
+    the rows in each quartile of the measure (with Spearman's rank correlation in the legend)."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, len(DIFFICULTY), figsize=(3.2 * len(DIFFICULTY), 3.2), sharey=True)
+    for ax, m in zip(axes, DIFFICULTY):
+        for c in controllers:
+            rs = [r for r in rows if r["controller"] == c and r.get("layout")]
+            if len(rs) < bins:
+                continue
+            x = np.array([r["layout"][m] for r in rs])
+            ok = np.array([float(r["success"]) for r in rs])
+            edges = np.unique(np.quantile(x, np.linspace(0, 1, bins + 1)))
+            idx = np.clip(np.searchsorted(edges, x, side="right") - 1, 0, len(edges) - 2)
+            centers = [x[idx == k].mean() for k in range(len(edges) - 1) if np.any(idx == k)]
+            rates = [100 * ok[idx == k].mean() for k in range(len(edges) - 1) if np.any(idx == k)]
+            rho = spearman(x, ok)
+            ax.plot(centers, rates, "o-", label=f"{c} (ρ {rho:+.2f})" if rho is not None else c)
+        ax.set_xlabel(m.replace("_", " ") + (" (rad)" if m == "route_turns" else " (paper units)"), fontsize=8)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+    axes[0].set_ylabel("success, % (quartiles of the measure)")
+    fig.suptitle("success against the layouts' difficulty measures", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
+
+
 # ---- the report -----------------------------------------------------------------------------
 #: how bad an ending is, worst first (the order of the report's worst episodes)
 SEVERITY = ("fault", "collision", "left_arena", "nan", "timeout")
@@ -378,6 +432,10 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
             )
         )
     figures.append((figure_gaps(rows, controllers, figdir / "gaps.png"), "Plan-vs-physics gap distributions"))
+    if any(r.get("layout") for r in rows):
+        figures.append(
+            (figure_difficulty(rows, controllers, figdir / "difficulty.png"), "Success against layout difficulty")
+        )
     video_links = render_videos(run_dir, rows, videos, progress) if videos else {}
 
     blocks: list[tuple] = [("h1", f"nomj stress report: {run_dir.name}")]

@@ -82,3 +82,18 @@ def test_a_row_of_a_generated_layout_records_its_difficulty():
         {"spec": dataclasses.asdict(EpisodeSpec(seed=2, max_time=2.0, video=False)), "labels": {}, "key": "k"}
     )
     assert fixed["layout"] is None
+
+
+def test_success_against_difficulty_is_plotted_with_rank_correlations(tmp_path):
+    from nomj.eval.report import DIFFICULTY, figure_difficulty, spearman
+
+    assert spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
+    assert spearman([1, 2, 3, 4], [1, 0, 0, 0]) == pytest.approx(-0.7745967, rel=1e-6)  # ties averaged
+    assert spearman([1, 1, 1], [0, 1, 0]) is None
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(40):
+        layout = {m: float(rng.uniform()) for m in DIFFICULTY}
+        rows.append({"controller": "a", "success": layout["closest_obstacle"] > 0.5, "layout": layout})
+    out = figure_difficulty(rows, ["a"], tmp_path / "d.png")
+    assert out.stat().st_size > 5000
