@@ -92,7 +92,7 @@ def test_success_against_difficulty_is_plotted_with_rank_correlations(tmp_path):
     assert spearman([1, 1, 1], [0, 1, 0]) is None
     rng = np.random.default_rng(0)
     rows = []
-    for k in range(40):
+    for _ in range(40):
         layout = {m: float(rng.uniform()) for m in DIFFICULTY}
         rows.append({"controller": "a", "success": layout["closest_obstacle"] > 0.5, "layout": layout})
     out = figure_difficulty(rows, ["a"], tmp_path / "d.png")
