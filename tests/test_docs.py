@@ -98,3 +98,11 @@ def test_the_guides_controller_runs(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     ep = run(EpisodeSpec(controller="my_controller:GoStraight(speed=0.4)", seed=3, max_time=5.0), write=False)
     assert ep.metrics["termination"] in ("timeout", "collision", "goal") and ep.metrics["path_length_m"] > 0.5
+
+
+def test_every_suite_is_documented_with_its_digest():
+    from nomj.eval.suites import SUITES
+
+    text = (DOCS / "spec.md").read_text()
+    for name, suite in SUITES.items():
+        assert f"| `{name}` | `{suite.digest()[:12]}` |" in text, name
