@@ -191,7 +191,8 @@ def generate(rng, config: FloorPlanConfig = FloorPlanConfig()) -> FloorPlan:
         if e in doors:
             d = float(rng.uniform(c.door_low, c.door_high))
             d = min(d, s1 - s0 - 2 * c.wall_thickness)
-            u = float(rng.uniform(s0 + c.wall_thickness, s1 - c.wall_thickness - d))
+            u_lo = s0 + c.wall_thickness
+            u = float(rng.uniform(u_lo, max(u_lo, s1 - c.wall_thickness - d)))  # equal bounds up to rounding
             pieces = [(s0, u), (u + d, s1)]
             zone = (u, u + d, at_ - t - c.passage, at_ + t + c.passage)
             door_zones.append(zone if kind == "h" else (zone[2], zone[3], zone[0], zone[1]))
@@ -235,6 +236,8 @@ def generate(rng, config: FloorPlanConfig = FloorPlanConfig()) -> FloorPlan:
         if start is not None:
             s_space = k
             break
+    if start is None:
+        raise RuntimeError("floorplan: no free place for the start in any space; relax clearance or furniture")
     others = [k for k in order if k != s_space] or [s_space]
     far = sorted(others, key=lambda k: -math.hypot(*(np.mean(np.reshape(spaces[k], (2, 2)), 1) - start)))
     for k in far:
