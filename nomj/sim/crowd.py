@@ -347,10 +347,11 @@ def pedestrian_motion(task, units, params: CrowdParams = NO_CROWD, seed: int = 0
 
 
 def wall_overlaps(positions_si, radii, walls, length: float, tol: float = 1e-6) -> int:
-    """How many pedestrian discs overlap a wall (SI positions and radii; walls in paper units)."""
+    """How many pedestrian discs overlap a wall (SI positions and radii; walls in paper units, as
+    :class:`~nomj.problems.tasks.Wall` or an ``(W, 4)`` array of their bounds)."""
     if not len(positions_si) or not len(walls):
         return 0
-    w = np.array([wl.as_tuple() for wl in walls], dtype=float) * length  # (W, 4)
+    w = (walls if isinstance(walls, np.ndarray) else np.array([wl.as_tuple() for wl in walls], dtype=float)) * length
     p = np.asarray(positions_si, dtype=float)[:, None, :]
     dx = np.maximum(np.maximum(w[None, :, 0] - p[..., 0], p[..., 0] - w[None, :, 1]), 0.0)
     dy = np.maximum(np.maximum(w[None, :, 2] - p[..., 1], p[..., 1] - w[None, :, 3]), 0.0)

@@ -218,6 +218,7 @@ class Simulation:
         self.min_wall = self.min_ped = self.min_ttc = math.inf
         self.personal_s, self._ped_prev = 0.0, None
         self.ped_wall_steps = 0  # control steps in which a pedestrian's disc overlapped a wall
+        self._wall_bounds = np.array([w.as_tuple() for w in self.walls], dtype=float).reshape(-1, 4)
         self.path_len, self._last_xy = 0.0, None
         self.seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
         self.pushes = 0
@@ -259,7 +260,7 @@ class Simulation:
         if self._ped_rows:
             record["pedestrians"] = data.mocap_pos[self._ped_rows, :2].tolist()
             if self.pedestrian_motion is not None:  # standing ones were placed clear of the walls
-                inside = wall_overlaps(data.mocap_pos[self._ped_rows, :2], scene.pedestrian_radii, self.walls, L)
+                inside = wall_overlaps(data.mocap_pos[self._ped_rows, :2], scene.pedestrian_radii, self._wall_bounds, L)
                 if inside:
                     self.ped_wall_steps += 1
                     record["pedestrians_in_walls"] = inside
