@@ -230,3 +230,29 @@ def test_robot_planning_view_is_the_grown_delivery_task():
             assert 1.5 * g.sigma == pytest.approx(1.5 * b.sigma + PEDESTRIAN_PLANNING_MARGIN)
             assert g.sigma == pytest.approx(robot.config.sigma, abs=1e-6) and g.height == robot.config.bump_height
             assert g.height == PEDESTRIAN_PLANNING_HEIGHT and g.center == b.center
+
+
+def test_young_gc_sets_the_old_objects_aside_and_gives_them_back():
+    import gc
+    import weakref
+
+    from nomj.sim.episode import young_gc
+
+    class Node:
+        pass
+
+    a = Node()
+    a.self = a  # a reference cycle: only the cyclic collector frees it
+    dead = weakref.ref(a)
+    gc.collect()
+    with young_gc():
+        assert gc.get_freeze_count() > 0  # the objects alive at entry are out of the collector's walk
+        with young_gc():  # nested: the outer block keeps the freeze
+            pass
+        assert gc.get_freeze_count() > 0
+        del a
+        gc.collect()
+        assert dead() is not None  # frozen: the cycle is not collected inside the block
+    assert gc.get_freeze_count() == 0
+    gc.collect()
+    assert dead() is None  # given back: the cycle that became garbage inside is collected after

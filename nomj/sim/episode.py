@@ -20,7 +20,9 @@ visible to the sensor; None without a sensor), when (``first_detection_t``), how
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import gc
 import math
 import time
 import traceback
@@ -42,7 +44,16 @@ from .scene import ROBOT_RADIUS, Scene, task_geometry
 #: estimates, returns, hits); the record's attribution to true pedestrians (``visible``, ``states``,
 #: ``phantoms``) is for the record and the renderer only
 SENSOR_OUTPUT = ("estimates", "returns", "hits")
+_BADQPOS = int(mujoco.mjtWarning.mjWARN_BADQPOS)
+_BADQVEL = int(mujoco.mjtWarning.mjWARN_BADQVEL)
 _BADQACC = int(mujoco.mjtWarning.mjWARN_BADQACC)
+#: MuJoCo's checks of the state it steps (``mj_checkPos``, ``mj_checkVel``, ``mj_checkAcc``): on a NaN,
+#: Inf or huge value each warns and resets ``data``; one of these counts going up is a fault
+_BAD_STATE = (
+    ("mjWARN_BADQPOS", _BADQPOS, "position"),
+    ("mjWARN_BADQVEL", _BADQVEL, "velocity"),
+    ("mjWARN_BADQACC", _BADQACC, "acceleration"),
+)
 #: how a controller's compute time relates to simulated time (:class:`EpisodeConfig` ``compute``)
 COMPUTE_MODES = ("free", "measured", "modelled")
 #: MuJoCo's own warning texts (its default handler prints them and appends them to MUJOCO_LOG.TXT in
@@ -227,7 +238,10 @@ class Simulation:
         # mjData's arrays, read once here: each attribute access builds a new numpy view (~2-5 µs),
         # and the per-step code reads them a dozen times; these views stay valid as long as ``data``
         self._qpos, self._qvel, self._mocap_pos = self.data.qpos, self.data.qvel, self.data.mocap_pos
+        self._ctrl, self._warnings = self.data.ctrl, self.data.warning.number
+        self._wheel0, self._wheel1 = (int(i) for i in self._wheels)
         self.records: list[dict] = []
+        self.last_command = [0.0, 0.0]  # the wheel speeds of the last step() call, as the controller gave them
         self.termination: str | None = None
         self.fault: str | None = None
         self.collision_with: str | None = None
@@ -261,7 +275,11 @@ class Simulation:
             self.path_len += math.hypot(xy[0] - self._last_xy[0], xy[1] - self._last_xy[1])
         self._last_xy = xy
         contacts = robot_contacts(scene, data)
-        ped = self._mocap_pos[self._ped_rows, :2].tolist() if self._ped_rows else []  # one read a step
+        if self._ped_rows:  # one read a step, in plain floats (numpy's fancy indexing costs ~5 µs)
+            mocap = self._mocap_pos.tolist()
+            ped = [mocap[r][:2] for r in self._ped_rows]
+        else:
+            ped = []
         gap, gap_with, wall_gap = min_clearance(scene, data, xy[0], xy[1], ped)
         if gap < self.min_clear:
             self.min_clear, self.min_clear_with = gap, gap_with
@@ -417,6 +435,7 @@ class Simulation:
         except (TypeError, ValueError):
             cmd = None
         c0, c1 = cmd.tolist() if cmd is not None and cmd.shape == (2,) else (math.nan, math.nan)
+        cmd_list = self.last_command = [c0, c1]
         if cmd is None or cmd.shape != (2,) or not (math.isfinite(c0) and math.isfinite(c1)):
             shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
             kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
@@ -434,22 +453,20 @@ class Simulation:
                     "saturates instead)"
                 )
                 return None
-            cmd = np.clip(cmd, lo, hi)
+            cmd_list = [min(max(c0, lo), hi), min(max(c1, lo), hi)]
             record["clipped"] = True
         if dist.command_noise:
-            cmd = cmd + self._rng_cmd.normal(0.0, dist.command_noise, 2)
-        self._pending_cmds.append(cmd)
-        applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else np.zeros(2)
+            cmd_list = (np.asarray(cmd_list) + self._rng_cmd.normal(0.0, dist.command_noise, 2)).tolist()
+        self._pending_cmds.append(cmd_list)  # plain floats: two numbers, no numpy on the hot path
+        applied = self._pending_cmds.pop(0) if len(self._pending_cmds) > dist.action_delay else [0.0, 0.0]
         held = min(max(int(late_substeps), 0), self.substeps)
+        ctrl, w0, w1 = self._ctrl, self._wheel0, self._wheel1
         if not held:
-            data.ctrl[self._wheels] = applied
-        record.update(
-            {
-                "cmd": cmd.tolist(),
-                "applied": applied.tolist(),
-                **{k: v for k, v in (info or {}).items() if _jsonable(v)},
-            }
-        )
+            ctrl[w0], ctrl[w1] = applied
+        record["cmd"] = cmd_list
+        record["applied"] = list(applied)
+        if info:
+            record.update({k: v for k, v in info.items() if _jsonable(v)})
         if self._push_p:
             if self._push_steps == 0 and self._rng_push.random() < self._push_p:
                 ang = self._rng_push.uniform(0, 2 * math.pi)
@@ -480,12 +497,13 @@ class Simulation:
             t_next = data.time + self.control_dt
             pos = motion.positions(t_next, self._last_xy) if hasattr(motion, "positions") else motion(t_next)
             self._mocap_pos[self._ped_rows, :2] = np.asarray(pos, dtype=float).reshape(len(self._ped_rows), 2)
-        warned = int(data.warning.number[_BADQACC])
+        w = self._warnings
+        warned = (int(w[_BADQPOS]), int(w[_BADQVEL]), int(w[_BADQACC]))
         t_before = data.time
         if held:  # the previous command for the first `held` physics steps, then the new one
             record["late_substeps"] = held
             mujoco.mj_step(self.model, data, nstep=held)
-            data.ctrl[self._wheels] = applied
+            ctrl[w0], ctrl[w1] = applied
         if self.substeps - held:
             mujoco.mj_step(self.model, data, nstep=self.substeps - held)
         self.steps += 1
@@ -497,21 +515,25 @@ class Simulation:
 
     def _physics_health(self, t_before: float, warned: int) -> str | None:
         """Why the physics can no longer be trusted after this step, or None. MuJoCo answers a
-        NaN, Inf or huge acceleration by resetting ``data`` (a warning, the clock back at 0, the
-        robot at its start): that is a fault of the simulation, never a step of the episode."""
-        data = self.data
-        if data.warning.number[_BADQACC] > warned:  # the message is built only for a fault
+        NaN, Inf or huge position, velocity or acceleration by resetting ``data`` (a warning, the
+        clock back at 0, the robot at its start): that is a fault of the simulation, never a step of
+        the episode. ``warned``: the three warnings' counts before the step."""
+        data, w = self.data, self._warnings
+        if (int(w[_BADQPOS]), int(w[_BADQVEL]), int(w[_BADQACC])) != warned:  # the message only for a fault
             where = f"step {self.steps} (t = {t_before:.3f} s)"
+            name, k, what = next(b for b, n in zip(_BAD_STATE, warned) if int(w[b[1]]) > n)
             return (
-                f"{where}: physics unstable: MuJoCo found a NaN, Inf or huge acceleration (mjWARN_BADQACC, "
-                f"in dof {int(data.warning[_BADQACC].lastinfo)}) and reset the simulation"
+                f"{where}: physics unstable: MuJoCo found a NaN, Inf or huge {what} ({name}, "
+                f"in dof {int(data.warning[k].lastinfo)}) and reset the simulation"
                 + (f" ({_MUJOCO_WARNINGS[-1].strip()})" if _MUJOCO_WARNINGS else "")
                 + (f"; a push of {self.disturbances.push_force:g} N was acting" if self._push_steps else "")
             )
         if not data.time > t_before:
             return f"step {self.steps} (t = {t_before:.3f} s): physics clock did not advance ({t_before:.6f} -> {data.time:.6f} s)"
-        if not math.isfinite(float(data.qpos.sum()) + float(data.qvel.sum())):  # one reduction each
-            if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        # MuJoCo's checks reset a state that is not finite before it could be stepped; this holds the
+        # step loop to it without numpy's reductions (~3 µs each): a sum of floats is NaN or inf if any is
+        if not math.isfinite(sum(self._qpos.tolist()) + sum(self._qvel.tolist())):
+            if not (np.isfinite(self._qpos).all() and np.isfinite(self._qvel).all()):
                 return f"step {self.steps} (t = {t_before:.3f} s): physics state is not finite"
         return None
 
@@ -627,6 +649,27 @@ def plan_gaps(records: list[dict], plans: list[dict], units) -> dict:
     return {"gap_max_m": float(g.max()), "gap_mean_m": float(g.mean()), "gap_final_m": final}
 
 
+@contextlib.contextmanager
+def young_gc():
+    """Python's cyclic garbage collector looks only at the objects made inside the block.
+
+    A process that has imported torch holds some hundred thousand container objects; every
+    full collection walks them all, and an episode's allocations (a record a step) set off such
+    collections often enough to cost 15-25 % of a NO-MPC episode (measured: 0.21 s an episode
+    against 0.17 s with the older objects frozen, same seeds, one process). ``gc.freeze()`` sets
+    the objects alive at entry aside for the block; ``gc.unfreeze()`` puts them back at exit, so a
+    cycle that was garbage before is still collected afterwards — nothing leaks. Nested blocks keep
+    the outer one's freeze; a caller's own ``gc.freeze()`` is undone at exit (nomj calls none)."""
+    if gc.get_freeze_count():  # already inside one (or the caller froze): leave the freeze to it
+        yield
+        return
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def run_episode(
     scene: Scene,
     controller,
@@ -658,6 +701,13 @@ def run_episode(
         The :class:`EpisodeResult`: metrics (with the plan-vs-physics gap), per-step records and
         every plan.
     """
+    with young_gc():
+        return _run_episode(
+            scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info
+        )
+
+
+def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info):
     sim = Simulation(scene, physics, disturbances, config, sensor, pedestrian_motion)
     plans: list[dict] = []
     replan_latencies: list[float] = []
@@ -692,7 +742,7 @@ def run_episode(
     measured = config.compute != "free"  # the world goes on while the controller computes
     delays: list[float] = []  # measured / modelled: seconds each command took to take effect
     misses = 0  # measured / modelled: act calls whose compute outlasted a control period
-    last_cmd = np.zeros(2)  # what the wheels do while the controller is busy (at rest: brake)
+    last_cmd = [0.0, 0.0]  # what the wheels do while the controller is busy (at rest: brake)
     while obs is not None:
         take()  # the work meter counts this call's work only
         t_act = time.perf_counter()
@@ -733,8 +783,8 @@ def run_episode(
         obs = sim.step(action.wheel_speeds, action.info, clip=clip, late_substeps=late)
         if sim.termination != "fault":
             lo, hi = sim._ctrl_range  # np.clip of two numbers costs more than the clamps
-            c0, c1 = np.asarray(action.wheel_speeds, dtype=float).reshape(2).tolist()
-            last_cmd = np.array([min(max(c0, lo), hi), min(max(c1, lo), hi)])
+            c0, c1 = sim.last_command  # the command step() parsed, before any command noise
+            last_cmd = [min(max(c0, lo), hi), min(max(c1, lo), hi)]
         if bar is not None and sim.steps % 25 == 0:
             bar.n = round(min(sim.data.time, config.max_time), 2)
             bar.refresh()

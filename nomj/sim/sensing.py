@@ -29,11 +29,20 @@ from .scene import Scene
 class _Memory:
     def __init__(self):
         self.seen: set[int] = set()
+        self._last: tuple | None = None
 
     def states(self, n: int, visible_ids) -> dict[int, str]:
+        """Each pedestrian's state for the record. While nothing changes (the same pedestrians in
+        view, none newly seen) this is the previous step's dict again: records share it, and nothing
+        mutates a record's detections."""
+        key = (n, tuple(visible_ids))
+        if self._last is not None and self._last[0] == key:
+            return self._last[1]
         vis = set(visible_ids)
         self.seen |= vis
-        return {j: ("active" if j in vis else "inactive" if j in self.seen else "unseen") for j in range(n)}
+        out = {j: ("active" if j in vis else "inactive" if j in self.seen else "unseen") for j in range(n)}
+        self._last = (key, out)
+        return out
 
 
 class RadiusSensor:
@@ -61,10 +70,11 @@ class RadiusSensor:
             return visible, {"visible": ids, "states": self.memory.states(len(bumps), ids)}
         # one read of every pedestrian's position (mjData's arrays cost a view per access)
         if self._rows is None or self._rows[0] is not data:
-            self._rows = (data, data.mocap_pos, np.asarray(scene.pedestrian_mocap))
+            self._rows = (data, data.mocap_pos, list(scene.pedestrian_mocap))
         _, mocap_pos, rows = self._rows
-        for j, (cx, cy) in enumerate(mocap_pos[rows, :2].tolist()):
-            cx, cy = cx / L, cy / L
+        mocap = mocap_pos.tolist()  # plain floats: cheaper than numpy's fancy indexing for a few rows
+        for j, r in enumerate(rows):
+            cx, cy = mocap[r][0] / L, mocap[r][1] / L
             if max(abs(cx - x), abs(cy - y)) <= self.radius:  # ‖c − x‖∞ ≤ R
                 ids.append(j)
                 visible.append(Bump((cx, cy), bumps[j].sigma, bumps[j].height))
