@@ -160,59 +160,77 @@ def cost_latency(
 
 
 def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
-    """NO-MPC and warm-started NLP-MPC replans at the observations of NO-MPC episodes."""
+    """NO-MPC and warm-started NLP-MPC replans at the observations of NO-MPC episodes (inside
+    :func:`~nomj.sim.episode.young_gc`, as every episode runs its controller)."""
+    import dataclasses
+
+    from nomj.sim.episode import young_gc
+
+    from .episodes import EpisodeSpec, make_planners
+
+    spec = EpisodeSpec(video=False)
+    no_planners = make_planners(spec)
+    slow_main = without_fast_paths(no_planners.main)
+    nlp_planners = make_planners(dataclasses.replace(spec, controller="nlp-mpc"))
+    times: dict = {"no": [], "slow": [], "nlp": [], "share": [], "cand": []}
+    with young_gc():
+        for seed in seeds:
+            _replans_of_seed(
+                dataclasses.replace(spec, seed=seed), no_planners, slow_main, nlp_planners, max_replans, times
+            )
+    return _replan_summary(seeds, times)
+
+
+def _replans_of_seed(s, no_planners, slow_main, nlp_planners, max_replans: int, times: dict) -> None:
     import dataclasses
 
     from nomj.sim.episode import EpisodeConfig, Simulation
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.units import DEFAULT_UNITS
 
-    from .episodes import EpisodeSpec, make_controller, make_planners, make_sensor, sample_task
+    from .episodes import make_controller, make_sensor, sample_task
 
-    spec = EpisodeSpec(video=False)
-    no_planners = make_planners(spec)
-    slow_main = without_fast_paths(no_planners.main)
-    nlp_planners = make_planners(dataclasses.replace(spec, controller="nlp-mpc"))
-    no_t, slow_t, nlp_t, share, cand = [], [], [], [], []
-    for seed in seeds:
-        s = dataclasses.replace(spec, seed=seed)
-        _, task = sample_task(s)
-        scene = build_scene(task, DEFAULT_UNITS, SceneOptions())
-        timed = _Timed(no_planners.main)
-        no = make_controller(s, DEFAULT_UNITS, dataclasses.replace(no_planners, main=timed))
-        slow = make_controller(s, DEFAULT_UNITS, dataclasses.replace(no_planners, main=slow_main))
-        nlp = make_controller(dataclasses.replace(s, controller="nlp-mpc"), DEFAULT_UNITS, nlp_planners)
-        sim = Simulation(scene, s.physics, s.disturbances, EpisodeConfig(max_time=60.0, seed=seed), make_sensor(s))
-        obs = sim.reset()
-        no.reset(task)
-        slow.reset(task)
-        nlp.reset(task)
-        count = 0
-        while obs is not None and count < max_replans:
-            due = no.tracker is None or obs.t >= no.next_replan - 1e-9
-            if due:
-                # the same observation, each controller in its own state: sensed pedestrians as
-                # NO-MPC's act() would pass them (standing pedestrians: the sensed ones)
-                no._bumps = slow._bumps = nlp._bumps = tuple(obs.bumps)
-                t0 = time.perf_counter()
-                slow._replan(obs)
-                slow_t.append(time.perf_counter() - t0)
-                before = len(timed.seconds)
-                t0 = time.perf_counter()
-                info = no._replan(obs)
-                dt = time.perf_counter() - t0
-                no_t.append(dt)
-                cand.append("candidate" in info)
-                count += 1
-                share.append(sum(timed.seconds[before:]) / dt)
-                t0 = time.perf_counter()
-                nlp._replan(obs)
-                nlp_t.append(time.perf_counter() - t0)
-                no.next_replan = obs.t + float(DEFAULT_UNITS.to_si_time(no.replan_every))
-            wheels, _ = no.tracker.command(obs.t, obs.state_si) if no.tracker is not None else (np.zeros(2), None)
-            obs = sim.step(wheels, clip=True)
-    no_ms, nlp_ms, slow_ms = np.asarray(no_t) * 1e3, np.asarray(nlp_t) * 1e3, np.asarray(slow_t) * 1e3
-    cand = np.asarray(cand, bool)
+    _, task = sample_task(s)
+    scene = build_scene(task, DEFAULT_UNITS, SceneOptions())
+    timed = _Timed(no_planners.main)
+    no = make_controller(s, DEFAULT_UNITS, dataclasses.replace(no_planners, main=timed))
+    slow = make_controller(s, DEFAULT_UNITS, dataclasses.replace(no_planners, main=slow_main))
+    nlp = make_controller(dataclasses.replace(s, controller="nlp-mpc"), DEFAULT_UNITS, nlp_planners)
+    sim = Simulation(scene, s.physics, s.disturbances, EpisodeConfig(max_time=60.0, seed=s.seed), make_sensor(s))
+    obs = sim.reset()
+    no.reset(task)
+    slow.reset(task)
+    nlp.reset(task)
+    count = 0
+    while obs is not None and count < max_replans:
+        due = no.tracker is None or obs.t >= no.next_replan - 1e-9
+        if due:
+            # the same observation, each controller in its own state: sensed pedestrians as
+            # NO-MPC's act() would pass them (standing pedestrians: the sensed ones)
+            no._bumps = slow._bumps = nlp._bumps = tuple(obs.bumps)
+            t0 = time.perf_counter()
+            slow._replan(obs)
+            times["slow"].append(time.perf_counter() - t0)
+            before = len(timed.seconds)
+            t0 = time.perf_counter()
+            info = no._replan(obs)
+            dt = time.perf_counter() - t0
+            times["no"].append(dt)
+            times["cand"].append("candidate" in info)
+            count += 1
+            times["share"].append(sum(timed.seconds[before:]) / dt)
+            t0 = time.perf_counter()
+            nlp._replan(obs)
+            times["nlp"].append(time.perf_counter() - t0)
+            no.next_replan = obs.t + float(DEFAULT_UNITS.to_si_time(no.replan_every))
+        wheels, _ = no.tracker.command(obs.t, obs.state_si) if no.tracker is not None else (np.zeros(2), None)
+        obs = sim.step(wheels, clip=True)
+
+
+def _replan_summary(seeds, times: dict) -> dict:
+    no_t, share = times["no"], times["share"]
+    no_ms, nlp_ms, slow_ms = (np.asarray(times[k]) * 1e3 for k in ("no", "nlp", "slow"))
+    cand = np.asarray(times["cand"], bool)
     return {
         "seeds": list(seeds),
         "replans": len(no_t),
@@ -263,6 +281,104 @@ def episode_rate(n: int = 10, seed: int = 5000) -> dict:
     }
 
 
+def step_loop_cost(n: int = 10, seed: int = 5000, rounds: int = 2) -> dict:
+    """Where a NO-MPC control step's time goes (µs a step): MuJoCo's ``mj_step``, the controller's
+    ``act``, and the step loop's own Python (the rest of the episode's wall time: records, contacts,
+    clearance, safety, sensing, set-up and metrics) — with :func:`~nomj.sim.episode.young_gc`, as
+    every episode runs, and without it (the cyclic collector walking the whole heap). Each mode
+    runs in a fresh process, as a sweep worker does (``n`` episodes after a warm-up, twice over;
+    the modes alternate for ``rounds`` rounds); the rows of both are checked identical (a digest)."""
+    import json
+    import subprocess
+    import sys
+
+    runs: dict = {"young_gc": [], "full_gc": []}
+    for r in range(rounds):
+        for mode in ("young_gc", "full_gc") if r % 2 == 0 else ("full_gc", "young_gc"):
+            code = f"from nomj.eval.latency import _step_loop_process as f; f({mode!r}, {int(n)}, {int(seed)})"
+            done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+            runs[mode].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    out = {"episodes": n, "seed": seed, "rounds": rounds}
+    for mode, parts in runs.items():
+        wall, act, phys, steps = (sum(p[k] for p in parts) for k in ("wall", "act", "physics", "steps"))
+        out[mode] = {
+            "steps": steps,
+            "step_us": 1e6 * wall / steps,
+            "mj_step_us": 1e6 * phys / steps,
+            "act_us": 1e6 * act / steps,
+            "loop_own_us": 1e6 * (wall - act - phys) / steps,
+            "full_collections": sum(p["full_collections"] for p in parts),
+        }
+    out["records_identical"] = len({p["digest"] for parts in runs.values() for p in parts}) == 1
+    out["loop_own_ratio"] = out["full_gc"]["loop_own_us"] / out["young_gc"]["loop_own_us"]
+    out["step_ratio"] = out["full_gc"]["step_us"] / out["young_gc"]["step_us"]
+    return out
+
+
+def _step_loop_process(mode: str, n: int, seed: int) -> None:
+    """One process of :func:`step_loop_cost`: prints one JSON line."""
+    import dataclasses
+    import gc
+    import hashlib
+    import inspect
+    import json
+
+    import mujoco
+
+    import nomj.sim.episode as episode_module
+
+    from .episodes import EpisodeSpec, make_planners, run
+
+    spec = EpisodeSpec(video=False)
+    planners = make_planners(spec)
+    if mode == "full_gc":  # run_episode without young_gc: the same arguments, in its order
+        signature = inspect.signature(episode_module.run_episode)
+
+        def plain(*args, **kwargs):
+            bound = signature.bind(*args, **kwargs)
+            bound.apply_defaults()
+            return episode_module._run_episode(*bound.arguments.values())
+
+        episode_module.run_episode = plain
+    run(dataclasses.replace(spec, seed=seed - 1), write=False, progress=False, planners=planners, t_ref=40.0)
+    physics = [0.0]
+    mj_step = mujoco.mj_step
+
+    def timed_step(m, d, nstep=1):
+        t0 = time.perf_counter()
+        mj_step(m, d, nstep)
+        physics[0] += time.perf_counter() - t0
+
+    mujoco.mj_step = timed_step
+    digest, wall, act, steps = hashlib.sha256(), 0.0, 0.0, 0
+    full0 = gc.get_stats()[2]["collections"]
+    for _ in range(2):
+        for i in range(n):
+            t0 = time.perf_counter()
+            ep = run(
+                dataclasses.replace(spec, seed=seed + i), write=False, progress=False, planners=planners, t_ref=40.0
+            )
+            wall += time.perf_counter() - t0
+            act += sum(x.get("act_s", 0.0) for x in ep.result.records)
+            steps += len(ep.result.records)
+            rows = [{k: v for k, v in x.items() if k != "act_s"} for x in ep.result.records]
+            digest.update(json.dumps(rows, sort_keys=True).encode())
+    mujoco.mj_step = mj_step
+    full = gc.get_stats()[2]["collections"] - full0
+    print(
+        json.dumps(
+            {
+                "wall": wall,
+                "act": act,
+                "physics": physics[0],
+                "steps": steps,
+                "digest": digest.hexdigest(),
+                "full_collections": full,
+            }
+        )
+    )
+
+
 def bench_latency(families=LATENCY_FAMILIES, n_tasks: int = 20, episodes: int = 10) -> dict:
     from .solve import cpu_model, versions
 
@@ -273,6 +389,7 @@ def bench_latency(families=LATENCY_FAMILIES, n_tasks: int = 20, episodes: int = 
         "cost": cost_latency(),
         "replan": replan_latency(),
         "episodes": episode_rate(episodes),
+        "step_loop": step_loop_cost(),
     }
 
 
@@ -334,4 +451,13 @@ def format_latency(r: dict) -> str:
         f"({ep['mean_episode_s'] * 1e3:.0f} ms an episode), {ep['episodes_per_s_per_core_t_ref_solved']:.2f}/s "
         f"solving T* ({ep['mean_t_ref_solve_s']:.2f} s a task)",
     ]
+    sl = r.get("step_loop")
+    if sl:
+        y, f = sl["young_gc"], sl["full_gc"]
+        lines += [
+            f"a NO-MPC control step ({sl['episodes']} episodes x {sl['rounds']}, alternating; rows identical: "
+            f"{sl['records_identical']}), µs: young_gc {y['step_us']:.0f} = mj_step {y['mj_step_us']:.0f} + act "
+            f"{y['act_us']:.0f} + loop {y['loop_own_us']:.0f}; full GC {f['step_us']:.0f} = {f['mj_step_us']:.0f} + "
+            f"{f['act_us']:.0f} + {f['loop_own_us']:.0f}: the loop's own Python {sl['loop_own_ratio']:.1f}x"
+        ]
     return "\n".join(lines)

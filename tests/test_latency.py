@@ -59,3 +59,16 @@ def test_the_numpy_replan_scores_what_the_traced_one_scores():
             planner._fast = fast
         np.testing.assert_allclose(costs_np, costs_t, rtol=1e-4)
         assert_float32_close(plan_np.states, plan_t.states)
+
+
+@pytest.mark.slow
+def test_the_step_loop_costs_split_and_the_gc_mode_never_changes_a_record():
+    from nomj.eval.latency import step_loop_cost
+
+    r = step_loop_cost(n=1, rounds=1)
+    for mode in ("young_gc", "full_gc"):
+        m = r[mode]
+        assert m["steps"] > 100 and m["mj_step_us"] > 0 and m["act_us"] > 0
+        assert m["step_us"] == pytest.approx(m["mj_step_us"] + m["act_us"] + m["loop_own_us"])
+    assert r["young_gc"]["full_collections"] <= r["full_gc"]["full_collections"]
+    assert r["records_identical"]

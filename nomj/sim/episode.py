@@ -653,13 +653,16 @@ def plan_gaps(records: list[dict], plans: list[dict], units) -> dict:
 def young_gc():
     """Python's cyclic garbage collector looks only at the objects made inside the block.
 
-    A process that has imported torch holds some hundred thousand container objects; every
-    full collection walks them all, and an episode's allocations (a record a step) set off such
-    collections often enough to cost 15-25 % of a NO-MPC episode (measured: 0.21 s an episode
-    against 0.17 s with the older objects frozen, same seeds, one process). ``gc.freeze()`` sets
-    the objects alive at entry aside for the block; ``gc.unfreeze()`` puts them back at exit, so a
-    cycle that was garbage before is still collected afterwards — nothing leaks. Nested blocks keep
-    the outer one's freeze; a caller's own ``gc.freeze()`` is undone at exit (nomj calls none)."""
+    A process that has imported torch holds ~290,000 container objects; a full collection walks
+    them all, and an episode's allocations (a record a step) set such collections off now and then
+    (3 in 20 NO-MPC episodes, none with the block). Measured in fresh processes of 20 episodes
+    (seeds 5000-5009 twice), four per mode, alternating: 0.21 s an episode with the block against
+    0.25 s without; ``nomj bench latency`` prints its own side-by-side (there the two came out even
+    once, with a timer around every ``mj_step``), so take it as "up to ~17 %", never a loss.
+    ``gc.freeze()`` sets the objects alive at entry aside for the block; ``gc.unfreeze()`` puts
+    them back at exit, so a cycle that became garbage is still collected afterwards — nothing
+    leaks. Inside a block (or after a caller's own ``gc.freeze()``) it does nothing.
+    """
     if gc.get_freeze_count():  # already inside one (or the caller froze): leave the freeze to it
         yield
         return
