@@ -147,8 +147,11 @@ class Job:
     spec: object
     labels: dict = dataclasses.field(default_factory=dict)
 
-    @property
+    @functools.cached_property
     def key(self) -> str:
+        """:func:`spec_key` of the job, computed once (a sweep reads it five times a job, and each
+        resolves the controller and hashes the whole spec: ~1 ms, 0.9 s of a 200-episode sweep's
+        start); a job's spec and labels are not changed after it is made."""
         return spec_key(self.spec, self.labels.get("suite_digest"))
 
 
@@ -296,6 +299,15 @@ def reference_entry(payload: dict) -> float | None:
     return reference_time(spec, task, _PLANNERS[key])
 
 
+def prepare(spec_dict: dict) -> None:
+    """Build (and keep) the planners of a spec's controller ahead of its first episode: loading the
+    checkpoints, their ONNX sessions and the compiled cost kernels takes ~1 s, which a worker then
+    spends while the main process still draws the sweep's tasks."""
+    from .episodes import EpisodeSpec
+
+    _planners(EpisodeSpec.from_dict(spec_dict))
+
+
 _FUNCTIONS = {"episode": episode_row, "reference": reference_entry}
 
 
@@ -357,6 +369,12 @@ def _worker_main(conn, threads: int) -> None:
         if msg is None:
             return
         name, payload = msg
+        if name == "prepare":  # no answer: the jobs queued behind it are answered in order
+            try:
+                prepare(payload)
+            except Exception:  # noqa: BLE001 - the first episode builds them again and reports its own error
+                pass
+            continue
         try:
             out = ("ok", _call(name, payload))
         except Exception as exc:  # noqa: BLE001
@@ -385,10 +403,15 @@ class ProcessPool:
         child.close()
         return [p, parent, None]
 
-    def warm(self, n: int) -> None:
-        """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up."""
+    def warm(self, n: int, prepare: dict | None = None) -> None:
+        """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up.
+        ``prepare``: a spec (dict) whose planners each new worker builds right after its imports
+        (:func:`prepare`; fire and forget, the worker answers nothing to it)."""
         while len(self.procs) < min(self.n, n):
-            self.procs.append(self._start())
+            w = self._start()
+            if prepare is not None:
+                w[1].send(("prepare", prepare))
+            self.procs.append(w)
 
     def map(self, name: str, items):
         from multiprocessing.connection import wait
@@ -741,8 +764,8 @@ def run_sweep(
         return _rows_of(log, keys)
 
     pool = make_pool(backend, workers, address)
-    if hasattr(pool, "warm"):  # the workers start while the tasks below are drawn
-        pool.warm(len(todo))
+    if hasattr(pool, "warm"):  # the workers start (and build the planners) while the tasks below are drawn
+        pool.warm(len(todo), prepare=dataclasses.asdict(todo[0].spec))
     try:
         return _sweep(pool, log, jobs, todo, keys, out, video_root, progress)
     finally:
