@@ -15,7 +15,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from .limits import time_limit
 
@@ -318,6 +317,8 @@ def executed_cost(problem, task, records, units, smooth_s: float = 0.5) -> float
     """
     if len(records) < 3:
         return None
+    import torch
+
     from nomj.problems.ops import TorchOps
     from nomj.sim.scene import task_geometry
 

@@ -455,9 +455,11 @@ def format_latency(r: dict) -> str:
     if sl:
         y, f = sl["young_gc"], sl["full_gc"]
         lines += [
-            f"a NO-MPC control step ({sl['episodes']} episodes x {sl['rounds']}, alternating; rows identical: "
-            f"{sl['records_identical']}), µs: young_gc {y['step_us']:.0f} = mj_step {y['mj_step_us']:.0f} + act "
-            f"{y['act_us']:.0f} + loop {y['loop_own_us']:.0f}; full GC {f['step_us']:.0f} = {f['mj_step_us']:.0f} + "
-            f"{f['act_us']:.0f} + {f['loop_own_us']:.0f}: the loop's own Python {sl['loop_own_ratio']:.1f}x"
+            f"a NO-MPC control step ({sl['episodes']} episodes twice, a fresh process per mode, {sl['rounds']} "
+            f"rounds; rows identical: {sl['records_identical']}), µs: young_gc {y['step_us']:.0f} = mj_step "
+            f"{y['mj_step_us']:.0f} + act {y['act_us']:.0f} + loop {y['loop_own_us']:.0f} ({y['full_collections']} "
+            f"full collections); full GC {f['step_us']:.0f} = {f['mj_step_us']:.0f} + {f['act_us']:.0f} + "
+            f"{f['loop_own_us']:.0f} ({f['full_collections']}): a step {sl['step_ratio']:.2f}x, the loop's own "
+            f"Python {sl['loop_own_ratio']:.1f}x"
         ]
     return "\n".join(lines)

@@ -116,7 +116,7 @@ def operator_hashes(spec) -> dict:
     main, fallback = planner_kinds(spec)
     if "operator" not in (main, fallback):
         return {}
-    from nomj.training import shipped_checkpoint
+    from nomj.config import shipped_checkpoint
 
     out = {}
     for i, fam in enumerate((planner_family(spec), *companion_families(spec))):

@@ -329,13 +329,20 @@ def _cmd_bench_crowd(args) -> int:
     return _print_and_write(format_crowd(report), report, args.out)
 
 
-def _cmd_eval_delivery(args) -> int:
-    import torch
+def _inline_threads(args, n: int) -> None:
+    """torch's threads for episodes run in this process (``--workers 0``); a pool's workers set their
+    own, and a main process that only dispatches never imports torch (~2 s sooner to its first row)."""
+    if getattr(args, "workers", 1) == 0:
+        import torch
 
+        torch.set_num_threads(n)
+
+
+def _cmd_eval_delivery(args) -> int:
     from nomj.eval.delivery import default_out_dir, evaluate, markdown, write
     from nomj.eval.episodes import EpisodeSpec, task_kinds
 
-    torch.set_num_threads(args.threads)
+    _inline_threads(args, args.threads)
     if args.video:
         from nomj.render import select_gl_backend
 
@@ -370,8 +377,6 @@ _STRESS_SKIP = ("controller", "video", "fps", "speed", "width", "height", "camer
 def _cmd_stress(args) -> int:
     import datetime as _dt
 
-    import torch
-
     from nomj.eval.episodes import EpisodeSpec
     from nomj.eval.stress import PRESETS, axes_table, parse_axes, stress_jobs
     from nomj.eval.sweep import run_sweep
@@ -384,7 +389,7 @@ def _cmd_stress(args) -> int:
         print(axes_table())
         print(f"\npresets: {', '.join(PRESETS)} = every axis at its easy / medium / hard level")
         return 0
-    torch.set_num_threads(1)
+    _inline_threads(args, 1)
     # everything is validated before any work starts: names, values, the folder
     base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=_STRESS_SKIP), video=False)
     controllers = split_controllers(args.controllers)
@@ -514,8 +519,6 @@ def _cmd_suite_show(args) -> int:
 def _cmd_leaderboard(args) -> int:
     import datetime as _dt
 
-    import torch
-
     from nomj.controllers.registry import names
     from nomj.eval.leaderboard import markdown_table, run_board
     from nomj.eval.suites import DEFAULT_SUITES, SUITES
@@ -524,7 +527,7 @@ def _cmd_leaderboard(args) -> int:
         for name, suite in SUITES.items():
             print(f"{name:18s} {suite.summary}")
         return 0
-    torch.set_num_threads(1)
+    _inline_threads(args, 1)
     controllers = split_controllers(args.controllers) if args.controllers else names()
     if getattr(args, "suite", None):
         scenarios = [args.suite]
@@ -794,7 +797,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.set_defaults(func=_cmd_families, config=False)
 
-    from nomj.training import TrainConfig
+    from nomj.train_config import TrainConfig
 
     p = sub.add_parser("train", help="train a solution operator (self-supervised, paper Algorithm training)")
     p.add_argument("family", help="family id, e.g. unicycle-v1 (see `nomj families`)")

@@ -79,3 +79,18 @@ def test_eval_delivery_at_a_tiny_size(tmp_path):
     assert all(r["termination"] in ("goal", "collision", "timeout", "left_arena") for r in rows)
     rate = sum(r["success"] for r in rows) / 2
     assert f"{100 * rate:.0f} %" in out.stdout
+
+
+def test_the_parser_and_a_sweeps_main_process_never_import_torch():
+    """`nomj --help` and a sweep's dispatching process start without torch's ~2 s import."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, nomj.cli; nomj.cli.build_parser();"
+        "from nomj.eval.episodes import EpisodeSpec, sample_task; from nomj.eval.sweep import Job;"
+        "s = EpisodeSpec(seed=1); sample_task(s); Job(s).key;"
+        "print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

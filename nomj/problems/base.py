@@ -29,14 +29,17 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import fields
+from typing import TYPE_CHECKING
 
 import casadi as ca
 import numpy as np
-import torch
 
 from .barriers import gaussian_bumps, rectangle_walls
+
+if TYPE_CHECKING:  # torch is imported where a tensor is made (nomj.problems.ops.is_tensor)
+    import torch
 from .dynamics import Dynamics
-from .ops import CasadiOps, NumpyOps, ops_for
+from .ops import CasadiOps, NumpyOps, is_tensor, ops_for
 from .tasks import Task
 
 
@@ -144,7 +147,11 @@ class Problem:
         """Padded float64 environment batch (layout in the module docstring)."""
         raise NotImplementedError
 
-    def tensors(self, tasks: Sequence[Task], dtype=torch.float32, device=None, **pad) -> dict:
+    def tensors(self, tasks: Sequence[Task], dtype=None, device=None, **pad) -> dict:
+        """:meth:`arrays` as torch tensors (``dtype`` default float32)."""
+        import torch
+
+        dtype = torch.float32 if dtype is None else dtype
         return {k: torch.as_tensor(v, dtype=dtype, device=device) for k, v in self.arrays(tasks, **pad).items()}
 
     # ---- cost (shared definition) -------------------------------------------------------------
@@ -174,12 +181,12 @@ class Problem:
         if numpy:
             k = np.arange(n, dtype=np.float64) / n
             return np.asarray(T, dtype=np.float64).reshape(-1, 1) * k if np.ndim(T) else k * T
+        import torch
+
         k = torch.arange(
-            n,
-            dtype=torch.float64 if not isinstance(T, torch.Tensor) else T.dtype,
-            device=T.device if isinstance(T, torch.Tensor) else None,
+            n, dtype=torch.float64 if not is_tensor(T) else T.dtype, device=T.device if is_tensor(T) else None
         )
-        if isinstance(T, torch.Tensor):
+        if is_tensor(T):
             return T.reshape(-1, 1) * k / n
         return k * (T / n)
 
@@ -302,16 +309,22 @@ def _pad_walls(tasks, max_walls: int | None) -> dict[str, np.ndarray]:
 
 # The features are written once for torch tensors and numpy arrays (the operators' numpy fast
 # path, nomj.fastpath): these three helpers are all they need beyond indexing and arithmetic.
+def _torch_cat(parts, axis):
+    import torch
+
+    return torch.cat(parts, axis)
+
+
 def _cat(parts, axis: int):
-    return torch.cat(parts, axis) if isinstance(parts[0], torch.Tensor) else np.concatenate(parts, axis)
+    return _torch_cat(parts, axis) if is_tensor(parts[0]) else np.concatenate(parts, axis)
 
 
 def _empty(like, *shape):
-    return like.new_zeros(*shape) if isinstance(like, torch.Tensor) else np.zeros(shape, like.dtype)
+    return like.new_zeros(*shape) if is_tensor(like) else np.zeros(shape, like.dtype)
 
 
 def _expand(x, *shape):
-    return x.expand(*shape) if isinstance(x, torch.Tensor) else np.broadcast_to(x, shape)
+    return x.expand(*shape) if is_tensor(x) else np.broadcast_to(x, shape)
 
 
 def _bump_tokens(env):

@@ -9,11 +9,14 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
-from .ops import CasadiOps, TorchOps, ops_for
+from .ops import CasadiOps, TorchOps, is_tensor, ops_for
+
+if TYPE_CHECKING:  # torch is imported where a tensor is made (nomj.problems.ops.is_tensor)
+    import torch
 
 
 def single_integrator(x, u, ops=None):
@@ -99,7 +102,9 @@ class Dynamics:
 
     def rollout_loop(self, x0: torch.Tensor, u: torch.Tensor, dt) -> torch.Tensor:
         """The step-by-step Euler recursion (the reference every faster rollout is tested against)."""
-        if isinstance(dt, torch.Tensor) and dt.ndim > 0:
+        import torch
+
+        if is_tensor(dt) and dt.ndim > 0:
             dt = dt.reshape(-1, 1)
         xs = [x0]
         x = x0
@@ -112,6 +117,8 @@ class Dynamics:
         """Forward-Euler rollout of one plan in float64 numpy: ``(N, nu)`` -> ``(N + 1, nx)``."""
         if self.fast_rollout is not None:  # written for torch and numpy alike
             return self.fast_rollout(np.asarray(x0, float)[None], np.asarray(u, float)[None], float(dt))[0]
+        import torch
+
         with torch.no_grad():
             xs = self.rollout(
                 torch.as_tensor(np.asarray(x0, float))[None], torch.as_tensor(np.asarray(u, float))[None], float(dt)

@@ -17,23 +17,56 @@ symbols (the NLP baselines). Two layout conventions make that possible:
 from __future__ import annotations
 
 import math
+import sys
 
 import casadi as ca
 import numpy as np
-import torch
+
+
+def is_tensor(x) -> bool:
+    """``isinstance(x, torch.Tensor)`` without importing torch: a process that never imported it
+    has no tensors (the problems, the sampler and the numpy fast paths run without torch, so a
+    CLI command or a sweep's main process that needs no network never pays its ~2 s import)."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def _torch():
+    import torch
+
+    return torch
 
 
 class TorchOps:
-    """Batched, differentiable evaluation on torch tensors."""
+    """Batched, differentiable evaluation on torch tensors (torch imported at the first call: a
+    tensor exists only once it has been)."""
 
     name = "torch"
-    sin = staticmethod(torch.sin)
-    cos = staticmethod(torch.cos)
-    exp = staticmethod(torch.exp)
-    tanh = staticmethod(torch.tanh)
-    sqrt = staticmethod(torch.sqrt)
-    abs = staticmethod(torch.abs)
     pi = math.pi
+
+    @staticmethod
+    def sin(x):
+        return _torch().sin(x)
+
+    @staticmethod
+    def cos(x):
+        return _torch().cos(x)
+
+    @staticmethod
+    def exp(x):
+        return _torch().exp(x)
+
+    @staticmethod
+    def tanh(x):
+        return _torch().tanh(x)
+
+    @staticmethod
+    def sqrt(x):
+        return _torch().sqrt(x)
+
+    @staticmethod
+    def abs(x):
+        return _torch().abs(x)
 
     @staticmethod
     def split(x):
@@ -41,7 +74,7 @@ class TorchOps:
 
     @staticmethod
     def stack(components):
-        return torch.stack(list(components), dim=-1)
+        return _torch().stack(list(components), dim=-1)
 
     @staticmethod
     def points(x):
@@ -62,8 +95,13 @@ class TorchOps:
     def time_point(t):
         return t.unsqueeze(-1)
 
-    cat = staticmethod(torch.cat)
-    cumsum = staticmethod(torch.cumsum)
+    @staticmethod
+    def cat(tensors, dim=0):
+        return _torch().cat(tensors, dim)
+
+    @staticmethod
+    def cumsum(x, dim):
+        return _torch().cumsum(x, dim)
 
 
 # TorchOps, NumpyOps and CasadiOps are intentional twins: the same interface, method for method,
@@ -155,7 +193,7 @@ class CasadiOps:
 
 def ops_for(x):
     """The backend matching an array or symbol."""
-    if isinstance(x, torch.Tensor):
+    if is_tensor(x):
         return TorchOps
     if isinstance(x, np.ndarray):
         return NumpyOps
