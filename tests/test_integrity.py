@@ -239,3 +239,21 @@ def test_no_record_time_decreases_in_any_episode_of_a_stress_sweep():
         times = [r["t"] for r in ep.result.records]
         assert all(b > a for a, b in zip(times, times[1:])), job.labels
         assert ep.metrics["termination"] != "fault" or "physics" in (ep.metrics["fault"] or ""), job.labels
+
+
+def test_a_state_mujoco_resets_is_a_fault_even_on_the_first_step():
+    """MuJoCo resets a NaN velocity before stepping (mjWARN_BADQVEL) and the clock still advances from
+    0: only its warning tells; the fault names it."""
+    import math
+
+    from nomj.eval.episodes import sample_task
+    from nomj.sim.episode import EpisodeConfig, Simulation
+    from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.units import DEFAULT_UNITS
+
+    _, task = sample_task(EpisodeSpec(seed=3))
+    sim = Simulation(build_scene(task, DEFAULT_UNITS, SceneOptions()), config=EpisodeConfig(max_time=5.0))
+    assert sim.reset() is not None
+    sim.data.qvel[0] = math.nan
+    assert sim.step([0.0, 0.0]) is None
+    assert sim.termination == "fault" and "mjWARN_BADQVEL" in sim.fault and "velocity" in sim.fault
