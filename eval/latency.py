@@ -117,7 +117,8 @@ class _Timed:
 
 def without_fast_paths(planner):
     """A copy of an operator planner (or ensemble) with nomj's fast paths off: the numpy network
-    for the onnxruntime one, J and the rollout through the shared definitions for :mod:`nomj.fastcost`."""
+    for the onnxruntime one, J and the rollout through the shared definitions for :mod:`nomj.fastcost`,
+    the unicycle's plan through features, network and rollout instead of its compiled twin."""
     import copy
 
     from nomj.fastpath import NumpyDeepSets, OnnxDeepSets
@@ -130,6 +131,7 @@ def without_fast_paths(planner):
         return out
     out = copy.copy(planner)
     out._fused_cost = out._fast_rollout = False
+    out._compiled_plan = None
     if isinstance(planner._fast, OnnxDeepSets):
         out._fast = NumpyDeepSets(planner.operator)
     return out

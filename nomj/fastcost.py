@@ -193,3 +193,112 @@ def warm() -> None:
         True,
         np.ones(6),
     )
+
+
+# ---- the unicycle's plan, task to states, in one compiled call -------------------------------
+@numba.njit(cache=True)
+def _dense(h, W, b, relu):
+    """``relu(h @ W + b)`` (float32) as a loop: at batch 1 a matrix-vector product in a compiled
+    loop beats BLAS's and onnxruntime's per-call set-up (module docstring of CompiledUnicyclePlan)."""
+    out = b.copy()
+    for i in range(W.shape[0]):
+        xi = h[i]
+        if xi != 0.0:
+            for j in range(W.shape[1]):
+                out[j] += xi * W[i, j]
+    if relu:
+        for j in range(out.shape[0]):
+            if out[j] < 0.0:
+                out[j] = 0.0
+    return out
+
+
+@numba.njit(cache=True)
+def _unicycle_plan(x0, target, bumps, enc_w, enc_b, head_w, head_b, out_scale, n_steps, dt):
+    """DeepSets on the unicycle's features (tokens ``[c_x, c_y, h, σ²]``, global ``[x0, target]``, in
+    float32 as ``numpy_features`` casts them), the controls ``out_scale · out`` and their Euler states."""
+    width = enc_w[len(enc_w) - 1].shape[1]
+    pooled = np.zeros(width, np.float32)
+    m = bumps.shape[0]
+    for k in range(m):
+        h = np.empty(4, np.float32)
+        h[0], h[1], h[2] = np.float32(bumps[k, 0]), np.float32(bumps[k, 1]), np.float32(bumps[k, 3])
+        s = np.float32(bumps[k, 2])
+        h[3] = s * s
+        for layer in range(len(enc_w)):
+            h = _dense(h, enc_w[layer], enc_b[layer], True)
+        pooled += h
+    if m > 0:
+        pooled /= np.float32(m)
+    g = np.empty(8 + width, np.float32)
+    for k in range(4):
+        g[k], g[4 + k] = np.float32(x0[k]), np.float32(target[k])
+    g[8:] = pooled
+    last = len(head_w) - 1
+    for layer in range(len(head_w)):
+        g = _dense(g, head_w[layer], head_b[layer], layer < last)
+    u = np.empty((n_steps, 2))
+    scale = np.float32(out_scale)
+    for k in range(n_steps):
+        u[k, 0], u[k, 1] = np.float64(scale * g[2 * k]), np.float64(scale * g[2 * k + 1])
+    return u, _unicycle_rollout(x0, u, dt)
+
+
+class CompiledUnicyclePlan:
+    """The unicycle operator's plan from a task — features, the DeepSets network (float32, the same
+    weights) and the Euler states — in one compiled call: a second implementation of
+    ``numpy_features`` + :class:`nomj.fastpath.NumpyDeepSets` + :func:`unicycle_rollout` (tested equal
+    to float32 rounding). At batch 1 the network is a few matrix-vector products; onnxruntime and
+    numpy pay more around them (set-up per call, the task's arrays and features in Python) than for
+    them: measured 72 against 220 µs for the shipped network, task to ``Plan``, 50 tasks in sequence.
+
+    :meth:`supports` takes what this twin reproduces: :class:`~nomj.problems.unicycle.UnicycleProblem`
+    with its own features and arrays, a fixed-horizon DeepSets grid operator with an encoder, no
+    control bound, no time scaling."""
+
+    def __init__(self, problem, operator):
+        from .fastpath import NumpyDeepSets
+
+        if not self.supports(problem, operator):
+            raise ValueError("operator: the compiled unicycle plan takes a unicycle DeepSets grid operator")
+        net = NumpyDeepSets(operator)
+        self.enc_w, self.enc_b = numba.typed.List([w for w, _ in net.g2]), numba.typed.List([b for _, b in net.g2])
+        self.head_w, self.head_b = numba.typed.List([w for w, _ in net.g1]), numba.typed.List([b for _, b in net.g1])
+        self.out_scale, self.n_steps = float(net.out_scale), int(net.n_steps)
+        self.horizon = float(problem.config.horizon)
+        # compile (or load the cached kernels) now, so that no plan pays for it
+        _unicycle_plan(
+            np.zeros(4), np.zeros(4), np.zeros((1, 4)), self.enc_w, self.enc_b, self.head_w, self.head_b, 1.0, 1, 0.1
+        )
+
+    @staticmethod
+    def supports(problem, operator) -> bool:
+        from .operators import DeepSetsOperator
+        from .problems.unicycle import UnicycleProblem
+
+        cls = type(problem)
+        return (
+            isinstance(problem, UnicycleProblem)
+            and all(getattr(cls, m) is getattr(UnicycleProblem, m) for m in ("features", "arrays"))
+            and isinstance(operator, DeepSetsOperator)
+            and operator.time_mode == "grid"
+            and operator.use_encoder
+            and not (operator.free_time or operator.u_bound or operator.time_scaled)
+            and operator.nu == 2
+        )
+
+    def __call__(self, task) -> tuple[np.ndarray, np.ndarray]:
+        """``(u (N, 2), states (N + 1, 4))``, float64, of the one ``task``."""
+        bumps = np.array([(b.center[0], b.center[1], b.sigma, b.height) for b in task.bumps], dtype=np.float64)
+        return _unicycle_plan(
+            np.array(task.x0, dtype=np.float64),
+            np.array(task.target, dtype=np.float64),
+            bumps.reshape(-1, 4),
+            self.enc_w,
+            self.enc_b,
+            self.head_w,
+            self.head_b,
+            self.out_scale,
+            self.n_steps,
+            self.horizon / self.n_steps,
+        )

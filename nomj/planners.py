@@ -62,6 +62,7 @@ class OperatorPlanner:
         self._traced: dict = {}
         self._fast = None
         self._fused_cost = self._fast_rollout = False
+        self._compiled_plan = None
         if compiled:
             from .fastpath import NumpyMazeRoute, fast_deepsets
             from .operators import DeepSetsOperator, MazeRouteOperator
@@ -77,6 +78,11 @@ class OperatorPlanner:
             self._fast_rollout = unicycle_rollout if problem.dynamics is UNICYCLE and self._fast is not None else False
             if self._fused_cost or self._fast_rollout:
                 warm()
+            from .fastcost import CompiledUnicyclePlan
+
+            # a plan from a task in one compiled call (features, network, states; tested equal)
+            if CompiledUnicyclePlan.supports(problem, operator):
+                self._compiled_plan = CompiledUnicyclePlan(problem, operator)
 
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""
@@ -224,6 +230,11 @@ class OperatorPlanner:
 
     def __call__(self, task: Task, warm_start: Plan | None = None) -> Plan:
         t0 = time.perf_counter()
+        if self._compiled_plan is not None:
+            u64, xs = self._compiled_plan(self.problem.check_task(task))
+            _count_forward(None, rows=1, tokens=len(task.bumps))
+            horizon = float(self.problem.config.horizon)
+            return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=time.perf_counter() - t0)
         if self._fast is not None:
             arrays = self.problem.arrays([task])
             feats = numpy_features(self.problem, arrays=arrays)

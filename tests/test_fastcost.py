@@ -197,9 +197,67 @@ def test_the_unicycle_planner_rolls_out_compiled_and_gets_the_shared_states():
     problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
     fast = OperatorPlanner(problem, op)
     slow = without_fast_paths(fast)
-    assert fast._fast_rollout and not slow._fast_rollout
+    assert fast._fast_rollout and not slow._fast_rollout and fast._compiled_plan and not slow._compiled_plan
+    fast._compiled_plan = None  # the features and network in Python: the rollout alone is compiled
     slow._fast = fast._fast  # the same network path: the rollout alone differs
     for task in problem.sample_tasks(5, seed=8):
         a, b = fast(task), slow(task)
         np.testing.assert_array_equal(a.controls, b.controls)  # the same network path
         np.testing.assert_allclose(a.states, b.states, rtol=0, atol=1e-12)
+
+
+def test_the_unicycle_plan_compiled_in_one_call_equals_features_network_and_rollout():
+    import dataclasses
+
+    from nomj.eval.latency import without_fast_paths
+    from nomj.planners import OperatorPlanner
+    from nomj.problems.tasks import Bump
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
+    fast = OperatorPlanner(problem, op)
+    assert fast._compiled_plan is not None
+    slow = without_fast_paths(fast)  # numpy features, the numpy network, the shared rollout
+    tasks = problem.sample_tasks(20, seed=9)
+    tasks += [
+        dataclasses.replace(tasks[0], bumps=()),  # no pedestrian: the pooled encoder is zero
+        dataclasses.replace(tasks[1], bumps=(*tasks[1].bumps, Bump((0.5, 0.7), 0.08, 0.9))),  # three
+    ]
+    for task in tasks:
+        a, b = fast(task), slow(task)
+        assert a.horizon == b.horizon and a.controls.shape == b.controls.shape and a.states.shape == b.states.shape
+        # float32 network: the loops sum in another order than BLAS
+        np.testing.assert_allclose(a.controls, b.controls, rtol=1e-4, atol=2e-5)
+        np.testing.assert_allclose(a.states, b.states, rtol=1e-4, atol=2e-5)
+        np.testing.assert_allclose(a.states[0], task.x0, atol=1e-12)
+
+
+def test_the_compiled_unicycle_plan_takes_only_what_it_reproduces_and_counts_its_work():
+    from nomj import compute
+    from nomj.fastcost import CompiledUnicyclePlan
+    from nomj.planners import OperatorPlanner
+    from nomj.problems import make
+    from nomj.problems.unicycle import UnicycleProblem
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
+
+    class OtherFeatures(UnicycleProblem):
+        def features(self, env):
+            return super().features(env)
+
+    other = OtherFeatures(problem.family_id, problem.config)
+    assert CompiledUnicyclePlan.supports(problem, op) and not CompiledUnicyclePlan.supports(other, op)
+    assert OperatorPlanner(other, op)._compiled_plan is None  # a subclass goes the general way
+    _, delivery_op, _, _ = load_checkpoint(shipped_checkpoint("delivery-robot-v3"), family="delivery-robot-v3")
+    assert not CompiledUnicyclePlan.supports(make("delivery-robot-v3"), delivery_op)
+    planner = OperatorPlanner(problem, op)
+    task = problem.sample_tasks(1, seed=3)[0]
+    compute.take()
+    planner(task)
+    work = compute.take()
+    assert work["forward_passes"] == 1 and work["forward_rows"] == 1 and work["forward_tokens"] == len(task.bumps)
+    import pytest
+
+    with pytest.raises(ValueError, match="task"):
+        planner(make("delivery-robot-v3").sample_tasks(1, seed=0)[0])
