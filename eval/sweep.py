@@ -299,15 +299,6 @@ def reference_entry(payload: dict) -> float | None:
     return reference_time(spec, task, _PLANNERS[key])
 
 
-def prepare(spec_dict: dict) -> None:
-    """Build (and keep) the planners of a spec's controller ahead of its first episode: loading the
-    checkpoints, their ONNX sessions and the compiled cost kernels takes ~1 s, which a worker then
-    spends while the main process still draws the sweep's tasks."""
-    from .episodes import EpisodeSpec
-
-    _planners(EpisodeSpec.from_dict(spec_dict))
-
-
 _FUNCTIONS = {"episode": episode_row, "reference": reference_entry}
 
 
@@ -369,12 +360,6 @@ def _worker_main(conn, threads: int) -> None:
         if msg is None:
             return
         name, payload = msg
-        if name == "prepare":  # no answer: the jobs queued behind it are answered in order
-            try:
-                prepare(payload)
-            except Exception:  # noqa: BLE001 - the first episode builds them again and reports its own error
-                pass
-            continue
         try:
             out = ("ok", _call(name, payload))
         except Exception as exc:  # noqa: BLE001
@@ -403,15 +388,10 @@ class ProcessPool:
         child.close()
         return [p, parent, None]
 
-    def warm(self, n: int, prepare: dict | None = None) -> None:
-        """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up.
-        ``prepare``: a spec (dict) whose planners each new worker builds right after its imports
-        (:func:`prepare`; fire and forget, the worker answers nothing to it)."""
+    def warm(self, n: int) -> None:
+        """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up."""
         while len(self.procs) < min(self.n, n):
-            w = self._start()
-            if prepare is not None:
-                w[1].send(("prepare", prepare))
-            self.procs.append(w)
+            self.procs.append(self._start())
 
     def map(self, name: str, items):
         from multiprocessing.connection import wait
@@ -764,8 +744,8 @@ def run_sweep(
         return _rows_of(log, keys)
 
     pool = make_pool(backend, workers, address)
-    if hasattr(pool, "warm"):  # the workers start (and build the planners) while the tasks below are drawn
-        pool.warm(len(todo), prepare=dataclasses.asdict(todo[0].spec))
+    if hasattr(pool, "warm"):  # the workers start while the tasks below are drawn
+        pool.warm(len(todo))
     try:
         return _sweep(pool, log, jobs, todo, keys, out, video_root, progress)
     finally:

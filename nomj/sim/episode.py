@@ -513,7 +513,7 @@ class Simulation:
             return None
         return self.observe()
 
-    def _physics_health(self, t_before: float, warned: int) -> str | None:
+    def _physics_health(self, t_before: float, warned: tuple[int, int, int]) -> str | None:
         """Why the physics can no longer be trusted after this step, or None. MuJoCo answers a
         NaN, Inf or huge position, velocity or acceleration by resetting ``data`` (a warning, the
         clock back at 0, the robot at its start): that is a fault of the simulation, never a step of
