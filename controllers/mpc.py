@@ -25,7 +25,7 @@ import numpy as np
 from nomj.plan import Plan
 from nomj.problems import DeliveryTask
 from nomj.problems.delivery import SENSING_RADIUS, T_MIN
-from nomj.problems.tasks import DISC_FACTOR, replace_validated
+from nomj.problems.tasks import DISC_FACTOR, Bump, replace_validated
 from nomj.sim.episode import Action, Observation
 from nomj.sim.scene import ROBOT_RADIUS
 from nomj.sim.tracking import PlanTracker, TrackingGains
@@ -34,14 +34,14 @@ from nomj.units import DEFAULT_UNITS, Units
 
 def shift_plan(plan: Plan, elapsed: float, min_horizon: float = T_MIN) -> Plan:
     """The tail of ``plan`` after ``elapsed`` (paper time), resampled on a grid of the same size."""
-    n = len(plan.controls)
+    from nomj.fastcost import shift_arrays
+
     elapsed = max(0.0, float(elapsed))
     horizon = max(plan.horizon - elapsed, min_horizon)
-    t_old = plan.times
-    t_new = elapsed + np.arange(n + 1) * horizon / n
-    states = np.stack([np.interp(t_new, t_old, plan.states[:, i]) for i in range(plan.states.shape[1])], 1)
-    idx = np.minimum((t_new[:-1] / plan.dt).astype(int), n - 1)
-    return Plan(controls=plan.controls[idx].copy(), states=states, horizon=horizon, source=plan.source)
+    # the states interpolated at the new grid, the controls held: one compiled loop (numpy's interp
+    # step for step, tested equal to its four calls and the gather)
+    states, controls = shift_arrays(plan.states, plan.controls, plan.dt, elapsed, horizon)
+    return Plan(controls=controls, states=states, horizon=horizon, source=plan.source)
 
 
 def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: float = DISC_FACTOR) -> str | None:
@@ -104,7 +104,12 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
         others = sorted((o for i, o in enumerate(bumps) if i != j), key=lambda o: np.hypot(*(np.asarray(o.center) - x)))
         room = max(0, max_bumps - 2)
         for off in offsets:
-            moved = dataclasses.replace(b, center=tuple(float(v) for v in c + off * b.sigma * normal))
+            center = tuple(float(v) for v in c + off * b.sigma * normal)
+            moved = (
+                Bump(center, b.sigma, b.height, b.velocity)
+                if type(b) is Bump
+                else dataclasses.replace(b, center=center)
+            )
             if max_bumps >= 2:
                 out.append(replace_validated(view, bumps=(b, moved, *others[:room])))
             if max_bumps < 2 or len(others) > room:
@@ -277,6 +282,9 @@ class MPCController:
     ):
         if not replan_every > 0:
             raise ValueError(f"replan_every: must be > 0, got {replan_every!r}")
+        from nomj import fastcost
+
+        fastcost.warm()  # the compiled shift_plan loaded now, not in an episode's first replan
         self.planner, self.units, self.replan_every = planner, units, replan_every
         self.replan_on_detection, self.task_view, self.gains = replan_on_detection, task_view, gains
         self.warm_start, self.fallback = warm_start, fallback
@@ -340,13 +348,15 @@ class MPCController:
     def view(self, obs: Observation) -> DeliveryTask:
         """The planner's task: current state (heading as :func:`heading_near_target`), target,
         known walls, visible pedestrians (then ``task_view``)."""
-        state = heading_near_target(obs.state, obs.target)
+        # heading_near_target in floats (the same operations, so the same numbers)
+        state, target = np.asarray(obs.state, dtype=float).tolist(), np.asarray(obs.target, dtype=float).tolist()
+        state[2] = target[2] + (state[2] - target[2] + math.pi) % (2 * math.pi) - math.pi
         # the episode's validated task with the measured state and the sensed pedestrians (those
         # validated: a sensor's estimate could be off): the known walls are not re-validated
         task = replace_validated(
             self.task,
-            x0=tuple(float(v) for v in state),
-            target=tuple(float(v) for v in obs.target),
+            x0=tuple(state),
+            target=tuple(target),
             bumps=tuple(b.validated(f"bumps[{i}]", 2) for i, b in enumerate(self._bumps)),
         )
         return self.task_view(task) if self.task_view else task

@@ -52,7 +52,8 @@ class Builtin:
         description: one line for ``--help`` and the docs.
         tasks: task kinds it runs.
         planners: (its planner's kind, its safety layer's kind); ``None`` = ``EpisodeSpec.planner``.
-        module: the module whose source versions it (its identity's hash).
+        module: the module whose source versions it (its identity's hash, with :data:`PLAN_MODULES`
+            for those that plan with nomj's planners).
     """
 
     name: str
@@ -274,6 +275,11 @@ def _source_hash(obj) -> str:
         src = Path(inspect.getsourcefile(obj)).read_text()
     except (TypeError, OSError):
         return "src-" + hashlib.sha256(repr(obj).encode()).hexdigest()[:12]
+    return _code_hash(src)
+
+
+def _code_hash(src: str) -> str:
+    """``src-<hash>`` of a file's syntax tree without docstrings (:func:`_source_hash`)."""
     try:
         tree = ast.parse(src)
     except SyntaxError:
@@ -291,6 +297,23 @@ def _source_hash(obj) -> str:
     return "src-" + hashlib.sha256(ast.dump(tree).encode()).hexdigest()[:12]
 
 
+#: the modules that compute a builtin's plans besides its own: the planners and their compiled twins
+#: (a change in how a plan is computed changes rows, so it retires them as a change of the controller does)
+PLAN_MODULES = ("nomj.planners", "nomj.fastpath", "nomj.fastcost")
+
+
+@functools.cache
+def _builtin_version(b: Builtin) -> str:
+    """``src-<hash>`` of a builtin's module and, for those that plan with nomj's planners, of
+    :data:`PLAN_MODULES` (each as :func:`_source_hash` hashes a file)."""
+    modules = [b.module] + (list(PLAN_MODULES) if b.planners[0] != "none" or b.planners[1] else [])
+    # found, not imported: a sweep's main process resolves controllers and never imports torch
+    hashes = [_code_hash(Path(importlib.util.find_spec(m).origin).read_text()) for m in modules]
+    if len(hashes) == 1:
+        return hashes[0]
+    return "src-" + hashlib.sha256(" ".join(hashes).encode()).hexdigest()[:12]
+
+
 def resolve(ref: str) -> Resolved:
     """Parse and import a controller reference (module docstring); :class:`ControllerError` if it
     cannot be, naming the reference and what is valid."""
@@ -302,8 +325,7 @@ def resolve(ref: str) -> Resolved:
                 f"controller: {name} takes no parameters; its options are the episode spec's fields "
                 "(nomj episode --help)"
             )
-        module = importlib.import_module(b.module)
-        return Resolved(name, (), b, None, _source_hash(module), b.tasks)
+        return Resolved(name, (), b, None, _builtin_version(b), b.tasks)
     if ":" in name:
         factory = _import_attr(name)
     else:

@@ -131,7 +131,7 @@ def without_fast_paths(planner):
         return out
     out = copy.copy(planner)
     out._fused_cost = out._fast_rollout = False
-    out._compiled_plan = None
+    out._compiled_plan = out._compiled_views = None
     if isinstance(planner._fast, OnnxDeepSets):
         out._fast = NumpyDeepSets(planner.operator)
     return out

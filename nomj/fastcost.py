@@ -165,16 +165,25 @@ def delivery_cost(problem, arrays: dict, u: np.ndarray, horizon) -> tuple[np.nda
 
 
 _NO_WALLS, _NO_BUMPS, _NONE = np.zeros((0, 4)), np.zeros((0, 2)), np.zeros(0)
+#: a padded pedestrian slot of :meth:`CompiledDeliveryPlan._pack` (σ = 1 as ``problem.arrays`` pads)
+_NO_PEDESTRIAN = (0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 
 
 def _f64(a) -> np.ndarray:
-    """A C-contiguous, writable float64 array (numba compiles read-only arrays as another type)."""
+    """A C-contiguous, writable float64 array (numba compiles read-only arrays as another type):
+    ``a`` itself when it is one (checked by its flags: ``np.require`` costs ~5 µs a call)."""
+    if type(a) is np.ndarray and a.dtype == np.float64:
+        flags = a.flags
+        if flags.c_contiguous and flags.writeable:
+            return a
     return np.require(a, np.float64, ("C", "W"))
 
 
 def warm() -> None:
     """Load (or compile, the first time on a machine) the kernels, so that no replan pays for it."""
     unicycle_rollout(np.zeros(4), np.zeros((1, 2)), 0.1)
+    shift_arrays(np.zeros((2, 4)), np.zeros((1, 2)), 0.1, 0.0, 0.1)
+    _tracker_arrays(np.zeros((2, 4)), np.zeros((1, 2)), 0.1, 1.0, 1.0, 1.0, 1.0)
     z2, z1 = np.zeros((1, 4)), np.zeros(1)
     _kernel(
         z2,
@@ -197,50 +206,60 @@ def warm() -> None:
 
 # ---- the unicycle's plan, task to states, in one compiled call -------------------------------
 @numba.njit(cache=True)
-def _dense(h, W, b, relu):
-    """``relu(h @ W + b)`` (float32) as a loop: at batch 1 a matrix-vector product in a compiled
-    loop beats BLAS's and onnxruntime's per-call set-up (module docstring of CompiledUnicyclePlan)."""
-    out = b.copy()
+def _dense_rows(H, W, b, relu):
+    """``relu(H @ W + b)`` (float32, ``H`` (R, in)) as loops: each row of ``W`` is read once for all
+    ``R`` rows of ``H`` (a replan's candidates), the inner loop an axpy the compiler vectorizes."""
+    R, n_out = H.shape[0], W.shape[1]
+    out = np.empty((R, n_out), np.float32)
+    for r in range(R):
+        for j in range(n_out):
+            out[r, j] = b[j]
     for i in range(W.shape[0]):
-        xi = h[i]
-        if xi != 0.0:
-            for j in range(W.shape[1]):
-                out[j] += xi * W[i, j]
+        for r in range(R):
+            x = H[r, i]
+            if x != 0.0:
+                for j in range(n_out):
+                    out[r, j] += x * W[i, j]
     if relu:
-        for j in range(out.shape[0]):
-            if out[j] < 0.0:
-                out[j] = 0.0
+        for r in range(R):
+            for j in range(n_out):
+                if out[r, j] < 0.0:
+                    out[r, j] = 0.0
     return out
 
 
 @numba.njit(cache=True)
-def _unicycle_plan(x0, target, bumps, enc_w, enc_b, head_w, head_b, out_scale, n_steps, dt):
+def _unicycle_plan(task, enc_w, enc_b, head_w, head_b, out_scale, n_steps, dt):
     """DeepSets on the unicycle's features (tokens ``[c_x, c_y, h, σ²]``, global ``[x0, target]``, in
-    float32 as ``numpy_features`` casts them), the controls ``out_scale · out`` and their Euler states."""
-    width = enc_w[len(enc_w) - 1].shape[1]
-    pooled = np.zeros(width, np.float32)
+    float32 as ``numpy_features`` casts them), the controls ``out_scale · out`` and their Euler states;
+    ``task``: ``[x0 (4), target (4), (c_x, c_y, σ, h) per pedestrian]`` in one array."""
+    x0, target = task[:4].copy(), task[4:8]
+    bumps = task[8:].reshape(-1, 4)
     m = bumps.shape[0]
+    h = np.empty((max(m, 1), 4), np.float32)
     for k in range(m):
-        h = np.empty(4, np.float32)
-        h[0], h[1], h[2] = np.float32(bumps[k, 0]), np.float32(bumps[k, 1]), np.float32(bumps[k, 3])
+        h[k, 0], h[k, 1], h[k, 2] = np.float32(bumps[k, 0]), np.float32(bumps[k, 1]), np.float32(bumps[k, 3])
         s = np.float32(bumps[k, 2])
-        h[3] = s * s
-        for layer in range(len(enc_w)):
-            h = _dense(h, enc_w[layer], enc_b[layer], True)
-        pooled += h
-    if m > 0:
-        pooled /= np.float32(m)
-    g = np.empty(8 + width, np.float32)
+        h[k, 3] = s * s
+    for layer in range(len(enc_w)):  # every pedestrian's token at once: each weight read once
+        h = _dense_rows(h, enc_w[layer], enc_b[layer], True)
+    width = h.shape[1]
+    g = np.zeros((1, 8 + width), np.float32)
     for k in range(4):
-        g[k], g[4 + k] = np.float32(x0[k]), np.float32(target[k])
-    g[8:] = pooled
+        g[0, k], g[0, 4 + k] = np.float32(x0[k]), np.float32(target[k])
+    if m > 0:
+        for k in range(m):  # in order, as the mean over the tokens sums them
+            for j in range(width):
+                g[0, 8 + j] += h[k, j]
+        for j in range(width):
+            g[0, 8 + j] /= np.float32(m)
     last = len(head_w) - 1
     for layer in range(len(head_w)):
-        g = _dense(g, head_w[layer], head_b[layer], layer < last)
+        g = _dense_rows(g, head_w[layer], head_b[layer], layer < last)
     u = np.empty((n_steps, 2))
     scale = np.float32(out_scale)
     for k in range(n_steps):
-        u[k, 0], u[k, 1] = np.float64(scale * g[2 * k]), np.float64(scale * g[2 * k + 1])
+        u[k, 0], u[k, 1] = np.float64(scale * g[0, 2 * k]), np.float64(scale * g[0, 2 * k + 1])
     return u, _unicycle_rollout(x0, u, dt)
 
 
@@ -262,14 +281,12 @@ class CompiledUnicyclePlan:
         if not self.supports(problem, operator):
             raise ValueError("operator: the compiled unicycle plan takes a unicycle DeepSets grid operator")
         net = NumpyDeepSets(operator)
-        self.enc_w, self.enc_b = numba.typed.List([w for w, _ in net.g2]), numba.typed.List([b for _, b in net.g2])
-        self.head_w, self.head_b = numba.typed.List([w for w, _ in net.g1]), numba.typed.List([b for _, b in net.g1])
+        self.enc_w, self.enc_b = tuple(w for w, _ in net.g2), tuple(b for _, b in net.g2)
+        self.head_w, self.head_b = tuple(w for w, _ in net.g1), tuple(b for _, b in net.g1)
         self.out_scale, self.n_steps = float(net.out_scale), int(net.n_steps)
         self.horizon = float(problem.config.horizon)
         # compile (or load the cached kernels) now, so that no plan pays for it
-        _unicycle_plan(
-            np.zeros(4), np.zeros(4), np.zeros((1, 4)), self.enc_w, self.enc_b, self.head_w, self.head_b, 1.0, 1, 0.1
-        )
+        _unicycle_plan(np.zeros(12), self.enc_w, self.enc_b, self.head_w, self.head_b, 1.0, 1, 0.1)
 
     @staticmethod
     def supports(problem, operator) -> bool:
@@ -289,11 +306,11 @@ class CompiledUnicyclePlan:
 
     def __call__(self, task) -> tuple[np.ndarray, np.ndarray]:
         """``(u (N, 2), states (N + 1, 4))``, float64, of the one ``task``."""
-        bumps = np.array([(b.center[0], b.center[1], b.sigma, b.height) for b in task.bumps], dtype=np.float64)
+        flat = [*task.x0, *task.target]
+        for b in task.bumps:
+            flat += (*b.center, b.sigma, b.height)
         return _unicycle_plan(
-            np.array(task.x0, dtype=np.float64),
-            np.array(task.target, dtype=np.float64),
-            bumps.reshape(-1, 4),
+            np.array(flat, dtype=np.float64),
             self.enc_w,
             self.enc_b,
             self.head_w,
@@ -302,3 +319,395 @@ class CompiledUnicyclePlan:
             self.n_steps,
             self.horizon / self.n_steps,
         )
+
+
+# ---- the delivery operator's plans for one or more views, in one compiled call ------------------
+@numba.njit(cache=True)
+def _delivery_plans(
+    x0s, targets, walls, wall_n, bc, bs, bv, bump_n, velocity_tokens, enc_w, enc_b, head_w, head_b, flags, n_steps
+):
+    """The DeepSets operator's ``(u (B, N, 2) float64, T (B,) float64)`` for ``B`` views: Appendix D's
+    tokens (``DeliveryProblem.features``, in float32 as ``numpy_features`` casts the arrays) of each
+    view's ``wall_n[b]`` walls ``[x_l, x_r, y_b, y_t]`` and ``bump_n[b]`` pedestrians (centres ``bc``,
+    σ ``bs``, velocities ``bv``), the encoder, the mean over each view's tokens, the head, then ``softplus`` T, the
+    ``tanh`` bound and the time scaling as :class:`nomj.fastpath.NumpyDeepSets` takes them.
+    ``flags``: ``[out_scale, t_min, u_bound, free_time, time_scaled]``."""
+    f32 = np.float32
+    B = x0s.shape[0]
+    geom = 6 if velocity_tokens else 4
+    n_tok = 0
+    for b in range(B):
+        n_tok += wall_n[b] + bump_n[b]
+    tok = np.zeros((max(n_tok, 1), geom + 8), np.float32)
+    two, four = f32(2.0), f32(4.0)
+    row = 0
+    for b in range(B):
+        for j in range(wall_n[b] + bump_n[b]):
+            if j < wall_n[b]:
+                xl, xr = f32(walls[b, j, 0]), f32(walls[b, j, 1])
+                yb, yt = f32(walls[b, j, 2]), f32(walls[b, j, 3])
+                tok[row, 0], tok[row, 1], tok[row, 2], tok[row, 3] = (xl + xr) / two, (yb + yt) / two, xr - xl, yt - yb
+            else:
+                k = j - wall_n[b]
+                s4 = four * f32(bs[b, k])
+                tok[row, 0], tok[row, 1], tok[row, 2], tok[row, 3] = f32(bc[b, k, 0]), f32(bc[b, k, 1]), s4, s4
+                if velocity_tokens:
+                    tok[row, 4], tok[row, 5] = f32(bv[b, k, 0]), f32(bv[b, k, 1])
+            for k in range(4):
+                tok[row, geom + k] = f32(x0s[b, k])
+                tok[row, geom + 4 + k] = f32(targets[b, k])
+            row += 1
+    h = tok
+    for layer in range(len(enc_w)):
+        h = _dense_rows(h, enc_w[layer], enc_b[layer], True)
+    width = h.shape[1]
+    g = np.zeros((B, 8 + width), np.float32)
+    row = 0
+    for b in range(B):
+        for k in range(4):
+            g[b, k], g[b, 4 + k] = f32(x0s[b, k]), f32(targets[b, k])
+        n = wall_n[b] + bump_n[b]
+        for r in range(n):  # in token order, as numpy sums the masked tokens
+            for j in range(width):
+                g[b, 8 + j] += h[row + r, j]
+        den = max(f32(n), f32(1.0))
+        for j in range(width):
+            g[b, 8 + j] /= den
+        row += n
+    last = len(head_w) - 1
+    for layer in range(len(head_w)):
+        g = _dense_rows(g, head_w[layer], head_b[layer], layer < last)
+    out_scale, t_min, u_bound = f32(flags[0]), f32(flags[1]), f32(flags[2])
+    free_time, time_scaled = flags[3] != 0.0, flags[4] != 0.0
+    u = np.empty((B, n_steps, 2))
+    T = np.zeros(B)
+    for b in range(B):
+        Tb = f32(1.0)
+        if free_time:
+            z = g[b, 2 * n_steps] + f32(1.0)
+            Tb = f32(max(z, f32(0.0)) + np.log1p(np.exp(-abs(z)))) + t_min  # softplus
+            T[b] = Tb
+        for k in range(n_steps):
+            a0, a1 = out_scale * g[b, 2 * k], out_scale * g[b, 2 * k + 1]
+            if u_bound != 0.0:
+                a0, a1 = u_bound * np.tanh(a0 / u_bound), u_bound * np.tanh(a1 / u_bound)
+            if time_scaled:
+                a0, a1 = a0 / Tb, a1 / (Tb * Tb)
+            u[b, k, 0], u[b, k, 1] = np.float64(a0), np.float64(a1)
+    return u, T
+
+
+@numba.njit(cache=True)
+def _delivery_replan(
+    x0s,
+    targets,
+    walls,
+    wall_n,
+    bumps,
+    bump_n,
+    velocity_tokens,
+    enc_w,
+    enc_b,
+    head_w,
+    head_b,
+    flags,
+    n_steps,
+    others_u,
+    others_T,
+    horizon,
+    moving,
+    tau,
+    density,
+    p,
+    score,
+):
+    """The operator's plans for the ``B`` views (:func:`_delivery_plans`; ``bumps`` ``(B, M, 6)``:
+    ``[c_x, c_y, σ, h, v_x, v_y]``), then J and the states of those plans and of ``others_u``
+    (horizons ``others_T``) under the first view (:func:`_kernel`, on that view's own walls and
+    pedestrians): ``(u_all (B + K, N, 2), T_all, J, states)``; ``horizon`` is every plan's T for a
+    fixed-time operator (``flags[3] == 0``). Without ``score``, J is NaN (the states alone)."""
+    bc, bs = bumps[:, :, 0:2].copy(), bumps[:, :, 2].copy()
+    bv = bumps[:, :, 4:6].copy()
+    u, T = _delivery_plans(
+        x0s, targets, walls, wall_n, bc, bs, bv, bump_n, velocity_tokens, enc_w, enc_b, head_w, head_b, flags, n_steps
+    )
+    B, K = u.shape[0], others_u.shape[0]
+    u_all = np.empty((B + K, n_steps, 2))
+    u_all[:B] = u
+    u_all[B:] = others_u
+    T_all = np.empty(B + K)
+    if flags[3] != 0.0:
+        T_all[:B] = T
+        T_all[B:] = others_T
+    else:
+        T_all[:] = horizon
+    x0 = np.empty((B + K, 4))
+    for r in range(B + K):
+        x0[r] = x0s[0]
+    if not score:
+        xs = np.empty((B + K, n_steps + 1, 4))
+        for r in range(B + K):
+            xs[r] = _unicycle_rollout(x0s[0], u_all[r], T_all[r] / n_steps)
+        return u_all, T_all, np.full(B + K, np.nan), xs
+    nw, nb = wall_n[0], bump_n[0]
+    J, xs = _kernel(
+        x0,
+        u_all,
+        T_all / n_steps,
+        T_all,
+        targets[0],
+        walls[0, :nw],
+        np.ones(nw),
+        bc[0, :nb],
+        bv[0, :nb],
+        bs[0, :nb],
+        bumps[0, :nb, 3].copy(),
+        moving,
+        tau,
+        density,
+        p,
+    )
+    return u_all, T_all, J, xs
+
+
+class CompiledDeliveryPlan:
+    """The delivery operator's plans for a view and its variants — tokens, the DeepSets network
+    (float32, the same weights), the controls — and J and the states of those plans and of others
+    (the previous plan's tail) under the first view, in one compiled call: the replan of
+    :class:`~nomj.controllers.mpc.NOMPC` from its views to scored plans. A second implementation of
+    ``numpy_features`` + :class:`nomj.fastpath.NumpyDeepSets` + :func:`delivery_cost` (tested: the
+    plans equal to float32 rounding, J to :func:`delivery_cost`'s last bit for the same controls).
+
+    At batch 1 the network is a few matrix-vector products of 0.9 MB of weights; onnxruntime and
+    numpy spend more around them (a session's per-call set-up; the task's arrays padded, the
+    features built and J's inputs assembled in ~80 small array operations) than in them
+    (``nomj bench latency`` prints both paths).
+
+    :meth:`supports`: a problem :func:`supports` (the class's own cost) with the class's own
+    features, arrays and task check, and a DeepSets grid operator with an encoder and two controls."""
+
+    def __init__(self, problem, operator):
+        from .fastpath import NumpyDeepSets
+
+        if not self.supports(problem, operator):
+            raise ValueError("operator: the compiled delivery plan takes a delivery DeepSets grid operator")
+        net = NumpyDeepSets(operator)
+        self.problem = problem
+        self.enc_w, self.enc_b = tuple(w for w, _ in net.g2), tuple(b for _, b in net.g2)
+        self.head_w, self.head_b = tuple(w for w, _ in net.g1), tuple(b for _, b in net.g1)
+        self.flags = np.array(
+            [net.out_scale, net.t_min, net.u_bound, float(net.free_time), float(net.time_scaled)], np.float64
+        )
+        self.n_steps, self.free_time = int(net.n_steps), bool(net.free_time)
+        self.velocity_tokens = bool(problem.config.moving_pedestrians)
+        c = problem.config
+        self.params = np.array([c.w1, c.w2, c.w3, c.w4, c.sharpness, c.norm_eps])
+        self.tau, self.density = float(c.prediction_horizon), c.bump_normalization == "density"
+        self.horizon = float(c.horizon) if not self.free_time else 0.0
+        self.max_bumps = int(c.max_bumps)
+        self._walls: tuple = ((), np.zeros((1, 0, 4)))  # the last walls tuple seen and its array
+        # compile (or load the cached kernels) now, so that no replan pays for it
+        warm()
+        task = problem.sample_tasks(1, seed=0)[0]
+        self.replan([task], [])
+        self.plan(task)
+
+    @staticmethod
+    def supports(problem, operator) -> bool:
+        from .operators import DeepSetsOperator
+        from .problems.delivery import DeliveryProblem
+
+        cls = type(problem)
+        return (
+            supports(problem)
+            and all(getattr(cls, m) is getattr(DeliveryProblem, m) for m in ("features", "arrays", "check_task"))
+            and isinstance(operator, DeepSetsOperator)
+            and operator.time_mode == "grid"
+            and operator.use_encoder
+            and operator.nu == 2
+            and operator.g2[0].in_features == (14 if problem.config.moving_pedestrians else 12)
+            and operator.g1[0].in_features == 8 + operator.g2[0].out_features
+        )
+
+    def _wall_array(self, walls: tuple) -> np.ndarray:
+        """``(1, W, 4)`` of a walls tuple; the last one is kept (a replan's views share the episode's
+        grown walls, one tuple object: ``nomj.sim.scene._grown_walls`` is cached)."""
+        if walls is not self._walls[0]:
+            self._walls = (walls, np.array([w.as_tuple() for w in walls], np.float64).reshape(1, -1, 4))
+        return self._walls[1]
+
+    def _pack(self, tasks):
+        """``((x0s (B, 4), targets (B, 4), walls (B, W, 4), wall_n (B,), bumps (B, M, 6), bump_n (B,)),
+        slots, walking)`` of the tasks (checked as the problem's), padded; a pedestrian's row
+        ``[c_x, c_y, σ, h, v_x, v_y]``; ``slots``: the obstacle slots of the padded batch
+        ``problem.arrays`` would have made (walls plus pedestrian slots, at least ``max_bumps``), what
+        the work meter counts; ``walking``: whether a pedestrian of the first task has a velocity."""
+        check = self.problem.check_task
+        first = check(tasks[0]).walls
+        if all(check(t).walls is first for t in tasks):  # a view and its variants: one walls tuple
+            walls = self._wall_array(first)
+            wall_n = [walls.shape[1]] * len(tasks)
+            if len(tasks) > 1:
+                walls = np.repeat(walls, len(tasks), 0)
+        else:
+            arrays = [self._wall_array(t.walls)[0] for t in tasks]
+            wall_n = [len(a) for a in arrays]
+            walls = np.zeros((len(tasks), max(max(wall_n), 1), 4))
+            for i, a in enumerate(arrays):
+                walls[i, : len(a)] = a
+        bump_n = [len(t.bumps) for t in tasks]
+        M = max(max(bump_n), 1)
+        rows = []
+        for t in tasks:
+            rows += [
+                (*b.center, b.sigma, b.height, *(b.velocity if b.velocity is not None else (0.0, 0.0))) for b in t.bumps
+            ]
+            rows += [_NO_PEDESTRIAN] * (M - len(t.bumps))
+        x0s = np.array([t.x0 for t in tasks], np.float64)
+        targets = np.array([t.target for t in tasks], np.float64)
+        bumps = np.array(rows, np.float64).reshape(len(tasks), M, 6)
+        packed = (x0s, targets, walls, np.array(wall_n, np.int64), bumps, np.array(bump_n, np.int64))
+        # the obstacle slots of the padded batch problem.arrays would have made (walls, then pedestrian
+        # slots, at least max_bumps): what the work meter counts; whether the first view has walkers
+        slots = max(wall_n) + max(max(bump_n), self.max_bumps)
+        return packed, slots, any(r[4] or r[5] for r in rows[:M])
+
+    def plan(self, task):
+        """``(u (N, 2), T or None, states (N + 1, 4), slots)``: the operator's plan for ``task`` alone
+        and its Euler states (no J)."""
+        (x0s, targets, walls, wall_n, bumps, bump_n), slots, _ = self._pack([task])
+        u, T = _delivery_plans(
+            x0s,
+            targets,
+            walls,
+            wall_n,
+            bumps[:, :, 0:2].copy(),
+            bumps[:, :, 2].copy(),
+            bumps[:, :, 4:6].copy(),
+            bump_n,
+            self.velocity_tokens,
+            self.enc_w,
+            self.enc_b,
+            self.head_w,
+            self.head_b,
+            self.flags,
+            self.n_steps,
+        )
+        horizon = float(T[0]) if self.free_time else self.horizon
+        xs = _unicycle_rollout(x0s[0], u[0], horizon / self.n_steps)
+        return u[0], (horizon if self.free_time else None), xs, slots
+
+    def replan(self, tasks, others, score: bool = True):
+        """``(u_all (B + K, N, 2), T_all (B + K,) or None, J (B + K,), states (B + K, N + 1, 4), slots)``:
+        the operator's plans for ``tasks`` then ``others``' (plans on the same grid), J under
+        ``tasks[0]`` (without ``score``: NaN, the states alone); ``slots``: the obstacle slots of the
+        padded batch ``problem.arrays`` would have made (walls plus pedestrian slots, at least
+        ``max_bumps``), what the work meter counts."""
+        packed, slots, walking = self._pack(tasks)
+        n = self.n_steps
+        if others:
+            others_u = np.array([p.controls for p in others], np.float64).reshape(len(others), n, 2)
+            others_T = np.array([p.horizon for p in others], np.float64)
+        else:
+            others_u, others_T = np.zeros((0, n, 2)), np.zeros(0)
+        # a walker's prediction: with none walking, the moving form adds zeros (the same J)
+        moving = bool(self.problem.config.moving_pedestrians or walking)
+        u_all, T_all, J, xs = _delivery_replan(
+            *packed,
+            self.velocity_tokens,
+            self.enc_w,
+            self.enc_b,
+            self.head_w,
+            self.head_b,
+            self.flags,
+            n,
+            others_u,
+            others_T,
+            self.horizon,
+            moving,
+            self.tau,
+            self.density,
+            self.params,
+            score,
+        )
+        return u_all, (T_all if self.free_time else None), J, xs, slots
+
+
+@numba.njit(cache=True)
+def _shift(states, controls, dt, elapsed, horizon):
+    """The shifted plan's states and controls; each state column as ``np.interp(t_new, k·dt,
+    states[:, c])`` computes it (numpy's ``arr_interp``: the interval ``xp[j] <= t < xp[j+1]``, the
+    value at an exact knot or past the ends, the slope form and its NaN fallbacks), so the same floats."""
+    n, m = controls.shape[0], states.shape[1]
+    last = states.shape[0] - 1
+    xp = np.empty(last + 1)
+    for k in range(last + 1):
+        xp[k] = k * dt
+    new_states = np.empty((n + 1, m))
+    new_controls = np.empty((n, controls.shape[1]))
+    for k in range(n + 1):
+        t = elapsed + k * horizon / n
+        if t < xp[0] or t >= xp[last]:  # numpy: the end values (t == xp[-1] is the last knot's value)
+            j = 0 if t < xp[0] else last
+            for c in range(m):
+                new_states[k, c] = states[j, c]
+        else:
+            j = min(int(t / dt), last - 1)  # the grid is uniform: a guess, then the exact interval
+            while j > 0 and xp[j] > t:
+                j -= 1
+            while j < last - 1 and xp[j + 1] <= t:
+                j += 1
+            for c in range(m):
+                if xp[j] == t:
+                    new_states[k, c] = states[j, c]
+                    continue
+                slope = (states[j + 1, c] - states[j, c]) / (xp[j + 1] - xp[j])
+                r = slope * (t - xp[j]) + states[j, c]
+                if r != r:
+                    r = slope * (t - xp[j + 1]) + states[j + 1, c]
+                    if r != r and states[j, c] == states[j + 1, c]:
+                        r = states[j, c]
+                new_states[k, c] = r
+        if k < n:
+            i = min(int(t / dt), n - 1)
+            for c in range(controls.shape[1]):
+                new_controls[k, c] = controls[i, c]
+    return new_states, new_controls
+
+
+def shift_arrays(states, controls, dt: float, elapsed: float, horizon: float):
+    """The states and controls of :func:`nomj.controllers.mpc.shift_plan`: the plan's states
+    (on the grid ``k·dt``) interpolated at ``elapsed + k·horizon/N`` and the controls held there, in
+    one compiled loop — numpy's ``interp`` step for step (tested equal to the last bit; the numpy
+    form is four ``interp`` calls and a gather, ~30-80 µs a replan)."""
+    return _shift(_f64(states), _f64(controls), float(dt), float(elapsed), float(horizon))
+
+
+@numba.njit(cache=True)
+def _tracker_arrays(states, controls, dt, length, speed, time, time2):
+    n, m = states.shape[0], states.shape[1]
+    states_si = np.empty((n, m))
+    for k in range(n):
+        states_si[k, 0], states_si[k, 1] = states[k, 0] * length, states[k, 1] * length
+        states_si[k, 2], states_si[k, 3] = states[k, 2] * 1.0, states[k, 3] * speed
+    controls_si = np.empty((controls.shape[0], 2))
+    for k in range(controls.shape[0]):
+        controls_si[k, 0], controls_si[k, 1] = controls[k, 0] * 1.0 / time, controls[k, 1] * length / time2
+    times_si = np.empty(n)
+    for k in range(n):
+        times_si[k] = k * dt * time
+    smooth = True
+    for k in range(n - 1):
+        if not abs(states_si[k + 1, 2] - states_si[k, 2]) < math.pi:
+            smooth = False
+    return states_si, controls_si, times_si, smooth
+
+
+def tracker_arrays(plan, units):
+    """A unicycle plan's states, controls and times in SI (:class:`nomj.units.Units`' conversions:
+    the same products and quotients) and whether its headings are continuous (no step of π or more):
+    :class:`nomj.sim.tracking.PlanTracker`'s set-up in one compiled loop (tested equal to the numpy
+    conversions; ~12 small array operations a replan)."""
+    return _tracker_arrays(
+        _f64(plan.states), _f64(plan.controls), float(plan.dt), units.length, units.speed, units.time, units.time**2
+    )

@@ -64,7 +64,7 @@ class OperatorPlanner:
         self._traced: dict = {}
         self._fast = None
         self._fused_cost = self._fast_rollout = False
-        self._compiled_plan = None
+        self._compiled_plan = self._compiled_views = None
         if compiled:
             from .fastpath import NumpyMazeRoute, fast_deepsets
             from .operators import DeepSetsOperator, MazeRouteOperator
@@ -80,11 +80,14 @@ class OperatorPlanner:
             self._fast_rollout = unicycle_rollout if problem.dynamics is UNICYCLE and self._fast is not None else False
             if self._fused_cost or self._fast_rollout:
                 warm()
-            from .fastcost import CompiledUnicyclePlan
+            from .fastcost import CompiledDeliveryPlan, CompiledUnicyclePlan
 
             # a plan from a task in one compiled call (features, network, states; tested equal)
             if CompiledUnicyclePlan.supports(problem, operator):
                 self._compiled_plan = CompiledUnicyclePlan(problem, operator)
+            # a replan's plans from its views in one compiled call, then J in one more (tested equal)
+            if CompiledDeliveryPlan.supports(problem, operator):
+                self._compiled_views = CompiledDeliveryPlan(problem, operator)
 
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""
@@ -162,12 +165,15 @@ class OperatorPlanner:
 
             plans = [dataclasses.replace(self(t), extra={"candidate": i}) for i, t in enumerate(tasks)]
             return plans, list(evaluate_costs(self.problem, task, plans + list(others)))
-        slots = self.problem.arrays(tasks)  # one batch, padded alike
-        feats = numpy_features(self.problem, arrays=slots)
-        _count_forward(feats[0])
-        u, T = self._fast(*feats)
-        arrays = {k: v[:1] for k, v in slots.items()}
-        J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
+        if self._compiled_views is not None:  # views to scored plans in two compiled calls
+            J, xs, T_all, u_all = self._compiled_score(tasks, others)
+        else:
+            slots = self.problem.arrays(tasks)  # one batch, padded alike
+            feats = numpy_features(self.problem, arrays=slots)
+            _count_forward(feats[0])
+            u, T = self._fast(*feats)
+            arrays = {k: v[:1] for k, v in slots.items()}
+            J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
         wall = time.perf_counter() - t0
         plans = [
             Plan(
@@ -182,12 +188,52 @@ class OperatorPlanner:
         ]
         return plans, J.tolist()
 
-    def _score_numpy(self, arrays: dict, u, T, others: list[Plan]):
-        """J and states under the one task of ``arrays`` of the operator's ``u`` (and ``T``) and of ``others``."""
+    @staticmethod
+    def _with_others(u, T, others: list[Plan]):
+        """The operator's ``u`` (and ``T``) followed by ``others``' controls (and horizons), float64."""
         u_all = u.astype(np.float64)
         if others:
             u_all = np.concatenate([u_all, np.stack([np.asarray(p.controls, np.float64) for p in others])])
         T_all = np.concatenate([T.astype(np.float64), [p.horizon for p in others]]) if T is not None else None
+        return u_all, T_all
+
+    def _compiled_score(self, tasks, others: list[Plan], score: bool = True):
+        """J under ``tasks[0]`` and states of the operator's plans for ``tasks`` and of ``others``,
+        and the controls and horizons: :class:`nomj.fastcost.CompiledDeliveryPlan` (the work meter
+        counts the padded slots :meth:`Problem.arrays` would have made, as the numpy path does).
+        Without ``score``: the states alone (J NaN, no cost counted)."""
+        u_all, T_all, J, xs, slots = self._compiled_views.replan(tasks, others, score)
+        _count_forward(None, rows=len(tasks), tokens=slots)
+        if score:
+            _count_cost(len(u_all), slots)
+        return J, xs, T_all, u_all
+
+    def candidate_plans(self, task: Task, variants) -> list[Plan]:
+        """The operator's plans for ``task`` and each of ``variants``, unscored (a companion's
+        candidates, which :class:`OperatorEnsemble` scores under its main problem): on the compiled
+        delivery path without J, else :meth:`plan_candidates`'s plans."""
+        if self._compiled_views is None:
+            return self.plan_candidates(task, [], variants)[0]
+        t0 = time.perf_counter()
+        tasks = [task, *variants]
+        _, xs, T_all, u_all = self._compiled_score(tasks, [], score=False)
+        wall = time.perf_counter() - t0
+        horizons = T_all.tolist() if T_all is not None else [float(self.problem.config.horizon)] * len(tasks)
+        return [
+            Plan(
+                controls=u_all[i],
+                states=xs[i],
+                horizon=horizons[i],
+                source="operator",
+                wall_s=wall,
+                extra={"candidate": i},
+            )
+            for i in range(len(tasks))
+        ]
+
+    def _score_numpy(self, arrays: dict, u, T, others: list[Plan]):
+        """J and states under the one task of ``arrays`` of the operator's ``u`` (and ``T``) and of ``others``."""
+        u_all, T_all = self._with_others(u, T, others)
         if self._fused_cost:  # the delivery cost in one compiled pass (nomj.fastcost; tested equal)
             J, xs = self._fused_cost(self.problem, arrays, u_all, T_all)
         else:
@@ -198,11 +244,14 @@ class OperatorPlanner:
         return J, xs, T_all, u_all
 
     def _plan_and_score_numpy(self, task: Task, others: list[Plan], t0: float) -> tuple[Plan, list[float]]:
-        arrays = self.problem.arrays([task])
-        feats = numpy_features(self.problem, arrays=arrays)
-        _count_forward(feats[0])
-        u, T = self._fast(*feats)
-        J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
+        if self._compiled_views is not None:
+            J, xs, T_all, u_all = self._compiled_score([task], others)
+        else:
+            arrays = self.problem.arrays([task])
+            feats = numpy_features(self.problem, arrays=arrays)
+            _count_forward(feats[0])
+            u, T = self._fast(*feats)
+            J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
         horizon = float(T_all[0]) if T_all is not None else float(self.problem.config.horizon)
         plan = Plan(
             controls=u_all[0], states=xs[0], horizon=horizon, source="operator", wall_s=time.perf_counter() - t0
@@ -237,6 +286,12 @@ class OperatorPlanner:
             _count_forward(None, rows=1, tokens=len(task.bumps))
             horizon = float(self.problem.config.horizon)
             return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=time.perf_counter() - t0)
+        if self._compiled_views is not None:  # the delivery operator's plan in one compiled call
+            u64, T, xs, slots = self._compiled_views.plan(task)
+            _count_forward(None, rows=1, tokens=slots)
+            horizon = T if T is not None else float(self.problem.config.horizon)
+            wall = time.perf_counter() - t0
+            return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=wall)
         if self._fast is not None:
             arrays = self.problem.arrays([task])
             feats = numpy_features(self.problem, arrays=arrays)
@@ -311,13 +366,18 @@ class OperatorEnsemble:
         then of ``others``."""
         extra = []
         for c in self.companions:
-            plans, _ = c.plan_candidates(task, [], variants)
-            extra += [
-                dataclasses.replace(p, extra={"view": v, "operator": c.problem.family_id}) for v, p in enumerate(plans)
-            ]
+            plans = (
+                c.candidate_plans(task, variants)
+                if hasattr(c, "candidate_plans")
+                else c.plan_candidates(task, [], variants)[0]
+            )
+            for v, p in enumerate(plans):  # the companion's own new plans: labelled in place
+                p.extra = {"view": v, "operator": c.problem.family_id}
+            extra += plans
         plans, costs = self.main.plan_candidates(task, [*extra, *others], variants)
         n = len(plans)
-        extra = [dataclasses.replace(p, extra={**p.extra, "candidate": n + i}) for i, p in enumerate(extra)]
+        for i, p in enumerate(extra):
+            p.extra = {**p.extra, "candidate": n + i}
         return plans + extra, costs
 
 

@@ -261,3 +261,142 @@ def test_the_compiled_unicycle_plan_takes_only_what_it_reproduces_and_counts_its
 
     with pytest.raises(ValueError, match="task"):
         planner(make("delivery-robot-v3").sample_tasks(1, seed=0)[0])
+
+
+def _delivery_tasks(problem, view, seed: int):
+    """Views of sampled tasks, with a pedestrian walking in each (where the family's have velocities)."""
+    tasks = [view(t) for t in problem.sample_tasks(4, seed=seed)]
+    return tasks + [dataclasses.replace(tasks[0], bumps=())]  # no pedestrian: the walls alone pooled
+
+
+@pytest.mark.parametrize("family", ["delivery-robot-v4", "delivery-robot-crowd-v1", "delivery-robot-office-v2"])
+def test_the_compiled_delivery_replan_equals_features_network_and_fused_cost(family):
+    """Views to scored plans in one compiled call: the plans those of numpy features + the network
+    to float32 rounding (the loops sum in another order than BLAS), J that of :func:`delivery_cost`
+    for the same controls to the last bit, candidates and the previous plan's tail included."""
+    from nomj.controllers.mpc import side_views
+    from nomj.planners import OperatorPlanner
+    from nomj.sim.scene import robot_view
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    problem, op, _, _ = load_checkpoint(shipped_checkpoint(family), family=family)
+    fast = OperatorPlanner(problem, op)
+    assert fast._compiled_views is not None
+    general = OperatorPlanner(problem, op)
+    general._compiled_views = None  # the onnxruntime network on numpy features, the fused J
+    for task in _delivery_tasks(problem, robot_view, seed=21):
+        a, b = fast(task), general(task)
+        assert a.controls.shape == b.controls.shape and a.states.shape == b.states.shape
+        np.testing.assert_allclose(a.horizon, b.horizon, rtol=1e-5)
+        np.testing.assert_allclose(a.controls, b.controls, rtol=1e-4, atol=1e-3)  # |u| up to ~10^3
+        np.testing.assert_allclose(a.states[0], task.x0, atol=1e-12)
+        tail = dataclasses.replace(b, horizon=0.8 * b.horizon)
+        variants = side_views(task, problem.config.max_bumps)
+        plans, costs = fast.plan_candidates(task, [tail], variants) if variants else fast.plan_and_score(task, [tail])
+        plans = plans if isinstance(plans, list) else [plans]
+        plans_g, costs_g = (
+            general.plan_candidates(task, [tail], variants) if variants else general.plan_and_score(task, [tail])
+        )
+        np.testing.assert_allclose(costs, costs_g, rtol=1e-4)
+        # J of the compiled path's own controls, by delivery_cost on the padded arrays: the same bits
+        arrays = problem.arrays([task, *variants])
+        arrays = {k: v[:1] for k, v in arrays.items()}
+        u = np.stack([p.controls for p in plans] + [tail.controls])
+        T = np.array([p.horizon for p in plans] + [tail.horizon])
+        J, xs = fastcost.delivery_cost(problem, arrays, u, T)
+        np.testing.assert_array_equal(costs if variants else costs[:1] + costs[1:], J)
+        np.testing.assert_array_equal(np.stack([p.states for p in plans]), xs[: len(plans)])
+        if variants:  # a companion's unscored candidates: the same plans, the states by the Euler loop
+            unscored = fast.candidate_plans(task, variants)
+            assert [p.extra["candidate"] for p in unscored] == [p.extra["candidate"] for p in plans]
+            for p, q in zip(unscored, plans):
+                np.testing.assert_array_equal(p.controls, q.controls)
+                assert p.horizon == q.horizon
+                np.testing.assert_allclose(p.states, q.states, rtol=0, atol=1e-12)
+
+
+def test_the_compiled_delivery_replan_takes_only_what_it_reproduces_and_counts_its_work():
+    from nomj import compute
+    from nomj.controllers.mpc import side_views
+    from nomj.fastcost import CompiledDeliveryPlan
+    from nomj.planners import OperatorPlanner
+    from nomj.problems.delivery import DeliveryProblem
+    from nomj.sim.scene import robot_view
+    from nomj.training import load_checkpoint, shipped_checkpoint
+
+    problem, op, _, _ = load_checkpoint(shipped_checkpoint("delivery-robot-v4"), family="delivery-robot-v4")
+
+    class OtherFeatures(DeliveryProblem):
+        def features(self, env):
+            return super().features(env)
+
+    other = OtherFeatures(problem.family_id, problem.config)
+    assert CompiledDeliveryPlan.supports(problem, op) and not CompiledDeliveryPlan.supports(other, op)
+    assert OperatorPlanner(other, op)._compiled_views is None  # a subclass goes the general way
+    _, uni_op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
+    assert not CompiledDeliveryPlan.supports(problem, uni_op)
+    fast = OperatorPlanner(problem, op)
+    general = OperatorPlanner(problem, op)
+    general._compiled_views = None
+    task = robot_view(problem.sample_tasks(1, seed=5)[0])
+    variants = side_views(task, problem.config.max_bumps)
+    assert variants
+    tail = fast(task)
+    works = []
+    for planner in (fast, general):  # the work meter counts what the padded numpy path counts
+        compute.take()
+        planner(task)
+        planner.plan_and_score(task, [tail])
+        planner.plan_candidates(task, [tail], variants)
+        works.append(compute.take())
+    assert works[0] == works[1] and works[0]["forward_rows"] == 2 + len(variants) + 1
+    with pytest.raises(ValueError, match="task"):
+        fast(make("unicycle-v1").sample_tasks(1, seed=0)[0])
+
+
+def _shift_by_numpy(plan, elapsed, min_horizon):
+    """shift_plan as numpy wrote it: four ``np.interp`` calls and a gather."""
+    from nomj.plan import Plan
+
+    n = len(plan.controls)
+    elapsed = max(0.0, float(elapsed))
+    horizon = max(plan.horizon - elapsed, min_horizon)
+    t_new = elapsed + np.arange(n + 1) * horizon / n
+    states = np.stack([np.interp(t_new, plan.times, plan.states[:, i]) for i in range(plan.states.shape[1])], 1)
+    idx = np.minimum((t_new[:-1] / plan.dt).astype(int), n - 1)
+    return Plan(controls=plan.controls[idx].copy(), states=states, horizon=horizon)
+
+
+def test_the_compiled_shift_is_numpy_s_interp_to_the_last_bit(rng):
+    from nomj.controllers.mpc import shift_plan
+    from nomj.plan import Plan
+
+    for _ in range(500):
+        n, H = int(rng.integers(1, 100)), float(rng.uniform(0.01, 2.0))
+        plan = Plan(controls=rng.normal(size=(n, 2)), states=rng.normal(size=(n + 1, 4)), horizon=H)
+        # inside, on a knot, at and past the end
+        for e in (0.0, float(rng.uniform(0, H)), plan.dt * int(rng.integers(0, n + 1)), H, 2 * H):
+            a, b = shift_plan(plan, e, 0.01), _shift_by_numpy(plan, e, 0.01)
+            assert a.horizon == b.horizon
+            np.testing.assert_array_equal(a.states, b.states)
+            np.testing.assert_array_equal(a.controls, b.controls)
+
+
+def test_the_tracker_s_compiled_set_up_is_the_units_conversions(rng):
+    from nomj.plan import Plan
+    from nomj.sim.tracking import PlanTracker
+    from nomj.units import Units
+
+    for i in range(200):
+        n = int(rng.integers(1, 100))
+        states = rng.normal(size=(n + 1, 4))
+        states[:, 2] *= 0.1 if i % 2 else 5.0  # continuous headings, and jumps of more than π (unwrapped)
+        plan = Plan(controls=rng.normal(size=(n, 2)), states=states, horizon=float(rng.uniform(0.01, 2.0)))
+        units = Units(length=float(rng.uniform(1, 20)), time=float(rng.uniform(1, 30)))
+        tr = PlanTracker(plan, units)
+        ref = units.state_to_si(plan.states)
+        if not (np.abs(np.diff(ref[:, 2])) < np.pi).all():
+            ref[:, 2] = np.unwrap(ref[:, 2])
+        np.testing.assert_array_equal(tr._states_si, ref)
+        np.testing.assert_array_equal(tr._controls_si, units.controls_to_si(plan.controls))
+        np.testing.assert_array_equal(tr._times_si, units.to_si_time(plan.times))

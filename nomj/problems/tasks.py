@@ -14,7 +14,6 @@ checks this.
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 from dataclasses import asdict, dataclass, fields
@@ -159,9 +158,10 @@ class Task:
 def replace_validated(task: Task, **changes) -> Task:
     """``dataclasses.replace`` without re-validation, for changes built from already validated
     parts (e.g. obstacles grown by a margin); every user-facing construction validates."""
-    new = copy.copy(task)
-    for k, v in changes.items():
-        object.__setattr__(new, k, v)
+    new = object.__new__(type(task))  # copy.copy without its __reduce_ex__ round trip (tasks keep a __dict__)
+    d = new.__dict__
+    d.update(task.__dict__)
+    d.update(changes)
     return new
 
 

@@ -334,11 +334,12 @@ def inflate_task(
     if hasattr(task, "walls"):
         changes["walls"] = _grown_walls(task.walls, margin)
     if hasattr(task, "bumps"):
+        grow = ped_margin / pedestrian_radius_factor
         changes["bumps"] = tuple(
-            dataclasses.replace(
-                b,
-                sigma=b.sigma + ped_margin / pedestrian_radius_factor,
-                height=b.height if pedestrian_height is None else pedestrian_height,
+            Bump(b.center, b.sigma + grow, b.height if pedestrian_height is None else pedestrian_height, b.velocity)
+            if type(b) is Bump
+            else dataclasses.replace(
+                b, sigma=b.sigma + grow, height=b.height if pedestrian_height is None else pedestrian_height
             )
             for b in task.bumps
         )

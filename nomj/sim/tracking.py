@@ -59,15 +59,16 @@ class PlanTracker:
         t0: float = 0.0,
         hold_final: bool = True,
     ):
+        from nomj.fastcost import tracker_arrays
+
         self.plan, self.units, self.gains, self.t0, self.hold_final = plan, units, gains, t0, hold_final
-        self._states_si = units.state_to_si(plan.states)
-        self._controls_si = units.controls_to_si(plan.controls)
-        self._times_si = units.to_si_time(plan.times)
+        # units.state_to_si, controls_to_si and to_si_time of the plan in one compiled loop (the same
+        # floats; tested), and whether its headings are continuous
+        self._states_si, self._controls_si, self._times_si, smooth = tracker_arrays(plan, units)
         # unwrap so that interpolation never averages across ±π (planners' headings are continuous
         # already, so the check is usually all there is to it)
-        phi = self._states_si[:, 2]
-        if len(phi) > 1 and not (np.abs(np.diff(phi)) < math.pi).all():
-            self._states_si[:, 2] = np.unwrap(phi)
+        if not smooth:
+            self._states_si[:, 2] = np.unwrap(self._states_si[:, 2])
 
     @property
     def end_time(self) -> float:
