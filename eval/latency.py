@@ -2,7 +2,8 @@
 
 * **plan latency** per family at batch 1, end to end (a task in, controls out), for each CPU
   path of the operator — eager PyTorch, the frozen TorchScript trace, the numpy fast path
-  (:mod:`nomj.fastpath`, DeepSets and maze route operators), onnxruntime (DeepSets) — and, for
+  (:mod:`nomj.fastpath`, DeepSets and maze route operators), onnxruntime (DeepSets), the planner's
+  compiled call (:mod:`nomj.fastcost`: unicycle and delivery DeepSets, the plan's states too) — and, for
   DeepSets operators, a forward pass of 11 candidates on each fast path; and the NLP (IPOPT from the paper's zero start,
   built once) on the same tasks; the ratio uses the fastest path;
 * **J**: the delivery cost of 1-30 plans under one view, :mod:`nomj.fastcost` against the shared
@@ -80,7 +81,16 @@ def plan_latency(family: str, n_tasks: int = 20, repeats: int = 20, seed: int = 
             "numpy": _med_us(lambda f: fast(*f), [feats], repeats * 5),
             "onnx": _med_us(lambda f: onnx(*f), [feats], repeats * 5),
         }
-    out["planner_path"] = type(traced._fast).__name__ if traced._fast is not None else "TorchScript"
+    compiled = traced._compiled_plan or traced._compiled_views
+    if compiled is not None:  # the planner's own compiled call: task to plan and its states
+        out["paths"]["compiled"] = _med_us(traced, tasks, repeats)
+    out["planner_path"] = (
+        type(compiled).__name__
+        if compiled is not None
+        else type(traced._fast).__name__
+        if traced._fast is not None
+        else "TorchScript"
+    )
     best = min(out["paths"], key=lambda k: out["paths"][k]["median_us"])
     solver = NLPSolver(problem, "ipopt")
     walls = [solver.solve(t).wall_s for t in tasks[:nlp_tasks]]
@@ -398,12 +408,12 @@ def bench_latency(families=LATENCY_FAMILIES, n_tasks: int = 20, episodes: int = 
 def format_latency(r: dict) -> str:
     lines = [
         "plan latency, batch 1, end to end (µs, median; the fastest path in bold):",
-        "| family | eager | torchscript | numpy | onnx | IPOPT zero start | speed-up |",
-        "|---|---|---|---|---|---|---|",
+        "| family | eager | torchscript | numpy | onnx | compiled | IPOPT zero start | speed-up |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for row in r["plan_latency"]:
         cells = []
-        for k in ("eager", "torchscript", "numpy", "onnx"):
+        for k in ("eager", "torchscript", "numpy", "onnx", "compiled"):
             v = row["paths"].get(k)
             s = "-" if v is None else f"{v['median_us']:.0f}"
             cells.append(f"**{s}**" if k == row["best"] else s)

@@ -1,6 +1,18 @@
-"""The replan's fast path for J: the delivery cost of a batch of plans in one compiled pass.
+"""The replan's compiled fast paths: J, the plans, the shift and the tracker's set-up in numba.
 
-A replan with side candidates scores 2-30 plans of 80 steps under one view (7 walls, a few
+Each is a second implementation of a shared definition, tested equal to it (``tests/test_fastcost.py``)
+and used only where its ``supports`` says the problem (and operator) are the ones it reproduces:
+
+* :func:`delivery_cost` — the delivery cost J of a batch of plans (below);
+* :class:`CompiledUnicyclePlan` — the unicycle operator's plan from a task;
+* :class:`CompiledDeliveryPlan` — the delivery operator's plans for a view and its variants, and
+  their J: NO-MPC's replan from its views to scored plans in one call;
+* :func:`shift_arrays` and :func:`tracker_arrays` — the previous plan's shifted tail and the
+  tracker's SI arrays, numpy's ``interp`` and the :class:`~nomj.units.Units` conversions to the last bit.
+
+``nomj bench latency`` prints each beside the path it replaces.
+
+**J.** A replan with side candidates scores 2-30 plans of 80 steps under one view (7 walls, a few
 pedestrians): some 10^4 numbers, which numpy evaluates through the shared definition
 (:meth:`nomj.problems.base.Problem.cost` with ``NumpyOps``) in about 60 small array operations,
 0.26 ms for 2 plans and 0.71 ms for 11 measured on this machine — dispatch, not arithmetic (the

@@ -50,7 +50,9 @@ class OperatorPlanner:
             trace, frozen and optimized for inference (built on the first call for each input shape;
             tasks are padded to the family's obstacle count, so one trace serves an episode).
             Outputs agree with the eager module to 1e-5 (tested). The unicycle's plan from a task
-            runs in one compiled call (:class:`nomj.fastcost.CompiledUnicyclePlan`).
+            runs in one compiled call (:class:`nomj.fastcost.CompiledUnicyclePlan`), and so do a
+            delivery operator's plans for a replan's views with their J
+            (:class:`nomj.fastcost.CompiledDeliveryPlan`).
             The delivery families' cost J of a replan's plans is evaluated in one compiled pass
             (:mod:`nomj.fastcost`, tested equal to the shared definition). ``False`` runs the
             module eagerly and J through the shared definition.
