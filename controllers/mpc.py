@@ -467,7 +467,18 @@ class MPCController:
                     # follow the tail of the previous plan from here
                     self.kept += 1
                     info.update(kept="previous", T=tail.horizon)
-                    plan = dataclasses.replace(tail, success=True, status="kept", cost=tail_cost)
+                    plan = Plan(  # dataclasses.replace(tail, ...) without its field introspection
+                        tail.controls,
+                        tail.states,
+                        tail.horizon,
+                        tail_cost,
+                        tail.source,
+                        "kept",
+                        True,
+                        tail.iterations,
+                        tail.wall_s,
+                        tail.extra,
+                    )
         if self.fallback is not None and plan.success:
             hit = plan_collides(view, plan)
             if hit:

@@ -452,3 +452,15 @@ def test_pedestrian_memory_defaults_per_controller_and_names_the_field_when_bad(
     assert memory(controller="nlp-mpc", pedestrian_memory=0.0) == 0.0
     with pytest.raises(ValueError, match="pedestrian_memory"):
         EpisodeSpec(video=False, pedestrian_memory=-2.0).validate()
+
+
+def test_the_grown_walls_cache_answers_for_the_walls_and_margin_it_is_given():
+    from nomj.problems.tasks import Wall
+    from nomj.sim.scene import _grown_walls
+
+    a, b = (Wall(0.1, 0.2, 0.1, 0.2),), (Wall(0.3, 0.5, 0.3, 0.4), Wall(-0.2, 0.0, 0.0, 1.0))
+    ga = _grown_walls(a, 0.05)
+    assert ga == tuple(w.grown(0.05) for w in a) and _grown_walls(a, 0.05) is ga  # the last call, by identity
+    assert _grown_walls(b, 0.05) == tuple(w.grown(0.05) for w in b)  # other walls: not the last answer
+    assert _grown_walls(a, 0.1) == tuple(w.grown(0.1) for w in a)  # another margin
+    assert _grown_walls(tuple(a), 0.05) == ga

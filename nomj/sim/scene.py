@@ -300,9 +300,22 @@ def build_scene(task: Task, units: Units = DEFAULT_UNITS, options: SceneOptions 
     return scene
 
 
-@functools.lru_cache(maxsize=256)
 def _grown_walls(walls: tuple, margin: float) -> tuple:
-    """The walls grown by ``margin`` (cached: an episode's walls do not change between replans)."""
+    """The walls grown by ``margin`` (cached: an episode's walls do not change between replans; the
+    last call's tuple object is recognised without hashing its walls, ~10 µs a replan)."""
+    last = _LAST_GROWN[0]
+    if last is not None and last[0] is walls and last[1] == margin:
+        return last[2]
+    grown = _grown_walls_cached(walls, margin)
+    _LAST_GROWN[0] = (walls, margin, grown)
+    return grown
+
+
+_LAST_GROWN: list = [None]
+
+
+@functools.lru_cache(maxsize=256)
+def _grown_walls_cached(walls: tuple, margin: float) -> tuple:
     return tuple(w.grown(margin) for w in walls)
 
 
