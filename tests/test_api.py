@@ -271,3 +271,36 @@ def test_a_rows_key_holds_the_operators_it_plans_with():
         assert hashes[fam] == _json.loads(side.read_text())["weights_sha256"]
     assert operator_hashes(EpisodeSpec(controller="nlp-mpc")) == {}
     assert operator_hashes(EpisodeSpec(controller="route-pursuit")) == {}
+
+
+def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, monkeypatch):
+    """A change in how nomj's planners compute plans (the fast paths) changes rows: it must change the
+    identity of every builtin that plans with them, and of no other."""
+    import importlib.util
+    import shutil
+
+    from nomj.controllers import registry
+
+    real = importlib.util.find_spec
+    versions = {n: registry.resolve(n).version for n in ("no-mpc", "nlp-mpc", "route-pursuit")}
+    edited = tmp_path / "fastcost.py"
+    shutil.copy(real("nomj.fastcost").origin, edited)
+    edited.write_text(edited.read_text() + "\nEDITED = 1\n")
+
+    class Spec:
+        def __init__(self, origin):
+            self.origin = origin
+
+    def find_spec(name, *a, **k):
+        return Spec(str(edited)) if name == "nomj.fastcost" else real(name, *a, **k)
+
+    monkeypatch.setattr(registry.importlib.util, "find_spec", find_spec)
+    registry._builtin_version.cache_clear()
+    try:
+        after = {n: registry.resolve(n).version for n in versions}
+    finally:
+        monkeypatch.undo()
+        registry._builtin_version.cache_clear()
+    assert after["no-mpc"] != versions["no-mpc"] and after["nlp-mpc"] != versions["nlp-mpc"]
+    assert after["route-pursuit"] == versions["route-pursuit"]  # plans without nomj's planners
+    assert {n: registry.resolve(n).version for n in versions} == versions
