@@ -587,27 +587,8 @@ class CompiledDeliveryPlan:
     def plan(self, task):
         """``(u (N, 2), T or None, states (N + 1, 4), slots)``: the operator's plan for ``task`` alone
         and its Euler states (no J)."""
-        (x0s, targets, walls, wall_n, bumps, bump_n), slots, _ = self._pack([task])
-        u, T = _delivery_plans(
-            x0s,
-            targets,
-            walls,
-            wall_n,
-            bumps[:, :, 0:2].copy(),
-            bumps[:, :, 2].copy(),
-            bumps[:, :, 4:6].copy(),
-            bump_n,
-            self.velocity_tokens,
-            self.enc_w,
-            self.enc_b,
-            self.head_w,
-            self.head_b,
-            self.flags,
-            self.n_steps,
-        )
-        horizon = float(T[0]) if self.free_time else self.horizon
-        xs = _unicycle_rollout(x0s[0], u[0], horizon / self.n_steps)
-        return u[0], (horizon if self.free_time else None), xs, slots
+        u_all, T_all, _, xs, slots = self.replan([task], [], score=False)
+        return u_all[0], (float(T_all[0]) if T_all is not None else None), xs[0], slots
 
     def replan(self, tasks, others, score: bool = True):
         """``(u_all (B + K, N, 2), T_all (B + K,) or None, J (B + K,), states (B + K, N + 1, 4), slots)``:

@@ -68,22 +68,30 @@ class OperatorPlanner:
         self._fused_cost = self._fast_rollout = False
         self._compiled_plan = self._compiled_views = None
         if compiled:
-            from .fastpath import NumpyMazeRoute, fast_deepsets
+            from .fastcost import (
+                CompiledDeliveryPlan,
+                CompiledUnicyclePlan,
+                delivery_cost,
+                supports,
+                unicycle_rollout,
+                warm,
+            )
+            from .fastpath import NumpyDeepSets, NumpyMazeRoute, fast_deepsets
             from .operators import DeepSetsOperator, MazeRouteOperator
+            from .problems.dynamics import UNICYCLE
 
+            twin = CompiledUnicyclePlan.supports(problem, operator) or CompiledDeliveryPlan.supports(problem, operator)
             if isinstance(operator, DeepSetsOperator) and operator.time_mode == "grid":
-                self._fast = fast_deepsets(operator)
+                # with a compiled twin of the whole call the network's own fast path plans nothing: the
+                # numpy one then (no onnxruntime session to build in every sweep worker)
+                self._fast = NumpyDeepSets(operator) if twin else fast_deepsets(operator)
             elif isinstance(operator, MazeRouteOperator):
                 self._fast = NumpyMazeRoute(operator)
-            from .fastcost import delivery_cost, supports, unicycle_rollout, warm
-            from .problems.dynamics import UNICYCLE
 
             self._fused_cost = delivery_cost if supports(problem) else False
             self._fast_rollout = unicycle_rollout if problem.dynamics is UNICYCLE and self._fast is not None else False
             if self._fused_cost or self._fast_rollout:
                 warm()
-            from .fastcost import CompiledDeliveryPlan, CompiledUnicyclePlan
-
             # a plan from a task in one compiled call (features, network, states; tested equal)
             if CompiledUnicyclePlan.supports(problem, operator):
                 self._compiled_plan = CompiledUnicyclePlan(problem, operator)

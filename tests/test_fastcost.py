@@ -283,7 +283,7 @@ def test_the_compiled_delivery_replan_equals_features_network_and_fused_cost(fam
     fast = OperatorPlanner(problem, op)
     assert fast._compiled_views is not None
     general = OperatorPlanner(problem, op)
-    general._compiled_views = None  # the onnxruntime network on numpy features, the fused J
+    general._compiled_views = None  # the general path: numpy features, the numpy network, the fused J
     for task in _delivery_tasks(problem, robot_view, seed=21):
         a, b = fast(task), general(task)
         assert a.controls.shape == b.controls.shape and a.states.shape == b.states.shape
