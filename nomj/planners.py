@@ -95,7 +95,7 @@ class OperatorPlanner:
             # a plan from a task in one compiled call (features, network, states; tested equal)
             if CompiledUnicyclePlan.supports(problem, operator):
                 self._compiled_plan = CompiledUnicyclePlan(problem, operator)
-            # a replan's plans from its views in one compiled call, then J in one more (tested equal)
+            # a replan's plans from its views and their J in one compiled call (tested equal)
             if CompiledDeliveryPlan.supports(problem, operator):
                 self._compiled_views = CompiledDeliveryPlan(problem, operator)
 
@@ -175,7 +175,7 @@ class OperatorPlanner:
 
             plans = [dataclasses.replace(self(t), extra={"candidate": i}) for i, t in enumerate(tasks)]
             return plans, list(evaluate_costs(self.problem, task, plans + list(others)))
-        if self._compiled_views is not None:  # views to scored plans in two compiled calls
+        if self._compiled_views is not None:  # views to scored plans in one compiled call
             J, xs, T_all, u_all = self._compiled_score(tasks, others)
         else:
             slots = self.problem.arrays(tasks)  # one batch, padded alike

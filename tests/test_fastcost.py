@@ -264,7 +264,8 @@ def test_the_compiled_unicycle_plan_takes_only_what_it_reproduces_and_counts_its
 
 
 def _delivery_tasks(problem, view, seed: int):
-    """Views of sampled tasks, with a pedestrian walking in each (where the family's have velocities)."""
+    """The planner's views of sampled tasks (the family's own pedestrians, walking where its tasks' do),
+    and one view without any pedestrian."""
     tasks = [view(t) for t in problem.sample_tasks(4, seed=seed)]
     return tasks + [dataclasses.replace(tasks[0], bumps=())]  # no pedestrian: the walls alone pooled
 
@@ -304,7 +305,7 @@ def test_the_compiled_delivery_replan_equals_features_network_and_fused_cost(fam
         u = np.stack([p.controls for p in plans] + [tail.controls])
         T = np.array([p.horizon for p in plans] + [tail.horizon])
         J, xs = fastcost.delivery_cost(problem, arrays, u, T)
-        np.testing.assert_array_equal(costs if variants else costs[:1] + costs[1:], J)
+        np.testing.assert_array_equal(costs, J)
         np.testing.assert_array_equal(np.stack([p.states for p in plans]), xs[: len(plans)])
         if variants:  # a companion's unscored candidates: the same plans, the states by the Euler loop
             unscored = fast.candidate_plans(task, variants)
