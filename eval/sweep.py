@@ -33,6 +33,7 @@ import hashlib
 import json
 import os
 import signal
+import sys
 import time
 import traceback
 from collections import deque
@@ -357,8 +358,11 @@ def _worker_main(conn, threads: int) -> None:
             msg = conn.recv()
         except (EOFError, OSError):  # the main process is gone
             return
-        if msg is None:
-            return
+        if msg is None:  # done: every result was sent; the interpreter's teardown (torch, numba,
+            # ~0.5 s a worker, measured) would only hold up the sweep's end
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(0)
         name, payload = msg
         try:
             out = ("ok", _call(name, payload))

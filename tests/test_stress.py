@@ -478,3 +478,28 @@ def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_pat
     rows = run_sweep(jobs, tmp_path / "s0", workers=2, progress=False)  # the lost episode is retried, nothing else
     after = (tmp_path / "s0" / "rows.jsonl").read_text().splitlines()
     assert len(after) == len(before) + 1 and [r["setting"] for r in rows if r["termination"] == "fault"] == ["kill"]
+
+
+def test_an_episodes_plan_gaps_are_those_of_its_recorded_plans():
+    """The step loop hands plan_gaps the plans' own arrays (no reading the lists back): the gaps are
+    those of the plans as recorded, and the search over records agrees with a plain mask."""
+    from nomj.eval.episodes import EpisodeSpec, run
+
+    ep = run(EpisodeSpec(video=False, seed=5003, max_time=12.0), write=False, progress=False)
+    res, U = ep.result, DEFAULT_UNITS
+    assert len(res.plans) > 5
+    g = plan_gaps(res.records, res.plans, U)
+    assert {k: res.metrics[k] for k in g} == g  # bit for bit
+    t_rec = np.array([r["t"] for r in res.records])
+    xy = np.array([r["state"][:2] for r in res.records])
+    want = []
+    for i, p in enumerate(res.plans):  # the gap written out with masks, as it read before
+        states = np.asarray(p["states"])
+        t_grid = U.to_si_time(np.arange(len(states)) * p["horizon"] / (len(states) - 1))
+        t_end = min(p["t"] + t_grid[-1], res.plans[i + 1]["t"]) if i + 1 < len(res.plans) else p["t"] + t_grid[-1]
+        sel = (t_rec >= p["t"] - 1e-9) & (t_rec <= t_end + 1e-9)
+        tau = t_rec[sel] - p["t"]
+        pred = np.stack([np.interp(tau, t_grid, states[:, 0]), np.interp(tau, t_grid, states[:, 1])], 1)
+        want.append(np.hypot(*(pred - xy[sel]).T) * U.length)
+    assert g["gap_max_m"] == float(np.concatenate(want).max())
+    assert g["gap_mean_m"] == float(np.concatenate(want).mean())

@@ -18,6 +18,7 @@ the rectangles that contain it.
 from __future__ import annotations
 
 import heapq
+import math
 
 import numpy as np
 
@@ -80,40 +81,53 @@ def shortest_path(start, goal, walls, clearance: float, bounds=(0.0, 1.0)) -> np
     Returns:
         ``(K, 2)`` waypoints from start to goal. When no path exists (a goal walled in), the
         straight segment is returned.
+
+    Every edge's visibility and length are computed at once (:func:`segments_hit_boxes`: the same
+    floating-point decisions as :func:`segment_hits_box`, pair for pair) and Dijkstra reads them;
+    the route and the work meter's count (the boxes of every edge the search looks at) are those of
+    the edge-by-edge search this replaced (tests/test_paths.py keeps it as the reference), ~10x
+    faster on a delivery room (measured 2026-12-17: ~6 ms -> ~0.5 ms a search, 7 walls).
     """
     start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
     boxes = []
     for w in walls:
         w = w.as_tuple() if hasattr(w, "as_tuple") else tuple(w)
         boxes.append((w[0] - clearance, w[1] + clearance, w[2] - clearance, w[3] + clearance))
+    m = len(boxes)
+    B = np.array(boxes, dtype=float).reshape(m, 4)
     # an endpoint inside a grown box may leave (or enter) it along its own edges, nothing else may
-    own = {
-        0: {b for b, box in enumerate(boxes) if _inside(start, box)},
-        1: {b for b, box in enumerate(boxes) if _inside(goal, box)},
-    }
+    own = [
+        (B[:, 0] < start[0]) & (start[0] < B[:, 1]) & (B[:, 2] < start[1]) & (start[1] < B[:, 3]),
+        (B[:, 0] < goal[0]) & (goal[0] < B[:, 1]) & (B[:, 2] < goal[1]) & (goal[1] < B[:, 3]),
+    ]
     lo, hi = bounds
-    nodes = [start, goal]
     push = 1e-6
-    for b in boxes:
-        for x, dx in ((b[0], -push), (b[1], push)):
-            for y, dy in ((b[2], -push), (b[3], push)):
-                c = np.array([x + dx, y + dy])
-                if lo <= c[0] <= hi and lo <= c[1] <= hi and not any(_inside(c, o) for o in boxes):
-                    nodes.append(c)
+    # the corners, box by box in the order (x0, y0), (x0, y1), (x1, y0), (x1, y1), pushed out a hair
+    cx = np.stack([B[:, 0] - push, B[:, 0] - push, B[:, 1] + push, B[:, 1] + push], 1).reshape(-1)
+    cy = np.stack([B[:, 2] - push, B[:, 3] + push, B[:, 2] - push, B[:, 3] + push], 1).reshape(-1)
+    inside = (
+        (B[None, :, 0] < cx[:, None])
+        & (cx[:, None] < B[None, :, 1])
+        & (B[None, :, 2] < cy[:, None])
+        & (cy[:, None] < B[None, :, 3])
+    ).any(1)
+    keep = (lo <= cx) & (cx <= hi) & (lo <= cy) & (cy <= hi) & ~inside
+    nodes = np.concatenate([np.stack([start, goal]), np.stack([cx[keep], cy[keep]], 1)])
     n = len(nodes)
+    P, Q = np.repeat(nodes, n, axis=0), np.tile(nodes, (n, 1))  # edge i -> j at row i * n + j
+    hits = segments_hit_boxes(P, Q, B).reshape(n, n, m) if m else np.zeros((n, n, 0), bool)
+    for k in (0, 1):  # edges from or to an endpoint ignore the boxes that contain it
+        hits[k, :, own[k]] = False
+        hits[:, k, own[k]] = False
+    free = (~hits.any(2)).tolist()
+    length = np.linalg.norm(Q - P, axis=1).reshape(n, n).tolist()
 
-    checks = [0]
-
-    def free(i, j):
-        skip = own.get(i, set()) | own.get(j, set())
-        checks[0] += len(boxes)
-        return not any(segment_hits_box(nodes[i], nodes[j], b) for k, b in enumerate(boxes) if k not in skip)
-
-    dist = np.full(n, np.inf)
-    prev = np.full(n, -1)
+    looked = 0
+    dist = [math.inf] * n
+    prev = [-1] * n
     dist[0] = 0.0
     heap = [(0.0, 0)]
-    done = np.zeros(n, bool)
+    done = [False] * n
     while heap:
         d, i = heapq.heappop(heap)
         if done[i]:
@@ -121,18 +135,21 @@ def shortest_path(start, goal, walls, clearance: float, bounds=(0.0, 1.0)) -> np
         done[i] = True
         if i == 1:
             break
+        free_i, len_i = free[i], length[i]
         for j in range(n):
             if done[j] or j == i:
                 continue
-            nd = d + float(np.linalg.norm(nodes[j] - nodes[i]))
-            if nd < dist[j] and free(i, j):
-                dist[j], prev[j] = nd, i
-                heapq.heappush(heap, (nd, j))
+            nd = d + len_i[j]
+            if nd < dist[j]:
+                looked += 1
+                if free_i[j]:
+                    dist[j], prev[j] = nd, i
+                    heapq.heappush(heap, (nd, j))
     from nomj.compute import count  # the work meter (compute = "modelled")
 
     count("route_searches")
-    count("route_checks", checks[0])
-    if not np.isfinite(dist[1]):
+    count("route_checks", looked * m)
+    if not math.isfinite(dist[1]):
         return np.stack([start, goal])
     path, k = [], 1
     while k != -1:

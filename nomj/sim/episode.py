@@ -612,37 +612,42 @@ def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
     return np.array([[c[0] - h, c[0] + h, c[1] - h, c[1] + h] for c in centres]) * L
 
 
-def plan_gaps(records: list[dict], plans: list[dict], units) -> dict:
+def plan_gaps(records: list[dict], plans: list[dict], units, states: list | None = None) -> dict:
     """The plan-vs-physics gap: for each plan, the distance (m) between its predicted positions and
     the executed ones over the part of it that was followed (from its start to the next plan or
     its horizon, whichever comes first), at the control steps; max and mean over all plans. For
     an episode with a single plan (open loop), also the final deviation: the distance between the
     plan's final predicted position and where the robot was at the plan's horizon (or when the
     episode ended, if earlier). Plans and records share the sim clock; plans live in paper units,
-    converted with the scene's ``units``."""
+    converted with the scene's ``units``. ``states``: the plans' state arrays when the caller holds
+    them (the step loop: the same numbers as ``plans[i]["states"]``, without reading the lists back).
+    The records' clock is increasing: a plan's steps are one slice of them."""
     if not plans or not records:
         return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": None}
     length = units.length
     t_rec = np.array([r["t"] for r in records])
-    xy_rec = np.array([r["state"][:2] for r in records])
+    x_rec = np.array([r["state"][0] for r in records])
+    y_rec = np.array([r["state"][1] for r in records])
     gaps = []
     final = None
     for i, p in enumerate(plans):
-        states = np.asarray(p["states"], dtype=float)
-        t_grid = units.to_si_time(np.arange(len(states)) * p["horizon"] / max(len(states) - 1, 1))
+        xs = np.asarray(p["states"] if states is None else states[i], dtype=float)
+        t_grid = units.to_si_time(np.arange(len(xs)) * p["horizon"] / max(len(xs) - 1, 1))
         t0 = p["t"]
         t_end = t0 + t_grid[-1]
         if i + 1 < len(plans):
             t_end = min(t_end, plans[i + 1]["t"])
-        sel = (t_rec >= t0 - 1e-9) & (t_rec <= t_end + 1e-9)
-        if not sel.any():
+        # the records with t0 - 1e-9 <= t <= t_end + 1e-9
+        lo = int(np.searchsorted(t_rec, t0 - 1e-9, side="left"))
+        hi = int(np.searchsorted(t_rec, t_end + 1e-9, side="right"))
+        if hi <= lo:
             continue
-        tau = t_rec[sel] - t0
-        pred = np.stack([np.interp(tau, t_grid, states[:, 0]), np.interp(tau, t_grid, states[:, 1])], 1)
-        gaps.append(np.hypot(*(pred - xy_rec[sel]).T) * length)
+        tau = t_rec[lo:hi] - t0
+        dx = np.interp(tau, t_grid, xs[:, 0]) - x_rec[lo:hi]
+        dy = np.interp(tau, t_grid, xs[:, 1]) - y_rec[lo:hi]
+        gaps.append(np.hypot(dx, dy) * length)
         if len(plans) == 1:
-            k = int(np.flatnonzero(sel)[-1])
-            final = float(np.hypot(*(states[-1, :2] - xy_rec[k])) * length)
+            final = float(np.hypot(xs[-1, 0] - x_rec[hi - 1], xs[-1, 1] - y_rec[hi - 1]) * length)
     if not gaps:
         return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": final}
     g = np.concatenate(gaps)
@@ -713,6 +718,7 @@ def run_episode(
 def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info):
     sim = Simulation(scene, physics, disturbances, config, sensor, pedestrian_motion)
     plans: list[dict] = []
+    plan_states: list = []  # the plans' own state arrays, for plan_gaps
     replan_latencies: list[float] = []
     bar = None
     if progress:
@@ -767,6 +773,7 @@ def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, 
             replan_latencies.append(wall)
             if action.plan is not None:
                 plans.append({"t": obs.t, "step": sim.steps, **action.plan.to_dict()})
+                plan_states.append(np.array(action.plan.states, dtype=float))  # a copy: as recorded now
         sim.records[-1]["replanned"] = action.replanned
         clip = bool(getattr(action, "clip", False))
         late = 0
@@ -812,7 +819,7 @@ def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, 
             "delay_ms_p50": float(np.median(delays) * 1e3) if delays else None,
             "delay_ms_p99": float(np.percentile(delays, 99) * 1e3) if delays else None,
             "deadline_misses": misses if measured else None,
-            **plan_gaps(sim.records, plans, scene.units),
+            **plan_gaps(sim.records, plans, scene.units, plan_states),
         }
     )
     return EpisodeResult(metrics, sim.records, plans, replan_latencies)
