@@ -72,6 +72,13 @@ def _bench(tmp: Path, episodes: int, kill_episodes: int, seed: int) -> dict:
     out["cached_workers2_s"] = _sweep(tmp / "warm2", episodes, 2, cache, seed)
     out["cached_workers1_s"] = _sweep(tmp / "warm1", episodes, 1, cache, seed)
     out["parallel_efficiency"] = out["cached_workers1_s"] / (2 * out["cached_workers2_s"])
+    # the rate end to end (the command as a user runs it) and the workers' own: their episodes' wall
+    # time over the 2 workers; the difference is the command's start and end (interpreter, the
+    # workers' imports and first planner load: torch ~2 s, numba's kernels ~1.4 s, measured)
+    busy = sum(r["wall_time_s"] for r in _rows(tmp / "warm2")) / 2
+    out["cached_workers2_episodes_per_s"] = episodes / out["cached_workers2_s"]
+    out["cached_workers2_episode_rate_in_workers"] = episodes / busy
+    out["cached_workers2_start_and_end_s"] = out["cached_workers2_s"] - busy
     same = [comparable(r) for r in _rows(tmp / "warm2")] == [comparable(r) for r in _rows(tmp / "warm1")]
     out["rows_identical_workers1_vs_2"] = sorted(
         map(json.dumps, (comparable(r) for r in _rows(tmp / "warm2")))
@@ -98,7 +105,10 @@ def format_sweep(r: dict) -> str:
         [
             f"nomj bench sweep: NO-MPC, nominal physics, no video, seeds {r['seed']}..{r['seed'] + r['episodes'] - 1}",
             f"  {r['episodes']} episodes, --workers 2, empty T* cache: {r['cold_workers2_s']:.1f} s",
-            f"  {r['episodes']} episodes, --workers 2, cached T*:     {r['cached_workers2_s']:.1f} s",
+            f"  {r['episodes']} episodes, --workers 2, cached T*:     {r['cached_workers2_s']:.1f} s = "
+            f"{r['cached_workers2_episodes_per_s']:.1f} episodes/s end to end; in the workers "
+            f"{r['cached_workers2_episode_rate_in_workers']:.1f} episodes/s (the rows' wall time over 2 workers; "
+            f"{r['cached_workers2_start_and_end_s']:.1f} s of the command is its start and end)",
             f"  {r['episodes']} episodes, --workers 1, cached T*:     {r['cached_workers1_s']:.1f} s",
             f"  parallel efficiency t1 / (2 t2): {100 * r['parallel_efficiency']:.0f} %; rows identical for 1 and 2 "
             f"workers: {r['rows_identical_workers1_vs_2']}",

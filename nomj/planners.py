@@ -184,19 +184,23 @@ class OperatorPlanner:
             u, T = self._fast(*feats)
             arrays = {k: v[:1] for k, v in slots.items()}
             J, xs, T_all, u_all = self._score_numpy(arrays, u, T, others)
-        wall = time.perf_counter() - t0
-        plans = [
+        return self._numbered(u_all, xs, T_all, len(tasks), time.perf_counter() - t0), J.tolist()
+
+    def _numbered(self, u_all, xs, T_all, n: int, wall: float) -> list[Plan]:
+        """The batch's first ``n`` plans (the operator's, one per view), ``extra["candidate"]`` their
+        index among the views."""
+        horizons = T_all[:n].tolist() if T_all is not None else [float(self.problem.config.horizon)] * n
+        return [
             Plan(
                 controls=u_all[i],
                 states=xs[i],
-                horizon=float(T_all[i]) if T_all is not None else float(self.problem.config.horizon),
+                horizon=horizons[i],
                 source="operator",
                 wall_s=wall,
                 extra={"candidate": i},
             )
-            for i in range(len(tasks))
+            for i in range(n)
         ]
-        return plans, J.tolist()
 
     @staticmethod
     def _with_others(u, T, others: list[Plan]):
@@ -227,19 +231,7 @@ class OperatorPlanner:
         t0 = time.perf_counter()
         tasks = [task, *variants]
         _, xs, T_all, u_all = self._compiled_score(tasks, [], score=False)
-        wall = time.perf_counter() - t0
-        horizons = T_all.tolist() if T_all is not None else [float(self.problem.config.horizon)] * len(tasks)
-        return [
-            Plan(
-                controls=u_all[i],
-                states=xs[i],
-                horizon=horizons[i],
-                source="operator",
-                wall_s=wall,
-                extra={"candidate": i},
-            )
-            for i in range(len(tasks))
-        ]
+        return self._numbered(u_all, xs, T_all, len(tasks), time.perf_counter() - t0)
 
     def _score_numpy(self, arrays: dict, u, T, others: list[Plan]):
         """J and states under the one task of ``arrays`` of the operator's ``u`` (and ``T``) and of ``others``."""
