@@ -64,6 +64,21 @@ SAFETY_FIELDS = (
     "pedestrian_wall_steps",
 )
 ROW_VERSION = 2  # 2: the key holds the controller's identity
+#: the code that decides an episode besides its controller (whose identity the key holds already):
+#: the simulation, the problems and their tasks, units, the modelled compute, the episode's set-up
+#: and its limits and score, and the MJCF scenes. A change of any (syntax trees without docstrings,
+#: as a controller's source is hashed) changes every key: rows of another world are never resumed.
+WORLD_MODULES = (
+    "nomj.sim",
+    "nomj.problems",
+    "nomj.units",
+    "nomj.plan",
+    "nomj.compute",
+    "nomj.eval.episodes",
+    "nomj.eval.spec",
+    "nomj.eval.limits",
+    "nomj.scenes",
+)
 BACKENDS = ("pool", "ray")
 
 _IN_WORKER = False
@@ -73,14 +88,16 @@ _PLANNERS: dict = {}
 def spec_key(spec, suite: str | None = None) -> str:
     """A stable hash of everything that decides a row: the full episode spec, the controller's
     identity (its canonical name, parameters and declared version or source hash:
-    :func:`nomj.controllers.registry.Resolved.identity`), the row format's version, and the digest of
-    the suite the row was run for (:meth:`nomj.eval.suites.Suite.digest`), when it was."""
+    :func:`nomj.controllers.registry.Resolved.identity`), the world's code (:func:`world_digest`),
+    the row format's version, and the digest of the suite the row was run for
+    (:meth:`nomj.eval.suites.Suite.digest`), when it was."""
     from .spec import resolve_controller
 
     payload = json.dumps(
         {
             **({"suite": suite} if suite else {}),
             "row_version": ROW_VERSION,
+            "world": world_digest(),
             "spec": _decisive(spec),
             "controller": resolve_controller(spec.controller).identity(),
             "operators": operator_hashes(spec),
@@ -90,6 +107,30 @@ def spec_key(spec, suite: str | None = None) -> str:
         default=str,
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+@functools.cache
+def world_digest() -> str:
+    """The digest of :data:`WORLD_MODULES`' files (a package's every ``.py``; the scenes' ``.xml``
+    byte for byte), found, not imported (a sweep's main process never imports torch)."""
+    import importlib.util
+
+    from nomj.controllers.registry import _code_hash
+
+    parts = []
+    for name in WORLD_MODULES:
+        spec = importlib.util.find_spec(name)
+        origin = Path(spec.origin)
+        files = (
+            sorted(origin.parent.glob("*.py")) + sorted(origin.parent.glob("*.xml"))
+            if spec.submodule_search_locations
+            else [origin]
+        )
+        for f in files:
+            text = f.read_text()
+            h = _code_hash(text) if f.suffix == ".py" else hashlib.sha256(text.encode()).hexdigest()[:12]
+            parts.append(f"{name}/{f.name}:{h}")
+    return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:16]
 
 
 def _decisive(spec) -> dict:

@@ -304,3 +304,37 @@ def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, 
     assert after["no-mpc"] != versions["no-mpc"] and after["nlp-mpc"] != versions["nlp-mpc"]
     assert after["route-pursuit"] == versions["route-pursuit"]  # plans without nomj's planners
     assert {n: registry.resolve(n).version for n in versions} == versions
+
+
+def test_a_row_key_holds_the_worlds_code(tmp_path, monkeypatch):
+    """A change in the code that decides an episode besides the controller (here nomj/units.py)
+    changes every row's key; a docstring does not."""
+    import importlib.util
+    import shutil
+
+    from nomj.eval import sweep
+    from nomj.eval.episodes import EpisodeSpec
+
+    real = importlib.util.find_spec
+    spec = EpisodeSpec(controller="route-pursuit")
+    before = sweep.spec_key(spec)
+    edited = tmp_path / "units.py"
+    shutil.copy(real("nomj.units").origin, edited)
+
+    class Spec:
+        origin, submodule_search_locations = str(edited), None
+
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a, **k: Spec() if name == "nomj.units" else real(name, *a, **k)
+    )
+    keys = {}
+    try:
+        for label, text in (("doc", '"""another docstring"""\n'), ("code", "EDITED = 1\n")):
+            edited.write_text(text + real("nomj.units").loader.get_source("nomj.units").split('"""', 2)[2])
+            sweep.world_digest.cache_clear()
+            keys[label] = sweep.spec_key(spec)
+    finally:
+        monkeypatch.undo()
+        sweep.world_digest.cache_clear()
+    assert keys["doc"] == before and keys["code"] != before
+    assert sweep.spec_key(spec) == before
