@@ -42,9 +42,9 @@ from .spec import (  # noqa: F401
 
 
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
+    from nomj.config import shipped_checkpoint
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
-    from nomj.training import shipped_checkpoint
 
     fam = planner_family(spec)
     if kind == "operator":
@@ -109,8 +109,8 @@ def make_planners(spec: EpisodeSpec) -> Planners | None:
     planner = make_planner(spec, main)
     companions = companion_families(spec)
     if companions:
+        from nomj.config import shipped_checkpoint
         from nomj.planners import OperatorEnsemble, OperatorPlanner
-        from nomj.training import shipped_checkpoint
 
         planner = OperatorEnsemble(
             planner, [OperatorPlanner.from_checkpoint(shipped_checkpoint(f), family=f) for f in companions]
@@ -313,13 +313,14 @@ def executed_cost(problem, task, records, units, smooth_s: float = 0.5) -> float
     (the measured speed of a wheeled robot on contacts jitters by a few cm/s from step to step,
     which finite differences turn into accelerations of ~100 in paper units and a meaningless
     ``∫|u|²``); T is the elapsed time. Uses the problem's own integrand and terminal cost (one
-    definition), left-point quadrature on the control grid.
+    definition), left-point quadrature on the control grid, evaluated in numpy float64
+    (:class:`~nomj.problems.ops.NumpyOps`; until 2026-12-17 through torch, whose ``exp`` rounds the
+    last bit differently: the values agree to ~2e-16 relative, and an episode no longer imports torch
+    for it).
     """
     if len(records) < 3:
         return None
-    import torch
-
-    from nomj.problems.ops import TorchOps
+    from nomj.problems.ops import NumpyOps
     from nomj.sim.scene import task_geometry
 
     walls, bumps, _, target = task_geometry(task)
@@ -331,11 +332,10 @@ def executed_cost(problem, task, records, units, smooth_s: float = 0.5) -> float
     phi, v = _smooth(states[:, 2], window), _smooth(states[:, 3], window)
     u = np.stack([np.diff(phi) / dt, np.diff(v) / dt], 1)
     view = dataclasses.replace(task, x0=tuple(states[0]))
-    env = problem.tensors([view], dtype=torch.float64)
-    x = torch.as_tensor(states[None, :-1])
-    running = problem.integrand(torch.as_tensor(t[None, :-1]), x, torch.as_tensor(u[None]), env, TorchOps)
-    J = float((running[0] * torch.as_tensor(dt)).sum())
-    J += float(problem.terminal(torch.as_tensor(states[None, -1]), env, float(t[-1]), TorchOps)[0])
+    env = problem.arrays([view])
+    running = problem.integrand(t[None, :-1], states[None, :-1], u[None], env, NumpyOps)
+    J = float((running[0] * dt).sum())
+    J += float(problem.terminal(states[None, -1], env, float(t[-1]), NumpyOps)[0])
     return J
 
 

@@ -391,9 +391,10 @@ def _exit_with_parent(poll_s: float = 1.0) -> None:
 def _worker_main(conn, threads: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     _exit_with_parent()
-    import torch
-
-    torch.set_num_threads(threads)
+    # torch is not imported here: NO-MPC's planners read their checkpoints without it and plan through
+    # compiled twins (~2 s of each worker's start saved, measured 2026-12-17). A job that imports it
+    # finds its threads already set by the environment (child_threads), and they are set again below.
+    torch_set = False
     while True:
         try:
             msg = conn.recv()
@@ -409,6 +410,9 @@ def _worker_main(conn, threads: int) -> None:
             out = ("ok", _call(name, payload))
         except Exception as exc:  # noqa: BLE001
             out = ("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}")
+        if not torch_set and "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(threads)
+            torch_set = True
         conn.send(out)
 
 

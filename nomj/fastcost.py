@@ -216,6 +216,19 @@ def warm() -> None:
     )
 
 
+def numpy_net(operator):
+    """The float32 numpy twin of a DeepSets grid operator (:class:`nomj.fastpath.NumpyDeepSets`): the
+    twin itself, built from the torch module, or None for any other operator."""
+    from .fastpath import NumpyDeepSets
+
+    if isinstance(operator, NumpyDeepSets):
+        return operator
+    try:
+        return NumpyDeepSets(operator)
+    except ValueError:
+        return None
+
+
 # ---- the unicycle's plan, task to states, in one compiled call -------------------------------
 @numba.njit(cache=True)
 def _dense_rows(H, W, b, relu):
@@ -288,11 +301,9 @@ class CompiledUnicyclePlan:
     control bound, no time scaling."""
 
     def __init__(self, problem, operator):
-        from .fastpath import NumpyDeepSets
-
         if not self.supports(problem, operator):
             raise ValueError("operator: the compiled unicycle plan takes a unicycle DeepSets grid operator")
-        net = NumpyDeepSets(operator)
+        net = numpy_net(operator)
         self.enc_w, self.enc_b = tuple(w for w, _ in net.g2), tuple(b for _, b in net.g2)
         self.head_w, self.head_b = tuple(w for w, _ in net.g1), tuple(b for _, b in net.g1)
         self.out_scale, self.n_steps = float(net.out_scale), int(net.n_steps)
@@ -302,18 +313,21 @@ class CompiledUnicyclePlan:
 
     @staticmethod
     def supports(problem, operator) -> bool:
-        from .operators import DeepSetsOperator
+        """``operator``: the torch module or its numpy twin (:class:`nomj.fastpath.NumpyDeepSets`)."""
         from .problems.unicycle import UnicycleProblem
 
         cls = type(problem)
-        return (
+        if not (
             isinstance(problem, UnicycleProblem)
             and all(getattr(cls, m) is getattr(UnicycleProblem, m) for m in ("features", "arrays"))
-            and isinstance(operator, DeepSetsOperator)
-            and operator.time_mode == "grid"
-            and operator.use_encoder
-            and not (operator.free_time or operator.u_bound or operator.time_scaled)
-            and operator.nu == 2
+        ):
+            return False
+        net = numpy_net(operator)
+        return (
+            net is not None
+            and net.g2 is not None
+            and not (net.free_time or net.u_bound or net.time_scaled)
+            and net.nu == 2
         )
 
     def __call__(self, task) -> tuple[np.ndarray, np.ndarray]:
@@ -499,11 +513,9 @@ class CompiledDeliveryPlan:
     features, arrays and task check, and a DeepSets grid operator with an encoder and two controls."""
 
     def __init__(self, problem, operator):
-        from .fastpath import NumpyDeepSets
-
         if not self.supports(problem, operator):
             raise ValueError("operator: the compiled delivery plan takes a delivery DeepSets grid operator")
-        net = NumpyDeepSets(operator)
+        net = numpy_net(operator)
         self.problem = problem
         self.enc_w, self.enc_b = tuple(w for w, _ in net.g2), tuple(b for _, b in net.g2)
         self.head_w, self.head_b = tuple(w for w, _ in net.g1), tuple(b for _, b in net.g1)
@@ -526,19 +538,22 @@ class CompiledDeliveryPlan:
 
     @staticmethod
     def supports(problem, operator) -> bool:
-        from .operators import DeepSetsOperator
+        """``operator``: the torch module or its numpy twin (:class:`nomj.fastpath.NumpyDeepSets`)."""
         from .problems.delivery import DeliveryProblem
 
         cls = type(problem)
-        return (
+        if not (
             supports(problem)
             and all(getattr(cls, m) is getattr(DeliveryProblem, m) for m in ("features", "arrays", "check_task"))
-            and isinstance(operator, DeepSetsOperator)
-            and operator.time_mode == "grid"
-            and operator.use_encoder
-            and operator.nu == 2
-            and operator.g2[0].in_features == (14 if problem.config.moving_pedestrians else 12)
-            and operator.g1[0].in_features == 8 + operator.g2[0].out_features
+        ):
+            return False
+        net = numpy_net(operator)
+        return (
+            net is not None
+            and net.g2 is not None
+            and net.nu == 2
+            and net.g2[0][0].shape[0] == (14 if problem.config.moving_pedestrians else 12)
+            and net.g1[0][0].shape[0] == 8 + net.g2[0][0].shape[1]
         )
 
     def _wall_array(self, walls: tuple) -> np.ndarray:

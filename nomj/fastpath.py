@@ -16,10 +16,13 @@ here; :class:`nomj.planners.OperatorPlanner` takes :func:`fast_deepsets`: :class
 from __future__ import annotations
 
 import numpy as np
-import torch
+
+# torch is imported where a module is read (a planner built from a checkpoint's arrays never needs it)
 
 
-def _linears(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:
+def _linears(seq: torch.nn.Sequential) -> list[tuple[np.ndarray, np.ndarray]]:  # noqa: F821
+    import torch
+
     return [
         (
             m.weight.detach().double().numpy().T.astype(np.float32).copy(),
@@ -41,7 +44,20 @@ def _mlp(x: np.ndarray, layers, final_relu: bool) -> np.ndarray:
 
 
 class NumpyDeepSets:
-    """:class:`nomj.operators.DeepSetsOperator` (``time_mode="grid"``) evaluated in numpy float32."""
+    """:class:`nomj.operators.DeepSetsOperator` (``time_mode="grid"``) evaluated in numpy float32:
+    from the module, or from a checkpoint's arrays without torch (:meth:`from_state`)."""
+
+    #: ``DeepSetsOperator``'s defaults of the arguments read here (a checkpoint's spec may omit
+    #: them; tests/test_fastcost.py holds them to the class's signature)
+    DEFAULTS = {
+        "enc_layers": 2,
+        "time_mode": "query",
+        "out_scale": 1.0,
+        "free_time": False,
+        "t_min": 0.05,
+        "u_bound": 0.0,
+        "time_scaled": False,
+    }
 
     def __init__(self, operator):
         from .operators import DeepSetsOperator
@@ -54,6 +70,53 @@ class NumpyDeepSets:
         self.n_steps, self.nu, self.out_scale = op.n_steps, op.nu, float(op.out_scale)
         self.free_time, self.t_min = op.free_time, float(op.t_min)
         self.u_bound, self.time_scaled = float(op.u_bound), op.time_scaled
+
+    @classmethod
+    def from_state(cls, spec: dict, state: dict, where: str = "checkpoint") -> NumpyDeepSets | None:
+        """The network of an operator spec (``OperatorBase.spec()``) and its state dict of arrays
+        (:func:`nomj.checkpoint_arrays.read_checkpoint`): the same float32 weights as from the module,
+        bit for bit (tested). None for any operator but a DeepSets one in grid mode; a ``ValueError``
+        naming ``where`` when the weights do not fit the spec."""
+        kw = {**cls.DEFAULTS, **spec.get("kwargs", {})}
+        if spec.get("class") != "DeepSetsOperator" or kw["time_mode"] != "grid":
+            return None
+        net = cls.__new__(cls)
+
+        def layers(prefix):
+            idx = sorted(int(k.split(".")[1]) for k in state if k.startswith(prefix + ".") and k.endswith(".weight"))
+            return [
+                (
+                    np.asarray(state[f"{prefix}.{i}.weight"], np.float64).T.astype(np.float32).copy(),
+                    np.asarray(state[f"{prefix}.{i}.bias"], np.float64).astype(np.float32),
+                )
+                for i in idx
+            ]
+
+        use_encoder = kw["enc_layers"] > 0 and kw["token_dim"] > 0
+        net.g2 = layers("g2") if use_encoder else None
+        net.g1 = layers("g1")
+        net.n_steps, net.nu, net.out_scale = int(kw["n_steps"]), int(kw["nu"]), float(kw["out_scale"])
+        net.free_time, net.t_min = bool(kw["free_time"]), float(kw["t_min"])
+        net.u_bound, net.time_scaled = float(kw["u_bound"]), bool(kw["time_scaled"])
+        pooled = net.g2[-1][0].shape[1] if net.g2 else 0
+        want_out = net.nu * net.n_steps + (1 if net.free_time else 0)
+
+        def chained(ls):  # each layer takes what the one before gives, its bias as wide as its output
+            return all(a[0].shape[1] == b[0].shape[0] for a, b in zip(ls, ls[1:])) and all(
+                w.shape[1:] == b.shape for w, b in ls
+            )
+
+        fits = (
+            bool(net.g1)
+            and chained(net.g1)
+            and (not net.g2 or (len(net.g2) == kw["enc_layers"] and chained(net.g2)))
+            and (not net.g2 or net.g2[0][0].shape[0] == kw["token_dim"])
+            and net.g1[0][0].shape[0] == kw["global_dim"] + pooled
+            and net.g1[-1][0].shape[1] == want_out
+        )
+        if not fits:
+            raise ValueError(f"{where}: its weights do not fit its operator config ({spec.get('class')})")
+        return net
 
     def __call__(self, tokens: np.ndarray, mask: np.ndarray, glob: np.ndarray):
         """``(u (B, N, nu), T (B,) or None)`` from features (float32 arrays)."""
@@ -92,11 +155,13 @@ def _layer_norm(x: np.ndarray, ln) -> np.ndarray:
     return xc
 
 
-def _norm(m: torch.nn.LayerNorm):
+def _norm(m: torch.nn.LayerNorm):  # noqa: F821
     return (m.weight.detach().numpy().astype(np.float32), m.bias.detach().numpy().astype(np.float32), float(m.eps))
 
 
-def _lin(m: torch.nn.Linear):
+def _lin(m: torch.nn.Linear):  # noqa: F821
+    import torch
+
     return _linears(torch.nn.Sequential(m))[0]
 
 
@@ -242,6 +307,8 @@ class OnnxDeepSets:
         path = cache_dir() / "onnx" / f"deepsets-{self._key(operator)}.onnx"
         if path.exists():
             return path.read_bytes()
+        import torch
+
         from .operators import ControlsOnly
 
         module = operator if operator.free_time else ControlsOnly(operator)

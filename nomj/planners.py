@@ -6,17 +6,19 @@ Controllers receive a planner and never see networks or solvers directly.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
+from pathlib import Path
 
 import numpy as np
-import torch
 
 from .compute import count
 from .fastpath import numpy_features
-from .operators import ControlsOnly
 from .plan import Plan
 from .problems import Problem, Task
-from .solvers import NLPSolver
+
+# torch (and the torch-side modules: operators, solvers) is imported where a torch path runs: a
+# planner built from a checkpoint's arrays plans through its compiled twin without it
 
 
 def _obstacles(arrays) -> int:
@@ -60,9 +62,16 @@ class OperatorPlanner:
 
     name = "operator"
 
-    def __init__(self, problem: Problem, operator, compiled: bool = True):
-        self.problem, self.operator = problem, operator.eval()
-        self.compiled = compiled
+    def __init__(self, problem: Problem, operator, compiled: bool = True, load=None):
+        from .fastpath import NumpyDeepSets
+
+        self.problem, self.compiled = problem, compiled
+        if isinstance(operator, NumpyDeepSets):  # a checkpoint's arrays: the module only on demand
+            if load is None:
+                raise ValueError("operator: a numpy network needs load= (the torch module it was read from)")
+            self._operator, self._load, net = None, load, operator
+        else:
+            self._operator, self._load, net = operator.eval(), None, None
         self._traced: dict = {}
         self._fast = None
         self._fused_cost = self._fast_rollout = False
@@ -76,16 +85,18 @@ class OperatorPlanner:
                 unicycle_rollout,
                 warm,
             )
-            from .fastpath import NumpyDeepSets, NumpyMazeRoute, fast_deepsets
-            from .operators import DeepSetsOperator, MazeRouteOperator
+            from .fastpath import NumpyMazeRoute, fast_deepsets
             from .problems.dynamics import UNICYCLE
 
-            twin = CompiledUnicyclePlan.supports(problem, operator) or CompiledDeliveryPlan.supports(problem, operator)
-            if isinstance(operator, DeepSetsOperator) and operator.time_mode == "grid":
+            if net is None and type(operator).__name__ == "DeepSetsOperator" and operator.time_mode == "grid":
+                net = NumpyDeepSets(operator)
+            unicycle = net is not None and CompiledUnicyclePlan.supports(problem, net)
+            delivery = net is not None and CompiledDeliveryPlan.supports(problem, net)
+            if net is not None:
                 # with a compiled twin of the whole call the network's own fast path plans nothing: the
                 # numpy one then (no onnxruntime session to build in every sweep worker)
-                self._fast = NumpyDeepSets(operator) if twin else fast_deepsets(operator)
-            elif isinstance(operator, MazeRouteOperator):
+                self._fast = net if (unicycle or delivery) else fast_deepsets(self.operator)
+            elif type(operator).__name__ == "MazeRouteOperator":
                 self._fast = NumpyMazeRoute(operator)
 
             self._fused_cost = delivery_cost if supports(problem) else False
@@ -93,11 +104,19 @@ class OperatorPlanner:
             if self._fused_cost or self._fast_rollout:
                 warm()
             # a plan from a task in one compiled call (features, network, states; tested equal)
-            if CompiledUnicyclePlan.supports(problem, operator):
-                self._compiled_plan = CompiledUnicyclePlan(problem, operator)
+            if unicycle:
+                self._compiled_plan = CompiledUnicyclePlan(problem, net)
             # a replan's plans from its views and their J in one compiled call (tested equal)
-            if CompiledDeliveryPlan.supports(problem, operator):
-                self._compiled_views = CompiledDeliveryPlan(problem, operator)
+            if delivery:
+                self._compiled_views = CompiledDeliveryPlan(problem, net)
+
+    @property
+    def operator(self):
+        """The torch module (read from the checkpoint on first use when the planner was built from
+        its arrays: the compiled paths never ask for it)."""
+        if self._operator is None:
+            self._operator = self._load().eval()
+        return self._operator
 
     def forward(self, env: dict):
         """``(u, T)`` for an environment batch (traced when ``compiled``)."""
@@ -109,6 +128,8 @@ class OperatorPlanner:
         key = (tuple(tok.shape), tuple(mask.shape), tuple(glob.shape), tok.dtype)
         fn = self._traced.get(key)
         if fn is None:  # the trace is specialized to this shape on purpose (the key)
+            from .operators import ControlsOnly
+
             module = self.operator if self.problem.free_time else ControlsOnly(self.operator)
             fn = self._traced[key] = self._trace(module, (tok, mask, glob))
         out = fn(tok, mask, glob)
@@ -137,6 +158,8 @@ class OperatorPlanner:
             return plan, [costs[best], *costs[len(plans) :]]
         if self._fast is not None:
             return self._plan_and_score_numpy(task, others, t0)
+        import torch
+
         with torch.inference_mode():
             env = self.problem.tensors([task])
             keys = tuple(sorted(env))
@@ -150,7 +173,7 @@ class OperatorPlanner:
             key = ("score", keys) + tuple((tuple(a.shape), a.dtype) for a in args)
             fn = self._traced.get(key)
             if fn is None:
-                fn = self._traced[key] = self._trace(_PlanAndScore(self.problem, self.operator, keys), args)
+                fn = self._traced[key] = self._trace(_plan_and_score_class()(self.problem, self.operator, keys), args)
             u, T, xs, J = fn(*args)
             _count_forward(None, rows=1, tokens=_obstacles(env))
             _count_cost(1 + len(others), _obstacles(env))
@@ -268,6 +291,8 @@ class OperatorPlanner:
         """
         import warnings
 
+        import torch
+
         with torch.no_grad(), warnings.catch_warnings():  # tracing needs normal (not inference-mode) tensors
             warnings.simplefilter("ignore", torch.jit.TracerWarning)
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -307,6 +332,8 @@ class OperatorPlanner:
                 xs = self.problem.dynamics.rollout_numpy(arrays["x0"][0], u64, horizon / u64.shape[0])
             wall = time.perf_counter() - t0
             return Plan(controls=u64, states=xs, horizon=horizon, source="operator", wall_s=wall)
+        import torch
+
         with torch.inference_mode():
             env = self.problem.tensors([task])
             u, T = self.forward(env)
@@ -318,6 +345,28 @@ class OperatorPlanner:
 
     @classmethod
     def from_checkpoint(cls, path, family: str | None = None, compiled: bool = True) -> OperatorPlanner:
+        """The planner of a checkpoint. Where its whole call has a compiled twin (a DeepSets grid
+        operator of a unicycle or delivery family) the weights are read without torch
+        (:func:`nomj.checkpoint_arrays.read_checkpoint`; the same arrays, the same checks) and the
+        module is loaded only if a torch path asks for it: a sweep worker of NO-MPC never imports torch."""
+        if compiled:
+            from .checkpoint_arrays import read_checkpoint
+            from .fastcost import CompiledDeliveryPlan, CompiledUnicyclePlan
+            from .fastpath import NumpyDeepSets
+            from .problems import make_from_config
+
+            meta, state = read_checkpoint(path, family=family)
+            net = NumpyDeepSets.from_state(meta["operator"], state, where=f"checkpoint {Path(path).name}")
+            if net is not None:
+                problem = make_from_config(meta["family"], meta["problem_config"])
+                if CompiledUnicyclePlan.supports(problem, net) or CompiledDeliveryPlan.supports(problem, net):
+
+                    def load():
+                        from .training import load_checkpoint
+
+                        return load_checkpoint(path, family=family)[1]
+
+                    return cls(problem, net, compiled=True, load=load)
         from .training import load_checkpoint
 
         problem, operator, _, _ = load_checkpoint(path, family=family)
@@ -383,24 +432,31 @@ class OperatorEnsemble:
         return plans + extra, costs
 
 
-class _PlanAndScore(torch.nn.Module):
-    """featurize -> operator -> (plan, its states, J of it and of other plans) for one task."""
+@functools.cache
+def _plan_and_score_class():
+    """The traced plan-and-score module's class (defined once torch is wanted)."""
+    import torch
 
-    def __init__(self, problem: Problem, operator, keys):
-        super().__init__()
-        self.problem, self.operator, self.keys = problem, operator, keys
+    class _PlanAndScore(torch.nn.Module):
+        """featurize -> operator -> (plan, its states, J of it and of other plans) for one task."""
 
-    def forward(self, *args):
-        from .operators import featurize
+        def __init__(self, problem: Problem, operator, keys):
+            super().__init__()
+            self.problem, self.operator, self.keys = problem, operator, keys
 
-        env = dict(zip(self.keys, args[: len(self.keys)]))
-        u_o, T_o = args[len(self.keys) :]
-        u, T = self.operator(*featurize(self.problem, env))
-        u_all, T_all = torch.cat([u, u_o]), torch.cat([T, T_o])
-        n = u_all.shape[0]
-        env_all = {k: v.expand(n, *v.shape[1:]) for k, v in env.items()}
-        J, xs = self.problem.cost(env_all, u_all, T_all, return_states=True)
-        return u, T, xs[0], J
+        def forward(self, *args):
+            from .operators import featurize
+
+            env = dict(zip(self.keys, args[: len(self.keys)]))
+            u_o, T_o = args[len(self.keys) :]
+            u, T = self.operator(*featurize(self.problem, env))
+            u_all, T_all = torch.cat([u, u_o]), torch.cat([T, T_o])
+            n = u_all.shape[0]
+            env_all = {k: v.expand(n, *v.shape[1:]) for k, v in env.items()}
+            J, xs = self.problem.cost(env_all, u_all, T_all, return_states=True)
+            return u, T, xs[0], J
+
+    return _PlanAndScore
 
 
 class NLPPlanner:
@@ -408,6 +464,8 @@ class NLPPlanner:
 
     def __init__(self, problem: Problem, solver: str = "ipopt", **kwargs):
         self.problem = problem
+        from .solvers import NLPSolver
+
         self.solver = NLPSolver(problem, solver, **kwargs)
         self.name = solver
 

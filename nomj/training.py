@@ -20,12 +20,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint_arrays import FORMAT_VERSION, check_meta, file_hash, verify_file  # noqa: F401 (torch-free)
 from .config import CHECKPOINT_DIR, shipped_checkpoint  # noqa: F401 (torch-free, where a sweep looks them up)
 from .operators import OperatorBase, build_operator, default_operator
 from .problems import Problem, make_from_config
 from .train_config import TrainConfig  # noqa: F401 (torch-free, for the CLI's parser)
-
-FORMAT_VERSION = 1
 
 
 def validation_seed(seed: int) -> int:
@@ -161,35 +160,11 @@ def weights_hash(state_dict) -> str:
     return h.hexdigest()
 
 
-def file_hash(path) -> str:
-    import hashlib
-
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
-
-
 def verify_checkpoint(path, meta: dict, state_dict) -> None:
     """Refuse a checkpoint whose weights or file are not the ones written: the hash of its weights
-    inside it (``weights_sha256``) and, when its ``.json`` is beside it, the file's ``sha256``."""
-    path = Path(path)
-    stored = meta.get("weights_sha256")
-    if not stored:
-        raise ValueError(
-            f"checkpoint {str(path)!r}: carries no content hash (written by an older nomj); "
-            f"if you trust it, stamp it: nomj checkpoint --stamp {path}"
-        )
-    if weights_hash(state_dict) != stored:
-        raise ValueError(f"checkpoint {str(path)!r}: its weights do not match their hash: the file is corrupted")
-    side = path.with_suffix(path.suffix + ".json")
-    if side.is_file():
-        try:
-            expected = json.loads(side.read_text()).get("sha256")
-        except ValueError:
-            raise ValueError(f"checkpoint {str(path)!r}: its {side.name} is not JSON") from None
-        if expected and expected != file_hash(path):
-            raise ValueError(
-                f"checkpoint {str(path)!r}: the file does not match the sha256 in {side.name}: the file is corrupted "
-                "or was replaced"
-            )
+    inside it (``weights_sha256``) and, when its ``.json`` is beside it, the file's ``sha256``
+    (:func:`nomj.checkpoint_arrays.verify_file`, which the torch-free reader shares)."""
+    verify_file(path, meta, weights_hash(state_dict))
 
 
 def stamp_checkpoint(path) -> dict:
@@ -246,17 +221,7 @@ def load_checkpoint(path, family: str | None = None):
     if not isinstance(meta, dict) or "state_dict" not in payload:
         raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
     verify_checkpoint(path, meta, payload["state_dict"])
-    version = meta.get("format_version")
-    if version != FORMAT_VERSION:
-        raise ValueError(
-            f"checkpoint {path.name}: format version {version} is not the supported version {FORMAT_VERSION}"
-        )
-    if family is not None:
-        from .problems import resolve
-
-        expected = resolve(family)
-        if meta["family"] != expected:
-            raise ValueError(f"checkpoint {path.name}: trained for family {meta['family']!r}, not {expected!r}")
+    check_meta(path, meta, family)
     problem = make_from_config(meta["family"], meta["problem_config"])
     operator = build_operator(meta["operator"])
     try:
