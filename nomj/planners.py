@@ -88,6 +88,7 @@ class OperatorPlanner:
             from .fastpath import NumpyMazeRoute, fast_deepsets
             from .problems.dynamics import UNICYCLE
 
+            # the exact classes (not subclasses, whose forward may differ from what the twins compute)
             if net is None and type(operator).__name__ == "DeepSetsOperator" and operator.time_mode == "grid":
                 net = NumpyDeepSets(operator)
             unicycle = net is not None and CompiledUnicyclePlan.supports(problem, net)
