@@ -157,14 +157,15 @@ def weights_hash(state: dict) -> str:
     return h.hexdigest()
 
 
-def read_checkpoint(path, family: str | None = None) -> tuple[dict, dict]:
-    """``(meta, state_dict)`` of a nomj checkpoint, the weights as float32 numpy arrays, checked as
-    :func:`nomj.training.load_checkpoint` checks them (``ValueError`` naming the file and what is wrong)."""
+def read_payload(path, load) -> tuple[dict, dict]:
+    """``(payload, meta)`` of a checkpoint file read by ``load(path)`` (torch's loader or
+    :func:`read_checkpoint`'s), or a ``ValueError`` naming the file: missing, unreadable (truncated,
+    empty, text, foreign), or not a nomj checkpoint."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"checkpoint: no such file {str(path)!r}")
     try:
-        payload = _load(path)
+        payload = load(path)
         meta = json.loads(payload["meta_json"])
     except Exception as exc:  # noqa: BLE001 - truncated, empty, text or foreign files
         raise ValueError(
@@ -173,6 +174,13 @@ def read_checkpoint(path, family: str | None = None) -> tuple[dict, dict]:
         ) from exc
     if not isinstance(meta, dict) or "state_dict" not in payload:
         raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
+    return payload, meta
+
+
+def read_checkpoint(path, family: str | None = None) -> tuple[dict, dict]:
+    """``(meta, state_dict)`` of a nomj checkpoint, the weights as float32 numpy arrays, checked as
+    :func:`nomj.training.load_checkpoint` checks them (``ValueError`` naming the file and what is wrong)."""
+    payload, meta = read_payload(path, _load)
     state = dict(payload["state_dict"])
     verify_file(path, meta, weights_hash(state))
     check_meta(path, meta, family)

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint_arrays import FORMAT_VERSION, check_meta, file_hash, verify_file  # noqa: F401 (torch-free)
+from .checkpoint_arrays import FORMAT_VERSION, check_meta, file_hash, read_payload, verify_file  # noqa: F401 (torch-free)
 from .config import CHECKPOINT_DIR, shipped_checkpoint  # noqa: F401 (torch-free, where a sweep looks them up)
 from .operators import OperatorBase, build_operator, default_operator
 from .problems import Problem, make_from_config
@@ -208,18 +208,7 @@ def load_checkpoint(path, family: str | None = None):
         ValueError: wrong family or format version, naming both.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ValueError(f"checkpoint: no such file {str(path)!r}")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        meta = json.loads(payload["meta_json"])
-    except Exception as exc:  # noqa: BLE001 - truncated, empty, text or foreign files
-        raise ValueError(
-            f"checkpoint {str(path)!r}: not a readable nomj checkpoint (truncated, empty or another "
-            f"format: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''})"
-        ) from exc
-    if not isinstance(meta, dict) or "state_dict" not in payload:
-        raise ValueError(f"checkpoint {str(path)!r}: not a nomj checkpoint (no meta/state_dict)")
+    payload, meta = read_payload(path, lambda p: torch.load(p, map_location="cpu", weights_only=True))
     verify_checkpoint(path, meta, payload["state_dict"])
     check_meta(path, meta, family)
     problem = make_from_config(meta["family"], meta["problem_config"])
