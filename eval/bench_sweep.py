@@ -72,17 +72,17 @@ def _bench(tmp: Path, episodes: int, kill_episodes: int, seed: int) -> dict:
     out["cached_workers2_s"] = _sweep(tmp / "warm2", episodes, 2, cache, seed)
     out["cached_workers1_s"] = _sweep(tmp / "warm1", episodes, 1, cache, seed)
     out["parallel_efficiency"] = out["cached_workers1_s"] / (2 * out["cached_workers2_s"])
+    rows2, rows1 = _rows(tmp / "warm2"), _rows(tmp / "warm1")
     # the rate end to end (the command as a user runs it) and the workers' own: their episodes' wall
     # time over the 2 workers; the difference is the command's start and end (interpreter, the
-    # workers' imports and first planner load: torch ~2 s, numba's kernels ~1.4 s, measured)
-    busy = sum(r["wall_time_s"] for r in _rows(tmp / "warm2")) / 2
+    # workers' imports and first planner load: numba's cached kernels ~1 s, the checkpoints; measured)
+    busy = sum(r["wall_time_s"] for r in rows2) / 2
     out["cached_workers2_episodes_per_s"] = episodes / out["cached_workers2_s"]
     out["cached_workers2_episode_rate_in_workers"] = episodes / busy
     out["cached_workers2_start_and_end_s"] = out["cached_workers2_s"] - busy
-    same = [comparable(r) for r in _rows(tmp / "warm2")] == [comparable(r) for r in _rows(tmp / "warm1")]
-    out["rows_identical_workers1_vs_2"] = sorted(
-        map(json.dumps, (comparable(r) for r in _rows(tmp / "warm2")))
-    ) == sorted(map(json.dumps, (comparable(r) for r in _rows(tmp / "warm1"))))
+    comp2, comp1 = [comparable(r) for r in rows2], [comparable(r) for r in rows1]
+    same = comp2 == comp1
+    out["rows_identical_workers1_vs_2"] = sorted(map(json.dumps, comp2)) == sorted(map(json.dumps, comp1))
     out["rows_in_same_order"] = same
     # kill and resume (the first kill_episodes seeds, whose T* are cached)
     ref = tmp / "uninterrupted"
