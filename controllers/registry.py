@@ -8,8 +8,11 @@ A controller reference (``EpisodeSpec.controller``) is one of
 * ``module:attr`` — a class or factory in an importable module (the working directory is on the
   path, as for ``python -m``) or ``path/to/file.py:attr``.
 
-Either may carry keyword parameters, ``name(key=value, ...)`` (Python literals; a bare word is a
-string), passed to the class or factory: ``examples.pursuit:PursuitController(speed=0.6)``.
+Either may carry keyword parameters, ``name(key=value, ...)``, passed to the class or factory:
+``examples.pursuit:PursuitController(speed=0.6, mode='fast')``. Values are Python literals read
+strictly: numbers (finite), quoted strings, ``True``/``False``/``None``, and lists, tuples and dicts
+of those; a key given twice, a bare word (``true``, ``nan``) or a number that is not finite
+(``1e999``) is refused, naming the parameter.
 
 A controller's **identity** — its canonical name, parameters and version — is part of every
 sweep row's key (:func:`identity`): the ``version`` it declares (a class attribute or an attribute
@@ -28,6 +31,7 @@ import hashlib
 import importlib
 import importlib.util
 import inspect
+import math
 import os
 import sys
 from collections.abc import Callable
@@ -152,10 +156,13 @@ class Resolved:
 
     def build(self):
         """A new controller object of a user's reference (builtins are built by ``nomj.eval.episodes``)."""
+        from nomj.sim.guard import user_interrupts
+
         try:
-            obj = self.factory(**dict(self.params))
-        except TypeError as exc:
-            raise ControllerError(f"controller: {self.canonical} could not be built: {exc}") from exc
+            with user_interrupts():
+                obj = self.factory(**dict(self.params))
+        except BaseException as exc:  # noqa: BLE001 - a controller's code: anything it raises is its fault
+            raise ControllerError(f"controller: {self.canonical} could not be built ({_raised(exc)})") from None
         missing = [m for m in ("reset", "act") if not callable(getattr(obj, m, None))]
         if missing:
             raise ControllerError(
@@ -163,6 +170,18 @@ class Resolved:
                 "a controller has reset(info) and act(observation) -> Action (nomj.api)"
             )
         return obj
+
+
+def _raised(exc: BaseException) -> str:
+    """What a controller's code raised, for a message; a real Ctrl-C of the user is re-raised
+    (:mod:`nomj.sim.guard`), one the controller raised itself is its error."""
+    from nomj.sim.guard import user_interrupted
+
+    if isinstance(exc, KeyboardInterrupt) and user_interrupted():
+        raise exc
+    if isinstance(exc, SystemExit):
+        return f"SystemExit, exit code {exc.code!r}"
+    return f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
 
 
 def parse(ref: str) -> tuple[str, tuple]:
@@ -185,17 +204,42 @@ def parse(ref: str) -> tuple[str, tuple]:
     for kw in call.keywords:
         if kw.arg is None:
             raise ControllerError(f"controller: parameters must be key=value pairs, got {args!r}")
-        if isinstance(kw.value, ast.Name):  # a bare word: a string
-            params[kw.arg] = kw.value.id
-            continue
-        try:
-            params[kw.arg] = ast.literal_eval(kw.value)
-        except ValueError:
+        if kw.arg in params:
+            raise ControllerError(f"controller: parameter {kw.arg} of {name!r} is given twice")
+        text = ast.get_source_segment(f"_{args}", kw.value) or ast.unparse(kw.value)
+        if isinstance(kw.value, ast.Name):
             raise ControllerError(
-                f"controller: parameter {kw.arg} of {name!r} must be a literal (number, string, bool, list), "
-                f"got {ast.unparse(kw.value)!r}"
-            ) from None
+                f"controller: parameter {kw.arg} of {name!r} is the bare word {text}; quote a string "
+                f"({kw.arg}='{text}'); booleans are True and False"
+            )
+        try:
+            value = ast.literal_eval(kw.value)
+        except (ValueError, TypeError, SyntaxError, MemoryError, RecursionError):
+            value = _NOT_LITERAL
+        why = _not_plain(value)
+        if why:
+            raise ControllerError(
+                f"controller: parameter {kw.arg} of {name!r} must be a literal (a finite number, a quoted string, "
+                f"True/False/None, or a list, tuple or dict of those), got {text!r}{why}"
+            )
+        params[kw.arg] = value
     return name, tuple(sorted(params.items()))
+
+
+_NOT_LITERAL = object()
+
+
+def _not_plain(v, depth: int = 0) -> str:
+    """Why ``v`` is not a parameter value (module docstring), or ``""``."""
+    if v is None or isinstance(v, (bool, int, str)):
+        return ""
+    if isinstance(v, float):
+        return "" if math.isfinite(v) else " (not a finite number)"
+    if isinstance(v, (list, tuple)) and depth < 8:
+        return next((w for w in (_not_plain(x, depth + 1) for x in v) if w), "")
+    if isinstance(v, dict) and depth < 8:
+        return next((w for w in (_not_plain(x, depth + 1) for x in (*v, *v.values())) if w), "")
+    return " (not a literal)" if v is _NOT_LITERAL else f" (a {type(v).__name__})"
 
 
 def split(refs: str) -> list[str]:
@@ -228,6 +272,13 @@ def _import_attr(name: str):
     module_name, _, attr = name.partition(":")
     if not module_name or not attr:
         raise ControllerError(f"controller: {name!r} is not module:attr")
+    from nomj.sim.guard import user_interrupts
+
+    with user_interrupts():
+        return _import_attr_guarded(name, module_name, attr)
+
+
+def _import_attr_guarded(name: str, module_name: str, attr: str):
     try:
         # relative to the directory the user ran nomj in (a Ray worker runs elsewhere: NOMJ_WORKDIR)
         base = os.environ.get("NOMJ_WORKDIR") or os.getcwd()
@@ -252,10 +303,8 @@ def _import_attr(name: str):
             module = importlib.import_module(module_name)
     except ControllerError:
         raise
-    except Exception as exc:  # noqa: BLE001 - any import failure is the reference's
-        raise ControllerError(
-            f"controller: cannot import {module_name!r} for {name!r} ({type(exc).__name__}: {exc})"
-        ) from None
+    except BaseException as exc:  # noqa: BLE001 - any import failure is the reference's, SystemExit too
+        raise ControllerError(f"controller: cannot import {module_name!r} for {name!r} ({_raised(exc)})") from None
     obj = module
     for part in attr.split("."):
         if not hasattr(obj, part):
@@ -337,9 +386,9 @@ def resolve(ref: str) -> Resolved:
             )
         try:
             factory = eps[name].load()
-        except Exception as exc:  # noqa: BLE001
+        except BaseException as exc:  # noqa: BLE001
             raise ControllerError(
-                f"controller: the entry point {name!r} ({eps[name].value}) failed to load ({type(exc).__name__}: {exc})"
+                f"controller: the entry point {name!r} ({eps[name].value}) failed to load ({_raised(exc)})"
             ) from None
     version = getattr(factory, "version", None)
     if version is not None and not isinstance(version, (str, int)):

@@ -348,6 +348,16 @@ class EpisodeRun:
     spec: object = None
 
 
+#: (metric, attribute) of the counters nomj's own controllers keep
+COUNTERS = (
+    ("fallbacks", "fallbacks"),
+    ("safety_calls", "safety_calls"),
+    ("kept_previous", "kept"),
+    ("cold_restarts", "recoveries"),
+    ("brakes", "brakes"),
+)
+
+
 def run(
     spec: EpisodeSpec,
     out_root="runs",
@@ -387,6 +397,7 @@ def run(
         compute=spec.compute,
         compute_scale=spec.compute_scale,
         compute_model=compute_model(spec),
+        call_limit=spec.call_limit,
     )
     sensor = make_sensor(spec)
     result = run_episode(
@@ -399,6 +410,7 @@ def run(
         pedestrian_motion=pedestrian_motion(task, units, spec.crowd, spec.seed, scene.pedestrian_radii),
         progress=progress,
         disturbances=spec.disturbances,
+        name=spec.controller,
     )
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
@@ -406,16 +418,15 @@ def run(
     metrics["sensing"] = "none" if is_maze(spec) else spec.sensing
     metrics["reference_time_s"] = t_ref
     metrics["max_time_s"] = max_time
-    metrics["fallbacks"] = getattr(controller, "fallbacks", 0)
-    metrics["safety_calls"] = getattr(controller, "safety_calls", 0)
-    metrics["kept_previous"] = getattr(controller, "kept", 0)
-    metrics["cold_restarts"] = getattr(controller, "recoveries", 0)
-    metrics["brakes"] = getattr(controller, "brakes", 0)
+    # nomj's own controllers' counters; a user's controller is not asked (its attributes are its code)
+    own = resolve_controller(spec.controller).builtin is not None
+    for key, attr in COUNTERS:
+        metrics[key] = getattr(controller, attr, 0) if own else 0
     metrics["layout"] = layout_measures(problem, task)
     plan_problem = make(planner_family(spec))
     if is_maze(spec):  # a single-integrator cost does not apply to the wheeled robot's states
         metrics["executed_cost"] = None
-        metrics["plan_wall_crossings"] = getattr(controller, "crossings", 0)
+        metrics["plan_wall_crossings"] = getattr(controller, "crossings", 0) if own else 0
     else:
         metrics["executed_cost"] = executed_cost(plan_problem, task, result.records, units)
     run_dir = None
@@ -427,7 +438,7 @@ def run(
                 **dataclasses.asdict(spec),
                 "sensing_radius_m": spec.sensing_radius * units.length,
                 # -1 resolved: the controller's memory, "inf" for ever (JSON has no infinity)
-                "pedestrian_memory_s": _json_seconds(getattr(controller, "memory_s", 0.0)),
+                "pedestrian_memory_s": _json_seconds(getattr(controller, "memory_s", 0.0) if own else 0.0),
             },
             "episode_config": dataclasses.asdict(config),
             "units": dataclasses.asdict(units),

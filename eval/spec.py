@@ -142,6 +142,11 @@ class EpisodeSpec:
     goal_tolerance: float = documented(
         0.03, "δ: success within this distance of the target position, paper units (0.3 m)"
     )
+    call_limit: float = documented(
+        30.0,
+        "the most wall-clock seconds one controller call (reset or act) may take; a call past it is stopped "
+        "and the episode ends as a fault (600x the control period: NLP-MPC's slowest crowd replans take seconds)",
+    )
     video: bool = documented(True, "render video.mp4")
     fps: int = documented(20, "video frame rate")
     speed: float = documented(4.0, "video: simulated seconds per video second")
@@ -198,6 +203,7 @@ class EpisodeSpec:
         "control_dt": (0.005, 1.0),
         "compute_scale": (0.01, 1000.0),
         "goal_tolerance": (1e-6, 0.5),
+        "call_limit": (0.01, 3600.0),
         "fps": (1, 120),
         "speed": (0.05, 100.0),
         "width": (16, 4096),

@@ -63,6 +63,7 @@ T* is cached in ``$NOMJ_CACHE``), so one controller gives the same episode here 
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import numbers
@@ -214,13 +215,14 @@ class DeliveryEnv(gym.Env):
         self._obs = self.sim.reset()
         self._done = False
         info = self._info()
-        info["task_info"] = task_info(spec, self.task, self.units, self.max_time)
+        # the agent's own copy: the env scores from its task and the simulation, never from what it handed out
+        info["task_info"] = copy.deepcopy(task_info(spec, self.task, self.units, self.max_time))
         return self._observe(), info
 
     def _observe(self):
         obs = self._obs
-        if obs is not None:
-            self._state = np.asarray(obs.state, dtype=float)
+        if obs is not None:  # a copy: the agent may write into the observation it is handed
+            self._state = np.array(obs.state, dtype=float)
         if self.action_type == "wheels":
             return self._observe_dict(obs)
         if obs is not None:

@@ -10,8 +10,15 @@ the clearance to every wall and pedestrian, and every new plan. The episode ends
 geom touches a wall or a pedestrian), ``left_arena`` (the robot's footprint left the unit square,
 the paper's domain, i.e. its centre is more than ``ROBOT_RADIUS`` outside: possible only in the
 families without a room; the paper's unicycle: it left the floor, :attr:`Scene.arena`), ``nan`` (non-finite state),
-``fault`` (the controller raised; the message is kept), or ``timeout``. Nothing already recorded
-is lost on a fault.
+``fault`` (the controller raised, ran over its call limit or answered something that is not a
+valid :class:`Action`; the message is kept), or ``timeout``. Nothing already recorded is lost on a fault.
+
+The controller is code nomj does not trust (:mod:`nomj.sim.guard`): each of its calls runs under
+guard, and what it is handed is its own — every :class:`Observation` and the :class:`TaskInfo` are
+copies, so that success, termination, distances and every metric are computed from the
+simulation's own state, whatever the controller writes into what it was given. What it answers is
+read once into the harness's own data (the wheel command, the plan, the ``info`` extras that do not
+name a field of the record).
 
 The metrics also say whether the robot met a pedestrian: ``interaction`` (a pedestrian became
 visible to the sensor; None without a sensor), when (``first_detection_t``), how far away
@@ -21,11 +28,11 @@ visible to the sensor; None without a sensor), when (``first_detection_t``), how
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import gc
 import math
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,9 +40,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from nomj.plan import Plan
 from nomj.problems.tasks import Bump, task_from_dict
 
 from .crowd import wall_overlaps
+from .guard import ControllerFault, Guard, InvalidAction, user_interrupts
 from .interface import Action, Observation, TaskInfo, known_task, robot_limits  # noqa: F401 (the loop's types)
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
@@ -92,6 +101,9 @@ class EpisodeConfig:
     #: end the episode on a collision or on leaving the arena (False: simulate on, e.g. to measure tracking)
     stop_on_collision: bool = True
     seed: int = 0
+    #: the most wall-clock seconds one controller call (reset or act) may take; past it the episode
+    #: ends as a fault (:mod:`nomj.sim.guard`)
+    call_limit: float = 30.0
 
     def __post_init__(self):
         if self.compute not in COMPUTE_MODES:
@@ -100,6 +112,10 @@ class EpisodeConfig:
             raise ValueError(f"compute_scale: must be a finite number > 0, got {self.compute_scale!r}")
         if self.compute == "modelled" and self.compute_model is None:
             raise ValueError("compute_model: compute = 'modelled' needs a calibrated model (nomj.compute.model_for)")
+        if isinstance(self.call_limit, bool) or not (
+            isinstance(self.call_limit, (int, float)) and math.isfinite(self.call_limit) and self.call_limit > 0
+        ):
+            raise ValueError(f"call_limit: must be a finite number of seconds > 0, got {self.call_limit!r}")
         if not (self.control_dt > 0 and self.max_time > 0 and self.goal_tolerance > 0):
             raise ValueError(
                 "control_dt/max_time/goal_tolerance: must be > 0, got "
@@ -175,6 +191,105 @@ def min_clearance(
     return best, name, wall
 
 
+def _handout(obs: Observation) -> Observation:
+    """The controller's copy of an observation: arrays and the detections' values copied, so that
+    nothing it writes reaches the simulation, its records or a later observation (the walls and
+    pedestrians are frozen values; the static ones are the controller's own copies, made at reset)."""
+    det = obs.detections
+    return Observation(
+        obs.t,
+        obs.state.copy(),
+        obs.state_si.copy(),
+        obs.target.copy(),
+        obs.walls,
+        obs.bumps,
+        {k: copy.deepcopy(v) for k, v in det.items()} if det else {},
+    )
+
+
+#: the fields of a step record that the harness writes (and ``type``, the line's kind in
+#: ``episode.jsonl``): a controller's ``Action.info`` extras never set them
+RECORD_FIELDS = frozenset(
+    {
+        "type", "t", "qpos", "state", "dist_goal", "contacts", "min_clearance", "pedestrians",
+        "pedestrians_in_walls", "detections", "dropped", "stuck", "observed_t", "act_s", "work", "replanned",
+        "compute_s", "busy", "cmd", "applied", "clipped", "late_substeps", "push", "on_patch",
+    }
+)  # fmt: skip
+
+
+def _plain(v, depth: int = 0):
+    """``v`` as plain JSON data (a copy), or raise TypeError: what a record may hold of a
+    controller's extras (no objects whose code would run when the run is written)."""
+    if v is None or type(v) in (bool, int, str):
+        return v
+    if type(v) is float or isinstance(v, np.floating):
+        return float(v)
+    if isinstance(v, (np.integer, np.bool_)):
+        return v.item()
+    if isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
+        return v.tolist()
+    if depth < 8 and type(v) in (list, tuple):
+        return [_plain(x, depth + 1) for x in v]
+    if depth < 8 and type(v) is dict and all(type(k) is str for k in v):
+        return {k: _plain(x, depth + 1) for k, x in v.items()}
+    raise TypeError(f"a {type(v).__name__} (the extras are plain JSON: numbers, strings, booleans, lists, dicts)")
+
+
+def _accept(action):
+    """The harness's own reading of a controller's answer: ``(wheel command, plan dict, plan states,
+    replanned, info, clip)``, every value copied out of the controller's objects; TypeError or
+    :class:`~nomj.sim.guard.InvalidAction` naming the field for anything that is not a valid :class:`Action`."""
+    if not isinstance(action, Action):
+        raise InvalidAction(f"a {type(action).__name__}, not an Action")
+    raw = action.wheel_speeds
+    try:
+        wheels = np.array(raw, dtype=float)
+    except (TypeError, ValueError):
+        wheels = repr(raw)  # step() reports the malformed command
+    replanned, clip, plan, info = action.replanned, action.clip, action.plan, action.info
+    for name, v in (("replanned", replanned), ("clip", clip)):
+        if not isinstance(v, (bool, np.bool_)):
+            raise InvalidAction(f"Action.{name}: must be True or False, got a {type(v).__name__}")
+    if not isinstance(info, dict):
+        raise InvalidAction(f"Action.info: must be a dict, got a {type(info).__name__}")
+    extras = {}
+    for k, v in info.items():
+        if type(k) is not str:
+            raise InvalidAction(f"Action.info: keys must be strings, got {k!r}")
+        try:
+            extras[k] = _plain(v)
+        except TypeError as exc:
+            raise InvalidAction(f"Action.info[{k!r}]: {exc}") from None
+    plan_dict = states = None
+    if plan is not None:
+        if not isinstance(plan, Plan):
+            raise InvalidAction(f"Action.plan: must be a nomj.plan.Plan or None, got a {type(plan).__name__}")
+        plan_dict = plan.to_dict()
+        try:
+            states = np.array(plan_dict["states"], dtype=float)
+        except (TypeError, ValueError):
+            raise InvalidAction("Action.plan.states: must be an array of numbers") from None
+        h = plan_dict["horizon"]
+        if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 2 or not np.isfinite(states).all():
+            raise InvalidAction(
+                f"Action.plan.states: must be rows of finite (x, y, ...) states, got shape {states.shape}"
+                + ("" if np.isfinite(states).all() else " with non-finite values")
+            )
+        if isinstance(h, bool) or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and h > 0):
+            raise InvalidAction(f"Action.plan.horizon: must be a finite number > 0, got {h!r}")
+        try:
+            controls = np.array(plan_dict["controls"], dtype=float).tolist()
+        except (TypeError, ValueError):
+            raise InvalidAction("Action.plan.controls: must be an array of numbers") from None
+        rest = {k: v for k, v in plan_dict.items() if k not in ("states", "controls")}
+        try:
+            plan_dict = {**_plain(rest), "controls": controls, "states": states.tolist()}
+        except TypeError as exc:
+            raise InvalidAction(f"Action.plan: {exc}") from None
+    return wheels, plan_dict, states, bool(replanned), extras, bool(clip)
+
+
 class Simulation:
     """The one step loop: MuJoCo physics, the scenario's mismatch, sensing, terminations, records.
 
@@ -222,6 +337,8 @@ class Simulation:
         rngs = [np.random.default_rng([config.seed, k]) for k in range(4)]
         self._rng_state, self._rng_cmd, self._rng_det, self._rng_push = rngs
         self.walls, self.bumps, _, self.target = task_geometry(scene.task)
+        # what the controller is handed of the map: its own copies (the harness reads its originals)
+        self._walls_out, self._bumps_out = copy.deepcopy((self.walls, self.bumps))
         self.substeps = max(1, int(round(config.control_dt / self.model.opt.timestep)))
         self.control_dt = self.substeps * self.model.opt.timestep
         self._ctrl_range = tuple(float(v) for v in self.model.actuator_ctrlrange[scene.wheel_actuators[0]])
@@ -335,7 +452,7 @@ class Simulation:
             visible = tuple(dataclasses.replace(b, center=(float(p[0]), float(p[1]))) for b, p in zip(self.bumps, pos))
             detections = {}
         else:
-            visible, detections = self.bumps, {}
+            visible, detections = self._bumps_out, {}
         record["detections"] = detections
         state_obs = np.array(state_paper) if measured is s_si else units.state_to_paper(measured)
         obs = Observation(
@@ -343,7 +460,7 @@ class Simulation:
             state=state_obs,
             state_si=measured,
             target=self.target,
-            walls=self.walls,
+            walls=self._walls_out,
             bumps=tuple(visible),
             # what the sensor measured, not which true pedestrian it was (that is for the record)
             detections={k: v for k, v in detections.items() if k in SENSOR_OUTPUT},
@@ -355,7 +472,7 @@ class Simulation:
             old = self._observations[0]  # k steps ago (the first observation until k steps have passed)
             obs = dataclasses.replace(old, t=t)
             record["observed_t"] = old.t
-        return obs
+        return _handout(obs)
 
     #: a pedestrian's personal space (m, disc to disc): time spent closer is counted (``personal_space_s``)
     PERSONAL_SPACE_M = 0.5
@@ -437,7 +554,13 @@ class Simulation:
         c0, c1 = cmd.tolist() if cmd is not None and cmd.shape == (2,) else (math.nan, math.nan)
         cmd_list = self.last_command = [c0, c1]
         if cmd is None or cmd.shape != (2,) or not (math.isfinite(c0) and math.isfinite(c1)):
-            shown = cmd.tolist() if cmd is not None else repr(wheel_speeds)
+            shown = (
+                cmd.tolist()
+                if cmd is not None
+                else wheel_speeds
+                if isinstance(wheel_speeds, str)
+                else repr(wheel_speeds)
+            )
             kind = "malformed" if cmd is None or cmd.shape != (2,) else "non-finite"
             self.end_with_fault(
                 f"step {self.steps} (t = {self.data.time:.2f} s): the controller returned a {kind} "
@@ -465,8 +588,8 @@ class Simulation:
             ctrl[w0], ctrl[w1] = applied
         record["cmd"] = cmd_list
         record["applied"] = list(applied)
-        if info:
-            record.update({k: v for k, v in info.items() if _jsonable(v)})
+        if info:  # the controller's extras (plain JSON, read by _accept), never over the harness's fields
+            record.update({k: v for k, v in info.items() if k not in RECORD_FIELDS})
         if self._push_p:
             if self._push_steps == 0 and self._rng_push.random() < self._push_p:
                 ang = self._rng_push.uniform(0, 2 * math.pi)
@@ -688,6 +811,7 @@ def run_episode(
     progress: bool = False,
     disturbances: Disturbances = CLEAN,
     task_info=None,
+    name: str | None = None,
 ) -> EpisodeResult:
     """Simulate one episode: a :class:`Simulation` driven by a controller.
 
@@ -703,7 +827,8 @@ def run_episode(
         disturbances: the loop's mismatch (delays, noise, dropout, pushes, patches).
         task_info: what the controller is told at reset (:func:`nomj.eval.episodes.task_info`);
             default: a :class:`nomj.api.TaskInfo` of the scene's task, its pedestrians only
-            without a sensor.
+            without a sensor. The controller gets a copy.
+        name: the controller as fault messages name it (default: its class name).
 
     Returns:
         The :class:`EpisodeResult`: metrics (with the plan-vs-physics gap), per-step records and
@@ -711,15 +836,19 @@ def run_episode(
     """
     with young_gc():
         return _run_episode(
-            scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info
+            scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info, name
         )
 
 
-def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info):
+def _run_episode(
+    scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info, name
+):
     sim = Simulation(scene, physics, disturbances, config, sensor, pedestrian_motion)
     plans: list[dict] = []
     plan_states: list = []  # the plans' own state arrays, for plan_gaps
     replan_latencies: list[float] = []
+    step_s: list[float] = []
+    delays: list[float] = []  # measured / modelled: seconds each command took to take effect
     bar = None
     if progress:
         from tqdm import tqdm
@@ -740,64 +869,19 @@ def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, 
             goal_tolerance=config.goal_tolerance,
             seed=config.seed,
         )
-    try:
-        controller.reset(task_info)
-    except Exception as exc:  # noqa: BLE001 - a controller fault is a recorded outcome
-        sim.end_with_fault(f"{type(exc).__name__}: {exc}")
-        obs = None
-    step_s: list[float] = []
-    from nomj.compute import take
-
-    measured = config.compute != "free"  # the world goes on while the controller computes
-    delays: list[float] = []  # measured / modelled: seconds each command took to take effect
-    misses = 0  # measured / modelled: act calls whose compute outlasted a control period
-    last_cmd = [0.0, 0.0]  # what the wheels do while the controller is busy (at rest: brake)
-    while obs is not None:
-        take()  # the work meter counts this call's work only
-        t_act = time.perf_counter()
-        try:
-            action = controller.act(obs)
-        except Exception as exc:  # noqa: BLE001
-            sim.end_with_fault(f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
-            break
-        wall = time.perf_counter() - t_act
-        work = take()
-        step_s.append(wall)
-        sim.records[-1]["act_s"] = wall
-        if work:
-            sim.records[-1]["work"] = work
-        if not isinstance(action, Action):
-            sim.end_with_fault(f"step {sim.steps}: the controller returned {type(action).__name__}, not an Action")
-            break
-        if action.replanned:
-            replan_latencies.append(wall)
-            if action.plan is not None:
-                plans.append({"t": obs.t, "step": sim.steps, **action.plan.to_dict()})
-                plan_states.append(np.array(action.plan.states, dtype=float))  # a copy: as recorded now
-        sim.records[-1]["replanned"] = action.replanned
-        clip = bool(getattr(action, "clip", False))
-        late = 0
-        if measured:  # the world went on while the controller computed
-            cost = wall if config.compute == "measured" else config.compute_model.cost(work, action.replanned)
-            busy = cost * config.compute_scale
-            delays.append(busy)
-            sim.records[-1]["compute_s"] = busy
-            misses += busy > sim.control_dt
-            while busy >= sim.control_dt and obs is not None:  # whole periods on the previous command
-                sim.records[-1]["busy"] = True
-                obs = sim.step(last_cmd, clip=True)
-                busy -= sim.control_dt
-            if obs is None:
-                break
-            late = int(math.ceil(busy / sim.model.opt.timestep - 1e-9))
-        obs = sim.step(action.wheel_speeds, action.info, clip=clip, late_substeps=late)
-        if sim.termination != "fault":
-            lo, hi = sim._ctrl_range  # np.clip of two numbers costs more than the clamps
-            c0, c1 = sim.last_command  # the command step() parsed, before any command noise
-            last_cmd = [min(max(c0, lo), hi), min(max(c1, lo), hi)]
-        if bar is not None and sim.steps % 25 == 0:
-            bar.n = round(min(sim.data.time, config.max_time), 2)
-            bar.refresh()
+    guard = Guard(name or type(controller).__name__, config.call_limit)
+    misses = 0
+    with user_interrupts(), guard:
+        try:  # the controller's own copy of what it is told
+            guard.call("reset", controller.reset, copy.deepcopy(task_info))
+        except ControllerFault as fault:
+            sim.end_with_fault(_fault_text(fault))
+            obs = None
+        if obs is not None:
+            misses = _drive(
+                sim, controller, guard, config, obs, plans, plan_states, replan_latencies, step_s, delays, bar
+            )
+    measured = config.compute != "free"
     wall = time.perf_counter() - wall_t0
     if bar is not None:
         bar.close()
@@ -825,8 +909,65 @@ def _run_episode(scene, controller, physics, config, sensor, pedestrian_motion, 
     return EpisodeResult(metrics, sim.records, plans, replan_latencies)
 
 
-def _jsonable(v) -> bool:
-    return isinstance(v, (int, float, str, bool, list, type(None)))
+def _fault_text(fault: ControllerFault) -> str:
+    return f"{fault}\n{fault.detail}" if fault.detail else str(fault)
+
+
+def _drive(sim, controller, guard, config, obs, plans, plan_states, replan_latencies, step_s, delays, bar) -> int:
+    """The control loop of :func:`run_episode`: each period the controller's ``act`` (guarded), its
+    answer read into the harness's own data, the world stepped (under ``measured``/``modelled``
+    compute, on the previous command while the controller computed). Returns the deadline misses."""
+    from nomj.compute import take
+
+    measured = config.compute != "free"  # the world goes on while the controller computes
+    misses = 0  # measured / modelled: act calls whose compute outlasted a control period
+    last_cmd = [0.0, 0.0]  # what the wheels do while the controller is busy (at rest: brake)
+    act = controller.act
+    while obs is not None:
+        take()  # the work meter counts this call's work only
+        t_act = time.perf_counter()
+        try:
+            action = guard.call(("act", sim.steps, obs.t), act, obs)
+            wall = time.perf_counter() - t_act
+            work = take()
+            wheels, plan, states, replanned, info, clip = guard.call(("act", sim.steps, obs.t), _accept, action)
+        except ControllerFault as fault:
+            sim.end_with_fault(_fault_text(fault))
+            break
+        step_s.append(wall)
+        record = sim.records[-1]
+        record["act_s"] = wall
+        if work:
+            record["work"] = work
+        if replanned:
+            replan_latencies.append(wall)
+            if plan is not None:
+                plans.append({"t": obs.t, "step": sim.steps, **plan})
+                plan_states.append(states)
+        record["replanned"] = replanned
+        late = 0
+        if measured:  # the world went on while the controller computed
+            cost = wall if config.compute == "measured" else config.compute_model.cost(work, replanned)
+            busy = cost * config.compute_scale
+            delays.append(busy)
+            record["compute_s"] = busy
+            misses += busy > sim.control_dt
+            while busy >= sim.control_dt and obs is not None:  # whole periods on the previous command
+                sim.records[-1]["busy"] = True
+                obs = sim.step(last_cmd, clip=True)
+                busy -= sim.control_dt
+            if obs is None:
+                break
+            late = int(math.ceil(busy / sim.model.opt.timestep - 1e-9))
+        obs = sim.step(wheels, info, clip=clip, late_substeps=late)
+        if sim.termination != "fault":
+            lo, hi = sim._ctrl_range  # np.clip of two numbers costs more than the clamps
+            c0, c1 = sim.last_command  # the command step() parsed, before any command noise
+            last_cmd = [min(max(c0, lo), hi), min(max(c1, lo), hi)]
+        if bar is not None and sim.steps % 25 == 0:
+            bar.n = round(min(sim.data.time, config.max_time), 2)
+            bar.refresh()
+    return misses
 
 
 def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
