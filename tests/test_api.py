@@ -20,7 +20,7 @@ EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") +
 
 def test_references_parse_with_their_parameters():
     assert parse("no-mpc") == ("no-mpc", ())
-    assert parse("m.sub:Ctl(speed=0.6, mode=fast, gains=[1, 2])") == (
+    assert parse("m.sub:Ctl(speed=0.6, mode='fast', gains=[1, 2])") == (
         "m.sub:Ctl",
         (("gains", [1, 2]), ("mode", "fast"), ("speed", 0.6)),
     )

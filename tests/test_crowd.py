@@ -11,7 +11,7 @@ import pytest
 
 from nomj.eval.spec import EpisodeSpec, sample_task
 from nomj.eval.suites import SUITES, get
-from nomj.sim.crowd import CrowdParams, JuPedSimCrowd, pedestrian_motion, wall_overlaps
+from nomj.sim.crowd import CROWD_DT, CrowdParams, JuPedSimCrowd, pedestrian_motion, wall_overlaps
 from nomj.sim.scene import ROBOT_RADIUS
 from nomj.units import DEFAULT_UNITS as U
 
@@ -190,3 +190,33 @@ def test_the_gym_env_and_the_stress_sweeps_take_the_crowd():
     env.close()
     assert len(moved) == 6 and np.median(moved) > 1.0  # ~1.3 m/s for 2 s, less where they meet
     assert "crowd_attention" in {a.target.split(".")[-1] for a in AXES.values()}
+
+
+def _jupedsim_takes_time_gap(time_gap: float) -> bool:
+    import jupedsim as jps
+
+    sim = jps.Simulation(
+        model=jps.CollisionFreeSpeedModelV2(), geometry=[(0, 0), (10, 0), (10, 10), (0, 10)], dt=CROWD_DT
+    )
+    exit_ = sim.add_exit_stage([(9, 9), (10, 9), (10, 10), (9, 10)])
+    journey = sim.add_journey(jps.JourneyDescription([exit_]))
+    agent = jps.CollisionFreeSpeedModelV2AgentParameters(
+        position=(5, 5), journey_id=journey, stage_id=exit_, desired_speed=1.0, radius=0.2, time_gap=time_gap
+    )
+    try:
+        sim.add_agent(agent)
+    except Exception:  # noqa: BLE001 - JuPedSim's own refusal, whatever its type
+        return False
+    return True
+
+
+def test_the_crowd_time_gap_range_is_the_one_jupedsim_accepts():
+    """A spec that passes nomj's check never fails inside JuPedSim (and nomj refuses no value it takes)."""
+    lo, hi = CrowdParams.RANGES["crowd_time_gap"]
+    for v in (lo, hi):
+        assert _jupedsim_takes_time_gap(v)
+        CrowdParams(crowd_model="jupedsim", crowd_time_gap=v)
+    for v in (lo - 0.01, hi + 0.01):
+        assert not _jupedsim_takes_time_gap(v)
+        with pytest.raises(ValueError, match="^crowd_time_gap: must lie in"):
+            CrowdParams(crowd_model="jupedsim", crowd_time_gap=v)

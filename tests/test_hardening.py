@@ -291,3 +291,15 @@ def test_building_the_cli_does_not_import_mujoco():
     code = "import sys, nomj.cli; nomj.cli.build_parser(); print('mujoco' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     assert out.stdout.strip() == "False", out.stderr
+
+
+def test_a_physics_fault_keeps_the_episodes_clock(tmp_path):
+    """A push MuJoCo cannot integrate resets its clock; the result keeps the time the fault happened."""
+    assert main(["episode", "--no-video", "--quiet", "--push-force", "1e9", "--runs", str(tmp_path)]) == 0
+    run_dir = next(tmp_path.iterdir())
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    steps = [json.loads(s) for s in (run_dir / "episode.jsonl").read_text().splitlines()]
+    assert metrics["termination"] == "fault" and "physics unstable" in metrics["fault"]
+    times = [s["t"] for s in steps if s["type"] == "step"]
+    assert times == sorted(times) and times[-1] > 1.0
+    assert metrics["sim_time_s"] == pytest.approx(times[-1], abs=1e-6)

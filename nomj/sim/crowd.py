@@ -45,6 +45,9 @@ WALL_GAP = 0.02
 CROWD_DT = 0.01
 #: a pedestrian has reached its goal within this distance (m), and then draws the next one
 GOAL_REACHED_M = 0.4
+#: the time gaps JuPedSim's CollisionFreeSpeedModelV2 accepts, s (its own bounds: a value outside is
+#: refused when the agent is added; nomj's range is the same, so no spec passes here and fails there)
+JUPEDSIM_TIME_GAP = (0.1, 10.0)
 #: pedestrians start at least this far (m, disc to disc) from the robot, and this far from its target
 START_CLEAR_M, TARGET_CLEAR_M = 1.0, 0.5
 
@@ -73,7 +76,7 @@ class CrowdParams:
         "crowd_max": (0, 12),
         "crowd_speed": (0.05, 3.0),
         "crowd_speed_spread": (0.0, 0.5),
-        "crowd_time_gap": (0.05, 5.0),
+        "crowd_time_gap": JUPEDSIM_TIME_GAP,
         "crowd_attention": (0.0, 1.0),
     }
 

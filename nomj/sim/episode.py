@@ -271,11 +271,8 @@ def _accept(action):
         except (TypeError, ValueError):
             raise InvalidAction("Action.plan.states: must be an array of numbers") from None
         h = plan_dict["horizon"]
-        if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 2 or not np.isfinite(states).all():
-            raise InvalidAction(
-                f"Action.plan.states: must be rows of finite (x, y, ...) states, got shape {states.shape}"
-                + ("" if np.isfinite(states).all() else " with non-finite values")
-            )
+        if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 2:  # non-finite values are recorded (as null)
+            raise InvalidAction(f"Action.plan.states: must be rows of (x, y, ...) states, got shape {states.shape}")
         if isinstance(h, bool) or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and h > 0):
             raise InvalidAction(f"Action.plan.horizon: must be a finite number > 0, got {h!r}")
         try:
@@ -371,6 +368,7 @@ class Simulation:
         self.seen: dict[int, tuple[float, float]] = {}  # pedestrian -> (time, distance) of its first detection
         self.pushes = 0
         self.steps = 0
+        self.fault_time: float | None = None  # the episode's time when the physics failed
         return self.observe()
 
     # -- one control step -------------------------------------------------------------------
@@ -633,6 +631,7 @@ class Simulation:
         health = self._physics_health(t_before, warned)
         if health is not None:
             self.end_with_fault(health)
+            self.fault_time = t_before  # the clock MuJoCo reset is not the episode's
             return None
         return self.observe()
 
@@ -666,7 +665,7 @@ class Simulation:
     def metrics(self) -> dict[str, Any]:
         final = self.records[-1] if self.records else None
         termination = self.termination or "timeout"
-        t = float(self.data.time)
+        t = float(self.data.time if self.fault_time is None else self.fault_time)
         return {
             "termination": termination,
             "success": termination == "goal",
