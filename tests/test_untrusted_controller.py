@@ -138,6 +138,18 @@ CONTROLLERS = textwrap.dedent(
             return Action(np.zeros(2), plan="a plan", replanned=True)
 
 
+    class NegativeWork:
+        """Claims negative work (a modelled compute cost below nothing)."""
+        def reset(self, info):
+            pass
+
+        def act(self, obs):
+            from nomj.compute import count
+
+            count("arcs", -1e6)
+            return Action(np.zeros(2))
+
+
     class Overwrites:
         """Sets record fields of the harness through Action.info."""
         def reset(self, info):
@@ -229,6 +241,11 @@ def test_a_controllers_info_extras_never_overwrite_the_harness_record(ctl):
     records = [json.loads(s) for s in (m["_dir"] / "episode.jsonl").read_text().splitlines()]
     assert all(r["type"] == "step" for r in records) and records[0]["note"] == "x"
     assert records[0]["state"][0] < 0.5 and records[0]["dist_goal"] > 0.3  # the harness's own
+
+
+def test_negative_work_on_the_meter_is_a_fault(ctl):
+    m = _episode(ctl, "ctl.py:NegativeWork", "--max-time", "1")
+    assert m["termination"] == "fault" and "counted work that is not a count >= 0: {'arcs': -1000000.0}" in m["fault"]
 
 
 def test_an_action_whose_plan_is_not_a_plan_is_a_fault_naming_the_field(ctl):

@@ -929,6 +929,12 @@ def _drive(sim, controller, guard, config, obs, plans, plan_states, replan_laten
             action = guard.call(("act", sim.steps, obs.t), act, obs)
             wall = time.perf_counter() - t_act
             work = take()
+            if work and not all(isinstance(v, (int, float)) and 0 <= v < math.inf for v in work.values()):
+                # nomj's parts count up; only a controller's own count() can make a count negative or infinite
+                bad = {k: v for k, v in work.items() if not (isinstance(v, (int, float)) and 0 <= v < math.inf)}
+                raise ControllerFault(
+                    f"controller {guard.name}: act at step {sim.steps} counted work that is not a count >= 0: {bad}"
+                )
             wheels, plan, states, replanned, info, clip = guard.call(("act", sim.steps, obs.t), _accept, action)
         except ControllerFault as fault:
             sim.end_with_fault(_fault_text(fault))
