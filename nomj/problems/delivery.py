@@ -243,6 +243,13 @@ class DeliveryConfig:
             ),
             unit_interval=("path_fraction_low", "path_fraction_high", "free_low", "free_high"),
         )
+        from .floorplan import largest_margin
+
+        if not c.layout_margin < largest_margin():
+            raise ValueError(
+                f"layout_margin: must be < {largest_margin():g}, the clearance a generated layout keeps its start "
+                f"and target from every wall (a wider growth swallows them), got {c.layout_margin!r}"
+            )
         if not c.path_fraction_low <= c.path_fraction_high:
             raise ValueError(
                 f"path_fraction_low: must be <= path_fraction_high = {c.path_fraction_high}, got {c.path_fraction_low}"
@@ -416,14 +423,24 @@ class DeliveryProblem(Problem):
         target. A task family (``max_bumps = 0``) has no pedestrians of its own: a crowd model
         (``EpisodeSpec.crowd``) brings them. A planner family draws 'free' starts on the layout's floor
         (``start_region``) and pedestrians as the room's sampler does, clear of the layout's walls."""
-        from .floorplan import ROBOT_RADIUS_PAPER, generate
+        from .floorplan import ROBOT_RADIUS_PAPER, generate, swallowed
 
         c = self.config
-        fp = _pool_layout(int(rng.integers(*c.layout_seeds))) if c.layout_seeds else generate(rng)
+        task_family = c.max_bumps == 0 and c.start_region == "box" and c.start_speed_high == 0
+        for _attempt in range(100):
+            fp = _pool_layout(int(rng.integers(*c.layout_seeds))) if c.layout_seeds else generate(rng)
+            # a task family's walls are the episode's: its start and target must lie outside them (a
+            # planner family's grown walls are a planning berth the robot may stand in)
+            if not (task_family and c.layout_margin and swallowed(fp, c.layout_margin)):
+                break
+        else:
+            raise RuntimeError(
+                f"delivery sampler: walls grown by layout_margin = {c.layout_margin} hold the layout's start or target"
+            )
         layout = tuple(w.grown(c.layout_margin) for w in fp.walls) if c.layout_margin else fp.walls
         walls = self.walls + layout
         target = (*fp.target, fp.target_heading, 0.0)
-        if c.max_bumps == 0 and c.start_region == "box" and c.start_speed_high == 0:  # a task family: its draws
+        if task_family:  # its draws
             return DeliveryTask((*fp.start, fp.start_heading, 0.0), target, walls, ())
         region = c.start_region
         if region == "mixed":

@@ -86,6 +86,26 @@ class FloorPlanConfig:
             raise ValueError(f"min_room: must hold a doorway, >= door_high + 2 wall_thickness; got {self.min_room!r}")
 
 
+def largest_margin(config: FloorPlanConfig | None = None) -> float:
+    """The wall growth (``layout_margin``) a generated layout can honour, exclusive: its doorways and
+    furniture passages stay open while twice the growth is narrower than them, and its start and
+    target, ``clearance`` from every wall, stay outside walls grown by less (but for a box's corner,
+    :func:`swallowed`). Walls grown this much or more would swallow them or shut the doors."""
+    c = config or FloorPlanConfig()
+    return min(c.clearance, c.door_low / 2, c.passage / 2)
+
+
+def swallowed(plan: FloorPlan, margin: float) -> str | None:
+    """``'start'`` or ``'target'`` where the layout's walls grown by ``margin`` (boxes, as
+    :meth:`Wall.grown` grows them: a corner reaches ``margin`` x sqrt 2) hold it, else None."""
+    for name, p in (("start", plan.start), ("target", plan.target)):
+        for w in plan.walls:
+            g = w.grown(margin)
+            if g.x_left <= p[0] <= g.x_right and g.y_bottom <= p[1] <= g.y_top:
+                return name
+    return None
+
+
 @dataclass(frozen=True)
 class FloorPlan:
     walls: tuple[Wall, ...]  # the interior walls and furniture (the boundary walls are the family's)
