@@ -38,8 +38,17 @@ def calibrate(
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
     if not max_time > 0:
         raise ValueError(f"max_time: must be > 0, got {max_time}")
+    if not list(controllers):
+        raise ValueError("controllers: empty list; name at least one")
+    if not list(suites):
+        raise ValueError("suites: empty list; name at least one (nomj suite list)")
     suite_objs = [get(s) for s in suites]
     resolved = [resolve_controller(c) for c in controllers]
+    for r in resolved:  # a user's controller is built once now, as a sweep does: its errors before any episode
+        if r.builtin is None:
+            r.build()
+    path = Path(out) if out else SHIPPED_CALIBRATION
+    path.parent.mkdir(parents=True, exist_ok=True)  # the episodes' work is not lost to a bad folder
     jobs = [(r, s, seed) for r in resolved for s in suite_objs for seed in s.seed_list(split, episodes)]
     bar = None
     if progress:
@@ -81,32 +90,38 @@ def calibrate(
         "max_time_s": max_time,
         "controllers": entries,
     }
-    path = Path(out) if out else SHIPPED_CALIBRATION
-    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     data["path"] = str(path)
     return data
 
 
 def show(path: str | Path | None = None) -> str:
-    """A calibration as a table: per controller its coefficients and its fit error."""
+    """A calibration as a table: per controller its coefficients (every term the model charges) and
+    its fit error. The fit's figures are the file's record; one it lacks shows as ``?``."""
     from nomj.compute import SHIPPED_CALIBRATION, load
 
     data = load(path)
-    m = data["machine"]
+
+    def fmt(v, spec: str) -> str:
+        return format(v, spec) if isinstance(v, (int, float)) and not isinstance(v, bool) else "?"
+
+    m = data.get("machine") if isinstance(data.get("machine"), dict) else {}
+    suites = data.get("suites") if isinstance(data.get("suites"), list) else []
     lines = [
-        f"{path or SHIPPED_CALIBRATION}: {data['created']}, {m.get('cpu')} ({m.get('cores')} cores), "
+        f"{path or SHIPPED_CALIBRATION}: {data.get('created', '?')}, {m.get('cpu')} ({m.get('cores')} cores), "
         f"python {m.get('python')}, torch {m.get('torch')}, casadi {m.get('casadi')}",
-        f"suites {', '.join(data['suites'])} ({data['split']} seeds), episodes of at most {data['max_time_s']} s",
+        f"suites {', '.join(map(str, suites)) or '?'} ({data.get('split', '?')} seeds), episodes of at most "
+        f"{data.get('max_time_s', '?')} s",
         "",
         "| controller | calls | measured p50 ms | modelled p50 ms | median abs error ms | total error | model |",
         "|---|---:|---:|---:|---:|---:|---|",
     ]
     for name, e in data["controllers"].items():
         terms = [f"{e['intercept_s'] * 1e3:.3g} ms", f"+ {e['replan_s'] * 1e3:.3g} ms/replan"]
-        terms += [f"+ {v * 1e6:.3g} µs/{k}" for k, v in e["per_unit_s"].items() if v > 0]
+        terms += [f"+ {v * 1e6:.3g} µs/{k}" for k, v in e["per_unit_s"].items()]
         lines.append(
-            f"| {name} | {e['calls']} | {e['measured_ms_p50']:.3f} | {e['modelled_ms_p50']:.3f} | "
-            f"{e['median_abs_error_ms']:.3f} | {e['total_error']:+.1%} | {' '.join(terms)} |"
+            f"| {name} | {e.get('calls', '?')} | {fmt(e.get('measured_ms_p50'), '.3f')} | "
+            f"{fmt(e.get('modelled_ms_p50'), '.3f')} | {fmt(e.get('median_abs_error_ms'), '.3f')} | "
+            f"{fmt(e.get('total_error'), '+.1%')} | {' '.join(terms)} |"
         )
     return "\n".join(lines)

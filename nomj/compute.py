@@ -37,6 +37,7 @@ import copy
 import functools
 import hashlib
 import json
+import math
 import platform
 from collections import Counter
 from dataclasses import dataclass
@@ -160,21 +161,51 @@ def fit(calls: list[dict]) -> dict:
 
 
 def load(path: str | Path | None = None) -> dict:
-    """A calibration file (the shipped one by default), checked."""
+    """A calibration file (the shipped one by default), checked: :func:`check`."""
     p = Path(path) if path else SHIPPED_CALIBRATION
     if not p.is_file():
         raise ValueError(
             f"compute_calibration: no such file {str(p)!r}; write one with `nomj compute calibrate --out {p}`"
         )
-    data = copy.deepcopy(_load_cached(str(p.resolve()), p.stat().st_mtime_ns))
-    if data.get("format") != FORMAT:
-        raise ValueError(f"compute_calibration: {str(p)!r} is not a nomj compute calibration ({FORMAT})")
-    return data
+    return copy.deepcopy(_load_cached(str(p.resolve()), p.stat().st_mtime_ns, str(p)))
 
 
 @functools.lru_cache(maxsize=8)
-def _load_cached(path: str, mtime_ns: int) -> dict:
-    return json.loads(Path(path).read_text())
+def _load_cached(path: str, mtime_ns: int, shown: str) -> dict:
+    try:
+        data = json.loads(Path(path).read_text())
+    except ValueError as exc:  # empty, binary or truncated: the parser's message names no file
+        raise ValueError(f"compute_calibration: {shown}: not a JSON calibration ({exc})") from None
+    check(data, f"compute_calibration: {shown}")
+    return data
+
+
+def _cost(v, where: str) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ValueError(f"{where} must be a finite number >= 0 (seconds), got {v!r}")
+
+
+def check(data, where: str) -> None:
+    """Refuse a calibration whose models could price a call at less than nothing or not at all: every
+    controller's ``intercept_s``, ``replan_s`` and each ``per_unit_s`` a finite number >= 0 (a
+    negative cost would hand a controller simulated time back), naming the file and the field."""
+    if not isinstance(data, dict) or data.get("format") != FORMAT:
+        raise ValueError(f"{where}: not a nomj compute calibration (a JSON object of format {FORMAT!r})")
+    models = data.get("controllers")
+    if not isinstance(models, dict):
+        raise ValueError(f"{where}: controllers must be an object of controller -> model, got {type(models).__name__}")
+    for name, e in models.items():
+        if not isinstance(e, dict):
+            raise ValueError(f"{where}: controllers.{name} must be an object (a model), got {type(e).__name__}")
+        for k in ("intercept_s", "replan_s"):
+            _cost(e.get(k), f"{where}: controllers.{name}.{k}")
+        per_unit = e.get("per_unit_s")
+        if not isinstance(per_unit, dict):
+            raise ValueError(
+                f"{where}: controllers.{name}.per_unit_s must be an object of work kind -> s, got {per_unit!r}"
+            )
+        for kind, v in per_unit.items():
+            _cost(v, f"{where}: controllers.{name}.per_unit_s.{kind}")
 
 
 def digest(path: str | Path | None = None) -> str:

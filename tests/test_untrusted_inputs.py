@@ -4,6 +4,7 @@ or field (exit 2) before any work, or handled by one rule, never a traceback or 
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -55,6 +56,65 @@ def _error(capsys) -> str:
     err = capsys.readouterr().err
     assert "Traceback" not in err
     return err
+
+
+# ---- 4: calibration files ------------------------------------------------------------------------
+def _calibration(tmp_path, change) -> Path:
+    from nomj import compute
+
+    data = compute.load()
+    change(data)
+    path = tmp_path / "cal.json"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _set(name, field, value):
+    def change(data):
+        data["controllers"][name][field] = value
+
+    return change
+
+
+@pytest.mark.parametrize(
+    "change, field",
+    [
+        (_set("route-pursuit", "per_unit_s", {"route_searches": -0.5}), "per_unit_s.route_searches"),
+        (_set("route-pursuit", "intercept_s", "0.001"), "intercept_s"),
+        (_set("route-pursuit", "intercept_s", math.nan), "intercept_s"),
+        (_set("route-pursuit", "replan_s", -1e-3), "replan_s"),
+        (_set("route-pursuit", "per_unit_s", [1.0]), "per_unit_s"),
+        (lambda data: data.update(controllers=[]), "controllers"),
+    ],
+)
+def test_a_calibration_with_a_bad_model_is_refused_naming_file_and_field(tmp_path, capsys, change, field):
+    import dataclasses
+
+    from nomj.eval.episodes import EpisodeSpec
+
+    path = _calibration(tmp_path, change)
+    assert main(["compute", "show", str(path)]) == 2
+    err = _error(capsys)
+    assert str(path) in err and field in err
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        dataclasses.replace(
+            EpisodeSpec(video=False), controller="route-pursuit", compute="modelled", compute_calibration=str(path)
+        )
+
+
+@pytest.mark.parametrize("content", [b"", b"\x00\xff\xfe binary", b"[1, 2]", b'"text"', b"{not json"])
+def test_a_calibration_that_is_not_one_is_refused_naming_the_file(tmp_path, capsys, content):
+    path = tmp_path / "cal.json"
+    path.write_bytes(content)
+    assert main(["compute", "show", str(path)]) == 2
+    assert f"{path}:" in _error(capsys)
+
+
+def test_compute_show_prints_every_term_of_a_model(tmp_path, capsys):
+    path = _calibration(tmp_path, _set("route-pursuit", "per_unit_s", {"route_searches": 0.0, "route_checks": 2e-6}))
+    assert main(["compute", "show", str(path)]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("| route-pursuit |"))
+    assert "µs/route_searches" in line and "µs/route_checks" in line
 
 
 # ---- 7: a layout margin the generator cannot honour ----------------------------------------------
