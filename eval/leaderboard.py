@@ -32,9 +32,14 @@ def leaderboard_jobs(
 ):
     """One job per (controller, suite it runs, seed of the split); the pairs a controller does not
     run are skipped. ``compute``: the compute mode of every job, set with the controller (a modelled
-    base spec would be priced for its placeholder controller, which a user's calibration may lack)."""
+    base spec would be priced for its placeholder controller, which a user's calibration may lack).
+    Every controller reference is resolved first: one that names no controller is an error, never
+    a pair skipped."""
+    from .spec import resolve_controller
     from .sweep import Job
 
+    for c in controllers:
+        resolve_controller(c)
     jobs, skipped = [], []
     for name in suites:
         suite = get_suite(name)
@@ -45,7 +50,7 @@ def leaderboard_jobs(
                 spec = suite.spec(base, controller=c)
                 if compute is not None:
                     spec = dataclasses.replace(spec, compute=compute)
-            except ValueError as exc:
+            except ValueError as exc:  # resolved above: the controller does not run this suite's tasks
                 if "controller:" not in str(exc):
                     raise
                 skipped.append((c, name))
@@ -54,26 +59,26 @@ def leaderboard_jobs(
     return jobs, skipped
 
 
-def board_rows(out_dir, controllers, scenarios) -> list[dict]:
-    """Every row of the board's folder that belongs on it: a listed controller whose identity
-    (parameters, version or source) is the current one, in a listed scenario; a controller run
-    with other episode counts keeps its own (the table shows each one's count)."""
+def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dict]:
+    """Every row of the board's folder that belongs on it (:func:`nomj.eval.report.read_rows`: the
+    last row of each key): a listed controller whose identity (parameters, version or source) is the
+    current one, in a listed scenario, on the board's split; a controller run with other episode
+    counts keeps its own (the table shows each one's count). A row whose worker died stays, a fault,
+    until a resumed run replaces it."""
+    from .report import read_rows
     from .spec import resolve_controller
-    from .sweep import RowLog, lost
 
     current = {c: resolve_controller(c).identity() for c in controllers}
     digests = {s: get_suite(s).digest() for s in scenarios}
-    by_key = {}
-    for r in RowLog(Path(out_dir) / "rows.jsonl", repair=False).rows:
-        c, s = r.get("controller"), r.get("setting")
-        if (
-            c in current
-            and r.get("controller_identity") == current[c]
-            and s in digests
-            and r.get("suite_digest") == digests[s]
-        ):
-            by_key[r["key"]] = r
-    return [r for r in by_key.values() if not lost(r)]
+    return [
+        r
+        for r in read_rows(Path(out_dir) / "rows.jsonl")
+        if r["controller"] in current
+        and r.get("controller_identity") == current[r["controller"]]
+        and r.get("setting") in digests
+        and r.get("suite_digest") == digests[r.get("setting")]
+        and r.get("split", "test") == split
+    ]
 
 
 def _median(v):
@@ -82,12 +87,16 @@ def _median(v):
 
 
 def summarize(rows) -> dict:
-    from .report import bootstrap_mean, wilson
+    """A controller's rows on the board. The score's mean is over the rows that have one (a row
+    with ``score: null`` has no route to score against), as the report takes it; None without any."""
+    from .report import FAULT_ENDINGS, bootstrap_mean, wilson
 
     n = len(rows)
     k = sum(r["success"] for r in rows)
     lo, hi = wilson(k, n)
-    score, s_lo, s_hi = bootstrap_mean([r.get("score") or 0.0 for r in rows])
+    score, s_lo, s_hi = bootstrap_mean([r.get("score") for r in rows])
+    if np.isnan(score):
+        score = s_lo = s_hi = None
     succ = [r for r in rows if r["success"]]
     p99 = [r.get("step_ms_p99") for r in rows if r.get("step_ms_p99") is not None]
     return {
@@ -103,7 +112,7 @@ def summarize(rows) -> dict:
             r["termination"] == "collision" and r["collision_with"].startswith("ped") for r in rows
         ),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
-        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+        "faults": sum(r["termination"] in FAULT_ENDINGS for r in rows),
         "time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in succ])) if succ else None,
         "path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
         "closest_pedestrian_m": _median([r.get("closest_pedestrian_m") for r in rows]),
@@ -130,15 +139,14 @@ def rank(rows, controllers, scenarios) -> dict:
                 if any(r["setting"] == s for r in mine)
             },
         }
-    order = sorted(out, key=lambda c: (-out[c]["all"]["score"], -out[c]["all"]["success"]))
+    score = {c: out[c]["all"]["score"] for c in out}  # a controller without any score ranks last
+    order = sorted(out, key=lambda c: (score[c] is None, -(score[c] or 0.0), -out[c]["all"]["success"]))
     return {"ranking": order, "controllers": out}
 
 
-def _fmt(v, f):
-    return "-" if v is None else format(v, f)
-
-
 def tables(result: dict, scenarios) -> list[tuple]:
+    from .report import _shown as _fmt
+
     head = [
         "rank", "controller", "score [95 % CI]", "success [95 % CI]", "collisions wall / ped", "timeouts", "faults",
         "time to goal s", "path m", "closest ped m (median)", "personal space s (median)", "min TTC s (median)",
@@ -150,7 +158,7 @@ def tables(result: dict, scenarios) -> list[tuple]:
         body.append(
             [
                 str(i), c,
-                f"{m['score']:.3f} [{m['score_ci'][0]:.3f}, {m['score_ci'][1]:.3f}]",
+                "-" if m["score"] is None else f"{m['score']:.3f} [{m['score_ci'][0]:.3f}, {m['score_ci'][1]:.3f}]",
                 f"{100 * m['success']:.0f} % [{100 * m['success_ci'][0]:.0f}, {100 * m['success_ci'][1]:.0f}]",
                 f"{m['collisions_wall']} / {m['collisions_pedestrian']}", str(m["timeouts"]), str(m["faults"]),
                 _fmt(m["time_to_goal_s"], ".1f"), _fmt(m["path_length_m"], ".2f"),
@@ -164,7 +172,7 @@ def tables(result: dict, scenarios) -> list[tuple]:
         cells = [c]
         for s in scenarios:
             m = result["controllers"][c]["scenarios"].get(s)
-            cells.append("-" if m is None else f"{100 * m['success']:.0f} % ({m['score']:.2f})")
+            cells.append("-" if m is None else f"{100 * m['success']:.0f} % ({_fmt(m['score'], '.2f')})")
         per.append(cells)
     return [("table", head, body), ("h2", "Success (mean score) per suite"), ("table", per[0], per[1:])]
 
@@ -208,10 +216,11 @@ def pareto_figure(result: dict, out: Path) -> Path:
 
 def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
     """``leaderboard.md``, ``leaderboard.html``, ``results.json`` and ``pareto.png`` in ``out_dir``."""
-    from .report import _html, _markdown
+    from .report import _html, _markdown, all_faults
 
     out = Path(out_dir)
     result = rank(rows, controllers, scenarios)
+    faulted = all_faults(rows)
     fig = pareto_figure(result, out / "pareto.png")
     blocks = [
         ("h1", f"nomj leaderboard ({SUITE_VERSION})"),
@@ -223,6 +232,7 @@ def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
             "Suites (nomj suite show NAME): " + "; ".join(f"{s} = {SUITES[s].summary} (digest {SUITES[s].digest()[:12]})" for s in scenarios) + ". "
             + (f"Not run (the controller does not run the scenario's family): {', '.join(f'{c} on {s}' for c, s in meta['skipped'])}." if meta.get("skipped") else ""),
         ),
+        *(("p", line) for line in faulted),
         *tables(result, scenarios),
         ("img", fig, "Pareto: success against time to goal and closest approach"),
     ]  # fmt: skip
@@ -231,7 +241,7 @@ def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
     from nomj.jsonio import write_json
 
     write_json(out / "results.json", {"meta": meta, **result})
-    return {"markdown": out / "leaderboard.md", "html": out / "leaderboard.html", "result": result}
+    return {"markdown": out / "leaderboard.md", "html": out / "leaderboard.html", "result": result, "faults": faulted}
 
 
 def run_board(
@@ -250,13 +260,27 @@ def run_board(
     **sweep,
 ) -> dict:
     """Run the (controller, scenario, seed) jobs not yet in ``out_dir`` and write the board: every
-    current row of the folder, the controllers an earlier run put on it included (:func:`board_rows`)."""
-    from nomj.jsonio import read_json
+    current row of the folder, the controllers an earlier run put on it included (:func:`board_rows`).
 
+    Everything is checked before any episode: the suites, every controller (those of the earlier
+    runs too), and the split — a folder holds the board of one split, whose score is never pooled
+    with another's."""
     from .episodes import EpisodeSpec
+    from .spec import resolve_controller
     from .sweep import run_sweep
 
     out = Path(out_dir)
+    if not scenarios:
+        raise ValueError("suites: empty list; name at least one (nomj suite list)")
+    previous = _earlier_board(out, split)
+    previous = [c for c in previous if c not in controllers]
+    for c in previous:  # the board shows them too: each must resolve now, not after the episodes
+        try:
+            resolve_controller(c)
+        except ValueError as exc:
+            raise ValueError(
+                f"controller: {c!r}, on the board in {str(out)!r} from an earlier run, does not resolve here ({exc})"
+            ) from None
     base = EpisodeSpec(
         video=False, max_time=max_time, compute_scale=compute_scale, compute_calibration=compute_calibration
     )
@@ -265,9 +289,6 @@ def run_board(
     seed = seed if seed is not None else get_suite(scenarios[0]).seeds[split][0]
     if not jobs:
         raise ValueError("controllers/scenarios: no controller runs any of the scenarios")
-    previous = []
-    if (out / "sweep.json").is_file():  # controllers an earlier run put on this board stay on it
-        previous = [c for c in read_json(out / "sweep.json").get("controllers", []) if c not in controllers]
     meta = {
         "command": "leaderboard",
         "suite": SUITE_VERSION,
@@ -287,7 +308,30 @@ def run_board(
             f"{episodes} seeds) -> {out}"
         )
     run_sweep(jobs, out, progress=progress, meta=meta, **sweep)
-    return build(out, board_rows(out, meta["controllers"], scenarios), meta["controllers"], scenarios, meta)
+    return build(out, board_rows(out, meta["controllers"], scenarios, split), meta["controllers"], scenarios, meta)
+
+
+def _earlier_board(out: Path, split: str) -> list[str]:
+    """The controllers an earlier run put on the board in ``out`` (they stay on it); a folder that
+    holds the board of another split is refused."""
+    from nomj.jsonio import read_json
+
+    path = out / "sweep.json"
+    if not path.is_file():
+        return []
+    old = read_json(path)
+    if not isinstance(old, dict) or old.get("command") != "leaderboard":
+        return []  # another sweep's folder: run_sweep refuses it, naming the difference
+    held = old.get("split", "test")
+    if held != split and (out / "rows.jsonl").is_file():
+        raise ValueError(
+            f"split: {str(out)!r} holds the board of the {held} split; the {split} split goes in another "
+            "folder (--out): a board never pools two splits"
+        )
+    earlier = old.get("controllers", [])
+    if not isinstance(earlier, list) or not all(isinstance(c, str) for c in earlier):
+        raise ValueError(f"{path}: controllers must be a list of controller references, got {earlier!r}")
+    return earlier
 
 
 def markdown_table(result: dict, scenarios) -> str:

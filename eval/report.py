@@ -48,13 +48,113 @@ def bootstrap_mean(values, n_boot: int = 1000, seed: int = 0) -> tuple[float, fl
     return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
+#: the endings that are faults of the controller or the harness, not outcomes of the task: the
+#: faults columns of the report and the board, and :func:`all_faults`
+FAULT_ENDINGS = ("fault", "nan")
+#: the numbers of a row that the report and the board average, compare or take medians of
+NUMBER_FIELDS = (
+    "gap_max_m",
+    "gap_final_m",
+    "time_to_goal_s",
+    "path_length_m",
+    "closest_pedestrian_m",
+    "personal_space_s",
+    "min_ttc_s",
+    "jerk_rms_mps3",
+    "step_ms_p50",
+    "step_ms_p99",
+)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def check_board_row(row: dict, where: str, every_axis: bool = False) -> None:
+    """The fields of a row that a report or a board reads, beyond what every reader checks
+    (:func:`nomj.eval.sweep.check_row`): a row nomj did not write is refused naming the file, the
+    line and the field, rather than failing deep inside a table or a figure. ``every_axis``: the
+    row's ``axes`` must give every axis of today (the report compares them all; the board reads
+    none, and a row written before an axis existed stays on it)."""
+    from .stress import AXES
+
+    c = row.get("controller")
+    if not isinstance(c, str) or not c:
+        raise ValueError(f"{where}: controller must be a non-empty string, got {c!r}")
+    if not isinstance(row.get("seed"), int) or isinstance(row.get("seed"), bool):
+        raise ValueError(f"{where}: seed must be an integer, got {row.get('seed')!r}")
+    for k in ("setting", "family", "sensing", "fault"):
+        if k in row and row[k] is not None and not isinstance(row[k], str):
+            raise ValueError(f"{where}: {k} must be a string, got {row[k]!r}")
+    if "axes" in row:
+        axes = row["axes"]
+        if not isinstance(axes, dict):
+            raise ValueError(f"{where}: axes must be an object of axis -> level, got {axes!r}")
+        bad = [a for a, v in axes.items() if not _is_number(v)]
+        if bad:
+            raise ValueError(f"{where}: axes must give each axis a number; not a number: {', '.join(map(str, bad))}")
+        missing = [a for a in AXES if a not in axes] if every_axis else []
+        if missing:
+            raise ValueError(
+                f"{where}: axes must give every axis a level (a row of an older nomj?); missing: {', '.join(missing)}"
+            )
+    if row["termination"] == "collision" and not isinstance(row.get("collision_with"), str):
+        raise ValueError(f"{where}: collision_with must name what a collision hit, got {row.get('collision_with')!r}")
+    for k in NUMBER_FIELDS:
+        v = row.get(k)
+        if v is not None and not _is_number(v):
+            raise ValueError(f"{where}: {k} must be a number or null, got {v!r}")
+    if row["success"]:
+        for k in ("time_to_goal_s", "path_length_m"):
+            if not _is_number(row.get(k)):
+                raise ValueError(f"{where}: {k} must be a number on a success, got {row.get(k)!r}")
+    layout = row.get("layout")
+    if layout is not None and not (isinstance(layout, dict) and all(_is_number(layout.get(m)) for m in DIFFICULTY)):
+        raise ValueError(f"{where}: layout must be null or give every measure a number ({', '.join(DIFFICULTY)})")
+    if "spec" in row and not isinstance(row["spec"], dict):
+        raise ValueError(f"{where}: spec must be an episode spec (an object), got {type(row['spec']).__name__}")
+
+
+def read_rows(path, every_axis: bool = False) -> list[dict]:
+    """A sweep's ``rows.jsonl`` as a report and a board read it: every row checked (the readers'
+    :func:`~nomj.eval.sweep.check_row`, then :func:`check_board_row`) naming the file and line, and
+    one row per key, the last one written — a resumed sweep re-runs a lost episode and appends its
+    new row after the old, so the last row is the episode's current one (as resume reads it)."""
+    from .sweep import RowLog
+
+    path = Path(path)
+    rows = RowLog(path, repair=False).rows
+    # RowLog's rows are the file's non-blank lines in order (a torn last line left out): their numbers
+    text = path.read_bytes().decode(errors="replace") if rows else ""
+    lines = [i for i, line in enumerate(text.splitlines(), 1) if line.strip()]
+    by_key = {}
+    for row, line in zip(rows, lines):
+        check_board_row(row, f"{path}:{line}", every_axis)
+        by_key[row["key"]] = row
+    return list(by_key.values())
+
+
+def all_faults(rows) -> list[str]:
+    """One line for each controller whose every row ended as a fault: such a board measured
+    nothing of that controller, and the command says so (and exits 1) rather than rank it."""
+    out = []
+    for c in dict.fromkeys(r["controller"] for r in rows):
+        mine = [r for r in rows if r["controller"] == c]
+        if all(r["termination"] in FAULT_ENDINGS for r in mine):
+            out.append(f"every episode of {c} ended as a fault: {mine[0].get('fault') or mine[0]['termination']}")
+    return out
+
+
+def _shown(v, fmt: str) -> str:
+    """A number of a table, or ``-`` where there is none (no row had it: never ``nan``)."""
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else format(v, fmt)
+
+
 def read_sweep(run_dir) -> tuple[dict, list[dict]]:
     run_dir = Path(run_dir)
     rows_path = run_dir / "rows.jsonl"
     if not rows_path.is_file():
         raise ValueError(f"run_dir: {str(run_dir)!r} has no rows.jsonl (not a nomj sweep folder)")
-    from .sweep import RowLog
-
     meta_path = run_dir / "sweep.json"
     if not meta_path.is_file():  # written before any work: a sweep folder without it is not whole
         raise ValueError(
@@ -65,8 +165,7 @@ def read_sweep(run_dir) -> tuple[dict, list[dict]]:
     meta = read_json(meta_path)
     if not isinstance(meta, dict):
         raise ValueError(f"{meta_path}: not a sweep description")
-    rows = RowLog(rows_path, repair=False).rows
-    return meta, rows
+    return meta, read_rows(rows_path, every_axis=True)
 
 
 def _nominal_values():
@@ -119,7 +218,7 @@ def level_stats(rs) -> dict:
         "gap": gap[0],
         "gap_ci": gap[1:],
         "timeouts": sum(r["termination"] == "timeout" for r in rs),
-        "faults": sum(r["termination"] in ("fault", "nan") for r in rs),
+        "faults": sum(r["termination"] in FAULT_ENDINGS for r in rs),
     }
 
 
@@ -451,17 +550,23 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
         )
     video_links = render_videos(run_dir, rows, videos, progress) if videos else {}
 
-    blocks: list[tuple] = [("h1", f"nomj stress report: {run_dir.name}")]
-    base = meta.get("base", {})
+    # what the rows ran, not the sweep's base spec: a board's jobs take their family from their suite
+    suites = list(dict.fromkeys(r["setting"] for r in rows if r.get("suite_digest") and r.get("setting")))
+    families = ", ".join(dict.fromkeys(str(r.get("family", "?")) for r in rows))
+    sensing = ", ".join(dict.fromkeys(str(r.get("sensing", "?")) for r in rows))
+    what = f"suite{'s' if len(suites) > 1 else ''} {', '.join(suites)}" if suites else run_dir.name
+    blocks: list[tuple] = [("h1", f"nomj {meta.get('command') or 'sweep'} report: {what}")]
     blocks.append(
         (
             "p",
-            f"{len(rows)} episodes; controllers {', '.join(controllers)}; family "
-            f"{base.get('family', '?')}, sensing {base.get('sensing', '?')}; seeds "
+            f"{len(rows)} episodes; controllers {', '.join(controllers)}; "
+            f"famil{'ies' if ',' in families else 'y'} {families}, sensing {sensing}; seeds "
             f"{min(r['seed'] for r in rows)}..{max(r['seed'] for r in rows)}; command: "
             f"`{meta.get('argv', meta.get('command', '?'))}`",
         )
     )
+    for line in all_faults(rows):
+        blocks.append(("p", line))
     blocks.append(
         (
             "p",
@@ -501,7 +606,7 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
                     f"{100 * st['collision']:.0f} %",
                     str(st["timeouts"]),
                     str(st["faults"]),
-                    f"{st['score']:.3f}",
+                    _shown(st["score"], ".3f"),
                     f"{np.median(gm):.3f}" if gm else "-",
                     f"{np.median(gf):.3f}" if gf else "-",
                 ]
@@ -520,7 +625,7 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
     blocks.append(("h2", "Figures"))
     for path, caption in figures:
         blocks.append(("img", path, caption))
-    faults = [r for r in rows if r["termination"] in ("fault", "nan")]
+    faults = [r for r in rows if r["termination"] in FAULT_ENDINGS]
     if faults:
         blocks.append(("h2", "Faults"))
         blocks.append(

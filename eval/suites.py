@@ -149,7 +149,10 @@ SUITES: dict[str, Suite] = {
         ),
     )
 }
-DEFAULT_SUITES = tuple(SUITES)
+#: what ``nomj leaderboard`` runs without ``--suites``: the published board (README, docs/results.md).
+#: Named, not every suite: a suite added later (``office-v1``) is run by name until the board's
+#: numbers are re-published with it
+DEFAULT_SUITES = ("static-v1", "walking-v1", "crowd-v1", "stress-medium-v1", "maze-v1")
 
 
 def get(name: str) -> Suite:

@@ -350,7 +350,7 @@ def _cmd_eval_delivery(args) -> int:
     base = _dataclass_from_args(EpisodeSpec, args, skip=("controller",))
     if "delivery" not in task_kinds(base.family):
         raise ValueError(f"family: nomj eval delivery runs the delivery families, not {base.family!r}")
-    controllers = split_controllers(args.controller_list)
+    controllers = split_controllers(args.controller_list, "controller")
     out_dir = Path(args.out) if args.out else default_out_dir()
     try:
         report = evaluate(
@@ -368,7 +368,7 @@ def _cmd_eval_delivery(args) -> int:
     write(report, out_dir)
     print(markdown(report))
     print(f"\nwrote {out_dir}/summary.md, episodes.csv, report.json")
-    return 0
+    return _verdict(args, report["rows"])
 
 
 _STRESS_SKIP = ("controller", "video", "fps", "speed", "width", "height", "camera")
@@ -403,8 +403,6 @@ def _cmd_stress(args) -> int:
         raise ValueError(f"episodes: must be >= 1, got {args.episodes}")
     if args.videos < 0:
         raise ValueError(f"videos: must be >= 0, got {args.videos}")
-    if not controllers:
-        raise ValueError("controllers: no controller given")
     seeds = [base.seed + i for i in range(args.episodes)]
     jobs = stress_jobs(base, controllers, seeds, axes=axes, preset=args.preset, grid=grid)
     name = args.preset or ("grid-" + "-".join(grid) if grid else "axes")
@@ -438,7 +436,7 @@ def _cmd_stress(args) -> int:
 
         info = build(out_dir, videos=args.videos, progress=not args.quiet)
         print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures)")
-    return 0
+    return _verdict(args, rows)
 
 
 def _cmd_report(args) -> int:
@@ -528,11 +526,12 @@ def _cmd_leaderboard(args) -> int:
             print(f"{name:18s} {suite.summary}")
         return 0
     _inline_threads(args, 1)
-    controllers = split_controllers(args.controllers) if args.controllers else names()
+    controllers = split_controllers(args.controllers) if args.controllers is not None else names()
     if getattr(args, "suite", None):
         scenarios = [args.suite]
-    else:
-        scenarios = [s.strip() for s in (args.suites or ",".join(DEFAULT_SUITES)).split(",") if s.strip()]
+    else:  # given empty (--suites ""), the list is empty: run_board refuses it
+        text = args.suites if args.suites is not None else ",".join(DEFAULT_SUITES)
+        scenarios = [s.strip() for s in text.split(",") if s.strip()]
     unknown = [s for s in scenarios if s not in SUITES]
     if unknown:
         raise ValueError(f"suites: unknown {', '.join(unknown)}; valid: {', '.join(SUITES)} (nomj suite list)")
@@ -558,17 +557,19 @@ def _cmd_leaderboard(args) -> int:
         return _interrupted(out_dir)
     print(markdown_table(info["result"], scenarios))
     print(f"wrote {info['markdown']}, {info['html']}, results.json, pareto.png")
-    return 0
+    return _verdict(args, faults=info["faults"])
 
 
 def _cmd_compute_calibrate(args) -> int:
     import torch
 
+    from nomj.compute import SHIPPED_CALIBRATION
     from nomj.eval.compute import DEFAULT_CONTROLLERS, calibrate, show
 
     torch.set_num_threads(1)
-    controllers = split_controllers(args.controllers) if args.controllers else list(DEFAULT_CONTROLLERS)
+    controllers = split_controllers(args.controllers) if args.controllers is not None else list(DEFAULT_CONTROLLERS)
     suites = [s.strip() for s in args.suites.split(",") if s.strip()]
+    _writable_file(args.out or SHIPPED_CALIBRATION, "out")  # before any episode: their work is not lost
     data = calibrate(
         controllers,
         suites,
@@ -696,7 +697,7 @@ def _cmd_eval_maze(args) -> int:
 
     if not is_maze(base):
         raise ValueError(f"family: nomj eval maze runs the maze families (maze5-v3, ...), not {base.family!r}")
-    controllers = split_controllers(args.controller_list)
+    controllers = split_controllers(args.controller_list, "controller")
     for c in controllers:  # names checked before any work
         dataclasses.replace(base, controller=c)
     out_dir = (
@@ -716,7 +717,7 @@ def _cmd_eval_maze(args) -> int:
     write_csv(report["rows"], out_dir / "episodes.csv")
     write_json(out_dir / "report.json", report)
     print(f"\nwrote {out_dir}/summary.md, episodes.csv, report.json")
-    return 0
+    return _verdict(args, report["rows"])
 
 
 def _cmd_reproduce(args) -> int:
@@ -756,10 +757,27 @@ CONTROLLER_HELP = (
 )
 
 
-def split_controllers(refs: str) -> list[str]:
+def split_controllers(refs: str, field: str = "controllers") -> list[str]:
+    """A comma-separated controller list of a flag (``field``); an empty one (``""``, ``","``) is an error."""
     from nomj.controllers.registry import split
 
-    return split(refs)
+    out = split(refs)
+    if not out:
+        raise ValueError(f"{field}: empty list; name at least one controller, got {refs!r}")
+    return out
+
+
+def _verdict(args, rows=None, faults=None) -> int:
+    """A board's exit status, its rows written: 1 where a controller's every episode ended as a
+    fault (a board that measured nothing of it, said on stderr: :func:`nomj.eval.report.all_faults`),
+    else 0."""
+    if faults is None:
+        from nomj.eval.report import all_faults
+
+        faults = all_faults(rows)
+    for line in faults:
+        print(f"nomj {args.command}: {line}", file=sys.stderr)
+    return 1 if faults else 0
 
 
 def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help, out):
@@ -951,6 +969,8 @@ def build_parser() -> argparse.ArgumentParser:
             action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)
 
+    from nomj.eval.suites import DEFAULT_SUITES
+
     p = sub.add_parser("leaderboard", help="every controller on the same seeded episodes of the frozen suites, ranked")
     _board_args(p)
     p.add_argument(
@@ -958,7 +978,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--scenarios",
         dest="suites",
         default=None,
-        help="comma-separated suites (default: all; nomj suite list)",
+        help="comma-separated suites (default: " + ", ".join(DEFAULT_SUITES) + "; every suite: nomj suite list)",
     )
     p.add_argument("--list", action="store_true", help="print the suites, then exit")
     p.set_defaults(func=_cmd_leaderboard)

@@ -58,6 +58,110 @@ def _error(capsys) -> str:
     return err
 
 
+# ---- 1: a board keeps its split -----------------------------------------------------------------
+def test_a_board_folder_refuses_rows_of_another_split(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "board"
+    run = ["suite", "run", "static-v1", "--controllers", "route-pursuit", *FAST, "--out", str(out)]
+    assert main(run) == 0
+    before = (out / "rows.jsonl").read_text()
+    capsys.readouterr()
+    assert main([*run, "--split", "selection"]) == 2
+    err = _error(capsys)
+    assert "split" in err and "test" in err and str(out) in err
+    assert (out / "rows.jsonl").read_text() == before  # nothing of the other split was run or written
+
+
+def test_the_board_shows_only_its_own_splits_rows(tmp_path):
+    """A folder that holds two splits already (written before the refusal): the board takes its own."""
+    from nomj.eval.leaderboard import board_rows
+    from nomj.eval.spec import resolve_controller
+    from nomj.eval.suites import get
+
+    head = {
+        "setting": "static-v1",
+        "suite_digest": get("static-v1").digest(),
+        "controller_identity": resolve_controller("route-pursuit").identity(),
+    }
+    rows = [_row("a", split="test", **head), _row("b", seed=4000, split="selection", **head)]
+    _sweep(tmp_path, rows)
+    assert [r["key"] for r in board_rows(tmp_path, ["route-pursuit"], ["static-v1"], split="selection")] == ["b"]
+
+
+# ---- 2: one rule for a key's rows; null scores; the report's own title ---------------------------
+def test_the_report_counts_a_key_once_the_last_row_winning(tmp_path):
+    from nomj.eval.report import build
+
+    rows = [_row("k", success=False, termination="timeout", score=0.0), _row("k")]
+    info = build(_sweep(tmp_path / "s", rows))
+    md = info["markdown"].read_text()
+    assert "| nominal | route-pursuit | 1 | 100 % " in md
+
+
+def test_a_null_score_is_missing_in_the_report_and_on_the_board(tmp_path):
+    from nomj.eval.leaderboard import summarize
+    from nomj.eval.report import build
+
+    info = build(_sweep(tmp_path / "s", [_row("k", score=None)]))
+    md = info["markdown"].read_text()
+    assert "nan" not in md and "| nominal | route-pursuit | 1 | 100 % " in md
+    # excluded from the mean, as the report does: not counted as a 0
+    assert summarize([_row("a", score=1.0), _row("b", score=None)])["score"] == pytest.approx(1.0)
+    assert summarize([_row("b", score=None)])["score"] is None
+
+
+def test_the_reports_title_and_family_come_from_its_rows(tmp_path):
+    from nomj.eval.report import build
+    from nomj.eval.suites import get
+
+    rows = [_row("m", setting="maze-v1", suite_digest=get("maze-v1").digest(), family="maze5-v3", sensing="full")]
+    meta = {"command": "leaderboard", "base": {"family": "delivery-onpath-v2", "sensing": "radius"}}
+    md = build(_sweep(tmp_path / "s", rows, meta))["markdown"].read_text()
+    title = md.splitlines()[0]
+    assert "maze-v1" in title and "stress" not in title
+    assert "maze5-v3" in md and "delivery-onpath-v2" not in md
+
+
+# ---- 3: rows nomj did not write ------------------------------------------------------------------
+@pytest.mark.parametrize(
+    "field, value",
+    [
+        ("controller", 42),
+        ("seed", "abc"),
+        ("axes", {}),
+        ("setting", ["x"]),
+        ("layout", {"dispersion": 1.0}),
+        ("collision_with", None),
+        ("step_ms_p99", "fast"),
+    ],
+)
+def test_the_report_refuses_a_malformed_row_naming_file_line_and_field(tmp_path, capsys, field, value):
+    bad = _row("b", **{field: value})
+    if field == "collision_with":
+        bad.update(success=False, termination="collision", score=0.0)
+    folder = _sweep(tmp_path / "s", [_row("a"), bad])
+    assert main(["report", str(folder), "--quiet"]) == 2
+    err = _error(capsys)
+    assert f"rows.jsonl:2: {field}" in err
+
+
+def test_the_board_reads_rows_with_the_same_check(tmp_path):
+    """The board reads no axes: a row of an older nomj (before an axis existed) stays on it."""
+    from nomj.eval.leaderboard import board_rows
+    from nomj.eval.spec import resolve_controller
+    from nomj.eval.suites import get
+
+    _sweep(tmp_path, [_row("a", controller=42)])
+    with pytest.raises(ValueError, match=r"rows.jsonl:1: controller"):
+        board_rows(tmp_path, ["route-pursuit"], ["static-v1"])
+    older = {k: v for k, v in _axes().items() if k != "attention"}
+    head = {"setting": "static-v1", "suite_digest": get("static-v1").digest()}
+    _sweep(
+        tmp_path, [_row("a", axes=older, controller_identity=resolve_controller("route-pursuit").identity(), **head)]
+    )
+    assert len(board_rows(tmp_path, ["route-pursuit"], ["static-v1"])) == 1
+
+
 # ---- 4: calibration files ------------------------------------------------------------------------
 def _calibration(tmp_path, change) -> Path:
     from nomj import compute
@@ -117,6 +221,55 @@ def test_compute_show_prints_every_term_of_a_model(tmp_path, capsys):
     assert "µs/route_searches" in line and "µs/route_checks" in line
 
 
+def test_calibrate_checks_its_output_and_suites_before_any_episode(tmp_path, monkeypatch, capsys):
+    import nomj.eval.compute as eval_compute
+
+    ran = []
+    monkeypatch.setattr(eval_compute, "calibrate", lambda *a, **k: ran.append(1) or {"path": ""})
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    run = ["compute", "calibrate", "--controllers", "route-pursuit", "--episodes", "1", "--quiet"]
+    assert main([*run, "--out", str(blocker / "x.json")]) == 2
+    assert "out: " in _error(capsys) and not ran
+    monkeypatch.undo()  # calibrate itself refuses an empty list, before its first episode
+    assert main([*run, "--suites", ",", "--out", str(tmp_path / "c.json")]) == 2
+    assert "suites: empty list" in _error(capsys)
+    assert main(["compute", "calibrate", "--controllers", ",", "--out", str(tmp_path / "c.json")]) == 2
+    assert "controllers: empty list" in _error(capsys)
+    assert not (tmp_path / "c.json").exists()
+
+
+# ---- 5: the leaderboard's suites -----------------------------------------------------------------
+@pytest.mark.parametrize("suites", ["", ",", " , "])
+def test_an_empty_suite_list_is_an_error(tmp_path, monkeypatch, capsys, suites):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "lb"
+    args = ["leaderboard", "--suites", suites, "--controllers", "route-pursuit", "--out", str(out), *FAST]
+    assert main(args) == 2
+    assert "suites: empty list" in _error(capsys)
+    assert not (out / "rows.jsonl").exists()
+
+
+def test_the_default_suites_are_the_documented_ones():
+    from nomj.eval.suites import DEFAULT_SUITES
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "commands.md").read_text()
+    line = next(x for x in doc.splitlines() if x.startswith("| `nomj leaderboard"))
+    listed = line.split("default: ", 1)[1].split(")", 1)[0]
+    assert ", ".join(f"`{s}`" for s in DEFAULT_SUITES) == listed
+
+
+# ---- 6: controllers resolved before any episode --------------------------------------------------
+@pytest.mark.parametrize("refs", ["nope", "nope,route-pursuit", "route-pursuit,nope"])
+def test_an_unknown_controller_on_a_board_is_refused_before_any_episode(tmp_path, monkeypatch, capsys, refs):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "b"
+    assert main(["suite", "run", "static-v1", "--controllers", refs, *FAST, "--out", str(out)]) == 2
+    err = _error(capsys)
+    assert "controller: unknown controller 'nope'; registered: " in err and "route-pursuit" in err
+    assert not (out / "rows.jsonl").exists()
+
+
 # ---- 7: a layout margin the generator cannot honour ----------------------------------------------
 def test_a_layout_margin_the_floor_plans_cannot_honour_is_refused(tmp_path, capsys):
     assert main(["dataset", "delivery-office-v1", "--set", "layout_margin=0.5", "--n", "1"] + [
@@ -138,3 +291,74 @@ def test_a_layout_margin_the_floor_plans_cannot_honour_is_refused(tmp_path, caps
             assert not any(w.x_left < point[0] < w.x_right and w.y_bottom < point[1] < w.y_top for w in task.walls), (
                 point
             )
+
+
+# ---- 8: a board of faults only -------------------------------------------------------------------
+BOOM = '''
+class Boom:
+    """A controller whose every act call raises."""
+
+    tasks = ("delivery",)
+
+    def reset(self, info):
+        pass
+
+    def act(self, observation):
+        raise RuntimeError("boom in act")
+'''
+
+
+def test_a_board_whose_every_episode_faulted_says_so_and_exits_1(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "boom.py").write_text(BOOM)
+    out = tmp_path / "b"
+    assert main(["suite", "run", "static-v1", "--controllers", "boom.py:Boom", *FAST, "--out", str(out)]) == 1
+    captured = capsys.readouterr()
+    assert "every episode of boom.py:Boom ended as a fault: controller boom.py:Boom: act at step 0" in captured.err
+    assert "RuntimeError: boom in act" in captured.err
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 1  # the rows are written all the same
+    assert "every episode of boom.py:Boom ended as a fault" in (out / "leaderboard.md").read_text()
+
+
+def test_a_dead_worker_is_a_fault_on_the_board(tmp_path):
+    """A lost row (its worker died) is re-run on resume; until then the board counts it as a fault."""
+    from nomj.eval.leaderboard import board_rows, rank
+    from nomj.eval.report import all_faults
+    from nomj.eval.spec import resolve_controller
+    from nomj.eval.suites import get
+
+    lost = _row(
+        "k",
+        setting="static-v1",
+        split="test",
+        suite_digest=get("static-v1").digest(),
+        controller_identity=resolve_controller("route-pursuit").identity(),
+        success=False,
+        termination="fault",
+        fault="worker died (exit code 7)",
+        score=0.0,
+    )
+    _sweep(tmp_path, [lost])
+    rows = board_rows(tmp_path, ["route-pursuit"], ["static-v1"])
+    m = rank(rows, ["route-pursuit"], ["static-v1"])["controllers"]["route-pursuit"]["all"]
+    assert m["episodes"] == 1 and m["faults"] == 1
+    assert all_faults(rows) == ["every episode of route-pursuit ended as a fault: worker died (exit code 7)"]
+
+
+def test_eval_whose_worker_died_on_every_episode_exits_1(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    out = tmp_path / "e"
+    args = ["eval", "delivery", "--controller", "route-pursuit", "--fault-injection", "kill-worker"]
+    assert main([*args, "--episodes", "1", "--workers", "1", "--max-time", "5", "--quiet", "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "every episode of route-pursuit ended as a fault: worker died (exit code 7)" in err
+    assert (out / "rows.jsonl").is_file() and (out / "summary.md").is_file()
+
+
+def test_a_stress_sweep_of_faults_only_exits_1(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    args = ["stress", "--axes", "friction", "--controllers", "route-pursuit", "--fault-injection", "kill-worker"]
+    out = tmp_path / "s"
+    assert main([*args, *FAST, "--no-report", "--out", str(out)]) == 1
+    assert "every episode of route-pursuit ended as a fault: " in capsys.readouterr().err
+    assert len((out / "rows.jsonl").read_text().splitlines()) == 4
