@@ -218,40 +218,56 @@ RECORD_FIELDS = frozenset(
 )  # fmt: skip
 
 
+#: the JSON scalars (exact types: a subclass could run code when the run is written)
+_ATOMS = frozenset({bool, int, float, str, type(None)})
+
+
 def _plain(v, depth: int = 0):
-    """``v`` as plain JSON data (a copy), or raise TypeError: what a record may hold of a
-    controller's extras (no objects whose code would run when the run is written)."""
-    if v is None or type(v) in (bool, int, str):
+    """``v`` as plain JSON data, or raise TypeError: what a record may hold of a controller's
+    extras (no objects whose code would run when the run is written). Lists of scalars (the usual
+    extra) take one pass."""
+    t = type(v)
+    if t in _ATOMS:
         return v
-    if type(v) is float or isinstance(v, np.floating):
-        return float(v)
-    if isinstance(v, (np.integer, np.bool_)):
+    if t is list or t is tuple:
+        if all(type(x) in _ATOMS for x in v):
+            return list(v)
+        if depth < 8:
+            return [_plain(x, depth + 1) for x in v]
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
         return v.item()
-    if isinstance(v, np.ndarray) and v.dtype.kind in "biuf":
+    if t is np.ndarray and v.dtype.kind in "biuf":
         return v.tolist()
-    if depth < 8 and type(v) in (list, tuple):
-        return [_plain(x, depth + 1) for x in v]
-    if depth < 8 and type(v) is dict and all(type(k) is str for k in v):
+    if t is dict and depth < 8 and all(type(k) is str for k in v):
         return {k: _plain(x, depth + 1) for k, x in v.items()}
-    raise TypeError(f"a {type(v).__name__} (the extras are plain JSON: numbers, strings, booleans, lists, dicts)")
+    raise TypeError(f"a {t.__name__} (the extras are plain JSON: numbers, strings, booleans, lists, dicts)")
+
+
+#: the scalar fields of a :class:`Plan` as recorded (states and controls are arrays, extra a dict)
+_PLAN_SCALARS = ("horizon", "cost", "source", "status", "success", "iterations", "wall_s")
 
 
 def _accept(action):
-    """The harness's own reading of a controller's answer: ``(wheel command, plan dict, plan states,
-    replanned, info, clip)``, every value copied out of the controller's objects; TypeError or
-    :class:`~nomj.sim.guard.InvalidAction` naming the field for anything that is not a valid :class:`Action`."""
-    if not isinstance(action, Action):
+    """The harness's own reading of a controller's answer: ``(wheel command, plan record, plan
+    states, replanned, info, clip)``, every value read out of the controller's objects into plain
+    data; :class:`~nomj.sim.guard.InvalidAction` naming the field for anything that is not a valid
+    :class:`Action`."""
+    if type(action) is not Action and not isinstance(action, Action):
         raise InvalidAction(f"a {type(action).__name__}, not an Action")
     raw = action.wheel_speeds
-    try:
-        wheels = np.array(raw, dtype=float)
-    except (TypeError, ValueError):
-        wheels = repr(raw)  # step() reports the malformed command
+    if type(raw) is np.ndarray:  # step() reads it into plain floats at once: no copy needed
+        wheels = raw
+    else:
+        try:
+            wheels = np.array(raw, dtype=float)
+        except (TypeError, ValueError):
+            wheels = repr(raw)  # step() reports the malformed command
     replanned, clip, plan, info = action.replanned, action.clip, action.plan, action.info
-    for name, v in (("replanned", replanned), ("clip", clip)):
-        if not isinstance(v, (bool, np.bool_)):
-            raise InvalidAction(f"Action.{name}: must be True or False, got a {type(v).__name__}")
-    if not isinstance(info, dict):
+    if type(replanned) is not bool or type(clip) is not bool:
+        for name, v in (("replanned", replanned), ("clip", clip)):
+            if not isinstance(v, (bool, np.bool_)):
+                raise InvalidAction(f"Action.{name}: must be True or False, got a {type(v).__name__}")
+    if type(info) is not dict:
         raise InvalidAction(f"Action.info: must be a dict, got a {type(info).__name__}")
     extras = {}
     for k, v in info.items():
@@ -261,30 +277,27 @@ def _accept(action):
             extras[k] = _plain(v)
         except TypeError as exc:
             raise InvalidAction(f"Action.info[{k!r}]: {exc}") from None
-    plan_dict = states = None
+    record = states = None
     if plan is not None:
         if not isinstance(plan, Plan):
             raise InvalidAction(f"Action.plan: must be a nomj.plan.Plan or None, got a {type(plan).__name__}")
-        plan_dict = plan.to_dict()
         try:
-            states = np.array(plan_dict["states"], dtype=float)
+            states = np.array(plan.states, dtype=float)
+            controls = np.array(plan.controls, dtype=float)
         except (TypeError, ValueError):
-            raise InvalidAction("Action.plan.states: must be an array of numbers") from None
-        h = plan_dict["horizon"]
+            raise InvalidAction("Action.plan: states and controls must be arrays of numbers") from None
         if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 2:  # non-finite values are recorded (as null)
             raise InvalidAction(f"Action.plan.states: must be rows of (x, y, ...) states, got shape {states.shape}")
-        if isinstance(h, bool) or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and h > 0):
+        h = plan.horizon
+        if type(h) is bool or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and h > 0):
             raise InvalidAction(f"Action.plan.horizon: must be a finite number > 0, got {h!r}")
         try:
-            controls = np.array(plan_dict["controls"], dtype=float).tolist()
-        except (TypeError, ValueError):
-            raise InvalidAction("Action.plan.controls: must be an array of numbers") from None
-        rest = {k: v for k, v in plan_dict.items() if k not in ("states", "controls")}
-        try:
-            plan_dict = {**_plain(rest), "controls": controls, "states": states.tolist()}
+            record = {k: _plain(getattr(plan, k)) for k in _PLAN_SCALARS}
+            record["extra"] = _plain(plan.extra)
         except TypeError as exc:
             raise InvalidAction(f"Action.plan: {exc}") from None
-    return wheels, plan_dict, states, bool(replanned), extras, bool(clip)
+        record["controls"], record["states"] = controls.tolist(), states.tolist()
+    return wheels, record, states, bool(replanned), extras, bool(clip)
 
 
 class Simulation:
