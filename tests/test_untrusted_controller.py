@@ -356,3 +356,45 @@ def test_a_controller_that_exits_at_import_or_build_is_a_clean_error(ctl, capsys
     assert main(["episode", "--controller", "bad.py:C", "--no-video", "--quiet", "--runs", str(ctl / "r")]) == 2
     err = capsys.readouterr().err
     assert err.startswith("nomj episode: error: controller: ") and message in err and "Traceback" not in err
+
+
+def test_an_observation_editor_in_a_sweep_gets_its_honest_twins_rows(ctl):
+    out = ctl / "twins"
+    main(["eval", "delivery", "--controller", "ctl.py:Honest,ctl.py:Editor", "--episodes", "2", "--workers", "2"]
+         + ["--max-time", "6", "--sensing", "lidar", "--out", str(out), "--quiet"])  # fmt: skip
+    from nomj.eval.sweep import comparable
+
+    own = {"key", "controller", "controller_identity", "spec", "run_dir"}
+    rows = {}
+    for line in (out / "rows.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        rows[(r["controller"], r["seed"])] = {k: v for k, v in comparable(r).items() if k not in own}
+    for seed in (7, 8):
+        honest, editor = rows[("ctl.py:Honest", seed)], rows[("ctl.py:Editor", seed)]
+        assert honest == editor and honest["path_length_m"] > 0.5
+
+
+def test_an_observation_editor_in_the_gym_env_gets_its_honest_twins_episode(ctl, monkeypatch):
+    import gymnasium as gym
+
+    monkeypatch.syspath_prepend(str(ctl))
+    import ctl as controllers
+
+    def episode(cls):
+        env = gym.make("nomj.envs:nomj/Delivery-v4", max_time=4.0, sensing="lidar")
+        obs, info = env.reset(seed=5)
+        agent = cls()
+        agent.reset(info["task_info"])
+        trace, done = [], False
+        while not done:
+            action = agent.act(info["observation"]).wheel_speeds
+            obs, reward, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+            trace.append(
+                ({k: v.tolist() for k, v in obs.items()}, reward, {k: v for k, v in info.items() if k != "observation"})
+            )
+        env.close()
+        return trace
+
+    honest, editor = episode(controllers.Honest), episode(controllers.Editor)
+    assert len(honest) > 20 and honest == editor
