@@ -255,7 +255,7 @@ def test_the_default_suites_are_the_documented_ones():
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "commands.md").read_text()
     line = next(x for x in doc.splitlines() if x.startswith("| `nomj leaderboard"))
-    listed = line.split("default: ", 1)[1].split(")", 1)[0]
+    listed = line.split("default: ", 1)[1].split(")", 1)[0].split(";", 1)[0]
     assert ", ".join(f"`{s}`" for s in DEFAULT_SUITES) == listed
 
 
