@@ -2,6 +2,11 @@
 the presets ``easy``, ``medium``, ``hard``); the table ``nomj stress --list`` prints. Used by
 ``nomj stress`` (:mod:`nomj.eval.stress`), the sweep rows (every row carries each axis's value)
 and the reports.
+
+An axis may apply only where a crowd walks (the walkers' attention) or only where none does (the
+pedestrians' own speed, which a crowd model sets itself). A preset, and a sweep of "every axis",
+take each axis where it applies to the base spec; an axis named explicitly where it cannot apply
+is an error.
 """
 
 from __future__ import annotations
@@ -21,16 +26,33 @@ class Axis:
     levels: tuple
     unit: str
     doc: str
+    crowd: bool | None = None
+    """True: meaningful only where a crowd walks; False: only where none does; None: everywhere."""
 
     @property
     def nominal(self):
         return self.levels[0]
 
+    def applies_to(self, spec) -> bool:
+        """Whether the axis means anything on ``spec`` (see :attr:`crowd`)."""
+        return self.crowd is None or self.crowd == spec.crowd.active
+
     def value(self, spec):
         group, name = self._path
         return getattr(getattr(spec, group) if group else spec, name)
 
+    def require(self, spec) -> None:
+        """Raise ValueError, saying why, if the axis cannot apply to ``spec``."""
+        if not self.applies_to(spec):
+            raise ValueError(
+                f"axes: {self.name} stresses a crowd; give --crowd-model jupedsim (e.g. --family delivery-crowd-v1)"
+                if self.crowd
+                else f"axes: {self.name} does not apply where a crowd walks (the crowd model moves the pedestrians)"
+            )
+
     def apply(self, spec, value):
+        """``spec`` with the axis at ``value``; a spec the axis cannot apply to is refused."""
+        self.require(spec)
         group, name = self._path
         if group:
             return dataclasses.replace(spec, **{group: dataclasses.replace(getattr(spec, group), **{name: value})})
@@ -66,18 +88,10 @@ class ComputeAxis(Axis):
 
 
 class CrowdAxis(Axis):
-    """A field of the crowd model (``crowd.<field>``): meaningful only where a crowd walks, so a spec
-    without one is refused. Not part of the presets (they stress the physics)."""
+    """A field of the crowd model (``crowd.<field>``): meaningful only where a crowd walks. Not part
+    of the presets (they stress the physics)."""
 
     in_presets = False
-    crowd_only = True
-
-    def apply(self, spec, value):
-        if not spec.crowd.active:
-            raise ValueError(
-                f"axes: {self.name} stresses a crowd; give --crowd-model jupedsim (e.g. --family delivery-crowd-v1)"
-            )
-        return super().apply(spec, value)
 
 
 AXES = {
@@ -157,7 +171,9 @@ AXES = {
             "pedestrian_speed",
             (0.0, 0.1, 0.25, 0.5),
             "paper units",
-            "pedestrian velocity ~ U([-s, s]²) (0.5 = up to 0.25 m/s per component)",
+            "pedestrian velocity ~ U([-s, s]²) (0.5 = up to 0.25 m/s per component); not where a crowd walks "
+            "(its model moves them)",
+            crowd=False,
         ),
         ComputeAxis(
             "compute",
@@ -174,6 +190,7 @@ AXES = {
             (1.0, 0.9, 0.7, 0.5),
             "p",
             "crowds only: the probability that a walker sees the robot and yields to it; not in the presets",
+            crowd=True,
         ),
     )
 }
@@ -184,12 +201,33 @@ def axis_values(spec) -> dict:
     return {name: axis.value(spec) for name, axis in AXES.items()}
 
 
+def applicable_axes(spec, names=None) -> list[str]:
+    """The axes to sweep on ``spec``: every axis that applies to it (``names`` None), else ``names``,
+    each of which must apply (an axis asked for by name is never dropped in silence).
+
+    Raises:
+        ValueError: an unknown name, or a named axis that cannot apply to ``spec``.
+    """
+    if names is None:
+        return [n for n, a in AXES.items() if a.applies_to(spec)]
+    unknown = [n for n in names if n not in AXES]
+    if unknown:
+        raise ValueError(f"axes: unknown axis {', '.join(unknown)}; valid: {', '.join(AXES)}")
+    for n in names:
+        AXES[n].require(spec)
+    return list(names)
+
+
+def preset_axes(spec) -> list[str]:
+    """The axes a preset sets on ``spec``: those in the presets that apply to it."""
+    return [n for n, a in AXES.items() if a.in_presets and a.applies_to(spec)]
+
+
 def preset_spec(spec, preset: str):
-    """``spec`` with every axis at the preset's level."""
+    """``spec`` with every axis of :func:`preset_axes` at the preset's level."""
     i = _preset_index(preset)
-    for axis in AXES.values():
-        if axis.in_presets:
-            spec = axis.apply(spec, axis.levels[i])
+    for name in preset_axes(spec):
+        spec = AXES[name].apply(spec, AXES[name].levels[i])
     return spec
 
 

@@ -3,9 +3,10 @@
 Every axis names one field of the scenario spec (:class:`~nomj.sim.physics.PhysicsParams`,
 :class:`~nomj.sim.physics.Disturbances`, or the pedestrians' speed) and has a default grid of four
 levels: nominal, then the values of the presets ``easy``, ``medium`` and ``hard``. A preset sets
-every axis to its level at once (the combined challenge of realworldrl_suite); ``nomj stress
---preset medium`` sweeps each axis alone up to the preset's level, then the presets up to it
-combined, all on the same (task, seed) per controller. :data:`AXES` is the table the README prints
+every axis of the presets to its level at once (the combined challenge of realworldrl_suite);
+``nomj stress --preset medium`` sweeps each axis alone up to the preset's level, then the presets
+up to it combined, all on the same (task, seed) per controller. Each axis is taken where it
+applies to the base spec (:meth:`~nomj.eval.axes.Axis.applies_to`). :data:`AXES` is the table the README prints
 (``nomj stress --list``).
 
 Anchors for the ranges: legged_gym randomizes friction in [0.5, 1.25] and adds mass; safe-control-
@@ -19,12 +20,18 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
-from .axes import AXES, PRESETS, Axis, _preset_index, axis_values, preset_spec  # noqa: F401 (the stress API)
+from .axes import AXES, PRESETS, Axis, _preset_index, applicable_axes, axis_values, preset_axes, preset_spec  # noqa: F401 (the stress API)
 
 
-def parse_axes(text: str | None) -> list[str]:
+def parse_axes(text: str | None) -> list[str] | None:
+    """The axes of ``--axes``: None for ``all`` (every axis that applies to the base spec, which
+    :func:`stress_jobs` knows), else the names, each known.
+
+    Raises:
+        ValueError: an unknown name.
+    """
     if text is None or text.strip() in ("", "all"):
-        return list(AXES)
+        return None
     names = [a.strip() for a in text.split(",") if a.strip()]
     unknown = [a for a in names if a not in AXES]
     if unknown:
@@ -35,31 +42,41 @@ def parse_axes(text: str | None) -> list[str]:
 def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, grid: tuple | None = None):
     """The jobs of a stress sweep, each spec once: nominal; each axis alone at its levels (up to the
     preset's, all four without a preset); the presets up to ``preset``, combined; and, with
-    ``grid = (A, B)``, every pair of levels of two axes. Labels: ``setting`` (a readable name)."""
+    ``grid = (A, B)``, every pair of levels of two axes.
+
+    ``axes`` None sweeps every axis that applies to ``base`` (the walkers' attention only where a
+    crowd walks, the pedestrians' speed only where none does), and a preset sets the axes of
+    :func:`preset_axes`; an axis named in ``axes`` or ``grid`` that cannot apply is an error.
+    Labels: ``setting`` (a readable name) and ``applied_axes`` (the axes the setting moved off
+    the base, so a row says which axes a preset took).
+
+    Raises:
+        ValueError: an unknown axis, or a named one that cannot apply to ``base``.
+    """
     from .sweep import Job
 
-    if axes is None:  # every axis that applies (the crowd's only where a crowd walks)
-        axes = [n for n, a in AXES.items() if not (getattr(a, "crowd_only", False) and not base.crowd.active)]
+    axes = applicable_axes(base, axes)
     top = _preset_index(preset) if preset else 3
-    settings = [("nominal", base)]
+    settings = [("nominal", [], base)]
     for name in axes:
         axis = AXES[name]
         for i in range(1, top + 1):
-            settings.append((f"{name}={axis.levels[i]}", axis.apply(base, axis.levels[i])))
+            settings.append((f"{name}={axis.levels[i]}", [name], axis.apply(base, axis.levels[i])))
     if preset:
         for p in PRESETS[:top]:
-            settings.append((f"preset:{p}", preset_spec(base, p)))
+            settings.append((f"preset:{p}", preset_axes(base), preset_spec(base, p)))
     if grid:
         a, b = grid
         if a not in AXES or b not in AXES or a == b:
             raise ValueError(f"grid: two different axes of {', '.join(AXES)}, got {a!r}, {b!r}")
         for va, vb in itertools.product(AXES[a].levels, AXES[b].levels):
-            settings.append((f"{a}={va},{b}={vb}", AXES[b].apply(AXES[a].apply(base, va), vb)))
+            settings.append((f"{a}={va},{b}={vb}", [a, b], AXES[b].apply(AXES[a].apply(base, va), vb)))
     jobs, seen = [], set()
     for controller in controllers:
-        for setting, spec in settings:
+        for setting, applied, spec in settings:
             for s in seeds:
-                job = Job(dataclasses.replace(spec, controller=controller, seed=s), {"setting": setting})
+                labels = {"setting": setting, "applied_axes": applied}
+                job = Job(dataclasses.replace(spec, controller=controller, seed=s), labels)
                 if job.key not in seen:
                     seen.add(job.key)
                     jobs.append(job)
