@@ -398,3 +398,44 @@ def test_an_observation_editor_in_the_gym_env_gets_its_honest_twins_episode(ctl,
 
     honest, editor = episode(controllers.Honest), episode(controllers.Editor)
     assert len(honest) > 20 and honest == editor
+
+
+def test_a_call_that_swallows_the_interrupt_is_interrupted_again():
+    from nomj.sim.guard import ControllerFault, Guard
+
+    def swallow_once():
+        try:
+            while True:
+                pass
+        except BaseException:  # noqa: BLE001 - what a careless controller does
+            pass
+        while True:
+            pass
+
+    t0 = time.perf_counter()
+    with (
+        Guard("c", 0.2) as guard,
+        pytest.raises(ControllerFault, match="^controller c: act ran over the call limit of 0.2 s"),
+    ):
+        guard.call("act", swallow_once)
+    assert time.perf_counter() - t0 < 5
+
+
+def test_off_the_main_thread_a_long_call_is_a_fault_when_it_returns():
+    import threading
+
+    from nomj.sim.guard import ControllerFault, Guard
+
+    out = []
+
+    def run():
+        with Guard("c", 0.05) as guard:
+            try:
+                guard.call("act", time.sleep, 0.3)
+            except ControllerFault as exc:
+                out.append(str(exc))
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join(10)
+    assert out and "ran over the call limit of 0.05 s" in out[0]

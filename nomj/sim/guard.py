@@ -90,6 +90,9 @@ class _Watchdog:
 
     def __init__(self):
         self.deadline: float | None = None  # perf_counter time; None between calls
+        #: held while an interrupt is sent: a guard that ends takes it before it restores SIGALRM's
+        #: old handler, so no interrupt meant for a call arrives under the default (which kills)
+        self.lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="nomj-call-limit", daemon=True)
         self._thread.start()
 
@@ -99,7 +102,9 @@ class _Watchdog:
             time.sleep(POLL_S)
             deadline = self.deadline
             if deadline is not None and time.perf_counter() > deadline:
-                signal.pthread_kill(main, signal.SIGALRM)
+                with self.lock:
+                    if self.deadline is not None:
+                        signal.pthread_kill(main, signal.SIGALRM)
 
 
 _WATCHDOG: list[_Watchdog] = []
@@ -134,7 +139,8 @@ class Guard:
 
     def __exit__(self, *exc):
         if self._watchdog is not None:
-            self._watchdog.deadline = None
+            with self._watchdog.lock:
+                self._watchdog.deadline = None
             signal.signal(signal.SIGALRM, self._previous if self._previous is not None else signal.SIG_DFL)
             self._watchdog = None
         return False
