@@ -885,7 +885,7 @@ def _run_episode(
     misses = 0
     with user_interrupts(), guard:
         try:  # the controller's own copy of what it is told
-            guard.call("reset", controller.reset, copy.deepcopy(task_info))
+            guard.call("reset", _reset, controller, copy.deepcopy(task_info))
         except ControllerFault as fault:
             sim.end_with_fault(_fault_text(fault))
             obs = None
@@ -921,6 +921,14 @@ def _run_episode(
     return EpisodeResult(metrics, sim.records, plans, replan_latencies)
 
 
+def _reset(controller, info):  # looked up inside the guard: even the attribute is the controller's code
+    controller.reset(info)
+
+
+def _act(controller, obs):
+    return controller.act(obs)
+
+
 def _fault_text(fault: ControllerFault) -> str:
     return f"{fault}\n{fault.detail}" if fault.detail else str(fault)
 
@@ -934,12 +942,11 @@ def _drive(sim, controller, guard, config, obs, plans, plan_states, replan_laten
     measured = config.compute != "free"  # the world goes on while the controller computes
     misses = 0  # measured / modelled: act calls whose compute outlasted a control period
     last_cmd = [0.0, 0.0]  # what the wheels do while the controller is busy (at rest: brake)
-    act = controller.act
     while obs is not None:
         take()  # the work meter counts this call's work only
         t_act = time.perf_counter()
         try:
-            action = guard.call(("act", sim.steps, obs.t), act, obs)
+            action = guard.call(("act", sim.steps, obs.t), _act, controller, obs)
             wall = time.perf_counter() - t_act
             work = take()
             if work and not all(isinstance(v, (int, float)) and 0 <= v < math.inf for v in work.values()):
