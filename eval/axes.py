@@ -3,10 +3,11 @@ the presets ``easy``, ``medium``, ``hard``); the table ``nomj stress --list`` pr
 ``nomj stress`` (:mod:`nomj.eval.stress`), the sweep rows (every row carries each axis's value)
 and the reports.
 
-An axis may apply only where a crowd walks (the walkers' attention) or only where none does (the
-pedestrians' own speed, which a crowd model sets itself). A preset, and a sweep of "every axis",
-take each axis where it applies to the base spec; an axis named explicitly where it cannot apply
-is an error.
+An axis may apply only where a crowd walks (the walkers' attention), only where none does (the
+pedestrians' own speed, which a crowd model sets itself), or (modelled compute) only to a
+controller its calibration models. A preset, and a sweep of "every axis", take each axis where it
+applies to the base spec and controller; an axis named explicitly where it cannot apply is an
+error.
 """
 
 from __future__ import annotations
@@ -77,12 +78,32 @@ class ComputeAxis(Axis):
 
     in_presets = False
 
+    def applies_to(self, spec) -> bool:
+        """Measured compute times any controller; modelled compute prices only a controller its
+        calibration models (a user's controller is priced by a calibration of its own)."""
+        if spec.compute == "measured":
+            return True
+        from nomj.compute import load
+
+        from .spec import resolve_controller
+
+        return resolve_controller(spec.controller).canonical in load(spec.compute_calibration or None)["controllers"]
+
+    def require(self, spec) -> None:
+        if not self.applies_to(spec):
+            raise ValueError(
+                f"axes: compute prices each call by a calibration that has no model of {spec.controller!r}; run "
+                f"`nomj compute calibrate --controllers '{spec.controller}' --out FILE` and give "
+                "--compute-calibration FILE (or --compute measured)"
+            )
+
     def value(self, spec):
         return 0.0 if spec.compute == "free" else float(spec.compute_scale)
 
     def apply(self, spec, value):
         if not value:
             return dataclasses.replace(spec, compute="free", compute_scale=1.0)
+        self.require(spec)
         mode = spec.compute if spec.compute != "free" else "modelled"
         return dataclasses.replace(spec, compute=mode, compute_scale=float(value))
 

@@ -6,8 +6,8 @@ levels: nominal, then the values of the presets ``easy``, ``medium`` and ``hard`
 every axis of the presets to its level at once (the combined challenge of realworldrl_suite);
 ``nomj stress --preset medium`` sweeps each axis alone up to the preset's level, then the presets
 up to it combined, all on the same (task, seed) per controller. Each axis is taken where it
-applies to the base spec (:meth:`~nomj.eval.axes.Axis.applies_to`). :data:`AXES` is the table the README prints
-(``nomj stress --list``).
+applies to the base spec and the controller (:meth:`~nomj.eval.axes.Axis.applies_to`).
+:data:`AXES` is the table the README prints (``nomj stress --list``).
 
 Anchors for the ranges: legged_gym randomizes friction in [0.5, 1.25] and adds mass; safe-control-
 gym injects white noise, impulses and steps on actions, observations and dynamics; realworldrl_suite
@@ -42,10 +42,11 @@ def parse_axes(text: str | None) -> list[str] | None:
 def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, grid: tuple | None = None):
     """The jobs of a stress sweep, each spec once: nominal; each axis alone at its levels (up to the
     preset's, all four without a preset); the presets up to ``preset``, combined; and, with
-    ``grid = (A, B)``, every pair of levels of two axes.
+    ``grid = (A, B)``, every pair of levels of two axes; per controller, on the same seeds.
 
-    ``axes`` None sweeps every axis that applies to ``base`` (the walkers' attention only where a
-    crowd walks, the pedestrians' speed only where none does), and a preset sets the axes of
+    ``axes`` None sweeps every axis that applies to ``base`` with the controller (the walkers'
+    attention only where a crowd walks, the pedestrians' speed only where none does, modelled
+    compute only for a controller the calibration models), and a preset sets the axes of
     :func:`preset_axes`; an axis named in ``axes`` or ``grid`` that cannot apply is an error.
     Labels: ``setting`` (a readable name) and ``applied_axes`` (the axes the setting moved off
     the base, so a row says which axes a preset took).
@@ -55,6 +56,23 @@ def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, 
     """
     from .sweep import Job
 
+    if grid:
+        a, b = grid
+        if a not in AXES or b not in AXES or a == b:
+            raise ValueError(f"grid: two different axes of {', '.join(AXES)}, got {a!r}, {b!r}")
+    jobs, seen = [], set()
+    for controller in controllers:
+        for setting, applied, spec in _settings(dataclasses.replace(base, controller=controller), axes, preset, grid):
+            for s in seeds:
+                job = Job(dataclasses.replace(spec, seed=s), {"setting": setting, "applied_axes": applied})
+                if job.key not in seen:
+                    seen.add(job.key)
+                    jobs.append(job)
+    return jobs
+
+
+def _settings(base, axes, preset, grid) -> list[tuple[str, list[str], object]]:
+    """``(setting, applied axes, spec)`` of one controller's sweep (:func:`stress_jobs`)."""
     axes = applicable_axes(base, axes)
     top = _preset_index(preset) if preset else 3
     settings = [("nominal", [], base)]
@@ -67,20 +85,9 @@ def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, 
             settings.append((f"preset:{p}", preset_axes(base), preset_spec(base, p)))
     if grid:
         a, b = grid
-        if a not in AXES or b not in AXES or a == b:
-            raise ValueError(f"grid: two different axes of {', '.join(AXES)}, got {a!r}, {b!r}")
         for va, vb in itertools.product(AXES[a].levels, AXES[b].levels):
             settings.append((f"{a}={va},{b}={vb}", [a, b], AXES[b].apply(AXES[a].apply(base, va), vb)))
-    jobs, seen = [], set()
-    for controller in controllers:
-        for setting, applied, spec in settings:
-            for s in seeds:
-                labels = {"setting": setting, "applied_axes": applied}
-                job = Job(dataclasses.replace(spec, controller=controller, seed=s), labels)
-                if job.key not in seen:
-                    seen.add(job.key)
-                    jobs.append(job)
-    return jobs
+    return settings
 
 
 def axes_table() -> str:
