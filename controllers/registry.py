@@ -393,7 +393,12 @@ def resolve(ref: str) -> Resolved:
     version = getattr(factory, "version", None)
     if version is not None and not isinstance(version, (str, int)):
         raise ControllerError(f"controller: {name}.version must be a string, got {version!r}")
-    tasks = tuple(getattr(factory, "tasks", TASK_KINDS))
+    tasks = getattr(factory, "tasks", TASK_KINDS)
+    if isinstance(tasks, str) or not isinstance(tasks, (tuple, list)):
+        raise ControllerError(
+            f"controller: {name}.tasks must be a tuple of task kinds ({', '.join(TASK_KINDS)}), got {tasks!r}"
+        )
+    tasks = tuple(tasks)
     unknown = sorted(set(tasks) - set(TASK_KINDS))
     if unknown:
         raise ControllerError(f"controller: {name}.tasks: unknown kind(s) {unknown}; valid: {', '.join(TASK_KINDS)}")

@@ -40,6 +40,7 @@ from collections import deque
 from pathlib import Path
 
 from nomj.jsonio import dumps, write_json
+from nomj.sim.guard import STUCK_GRACE_S
 
 #: row fields that measure this machine, not the episode: excluded when rows are compared
 TIMING_FIELDS = (
@@ -388,9 +389,13 @@ def _exit_with_parent(poll_s: float = 1.0) -> None:
     threading.Thread(target=watch, daemon=True, name="nomj-parent-watch").start()
 
 
-def _worker_main(conn, threads: int) -> None:
+def _worker_main(conn, threads: int, beacon=None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's to handle
     _exit_with_parent()
+    if beacon is not None:  # each controller call's deadline, for the main process to watch
+        from nomj.sim.guard import set_beacon
+
+        set_beacon(beacon)
     # torch is not imported here: NO-MPC's planners read their checkpoints without it and plan through
     # compiled twins (~2 s of each worker's start saved, measured 2026-12-17). A job that imports it
     # finds its threads already set by the environment (child_threads), and they are set again below.
@@ -419,8 +424,11 @@ def _worker_main(conn, threads: int) -> None:
 # ---- backends -------------------------------------------------------------------------------
 class ProcessPool:
     """``workers`` spawned processes; :meth:`map` yields ``(item, status, value)`` as jobs finish.
-    ``status`` is ``"ok"``, ``"error"`` (the function raised; value = traceback) or ``"died"``
-    (the worker process ended; value = its exit code) — the worker is then replaced."""
+    ``status`` is ``"ok"``, ``"error"`` (the function raised; value = traceback), ``"died"``
+    (the worker process ended; value = its exit code) or ``"stuck"`` (a controller call of the
+    worker ran :data:`nomj.sim.guard.STUCK_GRACE_S` past its call limit without coming back: the
+    worker was stopped; value = seconds past the limit) — the worker is then replaced. Each worker
+    publishes its calls' deadlines in a shared value (:func:`nomj.sim.guard.set_beacon`)."""
 
     def __init__(self, workers: int, threads: int = 1):
         import multiprocessing as mp
@@ -431,11 +439,12 @@ class ProcessPool:
 
     def _start(self):
         parent, child = self.ctx.Pipe()
-        p = self.ctx.Process(target=_worker_main, args=(child, self.threads), daemon=True)
+        beacon = self.ctx.RawValue("d", 0.0)
+        p = self.ctx.Process(target=_worker_main, args=(child, self.threads, beacon), daemon=True)
         with child_threads(self.threads):
             p.start()
         child.close()
-        return [p, parent, None]
+        return [p, parent, None, beacon]
 
     def warm(self, n: int) -> None:
         """Start up to ``n`` workers now: their imports (~1.4 s) overlap the caller's own set-up."""
@@ -453,12 +462,23 @@ class ProcessPool:
             for w in self.procs:
                 self._assign(w, name, todo)
             while any(w[2] is not None for w in self.procs):
+                stuck = [w for w in self.procs if w[2] is not None and self._stuck(w)]
+                for w in stuck:  # a controller call that never came back: its worker is stopped
+                    item, over = w[2], time.monotonic() - w[3].value
+                    w[0].kill()
+                    w[0].join(5)
+                    w[1].close()
+                    w[:] = self._start()
+                    yield item, "stuck", over
+                    self._assign(w, name, todo)
+                if stuck:
+                    continue
                 busy = [w for w in self.procs if w[2] is not None]
                 handles = {}
                 for w in busy:  # each handle remembers the process it belongs to
                     handles[w[1]] = (w, w[0])
                     handles[w[0].sentinel] = (w, w[0])
-                for h in wait(list(handles)):
+                for h in wait(list(handles), timeout=1.0):
                     w, proc = handles[h]
                     # a dead worker's pipe and sentinel come ready together: once the first has
                     # replaced the process (and the slot has a new job), the second is stale and must
@@ -488,6 +508,12 @@ class ProcessPool:
                 self.close()
 
     @staticmethod
+    def _stuck(w) -> bool:
+        """The worker's controller call is :data:`STUCK_GRACE_S` past its limit, and no result waits."""
+        deadline = w[3].value
+        return bool(deadline) and time.monotonic() > deadline + STUCK_GRACE_S and not w[1].poll()
+
+    @staticmethod
     def _assign(w, name, todo):
         if todo and w[2] is None:
             item = todo.popleft()
@@ -495,12 +521,12 @@ class ProcessPool:
             w[2] = item
 
     def close(self):
-        for _proc, conn, _ in self.procs:
+        for _proc, conn, *_ in self.procs:
             try:
                 conn.send(None)
             except (OSError, ValueError):
                 pass
-        for p, conn, _ in self.procs:
+        for p, conn, *_ in self.procs:
             p.join(0.5)
             if p.is_alive():
                 p.kill()
@@ -870,6 +896,14 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
                 row = value
             elif status == "died":
                 row = fault_row(item, f"worker died (exit code {value})")
+            elif status == "stuck":  # the controller's own fault, not a lost episode
+                spec = item["spec"]
+                row = fault_row(
+                    item,
+                    f"controller {spec['controller']}: a call did not come back {value:.0f} s after its call limit "
+                    f"of {spec['call_limit']:g} s (it ignored every interrupt, or it was stuck in C code); its worker "
+                    "was stopped",
+                )
             else:
                 row = fault_row(item, f"worker error: {value}")
             log.append(row)

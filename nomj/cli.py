@@ -1099,6 +1099,11 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # `nomj families | head`
         sys.stderr.close()
         return 0
+    except KeyboardInterrupt:  # a command without its own (the sweeps say where their rows are)
+        if args.debug:
+            raise
+        print(f"nomj {args.command}: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, RenderBackendError, FileNotFoundError, IsADirectoryError, PermissionError) as exc:
         # bad input, a missing file or a missing system package: one clear message, exit 2; tracebacks
         # are for bugs (and with --debug)

@@ -281,8 +281,15 @@ class NLPSolver:
                 )
             else:
                 guess = self.initial_guess(task)
+        from nomj.sim.guard import user_interrupted, user_interrupts
+
         t0 = time.perf_counter()
-        sol = self.solver(x0=guess, p=params, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
+        with user_interrupts():
+            sol = self.solver(x0=guess, p=params, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
+        # casadi catches a Ctrl-C inside IPOPT and returns a failed solve (NonIpopt_Exception_Thrown): the
+        # user's interrupt stops the command instead of becoming a solver failure (or a cached T*)
+        if user_interrupted():
+            raise KeyboardInterrupt
         wall = time.perf_counter() - t0
         stats = self.solver.stats()
         X, U, T = (np.asarray(v) for v in self._unpack(sol["x"]))

@@ -155,7 +155,9 @@ class _Cmd:
     [
         ([1.0, 2.0, 3.0], "malformed"),
         ([np.nan, 1.0], "non-finite"),
-        ([None, 1.0], "non-finite"),
+        ([None, 1.0], "malformed"),  # None is not a number
+        (["20", "20"], "malformed"),
+        ([True, False], "malformed"),
         (None, "malformed"),
         ([np.inf, 0.0], "non-finite"),
         ("fast", "malformed"),

@@ -130,6 +130,41 @@ CONTROLLERS = textwrap.dedent(
             return Action(np.zeros(2))
 
 
+    class SwallowsCtrlC:
+        """Catches every KeyboardInterrupt of its own sleep."""
+        def reset(self, info):
+            pass
+
+        def act(self, obs):
+            try:
+                time.sleep(0.05)
+            except KeyboardInterrupt:
+                pass
+            return Action(np.zeros(2))
+
+
+    class LoopsPastCtrlC:
+        """Never returns from act, and swallows every KeyboardInterrupt."""
+        def reset(self, info):
+            pass
+
+        def act(self, obs):
+            while True:
+                try:
+                    time.sleep(0.05)
+                except KeyboardInterrupt:
+                    pass
+
+
+    class StuckInC:
+        """Holds the interpreter in one C call that never returns (no interrupt reaches it)."""
+        def reset(self, info):
+            pass
+
+        def act(self, obs):
+            return sum(range(10**15))
+
+
     class BadPlan:
         def reset(self, info):
             pass
@@ -294,11 +329,13 @@ def test_a_sweep_goes_on_past_controllers_that_hang_exit_or_interrupt(ctl, worke
     assert wall < 90
 
 
-def test_a_real_ctrl_c_still_stops_the_episode(ctl):
-    """SIGINT while the controller is inside act: the command stops (exit 130 or a KeyboardInterrupt),
-    the controller is not blamed with a fault."""
+@pytest.mark.parametrize("name", ["Slow", "SwallowsCtrlC"])
+def test_a_real_ctrl_c_still_stops_the_episode(ctl, name):
+    """SIGINT while the controller is inside act: the command stops with one line and exit code 130,
+    the controller is not blamed with a fault; one that swallows the KeyboardInterrupt does not keep
+    the episode going."""
     proc = subprocess.Popen(
-        [sys.executable, "-m", "nomj", "episode", "--controller", "ctl.py:Slow", "--no-video", "--quiet"]
+        [sys.executable, "-m", "nomj", "episode", "--controller", f"ctl.py:{name}", "--no-video", "--quiet"]
         + ["--max-time", "60", "--runs", str(ctl / "runs-int")],
         cwd=ctl,
         env={**os.environ, "NOMJ_CACHE": str(ctl / "cache")},
@@ -309,8 +346,8 @@ def test_a_real_ctrl_c_still_stops_the_episode(ctl):
     time.sleep(6)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)
-    assert proc.returncode != 0, out
-    assert "fault" not in out
+    assert proc.returncode == 130, out
+    assert "nomj episode: interrupted" in out and "fault" not in out and "Traceback" not in out
     assert not list((ctl / "runs-int").glob("*/metrics.json"))
 
 
@@ -439,3 +476,70 @@ def test_off_the_main_thread_a_long_call_is_a_fault_when_it_returns():
     t.start()
     t.join(10)
     assert out and "ran over the call limit of 0.05 s" in out[0]
+
+
+def test_a_sweep_stops_a_worker_whose_call_never_comes_back(ctl, monkeypatch):
+    """A call stuck in C code holds the worker's interpreter: no interrupt reaches it. The sweep's main
+    process stops the worker STUCK_GRACE_S past the call limit, records the controller's fault (not
+    a lost worker), and goes on."""
+    import nomj.eval.sweep as sweep
+
+    monkeypatch.setattr(sweep, "STUCK_GRACE_S", 1.0)
+    out = ctl / "stuck"
+    t0 = time.perf_counter()
+    main(["eval", "delivery", "--controller", "ctl.py:StuckInC,ctl.py:Honest", "--episodes", "1", "--workers", "1"]
+         + ["--call-limit", "0.5", "--max-time", "3", "--out", str(out), "--quiet"])  # fmt: skip
+    rows = {json.loads(s)["controller"]: json.loads(s) for s in (out / "rows.jsonl").read_text().splitlines()}
+    stuck = rows["ctl.py:StuckInC"]
+    assert (
+        stuck["termination"] == "fault"
+        and "did not come back" in stuck["fault"]
+        and "worker was stopped" in stuck["fault"]
+    )
+    assert not sweep.lost(stuck)  # the controller's fault: a resumed sweep does not run it again
+    assert rows["ctl.py:Honest"]["termination"] != "fault"
+    assert time.perf_counter() - t0 < 60
+
+
+def test_a_ctrl_c_the_controller_swallows_for_good_still_ends_the_command(ctl):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "nomj", "episode", "--controller", "ctl.py:LoopsPastCtrlC", "--no-video", "--quiet"]
+        + ["--call-limit", "600", "--max-time", "60", "--runs", str(ctl / "runs-loop")],
+        cwd=ctl,
+        env={**os.environ, "NOMJ_CACHE": str(ctl / "cache")},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    time.sleep(6)
+    t0 = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "swallowed your Ctrl-C; nomj stops" in out, out
+    assert time.perf_counter() - t0 < 10
+
+
+def test_a_ctrl_c_inside_ipopt_stops_the_command_not_the_solve():
+    """casadi catches a Ctrl-C inside IPOPT and returns a failed solve; nomj's solver raises the
+    user's KeyboardInterrupt instead (it would otherwise be a solver failure, or a cached T*)."""
+    script = textwrap.dedent(
+        """
+        import os, signal, threading, time
+        from nomj.eval.spec import EpisodeSpec, sample_task
+        from nomj.problems import make
+        from nomj.solvers import NLPSolver
+
+        _, task = sample_task(EpisodeSpec(seed=321))
+        solver = NLPSolver(make("delivery-robot-v4"), "ipopt")
+        solver.solve(task)
+        threading.Thread(target=lambda: (time.sleep(0.3), os.kill(os.getpid(), signal.SIGINT))).start()
+        try:
+            for _ in range(200):
+                solver.solve(task)
+            print("not interrupted")
+        except KeyboardInterrupt:
+            print("interrupted")
+        """
+    )
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert out.stdout.strip().splitlines()[-1] == "interrupted", out.stdout + out.stderr

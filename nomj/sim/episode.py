@@ -255,13 +255,14 @@ def _accept(action):
     if type(action) is not Action and not isinstance(action, Action):
         raise InvalidAction(f"a {type(action).__name__}, not an Action")
     raw = action.wheel_speeds
-    if type(raw) is np.ndarray:  # step() reads it into plain floats at once: no copy needed
+    if type(raw) is np.ndarray and raw.dtype.kind == "f":  # step() reads it into plain floats at once
         wheels = raw
-    else:
+    else:  # numbers only: strings, booleans and objects are a malformed command, reported by step()
         try:
-            wheels = np.array(raw, dtype=float)
+            arr = np.array(raw)
         except (TypeError, ValueError):
-            wheels = repr(raw)  # step() reports the malformed command
+            arr = None
+        wheels = arr.astype(float) if arr is not None and arr.dtype.kind in "iuf" else repr(raw)
     replanned, clip, plan, info = action.replanned, action.clip, action.plan, action.info
     if type(replanned) is not bool or type(clip) is not bool:
         for name, v in (("replanned", replanned), ("clip", clip)):
@@ -350,6 +351,9 @@ class Simulation:
         # what the controller is handed of the map: its own copies (the harness reads its originals)
         self._walls_out, self._bumps_out = copy.deepcopy((self.walls, self.bumps))
         self.substeps = max(1, int(round(config.control_dt / self.model.opt.timestep)))
+        # the time limit on MuJoCo's clock, a sum of timesteps (1,900 periods of 0.05 s read 94.99999999998 s):
+        # within half a timestep of the limit is the limit, so an episode never runs a period past it
+        self._t_end = config.max_time - 0.5 * self.model.opt.timestep
         self.control_dt = self.substeps * self.model.opt.timestep
         self._ctrl_range = tuple(float(v) for v in self.model.actuator_ctrlrange[scene.wheel_actuators[0]])
         self.patches = slip_patches(scene, dist)
@@ -442,7 +446,7 @@ class Simulation:
             scene.arena[0] <= xy[0] <= scene.arena[1] and scene.arena[0] <= xy[1] <= scene.arena[1]
         ):
             self.termination = "left_arena"
-        elif t >= config.max_time:
+        elif t >= self._t_end:
             self.termination = "timeout"
         if self.termination:
             return None

@@ -16,6 +16,15 @@ call (``reset``, ``act``, and reading the action it returned) so that
   then faulted for its length. A call stuck inside C code that never returns to the interpreter
   cannot be interrupted from within the process; a sweep worker's death is then the sweep's row.
 
+A call that does not come back at all — it swallows every interrupt, or it is stuck in C code that
+holds the interpreter — is stopped from outside its process where there is an outside: a sweep
+worker publishes each call's deadline (:func:`set_beacon`), and the sweep's main process stops a
+worker whose call is :data:`STUCK_GRACE_S` past it, recording the episode as the controller's fault.
+In a process of its own (``nomj episode``, ``--workers 0``) the watchdog ends the process at that
+point with a message (exit code 3), and a Ctrl-C the controller swallows ends it after
+:data:`CTRL_C_GRACE_S` (exit code 130); code that holds the interpreter in C cannot be stopped from
+within its process at all.
+
 In-process containment stops what a controller raises and how long it blocks; it is not a sandbox
 against code that sets out to rewire the interpreter (replace signal handlers, walk the garbage
 collector to the simulation). The scores never read an object handed to a controller
@@ -32,8 +41,24 @@ import time
 
 #: how often the watchdog looks at the call in progress, s (a call is stopped within this of its limit)
 POLL_S = 0.05
+#: a call still running this long past its limit is stuck: its process is stopped (module docstring), s
+STUCK_GRACE_S = 10.0
+#: a call still running this long after the user's Ctrl-C swallowed it: the process ends, s
+CTRL_C_GRACE_S = 2.0
 
 _USER_SIGINT = [False]
+_SIGINT_AT = [0.0]  # monotonic time of the user's last Ctrl-C
+#: a sweep worker's shared value (``multiprocessing.RawValue("d")``): the monotonic deadline of the
+#: call in progress, 0 between calls; the sweep's main process reads it (:func:`set_beacon`)
+_BEACON = [None]
+
+
+def set_beacon(value) -> None:
+    """Publish every guarded call's deadline (``time.monotonic()`` + limit; 0 between calls) in
+    ``value.value``, for a watcher in another process: a sweep worker's main process stops the
+    worker when a call is :data:`STUCK_GRACE_S` past it. None: no watcher (the watchdog then ends
+    this process itself)."""
+    _BEACON[0] = value
 
 
 class ControllerFault(Exception):
@@ -56,6 +81,7 @@ class _CallTimeout(BaseException):
 
 def _on_sigint(signum, frame):
     _USER_SIGINT[0] = True
+    _SIGINT_AT[0] = time.monotonic()
     raise KeyboardInterrupt
 
 
@@ -90,6 +116,7 @@ class _Watchdog:
 
     def __init__(self):
         self.deadline: float | None = None  # perf_counter time; None between calls
+        self.name = ""  # the controller of the call in progress (for the message that ends the process)
         #: held while an interrupt is sent: a guard that ends takes it before it restores SIGALRM's
         #: old handler, so no interrupt meant for a call arrives under the default (which kills)
         self.lock = threading.Lock()
@@ -101,10 +128,27 @@ class _Watchdog:
         while True:
             time.sleep(POLL_S)
             deadline = self.deadline
-            if deadline is not None and time.perf_counter() > deadline:
+            if deadline is None:
+                continue
+            now = time.perf_counter()
+            if _BEACON[0] is None:  # no watcher outside: a call that never comes back ends the process
+                if now > deadline + STUCK_GRACE_S:
+                    _stop(3, f"controller {self.name}: a call is {STUCK_GRACE_S:g} s past its call limit and "
+                             "ignores every interrupt; nomj stops")  # fmt: skip
+                if _USER_SIGINT[0] and time.monotonic() > _SIGINT_AT[0] + CTRL_C_GRACE_S:
+                    _stop(130, f"controller {self.name} swallowed your Ctrl-C; nomj stops")
+            if now > deadline:
                 with self.lock:
                     if self.deadline is not None:
                         signal.pthread_kill(main, signal.SIGALRM)
+
+
+def _stop(code: int, message: str) -> None:
+    import os
+    import sys
+
+    print(f"nomj: {message} (exit code {code})", file=sys.stderr, flush=True)
+    os._exit(code)
 
 
 _WATCHDOG: list[_Watchdog] = []
@@ -134,6 +178,7 @@ class Guard:
             if not _WATCHDOG:
                 _WATCHDOG.append(_Watchdog())
             self._watchdog = _WATCHDOG[0]
+            self._watchdog.name = self.name
             self._previous = signal.signal(signal.SIGALRM, self._on_alarm)
         return self
 
@@ -153,25 +198,23 @@ class Guard:
         """``fn(*args)``, or :class:`ControllerFault` if it raised or ran over the limit. ``what``
         names the call in the message: a string, or ``(name, step, t)`` (formatted only for a
         fault: ``act at step 12 (t = 0.60 s)``)."""
-        dog = self._watchdog
+        dog, beacon = self._watchdog, _BEACON[0]
         t0 = time.perf_counter()
         if dog is not None:
             dog.deadline = t0 + self.limit_s
+        if beacon is not None:
+            beacon.value = time.monotonic() + self.limit_s
         try:
             out = fn(*args)
-            if dog is not None:
-                dog.deadline = None  # an alarm from here on is not the call's
+            self._end(dog, beacon)  # an alarm from here on is not the call's
         except _CallTimeout:
-            if dog is not None:
-                dog.deadline = None
+            self._end(dog, beacon)
             raise ControllerFault(self._over(what, time.perf_counter() - t0)) from None
         except InvalidAction as exc:
-            if dog is not None:
-                dog.deadline = None
+            self._end(dog, beacon)
             raise ControllerFault(f"controller {self.name}: {_where(what)} returned an invalid action: {exc}") from None
         except BaseException as exc:
-            if dog is not None:
-                dog.deadline = None
+            self._end(dog, beacon)
             if isinstance(exc, KeyboardInterrupt) and user_interrupted():
                 raise  # the user's Ctrl-C: the command stops
             if isinstance(exc, SystemExit):
@@ -182,10 +225,19 @@ class Guard:
 
             tb = "".join(traceback.format_exception(exc, limit=-3))
             raise ControllerFault(f"controller {self.name}: {_where(what)} raised {detail}", tb) from None
+        if user_interrupted():  # the user's Ctrl-C, swallowed by the controller: the command stops all the same
+            raise KeyboardInterrupt
         wall = time.perf_counter() - t0
         if wall > self.limit_s:
             raise ControllerFault(self._over(what, wall))
         return out
+
+    @staticmethod
+    def _end(dog, beacon) -> None:
+        if dog is not None:
+            dog.deadline = None
+        if beacon is not None:
+            beacon.value = 0.0
 
     def _over(self, what: str, wall: float) -> str:
         return (
