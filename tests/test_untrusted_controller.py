@@ -343,9 +343,12 @@ def test_a_real_ctrl_c_still_stops_the_episode(ctl, name):
         stderr=subprocess.STDOUT,
         text=True,
     )
-    time.sleep(6)
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        time.sleep(6)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 130, out
     assert "nomj episode: interrupted" in out and "fault" not in out and "Traceback" not in out
     assert not list((ctl / "runs-int").glob("*/metrics.json"))
@@ -511,10 +514,13 @@ def test_a_ctrl_c_the_controller_swallows_for_good_still_ends_the_command(ctl):
         stderr=subprocess.STDOUT,
         text=True,
     )
-    time.sleep(6)
-    t0 = time.perf_counter()
-    proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        time.sleep(6)
+        t0 = time.perf_counter()
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 130 and "swallowed your Ctrl-C; nomj stops" in out, out
     assert time.perf_counter() - t0 < 10
 
