@@ -38,7 +38,7 @@ def bench_operators(threads=(1, 2), batch: int = 256, repeats: int = 50, seed: i
         torch.set_num_threads(n_threads)
         for form in ("paper", "cross"):
             torch.manual_seed(0)
-            op = default_operator(problem, attention=form).eval()
+            op = default_operator(problem, architecture="attention", attention=form).eval()
             with torch.inference_mode():
                 t1 = _time(lambda op=op: op(*feats1), repeats)
                 tb = _time(lambda op=op: op(*featsb), max(5, repeats // 10))

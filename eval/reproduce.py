@@ -77,7 +77,7 @@ def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, step
     speedup = float(np.median([p.wall_s for p in nlp]) * 1e3 / timing["batch1_end_to_end"]["median_ms"])
     plt = pyplot()
     fig, axs = plt.subplots(1, 5, figsize=(16, 3.4))
-    for ax, i in zip(axs, range(5)):
+    for ax, i in zip(axs, range(min(5, n))):
         t = tasks[i]
         for b in t.bumps:
             ax.add_patch(plt.Circle(b.center, 2 * b.sigma, color="0.8"))

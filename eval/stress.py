@@ -97,7 +97,10 @@ def axes_table() -> str:
         "|---|---|---|---|---|---|---|---|",
     ]
     for a in AXES.values():
-        lines.append(
-            f"| {a.name} | `{a.target}` | " + " | ".join(f"{v:g}" for v in a.levels) + f" | {a.unit} | {a.doc} |"
-        )
+        if a.in_presets:
+            levels, doc = [f"{v:g}" for v in a.levels], a.doc
+        else:  # its levels are its own sweep's, no preset's: listed in the last column
+            levels = [f"{a.nominal:g}", "—", "—", "—"]
+            doc = f"{a.doc}; levels {', '.join(f'{v:g}' for v in a.levels)}"
+        lines.append(f"| {a.name} | `{a.target}` | " + " | ".join(levels) + f" | {a.unit} | {doc} |")
     return "\n".join(lines)

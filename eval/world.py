@@ -28,7 +28,7 @@ def tracking_errors(n_plans: int = 20, seed: int = 0, planner: str = "operator",
     from nomj.units import DEFAULT_UNITS
 
     problem = make("unicycle")
-    plan_fn = make_planner(EpisodeSpec(family="unicycle-v1", planner=planner))
+    plan_fn = make_planner(EpisodeSpec(family="unicycle-v1", controller="open-loop", planner=planner))
     errors, rtfs = [], []
     horizon_s = float(DEFAULT_UNITS.to_si_time(problem.config.horizon))
     for task in tqdm(problem.sample_tasks(n_plans, seed), desc="tracking", disable=not progress, leave=False):

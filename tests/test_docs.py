@@ -106,3 +106,11 @@ def test_every_suite_is_documented_with_its_digest():
     text = (DOCS / "spec.md").read_text()
     for name, suite in SUITES.items():
         assert f"| `{name}` | `{suite.digest()[:12]}` |" in text, name
+
+
+def test_the_stress_axes_table_is_the_registry():
+    from nomj.eval.stress import axes_table
+
+    table = axes_table()
+    assert table in (DOCS / "spec.md").read_text()
+    assert all(line.count("|") == table.splitlines()[0].count("|") for line in table.splitlines())

@@ -576,16 +576,7 @@ class Runner:
 
 #: Documented commands that fail today for a fault outside this test's reach, each with the
 #: fault; the test checks that they still fail, so that a fix takes them off this list.
-BROKEN = {
-    "nomj bench world": (
-        "eval/world.py builds EpisodeSpec(family='unicycle-v1', planner=...) with the default controller "
-        "no-mpc, which EpisodeSpec.validate refuses (only open-loop takes a planner)"
-    ),
-    "nomj bench operators": (
-        "eval/operators.py calls default_operator(problem, attention=form), and the delivery family's "
-        "default operator (DeepSetsOperator) has no `attention` argument"
-    ),
-}
+BROKEN: dict[str, str] = {}
 
 #: What a document's commands need before they run: the guide's controller, as its reader saves it.
 SETUP = {
