@@ -95,6 +95,21 @@ def _load(path: Path) -> dict:
 #: the checkpoint format nomj reads and writes (``meta["format_version"]``)
 FORMAT_VERSION = 1
 
+#: the operators nomj ships, one ``<family>.pt`` (and its ``.json`` sidecar) per family
+CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+
+
+def shipped_checkpoint(family: str) -> Path:
+    """The shipped checkpoint of ``family`` (an id or alias); a clear error naming those shipped."""
+    from .problems import resolve
+
+    fid = resolve(family)
+    path = CHECKPOINT_DIR / f"{fid}.pt"
+    if not path.is_file():
+        available = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
+        raise ValueError(f"checkpoint: no shipped checkpoint for {fid}; shipped: {available}")
+    return path
+
 
 def file_hash(path) -> str:
     """sha256 of a file's bytes."""

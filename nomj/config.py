@@ -18,17 +18,12 @@ def cache_dir() -> Path:
     return Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache"))
 
 
-#: the operators nomj ships, one ``<family>.pt`` (and its ``.json`` sidecar) per family
-CHECKPOINT_DIR = Path(__file__).resolve().parent / "checkpoints"
+def __getattr__(name: str):
+    """``CHECKPOINT_DIR`` and ``shipped_checkpoint`` live in :mod:`nomj.checkpoint_arrays` (they need the
+    family registry, whose modules import this one); the old names forward there until their last
+    importers move (then this goes, with its entry in tests/test_structure.py's ``TRANSITIONAL``)."""
+    if name in ("CHECKPOINT_DIR", "shipped_checkpoint"):
+        from . import checkpoint_arrays
 
-
-def shipped_checkpoint(family: str) -> Path:
-    """The shipped checkpoint of ``family`` (an id or alias); a clear error naming those shipped."""
-    from .problems import resolve
-
-    fid = resolve(family)
-    path = CHECKPOINT_DIR / f"{fid}.pt"
-    if not path.is_file():
-        available = sorted(p.stem for p in CHECKPOINT_DIR.glob("*.pt"))
-        raise ValueError(f"checkpoint: no shipped checkpoint for {fid}; shipped: {available}")
-    return path
+        return getattr(checkpoint_arrays, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -20,8 +20,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .checkpoint_arrays import FORMAT_VERSION, check_meta, file_hash, read_payload, verify_file  # noqa: F401 (torch-free)
-from .config import CHECKPOINT_DIR, shipped_checkpoint  # noqa: F401 (torch-free, where a sweep looks them up)
+# the torch-free checkpoint helpers, re-exported (torch-free code imports them from nomj.checkpoint_arrays)
+from .checkpoint_arrays import (  # noqa: F401
+    CHECKPOINT_DIR,
+    FORMAT_VERSION,
+    check_meta,
+    file_hash,
+    read_payload,
+    shipped_checkpoint,
+    verify_file,
+)
 from .operators import OperatorBase, build_operator, default_operator
 from .problems import Problem, make_from_config
 from .train_config import TrainConfig  # noqa: F401 (torch-free, for the CLI's parser)

@@ -81,14 +81,24 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-def graph() -> dict[str, set[str]]:
+#: edges left out of the graph while a forwarder stays for importers this change could not touch;
+#: each names what must move before it goes (a stale entry fails the test below)
+TRANSITIONAL = {
+    ("nomj.config", "nomj.checkpoint_arrays"): "nomj.config's CHECKPOINT_DIR/shipped_checkpoint forwarders, "
+    "until eval/episode/runner.py, eval/sweeps/runner.py and tests/test_checkpoint_arrays.py import them from "
+    "nomj.checkpoint_arrays"
+}
+
+
+def graph(transitional: bool = True) -> dict[str, set[str]]:
     mods = modules()
     known = set(mods)
     g = {}
     for name, path in mods.items():
+        # a package's __init__ that imports its own submodules depends on them: importing the
+        # package runs them, so a submodule's import of a module that imports the package is a cycle
         deps = imports(name, path, known)
-        # a package's __init__ re-exporting its own submodules is not a dependency back on them
-        g[name] = {d for d in deps if not (is_package(path) and d.startswith(name + "."))}
+        g[name] = {d for d in deps if not (transitional and (name, d) in TRANSITIONAL)}
     return g
 
 
@@ -102,6 +112,20 @@ def test_the_import_walker_resolves_relative_and_lazy_imports(tmp_path):
     src.write_text("from .spec import X\n\ndef f():\n    from nomj.problems import make\n    import nomj.sim.scene\n")
     known = {"nomj.eval.spec", "nomj.problems", "nomj.sim", "nomj.sim.scene", "nomj.eval.m"}
     assert imports("nomj.eval.m", src, known) == {"nomj.eval.spec", "nomj.problems", "nomj.sim.scene"}
+
+
+def test_a_package_depends_on_the_submodules_its_init_imports():
+    """Importing a package runs its __init__, so its imports of its own submodules are edges: a
+    submodule importing a module that imports the package is a cycle the graph must see."""
+    g = graph()
+    assert "nomj.problems.registry" in g["nomj.problems"]
+    assert "nomj.problems.bumps" in g["nomj.problems"]
+
+
+def test_every_transitional_edge_is_still_there():
+    full = graph(transitional=False)
+    stale = [f"{a} -> {b}" for a, b in TRANSITIONAL if b not in full.get(a, ())]
+    assert not stale, "TRANSITIONAL edges no longer imported (drop them): " + ", ".join(stale)
 
 
 def test_no_module_imports_one_that_imports_it_back():
