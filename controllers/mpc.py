@@ -26,7 +26,7 @@ from nomj.plan import Plan
 from nomj.problems import DeliveryTask
 from nomj.problems.delivery import SENSING_RADIUS, T_MIN
 from nomj.problems.tasks import DISC_FACTOR, Bump, replace_validated
-from nomj.sim.episode import Action, Observation
+from nomj.sim.interface import Action, Observation
 from nomj.sim.scene import ROBOT_RADIUS
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units

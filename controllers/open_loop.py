@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from nomj.plan import Plan
 from nomj.problems.tasks import replace_validated
-from nomj.sim.episode import Action, Observation
+from nomj.sim.interface import Action, Observation
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
 

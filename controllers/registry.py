@@ -155,7 +155,7 @@ class Resolved:
         return {"name": self.name, "params": {k: v for k, v in self.params}, "version": self.version}
 
     def build(self):
-        """A new controller object of a user's reference (builtins are built by ``nomj.eval.episodes``)."""
+        """A new controller object of a user's reference (builtins are built by ``nomj.eval.episode.runner``)."""
         from nomj.sim.guard import user_interrupts
 
         try:

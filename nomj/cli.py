@@ -239,7 +239,7 @@ def _cmd_dataset(args) -> int:
 
 
 def _cmd_bench_solve(args) -> int:
-    from nomj.eval.solve import bench_solve, format_report, write_report
+    from nomj.eval.bench.solve import bench_solve, format_report, write_report
     from nomj.solvers import SOLVERS
     from nomj.training import load_checkpoint, shipped_checkpoint
 
@@ -273,7 +273,7 @@ def _cmd_bench_solve(args) -> int:
 def _cmd_episode(args) -> int:
     import torch
 
-    from nomj.eval.episodes import EpisodeSpec, run, summary
+    from nomj.eval.episode.runner import EpisodeSpec, run, summary
 
     torch.set_num_threads(args.threads)
     spec = _dataclass_from_args(EpisodeSpec, args)
@@ -293,7 +293,7 @@ def _cmd_render(args) -> int:
     from nomj.render import select_gl_backend
 
     select_gl_backend()
-    from nomj.eval.episodes import rerender
+    from nomj.eval.episode.runner import rerender
 
     info = rerender(
         args.run_dir,
@@ -315,7 +315,7 @@ def _cmd_bench_world(args) -> int:
     from nomj.render import select_gl_backend
 
     select_gl_backend()
-    from nomj.eval.world import bench_world, format_world
+    from nomj.eval.bench.world import bench_world, format_world
 
     report = bench_world(args.plans, planner=args.planner)
     text = format_world(report)
@@ -323,7 +323,7 @@ def _cmd_bench_world(args) -> int:
 
 
 def _cmd_bench_crowd(args) -> int:
-    from nomj.eval.crowd_bench import bench_crowd, format_crowd
+    from nomj.eval.bench.crowd import bench_crowd, format_crowd
 
     report = bench_crowd(args.tasks, args.seconds)
     return _print_and_write(format_crowd(report), report, args.out)
@@ -339,8 +339,8 @@ def _inline_threads(args, n: int) -> None:
 
 
 def _cmd_eval_delivery(args) -> int:
-    from nomj.eval.delivery import default_out_dir, evaluate, markdown, write
-    from nomj.eval.episodes import EpisodeSpec, task_kinds
+    from nomj.eval.episode.runner import EpisodeSpec, task_kinds
+    from nomj.eval.sweeps.eval_delivery import default_out_dir, evaluate, markdown, write
 
     _inline_threads(args, args.threads)
     if args.video:
@@ -377,9 +377,9 @@ _STRESS_SKIP = ("controller", "video", "fps", "speed", "width", "height", "camer
 def _cmd_stress(args) -> int:
     import datetime as _dt
 
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.stress import PRESETS, axes_table, parse_axes, stress_jobs
-    from nomj.eval.sweep import run_sweep
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.runner import run_sweep
+    from nomj.eval.sweeps.stress import PRESETS, axes_table, parse_axes, stress_jobs
 
     if args.videos and args.report:
         from nomj.render import select_gl_backend
@@ -432,7 +432,7 @@ def _cmd_stress(args) -> int:
     ok = sum(r["success"] for r in rows)
     print(f"{len(rows)} episodes, {ok} reached the goal; rows: {out_dir / 'rows.jsonl'}")
     if args.report:
-        from nomj.eval.report import build
+        from nomj.eval.board.report import build
 
         info = build(out_dir, videos=args.videos, progress=not args.quiet)
         print(f"wrote {info['markdown']} and {info['html']} ({len(info['figures'])} figures)")
@@ -444,7 +444,7 @@ def _cmd_report(args) -> int:
         from nomj.render import select_gl_backend
 
         select_gl_backend()
-    from nomj.eval.report import build
+    from nomj.eval.board.report import build
 
     if args.videos < 0:
         raise ValueError(f"videos: must be >= 0, got {args.videos}")
@@ -496,7 +496,7 @@ def _board_args(p) -> None:
 
 
 def _cmd_suite_list(args) -> int:
-    from nomj.eval.suites import SUITES
+    from nomj.eval.board.suites import SUITES
 
     for name, suite in SUITES.items():
         print(f"{name:18s} {suite.digest()[:12]}  {suite.summary}")
@@ -504,7 +504,7 @@ def _cmd_suite_list(args) -> int:
 
 
 def _cmd_suite_show(args) -> int:
-    from nomj.eval.suites import describe, get
+    from nomj.eval.board.suites import describe, get
 
     suite = get(args.name)
     if args.json:
@@ -518,8 +518,8 @@ def _cmd_leaderboard(args) -> int:
     import datetime as _dt
 
     from nomj.controllers.registry import names
-    from nomj.eval.leaderboard import markdown_table, run_board
-    from nomj.eval.suites import DEFAULT_SUITES, SUITES
+    from nomj.eval.board.leaderboard import markdown_table, run_board
+    from nomj.eval.board.suites import DEFAULT_SUITES, SUITES
 
     if getattr(args, "list", False):
         for name, suite in SUITES.items():
@@ -564,7 +564,7 @@ def _cmd_compute_calibrate(args) -> int:
     import torch
 
     from nomj.compute import SHIPPED_CALIBRATION
-    from nomj.eval.compute import DEFAULT_CONTROLLERS, calibrate, show
+    from nomj.eval.board.calibrate import DEFAULT_CONTROLLERS, calibrate, show
 
     torch.set_num_threads(1)
     controllers = split_controllers(args.controllers) if args.controllers is not None else list(DEFAULT_CONTROLLERS)
@@ -585,7 +585,7 @@ def _cmd_compute_calibrate(args) -> int:
 
 
 def _cmd_compute_show(args) -> int:
-    from nomj.eval.compute import show
+    from nomj.eval.board.calibrate import show
 
     print(show(args.path))
     return 0
@@ -659,7 +659,7 @@ def _print_and_write(text: str, report: dict, out) -> int:
 
 
 def _cmd_bench_latency(args) -> int:
-    from nomj.eval.latency import bench_latency, format_latency
+    from nomj.eval.bench.latency import bench_latency, format_latency
 
     report = bench_latency(n_tasks=args.tasks, episodes=args.episodes)
     return _print_and_write(format_latency(report), report, args.out)
@@ -668,7 +668,7 @@ def _cmd_bench_latency(args) -> int:
 def _cmd_bench_rollout(args) -> int:
     import torch
 
-    from nomj.eval.rollout import bench_rollout, format_rollout
+    from nomj.eval.sweeps.rollout import bench_rollout, format_rollout
 
     torch.set_num_threads(1)
     if args.plans < 1 or args.params < 1 or args.threads < 1:
@@ -678,7 +678,7 @@ def _cmd_bench_rollout(args) -> int:
 
 
 def _cmd_bench_sweep(args) -> int:
-    from nomj.eval.bench_sweep import bench_sweep, format_sweep
+    from nomj.eval.bench.sweep import bench_sweep, format_sweep
 
     report = bench_sweep(args.episodes, args.kill_episodes, args.seed)
     return _print_and_write(format_sweep(report), report, args.out)
@@ -687,13 +687,13 @@ def _cmd_bench_sweep(args) -> int:
 def _cmd_eval_maze(args) -> int:
     import datetime as _dt
 
-    from nomj.eval.delivery import write_csv
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.maze import evaluate, markdown
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.eval_delivery import write_csv
+    from nomj.eval.sweeps.eval_maze import evaluate, markdown
     from nomj.jsonio import write_json
 
     base = dataclasses.replace(_dataclass_from_args(EpisodeSpec, args, skip=("controller",)), video=False)
-    from nomj.eval.spec import is_maze
+    from nomj.eval.episode.spec import is_maze
 
     if not is_maze(base):
         raise ValueError(f"family: nomj eval maze runs the maze families (maze5-v3, ...), not {base.family!r}")
@@ -723,7 +723,7 @@ def _cmd_eval_maze(args) -> int:
 def _cmd_reproduce(args) -> int:
     import torch
 
-    from nomj.eval.reproduce import listing, reproduce
+    from nomj.eval.reproduce.experiments import listing, reproduce
 
     if args.list or not args.experiment:
         print(listing())
@@ -738,14 +738,14 @@ def _cmd_reproduce(args) -> int:
 
 
 def _cmd_bench_operators(args) -> int:
-    from nomj.eval.operators import bench_operators, format_operators
+    from nomj.eval.bench.operators import bench_operators, format_operators
 
     report = bench_operators(batch=args.batch)
     return _print_and_write(format_operators(report), report, args.out)
 
 
 def _sweep_options(args) -> dict:
-    """The sweep flags of ``_add_sweep_args`` as :func:`nomj.eval.sweep.run_sweep`'s options."""
+    """The sweep flags of ``_add_sweep_args`` as :func:`nomj.eval.sweeps.runner.run_sweep`'s options."""
     return dict(workers=args.workers, backend=args.backend, address=args.address, resume=args.resume)
 
 
@@ -769,10 +769,10 @@ def split_controllers(refs: str, field: str = "controllers") -> list[str]:
 
 def _verdict(args, rows=None, faults=None) -> int:
     """A board's exit status, its rows written: 1 where a controller's every episode ended as a
-    fault (a board that measured nothing of it, said on stderr: :func:`nomj.eval.report.all_faults`),
+    fault (a board that measured nothing of it, said on stderr: :func:`nomj.eval.board.report.all_faults`),
     else 0."""
     if faults is None:
-        from nomj.eval.report import all_faults
+        from nomj.eval.board.report import all_faults
 
         faults = all_faults(rows)
     for line in faults:
@@ -782,7 +782,7 @@ def _verdict(args, rows=None, faults=None) -> int:
 
 def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help, out):
     """An ``nomj eval`` subcommand: seeded episodes per controller as a sweep, the spec's flags."""
-    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.episode.runner import EpisodeSpec
 
     p = esub.add_parser(name, help=help)
     p.add_argument(
@@ -906,7 +906,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs/bench/operators.json")
     p.set_defaults(func=_cmd_bench_operators)
 
-    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.episode.runner import EpisodeSpec
 
     p = sub.add_parser("episode", help="simulate one episode in MuJoCo, write metrics, records and a video")
     add_dataclass_args(p, EpisodeSpec)
@@ -969,7 +969,7 @@ def build_parser() -> argparse.ArgumentParser:
             action.default, action.help = 7000, "first task seed; seeds SEED..SEED+episodes-1 (default: 7000)"
     p.set_defaults(func=_cmd_stress, video=False)
 
-    from nomj.eval.suites import DEFAULT_SUITES
+    from nomj.eval.board.suites import DEFAULT_SUITES
 
     p = sub.add_parser("leaderboard", help="every controller on the same seeded episodes of the frozen suites, ranked")
     _board_args(p)

@@ -11,7 +11,7 @@ id                     family (default)      interface
 ``nomj/Delivery-v1``   delivery-v1           as v3 (the paper's open floor)
 =====================  ====================  ===============================================
 
-The scenario is an :class:`~nomj.eval.episodes.EpisodeSpec`, the same spec as ``nomj episode``
+The scenario is an :class:`~nomj.eval.episode.runner.EpisodeSpec`, the same spec as ``nomj episode``
 and ``nomj eval``: ``gymnasium.make(id, spec=EpisodeSpec(...))`` or keyword overrides of its
 fields (``sensing="lidar"``, ``pedestrian_speed=0.25``, ``physics=PhysicsParams(floor_friction=0.5)``,
 ``disturbances=Disturbances(observation_delay=2)``, ``max_time=60`` ...). The id's family is a
@@ -102,7 +102,7 @@ class DeliveryEnv(gym.Env):
         **overrides,
     ):
         from nomj.api import robot_limits
-        from nomj.eval.episodes import EpisodeSpec, planner_family
+        from nomj.eval.episode.runner import EpisodeSpec, planner_family
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
@@ -173,10 +173,10 @@ class DeliveryEnv(gym.Env):
 
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        from nomj.eval.episodes import make_sensor, pedestrian_motion, planning_view, sample_task, task_info
-        from nomj.eval.limits import cached_time_limit
-        from nomj.sim.episode import EpisodeConfig, Simulation
+        from nomj.eval.episode.limits import cached_time_limit
+        from nomj.eval.episode.runner import make_sensor, pedestrian_motion, planning_view, sample_task, task_info
         from nomj.sim.scene import SceneOptions, build_scene
+        from nomj.sim.simulation import EpisodeConfig, Simulation
 
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
             raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
@@ -282,7 +282,7 @@ class DeliveryEnv(gym.Env):
         return info
 
     def step(self, action):
-        from nomj.eval.limits import route_time, score, t_star_ratio
+        from nomj.eval.episode.limits import route_time, score, t_star_ratio
         from nomj.problems.ops import TorchOps
         from nomj.sim.tracking import diff_drive_ik
 

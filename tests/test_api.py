@@ -12,8 +12,8 @@ import pytest
 
 from nomj.api import Observation, TaskInfo
 from nomj.controllers.registry import ControllerError, parse, resolve, split
-from nomj.eval.episodes import EpisodeSpec, run, sample_task
-from nomj.sim.episode import SENSOR_OUTPUT
+from nomj.eval.episode.runner import EpisodeSpec, run, sample_task
+from nomj.sim.simulation import SENSOR_OUTPUT
 
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"
 
@@ -50,7 +50,7 @@ def test_unknown_and_broken_references_are_one_line_naming_them(tmp_path, monkey
 
 
 def test_identity_follows_parameters_version_and_source(tmp_path, monkeypatch):
-    from nomj.eval.sweep import spec_key
+    from nomj.eval.sweeps.runner import spec_key
 
     monkeypatch.chdir(tmp_path)
     src = "class C:\n    version = '{v}'\n    def __init__(self, k=1): pass\n    def reset(self, i): pass\n    def act(self, o): pass\n"
@@ -90,7 +90,7 @@ class Spy:
 def test_a_controller_sees_only_what_its_sensor_gives(sensing, monkeypatch):
     """Under radius and lidar sensing nothing handed to a controller holds a true pedestrian
     position that the sensor has not reported; full sensing hands the truth explicitly."""
-    import nomj.eval.episodes as episodes
+    import nomj.eval.episode.runner as episodes
 
     spy = Spy()
     monkeypatch.setattr(episodes, "make_controller", lambda spec, units, planners=None: spy)
@@ -197,7 +197,7 @@ def test_one_controller_through_the_env_and_through_nomj_eval_ends_alike():
 def test_env_time_limit_is_that_of_nomj_eval(monkeypatch):
     import gymnasium as gym
 
-    import nomj.eval.limits as limits
+    import nomj.eval.episode.limits as limits
 
     monkeypatch.setattr(limits, "reference_time", lambda spec, task, solver=None: 70.0)
     monkeypatch.setenv("NOMJ_CACHE", "/nonexistent/nomj-cache")  # no cache entry: the NLP's T* (stubbed)
@@ -221,7 +221,7 @@ def test_the_example_is_a_plain_public_api_user():
 
 def test_a_users_planner_runs_inside_nomjs_mpc(monkeypatch):
     """nomj.api.mpc wraps any planner (task view -> Plan) in nomj's receding-horizon loop and tracker."""
-    import nomj.eval.episodes as episodes
+    import nomj.eval.episode.runner as episodes
     from nomj.api import Planner, mpc
     from nomj.plan import Plan
     from nomj.problems import make
@@ -262,7 +262,7 @@ def test_a_docstring_edit_keeps_the_identity_a_code_edit_changes_it(tmp_path, mo
 def test_a_rows_key_holds_the_operators_it_plans_with():
     import json as _json
 
-    from nomj.eval.sweep import operator_hashes
+    from nomj.eval.sweeps.runner import operator_hashes
     from nomj.training import shipped_checkpoint
 
     hashes = operator_hashes(EpisodeSpec())  # NO-MPC: the v4 operator and its companion v3
@@ -312,8 +312,8 @@ def test_a_row_key_holds_the_worlds_code(tmp_path, monkeypatch):
     import importlib.util
     import shutil
 
-    from nomj.eval import sweep
-    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps import runner as sweep
 
     real = importlib.util.find_spec
     spec = EpisodeSpec(controller="route-pursuit")

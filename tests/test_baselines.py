@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 import torch
 
-from nomj.eval.episodes import EpisodeSpec, run
+from nomj.eval.episode.runner import EpisodeSpec, run
 
 
 def test_dwa_never_leaves_the_robots_limits(monkeypatch):
-    import nomj.eval.episodes as episodes
+    import nomj.eval.episode.runner as episodes
     from nomj.api import robot_limits
     from nomj.controllers.baselines import DWA
 
@@ -35,7 +35,7 @@ def test_dwa_never_leaves_the_robots_limits(monkeypatch):
 
 
 def ep_info(ep):
-    from nomj.eval.episodes import task_info
+    from nomj.eval.episode.runner import task_info
     from nomj.units import DEFAULT_UNITS
 
     return task_info(ep.spec, ep.task, DEFAULT_UNITS, 30.0)
@@ -55,7 +55,7 @@ def test_route_pursuit_drives_the_shortest_route_of_an_empty_room():
 
 def test_mppi_improves_on_its_cold_start_and_returns_its_best_sample():
     from nomj.controllers.baselines import MPPIPlanner
-    from nomj.eval.spec import planning_view, sample_task
+    from nomj.eval.episode.spec import planning_view, sample_task
     from nomj.problems import make
 
     p = make("delivery-robot-v4")
@@ -75,7 +75,7 @@ def test_mppi_improves_on_its_cold_start_and_returns_its_best_sample():
 
 def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch):
     from nomj.cli import main
-    from nomj.eval.leaderboard import load
+    from nomj.eval.board.leaderboard import load
 
     monkeypatch.chdir(tmp_path)
     example = (Path(__file__).resolve().parents[1] / "examples" / "pursuit.py").read_text()
@@ -99,7 +99,7 @@ def test_the_leaderboard_ranks_by_a_score_never_above_one(tmp_path, monkeypatch)
     assert scores == sorted(scores, reverse=True)
     assert set(res["ranking"]) == {"route-pursuit", "dwa", "mine_delivery_only:PursuitController"}
     assert res["meta"]["skipped"] == [["mine_delivery_only:PursuitController", "maze-v1"]]
-    from nomj.eval.suites import get
+    from nomj.eval.board.suites import get
 
     assert {r["suite_digest"] for r in rows if r["setting"] == "maze-v1"} == {get("maze-v1").digest()}
     assert sorted({r["seed"] for r in rows}) == [6000, 6001]  # the suites' test seeds

@@ -99,8 +99,8 @@ def test_a_planner_from_the_arrays_plans_as_the_modules_and_loads_it_on_demand()
 def test_a_no_mpc_sweep_episode_never_imports_torch():
     code = (
         "import dataclasses, sys\n"
-        "from nomj.eval import sweep\n"
-        "from nomj.eval.episodes import EpisodeSpec\n"
+        "from nomj.eval.sweeps import runner as sweep\n"
+        "from nomj.eval.episode.runner import EpisodeSpec\n"
         "spec = EpisodeSpec(video=False, controller='no-mpc', seed=5001, max_time=8.0)\n"
         "row = sweep.episode_row({'spec': dataclasses.asdict(spec), 'labels': {}, 'key': 'k', 't_ref': None})\n"
         "assert row['termination'] != 'fault', row\n"
@@ -115,7 +115,7 @@ def test_the_executed_cost_in_numpy_is_the_torch_definitions_to_rounding():
     the same number to float64 rounding, on a recorded episode."""
     import dataclasses
 
-    from nomj.eval.episodes import EpisodeSpec, _smooth, executed_cost, planner_family, run
+    from nomj.eval.episode.runner import EpisodeSpec, _smooth, executed_cost, planner_family, run
     from nomj.problems.ops import TorchOps
     from nomj.units import DEFAULT_UNITS
 

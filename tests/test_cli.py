@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-from nomj.eval.spec import MAIN_SEED
+from nomj.eval.episode.spec import MAIN_SEED
 from nomj.problems import FAMILIES, make
 
 
@@ -88,7 +88,7 @@ def test_the_parser_and_a_sweeps_main_process_never_import_torch():
 
     code = (
         "import sys, nomj.cli; nomj.cli.build_parser();"
-        "from nomj.eval.episodes import EpisodeSpec, sample_task; from nomj.eval.sweep import Job;"
+        "from nomj.eval.episode.runner import EpisodeSpec, sample_task; from nomj.eval.sweeps.runner import Job;"
         "s = EpisodeSpec(seed=1); sample_task(s); Job(s).key;"
         "print('torch' in sys.modules)"
     )

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from nomj import compute
-from nomj.eval.episodes import EpisodeSpec, run
-from nomj.eval.suites import get
+from nomj.eval.board.suites import get
+from nomj.eval.episode.runner import EpisodeSpec, run
 
 #: fields every row has that are wall-clock readings, in every compute mode
 WALL_FIELDS = {
@@ -72,8 +72,8 @@ def test_the_fit_keeps_the_total_of_skewed_cheap_calls():
 
 def test_the_shipped_calibration_models_every_builtin_on_its_current_version():
     """A controller edited since the calibration fails here until ``nomj compute calibrate`` is rerun."""
-    from nomj.eval.compute import DEFAULT_CONTROLLERS
-    from nomj.eval.episodes import compute_model
+    from nomj.eval.board.calibrate import DEFAULT_CONTROLLERS
+    from nomj.eval.episode.runner import compute_model
 
     data = compute.load()
     assert data["machine"]["cores"] and data["machine"]["cpu"]
@@ -134,7 +134,7 @@ def test_a_controller_without_a_model_is_a_clear_error(tmp_path):
 
 
 def test_the_calibration_enters_modelled_rows_keys_only(tmp_path):
-    from nomj.eval.sweep import spec_key
+    from nomj.eval.sweeps.runner import spec_key
 
     free = EpisodeSpec(video=False)
     assert spec_key(free) == spec_key(dataclasses.replace(free, compute_calibration=str(compute.SHIPPED_CALIBRATION)))
@@ -149,7 +149,7 @@ def test_the_leaderboard_takes_a_user_s_calibration_file(tmp_path):
     file, not silently by the shipped one, and only the board's controllers need a model in it (a
     file of route pursuit alone: DWA is refused by name, NO-MPC — the spec's default — never asked)."""
     from nomj.cli import build_parser
-    from nomj.eval.leaderboard import run_board
+    from nomj.eval.board.leaderboard import run_board
 
     data = compute.load()
     data["controllers"] = {k: v for k, v in data["controllers"].items() if k == "route-pursuit"}

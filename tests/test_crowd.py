@@ -9,8 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from nomj.eval.spec import EpisodeSpec, sample_task
-from nomj.eval.suites import SUITES, get
+from nomj.eval.board.suites import SUITES, get
+from nomj.eval.episode.spec import EpisodeSpec, sample_task
 from nomj.sim.crowd import CROWD_DT, CrowdParams, JuPedSimCrowd, pedestrian_motion, wall_overlaps
 from nomj.sim.scene import ROBOT_RADIUS
 from nomj.units import DEFAULT_UNITS as U
@@ -79,9 +79,10 @@ def _corridor_episode(sees_robot: bool):
     """One pedestrian walking straight at a robot that stands still."""
     from nomj.problems import make
     from nomj.problems.tasks import Bump, DeliveryTask
-    from nomj.sim.episode import EpisodeConfig, run_episode
+    from nomj.sim.driver import run_episode
     from nomj.sim.interface import Action
     from nomj.sim.scene import build_scene
+    from nomj.sim.simulation import EpisodeConfig
 
     walls = make("delivery-crowd-v1").walls
     task = DeliveryTask((0.5, 0.12, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), walls, (Bump((0.85, 0.12), 0.02, 1.0),))
@@ -110,7 +111,7 @@ def test_a_pedestrian_who_does_not_see_the_robot_walks_into_it_and_mujoco_counts
 
 
 def test_a_crowd_episode_is_reproducible_and_its_pedestrians_stay_out_of_walls():
-    from nomj.eval.episodes import run
+    from nomj.eval.episode.runner import run
 
     spec = get("crowd-v1").spec(EpisodeSpec(video=False, max_time=15.0), controller="route-pursuit", seed=6002)
     a, b = run(spec, write=False, progress=False), run(spec, write=False, progress=False)
@@ -156,7 +157,7 @@ def test_velocities_are_estimated_from_the_sensed_tracks():
 
 
 def test_the_suites_are_frozen_and_their_digest_keys_every_row():
-    from nomj.eval.leaderboard import leaderboard_jobs
+    from nomj.eval.board.leaderboard import leaderboard_jobs
 
     assert {n: s.digest()[:12] for n, s in SUITES.items()} == FROZEN
     for s in SUITES.values():  # the splits are disjoint
@@ -177,7 +178,7 @@ def test_the_suites_are_frozen_and_their_digest_keys_every_row():
 def test_the_gym_env_and_the_stress_sweeps_take_the_crowd():
     import gymnasium as gym
 
-    from nomj.eval.axes import AXES
+    from nomj.eval.episode.axes import AXES
 
     crowd = CrowdParams(crowd_model="jupedsim", crowd_min=6, crowd_max=6, crowd_speed=1.3)
     env = gym.make("nomj.envs:nomj/Delivery-v4", family="delivery-crowd-v1", crowd=crowd)

@@ -10,9 +10,11 @@ import torch
 from nomj.controllers.mpc import NLPMPC, NOMPC, MPCController, shift_plan
 from nomj.plan import Plan
 from nomj.problems import UNICYCLE, Bump, DeliveryTask, Wall, make
-from nomj.sim.episode import Action, EpisodeConfig, Observation, robot_state, run_episode
+from nomj.sim.driver import run_episode
+from nomj.sim.interface import Action, Observation
 from nomj.sim.scene import SceneOptions, build_scene
 from nomj.sim.sensing import LidarSensor, RadiusSensor
+from nomj.sim.simulation import EpisodeConfig, robot_state
 from nomj.units import DEFAULT_UNITS
 
 R = 0.15
@@ -146,7 +148,7 @@ def test_mpc_falls_back_and_records_it():
 
 
 def test_executed_cost_of_an_euler_trajectory_is_its_J():
-    from nomj.eval.episodes import executed_cost
+    from nomj.eval.episode.runner import executed_cost
 
     problem = make("delivery-robot-v2")
     rng = np.random.default_rng(0)
@@ -257,7 +259,7 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller, side):
     """The shipped delivery operator, in MuJoCo, in the room, with radius sensing: a pedestrian
     stands on the straight line to the target; it is unseen at the start, detected on the way,
     avoided, and the robot stays in the room."""
-    from nomj.eval.episodes import EpisodeSpec, make_controller
+    from nomj.eval.episode.runner import EpisodeSpec, make_controller
 
     torch.set_num_threads(1)
     spec = EpisodeSpec(family="delivery-onpath-v1", controller=controller, side_candidates=side)
@@ -279,7 +281,7 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller, side):
 
 
 def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
-    from nomj.eval.episodes import EpisodeSpec, pedestrian_motion, sample_task
+    from nomj.eval.episode.runner import EpisodeSpec, pedestrian_motion, sample_task
 
     spec = EpisodeSpec(seed=3, pedestrian_speed=0.1)
     _, task = sample_task(spec)

@@ -25,7 +25,7 @@ def test_readme_is_short_starts_with_the_two_commands_and_its_links_resolve():
 
 def test_the_episode_families_table_is_the_registry():
     from nomj.controllers.registry import BUILTINS
-    from nomj.eval.spec import PLANNER_FAMILY, EpisodeSpec
+    from nomj.eval.episode.spec import PLANNER_FAMILY, EpisodeSpec
 
     text = (DOCS / "families.md").read_text()
     table = text.split("<!-- episode-families: begin -->")[1].split("<!-- episode-families: end -->")[0]
@@ -47,8 +47,8 @@ def test_the_episode_families_table_is_the_registry():
 
 
 def test_every_metric_of_the_tables_and_rows_is_defined():
-    from nomj.eval.delivery import markdown as delivery_md
-    from nomj.eval.maze import markdown as maze_md
+    from nomj.eval.sweeps.eval_delivery import markdown as delivery_md
+    from nomj.eval.sweeps.eval_maze import markdown as maze_md
 
     metrics = (DOCS / "metrics.md").read_text()
     summary = dict.fromkeys(
@@ -69,8 +69,8 @@ def test_every_metric_of_the_tables_and_rows_is_defined():
         header = next(line for line in md.splitlines() if line.startswith("| controller"))
         for col in [c.strip() for c in header.strip("|").split("|")][1:]:
             assert f"| {col} |" in metrics or f"{col}," in metrics or f", {col}" in metrics, col
-    from nomj.eval.spec import EpisodeSpec
-    from nomj.eval.sweep import episode_row
+    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.eval.sweeps.runner import episode_row
 
     spec = EpisodeSpec(seed=3, max_time=2.0, video=False)
     row = episode_row({"spec": dataclasses.asdict(spec), "labels": {"setting": "nominal"}, "key": "k"})
@@ -79,7 +79,7 @@ def test_every_metric_of_the_tables_and_rows_is_defined():
 
 
 def test_every_spec_field_is_documented():
-    from nomj.eval.spec import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.sim.crowd import CrowdParams
     from nomj.sim.physics import Disturbances, PhysicsParams
 
@@ -91,7 +91,7 @@ def test_every_spec_field_is_documented():
 
 
 def test_the_guides_controller_runs(tmp_path, monkeypatch):
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     code = re.findall(r"```python\n(.*?)```", (DOCS / "controllers.md").read_text(), re.S)[0]
     (tmp_path / "my_controller.py").write_text(code)
@@ -101,7 +101,7 @@ def test_the_guides_controller_runs(tmp_path, monkeypatch):
 
 
 def test_every_suite_is_documented_with_its_digest():
-    from nomj.eval.suites import SUITES
+    from nomj.eval.board.suites import SUITES
 
     text = (DOCS / "spec.md").read_text()
     for name, suite in SUITES.items():
@@ -109,7 +109,7 @@ def test_every_suite_is_documented_with_its_digest():
 
 
 def test_the_stress_axes_table_is_the_registry():
-    from nomj.eval.stress import axes_table
+    from nomj.eval.sweeps.stress import axes_table
 
     table = axes_table()
     assert table in (DOCS / "spec.md").read_text()

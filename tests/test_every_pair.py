@@ -18,7 +18,7 @@ import pytest
 
 from nomj.cli import main as cli_main
 from nomj.controllers.registry import names
-from nomj.eval.episodes import PLANNER_FAMILY, EpisodeSpec, run
+from nomj.eval.episode.runner import PLANNER_FAMILY, EpisodeSpec, run
 
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"
 FAMILIES = sorted(PLANNER_FAMILY)
@@ -107,7 +107,7 @@ def test_the_unicycle_floor_holds_the_papers_optima_and_the_camera_frames_it():
     import mujoco
     import numpy as np
 
-    from nomj.eval.spec import sample_task
+    from nomj.eval.episode.spec import sample_task
     from nomj.sim.scene import build_scene
 
     _, task = sample_task(EpisodeSpec(family="unicycle-v1", controller="open-loop", seed=0))

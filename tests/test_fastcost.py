@@ -91,9 +91,9 @@ def test_the_fused_cost_refuses_a_problem_it_does_not_compute():
 
 
 def test_the_operator_planner_scores_with_the_fused_cost_and_gets_the_shared_numbers():
-    from nomj.eval.episodes import EpisodeSpec, make_planners
-    from nomj.eval.latency import without_fast_paths
-    from nomj.eval.spec import planning_view
+    from nomj.eval.bench.latency import without_fast_paths
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners
+    from nomj.eval.episode.spec import planning_view
 
     planner = make_planners(EpisodeSpec(companions=False)).main
     slow = without_fast_paths(planner)
@@ -190,7 +190,7 @@ def test_the_compiled_rollout_is_the_euler_recursion(rng):
 
 
 def test_the_unicycle_planner_rolls_out_compiled_and_gets_the_shared_states():
-    from nomj.eval.latency import without_fast_paths
+    from nomj.eval.bench.latency import without_fast_paths
     from nomj.planners import OperatorPlanner
     from nomj.training import load_checkpoint, shipped_checkpoint
 
@@ -209,7 +209,7 @@ def test_the_unicycle_planner_rolls_out_compiled_and_gets_the_shared_states():
 def test_the_unicycle_plan_compiled_in_one_call_equals_features_network_and_rollout():
     import dataclasses
 
-    from nomj.eval.latency import without_fast_paths
+    from nomj.eval.bench.latency import without_fast_paths
     from nomj.planners import OperatorPlanner
     from nomj.problems.tasks import Bump
     from nomj.training import load_checkpoint, shipped_checkpoint

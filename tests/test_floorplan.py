@@ -37,7 +37,7 @@ def test_layouts_are_seeded_and_varied():
 
 
 def test_the_office_family_samples_generated_layouts_and_runs_an_episode():
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     problem = make("delivery-office-v1")
     t1, t2 = problem.sample_tasks(2, seed=0)
@@ -73,8 +73,8 @@ def test_floorplan_fields_are_checked():
 def test_a_row_of_a_generated_layout_records_its_difficulty():
     import dataclasses
 
-    from nomj.eval.spec import EpisodeSpec
-    from nomj.eval.sweep import episode_row
+    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.eval.sweeps.runner import episode_row
 
     spec = EpisodeSpec(family="delivery-office-v1", controller="route-pursuit", seed=2, max_time=3.0, video=False)
     row = episode_row({"spec": dataclasses.asdict(spec), "labels": {"setting": "office"}, "key": "k"})
@@ -87,7 +87,7 @@ def test_a_row_of_a_generated_layout_records_its_difficulty():
 
 
 def test_success_against_difficulty_is_plotted_with_rank_correlations(tmp_path):
-    from nomj.eval.report import DIFFICULTY, figure_difficulty, spearman
+    from nomj.eval.board.report import DIFFICULTY, figure_difficulty, spearman
 
     assert spearman([1, 2, 3, 4], [10, 20, 30, 40]) == pytest.approx(1.0)
     assert spearman([1, 2, 3, 4], [1, 0, 0, 0]) == pytest.approx(-0.7745967, rel=1e-6)  # ties averaged
@@ -99,7 +99,7 @@ def test_success_against_difficulty_is_plotted_with_rank_correlations(tmp_path):
         rows.append({"controller": "a", "success": layout["closest_obstacle"] > 0.5, "layout": layout})
     out = figure_difficulty(rows, ["a"], tmp_path / "d.png")
     assert out.stat().st_size > 5000
-    from nomj.eval.report import difficulty_table
+    from nomj.eval.board.report import difficulty_table
 
     (row,) = difficulty_table(rows, ["a", "absent"])
     assert row[:2] == ["a", "40"] and float(row[2]) > 0.7  # success rises with the closest obstacle's distance
@@ -110,6 +110,7 @@ def test_the_office_planner_trains_on_the_train_split_layouts_in_the_episodes_vi
     episode's planning view (grown by the robot's margin), its pedestrians clear of them."""
     from eval.spec import EpisodeSpec, planning_view, sample_task
     from eval.suites import SEEDS
+
     from nomj.problems.delivery import _pool_layout
 
     planner = make("delivery-robot-office-v1")
@@ -152,6 +153,7 @@ def test_the_route_guide_hands_the_planner_subgoals_in_sight_on_the_route():
     """An office episode's replanning controllers plan to a point of a walls-only route that the robot
     sees in a straight line (RouteGuide); T* and open loop keep the true target."""
     from eval.spec import EpisodeSpec, RouteGuide, guided, planning_view, sample_task
+
     from nomj.problems.paths import segments_hit_boxes
 
     spec = EpisodeSpec(family="delivery-office-v1", seed=4003, video=False)

@@ -13,8 +13,11 @@ import pytest
 
 from nomj.cli import main
 from nomj.problems import DeliveryTask, UnicycleTask, Wall
-from nomj.sim.episode import Action, EpisodeConfig, read_run, run_episode, write_run
+from nomj.sim.driver import run_episode
+from nomj.sim.interface import Action
+from nomj.sim.runfolder import read_run, write_run
 from nomj.sim.scene import build_scene
+from nomj.sim.simulation import EpisodeConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SHIPPED = ROOT / "nomj" / "checkpoints"

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from nomj.cli import main
-from nomj.eval.episodes import EpisodeSpec, run
+from nomj.eval.episode.runner import EpisodeSpec, run
 from nomj.sim.physics import Disturbances, PhysicsParams
 
 
@@ -113,7 +113,7 @@ def _a_run(tmp_path):
 def test_render_refuses_a_run_that_is_not_whole(tmp_path, capsys):
     import shutil
 
-    from nomj.sim.episode import read_run
+    from nomj.sim.runfolder import read_run
 
     good = _a_run(tmp_path)
     read_run(good)
@@ -197,7 +197,7 @@ def test_measured_compute_costs_simulated_time(monkeypatch):
     """Under ``compute = measured`` the world does not wait: a controller that thinks 0.12 s a call
     (x compute_scale) acts on every third control period or so, the robot keeping its last command,
     and starts late (at rest) — under ``free`` it acts every period."""
-    import nomj.eval.episodes as episodes
+    import nomj.eval.episode.runner as episodes
 
     ctrls = {}
 
@@ -228,7 +228,7 @@ def test_measured_compute_costs_simulated_time(monkeypatch):
 
 
 def test_no_record_time_decreases_in_any_episode_of_a_stress_sweep():
-    from nomj.eval.stress import stress_jobs
+    from nomj.eval.sweeps.stress import stress_jobs
 
     base = EpisodeSpec(video=False, max_time=4.0)
     jobs = stress_jobs(base, ["no-mpc"], [7], preset="hard")  # every axis at every level, the presets
@@ -246,9 +246,9 @@ def test_a_state_mujoco_resets_is_a_fault_even_on_the_first_step():
     0: only its warning tells; the fault names it."""
     import math
 
-    from nomj.eval.episodes import sample_task
-    from nomj.sim.episode import EpisodeConfig, Simulation
+    from nomj.eval.episode.runner import sample_task
     from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.sim.simulation import EpisodeConfig, Simulation
     from nomj.units import DEFAULT_UNITS
 
     _, task = sample_task(EpisodeSpec(seed=3))

@@ -6,7 +6,7 @@ from conftest import assert_float32_close
 
 
 def test_plan_latency_measures_every_cpu_path_and_the_nlp():
-    from nomj.eval.latency import plan_latency
+    from nomj.eval.bench.latency import plan_latency
 
     r = plan_latency("lqr2-v1", n_tasks=3, repeats=2, nlp_tasks=2)
     assert set(r["paths"]) == {"eager", "torchscript", "numpy", "onnx"}
@@ -18,7 +18,7 @@ def test_plan_latency_measures_every_cpu_path_and_the_nlp():
 
 
 def test_replan_latency_times_both_controllers_at_the_same_observations():
-    from nomj.eval.latency import replan_latency
+    from nomj.eval.bench.latency import replan_latency
 
     r = replan_latency(seeds=(5000,), max_replans=4)
     assert r["replans"] == 4
@@ -30,7 +30,7 @@ def test_replan_latency_times_both_controllers_at_the_same_observations():
 
 
 def test_cost_latency_times_both_definitions_on_the_same_plans():
-    from nomj.eval.latency import cost_latency
+    from nomj.eval.bench.latency import cost_latency
 
     r = cost_latency(widths=(1, 11), repeats=3)
     assert set(r["widths"]) == {"1", "11"}
@@ -42,8 +42,8 @@ def test_cost_latency_times_both_definitions_on_the_same_plans():
 def test_the_numpy_replan_scores_what_the_traced_one_scores():
     """The keep-better costs of the numpy fast path equal the traced torch path's (float32) ones."""
     from nomj.controllers.mpc import shift_plan
-    from nomj.eval.episodes import EpisodeSpec, make_planners
-    from nomj.eval.spec import planning_view
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners
+    from nomj.eval.episode.spec import planning_view
     from nomj.problems import make
 
     planner = make_planners(EpisodeSpec(companions=False)).main
@@ -63,7 +63,7 @@ def test_the_numpy_replan_scores_what_the_traced_one_scores():
 
 @pytest.mark.slow
 def test_the_step_loop_costs_split_and_the_gc_mode_never_changes_a_record():
-    from nomj.eval.latency import step_loop_cost
+    from nomj.eval.bench.latency import step_loop_cost
 
     r = step_loop_cost(n=1, rounds=1)
     for mode in ("young_gc", "full_gc"):

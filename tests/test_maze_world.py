@@ -74,7 +74,7 @@ def test_time_parameterization_keeps_the_robot_limits():
 
 
 def test_a_maze_episode_runs_end_to_end(tmp_path):
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     spec = EpisodeSpec(family="maze5-v2", controller="open-loop", planner="ipopt", seed=4, max_time=6.0, video=False)
     ep = run(spec, out_root=tmp_path, progress=False)
@@ -128,7 +128,7 @@ class _Paths:
 
 def test_the_maze_replanner_never_swaps_a_clear_route_for_a_shorter_one_through_a_wall():
     from nomj.controllers.maze import MazeReplanner, wall_crossing
-    from nomj.sim.episode import Observation
+    from nomj.sim.interface import Observation
 
     wall = Wall(0.4, 0.6, 0.0, 0.5)
     task = MazeTask(x0=(0.1, 0.3), target=(0.9, 0.3), walls=(wall,))

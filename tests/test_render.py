@@ -10,8 +10,10 @@ import pytest
 from nomj.controllers.open_loop import OpenLoop
 from nomj.plan import Plan
 from nomj.problems import UNICYCLE, DeliveryTask, Wall
-from nomj.sim.episode import EpisodeConfig, run_episode, write_run
+from nomj.sim.driver import run_episode
+from nomj.sim.runfolder import write_run
 from nomj.sim.scene import build_scene
+from nomj.sim.simulation import EpisodeConfig
 
 
 def _episode():
@@ -116,8 +118,8 @@ def test_rendering_works_when_mujoco_was_imported_first(gl_backend, tmp_path):
     import sys
 
     code = (
-        "import nomj.sim.episode, mujoco\n"
-        "from nomj.eval.episodes import EpisodeSpec, run\n"
+        "import nomj.sim.simulation, mujoco\n"
+        "from nomj.eval.episode.runner import EpisodeSpec, run\n"
         f"r = run(EpisodeSpec(seed=3, max_time=1.0, fps=5), out_root={str(tmp_path)!r}, progress=False)\n"
         "print(r.metrics['video']['frames'], r.metrics['video']['backend'])\n"
     )

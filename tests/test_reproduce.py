@@ -5,7 +5,7 @@ import re
 
 import pytest
 
-from nomj.eval.reproduce import EXPERIMENTS, listing, maze_claims, reproduce, unicycle_claims
+from nomj.eval.reproduce.experiments import EXPERIMENTS, listing, maze_claims, reproduce, unicycle_claims
 
 
 def test_verdicts_follow_the_numbers():
@@ -24,7 +24,7 @@ def test_verdicts_follow_the_numbers():
 def test_the_loglog_fit_recovers_a_known_slope():
     import numpy as np
 
-    from nomj.eval.reproduce import loglog_fit, lqr_claims
+    from nomj.eval.reproduce.experiments import loglog_fit, lqr_claims
 
     n = np.array([8, 32, 128, 512, 2048])
     slope, a = loglog_fit(n, 3.0 * n**-0.7 * np.exp(np.random.default_rng(0).normal(0, 0.01, 5)))
@@ -80,7 +80,7 @@ def test_the_delivery_snapshot_grid_is_drawn(tmp_path):
 
 
 def test_bump_claims_judge_the_cost_gap_too():
-    from nomj.eval.reproduce import bumps_claims
+    from nomj.eval.reproduce.experiments import bumps_claims
 
     c = bumps_claims({1: 0.2, 2: 0.1, 3: 0.3}, {1: -0.5, 2: -0.4, 3: -0.3})
     assert c[0].verdict == "holds with nomj's changes" and c[1].verdict == "does not hold"
@@ -119,7 +119,7 @@ def test_training_experiments_end_to_end_at_a_tiny_size(tmp_path, monkeypatch, n
 def test_a_trained_operator_is_cached_and_reloaded(tmp_path, monkeypatch):
     import torch
 
-    from nomj.eval.claims import trained_operator
+    from nomj.eval.reproduce.claims import trained_operator
     from nomj.problems import make
 
     monkeypatch.setenv("NOMJ_CACHE", str(tmp_path))
@@ -138,7 +138,7 @@ def test_a_trained_operator_is_cached_and_reloaded(tmp_path, monkeypatch):
 def test_bump_geometry_helpers():
     import numpy as np
 
-    from nomj.eval.reproduce_bumps import crosses_segment, nearest_approach, rank_correlation, sweep_centers
+    from nomj.eval.reproduce.bumps import crosses_segment, nearest_approach, rank_correlation, sweep_centers
 
     line = np.array([[1.0, 1.0], [0.0, 0.0]])
     assert crosses_segment(line, (0.6, 0.4), (0.4, 0.6))
@@ -153,7 +153,7 @@ def test_bump_geometry_helpers():
 
 
 def test_bump_verdicts_follow_the_numbers():
-    from nomj.eval.reproduce_bumps import bumps2d_claims, bumps3d_claims, moving_claims, nb1_claims
+    from nomj.eval.reproduce.bumps import bumps2d_claims, bumps3d_claims, moving_claims, nb1_claims
 
     good = {"s": {"median": 0.01, "near_optimal": 0.9}}
     bad = {"s": {"median": 0.2, "near_optimal": 0.1}}

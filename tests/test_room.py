@@ -13,9 +13,10 @@ from nomj.controllers.open_loop import OpenLoop
 from nomj.plan import Plan
 from nomj.problems import ROOM_WALLS, UNICYCLE, DeliveryTask, Wall, make
 from nomj.problems.paths import distance_to_path, segment_hits_box, shortest_path
-from nomj.sim.episode import EpisodeConfig, run_episode
+from nomj.sim.driver import run_episode
 from nomj.sim.scene import ROBOT_RADIUS, SceneOptions, build_scene
 from nomj.sim.sensing import LidarSensor, RadiusSensor
+from nomj.sim.simulation import EpisodeConfig
 
 
 def _tilt_deg(records) -> float:
@@ -47,7 +48,7 @@ def test_room_families_have_the_four_boundary_walls_and_starts_inside():
 def test_the_w3_versions_keep_the_tasks_and_change_only_the_planner():
     """delivery-onpath-v2 / delivery-v3 are the old tasks seed for seed, planned by delivery-robot-v4
     (w3 = 1000, otherwise v3's view); the old ids keep delivery-robot-v3, and the default is new."""
-    from nomj.eval.episodes import DEFAULT_FAMILY, EpisodeSpec, planner_family
+    from nomj.eval.episode.runner import DEFAULT_FAMILY, EpisodeSpec, planner_family
     from nomj.problems.registry import ROBOT_TERMINAL_WEIGHT
 
     for old, new in (("delivery-onpath-v1", "delivery-onpath-v2"), ("delivery-v2", "delivery-v3")):
@@ -64,7 +65,7 @@ def test_the_w3_versions_keep_the_tasks_and_change_only_the_planner():
 
 def test_planner_view_grows_the_room_outwards_and_matches_the_family():
     """robot_view's walls (Wall.grown) are the walls delivery-robot-v3 trains on."""
-    from nomj.eval.episodes import EpisodeSpec, planning_view, sample_task
+    from nomj.eval.episode.runner import EpisodeSpec, planning_view, sample_task
 
     spec = EpisodeSpec(family="delivery-onpath-v1", seed=4)
     _, task = sample_task(spec)
@@ -162,7 +163,7 @@ def test_route_guess_finds_the_way_around_the_walls_that_the_zero_guess_misses()
 def no_pedestrian_pair():
     """The same seeded room task without pedestrians, NO-MPC under radius and lidar sensing."""
     from nomj.controllers.mpc import NOMPC
-    from nomj.eval.episodes import EpisodeSpec, make_planner, planning_view, sample_task
+    from nomj.eval.episode.runner import EpisodeSpec, make_planner, planning_view, sample_task
 
     torch.set_num_threads(1)
     spec = EpisodeSpec(family="delivery-v2", seed=11)
@@ -237,7 +238,7 @@ def test_noisy_lidar_sees_walls_as_walls_and_one_pedestrian_as_one():
 
 # ---- the main job ---------------------------------------------------------------------------
 def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
-    from nomj.eval.episodes import EpisodeSpec, run, summary
+    from nomj.eval.episode.runner import EpisodeSpec, run, summary
 
     torch.set_num_threads(1)
     ep = run(EpisodeSpec(video=False), out_root=tmp_path, progress=False)
@@ -308,7 +309,7 @@ def test_plan_and_score_returns_the_cheapest_candidate_under_the_true_view():
 def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_into():
     """Seed 4010 (a selection seed): the single forward pass plans through the pedestrian it meets
     head-on 1.7 m ahead (J 137 against IPOPT's 31); with the side candidates the robot goes round."""
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     torch.set_num_threads(1)
     outcomes = {}
@@ -322,7 +323,7 @@ def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_
 def test_companion_candidates_are_scored_under_the_main_cost():
     """OperatorEnsemble: v4's candidates then v3's for the same views, every cost J under v4's problem."""
     from nomj.controllers.mpc import side_views
-    from nomj.eval.episodes import EpisodeSpec, make_planners, planning_view, sample_task
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners, planning_view, sample_task
     from nomj.planners import OperatorEnsemble
     from nomj.solvers import evaluate_costs
 
@@ -351,7 +352,7 @@ def test_companion_candidates_are_scored_under_the_main_cost():
 def test_both_operators_candidates_reach_the_target_where_either_alone_fails(seed, alone, family):
     """Selection seeds: v4's operator alone runs into a pedestrian (4022), v3's alone stands still
     beside one until the time limit (4169); the default, v4 with v3 as companion, reaches the target."""
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     torch.set_num_threads(1)
     single = run(EpisodeSpec(family=family, seed=seed, video=False, **alone), progress=False, write=False, t_ref=50.0)
@@ -413,7 +414,7 @@ def test_the_nlp_plans_around_more_pedestrians_than_its_family_samples():
 def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():
     from nomj.controllers.mpc import MPCController
     from nomj.problems.tasks import Bump
-    from nomj.sim.episode import Observation
+    from nomj.sim.interface import Observation
 
     def obs(t, x, bumps):
         state = np.array([x[0], x[1], 0.0, 0.0])
@@ -439,8 +440,8 @@ def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_s
 
 
 def test_pedestrian_memory_defaults_per_controller_and_names_the_field_when_bad():
-    from nomj.eval.episodes import _mpc_options
-    from nomj.eval.spec import EpisodeSpec
+    from nomj.eval.episode.runner import _mpc_options
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.units import DEFAULT_UNITS
 
     def memory(**kw):

@@ -10,9 +10,11 @@ from nomj.controllers.open_loop import OpenLoop
 from nomj.plan import Plan
 from nomj.planners import NLPPlanner
 from nomj.problems import UNICYCLE, DeliveryTask, UnicycleTask, Wall, make
-from nomj.sim.episode import EpisodeConfig, read_run, run_episode, write_run
+from nomj.sim.driver import run_episode
 from nomj.sim.physics import PhysicsParams
+from nomj.sim.runfolder import read_run, write_run
 from nomj.sim.scene import ROBOT_RADIUS, build_scene, inflate_task
+from nomj.sim.simulation import EpisodeConfig
 from nomj.units import DEFAULT_UNITS, Units
 
 
@@ -127,7 +129,7 @@ class _Constant:
         pass
 
     def act(self, obs):
-        from nomj.sim.episode import Action
+        from nomj.sim.interface import Action
 
         return Action(self.wheels)
 
@@ -236,7 +238,7 @@ def test_young_gc_sets_the_old_objects_aside_and_gives_them_back():
     import gc
     import weakref
 
-    from nomj.sim.episode import young_gc
+    from nomj.sim.driver import young_gc
 
     class Node:
         pass

@@ -9,10 +9,13 @@ import numpy as np
 import pytest
 
 from nomj.problems import Bump, DeliveryTask, UnicycleTask
-from nomj.sim.episode import Action, EpisodeConfig, Simulation, plan_gaps, run_episode
+from nomj.sim.driver import run_episode
+from nomj.sim.interface import Action
+from nomj.sim.metrics import plan_gaps
 from nomj.sim.physics import Disturbances, PhysicsParams
 from nomj.sim.scene import build_scene
 from nomj.sim.sensing import RadiusSensor
+from nomj.sim.simulation import EpisodeConfig, Simulation
 from nomj.units import DEFAULT_UNITS
 
 
@@ -130,7 +133,7 @@ def test_detection_dropout_and_stuck_tracks():
     assert res.metrics["interaction"] is True  # the sensor saw it; the controller missed some steps
 
     # a walking pedestrian: a stuck track repeats the previous report instead of the new position
-    from nomj.eval.episodes import pedestrian_motion
+    from nomj.eval.episode.runner import pedestrian_motion
 
     task = _pedestrian_task(velocity=(0.05, 0.0))
     ctrl = Recorder(still)
@@ -179,8 +182,8 @@ def test_slippery_patches_change_the_floor_friction_under_the_robot_only():
 
 
 def test_every_axis_names_a_spec_field_and_presets_set_all_of_them():
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.stress import AXES, PRESETS, axis_values, preset_spec
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.stress import AXES, PRESETS, axis_values, preset_spec
 
     base = EpisodeSpec()
     assert axis_values(base) == {n: a.nominal for n, a in AXES.items()}
@@ -216,8 +219,8 @@ def test_plan_gap_measures_the_followed_part_of_each_plan():
 
 # ---- sweeps ---------------------------------------------------------------------------------
 def _jobs(n=4, **kw):
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.sweep import Job
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.runner import Job
 
     base = EpisodeSpec(video=False, max_time=6.0, **kw)
     return [
@@ -229,7 +232,7 @@ def _jobs(n=4, **kw):
 
 @pytest.mark.slow
 def test_resumed_sweep_gives_the_rows_of_an_uninterrupted_one(tmp_path, monkeypatch):
-    from nomj.eval.sweep import comparable, run_sweep
+    from nomj.eval.sweeps.runner import comparable, run_sweep
 
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(3)
@@ -247,7 +250,7 @@ def test_resumed_sweep_gives_the_rows_of_an_uninterrupted_one(tmp_path, monkeypa
 
 
 def test_faults_are_recorded_and_the_sweep_finishes(tmp_path, monkeypatch):
-    from nomj.eval.sweep import run_sweep
+    from nomj.eval.sweeps.runner import run_sweep
 
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(1)[:1]
@@ -280,7 +283,7 @@ def test_bad_names_are_refused_before_any_work(tmp_path):
 @pytest.mark.slow
 def test_ray_backend_gives_the_rows_of_the_process_pool(tmp_path, monkeypatch):
     pytest.importorskip("ray", reason="ray is not installed (pip install 'nomj[ray]')")
-    from nomj.eval.sweep import comparable, run_sweep
+    from nomj.eval.sweeps.runner import comparable, run_sweep
 
     monkeypatch.chdir(tmp_path)
     jobs = _jobs(2)
@@ -300,10 +303,10 @@ def test_ray_backend_gives_the_rows_of_the_process_pool(tmp_path, monkeypatch):
 def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
     import matplotlib.image
 
-    from nomj.eval.episodes import EpisodeSpec
-    from nomj.eval.report import axis_levels, build
-    from nomj.eval.stress import stress_jobs
-    from nomj.eval.sweep import run_sweep
+    from nomj.eval.board.report import axis_levels, build
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.runner import run_sweep
+    from nomj.eval.sweeps.stress import stress_jobs
 
     monkeypatch.chdir(tmp_path)
     base = EpisodeSpec(video=False, max_time=5.0)
@@ -321,7 +324,7 @@ def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
 
 
 def test_rollout_equals_stepping_in_python():
-    from nomj.eval.rollout import feedforward_wheels, physics_models, python_rollout, rollout_open_loop
+    from nomj.eval.sweeps.rollout import feedforward_wheels, physics_models, python_rollout, rollout_open_loop
     from nomj.plan import Plan
 
     scene = build_scene(_open_floor())
@@ -368,7 +371,7 @@ def test_sweep_workers_start_with_one_blas_thread(monkeypatch):
     (the batched side candidates); spawned workers must see one thread, and the parent its own."""
     import multiprocessing as mp
 
-    from nomj.eval.sweep import THREAD_ENV, child_threads
+    from nomj.eval.sweeps.runner import THREAD_ENV, child_threads
 
     monkeypatch.setenv("OPENBLAS_NUM_THREADS", "7")
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
@@ -392,7 +395,7 @@ def _report_env(q, keys):
 
 
 def _child_that_watches(q):
-    from nomj.eval.sweep import _exit_with_parent
+    from nomj.eval.sweeps.runner import _exit_with_parent
 
     _exit_with_parent(poll_s=0.05)
     q.put(__import__("os").getpid())
@@ -441,9 +444,9 @@ def test_a_worker_exits_when_its_main_process_is_killed():
 def test_the_score_is_bounded_and_needs_no_solver():
     import dataclasses
 
-    from nomj.eval.limits import SCORE_CLIP, V_REF, route_time, score
-    from nomj.eval.spec import EpisodeSpec, sample_task
-    from nomj.eval.sweep import episode_row
+    from nomj.eval.episode.limits import SCORE_CLIP, V_REF, route_time, score
+    from nomj.eval.episode.spec import EpisodeSpec, sample_task
+    from nomj.eval.sweeps.runner import episode_row
 
     spec = EpisodeSpec(video=False, seed=5, max_time=1.0)  # fixed limit: T* never solved
     row = episode_row({"spec": dataclasses.asdict(spec), "labels": {}, "key": "a"})
@@ -462,7 +465,7 @@ def test_the_score_is_bounded_and_needs_no_solver():
 def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_path, monkeypatch):
     """A worker's pipe and sentinel come ready together when it dies: the second must not be read
     as the death of the worker that replaced it (which once turned a healthy episode into a fault)."""
-    from nomj.eval.sweep import run_sweep
+    from nomj.eval.sweeps.runner import run_sweep
 
     monkeypatch.chdir(tmp_path)
     healthy = [dataclasses.replace(j, labels={"setting": f"ok{i}"}) for i, j in enumerate(_jobs(3))]
@@ -483,7 +486,7 @@ def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_pat
 def test_an_episodes_plan_gaps_are_those_of_its_recorded_plans():
     """The step loop hands plan_gaps the plans' own arrays (no reading the lists back): the gaps are
     those of the plans as recorded, and the search over records agrees with a plain mask."""
-    from nomj.eval.episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     ep = run(EpisodeSpec(video=False, seed=5003, max_time=12.0), write=False, progress=False)
     res, U = ep.result, DEFAULT_UNITS

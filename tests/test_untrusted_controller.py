@@ -402,7 +402,7 @@ def test_an_observation_editor_in_a_sweep_gets_its_honest_twins_rows(ctl):
     out = ctl / "twins"
     main(["eval", "delivery", "--controller", "ctl.py:Honest,ctl.py:Editor", "--episodes", "2", "--workers", "2"]
          + ["--max-time", "6", "--sensing", "lidar", "--out", str(out), "--quiet"])  # fmt: skip
-    from nomj.eval.sweep import comparable
+    from nomj.eval.sweeps.runner import comparable
 
     own = {"key", "controller", "controller_identity", "spec", "run_dir"}
     rows = {}
@@ -485,7 +485,7 @@ def test_a_sweep_stops_a_worker_whose_call_never_comes_back(ctl, monkeypatch):
     """A call stuck in C code holds the worker's interpreter: no interrupt reaches it. The sweep's main
     process stops the worker STUCK_GRACE_S past the call limit, records the controller's fault (not
     a lost worker), and goes on."""
-    import nomj.eval.sweep as sweep
+    import nomj.eval.sweeps.runner as sweep
 
     monkeypatch.setattr(sweep, "STUCK_GRACE_S", 1.0)
     out = ctl / "stuck"
@@ -531,7 +531,7 @@ def test_a_ctrl_c_inside_ipopt_stops_the_command_not_the_solve():
     script = textwrap.dedent(
         """
         import os, signal, threading, time
-        from nomj.eval.spec import EpisodeSpec, sample_task
+        from nomj.eval.episode.spec import EpisodeSpec, sample_task
         from nomj.problems import make
         from nomj.solvers import NLPSolver
 

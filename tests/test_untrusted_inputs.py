@@ -16,7 +16,7 @@ FAST = ["--episodes", "1", "--workers", "0", "--max-time", "5", "--quiet"]
 
 
 def _axes():
-    from nomj.eval.stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     return {name: axis.nominal for name, axis in AXES.items()}
 
@@ -74,9 +74,9 @@ def test_a_board_folder_refuses_rows_of_another_split(tmp_path, monkeypatch, cap
 
 def test_the_board_shows_only_its_own_splits_rows(tmp_path):
     """A folder that holds two splits already (written before the refusal): the board takes its own."""
-    from nomj.eval.leaderboard import board_rows
-    from nomj.eval.spec import resolve_controller
-    from nomj.eval.suites import get
+    from nomj.eval.board.leaderboard import board_rows
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import resolve_controller
 
     head = {
         "setting": "static-v1",
@@ -90,7 +90,7 @@ def test_the_board_shows_only_its_own_splits_rows(tmp_path):
 
 # ---- 2: one rule for a key's rows; null scores; the report's own title ---------------------------
 def test_the_report_counts_a_key_once_the_last_row_winning(tmp_path):
-    from nomj.eval.report import build
+    from nomj.eval.board.report import build
 
     rows = [_row("k", success=False, termination="timeout", score=0.0), _row("k")]
     info = build(_sweep(tmp_path / "s", rows))
@@ -99,8 +99,8 @@ def test_the_report_counts_a_key_once_the_last_row_winning(tmp_path):
 
 
 def test_a_null_score_is_missing_in_the_report_and_on_the_board(tmp_path):
-    from nomj.eval.leaderboard import summarize
-    from nomj.eval.report import build
+    from nomj.eval.board.leaderboard import summarize
+    from nomj.eval.board.report import build
 
     info = build(_sweep(tmp_path / "s", [_row("k", score=None)]))
     md = info["markdown"].read_text()
@@ -111,8 +111,8 @@ def test_a_null_score_is_missing_in_the_report_and_on_the_board(tmp_path):
 
 
 def test_the_reports_title_and_family_come_from_its_rows(tmp_path):
-    from nomj.eval.report import build
-    from nomj.eval.suites import get
+    from nomj.eval.board.report import build
+    from nomj.eval.board.suites import get
 
     rows = [_row("m", setting="maze-v1", suite_digest=get("maze-v1").digest(), family="maze5-v3", sensing="full")]
     meta = {"command": "leaderboard", "base": {"family": "delivery-onpath-v2", "sensing": "radius"}}
@@ -147,9 +147,9 @@ def test_the_report_refuses_a_malformed_row_naming_file_line_and_field(tmp_path,
 
 def test_the_board_reads_rows_with_the_same_check(tmp_path):
     """The board reads no axes: a row of an older nomj (before an axis existed) stays on it."""
-    from nomj.eval.leaderboard import board_rows
-    from nomj.eval.spec import resolve_controller
-    from nomj.eval.suites import get
+    from nomj.eval.board.leaderboard import board_rows
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import resolve_controller
 
     _sweep(tmp_path, [_row("a", controller=42)])
     with pytest.raises(ValueError, match=r"rows.jsonl:1: controller"):
@@ -194,7 +194,7 @@ def _set(name, field, value):
 def test_a_calibration_with_a_bad_model_is_refused_naming_file_and_field(tmp_path, capsys, change, field):
     import dataclasses
 
-    from nomj.eval.episodes import EpisodeSpec
+    from nomj.eval.episode.runner import EpisodeSpec
 
     path = _calibration(tmp_path, change)
     assert main(["compute", "show", str(path)]) == 2
@@ -222,7 +222,7 @@ def test_compute_show_prints_every_term_of_a_model(tmp_path, capsys):
 
 
 def test_calibrate_checks_its_output_and_suites_before_any_episode(tmp_path, monkeypatch, capsys):
-    import nomj.eval.compute as eval_compute
+    import nomj.eval.board.calibrate as eval_compute
 
     ran = []
     monkeypatch.setattr(eval_compute, "calibrate", lambda *a, **k: ran.append(1) or {"path": ""})
@@ -251,7 +251,7 @@ def test_an_empty_suite_list_is_an_error(tmp_path, monkeypatch, capsys, suites):
 
 
 def test_the_default_suites_are_the_documented_ones():
-    from nomj.eval.suites import DEFAULT_SUITES
+    from nomj.eval.board.suites import DEFAULT_SUITES
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "commands.md").read_text()
     line = next(x for x in doc.splitlines() if x.startswith("| `nomj leaderboard"))
@@ -322,10 +322,10 @@ def test_a_board_whose_every_episode_faulted_says_so_and_exits_1(tmp_path, monke
 
 def test_a_dead_worker_is_a_fault_on_the_board(tmp_path):
     """A lost row (its worker died) is re-run on resume; until then the board counts it as a fault."""
-    from nomj.eval.leaderboard import board_rows, rank
-    from nomj.eval.report import all_faults
-    from nomj.eval.spec import resolve_controller
-    from nomj.eval.suites import get
+    from nomj.eval.board.leaderboard import board_rows, rank
+    from nomj.eval.board.report import all_faults
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import resolve_controller
 
     lost = _row(
         "k",

@@ -164,7 +164,7 @@ class DeliveryConfig:
         "layout",
         "'floorplan': 'layout' = the layout's own target; 'local' = a point in straight sight of the start, "
         "local_low..local_high away and clear of the walls, at rest, heading the way there +- pi/4: the subgoals "
-        "a route on the known map hands the planner (nomj.eval.spec.RouteGuide)",
+        "a route on the known map hands the planner (nomj.eval.episode.spec.RouteGuide)",
     )
     local_low: float = documented(0.1, "'local' targets: nearest, paper units (1 m)")
     local_high: float = documented(0.4, "'local' targets: farthest, paper units (4 m)")

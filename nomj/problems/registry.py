@@ -97,7 +97,7 @@ _ROOM = dict(
 ROBOT_TERMINAL_WEIGHT = 1000.0
 
 #: The layouts a floor-plan planner trains on: those of episode seeds [0, 4000), the suites' train
-#: split (nomj.eval.suites: selection 4000-4299 and test 6000-6499 stay unseen)
+#: split (nomj.eval.board.suites: selection 4000-4299 and test 6000-6499 stay unseen)
 OFFICE_TRAIN_LAYOUTS = (0, 4000)
 #: the most pedestrians of a crowd (nomj.sim.crowd.CrowdParams.crowd_max)
 CROWD_MAX_PEDESTRIANS = 12
@@ -359,7 +359,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("unicycle", "free-time", "walls", "room", "robot-view", "moving", "generated"),
         "delivery-robot-crowd-v1 on generated floor plans (walls as tokens; trained on office-v1's train layouts)",
     ),
-    # v2: the office planner as the local planner of a route on the known map (nomj.eval.spec.RouteGuide):
+    # v2: the office planner as the local planner of a route on the known map (nomj.eval.episode.spec.RouteGuide):
     # v1's tasks with the target a point in straight sight 1-4 m from the start, at rest, heading the
     # way there (layout_target "local"), the subgoals the route hands the operator
     "delivery-robot-office-v2": FamilySpec(

@@ -28,7 +28,7 @@ within its process at all.
 In-process containment stops what a controller raises and how long it blocks; it is not a sandbox
 against code that sets out to rewire the interpreter (replace signal handlers, walk the garbage
 collector to the simulation). The scores never read an object handed to a controller
-(:class:`nomj.sim.episode.Simulation` hands out copies), so a controller can spoil only its own view.
+(:class:`nomj.sim.simulation.Simulation` hands out copies), so a controller can spoil only its own view.
 """
 
 from __future__ import annotations

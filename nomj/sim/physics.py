@@ -8,7 +8,7 @@ Two frozen dataclasses make the scenario spec of every run (``nomj episode``, ``
   scene's stored nominal copies, so applying twice, or applying the nominal, is exact).
 * :class:`Disturbances` — the loop around the model: action and observation delays, state and
   command noise, detection dropout and stuck detections, random pushes on the chassis, slippery
-  floor patches. :class:`~nomj.sim.episode.Simulation` applies them, each at one place.
+  floor patches. :class:`~nomj.sim.simulation.Simulation` applies them, each at one place.
 
 Every field changes only what it names (``tests/test_stress.py`` checks each one, and that the
 nominal values restore the model). The wheel-radius error is the one that needed care: MuJoCo's

@@ -1,6 +1,6 @@
 """The stress axes: each names one field of the scenario spec and its four levels (nominal, then
 the presets ``easy``, ``medium``, ``hard``); the table ``nomj stress --list`` prints. Used by
-``nomj stress`` (:mod:`nomj.eval.stress`), the sweep rows (every row carries each axis's value)
+``nomj stress`` (:mod:`nomj.eval.sweeps.stress`), the sweep rows (every row carries each axis's value)
 and the reports.
 
 An axis may apply only where a crowd walks (the walkers' attention), only where none does (the
@@ -84,8 +84,7 @@ class ComputeAxis(Axis):
         if spec.compute == "measured":
             return True
         from nomj.compute import load
-
-        from .spec import resolve_controller
+        from nomj.eval.episode.spec import resolve_controller
 
         return resolve_controller(spec.controller).canonical in load(spec.compute_calibration or None)["controllers"]
 

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .limits import time_limit
+from nomj.eval.episode.limits import time_limit
 
 # the episode API is importable from here: the spec and what derives from it live in .spec
-from .spec import (  # noqa: F401
+from nomj.eval.episode.spec import (  # noqa: F401
     DEFAULT_FAMILY,
     FAULTS,
     MAIN_SEED,
@@ -371,8 +371,10 @@ def run(
     ``t_ref``: the task's reference time T* (s) when already known (sweeps compute it once per
     task); otherwise it is solved here for the default time limit."""
     from nomj.problems import make
-    from nomj.sim.episode import EpisodeConfig, run_episode, write_run
+    from nomj.sim.driver import run_episode
+    from nomj.sim.runfolder import write_run
     from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.sim.simulation import EpisodeConfig
     from nomj.units import DEFAULT_UNITS
 
     spec.validate()
@@ -613,7 +615,7 @@ def rerender(
 ) -> dict:
     """Render a recorded run again (``nomj render RUN_DIR``)."""
     from nomj.render import render_episode
-    from nomj.sim.episode import read_run
+    from nomj.sim.runfolder import read_run
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.units import Units
 

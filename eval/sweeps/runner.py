@@ -1,6 +1,6 @@
 """Sweeps that lose nothing: many episodes, one row each, appended the moment it is finished.
 
-A sweep is a list of jobs, each an :class:`~nomj.eval.episodes.EpisodeSpec` and the labels it is
+A sweep is a list of jobs, each an :class:`~nomj.eval.episode.runner.EpisodeSpec` and the labels it is
 reported under (axis, level, setting). Its folder holds:
 
 * ``rows.jsonl`` — one JSON row per finished episode, keyed by :func:`spec_key` (a hash of the
@@ -15,7 +15,7 @@ reported under (axis, level, setting). Its folder holds:
 
 Reference times ``T*`` (the full-information NLP on the robot's view of the task) are solved once
 per task, in the same workers, before the episodes, and cached by task hash in
-``runs/cache/reference_times.json`` (:class:`~nomj.eval.limits.ReferenceCache`).
+``runs/cache/reference_times.json`` (:class:`~nomj.eval.episode.limits.ReferenceCache`).
 
 Backends: ``pool`` — worker processes of this machine (spawned, one torch thread each); a worker
 that dies (segfault, OOM kill, ``os._exit``) is replaced, and its episode is recorded as a fault
@@ -53,7 +53,7 @@ TIMING_FIELDS = (
     "delay_ms_p50",
     "delay_ms_p99",
 )
-#: the safety and comfort measurements of every row (:meth:`nomj.sim.episode.Simulation.metrics`)
+#: the safety and comfort measurements of every row (:meth:`nomj.sim.simulation.Simulation.metrics`)
 SAFETY_FIELDS = (
     "min_wall_clearance_m",
     "closest_pedestrian_m",
@@ -75,9 +75,9 @@ WORLD_MODULES = (
     "nomj.units",
     "nomj.plan",
     "nomj.compute",
-    "nomj.eval.episodes",
-    "nomj.eval.spec",
-    "nomj.eval.limits",
+    "nomj.eval.episode.runner",
+    "nomj.eval.episode.spec",
+    "nomj.eval.episode.limits",
     "nomj.scenes",
 )
 BACKENDS = ("pool", "ray")
@@ -91,8 +91,8 @@ def spec_key(spec, suite: str | None = None) -> str:
     identity (its canonical name, parameters and declared version or source hash:
     :func:`nomj.controllers.registry.Resolved.identity`), the world's code (:func:`world_digest`),
     the row format's version, and the digest of the suite the row was run for
-    (:meth:`nomj.eval.suites.Suite.digest`), when it was."""
-    from .spec import resolve_controller
+    (:meth:`nomj.eval.board.suites.Suite.digest`), when it was."""
+    from nomj.eval.episode.spec import resolve_controller
 
     payload = json.dumps(
         {
@@ -154,7 +154,7 @@ def operator_hashes(spec) -> dict:
     """The content hashes of the operator checkpoints nomj's controller of ``spec`` plans with
     (its planner family's, the companions'; ``spec.checkpoint`` when given): a retrained operator
     never resumes the rows of the old one. Empty for controllers without an operator."""
-    from .episodes import companion_families, planner_family, planner_kinds
+    from nomj.eval.episode.runner import companion_families, planner_family, planner_kinds
 
     main, fallback = planner_kinds(spec)
     if "operator" not in (main, fallback):
@@ -202,7 +202,7 @@ class Job:
 def _planners(spec):
     """The planners of a spec's controller, built once per worker process and reused (None for a
     user's controller)."""
-    from .episodes import companion_families, make_planners, planner_family, planner_kinds
+    from nomj.eval.episode.runner import companion_families, make_planners, planner_family, planner_kinds
 
     if planner_kinds(spec)[0] is None:
         return None
@@ -215,7 +215,7 @@ def _planners(spec):
 def episode_row(payload: dict) -> dict:
     """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
-    from .episodes import EpisodeSpec, run
+    from nomj.eval.episode.runner import EpisodeSpec, run
 
     spec = EpisodeSpec.from_dict(payload["spec"])
     if spec.fault_injection == "kill-worker" and _IN_WORKER:
@@ -234,8 +234,8 @@ def episode_row(payload: dict) -> dict:
         return fault_row(
             payload, f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}", time.perf_counter() - t0
         )
-    from .limits import route_time, t_star_ratio
-    from .limits import score as episode_score
+    from nomj.eval.episode.limits import route_time, t_star_ratio
+    from nomj.eval.episode.limits import score as episode_score
 
     m = ep.metrics
     t_ref = m.get("reference_time_s")
@@ -291,8 +291,8 @@ def episode_row(payload: dict) -> dict:
 
 
 def _row_head(payload: dict) -> dict:
-    from .axes import axis_values
-    from .episodes import EpisodeSpec
+    from nomj.eval.episode.axes import axis_values
+    from nomj.eval.episode.runner import EpisodeSpec
 
     spec = payload["spec"]
     return {
@@ -327,11 +327,10 @@ def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
 
 def reference_entry(payload: dict) -> float | None:
     """``T*`` (s) of the task of ``payload["spec"]`` (a worker job of the reference phase)."""
+    from nomj.eval.episode.limits import reference_time
+    from nomj.eval.episode.runner import EpisodeSpec, planner_family, sample_task
     from nomj.problems import make
     from nomj.solvers import NLPSolver
-
-    from .episodes import EpisodeSpec, planner_family, sample_task
-    from .limits import reference_time
 
     spec = EpisodeSpec.from_dict(payload["spec"])
     _, task = sample_task(spec)
@@ -668,7 +667,7 @@ class RowLog:
             self.keys.add(row["key"])
 
 
-#: every way an episode ends (nomj.sim.episode.Simulation)
+#: every way an episode ends (nomj.sim.simulation.Simulation)
 TERMINATIONS = ("goal", "collision", "left_arena", "timeout", "fault", "nan")
 
 
@@ -741,7 +740,7 @@ def check_same_sweep(out: Path, meta: dict, has_rows: bool) -> None:
     ignore = ("seed", "controller")  # a sweep's jobs differ in these; the rest is the sweep
     base_old = {k: v for k, v in (old.get("base") or {}).items() if k not in ignore}
     base_new = {k: v for k, v in (meta.get("base") or {}).items() if k not in ignore}
-    from .spec import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     defaults = dataclasses.asdict(EpisodeSpec())
     for k in set(base_new) - set(base_old):  # a field added to the spec since, at its default: the same sweep
@@ -792,7 +791,7 @@ def run_sweep(
         raise ValueError(f"workers: must be >= 0, got {workers}")
     for job in jobs:
         job.spec.validate()
-    from .spec import resolve_controller
+    from nomj.eval.episode.spec import resolve_controller
 
     for ref in sorted({j.spec.controller for j in jobs}):  # a user's controller is built once here: errors now
         resolved = resolve_controller(ref)
@@ -830,11 +829,10 @@ def run_sweep(
 def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]:
     from tqdm import tqdm
 
+    from nomj.eval.episode.limits import ReferenceCache
+    from nomj.eval.episode.runner import planner_family, sample_task
+    from nomj.eval.episode.spec import resolve_controller
     from nomj.problems import make
-
-    from .episodes import planner_family, sample_task
-    from .limits import ReferenceCache
-    from .spec import resolve_controller
 
     # reference times, once per task (the cache is keyed by task and planner config)
     t_ref: dict[str, float | None] = {}

@@ -1,8 +1,5 @@
-"""Run one episode: MuJoCo physics at its timestep, a controller at its rate, everything recorded.
-
-The runner knows the sim interface only: it hands a controller an :class:`Observation` every
-control period and applies the wheel speeds of the returned :class:`Action`. What a controller
-does inside (track a fixed plan, replan with an operator or an NLP) is its own business.
+"""The one step loop: MuJoCo physics at its timestep, a controller's wheel commands at its rate,
+everything recorded (:class:`Simulation`), and what configures it (:class:`EpisodeConfig`).
 
 Per control step it records the robot's pose, the wheel commands, robot contacts (which object),
 the clearance to every wall and pedestrian, and every new plan. The episode ends on the first of:
@@ -13,39 +10,33 @@ families without a room; the paper's unicycle: it left the floor, :attr:`Scene.a
 ``fault`` (the controller raised, ran over its call limit or answered something that is not a
 valid :class:`Action`; the message is kept), or ``timeout``. Nothing already recorded is lost on a fault.
 
-The controller is code nomj does not trust (:mod:`nomj.sim.guard`): each of its calls runs under
-guard, and what it is handed is its own — every :class:`Observation` and the :class:`TaskInfo` are
-copies, so that success, termination, distances and every metric are computed from the
-simulation's own state, whatever the controller writes into what it was given. What it answers is
-read once into the harness's own data (the wheel command, the plan, the ``info`` extras that do not
-name a field of the record).
+Every :class:`Observation` it hands out is a copy (:mod:`nomj.sim.handoff`), so that success,
+termination, distances and every metric are computed from the simulation's own state, whatever
+the controller writes into what it was given.
 
 The metrics also say whether the robot met a pedestrian: ``interaction`` (a pedestrian became
 visible to the sensor; None without a sensor), when (``first_detection_t``), how far away
-(``first_detection_distance_m``, centre to centre) and which (``pedestrians_seen``).
+(``first_detection_distance_m``, centre to centre) and which (``pedestrians_seen``); the comfort
+and plan-following measures are :mod:`nomj.sim.metrics`'.
 """
 
 from __future__ import annotations
 
-import contextlib
 import copy
 import dataclasses
-import gc
 import math
-import time
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
 
-from nomj.plan import Plan
-from nomj.problems.tasks import Bump, task_from_dict
+from nomj.problems.tasks import Bump
 
 from .crowd import wall_overlaps
-from .guard import ControllerFault, Guard, InvalidAction, user_interrupts
-from .interface import Action, Observation, TaskInfo, known_task, robot_limits  # noqa: F401 (the loop's types)
+from .handoff import RECORD_FIELDS, handout
+from .interface import Observation
+from .metrics import path_quality
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
@@ -189,116 +180,6 @@ def min_clearance(
         if gap < best:
             best, name = gap, f"ped_{j}"
     return best, name, wall
-
-
-def _handout(obs: Observation) -> Observation:
-    """The controller's copy of an observation: arrays and the detections' values copied, so that
-    nothing it writes reaches the simulation, its records or a later observation (the walls and
-    pedestrians are frozen values; the static ones are the controller's own copies, made at reset)."""
-    det = obs.detections
-    return Observation(
-        obs.t,
-        obs.state.copy(),
-        obs.state_si.copy(),
-        obs.target.copy(),
-        obs.walls,
-        obs.bumps,
-        {k: copy.deepcopy(v) for k, v in det.items()} if det else {},
-    )
-
-
-#: the fields of a step record that the harness writes (and ``type``, the line's kind in
-#: ``episode.jsonl``): a controller's ``Action.info`` extras never set them
-RECORD_FIELDS = frozenset(
-    {
-        "type", "t", "qpos", "state", "dist_goal", "contacts", "min_clearance", "pedestrians",
-        "pedestrians_in_walls", "detections", "dropped", "stuck", "observed_t", "act_s", "work", "replanned",
-        "compute_s", "busy", "cmd", "applied", "clipped", "late_substeps", "push", "on_patch",
-    }
-)  # fmt: skip
-
-
-#: the JSON scalars (exact types: a subclass could run code when the run is written)
-_ATOMS = frozenset({bool, int, float, str, type(None)})
-
-
-def _plain(v, depth: int = 0):
-    """``v`` as plain JSON data, or raise TypeError: what a record may hold of a controller's
-    extras (no objects whose code would run when the run is written). Lists of scalars (the usual
-    extra) take one pass."""
-    t = type(v)
-    if t in _ATOMS:
-        return v
-    if t is list or t is tuple:
-        if all(type(x) in _ATOMS for x in v):
-            return list(v)
-        if depth < 8:
-            return [_plain(x, depth + 1) for x in v]
-    if isinstance(v, (np.floating, np.integer, np.bool_)):
-        return v.item()
-    if t is np.ndarray and v.dtype.kind in "biuf":
-        return v.tolist()
-    if t is dict and depth < 8 and all(type(k) is str for k in v):
-        return {k: _plain(x, depth + 1) for k, x in v.items()}
-    raise TypeError(f"a {t.__name__} (the extras are plain JSON: numbers, strings, booleans, lists, dicts)")
-
-
-#: the scalar fields of a :class:`Plan` as recorded (states and controls are arrays, extra a dict)
-_PLAN_SCALARS = ("horizon", "cost", "source", "status", "success", "iterations", "wall_s")
-
-
-def _accept(action):
-    """The harness's own reading of a controller's answer: ``(wheel command, plan record, plan
-    states, replanned, info, clip)``, every value read out of the controller's objects into plain
-    data; :class:`~nomj.sim.guard.InvalidAction` naming the field for anything that is not a valid
-    :class:`Action`."""
-    if type(action) is not Action and not isinstance(action, Action):
-        raise InvalidAction(f"a {type(action).__name__}, not an Action")
-    raw = action.wheel_speeds
-    if type(raw) is np.ndarray and raw.dtype.kind == "f":  # step() reads it into plain floats at once
-        wheels = raw
-    else:  # numbers only: strings, booleans and objects are a malformed command, reported by step()
-        try:
-            arr = np.array(raw)
-        except (TypeError, ValueError):
-            arr = None
-        wheels = arr.astype(float) if arr is not None and arr.dtype.kind in "iuf" else repr(raw)
-    replanned, clip, plan, info = action.replanned, action.clip, action.plan, action.info
-    if type(replanned) is not bool or type(clip) is not bool:
-        for name, v in (("replanned", replanned), ("clip", clip)):
-            if not isinstance(v, (bool, np.bool_)):
-                raise InvalidAction(f"Action.{name}: must be True or False, got a {type(v).__name__}")
-    if type(info) is not dict:
-        raise InvalidAction(f"Action.info: must be a dict, got a {type(info).__name__}")
-    extras = {}
-    for k, v in info.items():
-        if type(k) is not str:
-            raise InvalidAction(f"Action.info: keys must be strings, got {k!r}")
-        try:
-            extras[k] = _plain(v)
-        except TypeError as exc:
-            raise InvalidAction(f"Action.info[{k!r}]: {exc}") from None
-    record = states = None
-    if plan is not None:
-        if not isinstance(plan, Plan):
-            raise InvalidAction(f"Action.plan: must be a nomj.plan.Plan or None, got a {type(plan).__name__}")
-        try:
-            states = np.array(plan.states, dtype=float)
-            controls = np.array(plan.controls, dtype=float)
-        except (TypeError, ValueError):
-            raise InvalidAction("Action.plan: states and controls must be arrays of numbers") from None
-        if states.ndim != 2 or states.shape[0] < 1 or states.shape[1] < 2:  # non-finite values are recorded (as null)
-            raise InvalidAction(f"Action.plan.states: must be rows of (x, y, ...) states, got shape {states.shape}")
-        h = plan.horizon
-        if type(h) is bool or not isinstance(h, (int, float, np.floating)) or not (math.isfinite(h) and h > 0):
-            raise InvalidAction(f"Action.plan.horizon: must be a finite number > 0, got {h!r}")
-        try:
-            record = {k: _plain(getattr(plan, k)) for k in _PLAN_SCALARS}
-            record["extra"] = _plain(plan.extra)
-        except TypeError as exc:
-            raise InvalidAction(f"Action.plan: {exc}") from None
-        record["controls"], record["states"] = controls.tolist(), states.tolist()
-    return wheels, record, states, bool(replanned), extras, bool(clip)
 
 
 class Simulation:
@@ -487,7 +368,7 @@ class Simulation:
             old = self._observations[0]  # k steps ago (the first observation until k steps have passed)
             obs = dataclasses.replace(old, t=t)
             record["observed_t"] = old.t
-        return _handout(obs)
+        return handout(obs)
 
     #: a pedestrian's personal space (m, disc to disc): time spent closer is counted (``personal_space_s``)
     PERSONAL_SPACE_M = 0.5
@@ -714,25 +595,6 @@ class Simulation:
         }
 
 
-def path_quality(records: list[dict], smooth_s: float = 0.25) -> dict:
-    """Comfort of the executed path: ``turning_rad`` (the total absolute heading change: a straight
-    drive turns 0, every weave adds) and ``jerk_rms_mps3`` (RMS of the forward jerk, the speed's second
-    derivative at the control rate after a moving average of ``smooth_s``: the measured speed on
-    contacts jitters step to step)."""
-    if len(records) < 5:
-        return {"turning_rad": None, "jerk_rms_mps3": None}
-    t = np.array([r["t"] for r in records])
-    yaw = np.unwrap([r["state"][2] for r in records])  # the recorded yaw (robot_state), in [-π, π]
-    dt = float(np.median(np.diff(t)))
-    xy = np.array([r["qpos"][:2] for r in records])  # SI
-    speed = np.hypot(*np.diff(xy, axis=0).T) / np.maximum(np.diff(t), 1e-9)
-    k = max(1, int(round(smooth_s / max(dt, 1e-9))))
-    if len(speed) > k:
-        speed = np.convolve(speed, np.ones(k) / k, mode="valid")
-    jerk = np.diff(speed, 2) / dt**2 if len(speed) > 2 else np.zeros(1)
-    return {"turning_rad": float(np.abs(np.diff(yaw)).sum()), "jerk_rms_mps3": float(np.sqrt(np.mean(jerk**2)))}
-
-
 def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
     """SI boxes ``[x0, x1, y0, y1]`` of the slippery patches: centred at fractions ``k/(n+1)`` of the
     walls-only route from start to target (where the robot drives; a function of the task alone)."""
@@ -749,326 +611,3 @@ def slip_patches(scene: Scene, disturbances: Disturbances) -> np.ndarray | None:
     centres = [point_at_fraction(path, (k + 1) / (n + 1))[0] for k in range(n)]
     L = scene.units.length
     return np.array([[c[0] - h, c[0] + h, c[1] - h, c[1] + h] for c in centres]) * L
-
-
-def plan_gaps(records: list[dict], plans: list[dict], units, states: list | None = None) -> dict:
-    """The plan-vs-physics gap: for each plan, the distance (m) between its predicted positions and
-    the executed ones over the part of it that was followed (from its start to the next plan or
-    its horizon, whichever comes first), at the control steps; max and mean over all plans. For
-    an episode with a single plan (open loop), also the final deviation: the distance between the
-    plan's final predicted position and where the robot was at the plan's horizon (or when the
-    episode ended, if earlier). Plans and records share the sim clock; plans live in paper units,
-    converted with the scene's ``units``. ``states``: the plans' state arrays when the caller holds
-    them (the step loop: the same numbers as ``plans[i]["states"]``, without reading the lists back).
-    The records' clock is increasing: a plan's steps are one slice of them."""
-    if not plans or not records:
-        return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": None}
-    length = units.length
-    t_rec = np.array([r["t"] for r in records])
-    x_rec = np.array([r["state"][0] for r in records])
-    y_rec = np.array([r["state"][1] for r in records])
-    gaps = []
-    final = None
-    for i, p in enumerate(plans):
-        xs = np.asarray(p["states"] if states is None else states[i], dtype=float)
-        t_grid = units.to_si_time(np.arange(len(xs)) * p["horizon"] / max(len(xs) - 1, 1))
-        t0 = p["t"]
-        t_end = t0 + t_grid[-1]
-        if i + 1 < len(plans):
-            t_end = min(t_end, plans[i + 1]["t"])
-        # the records with t0 - 1e-9 <= t <= t_end + 1e-9
-        lo = int(np.searchsorted(t_rec, t0 - 1e-9, side="left"))
-        hi = int(np.searchsorted(t_rec, t_end + 1e-9, side="right"))
-        if hi <= lo:
-            continue
-        tau = t_rec[lo:hi] - t0
-        dx = np.interp(tau, t_grid, xs[:, 0]) - x_rec[lo:hi]
-        dy = np.interp(tau, t_grid, xs[:, 1]) - y_rec[lo:hi]
-        gaps.append(np.hypot(dx, dy) * length)
-        if len(plans) == 1:
-            final = float(np.hypot(xs[-1, 0] - x_rec[hi - 1], xs[-1, 1] - y_rec[hi - 1]) * length)
-    if not gaps:
-        return {"gap_max_m": None, "gap_mean_m": None, "gap_final_m": final}
-    g = np.concatenate(gaps)
-    return {"gap_max_m": float(g.max()), "gap_mean_m": float(g.mean()), "gap_final_m": final}
-
-
-@contextlib.contextmanager
-def young_gc():
-    """Python's cyclic garbage collector looks only at the objects made inside the block.
-
-    A process that has imported torch holds ~290,000 container objects; a full collection walks
-    them all, and an episode's allocations (a record a step) set such collections off now and then
-    (3 in 20 NO-MPC episodes, none with the block). Measured in fresh processes of 20 episodes
-    (seeds 5000-5009 twice), four per mode, alternating: 0.21 s an episode with the block against
-    0.25 s without; ``nomj bench latency`` prints its own side-by-side (there the two came out even
-    once, with a timer around every ``mj_step``), so take it as "up to ~17 %", never a loss.
-    ``gc.freeze()`` sets the objects alive at entry aside for the block; ``gc.unfreeze()`` puts
-    them back at exit, so a cycle that became garbage is still collected afterwards — nothing
-    leaks. Inside a block (or after a caller's own ``gc.freeze()``) it does nothing.
-    """
-    if gc.get_freeze_count():  # already inside one (or the caller froze): leave the freeze to it
-        yield
-        return
-    gc.freeze()
-    try:
-        yield
-    finally:
-        gc.unfreeze()
-
-
-def run_episode(
-    scene: Scene,
-    controller,
-    physics: PhysicsParams = NOMINAL,
-    config: EpisodeConfig = EpisodeConfig(),
-    sensor=None,
-    pedestrian_motion=None,
-    progress: bool = False,
-    disturbances: Disturbances = CLEAN,
-    task_info=None,
-    name: str | None = None,
-) -> EpisodeResult:
-    """Simulate one episode: a :class:`Simulation` driven by a controller.
-
-    Args:
-        scene: the compiled world (:func:`~nomj.sim.scene.build_scene`).
-        controller: a :class:`nomj.api.Controller`: ``reset(TaskInfo)``, ``act(Observation) -> Action``.
-        physics: the model's mismatch, applied to the model first.
-        config: rates, limits, tolerances.
-        sensor: optional ``sensor(scene, data, state_si) -> (visible bumps, detections dict)``;
-            without one the controller sees every bump (full information).
-        pedestrian_motion: optional ``f(t) -> (n_ped, 2)`` SI positions of the mocap pedestrians.
-        progress: show a progress bar over simulated time.
-        disturbances: the loop's mismatch (delays, noise, dropout, pushes, patches).
-        task_info: what the controller is told at reset (:func:`nomj.eval.episodes.task_info`);
-            default: a :class:`nomj.api.TaskInfo` of the scene's task, its pedestrians only
-            without a sensor. The controller gets a copy.
-        name: the controller as fault messages name it (default: its class name).
-
-    Returns:
-        The :class:`EpisodeResult`: metrics (with the plan-vs-physics gap), per-step records and
-        every plan.
-    """
-    with young_gc():
-        return _run_episode(
-            scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info, name
-        )
-
-
-def _run_episode(
-    scene, controller, physics, config, sensor, pedestrian_motion, progress, disturbances, task_info, name
-):
-    sim = Simulation(scene, physics, disturbances, config, sensor, pedestrian_motion)
-    plans: list[dict] = []
-    plan_states: list = []  # the plans' own state arrays, for plan_gaps
-    replan_latencies: list[float] = []
-    step_s: list[float] = []
-    delays: list[float] = []  # measured / modelled: seconds each command took to take effect
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=round(config.max_time, 2), unit="sim s", desc="episode", leave=False)
-    wall_t0 = time.perf_counter()
-    obs = sim.reset()
-    if task_info is None:
-        task_info = TaskInfo(
-            family="",
-            task=known_task(scene.task, full=sensor is None),
-            sensing=getattr(sensor, "kind", "full"),
-            sensing_radius=getattr(sensor, "radius", 0.0),
-            robot=robot_limits(),
-            units=scene.units,
-            control_dt=config.control_dt,
-            max_time=config.max_time,
-            goal_tolerance=config.goal_tolerance,
-            seed=config.seed,
-        )
-    guard = Guard(name or type(controller).__name__, config.call_limit)
-    misses = 0
-    with user_interrupts(), guard:
-        try:  # the controller's own copy of what it is told
-            guard.call("reset", _reset, controller, copy.deepcopy(task_info))
-        except ControllerFault as fault:
-            sim.end_with_fault(_fault_text(fault))
-            obs = None
-        if obs is not None:
-            misses = _drive(
-                sim, controller, guard, config, obs, plans, plan_states, replan_latencies, step_s, delays, bar
-            )
-    measured = config.compute != "free"
-    wall = time.perf_counter() - wall_t0
-    if bar is not None:
-        bar.close()
-    metrics = sim.metrics()
-    metrics.update(
-        {
-            "wall_time_s": wall,
-            "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
-            "replans": len(replan_latencies),
-            "plans": len(plans),
-            "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
-            "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
-            # the controller's compute per control step (every act call), the figure a real-time budget meets
-            "step_ms_p50": float(np.median(step_s) * 1e3) if step_s else None,
-            "step_ms_p99": float(np.percentile(step_s, 99) * 1e3) if step_s else None,
-            "compute": config.compute,
-            "compute_scale": config.compute_scale,
-            # measured compute: the delay with which commands took effect, and the calls that outlasted a period
-            "delay_ms_p50": float(np.median(delays) * 1e3) if delays else None,
-            "delay_ms_p99": float(np.percentile(delays, 99) * 1e3) if delays else None,
-            "deadline_misses": misses if measured else None,
-            **plan_gaps(sim.records, plans, scene.units, plan_states),
-        }
-    )
-    return EpisodeResult(metrics, sim.records, plans, replan_latencies)
-
-
-def _reset(controller, info):  # looked up inside the guard: even the attribute is the controller's code
-    controller.reset(info)
-
-
-def _act(controller, obs):
-    return controller.act(obs)
-
-
-def _fault_text(fault: ControllerFault) -> str:
-    return f"{fault}\n{fault.detail}" if fault.detail else str(fault)
-
-
-def _drive(sim, controller, guard, config, obs, plans, plan_states, replan_latencies, step_s, delays, bar) -> int:
-    """The control loop of :func:`run_episode`: each period the controller's ``act`` (guarded), its
-    answer read into the harness's own data, the world stepped (under ``measured``/``modelled``
-    compute, on the previous command while the controller computed). Returns the deadline misses."""
-    from nomj.compute import take
-
-    measured = config.compute != "free"  # the world goes on while the controller computes
-    misses = 0  # measured / modelled: act calls whose compute outlasted a control period
-    last_cmd = [0.0, 0.0]  # what the wheels do while the controller is busy (at rest: brake)
-    while obs is not None:
-        take()  # the work meter counts this call's work only
-        t_act = time.perf_counter()
-        try:
-            action = guard.call(("act", sim.steps, obs.t), _act, controller, obs)
-            wall = time.perf_counter() - t_act
-            work = take()
-            if work and not all(isinstance(v, (int, float)) and 0 <= v < math.inf for v in work.values()):
-                # nomj's parts count up; only a controller's own count() can make a count negative or infinite
-                bad = {k: v for k, v in work.items() if not (isinstance(v, (int, float)) and 0 <= v < math.inf)}
-                raise ControllerFault(
-                    f"controller {guard.name}: act at step {sim.steps} counted work that is not a count >= 0: {bad}"
-                )
-            wheels, plan, states, replanned, info, clip = guard.call(("act", sim.steps, obs.t), _accept, action)
-        except ControllerFault as fault:
-            sim.end_with_fault(_fault_text(fault))
-            break
-        step_s.append(wall)
-        record = sim.records[-1]
-        record["act_s"] = wall
-        if work:
-            record["work"] = work
-        if replanned:
-            replan_latencies.append(wall)
-            if plan is not None:
-                plans.append({"t": obs.t, "step": sim.steps, **plan})
-                plan_states.append(states)
-        record["replanned"] = replanned
-        late = 0
-        if measured:  # the world went on while the controller computed
-            cost = wall if config.compute == "measured" else config.compute_model.cost(work, replanned)
-            busy = cost * config.compute_scale
-            delays.append(busy)
-            record["compute_s"] = busy
-            misses += busy > sim.control_dt
-            while busy >= sim.control_dt and obs is not None:  # whole periods on the previous command
-                sim.records[-1]["busy"] = True
-                obs = sim.step(last_cmd, clip=True)
-                busy -= sim.control_dt
-            if obs is None:
-                break
-            late = int(math.ceil(busy / sim.model.opt.timestep - 1e-9))
-        obs = sim.step(wheels, info, clip=clip, late_substeps=late)
-        if sim.termination != "fault":
-            lo, hi = sim._ctrl_range  # np.clip of two numbers costs more than the clamps
-            c0, c1 = sim.last_command  # the command step() parsed, before any command noise
-            last_cmd = [min(max(c0, lo), hi), min(max(c1, lo), hi)]
-        if bar is not None and sim.steps % 25 == 0:
-            bar.n = round(min(sim.data.time, config.max_time), 2)
-            bar.refresh()
-    return misses
-
-
-def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
-    """``metrics.json``, ``episode.jsonl`` (one record per control step, then plans), ``config.json``."""
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    from nomj.jsonio import dumps, write_json, write_text
-
-    lines = [dumps({"type": "step", **r}) for r in result.records] + [
-        dumps({"type": "plan", **p}) for p in result.plans
-    ]
-    write_text(run_dir / "episode.jsonl", "".join(line + "\n" for line in lines))
-    write_json(run_dir / "config.json", {**config, "task": task.to_dict()})
-    write_json(run_dir / "metrics.json", result.metrics)  # last: a run with metrics.json is complete
-    return run_dir
-
-
-def _check_record(r, where: str, kind: str) -> None:
-    t = r.get("t")
-    if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-        raise ValueError(f"{where}: {kind} record has no finite time t (got {t!r})")
-    states = r.get("state") if kind == "step" else r.get("states")
-    rows = [states] if kind == "step" else states
-    if not isinstance(rows, list) or not rows:
-        raise ValueError(f"{where}: {kind} record has no {'state' if kind == 'step' else 'states'}")
-    for row in rows:
-        if (
-            not isinstance(row, list)
-            or len(row) < 2
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in row)
-        ):
-            raise ValueError(f"{where}: {kind} record has a state that is not a list of finite numbers")
-
-
-def read_run(run_dir):
-    """(task, config, step records, plans) of a complete run directory written by :func:`write_run`.
-
-    Strict: ``metrics.json`` must be there (it is written last: a run without it did not finish),
-    every record must be a ``step`` or a ``plan`` with a finite time and finite states, step times
-    must not decrease, and the counts must be those ``metrics.json`` recorded."""
-    from nomj.jsonio import read_json, read_jsonl
-
-    run_dir = Path(run_dir)
-    for name in ("episode.jsonl", "config.json", "metrics.json"):
-        if not (run_dir / name).is_file():
-            raise ValueError(
-                f"run_dir: {str(run_dir)!r} has no {name} (not a complete nomj run directory"
-                + ("; metrics.json is written last, so the run did not finish)" if name == "metrics.json" else ")")
-            )
-    config = read_json(run_dir / "config.json")
-    if not isinstance(config, dict) or "task" not in config:
-        raise ValueError(f"{run_dir / 'config.json'}: no task in it (not written by nomj)")
-    metrics = read_json(run_dir / "metrics.json")
-    steps, plans = [], []
-    path = run_dir / "episode.jsonl"
-    for i, r in enumerate(read_jsonl(path), 1):
-        kind = r.pop("type", None) if isinstance(r, dict) else None
-        if kind not in ("step", "plan"):
-            raise ValueError(f"{path}:{i}: record type {kind!r}, expected 'step' or 'plan'")
-        _check_record(r, f"{path}:{i}", kind)
-        if kind == "step" and steps and r["t"] < steps[-1]["t"]:
-            raise ValueError(f"{path}:{i}: time runs backwards ({steps[-1]['t']} -> {r['t']} s)")
-        (steps if kind == "step" else plans).append(r)
-    expected = metrics.get("control_steps") if isinstance(metrics, dict) else None
-    if isinstance(expected, int) and len(steps) != expected + 1 and len(steps) != expected:
-        raise ValueError(
-            f"{path}: {len(steps)} step records, but metrics.json counts {expected} control steps: "
-            "the file is truncated or not this run's"
-        )
-    n_plans = metrics.get("plans") if isinstance(metrics, dict) else None
-    if isinstance(n_plans, int) and len(plans) != n_plans:
-        raise ValueError(f"{path}: {len(plans)} plan records, but metrics.json counts {n_plans}: the file is truncated")
-    if not steps:
-        raise ValueError(f"{path}: no step records")
-    return task_from_dict(config["task"]), config, steps, plans

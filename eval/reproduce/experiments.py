@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import reproduce_bumps as bumps
-from .claims import Claim, loglog_fit, scaling_runs, show_training
-from .claims import plt as pyplot
-from .spec import DEFAULT_FAMILY
+from nomj.eval.episode.spec import DEFAULT_FAMILY
+from nomj.eval.reproduce import bumps as bumps
+from nomj.eval.reproduce.claims import Claim, loglog_fit, scaling_runs, show_training
+from nomj.eval.reproduce.claims import plt as pyplot
 
 
 @dataclass
@@ -60,11 +60,10 @@ def unicycle_claims(n_better: int, n_tasks: int, speedup: float) -> list[Claim]:
 
 
 def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
+    from nomj.eval.bench.solve import operator_plans, time_operator
     from nomj.problems import make
     from nomj.solvers import NLPSolver
     from nomj.training import load_checkpoint, shipped_checkpoint
-
-    from .solve import operator_plans, time_operator
 
     n = n_tasks or 100
     problem, operator, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
@@ -172,11 +171,10 @@ def maze_claims(crossing: dict, loss: dict, route_crossing: dict | None = None) 
 
 def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
     from nomj.controllers.maze import wall_crossing
+    from nomj.eval.bench.solve import operator_plans
+    from nomj.eval.sweeps.eval_maze import obstacle_loss
     from nomj.solvers import NLPSolver
     from nomj.training import CHECKPOINT_DIR, load_checkpoint
-
-    from .maze import obstacle_loss
-    from .solve import operator_plans
 
     n = n_tasks or 30
     plt = pyplot()
@@ -346,7 +344,7 @@ def delivery_claims(clearances: list[float]) -> list[Claim]:
 
 
 def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
-    from .episodes import MAIN_SEED, EpisodeSpec, run
+    from nomj.eval.episode.runner import MAIN_SEED, EpisodeSpec, run
 
     plt = pyplot()
     seeds = (MAIN_SEED, 5003)
@@ -383,7 +381,7 @@ def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, step
         fig.savefig(f, dpi=80)
         plt.close(fig)
         figures.append(str(f))
-        from .episodes import encounter_lines
+        from nomj.eval.episode.runner import encounter_lines
 
         line = [x for x in encounter_lines(ep) if "the new plan" in x]
         if line:

@@ -24,8 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .claims import Claim, loglog_fit, nlp_references, relative_gaps, save, scaling_runs, trained_operator
-from .claims import plt as pyplot
+from nomj.eval.reproduce.claims import (
+    Claim,
+    loglog_fit,
+    nlp_references,
+    relative_gaps,
+    save,
+    scaling_runs,
+    trained_operator,
+)
+from nomj.eval.reproduce.claims import plt as pyplot
 
 #: the paper's training-set sizes (§2D Stationary: n = 500 for N_b = 1; Table hyper: 1600)
 N_PAPER, N_PAPER_NB1 = 1600, 500
@@ -46,7 +54,7 @@ def operator_for(problem, full: bool, n: int, steps: int | None):
 
 
 def plans_of(problem, operator, tasks):
-    from .solve import operator_plans
+    from nomj.eval.bench.solve import operator_plans
 
     return operator_plans(problem, operator, tasks)
 

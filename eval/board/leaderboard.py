@@ -1,8 +1,8 @@
 """``nomj leaderboard``: every controller on the same seeded episodes of frozen suites.
 
-The board runs suites (:mod:`nomj.eval.suites`: ``static-v1``, ``walking-v1``, ``crowd-v1``,
+The board runs suites (:mod:`nomj.eval.board.suites`: ``static-v1``, ``walking-v1``, ``crowd-v1``,
 ``stress-medium-v1``, ``maze-v1`` by default) on their ``test`` seeds. Every (controller, suite) pair
-a controller runs is a job per seed of one sweep (:mod:`nomj.eval.sweep`: resumable, rows keyed by
+a controller runs is a job per seed of one sweep (:mod:`nomj.eval.sweeps.runner`: resumable, rows keyed by
 the controller's identity and the suite's digest). The table ranks controllers by their mean
 bounded score over every episode they ran (95 % bootstrap interval), beside success (Wilson
 interval), collisions, timeouts, time to goal, path, the safety metrics and the compute per control
@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .suites import SUITES
-from .suites import get as get_suite
+from nomj.eval.board.suites import SUITES
+from nomj.eval.board.suites import get as get_suite
 
 #: the board's version: v1 ran six ad-hoc scenarios from seed 6000; v2 runs the frozen suites
 SUITE_VERSION = "v2"
@@ -35,8 +35,8 @@ def leaderboard_jobs(
     base spec would be priced for its placeholder controller, which a user's calibration may lack).
     Every controller reference is resolved first: one that names no controller is an error, never
     a pair skipped."""
-    from .spec import resolve_controller
-    from .sweep import Job
+    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.sweeps.runner import Job
 
     for c in controllers:
         resolve_controller(c)
@@ -60,13 +60,13 @@ def leaderboard_jobs(
 
 
 def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dict]:
-    """Every row of the board's folder that belongs on it (:func:`nomj.eval.report.read_rows`: the
+    """Every row of the board's folder that belongs on it (:func:`nomj.eval.board.report.read_rows`: the
     last row of each key): a listed controller whose identity (parameters, version or source) is the
     current one, in a listed scenario, on the board's split; a controller run with other episode
     counts keeps its own (the table shows each one's count). A row whose worker died stays, a fault,
     until a resumed run replaces it."""
-    from .report import read_rows
-    from .spec import resolve_controller
+    from nomj.eval.board.report import read_rows
+    from nomj.eval.episode.spec import resolve_controller
 
     current = {c: resolve_controller(c).identity() for c in controllers}
     digests = {s: get_suite(s).digest() for s in scenarios}
@@ -89,7 +89,7 @@ def _median(v):
 def summarize(rows) -> dict:
     """A controller's rows on the board. The score's mean is over the rows that have one (a row
     with ``score: null`` has no route to score against), as the report takes it; None without any."""
-    from .report import FAULT_ENDINGS, bootstrap_mean, wilson
+    from nomj.eval.board.report import FAULT_ENDINGS, bootstrap_mean, wilson
 
     n = len(rows)
     k = sum(r["success"] for r in rows)
@@ -145,7 +145,7 @@ def rank(rows, controllers, scenarios) -> dict:
 
 
 def tables(result: dict, scenarios) -> list[tuple]:
-    from .report import _shown as _fmt
+    from nomj.eval.board.report import _shown as _fmt
 
     head = [
         "rank", "controller", "score [95 % CI]", "success [95 % CI]", "collisions wall / ped", "timeouts", "faults",
@@ -178,7 +178,7 @@ def tables(result: dict, scenarios) -> list[tuple]:
 
 
 def pareto_figure(result: dict, out: Path) -> Path:
-    from .report import _plt
+    from nomj.eval.board.report import _plt
 
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
@@ -216,7 +216,7 @@ def pareto_figure(result: dict, out: Path) -> Path:
 
 def build(out_dir, rows, controllers, scenarios, meta: dict) -> dict:
     """``leaderboard.md``, ``leaderboard.html``, ``results.json`` and ``pareto.png`` in ``out_dir``."""
-    from .report import _html, _markdown, all_faults
+    from nomj.eval.board.report import _html, _markdown, all_faults
 
     out = Path(out_dir)
     result = rank(rows, controllers, scenarios)
@@ -265,9 +265,9 @@ def run_board(
     Everything is checked before any episode: the suites, every controller (those of the earlier
     runs too), and the split — a folder holds the board of one split, whose score is never pooled
     with another's."""
-    from .episodes import EpisodeSpec
-    from .spec import resolve_controller
-    from .sweep import run_sweep
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.sweeps.runner import run_sweep
 
     out = Path(out_dir)
     if not scenarios:
@@ -335,7 +335,7 @@ def _earlier_board(out: Path, split: str) -> list[str]:
 
 
 def markdown_table(result: dict, scenarios) -> str:
-    from .report import _markdown
+    from nomj.eval.board.report import _markdown
 
     return _markdown(tables(result, scenarios), Path("."))
 

@@ -1,7 +1,7 @@
 """What every ``nomj reproduce`` experiment shares: claims with computed verdicts, figures,
 log-log fits, NLP references, and operators trained once and cached.
 
-Kept apart from :mod:`nomj.eval.reproduce` (the registry and the runner) so that the
+Kept apart from :mod:`nomj.eval.reproduce.experiments` (the registry and the runner) so that the
 experiment modules import it and the registry imports them, with no cycle.
 """
 
@@ -63,7 +63,7 @@ def loglog_fit(n, err) -> tuple[float, float]:
 
 
 #: the training of each run of a scaling law (all but the steps): the CPU recipe of
-#: :mod:`nomj.eval.reproduce_bumps` (at the paper's l_r = 1e-4 and 2,000 steps the curves
+#: :mod:`nomj.eval.reproduce.bumps` (at the paper's l_r = 1e-4 and 2,000 steps the curves
 #: flattened from N = 128: the optimizer, not the data, limited them)
 SCALING_TRAINING = dict(batch_size=64, lr=3e-3, decay_rate=0.8)
 
@@ -163,7 +163,7 @@ def scaling_runs(problems: dict, references, n_val: int, seed: int, full: bool, 
 
     Returns ``({label: [{"N", "relative_mse", "relative_cost_gap"}, ...]}, steps, slopes)``; the
     slopes are the least-squares log-log fits of the relative MSE."""
-    from .solve import operator_plans
+    from nomj.eval.bench.solve import operator_plans
 
     grid, default_steps = scaling_grid(full)
     steps = steps or default_steps

@@ -6,7 +6,7 @@ levels: nominal, then the values of the presets ``easy``, ``medium`` and ``hard`
 every axis of the presets to its level at once (the combined challenge of realworldrl_suite);
 ``nomj stress --preset medium`` sweeps each axis alone up to the preset's level, then the presets
 up to it combined, all on the same (task, seed) per controller. Each axis is taken where it
-applies to the base spec and the controller (:meth:`~nomj.eval.axes.Axis.applies_to`).
+applies to the base spec and the controller (:meth:`~nomj.eval.episode.axes.Axis.applies_to`).
 :data:`AXES` is the table the README prints (``nomj stress --list``).
 
 Anchors for the ranges: legged_gym randomizes friction in [0.5, 1.25] and adds mass; safe-control-
@@ -20,7 +20,16 @@ from __future__ import annotations
 import dataclasses
 import itertools
 
-from .axes import AXES, PRESETS, Axis, _preset_index, applicable_axes, axis_values, preset_axes, preset_spec  # noqa: F401 (the stress API)
+from nomj.eval.episode.axes import (  # noqa: F401 (the stress API)
+    AXES,
+    PRESETS,
+    Axis,
+    _preset_index,
+    applicable_axes,
+    axis_values,
+    preset_axes,
+    preset_spec,
+)
 
 
 def parse_axes(text: str | None) -> list[str] | None:
@@ -54,7 +63,7 @@ def stress_jobs(base, controllers, seeds, axes=None, preset: str | None = None, 
     Raises:
         ValueError: an unknown axis, or a named one that cannot apply to ``base``.
     """
-    from .sweep import Job
+    from nomj.eval.sweeps.runner import Job
 
     if grid:
         a, b = grid

@@ -102,12 +102,11 @@ def bench_rollout(
     wheel-radius axes; through ``mujoco.rollout`` and stepped in Python, same run, same states."""
     from tqdm import tqdm
 
+    from nomj.eval.episode.runner import EpisodeSpec, make_planner, planning_view, sample_task
+    from nomj.eval.sweeps.stress import AXES
     from nomj.sim.physics import PhysicsParams
     from nomj.sim.scene import build_scene
     from nomj.units import DEFAULT_UNITS as U
-
-    from .episodes import EpisodeSpec, make_planner, planning_view, sample_task
-    from .stress import AXES
 
     sets = [PhysicsParams()]
     for name, field in (("friction", "floor_friction"), ("mass", "mass_scale"), ("wheel_radius", "wheel_radius_error")):

@@ -151,8 +151,7 @@ def compare(problem: Problem, tasks, no_plans, methods: dict[str, list[Plan]], r
             out["methods"][name]["mean_iterations"] = float(np.mean([p.iterations for p in plans]))
     if tasks and hasattr(tasks[0], "walls") and not hasattr(tasks[0], "bumps"):  # mazes: crossings, ∫B
         from nomj.controllers.maze import wall_crossing
-
-        from .maze import obstacle_loss
+        from nomj.eval.sweeps.eval_maze import obstacle_loss
 
         for name, plans in all_methods.items():
             cross = [wall_crossing(p.states, t.walls) is not None for t, p in zip(tasks, plans)]

@@ -19,8 +19,8 @@ import numpy as np
 
 
 def _tasks(n: int, seed: int):
-    from nomj.eval.spec import EpisodeSpec, sample_task
-    from nomj.eval.suites import get
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import EpisodeSpec, sample_task
 
     suite = get("crowd-v1")
     out = []

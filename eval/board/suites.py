@@ -1,7 +1,7 @@
 """Frozen, versioned suites: named sets of episodes that a result can be quoted against.
 
 A :class:`Suite` fixes everything of its episodes but the controller: the family, sensing, crowd
-model, physics tier and time limit (``changes``, the :class:`~nomj.eval.spec.EpisodeSpec` fields
+model, physics tier and time limit (``changes``, the :class:`~nomj.eval.episode.spec.EpisodeSpec` fields
 it sets, written out in full: a stress tier is its values, not the name of a preset that may
 change), and its seeds, split into ``train`` / ``selection`` / ``test`` ranges. Report on
 ``test``; choose models and settings on ``selection``; ``train`` is what a learned controller may
@@ -162,7 +162,7 @@ def get(name: str) -> Suite:
 
 
 def describe(suite: Suite) -> str:
-    from .spec import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     base = EpisodeSpec()
     spec = suite.spec(base)

@@ -72,11 +72,11 @@ def _is_number(v) -> bool:
 
 def check_board_row(row: dict, where: str, every_axis: bool = False) -> None:
     """The fields of a row that a report or a board reads, beyond what every reader checks
-    (:func:`nomj.eval.sweep.check_row`): a row nomj did not write is refused naming the file, the
+    (:func:`nomj.eval.sweeps.runner.check_row`): a row nomj did not write is refused naming the file, the
     line and the field, rather than failing deep inside a table or a figure. ``every_axis``: the
     row's ``axes`` must give every axis of today (the report compares them all; the board reads
     none, and a row written before an axis existed stays on it)."""
-    from .stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     c = row.get("controller")
     if not isinstance(c, str) or not c:
@@ -117,10 +117,10 @@ def check_board_row(row: dict, where: str, every_axis: bool = False) -> None:
 
 def read_rows(path, every_axis: bool = False) -> list[dict]:
     """A sweep's ``rows.jsonl`` as a report and a board read it: every row checked (the readers'
-    :func:`~nomj.eval.sweep.check_row`, then :func:`check_board_row`) naming the file and line, and
+    :func:`~nomj.eval.sweeps.runner.check_row`, then :func:`check_board_row`) naming the file and line, and
     one row per key, the last one written — a resumed sweep re-runs a lost episode and appends its
     new row after the old, so the last row is the episode's current one (as resume reads it)."""
-    from .sweep import RowLog
+    from nomj.eval.sweeps.runner import RowLog
 
     path = Path(path)
     rows = RowLog(path, repair=False).rows
@@ -169,14 +169,14 @@ def read_sweep(run_dir) -> tuple[dict, list[dict]]:
 
 
 def _nominal_values():
-    from .stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     return {name: a.nominal for name, a in AXES.items()}
 
 
 def axis_levels(rows) -> dict[str, list]:
     """For each axis varied alone in the rows, its levels (nominal first, then in grid order)."""
-    from .stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     nom = _nominal_values()
     out = {}
@@ -260,7 +260,7 @@ def figure_curves(rows, controllers, levels, metric, out: Path) -> Path:
     ncol = min(5, len(names))
     nrow = math.ceil(len(names) / ncol)
     fig, axs = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.6 * nrow), squeeze=False, sharey=metric != "gap")
-    from .stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     for i, name in enumerate(names):
         ax = axs[i // ncol][i % ncol]
@@ -321,7 +321,7 @@ def figure_heatmap(rows, controllers, levels, grid, out: Path) -> Path:
     fig, axs = plt.subplots(
         1, len(controllers), figsize=(4.6 * len(controllers), 3.8 if grid else 0.32 * len(levels) + 1.6), squeeze=False
     )
-    from .stress import AXES
+    from nomj.eval.sweeps.stress import AXES
 
     nom = _nominal_values()
     for ax, c in zip(axs[0], controllers):
@@ -493,9 +493,8 @@ def render_videos(run_dir: Path, rows, k: int, progress: bool = True) -> dict[st
     """Re-run the K worst episodes with video; ``key -> video path`` (relative to run_dir)."""
     import dataclasses
 
+    from nomj.eval.episode.runner import EpisodeSpec, run
     from nomj.render import select_gl_backend
-
-    from .episodes import EpisodeSpec, run
 
     select_gl_backend()
     out = {}
@@ -516,7 +515,7 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
         raise ValueError(f"run_dir: {str(run_dir)!r} has no finished episodes yet")
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     if videos:  # every controller to re-run must resolve before any figure is written
-        from .episodes import EpisodeSpec
+        from nomj.eval.episode.runner import EpisodeSpec
 
         for r in worst_rows([r for r in rows if "spec" in r], videos):
             EpisodeSpec.from_dict(r["spec"])

@@ -21,10 +21,11 @@ def tracking_errors(n_plans: int = 20, seed: int = 0, planner: str = "operator",
     from tqdm import tqdm
 
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.eval.episodes import EpisodeSpec, make_planner
+    from nomj.eval.episode.runner import EpisodeSpec, make_planner
     from nomj.problems import make
-    from nomj.sim.episode import EpisodeConfig, run_episode
+    from nomj.sim.driver import run_episode
     from nomj.sim.scene import build_scene
+    from nomj.sim.simulation import EpisodeConfig
     from nomj.units import DEFAULT_UNITS
 
     problem = make("unicycle")
@@ -55,8 +56,9 @@ def maze_real_time_factor(seconds: float = 60.0, seed: int = 0) -> dict:
     from nomj.controllers.open_loop import OpenLoop
     from nomj.plan import Plan
     from nomj.problems import UNICYCLE, DeliveryTask, make
-    from nomj.sim.episode import EpisodeConfig, run_episode
+    from nomj.sim.driver import run_episode
     from nomj.sim.scene import build_scene
+    from nomj.sim.simulation import EpisodeConfig
 
     maze = make("maze9").sample_tasks(1, seed)[0]
     # the robot weaves through the maze's bottom corridor region; collisions are allowed (timing only)
@@ -87,8 +89,9 @@ def video_fps(frames: int = 60, width: int = 640, height: int = 480) -> dict:
     from nomj.controllers.open_loop import OpenLoop
     from nomj.planners import NLPPlanner
     from nomj.problems import make
-    from nomj.sim.episode import EpisodeConfig, run_episode
+    from nomj.sim.driver import run_episode
     from nomj.sim.scene import build_scene
+    from nomj.sim.simulation import EpisodeConfig
 
     problem = make("unicycle")
     task = problem.sample_tasks(1, 0)[0]

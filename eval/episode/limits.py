@@ -9,7 +9,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from .spec import is_maze, planner_family, planning_view
+from nomj.eval.episode.spec import is_maze, planner_family, planning_view
 
 #: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
 MAZE_TIME_LIMIT = 120.0
@@ -47,7 +47,7 @@ def reference_time(spec, task, solver=None) -> float | None:
 
 def episode_time_limit(spec, t_ref: float | None) -> float:
     """The episode's time limit, s: ``spec.max_time`` when set, else the default of
-    :func:`nomj.eval.episodes.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
+    :func:`nomj.eval.episode.runner.run` (95 s) raised to ``1.5·T* + 20 s`` for tasks whose
     full-information optimum alone takes longer — the same limit for every controller."""
     from nomj.problems import make
 

@@ -173,12 +173,11 @@ def cost_latency(
 
 def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
     """NO-MPC and warm-started NLP-MPC replans at the observations of NO-MPC episodes (inside
-    :func:`~nomj.sim.episode.young_gc`, as every episode runs its controller)."""
+    :func:`~nomj.sim.driver.young_gc`, as every episode runs its controller)."""
     import dataclasses
 
-    from nomj.sim.episode import young_gc
-
-    from .episodes import EpisodeSpec, make_planners
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners
+    from nomj.sim.driver import young_gc
 
     spec = EpisodeSpec(video=False)
     no_planners = make_planners(spec)
@@ -196,11 +195,10 @@ def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
 def _replans_of_seed(s, no_planners, slow_main, nlp_planners, max_replans: int, times: dict) -> None:
     import dataclasses
 
-    from nomj.sim.episode import EpisodeConfig, Simulation
+    from nomj.eval.episode.runner import make_controller, make_sensor, sample_task
     from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.sim.simulation import EpisodeConfig, Simulation
     from nomj.units import DEFAULT_UNITS
-
-    from .episodes import make_controller, make_sensor, sample_task
 
     _, task = sample_task(s)
     scene = build_scene(task, DEFAULT_UNITS, SceneOptions())
@@ -265,8 +263,8 @@ def episode_rate(n: int = 10, seed: int = 5000) -> dict:
     """NO-MPC episodes per second on one core (no video), planners built once."""
     import dataclasses
 
-    from .episodes import EpisodeSpec, make_planners, run, sample_task
-    from .limits import reference_time
+    from nomj.eval.episode.limits import reference_time
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners, run, sample_task
 
     spec = EpisodeSpec(video=False)
     planners = make_planners(spec)
@@ -296,7 +294,7 @@ def episode_rate(n: int = 10, seed: int = 5000) -> dict:
 def step_loop_cost(n: int = 10, seed: int = 5000, rounds: int = 2) -> dict:
     """Where a NO-MPC control step's time goes (µs a step): MuJoCo's ``mj_step``, the controller's
     ``act``, and the step loop's own Python (the rest of the episode's wall time: records, contacts,
-    clearance, safety, sensing, set-up and metrics) — with :func:`~nomj.sim.episode.young_gc`, as
+    clearance, safety, sensing, set-up and metrics) — with :func:`~nomj.sim.driver.young_gc`, as
     every episode runs, and without it (the cyclic collector walking the whole heap). Each mode
     runs in a fresh process, as a sweep worker does (``n`` episodes after a warm-up, twice over;
     the modes alternate for ``rounds`` rounds); the rows of both are checked identical (a digest)."""
@@ -307,7 +305,7 @@ def step_loop_cost(n: int = 10, seed: int = 5000, rounds: int = 2) -> dict:
     runs: dict = {"young_gc": [], "full_gc": []}
     for r in range(rounds):
         for mode in ("young_gc", "full_gc") if r % 2 == 0 else ("full_gc", "young_gc"):
-            code = f"from nomj.eval.latency import _step_loop_process as f; f({mode!r}, {int(n)}, {int(seed)})"
+            code = f"from nomj.eval.bench.latency import _step_loop_process as f; f({mode!r}, {int(n)}, {int(seed)})"
             done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
             runs[mode].append(json.loads(done.stdout.strip().splitlines()[-1]))
     out = {"episodes": n, "seed": seed, "rounds": rounds}
@@ -337,9 +335,8 @@ def _step_loop_process(mode: str, n: int, seed: int) -> None:
 
     import mujoco
 
-    import nomj.sim.episode as episode_module
-
-    from .episodes import EpisodeSpec, make_planners, run
+    import nomj.sim.driver as episode_module
+    from nomj.eval.episode.runner import EpisodeSpec, make_planners, run
 
     spec = EpisodeSpec(video=False)
     planners = make_planners(spec)
@@ -392,7 +389,7 @@ def _step_loop_process(mode: str, n: int, seed: int) -> None:
 
 
 def bench_latency(families=LATENCY_FAMILIES, n_tasks: int = 20, episodes: int = 10) -> dict:
-    from .solve import cpu_model, versions
+    from nomj.eval.bench.solve import cpu_model, versions
 
     torch.set_num_threads(1)
     return {

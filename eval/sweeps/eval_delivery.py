@@ -28,12 +28,12 @@ def evaluate(
     video: bool = False,
     **sweep,
 ) -> dict:
-    """``episodes`` seeded episodes per controller, as a nominal sweep (:mod:`nomj.eval.sweep`):
+    """``episodes`` seeded episodes per controller, as a nominal sweep (:mod:`nomj.eval.sweeps.runner`):
     every finished episode is a row of ``out_dir/rows.jsonl`` at once, and a re-run resumes.
-    ``sweep``: :func:`~nomj.eval.sweep.run_sweep`'s options (workers, backend, address, resume).
+    ``sweep``: :func:`~nomj.eval.sweeps.runner.run_sweep`'s options (workers, backend, address, resume).
     Returns the rows and a summary per controller."""
-    from .episodes import EpisodeSpec
-    from .sweep import nominal_sweep
+    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.sweeps.runner import nominal_sweep
 
     base = base or EpisodeSpec()
     base = dataclasses.replace(base, video=video)

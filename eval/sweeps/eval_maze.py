@@ -23,11 +23,11 @@ def obstacle_loss(problem, task, states, horizon: float) -> float:
 
 # ---- nomj eval maze ---------------------------------------------------------------------------
 def evaluate(controllers, episodes: int, seed: int, base, out_dir, progress: bool = True, **sweep) -> dict:
-    """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweep`): one row per episode;
-    ``sweep``: :func:`~nomj.eval.sweep.run_sweep`'s options (workers, backend, address, resume)."""
+    """Maze episodes in MuJoCo as a sweep (:mod:`nomj.eval.sweeps.runner`): one row per episode;
+    ``sweep``: :func:`~nomj.eval.sweeps.runner.run_sweep`'s options (workers, backend, address, resume)."""
     import dataclasses
 
-    from .sweep import nominal_sweep
+    from nomj.eval.sweeps.runner import nominal_sweep
 
     base = dataclasses.replace(base, video=False)
     rows = nominal_sweep("eval maze", controllers, episodes, seed, base, out_dir, progress=progress, **sweep)
@@ -41,7 +41,7 @@ def evaluate(controllers, episodes: int, seed: int, base, out_dir, progress: boo
 
 
 def summarize(rows) -> dict:
-    from .report import wilson
+    from nomj.eval.board.report import wilson
 
     n = len(rows)
     k = sum(bool(r["success"]) for r in rows)

@@ -64,7 +64,7 @@ def bench_sweep(episodes: int = 200, kill_episodes: int = 60, seed: int = 5000) 
 
 
 def _bench(tmp: Path, episodes: int, kill_episodes: int, seed: int) -> dict:
-    from .sweep import comparable
+    from nomj.eval.sweeps.runner import comparable
 
     cache = tmp / "cache"
     out = {"episodes": episodes, "seed": seed}

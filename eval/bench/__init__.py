@@ -1,0 +1,1 @@
+"""``nomj bench *``: measurements printed side by side in one run, one module per command."""

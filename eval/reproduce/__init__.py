@@ -1,0 +1,1 @@
+"""``nomj reproduce``: the paper's experiments regenerated, their claims beside nomj's numbers."""
