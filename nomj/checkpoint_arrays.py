@@ -2,7 +2,7 @@
 
 A sweep worker whose controller plans through a compiled twin of its operator
 (:class:`nomj.fastcost.CompiledDeliveryPlan`, :class:`nomj.fastcost.CompiledUnicyclePlan`) never runs
-torch; importing it cost each worker ~2 s of a 200-episode sweep's ~17 (measured 2026-12-17). A
+torch; importing it costs each worker seconds (docs/results.md, Checkpoints read without torch). A
 checkpoint is torch's zip format (``torch.save``): a pickle whose only globals are
 ``collections.OrderedDict``, ``torch._utils._rebuild_tensor_v2`` and the storage types, and one
 raw little-endian file per storage. :func:`read_checkpoint` unpickles it with exactly those (any

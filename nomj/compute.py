@@ -136,8 +136,8 @@ def fit(calls: list[dict]) -> dict:
     )
     y = np.array([float(c["act_s"]) for c in calls])
     # two stages: the intercept is the mean call that did no counted work (a tracker step), so the
-    # many cheap calls cost in total what they cost (their median, used until 2026-12-17, sat below
-    # their skewed mean and put NO-MPC's total 9 % low); the rest is fitted to the calls that did work
+    # many cheap calls cost in total what they cost (their median sits below their skewed mean:
+    # docs/results.md, The calibration's intercept); the rest is fitted to the calls that did work
     idle = X[:, 1:].sum(1) == 0
     intercept = float(np.mean(y[idle])) if idle.any() else 0.0
     busy = ~idle

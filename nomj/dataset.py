@@ -4,11 +4,9 @@ The paper trains its operators on the cost alone. A set of tasks solved by the N
 (multi-start IPOPT on the same discretized problem) gives a reference: the optimal costs and
 horizons a learned operator should approach, and an optional teacher — ``nomj train --teacher
 FILE`` adds a fading regression toward the solver's trajectories (see
-:class:`nomj.training.TeacherTerm`). Measured on the delivery family (issue 5, 2,000 tasks, 30
-minutes of solves on one core): the teacher did not beat cost-only training; regressing
-controls or positions generalized poorly from 2,000 tasks (held-out position error 0.16 after
-4,000 steps) and compounding open-loop errors inflated J. The shipped delivery operator is
-trained on the cost alone.
+:class:`nomj.training.TeacherTerm`). On the delivery family the teacher did not beat cost-only
+training, so the shipped delivery operator is trained on the cost alone (docs/results.md, Cost-only
+training).
 
 A dataset is one ``.npz`` file: ``tasks`` (JSON strings), ``controls`` ``(n, N, nu)``,
 ``horizon`` ``(n,)``, ``cost`` ``(n,)``, ``success`` ``(n,)`` and ``meta`` (JSON: family, problem

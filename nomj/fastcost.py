@@ -15,9 +15,8 @@ and used only where its ``supports`` says the problem (and operator) are the one
 **J.** A replan with side candidates scores 2-30 plans of 80 steps under one view (7 walls, a few
 pedestrians): some 10^4 numbers, which numpy evaluates through the shared definition
 (:meth:`nomj.problems.base.Problem.cost` with ``NumpyOps``) in about 60 small array operations,
-0.26 ms for 2 plans and 0.71 ms for 11 measured on this machine — dispatch, not arithmetic (the
-casadi function of the same definition, compiled by casadi's JIT, took 0.65 ms for 11: scalar
-code cannot beat numpy's vector ``tanh``; it is the number of calls). :func:`delivery_cost`
+whose time is dispatch, not arithmetic (casadi's JIT of the same definition is no faster: it is the
+number of calls; docs/results.md, The delivery cost compiled). :func:`delivery_cost`
 evaluates the same J — forward-Euler unicycle rollout, ``w1 |u|^2 + w2 B(t, x)`` on the left
 points, ``w3 sqrt(|x(T) - x_T|^2 + eps^2) + w4 T`` — in one numba-compiled loop. A wall's four
 sigmoids ``σ(z) = (1 + tanh(z/2))/2`` are evaluated as their product's closed form
@@ -294,7 +293,7 @@ class CompiledUnicyclePlan:
     ``numpy_features`` + :class:`nomj.fastpath.NumpyDeepSets` + :func:`unicycle_rollout` (tested equal
     to float32 rounding). At batch 1 the network is a few matrix-vector products; onnxruntime and
     numpy pay more around them (set-up per call, the task's arrays and features in Python) than for
-    them: measured 72 against 220 µs for the shipped network, task to ``Plan``, 50 tasks in sequence.
+    them (about 3x; docs/results.md, The unicycle's plan in one compiled call).
 
     :meth:`supports` takes what this twin reproduces: :class:`~nomj.problems.unicycle.UnicycleProblem`
     with its own features and arrays, a fixed-horizon DeepSets grid operator with an encoder, no

@@ -346,11 +346,8 @@ class OnnxDeepSets:
         return (out[0], out[1]) if self.free_time else (out[0], None)
 
 
-#: DeepSets operators with at least this many parameters run in onnxruntime, smaller ones in numpy:
-#: measured by ``nomj bench latency`` (2026-12-17, one core), onnxruntime took 72-120 us at batch 1
-#: against numpy's 97-186 us for the delivery and unicycle operators (226k-383k parameters) and
-#: 82-457 us against 220-750 us for 11 candidates, but lqr2-v1's 30k-parameter network is faster
-#: in numpy (25 against 29 us; 45 against 88 us for 11)
+#: DeepSets operators with at least this many parameters run in onnxruntime, smaller ones in numpy,
+#: whichever is faster at that size (docs/results.md, onnxruntime or numpy)
 ONNX_MIN_PARAMETERS = 50_000
 
 

@@ -287,8 +287,8 @@ class OperatorPlanner:
     def _trace(self, module, args):
         """``module`` traced on ``args``, frozen and optimized for inference (eager if that fails).
 
-        TorchScript is deprecated upstream but kept in the pinned torch; ``torch.compile``
-        measured 0.83 ms per call after a 50 s compile, the frozen trace 0.37 ms (same load).
+        TorchScript is deprecated upstream but kept in the pinned torch: the frozen trace is faster
+        per call than ``torch.compile`` and needs no long compile (docs/results.md, TorchScript trace).
         """
         import warnings
 

@@ -223,8 +223,8 @@ class NLPSolver:
         """Decision vector along the shortest route through the maze's free space (walls grown by
         ``clearance``; :func:`nomj.problems.paths.shortest_path`) at constant speed over the fixed
         horizon — the same remedy as :meth:`route_guess`: zero and random starts run straight into
-        the walls, where the flat sigmoid leaves IPOPT no gradient out (measured on maze5-v2 at
-        w_B = 1000: 2 of 12 multi-start plans crossed a wall)."""
+        the walls, where the flat sigmoid leaves IPOPT no gradient out (docs/results.md, Maze route
+        guesses)."""
         return self._pack(*maze_route_arrays(self.problem, task, clearance))
 
     def route_guess(
@@ -312,8 +312,8 @@ class NLPSolver:
 
     def solve_multistart(self, task: Task, k: int = 4, seed: int = 0, scale: float = 1.0) -> Plan:
         """Best of ``k`` solves: for tasks among walls, route guesses (:meth:`route_guess`) at the
-        speeds :data:`ROUTE_SPEEDS` (measured on 16 room tasks: from one speed, 0.5, IPOPT stood
-        still on 3; from 0.3 and 0.8 on none), then the zero guess and random control guesses.
+        speeds :data:`ROUTE_SPEEDS` (two speeds: from one IPOPT can stand still; docs/results.md,
+        Route-guess speeds), then the zero guess and random control guesses.
 
         Random guesses are smooth (a random walk over the grid, scaled to ``scale``) and rolled
         out from x0; the plan with the lowest cost among the converged ones is returned (the

@@ -55,8 +55,8 @@ def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k:
     For the true solution operator of a free-terminal-time problem, Bellman's principle makes the
     plan from ``x_k`` the tail of the plan from ``x_0``: its terminal time is ``T(1 - k/N)`` and its
     first control is ``u_k``. The paper's operator is not trained for this, and inside MPC (which
-    replans from exactly such states) a T that does not shrink stalls the robot short of the target
-    (issue 5). Returns ``(J of the restarted plans, consistency error)``, both ``(B,)``; the targets
+    replans from exactly such states) a T that does not shrink stalls the robot short of the target.
+    Returns ``(J of the restarted plans, consistency error)``, both ``(B,)``; the targets
     are detached so that the restarted plan moves toward the original one, not the reverse.
     """
     u, T, xs = plan
@@ -77,12 +77,12 @@ class TeacherTerm:
     the operator's Euler rollout and ``p*_k`` those of the solver's plan at the same grid index
     (both have N steps of ``T/N``); ``length`` (default 0.05) sets the scale. States, not
     controls: a control error early in an open-loop plan compounds along the rollout (matching
-    controls measured a held-out J of 123 after 500 steps, against 89 for cost-only training of
-    the same operator at the same step), while the positions are what decides the homotopy class. Only converged solves with T*
+    controls gave a worse held-out J than cost-only training; docs/results.md, Cost-only training),
+    while the positions are what decides the homotopy class. Only converged solves with T*
     below 95 % of the largest T* of the set are kept. The term only steers early training into
     the solver's homotopy class (around the walls, not through them); its weight fades to 0 and
     the rest of training is the paper's cost J. On the delivery family it did not beat training
-    on J alone (issue 5); it is kept as a tool, not used for the shipped operators.
+    on J alone; it is kept as a tool, not used for the shipped operators.
     """
 
     def __init__(self, problem: Problem, path, length: float = 0.05):

@@ -40,12 +40,11 @@ DELIVERY_WALLS = ((0.1, 0.25, 0.4, 0.43), (0.5, 0.7, 0.67, 0.7), (0.6, 0.63, 0.2
 ROOM_WALL_THICKNESS = 0.02
 #: How far the boundary walls reach outside the unit square (4 m): the room is cut out of a solid.
 ROOM_WALL_OUTSIDE = 0.4
-#: The room (issue 9): four boundary walls whose inner faces lie ``ROOM_WALL_THICKNESS`` inside the
+#: The room: four boundary walls whose inner faces lie ``ROOM_WALL_THICKNESS`` inside the
 #: unit square, so that the paper's domain is a room a robot cannot leave (free interior
 #: ``[0.02, 0.98]²``). They reach ``ROOM_WALL_OUTSIDE`` beyond it: the sigmoid barrier is flat and
-#: vanishes behind a wall, and behind thin (0.02 and 0.12) walls IPOPT found plans that left the
-#: room through them, to fix the terminal heading outside or driven out by a pedestrian's bump
-#: (measured on ``delivery-robot-v3``); no plan crosses 0.5 of wall.
+#: vanishes behind a wall, and behind thin walls IPOPT found plans that left the room through them
+#: (docs/results.md, The room's boundary walls).
 _lo, _hi = -ROOM_WALL_OUTSIDE, 1.0 + ROOM_WALL_OUTSIDE
 ROOM_WALLS = (
     (_lo, _hi, _lo, ROOM_WALL_THICKNESS),
@@ -278,7 +277,8 @@ class DeliveryProblem(Problem):
       all of them with ε = 1e-3 (the smoothing changes J by at most ``w3·ε = 0.2``);
     * B: the three fixed walls of Appendix D (sigmoid, λ = 100) plus up to two pedestrians,
       ``c ~ U([0.25, 0.8]²)``, ``σ = 0.02``, resampled while within 3σ of a wall;
-      ``bump_normalization`` selects the paper's density or a peak-1 bump (see issue 5);
+      ``bump_normalization`` selects the paper's density or a peak-1 bump (see ``delivery-robot-v1``
+      in :mod:`nomj.problems.registry`);
     * start and target are not stated by the paper: nomj draws the start in ``[0, 0.1]²`` and the
       target in ``[0.9, 1]²``, headings ``U[0, π/2]``, zero speeds;
     * the room families (``delivery-v2``, ``delivery-onpath-v1``, ``delivery-robot-v3``) add the

@@ -85,8 +85,8 @@ def shortest_path(start, goal, walls, clearance: float, bounds=(0.0, 1.0)) -> np
     Every edge's visibility and length are computed at once (:func:`segments_hit_boxes`: the same
     floating-point decisions as :func:`segment_hits_box`, pair for pair) and Dijkstra reads them;
     the route and the work meter's count (the boxes of every edge the search looks at) are those of
-    the edge-by-edge search this replaced (tests/test_paths.py keeps it as the reference), ~10x
-    faster on a delivery room (measured 2026-12-17: ~6 ms -> ~0.5 ms a search, 7 walls).
+    the edge-by-edge search this replaced (tests/test_paths.py keeps it as the reference), about
+    10x faster on a delivery room (docs/results.md, The route search's visibility in one pass).
     """
     start, goal = np.asarray(start, float)[:2], np.asarray(goal, float)[:2]
     boxes = []

@@ -73,8 +73,8 @@ def _grown(walls, margin):
 #: (with w2 = 2000, NLP-MPC stopped 0.36 m short of a target 0.19 m from a grown wall).
 #: Wall weight w_B of the closed, free-start mazes (maze*-v2), against the paper's unstated "large"
 #: (nomj's v1: 100). At w_B = 100 a plan that crosses a 0.2-wide wall quickly pays about what a
-#: detour costs in ∫|u|²: multi-start IPOPT's plans crossed a wall in 3 of 12 5x5 mazes, the
-#: operator's in about half (measured); a robot's walls are hard.
+#: detour costs in ∫|u|², and plans did cross walls (docs/results.md, The mazes' wall weight); a
+#: robot's walls are hard.
 MAZE_ROBOT_WALL_WEIGHT = 1000.0
 #: Route points of the maze*-v3 operators: 8 per maze cell of the side (a 5x5 route of ~1.3 units
 #: has a point every 0.03, a sixth of a cell)
@@ -195,7 +195,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls"),
         "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians",
     ),
-    # The delivery task as the MuJoCo robot's planner sees it (issue 5): Appendix D's walls and
+    # The delivery task as the MuJoCo robot's planner sees it: Appendix D's walls and
     # σ = 0.02 pedestrians grown by ROBOT_PLANNING_MARGIN (walls on every side; σ' = σ + margin/1.5,
     # so that the 1.5σ' disc is the pedestrian's 1.5σ disc grown by the margin), peak-1 bumps
     # (with the paper's density, peak ≈ 400 at σ = 0.02, training learned not to move), and starts
@@ -214,12 +214,11 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "robot-view"),
         "the robot planner's view of delivery-v1: obstacles grown by the robot radius, peak-1 bumps",
     ),
-    # v2 (issue 5): starts half from v1's box, half anywhere in free space ('mixed': the box
-    # teaches the route around the walls that MPC episodes take, the free half the states MPC
-    # replans from — 'free' alone ended 58 % of analytic MPC episodes in a collision (44 % on a wall), 'box' alone
-    # drifted off in closed loop), and pedestrians grown by PEDESTRIAN_PLANNING_MARGIN with height
-    # PEDESTRIAN_PLANNING_HEIGHT; half of the pedestrians stand near the start (near_start), as
-    # visible pedestrians always do in MPC (with the paper's placement 1 % did).
+    # v2: starts half from v1's box, half anywhere in free space ('mixed': the box teaches the
+    # route around the walls that MPC episodes take, the free half the states MPC replans from;
+    # either alone failed in closed loop: docs/results.md, The robot planner's starts), and
+    # pedestrians grown by PEDESTRIAN_PLANNING_MARGIN with height PEDESTRIAN_PLANNING_HEIGHT; half
+    # of the pedestrians stand near the start (near_start), as visible pedestrians always do in MPC.
     "delivery-robot-v2": FamilySpec(
         DeliveryProblem,
         DeliveryConfig(
@@ -237,7 +236,7 @@ FAMILIES: dict[str, FamilySpec] = {
         "the robot planner's view of delivery-v1: walls grown by the robot radius, wider and taller "
         "peak-1 pedestrians, box + free starts",
     ),
-    # The room (issue 9): Appendix D's walls inside four boundary walls, start and target boxes
+    # The room: Appendix D's walls inside four boundary walls, start and target boxes
     # moved inside the room; the paper's pedestrian placement.
     "delivery-v2": FamilySpec(
         DeliveryProblem,
@@ -245,7 +244,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "room"),
         "delivery-v1 in a room with four boundary walls, the paper's pedestrian placement",
     ),
-    # Pedestrians on the way (issue 9): 1-2 pedestrians on the walls-only shortest route from the
+    # Pedestrians on the way: 1-2 pedestrians on the walls-only shortest route from the
     # start to the target, hidden from the start (R = 0.15 < 0.2), clear of the target, so that the
     # robot meets them only when it is close and must change its plan; 1.2 m (6σ) from every wall,
     # so that a way around is left (0.9 m beside the pedestrian for the 0.36 m robot); 2 m left no
@@ -256,7 +255,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
         "delivery in the room with 1-2 pedestrians on the way, unseen from the start",
     ),
-    # The room families planned in delivery-robot-v4's view (issue 9): the same tasks seed for seed
+    # The room families planned in delivery-robot-v4's view: the same tasks seed for seed
     # as delivery-onpath-v1 / delivery-v2 (w3 does not enter the sampler), with the cost's w3 =
     # ROBOT_TERMINAL_WEIGHT; the reference time T* of the time limit and every figure change with
     # the planner, so they are new versions and the old ids keep their planner (delivery-robot-v3).
@@ -272,7 +271,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "room"),
         "delivery-v2's tasks with w3 = 1000, planned in delivery-robot-v4's view",
     ),
-    # The robot planner's view of the room families (issue 9): v2's planning view (grown walls,
+    # The robot planner's view of the room families: v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
     # walls grown like the others, starts inside the room, walls 5x costlier to cross
     # (WALL_PLANNING_WEIGHT) and T at most 5 (horizon_max).
@@ -283,7 +282,7 @@ FAMILIES: dict[str, FamilySpec] = {
         "the robot planner's view of the room families: all walls grown by the robot radius, wider and "
         "taller peak-1 pedestrians, box + free starts in the room",
     ),
-    # v4 (issue 9): v3 with the terminal weight w3 = 1000 (ROBOT_TERMINAL_WEIGHT) and v3's last
+    # v4: v3 with the terminal weight w3 = 1000 (ROBOT_TERMINAL_WEIGHT) and v3's last
     # training sampler (at least one pedestrian, 70 % of them ahead of the start, met head-on).
     "delivery-robot-v4": FamilySpec(
         DeliveryProblem,
@@ -294,7 +293,7 @@ FAMILIES: dict[str, FamilySpec] = {
         "delivery-robot-v3 with a 5x terminal weight (w3 = 1000): a plan that stands still beside a "
         "pedestrian no longer beats one that passes it",
     ),
-    # People who walk (issue 27): the room of delivery-v3 (start and target boxes, w3 = 1000) whose
+    # People who walk: the room of delivery-v3 (start and target boxes, w3 = 1000) whose
     # pedestrians a crowd model places and walks (EpisodeSpec.crowd; without one: 0-12 standing in
     # the paper's box), planned in delivery-robot-crowd-v1's view.
     "delivery-crowd-v1": FamilySpec(
@@ -303,7 +302,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("unicycle", "free-time", "walls", "room", "crowd"),
         "the room with 0-12 pedestrians, walked by a crowd model, planned in delivery-robot-crowd-v1's view",
     ),
-    # Rooms nobody drew (issue 28): a generated floor plan inside the room's boundary walls every
+    # Rooms nobody drew: a generated floor plan inside the room's boundary walls every
     # task (nomj.problems.floorplan), its pedestrians from a crowd model; planned in
     # delivery-robot-crowd-v1's view (walls are tokens of the operator).
     "delivery-office-v1": FamilySpec(
@@ -312,7 +311,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("unicycle", "free-time", "walls", "room", "generated"),
         "a generated floor plan (rooms, corridor, doorways, furniture) in the room, pedestrians from a crowd model",
     ),
-    # The planner of the crowds (issue 27): delivery-robot-v4's view with up to 12 pedestrians that
+    # The planner of the crowds: delivery-robot-v4's view with up to 12 pedestrians that
     # move (tokens with velocities, the paper's moving bumps), their predicted displacement
     # saturating at 3 s (prediction_horizon 0.15); trained on walkers up to 1.4 m/s, 30 % of them
     # ahead of the start.
@@ -332,7 +331,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("unicycle", "free-time", "walls", "room", "robot-view", "moving"),
         "delivery-robot-v4 with up to 12 moving pedestrians (tokens with velocities)",
     ),
-    # The planner of generated floor plans (issue 28): delivery-robot-crowd-v1's view with the layout's
+    # The planner of generated floor plans: delivery-robot-crowd-v1's view with the layout's
     # walls as tokens, grown by the robot's planning margin as an episode's are (robot_view). Trained
     # on the layouts of office-v1's train split only (episode seeds 0-3999, OFFICE_TRAIN_LAYOUTS):
     # each task draws one of them and a new start (half on the floor anywhere, heading any, moving),

@@ -17,14 +17,8 @@ walkable area, and the walkable area here is the free space shrunk by :data:`WAL
 pedestrian's disc never overlaps a wall. The episode loop counts the steps in which one does
 anyway (``pedestrian_wall_steps``; ``tests/test_crowd.py`` checks 0 over 100 crowd episodes).
 
-Why JuPedSim (measured 2026-12-17 on this 2-core machine, ``nomj bench crowd``: 5 crowd-v1 rooms,
-12 walkers at 1.3 m/s, 30 s each, the same starts and first goals): JuPedSim 1.4.2 ran 23.9
-simulated seconds per wall second (called every 0.05 s control step, with the stand-ins of the
-attention groups), no disc ever overlapped a wall, and all 60 walkers reached their first goal (it
-routes round the walls on a navigation mesh). pysocialforce 1.1.2 (unmaintained since 2020) ran
-12.9 at its own coarse 0.4 s step, one step had a disc in a wall, 55 of 60 reached their goal (no
-routing: it walks at a goal behind a wall), and it wrote ``file.log`` into the working directory
-and set the root logger's level. JuPedSim is maintained, faster, and keeps the walls.
+Why JuPedSim rather than pysocialforce: it is maintained, faster, routes round the walls and keeps
+every disc out of them (docs/results.md, The crowd model).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ nominal values restore the model). The wheel-radius error is the one that needed
 broad phase uses ``geom_rbound``/``geom_aabb``, computed at compile time, so growing ``geom_size``
 alone left the wheel colliding as the old bounding sphere (``sqrt(r² + h²)`` = 0.0825 m): at
 +8 % the grown wheel (0.0864 m) lost and regained floor contact every few steps and the robot
-barely moved (nomj issue 10's "1 of 30"). :meth:`PhysicsParams.apply` updates the bounds, the
+barely moved (docs/results.md, The wheel-radius error). :meth:`PhysicsParams.apply` updates the bounds, the
 robot's resting height and the casters' mounting (their floor clearance stays as designed) with
 the radius; the result matches a model compiled with that radius to 0.5 % in rolling speed. The
 rolling speed grows less than the radius (+3 % at +8 % for the same wheel speed): MuJoCo's soft

@@ -120,13 +120,12 @@ class LidarSensor:
         noise: std of Gaussian range noise, meters.
         dropout: probability that a ray returns nothing (a missed return), independently per ray.
         cluster_gap: hits closer than this (m) along the ring belong to one object; default
-            ``0.25 + 3 · noise`` (with 0.2 m of noise a fixed 0.25 m split one pedestrian's returns
-            into 2-4 estimates whose number changed every step, each change a replan).
+            ``0.25 + 3 · noise`` (a fixed gap splits one noisy pedestrian into estimates whose number
+            changes every step, each change a replan; docs/results.md, The lidar's defaults).
         wall_tolerance: hits within this distance (m) of a known wall are the wall; default
             ``max(0.05, 3 · noise)``: a return off a wall lands within three standard deviations of
-            its face (with 0.2 m of noise and a fixed 0.05 m, most wall returns became phantom
-            pedestrians, 5-11 of them around the robot, and NO-MPC stood still: 0 of 100 held-out
-            episodes reached the target, measured 2026-12-16).
+            its face (a fixed tolerance turns noisy wall returns into phantom pedestrians; docs/results.md,
+            The lidar's defaults).
         ground_height: hits lower than this (m, world z) are the floor.
         assumed_sigma: σ (paper units) given to each estimate; the sensor cannot measure the
             pedestrian's true extent from one side, so it assumes the delivery family's σ.
