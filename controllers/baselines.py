@@ -23,10 +23,10 @@ import math
 
 import numpy as np
 
+from nomj.api.types import Action, Observation, TaskInfo
 from nomj.compute import count
 from nomj.plan import Plan
 from nomj.problems.paths import shortest_path
-from nomj.sim.interface import Action, Observation, TaskInfo
 
 
 def _route_length(route: np.ndarray) -> np.ndarray:

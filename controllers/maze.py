@@ -147,7 +147,7 @@ class MazeOpenLoop:
         self.crossings = int(wall_crossing(self.path.states, task.walls) is not None)
 
     def act(self, obs):
-        from nomj.sim.interface import Action
+        from nomj.api.types import Action
 
         wheels, info = self.tracker.command(obs.t, obs.state_si)
         new, self._new = self._new, False
@@ -197,7 +197,7 @@ class MazeReplanner(MazeOpenLoop):
     def act(self, obs):
         import dataclasses
 
-        from nomj.sim.interface import Action
+        from nomj.api.types import Action
         from nomj.sim.tracking import PlanTracker
 
         replanned = new_plan = False  # asked the planner / follows a new reference

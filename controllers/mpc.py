@@ -22,11 +22,11 @@ import math
 
 import numpy as np
 
+from nomj.api.types import Action, Observation
 from nomj.plan import Plan
 from nomj.problems import DeliveryTask
 from nomj.problems.delivery import SENSING_RADIUS, T_MIN
 from nomj.problems.tasks import DISC_FACTOR, Bump, replace_validated
-from nomj.sim.interface import Action, Observation
 from nomj.sim.scene import ROBOT_RADIUS
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units

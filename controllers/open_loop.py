@@ -5,9 +5,9 @@ the pedestrians it senses at the start (under ``full`` sensing, all of them), ne
 
 from __future__ import annotations
 
+from nomj.api.types import Action, Observation
 from nomj.plan import Plan
 from nomj.problems.tasks import replace_validated
-from nomj.sim.interface import Action, Observation
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
 

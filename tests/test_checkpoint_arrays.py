@@ -14,7 +14,7 @@ import torch
 
 from nomj.checkpoint_arrays import read_checkpoint
 from nomj.checkpoint_arrays import weights_hash as array_hash
-from nomj.config import CHECKPOINT_DIR, shipped_checkpoint
+from nomj.checkpoint_arrays import CHECKPOINT_DIR, shipped_checkpoint
 from nomj.fastpath import NumpyDeepSets
 from nomj.operators import DeepSetsOperator, default_operator
 from nomj.problems import make

@@ -80,7 +80,7 @@ def _corridor_episode(sees_robot: bool):
     from nomj.problems import make
     from nomj.problems.tasks import Bump, DeliveryTask
     from nomj.sim.driver import run_episode
-    from nomj.sim.interface import Action
+    from nomj.api.types import Action
     from nomj.sim.scene import build_scene
     from nomj.sim.simulation import EpisodeConfig
 

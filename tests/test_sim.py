@@ -129,7 +129,7 @@ class _Constant:
         pass
 
     def act(self, obs):
-        from nomj.sim.interface import Action
+        from nomj.api.types import Action
 
         return Action(self.wheels)
 

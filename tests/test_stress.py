@@ -10,7 +10,7 @@ import pytest
 
 from nomj.problems import Bump, DeliveryTask, UnicycleTask
 from nomj.sim.driver import run_episode
-from nomj.sim.interface import Action
+from nomj.api.types import Action
 from nomj.sim.metrics import plan_gaps
 from nomj.sim.physics import Disturbances, PhysicsParams
 from nomj.sim.scene import build_scene

@@ -81,24 +81,14 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
     return out
 
 
-#: edges left out of the graph while a forwarder stays for importers this change could not touch;
-#: each names what must move before it goes (a stale entry fails the test below)
-TRANSITIONAL = {
-    ("nomj.config", "nomj.checkpoint_arrays"): "nomj.config's CHECKPOINT_DIR/shipped_checkpoint forwarders, "
-    "until eval/episode/runner.py, eval/sweeps/runner.py and tests/test_checkpoint_arrays.py import them from "
-    "nomj.checkpoint_arrays"
-}
-
-
-def graph(transitional: bool = True) -> dict[str, set[str]]:
+def graph() -> dict[str, set[str]]:
     mods = modules()
     known = set(mods)
     g = {}
     for name, path in mods.items():
         # a package's __init__ that imports its own submodules depends on them: importing the
         # package runs them, so a submodule's import of a module that imports the package is a cycle
-        deps = imports(name, path, known)
-        g[name] = {d for d in deps if not (transitional and (name, d) in TRANSITIONAL)}
+        g[name] = imports(name, path, known)
     return g
 
 
@@ -122,12 +112,6 @@ def test_a_package_depends_on_the_submodules_its_init_imports():
     assert "nomj.problems.bumps" in g["nomj.problems"]
 
 
-def test_every_transitional_edge_is_still_there():
-    full = graph(transitional=False)
-    stale = [f"{a} -> {b}" for a, b in TRANSITIONAL if b not in full.get(a, ())]
-    assert not stale, "TRANSITIONAL edges no longer imported (drop them): " + ", ".join(stale)
-
-
 def test_no_module_imports_one_that_imports_it_back():
     found = cycles(graph())
     assert not found, "import cycles: " + "; ".join(" <-> ".join(c) for c in found)
@@ -139,15 +123,30 @@ def test_dependencies_point_one_way():
     the problems import none of the layers above them."""
     order = ["nomj.problems", "nomj.operators", "nomj.solvers", "nomj.planners", "nomj.controllers", "nomj.sim"]
     front = ("nomj.cli", "nomj.envs", "nomj.__main__")
+
+    def is_front(m: str) -> bool:  # a front end's package (nomj.cli) and its every module
+        return any(m == f or m.startswith(f + ".") for f in front)
+
     g = graph()
     assert len(g) > 40 and "nomj.problems" in g["nomj.solvers"]  # the walk sees the tree
     bad = []
     for name, deps in g.items():
-        if name.startswith("nomj.eval") or name in front:
+        if name.startswith("nomj.eval") or is_front(name):
             continue
         for d in deps:
-            if d.startswith("nomj.eval") or d in front:
+            if d.startswith("nomj.eval") or is_front(d):
                 bad.append(f"{name} -> {d}")
         if name.startswith("nomj.problems"):
             bad += [f"{name} -> {d}" for d in deps if any(d.startswith(o) for o in order[1:])]
     assert not bad, "imports against the layering: " + ", ".join(sorted(bad))
+
+
+def test_the_api_types_sit_below_the_controllers():
+    """One door: nomj's controllers and the step loop take their types from nomj.api.types, which
+    imports no controller, sim loop or evaluation code (nomj.api itself, the door, builds controllers)."""
+    g = graph()
+    for name in [n for n in g if n.startswith("nomj.controllers.") and n != "nomj.controllers.registry"]:
+        assert "nomj.sim.interface" not in g[name] and not any(d.startswith("nomj.sim.simulation") for d in g[name])
+    assert "nomj.api.types" in g["nomj.controllers.mpc"] and "nomj.api.types" in g["nomj.controllers.baselines"]
+    bad = [d for d in g["nomj.api.types"] if d.startswith(("nomj.controllers", "nomj.eval", "nomj.api"))]
+    assert not bad, bad

@@ -19,7 +19,7 @@ import numpy as np
 
 from .guard import ControllerFault, Guard, user_interrupts
 from .handoff import accept
-from .interface import TaskInfo, known_task, robot_limits
+from nomj.api.types import TaskInfo, known_task, robot_limits
 from .metrics import plan_gaps
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import Scene

@@ -16,7 +16,7 @@ import numpy as np
 from nomj.plan import Plan
 
 from .guard import InvalidAction
-from .interface import Action, Observation
+from nomj.api.types import Action, Observation
 
 
 def handout(obs: Observation) -> Observation:

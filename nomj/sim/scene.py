@@ -161,7 +161,7 @@ def check_start_and_target(task: Task, units: Units = DEFAULT_UNITS) -> None:
 
 def robot_model():
     """(model, wheel actuator ids, robot body id) of the arena with the robot alone: what the robot's
-    limits are read from (:func:`nomj.sim.interface.robot_limits`)."""
+    limits are read from (:func:`nomj.api.types.robot_limits`)."""
     model = mujoco.MjSpec.from_file(str(SCENES_DIR / "arena.xml")).compile()
     ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n) for n in ("wheel_left", "wheel_right")]
     return model, ids, mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot")

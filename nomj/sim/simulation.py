@@ -35,7 +35,7 @@ from nomj.problems.tasks import Bump
 
 from .crowd import wall_overlaps
 from .handoff import RECORD_FIELDS, handout
-from .interface import Observation
+from nomj.api.types import Observation
 from .metrics import path_quality
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry

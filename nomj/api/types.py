@@ -1,12 +1,19 @@
-"""The types of the step loop's interface with a controller (the public API, :mod:`nomj.api`):
-what a controller is told at reset (:class:`TaskInfo`), sees each step (:class:`Observation`)
-and answers (:class:`Action`), and the robot's limits (:class:`RobotLimits`)."""
+"""The types of the public controller API (:mod:`nomj.api`, the one door): what a controller is
+told at reset (:class:`TaskInfo`), sees each step (:class:`Observation`) and answers
+(:class:`Action`), the robot's limits (:class:`RobotLimits`), and the two protocols a user
+implements (:class:`Controller`, :class:`Planner`).
+
+They live in this module, below the door: the step loop (:mod:`nomj.sim`) and nomj's own
+controllers import them from here, while :mod:`nomj.api` re-exports them and also builds
+controllers (:func:`nomj.api.mpc`), so it sits above :mod:`nomj.controllers`.
+"""
 
 from __future__ import annotations
 
 import dataclasses
 import functools
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 
@@ -53,7 +60,7 @@ class RobotLimits:
 
     def wheel_speeds(self, v: float, omega: float) -> np.ndarray:
         """(left, right) wheel speeds, rad/s, of forward speed ``v`` (m/s) and turn rate ``omega`` (rad/s)."""
-        from .tracking import diff_drive_ik
+        from nomj.sim.tracking import diff_drive_ik
 
         return diff_drive_ik(v, omega, self.wheel_radius_m, self.half_track_m)
 
@@ -62,7 +69,7 @@ class RobotLimits:
 def robot_limits() -> RobotLimits:
     """The limits of nomj's robot: its geometry constants and, from its compiled model, the
     actuators' ``ctrlrange`` and ``forcerange`` and its mass (compiled once)."""
-    from .scene import HALF_TRACK, ROBOT_RADIUS, WHEEL_RADIUS, robot_model
+    from nomj.sim.scene import HALF_TRACK, ROBOT_RADIUS, WHEEL_RADIUS, robot_model
 
     model, actuators, body = robot_model()
     ctrl = float(np.abs(model.actuator_ctrlrange[actuators]).min())
@@ -178,3 +185,25 @@ def known_task(task, full: bool):
     if full or isinstance(task, UnicycleTask) or not getattr(task, "bumps", ()):
         return task
     return dataclasses.replace(task, bumps=())
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A closed-loop controller (module docstring)."""
+
+    def reset(self, info: TaskInfo) -> None: ...
+
+    def act(self, obs: Observation) -> Action: ...
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """``planner(task) -> Plan``: an open-loop plan for the robot's view of a task (paper units).
+
+    The view is a task of the planner family's type (``DeliveryTask``): ``x0`` the current state,
+    ``target``, the known walls grown by the robot's radius, the sensed pedestrians grown by the
+    planner family's margin. The plan's controls ``(φ̇, v̇)`` are piecewise constant on ``N`` steps
+    of ``horizon / N``; its ``states`` (``N + 1`` rows of ``(x, y, φ, v)``) are what the tracker follows.
+    """
+
+    def __call__(self, task: Task) -> Plan: ...

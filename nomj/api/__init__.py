@@ -39,34 +39,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
+# the types are defined in nomj.api.types, which knows no controllers: the step loop and nomj's own
+# controllers import them from there, below this door (which builds controllers: mpc)
+from nomj.api.types import Action, Controller, Observation, Planner, RobotLimits, TaskInfo, robot_limits  # noqa: F401
 from nomj.plan import Plan
 from nomj.problems.tasks import Task
-
-# the types live with the step loop that makes and consumes them (nomj.sim.interface, which knows no
-# controllers); they are this API
-from nomj.sim.interface import Action, Observation, RobotLimits, TaskInfo, robot_limits  # noqa: E402, F401
-
-
-@runtime_checkable
-class Controller(Protocol):
-    """A closed-loop controller (module docstring)."""
-
-    def reset(self, info: TaskInfo) -> None: ...
-
-    def act(self, obs: Observation) -> Action: ...
-
-
-@runtime_checkable
-class Planner(Protocol):
-    """``planner(task) -> Plan``: an open-loop plan for the robot's view of a task (paper units).
-
-    The view is a task of the planner family's type (``DeliveryTask``): ``x0`` the current state,
-    ``target``, the known walls grown by the robot's radius, the sensed pedestrians grown by the
-    planner family's margin. The plan's controls ``(φ̇, v̇)`` are piecewise constant on ``N`` steps
-    of ``horizon / N``; its ``states`` (``N + 1`` rows of ``(x, y, φ, v)``) are what the tracker follows.
-    """
-
-    def __call__(self, task: Task) -> Plan: ...
 
 
 def mpc(planner, problem=None, *, replan_every: float = 0.04, keep_better: bool = False, **options):
