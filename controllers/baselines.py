@@ -301,28 +301,6 @@ class DWA:
         return Action(wheel_speeds=info.robot.wheel_speeds(v, omega))
 
 
-def _track(x0: np.ndarray, ref: np.ndarray, T: float, k_heading: float = 8.0, k_speed: float = 8.0) -> np.ndarray:
-    """Controls ``(φ̇, v̇)`` of the unicycle model (paper units) that follow the reference states
-    ``ref`` (``N + 1`` rows on the grid of ``T``): steer toward the next reference point, set the
-    speed that reaches it, both as proportional laws; the Euler rollout of the result is
-    dynamically consistent, which the reference (a path re-timed) is not."""
-    N = len(ref) - 1
-    dt = T / N
-    x = x0.astype(float).copy()
-    u = np.zeros((N, 2))
-    for k in range(N):
-        nxt = ref[min(k + 2, N), :2]
-        d = nxt - x[:2]
-        want = math.atan2(d[1], d[0]) if np.hypot(*d) > 1e-6 else x[2]
-        err = (want - x[2] + math.pi) % (2 * math.pi) - math.pi
-        v_want = float(np.hypot(*(ref[k + 1, :2] - x[:2]))) / dt * max(math.cos(err), 0.0)
-        if k >= N - 2:
-            v_want = 0.0
-        u[k] = (k_heading * err, k_speed * (v_want - x[3]))
-        x = x + dt * np.array([x[3] * math.cos(x[2]), x[3] * math.sin(x[2]), u[k, 0], u[k, 1]])
-    return u
-
-
 class MPPIPlanner:
     """MPPI (Williams et al. 2017) on a problem's own cost J: ``planner(task, warm_start=None) -> Plan``.
 

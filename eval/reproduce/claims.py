@@ -19,8 +19,6 @@ import numpy as np
 
 from nomj.config import cache_dir
 
-VERDICTS = ("holds", "does not hold", "holds with nomj's changes")
-
 
 @dataclass
 class Claim:

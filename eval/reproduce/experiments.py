@@ -10,8 +10,8 @@ Implemented so far: ``unicycle`` (§Unicycle: NO vs NLP on 100 tasks, the five-i
 the cost-gap histogram, timing), ``maze`` (§Maze Navigation on nomj's closed mazes) and
 ``lqr-scaling`` (§Scaling Laws: one training per DOF and training-set size N, relative MSE
 against the corrected closed form, log-log fits) and ``delivery`` (§MPC: the snapshot grid of
-the first 15 plans, in MuJoCo). The other experiments of nomj issue 13 (bump scaling laws, the
-N_b = 1 studies, moving and 3-D bumps) are listed by ``--list`` as not yet reproducible.
+the first 15 plans, in MuJoCo); the Gaussian-bump experiments are :mod:`nomj.eval.reproduce.bumps`'.
+``nomj reproduce --list`` lists every experiment with its expected run time.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ class Experiment:
     name: str
     summary: str
     run: Callable
-    minutes: float  # default size, cold cache, on this project's 2-core machine (measured 2026-12-14)
+    minutes: float  # expected run time at the default size, cold cache, on a 2-core machine (--list prints it)
 
 
 # ---- unicycle -------------------------------------------------------------------------------
