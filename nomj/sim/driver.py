@@ -31,11 +31,9 @@ def young_gc():
     """Python's cyclic garbage collector looks only at the objects made inside the block.
 
     A process that has imported torch holds ~290,000 container objects; a full collection walks
-    them all, and an episode's allocations (a record a step) set such collections off now and then
-    (3 in 20 NO-MPC episodes, none with the block). Measured in fresh processes of 20 episodes
-    (seeds 5000-5009 twice), four per mode, alternating: 0.21 s an episode with the block against
-    0.25 s without; ``nomj bench latency`` prints its own side-by-side (there the two came out even
-    once, with a timer around every ``mj_step``), so take it as "up to ~17 %", never a loss.
+    them all, and an episode's allocations (a record a step) set such collections off now and then.
+    Freezing the objects alive at entry keeps those pauses out of the episode (up to ~17 % of an
+    episode's time, never a loss: docs/results.md, "The young-generation collector").
     ``gc.freeze()`` sets the objects alive at entry aside for the block; ``gc.unfreeze()`` puts
     them back at exit, so a cycle that became garbage is still collected afterwards — nothing
     leaks. Inside a block (or after a caller's own ``gc.freeze()``) it does nothing.
