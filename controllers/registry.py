@@ -21,6 +21,8 @@ resumes the rows of the old one. nomj's own controllers are hashed the same way.
 
 Each entry says which task kinds it runs (``delivery``, ``maze``, ``maze-free-start``, ``unicycle``;
 a user's controller may declare ``tasks``, default: all); :func:`check` refuses any other pair.
+Everything nomj reads of one of its own controllers is a field of its :class:`Builtin` entry (its
+builder, planners, pedestrian memory, task kinds); :func:`register` adds one (docs/controllers.md).
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from nomj.problems.registry import TASK_KINDS  # noqa: F401 - the task kinds a controller can declare (``tasks``)
+
 ENTRY_POINT_GROUP = "nomj.controllers"
-#: the task kinds a controller can declare (``tasks``)
-TASK_KINDS = ("delivery", "maze", "maze-free-start", "unicycle")
 
 
 class ControllerError(ValueError):
@@ -58,6 +60,18 @@ class Builtin:
         planners: (its planner's kind, its safety layer's kind); ``None`` = ``EpisodeSpec.planner``.
         module: the module whose source versions it (its identity's hash, with :data:`PLAN_MODULES`
             for those that plan with nomj's planners).
+        build: its builder, ``(scenario, planners, units, view) -> controller``: a callable or a
+            ``"module:function"`` imported when first built (a sweep's main process never imports
+            the controllers). ``scenario`` is the episode's resolved scenario
+            (:class:`nomj.eval.episode.spec.Scenario`: ``spec``, ``family``, ``maze``, ``planner_id``,
+            ``controller``); ``planners`` its :class:`~nomj.eval.episode.runner.Planners` (None for
+            one that plans on its own, ``planners[0] == "none"``); ``view`` the planner's view of a task.
+        build_maze: its builder on the maze families; ``None``: ``build``.
+        memory_s: its pedestrian memory, s, when ``EpisodeSpec.pedestrian_memory`` is -1.
+        companions: whether it takes the candidates of the planner family's companion operators
+            (``EpisodeSpec.companions``).
+        follows_route: whether it replans to a route's subgoals in the families whose planner plans
+            to local targets (:class:`nomj.eval.episode.spec.RouteGuide`).
     """
 
     name: str
@@ -65,6 +79,110 @@ class Builtin:
     tasks: tuple[str, ...]
     planners: tuple[str | None, str | None]
     module: str
+    build: Callable | str = field(default=None, compare=False)
+    build_maze: Callable | str | None = field(default=None, compare=False)
+    memory_s: float = 0.0
+    companions: bool = False
+    follows_route: bool = True
+
+    def builder(self, maze: bool) -> Callable:
+        """Its builder for a maze family or another (a ``"module:function"`` imported here)."""
+        b = (self.build_maze or self.build) if maze else self.build
+        if isinstance(b, str):
+            module_name, _, attr = b.partition(":")
+            b = importlib.import_module(module_name)
+            for part in attr.split("."):
+                b = getattr(b, part)
+        return b
+
+
+# ---- the builders of nomj's own controllers -------------------------------------------------
+#: the pedestrian memory (s) of each MPC controller when ``EpisodeSpec.pedestrian_memory`` is -1 is its
+#: entry's ``memory_s``. Chosen on selection seeds (radius sensing, ``delivery-onpath-v1``): NLP-MPC on
+#: 4000-4023 reached the target in 5 of 24 with 5 s, 16 with a permanent memory (22 of 24 given 300 s),
+#: and without memory the 24 episodes did not finish in 25 min (a pedestrian at the edge of the sensing
+#: box flickers in and out of view; each change cold-starts the NLP, and its answers alternate between
+#: a retreat and the way through); NO-MPC on 4000-4299: 286 of 300 without, 286 with 5 s, 269 with a
+#: permanent memory (the operator stalls near remembered pedestrians behind or beside it).
+def mpc_options(scenario, units, view) -> dict:
+    """The options of nomj's MPC controllers, from the scenario's spec and the controller's entry."""
+    spec = scenario.spec
+    memory = (
+        spec.pedestrian_memory
+        if spec.pedestrian_memory >= 0
+        else 0.0
+        if spec.crowd.active  # people who walk are not where they were seen: no map of them
+        else scenario.controller.builtin.memory_s
+    )
+    return dict(
+        pedestrian_memory=memory,
+        sensing_radius=spec.sensing_radius,
+        units=units,
+        replan_every=spec.replan_every,
+        replan_on_detection=spec.replan_on_detection,
+        task_view=view,
+        terminal_radius=spec.terminal_radius,
+        keep_better=spec.keep_better,
+    )
+
+
+def _open_loop(scenario, p, units, view):
+    from nomj.controllers.open_loop import OpenLoop
+
+    return OpenLoop(p.main, units=units, task_view=view)
+
+
+def _no_mpc(scenario, p, units, view):  # no-mpc+nlp: with the NLP as safety layer (p.fallback)
+    from nomj.controllers.mpc import NOMPC
+
+    return NOMPC(
+        p.main, fallback=p.fallback, side_candidates=scenario.spec.side_candidates, **mpc_options(scenario, units, view)
+    )
+
+
+def _nlp_mpc(scenario, p, units, view):
+    from nomj.controllers.mpc import NLPMPC
+
+    return NLPMPC(p.main, **mpc_options(scenario, units, view))
+
+
+def _maze_open_loop(scenario, p, units, view):
+    from nomj.controllers.maze import MazeOpenLoop
+
+    return MazeOpenLoop(p.main, units, view)
+
+
+def _maze_replanner(scenario, p, units, view):  # no-mpc+nlp: with the NLP for plans that cross a wall
+    from nomj.controllers.maze import MazeReplanner
+
+    spec = scenario.spec
+    return MazeReplanner(p.main, units, spec.replan_every, view, fallback=p.fallback, keep_better=spec.keep_better)
+
+
+def _route_pursuit(scenario, p, units, view):
+    from nomj.controllers.baselines import RoutePursuit
+
+    return RoutePursuit()
+
+
+def _dwa(scenario, p, units, view):
+    from nomj.controllers.baselines import DWA
+
+    return DWA()
+
+
+def _mppi(scenario, p, units, view):
+    from nomj.controllers.baselines import MPPIPlanner
+    from nomj.controllers.mpc import MPCController
+    from nomj.problems import make
+
+    spec, maze = scenario.spec, scenario.maze
+    planner = MPPIPlanner(make(scenario.planner_id), seed=spec.seed, remember=maze)
+    if maze:  # the maze replanner's loop (re-timed reference, route keeping) around MPPI's paths
+        from nomj.controllers.maze import MazeReplanner
+
+        return MazeReplanner(planner, units, spec.replan_every, view, keep_better=spec.keep_better)
+    return MPCController(planner, warm_start=True, **mpc_options(scenario, units, view))
 
 
 BUILTINS: dict[str, Builtin] = {
@@ -76,6 +194,9 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze", "unicycle"),
             (None, None),
             "nomj.controllers.open_loop",
+            build=_open_loop,
+            build_maze=_maze_open_loop,
+            follows_route=False,
         ),
         Builtin(
             "no-mpc",
@@ -83,6 +204,9 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze-free-start"),
             ("operator", None),
             "nomj.controllers.mpc",
+            build=_no_mpc,
+            build_maze=_maze_replanner,
+            companions=True,
         ),
         Builtin(
             "no-mpc+nlp",
@@ -90,6 +214,9 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze-free-start"),
             ("operator", "ipopt"),
             "nomj.controllers.mpc",
+            build=_no_mpc,
+            build_maze=_maze_replanner,
+            companions=True,
         ),
         Builtin(
             "nlp-mpc",
@@ -97,6 +224,8 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery",),
             ("ipopt", None),
             "nomj.controllers.mpc",
+            build=_nlp_mpc,
+            memory_s=math.inf,
         ),
         Builtin(
             "route-pursuit",
@@ -105,6 +234,7 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze", "unicycle"),
             ("none", None),
             "nomj.controllers.baselines",
+            build=_route_pursuit,
         ),
         Builtin(
             "dwa",
@@ -112,6 +242,7 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze", "unicycle"),
             ("none", None),
             "nomj.controllers.baselines",
+            build=_dwa,
         ),
         Builtin(
             "mppi",
@@ -119,9 +250,33 @@ BUILTINS: dict[str, Builtin] = {
             ("delivery", "maze-free-start"),
             ("none", None),
             "nomj.controllers.baselines",
+            build=_mppi,
         ),
     )
 }
+
+
+def register(builtin: Builtin) -> Builtin:
+    """Add one of nomj's own kind of controller (one entry: everything nomj reads of it is a field of
+    its :class:`Builtin`). Its name must be new; it is per process, as :func:`nomj.problems.registry.register`
+    (docs/controllers.md: how a sweep's workers see it)."""
+    if not isinstance(builtin, Builtin):
+        raise ControllerError(f"controller: an entry must be a Builtin, got {type(builtin).__name__}")
+    if builtin.name in BUILTINS:
+        if BUILTINS[builtin.name] == builtin:
+            return builtin
+        raise ControllerError(f"controller: {builtin.name} is registered already")
+    if ":" in builtin.name or "(" in builtin.name or not builtin.name.strip():
+        raise ControllerError(f"controller: a registered name has no ':' or '(', got {builtin.name!r}")
+    unknown = sorted(set(builtin.tasks) - set(TASK_KINDS))
+    if unknown or isinstance(builtin.tasks, str):
+        raise ControllerError(
+            f"controller: {builtin.name}.tasks: unknown kind(s) {unknown}; valid: {', '.join(TASK_KINDS)}"
+        )
+    if builtin.build is None:
+        raise ControllerError(f"controller: {builtin.name} has no builder (build)")
+    BUILTINS[builtin.name] = builtin
+    return builtin
 
 
 @dataclass(frozen=True)

@@ -79,7 +79,6 @@ ENV_IDS = {
     "nomj/Delivery-v3": ("delivery-onpath-v2", "unicycle"),
     "nomj/Delivery-v4": ("delivery-onpath-v2", "wheels"),
 }
-ENV_ID = "nomj/Delivery-v4"
 V_MAX = 6.4  # paper units: 40 rad/s x 0.08 m = 3.2 m/s
 #: v4 observation: padded rows of walls and of sensed pedestrians
 MAX_WALLS, MAX_SENSED = 16, 16
@@ -102,7 +101,7 @@ class DeliveryEnv(gym.Env):
         **overrides,
     ):
         from nomj.api import robot_limits
-        from nomj.eval.episode.runner import EpisodeSpec, planner_family
+        from nomj.eval.episode.runner import EpisodeSpec, scenario_of
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
@@ -141,7 +140,7 @@ class DeliveryEnv(gym.Env):
         self.problem = make(spec.family)
         if not self.problem.free_time:
             raise ValueError(f"family: the env runs the free-time delivery families, not {spec.family!r}")
-        self.cost_problem = make(planner_family(spec))
+        self.cost_problem = make(scenario_of(spec).planner_id)
         self.action_type = action
         self.render_mode = render_mode
         self.max_bumps = self.problem.config.max_bumps
@@ -174,7 +173,7 @@ class DeliveryEnv(gym.Env):
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         from nomj.eval.episode.limits import cached_time_limit
-        from nomj.eval.episode.runner import make_sensor, pedestrian_motion, planning_view, sample_task, task_info
+        from nomj.eval.episode.runner import make_sensor, pedestrian_motion, planning_view, scenario_of, task_info
         from nomj.sim.scene import SceneOptions, build_scene
         from nomj.sim.simulation import EpisodeConfig, Simulation
 
@@ -186,7 +185,7 @@ class DeliveryEnv(gym.Env):
         spec = self.scenario
         task_seed = int(seed) if seed is not None else int(self.np_random.integers(2**31))
         spec = dataclasses.replace(spec, seed=task_seed)
-        _, self.task = sample_task(spec)
+        self.task = scenario_of(spec).task
         self.view = planning_view(spec)(self.task)
         self.env_t = self.cost_problem.tensors([self.view], dtype=torch.float64)
         if self._renderer is not None:

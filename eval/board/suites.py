@@ -6,7 +6,7 @@ it sets, written out in full: a stress tier is its values, not the name of a pre
 change), and its seeds, split into ``train`` / ``selection`` / ``test`` ranges. Report on
 ``test``; choose models and settings on ``selection``; ``train`` is what a learned controller may
 be trained on. The definition's SHA-256 (:meth:`Suite.digest`) enters every row's key, so a row
-is never quoted against a suite it did not run; ``tests/test_suites.py`` holds the digests of the
+is never quoted against a suite it did not run; ``tests/test_crowd.py`` holds the digests of the
 shipped suites, so changing one fails until it is given a new version (a new name).
 
 nomj's own operators were trained on their planner families' task samplers (streams seeded by
@@ -27,7 +27,7 @@ SPLITS = ("train", "selection", "test")
 #: the seed ranges [first, last) of every suite's splits
 SEEDS = {"train": (0, 4000), "selection": (4000, 4300), "test": (6000, 6500)}
 
-#: the medium stress tier of 2026-12-17 (``nomj stress --preset medium``), frozen as values
+#: the medium stress tier (``nomj stress --preset medium`` when the suite was made), frozen as values
 STRESS_MEDIUM = {
     "pedestrian_speed": 0.25,
     "physics": {

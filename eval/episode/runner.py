@@ -2,7 +2,7 @@
 
 The task comes from the family (``delivery-onpath-v2`` by default: Appendix D's walls inside a
 room, one or two pedestrians on the way); the planner works on the *robot's view* of it
-(:data:`PLANNER_FAMILY`: obstacles grown by the robot radius, see
+(its registry entry's ``planner``: obstacles grown by the robot radius, see
 :func:`nomj.sim.scene.inflate_task`), with its shipped checkpoint.
 """
 
@@ -23,13 +23,11 @@ from nomj.eval.episode.spec import (  # noqa: F401
     DEFAULT_FAMILY,
     FAULTS,
     MAIN_SEED,
-    MAZE_FAMILIES,
     MAZE_WALL_MARGIN,
-    PLANNER_COMPANIONS,
-    PLANNER_FAMILY,
     SENSORS,
     EpisodeSpec,
     RouteGuide,
+    Scenario,
     compute_model,
     guided,
     is_maze,
@@ -37,12 +35,19 @@ from nomj.eval.episode.spec import (  # noqa: F401
     planning_view,
     resolve_controller,
     sample_task,
+    scenario_of,
     task_kinds,
 )
 
 
+def __getattr__(name: str):  # the registry's views (PLANNER_FAMILY, ...), derived when read
+    from nomj.eval.episode import spec
+
+    return getattr(spec, name)
+
+
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
-    from nomj.config import shipped_checkpoint
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
 
@@ -85,20 +90,12 @@ class Planners:
 def planner_kinds(spec: EpisodeSpec) -> tuple[str | None, str | None]:
     """(the planner's kind, the safety layer's kind) of nomj's own controller of ``spec``;
     (None, None) for a user's controller (it brings its own)."""
-    builtin = resolve_controller(spec.controller).builtin
-    if builtin is None:
-        return None, None
-    main, fallback = builtin.planners
-    return main or spec.planner or "operator", fallback
+    return scenario_of(spec).planner_kinds
 
 
 def companion_families(spec: EpisodeSpec) -> tuple[str, ...]:
-    """The families whose shipped operators add candidates to NO-MPC's (:data:`PLANNER_COMPANIONS`)."""
-    if resolve_controller(spec.controller).name not in ("no-mpc", "no-mpc+nlp") or not (
-        spec.side_candidates and spec.companions
-    ):
-        return ()
-    return PLANNER_COMPANIONS.get(planner_family(spec), ())
+    """The families whose shipped operators add candidates to NO-MPC's (the planner family's ``companions``)."""
+    return scenario_of(spec).companion_families
 
 
 def make_planners(spec: EpisodeSpec) -> Planners | None:
@@ -109,7 +106,7 @@ def make_planners(spec: EpisodeSpec) -> Planners | None:
     planner = make_planner(spec, main)
     companions = companion_families(spec)
     if companions:
-        from nomj.config import shipped_checkpoint
+        from nomj.checkpoint_arrays import shipped_checkpoint
         from nomj.planners import OperatorEnsemble, OperatorPlanner
 
         planner = OperatorEnsemble(
@@ -118,142 +115,40 @@ def make_planners(spec: EpisodeSpec) -> Planners | None:
     return Planners(planner, make_planner(spec, fallback) if fallback else None)
 
 
-#: the pedestrian memory (s) of each MPC controller when ``EpisodeSpec.pedestrian_memory`` is -1.
-#: Chosen on selection seeds (radius sensing, ``delivery-onpath-v1``): NLP-MPC on 4000-4023 reached
-#: the target in 5 of 24 with 5 s, 16 with a permanent memory (22 of 24 given 300 s), and without
-#: memory the 24 episodes did not finish in 25 min (a pedestrian at the edge of the sensing box
-#: flickers in and out of view; each change cold-starts the NLP, and its answers alternate between
-#: a retreat and the way through); NO-MPC on 4000-4299: 286 of 300 without, 286 with 5 s, 269
-#: with a permanent memory (the operator stalls near remembered pedestrians behind or beside it).
-DEFAULT_MEMORY_S = {"nlp-mpc": math.inf}
-
-
 def _json_seconds(x: float):
     return "inf" if math.isinf(x) else float(x)
 
 
-def _mpc_options(spec: EpisodeSpec, units, view) -> dict:
-    memory = (
-        spec.pedestrian_memory
-        if spec.pedestrian_memory >= 0
-        else 0.0
-        if spec.crowd.active  # people who walk are not where they were seen: no map of them
-        else DEFAULT_MEMORY_S.get(resolve_controller(spec.controller).name, 0.0)
-    )
-    return dict(
-        pedestrian_memory=memory,
-        sensing_radius=spec.sensing_radius,
-        units=units,
-        replan_every=spec.replan_every,
-        replan_on_detection=spec.replan_on_detection,
-        task_view=view,
-        terminal_radius=spec.terminal_radius,
-        keep_better=spec.keep_better,
-    )
-
-
-def _open_loop(p: Planners, spec, units, view):
-    from nomj.controllers.open_loop import OpenLoop
-
-    return OpenLoop(p.main, units=units, task_view=view)
-
-
-def _no_mpc(p: Planners, spec, units, view):
-    from nomj.controllers.mpc import NOMPC
-
-    return NOMPC(p.main, fallback=p.fallback, side_candidates=spec.side_candidates, **_mpc_options(spec, units, view))
-
-
-def _nlp_mpc(p: Planners, spec, units, view):
-    from nomj.controllers.mpc import NLPMPC
-
-    return NLPMPC(p.main, **_mpc_options(spec, units, view))
-
-
-def _maze_open_loop(p: Planners, spec, units, view):
-    from nomj.controllers.maze import MazeOpenLoop
-
-    return MazeOpenLoop(p.main, units, view)
-
-
-def _maze_replanner(p: Planners, spec, units, view):
-    from nomj.controllers.maze import MazeReplanner
-
-    return MazeReplanner(p.main, units, spec.replan_every, view, fallback=p.fallback, keep_better=spec.keep_better)
-
-
-def _route_pursuit(p, spec, units, view):
-    from nomj.controllers.baselines import RoutePursuit
-
-    return RoutePursuit()
-
-
-def _dwa(p, spec, units, view):
-    from nomj.controllers.baselines import DWA
-
-    return DWA()
-
-
-def _mppi(p, spec, units, view):
-    from nomj.controllers.baselines import MPPIPlanner
-    from nomj.controllers.mpc import MPCController
-    from nomj.problems import make
-
-    planner = MPPIPlanner(make(planner_family(spec)), seed=spec.seed, remember=is_maze(spec))
-    if is_maze(spec):  # the maze replanner's loop (re-timed reference, route keeping) around MPPI's paths
-        from nomj.controllers.maze import MazeReplanner
-
-        return MazeReplanner(planner, units, spec.replan_every, view, keep_better=spec.keep_better)
-    return MPCController(planner, warm_start=True, **_mpc_options(spec, units, view))
-
-
-#: (maze family?, nomj's controller) -> its builder; the registry
-#: (:data:`nomj.controllers.registry.BUILTINS`) says which families each runs
-_BUILDERS = {
-    (False, "open-loop"): _open_loop,
-    (False, "no-mpc"): _no_mpc,
-    (False, "no-mpc+nlp"): _no_mpc,  # with the NLP as safety layer
-    (False, "nlp-mpc"): _nlp_mpc,
-    (True, "open-loop"): _maze_open_loop,
-    (True, "no-mpc"): _maze_replanner,
-    (True, "no-mpc+nlp"): _maze_replanner,  # with the NLP for plans that cross a wall
-    (False, "route-pursuit"): _route_pursuit,
-    (True, "route-pursuit"): _route_pursuit,
-    (False, "dwa"): _dwa,
-    (True, "dwa"): _dwa,
-    (False, "mppi"): _mppi,
-    (True, "mppi"): _mppi,
-}
-
-
 def make_controller(spec: EpisodeSpec, units, planners: Planners | None = None):
     """The controller of ``spec``: nomj's own (prebuilt ``planners`` are reused, e.g. across a
-    sweep's episodes) or a user's, built from its reference."""
-    resolved = resolve_controller(spec.controller)
+    sweep's episodes), built by its registry entry's builder, or a user's, built from its reference."""
+    sc = scenario_of(spec)
+    resolved = sc.controller
     if resolved.builtin is None:
         return resolved.build()
+    build = resolved.builtin.builder(sc.maze)
     planners = planners or make_planners(spec)
     if planners is None:  # plans on its own
-        return _BUILDERS[(is_maze(spec), resolved.name)](None, spec, units, planning_view(spec))
+        return build(sc, None, units, planning_view(spec))
     if spec.fault_injection in ("nan-plan", "solver-failure"):
         planners = Planners(FaultyPlanner(planners.main, spec.fault_injection), planners.fallback)
     view = planning_view(spec)
-    if guided(spec) and resolved.name != "open-loop":  # replanning controllers follow a route's subgoals
+    if sc.guided and resolved.builtin.follows_route:  # replanning controllers follow a route's subgoals
         view = RouteGuide(view)
-    return _BUILDERS[(is_maze(spec), resolved.name)](planners, spec, units, view)
+    return build(sc, planners, units, view)
 
 
 def task_info(spec: EpisodeSpec, task, units, max_time: float):
     """What the controller of ``spec`` is told at reset (:class:`nomj.api.TaskInfo`): the known map,
     start, target, limits; the pedestrians only under full sensing (the unicycle's bumps, the
     problem's own obstacles, always)."""
-    from nomj.problems import resolve
-    from nomj.sim.interface import TaskInfo, known_task, robot_limits
+    from nomj.api.types import TaskInfo, known_task, robot_limits
 
+    sc = scenario_of(spec)
     return TaskInfo(
-        family=resolve(spec.family),
+        family=sc.family_id,
         task=known_task(task, full=spec.sensing == "full"),
-        sensing="none" if is_maze(spec) else spec.sensing,
+        sensing=sc.sensing,
         sensing_radius=spec.sensing_radius,
         robot=robot_limits(),
         units=units,
@@ -267,7 +162,7 @@ def task_info(spec: EpisodeSpec, task, units, max_time: float):
 def make_sensor(spec: EpisodeSpec):
     from nomj.sim.sensing import LidarSensor, RadiusSensor
 
-    if is_maze(spec):  # mazes have no pedestrians: nothing to sense
+    if scenario_of(spec).sensing == "none":  # mazes have no pedestrians: nothing to sense
         return None
     if spec.sensing == "radius":
         return RadiusSensor(spec.sensing_radius)
@@ -314,9 +209,8 @@ def executed_cost(problem, task, records, units, smooth_s: float = 0.5) -> float
     which finite differences turn into accelerations of ~100 in paper units and a meaningless
     ``∫|u|²``); T is the elapsed time. Uses the problem's own integrand and terminal cost (one
     definition), left-point quadrature on the control grid, evaluated in numpy float64
-    (:class:`~nomj.problems.ops.NumpyOps`; until 2026-12-17 through torch, whose ``exp`` rounds the
-    last bit differently: the values agree to ~2e-16 relative, and an episode no longer imports torch
-    for it).
+    (:class:`~nomj.problems.ops.NumpyOps`; not torch, whose ``exp`` rounds the last bit differently:
+    the values agree to ~2e-16 relative, and an episode does not import torch for it).
     """
     if len(records) < 3:
         return None
@@ -370,6 +264,18 @@ def run(
 
     ``t_ref``: the task's reference time T* (s) when already known (sweeps compute it once per
     task); otherwise it is solved here for the default time limit."""
+    return run_scenario(scenario_of(spec), out_root, progress, planners, write, t_ref)
+
+
+def run_scenario(
+    sc: Scenario,
+    out_root="runs",
+    progress: bool = True,
+    planners: Planners | None = None,
+    write: bool = True,
+    t_ref: float | None = None,
+) -> EpisodeRun:
+    """:func:`run` of a resolved :class:`Scenario` (its spec validated once, its task sampled once)."""
     from nomj.problems import make
     from nomj.sim.driver import run_episode
     from nomj.sim.runfolder import write_run
@@ -377,13 +283,13 @@ def run(
     from nomj.sim.simulation import EpisodeConfig
     from nomj.units import DEFAULT_UNITS
 
-    spec.validate()
+    spec = sc.spec
     if spec.fault_injection == "kill-worker":
         raise ValueError(
             "fault_injection: 'kill-worker' kills a sweep worker; it runs only inside a sweep "
             "(nomj stress / nomj eval delivery)"
         )
-    problem, task = sample_task(spec)
+    problem, task = sc.problem, sc.task
     units = DEFAULT_UNITS
     options = SceneOptions(
         lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0, lidar_range=spec.sensing_radius * units.length
@@ -398,7 +304,7 @@ def run(
         seed=spec.seed,
         compute=spec.compute,
         compute_scale=spec.compute_scale,
-        compute_model=compute_model(spec),
+        compute_model=compute_model(spec, sc.controller),
         call_limit=spec.call_limit,
     )
     sensor = make_sensor(spec)
@@ -416,17 +322,17 @@ def run(
     )
     metrics = dict(result.metrics)
     metrics["controller"] = spec.controller
-    metrics["controller_identity"] = resolve_controller(spec.controller).identity()
-    metrics["sensing"] = "none" if is_maze(spec) else spec.sensing
+    metrics["controller_identity"] = sc.controller.identity()
+    metrics["sensing"] = sc.sensing
     metrics["reference_time_s"] = t_ref
     metrics["max_time_s"] = max_time
     # nomj's own controllers' counters; a user's controller is not asked (its attributes are its code)
-    own = resolve_controller(spec.controller).builtin is not None
+    own = sc.own
     for key, attr in COUNTERS:
         metrics[key] = getattr(controller, attr, 0) if own else 0
     metrics["layout"] = layout_measures(problem, task)
-    plan_problem = make(planner_family(spec))
-    if is_maze(spec):  # a single-integrator cost does not apply to the wheeled robot's states
+    plan_problem = make(sc.planner_id)
+    if sc.maze:  # a single-integrator cost does not apply to the wheeled robot's states
         metrics["executed_cost"] = None
         metrics["plan_wall_crossings"] = getattr(controller, "crossings", 0) if own else 0
     else:
@@ -445,8 +351,8 @@ def run(
             "episode_config": dataclasses.asdict(config),
             "units": dataclasses.asdict(units),
             "problem_config": dataclasses.asdict(problem.config),
-            "planner_family": planner_family(spec),
-            "companion_families": list(companion_families(spec)),
+            "planner_family": sc.planner_id,
+            "companion_families": list(sc.companion_families),
         }
         result.metrics.update(
             {

@@ -15,40 +15,37 @@ import numpy as np
 
 from nomj.config import documented
 from nomj.problems.delivery import SENSING_RADIUS
+from nomj.problems.registry import SENSORS
 from nomj.problems.tasks import DISC_FACTOR
 from nomj.sim.crowd import CrowdParams
 from nomj.sim.physics import Disturbances, PhysicsParams
 
 #: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
-SENSORS = ("radius", "lidar", "full")
-#: The family whose operator/NLP plans for the robot in a task of the key family.
-MAZE_FAMILIES = tuple(f"maze{n}-v{v}" for v in (1, 2, 3) for n in (5, 7, 9))
-PLANNER_FAMILY = {
-    **{f: f for f in MAZE_FAMILIES},
-    "delivery-onpath-v2": "delivery-robot-v4",
-    "delivery-v3": "delivery-robot-v4",
-    "delivery-onpath-v1": "delivery-robot-v3",
-    "delivery-v2": "delivery-robot-v3",
-    "delivery-v1": "delivery-robot-v2",
-    "unicycle-v1": "unicycle-v1",
-    "delivery-crowd-v1": "delivery-robot-crowd-v1",
-    "delivery-office-v1": "delivery-robot-office-v2",
-}
-#: Planner family -> the families whose shipped operators also propose NO-MPC's candidate plans
-#: (``EpisodeSpec.companions``; :class:`nomj.planners.OperatorEnsemble`). delivery-robot-v4's
-#: operator (w3 = 1000) passes the pedestrians that stalled v3's, but alone it ran into 18 of 300
-#: (selection seeds 4000-4299: 282 of 300 reached the target, 0 timeouts); v3's alone stalled
-#: (286, 12 timeouts, 2 collisions); with both operators' candidates, chosen by clearance and then
-#: J under v4's cost, 296 of 300 (4 collisions, 0 timeouts).
-PLANNER_COMPANIONS = {"delivery-robot-v4": ("delivery-robot-v3",)}
+#: the facts of a family (its planner family, companions, task kinds, sensing) are fields of its
+#: registry entry (:class:`nomj.problems.registry.FamilySpec`); ``PLANNER_FAMILY``, ``MAZE_FAMILIES``
+#: and ``PLANNER_COMPANIONS`` are views of the registry, derived when read (:func:`__getattr__`)
+
+
+def __getattr__(name: str):
+    from nomj.problems.registry import FAMILIES
+
+    if name == "PLANNER_FAMILY":  # episode family -> the family whose operator/NLP plans for the robot
+        return {fid: f.planner for fid, f in FAMILIES.items() if f.planner}
+    if name == "MAZE_FAMILIES":
+        return tuple(fid for fid, f in FAMILIES.items() if f.planner and f.maze)
+    if name == "PLANNER_COMPANIONS":  # planner family -> its companion operators' families
+        return {fid: f.companions for fid, f in FAMILIES.items() if f.companions}
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
 DEFAULT_FAMILY = "delivery-onpath-v2"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
 #: which a pedestrian on the way becomes visible within range and the robot replans around it
-#: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned, 2026-12-14; kept for
-#: delivery-onpath-v2, where it still has both, 2026-12-16);
-#: ``tests/test_room.py`` checks that it has a detection and a replan.
+#: (re-chosen among seeds 0-15 when the shipped operator was fine-tuned; kept for
+#: delivery-onpath-v2, where it still has both); ``tests/test_room.py`` checks that it has a
+#: detection and a replan.
 MAIN_SEED = 7
 #: maze planners see the walls grown by this much (paper units; 0 = the true walls: growing them
 #: by the robot radius, 0.018, or 0.03 changed nothing on 16 selection mazes, seeds 8000-8015)
@@ -246,33 +243,15 @@ class EpisodeSpec:
             raise ValueError(f"compute: must be 'free', 'measured' or 'modelled', got {self.compute!r}")
         if self.compute_calibration and not Path(self.compute_calibration).is_file():
             raise ValueError(f"compute_calibration: no such file {self.compute_calibration!r}")
-        from nomj.problems import resolve
-
-        fid = resolve(self.family)
-        if fid not in PLANNER_FAMILY:
-            raise ValueError(f"family: episodes run for {', '.join(PLANNER_FAMILY)}, not {fid!r}")
-        controller = resolve_controller(self.controller)
-        kinds = task_kinds(fid)
-        if not kinds & set(controller.tasks) and fid in MAZE_FAMILIES and "maze-free-start" in controller.tasks:
-            raise ValueError(
-                f"controller: {fid} runs open-loop (closed loop replans from the robot's position: the "
-                f"free-start families maze5-v2/v3), not {self.controller}"
-            )
-        from nomj.controllers.registry import check
-
-        check(controller, kinds, fid)
-        if self.compute == "modelled":  # the calibration models this controller, as it is now
-            compute_model(self)
-        if fid in MAZE_FAMILIES and self.sensing != "radius":  # radius: the default, which means nothing here
-            raise ValueError(f"sensing: mazes have no pedestrians to sense; sensing {self.sensing!r} does not apply")
+        scenario = self._resolve()
+        fid, fam, controller = scenario.family_id, scenario.family, scenario.controller
         if self.checkpoint:
             trained = _checkpoint_family(self.checkpoint)
-            if trained != PLANNER_FAMILY[fid]:
+            if trained != fam.planner:
                 raise ValueError(
-                    f"checkpoint: {self.checkpoint!r} was trained for {trained}; {fid} plans with {PLANNER_FAMILY[fid]}"
+                    f"checkpoint: {self.checkpoint!r} was trained for {trained}; {fid} plans with {fam.planner}"
                 )
-        if fid in MAZE_FAMILIES:
-            from nomj.problems import make
+        if fam.maze:
             from nomj.training import CHECKPOINT_DIR
 
             main = controller.builtin.planners[0] if controller.builtin else None
@@ -284,7 +263,7 @@ class EpisodeSpec:
             ):
                 raise ValueError(
                     f"family: no operator is shipped for {fid}; plan with --planner ipopt, give --checkpoint, "
-                    f"or run the shipped maze operator's family, --family maze{make(fid).config.size}-v3"
+                    f"or run the shipped maze operator's family, --family maze{fam.config.size}-v3"
                 )
         if not self.sensing_radius > 0:
             raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
@@ -301,7 +280,7 @@ class EpisodeSpec:
         if not isinstance(self.crowd, CrowdParams):
             raise ValueError("crowd: must be CrowdParams")
         if self.crowd.active:
-            if "delivery" not in kinds:
+            if "delivery" not in fam.kinds:
                 raise ValueError(f"crowd_model: a crowd walks in the delivery rooms, not in {fid}")
             if self.pedestrian_speed:
                 raise ValueError(
@@ -314,6 +293,42 @@ class EpisodeSpec:
                 f"control_dt: must be a whole number of physics timesteps ({self.physics.timestep:g} s), got "
                 f"{self.control_dt:g} s ({steps:.3g} steps); e.g. {max(1, round(steps)) * self.physics.timestep:g} s"
             )
+        self.__dict__["_scenario"] = scenario  # validated: what it resolved to (the spec stays frozen)
+
+    def _resolve(self) -> Scenario:
+        """The family and the controller of this spec, each resolved once and checked as a pair."""
+        from nomj.controllers.registry import check
+        from nomj.problems import FAMILIES, resolve
+
+        fid = resolve(self.family)
+        fam = FAMILIES[fid]
+        if not fam.planner:
+            episodic = [f for f, e in FAMILIES.items() if e.planner]
+            raise ValueError(f"family: episodes run for {', '.join(episodic)}, not {fid!r}")
+        controller = resolve_controller(self.controller)
+        kinds = set(fam.kinds)
+        if not kinds & set(controller.tasks) and fam.maze and "maze-free-start" in controller.tasks:
+            raise ValueError(
+                f"controller: {fid} runs open-loop (closed loop replans from the robot's position: the "
+                f"free-start families maze5-v2/v3), not {self.controller}"
+            )
+        check(controller, kinds, fid)
+        scenario = Scenario(self, fid, fam, controller)
+        if self.compute == "modelled":  # the calibration models this controller, as it is now
+            compute_model(self, controller)
+        if self.sensing not in fam.sensing and not (fam.maze and self.sensing == "radius"):
+            if fam.maze:  # radius: the default, which means nothing here
+                raise ValueError(
+                    f"sensing: mazes have no pedestrians to sense; sensing {self.sensing!r} does not apply"
+                )
+            raise ValueError(f"sensing: {fid} admits {', '.join(fam.sensing) or 'no sensing'}, not {self.sensing!r}")
+        return scenario
+
+    def __getstate__(self):  # the resolved scenario (a user's controller class, a task) is not the spec's state
+        return {k: v for k, v in self.__dict__.items() if k != "_scenario"}
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
 
 
 def _checkpoint_family(path: str) -> str:
@@ -343,25 +358,20 @@ def parse_controller(ref: str):
 
 
 def task_kinds(family: str) -> set[str]:
-    """The task kinds (:data:`nomj.controllers.registry.TASK_KINDS`) of a family's tasks."""
-    from nomj.problems import make, resolve
+    """The task kinds (:data:`nomj.problems.registry.TASK_KINDS`) of a family's tasks (its entry's ``kinds``)."""
+    from nomj.problems import FAMILIES, resolve
 
-    fid = resolve(family)
-    if fid in MAZE_FAMILIES:
-        return {"maze", "maze-free-start"} if make(fid).config.start == "free" else {"maze"}
-    if fid == "unicycle-v1":
-        return {"unicycle"}
-    return {"delivery"}
+    return set(FAMILIES[resolve(family)].kinds)
 
 
-def compute_model(spec):
+def compute_model(spec, resolved=None):
     """The calibrated cost model of ``spec``'s controller (``compute = "modelled"``), else None. A
     calibration of another version of the controller (its source changed) is an error."""
     if spec.compute != "modelled":
         return None
     from nomj.compute import load, model_for
 
-    resolved = resolve_controller(spec.controller)
+    resolved = resolved or scenario_of(spec).controller
     path = spec.compute_calibration or None
     model = model_for(resolved.canonical, path)
     calibrated = load(path)["controllers"][resolved.canonical].get("identity")
@@ -374,16 +384,120 @@ def compute_model(spec):
     return model
 
 
-def planner_family(spec: EpisodeSpec) -> str:
-    from nomj.problems import resolve
+#: the spec's fields that :func:`sample_task` reads: one task under every other setting (a sweep's
+#: reference times are keyed by the task they sample, :meth:`Scenario.task_ident`)
+SAMPLE_FIELDS = ("family", "seed", "pedestrian_speed", "crowd")
 
-    return PLANNER_FAMILY[resolve(spec.family)]
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A spec resolved once, where it enters (:meth:`EpisodeSpec.validate`, at its birth): the spec,
+    its family's registry entry, its controller's, and (sampled when first read, once) its problem
+    and task. The episode runner, the sweep worker and the Gym env read it (:func:`scenario_of`).
+
+    Attributes:
+        spec: the validated :class:`EpisodeSpec`.
+        family_id: the family's versioned id.
+        family: its :class:`nomj.problems.registry.FamilySpec`.
+        controller: its :class:`nomj.controllers.registry.Resolved`.
+    """
+
+    spec: EpisodeSpec
+    family_id: str
+    family: object
+    controller: object
+
+    @property
+    def maze(self) -> bool:
+        return self.family.maze
+
+    @property
+    def planner_id(self) -> str:
+        """The planner family: the family whose operator/NLP plans for the robot in these tasks."""
+        return self.family.planner
+
+    @property
+    def planner(self):
+        """The planner family's registry entry."""
+        from nomj.problems import FAMILIES
+
+        return FAMILIES[self.planner_id]
+
+    @property
+    def sensing(self) -> str:
+        """What the controller senses: ``"none"`` in a family with nothing to sense."""
+        return self.spec.sensing if self.family.sensing else "none"
+
+    @property
+    def own(self) -> bool:
+        """Whether the controller is one of nomj's own (a registry entry)."""
+        return self.controller.builtin is not None
+
+    @property
+    def planner_kinds(self) -> tuple[str | None, str | None]:
+        """(the planner's kind, the safety layer's kind) of nomj's own controller; (None, None) for a
+        user's controller (it brings its own)."""
+        builtin = self.controller.builtin
+        if builtin is None:
+            return None, None
+        main, fallback = builtin.planners
+        return main or self.spec.planner or "operator", fallback
+
+    @property
+    def companion_families(self) -> tuple[str, ...]:
+        """The families whose shipped operators add candidates to the controller's (its entry's
+        ``companions``; the planner family's entry names them)."""
+        builtin, spec = self.controller.builtin, self.spec
+        if builtin is None or not builtin.companions or not (spec.side_candidates and spec.companions):
+            return ()
+        return self.planner.companions
+
+    @property
+    def guided(self) -> bool:
+        """Whether the planners plan to a route's subgoals (:class:`RouteGuide`)."""
+        return getattr(self.planner.config, "layout_target", "layout") == "local"
+
+    @functools.cached_property
+    def _sample(self):
+        return sample_task(self.spec)
+
+    @property
+    def problem(self):
+        """The family's problem (built with the task, once)."""
+        return self._sample[0]
+
+    @property
+    def task(self):
+        """The seeded task (:func:`sample_task`, once)."""
+        return self._sample[1]
+
+    def task_ident(self) -> tuple:
+        """The values of :data:`SAMPLE_FIELDS`: specs with equal idents sample the same task."""
+        return tuple(
+            json.dumps(dataclasses.asdict(v), sort_keys=True) if dataclasses.is_dataclass(v) else v
+            for v in (self.family_id if f == "family" else getattr(self.spec, f) for f in SAMPLE_FIELDS)
+        )
+
+    def reference_key(self, cache) -> str:
+        """The reference-time cache's key of this scenario's task (:class:`nomj.eval.episode.limits.ReferenceCache`)."""
+        return cache.key(self.task, self.spec.seed)
+
+
+def scenario_of(spec: EpisodeSpec) -> Scenario:
+    """The :class:`Scenario` of a spec (resolved when the spec was validated, at its birth)."""
+    scenario = spec.__dict__.get("_scenario")
+    if scenario is None:
+        spec.validate()
+        scenario = spec.__dict__["_scenario"]
+    return scenario
+
+
+def planner_family(spec: EpisodeSpec) -> str:
+    return scenario_of(spec).planner_id
 
 
 def is_maze(spec: EpisodeSpec) -> bool:
-    from nomj.problems import resolve
-
-    return resolve(spec.family) in MAZE_FAMILIES
+    return scenario_of(spec).maze
 
 
 def planning_view(spec: EpisodeSpec):
@@ -391,18 +505,15 @@ def planning_view(spec: EpisodeSpec):
     pedestrians of the planner family (its height, and its σ, the true σ grown by the margin).
     Mazes: the task itself (the maze operators are trained on the true walls; the corridors are
     5.5 robot diameters wide at 5x5)."""
-    import functools
-
-    from nomj.problems import FAMILIES, resolve
-
-    if is_maze(spec):
+    sc = scenario_of(spec)
+    if sc.maze:
         from nomj.problems.tasks import replace_validated
 
         margin = MAZE_WALL_MARGIN
         return lambda task: (
             replace_validated(task, walls=tuple(w.grown(margin) for w in task.walls)) if margin else task
         )
-    planner, truth = FAMILIES[planner_family(spec)].config, FAMILIES[resolve(spec.family)].config
+    planner, truth = sc.planner.config, sc.family.config
     if not hasattr(planner, "bump_height"):  # unicycle-v1: the bumps are the problem's own obstacles
         return lambda task: task
     from nomj.sim.scene import robot_view
@@ -474,9 +585,7 @@ class RouteGuide:
 
 def guided(spec: EpisodeSpec) -> bool:
     """Whether the planners of ``spec`` plan to a route's subgoals (:class:`RouteGuide`)."""
-    from nomj.problems import FAMILIES
-
-    return getattr(FAMILIES[planner_family(spec)].config, "layout_target", "layout") == "local"
+    return scenario_of(spec).guided
 
 
 def sample_task(spec: EpisodeSpec):

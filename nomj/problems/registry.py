@@ -1,8 +1,11 @@
 """The one registry of problem families.
 
 A family id is versioned (``unicycle-v1``): a published id never changes behaviour; a change of
-defaults gets a new version. Each entry is a factory, its default config and tags. Nothing
-registers itself on import; this dict is the whole list.
+defaults gets a new version. Each entry is a factory, its default config and tags, and every fact
+the episodes read of the family: its planner family (the robot's view it is planned in), the
+companion operators of a planner family, its task kinds (what a controller declares it runs) and
+the sensing it admits. Nothing registers itself on import; this dict is the whole list of nomj's
+own families, and :func:`register` adds one (docs/families.md).
 """
 
 from __future__ import annotations
@@ -19,15 +22,54 @@ from .maze import MazeConfig, MazeProblem
 from .tasks import DISC_FACTOR, Wall
 from .unicycle import UnicycleConfig, UnicycleProblem
 
+#: the task kinds a family's tasks are of and a controller declares it runs
+TASK_KINDS = ("delivery", "maze", "maze-free-start", "unicycle")
+#: the sensors of an episode (``EpisodeSpec.sensing``)
+SENSORS = ("radius", "lidar", "full")
+
 
 @dataclass(frozen=True)
 class FamilySpec:
-    """A registered family: how to build it, its default config, tags and a one-line summary."""
+    """A registered family: how to build it, its default config, tags and a one-line summary, and
+    what its episodes read of it.
+
+    Attributes:
+        planner: the family whose operator / NLP plans for the robot in this family's tasks (the
+            robot's view of them); ``""``: no episodes run on it (a planner's or the paper's family).
+        companions: of a planner family: the families whose shipped operators also propose NO-MPC's
+            candidate plans (``EpisodeSpec.companions``; :class:`nomj.planners.OperatorEnsemble`).
+        kinds: the task kinds of its tasks (:data:`TASK_KINDS`; a controller declares those it runs).
+        sensing: the sensors its episodes admit; ``()``: nothing to sense (the mazes have no
+            pedestrians; their episodes run with the default ``radius``, which means nothing there).
+    """
 
     factory: Callable[[str, object], Problem]
     config: object
     tags: tuple[str, ...]
     summary: str
+    planner: str = ""
+    companions: tuple[str, ...] = ()
+    kinds: tuple[str, ...] = ()
+    sensing: tuple[str, ...] = SENSORS
+
+    @property
+    def maze(self) -> bool:
+        """Whether its tasks are mazes (no pedestrians, single-integrator plans tracked by the robot)."""
+        return "maze" in self.kinds
+
+
+def _maze_kinds(config) -> tuple[str, ...]:
+    """Closed loop replans from the robot's position: only the free-start mazes are ``maze-free-start``."""
+    return ("maze", "maze-free-start") if config.start == "free" else ("maze",)
+
+
+def _maze(config, tags, summary, fid) -> FamilySpec:
+    return FamilySpec(MazeProblem, config, tags, summary, planner=fid, kinds=_maze_kinds(config), sensing=())
+
+
+#: the episode facts of the delivery families run in MuJoCo: planned in the view of ``planner``
+def _delivery(planner: str) -> dict:
+    return dict(planner=planner, kinds=("delivery",))
 
 
 #: Obstacle growth of the robot's planning view, paper units: the robot's footprint radius
@@ -154,32 +196,32 @@ FAMILIES: dict[str, FamilySpec] = {
         "3D single integrator, 2 bumps moving at constant velocity",
     ),
     **{
-        f"maze{n}-v1": FamilySpec(
-            MazeProblem,
+        f"maze{n}-v1": _maze(
             MazeConfig(size=n),
             ("paper:6.2", "single-integrator", "walls"),
             f"2D single integrator through a random {n}x{n} maze",
+            f"maze{n}-v1",
         )
         for n in (5, 7, 9)
     },
     # w_B: a robot's walls are hard (see MAZE_ROBOT_WALL_WEIGHT)
     **{
-        f"maze{n}-v2": FamilySpec(
-            MazeProblem,
+        f"maze{n}-v2": _maze(
             MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT),
             ("nomj", "single-integrator", "walls"),
             f"{n}x{n} maze closed by walls, start anywhere in free space, goal room (0, 0); App. C's operator",
+            f"maze{n}-v2",
         )
         for n in (5, 7, 9)
     },
     # the v2 mazes and cost; the operator also sees the fewest-cells route (MazeRouteOperator)
     **{
-        f"maze{n}-v3": FamilySpec(
-            MazeProblem,
+        f"maze{n}-v3": _maze(
             MazeConfig(size=n, start="free", w_B=MAZE_ROBOT_WALL_WEIGHT, route_knots=MAZE_ROUTE_KNOTS[n]),
             ("nomj", "single-integrator", "walls"),
             f"maze{n}-v2's mazes and cost; the operator bends the fewest-cells route through the maze"
             + (": the replanning family of MuJoCo maze episodes" if n == 5 else ""),
+            f"maze{n}-v3",
         )
         for n in (5, 7, 9)
     },
@@ -188,12 +230,15 @@ FAMILIES: dict[str, FamilySpec] = {
         UnicycleConfig(),
         ("paper:6.3", "unicycle", "stationary"),
         "unicycle to a sampled pose among 2 Gaussian bumps",
+        planner="unicycle-v1",
+        kinds=("unicycle",),
     ),
     "delivery-v1": FamilySpec(
         DeliveryProblem,
         DeliveryConfig(),
         ("paper:6.4", "unicycle", "free-time", "walls"),
         "free-terminal-time unicycle delivery, 3 walls + up to 2 pedestrians",
+        **_delivery("delivery-robot-v2"),
     ),
     # The delivery task as the MuJoCo robot's planner sees it: Appendix D's walls and
     # σ = 0.02 pedestrians grown by ROBOT_PLANNING_MARGIN (walls on every side; σ' = σ + margin/1.5,
@@ -243,6 +288,7 @@ FAMILIES: dict[str, FamilySpec] = {
         DeliveryConfig(**_ROOM),
         ("paper:6.4", "unicycle", "free-time", "walls", "room"),
         "delivery-v1 in a room with four boundary walls, the paper's pedestrian placement",
+        **_delivery("delivery-robot-v3"),
     ),
     # Pedestrians on the way: 1-2 pedestrians on the walls-only shortest route from the
     # start to the target, hidden from the start (R = 0.15 < 0.2), clear of the target, so that the
@@ -254,6 +300,7 @@ FAMILIES: dict[str, FamilySpec] = {
         _ONPATH,
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
         "delivery in the room with 1-2 pedestrians on the way, unseen from the start",
+        **_delivery("delivery-robot-v3"),
     ),
     # The room families planned in delivery-robot-v4's view: the same tasks seed for seed
     # as delivery-onpath-v1 / delivery-v2 (w3 does not enter the sampler), with the cost's w3 =
@@ -264,12 +311,14 @@ FAMILIES: dict[str, FamilySpec] = {
         dataclasses.replace(_ONPATH, w3=ROBOT_TERMINAL_WEIGHT),
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "on-path"),
         "delivery-onpath-v1's tasks with w3 = 1000, planned in delivery-robot-v4's view",
+        **_delivery("delivery-robot-v4"),
     ),
     "delivery-v3": FamilySpec(
         DeliveryProblem,
         DeliveryConfig(**_ROOM, w3=ROBOT_TERMINAL_WEIGHT),
         ("paper:6.4", "unicycle", "free-time", "walls", "room"),
         "delivery-v2's tasks with w3 = 1000, planned in delivery-robot-v4's view",
+        **_delivery("delivery-robot-v4"),
     ),
     # The robot planner's view of the room families: v2's planning view (grown walls,
     # wider and taller peak-1 pedestrians, mixed starts, near-start pedestrians) with the room's
@@ -284,6 +333,10 @@ FAMILIES: dict[str, FamilySpec] = {
     ),
     # v4: v3 with the terminal weight w3 = 1000 (ROBOT_TERMINAL_WEIGHT) and v3's last
     # training sampler (at least one pedestrian, 70 % of them ahead of the start, met head-on).
+    # Its companion: delivery-robot-v4's operator (w3 = 1000) passes the pedestrians that stalled v3's,
+    # but alone it ran into 18 of 300 (selection seeds 4000-4299: 282 of 300 reached the target, 0
+    # timeouts); v3's alone stalled (286, 12 timeouts, 2 collisions); with both operators' candidates,
+    # chosen by clearance and then J under v4's cost, 296 of 300 (4 collisions, 0 timeouts).
     "delivery-robot-v4": FamilySpec(
         DeliveryProblem,
         dataclasses.replace(
@@ -292,6 +345,7 @@ FAMILIES: dict[str, FamilySpec] = {
         ("paper:6.4", "unicycle", "free-time", "walls", "room", "robot-view"),
         "delivery-robot-v3 with a 5x terminal weight (w3 = 1000): a plan that stands still beside a "
         "pedestrian no longer beats one that passes it",
+        companions=("delivery-robot-v3",),
     ),
     # People who walk: the room of delivery-v3 (start and target boxes, w3 = 1000) whose
     # pedestrians a crowd model places and walks (EpisodeSpec.crowd; without one: 0-12 standing in
@@ -301,6 +355,7 @@ FAMILIES: dict[str, FamilySpec] = {
         DeliveryConfig(**_ROOM, w3=ROBOT_TERMINAL_WEIGHT, max_bumps=CROWD_MAX_PEDESTRIANS),
         ("unicycle", "free-time", "walls", "room", "crowd"),
         "the room with 0-12 pedestrians, walked by a crowd model, planned in delivery-robot-crowd-v1's view",
+        **_delivery("delivery-robot-crowd-v1"),
     ),
     # Rooms nobody drew: a generated floor plan inside the room's boundary walls every
     # task (nomj.problems.floorplan), its pedestrians from a crowd model; planned in
@@ -310,6 +365,7 @@ FAMILIES: dict[str, FamilySpec] = {
         DeliveryConfig(walls=ROOM_WALLS, w3=ROBOT_TERMINAL_WEIGHT, layout="floorplan", max_bumps=0),
         ("unicycle", "free-time", "walls", "room", "generated"),
         "a generated floor plan (rooms, corridor, doorways, furniture) in the room, pedestrians from a crowd model",
+        **_delivery("delivery-robot-office-v2"),
     ),
     # The planner of the crowds: delivery-robot-v4's view with up to 12 pedestrians that
     # move (tokens with velocities, the paper's moving bumps), their predicted displacement
@@ -385,6 +441,45 @@ FAMILIES: dict[str, FamilySpec] = {
 
 #: Short names a user may type; each resolves to the newest version of a family.
 ALIASES = {fid.rsplit("-v", 1)[0]: fid for fid in sorted(FAMILIES)}
+
+
+def register(fid: str, spec: FamilySpec) -> FamilySpec:
+    """Add a family (one entry: everything nomj reads of a family is a field of its :class:`FamilySpec`).
+
+    ``fid`` is versioned (``name-vN``) and new; ``spec.planner`` names ``fid`` itself or a registered
+    family, ``spec.companions`` registered families, ``spec.kinds`` and ``spec.sensing`` known names.
+    Its unversioned alias is added when no family has it yet (a registered version never takes the
+    alias of nomj's own). Registration is per process: a sweep's worker processes see a family only
+    if the code that registers it runs in them too (docs/families.md)."""
+    name, _, version = fid.rpartition("-v")
+    if not name or not version.isdigit():
+        raise ValueError(f"family: an id is name-vN (versioned), got {fid!r}")
+    if fid in FAMILIES:
+        if FAMILIES[fid] == spec:
+            return spec  # registering the same entry twice (a module imported again) changes nothing
+        raise ValueError(f"family: {fid} is registered already (a published id never changes: give a new version)")
+    if not isinstance(spec, FamilySpec):
+        raise ValueError(f"family: {fid}'s entry must be a FamilySpec, got {type(spec).__name__}")
+    for field_name, names in (("planner", (spec.planner,) if spec.planner else ()), ("companions", spec.companions)):
+        unknown = [n for n in names if n != fid and n not in FAMILIES]
+        if unknown:
+            raise ValueError(f"{field_name}: {fid}'s {field_name} {', '.join(unknown)} is not a registered family")
+    for field_name, names, valid in (("kinds", spec.kinds, TASK_KINDS), ("sensing", spec.sensing, SENSORS)):
+        unknown = sorted(set(names) - set(valid))
+        if unknown or isinstance(names, str):
+            raise ValueError(f"{field_name}: {fid}'s {field_name} must be a tuple of {', '.join(valid)}, got {names!r}")
+    if spec.planner and not spec.kinds:
+        raise ValueError(
+            f"kinds: {fid} runs episodes (planner {spec.planner}); say its task kinds ({', '.join(TASK_KINDS)})"
+        )
+    FAMILIES[fid] = spec
+    ALIASES.setdefault(name, fid)
+    return spec
+
+
+def episode_families() -> list[str]:
+    """The families episodes run on (those with a planner family), in the registry's order."""
+    return [fid for fid, f in FAMILIES.items() if f.planner]
 
 
 def resolve(family: str) -> str:
