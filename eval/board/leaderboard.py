@@ -20,11 +20,10 @@ import numpy as np
 
 from nomj.eval.board.suites import SUITES
 from nomj.eval.board.suites import get as get_suite
+from nomj.metrics import aggregate
 
 #: the board's version: v1 ran six ad-hoc scenarios from seed 6000; v2 runs the frozen suites
 SUITE_VERSION = "v2"
-#: the suites' test split starts here (nothing was tuned on it: selection is 4000-4299)
-DEFAULT_SEED = 6000
 
 
 def leaderboard_jobs(
@@ -81,9 +80,17 @@ def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dic
     ]
 
 
-def _median(v):
-    v = [x for x in v if x is not None]
-    return float(np.median(v)) if v else None
+#: the row fields of the board's summary, each by its declared aggregate (nomj.metrics)
+BOARD_FIELDS = (
+    "time_to_goal_s",
+    "path_length_m",
+    "closest_pedestrian_m",
+    "personal_space_s",
+    "min_ttc_s",
+    "jerk_rms_mps3",
+    "step_ms_p50",
+    "step_ms_p99",
+)
 
 
 def summarize(rows) -> dict:
@@ -97,8 +104,6 @@ def summarize(rows) -> dict:
     score, s_lo, s_hi = bootstrap_mean([r.get("score") for r in rows])
     if np.isnan(score):
         score = s_lo = s_hi = None
-    succ = [r for r in rows if r["success"]]
-    p99 = [r.get("step_ms_p99") for r in rows if r.get("step_ms_p99") is not None]
     return {
         "episodes": n,
         "score": score,
@@ -113,14 +118,8 @@ def summarize(rows) -> dict:
         ),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in FAULT_ENDINGS for r in rows),
-        "time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in succ])) if succ else None,
-        "path_length_m": float(np.mean([r["path_length_m"] for r in succ])) if succ else None,
-        "closest_pedestrian_m": _median([r.get("closest_pedestrian_m") for r in rows]),
-        "personal_space_s": _median([r.get("personal_space_s") for r in rows]),
-        "min_ttc_s": _median([r.get("min_ttc_s") for r in rows]),
-        "jerk_rms_mps3": _median([r.get("jerk_rms_mps3") for r in rows]),
-        "step_ms_p50": _median([r.get("step_ms_p50") for r in rows]),
-        "step_ms_p99": float(np.percentile(p99, 99)) if p99 else None,
+        # by each field's declared aggregate (nomj.metrics)
+        **{f: aggregate(f, rows) for f in BOARD_FIELDS},
     }
 
 

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nomj.metrics import aggregate
+
 Z95 = 1.959963984540054
 
 
@@ -594,8 +596,6 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
             if not rs:
                 continue
             st = level_stats(rs)
-            gm = [r["gap_max_m"] for r in rs if r.get("gap_max_m") is not None]
-            gf = [r["gap_final_m"] for r in rs if r.get("gap_final_m") is not None]
             table.append(
                 [
                     s,
@@ -606,8 +606,8 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
                     str(st["timeouts"]),
                     str(st["faults"]),
                     _shown(st["score"], ".3f"),
-                    f"{np.median(gm):.3f}" if gm else "-",
-                    f"{np.median(gf):.3f}" if gf else "-",
+                    _shown(aggregate("gap_max_m", rs), ".3f"),  # medians (nomj.metrics)
+                    _shown(aggregate("gap_final_m", rs), ".3f"),
                 ]
             )
     blocks.append(("h2", "Settings"))

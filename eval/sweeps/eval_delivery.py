@@ -15,8 +15,6 @@ import datetime as _dt
 import json
 from pathlib import Path
 
-import numpy as np
-
 
 def evaluate(
     controllers,
@@ -55,53 +53,37 @@ def evaluate(
 
 
 def summarize(rows) -> dict:
-    """Rates and means of a controller's rows (fault rows count as failures). Replan latency:
-    the median of the episodes' medians and the 99th percentile of their 99th percentiles."""
+    """Rates and means of a controller's rows (fault rows count as failures), each row field by its
+    declared aggregate (:mod:`nomj.metrics`): replan latency is the median of the episodes' medians
+    and the 99th percentile of their 99th percentiles."""
+    from nomj.metrics import aggregate
+
     n = len(rows)
-    succ = [r for r in rows if r["success"]]
     col = [r for r in rows if r["termination"] == "collision"]
-
-    def vals(key, rs):
-        return [r[key] for r in rs if r.get(key) is not None]
-
-    def mean(key, rs):
-        v = vals(key, rs)
-        return float(np.mean(v)) if v else None
-
-    def total(key):
-        return int(sum(vals(key, rows)))
-
-    p50, p99 = vals("replan_ms_p50", rows), vals("replan_ms_p99", rows)
     met = [r for r in rows if r.get("interaction")]
-    sensed = [r for r in rows if r.get("interaction") is not None]
-    clear = vals("min_clearance_m", rows)
-    rtf = vals("real_time_factor", rows)
     return {
         "episodes": n,
-        "success_rate": len(succ) / n if n else 0.0,
+        "success_rate": aggregate("success", rows) if n else 0.0,
         "collision_rate": len(col) / n if n else 0.0,
         # episodes in which a pedestrian became visible (None with full information: nothing is sensed)
-        "interaction_rate": len(met) / len(sensed) if sensed else None,
+        "interaction_rate": aggregate("interaction", rows),
         "interactions": len(met),
-        "success_rate_interaction": sum(r["success"] for r in met) / len(met) if met else None,
+        "success_rate_interaction": aggregate("success", met),
         "left_arena": sum(r["termination"] == "left_arena" for r in rows),
         "collisions_wall": sum(r["collision_with"].startswith("wall") for r in col),
         "collisions_pedestrian": sum(r["collision_with"].startswith("ped") for r in col),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
-        "mean_time_to_goal_s": mean("time_to_goal_s", succ),
-        "mean_path_length_m": mean("path_length_m", succ),
-        "median_min_clearance_m": float(np.median(clear)) if clear else None,
-        "mean_executed_cost": mean("executed_cost", succ),
-        "mean_score": mean("score", rows),
-        "median_gap_max_m": float(np.median(vals("gap_max_m", rows))) if vals("gap_max_m", rows) else None,
-        "replan_latency_ms_p50": float(np.median(p50)) if p50 else None,
-        "replan_latency_ms_p99": float(np.percentile(p99, 99)) if p99 else None,
-        "median_real_time_factor": float(np.median(rtf)) if rtf else None,
-        "fallbacks": total("fallbacks"),
-        "safety_calls": total("safety_calls"),
-        "kept_previous": total("kept_previous"),
-        "cold_restarts": total("cold_restarts"),
+        **{f"mean_{k}": aggregate(k, rows) for k in ("time_to_goal_s", "path_length_m")},
+        "median_min_clearance_m": aggregate("min_clearance_m", rows),
+        "mean_executed_cost": aggregate("executed_cost", rows),
+        "mean_score": aggregate("score", rows),
+        "median_gap_max_m": aggregate("gap_max_m", rows),
+        # the summary's own names (report.json, tests/test_docs.py) for the rows' replan_ms_p50/p99
+        "replan_latency_ms_p50": aggregate("replan_ms_p50", rows),
+        "replan_latency_ms_p99": aggregate("replan_ms_p99", rows),
+        "median_real_time_factor": aggregate("real_time_factor", rows),
+        **{k: aggregate(k, rows) for k in ("fallbacks", "safety_calls", "kept_previous", "cold_restarts")},
     }
 
 

@@ -41,13 +41,13 @@ def evaluate(controllers, episodes: int, seed: int, base, out_dir, progress: boo
 
 
 def summarize(rows) -> dict:
+    """A controller's maze rows; the row fields by their declared aggregates (:mod:`nomj.metrics`)."""
     from nomj.eval.board.report import wilson
+    from nomj.metrics import aggregate
 
     n = len(rows)
     k = sum(bool(r["success"]) for r in rows)
-    ok = [r for r in rows if r["success"]]
     crossing = [r for r in rows if (r.get("plan_wall_crossings") or 0) > 0]
-    rtf = [r["real_time_factor"] for r in rows if r.get("real_time_factor")]
     return {
         "episodes": n,
         "success_rate": k / n if n else 0.0,
@@ -56,11 +56,10 @@ def summarize(rows) -> dict:
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
         "episodes_with_crossing_plans": len(crossing),
-        "mean_time_to_goal_s": float(np.mean([r["time_to_goal_s"] for r in ok])) if ok else None,
-        "median_real_time_factor": float(np.median(rtf)) if rtf else None,
-        "median_gap_max_m": float(np.median([r["gap_max_m"] for r in rows if r.get("gap_max_m") is not None]))
-        if any(r.get("gap_max_m") is not None for r in rows)
-        else None,
+        "mean_time_to_goal_s": aggregate("time_to_goal_s", rows),
+        # rows with a real-time factor of 0 (an episode that ended at its start) are left out
+        "median_real_time_factor": aggregate("real_time_factor", [r for r in rows if r.get("real_time_factor")]),
+        "median_gap_max_m": aggregate("gap_max_m", rows),
     }
 
 

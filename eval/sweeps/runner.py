@@ -39,31 +39,14 @@ import traceback
 from collections import deque
 from pathlib import Path
 
+from nomj import metrics
 from nomj.jsonio import dumps, write_json
 from nomj.sim.guard import STUCK_GRACE_S
 
-#: row fields that measure this machine, not the episode: excluded when rows are compared
-TIMING_FIELDS = (
-    "wall_time_s",
-    "real_time_factor",
-    "replan_ms_p50",
-    "replan_ms_p99",
-    "step_ms_p50",
-    "step_ms_p99",
-    "delay_ms_p50",
-    "delay_ms_p99",
-)
-#: the safety and comfort measurements of every row (:meth:`nomj.sim.simulation.Simulation.metrics`)
-SAFETY_FIELDS = (
-    "min_wall_clearance_m",
-    "closest_pedestrian_m",
-    "personal_space_s",
-    "min_ttc_s",
-    "turning_rad",
-    "jerk_rms_mps3",
-    "pedestrians",
-    "pedestrian_wall_steps",
-)
+#: row fields that measure this machine, not the episode: excluded when rows are compared; and the
+#: safety and comfort measurements of every row (both declared in :mod:`nomj.metrics`)
+TIMING_FIELDS = metrics.TIMING_FIELDS
+SAFETY_FIELDS = metrics.SAFETY_FIELDS
 ROW_VERSION = 2  # 2: the key holds the controller's identity
 #: the code that decides an episode besides its controller (whose identity the key holds already):
 #: the simulation, the problems and their tasks, units, the modelled compute, the episode's set-up
@@ -71,6 +54,7 @@ ROW_VERSION = 2  # 2: the key holds the controller's identity
 #: as a controller's source is hashed) changes every key: rows of another world are never resumed.
 WORLD_MODULES = (
     "nomj.sim",
+    "nomj.api.types",
     "nomj.problems",
     "nomj.units",
     "nomj.plan",
@@ -159,7 +143,7 @@ def operator_hashes(spec) -> dict:
     main, fallback = planner_kinds(spec)
     if "operator" not in (main, fallback):
         return {}
-    from nomj.config import shipped_checkpoint
+    from nomj.checkpoint_arrays import shipped_checkpoint
 
     out = {}
     for i, fam in enumerate((planner_family(spec), *companion_families(spec))):
@@ -212,6 +196,10 @@ def _planners(spec):
     return _PLANNERS[key]
 
 
+#: transitional: episode metrics the driver (nomj/sim/driver.py) still names otherwise than the row
+_EPISODE_NAME = {"replan_ms_p50": "replan_latency_ms_p50", "replan_ms_p99": "replan_latency_ms_p99"}
+
+
 def episode_row(payload: dict) -> dict:
     """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
@@ -240,53 +228,20 @@ def episode_row(payload: dict) -> dict:
     m = ep.metrics
     t_ref = m.get("reference_time_s")
     t_route = route_time(ep.task)
-    score = episode_score(m["success"], m["time_to_goal_s"], t_route)
+    computed = {  # the row's own fields (source "row" in nomj.metrics)
+        "collision_with": m["collision_with"] or "",
+        "fault": (m["fault"] or "").split("\n")[0],
+        "score": episode_score(m["success"], m["time_to_goal_s"], t_route),
+        "route_time_s": t_route,
+        "t_star_ratio": t_star_ratio(m["success"], m["time_to_goal_s"], t_ref),
+        "n_pedestrians": len(getattr(ep.task, "bumps", ())),
+        "brakes": m.get("brakes", 0),
+        "run_dir": str(ep.run_dir) if ep.run_dir else "",
+        "wall_time_s": time.perf_counter() - t0,
+    }
     row = _row_head(payload)
-    row.update(
-        {
-            "success": m["success"],
-            "termination": m["termination"],
-            "collision_with": m["collision_with"] or "",
-            "fault": (m["fault"] or "").split("\n")[0],
-            "time_to_goal_s": m["time_to_goal_s"],
-            "reference_time_s": t_ref,
-            "max_time_s": m.get("max_time_s"),
-            "score": score,
-            "route_time_s": t_route,
-            "t_star_ratio": t_star_ratio(m["success"], m["time_to_goal_s"], t_ref),
-            "path_length_m": m["path_length_m"],
-            "min_clearance_m": m["min_clearance_m"],
-            "executed_cost": m["executed_cost"],
-            "final_distance": m["final_distance"],
-            "gap_max_m": m["gap_max_m"],
-            "gap_mean_m": m["gap_mean_m"],
-            "gap_final_m": m["gap_final_m"],
-            "replans": m["replans"],
-            "fallbacks": m["fallbacks"],
-            "safety_calls": m["safety_calls"],
-            "kept_previous": m["kept_previous"],
-            "cold_restarts": m["cold_restarts"],
-            "n_pedestrians": len(getattr(ep.task, "bumps", ())),
-            "interaction": m["interaction"],
-            "plan_wall_crossings": m.get("plan_wall_crossings"),
-            "first_detection_t": m["first_detection_t"],
-            "first_detection_distance_m": m["first_detection_distance_m"],
-            "pushes": m["pushes"],
-            **{k: m[k] for k in SAFETY_FIELDS},
-            "step_ms_p50": m["step_ms_p50"],
-            "step_ms_p99": m["step_ms_p99"],
-            "delay_ms_p50": m["delay_ms_p50"],
-            "delay_ms_p99": m["delay_ms_p99"],
-            "deadline_misses": m["deadline_misses"],
-            "brakes": m.get("brakes", 0),
-            "layout": m.get("layout"),
-            "run_dir": str(ep.run_dir) if ep.run_dir else "",
-            "wall_time_s": time.perf_counter() - t0,
-            "real_time_factor": m["real_time_factor"],
-            "replan_ms_p50": m["replan_latency_ms_p50"],
-            "replan_ms_p99": m["replan_latency_ms_p99"],
-        }
-    )
+    for f in metrics.EPISODE_FIELDS:
+        row[f.name] = computed[f.name] if f.source == "row" else m.get(f.name, m.get(_EPISODE_NAME.get(f.name)))
     return row
 
 
@@ -351,9 +306,8 @@ def _call(name: str, payload: dict):
 
 
 #: the BLAS / OpenMP thread pools of a worker, read by numpy's OpenBLAS and torch when the spawned
-#: process loads them: one thread each. Left at their defaults, two workers on two cores each ran
-#: OpenBLAS threads on the batched candidate plans and one replan an episode took ~32 ms instead of
-#: ~1 ms (the replan p99 of ``nomj eval delivery``; measured, 2026-12-14).
+#: process loads them: one thread each; at their defaults workers oversubscribe the cores and a
+#: replan slows many times over (docs/results.md).
 THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -396,7 +350,7 @@ def _worker_main(conn, threads: int, beacon=None) -> None:
 
         set_beacon(beacon)
     # torch is not imported here: NO-MPC's planners read their checkpoints without it and plan through
-    # compiled twins (~2 s of each worker's start saved, measured 2026-12-17). A job that imports it
+    # compiled twins (a faster worker start: docs/results.md). A job that imports it
     # finds its threads already set by the environment (child_threads), and they are set again below.
     torch_set = False
     while True:
