@@ -44,7 +44,18 @@ IGNORED = {
 
 def _install(tree: Path, site: Path) -> None:
     subprocess.run(
-        [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target", str(site), str(tree)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "install",
+            "-q",
+            "--no-deps",
+            "--no-build-isolation",
+            "--target",
+            str(site),
+            str(tree),
+        ],
         check=True,
     )
 
@@ -56,7 +67,7 @@ def _suites(env: dict, cwd: Path) -> list[str]:
     return [line.split()[0] for line in out.splitlines() if line.strip()]
 
 
-def run(tree: Path, out: Path, episodes: int, nlp_episodes: int, workers: int) -> None:
+def run(tree: Path, out: Path, episodes: int, nlp_episodes: int, workers: int, groups=("fast", "nlp")) -> None:
     """Install ``tree`` into a private folder and run the oracle's boards into ``out``."""
     out = out.resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -65,8 +76,9 @@ def run(tree: Path, out: Path, episodes: int, nlp_episodes: int, workers: int) -
     _install(tree.resolve(), site)
     env = {**os.environ, "PYTHONPATH": str(site), "NOMJ_CACHE": str(work / "cache")}
     for suite in _suites(env, work):
-        for controllers, n in ((FAST, episodes), (NLP, nlp_episodes)):
-            tag = "nlp" if controllers == NLP else "fast"
+        for tag, controllers, n in (("fast", FAST, episodes), ("nlp", NLP, nlp_episodes)):
+            if tag not in groups:
+                continue
             cmd = [sys.executable, "-m", "nomj", "suite", "run", suite, "--controllers", controllers,
                    "--episodes", str(n), "--split", "selection", "--workers", str(workers), "--quiet",
                    "--out", str(out / f"{suite}-{tag}")]  # fmt: skip
@@ -84,9 +96,18 @@ def _rows(folder: Path) -> dict[tuple, dict]:
     return rows
 
 
-def compare(a: Path, b: Path) -> int:
-    """Print every differing field of the rows of two oracle folders; the number of differences."""
+def compare(a: Path, b: Path, present_only: bool = False) -> int:
+    """Print every differing field of the rows of two oracle folders; the number of differences
+    (``present_only``: boards run on one side only are listed, not counted)."""
     ra, rb = _rows(a), _rows(b)
+    if present_only:
+        both = {k[0] for k in ra} & {k[0] for k in rb}
+        for side, rows in (("A", ra), ("B", rb)):
+            skipped = sorted({k[0] for k in rows} - both)
+            if skipped:
+                print(f"boards only in {side} (not compared): {', '.join(skipped)}")
+        ra = {k: v for k, v in ra.items() if k[0] in both}
+        rb = {k: v for k, v in rb.items() if k[0] in both}
     diffs = 0
     for k in sorted(set(ra) | set(rb), key=str):
         if k not in ra or k not in rb:
@@ -126,20 +147,29 @@ def main(argv=None) -> int:
         s.add_argument("--episodes", type=int, default=10)
         s.add_argument("--nlp-episodes", type=int, default=2)
         s.add_argument("--workers", type=int, default=2)
+        s.add_argument("--groups", default="fast,nlp", help="fast (5 controllers), nlp (the NLP controllers), or both")
     c = sub.add_parser("compare")
     c.add_argument("a", type=Path)
     c.add_argument("b", type=Path)
+    c.add_argument("--present-only", action="store_true", help="compare the boards both folders hold")
     args = p.parse_args(argv)
     if args.cmd == "compare":
-        return int(compare(args.a, args.b) > 0)
+        return int(compare(args.a, args.b, args.present_only) > 0)
     if args.cmd == "run":
         tree = args.tree or _checkout(args.commit)
-        run(tree, args.out, args.episodes, args.nlp_episodes, args.workers)
+        run(tree, args.out, args.episodes, args.nlp_episodes, args.workers, args.groups.split(","))
         return 0
     outs = []
     for rev in (args.old, args.new):
         out = args.out / rev.replace("/", "_").replace(".", "tree")
-        run(Path(".") if rev == "." else _checkout(rev), out, args.episodes, args.nlp_episodes, args.workers)
+        run(
+            Path(".") if rev == "." else _checkout(rev),
+            out,
+            args.episodes,
+            args.nlp_episodes,
+            args.workers,
+            args.groups.split(","),
+        )
         outs.append(out)
     return int(compare(*outs) > 0)
 
