@@ -94,3 +94,50 @@ def test_the_parser_and_a_sweeps_main_process_never_import_torch():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_every_command_has_its_module_and_the_help_lists_them_in_order():
+    """nomj.cli is a package: one module a command, named after it, with add_parser beside its handler."""
+    import argparse
+    import importlib
+
+    from nomj.cli import COMMANDS, build_parser
+
+    (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
+    names = list(sub.choices)
+    assert names == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+    for name in names:
+        module = importlib.import_module(f"nomj.cli.{name}")
+        assert callable(module.add_parser) and module in COMMANDS
+
+
+def test_a_commands_default_folder_is_runs_group_name_time():
+    import re
+    from pathlib import Path
+
+    from nomj.cli.common import stamped_dir
+
+    assert stamped_dir("given/dir", "stress", "axes") == Path("given/dir")
+    assert re.fullmatch(r"runs/stress/easy-\d{8}-\d{6}", stamped_dir(None, "stress", "easy").as_posix())
+    assert re.fullmatch(r"runs/eval/maze-maze5-v3-\d{8}-\d{6}", stamped_dir("", "eval", "maze-maze5-v3").as_posix())
+    assert re.fullmatch(r"runs/leaderboard/\d{8}-\d{6}", stamped_dir(None, "leaderboard").as_posix())
+
+
+def test_a_boards_spec_flags_take_the_specs_bounds(capsys):
+    """--max-time and --compute-scale of nomj suite run / leaderboard are EpisodeSpec fields: their
+    bounds are EpisodeSpec.RANGES, the message names the flag (exit 2)."""
+    import pytest
+
+    from nomj.cli import build_parser
+    from nomj.eval.episode.spec import EpisodeSpec
+
+    parser = build_parser()
+    for flag, field in (("--max-time", "max_time"), ("--compute-scale", "compute_scale")):
+        lo, hi = EpisodeSpec.RANGES[field]
+        args = parser.parse_args(["suite", "run", "walking-v1", flag, str(hi)])
+        assert getattr(args, field) == hi
+        for bad in (str(hi * 2), str(lo - 1), "nan"):
+            with pytest.raises(SystemExit) as exc:
+                parser.parse_args(["suite", "run", "walking-v1", flag, bad])
+            assert exc.value.code == 2
+            assert f"argument {flag}: must lie in [{lo}, {hi}], got {bad}" in capsys.readouterr().err

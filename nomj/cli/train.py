@@ -1,0 +1,95 @@
+"""``nomj train``: train a solution operator."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+from nomj.cli.common import add_dataclass_args, dataclass_from_args, key_values, writable_file
+
+
+def add_parser(subparsers) -> None:
+    from nomj.train_config import TrainConfig
+
+    p = subparsers.add_parser("train", help="train a solution operator (self-supervised, paper Algorithm training)")
+    p.add_argument("family", help="family id, e.g. unicycle-v1 (see `nomj families`)")
+    p.add_argument("--out", default=None, help="checkpoint path (default runs/train/FAMILY/model.pt)")
+    p.add_argument("--resume", default=None, help="continue from a <checkpoint>.last file")
+    p.add_argument("--init", default=None, help="start from the weights (and architecture) of a checkpoint")
+    p.add_argument(
+        "--set", nargs="*", action="extend", metavar="KEY=VALUE", help="override problem config fields (repeatable)"
+    )
+    p.add_argument(
+        "--operator",
+        nargs="*",
+        action="extend",
+        metavar="KEY=VALUE",
+        help="override operator constructor arguments (repeatable)",
+    )
+    add_dataclass_args(p, TrainConfig)
+    p.set_defaults(func=cmd_train)
+
+
+def cmd_train(args) -> int:
+    import torch
+
+    from nomj.operators import default_operator
+    from nomj.problems import make
+    from nomj.training import TrainConfig, train
+
+    problem = make(args.family, **key_values(args.set, "--set"))
+    config = dataclass_from_args(TrainConfig, args)
+    config.validate()
+    if args.init:  # fine-tune: the architecture and weights of another checkpoint, this family's problem
+        from nomj.training import load_checkpoint
+
+        _, operator, meta, _ = load_checkpoint(args.init)
+        from nomj.operators import feature_dims, widen_tokens
+
+        token_dim = feature_dims(problem)[0]
+        have = operator.spec()["kwargs"].get("token_dim")
+        if have is not None and token_dim > have and hasattr(problem, "TOKEN_INSERT"):
+            operator = widen_tokens(operator, token_dim, problem.TOKEN_INSERT)
+            print(
+                f"widened the operator's tokens {have} -> {token_dim} (new features at {problem.TOKEN_INSERT}, zero weights)"
+            )
+        try:  # the operator must fit this family's tasks (dimensions, bump and wall slots)
+            with torch.no_grad():
+                operator.plan(problem, problem.tensors(problem.sample_tasks(2, seed=0)))
+        except Exception as exc:  # noqa: BLE001
+            raise ValueError(
+                f"init: the operator of {args.init} ({meta['family']}) does not fit {problem.family_id} "
+                f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
+            ) from exc
+        print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
+    else:
+        operator = default_operator(problem, **key_values(args.operator, "--operator"))
+    if args.resume:  # the run continues with the checkpoint's own operator
+        from nomj.training import load_checkpoint
+
+        _, operator, meta, _ = load_checkpoint(args.resume, family=problem.family_id)
+        asked = dataclasses.asdict(problem.config)
+        differ = [
+            k
+            for k in key_values(args.set, "--set")
+            if json.dumps(meta["problem_config"].get(k), default=str) != json.dumps(asked[k], default=str)
+        ]
+        if differ:
+            raise ValueError(
+                "set: the resumed run was trained with "
+                + ", ".join(f"{k}={meta['problem_config'].get(k)!r}" for k in differ)
+                + "; a resume continues its own config "
+                "(drop --set, or start a new run with --init)"
+            )
+        print(f"resuming {args.resume} ({meta['family']}, step {meta['step']})")
+    out = args.out or f"runs/train/{problem.family_id}/model.pt"
+    writable_file(out, "out")
+    n_params = sum(p.numel() for p in operator.parameters())
+    print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
+    result = train(problem, config, operator, out=out, resume=args.resume)
+    hist = result["history"]
+    print(
+        f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
+        f"{hist[-1]['val_cost']:.4g} (best {result['best_val_cost']:.4g}); checkpoint {out}"
+    )
+    return 0
