@@ -4,11 +4,10 @@ parser (generated from these fields) does not import torch: a command that runs 
 
 from __future__ import annotations
 
-import dataclasses
-import math
 from dataclasses import dataclass
 
 from nomj.config import documented
+from nomj.fields import Range, check_ranges
 
 
 @dataclass(frozen=True)
@@ -54,44 +53,30 @@ class TrainConfig:
     )
     progress: bool = documented(True, "show a progress bar")
 
+    #: (low, high) of every number; ``None``: unbounded on that side (finite always); a
+    #: :class:`~nomj.fields.Range` for an open end
+    RANGES = {
+        "steps": (1, None),
+        "batch_size": (1, None),
+        "lr": Range(0.0, None, lo_open=True),
+        "decay_steps": (1, None),
+        "decay_rate": Range(0.0, None, lo_open=True),
+        "n_train": (0, None),
+        "n_val": (1, None),
+        "seed": (0, None),
+        "eval_every": (1, None),
+        "grad_clip": (0.0, None),
+        "time_budget_s": (0.0, None),
+        "threads": (0, None),
+        "consistency_weight": (0.0, None),
+        "restart_weight": (0.0, None),
+        "sharpness_start": (0.0, None),
+        "anneal_fraction": Range(0.0, 1.0, lo_open=True),
+        "teacher_weight": (0.0, None),
+        "teacher_fraction": (0.0, 1.0),
+    }
+
     def validate(self):
-        for name in ("steps", "batch_size", "decay_steps", "eval_every"):
-            v = getattr(self, name)
-            if not isinstance(v, int) or v < 1:
-                raise ValueError(f"{name}: must be a positive integer, got {v!r}")
-        for name in ("lr", "decay_rate"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and v > 0 and math.isfinite(v)):
-                raise ValueError(f"{name}: must be > 0, got {v!r}")
-        for f in dataclasses.fields(self):  # every number finite, of its field's type
-            v, d = getattr(self, f.name), f.default
-            if isinstance(d, bool) or not isinstance(d, (int, float)):
-                continue
-            if (
-                isinstance(v, bool)
-                or not isinstance(v, (int, float))
-                or (isinstance(d, int) and not isinstance(v, int))
-            ):
-                raise ValueError(f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}")
-            if isinstance(v, float) and not math.isfinite(v):
-                raise ValueError(f"{f.name}: must be finite, got {v!r}")
-        for name in (
-            "grad_clip",
-            "time_budget_s",
-            "threads",
-            "consistency_weight",
-            "restart_weight",
-            "sharpness_start",
-            "seed",
-        ):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name}: must be >= 0 (0 = off), got {getattr(self, name)!r}")
-        if not 0 < self.anneal_fraction <= 1:
-            raise ValueError(f"anneal_fraction: must lie in (0, 1], got {self.anneal_fraction!r}")
-        if self.teacher_weight < 0 or not 0 <= self.teacher_fraction <= 1:
-            raise ValueError(
-                f"teacher_weight/teacher_fraction: need >= 0 and in [0, 1], got "
-                f"{self.teacher_weight!r}, {self.teacher_fraction!r}"
-            )
-        if self.n_train < 0 or self.n_val < 1:
-            raise ValueError(f"n_train/n_val: need n_train >= 0 and n_val >= 1, got {self.n_train}, {self.n_val}")
+        """Every number of its field's type, finite, within its range (:func:`nomj.fields.check_ranges`);
+        the message names the field."""
+        check_ranges(self)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from nomj.config import documented
+from nomj.fields import check_ranges
 from nomj.problems.delivery import SENSING_RADIUS
 from nomj.problems.registry import SENSORS
 from nomj.problems.tasks import DISC_FACTOR
@@ -186,7 +187,9 @@ class EpisodeSpec:
             raise ValueError(f"episode spec: unknown field(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}")
         return cls(**d)
 
-    #: (low, high) of every number a user can set; ``None``: unbounded on that side (finite always)
+    #: (low, high) of every number a user can set; ``None``: unbounded on that side (finite always);
+    #: :meth:`validate` checks them with :func:`nomj.fields.check_ranges`, the CLI's flags with
+    #: :func:`nomj.fields.ranged`
     RANGES = {
         "seed": (0, 2**63 - 1),
         "sensing_radius": (1e-6, 1.5),
@@ -209,24 +212,12 @@ class EpisodeSpec:
 
     def validate(self):
         """Check every field (type, finiteness, range, names); the message names the field."""
+        numbers = [f.name for f in dataclasses.fields(self) if type(f.default) in (int, float)]
+        check_ranges(self, {name: self.RANGES.get(name, (None, None)) for name in numbers})  # type, finite, range
         for f in dataclasses.fields(self):
             v, d = getattr(self, f.name), f.default
             if isinstance(d, bool) and not isinstance(v, bool):
                 raise ValueError(f"{f.name}: must be true or false, got {v!r}")
-            if isinstance(d, (int, float)) and not isinstance(d, bool):
-                if (
-                    isinstance(v, bool)
-                    or not isinstance(v, (int, float))
-                    or (isinstance(d, int) and not isinstance(v, int))
-                ):
-                    raise ValueError(
-                        f"{f.name}: must be {'an integer' if isinstance(d, int) else 'a number'}, got {v!r}"
-                    )
-                if isinstance(v, float) and not np.isfinite(v):  # an int is finite (and may exceed a float)
-                    raise ValueError(f"{f.name}: must be finite, got {v!r}")
-                lo, hi = self.RANGES.get(f.name, (None, None))
-                if (lo is not None and v < lo) or (hi is not None and v > hi):
-                    raise ValueError(f"{f.name}: must lie in [{lo}, {hi}], got {v!r}")
             if isinstance(d, str) and not isinstance(v, str):
                 raise ValueError(f"{f.name}: must be a string, got {v!r}")
         if self.camera not in ("top", "chase"):
@@ -265,8 +256,6 @@ class EpisodeSpec:
                     f"family: no operator is shipped for {fid}; plan with --planner ipopt, give --checkpoint, "
                     f"or run the shipped maze operator's family, --family maze{fam.config.size}-v3"
                 )
-        if not self.sensing_radius > 0:
-            raise ValueError(f"sensing_radius: must be > 0, got {self.sensing_radius!r}")
         if self.pedestrian_memory < 0 and self.pedestrian_memory != -1:
             raise ValueError(
                 f"pedestrian_memory: must be >= 0 s or -1 (the controller's default), got {self.pedestrian_memory!r}"

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nomj.config import documented
+from nomj.fields import as_floats, check_ranges
 
 CROWD_MODELS = ("none", "jupedsim")
 #: the tiers of walking speed (m/s): slow, normal, and the literature's brisk walk
@@ -77,16 +78,8 @@ class CrowdParams:
     def __post_init__(self):
         if self.crowd_model not in CROWD_MODELS:
             raise ValueError(f"crowd_model: must be one of {', '.join(CROWD_MODELS)}, got {self.crowd_model!r}")
-        for name, (lo, hi) in self.RANGES.items():
-            v = getattr(self, name)
-            kind = int if name in ("crowd_min", "crowd_max") else (int, float)
-            if isinstance(v, bool) or not isinstance(v, kind) or not math.isfinite(v):
-                what = "an integer" if kind is int else "a finite number"
-                raise ValueError(f"{name}: must be {what}, got {v!r}")
-            if not lo <= v <= hi:
-                raise ValueError(f"{name}: must lie in [{lo:g}, {hi:g}], got {v!r}")
-            if kind is not int and isinstance(v, int):
-                object.__setattr__(self, name, float(v))
+        check_ranges(self)  # every field within its declared range (nomj.fields)
+        as_floats(self)
         if self.crowd_min > self.crowd_max:
             raise ValueError(f"crowd_min: must be <= crowd_max = {self.crowd_max}, got {self.crowd_min}")
 

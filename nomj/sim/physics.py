@@ -26,39 +26,10 @@ the parameter's application.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 from nomj.config import documented
-
-
-def _check_finite(obj) -> None:
-    for f in fields(obj):
-        v = getattr(obj, f.name)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise ValueError(f"{f.name}: must be a finite number, got {v!r}")
-        if isinstance(f.default, float) and isinstance(v, int):  # 1 and 1.0: one spec, one sweep key
-            object.__setattr__(obj, f.name, float(v))
-
-
-def _check(obj, positive=(), non_negative=(), integers=(), probabilities=()) -> None:
-    _check_finite(obj)
-    for name, (lo, hi) in getattr(obj, "RANGES", {}).items():
-        v = getattr(obj, name)
-        if not lo <= v <= hi:
-            raise ValueError(f"{name}: must lie in [{lo:g}, {hi:g}], got {v!r}")
-    for name in positive:
-        if getattr(obj, name) <= 0:
-            raise ValueError(f"{name}: must be > 0, got {getattr(obj, name)!r}")
-    for name in non_negative:
-        if getattr(obj, name) < 0:
-            raise ValueError(f"{name}: must be >= 0, got {getattr(obj, name)!r}")
-    for name in integers:
-        v = getattr(obj, name)
-        if not isinstance(v, int) or v < 0:
-            raise ValueError(f"{name}: must be a non-negative integer, got {v!r}")
-    for name in probabilities:
-        if not 0 <= getattr(obj, name) < 1:
-            raise ValueError(f"{name}: must lie in [0, 1), got {getattr(obj, name)!r}")
+from nomj.fields import Range, as_floats, check_ranges
 
 
 @dataclass(frozen=True)
@@ -79,23 +50,20 @@ class PhysicsParams:
     )
 
     #: the documented range of each field: beyond it the model is no robot of this kind (a 1e300 mass
-    #: scale ends in NaN at the first step) or the physics grinds (1e-7 s steps: 76 s per simulated s)
+    #: scale ends in NaN at the first step) or the physics grinds (1e-7 s steps: 76 s per simulated s);
+    #: the timestep at most one control period
     RANGES = {
         "floor_friction": (0.0, 10.0),
         "mass_scale": (0.05, 20.0),
+        "wheel_radius_error": Range(-0.5, 0.5, lo_open=True, hi_open=True),
         "actuator_gain": (0.01, 100.0),
         "force_limit": (0.01, 1000.0),
         "timestep": (1e-4, 0.05),
     }
 
-    def __post_init__(self):
-        _check(
-            self, positive=("mass_scale", "actuator_gain", "force_limit", "timestep"), non_negative=("floor_friction",)
-        )
-        if not -0.5 < self.wheel_radius_error < 0.5:
-            raise ValueError(f"wheel_radius_error: must lie in (-0.5, 0.5), got {self.wheel_radius_error!r}")
-        if self.timestep > 0.05:
-            raise ValueError(f"timestep: must be <= 0.05 s (one control period), got {self.timestep!r}")
+    def __post_init__(self):  # every field within its declared range (nomj.fields)
+        check_ranges(self)
+        as_floats(self)
 
     def apply(self, scene) -> None:
         """Write these parameters into ``scene.model`` (from the nominal copies)."""
@@ -183,16 +151,13 @@ class Disturbances:
         "action_delay": (0, 1000),
         "observation_delay": (0, 1000),
         "slip_patches": (0, 100),
+        "detection_dropout": Range(0.0, 1.0, hi_open=True),
+        "detection_stuck": Range(0.0, 1.0, hi_open=True),
     }
 
-    def __post_init__(self):
-        _check(
-            self,
-            non_negative=("state_noise", "command_noise", "push_rate", "push_force", "slip_friction"),
-            positive=("push_duration", "slip_patch_size"),
-            integers=("action_delay", "observation_delay", "slip_patches"),
-            probabilities=("detection_dropout", "detection_stuck"),
-        )
+    def __post_init__(self):  # every field within its declared range (nomj.fields)
+        check_ranges(self)
+        as_floats(self)
 
 
 NOMINAL = PhysicsParams()
