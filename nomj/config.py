@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import os
 from dataclasses import field
 from pathlib import Path
@@ -16,3 +17,12 @@ def documented(default, help_text: str):
 def cache_dir() -> Path:
     """nomj's cache folder: ``$NOMJ_CACHE``, default ``runs/cache`` (T*, trained operators, ONNX graphs)."""
     return Path(os.environ.get("NOMJ_CACHE", Path("runs") / "cache"))
+
+
+def stamped_dir(out, group: str, name: str = "") -> Path:
+    """A command's output folder: ``out`` where given, else ``runs/GROUP/NAME-<time>`` (``runs/GROUP/<time>``
+    without a name), the time as ``%Y%m%d-%H%M%S``."""
+    if out:
+        return Path(out)
+    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / group / (f"{name}-{stamp}" if name else stamp)

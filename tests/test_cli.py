@@ -115,7 +115,7 @@ def test_a_commands_default_folder_is_runs_group_name_time():
     import re
     from pathlib import Path
 
-    from nomj.cli.common import stamped_dir
+    from nomj.config import stamped_dir
 
     assert stamped_dir("given/dir", "stress", "axes") == Path("given/dir")
     assert re.fullmatch(r"runs/stress/easy-\d{8}-\d{6}", stamped_dir(None, "stress", "easy").as_posix())

@@ -16,8 +16,8 @@ from nomj.eval.episode.runner import EpisodeSpec, run
 WALL_FIELDS = {
     "wall_time_s",
     "real_time_factor",
-    "replan_latency_ms_p50",
-    "replan_latency_ms_p99",
+    "replan_ms_p50",
+    "replan_ms_p99",
     "step_ms_p50",
     "step_ms_p99",
 }

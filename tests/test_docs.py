@@ -58,7 +58,7 @@ def test_every_metric_of_the_tables_and_rows_is_defined():
     summary.update(interactions=1, left_arena=0, collisions_wall=0, collisions_pedestrian=0, timeouts=0, faults=0)
     for k in ("mean_time_to_goal_s", "mean_path_length_m", "mean_executed_cost", "mean_score", "median_gap_max_m"):
         summary[k] = 1.0
-    summary.update(replan_latency_ms_p50=1.0, replan_latency_ms_p99=2.0, median_real_time_factor=100.0)
+    summary.update(replan_ms_p50=1.0, replan_ms_p99=2.0, median_real_time_factor=100.0)
     report = {"summary": {"x": summary}, "episodes": 1, "seed": 0, "spec": {"family": "f", "sensing": "radius"}}
     report["spec"]["sensing_radius"] = 0.15
     maze = {"family": "maze5-v3", "episodes": 1, "seed": 0, "summary": {"x": {"success_rate": 1.0}}}

@@ -69,7 +69,7 @@ def test_aggregate_by_declaration():
 def test_a_row_is_the_schema_in_its_order_and_its_episode_fields_are_the_episodes_metrics():
     from nomj.eval.episode.runner import run
     from nomj.eval.episode.spec import EpisodeSpec
-    from nomj.eval.sweeps.runner import _EPISODE_NAME, episode_row, fault_row
+    from nomj.eval.sweeps.runner import episode_row, fault_row
 
     spec = EpisodeSpec(seed=3, max_time=2.0, video=False)
     payload = {"spec": dataclasses.asdict(spec), "labels": {"setting": "nominal"}, "key": "k"}
@@ -80,4 +80,4 @@ def test_a_row_is_the_schema_in_its_order_and_its_episode_fields_are_the_episode
     m = run(spec, write=False, progress=False).metrics
     for f in metrics.EPISODE_FIELDS:
         if f.source == "episode" and f.name != "plan_wall_crossings":  # mazes only
-            assert f.name in m or _EPISODE_NAME.get(f.name) in m, f.name
+            assert f.name in m, f.name

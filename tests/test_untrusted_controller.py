@@ -259,7 +259,7 @@ def test_an_observation_editor_gets_its_honest_twins_metrics_and_records(ctl, fl
     of the same actions without the writes."""
     twins = [_episode(ctl, f"ctl.py:{name}", "--seed", "3", "--max-time", "6", *flags) for name in ("Honest", "Editor")]
     timing = {"wall_time_s", "real_time_factor", "step_ms_p50", "step_ms_p99", "_dir", "controller"}
-    timing |= {"controller_identity", "replan_latency_ms_p50", "replan_latency_ms_p99"}
+    timing |= {"controller_identity", "replan_ms_p50", "replan_ms_p99"}
     a, b = ({k: v for k, v in m.items() if k not in timing} for m in twins)
     assert a == b
     assert a["path_length_m"] > 0.5  # it drove: the twins compare something

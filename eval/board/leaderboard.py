@@ -46,9 +46,7 @@ def leaderboard_jobs(
         labels = {"setting": name, "suite_digest": suite.digest(), "split": split}
         for c in controllers:
             try:
-                spec = suite.spec(base, controller=c)
-                if compute is not None:
-                    spec = dataclasses.replace(spec, compute=compute)
+                spec = suite.spec(base, controller=c, compute=compute)
             except ValueError as exc:  # resolved above: the controller does not run this suite's tasks
                 if "controller:" not in str(exc):
                     raise
@@ -283,7 +281,6 @@ def run_board(
     base = EpisodeSpec(
         video=False, max_time=max_time, compute_scale=compute_scale, compute_calibration=compute_calibration
     )
-    base.validate()
     jobs, skipped = leaderboard_jobs(controllers, scenarios, episodes, seed, base, split, compute=compute)
     seed = seed if seed is not None else get_suite(scenarios[0]).seeds[split][0]
     if not jobs:

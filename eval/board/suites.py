@@ -80,8 +80,9 @@ class Suite:
             )
         return list(range(start, start + n))
 
-    def spec(self, base, controller: str | None = None, seed: int | None = None):
-        """``base`` (an EpisodeSpec) with the suite's changes, the controller and the seed."""
+    def spec(self, base, controller: str | None = None, seed: int | None = None, compute: str | None = None):
+        """``base`` (an EpisodeSpec) with the suite's changes, the controller, the seed and the board's
+        compute mode (which a suite's changes never name), as one new spec: validated once."""
         from nomj.sim.crowd import CrowdParams
         from nomj.sim.physics import Disturbances, PhysicsParams
 
@@ -95,6 +96,8 @@ class Suite:
             kw["controller"] = controller
         if seed is not None:
             kw["seed"] = seed
+        if compute is not None:
+            kw["compute"] = compute
         return dataclasses.replace(base, **kw)
 
 
@@ -137,7 +140,7 @@ SUITES: dict[str, Suite] = {
         ),
         Suite(
             "stress-medium-v1",
-            "today's task under the medium stress tier of 2026-12-17 (every axis at once, frozen values)",
+            "today's task under the medium stress tier (every axis at once, frozen at the suite's making)",
             {"family": "delivery-onpath-v2", "sensing": "radius", **STRESS_MEDIUM},
         ),
         Suite("maze-v1", "maze5-v3: a closed 5x5 maze, start anywhere", {"family": "maze5-v3"}),

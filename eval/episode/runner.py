@@ -278,7 +278,7 @@ def run_scenario(
     """:func:`run` of a resolved :class:`Scenario` (its spec validated once, its task sampled once)."""
     from nomj.problems import make
     from nomj.sim.driver import run_episode
-    from nomj.sim.runfolder import write_run
+    from nomj.sim.runfolder import write_metrics, write_records
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.sim.simulation import EpisodeConfig
     from nomj.units import DEFAULT_UNITS
@@ -354,26 +354,7 @@ def run_scenario(
             "planner_family": sc.planner_id,
             "companion_families": list(sc.companion_families),
         }
-        result.metrics.update(
-            {
-                k: metrics[k]
-                for k in (
-                    "controller",
-                    "controller_identity",
-                    "sensing",
-                    "reference_time_s",
-                    "max_time_s",
-                    "fallbacks",
-                    "safety_calls",
-                    "kept_previous",
-                    "cold_restarts",
-                    "executed_cost",
-                )
-            }
-        )
-        if "plan_wall_crossings" in metrics:
-            result.metrics["plan_wall_crossings"] = metrics["plan_wall_crossings"]
-        write_run(run_dir, result, task, resolved)
+        write_records(run_dir, result, task, resolved)
         if spec.video:
             from nomj.render import render_episode
 
@@ -391,9 +372,7 @@ def run_scenario(
                 progress=progress,
             )
             metrics["video"] = info
-        from nomj.jsonio import write_json
-
-        write_json(run_dir / "metrics.json", metrics)
+        write_metrics(run_dir, metrics)  # once, last: a run with metrics.json is complete
     return EpisodeRun(run_dir, metrics, result, task, spec)
 
 
@@ -424,8 +403,7 @@ def summary(run: EpisodeRun) -> str:
         if m.get("min_clearance_m") is not None
         else "  min clearance: no obstacles",
         (
-            f"  {m['replans']} plan(s), replan latency p50 {m['replan_latency_ms_p50']:.3f} ms, "
-            f"p99 {m['replan_latency_ms_p99']:.3f} ms"
+            f"  {m['replans']} plan(s), replan latency p50 {m['replan_ms_p50']:.3f} ms, p99 {m['replan_ms_p99']:.3f} ms"
             if m["replans"]
             else "  no plans (the controller reported none)"
         )

@@ -11,9 +11,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import datetime as _dt
 import json
 from pathlib import Path
+
+from nomj.config import stamped_dir
 
 
 def evaluate(
@@ -39,7 +40,7 @@ def evaluate(
         raise ValueError(f"episodes: must be >= 1, got {episodes}")
     if not controllers:
         raise ValueError("controller: no controller given")
-    out_dir = Path(out_dir) if out_dir else default_out_dir()
+    out_dir = stamped_dir(out_dir, "eval", "delivery")
     rows = nominal_sweep("eval delivery", controllers, episodes, seed, base, out_dir, progress=progress, **sweep)
     summary = {name: summarize([r for r in rows if r["controller"] == name]) for name in controllers}
     return {
@@ -80,8 +81,8 @@ def summarize(rows) -> dict:
         "mean_score": aggregate("score", rows),
         "median_gap_max_m": aggregate("gap_max_m", rows),
         # the summary's own names (report.json, tests/test_docs.py) for the rows' replan_ms_p50/p99
-        "replan_latency_ms_p50": aggregate("replan_ms_p50", rows),
-        "replan_latency_ms_p99": aggregate("replan_ms_p99", rows),
+        "replan_ms_p50": aggregate("replan_ms_p50", rows),
+        "replan_ms_p99": aggregate("replan_ms_p99", rows),
         "median_real_time_factor": aggregate("real_time_factor", rows),
         **{k: aggregate(k, rows) for k in ("fallbacks", "safety_calls", "kept_previous", "cold_restarts")},
     }
@@ -120,17 +121,12 @@ def markdown(report: dict) -> str:
             f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
             f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
             f"{f(m['mean_score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
-            f"{f(m['replan_latency_ms_p50'], '.3f')} | "
-            f"{f(m['replan_latency_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |"
+            f"{f(m['replan_ms_p50'], '.3f')} | "
+            f"{f(m['replan_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |"
         )
     names = list(s)
-    if (
-        "no-mpc" in s
-        and "nlp-mpc" in s
-        and s["no-mpc"]["replan_latency_ms_p50"]
-        and s["nlp-mpc"]["replan_latency_ms_p50"]
-    ):
-        ratio = s["nlp-mpc"]["replan_latency_ms_p50"] / s["no-mpc"]["replan_latency_ms_p50"]
+    if "no-mpc" in s and "nlp-mpc" in s and s["no-mpc"]["replan_ms_p50"] and s["nlp-mpc"]["replan_ms_p50"]:
+        ratio = s["nlp-mpc"]["replan_ms_p50"] / s["no-mpc"]["replan_ms_p50"]
         lines += ["", f"NLP-MPC / NO-MPC median replan latency: {ratio:.0f}x (same run, same tasks)"]
     lines += [
         "",
@@ -165,7 +161,3 @@ def write_csv(rows, path) -> None:
         w = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         w.writeheader()
         w.writerows({k: json.dumps(v) if isinstance(v, dict) else v for k, v in r.items()} for r in rows)
-
-
-def default_out_dir() -> Path:
-    return Path("runs") / "eval" / f"delivery-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"

@@ -196,10 +196,6 @@ def _planners(spec):
     return _PLANNERS[key]
 
 
-#: transitional: episode metrics the driver (nomj/sim/driver.py) still names otherwise than the row
-_EPISODE_NAME = {"replan_ms_p50": "replan_latency_ms_p50", "replan_ms_p99": "replan_latency_ms_p99"}
-
-
 def episode_row(payload: dict) -> dict:
     """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
@@ -239,13 +235,15 @@ def episode_row(payload: dict) -> dict:
         "run_dir": str(ep.run_dir) if ep.run_dir else "",
         "wall_time_s": time.perf_counter() - t0,
     }
-    row = _row_head(payload)
+    row = _row_head(payload, spec)
     for f in metrics.EPISODE_FIELDS:
-        row[f.name] = computed[f.name] if f.source == "row" else m.get(f.name, m.get(_EPISODE_NAME.get(f.name)))
+        row[f.name] = computed[f.name] if f.source == "row" else m.get(f.name)
     return row
 
 
-def _row_head(payload: dict) -> dict:
+def _row_head(payload: dict, resolved=None) -> dict:
+    """The row's head fields (:data:`nomj.metrics.HEAD_FIELDS`); ``resolved``: the payload's spec,
+    when the caller has it already."""
     from nomj.eval.episode.axes import axis_values
     from nomj.eval.episode.runner import EpisodeSpec
 
@@ -258,7 +256,7 @@ def _row_head(payload: dict) -> dict:
         "seed": spec["seed"],
         "family": spec["family"],
         "sensing": spec["sensing"],
-        "axes": axis_values(EpisodeSpec.from_dict(spec)),
+        "axes": axis_values(resolved or EpisodeSpec.from_dict(spec)),
         "spec": spec,
     }
 
@@ -283,13 +281,13 @@ def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
 def reference_entry(payload: dict) -> float | None:
     """``T*`` (s) of the task of ``payload["spec"]`` (a worker job of the reference phase)."""
     from nomj.eval.episode.limits import reference_time
-    from nomj.eval.episode.runner import EpisodeSpec, planner_family, sample_task
+    from nomj.eval.episode.spec import EpisodeSpec, scenario_of
     from nomj.problems import make
     from nomj.solvers import NLPSolver
 
     spec = EpisodeSpec.from_dict(payload["spec"])
-    _, task = sample_task(spec)
-    fam = planner_family(spec)
+    scenario = scenario_of(spec)
+    task, fam = scenario.task, scenario.planner_id
     key = ("reference", fam)
     if key not in _PLANNERS:  # the NLP is built once per worker and re-solved (building it costs ~0.3 s)
         _PLANNERS[key] = NLPSolver(make(fam), "ipopt")
@@ -784,8 +782,7 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
     from tqdm import tqdm
 
     from nomj.eval.episode.limits import ReferenceCache
-    from nomj.eval.episode.runner import planner_family, sample_task
-    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.episode.spec import resolve_controller, scenario_of
     from nomj.problems import make
 
     # reference times, once per task (the cache is keyed by task and planner config)
@@ -794,25 +791,21 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
     ref_jobs: dict[str, dict] = {}
     task_of: dict[str, str] = {}
     problems: dict = {}
-    task_keys: dict = {}  # (family, seed, pedestrian speed) -> cache key: one task under every physics setting
+    task_keys: dict = {}  # Scenario.task_ident() -> cache key: one task under every physics setting
     for j in todo:
         spec = j.spec
         if spec.family not in problems:
             problems[spec.family] = make(spec.family)
         if spec.max_time or not problems[spec.family].free_time:
             continue
-        fam = planner_family(spec)
+        scenario = scenario_of(spec)
+        fam = scenario.planner_id
         if fam not in caches:
             caches[fam] = ReferenceCache(make(fam))
         cache = caches[fam]
-        ident = (
-            spec.family,
-            spec.seed,
-            spec.pedestrian_speed,
-            json.dumps(dataclasses.asdict(spec.crowd), sort_keys=True),
-        )
+        ident = scenario.task_ident()
         if ident not in task_keys:
-            task_keys[ident] = cache.key(sample_task(spec)[1], spec.seed)
+            task_keys[ident] = scenario.reference_key(cache)
         tkey = task_of[j.key] = task_keys[ident]
         if tkey in cache.table:
             t_ref[tkey] = cache.table[tkey]

@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import datetime
 import json
 import os
 import sys
 from pathlib import Path
+
+from nomj.config import stamped_dir  # noqa: F401 (the commands take it from here)
 
 #: the controllers a --controller flag takes
 CONTROLLER_HELP = (
@@ -54,15 +55,6 @@ def spec_range(field: str):
 
     lo, hi = EpisodeSpec.RANGES[field]
     return int_in(lo, hi) if isinstance(lo, int) and isinstance(hi, int) else float_in(lo, hi)
-
-
-def stamped_dir(out, group: str, name: str = "") -> Path:
-    """A command's output folder: ``out`` where given, else ``runs/GROUP/NAME-<time>`` (``runs/GROUP/<time>``
-    without a name), the time as ``%Y%m%d-%H%M%S``."""
-    if out:
-        return Path(out)
-    stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-    return Path("runs") / group / (f"{name}-{stamp}" if name else stamp)
 
 
 def parse_value(text: str):

@@ -139,8 +139,8 @@ def _run_episode(
             "real_time_factor": metrics["sim_time_s"] / wall if wall > 0 else None,
             "replans": len(replan_latencies),
             "plans": len(plans),
-            "replan_latency_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
-            "replan_latency_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
+            "replan_ms_p50": float(np.median(replan_latencies) * 1e3) if replan_latencies else None,
+            "replan_ms_p99": float(np.percentile(replan_latencies, 99) * 1e3) if replan_latencies else None,
             # the controller's compute per control step (every act call), the figure a real-time budget meets
             "step_ms_p50": float(np.median(step_s) * 1e3) if step_s else None,
             "step_ms_p99": float(np.percentile(step_s, 99) * 1e3) if step_s else None,

@@ -12,7 +12,15 @@ from .simulation import EpisodeResult
 
 
 def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
-    """``metrics.json``, ``episode.jsonl`` (one record per control step, then plans), ``config.json``."""
+    """``episode.jsonl`` (one record per control step, then plans), ``config.json``, then
+    ``metrics.json`` (``result.metrics``)."""
+    write_records(run_dir, result, task, config)
+    return write_metrics(run_dir, result.metrics)
+
+
+def write_records(run_dir, result: EpisodeResult, task, config: dict) -> Path:
+    """A run's ``episode.jsonl`` and ``config.json``; a run is complete once :func:`write_metrics`
+    has written its ``metrics.json``, the last file."""
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     from nomj.jsonio import dumps, write_json, write_text
@@ -22,8 +30,15 @@ def write_run(run_dir, result: EpisodeResult, task, config: dict) -> Path:
     ]
     write_text(run_dir / "episode.jsonl", "".join(line + "\n" for line in lines))
     write_json(run_dir / "config.json", {**config, "task": task.to_dict()})
-    write_json(run_dir / "metrics.json", result.metrics)  # last: a run with metrics.json is complete
     return run_dir
+
+
+def write_metrics(run_dir, metrics: dict) -> Path:
+    """A run's ``metrics.json``, written once and last: a run folder with it is complete."""
+    from nomj.jsonio import write_json
+
+    write_json(Path(run_dir) / "metrics.json", metrics)
+    return Path(run_dir)
 
 
 def _check_record(r, where: str, kind: str) -> None:
