@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 import torch
 
-from nomj.checkpoint_arrays import read_checkpoint
+from nomj.checkpoint_arrays import CHECKPOINT_DIR, read_checkpoint, shipped_checkpoint
 from nomj.checkpoint_arrays import weights_hash as array_hash
-from nomj.checkpoint_arrays import CHECKPOINT_DIR, shipped_checkpoint
 from nomj.fastpath import NumpyDeepSets
 from nomj.operators import DeepSetsOperator, default_operator
 from nomj.problems import make

@@ -13,14 +13,7 @@ from nomj.eval.board.suites import get
 from nomj.eval.episode.runner import EpisodeSpec, run
 
 #: fields every row has that are wall-clock readings, in every compute mode
-WALL_FIELDS = {
-    "wall_time_s",
-    "real_time_factor",
-    "replan_ms_p50",
-    "replan_ms_p99",
-    "step_ms_p50",
-    "step_ms_p99",
-}
+WALL_FIELDS = {"wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99", "step_ms_p50", "step_ms_p99"}
 
 
 def test_the_meter_counts_ipopt_iterations_and_forward_passes():

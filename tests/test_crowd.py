@@ -77,10 +77,10 @@ def test_a_crowd_walks_at_its_desired_speed_from_goal_to_goal():
 
 def _corridor_episode(sees_robot: bool):
     """One pedestrian walking straight at a robot that stands still."""
+    from nomj.api.types import Action
     from nomj.problems import make
     from nomj.problems.tasks import Bump, DeliveryTask
     from nomj.sim.driver import run_episode
-    from nomj.api.types import Action
     from nomj.sim.scene import build_scene
     from nomj.sim.simulation import EpisodeConfig
 

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 import torch
 
+from nomj.api.types import Action, Observation
 from nomj.controllers.mpc import NLPMPC, NOMPC, MPCController, shift_plan
 from nomj.plan import Plan
 from nomj.problems import UNICYCLE, Bump, DeliveryTask, Wall, make
 from nomj.sim.driver import run_episode
-from nomj.api.types import Action, Observation
 from nomj.sim.scene import SceneOptions, build_scene
 from nomj.sim.sensing import LidarSensor, RadiusSensor
 from nomj.sim.simulation import EpisodeConfig, robot_state

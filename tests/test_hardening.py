@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from nomj.api.types import Action
 from nomj.cli import main
 from nomj.problems import DeliveryTask, UnicycleTask, Wall
 from nomj.sim.driver import run_episode
-from nomj.api.types import Action
 from nomj.sim.runfolder import read_run, write_run
 from nomj.sim.scene import build_scene
 from nomj.sim.simulation import EpisodeConfig

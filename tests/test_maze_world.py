@@ -127,8 +127,8 @@ class _Paths:
 
 
 def test_the_maze_replanner_never_swaps_a_clear_route_for_a_shorter_one_through_a_wall():
-    from nomj.controllers.maze import MazeReplanner, wall_crossing
     from nomj.api.types import Observation
+    from nomj.controllers.maze import MazeReplanner, wall_crossing
 
     wall = Wall(0.4, 0.6, 0.0, 0.5)
     task = MazeTask(x0=(0.1, 0.3), target=(0.9, 0.3), walls=(wall,))

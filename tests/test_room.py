@@ -412,9 +412,9 @@ def test_the_nlp_plans_around_more_pedestrians_than_its_family_samples():
 
 
 def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_stale_or_not_seen_near():
+    from nomj.api.types import Observation
     from nomj.controllers.mpc import MPCController
     from nomj.problems.tasks import Bump
-    from nomj.api.types import Observation
 
     def obs(t, x, bumps):
         state = np.array([x[0], x[1], 0.0, 0.0])

@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
+from nomj.api.types import Action
 from nomj.problems import Bump, DeliveryTask, UnicycleTask
 from nomj.sim.driver import run_episode
-from nomj.api.types import Action
 from nomj.sim.metrics import plan_gaps
 from nomj.sim.physics import Disturbances, PhysicsParams
 from nomj.sim.scene import build_scene

@@ -17,9 +17,10 @@ import time
 
 import numpy as np
 
+from nomj.api.types import TaskInfo, known_task, robot_limits
+
 from .guard import ControllerFault, Guard, user_interrupts
 from .handoff import accept
-from nomj.api.types import TaskInfo, known_task, robot_limits
 from .metrics import plan_gaps
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import Scene

@@ -13,10 +13,10 @@ import math
 
 import numpy as np
 
+from nomj.api.types import Action, Observation
 from nomj.plan import Plan
 
 from .guard import InvalidAction
-from nomj.api.types import Action, Observation
 
 
 def handout(obs: Observation) -> Observation:

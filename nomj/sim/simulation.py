@@ -31,11 +31,11 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from nomj.api.types import Observation
 from nomj.problems.tasks import Bump
 
 from .crowd import wall_overlaps
 from .handoff import RECORD_FIELDS, handout
-from nomj.api.types import Observation
 from .metrics import path_quality
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
