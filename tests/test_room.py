@@ -440,12 +440,12 @@ def test_pedestrian_memory_keeps_a_pedestrian_out_of_range_and_forgets_it_when_s
 
 
 def test_pedestrian_memory_defaults_per_controller_and_names_the_field_when_bad():
-    from nomj.eval.episode.runner import _mpc_options
-    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.controllers.registry import mpc_options
+    from nomj.eval.episode.spec import EpisodeSpec, scenario_of
     from nomj.units import DEFAULT_UNITS
 
     def memory(**kw):
-        return _mpc_options(EpisodeSpec(video=False, **kw), DEFAULT_UNITS, None)["pedestrian_memory"]
+        return mpc_options(scenario_of(EpisodeSpec(video=False, **kw)), DEFAULT_UNITS, None)["pedestrian_memory"]
 
     assert memory(controller="nlp-mpc") == math.inf  # a map of what it has seen
     assert memory(controller="no-mpc") == 0.0  # the paper's B_k

@@ -460,6 +460,14 @@ class Scenario:
         """The seeded task (:func:`sample_task`, once)."""
         return self._sample[1]
 
+    def with_task(self, task) -> Scenario:
+        """This scenario with its task given, not drawn again: the task the sweep's main process
+        sampled once (for its T* key) and handed to the worker with the job."""
+        from nomj.problems import make
+
+        self.__dict__["_sample"] = (make(self.spec.family), task)
+        return self
+
     def task_ident(self) -> tuple:
         """The values of :data:`SAMPLE_FIELDS`: specs with equal idents sample the same task."""
         return tuple(

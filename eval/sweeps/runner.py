@@ -200,8 +200,11 @@ def episode_row(payload: dict) -> dict:
     """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
     from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.spec import scenario_of
 
     spec = EpisodeSpec.from_dict(payload["spec"])
+    if payload.get("task") is not None:  # sampled once, by the main process (its T* key)
+        scenario_of(spec).with_task(payload["task"])
     if spec.fault_injection == "kill-worker" and _IN_WORKER:
         os._exit(7)
     t0 = time.perf_counter()
@@ -287,6 +290,8 @@ def reference_entry(payload: dict) -> float | None:
 
     spec = EpisodeSpec.from_dict(payload["spec"])
     scenario = scenario_of(spec)
+    if payload.get("task") is not None:
+        scenario.with_task(payload["task"])
     task, fam = scenario.task, scenario.planner_id
     key = ("reference", fam)
     if key not in _PLANNERS:  # the NLP is built once per worker and re-solved (building it costs ~0.3 s)
@@ -792,6 +797,8 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
     task_of: dict[str, str] = {}
     problems: dict = {}
     task_keys: dict = {}  # Scenario.task_ident() -> cache key: one task under every physics setting
+    tasks: dict = {}  # Scenario.task_ident() -> the task, sampled here once and handed to the workers
+    task_for: dict = {}  # job key -> its task (the jobs whose T* is needed)
     for j in todo:
         spec = j.spec
         if spec.family not in problems:
@@ -806,11 +813,13 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
         ident = scenario.task_ident()
         if ident not in task_keys:
             task_keys[ident] = scenario.reference_key(cache)
+            tasks[ident] = scenario.task
         tkey = task_of[j.key] = task_keys[ident]
+        task_for[j.key] = tasks[ident]
         if tkey in cache.table:
             t_ref[tkey] = cache.table[tkey]
         elif tkey not in ref_jobs:
-            ref_jobs[tkey] = {"spec": dataclasses.asdict(spec), "tkey": tkey, "fam": fam}
+            ref_jobs[tkey] = {"spec": dataclasses.asdict(spec), "tkey": tkey, "fam": fam, "task": tasks[ident]}
     try:
         if ref_jobs:
             bar = tqdm(
@@ -831,6 +840,7 @@ def _sweep(pool, log, jobs, todo, keys, out, video_root, progress) -> list[dict]
                 "key": j.key,
                 "controller_identity": resolve_controller(j.spec.controller).identity(),
                 "t_ref": t_ref.get(task_of.get(j.key)),
+                "task": task_for.get(j.key),
                 "video_root": str(video_root or out),
             }
             for j in todo

@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 from nomj.config import stamped_dir  # noqa: F401 (the commands take it from here)
+from nomj.fields import ranged
 
 #: the controllers a --controller flag takes
 CONTROLLER_HELP = (
@@ -21,40 +22,23 @@ CONTROLLER_HELP = (
 
 
 def int_in(lo: int, hi: int | None = None):
-    """An argparse type: an integer in [lo, hi] (argparse names the flag; exit 2)."""
-
-    def parse(text: str) -> int:
-        try:
-            v = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-        if v < lo or (hi is not None and v > hi):
-            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi if hi is not None else 'inf'}], got {v}")
-        return v
-
-    return parse
+    """An argparse type: an integer in [lo, hi] (:func:`nomj.fields.ranged`; argparse names the flag; exit 2)."""
+    return ranged("", lo, hi, integer=True)
 
 
 def float_in(lo: float, hi: float):
-    def parse(text: str) -> float:
-        try:
-            v = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not (lo <= v <= hi):  # NaN fails too
-            raise argparse.ArgumentTypeError(f"must lie in [{lo}, {hi}], got {text}")
-        return v
-
-    return parse
+    """An argparse type: a finite number in [lo, hi] (:func:`nomj.fields.ranged`)."""
+    return ranged("", lo, hi, integer=False)
 
 
 def spec_range(field: str):
     """An argparse type for a flag that sets the :class:`~nomj.eval.episode.spec.EpisodeSpec` field
-    ``field``: its bounds are the spec's (``EpisodeSpec.RANGES``), an integer or a number as they are."""
+    ``field``: its declared range (``EpisodeSpec.RANGES``), checked by the one validator
+    (:func:`nomj.fields.ranged`), an integer or a number as the bounds are."""
     from nomj.eval.episode.spec import EpisodeSpec
 
-    lo, hi = EpisodeSpec.RANGES[field]
-    return int_in(lo, hi) if isinstance(lo, int) and isinstance(hi, int) else float_in(lo, hi)
+    r = EpisodeSpec.RANGES[field]
+    return ranged(field, r[0], r[1], lo_open=getattr(r, "lo_open", False), hi_open=getattr(r, "hi_open", False))
 
 
 def parse_value(text: str):
