@@ -40,7 +40,7 @@ def main(argv=None) -> int:
     if not changes:
         print("every controller's identity is current; nothing to do")
         return 0
-    stamp = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+    stamp = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
     data.setdefault("restamped", []).append({"at": stamp, "why": args.why, "controllers": changes})
     write_json(args.file, data, indent=1)
     for c in changes:
