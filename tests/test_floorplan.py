@@ -108,9 +108,8 @@ def test_success_against_difficulty_is_plotted_with_rank_correlations(tmp_path):
 def test_the_office_planner_trains_on_the_train_split_layouts_in_the_episodes_view():
     """delivery-robot-office-v1 draws only layouts of office-v1's train seeds, its walls those of the
     episode's planning view (grown by the robot's margin), its pedestrians clear of them."""
-    from eval.spec import EpisodeSpec, planning_view, sample_task
-    from eval.suites import SEEDS
-
+    from nomj.eval.board.suites import SEEDS
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view, sample_task
     from nomj.problems.delivery import _pool_layout
 
     planner = make("delivery-robot-office-v1")
@@ -152,8 +151,7 @@ def test_layout_seeds_are_checked():
 def test_the_route_guide_hands_the_planner_subgoals_in_sight_on_the_route():
     """An office episode's replanning controllers plan to a point of a walls-only route that the robot
     sees in a straight line (RouteGuide); T* and open loop keep the true target."""
-    from eval.spec import EpisodeSpec, RouteGuide, guided, planning_view, sample_task
-
+    from nomj.eval.episode.spec import EpisodeSpec, RouteGuide, guided, planning_view, sample_task
     from nomj.problems.paths import segments_hit_boxes
 
     spec = EpisodeSpec(family="delivery-office-v1", seed=4003, video=False)
