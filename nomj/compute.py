@@ -45,6 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
+#: how a controller's compute time relates to simulated time (``EpisodeSpec.compute``): ``free`` the
+#: world waits for it, ``measured`` its wall time, ``modelled`` its calibrated cost (this module)
+COMPUTE_MODES = ("free", "measured", "modelled")
+
 #: the work units nomj's parts count (module docstring)
 WORK_KINDS = (
     "nlp_solves",

@@ -173,9 +173,8 @@ class DeliveryEnv(gym.Env):
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         from nomj.eval.episode.limits import cached_time_limit
-        from nomj.eval.episode.runner import make_sensor, pedestrian_motion, planning_view, scenario_of, task_info
-        from nomj.sim.scene import SceneOptions, build_scene
-        from nomj.sim.simulation import EpisodeConfig, Simulation
+        from nomj.eval.episode.runner import build_world, planning_view, scenario_of
+        from nomj.sim.simulation import Simulation
 
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):
             raise ValueError(f"seed: must be an integer >= 0 or None, got {seed!r}")
@@ -191,22 +190,11 @@ class DeliveryEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
-        options_ = SceneOptions(
-            lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0,
-            lidar_range=spec.sensing_radius * self.units.length,
-        )
-        self.scene = build_scene(self.task, self.units, options_)
         self.max_time, self.t_ref = cached_time_limit(spec, self.problem, self.task)
-        config = EpisodeConfig(
-            control_dt=spec.control_dt, max_time=self.max_time, goal_tolerance=spec.goal_tolerance, seed=task_seed
-        )
+        world = build_world(scenario_of(spec), self.max_time, controller_calls=False)
+        self.scene = world.scene
         self.sim = Simulation(
-            self.scene,
-            spec.physics,
-            spec.disturbances,
-            config,
-            make_sensor(spec),
-            pedestrian_motion(self.task, self.units, spec.crowd, task_seed, self.scene.pedestrian_radii),
+            self.scene, spec.physics, spec.disturbances, world.config, world.sensor, world.pedestrian_motion
         )
         self.v_cmd = 0.0
         self.slots = np.zeros((self.max_bumps, 3))
@@ -215,7 +203,7 @@ class DeliveryEnv(gym.Env):
         self._done = False
         info = self._info()
         # the agent's own copy: the env scores from its task and the simulation, never from what it handed out
-        info["task_info"] = copy.deepcopy(task_info(spec, self.task, self.units, self.max_time))
+        info["task_info"] = copy.deepcopy(world.task_info)
         return self._observe(), info
 
     def _observe(self):

@@ -267,6 +267,54 @@ def run(
     return run_scenario(scenario_of(spec), out_root, progress, planners, write, t_ref)
 
 
+@dataclasses.dataclass
+class World:
+    """What a scenario's episode runs in, assembled once (:func:`build_world`) for the episode
+    runner and the Gymnasium env alike: the MuJoCo scene, the step loop's config, the sensor, the
+    pedestrians' motion and the :class:`~nomj.api.TaskInfo` a controller is told."""
+
+    scene: object
+    config: object
+    sensor: object
+    pedestrian_motion: object
+    task_info: object
+
+
+def build_world(sc: Scenario, max_time: float, controller_calls: bool = True) -> World:
+    """The :class:`World` of a resolved scenario under the time limit ``max_time`` (s).
+    ``controller_calls``: the config carries the spec's compute mode and call limit (nomj's driver
+    calls a controller); the Gymnasium env, whose agent is called by its own loop, leaves them."""
+    from nomj.sim.scene import SceneOptions, build_scene
+    from nomj.sim.simulation import EpisodeConfig
+    from nomj.units import DEFAULT_UNITS
+
+    spec, task, units = sc.spec, sc.task, DEFAULT_UNITS
+    options = SceneOptions(
+        lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0, lidar_range=spec.sensing_radius * units.length
+    )
+    scene = build_scene(task, units, options)
+    calls = (
+        {
+            "compute": spec.compute,
+            "compute_scale": spec.compute_scale,
+            "compute_model": compute_model(spec, sc.controller),
+            "call_limit": spec.call_limit,
+        }
+        if controller_calls
+        else {}
+    )
+    config = EpisodeConfig(
+        control_dt=spec.control_dt, max_time=max_time, goal_tolerance=spec.goal_tolerance, seed=spec.seed, **calls
+    )
+    return World(
+        scene,
+        config,
+        make_sensor(spec),
+        pedestrian_motion(task, units, spec.crowd, spec.seed, scene.pedestrian_radii),
+        task_info(spec, task, units, max_time),
+    )
+
+
 def run_scenario(
     sc: Scenario,
     out_root="runs",
@@ -279,8 +327,6 @@ def run_scenario(
     from nomj.problems import make
     from nomj.sim.driver import run_episode
     from nomj.sim.runfolder import write_metrics, write_records
-    from nomj.sim.scene import SceneOptions, build_scene
-    from nomj.sim.simulation import EpisodeConfig
     from nomj.units import DEFAULT_UNITS
 
     spec = sc.spec
@@ -291,31 +337,18 @@ def run_scenario(
         )
     problem, task = sc.problem, sc.task
     units = DEFAULT_UNITS
-    options = SceneOptions(
-        lidar_rays=spec.lidar_rays if spec.sensing == "lidar" else 0, lidar_range=spec.sensing_radius * units.length
-    )
-    scene = build_scene(task, units, options)
     controller = make_controller(spec, units, planners)
     max_time, t_ref = time_limit(spec, problem, task, t_ref)
-    config = EpisodeConfig(
-        control_dt=spec.control_dt,
-        max_time=max_time,
-        goal_tolerance=spec.goal_tolerance,
-        seed=spec.seed,
-        compute=spec.compute,
-        compute_scale=spec.compute_scale,
-        compute_model=compute_model(spec, sc.controller),
-        call_limit=spec.call_limit,
-    )
-    sensor = make_sensor(spec)
+    world = build_world(sc, max_time)
+    scene = world.scene
     result = run_episode(
         scene,
         controller,
         spec.physics,
-        config,
-        sensor=sensor,
-        task_info=task_info(spec, task, units, max_time),
-        pedestrian_motion=pedestrian_motion(task, units, spec.crowd, spec.seed, scene.pedestrian_radii),
+        world.config,
+        sensor=world.sensor,
+        task_info=world.task_info,
+        pedestrian_motion=world.pedestrian_motion,
         progress=progress,
         disturbances=spec.disturbances,
         name=spec.controller,
@@ -348,7 +381,7 @@ def run_scenario(
                 # -1 resolved: the controller's memory, "inf" for ever (JSON has no infinity)
                 "pedestrian_memory_s": _json_seconds(getattr(controller, "memory_s", 0.0) if own else 0.0),
             },
-            "episode_config": dataclasses.asdict(config),
+            "episode_config": dataclasses.asdict(world.config),
             "units": dataclasses.asdict(units),
             "problem_config": dataclasses.asdict(problem.config),
             "planner_family": sc.planner_id,

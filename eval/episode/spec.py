@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nomj.compute import COMPUTE_MODES
 from nomj.config import documented
 from nomj.fields import check_ranges
 from nomj.problems.delivery import SENSING_RADIUS
@@ -230,8 +231,8 @@ class EpisodeSpec:
             raise ValueError(f"checkpoint: no such file {self.checkpoint!r}")
         if self.sensing not in SENSORS:
             raise ValueError(f"sensing: must be one of {', '.join(SENSORS)}, got {self.sensing!r}")
-        if self.compute not in ("free", "measured", "modelled"):
-            raise ValueError(f"compute: must be 'free', 'measured' or 'modelled', got {self.compute!r}")
+        if self.compute not in COMPUTE_MODES:
+            raise ValueError(f"compute: must be one of {', '.join(COMPUTE_MODES)}, got {self.compute!r}")
         if self.compute_calibration and not Path(self.compute_calibration).is_file():
             raise ValueError(f"compute_calibration: no such file {self.compute_calibration!r}")
         scenario = self._resolve()

@@ -17,6 +17,7 @@ from nomj.cli.common import (
     sweep_options,
     verdict,
 )
+from nomj.compute import COMPUTE_MODES
 
 
 def board_args(p) -> None:
@@ -40,7 +41,7 @@ def board_args(p) -> None:
     )
     p.add_argument(
         "--compute",
-        choices=("free", "measured", "modelled"),
+        choices=COMPUTE_MODES,
         default="free",
         help="what thinking costs the robot (default free: the world waits; modelled: the calibrated, "
         "deterministic cost of each call; measured: its wall time)",

@@ -32,6 +32,7 @@ import mujoco
 import numpy as np
 
 from nomj.api.types import Observation
+from nomj.compute import COMPUTE_MODES
 from nomj.problems.tasks import Bump
 
 from .crowd import wall_overlaps
@@ -54,8 +55,6 @@ _BAD_STATE = (
     ("mjWARN_BADQVEL", _BADQVEL, "velocity"),
     ("mjWARN_BADQACC", _BADQACC, "acceleration"),
 )
-#: how a controller's compute time relates to simulated time (:class:`EpisodeConfig` ``compute``)
-COMPUTE_MODES = ("free", "measured", "modelled")
 #: MuJoCo's own warning texts (its default handler prints them and appends them to MUJOCO_LOG.TXT in
 #: the working directory): kept here, logged, and quoted in the fault they cause
 _MUJOCO_WARNINGS: list[str] = []
