@@ -25,7 +25,8 @@ def test_readme_is_short_starts_with_the_two_commands_and_its_links_resolve():
 
 def test_the_episode_families_table_is_the_registry():
     from nomj.controllers.registry import BUILTINS
-    from nomj.eval.episode.spec import PLANNER_FAMILY, EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.problems.registry import FAMILIES, episode_families
 
     text = (DOCS / "families.md").read_text()
     table = text.split("<!-- episode-families: begin -->")[1].split("<!-- episode-families: end -->")[0]
@@ -33,9 +34,9 @@ def test_the_episode_families_table_is_the_registry():
     for line in table.strip().splitlines()[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
         rows[cells[0].strip("`")] = (cells[2].strip("`"), cells[3])
-    assert set(rows) == set(PLANNER_FAMILY)
+    assert set(rows) == set(episode_families())
     for family, (planner, controllers) in rows.items():
-        assert planner == PLANNER_FAMILY[family]
+        assert planner == FAMILIES[family].planner
         admitted = []
         for c in BUILTINS:
             try:
@@ -52,18 +53,17 @@ def test_every_metric_of_the_tables_and_rows_is_defined():
 
     metrics = (DOCS / "metrics.md").read_text()
     summary = dict.fromkeys(
-        ("success_rate", "collision_rate", "interaction_rate", "success_rate_interaction", "median_min_clearance_m"),
-        0.5,
+        ("success", "collision", "interaction", "success_with_interaction", "median_min_clearance_m"), 0.5
     )
     summary.update(interactions=1, left_arena=0, collisions_wall=0, collisions_pedestrian=0, timeouts=0, faults=0)
-    for k in ("mean_time_to_goal_s", "mean_path_length_m", "mean_executed_cost", "mean_score", "median_gap_max_m"):
+    for k in ("time_to_goal_s", "path_length_m", "executed_cost", "score", "median_gap_max_m"):
         summary[k] = 1.0
     summary.update(replan_ms_p50=1.0, replan_ms_p99=2.0, median_real_time_factor=100.0)
     report = {"summary": {"x": summary}, "episodes": 1, "seed": 0, "spec": {"family": "f", "sensing": "radius"}}
     report["spec"]["sensing_radius"] = 0.15
-    maze = {"family": "maze5-v3", "episodes": 1, "seed": 0, "summary": {"x": {"success_rate": 1.0}}}
-    maze["summary"]["x"].update(success_ci=(0.5, 1.0), wall_collisions=0, timeouts=0, faults=0)
-    maze["summary"]["x"].update(episodes_with_crossing_plans=0, mean_time_to_goal_s=1, median_gap_max_m=1)
+    maze = {"family": "maze5-v3", "episodes": 1, "seed": 0, "summary": {"x": {"success": 1.0}}}
+    maze["summary"]["x"].update(success_ci=(0.5, 1.0), collisions_wall=0, timeouts=0, faults=0)
+    maze["summary"]["x"].update(episodes_with_crossing_plans=0, time_to_goal_s=1, median_gap_max_m=1)
     maze["summary"]["x"]["median_real_time_factor"] = 1
     for md in (delivery_md(report), maze_md(maze)):
         header = next(line for line in md.splitlines() if line.startswith("| controller"))

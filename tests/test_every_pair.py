@@ -18,10 +18,11 @@ import pytest
 
 from nomj.cli import main as cli_main
 from nomj.controllers.registry import names
-from nomj.eval.episode.runner import PLANNER_FAMILY, EpisodeSpec, run
+from nomj.eval.episode.runner import EpisodeSpec, run
+from nomj.problems.registry import episode_families
 
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"
-FAMILIES = sorted(PLANNER_FAMILY)
+FAMILIES = sorted(episode_families())
 CONTROLLERS = [*names(), EXAMPLE]
 #: simulated seconds per episode: long enough for a plan, a few replans and a detection or two
 SECONDS = 2.0

@@ -40,12 +40,6 @@ from nomj.eval.episode.spec import (  # noqa: F401
 )
 
 
-def __getattr__(name: str):  # the registry's views (PLANNER_FAMILY, ...), derived when read
-    from nomj.eval.episode import spec
-
-    return getattr(spec, name)
-
-
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.planners import NLPPlanner, OperatorPlanner

@@ -24,23 +24,6 @@ from nomj.sim.physics import Disturbances, PhysicsParams
 
 #: harness self-tests (``EpisodeSpec.fault_injection``): what goes wrong on purpose
 FAULTS = ("", "nan-plan", "solver-failure", "kill-worker")
-#: the facts of a family (its planner family, companions, task kinds, sensing) are fields of its
-#: registry entry (:class:`nomj.problems.registry.FamilySpec`); ``PLANNER_FAMILY``, ``MAZE_FAMILIES``
-#: and ``PLANNER_COMPANIONS`` are views of the registry, derived when read (:func:`__getattr__`)
-
-
-def __getattr__(name: str):
-    from nomj.problems.registry import FAMILIES
-
-    if name == "PLANNER_FAMILY":  # episode family -> the family whose operator/NLP plans for the robot
-        return {fid: f.planner for fid, f in FAMILIES.items() if f.planner}
-    if name == "MAZE_FAMILIES":
-        return tuple(fid for fid, f in FAMILIES.items() if f.planner and f.maze)
-    if name == "PLANNER_COMPANIONS":  # planner family -> its companion operators' families
-        return {fid: f.companions for fid, f in FAMILIES.items() if f.companions}
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 #: The task family of ``nomj episode`` and ``nomj eval delivery`` when none is given.
 DEFAULT_FAMILY = "delivery-onpath-v2"
 #: The seed of ``nomj episode`` with no arguments: chosen (on the shipped operator) as a seed in
@@ -102,7 +85,7 @@ class EpisodeSpec:
     companions: bool = documented(
         True,
         "NO-MPC with side candidates: also take the candidates of the planner family's companion "
-        "operators (PLANNER_COMPANIONS; delivery-robot-v4: delivery-robot-v3's, trained at w3 = 200), "
+        "operators (its entry's ``companions``; delivery-robot-v4: delivery-robot-v3's, trained at w3 = 200), "
         "scored by the same J; --no-companions = the planner family's operator alone",
     )
     pedestrian_memory: float = documented(
