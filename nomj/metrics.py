@@ -188,3 +188,68 @@ def markdown_table() -> str:
             how += " over successes"
         lines.append(f"| `{f.name}` | {f.unit or '-'} | {how} | {f.doc} |")
     return "\n".join(lines)
+
+
+# ---- the summaries' vocabulary ------------------------------------------------------------------
+#: the endings that are faults of the controller or the harness, not outcomes of the task
+FAULT_ENDINGS = ("fault", "nan")
+#: how many of a summary's episodes ended each way: the one name of each count in every summary
+#: (``nomj eval delivery``'s and ``nomj eval maze``'s summaries, the board's ``results.json``, the report)
+ENDING_COUNTS = ("collisions_wall", "collisions_pedestrian", "left_arena", "timeouts", "faults")
+#: the share of a summary's episodes that ended in a collision (a rate, named as the rate fields are)
+COLLISION = "collision"
+
+
+def summary_name(name: str, statistic: str | None = None) -> str:
+    """The summary key of row field ``name`` taken by ``statistic`` over episodes (default: its
+    declared aggregate), one rule for every summary: a rate, a sum or a mean keeps the field's name
+    (``success``, ``fallbacks``, ``score``, ``time_to_goal_s``), as does a field whose name says its
+    percentile (``replan_ms_p50``, ``step_ms_p99``); any other statistic is its prefix
+    (``median_gap_max_m``, ``median_real_time_factor``)."""
+    f = FIELDS[name]
+    statistic = statistic or f.aggregate
+    if statistic is None:
+        raise ValueError(f"{name}: a field without an aggregate")
+    if statistic not in AGGREGATES:
+        raise ValueError(f"{name}: statistic must be one of {AGGREGATES}, got {statistic!r}")
+    if statistic in ("rate", "sum", "mean") or name.endswith(("_p50", "_p99")):
+        return name
+    return f"{statistic}_{name}"
+
+
+def ci_name(key: str) -> str:
+    """The key of the 95 % interval of summary key ``key``: ``success_ci``, ``score_ci``."""
+    return f"{key}_ci"
+
+
+def summary(rows, names) -> dict:
+    """Row fields ``names`` over ``rows``, each by its declared aggregate (:func:`aggregate`)
+    under its summary key (:func:`summary_name`)."""
+    return {summary_name(n): aggregate(n, rows) for n in names}
+
+
+def ending_counts(rows) -> dict:
+    """:data:`ENDING_COUNTS` of ``rows``: collisions by what they hit (``collision_with``), the
+    episodes that left the arena, timed out, or ended as faults (:data:`FAULT_ENDINGS`)."""
+    col = [r for r in rows if r["termination"] == "collision"]
+    return {
+        "collisions_wall": sum(str(r.get("collision_with") or "").startswith("wall") for r in col),
+        "collisions_pedestrian": sum(str(r.get("collision_with") or "").startswith("ped") for r in col),
+        "left_arena": sum(r["termination"] == "left_arena" for r in rows),
+        "timeouts": sum(r["termination"] == "timeout" for r in rows),
+        "faults": sum(r["termination"] in FAULT_ENDINGS for r in rows),
+    }
+
+
+def vocabulary() -> dict:
+    """Every summary key of the vocabulary -> what it is: ``episodes``, the ending counts, the
+    collision rate, each aggregated field's key (:func:`summary_name`) and the intervals of the
+    rates and the score (:func:`ci_name`). A summary shows a selection of these under these names."""
+    out = {"episodes": "episodes summarized", COLLISION: "share of episodes ending in a collision"}
+    out.update({k: "episodes that ended so" for k in ENDING_COUNTS})
+    for f in ROW_FIELDS:
+        if f.aggregate is not None:
+            out[summary_name(f.name)] = f"{f.name}: {_AGGREGATE_TEXT[f.aggregate]}"
+    for k in ("success", COLLISION, "score"):
+        out[ci_name(k)] = f"95 % interval of {k}"
+    return out

@@ -20,7 +20,6 @@ import numpy as np
 
 from nomj.eval.board.suites import SUITES
 from nomj.eval.board.suites import get as get_suite
-from nomj.metrics import aggregate
 
 #: the board's version: v1 ran six ad-hoc scenarios from seed 6000; v2 runs the frozen suites
 SUITE_VERSION = "v2"
@@ -92,9 +91,11 @@ BOARD_FIELDS = (
 
 
 def summarize(rows) -> dict:
-    """A controller's rows on the board. The score's mean is over the rows that have one (a row
+    """A controller's rows on the board, in the summaries' one vocabulary (:mod:`nomj.metrics`:
+    :func:`~nomj.metrics.summary_name`). The score's mean is over the rows that have one (a row
     with ``score: null`` has no route to score against), as the report takes it; None without any."""
-    from nomj.eval.board.report import FAULT_ENDINGS, bootstrap_mean, wilson
+    from nomj.eval.board.report import bootstrap_mean, wilson
+    from nomj.metrics import ci_name, ending_counts, summary
 
     n = len(rows)
     k = sum(r["success"] for r in rows)
@@ -102,22 +103,16 @@ def summarize(rows) -> dict:
     score, s_lo, s_hi = bootstrap_mean([r.get("score") for r in rows])
     if np.isnan(score):
         score = s_lo = s_hi = None
+    ends = ending_counts(rows)
     return {
         "episodes": n,
         "score": score,
-        "score_ci": (s_lo, s_hi),
+        ci_name("score"): (s_lo, s_hi),
         "success": k / n if n else 0.0,
-        "success_ci": (lo, hi),
-        "collisions_wall": sum(
-            r["termination"] == "collision" and r["collision_with"].startswith("wall") for r in rows
-        ),
-        "collisions_pedestrian": sum(
-            r["termination"] == "collision" and r["collision_with"].startswith("ped") for r in rows
-        ),
-        "timeouts": sum(r["termination"] == "timeout" for r in rows),
-        "faults": sum(r["termination"] in FAULT_ENDINGS for r in rows),
+        ci_name("success"): (lo, hi),
+        **{e: ends[e] for e in ("collisions_wall", "collisions_pedestrian", "timeouts", "faults")},
         # by each field's declared aggregate (nomj.metrics)
-        **{f: aggregate(f, rows) for f in BOARD_FIELDS},
+        **summary(rows, BOARD_FIELDS),
     }
 
 
@@ -159,8 +154,9 @@ def tables(result: dict, scenarios) -> list[tuple]:
                 f"{100 * m['success']:.0f} % [{100 * m['success_ci'][0]:.0f}, {100 * m['success_ci'][1]:.0f}]",
                 f"{m['collisions_wall']} / {m['collisions_pedestrian']}", str(m["timeouts"]), str(m["faults"]),
                 _fmt(m["time_to_goal_s"], ".1f"), _fmt(m["path_length_m"], ".2f"),
-                _fmt(m["closest_pedestrian_m"], ".3f"), _fmt(m["personal_space_s"], ".1f"), _fmt(m["min_ttc_s"], ".2f"),
-                _fmt(m["jerk_rms_mps3"], ".2f"), _fmt(m["step_ms_p50"], ".3f"), _fmt(m["step_ms_p99"], ".2f"),
+                _fmt(m["median_closest_pedestrian_m"], ".3f"), _fmt(m["median_personal_space_s"], ".1f"),
+                _fmt(m["median_min_ttc_s"], ".2f"),
+                _fmt(m["median_jerk_rms_mps3"], ".2f"), _fmt(m["step_ms_p50"], ".3f"), _fmt(m["step_ms_p99"], ".2f"),
                 str(m["episodes"]),
             ]
         )  # fmt: skip
@@ -182,7 +178,7 @@ def pareto_figure(result: dict, out: Path) -> Path:
     for c in result["ranking"]:
         m = result["controllers"][c]["all"]
         lo, hi = m["success_ci"]
-        for ax, x in zip(axes, (m["time_to_goal_s"], m["closest_pedestrian_m"])):
+        for ax, x in zip(axes, (m["time_to_goal_s"], m["median_closest_pedestrian_m"])):
             if x is None:
                 continue
             ax.errorbar(

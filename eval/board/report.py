@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from nomj.metrics import aggregate
+from nomj.metrics import COLLISION, FAULT_ENDINGS, aggregate, ci_name, ending_counts, summary_name
 
 Z95 = 1.959963984540054
 
@@ -50,9 +50,7 @@ def bootstrap_mean(values, n_boot: int = 1000, seed: int = 0) -> tuple[float, fl
     return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-#: the endings that are faults of the controller or the harness, not outcomes of the task: the
-#: faults columns of the report and the board, and :func:`all_faults`
-FAULT_ENDINGS = ("fault", "nan")
+# FAULT_ENDINGS (nomj.metrics): the faults columns of the report and the board, and all_faults
 #: the numbers of a row that the report and the board average, compare or take medians of
 NUMBER_FIELDS = (
     "gap_max_m",
@@ -204,23 +202,27 @@ def _alone(rows, name, value):
 
 
 def level_stats(rs) -> dict:
+    """The report's summary of rows ``rs`` in the summaries' one vocabulary (:mod:`nomj.metrics`):
+    the rates with Wilson intervals, the score's and the gap's means with bootstrap intervals (the
+    gap's mean: ``gap_max_m``; the other summaries' median is ``median_gap_max_m``)."""
     n = len(rs)
     k = sum(bool(r["success"]) for r in rs)
     c = sum(r["termination"] == "collision" for r in rs)
     score = bootstrap_mean([r.get("score") for r in rs])
     gap = bootstrap_mean([r.get("gap_max_m") for r in rs])
+    ends = ending_counts(rs)
     return {
-        "n": n,
+        "episodes": n,
         "success": k / n if n else float("nan"),
-        "success_ci": wilson(k, n),
-        "collision": c / n if n else float("nan"),
-        "collision_ci": wilson(c, n),
+        ci_name("success"): wilson(k, n),
+        COLLISION: c / n if n else float("nan"),
+        ci_name(COLLISION): wilson(c, n),
         "score": score[0],
-        "score_ci": score[1:],
-        "gap": gap[0],
-        "gap_ci": gap[1:],
-        "timeouts": sum(r["termination"] == "timeout" for r in rs),
-        "faults": sum(r["termination"] in FAULT_ENDINGS for r in rs),
+        ci_name("score"): score[1:],
+        GAP: gap[0],
+        ci_name(GAP): gap[1:],
+        "timeouts": ends["timeouts"],
+        "faults": ends["faults"],
     }
 
 
@@ -247,17 +249,22 @@ def _plt():
     return plt
 
 
+#: the mean of the rows' gap_max_m (a statistic other than its declared median)
+GAP = summary_name("gap_max_m", "mean")
+#: the robustness figures: the figure's name (``robustness_<name>.png``), its label, and the
+#: :func:`level_stats` keys of the value and its interval
 METRICS = (
-    ("success", "success rate", "success_ci"),
-    ("collision", "collision rate", "collision_ci"),
-    ("score", "score (bounded, 0 on failure)", "score_ci"),
-    ("gap", "plan-vs-physics gap, max (m)", "gap_ci"),
+    ("success", "success rate", "success"),
+    ("collision", "collision rate", COLLISION),
+    ("score", "score (bounded, 0 on failure)", "score"),
+    ("gap", "plan-vs-physics gap, max (m)", GAP),
 )
 
 
 def figure_curves(rows, controllers, levels, metric, out: Path) -> Path:
     plt = _plt()
-    key, label, ci = next(m for m in METRICS if m[0] == metric)
+    _, label, key = next(m for m in METRICS if m[0] == metric)
+    ci = ci_name(key)
     names = list(levels)
     ncol = min(5, len(names))
     nrow = math.ceil(len(names) / ncol)
@@ -297,7 +304,7 @@ def figure_presets(rows, controllers, presets, out: Path) -> Path:
     w = 0.8 / max(len(controllers), 1)
     for k, c in enumerate(controllers):
         st = [level_stats([r for r in rows if r["controller"] == c and r.get("setting") == s]) for s in settings]
-        for ax, key, ci in ((axs[0], "success", "success_ci"), (axs[1], "collision", "collision_ci")):
+        for ax, key, ci in ((axs[0], "success", ci_name("success")), (axs[1], COLLISION, ci_name(COLLISION))):
             y = np.array([s[key] for s in st])
             err = np.clip(
                 np.nan_to_num(np.array([[y[i] - s[ci][0], s[ci][1] - y[i]] for i, s in enumerate(st)]).T), 0.0, None
@@ -600,9 +607,9 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
                 [
                     s,
                     c,
-                    str(st["n"]),
+                    str(st["episodes"]),
                     f"{100 * st['success']:.0f} % [{100 * st['success_ci'][0]:.0f}, {100 * st['success_ci'][1]:.0f}]",
-                    f"{100 * st['collision']:.0f} %",
+                    f"{100 * st[COLLISION]:.0f} %",
                     str(st["timeouts"]),
                     str(st["faults"]),
                     _shown(st["score"], ".3f"),

@@ -54,37 +54,26 @@ def evaluate(
 
 
 def summarize(rows) -> dict:
-    """Rates and means of a controller's rows (fault rows count as failures), each row field by its
-    declared aggregate (:mod:`nomj.metrics`): replan latency is the median of the episodes' medians
-    and the 99th percentile of their 99th percentiles."""
-    from nomj.metrics import aggregate
+    """Rates and means of a controller's rows (fault rows count as failures) in the summaries' one
+    vocabulary (:mod:`nomj.metrics`: :func:`~nomj.metrics.summary_name`), each row field by its
+    declared aggregate: replan latency is the median of the episodes' medians and the 99th
+    percentile of their 99th percentiles."""
+    from nomj.metrics import COLLISION, aggregate, ending_counts, summary
 
     n = len(rows)
-    col = [r for r in rows if r["termination"] == "collision"]
     met = [r for r in rows if r.get("interaction")]
     return {
         "episodes": n,
-        "success_rate": aggregate("success", rows) if n else 0.0,
-        "collision_rate": len(col) / n if n else 0.0,
+        "success": aggregate("success", rows) if n else 0.0,
+        COLLISION: sum(r["termination"] == "collision" for r in rows) / n if n else 0.0,
         # episodes in which a pedestrian became visible (None with full information: nothing is sensed)
-        "interaction_rate": aggregate("interaction", rows),
+        "interaction": aggregate("interaction", rows),
         "interactions": len(met),
-        "success_rate_interaction": aggregate("success", met),
-        "left_arena": sum(r["termination"] == "left_arena" for r in rows),
-        "collisions_wall": sum(r["collision_with"].startswith("wall") for r in col),
-        "collisions_pedestrian": sum(r["collision_with"].startswith("ped") for r in col),
-        "timeouts": sum(r["termination"] == "timeout" for r in rows),
-        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
-        **{f"mean_{k}": aggregate(k, rows) for k in ("time_to_goal_s", "path_length_m")},
-        "median_min_clearance_m": aggregate("min_clearance_m", rows),
-        "mean_executed_cost": aggregate("executed_cost", rows),
-        "mean_score": aggregate("score", rows),
-        "median_gap_max_m": aggregate("gap_max_m", rows),
-        # the summary's own names (report.json, tests/test_docs.py) for the rows' replan_ms_p50/p99
-        "replan_ms_p50": aggregate("replan_ms_p50", rows),
-        "replan_ms_p99": aggregate("replan_ms_p99", rows),
-        "median_real_time_factor": aggregate("real_time_factor", rows),
-        **{k: aggregate(k, rows) for k in ("fallbacks", "safety_calls", "kept_previous", "cold_restarts")},
+        "success_with_interaction": aggregate("success", met),
+        **ending_counts(rows),
+        **summary(rows, ("time_to_goal_s", "path_length_m", "min_clearance_m", "executed_cost", "score")),
+        **summary(rows, ("gap_max_m", "replan_ms_p50", "replan_ms_p99", "real_time_factor")),
+        **summary(rows, ("fallbacks", "safety_calls", "kept_previous", "cold_restarts")),
     }
 
 
@@ -108,19 +97,19 @@ def markdown(report: dict) -> str:
         return "-" if v is None else format(v, fmt)
 
     for name, m in s.items():
-        inter = "-" if m["interaction_rate"] is None else f"{100 * m['interaction_rate']:.0f} %"
+        inter = "-" if m["interaction"] is None else f"{100 * m['interaction']:.0f} %"
         inter_s = (
             "-"
-            if m["success_rate_interaction"] is None
-            else f"{100 * m['success_rate_interaction']:.0f} % of {m['interactions']}"
+            if m["success_with_interaction"] is None
+            else f"{100 * m['success_with_interaction']:.0f} % of {m['interactions']}"
         )
         lines.append(
-            f"| {name} | {100 * m['success_rate']:.0f} % | {inter} | {inter_s} | "
-            f"{100 * m['collision_rate']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
+            f"| {name} | {100 * m['success']:.0f} % | {inter} | {inter_s} | "
+            f"{100 * m['collision']:.0f} % ({m['collisions_wall']} / {m['collisions_pedestrian']}) | "
             f"{m['left_arena']} | {m['timeouts']} | {m['faults']} | "
-            f"{f(m['mean_time_to_goal_s'], '.1f')} | {f(m['mean_path_length_m'], '.2f')} | "
-            f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['mean_executed_cost'], '.4g')} | "
-            f"{f(m['mean_score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
+            f"{f(m['time_to_goal_s'], '.1f')} | {f(m['path_length_m'], '.2f')} | "
+            f"{f(m['median_min_clearance_m'], '.3f')} | {f(m['executed_cost'], '.4g')} | "
+            f"{f(m['score'], '.3f')} | {f(m['median_gap_max_m'], '.2f')} | "
             f"{f(m['replan_ms_p50'], '.3f')} | "
             f"{f(m['replan_ms_p99'], '.3f')} | {f(m['median_real_time_factor'], '.0f')} |"
         )

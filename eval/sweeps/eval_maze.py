@@ -41,25 +41,26 @@ def evaluate(controllers, episodes: int, seed: int, base, out_dir, progress: boo
 
 
 def summarize(rows) -> dict:
-    """A controller's maze rows; the row fields by their declared aggregates (:mod:`nomj.metrics`)."""
+    """A controller's maze rows in the summaries' one vocabulary (:mod:`nomj.metrics`:
+    :func:`~nomj.metrics.summary_name`), the row fields by their declared aggregates."""
     from nomj.eval.board.report import wilson
-    from nomj.metrics import aggregate
+    from nomj.metrics import ci_name, ending_counts, summary
 
     n = len(rows)
     k = sum(bool(r["success"]) for r in rows)
     crossing = [r for r in rows if (r.get("plan_wall_crossings") or 0) > 0]
+    ends = ending_counts(rows)
     return {
         "episodes": n,
-        "success_rate": k / n if n else 0.0,
-        "success_ci": wilson(k, n),
-        "wall_collisions": sum(r["termination"] == "collision" for r in rows),
-        "timeouts": sum(r["termination"] == "timeout" for r in rows),
-        "faults": sum(r["termination"] in ("fault", "nan") for r in rows),
+        "success": k / n if n else 0.0,
+        ci_name("success"): wilson(k, n),
+        # a maze has walls alone: its collisions are collisions_wall
+        **{e: ends[e] for e in ("collisions_wall", "collisions_pedestrian", "timeouts", "faults")},
         "episodes_with_crossing_plans": len(crossing),
-        "mean_time_to_goal_s": aggregate("time_to_goal_s", rows),
+        **summary(rows, ("time_to_goal_s",)),
         # rows with a real-time factor of 0 (an episode that ended at its start) are left out
-        "median_real_time_factor": aggregate("real_time_factor", [r for r in rows if r.get("real_time_factor")]),
-        "median_gap_max_m": aggregate("gap_max_m", rows),
+        **summary([r for r in rows if r.get("real_time_factor")], ("real_time_factor",)),
+        **summary(rows, ("gap_max_m",)),
     }
 
 
@@ -75,11 +76,11 @@ def markdown(report: dict) -> str:
     ]
     for c, m in report["summary"].items():
         lo, hi = m["success_ci"]
-        t = "-" if m["mean_time_to_goal_s"] is None else f"{m['mean_time_to_goal_s']:.1f}"
+        t = "-" if m["time_to_goal_s"] is None else f"{m['time_to_goal_s']:.1f}"
         g = "-" if m["median_gap_max_m"] is None else f"{m['median_gap_max_m']:.3f}"
         r = "-" if m["median_real_time_factor"] is None else f"{m['median_real_time_factor']:.0f}"
         lines.append(
-            f"| {c} | {100 * m['success_rate']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {m['wall_collisions']} | "
+            f"| {c} | {100 * m['success']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {m['collisions_wall']} | "
             f"{m['timeouts']} | {m['faults']} | {m['episodes_with_crossing_plans']} | {t} | {g} | {r} |"
         )
     return "\n".join(lines)
