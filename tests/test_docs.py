@@ -25,7 +25,8 @@ def test_readme_is_short_starts_with_the_two_commands_and_its_links_resolve():
 
 def test_the_episode_families_table_is_the_registry():
     from nomj.controllers.registry import BUILTINS
-    from nomj.eval.episode.spec import PLANNER_FAMILY, EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.problems.registry import FAMILIES, episode_families
 
     text = (DOCS / "families.md").read_text()
     table = text.split("<!-- episode-families: begin -->")[1].split("<!-- episode-families: end -->")[0]
@@ -33,9 +34,9 @@ def test_the_episode_families_table_is_the_registry():
     for line in table.strip().splitlines()[2:]:
         cells = [c.strip() for c in line.strip("|").split("|")]
         rows[cells[0].strip("`")] = (cells[2].strip("`"), cells[3])
-    assert set(rows) == set(PLANNER_FAMILY)
+    assert set(rows) == set(episode_families())
     for family, (planner, controllers) in rows.items():
-        assert planner == PLANNER_FAMILY[family]
+        assert planner == FAMILIES[family].planner
         admitted = []
         for c in BUILTINS:
             try:
