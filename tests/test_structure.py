@@ -144,9 +144,11 @@ def test_dependencies_point_one_way():
 def test_the_api_types_sit_below_the_controllers():
     """One door: nomj's controllers and the step loop take their types from nomj.api.types, which
     imports no controller, sim loop or evaluation code (nomj.api itself, the door, builds controllers)."""
-    g = graph()
-    for name in [n for n in g if n.startswith("nomj.controllers.") and n != "nomj.controllers.registry"]:
-        assert "nomj.sim.interface" not in g[name] and not any(d.startswith("nomj.sim.simulation") for d in g[name])
-    assert "nomj.api.types" in g["nomj.controllers.mpc"] and "nomj.api.types" in g["nomj.controllers.baselines"]
+    g, mods = graph(), modules()
+    loop = {"nomj.sim.simulation", "nomj.sim.driver", "nomj.sim.handoff", "nomj.sim.runfolder"}
+    for name in [n for n in g if n.startswith("nomj.controllers.")]:
+        assert not g[name] & loop, f"{name} reaches into the step loop: {sorted(g[name] & loop)}"
+        if "Action(" in mods[name].read_text():  # a controller that answers: its types from the door
+            assert "nomj.api.types" in g[name], name
     bad = [d for d in g["nomj.api.types"] if d.startswith(("nomj.controllers", "nomj.eval", "nomj.api"))]
     assert not bad, bad
