@@ -13,7 +13,8 @@
   from the last plan, cold-started along the route around the walls; inside nomj's MPC and plan
   tracker as NLP-MPC's solver is.
 
-Their parameters are stated in each class with what was measured; nothing was selected on the
+Their parameters are stated in each class with why, the measurements behind them in
+docs/results.md ("Baselines", and "Why the code is the way it is"); nothing was selected on the
 held-out seeds 5000+ of the tables.
 """
 
@@ -141,7 +142,7 @@ class RoutePursuit:
         direction /= max(float(np.hypot(*direction)), 1e-9)
         slow = 1.0
         # the repulsive field: from the sensed pedestrians, and from the walls (else a pedestrian's push
-        # drove the robot into the wall beside it: 10 of 11 failures on selection seeds 4000-4099)
+        # drove the robot into the wall beside it: docs/results.md, Route pursuit's wall repulsion)
         near = [(np.asarray(b.center, dtype=float), b.disc_radius, True) for b in obs.bumps]
         for x0, x1, y0, y1 in self.walls:
             q = np.array([min(max(p[0], x0), x1), min(max(p[1], y0), y1)])
@@ -311,10 +312,9 @@ class MPPIPlanner:
     to the exponentially weighted mean (temperature ``lam`` × the spread of the costs) and the
     best plan seen is returned. ``iterations`` per call (``cold_iterations`` without a warm start).
 
-    Parameters (measured on the walls-only views of selection seeds 4000–4005, 60 cold iterations):
-    noise 2 / 4 / 8 paper units gave plans 2–15x IPOPT's J, with no clear winner; 4 kept. The route
-    guess's corners cost most of its J (a heading jump is a control spike); smoothing the guess's
-    controls made its rollout drift into the walls, and tracking the route in the model did worse.
+    Parameters: ``noise`` 4 (paper units) of the few tried, none clearly better; the route guess's
+    corners cost most of its J (a heading jump is a control spike), and neither smoothing the guess
+    nor tracking the route in the model helped (docs/results.md, MPPI's noise and route guess).
     """
 
     def __init__(
@@ -340,7 +340,7 @@ class MPPIPlanner:
         )
         self.noise, self.log_t_noise, self.smooth, self.lam = noise, log_t_noise, smooth, lam
         #: warm-start each call from the last plan when the caller passes none (the maze replanner):
-        #: a cold start there costs 60 iterations, ~9 s on a 5x5 maze
+        #: a cold start there costs 60 iterations (docs/results.md, MPPI's warm start in the mazes)
         self.remember, self._last = remember, None
         self.rng = np.random.default_rng(seed)
         self.torch = torch
@@ -363,7 +363,7 @@ class MPPIPlanner:
     #: the crash cost (MPPI's usual hard-constraint surrogate): per step of a rollout inside a
     #: pedestrian's disc of the view (grown by the planner's berth) or a grown wall, this much per unit
     #: of penetration. J's own barriers are soft: with them alone, plans passed through pedestrians
-    #: (selection seeds 4000-4029: 23 of 30 episodes ended in a pedestrian collision)
+    #: (docs/results.md, MPPI's crash cost)
     crash_weight = 1e4
 
     def _costs(self, env, U, T, task=None):

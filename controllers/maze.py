@@ -69,7 +69,7 @@ def time_parameterize(
     h = grid[1] - grid[0]
     # heading: the chord over +-look (m), not the local tangent: the first Euler steps of a
     # 500-step single-integrator plan wiggle by millimetres, and a robot that turns to every wiggle
-    # at each replan spins in place (measured: closed loop timed out near the start)
+    # at each replan spins in place (docs/results.md, The maze reference's heading)
     k = max(1, int(round(look / h)))
     ahead, behind = q[np.minimum(np.arange(n) + k, n - 1)], q[np.maximum(np.arange(n) - k, 0)]
     d = ahead - behind
@@ -168,13 +168,13 @@ class MazeReplanner(MazeOpenLoop):
 
     #: within this distance of the target (paper units, 1.2 m), with a straight line of sight that
     #: clears every wall by the robot's radius, drive straight at it instead of replanning: the
-    #: maze operators, trained ~30 min on 2 CPU cores from random starts, dither near the goal
-    #: (their fixed-time plans from 1 m away loop back and forth before arriving)
+    #: maze operators' fixed-time plans from near the goal loop back and forth before arriving
+    #: (docs/results.md, The maze replanner's terminal radius)
     terminal_radius = 0.12
 
     #: keep the remaining route unless the new plan's path is shorter by more than this fraction:
     #: re-planned from each new position, the shipped operator switched between routes and the robot
-    #: dithered (21 of 50 closed-loop episodes timed out; selection seeds 8000-8015)
+    #: dithered (docs/results.md, The maze replanner's route switching)
     switch_margin = 0.05
 
     def __init__(
@@ -228,8 +228,8 @@ class MazeReplanner(MazeOpenLoop):
             if keep:
                 # the route kept is followed on its own timing: re-timed from the measured position
                 # and speed at every replan, its reference restarted beside the robot each 0.8 s, and
-                # a robot facing away from the route never turned onto it (it stood at the start of
-                # 5 of 16 selection mazes, seeds 8000-8015, until the time limit)
+                # a robot facing away from the route never turned onto it (docs/results.md, The maze
+                # replanner's kept route)
                 self.kept += 1
             else:
                 self.crossings += int(wall_crossing(xy, self.task.walls) is not None)

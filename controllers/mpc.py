@@ -62,9 +62,8 @@ def plan_collides(task: DeliveryTask, plan: Plan, pedestrian_radius_factor: floa
 
 
 #: NO-MPC's side candidates (:func:`side_views`): where a ghost pedestrian stands beside a visible one,
-#: across the robot's line of sight, in units of the pedestrian's (grown) σ. Chosen on the selection
-#: seeds 4000-4099 of ``delivery-onpath-v1`` among (±1), (±2), (±1.5), (±1, ±2), (±1, ±2, ±3): 93-96 %
-#: each, against 81 % for the single forward pass; the set of four was kept.
+#: across the robot's line of sight, in units of the pedestrian's (grown) σ; chosen on selection seeds
+#: among a few offset sets (docs/results.md, NO-MPC's side candidates).
 SIDE_OFFSETS = (-2.0, -1.0, 1.0, 2.0)
 #: side views are made for the nearest this many visible pedestrians only (a crowd of 12 would
 #: otherwise ask for 96 views per replan; the room families have at most 2)
@@ -75,13 +74,12 @@ def side_views(view: DeliveryTask, max_bumps: int, offsets=SIDE_OFFSETS) -> list
     """Variants of the planner's view that push a plan to one side of each visible pedestrian.
 
     A single forward pass of the operator chooses one way around a pedestrian that has just
-    appeared ahead, and often no way at all: on ``delivery-onpath-v1`` (seeds 4000-4099) 18 of
-    NO-MPC's 19 failures were pedestrian collisions, the operator's plan at the first replan after
-    the detection passing within 0.01 of the centre (J = 137) where IPOPT went round at J = 31. A
-    pedestrian standing beside the one seen makes the obstacle wider on that side, and the
-    operator answers with the way round the other side — a family of plans at the price of one
-    batched forward pass (:meth:`OperatorPlanner.plan_candidates`), each then scored under the true
-    view; :class:`NOMPC` follows the cheapest that stays clear of the pedestrians (:func:`safest_cheapest`).
+    appeared ahead, and often no way at all: it passes through the pedestrian where IPOPT goes
+    round (docs/results.md, NO-MPC's side candidates). A pedestrian standing beside the one seen
+    makes the obstacle wider on that side, and the operator answers with the way round the other
+    side — a family of plans at the price of one batched forward pass
+    (:meth:`OperatorPlanner.plan_candidates`), each then scored under the true view; :class:`NOMPC`
+    follows the cheapest that stays clear of the pedestrians (:func:`safest_cheapest`).
 
     For visible pedestrian ``j`` at ``c`` (line of sight from the start, unit normal ``n``) and each
     offset ``o``: a ghost at ``c + o·σ·n`` beside it, with as many of the other pedestrians as the
@@ -301,7 +299,7 @@ class MPCController:
     side_candidates = False
     #: with side candidates, the gap (paper units, 0.1 m) a plan's predicted robot disc must keep from
     #: every visible pedestrian's disc to count as clear (the tracking error, the plan-vs-physics gap,
-    #: is ~0.03 m); chosen on seeds 4000-4299 among gaps of 0.002, 0.007 and 0.017 (284, 286, 286 of 300)
+    #: is ~0.03 m); chosen on selection seeds (docs/results.md, NO-MPC's clearance margin)
     clearance_margin = 0.01
 
     def reset(self, info) -> None:
@@ -382,7 +380,7 @@ class MPCController:
     #: first ``stall_window`` (paper time) while the robot is farther than ``recover_distance`` from the
     #: target also triggers :meth:`recover`: under w3 = 1000 warm-started IPOPT kept converging to
     #: plans that reach the target but brake to rest first, and MPC, following only their first
-    #: part, stood at the start (5 of full-information NLP-MPC's 9 timeouts on seeds 5000-5099)
+    #: part, stood at the start (docs/results.md, NLP-MPC's stall check)
     stall_window, stall_distance = 0.1, 0.01
 
     def _short(self, plan: Plan, view: DeliveryTask) -> bool:
@@ -577,11 +575,10 @@ class NOMPC(MPCController):
             predicted robot disc keeps ``clearance_margin`` from every visible pedestrian's disc
             (:func:`pedestrian_gap`; with none clear, the largest gap): J's pedestrian term is a
             soft barrier that the operator's plans accept passing inside, the clearance a
-            constraint. A departure from the paper's single forward pass, measured in README
-            (Delivery families): on held-out seeds 83 → 93 % success, 13 → 0 % collisions. With an
-            :class:`~nomj.planners.OperatorEnsemble` as planner (the default of
-            ``delivery-onpath-v2``: v4's operator with v3's as companion) the candidates are every
-            operator's, chosen by the same rule (77 → 99 %, 23 → 1 % collisions).
+            constraint. A departure from the paper's single forward pass (docs/results.md, NO-MPC's
+            side candidates). With an :class:`~nomj.planners.OperatorEnsemble` as planner (the
+            default of ``delivery-onpath-v2``: v4's operator with v3's as companion) the candidates
+            are every operator's, chosen by the same rule.
     """
 
     name = "no-mpc"

@@ -101,11 +101,9 @@ class Suite:
         return dataclasses.replace(base, **kw)
 
 
-#: the walkers' attention: the probability that one sees the robot and yields to it. Chosen on
-#: selection seeds 4000-4015 of the crowd (8-12 at 1.3 m/s, lidar): route-pursuit / DWA reached
-#: the goal in 10 / 5 of 10 with 1.0 (everyone yields: a reactive controller needs no plan),
-#: 3 / 0 of 12 at 0.5, 7 / 3 of 16 at 0.8, 11 / 4 of 16 at 0.9 (the value kept: 1 walker in 10 does
-#: not look up); with 0 (the robot invisible) route-pursuit reached it in 0 of 10.
+#: the walkers' attention: the probability that one sees the robot and yields to it. 0.9: 1 walker
+#: in 10 does not look up, so a reactive controller still needs a plan (with 1.0 everyone yields;
+#: chosen on selection seeds: docs/results.md, The crowd's attention).
 ATTENTION = 0.9
 
 

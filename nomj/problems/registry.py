@@ -75,14 +75,14 @@ def _delivery(planner: str) -> dict:
 #: Obstacle growth of the robot's planning view, paper units: the robot's footprint radius
 #: (0.18 m) plus three transition widths of the wall sigmoid (3/λ = 0.03, i.e. 0.3 m) in nomj's
 #: 10 m arena. The sigmoid barrier is only 0.5 on a wall's face and ~0.05 a width 1/λ outside,
-#: so plans hug the grown walls and cut their corners; with a margin of the robot radius plus
-#: 5 cm, 53 of 100 MuJoCo NO-MPC episodes ended on a wall. ``nomj.sim.scene.planning_margin``
-#: computes the same number from the robot model (a test keeps the two equal).
+#: so plans hug the grown walls and cut their corners: a smaller margin put NO-MPC on the walls
+#: (docs/results.md, The robot's planning margin). ``nomj.sim.scene.planning_margin`` computes the
+#: same number from the robot model (a test keeps the two equal).
 ROBOT_PLANNING_MARGIN = 0.048
 #: Growth of the pedestrians in the planning view (delivery-robot-v2): the robot radius plus
-#: 0.62 m — people get a wider berth than walls, and they are seen late (‖c − x‖∞ ≤ R = 1.5 m).
-#: With the wall margin for pedestrians too, the planner's bump was still 0.65 of its peak where
-#: the robot touches the pedestrian, and plans passed within 0.1 m of a pedestrian's centre.
+#: 0.62 m — people get a wider berth than walls, and they are seen late (‖c − x‖∞ ≤ R = 1.5 m);
+#: the wall margin let plans pass too near a pedestrian's centre (docs/results.md, The pedestrians'
+#: planning margin).
 PEDESTRIAN_PLANNING_MARGIN = 0.08
 #: Height of a pedestrian's bump in the planning view (delivery-robot-v2; the paper's h = 1):
 #: unlike a wall's saturated sigmoid, a Gaussian pushes plans away everywhere, in proportion to h.
@@ -90,8 +90,7 @@ PEDESTRIAN_PLANNING_HEIGHT = 4.0
 #: Barrier weight w2 of delivery-robot-v3 (the paper's 400; the pedestrians' height is scaled by
 #: 400/w2 so that their cost w2·h is v2's). The sigmoid wall is a plateau: crossing a grown wall
 #: costs only w2 times the time spent inside it (~35 at w2 = 400), and the NLP drove straight
-#: through a wall rather than pass a pedestrian (3 of 30 full-information NLP-MPC episodes ended
-#: on that wall in MuJoCo).
+#: through a wall rather than pass a pedestrian (docs/results.md, The room's wall weight).
 WALL_PLANNING_WEIGHT = 2000.0
 #: Growth of the pedestrians in delivery-robot-v3: the robot radius plus 0.22 m. v2's 0.62 m closed
 #: the room's passages (a pedestrian between a wall's corner and the next wall, 1.4 m of free
@@ -109,10 +108,6 @@ def _grown(walls, margin):
     return tuple(tuple(round(v, 6) for v in Wall(*w).grown(margin).as_tuple()) for w in walls)
 
 
-#: Start and target boxes inside the room (the paper's corners, [0, 0.1]² and [0.9, 1]², lie in
-#: or against its walls): the robot starts ≥ 0.62 m from a wall face and 0.12 m outside the
-#: planner's grown walls; targets keep 0.3 m more from the grown walls, out of their barrier's tail
-#: (with w2 = 2000, NLP-MPC stopped 0.36 m short of a target 0.19 m from a grown wall).
 #: Wall weight w_B of the closed, free-start mazes (maze*-v2), against the paper's unstated "large"
 #: (nomj's v1: 100). At w_B = 100 a plan that crosses a 0.2-wide wall quickly pays about what a
 #: detour costs in ∫|u|², and plans did cross walls (docs/results.md, The mazes' wall weight); a
@@ -121,6 +116,10 @@ MAZE_ROBOT_WALL_WEIGHT = 1000.0
 #: Route points of the maze*-v3 operators: 8 per maze cell of the side (a 5x5 route of ~1.3 units
 #: has a point every 0.03, a sixth of a cell)
 MAZE_ROUTE_KNOTS = {5: 40, 7: 56, 9: 72}
+#: Start and target boxes inside the room (the paper's corners, [0, 0.1]² and [0.9, 1]², lie in
+#: or against its walls): the robot starts ≥ 0.62 m from a wall face and 0.12 m outside the
+#: planner's grown walls; targets keep 0.3 m more from the grown walls, out of their barrier's tail,
+#: where NLP-MPC stopped short of them (docs/results.md, The room's start and target boxes).
 ROOM_START = ((0.08, 0.08), (0.16, 0.16))
 ROOM_GOAL = ((0.82, 0.82), (0.9, 0.9))
 _ROOM = dict(
@@ -135,7 +134,7 @@ _ROOM = dict(
 #: integrated over time, so beside a pedestrian every plan that lasts pays it, and at w3 = 200 a
 #: plan with T at its floor that stays 2.9 m from the target (w3·0.29 = 58) was cheaper than
 #: passing: multi-start IPOPT (16 starts) stood still at a stalled NO-MPC state, as the operator
-#: did (7 % of held-out NO-MPC episodes ended so). At w3 = 1000 IPOPT passed on the open side.
+#: did; at w3 = 1000 IPOPT passed on the open side (docs/results.md, The robot's terminal weight).
 ROBOT_TERMINAL_WEIGHT = 1000.0
 
 #: The layouts a floor-plan planner trains on: those of episode seeds [0, 4000), the suites' train
@@ -333,10 +332,9 @@ FAMILIES: dict[str, FamilySpec] = {
     ),
     # v4: v3 with the terminal weight w3 = 1000 (ROBOT_TERMINAL_WEIGHT) and v3's last
     # training sampler (at least one pedestrian, 70 % of them ahead of the start, met head-on).
-    # Its companion: delivery-robot-v4's operator (w3 = 1000) passes the pedestrians that stalled v3's,
-    # but alone it ran into 18 of 300 (selection seeds 4000-4299: 282 of 300 reached the target, 0
-    # timeouts); v3's alone stalled (286, 12 timeouts, 2 collisions); with both operators' candidates,
-    # chosen by clearance and then J under v4's cost, 296 of 300 (4 collisions, 0 timeouts).
+    # Its companion: v4's operator passes the pedestrians that stalled v3's but runs into more of
+    # them; both operators' candidates, chosen by clearance and then J under v4's cost, do better than
+    # either alone (docs/results.md, The robot planner's companion operator).
     "delivery-robot-v4": FamilySpec(
         DeliveryProblem,
         dataclasses.replace(
