@@ -40,7 +40,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from nomj.problems.registry import TASK_KINDS  # noqa: F401 - the task kinds a controller can declare (``tasks``)
+from nomj.problems.registry import TASK_KINDS
 
 ENTRY_POINT_GROUP = "nomj.controllers"
 
@@ -98,12 +98,9 @@ class Builtin:
 
 # ---- the builders of nomj's own controllers -------------------------------------------------
 #: the pedestrian memory (s) of each MPC controller when ``EpisodeSpec.pedestrian_memory`` is -1 is its
-#: entry's ``memory_s``. Chosen on selection seeds (radius sensing, ``delivery-onpath-v1``): NLP-MPC on
-#: 4000-4023 reached the target in 5 of 24 with 5 s, 16 with a permanent memory (22 of 24 given 300 s),
-#: and without memory the 24 episodes did not finish in 25 min (a pedestrian at the edge of the sensing
-#: box flickers in and out of view; each change cold-starts the NLP, and its answers alternate between
-#: a retreat and the way through); NO-MPC on 4000-4299: 286 of 300 without, 286 with 5 s, 269 with a
-#: permanent memory (the operator stalls near remembered pedestrians behind or beside it).
+#: entry's ``memory_s``: NLP-MPC keeps a map of what it has seen (a pedestrian flickering at the edge
+#: of sensing would cold-start its NLP at every change), NO-MPC forgets (its operator stalls near
+#: remembered pedestrians); chosen on selection seeds (docs/results.md, "The MPC's pedestrian memory")
 def mpc_options(scenario, units, view) -> dict:
     """The options of nomj's MPC controllers, from the scenario's spec and the controller's entry."""
     spec = scenario.spec
@@ -508,9 +505,10 @@ PLAN_MODULES = ("nomj.planners", "nomj.fastpath", "nomj.fastcost")
 
 @functools.cache
 def _builtin_version(b: Builtin) -> str:
-    """``src-<hash>`` of a builtin's module and, for those that plan with nomj's planners, of
-    :data:`PLAN_MODULES` (each as :func:`_source_hash` hashes a file)."""
-    modules = [b.module] + (list(PLAN_MODULES) if b.planners[0] != "none" or b.planners[1] else [])
+    """``src-<hash>`` of a builtin's module, of this registry (its entry and builder: memory,
+    options, companions) and, for those that plan with nomj's planners, of :data:`PLAN_MODULES`
+    (each as :func:`_source_hash` hashes a file)."""
+    modules = [b.module, __name__] + (list(PLAN_MODULES) if b.planners[0] != "none" or b.planners[1] else [])
     # found, not imported: a sweep's main process resolves controllers and never imports torch
     hashes = [_code_hash(Path(importlib.util.find_spec(m).origin).read_text()) for m in modules]
     if len(hashes) == 1:

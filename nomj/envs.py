@@ -101,7 +101,7 @@ class DeliveryEnv(gym.Env):
         **overrides,
     ):
         from nomj.api import robot_limits
-        from nomj.eval.episode.runner import EpisodeSpec, scenario_of
+        from nomj.eval.episode.spec import EpisodeSpec, scenario_of
         from nomj.problems import make
         from nomj.units import DEFAULT_UNITS
 
@@ -173,7 +173,8 @@ class DeliveryEnv(gym.Env):
     # ---------------------------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         from nomj.eval.episode.limits import cached_time_limit
-        from nomj.eval.episode.runner import build_world, planning_view, scenario_of
+        from nomj.eval.episode.runner import build_world
+        from nomj.eval.episode.spec import planning_view, scenario_of
         from nomj.sim.simulation import Simulation
 
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, numbers.Integral) or seed < 0):

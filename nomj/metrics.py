@@ -86,7 +86,7 @@ EPISODE_FIELDS = (
     F("max_time_s", "s", None, "the episode's time limit"),
     F("score", "", "mean", "the bounded score (BARN's form): `success × t_ref / clip(t, t_ref, 4·t_ref)` with `t = time_to_goal_s` and `t_ref = route_time_s`; in [0.25, 1] on success, 0 on failure, never above 1, so a fast reckless run cannot outrank a safe one", source="row"),
     F("route_time_s", "s", None, "`t_ref` of the score: the length of the shortest route from start to target around the known walls, kept the robot's radius (0.18 m) from them, at 1 m/s — a function of the map alone", source="row"),
-    F("t_star_ratio", "", None, "`T*/t` on success, 0 on failure: the achieved time against the optimum of the cost J (unbounded: J also weighs effort and the barrier; it was once the table's `score`)", source="row"),
+    F("t_star_ratio", "", None, "`T*/t` on success, 0 on failure: the achieved time against the optimum of the cost J (unbounded: J also weighs effort and the barrier, so the bounded `score` ranks the board)", source="row"),
     F("path_length_m", "m", "mean", "length of the executed path (the robot's centre, at the control rate)", over="successes"),
     F("min_clearance_m", "m", "median", "the smallest gap between the robot's footprint disc and any wall box or pedestrian cylinder over the episode; `min_clearance_with` of `metrics.json` names it"),
     F("executed_cost", "", "mean", "J of the executed trajectory under the planner family's cost, with every pedestrian known (heading and speed smoothed over 0.5 s before the controls are differenced; T = the elapsed time)", over="successes"),

@@ -21,15 +21,7 @@ import numpy as np
 import torch
 
 # the torch-free checkpoint helpers, re-exported (torch-free code imports them from nomj.checkpoint_arrays)
-from .checkpoint_arrays import (  # noqa: F401
-    CHECKPOINT_DIR,
-    FORMAT_VERSION,
-    check_meta,
-    file_hash,
-    read_payload,
-    shipped_checkpoint,
-    verify_file,
-)
+from .checkpoint_arrays import FORMAT_VERSION, check_meta, file_hash, read_payload, verify_file  # noqa: F401
 from .operators import OperatorBase, build_operator, default_operator
 from .problems import Problem, make_from_config
 from .train_config import TrainConfig  # noqa: F401 (torch-free, for the CLI's parser)

@@ -12,7 +12,8 @@ import pytest
 
 from nomj.api import Observation, TaskInfo
 from nomj.controllers.registry import ControllerError, parse, resolve, split
-from nomj.eval.episode.runner import EpisodeSpec, run, sample_task
+from nomj.eval.episode.runner import run
+from nomj.eval.episode.spec import EpisodeSpec, sample_task
 from nomj.sim.simulation import SENSOR_OUTPUT
 
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"
@@ -262,8 +263,8 @@ def test_a_docstring_edit_keeps_the_identity_a_code_edit_changes_it(tmp_path, mo
 def test_a_rows_key_holds_the_operators_it_plans_with():
     import json as _json
 
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.sweeps.runner import operator_hashes
-    from nomj.training import shipped_checkpoint
 
     hashes = operator_hashes(EpisodeSpec())  # NO-MPC: the v4 operator and its companion v3
     for fam in ("delivery-robot-v4", "delivery-robot-v3"):
@@ -312,7 +313,7 @@ def test_a_row_key_holds_the_worlds_code(tmp_path, monkeypatch):
     import importlib.util
     import shutil
 
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps import runner as sweep
 
     real = importlib.util.find_spec

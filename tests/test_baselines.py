@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from nomj.eval.episode.runner import EpisodeSpec, run
+from nomj.eval.episode.runner import run
+from nomj.eval.episode.spec import EpisodeSpec
 
 
 def test_dwa_never_leaves_the_robots_limits(monkeypatch):

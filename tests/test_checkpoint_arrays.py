@@ -99,7 +99,7 @@ def test_a_no_mpc_sweep_episode_never_imports_torch():
     code = (
         "import dataclasses, sys\n"
         "from nomj.eval.sweeps import runner as sweep\n"
-        "from nomj.eval.episode.runner import EpisodeSpec\n"
+        "from nomj.eval.episode.spec import EpisodeSpec\n"
         "spec = EpisodeSpec(video=False, controller='no-mpc', seed=5001, max_time=8.0)\n"
         "row = sweep.episode_row({'spec': dataclasses.asdict(spec), 'labels': {}, 'key': 'k', 't_ref': None})\n"
         "assert row['termination'] != 'fault', row\n"
@@ -114,12 +114,13 @@ def test_the_executed_cost_in_numpy_is_the_torch_definitions_to_rounding():
     the same number to float64 rounding, on a recorded episode."""
     import dataclasses
 
-    from nomj.eval.episode.runner import EpisodeSpec, _smooth, executed_cost, planner_family, run
+    from nomj.eval.episode.runner import _smooth, executed_cost, run
+    from nomj.eval.episode.spec import EpisodeSpec, scenario_of
     from nomj.problems.ops import TorchOps
     from nomj.units import DEFAULT_UNITS
 
     ep = run(EpisodeSpec(video=False, seed=5002, max_time=10.0), write=False, progress=False)
-    problem, recs = make(planner_family(ep.spec)), ep.result.records
+    problem, recs = make(scenario_of(ep.spec).planner_id), ep.result.records
     states = np.array([r["state"] for r in recs])
     states[:, 2] = np.unwrap(states[:, 2])
     t = DEFAULT_UNITS.to_paper_time(np.array([r["t"] for r in recs]))

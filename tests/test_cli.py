@@ -88,7 +88,7 @@ def test_the_parser_and_a_sweeps_main_process_never_import_torch():
 
     code = (
         "import sys, nomj.cli; nomj.cli.build_parser();"
-        "from nomj.eval.episode.runner import EpisodeSpec, sample_task; from nomj.eval.sweeps.runner import Job;"
+        "from nomj.eval.episode.spec import EpisodeSpec, sample_task; from nomj.eval.sweeps.runner import Job;"
         "s = EpisodeSpec(seed=1); sample_task(s); Job(s).key;"
         "print('torch' in sys.modules)"
     )

@@ -10,16 +10,17 @@ import pytest
 
 from nomj import compute
 from nomj.eval.board.suites import get
-from nomj.eval.episode.runner import EpisodeSpec, run
+from nomj.eval.episode.runner import run
+from nomj.eval.episode.spec import EpisodeSpec
 
 #: fields every row has that are wall-clock readings, in every compute mode
 WALL_FIELDS = {"wall_time_s", "real_time_factor", "replan_ms_p50", "replan_ms_p99", "step_ms_p50", "step_ms_p99"}
 
 
 def test_the_meter_counts_ipopt_iterations_and_forward_passes():
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
-    from nomj.training import shipped_checkpoint
 
     problem = make("unicycle-v1")
     task = problem.sample_tasks(1, seed=3)[0]
@@ -66,7 +67,7 @@ def test_the_fit_keeps_the_total_of_skewed_cheap_calls():
 def test_the_shipped_calibration_models_every_builtin_on_its_current_version():
     """A controller edited since the calibration fails here until ``nomj compute calibrate`` is rerun."""
     from nomj.eval.board.calibrate import DEFAULT_CONTROLLERS
-    from nomj.eval.episode.runner import compute_model
+    from nomj.eval.episode.spec import compute_model
 
     data = compute.load()
     assert data["machine"]["cores"] and data["machine"]["cpu"]

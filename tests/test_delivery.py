@@ -259,7 +259,8 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller, side):
     """The shipped delivery operator, in MuJoCo, in the room, with radius sensing: a pedestrian
     stands on the straight line to the target; it is unseen at the start, detected on the way,
     avoided, and the robot stays in the room."""
-    from nomj.eval.episode.runner import EpisodeSpec, make_controller
+    from nomj.eval.episode.runner import make_controller
+    from nomj.eval.episode.spec import EpisodeSpec
 
     torch.set_num_threads(1)
     spec = EpisodeSpec(family="delivery-onpath-v1", controller=controller, side_candidates=side)
@@ -281,7 +282,8 @@ def test_no_mpc_replans_around_a_pedestrian_on_its_path(controller, side):
 
 
 def test_moving_pedestrians_follow_their_velocity_and_are_sensed_when_near():
-    from nomj.eval.episode.runner import EpisodeSpec, pedestrian_motion, sample_task
+    from nomj.eval.episode.runner import pedestrian_motion
+    from nomj.eval.episode.spec import EpisodeSpec, sample_task
 
     spec = EpisodeSpec(seed=3, pedestrian_speed=0.1)
     _, task = sample_task(spec)

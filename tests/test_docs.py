@@ -91,7 +91,8 @@ def test_every_spec_field_is_documented():
 
 
 def test_the_guides_controller_runs(tmp_path, monkeypatch):
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     code = re.findall(r"```python\n(.*?)```", (DOCS / "controllers.md").read_text(), re.S)[0]
     (tmp_path / "my_controller.py").write_text(code)

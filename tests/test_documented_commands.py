@@ -632,7 +632,7 @@ def test_a_stress_sweep_takes_each_axis_where_it_applies():
     """The walkers' attention is stressed only where a crowd walks, the pedestrians' own speed only
     where none does: a preset and "every axis" leave out the one that cannot apply, and each row
     says which axes its setting moved. An axis asked for by name where it cannot apply is refused."""
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.stress import AXES, PRESETS, parse_axes, preset_axes, stress_jobs
     from nomj.sim.crowd import CrowdParams
 
@@ -662,7 +662,7 @@ def test_modelled_compute_is_stressed_only_for_a_calibrated_controller(monkeypat
     """The compute axis prices each call by the calibration: a user's controller that it does not
     model is swept on every other axis (the guide's `nomj stress --preset easy --controllers
     my_controller:GoStraight`), and refused when the axis is named."""
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.stress import stress_jobs
 
     monkeypatch.chdir(ROOT)
@@ -692,7 +692,7 @@ def test_an_axis_named_where_it_cannot_apply_ends_the_command_before_any_work(tm
 @pytest.mark.parametrize("preset", ["easy", "medium"])
 def test_the_stress_presets_run_on_the_default_family(preset, tmp_path, cache):
     """The README's tour command, on the family it runs by default (no crowd), with a pool."""
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.stress import AXES, PRESETS, preset_axes
 
     env = {**os.environ, "NOMJ_CACHE": str(cache)}

@@ -18,7 +18,8 @@ import pytest
 
 from nomj.cli import main as cli_main
 from nomj.controllers.registry import names
-from nomj.eval.episode.runner import EpisodeSpec, run
+from nomj.eval.episode.runner import run
+from nomj.eval.episode.spec import EpisodeSpec
 from nomj.problems.registry import episode_families
 
 EXAMPLE = str(Path(__file__).resolve().parents[1] / "examples" / "pursuit.py") + ":PursuitController"

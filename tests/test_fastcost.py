@@ -92,8 +92,8 @@ def test_the_fused_cost_refuses_a_problem_it_does_not_compute():
 
 def test_the_operator_planner_scores_with_the_fused_cost_and_gets_the_shared_numbers():
     from nomj.eval.bench.latency import without_fast_paths
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners
-    from nomj.eval.episode.spec import planning_view
+    from nomj.eval.episode.runner import make_planners
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view
 
     planner = make_planners(EpisodeSpec(companions=False)).main
     slow = without_fast_paths(planner)
@@ -114,8 +114,9 @@ def test_the_operator_planner_scores_with_the_fused_cost_and_gets_the_shared_num
 
 @pytest.mark.parametrize("family", ["delivery-robot-v4", "unicycle-v1"])
 def test_the_onnx_forward_pass_is_the_torch_one(family):
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.fastpath import OnnxDeepSets, numpy_features
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint(family), family=family)
     onnx = OnnxDeepSets(op)
@@ -134,8 +135,9 @@ def test_the_onnx_forward_pass_is_the_torch_one(family):
 
 
 def test_the_onnx_graph_is_exported_once_and_reloaded(tmp_path, monkeypatch):
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.fastpath import OnnxDeepSets
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     monkeypatch.setenv("NOMJ_CACHE", str(tmp_path))
     _, op, _, _ = load_checkpoint(shipped_checkpoint("lqr2-v1"), family="lqr2-v1")
@@ -190,9 +192,10 @@ def test_the_compiled_rollout_is_the_euler_recursion(rng):
 
 
 def test_the_unicycle_planner_rolls_out_compiled_and_gets_the_shared_states():
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.bench.latency import without_fast_paths
     from nomj.planners import OperatorPlanner
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
     fast = OperatorPlanner(problem, op)
@@ -209,10 +212,11 @@ def test_the_unicycle_planner_rolls_out_compiled_and_gets_the_shared_states():
 def test_the_unicycle_plan_compiled_in_one_call_equals_features_network_and_rollout():
     import dataclasses
 
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.bench.latency import without_fast_paths
     from nomj.planners import OperatorPlanner
     from nomj.problems.tasks import Bump
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
     fast = OperatorPlanner(problem, op)
@@ -234,11 +238,12 @@ def test_the_unicycle_plan_compiled_in_one_call_equals_features_network_and_roll
 
 def test_the_compiled_unicycle_plan_takes_only_what_it_reproduces_and_counts_its_work():
     from nomj import compute
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.fastcost import CompiledUnicyclePlan
     from nomj.planners import OperatorPlanner
     from nomj.problems import make
     from nomj.problems.unicycle import UnicycleProblem
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
 
@@ -275,10 +280,11 @@ def test_the_compiled_delivery_replan_equals_features_network_and_fused_cost(fam
     """Views to scored plans in one compiled call: the plans those of numpy features + the network
     to float32 rounding (the loops sum in another order than BLAS), J that of :func:`delivery_cost`
     for the same controls to the last bit, candidates and the previous plan's tail included."""
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.controllers.mpc import side_views
     from nomj.planners import OperatorPlanner
     from nomj.sim.scene import robot_view
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint(family), family=family)
     fast = OperatorPlanner(problem, op)
@@ -318,12 +324,13 @@ def test_the_compiled_delivery_replan_equals_features_network_and_fused_cost(fam
 
 def test_the_compiled_delivery_replan_takes_only_what_it_reproduces_and_counts_its_work():
     from nomj import compute
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.controllers.mpc import side_views
     from nomj.fastcost import CompiledDeliveryPlan
     from nomj.planners import OperatorPlanner
     from nomj.problems.delivery import DeliveryProblem
     from nomj.sim.scene import robot_view
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint("delivery-robot-v4"), family="delivery-robot-v4")
 

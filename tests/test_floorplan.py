@@ -37,7 +37,8 @@ def test_layouts_are_seeded_and_varied():
 
 
 def test_the_office_family_samples_generated_layouts_and_runs_an_episode():
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     problem = make("delivery-office-v1")
     t1, t2 = problem.sample_tasks(2, seed=0)
@@ -151,11 +152,11 @@ def test_layout_seeds_are_checked():
 def test_the_route_guide_hands_the_planner_subgoals_in_sight_on_the_route():
     """An office episode's replanning controllers plan to a point of a walls-only route that the robot
     sees in a straight line (RouteGuide); T* and open loop keep the true target."""
-    from nomj.eval.episode.spec import EpisodeSpec, RouteGuide, guided, planning_view, sample_task
+    from nomj.eval.episode.spec import EpisodeSpec, RouteGuide, planning_view, sample_task, scenario_of
     from nomj.problems.paths import segments_hit_boxes
 
     spec = EpisodeSpec(family="delivery-office-v1", seed=4003, video=False)
-    assert guided(spec) and not guided(EpisodeSpec(video=False))
+    assert scenario_of(spec).guided and not scenario_of(EpisodeSpec(video=False)).guided
     _, task = sample_task(spec)
     guide = RouteGuide(planning_view(spec))
     seen = guide(task)

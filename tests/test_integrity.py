@@ -9,7 +9,8 @@ import json
 import pytest
 
 from nomj.cli import main
-from nomj.eval.episode.runner import EpisodeSpec, run
+from nomj.eval.episode.runner import run
+from nomj.eval.episode.spec import EpisodeSpec
 from nomj.sim.physics import Disturbances, PhysicsParams
 
 
@@ -75,7 +76,8 @@ def test_a_checkpoint_with_one_flipped_byte_is_refused_naming_the_file(tmp_path,
 
     import torch
 
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.checkpoint_arrays import shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     src = shipped_checkpoint("delivery-robot-v4")
     load_checkpoint(src)  # the shipped one verifies
@@ -246,7 +248,7 @@ def test_a_state_mujoco_resets_is_a_fault_even_on_the_first_step():
     0: only its warning tells; the fault names it."""
     import math
 
-    from nomj.eval.episode.runner import sample_task
+    from nomj.eval.episode.spec import sample_task
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.sim.simulation import EpisodeConfig, Simulation
     from nomj.units import DEFAULT_UNITS

@@ -42,8 +42,8 @@ def test_cost_latency_times_both_definitions_on_the_same_plans():
 def test_the_numpy_replan_scores_what_the_traced_one_scores():
     """The keep-better costs of the numpy fast path equal the traced torch path's (float32) ones."""
     from nomj.controllers.mpc import shift_plan
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners
-    from nomj.eval.episode.spec import planning_view
+    from nomj.eval.episode.runner import make_planners
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view
     from nomj.problems import make
 
     planner = make_planners(EpisodeSpec(companions=False)).main

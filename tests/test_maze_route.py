@@ -137,7 +137,8 @@ def test_the_numpy_route_operator_matches_the_torch_one():
 
 
 def test_the_shipped_route_operator_drives_the_robot_through_a_maze_in_mujoco(tmp_path):
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     spec = EpisodeSpec(family="maze5-v3", controller="no-mpc", seed=8005, max_time=60.0, video=False)
     ep = run(spec, out_root=tmp_path, progress=False)
@@ -150,7 +151,7 @@ def test_the_shipped_route_operator_drives_the_robot_through_a_maze_in_mujoco(tm
 
 
 def test_a_maze_family_without_a_shipped_operator_says_how_to_plan():
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     with pytest.raises(ValueError, match="family: no operator is shipped for maze5-v1.*--planner ipopt"):
         EpisodeSpec(family="maze5-v1", controller="open-loop")

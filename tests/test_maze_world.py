@@ -74,7 +74,8 @@ def test_time_parameterization_keeps_the_robot_limits():
 
 
 def test_a_maze_episode_runs_end_to_end(tmp_path):
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     spec = EpisodeSpec(family="maze5-v2", controller="open-loop", planner="ipopt", seed=4, max_time=6.0, video=False)
     ep = run(spec, out_root=tmp_path, progress=False)

@@ -30,10 +30,7 @@ def test_every_field_is_declared_once_with_an_aggregate_it_knows():
 
 
 def test_timing_and_safety_fields_derive_from_the_schema():
-    from nomj.eval.sweeps import runner
 
-    assert runner.TIMING_FIELDS == metrics.TIMING_FIELDS
-    assert runner.SAFETY_FIELDS == metrics.SAFETY_FIELDS
     assert set(metrics.TIMING_FIELDS) == {
         "wall_time_s",
         "real_time_factor",

@@ -119,7 +119,8 @@ def test_rendering_works_when_mujoco_was_imported_first(gl_backend, tmp_path):
 
     code = (
         "import nomj.sim.simulation, mujoco\n"
-        "from nomj.eval.episode.runner import EpisodeSpec, run\n"
+        "from nomj.eval.episode.spec import EpisodeSpec\n"
+        "from nomj.eval.episode.runner import run\n"
         f"r = run(EpisodeSpec(seed=3, max_time=1.0, fps=5), out_root={str(tmp_path)!r}, progress=False)\n"
         "print(r.metrics['video']['frames'], r.metrics['video']['backend'])\n"
     )

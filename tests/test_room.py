@@ -48,14 +48,14 @@ def test_room_families_have_the_four_boundary_walls_and_starts_inside():
 def test_the_w3_versions_keep_the_tasks_and_change_only_the_planner():
     """delivery-onpath-v2 / delivery-v3 are the old tasks seed for seed, planned by delivery-robot-v4
     (w3 = 1000, otherwise v3's view); the old ids keep delivery-robot-v3, and the default is new."""
-    from nomj.eval.episode.runner import DEFAULT_FAMILY, EpisodeSpec, planner_family
+    from nomj.eval.episode.spec import DEFAULT_FAMILY, EpisodeSpec, scenario_of
     from nomj.problems.registry import ROBOT_TERMINAL_WEIGHT
 
     for old, new in (("delivery-onpath-v1", "delivery-onpath-v2"), ("delivery-v2", "delivery-v3")):
         pairs = zip(make(old).sample_tasks(30, seed=2), make(new).sample_tasks(30, seed=2))
         assert all(a.to_json() == b.to_json() for a, b in pairs)
-        assert planner_family(EpisodeSpec(family=old)) == "delivery-robot-v3"
-        assert planner_family(EpisodeSpec(family=new)) == "delivery-robot-v4"
+        assert scenario_of(EpisodeSpec(family=old)).planner_id == "delivery-robot-v3"
+        assert scenario_of(EpisodeSpec(family=new)).planner_id == "delivery-robot-v4"
         assert make(new).config.w3 == ROBOT_TERMINAL_WEIGHT == 5 * make(old).config.w3
     v3, v4 = (dataclasses.asdict(make(f).config) for f in ("delivery-robot-v3", "delivery-robot-v4"))
     changed = {k for k in v3 if v3[k] != v4[k]}
@@ -65,7 +65,7 @@ def test_the_w3_versions_keep_the_tasks_and_change_only_the_planner():
 
 def test_planner_view_grows_the_room_outwards_and_matches_the_family():
     """robot_view's walls (Wall.grown) are the walls delivery-robot-v3 trains on."""
-    from nomj.eval.episode.runner import EpisodeSpec, planning_view, sample_task
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view, sample_task
 
     spec = EpisodeSpec(family="delivery-onpath-v1", seed=4)
     _, task = sample_task(spec)
@@ -163,7 +163,8 @@ def test_route_guess_finds_the_way_around_the_walls_that_the_zero_guess_misses()
 def no_pedestrian_pair():
     """The same seeded room task without pedestrians, NO-MPC under radius and lidar sensing."""
     from nomj.controllers.mpc import NOMPC
-    from nomj.eval.episode.runner import EpisodeSpec, make_planner, planning_view, sample_task
+    from nomj.eval.episode.runner import make_planner
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view, sample_task
 
     torch.set_num_threads(1)
     spec = EpisodeSpec(family="delivery-v2", seed=11)
@@ -238,7 +239,8 @@ def test_noisy_lidar_sees_walls_as_walls_and_one_pedestrian_as_one():
 
 # ---- the main job ---------------------------------------------------------------------------
 def test_the_main_jobs_seed_meets_a_pedestrian_and_replans(tmp_path):
-    from nomj.eval.episode.runner import EpisodeSpec, run, summary
+    from nomj.eval.episode.runner import run, summary
+    from nomj.eval.episode.spec import EpisodeSpec
 
     torch.set_num_threads(1)
     ep = run(EpisodeSpec(video=False), out_root=tmp_path, progress=False)
@@ -283,9 +285,9 @@ def test_side_views_put_a_ghost_beside_each_visible_pedestrian_across_the_line_o
 
 
 def test_plan_and_score_returns_the_cheapest_candidate_under_the_true_view():
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.controllers.mpc import plan_costs, shift_plan, side_views
     from nomj.planners import OperatorPlanner
-    from nomj.training import shipped_checkpoint
 
     planner = OperatorPlanner.from_checkpoint(shipped_checkpoint("delivery-robot-v3"))
     problem = planner.problem
@@ -309,7 +311,8 @@ def test_plan_and_score_returns_the_cheapest_candidate_under_the_true_view():
 def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_into():
     """Seed 4010 (a selection seed): the single forward pass plans through the pedestrian it meets
     head-on 1.7 m ahead (J 137 against IPOPT's 31); with the side candidates the robot goes round."""
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     torch.set_num_threads(1)
     outcomes = {}
@@ -323,7 +326,8 @@ def test_side_candidates_take_the_robot_round_a_pedestrian_the_single_pass_runs_
 def test_companion_candidates_are_scored_under_the_main_cost():
     """OperatorEnsemble: v4's candidates then v3's for the same views, every cost J under v4's problem."""
     from nomj.controllers.mpc import side_views
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners, planning_view, sample_task
+    from nomj.eval.episode.runner import make_planners
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view, sample_task
     from nomj.planners import OperatorEnsemble
     from nomj.solvers import evaluate_costs
 
@@ -352,7 +356,8 @@ def test_companion_candidates_are_scored_under_the_main_cost():
 def test_both_operators_candidates_reach_the_target_where_either_alone_fails(seed, alone, family):
     """Selection seeds: v4's operator alone runs into a pedestrian (4022), v3's alone stands still
     beside one until the time limit (4169); the default, v4 with v3 as companion, reaches the target."""
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     torch.set_num_threads(1)
     single = run(EpisodeSpec(family=family, seed=seed, video=False, **alone), progress=False, write=False, t_ref=50.0)

@@ -28,4 +28,5 @@ def test_a_spec_resolves_its_family_and_controller_once():
     sc = scenario_of(spec)
     assert scenario_of(spec) is sc  # resolved at birth, read after
     assert sc.family_id == "delivery-onpath-v2" and sc.controller.canonical == "route-pursuit"
-    assert sc.task is sc.task  # sampled once, on first use
+    task = sc.task
+    assert sc.with_task(task).task is task and scenario_of(spec).task is task  # the one task, kept

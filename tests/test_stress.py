@@ -11,7 +11,7 @@ import pytest
 from nomj.api.types import Action
 from nomj.problems import Bump, DeliveryTask, UnicycleTask
 from nomj.sim.driver import run_episode
-from nomj.sim.metrics import plan_gaps
+from nomj.sim.measures import plan_gaps
 from nomj.sim.physics import Disturbances, PhysicsParams
 from nomj.sim.scene import build_scene
 from nomj.sim.sensing import RadiusSensor
@@ -182,7 +182,7 @@ def test_slippery_patches_change_the_floor_friction_under_the_robot_only():
 
 
 def test_every_axis_names_a_spec_field_and_presets_set_all_of_them():
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.stress import AXES, PRESETS, axis_values, preset_spec
 
     base = EpisodeSpec()
@@ -219,7 +219,7 @@ def test_plan_gap_measures_the_followed_part_of_each_plan():
 
 # ---- sweeps ---------------------------------------------------------------------------------
 def _jobs(n=4, **kw):
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.runner import Job
 
     base = EpisodeSpec(video=False, max_time=6.0, **kw)
@@ -304,7 +304,7 @@ def test_report_has_every_axis_of_the_sweep(tmp_path, monkeypatch):
     import matplotlib.image
 
     from nomj.eval.board.report import axis_levels, build
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.runner import run_sweep
     from nomj.eval.sweeps.stress import stress_jobs
 
@@ -486,7 +486,8 @@ def test_a_dead_worker_costs_its_own_episode_only_and_a_rerun_retries_it(tmp_pat
 def test_an_episodes_plan_gaps_are_those_of_its_recorded_plans():
     """The step loop hands plan_gaps the plans' own arrays (no reading the lists back): the gaps are
     those of the plans as recorded, and the search over records agrees with a plain mask."""
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     ep = run(EpisodeSpec(video=False, seed=5003, max_time=12.0), write=False, progress=False)
     res, U = ep.result, DEFAULT_UNITS

@@ -143,7 +143,8 @@ def test_dependencies_point_one_way():
 
 def test_the_api_types_sit_below_the_controllers():
     """One door: nomj's controllers and the step loop take their types from nomj.api.types, which
-    imports no controller, sim loop or evaluation code (nomj.api itself, the door, builds controllers)."""
+    imports no controller or evaluation code and not the door itself (nomj.api builds controllers);
+    of the sim it reads only the robot's model (nomj.sim.scene, nomj.sim.tracking), lazily."""
     g, mods = graph(), modules()
     loop = {"nomj.sim.simulation", "nomj.sim.driver", "nomj.sim.handoff", "nomj.sim.runfolder"}
     for name in [n for n in g if n.startswith("nomj.controllers.")]:
@@ -151,4 +152,7 @@ def test_the_api_types_sit_below_the_controllers():
         if "Action(" in mods[name].read_text():  # a controller that answers: its types from the door
             assert "nomj.api.types" in g[name], name
     bad = [d for d in g["nomj.api.types"] if d.startswith(("nomj.controllers", "nomj.eval", "nomj.api"))]
+    bad += [
+        d for d in g["nomj.api.types"] if d.startswith("nomj.sim") and d not in ("nomj.sim.scene", "nomj.sim.tracking")
+    ]
     assert not bad, bad

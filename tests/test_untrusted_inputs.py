@@ -194,7 +194,7 @@ def _set(name, field, value):
 def test_a_calibration_with_a_bad_model_is_refused_naming_file_and_field(tmp_path, capsys, change, field):
     import dataclasses
 
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     path = _calibration(tmp_path, change)
     assert main(["compute", "show", str(path)]) == 2

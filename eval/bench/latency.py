@@ -42,10 +42,11 @@ def _med_us(fn, items, repeats: int) -> dict:
 
 
 def plan_latency(family: str, n_tasks: int = 20, repeats: int = 20, seed: int = 4242, nlp_tasks: int = 10) -> dict:
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.fastpath import NumpyDeepSets, NumpyMazeRoute, OnnxDeepSets, numpy_features
     from nomj.planners import OperatorPlanner
     from nomj.solvers import NLPSolver
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     problem, op, _, _ = load_checkpoint(shipped_checkpoint(family), family=family)
     tasks = problem.sample_tasks(n_tasks, seed=seed)
@@ -176,7 +177,8 @@ def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
     :func:`~nomj.sim.driver.young_gc`, as every episode runs its controller)."""
     import dataclasses
 
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners
+    from nomj.eval.episode.runner import make_planners
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.sim.driver import young_gc
 
     spec = EpisodeSpec(video=False)
@@ -195,7 +197,8 @@ def replan_latency(seeds=(5000, 5001, 5002), max_replans: int = 200) -> dict:
 def _replans_of_seed(s, no_planners, slow_main, nlp_planners, max_replans: int, times: dict) -> None:
     import dataclasses
 
-    from nomj.eval.episode.runner import make_controller, make_sensor, sample_task
+    from nomj.eval.episode.runner import make_controller, make_sensor
+    from nomj.eval.episode.spec import sample_task
     from nomj.sim.scene import SceneOptions, build_scene
     from nomj.sim.simulation import EpisodeConfig, Simulation
     from nomj.units import DEFAULT_UNITS
@@ -264,7 +267,8 @@ def episode_rate(n: int = 10, seed: int = 5000) -> dict:
     import dataclasses
 
     from nomj.eval.episode.limits import reference_time
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners, run, sample_task
+    from nomj.eval.episode.runner import make_planners, run
+    from nomj.eval.episode.spec import EpisodeSpec, sample_task
 
     spec = EpisodeSpec(video=False)
     planners = make_planners(spec)
@@ -336,7 +340,8 @@ def _step_loop_process(mode: str, n: int, seed: int) -> None:
     import mujoco
 
     import nomj.sim.driver as episode_module
-    from nomj.eval.episode.runner import EpisodeSpec, make_planners, run
+    from nomj.eval.episode.runner import make_planners, run
+    from nomj.eval.episode.spec import EpisodeSpec
 
     spec = EpisodeSpec(video=False)
     planners = make_planners(spec)

@@ -21,7 +21,8 @@ def tracking_errors(n_plans: int = 20, seed: int = 0, planner: str = "operator",
     from tqdm import tqdm
 
     from nomj.controllers.open_loop import OpenLoop
-    from nomj.eval.episode.runner import EpisodeSpec, make_planner
+    from nomj.eval.episode.runner import make_planner
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.problems import make
     from nomj.sim.driver import run_episode
     from nomj.sim.scene import build_scene

@@ -30,8 +30,8 @@ def calibrate(
     """Fit every controller's model on ``episodes`` seeds of each suite; write and return the file."""
     from nomj.compute import FORMAT, SHIPPED_CALIBRATION, fit, machine
     from nomj.eval.board.suites import get
-    from nomj.eval.episode.runner import EpisodeSpec, run
-    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec, resolve_controller
 
     if episodes < 1:
         raise ValueError(f"episodes: must be >= 1, got {episodes}")

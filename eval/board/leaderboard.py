@@ -258,8 +258,7 @@ def run_board(
     Everything is checked before any episode: the suites, every controller (those of the earlier
     runs too), and the split — a folder holds the board of one split, whose score is never pooled
     with another's."""
-    from nomj.eval.episode.runner import EpisodeSpec
-    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.episode.spec import EpisodeSpec, resolve_controller
     from nomj.eval.sweeps.runner import run_sweep
 
     out = Path(out_dir)

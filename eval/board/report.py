@@ -502,7 +502,8 @@ def render_videos(run_dir: Path, rows, k: int, progress: bool = True) -> dict[st
     """Re-run the K worst episodes with video; ``key -> video path`` (relative to run_dir)."""
     import dataclasses
 
-    from nomj.eval.episode.runner import EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.render import select_gl_backend
 
     select_gl_backend()
@@ -524,7 +525,7 @@ def build(run_dir, videos: int = 0, progress: bool = True) -> dict:
         raise ValueError(f"run_dir: {str(run_dir)!r} has no finished episodes yet")
     controllers = list(dict.fromkeys(r["controller"] for r in rows))
     if videos:  # every controller to re-run must resolve before any figure is written
-        from nomj.eval.episode.runner import EpisodeSpec
+        from nomj.eval.episode.spec import EpisodeSpec
 
         for r in worst_rows([r for r in rows if "spec" in r], videos):
             EpisodeSpec.from_dict(r["spec"])

@@ -9,7 +9,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from nomj.eval.episode.spec import is_maze, planner_family, planning_view
+from nomj.eval.episode.spec import planning_view, scenario_of
 
 #: time limit of maze episodes, s: a 5x5 maze path is up to ~40 m at the reference's 0.8 m/s
 MAZE_TIME_LIMIT = 120.0
@@ -35,7 +35,7 @@ def reference_time(spec, task, solver=None) -> float | None:
     from nomj.solvers import NLPSolver
     from nomj.units import DEFAULT_UNITS
 
-    problem = make(planner_family(spec))
+    problem = make(scenario_of(spec).planner_id)
     solver = solver or NLPSolver(problem, "ipopt")
     if spec.crowd.active:
         task = dataclasses.replace(task, bumps=())
@@ -66,7 +66,7 @@ def time_limit(spec, problem, task, t_ref: float | None = None) -> tuple[float, 
     if problem.free_time:
         t_ref = reference_time(spec, task) if t_ref is None else t_ref
         return episode_time_limit(spec, t_ref), t_ref
-    if is_maze(spec):
+    if scenario_of(spec).maze:
         return MAZE_TIME_LIMIT, t_ref
     return default_time_limit(problem), t_ref
 
@@ -122,7 +122,7 @@ def cached_time_limit(spec, problem, task) -> tuple[float, float | None]:
         return time_limit(spec, problem, task)
     from nomj.problems import make
 
-    cache = ReferenceCache(make(planner_family(spec)))
+    cache = ReferenceCache(make(scenario_of(spec).planner_id))
     key = cache.key(task, spec.seed)
     if key in cache.table:
         return time_limit(spec, problem, task, cache.table[key])

@@ -17,27 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nomj.eval.episode.limits import time_limit
-
-# the episode API is importable from here: the spec and what derives from it live in .spec
-from nomj.eval.episode.spec import (  # noqa: F401
-    DEFAULT_FAMILY,
-    FAULTS,
-    MAIN_SEED,
-    MAZE_WALL_MARGIN,
-    SENSORS,
-    EpisodeSpec,
-    RouteGuide,
-    Scenario,
-    compute_model,
-    guided,
-    is_maze,
-    planner_family,
-    planning_view,
-    resolve_controller,
-    sample_task,
-    scenario_of,
-    task_kinds,
-)
+from nomj.eval.episode.spec import EpisodeSpec, RouteGuide, Scenario, compute_model, planning_view, scenario_of
 
 
 def make_planner(spec: EpisodeSpec, kind: str = "operator"):
@@ -45,7 +25,7 @@ def make_planner(spec: EpisodeSpec, kind: str = "operator"):
     from nomj.planners import NLPPlanner, OperatorPlanner
     from nomj.problems import make
 
-    fam = planner_family(spec)
+    fam = scenario_of(spec).planner_id
     if kind == "operator":
         return OperatorPlanner.from_checkpoint(spec.checkpoint or shipped_checkpoint(fam), family=fam)
     if kind in ("ipopt", "fatrop"):
@@ -81,24 +61,13 @@ class Planners:
     fallback: object = None
 
 
-def planner_kinds(spec: EpisodeSpec) -> tuple[str | None, str | None]:
-    """(the planner's kind, the safety layer's kind) of nomj's own controller of ``spec``;
-    (None, None) for a user's controller (it brings its own)."""
-    return scenario_of(spec).planner_kinds
-
-
-def companion_families(spec: EpisodeSpec) -> tuple[str, ...]:
-    """The families whose shipped operators add candidates to NO-MPC's (the planner family's ``companions``)."""
-    return scenario_of(spec).companion_families
-
-
 def make_planners(spec: EpisodeSpec) -> Planners | None:
     """The planners of nomj's own controller of ``spec`` (None for a user's controller)."""
-    main, fallback = planner_kinds(spec)
+    main, fallback = scenario_of(spec).planner_kinds
     if main in (None, "none"):  # a user's controller, or one of nomj's that plans on its own
         return None
     planner = make_planner(spec, main)
-    companions = companion_families(spec)
+    companions = scenario_of(spec).companion_families
     if companions:
         from nomj.checkpoint_arrays import shipped_checkpoint
         from nomj.planners import OperatorEnsemble, OperatorPlanner

@@ -227,7 +227,7 @@ class EpisodeSpec:
                     f"checkpoint: {self.checkpoint!r} was trained for {trained}; {fid} plans with {fam.planner}"
                 )
         if fam.maze:
-            from nomj.training import CHECKPOINT_DIR
+            from nomj.checkpoint_arrays import CHECKPOINT_DIR
 
             main = controller.builtin.planners[0] if controller.builtin else None
             if (
@@ -272,12 +272,12 @@ class EpisodeSpec:
         """The family and the controller of this spec, each resolved once and checked as a pair."""
         from nomj.controllers.registry import check
         from nomj.problems import FAMILIES, resolve
+        from nomj.problems.registry import episode_families
 
         fid = resolve(self.family)
         fam = FAMILIES[fid]
         if not fam.planner:
-            episodic = [f for f, e in FAMILIES.items() if e.planner]
-            raise ValueError(f"family: episodes run for {', '.join(episodic)}, not {fid!r}")
+            raise ValueError(f"family: episodes run for {', '.join(episode_families())}, not {fid!r}")
         controller = resolve_controller(self.controller)
         kinds = set(fam.kinds)
         if not kinds & set(controller.tasks) and fam.maze and "maze-free-start" in controller.tasks:
@@ -473,14 +473,6 @@ def scenario_of(spec: EpisodeSpec) -> Scenario:
     return scenario
 
 
-def planner_family(spec: EpisodeSpec) -> str:
-    return scenario_of(spec).planner_id
-
-
-def is_maze(spec: EpisodeSpec) -> bool:
-    return scenario_of(spec).maze
-
-
 def planning_view(spec: EpisodeSpec):
     """``task -> task`` the planners of ``spec`` see: :func:`nomj.sim.scene.robot_view` with the
     pedestrians of the planner family (its height, and its σ, the true σ grown by the margin).
@@ -562,11 +554,6 @@ class RouteGuide:
             point, _ = carrot(self.route, p, look)
         heading = math.atan2(point[1] - p[1], point[0] - p[0])
         return replace_validated(seen, target=(float(point[0]), float(point[1]), heading, 0.0))
-
-
-def guided(spec: EpisodeSpec) -> bool:
-    """Whether the planners of ``spec`` plan to a route's subgoals (:class:`RouteGuide`)."""
-    return scenario_of(spec).guided
 
 
 def sample_task(spec: EpisodeSpec):

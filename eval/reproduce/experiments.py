@@ -60,10 +60,11 @@ def unicycle_claims(n_better: int, n_tasks: int, speedup: float) -> list[Claim]:
 
 
 def run_unicycle(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.bench.solve import operator_plans, time_operator
     from nomj.problems import make
     from nomj.solvers import NLPSolver
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     n = n_tasks or 100
     problem, operator, _, _ = load_checkpoint(shipped_checkpoint("unicycle-v1"), family="unicycle-v1")
@@ -170,11 +171,12 @@ def maze_claims(crossing: dict, loss: dict, route_crossing: dict | None = None) 
 
 
 def run_maze(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
+    from nomj.checkpoint_arrays import CHECKPOINT_DIR
     from nomj.controllers.maze import wall_crossing
     from nomj.eval.bench.solve import operator_plans
     from nomj.eval.sweeps.eval_maze import obstacle_loss
     from nomj.solvers import NLPSolver
-    from nomj.training import CHECKPOINT_DIR, load_checkpoint
+    from nomj.training import load_checkpoint
 
     n = n_tasks or 30
     plt = pyplot()
@@ -344,7 +346,8 @@ def delivery_claims(clearances: list[float]) -> list[Claim]:
 
 
 def run_delivery(out: Path, full: bool = False, n_tasks: int | None = None, steps: int | None = None) -> dict:
-    from nomj.eval.episode.runner import MAIN_SEED, EpisodeSpec, run
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import MAIN_SEED, EpisodeSpec
 
     plt = pyplot()
     seeds = (MAIN_SEED, 5003)

@@ -31,7 +31,7 @@ def evaluate(
     every finished episode is a row of ``out_dir/rows.jsonl`` at once, and a re-run resumes.
     ``sweep``: :func:`~nomj.eval.sweeps.runner.run_sweep`'s options (workers, backend, address, resume).
     Returns the rows and a summary per controller."""
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.runner import nominal_sweep
 
     base = base or EpisodeSpec()

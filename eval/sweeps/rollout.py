@@ -102,7 +102,8 @@ def bench_rollout(
     wheel-radius axes; through ``mujoco.rollout`` and stepped in Python, same run, same states."""
     from tqdm import tqdm
 
-    from nomj.eval.episode.runner import EpisodeSpec, make_planner, planning_view, sample_task
+    from nomj.eval.episode.runner import make_planner
+    from nomj.eval.episode.spec import EpisodeSpec, planning_view, sample_task
     from nomj.eval.sweeps.stress import AXES
     from nomj.sim.physics import PhysicsParams
     from nomj.sim.scene import build_scene

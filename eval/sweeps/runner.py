@@ -8,7 +8,7 @@ reported under (axis, level, setting). Its folder holds:
   fsynced per row. A re-run skips every key already there (resume is the default for an
   existing folder), so Ctrl-C, a killed main process or a killed worker leave every finished
   row on disk and resuming gives the rows of an uninterrupted sweep (episodes are deterministic
-  functions of their spec; only the timing fields of :data:`TIMING_FIELDS` differ). A torn last
+  functions of their spec; only the timing fields of :data:`nomj.metrics.TIMING_FIELDS` differ). A torn last
   line (the process killed mid-write) is cut off on resume.
 * ``sweep.json`` — what the sweep was asked to do (the CLI's arguments, the base spec, the jobs'
   labels), written before any work starts.
@@ -45,8 +45,6 @@ from nomj.sim.guard import STUCK_GRACE_S
 
 #: row fields that measure this machine, not the episode: excluded when rows are compared; and the
 #: safety and comfort measurements of every row (both declared in :mod:`nomj.metrics`)
-TIMING_FIELDS = metrics.TIMING_FIELDS
-SAFETY_FIELDS = metrics.SAFETY_FIELDS
 ROW_VERSION = 2  # 2: the key holds the controller's identity
 #: the code that decides an episode besides its controller (whose identity the key holds already):
 #: the simulation, the problems and their tasks, units, the modelled compute, the episode's set-up
@@ -138,15 +136,15 @@ def operator_hashes(spec) -> dict:
     """The content hashes of the operator checkpoints nomj's controller of ``spec`` plans with
     (its planner family's, the companions'; ``spec.checkpoint`` when given): a retrained operator
     never resumes the rows of the old one. Empty for controllers without an operator."""
-    from nomj.eval.episode.runner import companion_families, planner_family, planner_kinds
+    from nomj.eval.episode.spec import scenario_of
 
-    main, fallback = planner_kinds(spec)
+    main, fallback = scenario_of(spec).planner_kinds
     if "operator" not in (main, fallback):
         return {}
     from nomj.checkpoint_arrays import shipped_checkpoint
 
     out = {}
-    for i, fam in enumerate((planner_family(spec), *companion_families(spec))):
+    for i, fam in enumerate((scenario_of(spec).planner_id, *scenario_of(spec).companion_families)):
         path = Path(spec.checkpoint) if (i == 0 and spec.checkpoint) else shipped_checkpoint(fam)
         out[fam] = _weights_hash(str(path.resolve()), path.stat().st_mtime_ns)
     return out
@@ -186,21 +184,28 @@ class Job:
 def _planners(spec):
     """The planners of a spec's controller, built once per worker process and reused (None for a
     user's controller)."""
-    from nomj.eval.episode.runner import companion_families, make_planners, planner_family, planner_kinds
+    from nomj.eval.episode.runner import make_planners
+    from nomj.eval.episode.spec import scenario_of
 
-    if planner_kinds(spec)[0] is None:
+    if scenario_of(spec).planner_kinds[0] is None:
         return None
-    key = (planner_family(spec), spec.checkpoint, planner_kinds(spec), companion_families(spec))
+    key = (
+        scenario_of(spec).planner_id,
+        spec.checkpoint,
+        scenario_of(spec).planner_kinds,
+        scenario_of(spec).companion_families,
+    )
     if key not in _PLANNERS:
         _PLANNERS[key] = make_planners(spec)
     return _PLANNERS[key]
 
 
 def episode_row(payload: dict) -> dict:
-    """Run one job (``{"spec", "labels", "key", "t_ref"}``) and return its row. Never raises for
+    """Run one job (``{"spec", "labels", "key", "t_ref", "task"}``: ``task`` the task the main process
+    drew for the T* key, or None) and return its row. Never raises for
     an episode's own failure: a fault is a row."""
-    from nomj.eval.episode.runner import EpisodeSpec, run
-    from nomj.eval.episode.spec import scenario_of
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec, scenario_of
 
     spec = EpisodeSpec.from_dict(payload["spec"])
     if payload.get("task") is not None:  # sampled once, by the main process (its T* key)
@@ -248,7 +253,7 @@ def _row_head(payload: dict, resolved=None) -> dict:
     """The row's head fields (:data:`nomj.metrics.HEAD_FIELDS`); ``resolved``: the payload's spec,
     when the caller has it already."""
     from nomj.eval.episode.axes import axis_values
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     spec = payload["spec"]
     return {
@@ -876,5 +881,5 @@ def _rows_of(log: RowLog, keys: list[str]) -> list[dict]:
 
 
 def comparable(row: dict) -> dict:
-    """A row without the fields that measure the machine (:data:`TIMING_FIELDS`)."""
-    return {k: v for k, v in row.items() if k not in TIMING_FIELDS and k != "fault_detail"}
+    """A row without the fields that measure the machine (:data:`nomj.metrics.TIMING_FIELDS`)."""
+    return {k: v for k, v in row.items() if k not in metrics.TIMING_FIELDS and k != "fault_detail"}

@@ -66,9 +66,10 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_bench_solve(args) -> int:
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.bench.solve import bench_solve, format_report, write_report
     from nomj.solvers import SOLVERS
-    from nomj.training import load_checkpoint, shipped_checkpoint
+    from nomj.training import load_checkpoint
 
     bad = [s for s in args.solvers.split(",") if s not in SOLVERS]
     if bad:

@@ -10,7 +10,6 @@ import os
 import sys
 from pathlib import Path
 
-from nomj.config import stamped_dir  # noqa: F401 (the commands take it from here)
 from nomj.fields import ranged
 
 #: the controllers a --controller flag takes

@@ -6,7 +6,7 @@ from nomj.cli.common import add_dataclass_args, dataclass_from_args, int_in, wri
 
 
 def add_parser(subparsers) -> None:
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     p = subparsers.add_parser("episode", help="simulate one episode in MuJoCo, write metrics, records and a video")
     add_dataclass_args(p, EpisodeSpec)
@@ -25,7 +25,8 @@ def add_parser(subparsers) -> None:
 def cmd_episode(args) -> int:
     import torch
 
-    from nomj.eval.episode.runner import EpisodeSpec, run, summary
+    from nomj.eval.episode.runner import run, summary
+    from nomj.eval.episode.spec import EpisodeSpec
 
     torch.set_num_threads(args.threads)
     spec = dataclass_from_args(EpisodeSpec, args)

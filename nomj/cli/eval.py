@@ -13,15 +13,15 @@ from nomj.cli.common import (
     int_in,
     interrupted,
     split_controllers,
-    stamped_dir,
     sweep_options,
     verdict,
 )
+from nomj.config import stamped_dir
 
 
 def _eval_parser(esub, name, help, episodes, what, controllers, controllers_help, out):
     """An ``nomj eval`` subcommand: seeded episodes per controller as a sweep, the spec's flags."""
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     p = esub.add_parser(name, help=help)
     p.add_argument(
@@ -76,7 +76,7 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_eval_delivery(args) -> int:
-    from nomj.eval.episode.runner import EpisodeSpec, task_kinds
+    from nomj.eval.episode.spec import EpisodeSpec, task_kinds
     from nomj.eval.sweeps.eval_delivery import evaluate, markdown, write
 
     inline_threads(args, args.threads)
@@ -109,15 +109,15 @@ def cmd_eval_delivery(args) -> int:
 
 
 def cmd_eval_maze(args) -> int:
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.eval_delivery import write_csv
     from nomj.eval.sweeps.eval_maze import evaluate, markdown
     from nomj.jsonio import write_json
 
     base = dataclasses.replace(dataclass_from_args(EpisodeSpec, args, skip=("controller",)), video=False)
-    from nomj.eval.episode.spec import is_maze
+    from nomj.eval.episode.spec import scenario_of
 
-    if not is_maze(base):
+    if not scenario_of(base).maze:
         raise ValueError(f"family: nomj eval maze runs the maze families (maze5-v3, ...), not {base.family!r}")
     controllers = split_controllers(args.controller_list, "controller")
     for c in controllers:  # names checked before any work

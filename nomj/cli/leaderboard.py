@@ -13,11 +13,11 @@ from nomj.cli.common import (
     interrupted,
     spec_range,
     split_controllers,
-    stamped_dir,
     sweep_options,
     verdict,
 )
 from nomj.compute import COMPUTE_MODES
+from nomj.config import stamped_dir
 
 
 def board_args(p) -> None:

@@ -15,16 +15,16 @@ from nomj.cli.common import (
     int_in,
     interrupted,
     split_controllers,
-    stamped_dir,
     sweep_options,
     verdict,
 )
+from nomj.config import stamped_dir
 
 _STRESS_SKIP = ("controller", "video", "fps", "speed", "width", "height", "camera")
 
 
 def add_parser(subparsers) -> None:
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
 
     p = subparsers.add_parser("stress", help="stress-test plans under physics mismatch: a sweep, its rows and a report")
     p.add_argument("--list", action="store_true", help="print the axes, their levels and the presets, then exit")
@@ -60,7 +60,7 @@ def add_parser(subparsers) -> None:
 
 
 def cmd_stress(args) -> int:
-    from nomj.eval.episode.runner import EpisodeSpec
+    from nomj.eval.episode.spec import EpisodeSpec
     from nomj.eval.sweeps.runner import run_sweep
     from nomj.eval.sweeps.stress import PRESETS, axes_table, parse_axes, stress_jobs
 

@@ -270,7 +270,7 @@ class LQRTask(Task):
         object.__setattr__(self, "lam", _check_scalar("lam", self.lam, nonneg=True))
 
 
-TASK_KINDS: dict[str, type[Task]] = {
+TASK_CLASSES: dict[str, type[Task]] = {
     cls.kind: cls for cls in (BumpsTask, MazeTask, UnicycleTask, DeliveryTask, LQRTask)
 }
 
@@ -280,9 +280,9 @@ def task_from_dict(d: dict) -> Task:
     if not isinstance(d, dict):
         raise ValueError(f"task: expected a JSON object, got {type(d).__name__}")
     kind = d.get("kind")
-    if kind not in TASK_KINDS:
-        raise ValueError(f"kind: unknown task kind {kind!r}; valid kinds: {sorted(TASK_KINDS)}")
-    return TASK_KINDS[kind]._from_fields(d)
+    if kind not in TASK_CLASSES:
+        raise ValueError(f"kind: unknown task kind {kind!r}; valid kinds: {sorted(TASK_CLASSES)}")
+    return TASK_CLASSES[kind]._from_fields(d)
 
 
 def task_from_json(s: str) -> Task:

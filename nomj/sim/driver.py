@@ -21,7 +21,7 @@ from nomj.api.types import TaskInfo, known_task, robot_limits
 
 from .guard import ControllerFault, Guard, user_interrupts
 from .handoff import accept
-from .metrics import plan_gaps
+from .measures import plan_gaps
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import Scene
 from .simulation import EpisodeConfig, EpisodeResult, Simulation

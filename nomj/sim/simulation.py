@@ -17,7 +17,7 @@ the controller writes into what it was given.
 The metrics also say whether the robot met a pedestrian: ``interaction`` (a pedestrian became
 visible to the sensor; None without a sensor), when (``first_detection_t``), how far away
 (``first_detection_distance_m``, centre to centre) and which (``pedestrians_seen``); the comfort
-and plan-following measures are :mod:`nomj.sim.metrics`'.
+and plan-following measures are :mod:`nomj.sim.measures`'.
 """
 
 from __future__ import annotations
@@ -37,7 +37,7 @@ from nomj.problems.tasks import Bump
 
 from .crowd import wall_overlaps
 from .handoff import RECORD_FIELDS, handout
-from .metrics import path_quality
+from .measures import path_quality
 from .physics import CLEAN, NOMINAL, Disturbances, PhysicsParams
 from .scene import ROBOT_RADIUS, Scene, task_geometry
 
