@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nomj.eval.board.report import NUMBER_FIELDS
 from nomj.eval.board.suites import SUITES
 from nomj.eval.board.suites import get as get_suite
 
@@ -77,7 +78,9 @@ def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dic
     ]
 
 
-#: the row fields of the board's summary, each by its declared aggregate (nomj.metrics)
+#: the row fields of the board's summary, each by its declared aggregate (nomj.metrics): the
+#: report's numbers but the plan-following gaps
+BOARD_FIELDS = tuple(f for f in NUMBER_FIELDS if not f.startswith("gap_"))
 BOARD_FIELDS = (
     "time_to_goal_s",
     "path_length_m",
