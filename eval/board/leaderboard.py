@@ -81,16 +81,6 @@ def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dic
 #: the row fields of the board's summary, each by its declared aggregate (nomj.metrics): the
 #: report's numbers but the plan-following gaps
 BOARD_FIELDS = tuple(f for f in NUMBER_FIELDS if not f.startswith("gap_"))
-BOARD_FIELDS = (
-    "time_to_goal_s",
-    "path_length_m",
-    "closest_pedestrian_m",
-    "personal_space_s",
-    "min_ttc_s",
-    "jerk_rms_mps3",
-    "step_ms_p50",
-    "step_ms_p99",
-)
 
 
 def summarize(rows) -> dict:
