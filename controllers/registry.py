@@ -72,6 +72,8 @@ class Builtin:
             (``EpisodeSpec.companions``).
         follows_route: whether it replans to a route's subgoals in the families whose planner plans
             to local targets (:class:`nomj.eval.episode.spec.RouteGuide`).
+        plan_modules: further modules that compute its plans (hashed into its identity with ``module``):
+            the navigation controllers' problem, NLP and operator.
     """
 
     name: str
@@ -84,6 +86,7 @@ class Builtin:
     memory_s: float = 0.0
     companions: bool = False
     follows_route: bool = True
+    plan_modules: tuple[str, ...] = ()
 
     def builder(self, maze: bool) -> Callable:
         """Its builder for a maze family or another (a ``"module:function"`` imported here)."""
@@ -182,6 +185,22 @@ def _mppi(scenario, p, units, view):
     return MPCController(planner, warm_start=True, **mpc_options(scenario, units, view))
 
 
+#: the modules that compute a navigation controller's plans besides its own: the local problem and its NLP
+NAV_MODULES = ("nomj.problems.navigation", "nomj.solvers")
+
+
+def _nav_nlp_mpc(scenario, p, units, view):
+    from nomj.controllers.nav import NavMPC, NavNLPPlanner
+
+    return NavMPC(NavNLPPlanner(), units=units)
+
+
+def _nav_no_mpc(scenario, p, units, view):
+    from nomj.controllers.nav import NavMPC, NavOperatorPlanner
+
+    return NavMPC(NavOperatorPlanner.shipped(), units=units)
+
+
 BUILTINS: dict[str, Builtin] = {
     b.name: b
     for b in (
@@ -223,6 +242,28 @@ BUILTINS: dict[str, Builtin] = {
             "nomj.controllers.mpc",
             build=_nlp_mpc,
             memory_s=math.inf,
+        ),
+        Builtin(
+            "nav-nlp-mpc",
+            "navigation MPC: a 3 s receding horizon on the global route (progress, contouring, wall and "
+            "predicted-pedestrian barriers, speed reference), its NLP solved by IPOPT every 0.1 s, warm-started",
+            ("delivery",),
+            ("none", None),
+            "nomj.controllers.nav",
+            build=_nav_nlp_mpc,
+            follows_route=False,
+            plan_modules=NAV_MODULES,
+        ),
+        Builtin(
+            "nav-no-mpc",
+            "navigation MPC with the neural operator of the same local problem (trained on its cost, no solver "
+            "data) in place of the NLP",
+            ("delivery",),
+            ("none", None),
+            "nomj.controllers.nav",
+            build=_nav_no_mpc,
+            follows_route=False,
+            plan_modules=(*NAV_MODULES, "nomj.operators", "nomj.planners"),
         ),
         Builtin(
             "route-pursuit",
@@ -508,7 +549,9 @@ def _builtin_version(b: Builtin) -> str:
     """``src-<hash>`` of a builtin's module, of this registry (its entry and builder: memory,
     options, companions) and, for those that plan with nomj's planners, of :data:`PLAN_MODULES`
     (each as :func:`_source_hash` hashes a file)."""
-    modules = [b.module, __name__] + (list(PLAN_MODULES) if b.planners[0] != "none" or b.planners[1] else [])
+    modules = [b.module, __name__, *b.plan_modules] + (
+        list(PLAN_MODULES) if b.planners[0] != "none" or b.planners[1] else []
+    )
     # found, not imported: a sweep's main process resolves controllers and never imports torch
     hashes = [_code_hash(Path(importlib.util.find_spec(m).origin).read_text()) for m in modules]
     if len(hashes) == 1:

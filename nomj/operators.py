@@ -529,7 +529,65 @@ class DeliveryOperator(OperatorBase):
         return u, T
 
 
-OPERATORS = {cls.__name__: cls for cls in (DeepSetsOperator, MazeOperator, MazeRouteOperator, DeliveryOperator)}
+class NavOperator(OperatorBase):
+    """The navigation family's operator (:mod:`nomj.problems.navigation`): a local instance -> the
+    horizon's controls.
+
+    Tokens (route points, walls, pedestrians; :meth:`~nomj.problems.navigation.NavigationProblem.features`)
+    are embedded by a 2-layer MLP, mixed by ``layers`` self-attention blocks (a pedestrian's token sees
+    the route and the walls beside it: which way round is a question about all three), pooled by a
+    masked mean and max, joined with the global features (speed, speed reference, last control) and
+    mapped by an MLP to all ``N`` controls at once (the grid form), bounded by ``tanh`` to
+    ``(±omega_max, ±accel_max)``. Fixed horizon: no terminal time.
+    """
+
+    def __init__(
+        self,
+        token_dim: int = 11,
+        global_dim: int = 6,
+        nu: int = 2,
+        n_steps: int = 30,
+        d_model: int = 64,
+        heads: int = 4,
+        layers: int = 2,
+        head_width: int = 256,
+        omega_max: float = 2.0,
+        accel_max: float = 2.0,
+    ):
+        super().__init__(
+            token_dim=token_dim,
+            global_dim=global_dim,
+            nu=nu,
+            n_steps=n_steps,
+            d_model=d_model,
+            heads=heads,
+            layers=layers,
+            head_width=head_width,
+            omega_max=omega_max,
+            accel_max=accel_max,
+        )
+        self.n_steps, self.nu = n_steps, nu
+        self.embed = mlp([token_dim, d_model, d_model])
+        self.blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
+        self.glob = nn.Linear(global_dim, d_model)
+        self.head = mlp([3 * d_model, head_width, head_width, n_steps * nu])
+        self.register_buffer("bounds", torch.tensor([omega_max, accel_max][:nu], dtype=torch.float32))
+
+    def forward(self, tokens, mask, glob):
+        pad = mask <= 0
+        h = self.embed(tokens)
+        for block in self.blocks:
+            h = block(h, h, pad)
+        mean = masked_mean(h, mask)
+        top = h.masked_fill(pad.unsqueeze(-1), -1e4).amax(1)
+        z = torch.cat([mean, top, torch.relu(self.glob(glob))], -1)
+        u = torch.tanh(self.head(z).view(-1, self.n_steps, self.nu)) * self.bounds.to(h.dtype)
+        return u, None
+
+
+OPERATORS = {
+    cls.__name__: cls for cls in (DeepSetsOperator, MazeOperator, MazeRouteOperator, DeliveryOperator, NavOperator)
+}
 
 
 def build_operator(spec: dict) -> OperatorBase:

@@ -428,3 +428,193 @@ def evaluate_costs(problem: Problem, task: Task, plans: Sequence[Plan]) -> list[
     T = torch.tensor([p.horizon for p in plans], dtype=torch.float64) if problem.free_time else None
     with torch.inference_mode():
         return problem.cost(env, u, T).tolist()
+
+
+# --------------------------------------------------------------------------------------------
+# The navigation NLP (nomj.problems.navigation): one parametric NLP, warm-started every replan
+# --------------------------------------------------------------------------------------------
+#: the navigation NLP's solvers: IPOPT and fatrop (interior point, exact Hessian) and casadi's SQP
+#: method with qrqp (``sqp``; with ``rti`` one SQP iteration a replan, the real-time iteration)
+NAV_SOLVERS = ("ipopt", "fatrop", "sqp", "rti")
+
+
+class NavNLPSolver:
+    """The navigation problem's NLP, built once and re-solved with the task as parameters.
+
+    Multiple shooting on the problem's Euler grid (decision variables ``[x_0, u_0, x_1, ..., x_N]``
+    in stage order, ``x_0 = x0`` and the Euler steps as equalities, the control bounds
+    ``|ω| ≤ omega_max``, ``|a| ≤ accel_max`` as simple bounds), the objective the problem's
+    :meth:`~nomj.problems.navigation.NavigationProblem.casadi_objective` (the same J the operator is
+    trained on). Every barrier is a penalty of J, so the NLP and the operator minimize one number.
+
+    Args:
+        problem: the navigation family.
+        solver: one of :data:`NAV_SOLVERS`.
+        max_iter: iteration limit (a replan's budget; ``rti`` is one iteration by definition).
+        options: extra nlpsol options, merged over nomj's.
+    """
+
+    def __init__(self, problem, solver: str = "ipopt", max_iter: int = 50, options: dict | None = None):
+        if solver not in NAV_SOLVERS:
+            raise ValueError(f"solver: must be one of {NAV_SOLVERS}, got {solver!r}")
+        self.problem, self.solver_name, self.max_iter = problem, solver, int(max_iter)
+        c = problem.config
+        N, nx, nu = problem.n_steps, problem.nx, problem.nu
+        template = problem.arrays([problem.sample(np.random.default_rng(0))])
+        env = problem.casadi_env(template, sym=ca.SX)
+        self._keys = list(env)
+        self._template = template
+        P = ca.vertcat(*[ca.vec(env[k]) for k in self._keys])
+        X = ca.SX.sym("X", nx, N + 1)
+        U = ca.SX.sym("U", nu, N)
+        g = [X[:, 0] - env["x0"]]
+        for k in range(N):
+            g.append(X[:, k + 1] - problem.dynamics.euler_step(X[:, k], U[:, k], c.dt, CasadiOps))
+        J = problem.casadi_objective(X, U, env)
+        w = ca.vertcat(*[ca.vertcat(X[:, k], U[:, k]) for k in range(N)], X[:, N])
+        nlp = {"x": w, "p": P, "f": J, "g": ca.vertcat(*g)}
+        lo_u, hi_u = np.array([-c.omega_max, -c.accel_max]), np.array([c.omega_max, c.accel_max])
+        lbw = np.concatenate([np.concatenate([np.full(nx, -np.inf), lo_u]) for _ in range(N)] + [np.full(nx, -np.inf)])
+        self._lbw, self._ubw = lbw, -lbw
+        self._ubw[np.isinf(lbw)] = np.inf
+        for k in range(N):
+            self._ubw[k * (nx + nu) + nx : k * (nx + nu) + nx + nu] = hi_u
+        self._ng = nlp["g"].shape[0]
+        base = {"print_time": False, "error_on_fail": False}
+        if solver == "ipopt":
+            opts = {
+                **base,
+                "ipopt": {
+                    "print_level": 0,
+                    "sb": "yes",
+                    "max_iter": self.max_iter,
+                    "tol": 1e-6,
+                    "acceptable_tol": 1e-4,
+                    "acceptable_iter": 3,
+                    "mu_init": 1e-2,
+                    "warm_start_init_point": "yes",
+                    "hessian_approximation": "exact",
+                },
+            }
+            name = "ipopt"
+        elif solver == "fatrop":
+            opts = {
+                **base,
+                "structure_detection": "auto",
+                "equality": [True] * self._ng,
+                "fatrop": {"print_level": 0, "max_iter": self.max_iter, "tol": 1e-6, "mu_init": 1e-2},
+            }
+            name = "fatrop"
+        else:
+            opts = {
+                **base,
+                "qpsol": "qrqp",
+                "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+                "print_header": False,
+                "print_iteration": False,
+                "print_status": False,
+                "max_iter": 1 if solver == "rti" else self.max_iter,
+                "tol_pr": 1e-6,
+                "tol_du": 1e-4,
+                "convexify_strategy": "regularize",
+            }
+            name = "sqpmethod"
+        for k, v in (options or {}).items():
+            if isinstance(v, dict) and isinstance(opts.get(k), dict):
+                opts[k].update(v)
+            else:
+                opts[k] = v
+        self.solver = ca.nlpsol("nav", name, nlp, opts)
+        self._unpack = ca.Function("unpack", [w], [X.T, U.T])
+        self.n_vars = w.shape[0]
+        self._lam_g = None
+
+    def parameters(self, task) -> np.ndarray:
+        arrays = self.problem.arrays([task])
+        for k in self._keys:
+            if arrays[k].shape != self._template[k].shape:
+                raise ValueError(
+                    f"task: {k} has shape {arrays[k].shape[1:]}, the NLP takes {self._template[k].shape[1:]}"
+                )
+        vals = self.problem.casadi_env_values(arrays, 0)
+        return np.concatenate([np.asarray(vals[k]).ravel(order="F") for k in self._keys])
+
+    def pack(self, states, controls) -> np.ndarray:
+        states, controls = np.asarray(states, float), np.asarray(controls, float)
+        return np.concatenate([np.concatenate([states[k], controls[k]]) for k in range(len(controls))] + [states[-1]])
+
+    def guess(self, task, controls=None) -> np.ndarray:
+        """A decision vector: ``controls`` (default :func:`route_controls`) rolled out from x0."""
+        u = route_controls(self.problem, task) if controls is None else np.asarray(controls, float)
+        return self.pack(self.problem.rollout_plan(task, u), u)
+
+    def solve(self, task, warm_start: Plan | None = None) -> Plan:
+        """Solve one replan: from ``warm_start`` (a plan in the task's frame, the previous plan shifted)
+        or from the route guess."""
+        p = self.parameters(task)
+        if warm_start is not None:
+            x_init = self.pack(warm_start.states, warm_start.controls)
+            x_init[:4] = task.x0  # the shifted plan starts where the robot is
+        else:
+            x_init = self.guess(task)
+        from nomj.sim.guard import user_interrupted, user_interrupts
+
+        t0 = time.perf_counter()
+        with user_interrupts():
+            sol = self.solver(x0=x_init, p=p, lbx=self._lbw, ubx=self._ubw, lbg=0.0, ubg=0.0)
+        if user_interrupted():
+            raise KeyboardInterrupt
+        wall = time.perf_counter() - t0
+        stats = self.solver.stats()
+        X, U = (np.asarray(v) for v in self._unpack(sol["x"]))
+        iters = int(stats.get("iter_count", -1))
+        status = str(stats.get("return_status", ""))
+        ok = bool(stats.get("success", False)) or status in (
+            "Solved_To_Acceptable_Level",
+            "Maximum_Iterations_Exceeded",
+        )
+        if self.solver_name == "rti":
+            ok = True  # one iteration is the method: the plan is the iterate
+        count("nlp_solves")
+        count("ipopt_iterations", max(iters, 0))
+        count("ipopt_iteration_obstacles", max(iters, 0) * (len(task.boxes) + len(task.bumps)))
+        # the plan follows the controls: its states are their rollout (a truncated solve's iterate may
+        # not yet satisfy the dynamics it was solving for)
+        U = np.clip(U, self._lbw[4:6], self._ubw[4:6])
+        states = self.problem.rollout_plan(task, U)
+        plan = Plan(
+            controls=U,
+            states=states,
+            horizon=self.problem.config.horizon,
+            source=self.solver_name,
+            status=status,
+            success=ok and bool(np.all(np.isfinite(U))),
+            iterations=iters,
+            wall_s=wall,
+        )
+        plan.cost = float(self.problem.costs(task, [U])[0])
+        return plan
+
+
+def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
+    """Controls ``(N, 2)`` that pursue the task's route at ``v_ref`` (pure pursuit, ``lookahead`` m;
+    within the control bounds): the NLP's cold start and a candidate of every MPC."""
+    c = problem.config
+    route = np.asarray(task.route, dtype=float)
+    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
+    x = np.array(task.x0, dtype=float)
+    u = np.zeros((c.n_steps, 2))
+    for k in range(c.n_steps):
+        d = np.hypot(route[:, 0] - x[0], route[:, 1] - x[1])
+        s = min(cum[int(np.argmin(d))] + lookahead, cum[-1])
+        tgt = np.array([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
+        err = (np.arctan2(tgt[1] - x[1], tgt[0] - x[0]) - x[2] + np.pi) % (2 * np.pi) - np.pi
+        v_goal = task.v_ref * max(np.cos(err), 0.0)
+        if task.goal:
+            v_goal = min(v_goal, np.sqrt(max(0.0, 2.0 * c.accel_max * 0.5 * (cum[-1] - cum[int(np.argmin(d))]))))
+        u[k] = (
+            np.clip(gain * err, -c.omega_max, c.omega_max),
+            np.clip((v_goal - x[3]) / c.dt, -c.accel_max, c.accel_max),
+        )
+        x = x + c.dt * np.array([x[3] * np.cos(x[2]), x[3] * np.sin(x[2]), u[k, 0], u[k, 1]])
+    return u

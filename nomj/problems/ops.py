@@ -103,6 +103,19 @@ class TorchOps:
     def cumsum(x, dim):
         return _torch().cumsum(x, dim)
 
+    @staticmethod
+    def relu(x):
+        return _torch().clamp_min(x, 0.0)
+
+    @staticmethod
+    def logsumexp_items(z):
+        return _torch().logsumexp(z, -1)
+
+    @staticmethod
+    def lift(x):
+        """A per-point value lifted to broadcast against items (``(..., time)`` -> ``(..., time, 1)``)."""
+        return x.unsqueeze(-1)
+
 
 # TorchOps, NumpyOps and CasadiOps are intentional twins: the same interface, method for method,
 # on torch tensors, numpy arrays and casadi symbols; their repeated shape is the price of one
@@ -152,6 +165,19 @@ class NumpyOps:
     def cumsum(x, dim):
         return np.cumsum(x, axis=dim)
 
+    @staticmethod
+    def relu(x):
+        return np.maximum(x, 0.0)
+
+    @staticmethod
+    def logsumexp_items(z):
+        m = z.max(-1, keepdims=True)
+        return (m + np.log(np.exp(z - m).sum(-1, keepdims=True)))[..., 0]
+
+    @staticmethod
+    def lift(x):
+        return x[..., None]
+
 
 class CasadiOps:
     """Symbolic evaluation on casadi SX/MX expressions (one task, one time point)."""
@@ -189,6 +215,18 @@ class CasadiOps:
     @staticmethod
     def time_point(t):
         return t
+
+    @staticmethod
+    def relu(x):
+        return ca.fmax(x, 0.0)
+
+    @staticmethod
+    def logsumexp_items(z):
+        return ca.logsumexp(z)
+
+    @staticmethod
+    def lift(x):
+        return x
 
 
 def ops_for(x):

@@ -19,6 +19,7 @@ from .bumps import BumpsConfig, BumpsProblem
 from .delivery import DELIVERY_WALLS, ROOM_WALLS, DeliveryConfig, DeliveryProblem
 from .lqr import LQRConfig, LQRProblem
 from .maze import MazeConfig, MazeProblem
+from .navigation import NavConfig, NavigationProblem
 from .tasks import DISC_FACTOR, Wall
 from .unicycle import UnicycleConfig, UnicycleProblem
 
@@ -425,6 +426,19 @@ FAMILIES: dict[str, FamilySpec] = {
         ),
         ("unicycle", "free-time", "walls", "room", "robot-view", "moving", "generated"),
         "delivery-robot-office-v1 with local targets: the planner of a route's subgoals",
+    ),
+    # The navigation formulation (nomj.problems.navigation): the local problem a navigation MPC poses
+    # at every replan - a fixed 3 s horizon in the robot's frame, progress along a global route, barriers
+    # to the walls near the robot and to pedestrians predicted from their velocities, a speed reference.
+    # A planner family: the navigation controllers (nav-nlp-mpc, nav-no-mpc) plan in it on every
+    # delivery family; its sampler draws local instances from office-v1's train layouts, the room and
+    # crowds.
+    "nav-v1": FamilySpec(
+        NavigationProblem,
+        NavConfig(),
+        ("unicycle", "receding-horizon", "walls", "moving", "generated", "navigation"),
+        "receding-horizon navigation: route progress, contouring, wall and predicted-pedestrian barriers, "
+        "speed reference (robot frame, SI)",
     ),
     **{
         f"lqr{dof}-v1": FamilySpec(

@@ -270,8 +270,62 @@ class LQRTask(Task):
         object.__setattr__(self, "lam", _check_scalar("lam", self.lam, nonneg=True))
 
 
+@dataclass(frozen=True)
+class NavTask(Task):
+    """One replan of a navigation MPC (:mod:`nomj.problems.navigation`), in the robot's frame, SI units.
+
+    The robot stands at the origin heading along +x: ``x0 = (0, 0, 0, v0)``. ``heading`` is its
+    heading in the map, which turns the robot frame into the map's axes (the walls stay axis-aligned
+    boxes there, translated to the robot: ``boxes`` as ``[x_left, x_right, y_bottom, y_top]``, m).
+    ``route`` is the global route ahead, resampled at even arc length from the robot's foot on it
+    (robot frame, m); ``bumps`` the sensed pedestrians, their centres and velocities in the robot
+    frame (m, m/s; a disc of ``DISC_FACTOR · σ``). ``u_prev`` is the control applied before this
+    replan (rad/s, m/s²; the smoothness term's first difference), ``v_ref`` the speed reference
+    (m/s), ``goal`` whether the route's last point is the target (the plan should stop there),
+    ``berth`` the comfort distance kept from a pedestrian's disc beyond the robot's, m (the controller
+    narrows it when the robot has stalled among people who wait for it).
+    """
+
+    kind: ClassVar[str] = "navigation"
+    x0: tuple[float, ...]
+    route: tuple[tuple[float, float], ...]
+    heading: float = 0.0
+    boxes: tuple[tuple[float, float, float, float], ...] = ()
+    bumps: tuple[Bump, ...] = ()
+    u_prev: tuple[float, float] = (0.0, 0.0)
+    v_ref: float = 1.0
+    goal: bool = False
+    berth: float = 0.25
+
+    def __post_init__(self):
+        object.__setattr__(self, "x0", _check_vector("x0", self.x0, 4))
+        object.__setattr__(self, "berth", _check_scalar("berth", self.berth, nonneg=True))
+        if len(self.route) < 1:
+            raise ValueError("route: needs at least one point")
+        object.__setattr__(self, "route", tuple(_check_vector(f"route[{i}]", p, 2) for i, p in enumerate(self.route)))
+        object.__setattr__(self, "heading", _check_scalar("heading", self.heading))
+        boxes = []
+        for i, b in enumerate(self.boxes):
+            b = _check_vector(f"boxes[{i}]", b, 4)
+            if not (b[0] < b[1] and b[2] < b[3]):
+                raise ValueError(f"boxes[{i}]: need x_left < x_right and y_bottom < y_top, got {list(b)}")
+            boxes.append(b)
+        object.__setattr__(self, "boxes", tuple(boxes))
+        object.__setattr__(self, "u_prev", _check_vector("u_prev", self.u_prev, 2))
+        object.__setattr__(self, "v_ref", _check_scalar("v_ref", self.v_ref, nonneg=True))
+        object.__setattr__(self, "goal", bool(self.goal))
+        _validate_bumps(self, 2)
+
+    @classmethod
+    def _from_fields(cls, d: dict):
+        d = dict(d)
+        d["route"] = tuple(tuple(p) for p in d.get("route", ()))
+        d["boxes"] = tuple(tuple(b) for b in d.get("boxes", ()))
+        return super()._from_fields(d)
+
+
 TASK_CLASSES: dict[str, type[Task]] = {
-    cls.kind: cls for cls in (BumpsTask, MazeTask, UnicycleTask, DeliveryTask, LQRTask)
+    cls.kind: cls for cls in (BumpsTask, MazeTask, UnicycleTask, DeliveryTask, LQRTask, NavTask)
 }
 
 

@@ -1,0 +1,332 @@
+"""Navigation MPC: a receding-horizon local problem on a global route, NLP or operator inside.
+
+Every ``replan_s`` the controller poses :mod:`nomj.problems.navigation`'s local problem — the route
+ahead, the walls near the robot and the pedestrians it senses (velocities estimated from their
+tracks, :class:`~nomj.controllers.mpc.PedestrianTracks`), in its own frame — and asks its planner
+for the horizon's controls. The global route is the walls-only shortest path on the known map
+(:func:`nomj.problems.paths.shortest_path`, kept ``route_clearance`` from the walls), re-planned
+from the robot every ``route_replan_s`` or when the robot is ``route_tolerance`` off it; people are
+the local problem's business. The plan the controller follows is the cheapest, under the
+problem's cost J, of the planner's plan, the previous plan shifted by the elapsed time, a pure
+pursuit of the route (:func:`nomj.solvers.route_controls`) and a brake to rest (the standard shifted-candidate argument: a replan never makes the followed plan worse
+under the current view), tracked by nomj's plan tracker.
+
+* :class:`NavMPC` — any planner ``planner(task, warm_start=None) -> Plan`` of the local problem (a
+  user's, through :func:`nomj.api.nav_mpc`);
+* the builtins ``nav-nlp-mpc`` (the NLP, :class:`nomj.solvers.NavNLPSolver`, warm-started from the
+  shifted plan) and ``nav-no-mpc`` (the operator trained on the same J, :class:`NavOperatorPlanner`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from nomj.api.types import Action, Observation, TaskInfo
+from nomj.plan import Plan
+from nomj.problems.navigation import NavConfig, NavigationProblem, local_instance, plan_to_map
+from nomj.sim.tracking import PlanTracker, TrackingGains
+from nomj.units import DEFAULT_UNITS, Units
+
+#: the navigation family every navigation MPC plans in (nomj.problems.registry)
+NAV_FAMILY = "nav-v1"
+
+
+def nav_problem(family: str = NAV_FAMILY) -> NavigationProblem:
+    from nomj.problems import make
+
+    return make(family)
+
+
+class NavMPC:
+    """Receding-horizon navigation with a planner of the local problem (module docstring).
+
+    Args:
+        planner: ``planner(task: NavTask, warm_start: Plan | None) -> Plan`` in the task's frame and
+            units (robot frame, SI; controls ``(N, 2)`` of ``(ω, a)``). Its ``problem`` attribute, when
+            it has one, scores the candidates; else the family's.
+        units: the paper-to-SI mapping.
+        replan_s: seconds between replans.
+        v_ref: the speed reference, m/s.
+        route_clearance: the global route's berth from the walls, paper units (0.35 m).
+        route_replan_s: seconds between route re-plans.
+        route_tolerance: a robot this far off the route (paper units) gets a new one at once.
+        candidates: follow the cheapest of the plan, the shifted plan and a brake (else the plan).
+        gains: tracking gains.
+    """
+
+    name = "nav-mpc"
+
+    def __init__(
+        self,
+        planner,
+        units: Units = DEFAULT_UNITS,
+        replan_s: float = 0.1,
+        v_ref: float = 1.2,
+        route_clearance: float = 0.035,
+        route_replan_s: float = 1.0,
+        route_tolerance: float = 0.05,
+        candidates: bool = True,
+        gains: TrackingGains = TrackingGains(),
+    ):
+        for name, v in (("replan_s", replan_s), ("v_ref", v_ref), ("route_replan_s", route_replan_s)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not callable(planner):
+            raise ValueError(
+                f"planner: must be callable as planner(task, warm_start=None), got {type(planner).__name__}"
+            )
+        self.planner, self.units = planner, units
+        self.problem = getattr(planner, "problem", None) or nav_problem()
+        self.config: NavConfig = self.problem.config
+        self.replan_s, self.v_ref = float(replan_s), float(v_ref)
+        self.route_clearance, self.route_replan_s = float(route_clearance), float(route_replan_s)
+        self.route_tolerance, self.candidates, self.gains = float(route_tolerance), bool(candidates), gains
+
+    def reset(self, info: TaskInfo) -> None:
+        from nomj.controllers.mpc import PedestrianTracks
+
+        self.info = info
+        self.walls = [w.as_tuple() for w in info.walls]
+        self.target = np.asarray(info.target[:2], dtype=float)
+        self.tracks = PedestrianTracks(info.units)
+        self.units = info.units
+        self.route, self._route_t = None, -math.inf
+        self.plan: Plan | None = None
+        self.tracker: PlanTracker | None = None
+        self._u = None  # the followed plan's controls, SI
+        self._t0 = 0.0
+        self._next = 0.0
+        self.kept = self.brakes = self.failures = 0
+        self._progress: list = []
+        self.berth = self.config.ped_margin
+
+    # ---- the route ---------------------------------------------------------------------------
+    def _update_route(self, t: float, p: np.ndarray) -> None:
+        from nomj.problems.paths import shortest_path
+
+        stale = self.route is None or t - self._route_t >= self.route_replan_s
+        if not stale:
+            a, b = self.route[:-1], self.route[1:]
+            seg = b - a
+            l2 = np.maximum((seg**2).sum(1), 1e-18)
+            s = np.clip(((p - a) * seg).sum(1) / l2, 0.0, 1.0)
+            off = float(np.min(np.hypot(*(a + s[:, None] * seg - p).T)))
+            stale = off > self.route_tolerance
+        if stale:
+            self.route = shortest_path(p, self.target, self.walls, self.route_clearance, bounds=(-0.5, 1.5))
+            self._route_t = t
+
+    # ---- candidates ----------------------------------------------------------------------------
+    def _brake(self, task) -> np.ndarray:
+        c = self.config
+        u = np.zeros((c.n_steps, 2))
+        v = float(task.x0[3])
+        for k in range(c.n_steps):
+            a = -np.sign(v) * min(c.accel_max, abs(v) / c.dt)
+            u[k, 1] = a
+            v += a * c.dt
+        return u
+
+    def _replan(self, obs: Observation, bumps) -> dict:
+        c = self.config
+        p = np.asarray(obs.state[:2], dtype=float)
+        self._update_route(obs.t, p)
+        shifted, u_prev = None, (0.0, 0.0)
+        if self._u is not None:
+            m = int(round((obs.t - self._t0) / c.dt))
+            u_prev = tuple(self._u[min(max(m - 1, 0), c.n_steps - 1)])
+            m = min(m, c.n_steps)
+            shifted = np.concatenate([self._u[m:], np.zeros((m, 2))])
+        L, T = self.units.length, self.units.time
+        state = np.array(obs.state, dtype=float)
+        if self.tracker is not None:  # the speed is the servo's state: plan from the one commanded
+            v_plan = self.tracker.reference(obs.t)[0][3] / self.units.speed
+            if abs(v_plan - state[3]) * self.units.speed < self.speed_trust:
+                state[3] = v_plan
+        from nomj.problems.navigation import route_window
+
+        left = route_window(self.route, p, c, L)[2]
+        self._progress.append((obs.t, left))
+        while self._progress and self._progress[0][0] < obs.t - self.stall_s:
+            self._progress.pop(0)
+        stalled = obs.t >= self.stall_s and self._progress[0][1] - left < self.stall_progress and bumps
+        step = self.berth_rate * self.replan_s
+        self.berth = max(0.0, self.berth - step) if stalled else min(c.ped_margin, self.berth + step)
+        task = local_instance(c, state, self.route, self.walls, bumps, u_prev, self.v_ref, L, T, berth=self.berth)
+        warm = None
+        if shifted is not None:
+            warm = Plan(shifted, self.problem.rollout_plan(task, shifted), c.horizon, source="shifted")
+        try:
+            plan = self.planner(task, warm_start=warm)
+            u = np.asarray(plan.controls, dtype=float).reshape(c.n_steps, 2)
+            ok = bool(getattr(plan, "success", True)) and bool(np.all(np.isfinite(u)))
+        except Exception as exc:  # noqa: BLE001 - a user's planner: its failure is a failed plan, recorded
+            u, ok, plan = None, False, None
+            info_exc = f"{type(exc).__name__}: {exc}"
+        else:
+            info_exc = None
+        info: dict = {}
+        options = [u] if ok else []
+        names = ["plan"] if ok else []
+        if not ok:
+            self.failures += 1
+            info["planner_failed"] = info_exc or getattr(plan, "status", "non-finite plan")
+        if self.candidates or not ok:
+            from nomj.solvers import route_controls
+
+            if shifted is not None:
+                options.append(shifted), names.append("shifted")
+            options.append(route_controls(self.problem, task)), names.append("route")
+            options.append(self._brake(task)), names.append("brake")
+        if len(options) > 1:
+            u_lim = np.array([c.omega_max, c.accel_max])
+            options = [np.clip(o, -u_lim, u_lim) for o in options]
+            costs = self.problem.costs(task, options)
+            k = int(np.argmin(costs))
+            info["candidate"] = names[k]
+            info["J"] = float(costs[k])
+            self.kept += names[k] == "shifted"
+            self.brakes += names[k] == "brake"
+            u = options[k]
+        else:
+            info["J"] = float(getattr(plan, "cost", float("nan")))
+        states = self.problem.rollout_plan(task, u)
+        pose = tuple(float(v) for v in obs.state[:3])
+        states_map, controls_map = plan_to_map(states, u, pose, self.units)
+        self.plan = Plan(controls_map, states_map, c.horizon / T, source=getattr(plan, "source", "") or "nav")
+        self._u, self._t0 = u, obs.t
+        self.tracker = PlanTracker(self.plan, self.units, self.gains, t0=obs.t)
+        self.last_task = task
+        if self.berth < c.ped_margin:
+            info["berth"] = round(self.berth, 3)
+        return info
+
+    #: the plan starts from the previous plan's speed when the measured one is within this of it, m/s:
+    #: planned from the measured speed, every replan restarted the ramp from a servo that lags its
+    #: command, and the robot crept at half its reference
+    speed_trust = 0.3
+    #: the frozen robot (walkers who wait for the robot, a robot that waits for them): when the route
+    #: left shrank by less than ``stall_progress`` m over ``stall_s`` s with people in view, the berth
+    #: asked of the plan narrows at ``berth_rate`` m/s (down to 0: the contact zone stays), and widens
+    #: back at the same rate once the robot moves on
+    stall_s, stall_progress, berth_rate = 3.0, 0.3, 0.1
+
+    def command(self, obs: Observation) -> np.ndarray:
+        """Wheel speeds: the Kanayama law of nomj's tracker (:class:`~nomj.sim.tracking.PlanTracker`) with
+        the speed feed-forward read one control period ahead (the speed the servo should reach by then)."""
+        from nomj.sim.tracking import diff_drive_ik
+
+        ref, omega_r = self.tracker.reference(obs.t)
+        v_ff = self.tracker.reference(obs.t + self.info.control_dt)[0][3]
+        x, y, phi = (float(v) for v in obs.state_si[:3])
+        dx, dy = ref[0] - x, ref[1] - y
+        cs, sn = math.cos(phi), math.sin(phi)
+        e_x, e_y = cs * dx + sn * dy, -sn * dx + cs * dy
+        e_phi = (ref[2] - phi + math.pi) % (2 * math.pi) - math.pi
+        g = self.gains
+        v = v_ff * math.cos(e_phi) + g.k_x * e_x
+        omega = omega_r + ref[3] * (g.k_y * e_y + g.k_phi * math.sin(e_phi))
+        if abs(ref[3]) < 1e-3:
+            omega = omega_r + g.k_phi * e_phi
+        return diff_drive_ik(v, omega, self.info.robot.wheel_radius_m, self.info.robot.half_track_m)
+
+    def act(self, obs: Observation) -> Action:
+        bumps = self.tracks.update(obs.t, obs.bumps)
+        info: dict = {}
+        replanned = False
+        if self.tracker is None or obs.t >= self._next - 1e-9:
+            info = self._replan(obs, bumps)
+            replanned = True
+            self._next = obs.t + self.replan_s
+        return Action(self.command(obs), self.plan, replanned, info, clip=True)
+
+
+class NavNLPPlanner:
+    """The navigation NLP as a planner (:class:`nomj.solvers.NavNLPSolver`): warm-started from the
+    shifted plan, from the route guess when there is none or the warm start's solve fails."""
+
+    def __init__(self, problem: NavigationProblem | None = None, solver: str = "ipopt", max_iter: int = 50):
+        from nomj.solvers import NavNLPSolver
+
+        self.problem = problem or nav_problem()
+        self.solver = NavNLPSolver(self.problem, solver, max_iter=max_iter)
+
+    def __call__(self, task, warm_start: Plan | None = None) -> Plan:
+        from nomj.solvers import route_controls
+
+        # the initial point: the shifted plan or the route guess, whichever J prefers (warm-started from a
+        # plan that stands still, IPOPT stayed in its local minimum while the route guess led out of it)
+        if warm_start is not None:
+            guess = route_controls(self.problem, task)
+            j_warm, j_guess = self.problem.costs(task, [warm_start.controls, guess])
+            if j_guess < j_warm:
+                warm_start = None
+        plan = self.solver.solve(task, warm_start)
+        if warm_start is not None and not plan.success:
+            cold = self.solver.solve(task)
+            if cold.success and cold.cost < plan.cost:
+                return cold
+        return plan
+
+
+class NavOperatorPlanner:
+    """A trained operator of the navigation problem as a planner: one forward pass a replan (the
+    paper's amortization, on the navigation formulation). ``warm_start`` is not used: the operator
+    maps the instance to its controls; the controller's shifted candidate is its memory."""
+
+    def __init__(self, problem: NavigationProblem, operator):
+        import torch
+
+        self.problem, self.operator = problem, operator.eval()
+        self._torch = torch
+
+    @classmethod
+    def from_checkpoint(cls, path) -> NavOperatorPlanner:
+        from nomj.training import load_checkpoint
+
+        problem, operator, _, _ = load_checkpoint(path)
+        return cls(problem, operator)
+
+    @classmethod
+    def shipped(cls, family: str = NAV_FAMILY) -> NavOperatorPlanner:
+        """The operator nomj ships for ``family`` (loaded once per process)."""
+        return _shipped_planner(family)
+
+    def __call__(self, task, warm_start: Plan | None = None) -> Plan:
+        import time
+
+        from nomj.compute import count
+
+        torch = self._torch
+        t0 = time.perf_counter()
+        env = self.problem.arrays([task])
+        tok, mask, glob = self.problem.features(env)
+        with torch.inference_mode():
+            u, _ = self.operator(
+                torch.from_numpy(tok.astype(np.float32)),
+                torch.from_numpy(mask.astype(np.float32)),
+                torch.from_numpy(glob.astype(np.float32)),
+            )
+        u = u[0].numpy().astype(float)
+        count("forward_passes")
+        count("forward_rows", 1)
+        count("forward_tokens", int(mask.sum()))
+        states = self.problem.rollout_plan(task, u)
+        return Plan(u, states, self.problem.config.horizon, source="operator", wall_s=time.perf_counter() - t0)
+
+
+def _load_shipped(family: str) -> NavOperatorPlanner:
+    from nomj.checkpoint_arrays import shipped_checkpoint
+
+    return NavOperatorPlanner.from_checkpoint(shipped_checkpoint(family))
+
+
+_SHIPPED: dict[str, NavOperatorPlanner] = {}
+
+
+def _shipped_planner(family: str) -> NavOperatorPlanner:
+    if family not in _SHIPPED:
+        _SHIPPED[family] = _load_shipped(family)
+    return _SHIPPED[family]
