@@ -7,8 +7,9 @@ for the horizon's controls. The global route is the walls-only shortest path on 
 (:func:`nomj.problems.paths.shortest_path`, kept ``route_clearance`` from the walls), re-planned
 from the robot every ``route_replan_s`` or when the robot is ``route_tolerance`` off it; people are
 the local problem's business. The plan the controller follows is the cheapest, under the
-problem's cost J, of the planner's plan, the previous plan shifted by the elapsed time, a pure
-pursuit of the route (:func:`nomj.solvers.route_controls`) and a brake to rest (the standard shifted-candidate argument: a replan never makes the followed plan worse
+problem's cost J, of the planner's plan, the previous plan shifted by the elapsed time, pure
+pursuits of the route and of the route shifted to either side (:func:`nomj.solvers.route_guesses`) and
+a brake to rest (the standard shifted-candidate argument: a replan never makes the followed plan worse
 under the current view), tracked by nomj's plan tracker.
 
 * :class:`NavMPC` — any planner ``planner(task, warm_start=None) -> Plan`` of the local problem (a
@@ -85,12 +86,11 @@ class NavMPC:
         self.route_tolerance, self.candidates, self.gains = float(route_tolerance), bool(candidates), gains
 
     def reset(self, info: TaskInfo) -> None:
-        from nomj.controllers.mpc import PedestrianTracks
-
         self.info = info
         self.walls = [w.as_tuple() for w in info.walls]
         self.target = np.asarray(info.target[:2], dtype=float)
-        self.tracks = PedestrianTracks(info.units)
+        self.tracks = NavTracks(info.units)
+        self.tracks.smoothing = self.track_smoothing
         self.units = info.units
         self.route, self._route_t = None, -math.inf
         self.plan: Plan | None = None
@@ -147,14 +147,18 @@ class NavMPC:
                 state[3] = v_plan
         from nomj.problems.navigation import route_window
 
-        left = route_window(self.route, p, c, L)[2]
+        left = route_window(self.route, p, c, L)[1]
         self._progress.append((obs.t, left))
         while self._progress and self._progress[0][0] < obs.t - self.stall_s:
             self._progress.pop(0)
         stalled = obs.t >= self.stall_s and self._progress[0][1] - left < self.stall_progress and bumps
         step = self.berth_rate * self.replan_s
         self.berth = max(0.0, self.berth - step) if stalled else min(c.ped_margin, self.berth + step)
-        task = local_instance(c, state, self.route, self.walls, bumps, u_prev, self.v_ref, L, T, berth=self.berth)
+        # the target is where the robot stops: within the window the route ends there (the task's goal), and
+        # the speed reference falls with the route left (passing through the target, plans near a wall
+        # behind it found standing cheaper than driving into it, short of the target)
+        v_ref = min(self.v_ref, max(self.approach_speed, self.approach_gain * left))
+        task = local_instance(c, state, self.route, self.walls, bumps, u_prev, v_ref, L, T, berth=self.berth)
         warm = None
         if shifted is not None:
             warm = Plan(shifted, self.problem.rollout_plan(task, shifted), c.horizon, source="shifted")
@@ -174,11 +178,12 @@ class NavMPC:
             self.failures += 1
             info["planner_failed"] = info_exc or getattr(plan, "status", "non-finite plan")
         if self.candidates or not ok:
-            from nomj.solvers import route_controls
+            from nomj.solvers import GUESS_OFFSETS, route_guesses
 
             if shifted is not None:
                 options.append(shifted), names.append("shifted")
-            options.append(route_controls(self.problem, task)), names.append("route")
+            options.extend(route_guesses(self.problem, task))
+            names.extend(f"route{o:+.1f}" if o else "route" for o in GUESS_OFFSETS)
             options.append(self._brake(task)), names.append("brake")
         if len(options) > 1:
             u_lim = np.array([c.omega_max, c.accel_max])
@@ -207,11 +212,17 @@ class NavMPC:
     #: planned from the measured speed, every replan restarted the ramp from a servo that lags its
     #: command, and the robot crept at half its reference
     speed_trust = 0.3
+    #: the weight of the newest finite difference in a pedestrian's velocity estimate (:class:`NavTracks`;
+    #: NO-MPC's tracks keep 0.25)
+    track_smoothing = 0.5
     #: the frozen robot (walkers who wait for the robot, a robot that waits for them): when the route
     #: left shrank by less than ``stall_progress`` m over ``stall_s`` s with people in view, the berth
     #: asked of the plan narrows at ``berth_rate`` m/s (down to 0: the contact zone stays), and widens
     #: back at the same rate once the robot moves on
     stall_s, stall_progress, berth_rate = 3.0, 0.3, 0.1
+    #: near the target the speed reference is ``approach_gain`` x the route left (1/s), at least
+    #: ``approach_speed`` (m/s): the success radius (0.3 m) is reached at speed
+    approach_gain, approach_speed = 1.0, 0.4
 
     def command(self, obs: Observation) -> np.ndarray:
         """Wheel speeds: the Kanayama law of nomj's tracker (:class:`~nomj.sim.tracking.PlanTracker`) with
@@ -243,6 +254,46 @@ class NavMPC:
         return Action(self.command(obs), self.plan, replanned, info, clip=True)
 
 
+class NavTracks:
+    """Velocities of the sensed pedestrians from their tracks (never the truth): nearest-neighbour
+    association within ``gate`` (paper units per step), an exponential average of the finite
+    differences (``smoothing``, the newest one's weight) — as NO-MPC's
+    :class:`~nomj.controllers.mpc.PedestrianTracks` — except that a track's first difference is its
+    estimate outright: a walker met head-on at the sensing radius is within reach in under a second,
+    and averaged in from rest its estimate lagged by 0.2 s, which turned a plan from one side of it
+    to the other (docs/results.md, The navigation MPC)."""
+
+    gate = 0.04
+    smoothing = 0.5
+
+    def __init__(self, units: Units = DEFAULT_UNITS):
+        self.units = units
+        self._t: float | None = None
+        self._tracks: list[tuple[np.ndarray, np.ndarray | None]] = []
+
+    def update(self, t: float, bumps) -> tuple:
+        import dataclasses
+
+        dt = float(self.units.to_paper_time(t - self._t)) if self._t is not None else 0.0
+        old, used, tracks, out = self._tracks, set(), [], []
+        for b in bumps:
+            c = np.asarray(b.center, dtype=float)
+            v = None
+            if old and dt > 0:
+                d = [np.hypot(*(c - oc)) if k not in used else np.inf for k, (oc, _) in enumerate(old)]
+                k = int(np.argmin(d))
+                if d[k] <= self.gate:
+                    used.add(k)
+                    oc, ov = old[k]
+                    fd = (c - oc) / dt
+                    v = fd if ov is None else (1 - self.smoothing) * ov + self.smoothing * fd
+            tracks.append((c, v))
+            vel = (0.0, 0.0) if v is None else (float(v[0]), float(v[1]))
+            out.append(dataclasses.replace(b, velocity=vel))
+        self._t, self._tracks = t, tracks
+        return tuple(out)
+
+
 class NavNLPPlanner:
     """The navigation NLP as a planner (:class:`nomj.solvers.NavNLPSolver`): warm-started from the
     shifted plan, from the route guess when there is none or the warm start's solve fails."""
@@ -254,21 +305,38 @@ class NavNLPPlanner:
         self.solver = NavNLPSolver(self.problem, solver, max_iter=max_iter)
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
-        from nomj.solvers import route_controls
+        from nomj.solvers import route_guesses
 
-        # the initial point: the shifted plan or the route guess, whichever J prefers (warm-started from a
-        # plan that stands still, IPOPT stayed in its local minimum while the route guess led out of it)
+        # the initial point: the shifted plan or a route guess, whichever J prefers (warm-started from a
+        # plan that stands still, IPOPT stayed in its local minimum while a route guess led out of it)
+        guesses = route_guesses(self.problem, task)
+        costs = list(self.problem.costs(task, guesses))
         if warm_start is not None:
-            guess = route_controls(self.problem, task)
-            j_warm, j_guess = self.problem.costs(task, [warm_start.controls, guess])
-            if j_guess < j_warm:
+            j_warm = self.problem.costs(task, [warm_start.controls])[0]
+            if j_warm > min(costs):
                 warm_start = None
         plan = self.solver.solve(task, warm_start)
-        if warm_start is not None and not plan.success:
-            cold = self.solver.solve(task)
-            if cold.success and cold.cost < plan.cost:
-                return cold
+        # a pedestrian near: which way round is a choice between local minima, and the warm start keeps to
+        # the side it was on (a walker met head-on, IPOPT crossed in front of it): a second solve from the
+        # route guess of the other side, the cheaper kept
+        near = any(math.hypot(*b.center) < self.second_start_m for b in task.bumps)
+        if near or not plan.success:
+            k = int(np.argmin(costs))
+            side = np.mean(plan.states[:, 1]) if plan.success else 0.0
+            others = [i for i in range(len(guesses)) if i != k]
+            k2 = min(
+                others,
+                key=lambda i: (
+                    np.mean(self.problem.rollout_plan(task, guesses[i])[:, 1]) * np.sign(side) if side else costs[i]
+                ),
+            )
+            other = self.solver.solve_from(task, guesses[k2])
+            if other.success and (not plan.success or other.cost < plan.cost):
+                plan = other
         return plan
+
+    #: a second solve when a pedestrian is within this of the robot, m (:meth:`__call__`)
+    second_start_m = 3.0
 
 
 class NavOperatorPlanner:

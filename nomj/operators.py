@@ -539,12 +539,18 @@ class NavOperator(OperatorBase):
     masked mean and max, joined with the global features (speed, speed reference, last control) and
     mapped by an MLP to all ``N`` controls at once (the grid form), bounded by ``tanh`` to
     ``(±omega_max, ±accel_max)``. Fixed horizon: no terminal time.
+
+    ``residual``: the output corrects a prior, the pure pursuit of the route the global features end
+    with (``u = b·tanh(atanh(u_prior/b) + head)``): the network learns what the pursuit misses (the
+    pedestrians, the walls, the pace) instead of the pursuit itself. Trained from a direct output
+    (the same network, no prior) for 4,500 steps it reached a median J(operator)/J(NLP) of 4.8 on
+    held-out instances (docs/results.md, The navigation operator).
     """
 
     def __init__(
         self,
         token_dim: int = 11,
-        global_dim: int = 6,
+        global_dim: int = 66,
         nu: int = 2,
         n_steps: int = 30,
         d_model: int = 64,
@@ -553,6 +559,7 @@ class NavOperator(OperatorBase):
         head_width: int = 256,
         omega_max: float = 2.0,
         accel_max: float = 2.0,
+        residual: bool = True,
     ):
         super().__init__(
             token_dim=token_dim,
@@ -565,8 +572,9 @@ class NavOperator(OperatorBase):
             head_width=head_width,
             omega_max=omega_max,
             accel_max=accel_max,
+            residual=residual,
         )
-        self.n_steps, self.nu = n_steps, nu
+        self.n_steps, self.nu, self.residual = n_steps, nu, bool(residual)
         self.embed = mlp([token_dim, d_model, d_model])
         self.blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
         self.glob = nn.Linear(global_dim, d_model)
@@ -581,8 +589,12 @@ class NavOperator(OperatorBase):
         mean = masked_mean(h, mask)
         top = h.masked_fill(pad.unsqueeze(-1), -1e4).amax(1)
         z = torch.cat([mean, top, torch.relu(self.glob(glob))], -1)
-        u = torch.tanh(self.head(z).view(-1, self.n_steps, self.nu)) * self.bounds.to(h.dtype)
-        return u, None
+        out = self.head(z).view(-1, self.n_steps, self.nu)
+        bounds = self.bounds.to(h.dtype)
+        if self.residual:  # a correction of the route's pursuit, the global features' last N x nu numbers
+            prior = glob[:, -self.n_steps * self.nu :].view(-1, self.n_steps, self.nu) / bounds
+            out = out + torch.atanh(prior.clamp(-0.999, 0.999))
+        return torch.tanh(out) * bounds, None
 
 
 OPERATORS = {

@@ -544,19 +544,29 @@ class NavNLPSolver:
         return np.concatenate([np.concatenate([states[k], controls[k]]) for k in range(len(controls))] + [states[-1]])
 
     def guess(self, task, controls=None) -> np.ndarray:
-        """A decision vector: ``controls`` (default :func:`route_controls`) rolled out from x0."""
-        u = route_controls(self.problem, task) if controls is None else np.asarray(controls, float)
+        """A decision vector: ``controls`` (default the cheapest of :func:`route_guesses`) rolled out from x0."""
+        if controls is None:
+            options = route_guesses(self.problem, task)
+            controls = options[int(np.argmin(self.problem.costs(task, options)))]
+        u = np.asarray(controls, float)
         return self.pack(self.problem.rollout_plan(task, u), u)
+
+    def solve_from(self, task, controls) -> Plan:
+        """Solve one replan from ``controls`` ``(N, 2)`` (rolled out from the task's ``x0``)."""
+        return self._solve(task, self.guess(task, controls))
 
     def solve(self, task, warm_start: Plan | None = None) -> Plan:
         """Solve one replan: from ``warm_start`` (a plan in the task's frame, the previous plan shifted)
-        or from the route guess."""
-        p = self.parameters(task)
+        or from the cheapest route guess."""
         if warm_start is not None:
             x_init = self.pack(warm_start.states, warm_start.controls)
             x_init[:4] = task.x0  # the shifted plan starts where the robot is
         else:
             x_init = self.guess(task)
+        return self._solve(task, x_init)
+
+    def _solve(self, task, x_init) -> Plan:
+        p = self.parameters(task)
         from nomj.sim.guard import user_interrupted, user_interrupts
 
         t0 = time.perf_counter()
@@ -596,25 +606,53 @@ class NavNLPSolver:
         return plan
 
 
-def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
+#: the lateral offsets (m) of the route guesses (:func:`route_guesses`): a pedestrian standing on a straight
+#: route is a saddle of J for a guess along it (the gradient across the route vanishes by symmetry),
+#: and IPOPT drove through it; one guess on each side breaks the tie
+GUESS_OFFSETS = (0.0, -0.7, 0.7)
+
+
+def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0, offset: float = 0.0) -> np.ndarray:
     """Controls ``(N, 2)`` that pursue the task's route at ``v_ref`` (pure pursuit, ``lookahead`` m;
-    within the control bounds): the NLP's cold start and a candidate of every MPC."""
+    within the control bounds), the route shifted ``offset`` m to its left (eased in over the first
+    metre): the NLP's cold starts and candidates of every navigation MPC."""
+    return _route_pursuits(problem, task, (offset,), lookahead, gain)[0]
+
+
+def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
+    """:func:`route_controls` of each offset, ``(len(offsets), N, 2)``, in one vectorized loop."""
     c = problem.config
-    route = np.asarray(task.route, dtype=float)
-    cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
-    x = np.array(task.x0, dtype=float)
-    u = np.zeros((c.n_steps, 2))
+    base = np.asarray(task.route, dtype=float)
+    tangent = np.gradient(base, axis=0) if len(base) > 1 else np.array([[1.0, 0.0]])
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
+    ease = np.minimum(np.hypot(base[:, 0] - base[0, 0], base[:, 1] - base[0, 1]), 1.0)
+    off = np.asarray(offsets, dtype=float)
+    routes = base[None] + off[:, None, None] * (ease[:, None] * normal)[None]  # (M, K, 2)
+    cum = np.concatenate(
+        [np.zeros((len(off), 1)), np.cumsum(np.hypot(*np.diff(routes, axis=1).transpose(2, 0, 1)), 1)], 1
+    )
+    M, K = cum.shape
+    x = np.tile(np.asarray(task.x0, dtype=float), (M, 1))
+    u = np.zeros((M, c.n_steps, 2))
+    rows = np.arange(M)
     for k in range(c.n_steps):
-        d = np.hypot(route[:, 0] - x[0], route[:, 1] - x[1])
-        s = min(cum[int(np.argmin(d))] + lookahead, cum[-1])
-        tgt = np.array([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
-        err = (np.arctan2(tgt[1] - x[1], tgt[0] - x[0]) - x[2] + np.pi) % (2 * np.pi) - np.pi
-        v_goal = task.v_ref * max(np.cos(err), 0.0)
-        if task.goal:
-            v_goal = min(v_goal, np.sqrt(max(0.0, 2.0 * c.accel_max * 0.5 * (cum[-1] - cum[int(np.argmin(d))]))))
-        u[k] = (
-            np.clip(gain * err, -c.omega_max, c.omega_max),
-            np.clip((v_goal - x[3]) / c.dt, -c.accel_max, c.accel_max),
-        )
-        x = x + c.dt * np.array([x[3] * np.cos(x[2]), x[3] * np.sin(x[2]), u[k, 0], u[k, 1]])
+        d = np.hypot(routes[..., 0] - x[:, :1], routes[..., 1] - x[:, 1:2])
+        j = d.argmin(1)
+        s = np.minimum(cum[rows, j] + lookahead, cum[:, -1])
+        i = np.clip((cum <= s[:, None]).sum(1) - 1, 0, K - 2)
+        w = np.clip((s - cum[rows, i]) / np.maximum(cum[rows, i + 1] - cum[rows, i], 1e-12), 0.0, 1.0)
+        tgt = routes[rows, i] + w[:, None] * (routes[rows, i + 1] - routes[rows, i])
+        err = (np.arctan2(tgt[:, 1] - x[:, 1], tgt[:, 0] - x[:, 0]) - x[:, 2] + np.pi) % (2 * np.pi) - np.pi
+        v_goal = task.v_ref * np.maximum(np.cos(err), 0.0)
+        if task.goal is not None:  # stop at the target: brake at half the bound over the route left
+            left = np.maximum(0.0, task.goal - cum[rows, j])
+            v_goal = np.minimum(v_goal, np.sqrt(2.0 * c.accel_max * 0.5 * left))
+        u[:, k, 0] = np.clip(gain * err, -c.omega_max, c.omega_max)
+        u[:, k, 1] = np.clip((v_goal - x[:, 3]) / c.dt, -c.accel_max, c.accel_max)
+        x = x + c.dt * np.stack([x[:, 3] * np.cos(x[:, 2]), x[:, 3] * np.sin(x[:, 2]), u[:, k, 0], u[:, k, 1]], 1)
     return u
+
+
+def route_guesses(problem, task) -> list[np.ndarray]:
+    """:func:`route_controls` at each of :data:`GUESS_OFFSETS`."""
+    return list(_route_pursuits(problem, task, GUESS_OFFSETS))

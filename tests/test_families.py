@@ -53,9 +53,13 @@ def test_dimensions_are_consistent(problem):
     task = problem.sample(np.random.default_rng(0))
     arrays = problem.arrays([task])
     assert arrays["x0"].shape == (1, problem.nx)
-    assert arrays["target"].shape == (1, problem.nx)
     tok, mask, glob = problem.features(problem.tensors([task]))
-    n_obstacles = len(getattr(task, "bumps", ())) + len(getattr(task, "walls", ()))
+    if task.kind == "navigation":  # no target: the route ahead is its tokens, with the walls and pedestrians
+        assert arrays["route"].shape == (1, problem.config.route_points, 2)
+        n_obstacles = len(task.route) + len(task.boxes) + len(task.bumps)
+    else:
+        assert arrays["target"].shape == (1, problem.nx)
+        n_obstacles = len(getattr(task, "bumps", ())) + len(getattr(task, "walls", ()))
     assert tok.shape[:2] == mask.shape and glob.shape[0] == 1  # padding (delivery: up to max_bumps) is masked
     assert int(mask.sum()) == (n_obstacles if problem.has_tokens else 0)
 

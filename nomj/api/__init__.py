@@ -31,7 +31,11 @@ kinds it runs: ``delivery``, ``maze``, ``unicycle``; default all).
 
 A :class:`Planner` (``planner(task) -> Plan``, task = the robot's view: known walls, sensed
 pedestrians, the current state as ``x0``) runs inside nomj's own MPC and plan tracker with
-:func:`mpc` — as the neural operator does in NO-MPC.
+:func:`mpc` — as the neural operator does in NO-MPC. A planner of the navigation formulation's
+local problem (``planner(task: NavTask, warm_start=None) -> Plan``: the route ahead, the walls near
+the robot and the sensed pedestrians with velocities, in the robot's frame, SI; the plan's
+``(ω, a)`` on the fixed horizon) runs inside nomj's navigation MPC with :func:`nav_mpc` — as the
+navigation operator does in ``nav-no-mpc`` and the NLP in ``nav-nlp-mpc``.
 """
 
 from __future__ import annotations
@@ -69,6 +73,31 @@ def mpc(planner, problem=None, *, replan_every: float = 0.04, keep_better: bool 
         planner = _WithProblem(planner, problem)
     options.setdefault("task_view", robot_view)
     return MPCController(planner, replan_every=replan_every, keep_better=keep_better, **options)
+
+
+def nav_mpc(planner, *, replan_s: float = 0.1, v_ref: float = 1.2, **options):
+    """nomj's navigation MPC (:class:`nomj.controllers.nav.NavMPC`) around a user's planner of the
+    navigation problem (:mod:`nomj.problems.navigation`, family ``nav-v1``).
+
+    Args:
+        planner: ``planner(task, warm_start=None) -> Plan``: ``task`` a
+            :class:`~nomj.problems.tasks.NavTask` (robot frame, SI), ``warm_start`` the previous plan
+            shifted (controls ``(N, 2)``, its states from the task's ``x0``); the plan's ``controls``
+            ``(N, 2)`` of ``(ω rad/s, a m/s²)`` on the family's ``N`` steps of its fixed horizon.
+            A planner that raises or returns non-finite controls is a failed replan: the controller
+            follows its own candidates (the previous plan shifted, a pursuit of the route, a brake).
+        replan_s: seconds between replans.
+        v_ref: the speed reference, m/s.
+        **options: further options of :class:`~nomj.controllers.nav.NavMPC` (``candidates``,
+            ``route_clearance``, ``route_replan_s``...).
+
+    Returns:
+        A :class:`Controller`: every replan it follows the cheapest, under the family's cost J, of the
+        planner's plan and its own candidates (``candidates=False``: the planner's plan alone).
+    """
+    from nomj.controllers.nav import NavMPC
+
+    return NavMPC(planner, replan_s=replan_s, v_ref=v_ref, **options)
 
 
 @dataclass

@@ -31,6 +31,17 @@ def add_parser(subparsers) -> None:
     p.add_argument("--out", default="runs/bench/latency.json", help="JSON report (default runs/bench/latency.json)")
     p.set_defaults(func=cmd_bench_latency)
 
+    p = bsub.add_parser(
+        "nav", help="the navigation operator vs its NLP on views recorded from episodes: J ratio, replan latency"
+    )
+    p.add_argument("--views", type=int_in(1, 100_000), default=500, help="views from episodes (default 500)")
+    p.add_argument(
+        "--crowd-tasks", type=int_in(1, 10_000), default=50, help="sampled instances with 12 pedestrians (default 50)"
+    )
+    p.add_argument("--checkpoint", default=None, help="operator checkpoint (default: the shipped nav-v1)")
+    p.add_argument("--out", default="runs/bench/nav.json", help="JSON report (default runs/bench/nav.json)")
+    p.set_defaults(func=cmd_bench_nav)
+
     p = bsub.add_parser("world", help="MuJoCo tracking accuracy, real-time factor, video fps")
     p.add_argument("--plans", type=int_in(1), default=20, help="seeded unicycle plans to replay (default 20)")
     p.add_argument(
@@ -103,6 +114,13 @@ def cmd_bench_latency(args) -> int:
 
     report = bench_latency(n_tasks=args.tasks, episodes=args.episodes)
     return print_and_write(format_latency(report), report, args.out)
+
+
+def cmd_bench_nav(args) -> int:
+    from nomj.eval.bench.nav import bench_nav, format_nav
+
+    report = bench_nav(args.views, args.crowd_tasks, args.checkpoint)
+    return print_and_write(format_nav(report), report, args.out)
 
 
 def cmd_bench_world(args) -> int:

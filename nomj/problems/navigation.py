@@ -24,7 +24,9 @@ The cost, ``J = Σ_k Δt L(t_k, x_k, u_k, Δu_k) + M(x_N)``, written once below 
   ``+ w_lim ([v − v_max]₊² + [−v]₊²)``;
 * ``M = w_cT e(p_N)² + w_go (S − s(p_N)) + w_stop·goal·v_N² + Δt·(barriers at x_N)``: the terminal
   contouring error and the **cost-to-go along the route** (``S − s``: the route length of the window
-  left beyond the plan's end, in metres).
+  left beyond the plan's end, in metres). When the target lies in the window (the task's ``goal``, its
+  arc length), the arc lengths stop growing there (the route goes on straight past it, worth no
+  progress) and the plan's end speed is penalized: the plan stops at the target.
 
 ``e(p)²`` and ``s(p)`` are a smooth projection on the route: with ``z_i = −|p − r_i|²/(2h²)`` over the
 route's points ``r_i`` (arc lengths ``S_i``), ``e² = −2h² log Σ_i exp z_i`` (a soft minimum of the
@@ -112,7 +114,9 @@ class NavConfig:
         2.0, "turn rate bound, rad/s (the NLP's bound, the operator's tanh range): a 90° turn in 0.8 s"
     )
     accel_max: float = documented(
-        2.0, "acceleration bound, m/s²: braking from 1.3 m/s in 0.65 s over 0.42 m; the wheels allow 12"
+        3.0,
+        "acceleration bound, m/s²: braking from 1.2 m/s in 0.4 s over 0.24 m, so that a walker at 1.3 m/s met "
+        "head-on at the 1.5 m sensing radius is stopped for; the wheels allow 12",
     )
     w_omega: float = documented(0.2, "effort weight of ω², per (rad/s)² s: turning is cheap, but not free")
     w_accel: float = documented(0.3, "effort weight of a², per (m/s²)² s")
@@ -121,14 +125,19 @@ class NavConfig:
     )
     w_daccel: float = documented(0.01, "smoothness weight of (Δa/Δt)², per (m/s³)² s")
     w_speed: float = documented(
-        1.0, "speed reference weight of (v - v_ref)², per (m/s)² s: a 0.5 m/s deficit for the horizon costs 0.75"
+        4.0,
+        "speed reference weight of (v - v_ref)², per (m/s)² s: against the progress reward the plan's cruise is "
+        "v_ref + w_progress / (2 w_speed) = v_ref + 0.125 m/s (with 1 and 4, every plan raced at v_max: a walker "
+        "crossing ahead was passed in front at 1.5 m/s)",
     )
     w_contour: float = documented(
         1.0, "contouring weight of e², per m² s: a 0.8 m sidestep around a pedestrian for 2 s costs 1.3"
     )
     w_contour_terminal: float = documented(3.0, "terminal contouring weight of e(p_N)², per m²")
     w_progress: float = documented(
-        4.0, "cost-to-go weight, per metre of route left beyond the plan's end (the progress reward)"
+        1.0,
+        "cost-to-go weight, per metre of route left beyond the plan's end (the progress reward: it picks the "
+        "direction, the speed reference the pace)",
     )
     w_stop: float = documented(2.0, "terminal speed weight v_N² when the window's route ends at the target")
     w_wall: float = documented(
@@ -262,17 +271,12 @@ def plan_to_robot(states_map, controls_map, pose, units) -> tuple[np.ndarray, np
     return states, controls
 
 
-def route_window(
-    route, position, config: NavConfig, length: float, through: bool = True
-) -> tuple[np.ndarray, bool, float]:
+def route_window(route, position, config: NavConfig, length: float) -> tuple[np.ndarray, float]:
     """The route ahead of ``position`` resampled for the window: ``(route_points, 2)`` map points
-    (paper units) at ``route_spacing`` from the foot of ``position`` on the polyline ``route``,
-    whether the route ends inside the window, and the arc length (m) from the foot to the route's end.
-
-    Past the route's end the window goes on straight along its last segment (``through``: a target
-    is a waypoint, reached on the way — nomj's episodes end there) or stands at the end (the last
-    point repeated: with the task's ``goal`` flag set, the plan stops there; the repeated points
-    weigh the soft projection toward the end, so such a plan arrives as the horizon ends)."""
+    (paper units) at ``route_spacing`` from the foot of ``position`` on the polyline ``route``, and the
+    arc length (m) from the foot to the route's end. Past the route's end the window goes on straight
+    along its last segment: the soft projection needs points beyond a target too (repeating the last
+    point instead weighed the projection toward it, and a plan's progress saturated short of it)."""
     route = np.asarray(route, dtype=float).reshape(-1, 2)
     p = np.asarray(position, dtype=float)[:2]
     if len(route) == 1:
@@ -287,15 +291,11 @@ def route_window(
     s0 = cum[k] + t[k] * math.sqrt(l2[k])
     s = s0 + np.arange(config.route_points) * (config.route_spacing / length)
     pts = np.column_stack([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
-    left = (cum[-1] - s0) * length
-    if not through:
-        s = np.minimum(s, cum[-1])
-        pts = np.column_stack([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
-    elif (s > cum[-1]).any():  # past the target: straight on along the route's last segment
-        beyond = s > cum[-1]
+    beyond = s > cum[-1]
+    if beyond.any():
         d = seg[-1] / math.sqrt(l2[-1])
         pts[beyond] = route[-1] + (s[beyond] - cum[-1])[:, None] * d
-    return pts, bool(left <= config.window + 1e-9), float(left)
+    return pts, float((cum[-1] - s0) * length)
 
 
 def local_instance(
@@ -308,7 +308,6 @@ def local_instance(
     v_ref: float = 1.0,
     length: float = 10.0,
     time: float = 20.0,
-    stop: bool = False,
     berth: float | None = None,
 ) -> NavTask:
     """The navigation task of one replan, from what the robot knows, in the map's paper units.
@@ -322,15 +321,13 @@ def local_instance(
         u_prev: the control applied before the replan, SI (rad/s, m/s²).
         v_ref: the speed reference, m/s.
         length, time: the paper-to-SI scales (:class:`nomj.units.Units`).
-        stop: plan to stop at the route's end (the task's ``goal``), else pass through it
-            (:func:`route_window`).
         berth: the comfort distance kept from pedestrians, m (default the config's ``ped_margin``).
     """
     x, y, phi, v = (float(c) for c in state)
     pose = (x, y, phi)
     speed = length / time
-    pts, ends, _ = route_window(route, (x, y), config, length, through=not stop)
-    goal = bool(stop and ends)
+    pts, left = route_window(route, (x, y), config, length)
+    goal = left if left <= config.window else None
     local_route = to_robot_frame(pts, pose, length)
     boxes = np.array([w.as_tuple() if hasattr(w, "as_tuple") else tuple(w) for w in walls], dtype=float).reshape(-1, 4)
     boxes = (boxes - np.array([x, x, y, y])) * length  # translated to the robot, map axes, m
@@ -368,6 +365,9 @@ class NavigationProblem(Problem):
     dynamics = UNICYCLE
     task_type = NavTask
     free_time = False
+    #: the route's pursuit (:func:`nomj.solvers.route_controls`), the operator's prior: its output is a
+    #: correction of it (:class:`nomj.operators.NavOperator`); no NLP parameter
+    operator_keys = ("guess",)
 
     @property
     def intrinsic_dim(self) -> int:
@@ -381,7 +381,7 @@ class NavigationProblem(Problem):
     def operator_recipe(self, architecture: str | None = None) -> tuple[str, dict]:
         if architecture is not None:
             raise ValueError(f"architecture: {self.family_id} has one operator architecture, got {architecture!r}")
-        return "NavOperator", {}
+        return "NavOperator", {"omega_max": self.config.omega_max, "accel_max": self.config.accel_max}
 
     # ---- batching ------------------------------------------------------------------------------
     def arrays(self, tasks, max_bumps=None, max_walls=None) -> dict[str, np.ndarray]:
@@ -405,16 +405,20 @@ class NavigationProblem(Problem):
             "ped_r": np.ones((B, npd)),
             "ped_w": np.zeros((B, npd)),
             "v_ref": np.array([[t.v_ref] for t in tasks], dtype=float),
-            "goal": np.array([[float(t.goal)] for t in tasks], dtype=float),
+            "goal": np.array([[float(t.goal is not None)] for t in tasks], dtype=float),
             "berth": np.array([[[t.berth]] for t in tasks], dtype=float),
         }
+        from nomj.solvers import route_controls
+
+        out["guess"] = np.stack([route_controls(self, t) for t in tasks])
         for i, t in enumerate(tasks):
             r = np.asarray(t.route, dtype=float)
             if len(r) < K:
                 r = np.concatenate([r, np.repeat(r[-1:], K - len(r), 0)])
             r = r[:K]
             out["route"][i] = r
-            out["route_s"][i] = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r, axis=0).T))])
+            cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(r, axis=0).T))])
+            out["route_s"][i] = cum if t.goal is None else np.minimum(cum, t.goal)
             out["s_end"][i, 0] = out["route_s"][i, -1]
             for j, b in enumerate(t.boxes):
                 out["box"][i, j], out["box_w"][i, j] = b, 1.0
@@ -537,10 +541,10 @@ class NavigationProblem(Problem):
     # ---- the operator's view -------------------------------------------------------------------
     def features(self, env: dict):
         """Tokens ``(B, K + Nw + Np, 3 + 8)``: route points, walls, pedestrians (:data:`TOKEN_TYPES`,
-        :data:`TOKEN_FEATURES`), robot frame, SI; the mask; global ``(v0, v_ref, u_prev, goal, berth)``.
+        :data:`TOKEN_FEATURES`), robot frame, SI; the mask; global ``(v0, v_ref, u_prev, goal, berth)`` and
+        the route's pursuit controls ``guess`` flattened (the operator's prior, corrected by its output).
         Written once for torch tensors and numpy arrays (the fast path)."""
         route, box, ped_c, ped_v = env["route"], env["box"], env["ped_c"], env["ped_v"]
-        K = route.shape[1]
         torch_in = hasattr(route, "new_zeros")
         cs, sn = env["rot"][:, :, 0:1], env["rot"][:, :, 1:2]  # (B, 1, 1)
 
@@ -568,7 +572,8 @@ class NavigationProblem(Problem):
         pt = pt * env["ped_w"][..., None]
         tokens = _cat([rt, wt, pt], 1)
         mask = _cat([route[..., 0] * 0 + 1.0, env["box_w"], env["ped_w"]], 1)
-        glob = _cat([env["x0"][:, 3:4], env["v_ref"], env["u_prev"], env["goal"], env["berth"][:, 0]], -1)
+        guess = env["guess"].reshape(env["guess"].shape[0], -1)
+        glob = _cat([env["x0"][:, 3:4], env["v_ref"], env["u_prev"], env["goal"], env["berth"][:, 0], guess], -1)
         return tokens, mask, glob
 
     # ---- the sampler of local instances -----------------------------------------------------------
@@ -608,7 +613,7 @@ class NavigationProblem(Problem):
         along = math.atan2(d[1], d[0])
         phi = along + rng.normal(0.0, 0.5) if rng.uniform() < 0.8 else rng.uniform(-math.pi, math.pi)
         v0 = rng.uniform(0.0, c.speed_high) / (L / T)
-        pts, _, _ = route_window(route, start, c, L)
+        pts, _ = route_window(route, start, c, L)
         n = int(rng.integers(c.ped_low, c.max_peds + 1))
         peds = []
         for _ in range(n):
@@ -638,6 +643,9 @@ class NavigationProblem(Problem):
             peds.append(Bump(tuple(p), 0.02, 1.0, tuple(vel)))
         u_prev = (rng.normal(0.0, 0.3), rng.normal(0.0, 0.5))
         v_ref = rng.uniform(c.v_ref_low, c.v_ref_high)
+        left = route_window(route, start, c, L)[1]
+        if left <= c.window:  # as a controller slows toward its target (nomj.controllers.nav.NavMPC)
+            v_ref = min(v_ref, max(0.4, left))
         berth = c.ped_margin if rng.uniform() < 0.5 else rng.uniform(0.0, c.ped_margin)
         state = (start[0], start[1], phi, v0)
         return local_instance(c, state, route, walls, peds, u_prev, v_ref, L, T, berth=berth)
@@ -657,12 +665,9 @@ class NavigationProblem(Problem):
 
 @functools.lru_cache(maxsize=4096)
 def _office_walls(seed: int):
-    """The walls of the office layout of episode seed ``seed`` (office-v1's layouts: the room's
-    boundary walls and the generated ones)."""
-    from .delivery import _pool_layout
-    from .registry import FAMILIES
-
-    base = FAMILIES["delivery-office-v1"].config.walls
+    """The walls of the office layout of episode seed ``seed`` (office-v1's layouts, as
+    ``delivery-office-v1`` draws them: the room's boundary walls and the generated ones)."""
+    from .delivery import ROOM_WALLS, _pool_layout
     from .tasks import Wall
 
-    return tuple(Wall(*w) for w in base) + tuple(_pool_layout(seed).walls)
+    return tuple(Wall(*w) for w in ROOM_WALLS) + tuple(_pool_layout(seed).walls)

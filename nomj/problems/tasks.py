@@ -274,16 +274,17 @@ class LQRTask(Task):
 class NavTask(Task):
     """One replan of a navigation MPC (:mod:`nomj.problems.navigation`), in the robot's frame, SI units.
 
-    The robot stands at the origin heading along +x: ``x0 = (0, 0, 0, v0)``. ``heading`` is its
-    heading in the map, which turns the robot frame into the map's axes (the walls stay axis-aligned
-    boxes there, translated to the robot: ``boxes`` as ``[x_left, x_right, y_bottom, y_top]``, m).
-    ``route`` is the global route ahead, resampled at even arc length from the robot's foot on it
-    (robot frame, m); ``bumps`` the sensed pedestrians, their centres and velocities in the robot
-    frame (m, m/s; a disc of ``DISC_FACTOR · σ``). ``u_prev`` is the control applied before this
-    replan (rad/s, m/s²; the smoothness term's first difference), ``v_ref`` the speed reference
-    (m/s), ``goal`` whether the route's last point is the target (the plan should stop there),
-    ``berth`` the comfort distance kept from a pedestrian's disc beyond the robot's, m (the controller
-    narrows it when the robot has stalled among people who wait for it).
+        The robot stands at the origin heading along +x: ``x0 = (0, 0, 0, v0)``. ``heading`` is its
+        heading in the map, which turns the robot frame into the map's axes (the walls stay axis-aligned
+        boxes there, translated to the robot: ``boxes`` as ``[x_left, x_right, y_bottom, y_top]``, m).
+        ``route`` is the global route ahead, resampled at even arc length from the robot's foot on it
+        (robot frame, m); ``bumps`` the sensed pedestrians, their centres and velocities in the robot
+        frame (m, m/s; a disc of ``DISC_FACTOR · σ``). ``u_prev`` is the control applied before this
+        replan (rad/s, m/s²; the smoothness term's first difference), ``v_ref`` the speed reference
+        (m/s), ``goal`` the arc length along ``route`` (m) at which the target lies when it is in the window
+    (the plan stops there; the route goes on straight beyond it, worth no progress) or None,
+        ``berth`` the comfort distance kept from a pedestrian's disc beyond the robot's, m (the controller
+        narrows it when the robot has stalled among people who wait for it).
     """
 
     kind: ClassVar[str] = "navigation"
@@ -294,7 +295,7 @@ class NavTask(Task):
     bumps: tuple[Bump, ...] = ()
     u_prev: tuple[float, float] = (0.0, 0.0)
     v_ref: float = 1.0
-    goal: bool = False
+    goal: float | None = None
     berth: float = 0.25
 
     def __post_init__(self):
@@ -313,7 +314,8 @@ class NavTask(Task):
         object.__setattr__(self, "boxes", tuple(boxes))
         object.__setattr__(self, "u_prev", _check_vector("u_prev", self.u_prev, 2))
         object.__setattr__(self, "v_ref", _check_scalar("v_ref", self.v_ref, nonneg=True))
-        object.__setattr__(self, "goal", bool(self.goal))
+        if self.goal is not None:
+            object.__setattr__(self, "goal", _check_scalar("goal", self.goal, nonneg=True))
         _validate_bumps(self, 2)
 
     @classmethod

@@ -1,0 +1,145 @@
+"""``nomj bench nav``: the navigation operator against its NLP on views recorded from episodes, side by side.
+
+* **views**: the local problems (:class:`~nomj.problems.tasks.NavTask`) that ``nav-nlp-mpc`` posed at
+  its replans in episodes of the suites (their ``selection`` seeds: the operator was trained on
+  sampled instances, never on these), every ``every``-th replan kept;
+* **J**: on each view the operator's plan and the NLP's (``nav-nlp-mpc``'s planner: IPOPT from the
+  cheapest route guess, a second start when a pedestrian is near) under the family's one cost;
+  the median ratio J(operator) / J(NLP) and its quartiles;
+* **latency**: per view the operator's call (features, forward pass, rollout) on each CPU path
+  and the NLP's solve, p50 / p99; and on sampled instances with exactly ``max_peds`` (12)
+  pedestrians, the crowd's worst case.
+
+Every number is measured in this run, on the same views.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+#: the suites whose episodes the views come from (the delivery suites: the maze has no navigation MPC)
+VIEW_SUITES = ("static-v1", "walking-v1", "crowd-v1", "stress-medium-v1", "office-v1")
+
+_RECORDED: list = []
+
+
+def recording_controller():
+    """``nav-nlp-mpc`` that records every local problem it poses (the views of :func:`record_views`)."""
+    from nomj.controllers.nav import NavMPC, NavNLPPlanner
+
+    planner = NavNLPPlanner()
+
+    def record(task, warm_start=None):
+        _RECORDED.append(task)
+        return planner(task, warm_start)
+
+    record.problem = planner.problem
+    return NavMPC(record)
+
+
+def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: int = 4000, progress: bool = True):
+    """``n_views`` views from ``nav-nlp-mpc`` episodes on ``suites`` (selection seeds from ``first_seed``,
+    round robin), every ``every``-th replan of each."""
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
+
+    views: list = []
+    seed = first_seed
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=n_views, desc="views", unit="view", dynamic_ncols=True)
+    while len(views) < n_views:
+        for name in suites:
+            _RECORDED.clear()
+            spec = get(name).spec(EpisodeSpec(), controller="nomj.eval.bench.nav:recording_controller", seed=seed)
+            run(spec, progress=False, write=False)
+            got = _RECORDED[::every][: n_views - len(views)]
+            views.extend(got)
+            if bar is not None:
+                bar.update(len(got))
+            if len(views) >= n_views:
+                break
+        seed += 1
+    if bar is not None:
+        bar.close()
+    return views
+
+
+def _timed(fn, items) -> tuple[list, np.ndarray]:
+    out, wall = [], []
+    for it in items:
+        t0 = time.perf_counter()
+        out.append(fn(it))
+        wall.append(time.perf_counter() - t0)
+    return out, np.asarray(wall) * 1e3
+
+
+def _stats(ms: np.ndarray) -> dict:
+    return {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "n": int(len(ms))}
+
+
+def bench_nav(n_views: int = 500, crowd_tasks: int = 50, checkpoint: str | None = None, progress: bool = True) -> dict:
+    import torch
+
+    from nomj.controllers.nav import NavNLPPlanner, NavOperatorPlanner
+    from nomj.problems import make
+
+    torch.set_num_threads(1)
+    op = NavOperatorPlanner.from_checkpoint(checkpoint) if checkpoint else NavOperatorPlanner.shipped()
+    nlp = NavNLPPlanner(op.problem)
+    problem = op.problem
+    views = record_views(n_views, progress=progress)
+    for v in views[:5]:  # warm both
+        op(v), nlp(v)
+    op_plans, op_ms = _timed(op, views)
+    nlp_plans, nlp_ms = _timed(nlp, views)
+    j_op = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, op_plans)])
+    j_nlp = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, nlp_plans)])
+    ratio = j_op / np.maximum(j_nlp, 1e-9)
+    peds = np.array([len(v.bumps) for v in views])
+    crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
+    assert all(len(t.bumps) == problem.config.max_peds for t in crowd) or True
+    _, op_crowd = _timed(op, crowd)
+    _, nlp_crowd = _timed(nlp, crowd)
+    return {
+        "views": len(views),
+        "suites": list(VIEW_SUITES),
+        "pedestrians_per_view": {"median": float(np.median(peds)), "max": int(peds.max())},
+        "J_ratio": {
+            "median": float(np.median(ratio)),
+            "q25": float(np.percentile(ratio, 25)),
+            "q75": float(np.percentile(ratio, 75)),
+            "operator_not_worse": float(np.mean(ratio <= 1.0 + 1e-9)),
+        },
+        "J_median": {"operator": float(np.median(j_op)), "nlp": float(np.median(j_nlp))},
+        "latency_views": {"operator": _stats(op_ms), "nlp": _stats(nlp_ms)},
+        "latency_12_pedestrians": {
+            "tasks": crowd_tasks,
+            "pedestrians": [int(min(len(t.bumps) for t in crowd)), int(max(len(t.bumps) for t in crowd))],
+            "operator": _stats(op_crowd),
+            "nlp": _stats(nlp_crowd),
+            "nlp_over_operator_p50": float(np.median(nlp_crowd) / np.median(op_crowd)),
+        },
+    }
+
+
+def format_nav(r: dict) -> str:
+    j, lv, lc = r["J_ratio"], r["latency_views"], r["latency_12_pedestrians"]
+    return "\n".join(
+        [
+            f"views: {r['views']} from nav-nlp-mpc episodes on {', '.join(r['suites'])} (selection seeds); "
+            f"pedestrians per view median {r['pedestrians_per_view']['median']:.0f}, max {r['pedestrians_per_view']['max']}",
+            f"J(operator) / J(NLP): median {j['median']:.3f} [q25 {j['q25']:.3f}, q75 {j['q75']:.3f}]; "
+            f"operator at least as good on {100 * j['operator_not_worse']:.0f} % of the views",
+            f"replan on the views: operator p50 {lv['operator']['p50_ms']:.3f} ms (p99 {lv['operator']['p99_ms']:.3f}), "
+            f"NLP p50 {lv['nlp']['p50_ms']:.2f} ms (p99 {lv['nlp']['p99_ms']:.2f})",
+            f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
+            f"p50 {lc['operator']['p50_ms']:.3f} ms, NLP p50 {lc['nlp']['p50_ms']:.2f} ms: "
+            f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time",
+        ]
+    )

@@ -1,0 +1,168 @@
+"""The navigation formulation (nomj.problems.navigation): one cost in three backends, the frames, the
+route window, the NLP, and the navigation MPC through the public door."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nomj.problems import make
+from nomj.problems.ops import NumpyOps
+from nomj.problems.navigation import NavConfig, local_instance, plan_to_map, plan_to_robot, route_window
+from nomj.problems.tasks import Bump, NavTask, task_from_dict
+from nomj.units import DEFAULT_UNITS
+
+STRAIGHT = tuple((0.35 * i, 0.0) for i in range(16))
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return make("nav-v1")
+
+
+@pytest.fixture(scope="module")
+def nlp(problem):
+    from nomj.solvers import NavNLPSolver
+
+    return NavNLPSolver(problem)
+
+
+def test_one_cost_in_torch_numpy_and_casadi(problem):
+    tasks = problem.sample_tasks(12, seed=3)
+    assert any(t.goal is not None for t in tasks) and any(t.goal is None for t in tasks)
+    assert any(t.bumps for t in tasks) and any(t.boxes for t in tasks)
+    env = problem.arrays(tasks)
+    u = np.random.default_rng(1).normal(size=(12, problem.n_steps, 2))
+    j_numpy = problem.cost(env, u)
+    j_torch = problem.cost(problem.tensors(tasks, dtype=torch.float64), torch.tensor(u)).numpy()
+    f = problem.casadi_cost_function(env)
+    keys = list(problem.casadi_env(env))
+    j_casadi = [float(f(u[i].T, 0, *[problem.casadi_env_values(env, i)[k] for k in keys])[0]) for i in range(12)]
+    np.testing.assert_allclose(j_torch, j_numpy, rtol=1e-12)
+    np.testing.assert_allclose(j_casadi, j_numpy, rtol=1e-10)
+
+
+def test_the_barriers_measure_distances(problem):
+    c = problem.config
+    wall = (1.0, 2.0, -1.0, 1.0)  # its face 1 m ahead of the robot
+    task = NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, boxes=(wall,))
+    env = problem.arrays([task])
+    rho = c.robot_radius + c.wall_margin
+    for d, expected in ((1.0, 0.0), (rho - 0.05, c.w_wall * 0.05**2), (c.robot_radius, None)):
+        x = np.array([[[1.0 - d, 0.0, 0.0, 0.0]]])
+        b = np.asarray(problem.barrier(np.zeros((1,)), x, env, NumpyOps)).item()
+        if expected is None:  # touching: the contact zone's weight on top of the berth's
+            assert b > c.w_contact * c.contact_margin**2
+        else:
+            assert b == pytest.approx(expected, rel=1e-3, abs=1e-9)
+    # the heading turns the robot frame into the map's axes: the same wall straight behind a robot turned by π
+    turned = NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, boxes=((-2.0, -1.0, -1.0, 1.0),), heading=math.pi)
+    env2 = problem.arrays([turned])
+    x = np.array([[[1.0 - rho + 0.05, 0.0, 0.0, 0.0]]])
+    assert np.asarray(problem.barrier(np.zeros((1,)), x, env2, NumpyOps)).item() == pytest.approx(
+        c.w_wall * 0.05**2, rel=1e-3
+    )
+
+
+def test_tasks_validate_and_round_trip():
+    t = NavTask(
+        x0=(0, 0, 0, 0.5), route=STRAIGHT, boxes=((1, 2, -1, 1),), bumps=(Bump((1.0, 0.5), 0.2, 1.0, (0.1, 0)),)
+    )
+    assert task_from_dict(t.to_dict()) == t
+    with pytest.raises(ValueError, match=r"boxes\[0\]"):
+        NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, boxes=((2, 1, -1, 1),))
+    with pytest.raises(ValueError, match="v_ref"):
+        NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, v_ref=-1.0)
+    with pytest.raises(ValueError, match="route"):
+        NavTask(x0=(0, 0, 0, 0), route=())
+    with pytest.raises(ValueError, match="berth"):
+        NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, berth=math.nan)
+    with pytest.raises(ValueError, match="w_ped"):
+        NavConfig(w_ped=-1.0)
+
+
+def test_route_window_resamples_and_goes_on_past_the_end():
+    c = NavConfig()
+    route = np.array([[0.1, 0.1], [0.3, 0.1], [0.3, 0.2]])  # paper units: 2 m east, then 1 m north
+    pts, left = route_window(route, (0.1, 0.12), c, 10.0)
+    assert left == pytest.approx(3.0)
+    steps = np.hypot(*np.diff(pts, axis=0).T) * 10
+    assert np.all(steps <= c.route_spacing + 1e-9) and steps[0] == pytest.approx(c.route_spacing)
+    assert pts[-1, 1] > 0.2 + 0.1  # straight on north beyond the route's end
+    task = local_instance(c, (0.1, 0.12, math.pi / 2, 0.0), route, ())
+    assert task.goal == pytest.approx(3.0)  # in the window: the plan stops at the target
+    assert task.route[1][1] < 0  # east is to the right of a robot heading north
+
+
+def test_frames_are_inverse_and_rotate_velocities():
+    c = NavConfig()
+    pose = (0.4, 0.6, 0.7)
+    ped = Bump((0.45, 0.6), 0.02, 1.0, (0.0, 1.0))  # 0.5 m east of the robot, walking north at 0.5 m/s
+    task = local_instance(c, (*pose, 0.0), np.array([[0.4, 0.6], [0.9, 0.6]]), (), (ped,))
+    b = task.bumps[0]
+    east = np.array([math.cos(-0.7), math.sin(-0.7)]) * 0.5
+    np.testing.assert_allclose(b.center, east, atol=1e-12)
+    np.testing.assert_allclose(b.velocity, np.array([math.sin(0.7), math.cos(0.7)]) * 0.5, atol=1e-12)
+    assert b.disc_radius == pytest.approx(0.3)
+    states = np.random.default_rng(0).normal(size=(31, 4))
+    controls = np.random.default_rng(1).normal(size=(30, 2))
+    s2, c2 = plan_to_robot(*plan_to_map(states, controls, pose, DEFAULT_UNITS), pose, DEFAULT_UNITS)
+    np.testing.assert_allclose(s2, states, atol=1e-12)
+    np.testing.assert_allclose(c2, controls, atol=1e-12)
+
+
+def test_nlp_drives_the_route_and_passes_a_pedestrian(problem, nlp):
+    c = problem.config
+    free = nlp.solve(NavTask(x0=(0, 0, 0, 0.0), route=STRAIGHT, v_ref=1.2))
+    assert free.success and free.states[-1, 0] > 2.5  # under way along +x
+    assert abs(free.states[-1, 1]) < 0.05
+    ped = Bump((2.0, 0.0), 0.2, 1.0, (0.0, 0.0))  # standing on the route 2 m ahead
+    task = NavTask(x0=(0, 0, 0, 1.0), route=STRAIGHT, bumps=(ped,), v_ref=1.2)
+    plan = nlp.solve(task)
+    gap = np.hypot(plan.states[:, 0] - 2.0, plan.states[:, 1]).min() - ped.disc_radius - c.robot_radius
+    assert plan.success and gap > 0.1 and plan.states[-1, 0] > 2.5  # round it, not stopped before it
+    from nomj.solvers import route_controls
+
+    assert plan.cost < problem.costs(task, [route_controls(problem, task)])[0]  # better than its guess
+    warm = nlp.solve(task, warm_start=plan)
+    assert warm.iterations < plan.iterations and warm.cost <= plan.cost + 1e-6
+
+
+def test_nav_mpc_through_the_public_door_survives_a_failing_planner():
+    from nomj.api import TaskInfo, nav_mpc, robot_limits
+    from nomj.api.types import Observation
+    from nomj.problems.tasks import DeliveryTask
+
+    calls = []
+
+    def planner(task, warm_start=None):
+        calls.append(task)
+        if len(calls) % 2:
+            raise RuntimeError("a user's bug")
+        return type("P", (), {"controls": np.full((30, 2), np.nan), "success": True})()
+
+    ctl = nav_mpc(planner)
+    room = DeliveryTask((0.2, 0.5, 0.0, 0.0), (0.8, 0.5, 0.0, 0.0))
+    ctl.reset(TaskInfo("delivery-onpath-v2", room, "radius", 0.15, robot_limits()))
+    state = np.array([0.2, 0.5, 0.0, 0.0])
+    for k in range(6):
+        obs = Observation(k * 0.05, state, DEFAULT_UNITS.state_to_si(state), np.array(room.target), (), ())
+        action = ctl.act(obs)
+        assert np.all(np.isfinite(action.wheel_speeds))
+    assert ctl.failures == 3 and len(calls) == 3
+    assert action.wheel_speeds.sum() > 0  # the route's pursuit candidate drives on
+
+
+@pytest.mark.parametrize("controller", ["nav-nlp-mpc"])
+def test_navigation_mpc_reaches_the_target_in_the_room(controller):
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.runner import run
+    from nomj.eval.episode.spec import EpisodeSpec
+
+    spec = get("static-v1").spec(EpisodeSpec(), controller=controller, seed=4000)
+    r = run(spec, progress=False, write=False)
+    assert r.metrics["success"], r.metrics.get("termination")
+    assert r.metrics["time_to_goal_s"] < 16.0  # under way at ~0.9 m/s, not creeping (route pursuit: 16 s)
