@@ -44,8 +44,8 @@ class NavMPC:
     """Receding-horizon navigation with a planner of the local problem (module docstring).
 
     Args:
-        planner: ``planner(task: NavTask, warm_start: Plan | None) -> Plan`` in the task's frame and
-            units (robot frame, SI; controls ``(N, 2)`` of ``(ω, a)``). Its ``problem`` attribute, when
+        planner: ``planner(task: NavTask, warm_start: Plan | None) -> Plan`` (or ``planner(task)``) in the
+            task's frame and units (robot frame, SI; controls ``(N, 2)`` of ``(ω, a)``). Its ``problem`` attribute, when
             it has one, scores the candidates; else the family's.
         units: the paper-to-SI mapping.
         replan_s: seconds between replans.
@@ -79,6 +79,7 @@ class NavMPC:
                 f"planner: must be callable as planner(task, warm_start=None), got {type(planner).__name__}"
             )
         self.planner, self.units = planner, units
+        self._warm = _takes_warm_start(planner)
         self.problem = getattr(planner, "problem", None) or nav_problem()
         self.config: NavConfig = self.problem.config
         self.replan_s, self.v_ref = float(replan_s), float(v_ref)
@@ -163,7 +164,7 @@ class NavMPC:
         if shifted is not None:
             warm = Plan(shifted, self.problem.rollout_plan(task, shifted), c.horizon, source="shifted")
         try:
-            plan = self.planner(task, warm_start=warm)
+            plan = self.planner(task, warm_start=warm) if self._warm else self.planner(task)
             u = np.asarray(plan.controls, dtype=float).reshape(c.n_steps, 2)
             ok = bool(getattr(plan, "success", True)) and bool(np.all(np.isfinite(u)))
         except Exception as exc:  # noqa: BLE001 - a user's planner: its failure is a failed plan, recorded
@@ -252,6 +253,17 @@ class NavMPC:
             replanned = True
             self._next = obs.t + self.replan_s
         return Action(self.command(obs), self.plan, replanned, info, clip=True)
+
+
+def _takes_warm_start(planner) -> bool:
+    """Whether ``planner`` takes ``warm_start=`` (a planner ``planner(task)`` is called without it)."""
+    import inspect
+
+    try:
+        params = inspect.signature(planner).parameters.values()
+    except (TypeError, ValueError):
+        return True
+    return any(p.name == "warm_start" or p.kind is inspect.Parameter.VAR_KEYWORD for p in params)
 
 
 class NavTracks:
@@ -344,18 +356,22 @@ class NavOperatorPlanner:
     paper's amortization, on the navigation formulation). ``warm_start`` is not used: the operator
     maps the instance to its controls; the controller's shifted candidate is its memory."""
 
-    def __init__(self, problem: NavigationProblem, operator):
+    def __init__(self, problem: NavigationProblem, operator, fast: bool = True):
         import torch
+
+        from nomj.fastpath import NumpyNavOperator
 
         self.problem, self.operator = problem, operator.eval()
         self._torch = torch
+        #: the numpy forward pass (:class:`nomj.fastpath.NumpyNavOperator`; ``nomj bench nav`` times both)
+        self.fast = NumpyNavOperator(operator) if fast else None
 
     @classmethod
-    def from_checkpoint(cls, path) -> NavOperatorPlanner:
+    def from_checkpoint(cls, path, fast: bool = True) -> NavOperatorPlanner:
         from nomj.training import load_checkpoint
 
         problem, operator, _, _ = load_checkpoint(path)
-        return cls(problem, operator)
+        return cls(problem, operator, fast)
 
     @classmethod
     def shipped(cls, family: str = NAV_FAMILY) -> NavOperatorPlanner:
@@ -370,14 +386,13 @@ class NavOperatorPlanner:
         torch = self._torch
         t0 = time.perf_counter()
         env = self.problem.arrays([task])
-        tok, mask, glob = self.problem.features(env)
-        with torch.inference_mode():
-            u, _ = self.operator(
-                torch.from_numpy(tok.astype(np.float32)),
-                torch.from_numpy(mask.astype(np.float32)),
-                torch.from_numpy(glob.astype(np.float32)),
-            )
-        u = u[0].numpy().astype(float)
+        tok, mask, glob = (a.astype(np.float32) for a in self.problem.features(env))
+        if self.fast is not None:
+            u = self.fast(tok, mask, glob).astype(float)
+        else:
+            with torch.inference_mode():
+                u, _ = self.operator(torch.from_numpy(tok), torch.from_numpy(mask), torch.from_numpy(glob))
+            u = u[0].numpy().astype(float)
         count("forward_passes")
         count("forward_rows", 1)
         count("forward_tokens", int(mask.sum()))

@@ -364,3 +364,58 @@ def fast_deepsets(operator):
 
             warnings.warn(f"onnxruntime path unavailable ({exc}); using numpy", stacklevel=2)
     return NumpyDeepSets(operator)
+
+
+class NumpyNavOperator:
+    """The navigation operator's forward pass (:class:`nomj.operators.NavOperator`) in float32 numpy, at
+    batch 1: the token MLP, the self-attention blocks (as :class:`nomj.operators.AttentionBlock`: the
+    masked softmax, post-norm residuals), the masked mean and max, the head, the prior's correction and
+    the tanh bound. Equal to the torch module to float32 rounding (tests/test_navigation.py)."""
+
+    def __init__(self, operator):
+        from nomj.operators import NavOperator
+
+        if not isinstance(operator, NavOperator):
+            raise ValueError(f"operator: NumpyNavOperator reproduces a NavOperator, not {type(operator).__name__}")
+        self.embed = _linears(operator.embed)
+        self.blocks = [
+            (b.heads, _lin(b.q), _lin(b.kv), _lin(b.o), _norm(b.norm1), _norm(b.norm2), _linears(b.ff))
+            for b in operator.blocks
+        ]
+        self.glob = _lin(operator.glob)
+        self.head = _linears(operator.head)
+        self.bounds = operator.bounds.detach().numpy().astype(np.float32)
+        self.n_steps, self.nu, self.residual = operator.n_steps, operator.nu, operator.residual
+
+    @staticmethod
+    def _attend(h, keep, block):
+        heads, (wq, bq), (wkv, bkv), (wo, bo), n1, n2, ff = block
+        M, d = h.shape
+        dh = d // heads
+        q = (h @ wq + bq).reshape(M, heads, dh).transpose(1, 0, 2)  # (H, M, dh)
+        kv = (h @ wkv + bkv).reshape(M, 2, heads, dh)
+        k, v = kv[:, 0].transpose(1, 0, 2), kv[:, 1].transpose(1, 0, 2)
+        logits = q @ k.transpose(0, 2, 1) / np.float32(np.sqrt(dh))
+        logits = np.where(keep[None, None, :], logits, -np.inf)
+        top = logits.max(-1, keepdims=True)
+        att = np.exp(logits - np.where(np.isfinite(top), top, 0.0))
+        att /= np.maximum(att.sum(-1, keepdims=True), np.float32(1e-30))
+        out = (att @ v).transpose(1, 0, 2).reshape(M, d)
+        h = _layer_norm(h + out @ wo + bo, n1)
+        return _layer_norm(h + _mlp(h, ff, final_relu=False), n2)
+
+    def __call__(self, tokens: np.ndarray, mask: np.ndarray, glob: np.ndarray) -> np.ndarray:
+        """Controls ``(N, nu)`` of one task's features (batch axis 1)."""
+        keep = mask[0] > 0
+        h = _mlp(tokens[0], self.embed, final_relu=False)
+        for block in self.blocks:
+            h = self._attend(h, keep, block)
+        w = keep.astype(np.float32)
+        mean = (h * w[:, None]).sum(0) / max(float(w.sum()), 1.0)
+        top = np.where(keep[:, None], h, np.float32(-1e4)).max(0)
+        g = np.maximum(glob[0] @ self.glob[0] + self.glob[1], 0.0)
+        out = _mlp(np.concatenate([mean, top, g]), self.head, final_relu=False).reshape(self.n_steps, self.nu)
+        if self.residual:
+            prior = glob[0, -self.n_steps * self.nu :].reshape(self.n_steps, self.nu) / self.bounds
+            out = out + np.arctanh(np.clip(prior, -0.999, 0.999))
+        return np.tanh(out) * self.bounds

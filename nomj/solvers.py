@@ -653,6 +653,14 @@ def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float 
     return u
 
 
+_LAST_GUESSES: list = [None, None, None]  # (problem, task, guesses) of the last call
+
+
 def route_guesses(problem, task) -> list[np.ndarray]:
-    """:func:`route_controls` at each of :data:`GUESS_OFFSETS`."""
-    return list(_route_pursuits(problem, task, GUESS_OFFSETS))
+    """:func:`route_controls` at each of :data:`GUESS_OFFSETS` (the last task's kept: a replan asks for
+    them three times, as candidates, as the NLP's starts and as the operator's prior)."""
+    if _LAST_GUESSES[0] is problem and _LAST_GUESSES[1] is task:
+        return [g.copy() for g in _LAST_GUESSES[2]]
+    out = list(_route_pursuits(problem, task, GUESS_OFFSETS))
+    _LAST_GUESSES[:] = [problem, task, out]
+    return [g.copy() for g in out]

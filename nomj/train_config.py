@@ -10,6 +10,10 @@ from nomj.config import documented
 from nomj.fields import Range, check_ranges
 
 
+#: the batch losses of :class:`TrainConfig` (``loss``)
+LOSSES = ("mean", "log")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Training run settings (the CLI of ``nomj train`` is generated from these fields)."""
@@ -52,6 +56,12 @@ class TrainConfig:
         0.3, "fraction of the steps after which the teacher term is 0 and the loss is the paper's cost J alone"
     )
     progress: bool = documented(True, "show a progress bar")
+    loss: str = documented(
+        "mean",
+        "the batch loss: 'mean' = the mean cost J (the paper's), 'log' = the mean of log(1 + J): every task's "
+        "relative improvement counts alike, where the mean is ruled by the batch's costliest tasks (the held-out "
+        "value the checkpoint is chosen by is the same loss)",
+    )
 
     #: (low, high) of every number; ``None``: unbounded on that side (finite always); a
     #: :class:`~nomj.fields.Range` for an open end
@@ -80,3 +90,5 @@ class TrainConfig:
         """Every number of its field's type, finite, within its range (:func:`nomj.fields.check_ranges`);
         the message names the field."""
         check_ranges(self)
+        if self.loss not in LOSSES:
+            raise ValueError(f"loss: must be one of {', '.join(LOSSES)}, got {self.loss!r}")

@@ -298,12 +298,17 @@ def train(
         if scheduler_state is not None:
             sched.load_state_dict(scheduler_state)
 
+    def reduce(J):
+        """The batch loss of ``config.loss``: the mean of J, or of log(1 + J) (J >= 0 up to the soft
+        projection's few hundredths; clamped there)."""
+        return J.mean() if config.loss == "mean" else torch.log1p(J.clamp_min(-0.5)).mean()
+
     def evaluate() -> float:  # always on the family's own problem (final sharpness)
         operator.eval()
         with torch.no_grad():
             J, _ = batch_cost(final_problem, operator, val_env)
         operator.train()
-        return float(J.mean())
+        return float(reduce(J))
 
     best = min((h["val_cost"] for h in history), default=float("inf"))
     t0 = time.perf_counter()
@@ -333,7 +338,7 @@ def train(
             env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
         restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
         J, plan = batch_cost(problem, operator, env, return_states=restart)
-        loss = J.mean()
+        loss = reduce(J)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)

@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from nomj.problems import make
-from nomj.problems.ops import NumpyOps
 from nomj.problems.navigation import NavConfig, local_instance, plan_to_map, plan_to_robot, route_window
+from nomj.problems.ops import NumpyOps
 from nomj.problems.tasks import Bump, NavTask, task_from_dict
 from nomj.units import DEFAULT_UNITS
 
@@ -154,6 +154,11 @@ def test_nav_mpc_through_the_public_door_survives_a_failing_planner():
         assert np.all(np.isfinite(action.wheel_speeds))
     assert ctl.failures == 3 and len(calls) == 3
     assert action.wheel_speeds.sum() > 0  # the route's pursuit candidate drives on
+    seen = []
+    ctl = nav_mpc(lambda task: seen.append(task.v_ref) or (_ for _ in ()).throw(ValueError("no plan")))
+    ctl.reset(TaskInfo("delivery-onpath-v2", room, "radius", 0.15, robot_limits()))
+    ctl.act(Observation(0.0, state, DEFAULT_UNITS.state_to_si(state), np.array(room.target), (), ()))
+    assert seen and ctl.failures == 1  # a planner without warm_start is called as planner(task)
 
 
 @pytest.mark.parametrize("controller", ["nav-nlp-mpc"])
@@ -166,3 +171,19 @@ def test_navigation_mpc_reaches_the_target_in_the_room(controller):
     r = run(spec, progress=False, write=False)
     assert r.metrics["success"], r.metrics.get("termination")
     assert r.metrics["time_to_goal_s"] < 16.0  # under way at ~0.9 m/s, not creeping (route pursuit: 16 s)
+
+
+def test_the_numpy_forward_pass_is_the_operator(problem):
+    from nomj.controllers.nav import NavOperatorPlanner
+    from nomj.operators import default_operator
+
+    torch.manual_seed(0)
+    op = default_operator(problem)
+    with torch.no_grad():  # weights away from the initialization: the prior's correction is not ~0
+        for p in op.head.parameters():
+            p.mul_(3.0)
+    slow, fast = NavOperatorPlanner(problem, op, fast=False), NavOperatorPlanner(problem, op)
+    tasks = problem.sample_tasks(6, seed=9) + [NavTask(x0=(0, 0, 0, 0.5), route=STRAIGHT)]  # and one with no obstacle
+    for t in tasks:
+        a, b = slow(t).controls, fast(t).controls
+        assert np.abs(a - b).max() < 1e-4 and np.abs(a).max() > 0.1

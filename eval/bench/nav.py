@@ -6,9 +6,11 @@
 * **J**: on each view the operator's plan and the NLP's (``nav-nlp-mpc``'s planner: IPOPT from the
   cheapest route guess, a second start when a pedestrian is near) under the family's one cost;
   the median ratio J(operator) / J(NLP) and its quartiles;
-* **latency**: per view the operator's call (features, forward pass, rollout) on each CPU path
-  and the NLP's solve, p50 / p99; and on sampled instances with exactly ``max_peds`` (12)
-  pedestrians, the crowd's worst case.
+* **latency**: per view the operator's call (features, forward pass, rollout) and the NLP's
+  solve, p50 / p99; and on sampled instances with exactly ``max_peds`` (12) pedestrians, the
+  crowd's worst case;
+* **solvers**: IPOPT, fatrop and casadi's SQP (qrqp; ``rti``: one iteration a replan) on the same
+  views from the same start: time, iterations, J against IPOPT's.
 
 Every number is measured in this run, on the same views.
 """
@@ -83,7 +85,34 @@ def _stats(ms: np.ndarray) -> dict:
     return {"p50_ms": float(np.median(ms)), "p99_ms": float(np.percentile(ms, 99)), "n": int(len(ms))}
 
 
-def bench_nav(n_views: int = 500, crowd_tasks: int = 50, checkpoint: str | None = None, progress: bool = True) -> dict:
+def solver_table(problem, views, solvers=("ipopt", "fatrop", "sqp", "rti")) -> dict:
+    """Each NLP solver of :class:`~nomj.solvers.NavNLPSolver` on the views from the same start (the cheapest
+    route guess): p50 time, iterations, and J against IPOPT's (the reference: the first of ``solvers``)."""
+    from nomj.solvers import NavNLPSolver
+
+    out, ref = {}, None
+    for name in solvers:
+        solver = NavNLPSolver(problem, name, max_iter=300 if name in ("fatrop", "sqp") else 50)
+        plans, ms = _timed(solver.solve, views)
+        j = np.array([p.cost for p in plans])
+        ref = j if ref is None else ref
+        out[name] = {
+            **_stats(ms),
+            "iterations_p50": float(np.median([p.iterations for p in plans])),
+            "converged": float(np.mean([p.status in ("Solve_Succeeded", "0") for p in plans])),
+            "J_over_first_median": float(np.median(j / np.maximum(ref, 1e-9))),
+        }
+    return out
+
+
+def bench_nav(
+    n_views: int = 500,
+    crowd_tasks: int = 50,
+    checkpoint: str | None = None,
+    progress: bool = True,
+    solvers=("ipopt", "fatrop", "sqp", "rti"),
+    solver_views: int = 100,
+) -> dict:
     import torch
 
     from nomj.controllers.nav import NavNLPPlanner, NavOperatorPlanner
@@ -103,10 +132,11 @@ def bench_nav(n_views: int = 500, crowd_tasks: int = 50, checkpoint: str | None 
     ratio = j_op / np.maximum(j_nlp, 1e-9)
     peds = np.array([len(v.bumps) for v in views])
     crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
-    assert all(len(t.bumps) == problem.config.max_peds for t in crowd) or True
     _, op_crowd = _timed(op, crowd)
     _, nlp_crowd = _timed(nlp, crowd)
+    solver_cmp = solver_table(problem, views[:solver_views], solvers) if solvers else {}
     return {
+        "solvers": solver_cmp,
         "views": len(views),
         "suites": list(VIEW_SUITES),
         "pedestrians_per_view": {"median": float(np.median(peds)), "max": int(peds.max())},
@@ -141,5 +171,10 @@ def format_nav(r: dict) -> str:
             f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
             f"p50 {lc['operator']['p50_ms']:.3f} ms, NLP p50 {lc['nlp']['p50_ms']:.2f} ms: "
             f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time",
+            *(
+                f"solver {k}: p50 {v['p50_ms']:.1f} ms, {v['iterations_p50']:.0f} iterations, converged "
+                f"{100 * v['converged']:.0f} %, J / J({next(iter(r['solvers']))}) median {v['J_over_first_median']:.3f}"
+                for k, v in r["solvers"].items()
+            ),
         ]
     )

@@ -39,6 +39,9 @@ def add_parser(subparsers) -> None:
         "--crowd-tasks", type=int_in(1, 10_000), default=50, help="sampled instances with 12 pedestrians (default 50)"
     )
     p.add_argument("--checkpoint", default=None, help="operator checkpoint (default: the shipped nav-v1)")
+    p.add_argument(
+        "--solvers", default="ipopt,fatrop,sqp,rti", help="NLP solvers compared on the first 100 views ('' = none)"
+    )
     p.add_argument("--out", default="runs/bench/nav.json", help="JSON report (default runs/bench/nav.json)")
     p.set_defaults(func=cmd_bench_nav)
 
@@ -119,7 +122,8 @@ def cmd_bench_latency(args) -> int:
 def cmd_bench_nav(args) -> int:
     from nomj.eval.bench.nav import bench_nav, format_nav
 
-    report = bench_nav(args.views, args.crowd_tasks, args.checkpoint)
+    solvers = tuple(x.strip() for x in args.solvers.split(",") if x.strip())
+    report = bench_nav(args.views, args.crowd_tasks, args.checkpoint, solvers=solvers)
     return print_and_write(format_nav(report), report, args.out)
 
 

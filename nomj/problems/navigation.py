@@ -408,9 +408,9 @@ class NavigationProblem(Problem):
             "goal": np.array([[float(t.goal is not None)] for t in tasks], dtype=float),
             "berth": np.array([[[t.berth]] for t in tasks], dtype=float),
         }
-        from nomj.solvers import route_controls
+        from nomj.solvers import route_guesses
 
-        out["guess"] = np.stack([route_controls(self, t) for t in tasks])
+        out["guess"] = np.stack([route_guesses(self, t)[0] for t in tasks])  # GUESS_OFFSETS[0] = 0: on the route
         for i, t in enumerate(tasks):
             r = np.asarray(t.route, dtype=float)
             if len(r) < K:
