@@ -391,6 +391,8 @@ SHRINK = {
     "--kill-episodes": 3,
     "--batch": 2,
     "--seconds": 2,
+    "--views": 6,
+    "--crowd-tasks": 2,
 }
 #: Where a command (the argv beginning so) needs more than :data:`SHRINK` gives: its least
 #: allowed value, or what it needs to run (reproduce unicycle plots five instances).
@@ -398,7 +400,8 @@ SHRINK_FOR = {"dataset": {"--workers": 1}, "reproduce unicycle": {"--tasks": 5}}
 #: The work flags a short form gives where the doc leaves them at their (large) default: to every
 #: command that has the flag (None), or to the commands named.
 ADD = {"--episodes": None, "--workers": None, "--tasks": None, "--n": None, "--max-time": None, "--plans": None}
-ADD |= {"--params": None, "--kill-episodes": None, "--batch": None, "--seconds": None}
+ADD |= {"--params": None, "--kill-episodes": None, "--batch": None, "--seconds": None, "--views": None}
+ADD |= {"--crowd-tasks": None}
 ADD |= {"--steps": {"train"}, "--eval-every": {"train"}, "--n-val": {"train"}, "--n-train": {"train"}}
 
 #: Inputs a command reads from the repository (everything else is relative to the workspace).

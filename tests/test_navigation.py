@@ -187,3 +187,15 @@ def test_the_numpy_forward_pass_is_the_operator(problem):
     for t in tasks:
         a, b = slow(t).controls, fast(t).controls
         assert np.abs(a - b).max() < 1e-4 and np.abs(a).max() > 0.1
+
+
+def test_the_shipped_operator_is_small_and_carries_its_config():
+    import json
+
+    from nomj.checkpoint_arrays import shipped_checkpoint
+
+    path = shipped_checkpoint("nav-v1")
+    meta = json.loads(path.with_suffix(".pt.json").read_text())
+    assert path.stat().st_size <= 5_000_000
+    assert meta["family"] == "nav-v1" and meta["train_config"]["loss"] == "log"
+    assert meta["problem_config"] == json.loads(json.dumps(__import__("dataclasses").asdict(NavConfig())))
