@@ -190,7 +190,12 @@ class NavMPC:
             u_lim = np.array([c.omega_max, c.accel_max])
             options = [np.clip(o, -u_lim, u_lim) for o in options]
             costs = self.problem.costs(task, options)
-            k = int(np.argmin(costs))
+            gaps = pedestrian_gaps(self.problem, task, options, self.clearance_within)
+            walls = wall_gaps(self.problem, task, options, self.clearance_within)
+            clear = [i for i in range(len(options)) if gaps[i] >= self.clearance and walls[i] >= self.wall_clearance]
+            k = min(clear or range(len(options)), key=lambda i: costs[i])
+            if not clear:  # none keeps both: J weighs them all (its contact zones first)
+                info["clear"] = False
             info["candidate"] = names[k]
             info["J"] = float(costs[k])
             self.kept += names[k] == "shifted"
@@ -209,6 +214,15 @@ class NavMPC:
             info["berth"] = round(self.berth, 3)
         return info
 
+    #: a candidate is clear when its predicted robot disc keeps ``clearance`` m from every sensed walker's
+    #: disc (as predicted, constant velocity) over its first ``clearance_within`` s; the cheapest clear
+    #: one is followed, else the cheapest: J's berth is a penalty a plan may trade, the clearance a
+    #: constraint (the operator's plans passed walkers closer than the NLP's, and under the
+    #: stress tier's delays and weak servos they touched them: docs/results.md, The navigation MPC)
+    clearance, clearance_within = 0.1, 2.0
+    #: ... and its disc keeps this from every wall (a candidate clear of the walkers but into a wall is
+    #: not clear: squeezed between two walkers and a wall, the widest walker gap drove into the wall)
+    wall_clearance = 0.02
     #: the plan starts from the previous plan's speed when the measured one is within this of it, m/s:
     #: planned from the measured speed, every replan restarted the ramp from a servo that lags its
     #: command, and the robot crept at half its reference
@@ -255,6 +269,42 @@ class NavMPC:
         return Action(self.command(obs), self.plan, replanned, info, clip=True)
 
 
+def pedestrian_gaps(problem, task, options, within: float) -> list[float]:
+    """Per option (controls ``(N, 2)``), the smallest gap (m) between the robot's disc along its rollout
+    and the task's pedestrians' discs where the problem predicts them (``c + v τ tanh(t/τ)``), over the
+    first ``within`` s; inf without pedestrians."""
+    if not task.bumps:
+        return [math.inf] * len(options)
+    c = problem.config
+    xs = np.stack([problem.rollout_plan(task, u)[:, :2] for u in options])  # (K, N+1, 2)
+    t = np.arange(xs.shape[1]) * c.dt
+    xs, t = xs[:, t <= within + 1e-9], t[t <= within + 1e-9]
+    shift = c.prediction_horizon * np.tanh(t / c.prediction_horizon)
+    centre = np.array([b.center for b in task.bumps])  # (M, 2)
+    vel = np.array([b.velocity or (0.0, 0.0) for b in task.bumps])
+    pos = centre[None] + shift[:, None, None] * vel[None]  # (T, M, 2)
+    d = np.hypot(xs[:, :, None, 0] - pos[None, ..., 0], xs[:, :, None, 1] - pos[None, ..., 1])  # (K, T, M)
+    radii = np.array([b.disc_radius for b in task.bumps]) + c.robot_radius
+    return (d - radii).min(axis=(1, 2)).tolist()
+
+
+def wall_gaps(problem, task, options, within: float) -> list[float]:
+    """Per option, the smallest gap (m) between the robot's disc along its rollout and the task's walls
+    over the first ``within`` s; inf without walls."""
+    if not task.boxes:
+        return [math.inf] * len(options)
+    c = problem.config
+    xs = np.stack([problem.rollout_plan(task, u)[:, :2] for u in options])
+    t = np.arange(xs.shape[1]) * c.dt
+    xs = xs[:, t <= within + 1e-9]
+    cs, sn = math.cos(task.heading), math.sin(task.heading)
+    qx, qy = cs * xs[..., 0] - sn * xs[..., 1], sn * xs[..., 0] + cs * xs[..., 1]  # the map's axes
+    b = np.array(task.boxes)  # (W, 4)
+    dx = np.maximum(np.maximum(b[:, 0] - qx[..., None], qx[..., None] - b[:, 1]), 0.0)
+    dy = np.maximum(np.maximum(b[:, 2] - qy[..., None], qy[..., None] - b[:, 3]), 0.0)
+    return (np.hypot(dx, dy).min(axis=(1, 2)) - c.robot_radius).tolist()
+
+
 def _takes_warm_start(planner) -> bool:
     """Whether ``planner`` takes ``warm_start=`` (a planner ``planner(task)`` is called without it)."""
     import inspect
@@ -267,42 +317,54 @@ def _takes_warm_start(planner) -> bool:
 
 
 class NavTracks:
-    """Velocities of the sensed pedestrians from their tracks (never the truth): nearest-neighbour
-    association within ``gate`` (paper units per step), an exponential average of the finite
-    differences (``smoothing``, the newest one's weight) — as NO-MPC's
-    :class:`~nomj.controllers.mpc.PedestrianTracks` — except that a track's first difference is its
-    estimate outright: a walker met head-on at the sensing radius is within reach in under a second,
-    and averaged in from rest its estimate lagged by 0.2 s, which turned a plan from one side of it
-    to the other (docs/results.md, The navigation MPC)."""
+    """Tracks of the sensed pedestrians (never the truth): their velocities, and their coasting.
+
+    Each observation's pedestrians are matched to the tracks by nearest neighbour within ``gate``
+    (paper units per step, as NO-MPC's :class:`~nomj.controllers.mpc.PedestrianTracks`); a matched
+    one's velocity is the exponential average of its finite differences (``smoothing``, the newest
+    one's weight), except that a track's first difference is its estimate outright (a walker met
+    head-on at the sensing radius is within reach in under a second; averaged in from rest its
+    estimate lagged by 0.2 s, which turned a plan from one side of it to the other). A track not
+    matched stays for ``memory_s`` seconds, coasting at its velocity: a detection that drops out
+    (the stress tier's 30 %) otherwise took a standing walker out of every other replan, and the
+    plans alternated between driving at it and round it until the robot touched it
+    (docs/results.md, The navigation MPC).
+    """
 
     gate = 0.04
     smoothing = 0.5
+    memory_s = 1.0
 
     def __init__(self, units: Units = DEFAULT_UNITS):
         self.units = units
         self._t: float | None = None
-        self._tracks: list[tuple[np.ndarray, np.ndarray | None]] = []
+        self._tracks: list[tuple[object, np.ndarray, np.ndarray | None, float]] = []  # (bump, centre, v, seen)
 
     def update(self, t: float, bumps) -> tuple:
         import dataclasses
 
         dt = float(self.units.to_paper_time(t - self._t)) if self._t is not None else 0.0
-        old, used, tracks, out = self._tracks, set(), [], []
+        old, used, tracks = self._tracks, set(), []
         for b in bumps:
             c = np.asarray(b.center, dtype=float)
             v = None
             if old and dt > 0:
-                d = [np.hypot(*(c - oc)) if k not in used else np.inf for k, (oc, _) in enumerate(old)]
+                d = [np.hypot(*(c - oc)) if k not in used else np.inf for k, (_, oc, _, _) in enumerate(old)]
                 k = int(np.argmin(d))
                 if d[k] <= self.gate:
                     used.add(k)
-                    oc, ov = old[k]
+                    _, oc, ov, _ = old[k]
                     fd = (c - oc) / dt
                     v = fd if ov is None else (1 - self.smoothing) * ov + self.smoothing * fd
-            tracks.append((c, v))
-            vel = (0.0, 0.0) if v is None else (float(v[0]), float(v[1]))
-            out.append(dataclasses.replace(b, velocity=vel))
+            tracks.append((b, c, v, t))
+        for k, (b, c, v, seen) in enumerate(old):  # not sensed now: coasting, for memory_s
+            if k not in used and t - seen <= self.memory_s:
+                tracks.append((b, c + (v if v is not None else 0.0) * dt, v, seen))
         self._t, self._tracks = t, tracks
+        out = []
+        for b, c, v, _ in tracks:
+            vel = (0.0, 0.0) if v is None else (float(v[0]), float(v[1]))
+            out.append(dataclasses.replace(b, center=(float(c[0]), float(c[1])), velocity=vel))
         return tuple(out)
 
 

@@ -9,7 +9,6 @@ from dataclasses import dataclass
 from nomj.config import documented
 from nomj.fields import Range, check_ranges
 
-
 #: the batch losses of :class:`TrainConfig` (``loss``)
 LOSSES = ("mean", "log")
 
