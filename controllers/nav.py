@@ -190,13 +190,17 @@ class NavMPC:
             u_lim = np.array([c.omega_max, c.accel_max])
             options = [np.clip(o, -u_lim, u_lim) for o in options]
             costs = self.problem.costs(task, options)
-            gaps = pedestrian_gaps(self.problem, task, options, self.clearance_within)
-            walls = wall_gaps(self.problem, task, options, self.clearance_within)
+            c_ = self.problem.config
+            xs = self.problem.dynamics.fast_rollout(
+                np.repeat(np.asarray(task.x0, dtype=float)[None], len(options), 0), np.stack(options), c_.dt
+            )[..., :2]  # the options' positions, one batched rollout
+            gaps = pedestrian_gaps(self.problem, task, xs, self.clearance_within)
+            walls = wall_gaps(self.problem, task, xs, self.clearance_within)
             clear = [i for i in range(len(options)) if gaps[i] >= self.clearance and walls[i] >= self.wall_clearance]
             k = min(clear or range(len(options)), key=lambda i: costs[i])
             if not clear:  # none keeps both: J weighs them all (its contact zones first)
                 info["clear"] = False
-            info["candidate"] = names[k]
+            info["followed"] = names[k]
             info["J"] = float(costs[k])
             self.kept += names[k] == "shifted"
             self.brakes += names[k] == "brake"
@@ -269,14 +273,13 @@ class NavMPC:
         return Action(self.command(obs), self.plan, replanned, info, clip=True)
 
 
-def pedestrian_gaps(problem, task, options, within: float) -> list[float]:
-    """Per option (controls ``(N, 2)``), the smallest gap (m) between the robot's disc along its rollout
-    and the task's pedestrians' discs where the problem predicts them (``c + v τ tanh(t/τ)``), over the
-    first ``within`` s; inf without pedestrians."""
+def pedestrian_gaps(problem, task, xs, within: float) -> list[float]:
+    """Per option (its positions ``xs[k]`` ``(N+1, 2)`` on the grid), the smallest gap (m) between the
+    robot's disc along it and the task's pedestrians' discs where the problem predicts them
+    (``c + v τ tanh(t/τ)``), over the first ``within`` s; inf without pedestrians."""
     if not task.bumps:
-        return [math.inf] * len(options)
+        return [math.inf] * len(xs)
     c = problem.config
-    xs = np.stack([problem.rollout_plan(task, u)[:, :2] for u in options])  # (K, N+1, 2)
     t = np.arange(xs.shape[1]) * c.dt
     xs, t = xs[:, t <= within + 1e-9], t[t <= within + 1e-9]
     shift = c.prediction_horizon * np.tanh(t / c.prediction_horizon)
@@ -288,13 +291,12 @@ def pedestrian_gaps(problem, task, options, within: float) -> list[float]:
     return (d - radii).min(axis=(1, 2)).tolist()
 
 
-def wall_gaps(problem, task, options, within: float) -> list[float]:
-    """Per option, the smallest gap (m) between the robot's disc along its rollout and the task's walls
-    over the first ``within`` s; inf without walls."""
+def wall_gaps(problem, task, xs, within: float) -> list[float]:
+    """Per option (positions ``xs[k]``), the smallest gap (m) between the robot's disc along it and the
+    task's walls over the first ``within`` s; inf without walls."""
     if not task.boxes:
-        return [math.inf] * len(options)
+        return [math.inf] * len(xs)
     c = problem.config
-    xs = np.stack([problem.rollout_plan(task, u)[:, :2] for u in options])
     t = np.arange(xs.shape[1]) * c.dt
     xs = xs[:, t <= within + 1e-9]
     cs, sn = math.cos(task.heading), math.sin(task.heading)

@@ -718,3 +718,44 @@ def tracker_arrays(plan, units):
     return _tracker_arrays(
         _f64(plan.states), _f64(plan.controls), float(plan.dt), units.length, units.speed, units.time, units.time**2
     )
+
+
+@numba.njit(cache=True)
+def route_pursuit(routes, x0, v_ref, goal, lookahead, gain, omega_max, accel_max, dt, n):  # pragma: no cover
+    """Pure pursuit of each of ``routes`` ``(M, K, 2)`` from ``x0`` for ``n`` Euler steps: the controls
+    ``(M, n, 2)`` of :func:`nomj.solvers.route_controls` (``goal`` < 0: no target in the window), step for
+    step as the numpy loop it replaced (tests/test_navigation.py keeps it as the reference)."""
+    M, K = routes.shape[0], routes.shape[1]
+    u = np.zeros((M, n, 2))
+    for m in range(M):
+        cum = np.zeros(K)
+        for i in range(1, K):
+            cum[i] = cum[i - 1] + np.hypot(routes[m, i, 0] - routes[m, i - 1, 0], routes[m, i, 1] - routes[m, i - 1, 1])
+        x, y, phi, v = x0[0], x0[1], x0[2], x0[3]
+        for k in range(n):
+            j, best = 0, np.inf
+            for i in range(K):
+                d = np.hypot(routes[m, i, 0] - x, routes[m, i, 1] - y)
+                if d < best:
+                    best, j = d, i
+            s = min(cum[j] + lookahead, cum[K - 1])
+            i = 0
+            for q in range(K):
+                if cum[q] <= s:
+                    i = q
+            i = min(max(i, 0), K - 2)
+            span = cum[i + 1] - cum[i]
+            w = (s - cum[i]) / span if span > 1e-12 else 0.0
+            w = min(max(w, 0.0), 1.0)
+            tx = routes[m, i, 0] + w * (routes[m, i + 1, 0] - routes[m, i, 0])
+            ty = routes[m, i, 1] + w * (routes[m, i + 1, 1] - routes[m, i, 1])
+            err = (np.arctan2(ty - y, tx - x) - phi + np.pi) % (2 * np.pi) - np.pi
+            v_goal = v_ref * max(np.cos(err), 0.0)
+            if goal >= 0.0:  # stop at the target: brake at half the bound over the route left
+                left = max(0.0, goal - cum[j])
+                v_goal = min(v_goal, np.sqrt(2.0 * accel_max * 0.5 * left))
+            om = min(max(gain * err, -omega_max), omega_max)
+            ac = min(max((v_goal - v) / dt, -accel_max), accel_max)
+            u[m, k, 0], u[m, k, 1] = om, ac
+            x, y, phi, v = x + dt * v * np.cos(phi), y + dt * v * np.sin(phi), phi + dt * om, v + dt * ac
+    return u

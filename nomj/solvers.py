@@ -620,37 +620,31 @@ def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0, off
 
 
 def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
-    """:func:`route_controls` of each offset, ``(len(offsets), N, 2)``, in one vectorized loop."""
+    """:func:`route_controls` of each offset, ``(len(offsets), N, 2)``: the routes shifted in numpy, the
+    pursuit's 30-step loop compiled (:func:`nomj.fastcost.route_pursuit`; the numpy loop it replaced cost
+    1.5 ms a replan, the whole of the rest of a navigation replan)."""
+    from nomj.fastcost import route_pursuit
+
     c = problem.config
     base = np.asarray(task.route, dtype=float)
     tangent = np.gradient(base, axis=0) if len(base) > 1 else np.array([[1.0, 0.0]])
     normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
     ease = np.minimum(np.hypot(base[:, 0] - base[0, 0], base[:, 1] - base[0, 1]), 1.0)
     off = np.asarray(offsets, dtype=float)
-    routes = base[None] + off[:, None, None] * (ease[:, None] * normal)[None]  # (M, K, 2)
-    cum = np.concatenate(
-        [np.zeros((len(off), 1)), np.cumsum(np.hypot(*np.diff(routes, axis=1).transpose(2, 0, 1)), 1)], 1
+    routes = np.ascontiguousarray(base[None] + off[:, None, None] * (ease[:, None] * normal)[None])  # (M, K, 2)
+    goal = -1.0 if task.goal is None else float(task.goal)
+    return route_pursuit(
+        routes,
+        np.asarray(task.x0, dtype=float),
+        float(task.v_ref),
+        goal,
+        float(lookahead),
+        float(gain),
+        float(c.omega_max),
+        float(c.accel_max),
+        float(c.dt),
+        int(c.n_steps),
     )
-    M, K = cum.shape
-    x = np.tile(np.asarray(task.x0, dtype=float), (M, 1))
-    u = np.zeros((M, c.n_steps, 2))
-    rows = np.arange(M)
-    for k in range(c.n_steps):
-        d = np.hypot(routes[..., 0] - x[:, :1], routes[..., 1] - x[:, 1:2])
-        j = d.argmin(1)
-        s = np.minimum(cum[rows, j] + lookahead, cum[:, -1])
-        i = np.clip((cum <= s[:, None]).sum(1) - 1, 0, K - 2)
-        w = np.clip((s - cum[rows, i]) / np.maximum(cum[rows, i + 1] - cum[rows, i], 1e-12), 0.0, 1.0)
-        tgt = routes[rows, i] + w[:, None] * (routes[rows, i + 1] - routes[rows, i])
-        err = (np.arctan2(tgt[:, 1] - x[:, 1], tgt[:, 0] - x[:, 0]) - x[:, 2] + np.pi) % (2 * np.pi) - np.pi
-        v_goal = task.v_ref * np.maximum(np.cos(err), 0.0)
-        if task.goal is not None:  # stop at the target: brake at half the bound over the route left
-            left = np.maximum(0.0, task.goal - cum[rows, j])
-            v_goal = np.minimum(v_goal, np.sqrt(2.0 * c.accel_max * 0.5 * left))
-        u[:, k, 0] = np.clip(gain * err, -c.omega_max, c.omega_max)
-        u[:, k, 1] = np.clip((v_goal - x[:, 3]) / c.dt, -c.accel_max, c.accel_max)
-        x = x + c.dt * np.stack([x[:, 3] * np.cos(x[:, 2]), x[:, 3] * np.sin(x[:, 2]), u[:, k, 0], u[:, k, 1]], 1)
-    return u
 
 
 _LAST_GUESSES: list = [None, None, None]  # (problem, task, guesses) of the last call

@@ -199,3 +199,44 @@ def test_the_shipped_operator_is_small_and_carries_its_config():
     assert path.stat().st_size <= 5_000_000
     assert meta["family"] == "nav-v1" and meta["train_config"]["loss"] == "log"
     assert meta["problem_config"] == json.loads(json.dumps(__import__("dataclasses").asdict(NavConfig())))
+
+
+def _pursuit_reference(problem, task, offsets, lookahead=1.0, gain=2.0):
+    """The numpy loop the compiled route pursuit replaced (nomj.fastcost.route_pursuit), kept as its reference."""
+    c = problem.config
+    base = np.asarray(task.route, dtype=float)
+    tangent = np.gradient(base, axis=0)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
+    ease = np.minimum(np.hypot(base[:, 0] - base[0, 0], base[:, 1] - base[0, 1]), 1.0)
+    out = []
+    for o in offsets:
+        route = base + o * ease[:, None] * normal
+        cum = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(route, axis=0).T))])
+        x = np.array(task.x0, dtype=float)
+        u = np.zeros((c.n_steps, 2))
+        for k in range(c.n_steps):
+            j = int(np.argmin(np.hypot(route[:, 0] - x[0], route[:, 1] - x[1])))
+            s = min(cum[j] + lookahead, cum[-1])
+            tgt = np.array([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
+            err = (np.arctan2(tgt[1] - x[1], tgt[0] - x[0]) - x[2] + np.pi) % (2 * np.pi) - np.pi
+            v_goal = task.v_ref * max(np.cos(err), 0.0)
+            if task.goal is not None:
+                v_goal = min(v_goal, np.sqrt(2.0 * c.accel_max * 0.5 * max(0.0, task.goal - cum[j])))
+            u[k] = (
+                np.clip(gain * err, -c.omega_max, c.omega_max),
+                np.clip((v_goal - x[3]) / c.dt, -c.accel_max, c.accel_max),
+            )
+            x = x + c.dt * np.array([x[3] * np.cos(x[2]), x[3] * np.sin(x[2]), u[k, 0], u[k, 1]])
+        out.append(u)
+    return np.stack(out)
+
+
+def test_the_compiled_route_pursuit_is_the_numpy_loop(problem):
+    from nomj.solvers import GUESS_OFFSETS, _route_pursuits
+
+    tasks = problem.sample_tasks(30, seed=21)
+    assert any(t.goal is not None for t in tasks)
+    for t in tasks:
+        np.testing.assert_allclose(
+            _route_pursuits(problem, t, GUESS_OFFSETS), _pursuit_reference(problem, t, GUESS_OFFSETS), atol=1e-9
+        )

@@ -480,6 +480,13 @@ def encounter_lines(run: EpisodeRun) -> list[str]:
             if rec.get("candidate_operator"):
                 which += f", by the companion operator of {rec['candidate_operator']}"
             lines.append(f"  side candidates: the new plan is candidate {chosen} ({which})")
+        followed = rec.get("followed")  # the navigation MPC's choice (nomj.controllers.nav)
+        if followed is not None:
+            what = {"plan": "the planner's plan", "shifted": "the previous plan, shifted", "brake": "a brake to rest"}
+            lines.append(
+                f"  the navigation MPC followed {what.get(followed, f'the route pursuit {followed}')} "
+                f"(J = {rec.get('J', float('nan')):.2f})"
+            )
     return lines
 
 
