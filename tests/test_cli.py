@@ -39,18 +39,19 @@ def test_unknown_family_is_a_clear_error():
 
 
 def test_the_main_job_runs_end_to_end(tmp_path):
-    """The README's main command (`nomj episode`), without its video: the seeded delivery episode
-    reaches the goal after seeing a pedestrian and replanning around it."""
+    """The README's main command (`nomj episode --controller nav-no-mpc`), without its video: the seeded
+    delivery episode reaches the goal after seeing a pedestrian and replanning around it."""
     import json
 
-    out = _nomj("episode", "--no-video", "--quiet", "--runs", str(tmp_path))
+    out = _nomj("episode", "--controller", "nav-no-mpc", "--no-video", "--quiet", "--runs", str(tmp_path))
     assert out.returncode == 0, out.stderr
     (run,) = tmp_path.iterdir()
     metrics = json.loads((run / "metrics.json").read_text())
     config = json.loads((run / "config.json").read_text())
     assert metrics["success"] and metrics["termination"] == "goal"
-    assert config["episode"]["seed"] == MAIN_SEED and config["episode"]["controller"] == "no-mpc"
+    assert config["episode"]["seed"] == MAIN_SEED and config["episode"]["controller"] == "nav-no-mpc"
     assert "seen at t =" in out.stdout and "the new plan +" in out.stdout
+    assert "the navigation MPC followed" in out.stdout
     steps = (run / "episode.jsonl").read_text().splitlines()
     assert len(steps) > 100 and not (run / "video.mp4").exists()
 
