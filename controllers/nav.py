@@ -8,7 +8,7 @@ for the horizon's controls. The global route is the walls-only shortest path on 
 from the robot every ``route_replan_s`` or when the robot is ``route_tolerance`` off it; people are
 the local problem's business. The plan the controller follows is the cheapest, under the
 problem's cost J, of the planner's plan, the previous plan shifted by the elapsed time, pure
-pursuits of the route and of the route shifted to either side (:func:`nomj.solvers.route_guesses`) and
+pursuits of the route and of the route shifted to either side (:func:`nomj.problems.navigation.route_guesses`) and
 a brake to rest (the standard shifted-candidate argument: a replan never makes the followed plan worse
 under the current view), tracked by nomj's plan tracker.
 
@@ -179,7 +179,7 @@ class NavMPC:
             self.failures += 1
             info["planner_failed"] = info_exc or getattr(plan, "status", "non-finite plan")
         if self.candidates or not ok:
-            from nomj.solvers import GUESS_OFFSETS, route_guesses
+            from nomj.problems.navigation import GUESS_OFFSETS, route_guesses
 
             if shifted is not None:
                 options.append(shifted), names.append("shifted")
@@ -381,7 +381,7 @@ class NavNLPPlanner:
         self.solver = NavNLPSolver(self.problem, solver, max_iter=max_iter)
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
-        from nomj.solvers import route_guesses
+        from nomj.problems.navigation import route_guesses
 
         # the initial point: the shifted plan or a route guess, whichever J prefers (warm-started from a
         # plan that stands still, IPOPT stayed in its local minimum while a route guess led out of it)

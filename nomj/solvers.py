@@ -606,55 +606,6 @@ class NavNLPSolver:
         return plan
 
 
-#: the lateral offsets (m) of the route guesses (:func:`route_guesses`): a pedestrian standing on a straight
-#: route is a saddle of J for a guess along it (the gradient across the route vanishes by symmetry),
-#: and IPOPT drove through it; one guess on each side breaks the tie
-GUESS_OFFSETS = (0.0, -0.7, 0.7)
-
-
-def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0, offset: float = 0.0) -> np.ndarray:
-    """Controls ``(N, 2)`` that pursue the task's route at ``v_ref`` (pure pursuit, ``lookahead`` m;
-    within the control bounds), the route shifted ``offset`` m to its left (eased in over the first
-    metre): the NLP's cold starts and candidates of every navigation MPC."""
-    return _route_pursuits(problem, task, (offset,), lookahead, gain)[0]
-
-
-def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
-    """:func:`route_controls` of each offset, ``(len(offsets), N, 2)``: the routes shifted in numpy, the
-    pursuit's 30-step loop compiled (:func:`nomj.fastcost.route_pursuit`; the numpy loop it replaced cost
-    1.5 ms a replan, the whole of the rest of a navigation replan)."""
-    from nomj.fastcost import route_pursuit
-
-    c = problem.config
-    base = np.asarray(task.route, dtype=float)
-    tangent = np.gradient(base, axis=0) if len(base) > 1 else np.array([[1.0, 0.0]])
-    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
-    ease = np.minimum(np.hypot(base[:, 0] - base[0, 0], base[:, 1] - base[0, 1]), 1.0)
-    off = np.asarray(offsets, dtype=float)
-    routes = np.ascontiguousarray(base[None] + off[:, None, None] * (ease[:, None] * normal)[None])  # (M, K, 2)
-    goal = -1.0 if task.goal is None else float(task.goal)
-    return route_pursuit(
-        routes,
-        np.asarray(task.x0, dtype=float),
-        float(task.v_ref),
-        goal,
-        float(lookahead),
-        float(gain),
-        float(c.omega_max),
-        float(c.accel_max),
-        float(c.dt),
-        int(c.n_steps),
-    )
-
-
-_LAST_GUESSES: list = [None, None, None]  # (problem, task, guesses) of the last call
-
-
-def route_guesses(problem, task) -> list[np.ndarray]:
-    """:func:`route_controls` at each of :data:`GUESS_OFFSETS` (the last task's kept: a replan asks for
-    them three times, as candidates, as the NLP's starts and as the operator's prior)."""
-    if _LAST_GUESSES[0] is problem and _LAST_GUESSES[1] is task:
-        return [g.copy() for g in _LAST_GUESSES[2]]
-    out = list(_route_pursuits(problem, task, GUESS_OFFSETS))
-    _LAST_GUESSES[:] = [problem, task, out]
-    return [g.copy() for g in out]
+# the route's pursuit lives with the problem it guesses for (nomj.problems.navigation): its prior and
+# candidates, and the NLP's cold starts
+from .problems.navigation import GUESS_OFFSETS, route_controls, route_guesses  # noqa: E402,F401

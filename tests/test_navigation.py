@@ -124,7 +124,7 @@ def test_nlp_drives_the_route_and_passes_a_pedestrian(problem, nlp):
     plan = nlp.solve(task)
     gap = np.hypot(plan.states[:, 0] - 2.0, plan.states[:, 1]).min() - ped.disc_radius - c.robot_radius
     assert plan.success and gap > 0.1 and plan.states[-1, 0] > 2.5  # round it, not stopped before it
-    from nomj.solvers import route_controls
+    from nomj.problems.navigation import route_controls
 
     assert plan.cost < problem.costs(task, [route_controls(problem, task)])[0]  # better than its guess
     warm = nlp.solve(task, warm_start=plan)
@@ -232,7 +232,7 @@ def _pursuit_reference(problem, task, offsets, lookahead=1.0, gain=2.0):
 
 
 def test_the_compiled_route_pursuit_is_the_numpy_loop(problem):
-    from nomj.solvers import GUESS_OFFSETS, _route_pursuits
+    from nomj.problems.navigation import GUESS_OFFSETS, _route_pursuits
 
     tasks = problem.sample_tasks(30, seed=21)
     assert any(t.goal is not None for t in tasks)

@@ -365,7 +365,7 @@ class NavigationProblem(Problem):
     dynamics = UNICYCLE
     task_type = NavTask
     free_time = False
-    #: the route's pursuit (:func:`nomj.solvers.route_controls`), the operator's prior: its output is a
+    #: the route's pursuit (:func:`route_controls`), the operator's prior: its output is a
     #: correction of it (:class:`nomj.operators.NavOperator`); no NLP parameter
     operator_keys = ("guess",)
 
@@ -408,8 +408,6 @@ class NavigationProblem(Problem):
             "goal": np.array([[float(t.goal is not None)] for t in tasks], dtype=float),
             "berth": np.array([[[t.berth]] for t in tasks], dtype=float),
         }
-        from nomj.solvers import route_guesses
-
         out["guess"] = np.stack([route_guesses(self, t)[0] for t in tasks])  # GUESS_OFFSETS[0] = 0: on the route
         for i, t in enumerate(tasks):
             r = np.asarray(t.route, dtype=float)
@@ -671,3 +669,106 @@ def _office_walls(seed: int):
     from .tasks import Wall
 
     return tuple(Wall(*w) for w in ROOM_WALLS) + tuple(_pool_layout(seed).walls)
+
+
+#: the lateral offsets (m) of the route guesses (:func:`route_guesses`): a pedestrian standing on a straight
+#: route is a saddle of J for a guess along it (the gradient across the route vanishes by symmetry),
+#: and IPOPT drove through it; one guess on each side breaks the tie
+GUESS_OFFSETS = (0.0, -0.7, 0.7)
+
+
+def route_controls(problem, task, lookahead: float = 1.0, gain: float = 2.0, offset: float = 0.0) -> np.ndarray:
+    """Controls ``(N, 2)`` that pursue the task's route at ``v_ref`` (pure pursuit, ``lookahead`` m;
+    within the control bounds), the route shifted ``offset`` m to its left (eased in over the first
+    metre): the NLP's cold starts and candidates of every navigation MPC."""
+    return _route_pursuits(problem, task, (offset,), lookahead, gain)[0]
+
+
+def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float = 2.0) -> np.ndarray:
+    """:func:`route_controls` of each offset, ``(len(offsets), N, 2)``: the routes shifted in numpy, the
+    pursuit's 30-step loop compiled (:func:`_pursuit_kernel`; the numpy loop it replaced cost 1.5 ms a
+    replan, the whole of the rest of a navigation replan)."""
+    route_pursuit = _pursuit_kernel()
+
+    c = problem.config
+    base = np.asarray(task.route, dtype=float)
+    tangent = np.gradient(base, axis=0) if len(base) > 1 else np.array([[1.0, 0.0]])
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], 1) / np.maximum(np.hypot(*tangent.T), 1e-9)[:, None]
+    ease = np.minimum(np.hypot(base[:, 0] - base[0, 0], base[:, 1] - base[0, 1]), 1.0)
+    off = np.asarray(offsets, dtype=float)
+    routes = np.ascontiguousarray(base[None] + off[:, None, None] * (ease[:, None] * normal)[None])  # (M, K, 2)
+    goal = -1.0 if task.goal is None else float(task.goal)
+    return route_pursuit(
+        routes,
+        np.asarray(task.x0, dtype=float),
+        float(task.v_ref),
+        goal,
+        float(lookahead),
+        float(gain),
+        float(c.omega_max),
+        float(c.accel_max),
+        float(c.dt),
+        int(c.n_steps),
+    )
+
+
+_LAST_GUESSES: list = [None, None, None]  # (problem, task, guesses) of the last call
+
+
+def route_guesses(problem, task) -> list[np.ndarray]:
+    """:func:`route_controls` at each of :data:`GUESS_OFFSETS` (the last task's kept: a replan asks for
+    them three times, as candidates, as the NLP's starts and as the operator's prior)."""
+    if _LAST_GUESSES[0] is problem and _LAST_GUESSES[1] is task:
+        return [g.copy() for g in _LAST_GUESSES[2]]
+    out = list(_route_pursuits(problem, task, GUESS_OFFSETS))
+    _LAST_GUESSES[:] = [problem, task, out]
+    return [g.copy() for g in out]
+
+
+@functools.cache
+def _pursuit_kernel():
+    """The compiled pursuit (numba, imported at the first guess: the problems import without it)."""
+    import numba
+
+    return numba.njit(cache=True)(_pursuit_loop)
+
+
+def _pursuit_loop(routes, x0, v_ref, goal, lookahead, gain, omega_max, accel_max, dt, n):  # pragma: no cover
+    """Pure pursuit of each of ``routes`` ``(M, K, 2)`` from ``x0`` for ``n`` Euler steps: the controls
+    ``(M, n, 2)`` of :func:`route_controls` (``goal`` < 0: no target in the window), step for step as the
+    numpy loop it replaced (tests/test_navigation.py keeps it as the reference); compiled by
+    :func:`_pursuit_kernel`."""
+    M, K = routes.shape[0], routes.shape[1]
+    u = np.zeros((M, n, 2))
+    for m in range(M):
+        cum = np.zeros(K)
+        for i in range(1, K):
+            cum[i] = cum[i - 1] + np.hypot(routes[m, i, 0] - routes[m, i - 1, 0], routes[m, i, 1] - routes[m, i - 1, 1])
+        x, y, phi, v = x0[0], x0[1], x0[2], x0[3]
+        for k in range(n):
+            j, best = 0, np.inf
+            for i in range(K):
+                d = np.hypot(routes[m, i, 0] - x, routes[m, i, 1] - y)
+                if d < best:
+                    best, j = d, i
+            s = min(cum[j] + lookahead, cum[K - 1])
+            i = 0
+            for q in range(K):
+                if cum[q] <= s:
+                    i = q
+            i = min(max(i, 0), K - 2)
+            span = cum[i + 1] - cum[i]
+            w = (s - cum[i]) / span if span > 1e-12 else 0.0
+            w = min(max(w, 0.0), 1.0)
+            tx = routes[m, i, 0] + w * (routes[m, i + 1, 0] - routes[m, i, 0])
+            ty = routes[m, i, 1] + w * (routes[m, i + 1, 1] - routes[m, i, 1])
+            err = (np.arctan2(ty - y, tx - x) - phi + np.pi) % (2 * np.pi) - np.pi
+            v_goal = v_ref * max(np.cos(err), 0.0)
+            if goal >= 0.0:  # stop at the target: brake at half the bound over the route left
+                left = max(0.0, goal - cum[j])
+                v_goal = min(v_goal, np.sqrt(2.0 * accel_max * 0.5 * left))
+            om = min(max(gain * err, -omega_max), omega_max)
+            ac = min(max((v_goal - v) / dt, -accel_max), accel_max)
+            u[m, k, 0], u[m, k, 1] = om, ac
+            x, y, phi, v = x + dt * v * np.cos(phi), y + dt * v * np.sin(phi), phi + dt * om, v + dt * ac
+    return u
