@@ -85,7 +85,7 @@ def nav_mpc(planner, *, replan_s: float = 0.1, v_ref: float = 1.2, **options):
             shifted (controls ``(N, 2)``, its states from the task's ``x0``); the plan's ``controls``
             ``(N, 2)`` of ``(ω rad/s, a m/s²)`` on the family's ``N`` steps of its fixed horizon.
             A planner that raises or returns non-finite controls is a failed replan: the controller
-            follows its own candidates (the previous plan shifted, a pursuit of the route, a brake).
+            follows its own candidates (the previous plan shifted, pursuits of the route, a brake).
         replan_s: seconds between replans.
         v_ref: the speed reference, m/s.
         **options: further options of :class:`~nomj.controllers.nav.NavMPC` (``candidates``,
@@ -93,7 +93,8 @@ def nav_mpc(planner, *, replan_s: float = 0.1, v_ref: float = 1.2, **options):
 
     Returns:
         A :class:`Controller`: every replan it follows the cheapest, under the family's cost J, of the
-        planner's plan and its own candidates (``candidates=False``: the planner's plan alone).
+        planner's plan and its own candidates among those that keep clear of the sensed walkers and the
+        walls (none clear: the cheapest); ``candidates=False``: the planner's plan alone.
     """
     from nomj.controllers.nav import NavMPC
 
