@@ -26,7 +26,7 @@ import numpy as np
 
 from nomj.api.types import Action, Observation, TaskInfo
 from nomj.plan import Plan
-from nomj.problems.navigation import NavConfig, NavigationProblem, local_instance, plan_to_map
+from nomj.problems.navigation import NavConfig, NavigationProblem, local_instance, plan_to_map, route_window
 from nomj.sim.tracking import PlanTracker, TrackingGains
 from nomj.units import DEFAULT_UNITS, Units
 
@@ -146,8 +146,6 @@ class NavMPC:
             v_plan = self.tracker.reference(obs.t)[0][3] / self.units.speed
             if abs(v_plan - state[3]) * self.units.speed < self.speed_trust:
                 state[3] = v_plan
-        from nomj.problems.navigation import route_window
-
         left = route_window(self.route, p, c, L)[1]
         self._progress.append((obs.t, left))
         while self._progress and self._progress[0][0] < obs.t - self.stall_s:

@@ -263,7 +263,7 @@ BUILTINS: dict[str, Builtin] = {
             "nomj.controllers.nav",
             build=_nav_no_mpc,
             follows_route=False,
-            plan_modules=(*NAV_MODULES, "nomj.operators", "nomj.planners"),
+            plan_modules=(*NAV_MODULES, "nomj.operators", "nomj.fastpath"),
         ),
         Builtin(
             "route-pursuit",
