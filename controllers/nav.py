@@ -389,7 +389,10 @@ class NavNLPPlanner:
             j_warm = self.problem.costs(task, [warm_start.controls])[0]
             if j_warm > min(costs):
                 warm_start = None
-        plan = self.solver.solve(task, warm_start)
+        if warm_start is not None:
+            plan = self.solver.solve(task, warm_start)
+        else:  # the cheapest route guess (the guesses are rolled once a replan)
+            plan = self.solver.solve_from(task, guesses[int(np.argmin(costs))])
         # a pedestrian near: which way round is a choice between local minima, and the warm start keeps to
         # the side it was on (a walker met head-on, IPOPT crossed in front of it): a second solve from the
         # route guess of the other side, the cheaper kept

@@ -386,6 +386,10 @@ class NumpyNavOperator:
         self.head = _linears(operator.head)
         self.bounds = operator.bounds.detach().numpy().astype(np.float32)
         self.n_steps, self.nu, self.residual = operator.n_steps, operator.nu, operator.residual
+        self.basis = operator.basis
+        if self.basis:  # the spline output (NavOperator's basis): B (N, K) and the prior's projection Π
+            self.spline = operator.spline.detach().numpy().astype(np.float32)
+            self.spline_proj = operator.spline_proj.detach().numpy().astype(np.float32)
 
     @staticmethod
     def _attend(h, keep, block):
@@ -414,8 +418,10 @@ class NumpyNavOperator:
         mean = (h * w[:, None]).sum(0) / max(float(w.sum()), 1.0)
         top = np.where(keep[:, None], h, np.float32(-1e4)).max(0)
         g = np.maximum(glob[0] @ self.glob[0] + self.glob[1], 0.0)
-        out = _mlp(np.concatenate([mean, top, g]), self.head, final_relu=False).reshape(self.n_steps, self.nu)
+        out = _mlp(np.concatenate([mean, top, g]), self.head, final_relu=False)
+        out = self.spline @ out.reshape(self.basis, self.nu) if self.basis else out.reshape(self.n_steps, self.nu)
         if self.residual:
             prior = glob[0, -self.n_steps * self.nu :].reshape(self.n_steps, self.nu) / self.bounds
-            out = out + np.arctanh(np.clip(prior, -0.999, 0.999))
+            prior = np.arctanh(np.clip(prior, -0.999, 0.999))
+            out = out + (self.spline_proj @ prior if self.basis else prior)
         return np.tanh(out) * self.bounds

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -540,6 +541,13 @@ class NavOperator(OperatorBase):
     mapped by an MLP to all ``N`` controls at once (the grid form), bounded by ``tanh`` to
     ``(±omega_max, ±accel_max)``. Fixed horizon: no terminal time.
 
+    ``basis`` (``K > 0``): the head outputs ``K`` coefficients per control of a clamped cubic B-spline
+    basis over the horizon (:func:`spline_basis`, ``B``: ``N × K``) instead of all ``N`` controls, and
+    the prior enters through its projection on that basis (``Π = B B⁺``): the plan's pre-``tanh``
+    controls lie in the spline space, smooth by construction. The per-step head's plans were rough
+    where the NLP's are not: on 500 views recorded from episodes their smoothness cost was 0.92
+    (median) against the NLP's 0.05, the largest share of their excess J (docs/results.md).
+
     ``residual``: the output corrects a prior, the pure pursuit of the route the global features end
     with (``u = b·tanh(atanh(u_prior/b) + head)``): the network learns what the pursuit misses (the
     pedestrians, the walls, the pace) instead of the pursuit itself. Trained from a direct output
@@ -560,7 +568,10 @@ class NavOperator(OperatorBase):
         omega_max: float = 2.0,
         accel_max: float = 2.0,
         residual: bool = True,
+        basis: int = 0,
     ):
+        if basis < 0 or basis == 1 or basis > n_steps:
+            raise ValueError(f"basis: 0 (per-step controls) or 2..{n_steps} spline coefficients, got {basis}")
         super().__init__(
             token_dim=token_dim,
             global_dim=global_dim,
@@ -573,13 +584,18 @@ class NavOperator(OperatorBase):
             omega_max=omega_max,
             accel_max=accel_max,
             residual=residual,
+            basis=basis,
         )
-        self.n_steps, self.nu, self.residual = n_steps, nu, bool(residual)
+        self.n_steps, self.nu, self.residual, self.basis = n_steps, nu, bool(residual), int(basis)
         self.embed = mlp([token_dim, d_model, d_model])
         self.blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
         self.glob = nn.Linear(global_dim, d_model)
-        self.head = mlp([3 * d_model, head_width, head_width, n_steps * nu])
+        self.head = mlp([3 * d_model, head_width, head_width, (basis or n_steps) * nu])
         self.register_buffer("bounds", torch.tensor([omega_max, accel_max][:nu], dtype=torch.float32))
+        if basis:
+            B = torch.from_numpy(spline_basis(n_steps, basis))
+            self.register_buffer("spline", B.float())  # (N, K)
+            self.register_buffer("spline_proj", (B @ torch.linalg.pinv(B)).float())  # (N, N): Π = B B⁺
 
     def forward(self, tokens, mask, glob):
         pad = mask <= 0
@@ -589,12 +605,61 @@ class NavOperator(OperatorBase):
         mean = masked_mean(h, mask)
         top = h.masked_fill(pad.unsqueeze(-1), -1e4).amax(1)
         z = torch.cat([mean, top, torch.relu(self.glob(glob))], -1)
-        out = self.head(z).view(-1, self.n_steps, self.nu)
         bounds = self.bounds.to(h.dtype)
+        if self.basis:
+            out = self.spline.to(h.dtype) @ self.head(z).view(-1, self.basis, self.nu)
+        else:
+            out = self.head(z).view(-1, self.n_steps, self.nu)
         if self.residual:  # a correction of the route's pursuit, the global features' last N x nu numbers
             prior = glob[:, -self.n_steps * self.nu :].view(-1, self.n_steps, self.nu) / bounds
-            out = out + torch.atanh(prior.clamp(-0.999, 0.999))
+            prior = torch.atanh(prior.clamp(-0.999, 0.999))
+            out = out + (self.spline_proj.to(h.dtype) @ prior if self.basis else prior)
         return torch.tanh(out) * bounds, None
+
+
+def spline_basis(n: int, k: int, degree: int = 3) -> np.ndarray:
+    """``(n, k)``: the ``k`` clamped uniform B-splines of ``degree`` (lower where ``k`` is too small for it)
+    at ``n`` evenly spaced points of ``[0, 1]`` (the horizon's steps); the rows sum to one, the first and
+    last rows are the first and last unit vectors (Cox–de Boor)."""
+    p = min(degree, k - 1)
+    knots = np.concatenate([np.zeros(p), np.linspace(0.0, 1.0, k - p + 1), np.ones(p)])
+    x = np.linspace(0.0, 1.0, n)
+    # degree 0: the half-open spans, the last closed
+    B = np.zeros((n, len(knots) - 1))
+    for i in range(len(knots) - 1):
+        B[:, i] = (knots[i] <= x) & (x < knots[i + 1])
+    B[x >= 1.0, np.nonzero(knots[:-1] < 1.0)[0][-1]] = 1.0
+    for d in range(1, p + 1):
+        nxt = np.zeros((n, len(knots) - 1 - d))
+        for i in range(len(knots) - 1 - d):
+            a = knots[i + d] - knots[i]
+            b = knots[i + d + 1] - knots[i + 1]
+            left = (x - knots[i]) / a * B[:, i] if a > 0 else 0.0
+            right = (knots[i + d + 1] - x) / b * B[:, i + 1] if b > 0 else 0.0
+            nxt[:, i] = left + right
+        B = nxt
+    return B
+
+
+def with_basis(operator: NavOperator, basis: int) -> NavOperator:
+    """``operator`` re-headed onto a ``basis``-coefficient spline output (:class:`NavOperator`'s
+    ``basis``): the same trunk, its last head layer the least-squares fit ``B⁺ W`` of the per-step
+    one, so the new operator starts from the projection of the old one's plans (``Π``, before the
+    ``tanh``) and fine-tuning goes on from there."""
+    spec = operator.spec()
+    if not isinstance(operator, NavOperator) or operator.basis:
+        raise ValueError(f"operator: a basis is fitted to a per-step NavOperator, not {spec['class']} {spec['kwargs']}")
+    new = build_operator({**spec, "kwargs": {**spec["kwargs"], "basis": int(basis)}})
+    state = operator.state_dict()
+    last = max(int(k.split(".")[1]) for k in state if k.startswith("head."))
+    w, b = state[f"head.{last}.weight"], state[f"head.{last}.bias"]  # (N·nu, H), (N·nu,)
+    N, nu = operator.n_steps, operator.nu
+    pinv = torch.linalg.pinv(new.spline.double()).float()  # (K, N)
+    state[f"head.{last}.weight"] = torch.einsum("kn,njh->kjh", pinv, w.view(N, nu, -1)).reshape(basis * nu, -1)
+    state[f"head.{last}.bias"] = (pinv @ b.view(N, nu)).reshape(-1)
+    state["spline"], state["spline_proj"] = new.spline, new.spline_proj
+    new.load_state_dict(state)
+    return new
 
 
 OPERATORS = {

@@ -18,6 +18,7 @@ Default initial guess: ``u = 0`` and states held at ``x0`` (the paper's "u_guess
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Sequence
 
@@ -458,29 +459,55 @@ class NavNLPSolver:
         if solver not in NAV_SOLVERS:
             raise ValueError(f"solver: must be one of {NAV_SOLVERS}, got {solver!r}")
         self.problem, self.solver_name, self.max_iter = problem, solver, int(max_iter)
+        self._options = dict(options or {})
         c = problem.config
-        N, nx, nu = problem.n_steps, problem.nx, problem.nu
-        template = problem.arrays([problem.sample(np.random.default_rng(0))])
-        env = problem.casadi_env(template, sym=ca.SX)
-        self._keys = list(env)
-        self._template = template
-        P = ca.vertcat(*[ca.vec(env[k]) for k in self._keys])
+        #: the NLP's slot sizes: (walls, pedestrians) buckets up to the window's, one NLP each, built when
+        #: first needed (an empty slot is a zero-weight term: the J of a task is the same in every bucket
+        #: that holds it, and the smallest one evaluates fewer terms: 16 wall slots took 0.76 ms an IPOPT
+        #: iteration with 12 pedestrians, 4 took 0.59)
+        self.buckets = tuple(tuple(sorted({min(b, top) for b in (4, 8, top)})) for top in (c.max_walls, c.max_peds))
+        self._built: dict[tuple[int, int], dict] = {}
+        first = self._build(c.max_walls, c.max_peds)
+        self.solver, self.n_vars = first["solver"], first["n_vars"]
+        self._lbw, self._ubw = first["lbw"], first["ubw"]
+
+    def _bucket(self, task) -> tuple[int, int]:
+        n_walls, n_peds = len(task.boxes), len(task.bumps)
+        walls, peds = self.buckets
+        return next(b for b in walls if b >= n_walls), next(b for b in peds if b >= n_peds)
+
+    def _build(self, n_walls: int, n_peds: int) -> dict:
+        """The NLP for tasks of at most ``n_walls`` walls and ``n_peds`` pedestrians (built once)."""
+        key = (n_walls, n_peds)
+        if key in self._built:
+            return self._built[key]
+        c = self.problem.config
+        sized = type(self.problem)(
+            self.problem.family_id,
+            dataclasses.replace(c, max_walls=n_walls, max_peds=n_peds, ped_low=min(c.ped_low, n_peds)),
+        )
+        N, nx, nu = sized.n_steps, sized.nx, sized.nu
+        template = sized.arrays([sized.sample(np.random.default_rng(0))])
+        env = sized.casadi_env(template, sym=ca.SX)
+        keys = list(env)
+        P = ca.vertcat(*[ca.vec(env[k]) for k in keys])
         X = ca.SX.sym("X", nx, N + 1)
         U = ca.SX.sym("U", nu, N)
         g = [X[:, 0] - env["x0"]]
         for k in range(N):
-            g.append(X[:, k + 1] - problem.dynamics.euler_step(X[:, k], U[:, k], c.dt, CasadiOps))
-        J = problem.casadi_objective(X, U, env)
+            g.append(X[:, k + 1] - sized.dynamics.euler_step(X[:, k], U[:, k], c.dt, CasadiOps))
+        J = sized.casadi_objective(X, U, env)
         w = ca.vertcat(*[ca.vertcat(X[:, k], U[:, k]) for k in range(N)], X[:, N])
         nlp = {"x": w, "p": P, "f": J, "g": ca.vertcat(*g)}
         lo_u, hi_u = np.array([-c.omega_max, -c.accel_max]), np.array([c.omega_max, c.accel_max])
         lbw = np.concatenate([np.concatenate([np.full(nx, -np.inf), lo_u]) for _ in range(N)] + [np.full(nx, -np.inf)])
-        self._lbw, self._ubw = lbw, -lbw
-        self._ubw[np.isinf(lbw)] = np.inf
+        ubw = -lbw
+        ubw[np.isinf(lbw)] = np.inf
         for k in range(N):
-            self._ubw[k * (nx + nu) + nx : k * (nx + nu) + nx + nu] = hi_u
-        self._ng = nlp["g"].shape[0]
+            ubw[k * (nx + nu) + nx : k * (nx + nu) + nx + nu] = hi_u
+        ng = nlp["g"].shape[0]
         base = {"print_time": False, "error_on_fail": False}
+        solver = self.solver_name
         if solver == "ipopt":
             opts = {
                 **base,
@@ -501,7 +528,7 @@ class NavNLPSolver:
             opts = {
                 **base,
                 "structure_detection": "auto",
-                "equality": [True] * self._ng,
+                "equality": [True] * ng,
                 "fatrop": {"print_level": 0, "max_iter": self.max_iter, "tol": 1e-6, "mu_init": 1e-2},
             }
             name = "fatrop"
@@ -519,25 +546,38 @@ class NavNLPSolver:
                 "convexify_strategy": "regularize",
             }
             name = "sqpmethod"
-        for k, v in (options or {}).items():
+        for k, v in self._options.items():
             if isinstance(v, dict) and isinstance(opts.get(k), dict):
                 opts[k].update(v)
             else:
                 opts[k] = v
-        self.solver = ca.nlpsol("nav", name, nlp, opts)
-        self._unpack = ca.Function("unpack", [w], [X.T, U.T])
-        self.n_vars = w.shape[0]
-        self._lam_g = None
+        built = {
+            "problem": sized,
+            "keys": keys,
+            "template": template,
+            "solver": ca.nlpsol(f"nav_{n_walls}_{n_peds}", name, nlp, opts),
+            "unpack": ca.Function("unpack", [w], [X.T, U.T]),
+            "n_vars": w.shape[0],
+            "lbw": lbw,
+            "ubw": ubw,
+        }
+        self._built[key] = built
+        return built
 
     def parameters(self, task) -> np.ndarray:
-        arrays = self.problem.arrays([task])
-        for k in self._keys:
-            if arrays[k].shape != self._template[k].shape:
+        """The NLP's parameter vector of ``task`` (for the NLP of its slot bucket)."""
+        return self._parameters(task, self._build(*self._bucket(task)))
+
+    def _parameters(self, task, built) -> np.ndarray:
+        sized = built["problem"]
+        arrays = sized.arrays([task])
+        for k in built["keys"]:
+            if arrays[k].shape != built["template"][k].shape:
                 raise ValueError(
-                    f"task: {k} has shape {arrays[k].shape[1:]}, the NLP takes {self._template[k].shape[1:]}"
+                    f"task: {k} has shape {arrays[k].shape[1:]}, the NLP takes {built['template'][k].shape[1:]}"
                 )
-        vals = self.problem.casadi_env_values(arrays, 0)
-        return np.concatenate([np.asarray(vals[k]).ravel(order="F") for k in self._keys])
+        vals = sized.casadi_env_values(arrays, 0)
+        return np.concatenate([np.asarray(vals[k]).ravel(order="F") for k in built["keys"]])
 
     def pack(self, states, controls) -> np.ndarray:
         states, controls = np.asarray(states, float), np.asarray(controls, float)
@@ -566,17 +606,19 @@ class NavNLPSolver:
         return self._solve(task, x_init)
 
     def _solve(self, task, x_init) -> Plan:
-        p = self.parameters(task)
+        built = self._build(*self._bucket(task))
+        p = self._parameters(task, built)
         from nomj.sim.guard import user_interrupted, user_interrupts
 
         t0 = time.perf_counter()
         with user_interrupts():
-            sol = self.solver(x0=x_init, p=p, lbx=self._lbw, ubx=self._ubw, lbg=0.0, ubg=0.0)
+            sol = built["solver"](x0=x_init, p=p, lbx=self._lbw, ubx=self._ubw, lbg=0.0, ubg=0.0)
         if user_interrupted():
             raise KeyboardInterrupt
         wall = time.perf_counter() - t0
-        stats = self.solver.stats()
-        X, U = (np.asarray(v) for v in self._unpack(sol["x"]))
+        stats = built["solver"].stats()
+        self.solver = built["solver"]  # the last solve's (its stats)
+        X, U = (np.asarray(v) for v in built["unpack"](sol["x"]))
         iters = int(stats.get("iter_count", -1))
         status = str(stats.get("return_status", ""))
         ok = bool(stats.get("success", False)) or status in (

@@ -189,6 +189,87 @@ def test_the_numpy_forward_pass_is_the_operator(problem):
         assert np.abs(a - b).max() < 1e-4 and np.abs(a).max() > 0.1
 
 
+def test_the_spline_operator_is_smooth_and_starts_from_the_projection(problem):
+    from nomj.controllers.nav import NavOperatorPlanner
+    from nomj.operators import default_operator, spline_basis, with_basis
+
+    B = spline_basis(30, 12)
+    assert B.shape == (30, 12) and np.allclose(B.sum(1), 1.0) and (B >= -1e-12).all()
+    assert np.allclose(B[0], np.eye(12)[0]) and np.allclose(B[-1], np.eye(12)[-1])
+    Pi = torch.from_numpy(B @ np.linalg.pinv(B))
+    tasks = problem.sample_tasks(6, seed=9)
+    feats = [torch.from_numpy(a.astype(np.float32)) for a in problem.features(problem.arrays(tasks))]
+    torch.manual_seed(0)
+    # the head: the new one is the least-squares fit of the old (no prior here: the head alone)
+    bare = default_operator(problem, residual=False)
+    with torch.no_grad():
+        old, new = bare(*feats)[0].double(), with_basis(bare, 12)(*feats)[0].double()
+    b = bare.bounds.double()
+    assert (old / b).abs().max() < 0.9  # tanh is inverted exactly below
+    expect = torch.tanh(Pi @ torch.atanh(old / b)) * b
+    assert torch.allclose(new, expect, atol=1e-5)
+    rough = lambda u: (u.diff(dim=1) ** 2).sum((1, 2))  # noqa: E731
+    assert (rough(new) < rough(old)).all()  # the projection removes the step-to-step jitter
+    # the prior enters projected: with a zero head the plan is the projected pursuit
+    op = default_operator(problem)
+    spl = with_basis(op, 12)
+    with torch.no_grad():
+        for p in spl.head[-1].parameters():
+            p.zero_()
+        out = spl(*feats)[0].double()
+    prior = feats[2][:, -60:].view(-1, 30, 2).double() / b
+    assert torch.allclose(out, torch.tanh(Pi @ torch.atanh(prior.clamp(-0.999, 0.999))) * b, atol=1e-4)
+    with torch.no_grad():  # and a head that does something, for the fast path below
+        for p in spl.head.parameters():
+            p.mul_(3.0)
+    slow, fast = NavOperatorPlanner(problem, spl, fast=False), NavOperatorPlanner(problem, spl)
+    for t in tasks:
+        assert np.abs(slow(t).controls - fast(t).controls).max() < 1e-4
+    with pytest.raises(ValueError, match="basis"):
+        with_basis(spl, 8)
+    with pytest.raises(ValueError, match="basis"):
+        default_operator(problem, basis=1)
+
+
+def test_the_nlp_sizes_its_slots_to_the_task_with_the_same_cost(problem, nlp):
+    from nomj.solvers import NavNLPSolver
+
+    full = NavNLPSolver(problem)
+    full.buckets = ((problem.config.max_walls,), (problem.config.max_peds,))  # one NLP, every slot
+    ped = Bump((2.0, 0.1), 0.2, 1.0, (-0.3, 0.0))
+    wall = (1.0, 4.0, 0.6, 0.9)
+    task = NavTask(x0=(0, 0, 0, 0.8), route=STRAIGHT, bumps=(ped,), boxes=(wall,), v_ref=1.2)
+    assert nlp._bucket(task) == (4, 4) and full._bucket(task) == (16, 12)
+    assert len(nlp.parameters(task)) < len(full.parameters(task))
+    a, b = nlp.solve(task), full.solve(task)
+    assert a.success and b.success
+    assert a.cost == pytest.approx(b.cost, rel=1e-6) and np.abs(a.controls - b.controls).max() < 1e-4
+    many = problem.sample_tasks(40, seed=5)
+    crowded = next(t for t in many if len(t.bumps) > 8)
+    assert nlp._bucket(crowded)[1] == 12 and nlp.solve(crowded).success
+
+
+def test_the_bench_advances_an_instance_along_its_plan(problem, nlp):
+    from nomj.eval.bench.nav import advanced
+
+    ped = Bump((3.0, 0.5), 0.2, 1.0, (-0.5, 0.2))
+    task = NavTask(x0=(0, 0, 0, 1.0), route=STRAIGHT, bumps=(ped,), boxes=((1.0, 4.0, 1.0, 1.3),), heading=0.4)
+    plan = nlp.solve(task)
+    nxt, u = advanced(task, plan, steps=3)
+    assert nxt.u_prev == tuple(plan.controls[2]) and nxt.x0[3] == pytest.approx(plan.states[3, 3])
+    # the rest of the plan, seen from where it has taken the robot, is the shifted plan's rollout
+    x, y, phi = plan.states[3, :3]
+    R = np.array([[math.cos(phi), -math.sin(phi)], [math.sin(phi), math.cos(phi)]])
+    ahead = (plan.states[3:, :2] - (x, y)) @ R
+    np.testing.assert_allclose(problem.rollout_plan(nxt, u)[: len(ahead), :2], ahead, atol=1e-9)
+    # the walker and the wall stay where they are in the map (the wall in the map's axes, translated)
+    walker = np.array(ped.center) + 0.3 * np.array(ped.velocity)
+    np.testing.assert_allclose(nxt.bumps[0].center, (walker - (x, y)) @ R, atol=1e-9)
+    shift = np.array([[math.cos(0.4), -math.sin(0.4)], [math.sin(0.4), math.cos(0.4)]]) @ (x, y)
+    np.testing.assert_allclose(nxt.boxes[0], np.array(task.boxes[0]) - np.repeat(shift, 2), atol=1e-9)
+    assert nxt.heading == pytest.approx(0.4 + phi)
+
+
 def test_the_shipped_operator_is_small_and_carries_its_config():
     import json
 

@@ -72,6 +72,50 @@ def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: i
     return views
 
 
+def advanced(task, plan, steps: int = 1):
+    """``task`` as the robot sees it ``steps`` control periods later, having followed ``plan``: the robot
+    at ``plan.states[steps]``, the walkers moved on their sensed velocities, everything in the new
+    robot frame (the route's points kept, not re-windowed), and ``plan``'s controls shifted (zeros
+    appended): the next replan of a navigation MPC and its warm start, for timing a warm-started
+    NLP on the sampled crowds (whose 10-12 walkers the suites' 1.5 m sensor never shows at once)."""
+    import math
+
+    from nomj.problems import make
+    from nomj.problems.tasks import Bump, NavTask
+
+    c = make("nav-v1").config
+    x, y, dphi, v = (float(q) for q in plan.states[steps])
+    cs, sn = math.cos(dphi), math.sin(dphi)
+
+    def frame(p):  # old robot frame -> new: R(dphi)^T (p - d)
+        px, py = p[0] - x, p[1] - y
+        return (cs * px + sn * py, -sn * px + cs * py)
+
+    def turn(q):
+        return (cs * q[0] + sn * q[1], -sn * q[0] + cs * q[1])
+
+    ch, sh = math.cos(task.heading), math.sin(task.heading)
+    mx, my = ch * x - sh * y, sh * x + ch * y  # the displacement in the map's axes
+    dt = steps * c.dt
+    bumps = []
+    for b in task.bumps:
+        vel = b.velocity or (0.0, 0.0)
+        centre = (b.center[0] + vel[0] * dt, b.center[1] + vel[1] * dt)
+        bumps.append(Bump(frame(centre), b.sigma, b.height, turn(vel)))
+    nxt = NavTask(
+        x0=(0.0, 0.0, 0.0, v),
+        route=tuple(frame(p) for p in task.route),
+        heading=task.heading + dphi,
+        boxes=tuple((b[0] - mx, b[1] - mx, b[2] - my, b[3] - my) for b in task.boxes),
+        bumps=tuple(bumps),
+        u_prev=tuple(plan.controls[steps - 1]),
+        v_ref=task.v_ref,
+        goal=task.goal,
+        berth=task.berth,
+    )
+    return nxt, np.concatenate([plan.controls[steps:], np.zeros((steps, 2))])
+
+
 def _timed(fn, items) -> tuple[list, np.ndarray]:
     out, wall = [], []
     for it in items:
@@ -116,6 +160,7 @@ def bench_nav(
     import torch
 
     from nomj.controllers.nav import NavNLPPlanner, NavOperatorPlanner
+    from nomj.plan import Plan
     from nomj.problems import make
 
     torch.set_num_threads(1)
@@ -133,7 +178,14 @@ def bench_nav(
     peds = np.array([len(v.bumps) for v in views])
     crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
     _, op_crowd = _timed(op, crowd)
-    _, nlp_crowd = _timed(nlp, crowd)
+    first, nlp_crowd = _timed(nlp, crowd)
+    # in the loop: each instance 0.1 s on, warm-started from its first plan shifted (as nav-nlp-mpc replans)
+    loop = []
+    for task, plan in zip(crowd, first):
+        nxt, u = advanced(task, plan)
+        loop.append((nxt, Plan(u, problem.rollout_plan(nxt, u), plan.horizon, source="shifted")))
+    loop_plans, nlp_loop = _timed(lambda item: nlp(*item), loop)
+    _, op_loop = _timed(lambda item: op(item[0]), loop)
     solver_cmp = solver_table(problem, views[:solver_views], solvers) if solvers else {}
     return {
         "solvers": solver_cmp,
@@ -154,6 +206,12 @@ def bench_nav(
             "operator": _stats(op_crowd),
             "nlp": _stats(nlp_crowd),
             "nlp_over_operator_p50": float(np.median(nlp_crowd) / np.median(op_crowd)),
+            "warm": {
+                "operator": _stats(op_loop),
+                "nlp": _stats(nlp_loop),
+                "nlp_iterations_p50": float(np.median([p.iterations for p in loop_plans])),
+                "nlp_over_operator_p50": float(np.median(nlp_loop) / np.median(op_loop)),
+            },
         },
     }
 
@@ -170,7 +228,10 @@ def format_nav(r: dict) -> str:
             f"NLP p50 {lv['nlp']['p50_ms']:.2f} ms (p99 {lv['nlp']['p99_ms']:.2f})",
             f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
             f"p50 {lc['operator']['p50_ms']:.3f} ms, NLP p50 {lc['nlp']['p50_ms']:.2f} ms: "
-            f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time",
+            f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time (cold: two starts from route guesses)",
+            f"the same {lc['tasks']} instances 0.1 s on, warm-started from the shifted plan (in the loop): operator "
+            f"p50 {lc['warm']['operator']['p50_ms']:.3f} ms, NLP p50 {lc['warm']['nlp']['p50_ms']:.2f} ms "
+            f"({lc['warm']['nlp_iterations_p50']:.0f} iterations): {lc['warm']['nlp_over_operator_p50']:.0f}x",
             *(
                 f"solver {k}: p50 {v['p50_ms']:.1f} ms, {v['iterations_p50']:.0f} iterations, converged "
                 f"{100 * v['converged']:.0f} %, J / J({next(iter(r['solvers']))}) median {v['J_over_first_median']:.3f}"

@@ -62,6 +62,18 @@ def cmd_train(args) -> int:
                 f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
             ) from exc
         print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
+        extra = key_values(args.operator, "--operator")
+        if set(extra) - {"basis"}:
+            raise ValueError(
+                f"operator: with --init the architecture is the checkpoint's; only basis=K (re-head a navigation "
+                f"operator onto a spline output) applies, got {', '.join(sorted(set(extra) - {'basis'}))}"
+            )
+        basis = extra.get("basis")
+        if basis:  # re-head a per-step navigation operator onto a spline output (nomj.operators.with_basis)
+            from nomj.operators import with_basis
+
+            operator = with_basis(operator, int(basis))
+            print(f"re-headed onto {basis} spline coefficients a control (the projection of its plans)")
     else:
         operator = default_operator(problem, **key_values(args.operator, "--operator"))
     if args.resume:  # the run continues with the checkpoint's own operator
