@@ -82,6 +82,26 @@ def test_tasks_validate_and_round_trip():
         NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, berth=math.nan)
     with pytest.raises(ValueError, match="w_ped"):
         NavConfig(w_ped=-1.0)
+    bad = list(STRAIGHT)
+    bad[3] = (1.0, math.nan)
+    with pytest.raises(ValueError, match=r"route\[3\]: must be finite"):
+        NavTask(x0=(0, 0, 0, 0), route=tuple(bad))
+    with pytest.raises(ValueError, match=r"route\[1\]: expected length 2"):
+        NavTask(x0=(0, 0, 0, 0), route=((0, 0), (1, 0, 0)))
+    with pytest.raises(ValueError, match=r"boxes\[1\]: expected length 4"):
+        NavTask(x0=(0, 0, 0, 0), route=STRAIGHT, boxes=((1, 2, -1, 1), (1, 2, 3)))
+    assert NavTask(x0=(0, 0, 0, 0), route=[[0, 0], [1, 0]]).route == ((0.0, 0.0), (1.0, 0.0))
+
+
+def test_the_last_tasks_arrays_are_kept_and_handed_out_as_copies(problem):
+    a, b = problem.sample_tasks(2, seed=4)
+    env = problem.arrays([a])
+    env["route"][:] = 99.0  # a caller that writes into its batch does not write into the next one's
+    again = problem.arrays([a])
+    assert not np.allclose(again["route"], 99.0)
+    fresh = problem._arrays([a])
+    assert all(np.array_equal(again[k], fresh[k]) for k in fresh)
+    assert not np.array_equal(problem.arrays([b])["route"], again["route"])
 
 
 def test_route_window_resamples_and_goes_on_past_the_end():

@@ -385,7 +385,19 @@ class NavigationProblem(Problem):
 
     # ---- batching ------------------------------------------------------------------------------
     def arrays(self, tasks, max_bumps=None, max_walls=None) -> dict[str, np.ndarray]:
-        """The environment batch (fixed sizes: the window's; ``max_bumps``/``max_walls`` widen it)."""
+        """The environment batch (fixed sizes: the window's; ``max_bumps``/``max_walls`` widen it).
+        The last single task's batch is kept (copies handed out): a replan asks for it from the
+        planner, the candidates' costs and the NLP's parameters (tasks are frozen)."""
+        if len(tasks) == 1 and max_bumps is None and max_walls is None:
+            last = _LAST_ARRAYS
+            if last[0] is self and last[1] is tasks[0]:
+                return {k: v.copy() for k, v in last[2].items()}
+            out = self._arrays(tasks)
+            _LAST_ARRAYS[:] = [self, tasks[0], out]
+            return {k: v.copy() for k, v in out.items()}
+        return self._arrays(tasks, max_bumps, max_walls)
+
+    def _arrays(self, tasks, max_bumps=None, max_walls=None) -> dict[str, np.ndarray]:
         c = self.config
         tasks = [self.check_task(t) for t in tasks]
         B, K = len(tasks), c.route_points
@@ -713,6 +725,7 @@ def _route_pursuits(problem, task, offsets, lookahead: float = 1.0, gain: float 
 
 
 _LAST_GUESSES: list = [None, None, None]  # (problem, task, guesses) of the last call
+_LAST_ARRAYS: list = [None, None, None]  # (problem, task, arrays) of the last single-task batch
 
 
 def route_guesses(problem, task) -> list[np.ndarray]:

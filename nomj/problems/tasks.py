@@ -36,6 +36,21 @@ def _check_vector(name: str, value, length: int | None = None) -> tuple[float, .
     return tuple(float(v) for v in arr)
 
 
+def _check_rows(name: str, rows, width: int) -> tuple[tuple[float, ...], ...]:
+    """A sequence of ``width``-vectors, checked as one array (the error, when there is one, names the
+    row: ``name[i]``)."""
+    try:
+        arr = np.asarray(rows, dtype=float)
+        fine = arr.ndim == 2 and arr.shape[1] == width and bool(np.all(np.isfinite(arr)))
+    except (TypeError, ValueError):
+        fine = False
+    if fine:
+        return tuple(map(tuple, arr.tolist()))
+    if len(rows) == 0:
+        return ()
+    return tuple(_check_vector(f"{name}[{i}]", r, width) for i, r in enumerate(rows))
+
+
 def _check_scalar(name: str, value, positive: bool = False, nonneg: bool = False) -> float:
     try:
         v = float(value)
@@ -303,15 +318,13 @@ class NavTask(Task):
         object.__setattr__(self, "berth", _check_scalar("berth", self.berth, nonneg=True))
         if len(self.route) < 1:
             raise ValueError("route: needs at least one point")
-        object.__setattr__(self, "route", tuple(_check_vector(f"route[{i}]", p, 2) for i, p in enumerate(self.route)))
+        object.__setattr__(self, "route", _check_rows("route", self.route, 2))
         object.__setattr__(self, "heading", _check_scalar("heading", self.heading))
-        boxes = []
-        for i, b in enumerate(self.boxes):
-            b = _check_vector(f"boxes[{i}]", b, 4)
+        boxes = _check_rows("boxes", self.boxes, 4)
+        for i, b in enumerate(boxes):
             if not (b[0] < b[1] and b[2] < b[3]):
                 raise ValueError(f"boxes[{i}]: need x_left < x_right and y_bottom < y_top, got {list(b)}")
-            boxes.append(b)
-        object.__setattr__(self, "boxes", tuple(boxes))
+        object.__setattr__(self, "boxes", boxes)
         object.__setattr__(self, "u_prev", _check_vector("u_prev", self.u_prev, 2))
         object.__setattr__(self, "v_ref", _check_scalar("v_ref", self.v_ref, nonneg=True))
         if self.goal is not None:
