@@ -171,6 +171,12 @@ def _dwa(scenario, p, units, view):
     return DWA()
 
 
+def _orca(scenario, p, units, view):
+    from nomj.controllers.reactive import ORCA
+
+    return ORCA()
+
+
 def _mppi(scenario, p, units, view):
     from nomj.controllers.baselines import MPPIPlanner
     from nomj.controllers.mpc import MPCController
@@ -281,6 +287,15 @@ BUILTINS: dict[str, Builtin] = {
             ("none", None),
             "nomj.controllers.baselines",
             build=_dwa,
+        ),
+        Builtin(
+            "orca",
+            "Optimal Reciprocal Collision Avoidance (van den Berg et al. 2011, RVO2): the robot and the sensed "
+            "walkers as agents, the walls as obstacles, the route's carrot as preferred velocity, heading control",
+            ("delivery",),
+            ("none", None),
+            "nomj.controllers.reactive",
+            build=_orca,
         ),
         Builtin(
             "mppi",
