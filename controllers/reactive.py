@@ -232,3 +232,124 @@ class ORCA(_RouteFollower):
         v_now = float(s[3]) * np.array([math.cos(float(s[2])), math.sin(float(s[2]))])
         new = self.velocity(s[:2], v_now, self.preferred(obs), self.pedestrians(obs))
         return self.drive(obs, new)
+
+
+class SocialForce(_RouteFollower):
+    """The robot driven by the social force model (Helbing and Molnár 1995), SI units.
+
+    Each control step the robot's velocity ``v`` (its measured speed along its heading) is moved by
+    ``Δt (f₀ + Σ_β w f_β + Σ_B f_B)`` and capped at ``1.3 v₀``:
+
+    * ``f₀ = (v₀ e − v) / τ``: relaxation toward the desired speed ``v₀`` along ``e``, the direction of
+      the route's carrot (the goal attraction "along the route");
+    * ``f_β = −∇_r V₀ exp(−b/σ)``, ``2b = √((‖r‖ + ‖r − v_β Δt_s e_β‖)² − (v_β Δt_s)²)``, ``r`` from the
+      pedestrian to the robot: the elliptical repulsion of a pedestrian whose step ``v_β Δt_s`` is taken
+      into account (its velocity the one nomj's tracks estimate, never the truth), ``∇`` by central
+      differences; ``w = 1`` when the pedestrian lies within ``φ`` of the desired direction, else ``c``;
+    * ``f_B = (U₀/R) exp(−‖r_B‖/R) r̂_B``: the repulsion of each wall's nearest point.
+
+    The usual parameters (Helbing and Molnár 1995): ``τ = 0.5 s``, ``V₀ = 2.1 m²/s²``, ``σ = 0.3 m``,
+    ``Δt_s = 2 s``, ``φ = 100°``, ``c = 0.5``, ``U₀ = 10 m²/s²``, ``R = 0.2 m``.
+
+    Where nomj departs from the 1995 text: a pedestrian's ``r`` is the gap between the two bodies, not
+    between their centres (shortened by the two radii, as Helbing, Farkas and Vicsek 2000 do with their
+    radii sums). The 1995 model's walkers are points a body apart: with centre distances the robot stopped
+    in front of a standing walker where ``(v₀ − 0)/τ = V₀ e^{−b/σ}/σ``, ``b = 0.38 m``, inside the 0.48 m
+    at which nomj's robot (0.18 m) and walker (0.3 m) touch — 26 collisions in 30 static-v1 selection
+    episodes (4 with the gaps). The walls keep the text's centre distance: measured from the robot's body
+    they held it out of the office doors (office-v1 selection: 20 % against 73 %).
+    """
+
+    version = "1"
+
+    def __init__(
+        self,
+        speed: float = 1.0,
+        lookahead: float = 0.6,
+        tau: float = 0.5,
+        v0: float = 2.1,
+        sigma: float = 0.3,
+        step_s: float = 2.0,
+        fov_deg: float = 100.0,
+        out_of_view: float = 0.5,
+        u0: float = 10.0,
+        r_wall: float = 0.2,
+        heading_gain: float = 2.5,
+        route_replan_s: float = 1.0,
+    ):
+        super().__init__(speed, lookahead, heading_gain, route_replan_s)
+        for name, v in (("tau", tau), ("v0", v0), ("sigma", sigma), ("step_s", step_s), ("u0", u0), ("r_wall", r_wall)):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        if not (0 < fov_deg <= 180):
+            raise ValueError(f"fov_deg: must be in (0, 180], got {fov_deg!r}")
+        if not (0 <= out_of_view <= 1):
+            raise ValueError(f"out_of_view: must be in [0, 1], got {out_of_view!r}")
+        self.tau, self.v0, self.sigma, self.step_s = float(tau), float(v0), float(sigma), float(step_s)
+        self.cos_fov, self.out_of_view = math.cos(math.radians(fov_deg)), float(out_of_view)
+        self.u0, self.r_wall = float(u0), float(r_wall)
+
+    def reset(self, info: TaskInfo) -> None:
+        super().reset(info)
+        self.boxes = np.array(self.walls, dtype=float).reshape(-1, 4) * info.units.length
+
+    def _potential(self, r: np.ndarray, step: np.ndarray) -> np.ndarray:
+        """``V₀ exp(−b/σ)`` at the relative positions ``r`` ``(..., 2)`` of a pedestrian stepping ``step``."""
+        n1 = np.hypot(r[..., 0], r[..., 1])
+        n2 = np.hypot(r[..., 0] - step[0], r[..., 1] - step[1])
+        s = float(np.hypot(*step))
+        b = 0.5 * np.sqrt(np.maximum((n1 + n2) ** 2 - s**2, 1e-12))
+        return self.v0 * np.exp(-b / self.sigma)
+
+    def pedestrian_force(self, position, desired_dir, centre, velocity, radii: float = 0.0) -> np.ndarray:
+        """``w f_β``: the field-of-view weighted repulsion of the pedestrian at ``centre`` moving at
+        ``velocity`` on the robot at ``position`` (m, m/s) desiring ``desired_dir``; ``radii`` (m), the
+        two bodies' radii, shorten ``r`` to the gap between them."""
+        r = np.asarray(position, dtype=float) - np.asarray(centre, dtype=float)
+        step = np.asarray(velocity, dtype=float) * self.step_s
+
+        def potential(q):
+            n = float(np.hypot(*q))
+            return self._potential(q * (max(n - radii, 1e-6) / max(n, 1e-9)), step)
+
+        h = 1e-4
+        f = -np.array(
+            [
+                (potential(r + (h, 0.0)) - potential(r - (h, 0.0))) / (2 * h),
+                (potential(r + (0.0, h)) - potential(r - (0.0, h))) / (2 * h),
+            ]
+        )
+        # in view: the pedestrian (-r) within fov of the desired direction
+        seen = float(np.dot(desired_dir, -r)) >= float(np.hypot(*r)) * self.cos_fov
+        return f if seen else self.out_of_view * f
+
+    def wall_force(self, position) -> np.ndarray:
+        """``Σ_B (U₀/R) exp(−d_B/R) r̂_B`` from each wall's nearest point (``d_B`` from the robot's centre)."""
+        if not len(self.boxes):
+            return np.zeros(2)
+        p = np.asarray(position, dtype=float)
+        q = np.stack(
+            [np.clip(p[0], self.boxes[:, 0], self.boxes[:, 1]), np.clip(p[1], self.boxes[:, 2], self.boxes[:, 3])], 1
+        )
+        away = p - q
+        d = np.maximum(np.hypot(*away.T), 1e-6)
+        mag = self.u0 / self.r_wall * np.exp(-d / self.r_wall)
+        return (mag[:, None] * away / d[:, None]).sum(0)
+
+    def act(self, obs: Observation) -> Action:
+        s = obs.state_si
+        p = np.asarray(s[:2], dtype=float)
+        v = float(s[3]) * np.array([math.cos(float(s[2])), math.sin(float(s[2]))])
+        pref = self.preferred(obs)
+        speed = float(np.hypot(*pref))
+        e = pref / speed if speed > 1e-9 else np.zeros(2)
+        force = (pref - v) / self.tau + self.wall_force(p)
+        for c, radius, vel in self.pedestrians(obs):
+            force = force + self.pedestrian_force(p, e, c, vel, radius + self.radius)
+        new = v + self.info.control_dt * force
+        cap = 1.3 * self.speed
+        n = float(np.hypot(*new))
+        if n > cap:
+            new = new * (cap / n)
+        count("social_force_steps")
+        return self.drive(obs, new)

@@ -177,6 +177,12 @@ def _orca(scenario, p, units, view):
     return ORCA()
 
 
+def _social_force(scenario, p, units, view):
+    from nomj.controllers.reactive import SocialForce
+
+    return SocialForce()
+
+
 def _mppi(scenario, p, units, view):
     from nomj.controllers.baselines import MPPIPlanner
     from nomj.controllers.mpc import MPCController
@@ -296,6 +302,15 @@ BUILTINS: dict[str, Builtin] = {
             ("none", None),
             "nomj.controllers.reactive",
             build=_orca,
+        ),
+        Builtin(
+            "social-force",
+            "the social force model (Helbing and Molnar 1995, the usual parameters): relaxation toward the "
+            "route, elliptical repulsion of the sensed walkers, exponential repulsion of the walls",
+            ("delivery",),
+            ("none", None),
+            "nomj.controllers.reactive",
+            build=_social_force,
         ),
         Builtin(
             "mppi",

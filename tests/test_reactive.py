@@ -40,7 +40,10 @@ def _drive(agents, walls=(), seconds=14.0, dt=0.05):
             v = r.wheel_radius_m * (w[0] + w[1]) / 2
             omega = r.wheel_radius_m * (w[1] - w[0]) / (2 * r.half_track_m)
             x, y, phi, _ = a["state"]
-            a["state"] = np.array([x + dt * v * math.cos(phi) / L, y + dt * v * math.sin(phi) / L, phi + dt * omega, v])
+            speed = v / (L / DEFAULT_UNITS.time)  # the state is in paper units
+            a["state"] = np.array(
+                [x + dt * v * math.cos(phi) / L, y + dt * v * math.sin(phi) / L, phi + dt * omega, speed]
+            )
             a["path"].append(a["state"][:2] * L)
     return [np.array(a["path"]) for a in agents]
 
@@ -135,3 +138,51 @@ def test_orca_refuses_bad_parameters():
     for bad in ({"speed": 0.0}, {"time_horizon": math.nan}, {"max_neighbors": 0}, {"safety": -0.1}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             ORCA(**bad)
+
+
+def _social():
+    from nomj.controllers.reactive import SocialForce
+
+    ctl = SocialForce()
+    _agent(ctl, (0.2, 0.5), (0.8, 0.5))
+    return ctl
+
+
+def test_social_force_is_helbing_molnar_on_the_gap_between_bodies():
+    ctl = _social()
+    v0, sigma = ctl.v0, ctl.sigma
+    # a standing walker 1 m ahead of a robot that wants to go on: b is the gap, f = V0/sigma e^(-b/sigma) away
+    f = ctl.pedestrian_force((0.0, 0.0), (1.0, 0.0), (1.0, 0.0), (0.0, 0.0), radii=0.48)
+    assert f == pytest.approx((-v0 / sigma * math.exp(-0.52 / sigma), 0.0), rel=1e-4, abs=1e-9)
+    behind = ctl.pedestrian_force((0.0, 0.0), (-1.0, 0.0), (1.0, 0.0), (0.0, 0.0), radii=0.48)
+    assert behind == pytest.approx(0.5 * f, rel=1e-6)  # out of view: c = 0.5
+    # 0.3 m beside its path: walking at the robot (its step toward it) pushes harder than standing, and
+    # aside; walking away, less
+    still, at, away = (
+        ctl.pedestrian_force((0.0, 0.3), (1.0, 0.0), (1.0, 0.0), v, radii=0.48) for v in ((0, 0), (-1, 0), (1, 0))
+    )
+    assert np.hypot(*at) > np.hypot(*still) > np.hypot(*away) > 0 and at[1] > abs(at[0])
+    # the ellipse's semi-minor axis: 2b = sqrt((|r| + |r - v dt e|)^2 - (v dt)^2) (a step of 2 m)
+    b = 0.5 * math.sqrt((math.hypot(-0.52, 0.3) + math.hypot(-0.52 + 2.0, 0.3)) ** 2 - 2.0**2)
+    assert ctl._potential(np.array([-0.52, 0.3]), np.array([-2.0, 0.0])) == pytest.approx(v0 * math.exp(-b / sigma))
+    # a wall's nearest point 0.3 m to the robot's left: (U0/R) e^(-d/R) to its right
+    ctl.boxes = np.array([[-1.0, 1.0, 0.3, 0.5]])
+    assert ctl.wall_force((0.0, 0.0)) == pytest.approx((0.0, -ctl.u0 / ctl.r_wall * math.exp(-0.3 / ctl.r_wall)))
+
+
+def test_social_force_rounds_a_standing_walker_and_a_wall_corner():
+    from nomj.controllers.reactive import SocialForce
+
+    walker = _agent(SocialForce(), (0.5, 0.5), (0.5, 0.5))  # standing: its target is where it is
+    walker["ctl"].act = lambda obs: type("A", (), {"wheel_speeds": np.zeros(2)})()
+    robot = _agent(SocialForce(), (0.2, 0.47), (0.8, 0.47))  # the walker 0.3 m beside the robot's line
+    p, q = _drive([robot, walker], seconds=20.0)
+    assert _gap(p, q) > 0.0 and np.hypot(*(p[-1] - (8.0, 4.7))) < 0.3
+    wall = Wall(0.4, 0.6, 0.0, 0.55)
+    a = _agent(SocialForce(), (0.25, 0.3), (0.75, 0.75), (wall,))
+    (p,) = _drive([a], walls=(wall,), seconds=25.0)
+    xl, xr, yb, yt = (v * L for v in wall.as_tuple())
+    d = np.hypot(
+        np.maximum(np.maximum(xl - p[:, 0], p[:, 0] - xr), 0), np.maximum(np.maximum(yb - p[:, 1], p[:, 1] - yt), 0)
+    )
+    assert d.min() > 0.18 and np.hypot(*(p[-1] - (7.5, 7.5))) < 0.3
