@@ -261,6 +261,7 @@ class DeliveryEnv(gym.Env):
             "success": self.sim.termination == "goal",
             "termination": self.sim.termination,
             "collision_with": self.sim.collision_with,
+            "collision_fault": self.sim.collision_fault,
             "distance": math.hypot(s[0] - self.task.target[0], s[1] - self.task.target[1]),
             "time": float(self.sim.data.time),
             "observation": self._obs,

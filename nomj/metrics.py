@@ -80,6 +80,7 @@ EPISODE_FIELDS = (
     F("success", "bool", "rate", "`termination == \"goal\"`"),
     F("termination", "", None, "how it ended (above)"),
     F("collision_with", "", None, "what it collided with (`wall_<i>`, `ped_<j>`; empty otherwise)", source="row"),
+    F("collision_fault", "", None, "whose collision it was: `walker` when a walker who does not see the robot (a crowd's inattentive ones, every constant-velocity one) touched it while it stood (below 0.1 m/s), `robot` otherwise; empty without one. Success is the same either way: any contact fails, as CrowdNav counts", source="row"),
     F("fault", "", None, "the first line of the fault's message (`fault_detail` the rest); empty without one", source="row"),
     F("time_to_goal_s", "s", "mean", "simulated time at `goal` (None otherwise)", over="successes"),
     F("reference_time_s", "s", None, "T*: the optimal terminal time of the full-information NLP (multi-start IPOPT, 4 starts) on the planner's view of the task, in seconds; cached per task in `$NOMJ_CACHE/reference_times.json`"),
@@ -195,7 +196,14 @@ def markdown_table() -> str:
 FAULT_ENDINGS = ("fault", "nan")
 #: how many of a summary's episodes ended each way: the one name of each count in every summary
 #: (``nomj eval delivery``'s and ``nomj eval maze``'s summaries, the board's ``results.json``, the report)
-ENDING_COUNTS = ("collisions_wall", "collisions_pedestrian", "left_arena", "timeouts", "faults")
+ENDING_COUNTS = (
+    "collisions_wall",
+    "collisions_pedestrian",
+    "collisions_walker_fault",
+    "left_arena",
+    "timeouts",
+    "faults",
+)
 #: the share of a summary's episodes that ended in a collision (a rate, named as the rate fields are)
 COLLISION = "collision"
 
@@ -235,6 +243,8 @@ def ending_counts(rows) -> dict:
     return {
         "collisions_wall": sum(str(r.get("collision_with") or "").startswith("wall") for r in col),
         "collisions_pedestrian": sum(str(r.get("collision_with") or "").startswith("ped") for r in col),
+        # of those, the walker's: a walker who does not see the robot walked into it while it stood
+        "collisions_walker_fault": sum(r.get("collision_fault") == "walker" for r in col),
         "left_arena": sum(r["termination"] == "left_arena" for r in rows),
         "timeouts": sum(r["termination"] == "timeout" for r in rows),
         "faults": sum(r["termination"] in FAULT_ENDINGS for r in rows),

@@ -115,6 +115,7 @@ def test_summary_names_follow_one_rule():
     assert metrics.ending_counts(rows) == {
         "collisions_wall": 0,
         "collisions_pedestrian": 1,
+        "collisions_walker_fault": 0,
         "left_arena": 0,
         "timeouts": 0,
         "faults": 1,

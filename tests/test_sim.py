@@ -258,3 +258,35 @@ def test_young_gc_sets_the_old_objects_aside_and_gives_them_back():
     assert gc.get_freeze_count() == 0
     gc.collect()
     assert dead() is None  # given back: the cycle that became garbage inside is collected after
+
+
+def test_a_walker_who_walks_into_a_robot_at_rest_is_at_fault_and_the_episode_fails_the_same():
+    from nomj.eval.episode.runner import pedestrian_motion
+    from nomj.metrics import ending_counts
+    from nomj.problems.tasks import Bump
+
+    walker = Bump((0.2, 0.5), 0.02, velocity=(0.2, 0.0))  # walks along +x through where the robot is
+    task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (walker,))
+    ends = {}
+    for name, wheels in (("still", [0.0, 0.0]), ("toward", [-20.0, -20.0])):  # at rest / backing into it
+        res = run_episode(
+            build_scene(task),
+            _Constant(wheels),
+            config=EpisodeConfig(max_time=30.0),
+            pedestrian_motion=pedestrian_motion(task, DEFAULT_UNITS),
+        )
+        m = res.metrics
+        assert m["termination"] == "collision" and m["collision_with"] == "ped_0" and not m["success"]
+        ends[name] = m["collision_fault"]
+    assert ends == {"still": "walker", "toward": "robot"}
+    # a standing pedestrian the robot drives into is the robot's; and no collision, no fault
+    standing = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (Bump((0.6, 0.5), 0.02),))
+    res = run_episode(build_scene(standing), _Constant([20.0, 20.0]), config=EpisodeConfig(max_time=10.0))
+    assert res.metrics["collision_with"] == "ped_0" and res.metrics["collision_fault"] == "robot"
+    rows = [
+        {"termination": "collision", "collision_with": "ped_0", "collision_fault": "walker"},
+        {"termination": "collision", "collision_with": "ped_1", "collision_fault": "robot"},
+        {"termination": "goal", "collision_with": "", "collision_fault": ""},
+    ]
+    counts = ending_counts(rows)
+    assert counts["collisions_pedestrian"] == 2 and counts["collisions_walker_fault"] == 1

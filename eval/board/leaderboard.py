@@ -103,7 +103,10 @@ def summarize(rows) -> dict:
         ci_name("score"): (s_lo, s_hi),
         "success": k / n if n else 0.0,
         ci_name("success"): (lo, hi),
-        **{e: ends[e] for e in ("collisions_wall", "collisions_pedestrian", "timeouts", "faults")},
+        **{
+            e: ends[e]
+            for e in ("collisions_wall", "collisions_pedestrian", "collisions_walker_fault", "timeouts", "faults")
+        },
         # by each field's declared aggregate (nomj.metrics)
         **summary(rows, BOARD_FIELDS),
     }
@@ -133,8 +136,8 @@ def tables(result: dict, scenarios) -> list[tuple]:
     from nomj.eval.board.report import _shown as _fmt
 
     head = [
-        "rank", "controller", "score [95 % CI]", "success [95 % CI]", "collisions wall / ped", "timeouts", "faults",
-        "time to goal s", "path m", "closest ped m (median)", "personal space s (median)", "min TTC s (median)",
+        "rank", "controller", "score [95 % CI]", "success [95 % CI]", "collisions wall / ped", "walked into at rest", "timeouts",
+        "faults", "time to goal s", "path m", "closest ped m (median)", "personal space s (median)", "min TTC s (median)",
         "jerk m/s³ (median)", "compute ms/step p50", "p99", "episodes",
     ]  # fmt: skip
     body = []
@@ -145,7 +148,8 @@ def tables(result: dict, scenarios) -> list[tuple]:
                 str(i), c,
                 "-" if m["score"] is None else f"{m['score']:.3f} [{m['score_ci'][0]:.3f}, {m['score_ci'][1]:.3f}]",
                 f"{100 * m['success']:.0f} % [{100 * m['success_ci'][0]:.0f}, {100 * m['success_ci'][1]:.0f}]",
-                f"{m['collisions_wall']} / {m['collisions_pedestrian']}", str(m["timeouts"]), str(m["faults"]),
+                f"{m['collisions_wall']} / {m['collisions_pedestrian']}", str(m["collisions_walker_fault"]),
+                str(m["timeouts"]), str(m["faults"]),
                 _fmt(m["time_to_goal_s"], ".1f"), _fmt(m["path_length_m"], ".2f"),
                 _fmt(m["median_closest_pedestrian_m"], ".3f"), _fmt(m["median_personal_space_s"], ".1f"),
                 _fmt(m["median_min_ttc_s"], ".2f"),

@@ -234,6 +234,7 @@ def episode_row(payload: dict) -> dict:
     t_route = route_time(ep.task)
     computed = {  # the row's own fields (source "row" in nomj.metrics)
         "collision_with": m["collision_with"] or "",
+        "collision_fault": m.get("collision_fault") or "",
         "fault": (m["fault"] or "").split("\n")[0],
         "score": episode_score(m["success"], m["time_to_goal_s"], t_route),
         "route_time_s": t_route,
@@ -277,6 +278,7 @@ def fault_row(payload: dict, reason: str, wall: float | None = None) -> dict:
             "success": False,
             "termination": "fault",
             "collision_with": "",
+            "collision_fault": "",
             "fault": reason.split("\n")[0],
             "fault_detail": reason,
             "score": 0.0,

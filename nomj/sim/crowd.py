@@ -306,9 +306,11 @@ class JuPedSimCrowd:
 
 
 class ConstantVelocity:
-    """The family's own moving pedestrians: ``c + v t`` (paper units), through walls and all."""
+    """The family's own moving pedestrians: ``c + v t`` (paper units), through walls and all. None of
+    them sees the robot (``sees``)."""
 
     def __init__(self, task, units):
+        self.sees = np.zeros(len(task.bumps), dtype=bool)
         self.c0 = np.array([b.center for b in task.bumps], dtype=float)
         self.v = np.array([b.velocity if b.velocity is not None else (0.0, 0.0) for b in task.bumps], dtype=float)
         self.units = units

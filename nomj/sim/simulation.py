@@ -134,6 +134,10 @@ def robot_state(scene: Scene, data: mujoco.MjData, qpos=None, qvel=None) -> np.n
 
 #: ``_ROBOT_HITS[k1, k2]``: a contact between geoms of kinds k1 and k2 (``Scene.KINDS``) is the
 #: robot touching a wall or a pedestrian
+#: a collision is the walker's (``collision_fault``) when the robot was below this speed, m/s, and the
+#: walker who touched it does not see it; any other collision is the robot's (success is the same)
+AT_REST_MPS = 0.1
+
 _ROBOT_HITS = np.zeros((5, 5), dtype=bool)
 _ROBOT_HITS[1, 2:4] = _ROBOT_HITS[2:4, 1] = True
 
@@ -256,6 +260,7 @@ class Simulation:
         self.termination: str | None = None
         self.fault: str | None = None
         self.collision_with: str | None = None
+        self.collision_fault: str | None = None
         self.min_clear, self.min_clear_with = math.inf, None
         self.min_wall = self.min_ped = self.min_ttc = math.inf
         self.personal_s, self._ped_prev = 0.0, None
@@ -319,6 +324,7 @@ class Simulation:
         self.records.append(record)
         if contacts and config.stop_on_collision:
             self.collision_with = contacts[0][1]
+            self.collision_fault = self._fault_of(contacts[0][1], sv)
             self.termination = "collision"
         elif dist_goal <= config.goal_tolerance:
             self.termination = "goal"
@@ -556,6 +562,16 @@ class Simulation:
                 return f"step {self.steps} (t = {t_before:.3f} s): physics state is not finite"
         return None
 
+    def _fault_of(self, hit: str, speed: float) -> str:
+        """``walker`` when ``hit`` is a walker who does not see the robot (a crowd's inattentive ones,
+        every constant-velocity one) and the robot stood (``|speed| < AT_REST_MPS``); else ``robot``."""
+        motion = self.pedestrian_motion
+        if not hit.startswith("ped_") or abs(speed) >= AT_REST_MPS or motion is None:
+            return "robot"  # a wall, a robot under way, or a pedestrian that stands still
+        sees = getattr(motion, "sees", None)
+        j = int(hit[4:])
+        return "walker" if sees is not None and j < len(sees) and not bool(sees[j]) else "robot"
+
     def end_with_fault(self, message: str) -> None:
         self.termination, self.fault = "fault", message
 
@@ -568,6 +584,7 @@ class Simulation:
             "success": termination == "goal",
             "collision": termination == "collision",
             "collision_with": self.collision_with,
+            "collision_fault": self.collision_fault,
             "time_to_goal_s": t if termination == "goal" else None,
             "sim_time_s": t,
             "path_length_m": self.path_len,
