@@ -14,7 +14,8 @@ from nomj.fields import ranged
 
 #: the controllers a --controller flag takes
 CONTROLLER_HELP = (
-    "open-loop, no-mpc, no-mpc+nlp, nlp-mpc, route-pursuit, dwa, mppi, a name registered by an installed package (entry-point group "
+    "open-loop, no-mpc, no-mpc+nlp, nlp-mpc, nav-nlp-mpc, nav-no-mpc, route-pursuit, dwa, mppi, orca, social-force, "
+    "a name registered by an installed package (entry-point group "
     "nomj.controllers), or module:attr / path/file.py:attr with parameters as 'module:attr(key=value, ...)' "
     "(docs/controllers.md)"
 )
