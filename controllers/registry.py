@@ -74,6 +74,10 @@ class Builtin:
             to local targets (:class:`nomj.eval.episode.spec.RouteGuide`).
         plan_modules: further modules that compute its plans (hashed into its identity with ``module``):
             the navigation controllers' problem, NLP and operator.
+        checkpoints: the families whose shipped operator checkpoints it plans with on its own (``planners``
+            ``"none"``): their weights' hashes are part of its rows' keys, as the planner operators' are
+            (:func:`nomj.eval.sweeps.runner.operator_hashes`), so a retrained operator never resumes the
+            rows of the old one.
     """
 
     name: str
@@ -87,6 +91,7 @@ class Builtin:
     companions: bool = False
     follows_route: bool = True
     plan_modules: tuple[str, ...] = ()
+    checkpoints: tuple[str, ...] = ()
 
     def builder(self, maze: bool) -> Callable:
         """Its builder for a maze family or another (a ``"module:function"`` imported here)."""
@@ -199,6 +204,8 @@ def _mppi(scenario, p, units, view):
 
 #: the modules that compute a navigation controller's plans besides its own: the local problem and its NLP
 NAV_MODULES = ("nomj.problems.navigation", "nomj.solvers")
+#: the navigation family whose shipped operator ``nav-no-mpc`` plans with (nomj.controllers.nav.NAV_FAMILY)
+NAV_FAMILY = "nav-v1"
 
 
 def _nav_nlp_mpc(scenario, p, units, view):
@@ -276,6 +283,7 @@ BUILTINS: dict[str, Builtin] = {
             build=_nav_no_mpc,
             follows_route=False,
             plan_modules=(*NAV_MODULES, "nomj.operators", "nomj.fastpath"),
+            checkpoints=(NAV_FAMILY,),
         ),
         Builtin(
             "route-pursuit",

@@ -272,6 +272,11 @@ def test_a_rows_key_holds_the_operators_it_plans_with():
         assert hashes[fam] == _json.loads(side.read_text())["weights_sha256"]
     assert operator_hashes(EpisodeSpec(controller="nlp-mpc")) == {}
     assert operator_hashes(EpisodeSpec(controller="route-pursuit")) == {}
+    # one that plans with an operator of its own (no planner of the episode's): its checkpoint too
+    nav = operator_hashes(EpisodeSpec(controller="nav-no-mpc"))
+    side = shipped_checkpoint("nav-v1").with_suffix(".pt.json")
+    assert nav == {"nav-v1": _json.loads(side.read_text())["weights_sha256"]}
+    assert operator_hashes(EpisodeSpec(controller="nav-nlp-mpc")) == {}
 
 
 def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, monkeypatch):

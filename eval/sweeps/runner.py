@@ -136,15 +136,19 @@ def operator_hashes(spec) -> dict:
     """The content hashes of the operator checkpoints nomj's controller of ``spec`` plans with
     (its planner family's, the companions'; ``spec.checkpoint`` when given): a retrained operator
     never resumes the rows of the old one. Empty for controllers without an operator."""
+    from nomj.checkpoint_arrays import shipped_checkpoint
     from nomj.eval.episode.spec import scenario_of
 
-    main, fallback = scenario_of(spec).planner_kinds
-    if "operator" not in (main, fallback):
-        return {}
-    from nomj.checkpoint_arrays import shipped_checkpoint
-
+    sc = scenario_of(spec)
     out = {}
-    for i, fam in enumerate((scenario_of(spec).planner_id, *scenario_of(spec).companion_families)):
+    builtin = getattr(sc.controller, "builtin", None)
+    for fam in getattr(builtin, "checkpoints", ()):  # a controller that plans with an operator on its own
+        path = shipped_checkpoint(fam)
+        out[fam] = _weights_hash(str(path.resolve()), path.stat().st_mtime_ns)
+    main, fallback = sc.planner_kinds
+    if "operator" not in (main, fallback):
+        return out
+    for i, fam in enumerate((sc.planner_id, *sc.companion_families)):
         path = Path(spec.checkpoint) if (i == 0 and spec.checkpoint) else shipped_checkpoint(fam)
         out[fam] = _weights_hash(str(path.resolve()), path.stat().st_mtime_ns)
     return out
