@@ -56,7 +56,7 @@ class _RouteFollower:
     ``route_replan_s``), the carrot ``lookahead`` metres along it, the pedestrian tracks (velocities
     from the sensed positions: :class:`nomj.controllers.nav.NavTracks`), the speed toward the target."""
 
-    tasks = ("delivery",)
+    tasks = ("delivery", "maze")
 
     def __init__(self, speed: float, lookahead: float, heading_gain: float, route_replan_s: float):
         for name, v in (

@@ -306,7 +306,7 @@ BUILTINS: dict[str, Builtin] = {
             "orca",
             "Optimal Reciprocal Collision Avoidance (van den Berg et al. 2011, RVO2): the robot and the sensed "
             "walkers as agents, the walls as obstacles, the route's carrot as preferred velocity, heading control",
-            ("delivery",),
+            ("delivery", "maze"),
             ("none", None),
             "nomj.controllers.reactive",
             build=_orca,
@@ -315,7 +315,7 @@ BUILTINS: dict[str, Builtin] = {
             "social-force",
             "the social force model (Helbing and Molnar 1995, the usual parameters): relaxation toward the "
             "route, elliptical repulsion of the sensed walkers, exponential repulsion of the walls",
-            ("delivery",),
+            ("delivery", "maze"),
             ("none", None),
             "nomj.controllers.reactive",
             build=_social_force,
