@@ -303,7 +303,10 @@ def test_the_shipped_operator_is_small_and_carries_its_config():
 
 
 def _pursuit_reference(problem, task, offsets, lookahead=1.0, gain=2.0):
-    """The numpy loop the compiled route pursuit replaced (nomj.fastcost.route_pursuit), kept as its reference."""
+    """The route pursuit as a numpy loop (the compiled one's reference: the same steps, vectorized where a
+    loop of the kernel is)."""
+    from nomj.problems.navigation import SPEED_GAIN
+
     c = problem.config
     base = np.asarray(task.route, dtype=float)
     tangent = np.gradient(base, axis=0)
@@ -316,16 +319,19 @@ def _pursuit_reference(problem, task, offsets, lookahead=1.0, gain=2.0):
         x = np.array(task.x0, dtype=float)
         u = np.zeros((c.n_steps, 2))
         for k in range(c.n_steps):
-            j = int(np.argmin(np.hypot(route[:, 0] - x[0], route[:, 1] - x[1])))
-            s = min(cum[j] + lookahead, cum[-1])
+            a, seg = route[:-1], np.diff(route, axis=0)
+            t = np.clip(((x[:2] - a) * seg).sum(1) / np.maximum((seg**2).sum(1), 1e-18), 0.0, 1.0)
+            j = int(np.argmin(np.hypot(*(a + t[:, None] * seg - x[:2]).T)))
+            s0 = cum[j] + t[j] * (cum[j + 1] - cum[j])
+            s = min(s0 + lookahead, cum[-1])
             tgt = np.array([np.interp(s, cum, route[:, 0]), np.interp(s, cum, route[:, 1])])
             err = (np.arctan2(tgt[1] - x[1], tgt[0] - x[0]) - x[2] + np.pi) % (2 * np.pi) - np.pi
             v_goal = task.v_ref * max(np.cos(err), 0.0)
             if task.goal is not None:
-                v_goal = min(v_goal, np.sqrt(2.0 * c.accel_max * 0.5 * max(0.0, task.goal - cum[j])))
+                v_goal = min(v_goal, np.sqrt(2.0 * c.accel_max * 0.5 * max(0.0, task.goal - s0)))
             u[k] = (
                 np.clip(gain * err, -c.omega_max, c.omega_max),
-                np.clip((v_goal - x[3]) / c.dt, -c.accel_max, c.accel_max),
+                np.clip(SPEED_GAIN * (v_goal - x[3]), -c.accel_max, c.accel_max),
             )
             x = x + c.dt * np.array([x[3] * np.cos(x[2]), x[3] * np.sin(x[2]), u[k, 0], u[k, 1]])
         out.append(u)
