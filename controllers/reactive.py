@@ -119,8 +119,9 @@ class ORCA(_RouteFollower):
     Args:
         speed: preferred speed, m/s (CrowdNav's v_pref of 1 m/s; the robot's top speed is 1.5).
         lookahead: the route carrot's distance, m.
-        safety: added to the robot's radius, m: the unicycle's tracking error (:func:`heading_control`)
-            and the servo's lag, NH-ORCA's ε.
+        safety: added to the robot's radius and to each walker's, m: the unicycle's tracking error
+            (:func:`heading_control`) and the servo's lag (NH-ORCA's ε), and the lag of a walker's
+            tracked position behind it (a robot-walker pair keeps 2 ε, a wall ε).
         time_horizon: s over which velocities are kept collision-free of the other agents (CrowdNav 5 s;
             3 s: with 5 s the robot waited for walkers 5 m away in the corridors).
         time_horizon_obst: the same for the walls, s (on office-v1's selection seeds 4000-4029: 1 s

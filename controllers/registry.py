@@ -204,6 +204,8 @@ def _mppi(scenario, p, units, view):
 
 #: the modules that compute a navigation controller's plans besides its own: the local problem and its NLP
 NAV_MODULES = ("nomj.problems.navigation", "nomj.solvers")
+#: what the reactive rows (orca, social-force) run besides their own module: the walkers' tracks and the carrot
+REACTIVE_MODULES = ("nomj.controllers.nav", "nomj.controllers.baselines")
 #: the navigation family whose shipped operator ``nav-no-mpc`` plans with (nomj.controllers.nav.NAV_FAMILY)
 NAV_FAMILY = "nav-v1"
 
@@ -310,6 +312,7 @@ BUILTINS: dict[str, Builtin] = {
             ("none", None),
             "nomj.controllers.reactive",
             build=_orca,
+            plan_modules=REACTIVE_MODULES,
         ),
         Builtin(
             "social-force",
@@ -319,6 +322,7 @@ BUILTINS: dict[str, Builtin] = {
             ("none", None),
             "nomj.controllers.reactive",
             build=_social_force,
+            plan_modules=REACTIVE_MODULES,
         ),
         Builtin(
             "mppi",

@@ -63,6 +63,8 @@ WORK_KINDS = (
     "arcs",
     "route_searches",
     "route_checks",
+    "orca_steps",
+    "social_force_steps",
 )
 #: the calibration nomj ships (``nomj compute calibrate``; its machine is recorded in it)
 SHIPPED_CALIBRATION = Path(__file__).parent / "data" / "compute_calibration.json"

@@ -474,7 +474,13 @@ class NavNLPSolver:
     def _bucket(self, task) -> tuple[int, int]:
         n_walls, n_peds = len(task.boxes), len(task.bumps)
         walls, peds = self.buckets
-        return next(b for b in walls if b >= n_walls), next(b for b in peds if b >= n_peds)
+        w, p = next((b for b in walls if b >= n_walls), None), next((b for b in peds if b >= n_peds), None)
+        if w is None or p is None:
+            raise ValueError(
+                f"task: {n_walls} walls and {n_peds} pedestrians; the NLP takes at most {walls[-1]} and {peds[-1]} "
+                "(local_instance keeps the nearest)"
+            )
+        return w, p
 
     def _build(self, n_walls: int, n_peds: int) -> dict:
         """The NLP for tasks of at most ``n_walls`` walls and ``n_peds`` pedestrians (built once)."""
@@ -568,9 +574,19 @@ class NavNLPSolver:
         """The NLP's parameter vector of ``task`` (for the NLP of its slot bucket)."""
         return self._parameters(task, self._build(*self._bucket(task)))
 
+    #: the arrays whose second axis is a wall slot, a pedestrian slot (an NLP's bucket keeps the first ones)
+    _WALL_KEYS, _PED_KEYS = ("box", "box_w"), ("ped_c", "ped_v", "ped_r", "ped_w")
+
     def _parameters(self, task, built) -> np.ndarray:
         sized = built["problem"]
-        arrays = sized.arrays([task])
+        # the problem's own batch (kept for the replan: the candidates' costs read it too), its padded
+        # slots cut to the bucket's (the padding is at the end)
+        arrays = self.problem.arrays([task])
+        n_walls, n_peds = sized.config.max_walls, sized.config.max_peds
+        for k in self._WALL_KEYS:
+            arrays[k] = arrays[k][:, :n_walls]
+        for k in self._PED_KEYS:
+            arrays[k] = arrays[k][:, :n_peds]
         for k in built["keys"]:
             if arrays[k].shape != built["template"][k].shape:
                 raise ValueError(

@@ -265,10 +265,11 @@ def test_a_walker_who_walks_into_a_robot_at_rest_is_at_fault_and_the_episode_fai
     from nomj.metrics import ending_counts
     from nomj.problems.tasks import Bump
 
-    walker = Bump((0.2, 0.5), 0.02, velocity=(0.2, 0.0))  # walks along +x through where the robot is
+    walker = Bump((0.2, 0.5), 0.02, velocity=(0.6, 0.0))  # 0.3 m/s along +x through where the robot is
     task = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (walker,))
     ends = {}
-    for name, wheels in (("still", [0.0, 0.0]), ("toward", [-20.0, -20.0])):  # at rest / backing into it
+    # at rest; backing into it; creeping (0.05 m/s) toward it, which is still at rest
+    for name, wheels in (("still", [0.0, 0.0]), ("toward", [-20.0, -20.0]), ("creep", [-1.0, -1.0])):
         res = run_episode(
             build_scene(task),
             _Constant(wheels),
@@ -278,10 +279,20 @@ def test_a_walker_who_walks_into_a_robot_at_rest_is_at_fault_and_the_episode_fai
         m = res.metrics
         assert m["termination"] == "collision" and m["collision_with"] == "ped_0" and not m["success"]
         ends[name] = m["collision_fault"]
-    assert ends == {"still": "walker", "toward": "robot"}
-    # a standing pedestrian the robot drives into is the robot's; and no collision, no fault
-    standing = DeliveryTask((0.5, 0.5, 0.0, 0.0), (0.9, 0.9, 0.0, 0.0), (), (Bump((0.6, 0.5), 0.02),))
-    res = run_episode(build_scene(standing), _Constant([20.0, 20.0]), config=EpisodeConfig(max_time=10.0))
+    assert ends == {"still": "walker", "toward": "robot", "creep": "walker"}
+    # a pedestrian who stands (in a task where another walks) is never at fault: the robot creeps into it
+    standing = DeliveryTask(
+        (0.5, 0.5, 0.0, 0.0),
+        (0.9, 0.9, 0.0, 0.0),
+        (),
+        (Bump((0.56, 0.5), 0.02), Bump((0.1, 0.9), 0.02, velocity=(0.1, 0.0))),
+    )
+    res = run_episode(
+        build_scene(standing),
+        _Constant([1.0, 1.0]),
+        config=EpisodeConfig(max_time=30.0),
+        pedestrian_motion=pedestrian_motion(standing, DEFAULT_UNITS),
+    )
     assert res.metrics["collision_with"] == "ped_0" and res.metrics["collision_fault"] == "robot"
     rows = [
         {"termination": "collision", "collision_with": "ped_0", "collision_fault": "walker"},

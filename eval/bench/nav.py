@@ -72,18 +72,21 @@ def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: i
     return views
 
 
-def advanced(task, plan, steps: int = 1):
+def advanced(task, plan, steps: int = 1, dt: float | None = None):
     """``task`` as the robot sees it ``steps`` control periods later, having followed ``plan``: the robot
     at ``plan.states[steps]``, the walkers moved on their sensed velocities, everything in the new
     robot frame (the route's points kept, not re-windowed), and ``plan``'s controls shifted (zeros
     appended): the next replan of a navigation MPC and its warm start, for timing a warm-started
-    NLP on the sampled crowds (whose 10-12 walkers the suites' 1.5 m sensor never shows at once)."""
+    NLP on the sampled crowds (whose 10-12 walkers the suites' 1.5 m sensor never shows at once).
+    ``dt``: the control period, s (default the ``nav-v1`` family's)."""
     import math
 
-    from nomj.problems import make
     from nomj.problems.tasks import Bump, NavTask
 
-    c = make("nav-v1").config
+    if dt is None:
+        from nomj.problems import make
+
+        dt = make("nav-v1").config.dt
     x, y, dphi, v = (float(q) for q in plan.states[steps])
     cs, sn = math.cos(dphi), math.sin(dphi)
 
@@ -96,7 +99,7 @@ def advanced(task, plan, steps: int = 1):
 
     ch, sh = math.cos(task.heading), math.sin(task.heading)
     mx, my = ch * x - sh * y, sh * x + ch * y  # the displacement in the map's axes
-    dt = steps * c.dt
+    dt = steps * dt
     bumps = []
     for b in task.bumps:
         vel = b.velocity or (0.0, 0.0)
@@ -182,7 +185,7 @@ def bench_nav(
     # in the loop: each instance 0.1 s on, warm-started from its first plan shifted (as nav-nlp-mpc replans)
     loop = []
     for task, plan in zip(crowd, first):
-        nxt, u = advanced(task, plan)
+        nxt, u = advanced(task, plan, dt=problem.config.dt)
         loop.append((nxt, Plan(u, problem.rollout_plan(nxt, u), plan.horizon, source="shifted")))
     loop_plans, nlp_loop = _timed(lambda item: nlp(*item), loop)
     _, op_loop = _timed(lambda item: op(item[0]), loop)

@@ -751,7 +751,9 @@ def _pursuit_kernel():
     return numba.njit(cache=True)(_pursuit_loop)
 
 
-def _pursuit_loop(routes, x0, v_ref, goal, lookahead, gain, speed_gain, omega_max, accel_max, dt, n):  # pragma: no cover
+def _pursuit_loop(
+    routes, x0, v_ref, goal, lookahead, gain, speed_gain, omega_max, accel_max, dt, n
+):  # pragma: no cover
     """Pure pursuit of each of ``routes`` ``(M, K, 2)`` from ``x0`` for ``n`` Euler steps: the controls
     ``(M, n, 2)`` of :func:`route_controls` (``goal`` < 0: no target in the window), step for step as the
     numpy loop of tests/test_navigation.py (its reference); compiled by :func:`_pursuit_kernel`.

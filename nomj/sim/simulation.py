@@ -134,8 +134,9 @@ def robot_state(scene: Scene, data: mujoco.MjData, qpos=None, qvel=None) -> np.n
 
 #: ``_ROBOT_HITS[k1, k2]``: a contact between geoms of kinds k1 and k2 (``Scene.KINDS``) is the
 #: robot touching a wall or a pedestrian
-#: a collision is the walker's (``collision_fault``) when the robot was below this speed, m/s, and the
-#: walker who touched it does not see it; any other collision is the robot's (success is the same)
+#: a collision is the walker's (``collision_fault``) when the robot moved below this speed, m/s, the
+#: walker who touched it at least this fast toward it, and the walker does not see it; any other
+#: collision is the robot's (success is the same)
 AT_REST_MPS = 0.1
 
 _ROBOT_HITS = np.zeros((5, 5), dtype=bool)
@@ -324,7 +325,7 @@ class Simulation:
         self.records.append(record)
         if contacts and config.stop_on_collision:
             self.collision_with = contacts[0][1]
-            self.collision_fault = self._fault_of(contacts[0][1], sv)
+            self.collision_fault = self._fault_of(contacts[0][1], ped)
             self.termination = "collision"
         elif dist_goal <= config.goal_tolerance:
             self.termination = "goal"
@@ -562,15 +563,31 @@ class Simulation:
                 return f"step {self.steps} (t = {t_before:.3f} s): physics state is not finite"
         return None
 
-    def _fault_of(self, hit: str, speed: float) -> str:
+    def _fault_of(self, hit: str, ped) -> str:
         """``walker`` when ``hit`` is a walker who does not see the robot (a crowd's inattentive ones,
-        every constant-velocity one) and the robot stood (``|speed| < AT_REST_MPS``); else ``robot``."""
+        every constant-velocity one) and who walked into a robot that stood: the robot's speed before
+        the control period that ended in the contact was below ``AT_REST_MPS`` (after it, the contact's
+        push or stop is in it) and the walker moved at least that fast over the period, toward the
+        robot; else ``robot``."""
         motion = self.pedestrian_motion
-        if not hit.startswith("ped_") or abs(speed) >= AT_REST_MPS or motion is None:
-            return "robot"  # a wall, a robot under way, or a pedestrian that stands still
+        if not hit.startswith("ped_") or motion is None or len(self.records) < 2:
+            return "robot"  # a wall, pedestrians that stand still, or a contact at the start
         sees = getattr(motion, "sees", None)
         j = int(hit[4:])
-        return "walker" if sees is not None and j < len(sees) and not bool(sees[j]) else "robot"
+        if sees is None or j >= len(sees) or bool(sees[j]):
+            return "robot"
+        before, now = self.records[-2], self.records[-1]
+        dt = now["t"] - before["t"]
+        if dt <= 0 or "pedestrians" not in before:
+            return "robot"
+        units = self.scene.units
+        r0 = np.array(before["state"][:2]) * units.length
+        w0, w1 = np.array(before["pedestrians"][j], dtype=float), np.array(ped[j], dtype=float)
+        robot_speed = abs(float(before["state"][3])) * units.speed  # the speed it had, not the push's
+        walker_v = (w1 - w0) / dt  # a walker's body is placed, never pushed
+        toward = float(np.dot(walker_v, r0 - w0)) > 0.0
+        walked = float(np.hypot(*walker_v)) >= AT_REST_MPS and toward
+        return "walker" if robot_speed < AT_REST_MPS and walked else "robot"
 
     def end_with_fault(self, message: str) -> None:
         self.termination, self.fault = "fault", message
