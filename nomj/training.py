@@ -118,8 +118,11 @@ def save_checkpoint(
     optimizer=None,
     scheduler=None,
     step: int = 0,
+    lineage: list | None = None,
 ):
-    """Write a checkpoint (and ``<path>.json`` with everything but the weights)."""
+    """Write a checkpoint (and ``<path>.json`` with everything but the weights). ``lineage``: the
+    checkpoints it was initialized from, nearest first (``nomj train --init``), each with its step,
+    weights' hash and configs."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -130,6 +133,7 @@ def save_checkpoint(
         "train_config": dataclasses.asdict(train_config) if train_config else None,
         "metrics": metrics or {},
         "step": step,
+        **({"lineage": lineage} if lineage else {}),
     }
     from .jsonio import dumps
 
@@ -234,6 +238,7 @@ def train(
     out: str | None = None,
     resume: str | None = None,
     callback=None,
+    lineage: list | None = None,
 ) -> dict:
     """Algorithm ``training``: minimize the mean cost of the operator's plans.
 
@@ -245,6 +250,8 @@ def train(
             the latest state with optimizer, for ``resume``.
         resume: a ``.last`` checkpoint to continue from (same family).
         callback: ``callback(step, metrics)`` after each evaluation.
+        lineage: the checkpoints the operator was initialized from (:func:`save_checkpoint`); a resumed
+            run keeps its own.
 
     Returns:
         Metrics: held-out mean cost history, best cost, wall time, steps.
@@ -263,6 +270,7 @@ def train(
         start_step = int(meta["step"])
         optimizer_state, scheduler_state = payload.get("optimizer"), payload.get("scheduler")
         history = meta.get("metrics", {}).get("history", [])
+        lineage = meta.get("lineage", lineage)
         rng = np.random.default_rng([config.seed, start_step])
     operator = operator if operator is not None else default_operator(problem)
     operator.train()
@@ -372,11 +380,13 @@ def train(
             metrics = {"history": history, "best_val_cost": min(best, val), "steps": step}
             annealing = annealed and problem is not final_problem
             if out and val < best and not annealing:
-                save_checkpoint(out, final_problem, operator, config, metrics, step=step)
+                save_checkpoint(out, final_problem, operator, config, metrics, step=step, lineage=lineage)
             if not annealing:
                 best = min(best, val)
             if out:
-                save_checkpoint(str(out) + ".last", final_problem, operator, config, metrics, opt, sched, step)
+                save_checkpoint(
+                    str(out) + ".last", final_problem, operator, config, metrics, opt, sched, step, lineage=lineage
+                )
             if bar is not None:
                 bar.set_postfix(loss=f"{loss_ema:.4g}", val=f"{val:.4g}", best=f"{best:.4g}")
             if callback:

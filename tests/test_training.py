@@ -75,3 +75,39 @@ def test_bad_train_config_names_the_field():
         TrainConfig(batch_size=0).validate()
     with pytest.raises(ValueError, match="lr"):
         TrainConfig(lr=-1.0).validate()
+
+
+def test_a_fine_tuned_checkpoint_carries_its_lineage(tmp_path, capsys):
+    """``nomj train --init`` (and ``--operator basis=K`` re-heading a navigation operator): the new
+    checkpoint names what it started from, nearest first, with the parents' steps, hashes and configs."""
+    from nomj.cli import main
+    from nomj.training import save_checkpoint
+
+    problem = make("nav-v1")
+    root = tmp_path / "base.pt"
+    save_checkpoint(root, problem, default_operator(problem), TrainConfig(steps=3), step=3)
+    small = [
+        "--steps",
+        "1",
+        "--n-train",
+        "4",
+        "--n-val",
+        "2",
+        "--batch-size",
+        "2",
+        "--eval-every",
+        "1",
+        "--threads",
+        "1",
+    ]
+    one, two = tmp_path / "one.pt", tmp_path / "two.pt"
+    assert main(["train", "nav-v1", "--init", str(root), "--operator", "basis=8", *small, "--out", str(one)]) == 0
+    assert main(["train", "nav-v1", "--init", str(one), *small, "--out", str(two)]) == 0
+    _, op, meta, _ = load_checkpoint(two)
+    assert op.basis == 8
+    lineage = meta["lineage"]
+    assert [entry["checkpoint"] for entry in lineage] == [str(one), str(root)]
+    assert lineage[1]["re_headed"] == {"basis": 8} and lineage[1]["step"] == 3
+    assert lineage[0]["weights_sha256"] == load_checkpoint(one)[2]["weights_sha256"]
+    bad = ["train", "nav-v1", "--init", str(root), "--operator", "d_model=32", *small, "--out", str(tmp_path / "x.pt")]
+    assert main(bad) == 2 and "only basis=K" in capsys.readouterr().err

@@ -40,6 +40,7 @@ def cmd_train(args) -> int:
     problem = make(args.family, **key_values(args.set, "--set"))
     config = dataclass_from_args(TrainConfig, args)
     config.validate()
+    lineage = None
     if args.init:  # fine-tune: the architecture and weights of another checkpoint, this family's problem
         from nomj.training import load_checkpoint
 
@@ -62,6 +63,8 @@ def cmd_train(args) -> int:
                 f"tasks: {type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"
             ) from exc
         print(f"initialized from {args.init} ({meta['family']}, step {meta['step']})")
+        parent = {k: meta.get(k) for k in ("family", "step", "weights_sha256", "operator", "train_config")}
+        lineage = [{"checkpoint": str(args.init), **parent}] + list(meta.get("lineage", []))
         extra = key_values(args.operator, "--operator")
         if set(extra) - {"basis"}:
             raise ValueError(
@@ -73,6 +76,7 @@ def cmd_train(args) -> int:
             from nomj.operators import with_basis
 
             operator = with_basis(operator, int(basis))
+            lineage[0]["re_headed"] = {"basis": int(basis)}
             print(f"re-headed onto {basis} spline coefficients a control (the projection of its plans)")
     else:
         operator = default_operator(problem, **key_values(args.operator, "--operator"))
@@ -98,7 +102,7 @@ def cmd_train(args) -> int:
     writable_file(out, "out")
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
-    result = train(problem, config, operator, out=out, resume=args.resume)
+    result = train(problem, config, operator, out=out, resume=args.resume, lineage=lineage)
     hist = result["history"]
     print(
         f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
