@@ -53,7 +53,7 @@ T* is cached in ``$NOMJ_CACHE``), so one controller gives the same episode here 
   pedestrian slot ``c_x, c_y, visible``).
 * reward: the negative increment of the planner family's delivery cost on the robot's view of the
   task (``-(w1|u|² + w2 B(x) + w4) Δt``, and ``-w3‖x − x_T‖`` when the episode ends), so that the
-  return of an episode is ``-J``.
+  return of an episode is ``-J``; with ``reward="none"``, 0.0 (a wrapper's own shaping).
 * ``terminated`` at the target, on a collision, on leaving the room, a fault or a non-finite state;
   ``truncated`` at the time limit. The last ``info["episode"]`` holds the metrics ``nomj eval``
   reports (success, termination, time to goal, T*, score, path length, min clearance, interaction,
@@ -83,6 +83,9 @@ V_MAX = 6.4  # paper units: 40 rad/s x 0.08 m = 3.2 m/s
 #: v4 observation: padded rows of walls and of sensed pedestrians
 MAX_WALLS, MAX_SENSED = 16, 16
 ACTIONS = ("wheels", "unicycle")
+#: ``reward=``: the family's cost (module docstring), or none (0.0 every step) for a wrapper that
+#: shapes its own (:class:`nomj.rl.RobotFrameEnv`; the cost's barrier is a sixth of a step's time)
+REWARDS = ("cost", "none")
 
 
 class DeliveryEnv(gym.Env):
@@ -98,6 +101,7 @@ class DeliveryEnv(gym.Env):
         u_max: float | None = None,
         a_max: float | None = None,
         default_family: str = "delivery-onpath-v2",
+        reward: str = "cost",
         **overrides,
     ):
         from nomj.api import robot_limits
@@ -107,6 +111,9 @@ class DeliveryEnv(gym.Env):
 
         if action not in ACTIONS:
             raise ValueError(f"action: must be one of {', '.join(ACTIONS)}, got {action!r}")
+        if reward not in REWARDS:
+            raise ValueError(f"reward: must be one of {', '.join(REWARDS)}, got {reward!r}")
+        self.reward_kind = reward
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode: must be None or 'rgb_array', got {render_mode!r}")
         self.units, self.robot = DEFAULT_UNITS, robot_limits()
@@ -302,9 +309,11 @@ class DeliveryEnv(gym.Env):
         self._obs = self.sim.step(wheels, clip=True)
         obs = self._observe()
         c = self.cost_problem.config
-        t_before = torch.tensor([[float(self.units.to_paper_time(self.sim.data.time - self.sim.control_dt))]])
-        B = float(self.cost_problem.barrier(t_before.double(), x_before, self.env_t, TorchOps)[0, 0])
-        reward = -(c.w1 * effort + c.w2 * B + c.w4) * dt_paper
+        reward = 0.0
+        if self.reward_kind == "cost":
+            t_before = torch.tensor([[float(self.units.to_paper_time(self.sim.data.time - self.sim.control_dt))]])
+            B = float(self.cost_problem.barrier(t_before.double(), x_before, self.env_t, TorchOps)[0, 0])
+            reward = -(c.w1 * effort + c.w2 * B + c.w4) * dt_paper
         end = self.sim.termination
         truncated = end == "timeout"
         terminated = end is not None and not truncated
@@ -313,7 +322,8 @@ class DeliveryEnv(gym.Env):
             self._done = True
             true_state = np.asarray(self.sim.records[-1]["state"])
             err = true_state - np.asarray(self.task.target)
-            reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps**2)
+            if self.reward_kind == "cost":
+                reward -= c.w3 * math.sqrt(float(err @ err) + c.norm_eps**2)
             m = self.sim.metrics()
             t_route = route_time(self.task)
             m.update(

@@ -91,3 +91,67 @@ class TrainConfig:
         check_ranges(self)
         if self.loss not in LOSSES:
             raise ValueError(f"loss: must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+
+
+@dataclass(frozen=True)
+class Reward:
+    """The shaped reward's weights (module docstring).
+
+    progress: per metre driven toward the target along the route (the route length of an episode is
+        5-20 m, so an episode's progress is worth 5-20).
+    time: per decision (0.1 s): 0.1 per second, so waiting 10 s costs what 1 m of progress earns.
+    discomfort, gap0: the CrowdNav discomfort term (gap0 0.25 m; CrowdNav's 0.2 m on centre-to-body
+        distances), weighted so that a second at half the gap costs 1.25.
+    goal, collision: the end's reward, equal: reaching the target is worth what a contact (or leaving
+        the room) costs, each about half a room's progress. CrowdNav's +1 / -0.25 pay little for a
+        contact because its episodes have no route to follow; here progress already pays the way
+        to the target, and a contact must cost more than the progress a shortcut through a walker wins.
+    """
+
+    progress: float = 1.0
+    time: float = 0.01
+    discomfort: float = 0.25
+    gap0: float = 0.25
+    goal: float = 5.0
+    collision: float = 5.0
+
+
+@dataclass(frozen=True)
+class RLConfig:
+    """A PPO run's settings (``nomj train-rl``'s flags are generated from these fields)."""
+
+    steps: int = documented(1_000_000, "environment decisions (0.1 s each) to train for")
+    seed: int = documented(0, "seed of the weights, the suites' and seeds' draws, the action noise")
+    workers: int = documented(2, "environment processes (1 = in this process)")
+    n_steps: int = documented(1024, "PPO rollout length per worker")
+    batch_size: int = documented(256, "PPO minibatch")
+    n_epochs: int = documented(10, "PPO epochs per rollout")
+    lr: float = documented(3e-4, "Adam learning rate")
+    gamma: float = documented(0.99, "discount per decision (0.1 s): a horizon of ~10 s")
+    gae_lambda: float = documented(0.95, "GAE lambda")
+    clip_range: float = documented(0.2, "PPO clip range")
+    ent_coef: float = documented(0.0, "entropy bonus")
+    width: int = documented(128, "hidden units of each of the two layers of the policy and value networks")
+    max_time: float = documented(60.0, "an episode's time limit in training, s")
+    checkpoint_every: int = documented(100_000, "decisions between checkpoints (0 = none)")
+    progress: bool = documented(True, "show a progress bar")
+
+    RANGES = {
+        "steps": (1, None),
+        "seed": (0, None),
+        "workers": (1, 64),
+        "n_steps": (8, None),
+        "batch_size": (2, None),
+        "n_epochs": (1, None),
+        "lr": Range(0.0, None, lo_open=True),
+        "gamma": Range(0.0, 1.0, lo_open=True),
+        "gae_lambda": (0.0, 1.0),
+        "clip_range": Range(0.0, None, lo_open=True),
+        "ent_coef": (0.0, None),
+        "width": (1, 4096),
+        "max_time": Range(0.0, 3600.0, lo_open=True),
+        "checkpoint_every": (0, None),
+    }
+
+    def validate(self) -> None:
+        check_ranges(self)

@@ -396,7 +396,7 @@ SHRINK = {
 }
 #: Where a command (the argv beginning so) needs more than :data:`SHRINK` gives: its least
 #: allowed value, or what it needs to run (reproduce unicycle plots five instances).
-SHRINK_FOR = {"dataset": {"--workers": 1}, "reproduce unicycle": {"--tasks": 5}}
+SHRINK_FOR = {"dataset": {"--workers": 1}, "train-rl": {"--workers": 1}, "reproduce unicycle": {"--tasks": 5}}
 #: The work flags a short form gives where the doc leaves them at their (large) default: to every
 #: command that has the flag (None), or to the commands named.
 ADD = {"--episodes": None, "--workers": None, "--tasks": None, "--n": None, "--max-time": None, "--plans": None}

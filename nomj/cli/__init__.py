@@ -23,6 +23,7 @@ from nomj.cli import (
     stress,
     suite,
     train,
+    train_rl,
 )
 from nomj.cli import eval as eval_
 from nomj.cli.common import CONTROLLER_HELP, add_dataclass_args, split_controllers
@@ -33,6 +34,7 @@ __all__ = ["CONTROLLER_HELP", "add_dataclass_args", "build_parser", "main", "spl
 COMMANDS = (
     families,
     train,
+    train_rl,
     dataset,
     bench,
     episode,
