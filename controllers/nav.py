@@ -369,14 +369,15 @@ class NavTracks:
 
 
 class NavNLPPlanner:
-    """The navigation NLP as a planner (:class:`nomj.solvers.NavNLPSolver`): warm-started from the
-    shifted plan, from the route guess when there is none or the warm start's solve fails."""
+    """The navigation NLP as a planner (:class:`nomj.solvers.NavNLPSolver`, the process's shared one:
+    :func:`~nomj.solvers.shared_nav_solver`): warm-started from the shifted plan, from the route guess
+    when there is none or the warm start's solve fails."""
 
     def __init__(self, problem: NavigationProblem | None = None, solver: str = "ipopt", max_iter: int = 50):
-        from nomj.solvers import NavNLPSolver
+        from nomj.solvers import shared_nav_solver
 
         self.problem = problem or nav_problem()
-        self.solver = NavNLPSolver(self.problem, solver, max_iter=max_iter)
+        self.solver = shared_nav_solver(self.problem, solver, max_iter=max_iter)
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
         from nomj.problems.navigation import route_guesses

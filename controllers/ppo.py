@@ -37,6 +37,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -124,7 +125,8 @@ class RobotFrame:
     """The policy's observation (module docstring): :meth:`reset` at an episode's start, then
     :meth:`features` of each observation (``(N_FEATURES,)`` float32) after :meth:`commanded` has been
     told the command in force. :attr:`to_go` is the distance to go (m): the route still to drive
-    plus the robot's distance to it — the potential of :mod:`nomj.rl`'s progress reward."""
+    plus the robot's distance to it (an observation only: the progress reward of :mod:`nomj.rl` is
+    measured on a geodesic field, a function of the position, which a re-planned route is not)."""
 
     def reset(self, info: TaskInfo) -> None:
         from nomj.controllers.nav import NavTracks
@@ -144,11 +146,6 @@ class RobotFrame:
 
     def commanded(self, v: float, omega: float) -> None:
         self.command = (float(v), float(omega))
-
-    def distance_to_go(self, p_paper) -> float:
-        """The distance to go (m) of the point ``p_paper`` (paper units) on the current route."""
-        _, rest, off = _along(self.route, np.asarray(p_paper, dtype=float), (0.0,))
-        return (rest + off) * self.units.length
 
     def features(self, obs: Observation) -> np.ndarray:
         L, T = self.units.length, self.units.time
@@ -204,13 +201,31 @@ def file_sha256(path) -> str:
 @functools.lru_cache(maxsize=4)
 def load_policy(path: str, sha256: str):
     """The SB3 PPO model of ``path`` (CPU), loaded once per process; refuses a file whose SHA-256
-    does not begin with ``sha256``."""
+    does not begin with ``sha256``, or whose spaces are not this module's (a policy trained on
+    another observation)."""
     from stable_baselines3 import PPO as SB3PPO
 
     got = file_sha256(path)
     if not got.startswith(sha256):
         raise ValueError(f"sha256: the policy {path} hashes to {got[:16]}..., not {sha256!r}")
-    return SB3PPO.load(path, device="cpu")
+    model = SB3PPO.load(path, device="cpu")
+    obs, act = model.observation_space.shape, model.action_space.shape
+    if obs != (N_FEATURES,) or act != (2,):
+        raise ValueError(
+            f"policy: {path} observes {obs} and acts {act}; this observation has {N_FEATURES} numbers and 2 actions"
+        )
+    return model
+
+
+def _shipped_sha() -> str | None:
+    try:
+        return file_sha256(SHIPPED)
+    except OSError:
+        return None
+
+
+#: the shipped policy's SHA-256, read once: what :attr:`PPO.version` holds is what ``PPO()`` loads
+SHIPPED_SHA = _shipped_sha()
 
 
 def _version() -> str:
@@ -221,12 +236,8 @@ def _version() -> str:
     from nomj.controllers import nav
     from nomj.controllers.registry import _code_hash
 
-    try:
-        weights = file_sha256(SHIPPED)
-    except OSError:
-        weights = "missing"
     code = [_code_hash(Path(m.__file__).read_text()) for m in (sys.modules[__name__], nav)]
-    return "ppo-v1-" + hashlib.sha256(" ".join([weights, *code]).encode()).hexdigest()[:12]
+    return "ppo-v1-" + hashlib.sha256(" ".join([str(SHIPPED_SHA), *code]).encode()).hexdigest()[:12]
 
 
 class PPO:
@@ -248,10 +259,19 @@ class PPO:
         if policy is None:
             if sha256 is not None:
                 raise ValueError("sha256: give it with policy= (the shipped policy's hash is the controller's version)")
-            policy, sha256 = str(SHIPPED), file_sha256(SHIPPED)
+            if SHIPPED_SHA is None:
+                raise ValueError(
+                    f"policy: the shipped {SHIPPED.name} is missing; train one (nomj train-rl) and give policy="
+                )
+            policy, sha256 = str(SHIPPED), SHIPPED_SHA  # the bytes this process's version was made of
         else:
-            if not isinstance(policy, str) or not Path(policy).is_file():
-                raise ValueError(f"policy: no such file {policy!r}")
+            if not isinstance(policy, str):
+                raise ValueError(f"policy: give a file name, got {policy!r}")
+            # relative to where the user ran nomj (a Ray worker runs elsewhere: NOMJ_WORKDIR), as module references are
+            path = Path(policy)
+            policy = str(path if path.is_absolute() else Path(os.environ.get("NOMJ_WORKDIR") or os.getcwd()) / path)
+            if not Path(policy).is_file():
+                raise ValueError(f"policy: no such file {str(path)!r}")
             if not (isinstance(sha256, str) and len(sha256) >= 12 and all(c in "0123456789abcdef" for c in sha256)):
                 raise ValueError(
                     f"sha256: give the first 12+ hex digits of the policy's SHA-256 (nomj train-rl prints it), got {sha256!r}"
@@ -265,16 +285,21 @@ class PPO:
     def reset(self, info: TaskInfo) -> None:
         self.frame.reset(info)
         self.robot = info.robot
-        self.hold = max(1, round(DECISION_S / info.control_dt))
-        self._k = 0
+        self._decided = -math.inf
         self._wheels = np.zeros(2)
+        if not self.deterministic:  # SB3 samples from torch's generator: the episode's seed makes it repeatable
+            import torch
+
+            torch.manual_seed(info.seed)
 
     def act(self, obs: Observation) -> Action:
-        if self._k % self.hold == 0:
+        # a decision every DECISION_S of simulated time, as in training (by the clock, not by calls: with
+        # compute charged, calls come at the pace the controller's own compute allows)
+        if obs.t - self._decided >= DECISION_S - 1e-9:
             x = self.frame.features(obs)
             a, _ = self.model.predict(x, deterministic=self.deterministic)
             v, omega = action_to_command(a)
             self.frame.commanded(v, omega)
             self._wheels = self.robot.wheel_speeds(v, omega)
-        self._k += 1
+            self._decided = obs.t
         return Action(wheel_speeds=np.array(self._wheels), clip=True)

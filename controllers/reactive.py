@@ -27,6 +27,13 @@ from nomj.compute import count
 from nomj.problems.paths import shortest_path
 
 
+def _positive(**values) -> None:
+    """Refuse any of ``values`` that is not a finite number > 0, naming it."""
+    for name, v in values.items():
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+
+
 def heading_control(velocity, heading: float, gain: float, omega_max: float) -> tuple[float, float]:
     """``(v, ω)`` of a unicycle following the holonomic ``velocity`` (m/s, map frame): turn toward its
     direction at ``gain`` × the heading error (at most ``omega_max``), and drive its speed projected on
@@ -59,14 +66,7 @@ class _RouteFollower:
     tasks = ("delivery", "maze")
 
     def __init__(self, speed: float, lookahead: float, heading_gain: float, route_replan_s: float):
-        for name, v in (
-            ("speed", speed),
-            ("lookahead", lookahead),
-            ("heading_gain", heading_gain),
-            ("route_replan_s", route_replan_s),
-        ):
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        _positive(speed=speed, lookahead=lookahead, heading_gain=heading_gain, route_replan_s=route_replan_s)
         self.speed, self.lookahead = float(speed), float(lookahead)
         self.heading_gain, self.route_replan_s = float(heading_gain), float(route_replan_s)
 
@@ -151,13 +151,7 @@ class ORCA(_RouteFollower):
         route_replan_s: float = 1.0,
     ):
         super().__init__(speed, lookahead, heading_gain, route_replan_s)
-        for name, v in (
-            ("time_horizon", time_horizon),
-            ("time_horizon_obst", time_horizon_obst),
-            ("neighbor_dist", neighbor_dist),
-        ):
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        _positive(time_horizon=time_horizon, time_horizon_obst=time_horizon_obst, neighbor_dist=neighbor_dist)
         if not (isinstance(safety, (int, float)) and math.isfinite(safety) and safety >= 0):
             raise ValueError(f"safety: must be a finite number >= 0, got {safety!r}")
         if not (isinstance(max_neighbors, int) and not isinstance(max_neighbors, bool) and max_neighbors >= 1):
@@ -279,9 +273,7 @@ class SocialForce(_RouteFollower):
         route_replan_s: float = 1.0,
     ):
         super().__init__(speed, lookahead, heading_gain, route_replan_s)
-        for name, v in (("tau", tau), ("v0", v0), ("sigma", sigma), ("step_s", step_s), ("u0", u0), ("r_wall", r_wall)):
-            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be a finite number > 0, got {v!r}")
+        _positive(tau=tau, v0=v0, sigma=sigma, step_s=step_s, u0=u0, r_wall=r_wall)
         if not (0 < fov_deg <= 180):
             raise ValueError(f"fov_deg: must be in (0, 180], got {fov_deg!r}")
         if not (0 <= out_of_view <= 1):

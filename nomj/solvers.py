@@ -439,6 +439,20 @@ def evaluate_costs(problem: Problem, task: Task, plans: Sequence[Plan]) -> list[
 NAV_SOLVERS = ("ipopt", "fatrop", "sqp", "rti")
 
 
+_SHARED_NAV: dict[tuple, NavNLPSolver] = {}
+
+
+def shared_nav_solver(problem, solver: str = "ipopt", max_iter: int = 50) -> NavNLPSolver:
+    """The process's one :class:`NavNLPSolver` of ``problem``'s family and config, ``solver`` and
+    ``max_iter``, every bucket built (:meth:`NavNLPSolver.build_all`): an episode's controller is built
+    per episode, and its NLPs once per process (a solve keeps no state between calls: its initial
+    point, parameters and bounds are its arguments)."""
+    key = (problem.family_id, repr(problem.config), solver, int(max_iter))
+    if key not in _SHARED_NAV:
+        _SHARED_NAV[key] = NavNLPSolver(problem, solver, max_iter).build_all()
+    return _SHARED_NAV[key]
+
+
 class NavNLPSolver:
     """The navigation problem's NLP, built once and re-solved with the task as parameters.
 
@@ -468,8 +482,15 @@ class NavNLPSolver:
         self.buckets = tuple(tuple(sorted({min(b, top) for b in (4, 8, top)})) for top in (c.max_walls, c.max_peds))
         self._built: dict[tuple[int, int], dict] = {}
         first = self._build(c.max_walls, c.max_peds)
-        self.solver, self.n_vars = first["solver"], first["n_vars"]
-        self._lbw, self._ubw = first["lbw"], first["ubw"]
+        self._lbw, self._ubw = first["lbw"], first["ubw"]  # the same in every bucket (they bound x and u)
+
+    def build_all(self) -> NavNLPSolver:
+        """Build every bucket's NLP now (each is otherwise built when a task first needs it: a build
+        inside an episode is a replan that takes ~0.1 s longer)."""
+        for n_walls in self.buckets[0]:
+            for n_peds in self.buckets[1]:
+                self._build(n_walls, n_peds)
+        return self
 
     def _bucket(self, task) -> tuple[int, int]:
         n_walls, n_peds = len(task.boxes), len(task.bumps)
@@ -563,7 +584,6 @@ class NavNLPSolver:
             "template": template,
             "solver": ca.nlpsol(f"nav_{n_walls}_{n_peds}", name, nlp, opts),
             "unpack": ca.Function("unpack", [w], [X.T, U.T]),
-            "n_vars": w.shape[0],
             "lbw": lbw,
             "ubw": ubw,
         }
@@ -633,7 +653,6 @@ class NavNLPSolver:
             raise KeyboardInterrupt
         wall = time.perf_counter() - t0
         stats = built["solver"].stats()
-        self.solver = built["solver"]  # the last solve's (its stats)
         X, U = (np.asarray(v) for v in built["unpack"](sol["x"]))
         iters = int(stats.get("iter_count", -1))
         status = str(stats.get("return_status", ""))

@@ -97,8 +97,8 @@ class TrainConfig:
 class Reward:
     """The shaped reward's weights (module docstring).
 
-    progress: per metre driven toward the target along the route (the route length of an episode is
-        5-20 m, so an episode's progress is worth 5-20).
+    progress: per metre of geodesic distance to the target made good (an episode's route is 5-20 m, so
+        its progress is worth 5-20).
     time: per decision (0.1 s): 0.1 per second, so waiting 10 s costs what 1 m of progress earns.
     discomfort, gap0: the CrowdNav discomfort term (gap0 0.25 m; CrowdNav's 0.2 m on centre-to-body
         distances), weighted so that a second at half the gap costs 1.25.

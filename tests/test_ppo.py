@@ -71,7 +71,7 @@ def test_the_observation_is_in_the_robots_frame():
     start = 5 + 2 * len(ppo.ROUTE_AHEAD) + ppo.N_RAYS
     ped = a1[start : start + 6]
     assert ped[0] > 0 and ped[1] < 0  # the walker is ahead and to the right
-    assert ped[3] > 0  # moving to the robot's left, 0.01 paper units per 0.05 s = 4 m/s / 1.5
+    assert ped[3] > 0  # moving to the robot's left, 0.01 paper units per 0.05 s = 2 m/s
     assert ped[3] * 1.5 == pytest.approx(0.01 * L / 0.05, rel=1e-3) and ped[5] == 1.0
     route = a1[5 : 5 + 2 * len(ppo.ROUTE_AHEAD)].reshape(-1, 2)
     assert route[0, 0] * ppo.ROUTE_AHEAD[-1] == pytest.approx(0.5, abs=1e-3) and abs(route[0, 1]) < 1e-6
@@ -82,32 +82,53 @@ def test_action_to_command_spans_the_stated_ranges():
     assert ppo.action_to_command([5, 1]) == (pytest.approx(ppo.V_RANGE[1]), pytest.approx(ppo.OMEGA_MAX))
 
 
+def test_the_progress_potential_is_the_way_round_the_walls():
+    """The progress reward's potential (nomj.rl.GeodesicField) is the shortest way round the known
+    walls, a function of the position: driving away from the only way round a wall loses what it
+    drives, and a closed loop earns nothing. (A route-projection potential paid +15 m for the 3 m
+    driven away here.)"""
+    from nomj.rl import GeodesicField
+
+    walls = [(0.2, 1.6, 0.49, 0.51)]  # a wall from x = 2 m to the room's edge: the way round is at x < 2 m
+    field = GeodesicField(walls, (0.7, 0.56), L, margin=0.18)
+    start = field((0.40, 0.45))
+    # round the wall's end grown by the margin (x 1.82 m, y 4.72..5.28 m): from (4, 4.5) m to (7, 5.6) m
+    way = math.hypot(4.0 - 1.82, 4.72 - 4.5) + 0.56 + math.hypot(7.0 - 1.82, 5.6 - 5.28)
+    assert way <= start <= way * 1.09  # the octile grid's metric: at most 8 % longer
+    xs = np.linspace(0.40, 0.70, 21)  # 3 m away from the way round, along the wall
+    d = [field((x, 0.45)) for x in xs]
+    assert np.all(np.diff(d) > 0) and d[-1] - d[0] == pytest.approx(3.0, rel=0.1)
+    loop = [(0.4, 0.45), (0.6, 0.3), (0.2, 0.2), (0.4, 0.45)]
+    assert sum(field(a) - field(b) for a, b in zip(loop, loop[1:])) == pytest.approx(0.0, abs=1e-9)
+    assert field((0.7, 0.56)) < 0.2  # ~0 at the target (within a cell diagonal: 0.14 m)
+    # continuous: no step of 1 cm changes it by more than ~1 cm (the octile grid's 8 %)
+    pts = np.stack([np.linspace(0.05, 0.95, 901), np.full(901, 0.3)], 1)
+    assert np.max(np.abs(np.diff([field(q) for q in pts]))) <= 0.01 * 1.1
+
+
 def test_the_training_env_draws_train_seeds_and_pays_the_progress_made():
-    """Progress is paid on the route in force during a decision: never more than the robot moved
-    (the distance to go is 1-Lipschitz), and of the opposite sign backing off the same way."""
+    """Progress is the fall of the potential: over an episode's decisions the progress paid sums to
+    the potential's fall from the first observation to the last, whatever the path."""
     from nomj.eval.board.suites import SEEDS
     from nomj.rl import RobotFrameEnv
     from nomj.train_config import Reward
 
     env = RobotFrameEnv(suites=("static-v1",), max_time=20.0, reward=Reward(time=0.0, discomfort=0.0))
-    paid = {}
-    for name, a in (("ahead", [1.0, 0.0]), ("back", [-1.0, 0.0])):
+    for a in ([1.0, 0.0], [-1.0, 0.6]):
         x, info = env.reset(seed=3)
         assert x.shape == (ppo.N_FEATURES,) and SEEDS["train"][0] <= info["seed"] < SEEDS["train"][1]
-        rewards = []
+        start, total = env.field(env._obs.state[:2]), 0.0
         for _ in range(15):
-            p = np.array(env._obs.state[:2])
             _, r, term, trunc, _ = env.step(np.array(a))
-            moved = float(np.hypot(*(np.array(env._obs.state[:2]) - p))) * L
-            assert abs(r) <= moved + 1e-6
-            rewards.append(r)
-            if term or trunc:
-                break
-        paid[name] = rewards
-    assert paid["ahead"][0] * paid["back"][0] < 0  # the same first decision, the other way
-    assert max(map(abs, paid["ahead"])) > 0.05  # 0.1 s at up to 1.5 m/s
+            total += r
+            assert not (term or trunc)
+        assert total == pytest.approx(start - env.field(env._obs.state[:2]), abs=1e-9)
+        assert abs(total) > 0.1  # 1.5 s at 0.5-1.5 m/s
     seeds = {env.reset()[1]["seed"] for _ in range(20)}
     assert all(SEEDS["train"][0] <= s < SEEDS["train"][1] for s in seeds) and len(seeds) > 1
+    # the draws of the runs of seeds 0 and 1 differ, worker for worker
+    draws = [[RobotFrameEnv(suites=("static-v1",), stream=(run, 1)).reset(seed=run + 1)[1]["seed"]] for run in (0, 1)]
+    assert draws[0] != draws[1]
 
 
 def test_a_collision_costs_the_stated_reward():
@@ -168,6 +189,21 @@ def test_the_shipped_policys_version_changes_with_its_weights(tmp_path, monkeypa
     a.write_bytes(b"weights a")
     b.write_bytes(b"weights b")
     monkeypatch.setattr(ppo, "SHIPPED", a)
+    monkeypatch.setattr(ppo, "SHIPPED_SHA", ppo._shipped_sha())
     va = ppo._version()
     monkeypatch.setattr(ppo, "SHIPPED", b)
+    monkeypatch.setattr(ppo, "SHIPPED_SHA", ppo._shipped_sha())
     assert ppo._version() != va and va.startswith("ppo-v1-")
+    # what PPO() loads is what the version was made of: bytes changed since are refused
+    b.write_bytes(b"weights c")
+    with pytest.raises(ValueError, match="sha256: the policy"):
+        ppo.PPO()
+
+
+def test_the_shipped_policy_carries_its_command_steps_and_hash():
+    meta = json.loads((ppo.SHIPPED.parent / (ppo.SHIPPED.name + ".json")).read_text())
+    assert meta["sha256"] == ppo.file_sha256(ppo.SHIPPED)
+    assert ppo.SHIPPED.stat().st_size <= 5 * 2**20
+    assert meta["command"].startswith("nomj train-rl ") and f"--steps {meta['config']['steps']}" in meta["command"]
+    assert meta["steps"] >= meta["config"]["steps"] and meta["wall_time_s"] > 0 and meta["lineage"] == []
+    assert meta["observation"]["features"] == ppo.N_FEATURES and meta["seeds"].startswith("train split")

@@ -173,9 +173,7 @@ def bench_nav(
     views = record_views(n_views, progress=progress)
     for v in views[:5]:  # warm both
         op(v), nlp(v)
-    for walls in nlp.solver.buckets[0]:  # every slot bucket's NLP built before any is timed
-        for peds in nlp.solver.buckets[1]:
-            nlp.solver._build(walls, peds)
+    nlp.solver.build_all()  # every slot bucket's NLP built before any is timed (NavNLPPlanner's are)
     op_plans, op_ms = _timed(op, views)
     nlp_plans, nlp_ms = _timed(nlp, views)
     j_op = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, op_plans)])
