@@ -98,7 +98,8 @@ def test_the_parser_and_a_sweeps_main_process_never_import_torch():
 
 
 def test_every_command_has_its_module_and_the_help_lists_them_in_order():
-    """nomj.cli is a package: one module a command, named after it, with add_parser beside its handler."""
+    """nomj.cli is a package: one module a command, named after it (``train-rl``: ``train_rl``), with
+    add_parser beside its handler."""
     import argparse
     import importlib
 
@@ -106,9 +107,9 @@ def test_every_command_has_its_module_and_the_help_lists_them_in_order():
 
     (sub,) = [a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction)]
     names = list(sub.choices)
-    assert names == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+    assert [n.replace("-", "_") for n in names] == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
     for name in names:
-        module = importlib.import_module(f"nomj.cli.{name}")
+        module = importlib.import_module(f"nomj.cli.{name.replace('-', '_')}")
         assert callable(module.add_parser) and module in COMMANDS
 
 

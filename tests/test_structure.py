@@ -119,10 +119,11 @@ def test_no_module_imports_one_that_imports_it_back():
 
 def test_dependencies_point_one_way():
     """problems -> operators/solvers -> planners -> controllers, sim -> eval -> the front ends (the
-    CLI, the Gym env): nothing imports the evaluation layer or a front end from below it, and
-    the problems import none of the layers above them."""
+    CLI, the Gym envs: nomj.envs and the RL wrapper and its training on it, nomj.rl): nothing
+    imports the evaluation layer or a front end from below it, and the problems import none of the
+    layers above them."""
     order = ["nomj.problems", "nomj.operators", "nomj.solvers", "nomj.planners", "nomj.controllers", "nomj.sim"]
-    front = ("nomj.cli", "nomj.envs", "nomj.__main__")
+    front = ("nomj.cli", "nomj.envs", "nomj.rl", "nomj.__main__")
 
     def is_front(m: str) -> bool:  # a front end's package (nomj.cli) and its every module
         return any(m == f or m.startswith(f + ".") for f in front)
