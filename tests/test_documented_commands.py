@@ -322,7 +322,7 @@ NOT_RUN = {
     "nomj stress": "prose naming the command; its defaults sweep every axis at 30 seeds. Its concrete forms run",
     "nomj eval delivery": "prose naming the command; its concrete forms run",
     "nomj leaderboard": "prose naming the command (every controller on every suite); its concrete forms run",
-    "nomj suite run static-v1 --split selection --controllers \"nomj.controllers.ppo:PPO,nomj.controllers.ppo:PPO("
+    'nomj suite run static-v1 --split selection --controllers "nomj.controllers.ppo:PPO,nomj.controllers.ppo:PPO('
     "policy='runs/rl/ppo-v1-seed1.zip', sha256='aa9f9370b8cb2c8d')\" --episodes 300 --workers 2 --out runs/rl/selection": (
         "scores the policy of the docs' re-run (runs/rl/ppo-v1-seed1.zip, not shipped): its hash is that run's, "
         "which the short form of the re-run does not reproduce"
