@@ -412,7 +412,7 @@ SHRINK_FOR = {"dataset": {"--workers": 1}, "train-rl": {"--workers": 1}, "reprod
 ADD = {"--episodes": None, "--workers": None, "--tasks": None, "--n": None, "--max-time": None, "--plans": None}
 ADD |= {"--params": None, "--kill-episodes": None, "--batch": None, "--seconds": None, "--views": None}
 ADD |= {"--crowd-tasks": None}
-ADD |= {"--steps": {"train"}, "--eval-every": {"train"}, "--n-val": {"train"}, "--n-train": {"train"}}
+ADD |= {"--steps": {"train", "train-rl"}, "--eval-every": {"train"}, "--n-val": {"train"}, "--n-train": {"train"}}
 
 #: Inputs a command reads from the repository (everything else is relative to the workspace).
 READS_FROM_ROOT = ("nomj/checkpoints/", "nomj/data/")
