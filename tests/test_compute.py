@@ -50,6 +50,41 @@ def test_the_fit_recovers_a_linear_cost_and_never_a_negative_one():
     assert m.cost({"ipopt_iterations": 10}, True) == pytest.approx(2e-4 + 1e-3 + 5e-3, rel=0.02)
 
 
+def test_a_shared_unit_priced_elsewhere_is_fixed_and_cannot_soak_up_other_work():
+    """The route search's price is measured on the search itself and fixed in every controller's fit.
+    Here route checks come with every replan (so replans and checks are nearly collinear, as in the
+    walking and crowd rooms the nav MPCs were calibrated on): free, the fit can hand the replan's
+    cost to the checks; fixed, the checks cost what they cost and the replan keeps its own."""
+    rng = np.random.default_rng(2)
+    calls = []
+    for _ in range(400):
+        replanned = bool(rng.random() < 0.3)
+        checks = float(rng.integers(995, 1005)) if replanned else 0.0
+        rows = float(rng.integers(1, 8)) if replanned else 0.0
+        t = 3e-5 + (5e-4 if replanned else 0.0) + 1e-4 * rows + 1e-7 * checks + rng.normal(0, 2e-5)
+        work = {"route_checks": checks, "forward_rows": rows} if replanned else {}
+        calls.append({"act_s": max(t, 1e-6), "replanned": replanned, "work": work})
+    f = compute.fit(calls, fixed={"route_checks": 1e-7})
+    assert f["per_unit_s"]["route_checks"] == 1e-7
+    assert f["replan_s"] == pytest.approx(5e-4, rel=0.1)
+    assert f["per_unit_s"]["forward_rows"] == pytest.approx(1e-4, rel=0.1)
+    free = compute.fit(calls)
+    # free, the collinear checks are priced by the noise (here 0: an office's search of ~100x the
+    # checks would cost nothing; the shipped nav fits went the other way, 40-200x too dear)
+    assert abs(free["per_unit_s"]["route_checks"] - 1e-7) > 0.5e-7
+    with pytest.raises(ValueError, match="fixed"):
+        compute.fit(calls, fixed={"route_checks": -1.0})
+
+
+def test_the_route_search_is_priced_on_itself():
+    from nomj.eval.board.calibrate import route_search_costs
+
+    r = route_search_costs(queries=30, repeats=1)
+    assert r["calls"] == 30 and r["route_checks"] > 0
+    # a search is ~1e3 checks, a check is a few vector operations per box: well under 10 µs, above 1 ns
+    assert 1e-9 < r["route_checks"] < 1e-5
+
+
 def test_the_fit_keeps_the_total_of_skewed_cheap_calls():
     """Tracker steps whose times have a long tail (most calls of a replanning controller): the model's
     total is the measured total (a median intercept put it 9 % low)."""

@@ -42,7 +42,11 @@ def main(argv=None) -> int:
         if extra.get("format") != data.get("format"):
             print(f"--add: {args.add} is of format {extra.get('format')!r}, {args.file} of {data.get('format')!r}")
             return 2
-        fitted = {k: extra[k] for k in ("command", "created", "machine", "suites", "split", "max_time_s") if k in extra}
+        fitted = {
+            k: extra[k]
+            for k in ("command", "created", "machine", "suites", "split", "max_time_s", "shared_units")
+            if k in extra
+        }
         for name, entry in extra["controllers"].items():
             data["controllers"][name] = {**entry, "fitted": fitted}
         data.setdefault("added", []).append({"controllers": sorted(extra["controllers"]), **fitted, "why": args.why})

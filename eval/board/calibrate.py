@@ -4,7 +4,9 @@ Calibration runs each controller on a few seeds of frozen suites (selection spli
 never the test seeds a board reports on), with the world waiting (``free``), and records every
 ``act`` call's wall time and counted work (:mod:`nomj.compute`). A non-negative least-squares fit
 per controller gives the model; the file records the machine, the command, the suites and seeds,
-and each fit's error. Run it on an idle machine: a loaded one calibrates its load.
+and each fit's error. The route search, the same code in every controller that uses it, is priced
+once by timing it directly (:func:`route_search_costs`, ``shared_units`` in the file) and that price
+is fixed in every fit. Run it on an idle machine: a loaded one calibrates its load.
 """
 
 from __future__ import annotations
@@ -15,6 +17,52 @@ from pathlib import Path
 
 DEFAULT_CONTROLLERS = ("no-mpc", "no-mpc+nlp", "nlp-mpc", "open-loop", "route-pursuit", "dwa", "mppi")
 DEFAULT_SUITES = ("walking-v1", "crowd-v1")
+
+
+def route_search_costs(queries: int = 240, repeats: int = 3, seed: int = 0) -> dict:
+    """The route search's price (:data:`nomj.compute.SHARED_KINDS`), measured on the search itself:
+    :func:`nomj.problems.paths.shortest_path` from points of office layouts, crowd rooms and the
+    delivery room to their targets (the controllers' clearance and bounds), each call timed
+    ``repeats`` times (its median), and ``seconds = a x searches + b x checks`` fitted by non-negative
+    least squares. Every controller's fit takes these two prices as given (:func:`nomj.compute.fit`)."""
+    import time
+
+    import numpy as np
+    from scipy.optimize import nnls
+
+    from nomj import compute
+    from nomj.problems import make
+    from nomj.problems.paths import shortest_path
+
+    rng = np.random.default_rng(seed)
+    families = ("delivery-robot-office-v2", "delivery-robot-crowd-v1", "delivery-robot-v4")
+    rows, ys = [], []
+    per = -(-queries // len(families))
+    for family in families:
+        for task in make(family).sample_tasks(per, seed=seed):
+            walls = [w.as_tuple() for w in task.walls]
+            p = rng.uniform(0.1, 0.9, 2)
+            times = []
+            for _ in range(repeats):
+                compute.take()
+                t0 = time.perf_counter()
+                shortest_path(p, task.target[:2], walls, 0.035, bounds=(-0.5, 1.5))
+                times.append(time.perf_counter() - t0)
+                work = compute.take()
+            rows.append([float(work.get("route_searches", 0)), float(work.get("route_checks", 0))])
+            ys.append(float(np.median(times)))
+    X, y = np.array(rows), np.array(ys)
+    coef, _ = nnls(X, y)
+    pred = X @ coef
+    return {
+        "route_searches": float(coef[0]),
+        "route_checks": float(coef[1]),
+        "calls": len(y),
+        "checks_per_search_p50": float(np.median(X[:, 1] / np.maximum(X[:, 0], 1))),
+        "measured_ms_p50": float(np.median(y) * 1e3),
+        "median_abs_error_ms": float(np.median(np.abs(pred - y)) * 1e3),
+        "families": list(families),
+    }
 
 
 def calibrate(
@@ -70,6 +118,10 @@ def calibrate(
             bar.update()
     if bar is not None:
         bar.close()
+    from nomj.compute import SHARED_KINDS
+
+    shared = route_search_costs()
+    fixed = {k: shared[k] for k in SHARED_KINDS}
     entries = {}
     for r in resolved:
         if not calls[r.canonical]:
@@ -77,7 +129,7 @@ def calibrate(
         entries[r.canonical] = {
             "identity": json.loads(json.dumps(r.identity())),
             "episodes": seeds[r.canonical],
-            **fit(calls[r.canonical]),
+            **fit(calls[r.canonical], fixed=fixed),
         }
     data = {
         "format": FORMAT,
@@ -87,6 +139,7 @@ def calibrate(
         "suites": list(suites),
         "split": split,
         "max_time_s": max_time,
+        "shared_units": shared,
         "controllers": entries,
     }
     path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
