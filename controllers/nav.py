@@ -417,12 +417,47 @@ class NavNLPPlanner:
     second_start_m = 3.0
 
 
-class NavOperatorPlanner:
-    """A trained operator of the navigation problem as a planner: one forward pass a replan (the
-    paper's amortization, on the navigation formulation). ``warm_start`` is not used: the operator
-    maps the instance to its controls; the controller's shifted candidate is its memory."""
+def mirror_task(task):
+    """The local problem reflected about the robot's heading line, in the map's axes: ``y → −y`` and
+    ``heading → −heading``, so that the robot frame is mirrored with it (route, pedestrians and their
+    velocities ``y → −y``, the walls' boxes ``[x_l, x_r, −y_t, −y_b]``, the previous turn rate
+    ``ω → −ω``). The unicycle and J are symmetric under it: controls ``(ω, a)`` on the task cost what
+    ``(−ω, a)`` cost on its mirror image, to the last bit (tests/test_navigation.py)."""
+    import dataclasses
 
-    def __init__(self, problem: NavigationProblem, operator, fast: bool = True):
+    from nomj.problems.tasks import Bump
+
+    def flip(b):
+        v = None if b.velocity is None else (b.velocity[0], -b.velocity[1])
+        return Bump((b.center[0], -b.center[1]), b.sigma, b.height, v)
+
+    return dataclasses.replace(
+        task,
+        heading=-task.heading,
+        route=tuple((x, -y) for x, y in task.route),
+        boxes=tuple((b[0], b[1], -b[3], -b[2]) for b in task.boxes),
+        bumps=tuple(flip(b) for b in task.bumps),
+        u_prev=(-task.u_prev[0], task.u_prev[1]),
+    )
+
+
+#: controls of a mirrored task -> the task's own (``ω → −ω``): :func:`mirror_task`
+MIRROR_CONTROLS = np.array([-1.0, 1.0])
+
+
+class NavOperatorPlanner:
+    """A trained operator of the navigation problem as a planner: the paper's amortization, on the
+    navigation formulation. ``warm_start`` is not used: the operator maps the instance to its
+    controls; the controller's shifted candidate is its memory.
+
+    ``augment`` (default): the operator also plans the instance's mirror image (:func:`mirror_task`,
+    the problem's one symmetry), and the cheaper of the two plans under J is the planner's — the
+    instance augmentation of amortized solvers (POMO, Kwon et al. 2020, over its problems' symmetries):
+    a second forward pass, no solver, nothing learned from one. On the 500 views of ``nomj bench nav``
+    it took the median J ratio to the NLP from 1.131 to 1.100 (the mirror's plans alone 1.122). Where
+    the NLP's two starts choose a side of a walker, the two passes do too."""
+
+    def __init__(self, problem: NavigationProblem, operator, fast: bool = True, augment: bool = True):
         import torch
 
         from nomj.fastpath import NumpyNavOperator
@@ -431,37 +466,46 @@ class NavOperatorPlanner:
         self._torch = torch
         #: the numpy forward pass (:class:`nomj.fastpath.NumpyNavOperator`; ``nomj bench nav`` times both)
         self.fast = NumpyNavOperator(operator) if fast else None
+        self.augment = bool(augment)
 
     @classmethod
-    def from_checkpoint(cls, path, fast: bool = True) -> NavOperatorPlanner:
+    def from_checkpoint(cls, path, fast: bool = True, augment: bool = True) -> NavOperatorPlanner:
         from nomj.training import load_checkpoint
 
         problem, operator, _, _ = load_checkpoint(path)
-        return cls(problem, operator, fast)
+        return cls(problem, operator, fast, augment)
 
     @classmethod
     def shipped(cls, family: str = NAV_FAMILY) -> NavOperatorPlanner:
         """The operator nomj ships for ``family`` (loaded once per process)."""
         return _shipped_planner(family)
 
+    def _forward(self, tok, mask, glob) -> np.ndarray:
+        if self.fast is not None:
+            return self.fast(tok, mask, glob).astype(float)
+        torch = self._torch
+        with torch.inference_mode():
+            u, _ = self.operator(torch.from_numpy(tok), torch.from_numpy(mask), torch.from_numpy(glob))
+        return u[0].numpy().astype(float)
+
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
         import time
 
         from nomj.compute import count
 
-        torch = self._torch
         t0 = time.perf_counter()
-        env = self.problem.arrays([task])
+        tasks = [task, mirror_task(task)] if self.augment else [task]
+        env = self.problem.arrays(tasks)
         tok, mask, glob = (a.astype(np.float32) for a in self.problem.features(env))
-        if self.fast is not None:
-            u = self.fast(tok, mask, glob).astype(float)
-        else:
-            with torch.inference_mode():
-                u, _ = self.operator(torch.from_numpy(tok), torch.from_numpy(mask), torch.from_numpy(glob))
-            u = u[0].numpy().astype(float)
-        count("forward_passes")
-        count("forward_rows", 1)
+        us = [self._forward(tok[i : i + 1], mask[i : i + 1], glob[i : i + 1]) for i in range(len(tasks))]
+        count("forward_passes", len(tasks))
+        count("forward_rows", len(tasks))
         count("forward_tokens", int(mask.sum()))
+        u = us[0]
+        if self.augment:
+            us[1] = us[1] * MIRROR_CONTROLS
+            own = {k: np.repeat(v[:1], 2, 0) for k, v in env.items()}  # both plans on the task itself
+            u = us[int(np.argmin(self.problem.cost(own, np.stack(us))))]
         states = self.problem.rollout_plan(task, u)
         return Plan(u, states, self.problem.config.horizon, source="operator", wall_s=time.perf_counter() - t0)
 

@@ -347,3 +347,42 @@ def test_the_compiled_route_pursuit_is_the_numpy_loop(problem):
         np.testing.assert_allclose(
             _route_pursuits(problem, t, GUESS_OFFSETS), _pursuit_reference(problem, t, GUESS_OFFSETS), atol=1e-9
         )
+
+
+def test_the_mirror_image_costs_the_same_and_the_augmented_planner_keeps_the_cheaper(problem):
+    """:func:`nomj.controllers.nav.mirror_task`: J of (ω, a) on a task is J of (−ω, a) on its mirror
+    image, bit for bit (walls, walkers moving, a target in the window, a previous turn); the augmented
+    operator planner returns the cheaper of its two passes' plans, never worse than the plain pass."""
+    from nomj.controllers.nav import MIRROR_CONTROLS, NavOperatorPlanner, mirror_task
+    from nomj.operators import default_operator
+
+    tasks = problem.sample_tasks(16, seed=21)
+    assert any(t.bumps and any(b.velocity for b in t.bumps) for t in tasks) and any(t.goal for t in tasks)
+    tasks = [dataclasses_replace(t, u_prev=(0.7, -0.4)) for t in tasks]
+    rng = np.random.default_rng(4)
+    for t in tasks:
+        m = mirror_task(t)
+        assert mirror_task(m) == t
+        u = rng.normal(0.0, 0.8, (problem.n_steps, 2))
+        assert problem.costs(t, [u])[0] == problem.costs(m, [u * MIRROR_CONTROLS])[0]
+        assert not np.allclose(problem.costs(t, [u])[0], problem.costs(t, [u * MIRROR_CONTROLS])[0])
+    torch.manual_seed(0)
+    op = default_operator(problem)
+    with torch.no_grad():
+        for p in op.head.parameters():
+            p.mul_(3.0)
+    plain, aug = NavOperatorPlanner(problem, op, augment=False), NavOperatorPlanner(problem, op)
+    picked_mirror = 0
+    for t in tasks:
+        a, b = plain(t).controls, aug(t).controls
+        mirrored = plain(mirror_task(t)).controls * MIRROR_CONTROLS
+        ja, jb, jm = problem.costs(t, [a, b, mirrored])
+        assert jb == min(ja, jm) and jb <= ja
+        picked_mirror += bool(jm < ja)
+    assert 0 < picked_mirror < len(tasks)  # both passes win somewhere
+
+
+def dataclasses_replace(obj, **kw):
+    import dataclasses
+
+    return dataclasses.replace(obj, **kw)

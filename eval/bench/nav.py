@@ -3,7 +3,8 @@
 * **views**: the local problems (:class:`~nomj.problems.tasks.NavTask`) that ``nav-nlp-mpc`` posed at
   its replans in episodes of the suites (their ``selection`` seeds: the operator was trained on
   sampled instances, never on these), every ``every``-th replan kept;
-* **J**: on each view the operator's plan and the NLP's (``nav-nlp-mpc``'s planner: IPOPT from the
+* **J**: on each view the operator planner's plan (two passes: the view and its mirror image,
+  :class:`~nomj.controllers.nav.NavOperatorPlanner`; one pass beside it) and the NLP's (``nav-nlp-mpc``'s planner: IPOPT from the
   cheapest route guess, a second start when a pedestrian is near) under the family's one cost;
   the median ratio J(operator) / J(NLP) and its quartiles;
 * **latency**: per view the operator's call (features, forward pass, rollout) and the NLP's
@@ -174,11 +175,16 @@ def bench_nav(
     for v in views[:5]:  # warm both
         op(v), nlp(v)
     nlp.solver.build_all()  # every slot bucket's NLP built before any is timed (NavNLPPlanner's are)
+    one = NavOperatorPlanner(problem, op.operator, augment=False)  # one pass, no mirror image
+    one(views[0])
     op_plans, op_ms = _timed(op, views)
+    one_plans, one_ms = _timed(one, views)
     nlp_plans, nlp_ms = _timed(nlp, views)
     j_op = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, op_plans)])
+    j_one = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, one_plans)])
     j_nlp = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, nlp_plans)])
     ratio = j_op / np.maximum(j_nlp, 1e-9)
+    ratio_one = j_one / np.maximum(j_nlp, 1e-9)
     peds = np.array([len(v.bumps) for v in views])
     crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
     _, op_crowd = _timed(op, crowd)
@@ -202,8 +208,14 @@ def bench_nav(
             "q75": float(np.percentile(ratio, 75)),
             "operator_not_worse": float(np.mean(ratio <= 1.0 + 1e-9)),
         },
+        "J_ratio_one_pass": {
+            "median": float(np.median(ratio_one)),
+            "q25": float(np.percentile(ratio_one, 25)),
+            "q75": float(np.percentile(ratio_one, 75)),
+        },
+        "nlp_J_not_positive": int((j_nlp <= 0).sum()),
         "J_median": {"operator": float(np.median(j_op)), "nlp": float(np.median(j_nlp))},
-        "latency_views": {"operator": _stats(op_ms), "nlp": _stats(nlp_ms)},
+        "latency_views": {"operator": _stats(op_ms), "operator_one_pass": _stats(one_ms), "nlp": _stats(nlp_ms)},
         "latency_12_pedestrians": {
             "tasks": crowd_tasks,
             "pedestrians": [int(min(len(t.bumps) for t in crowd)), int(max(len(t.bumps) for t in crowd))],
@@ -228,6 +240,10 @@ def format_nav(r: dict) -> str:
             f"pedestrians per view median {r['pedestrians_per_view']['median']:.0f}, max {r['pedestrians_per_view']['max']}",
             f"J(operator) / J(NLP): median {j['median']:.3f} [q25 {j['q25']:.3f}, q75 {j['q75']:.3f}]; "
             f"operator at least as good on {100 * j['operator_not_worse']:.0f} % of the views",
+            f"one pass (no mirror image): median {r['J_ratio_one_pass']['median']:.3f} "
+            f"[q25 {r['J_ratio_one_pass']['q25']:.3f}, q75 {r['J_ratio_one_pass']['q75']:.3f}], "
+            f"p50 {lv['operator_one_pass']['p50_ms']:.3f} ms; the NLP's J is not positive on "
+            f"{r['nlp_J_not_positive']} views (their ratio counts at J(NLP) = 1e-9)",
             f"replan on the views: operator p50 {lv['operator']['p50_ms']:.3f} ms (p99 {lv['operator']['p99_ms']:.3f}), "
             f"NLP p50 {lv['nlp']['p50_ms']:.2f} ms (p99 {lv['nlp']['p99_ms']:.2f})",
             f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
