@@ -129,45 +129,18 @@ def machine() -> dict:
     }
 
 
-#: work of nomj's shared code, priced once by its own benchmark (``nomj compute calibrate`` times the
-#: route search directly, :func:`nomj.eval.board.calibrate.route_search_costs`) and fixed in every
-#: controller's fit: fitted per controller on walking and crowd rooms, where a route search is small
-#: and rare, the per-check price absorbed other work (nav-no-mpc 4.2 µs a check, nav-nlp-mpc 23 µs,
-#: against 0.05-0.1 µs fitted for route pursuit and measured directly), and an office's route search
-#: (~3e5 checks) was charged a second (docs/results.md, The route search priced once)
-SHARED_KINDS = ("route_searches", "route_checks")
-
-
-def fit(calls: list[dict], fixed: dict | None = None) -> dict:
+def fit(calls: list[dict]) -> dict:
     """Non-negative least squares of the calls' wall time on ``[1, replanned, counts...]``.
 
     ``calls``: ``{"act_s", "replanned", "work"}`` per ``act`` call of one controller. Kinds that never
-    occur get no coefficient. ``fixed``: seconds per unit of kinds priced elsewhere
-    (:data:`SHARED_KINDS`), subtracted from each call before the fit and kept as given. Returns the
-    model's fields and its fit error."""
-    fixed = {k: float(v) for k, v in (fixed or {}).items()}
-    for k, v in fixed.items():
-        _cost(v, f"fixed[{k!r}]")
+    occur get no coefficient. Returns the model's fields and its fit error."""
+    from scipy.optimize import nnls
+
     kinds = sorted({k for c in calls for k in c.get("work", {})})
-    free_kinds = [k for k in kinds if k not in fixed]
     X = np.array(
         [[1.0, float(bool(c["replanned"])), *(float(c.get("work", {}).get(k, 0.0)) for k in kinds)] for c in calls]
     )
     y = np.array([float(c["act_s"]) for c in calls])
-    known = np.array([sum(fixed.get(k, 0.0) * float(c.get("work", {}).get(k, 0.0)) for k in kinds) for c in calls])
-    cols = [0, 1] + [2 + kinds.index(k) for k in free_kinds]
-    coef = _fit_columns(X[:, cols], y - known)
-    full = np.zeros(X.shape[1])
-    full[cols] = coef
-    for k in kinds:
-        if k in fixed:
-            full[2 + kinds.index(k)] = fixed[k]
-    return _fit_record(X, y, full, kinds)
-
-
-def _fit_columns(X: np.ndarray, y: np.ndarray) -> np.ndarray:
-    from scipy.optimize import nnls
-
     # two stages: the intercept is the mean call that did no counted work (a tracker step), so the
     # many cheap calls cost in total what they cost (their median sits below their skewed mean:
     # docs/results.md, The calibration's intercept); the rest is fitted to the calls that did work
@@ -178,16 +151,13 @@ def _fit_columns(X: np.ndarray, y: np.ndarray) -> np.ndarray:
         rest, _ = nnls(X[busy, 1:], np.maximum(y[busy] - intercept, 0.0))  # absolute seconds: totals hold
     else:
         rest = np.zeros(X.shape[1] - 1)
-    return np.concatenate([[intercept], rest])
-
-
-def _fit_record(X: np.ndarray, y: np.ndarray, coef: np.ndarray, kinds: list) -> dict:
+    coef = np.concatenate([[intercept], rest])
     pred = X @ coef
     return {
         "intercept_s": float(coef[0]),
         "replan_s": float(coef[1]),
         "per_unit_s": {k: float(v) for k, v in zip(kinds, coef[2:])},
-        "calls": len(y),
+        "calls": len(calls),
         "replans": int(X[:, 1].sum()),
         "measured_ms_p50": float(np.median(y) * 1e3),
         "modelled_ms_p50": float(np.median(pred) * 1e3),

@@ -64,7 +64,9 @@ def test_a_shared_unit_priced_elsewhere_is_fixed_and_cannot_soak_up_other_work()
         t = 3e-5 + (5e-4 if replanned else 0.0) + 1e-4 * rows + 1e-7 * checks + rng.normal(0, 2e-5)
         work = {"route_checks": checks, "forward_rows": rows} if replanned else {}
         calls.append({"act_s": max(t, 1e-6), "replanned": replanned, "work": work})
-    f = compute.fit(calls, fixed={"route_checks": 1e-7})
+    from nomj.eval.board.calibrate import fit_fixed
+
+    f = fit_fixed(calls, {"route_checks": 1e-7})
     assert f["per_unit_s"]["route_checks"] == 1e-7
     assert f["replan_s"] == pytest.approx(5e-4, rel=0.1)
     assert f["per_unit_s"]["forward_rows"] == pytest.approx(1e-4, rel=0.1)
@@ -73,7 +75,7 @@ def test_a_shared_unit_priced_elsewhere_is_fixed_and_cannot_soak_up_other_work()
     # checks would cost nothing; the shipped nav fits went the other way, 40-200x too dear)
     assert abs(free["per_unit_s"]["route_checks"] - 1e-7) > 0.5e-7
     with pytest.raises(ValueError, match="fixed"):
-        compute.fit(calls, fixed={"route_checks": -1.0})
+        fit_fixed(calls, {"route_checks": -1.0})
 
 
 def test_the_route_search_is_priced_on_itself():

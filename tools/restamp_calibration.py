@@ -49,6 +49,8 @@ def main(argv=None) -> int:
         }
         for name, entry in extra["controllers"].items():
             data["controllers"][name] = {**entry, "fitted": fitted}
+        if "shared_units" in extra:  # the route search's price the added fits took as given
+            data["shared_units"] = extra["shared_units"]
         data.setdefault("added", []).append({"controllers": sorted(extra["controllers"]), **fitted, "why": args.why})
         print(f"added {', '.join(sorted(extra['controllers']))} from {args.add}")
     changes = []

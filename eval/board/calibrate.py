@@ -19,12 +19,56 @@ DEFAULT_CONTROLLERS = ("no-mpc", "no-mpc+nlp", "nlp-mpc", "open-loop", "route-pu
 DEFAULT_SUITES = ("walking-v1", "crowd-v1")
 
 
+#: work of nomj's shared code, priced once by its own benchmark (:func:`route_search_costs` times the
+#: route search directly) and fixed in every controller's fit (:func:`fit_fixed`): fitted per
+#: controller on walking and crowd rooms, where a route search is small and rare, the per-check price
+#: absorbed other work (nav-no-mpc 4.2 µs a check, nav-nlp-mpc 23 µs, mppi 3 ms, against 0.05-0.4 µs
+#: measured on the search itself), and an office's route search was charged up to a second
+#: (docs/results.md, The route search priced once)
+SHARED_KINDS = ("route_searches", "route_checks")
+
+
+def fit_fixed(calls: list[dict], fixed: dict) -> dict:
+    """:func:`nomj.compute.fit` with the kinds of ``fixed`` (seconds per unit) priced as given: their
+    cost is taken off each call before the fit and their coefficients are ``fixed``'s; the fit's
+    error figures are of the whole model on the calls as measured."""
+    import numpy as np
+
+    from nomj.compute import ComputeModel, fit
+
+    fixed = dict(fixed)
+    for k, v in fixed.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+            raise ValueError(f"fixed[{k!r}] must be a finite number >= 0 (seconds), got {v!r}")
+    stripped, seen = [], set()
+    for c in calls:
+        work = dict(c.get("work", {}))
+        known = 0.0
+        for k in [k for k in work if k in fixed]:
+            known += fixed[k] * float(work.pop(k))
+            seen.add(k)
+        stripped.append({"act_s": float(c["act_s"]) - known, "replanned": bool(c["replanned"]), "work": work})
+    f = fit(stripped)
+    per_unit = {**f["per_unit_s"], **{k: float(fixed[k]) for k in sorted(seen)}}
+    model = ComputeModel("fit", f["intercept_s"], f["replan_s"], per_unit)
+    y = np.array([float(c["act_s"]) for c in calls])
+    pred = np.array([model.cost(c.get("work", {}), bool(c["replanned"])) for c in calls])
+    return {
+        **f,
+        "per_unit_s": dict(sorted(per_unit.items())),
+        "measured_ms_p50": float(np.median(y) * 1e3),
+        "modelled_ms_p50": float(np.median(pred) * 1e3),
+        "median_abs_error_ms": float(np.median(np.abs(pred - y)) * 1e3),
+        "total_error": float((pred.sum() - y.sum()) / max(y.sum(), 1e-12)),
+    }
+
+
 def route_search_costs(queries: int = 240, repeats: int = 3, seed: int = 0) -> dict:
     """The route search's price (:data:`nomj.compute.SHARED_KINDS`), measured on the search itself:
     :func:`nomj.problems.paths.shortest_path` from points of office layouts, crowd rooms and the
     delivery room to their targets (the controllers' clearance and bounds), each call timed
     ``repeats`` times (its median), and ``seconds = a x searches + b x checks`` fitted by non-negative
-    least squares. Every controller's fit takes these two prices as given (:func:`nomj.compute.fit`)."""
+    least squares. Every controller's fit takes these two prices as given (:func:`fit_fixed`)."""
     import time
 
     import numpy as np
@@ -76,7 +120,7 @@ def calibrate(
     progress: bool = True,
 ) -> dict:
     """Fit every controller's model on ``episodes`` seeds of each suite; write and return the file."""
-    from nomj.compute import FORMAT, SHIPPED_CALIBRATION, fit, machine
+    from nomj.compute import FORMAT, SHIPPED_CALIBRATION, machine
     from nomj.eval.board.suites import get
     from nomj.eval.episode.runner import run
     from nomj.eval.episode.spec import EpisodeSpec, resolve_controller
@@ -118,8 +162,6 @@ def calibrate(
             bar.update()
     if bar is not None:
         bar.close()
-    from nomj.compute import SHARED_KINDS
-
     shared = route_search_costs()
     fixed = {k: shared[k] for k in SHARED_KINDS}
     entries = {}
@@ -129,7 +171,7 @@ def calibrate(
         entries[r.canonical] = {
             "identity": json.loads(json.dumps(r.identity())),
             "episodes": seeds[r.canonical],
-            **fit(calls[r.canonical], fixed=fixed),
+            **fit_fixed(calls[r.canonical], fixed),
         }
     data = {
         "format": FORMAT,
@@ -145,6 +187,18 @@ def calibrate(
     path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
     data["path"] = str(path)
     return data
+
+
+def _priced_with(data: dict) -> list:
+    """The controllers whose fit took the file's route-search price as given (fitted in this file,
+    or added to it with that price)."""
+    shared = data.get("shared_units")
+    own = isinstance(data.get("suites"), list) and data.get("shared_units") is not None and "added" not in data
+    return [
+        name
+        for name, e in data["controllers"].items()
+        if (own and "fitted" not in e) or (isinstance(e.get("fitted"), dict) and e["fitted"].get("shared_units") == shared)
+    ]
 
 
 def show(path: str | Path | None = None) -> str:
@@ -165,6 +219,18 @@ def show(path: str | Path | None = None) -> str:
         f"suites {', '.join(map(str, suites)) or '?'} ({data.get('split', '?')} seeds), episodes of at most "
         f"{data.get('max_time_s', '?')} s",
         "",
+        *(
+            [
+                f"the route search, priced on itself and fixed in the fits of "
+                f"{', '.join(_priced_with(data)) or 'none'}: "
+                f"{data['shared_units']['route_searches'] * 1e3:.3g} ms/route_searches + "
+                f"{data['shared_units']['route_checks'] * 1e6:.3g} µs/route_checks "
+                f"({data['shared_units'].get('calls', '?')} searches)",
+                "",
+            ]
+            if isinstance(data.get("shared_units"), dict)
+            else []
+        ),
         "| controller | calls | measured p50 ms | modelled p50 ms | median abs error ms | total error | model |",
         "|---|---:|---:|---:|---:|---:|---|",
     ]

@@ -11,8 +11,12 @@ microseconds.
 Nodes are the start, the goal and the corners of every grown rectangle (pushed out by a hair so
 that a path along an edge is not "inside"); an edge joins two nodes when the segment between
 them enters no grown rectangle; Dijkstra on the graph gives the shortest path. A start or goal
-inside a grown rectangle (a robot close to a wall) may leave it: edges from that endpoint ignore
-the rectangles that contain it.
+inside a grown rectangle (a robot close to a wall) may leave it: edges from that endpoint see that
+rectangle grown only by just less than the endpoint's own distance from the wall
+(:func:`endpoint_growth`), so they may leave the margin but not pass through the wall; when that
+leaves no route (an endpoint in a slot narrower than two margins) the margins are halved, twice,
+and only then are the rectangles that contain the endpoint ignored (until 2026-12-24 they always
+were: a replan from beside a doorway's jamb could route through the jamb).
 """
 
 from __future__ import annotations
