@@ -3,6 +3,7 @@ or field (exit 2) before any work, or handled by one rule, never a traceback or 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -44,6 +45,21 @@ def _row(key, controller="route-pursuit", seed=6000, **kw) -> dict:
     return row
 
 
+def _live(row: dict, suite: str = "static-v1") -> dict:
+    """``row`` with the spec of its suite, controller and seed and that spec's current key (the board
+    keeps a row only while its key is its spec's)."""
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import EpisodeSpec
+    from nomj.eval.sweeps.runner import spec_key
+
+    spec = get(suite).spec(EpisodeSpec(video=False), controller=row["controller"], seed=row["seed"])
+    return {
+        **row,
+        "spec": spec.to_dict() if hasattr(spec, "to_dict") else dataclasses.asdict(spec),
+        "key": spec_key(spec, row.get("suite_digest")),
+    }
+
+
 def _sweep(folder: Path, rows, meta=None, raw_lines=()) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     lines = [json.dumps(r) for r in rows] + list(raw_lines)
@@ -83,9 +99,32 @@ def test_the_board_shows_only_its_own_splits_rows(tmp_path):
         "suite_digest": get("static-v1").digest(),
         "controller_identity": resolve_controller("route-pursuit").identity(),
     }
-    rows = [_row("a", split="test", **head), _row("b", seed=4000, split="selection", **head)]
+    rows = [_live(_row("a", split="test", **head)), _live(_row("b", seed=4000, split="selection", **head))]
     _sweep(tmp_path, rows)
-    assert [r["key"] for r in board_rows(tmp_path, ["route-pursuit"], ["static-v1"], split="selection")] == ["b"]
+    assert [r["seed"] for r in board_rows(tmp_path, ["route-pursuit"], ["static-v1"], split="selection")] == [4000]
+
+
+def test_the_board_keeps_a_row_only_while_its_key_is_its_specs(tmp_path, monkeypatch):
+    """Rows of another world's code (or another calibration, other weights) under a controller
+    identity that is still current: not on the board, as a resumed run would not keep them. Until
+    2026-12-24 they were, and a change of the world's code pooled two worlds' rows."""
+    from nomj.eval.board.leaderboard import board_rows
+    from nomj.eval.board.suites import get
+    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.sweeps import runner
+
+    head = {
+        "setting": "static-v1",
+        "suite_digest": get("static-v1").digest(),
+        "controller_identity": resolve_controller("route-pursuit").identity(),
+    }
+    now = _live(_row("x", **head))
+    stale = {**_live(_row("y", seed=6001, **head)), "key": "0" * 20}  # its spec's key under other code
+    _sweep(tmp_path, [now, stale])
+    assert [r["seed"] for r in board_rows(tmp_path, ["route-pursuit"], ["static-v1"])] == [6000]
+    runner.world_digest.cache_clear()
+    monkeypatch.setattr(runner, "world_digest", lambda: "another world")
+    assert board_rows(tmp_path, ["route-pursuit"], ["static-v1"]) == []
 
 
 # ---- 2: one rule for a key's rows; null scores; the report's own title ---------------------------
@@ -157,7 +196,8 @@ def test_the_board_reads_rows_with_the_same_check(tmp_path):
     older = {k: v for k, v in _axes().items() if k != "attention"}
     head = {"setting": "static-v1", "suite_digest": get("static-v1").digest()}
     _sweep(
-        tmp_path, [_row("a", axes=older, controller_identity=resolve_controller("route-pursuit").identity(), **head)]
+        tmp_path,
+        [_live(_row("a", axes=older, controller_identity=resolve_controller("route-pursuit").identity(), **head))],
     )
     assert len(board_rows(tmp_path, ["route-pursuit"], ["static-v1"])) == 1
 
@@ -327,16 +367,18 @@ def test_a_dead_worker_is_a_fault_on_the_board(tmp_path):
     from nomj.eval.board.suites import get
     from nomj.eval.episode.spec import resolve_controller
 
-    lost = _row(
-        "k",
-        setting="static-v1",
-        split="test",
-        suite_digest=get("static-v1").digest(),
-        controller_identity=resolve_controller("route-pursuit").identity(),
-        success=False,
-        termination="fault",
-        fault="worker died (exit code 7)",
-        score=0.0,
+    lost = _live(
+        _row(
+            "k",
+            setting="static-v1",
+            split="test",
+            suite_digest=get("static-v1").digest(),
+            controller_identity=resolve_controller("route-pursuit").identity(),
+            success=False,
+            termination="fault",
+            fault="worker died (exit code 7)",
+            score=0.0,
+        )
     )
     _sweep(tmp_path, [lost])
     rows = board_rows(tmp_path, ["route-pursuit"], ["static-v1"])

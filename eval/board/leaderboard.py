@@ -61,12 +61,27 @@ def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dic
     last row of each key): a listed controller whose identity (parameters, version or source) is the
     current one, in a listed scenario, on the board's split; a controller run with other episode
     counts keeps its own (the table shows each one's count). A row whose worker died stays, a fault,
-    until a resumed run replaces it."""
+    until a resumed run replaces it.
+
+    A row is on the board only while its key is the key its spec has now
+    (:func:`nomj.eval.sweeps.runner.spec_key`: the world's code, the controller's identity, its
+    operators' weights, a modelled row's calibration): the rows a resumed run would not re-run. Until
+    2026-12-24 the board kept any row of a controller whose identity was current, and after a change
+    of the world's code (the route search's, that day) it pooled each such controller's rows of both
+    worlds — route pursuit's 540 test episodes counted twice."""
     from nomj.eval.board.report import read_rows
-    from nomj.eval.episode.spec import resolve_controller
+    from nomj.eval.episode.spec import EpisodeSpec, resolve_controller
+    from nomj.eval.sweeps.runner import spec_key
 
     current = {c: resolve_controller(c).identity() for c in controllers}
     digests = {s: get_suite(s).digest() for s in scenarios}
+
+    def live(r) -> bool:
+        try:
+            return spec_key(EpisodeSpec.from_dict(r["spec"]), r.get("suite_digest")) == r.get("key")
+        except (KeyError, TypeError, ValueError):  # a row of an older format: its spec no longer reads
+            return False
+
     return [
         r
         for r in read_rows(Path(out_dir) / "rows.jsonl")
@@ -75,6 +90,7 @@ def board_rows(out_dir, controllers, scenarios, split: str = "test") -> list[dic
         and r.get("setting") in digests
         and r.get("suite_digest") == digests[r.get("setting")]
         and r.get("split", "test") == split
+        and live(r)
     ]
 
 
