@@ -423,7 +423,7 @@ def mirror_task(task):
     velocities ``y → −y``, the walls' boxes ``[x_l, x_r, −y_t, −y_b]``, the previous turn rate
     ``ω → −ω``). The unicycle and J are symmetric under it: controls ``(ω, a)`` on the task cost what
     ``(−ω, a)`` cost on its mirror image, to the last bit (tests/test_navigation.py)."""
-    import dataclasses
+    import copy
 
     from nomj.problems.tasks import Bump
 
@@ -431,18 +431,42 @@ def mirror_task(task):
         v = None if b.velocity is None else (b.velocity[0], -b.velocity[1])
         return Bump((b.center[0], -b.center[1]), b.sigma, b.height, v)
 
-    return dataclasses.replace(
-        task,
-        heading=-task.heading,
-        route=tuple((x, -y) for x, y in task.route),
-        boxes=tuple((b[0], b[1], -b[3], -b[2]) for b in task.boxes),
-        bumps=tuple(flip(b) for b in task.bumps),
-        u_prev=(-task.u_prev[0], task.u_prev[1]),
-    )
+    # the task's fields were checked when it was made, and their mirror images are of the same form:
+    # not checked again (a replan's budget is a millisecond; dataclasses.replace re-ran the checks, 0.1 ms)
+    out = copy.copy(task)
+    for name, value in (
+        ("heading", -task.heading),
+        ("route", tuple((x, -y) for x, y in task.route)),
+        ("boxes", tuple((b[0], b[1], -b[3], -b[2]) for b in task.boxes)),
+        ("bumps", tuple(flip(b) for b in task.bumps)),
+        ("u_prev", (-task.u_prev[0], task.u_prev[1])),
+    ):
+        object.__setattr__(out, name, value)
+    return out
 
 
 #: controls of a mirrored task -> the task's own (``ω → −ω``): :func:`mirror_task`
 MIRROR_CONTROLS = np.array([-1.0, 1.0])
+
+
+def mirror_arrays(env: dict) -> dict:
+    """The problem's batch of :func:`mirror_task`'s image, from the task's own batch: ``y → −y`` in the
+    route, the walkers' centres and velocities and the frame's sine, the boxes ``[x_l, x_r, −y_t, −y_b]``,
+    ``ω → −ω`` in the previous control and in the route pursuit's prior. The replan's fast path (0.01 ms
+    against 0.08 for the image's batch built anew); equal to that batch to 4e-15 (the prior's
+    rounding), tests/test_navigation.py."""
+    fy = np.array([1.0, -1.0])
+    box = env["box"]
+    return {
+        **env,
+        "u_prev": env["u_prev"] * MIRROR_CONTROLS,
+        "rot": env["rot"] * fy,
+        "route": env["route"] * fy,
+        "ped_c": env["ped_c"] * fy,
+        "ped_v": env["ped_v"] * fy,
+        "box": np.stack([box[..., 0], box[..., 1], -box[..., 3], -box[..., 2]], -1),
+        "guess": env["guess"] * MIRROR_CONTROLS,
+    }
 
 
 class NavOperatorPlanner:
@@ -494,18 +518,21 @@ class NavOperatorPlanner:
         from nomj.compute import count
 
         t0 = time.perf_counter()
-        tasks = [task, mirror_task(task)] if self.augment else [task]
-        env = self.problem.arrays(tasks)
+        env = own = self.problem.arrays([task])  # the replan's batch (kept: the candidates' costs read it)
+        if self.augment:  # the mirror image's batch beside it, not kept in its place
+            mirrored = mirror_arrays(own)
+            env = {k: np.concatenate([v, mirrored[k]]) for k, v in own.items()}
         tok, mask, glob = (a.astype(np.float32) for a in self.problem.features(env))
-        us = [self._forward(tok[i : i + 1], mask[i : i + 1], glob[i : i + 1]) for i in range(len(tasks))]
-        count("forward_passes", len(tasks))
-        count("forward_rows", len(tasks))
+        n = len(tok)
+        us = [self._forward(tok[i : i + 1], mask[i : i + 1], glob[i : i + 1]) for i in range(n)]
+        count("forward_passes", n)
+        count("forward_rows", n)
         count("forward_tokens", int(mask.sum()))
         u = us[0]
         if self.augment:
             us[1] = us[1] * MIRROR_CONTROLS
-            own = {k: np.repeat(v[:1], 2, 0) for k, v in env.items()}  # both plans on the task itself
-            u = us[int(np.argmin(self.problem.cost(own, np.stack(us))))]
+            both = {k: np.repeat(v, 2, 0) for k, v in own.items()}  # both plans on the task itself
+            u = us[int(np.argmin(self.problem.cost(both, np.stack(us))))]
         states = self.problem.rollout_plan(task, u)
         return Plan(u, states, self.problem.config.horizon, source="operator", wall_s=time.perf_counter() - t0)
 

@@ -366,6 +366,13 @@ def test_the_mirror_image_costs_the_same_and_the_augmented_planner_keeps_the_che
         u = rng.normal(0.0, 0.8, (problem.n_steps, 2))
         assert problem.costs(t, [u])[0] == problem.costs(m, [u * MIRROR_CONTROLS])[0]
         assert not np.allclose(problem.costs(t, [u])[0], problem.costs(t, [u * MIRROR_CONTROLS])[0])
+    from nomj.controllers.nav import mirror_arrays
+
+    for t in tasks + make("nav-v1", ped_low=12).sample_tasks(4, seed=2):  # the fast path's batch: the image's
+        got, want = mirror_arrays(problem.arrays([t])), problem.arrays([mirror_task(t)])
+        assert set(got) == set(want)
+        for k in want:
+            np.testing.assert_allclose(got[k], want[k], rtol=0, atol=1e-12, err_msg=k)
     torch.manual_seed(0)
     op = default_operator(problem)
     with torch.no_grad():
