@@ -197,7 +197,8 @@ def _priced_with(data: dict) -> list:
     return [
         name
         for name, e in data["controllers"].items()
-        if (own and "fitted" not in e) or (isinstance(e.get("fitted"), dict) and e["fitted"].get("shared_units") == shared)
+        if (own and "fitted" not in e)
+        or (isinstance(e.get("fitted"), dict) and e["fitted"].get("shared_units") == shared)
     ]
 
 
