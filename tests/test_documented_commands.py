@@ -305,6 +305,11 @@ NOT_NOMJ = {
     ".venv/bin/python -m pytest -q": "the test suite itself",
     ".venv/bin/python -m pytest -q -m slow": "the slow test suite itself, this test among them",
     "source .venv/bin/activate": "shell state; the runner calls the venv's python directly",
+    "cp runs/train/nav-v1-ft.pt nomj/checkpoints/nav-v1.pt": (
+        "ships a 45-minute training run's output over the shipped operator (docs/checkpoints.md); "
+        "the training command before it runs in short form"
+    ),
+    "cp runs/train/nav-v1-ft.pt.json nomj/checkpoints/nav-v1.pt.json": "the same run's record, shipped beside it",
 }
 
 #: Complete nomj commands of the docs that are parsed but not run, and why.
