@@ -22,9 +22,9 @@ DEFAULT_SUITES = ("walking-v1", "crowd-v1")
 #: work of nomj's shared code, priced once by its own benchmark (:func:`route_search_costs` times the
 #: route search directly) and fixed in every controller's fit (:func:`fit_fixed`): fitted per
 #: controller on walking and crowd rooms, where a route search is small and rare, the per-check price
-#: absorbed other work (nav-no-mpc 4.2 µs a check, nav-nlp-mpc 23 µs, mppi 3 ms, against 0.05-0.4 µs
-#: measured on the search itself), and an office's route search was charged up to a second
-#: (docs/results.md, The route search priced once)
+#: absorbed other work (nav-no-mpc 4.2 µs a check, nav-nlp-mpc 23 µs, mppi 3 ms, against 0.06 µs
+#: measured on the search itself), and an office's route search was charged up to a second at x10
+#: (docs/results.md, The board re-run: Compute charged, with the route search priced once)
 SHARED_KINDS = ("route_searches", "route_checks")
 
 
@@ -64,7 +64,7 @@ def fit_fixed(calls: list[dict], fixed: dict) -> dict:
 
 
 def route_search_costs(queries: int = 240, repeats: int = 3, seed: int = 0) -> dict:
-    """The route search's price (:data:`nomj.compute.SHARED_KINDS`), measured on the search itself:
+    """The route search's price (:data:`SHARED_KINDS`), measured on the search itself:
     :func:`nomj.problems.paths.shortest_path` from points of office layouts, crowd rooms and the
     delivery room to their targets (the controllers' clearance and bounds), each call timed
     ``repeats`` times (its median), and ``seconds = a x searches + b x checks`` fitted by non-negative
