@@ -371,16 +371,37 @@ class NavTracks:
 class NavNLPPlanner:
     """The navigation NLP as a planner (:class:`nomj.solvers.NavNLPSolver`, the process's shared one:
     :func:`~nomj.solvers.shared_nav_solver`): warm-started from the shifted plan, from the route guess
-    when there is none or the warm start's solve fails."""
+    when there is none or the warm start's solve fails.
 
-    def __init__(self, problem: NavigationProblem | None = None, solver: str = "ipopt", max_iter: int = 50):
+    With a pedestrian near, a second start from the route guess of the other side is solved too and
+    the cheaper plan kept (two local minima, one per side: T-MPC++'s parallel planners, one per
+    homotopy class). ``parallel`` (default): the second start runs on a second thread, on its own
+    instance of the NLPs, while the first solves — casadi releases the GIL in IPOPT, so on two cores
+    the replan takes the longer of the two solves, not their sum; the work counted
+    (``--compute modelled``) is both. The other side is the one opposite the first start's initial
+    point (the shifted plan, or the cheapest route guess); before 2026-12-24 it was opposite the first
+    solve's solution, which the second start had to wait for: on the 50 instances of 10-12 walkers of
+    ``nomj bench nav`` the plans are the same, to the bit."""
+
+    def __init__(
+        self, problem: NavigationProblem | None = None, solver: str = "ipopt", max_iter: int = 50, parallel: bool = True
+    ):
         from nomj.solvers import shared_nav_solver
 
         self.problem = problem or nav_problem()
         self.solver = shared_nav_solver(self.problem, solver, max_iter=max_iter)
+        self._second_key = (solver, max_iter)
+        self.parallel = bool(parallel)
+
+    def _second(self):
+        from nomj.solvers import shared_nav_solver
+
+        solver, max_iter = self._second_key
+        return shared_nav_solver(self.problem, solver, max_iter=max_iter, slot=1)
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
         from nomj.problems.navigation import route_guesses
+        from nomj.sim.guard import user_interrupted, user_interrupts
 
         # the initial point: the shifted plan or a route guess, whichever J prefers (warm-started from a
         # plan that stands still, IPOPT stayed in its local minimum while a route guess led out of it)
@@ -390,31 +411,63 @@ class NavNLPPlanner:
             j_warm = self.problem.costs(task, [warm_start.controls])[0]
             if j_warm > min(costs):
                 warm_start = None
-        if warm_start is not None:
-            plan = self.solver.solve(task, warm_start)
-        else:  # the cheapest route guess (the guesses are rolled once a replan)
-            plan = self.solver.solve_from(task, guesses[int(np.argmin(costs))])
+        k = int(np.argmin(costs))
         # a pedestrian near: which way round is a choice between local minima, and the warm start keeps to
         # the side it was on (a walker met head-on, IPOPT crossed in front of it): a second solve from the
         # route guess of the other side, the cheaper kept
         near = any(math.hypot(*b.center) < self.second_start_m for b in task.bumps)
-        if near or not plan.success:
-            k = int(np.argmin(costs))
-            side = np.mean(plan.states[:, 1]) if plan.success else 0.0
-            others = [i for i in range(len(guesses)) if i != k]
-            k2 = min(
-                others,
-                key=lambda i: (
-                    np.mean(self.problem.rollout_plan(task, guesses[i])[:, 1]) * np.sign(side) if side else costs[i]
-                ),
-            )
+        second = None
+        if near:
+            start = warm_start.states if warm_start is not None else self.problem.rollout_plan(task, guesses[k])
+            k2 = self._other_side(task, guesses, costs, k, float(np.mean(start[:, 1])))
+            if self.parallel:
+                second = _pool().submit(self._second().solve_from, task, guesses[k2], False)
+        if warm_start is not None:
+            plan = self.solver.solve(task, warm_start)
+        else:  # the cheapest route guess (the guesses are rolled once a replan)
+            plan = self.solver.solve_from(task, guesses[k])
+        if second is not None:
+            with user_interrupts():  # a Ctrl-C while waiting stops the command, as one inside a solve does
+                try:
+                    other = second.result()
+                except KeyboardInterrupt:
+                    if user_interrupted():
+                        raise
+                    raise RuntimeError("the second start's solve was interrupted") from None
+            self.solver.count(task, other)
+        elif near or not plan.success:
+            if not near:  # no side to prefer: the cheapest other guess
+                k2 = self._other_side(task, guesses, costs, k, 0.0)
             other = self.solver.solve_from(task, guesses[k2])
-            if other.success and (not plan.success or other.cost < plan.cost):
-                plan = other
+        else:
+            return plan
+        if other.success and (not plan.success or other.cost < plan.cost):
+            plan = other
         return plan
+
+    def _other_side(self, task, guesses, costs, k: int, side: float) -> int:
+        """The route guess (not ``k``) farthest to the other side of ``side`` (a mean lateral offset, m),
+        or the cheapest other one when ``side`` is 0."""
+        others = [i for i in range(len(guesses)) if i != k]
+        if not side:
+            return min(others, key=lambda i: costs[i])
+        return min(others, key=lambda i: np.mean(self.problem.rollout_plan(task, guesses[i])[:, 1]) * np.sign(side))
 
     #: a second solve when a pedestrian is within this of the robot, m (:meth:`__call__`)
     second_start_m = 3.0
+
+
+_POOL: list = [None, None]  # (the process id it was made in, the executor): a forked worker makes its own
+
+
+def _pool():
+    """The one-thread executor of :class:`NavNLPPlanner`'s second starts (made on first use, per process)."""
+    import os
+    from concurrent.futures import ThreadPoolExecutor
+
+    if _POOL[1] is None or _POOL[0] != os.getpid():
+        _POOL[0], _POOL[1] = os.getpid(), ThreadPoolExecutor(1, thread_name_prefix="nomj-nlp-second-start")
+    return _POOL[1]
 
 
 def mirror_task(task):

@@ -442,12 +442,14 @@ NAV_SOLVERS = ("ipopt", "fatrop", "sqp", "rti")
 _SHARED_NAV: dict[tuple, NavNLPSolver] = {}
 
 
-def shared_nav_solver(problem, solver: str = "ipopt", max_iter: int = 50) -> NavNLPSolver:
+def shared_nav_solver(problem, solver: str = "ipopt", max_iter: int = 50, slot: int = 0) -> NavNLPSolver:
     """The process's one :class:`NavNLPSolver` of ``problem``'s family and config, ``solver`` and
     ``max_iter``, every bucket built (:meth:`NavNLPSolver.build_all`): an episode's controller is built
     per episode, and its NLPs once per process (a solve keeps no state between calls: its initial
-    point, parameters and bounds are its arguments)."""
-    key = (problem.family_id, repr(problem.config), solver, int(max_iter))
+    point, parameters and bounds are its arguments). ``slot`` names another instance of the same NLPs:
+    a casadi solver may not be called from two threads at once (it crashed), so a solve run beside
+    another runs on its own (``nav-nlp-mpc``'s second start, slot 1)."""
+    key = (problem.family_id, repr(problem.config), solver, int(max_iter), int(slot))
     if key not in _SHARED_NAV:
         _SHARED_NAV[key] = NavNLPSolver(problem, solver, max_iter).build_all()
     return _SHARED_NAV[key]
@@ -627,9 +629,10 @@ class NavNLPSolver:
         u = np.asarray(controls, float)
         return self.pack(self.problem.rollout_plan(task, u), u)
 
-    def solve_from(self, task, controls) -> Plan:
-        """Solve one replan from ``controls`` ``(N, 2)`` (rolled out from the task's ``x0``)."""
-        return self._solve(task, self.guess(task, controls))
+    def solve_from(self, task, controls, counted: bool = True) -> Plan:
+        """Solve one replan from ``controls`` ``(N, 2)`` (rolled out from the task's ``x0``). ``counted=False``:
+        its work is not counted (a solve on another thread: its caller counts it, :meth:`count`)."""
+        return self._solve(task, self.guess(task, controls), counted)
 
     def solve(self, task, warm_start: Plan | None = None) -> Plan:
         """Solve one replan: from ``warm_start`` (a plan in the task's frame, the previous plan shifted)
@@ -641,7 +644,7 @@ class NavNLPSolver:
             x_init = self.guess(task)
         return self._solve(task, x_init)
 
-    def _solve(self, task, x_init) -> Plan:
+    def _solve(self, task, x_init, counted: bool = True) -> Plan:
         built = self._build(*self._bucket(task))
         p = self._parameters(task, built)
         from nomj.sim.guard import user_interrupted, user_interrupts
@@ -662,9 +665,6 @@ class NavNLPSolver:
         )
         if self.solver_name == "rti":
             ok = True  # one iteration is the method: the plan is the iterate
-        count("nlp_solves")
-        count("ipopt_iterations", max(iters, 0))
-        count("ipopt_iteration_obstacles", max(iters, 0) * (len(task.boxes) + len(task.bumps)))
         # the plan follows the controls: its states are their rollout (a truncated solve's iterate may
         # not yet satisfy the dynamics it was solving for)
         U = np.clip(U, self._lbw[4:6], self._ubw[4:6])
@@ -680,7 +680,18 @@ class NavNLPSolver:
             wall_s=wall,
         )
         plan.cost = float(self.problem.costs(task, [U])[0])
+        if counted:
+            self.count(task, plan)
         return plan
+
+    @staticmethod
+    def count(task, plan: Plan) -> None:
+        """Count a solve's work for ``--compute modelled`` (:func:`nomj.compute.count`; the meter is the
+        process's, so a solve on another thread is counted by the thread that waits for it)."""
+        iters = max(int(plan.iterations), 0)
+        count("nlp_solves")
+        count("ipopt_iterations", iters)
+        count("ipopt_iteration_obstacles", iters * (len(task.boxes) + len(task.bumps)))
 
 
 # the route's pursuit lives with the problem it guesses for (nomj.problems.navigation): its prior and

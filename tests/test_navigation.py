@@ -393,3 +393,27 @@ def dataclasses_replace(obj, **kw):
     import dataclasses
 
     return dataclasses.replace(obj, **kw)
+
+
+def test_the_nlp_planners_second_start_beside_the_first_is_the_serial_plan_and_counts_both(problem):
+    """nav-nlp-mpc's second start (a walker within 3 m) runs on a thread beside the first: the same plan
+    as run one after the other, and both solves counted for --compute modelled."""
+    from nomj.compute import take
+    from nomj.controllers.nav import NavNLPPlanner
+
+    both, serial = NavNLPPlanner(problem), NavNLPPlanner(problem, parallel=False)
+    tasks = make("nav-v1", ped_low=12).sample_tasks(4, seed=777)
+    assert all(any(math.hypot(*b.center) < both.second_start_m for b in t.bumps) for t in tasks)
+    for task in tasks:
+        take()
+        a = both(task)
+        work_a = take()
+        b = serial(task)
+        work_b = take()
+        np.testing.assert_array_equal(a.controls, b.controls)
+        assert work_a["nlp_solves"] == work_b["nlp_solves"] == 2
+        assert work_a["ipopt_iterations"] == work_b["ipopt_iterations"] > a.iterations
+    free = NavTask(x0=(0, 0, 0, 0.0), route=STRAIGHT, v_ref=1.2)  # nobody near: one solve
+    take()
+    both(free)
+    assert take()["nlp_solves"] == 1

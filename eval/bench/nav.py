@@ -189,6 +189,11 @@ def bench_nav(
     crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
     _, op_crowd = _timed(op, crowd)
     first, nlp_crowd = _timed(nlp, crowd)
+    # the same NLP with its second start after the first, on one thread (the work a --compute modelled row
+    # is charged: both solves)
+    serial = NavNLPPlanner(problem, parallel=False)
+    serial_plans, nlp_serial = _timed(serial, crowd)
+    same = sum(bool(np.array_equal(a.controls, b.controls)) for a, b in zip(first, serial_plans))
     # in the loop: each instance 0.1 s on, warm-started from its first plan shifted (as nav-nlp-mpc replans)
     loop = []
     for task, plan in zip(crowd, first):
@@ -221,6 +226,8 @@ def bench_nav(
             "pedestrians": [int(min(len(t.bumps) for t in crowd)), int(max(len(t.bumps) for t in crowd))],
             "operator": _stats(op_crowd),
             "nlp": _stats(nlp_crowd),
+            "nlp_one_thread": _stats(nlp_serial),
+            "nlp_one_thread_same_plans": int(same),
             "nlp_over_operator_p50": float(np.median(nlp_crowd) / np.median(op_crowd)),
             "warm": {
                 "operator": _stats(op_loop),
@@ -248,7 +255,9 @@ def format_nav(r: dict) -> str:
             f"NLP p50 {lv['nlp']['p50_ms']:.2f} ms (p99 {lv['nlp']['p99_ms']:.2f})",
             f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
             f"p50 {lc['operator']['p50_ms']:.3f} ms, NLP p50 {lc['nlp']['p50_ms']:.2f} ms: "
-            f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time (cold: two starts from route guesses)",
+            f"the NLP takes {lc['nlp_over_operator_p50']:.0f}x the operator's time (cold: two starts from route guesses, "
+            f"the second on a thread beside the first); on one thread p50 {lc['nlp_one_thread']['p50_ms']:.2f} ms, "
+            f"the same plans on {lc['nlp_one_thread_same_plans']} of {lc['tasks']}",
             f"the same {lc['tasks']} instances 0.1 s on, warm-started from the shifted plan (in the loop): operator "
             f"p50 {lc['warm']['operator']['p50_ms']:.3f} ms, NLP p50 {lc['warm']['nlp']['p50_ms']:.2f} ms "
             f"({lc['warm']['nlp_iterations_p50']:.0f} iterations): {lc['warm']['nlp_over_operator_p50']:.0f}x",
