@@ -392,6 +392,8 @@ class NavNLPPlanner:
         self.solver = shared_nav_solver(self.problem, solver, max_iter=max_iter)
         self._second_key = (solver, max_iter)
         self.parallel = bool(parallel)
+        if self.parallel:  # built now, not inside the first replan with a walker near (~3 s of NLP builds)
+            self._second()
 
     def _second(self):
         from nomj.solvers import shared_nav_solver
