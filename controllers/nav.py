@@ -379,7 +379,7 @@ class NavNLPPlanner:
     instance of the NLPs, while the first solves — casadi releases the GIL in IPOPT, so on two cores
     the replan takes the longer of the two solves, not their sum; the work counted
     (``--compute modelled``) is both. The other side is the one opposite the first start's initial
-    point (the shifted plan, or the cheapest route guess); before 2026-12-24 it was opposite the first
+    point (the shifted plan, or the cheapest route guess); until this change (2026-12-24) it was opposite the first
     solve's solution, which the second start had to wait for: on the 50 instances of 10-12 walkers of
     ``nomj bench nav`` the plans are the same, to the bit."""
 
