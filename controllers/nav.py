@@ -227,8 +227,11 @@ class NavMPC:
     wall_clearance = 0.02
     #: the plan starts from the previous plan's speed when the measured one is within this of it, m/s:
     #: planned from the measured speed, every replan restarted the ramp from a servo that lags its
-    #: command, and the robot crept at half its reference
-    speed_trust = 0.3
+    #: command, and the robot crept at half its reference. 0.3 until the casters were sprung
+    #: (scenes/robot.xml: the base had hopped, its measured speed swinging by 0.5 m/s); since, on the
+    #: selection seeds (450 episodes) 0.3, 0.5 and 1.0 differ only under the stress tier's weak servos,
+    #: 89 %, 93 % and 94 % of its 90 (docs/results.md, The robot no longer hops)
+    speed_trust = 1.0
     #: the weight of the newest finite difference in a pedestrian's velocity estimate (:class:`NavTracks`;
     #: NO-MPC's tracks keep 0.25)
     track_smoothing = 0.5

@@ -145,6 +145,33 @@ def _spin_up_slip(friction):
     return 1.0 - travelled / (wheel_angle * 0.08)
 
 
+@pytest.mark.parametrize("timestep", [0.005, 0.0125])  # the default step and the stress tier's
+def test_the_robot_rolls_at_its_wheel_command_without_hopping(timestep):
+    """A constant 1.36 m/s wheel command on the flat floor: after the ramp the base rolls at it, both
+    wheels on the floor. With MuJoCo's stiff default contact on the casters the base bounced off a
+    caster and the wheels left the floor (5 ms: 0.89 m/s mean, swinging 0.17-1.24 m/s, the wheels
+    off 56 % of the time; 12.5 ms: 0.28 m/s); the casters are sprung (scenes/robot.xml)."""
+    from nomj.sim.scene import robot_model
+
+    model, actuators, _ = robot_model()
+    model.opt.timestep = timestep
+    data = mujoco.MjData(model)
+    wheels = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("wheel_left", "wheel_right")}
+    speeds, grounded = [], []
+    while data.time < 4.0:
+        data.ctrl[actuators] = min(data.time / 0.45, 1.0) * 17.0  # rad/s: 1.36 m/s at the rim
+        mujoco.mj_step(model, data)
+        if data.time > 1.0:
+            w, x, y, z = data.qpos[3:7]
+            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+            speeds.append(data.qvel[0] * math.cos(yaw) + data.qvel[1] * math.sin(yaw))
+            touching = {int(g) for c in data.contact[: data.ncon] for g in (c.geom1, c.geom2)}
+            grounded.append(wheels <= touching)
+    speeds = np.array(speeds)
+    assert speeds.mean() > 1.2 and speeds.min() > 0.9, (speeds.mean(), speeds.min())
+    assert np.mean(grounded) > 0.75, np.mean(grounded)
+
+
 def test_doubling_friction_reduces_wheel_slip():
     low, high = _spin_up_slip(0.4), _spin_up_slip(0.8)
     assert low > 0.5  # 25 N at each rim spins the wheels out on a μ = 0.4 floor
