@@ -151,9 +151,13 @@ def test_the_robot_rolls_at_its_wheel_command_without_hopping(timestep):
     wheels on the floor. With MuJoCo's stiff default contact on the casters the base bounced off a
     caster and the wheels left the floor (5 ms: 0.89 m/s mean, swinging 0.17-1.24 m/s, the wheels
     off 56 % of the time; 12.5 ms: 0.28 m/s); the casters are sprung (scenes/robot.xml)."""
+    from types import SimpleNamespace
+
     from nomj.sim.scene import robot_model
+    from nomj.sim.simulation import robot_state
 
     model, actuators, _ = robot_model()
+    root = SimpleNamespace(root_qpos=0, root_qvel=0)  # the arena's one free joint: the robot's
     model.opt.timestep = timestep
     data = mujoco.MjData(model)
     wheels = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, n) for n in ("wheel_left", "wheel_right")}
@@ -162,9 +166,7 @@ def test_the_robot_rolls_at_its_wheel_command_without_hopping(timestep):
         data.ctrl[actuators] = min(data.time / 0.45, 1.0) * 17.0  # rad/s: 1.36 m/s at the rim
         mujoco.mj_step(model, data)
         if data.time > 1.0:
-            w, x, y, z = data.qpos[3:7]
-            yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-            speeds.append(data.qvel[0] * math.cos(yaw) + data.qvel[1] * math.sin(yaw))
+            speeds.append(robot_state(root, data)[3])  # the forward speed a controller is told
             touching = {int(g) for c in data.contact[: data.ncon] for g in (c.geom1, c.geom2)}
             grounded.append(wheels <= touching)
     speeds = np.array(speeds)
