@@ -548,4 +548,5 @@ def test_a_ctrl_c_inside_ipopt_stops_the_command_not_the_solve():
         """
     )
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
-    assert out.stdout.strip().splitlines()[-1] == "interrupted", out.stdout + out.stderr
+    # (once, in CI, the script printed nothing: the failure shows its stderr and exit status)
+    assert out.stdout.strip().splitlines()[-1:] == ["interrupted"], (out.returncode, out.stdout + out.stderr)
