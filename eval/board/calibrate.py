@@ -47,7 +47,10 @@ def fit_fixed(calls: list[dict], fixed: dict) -> dict:
         for k in [k for k in work if k in fixed]:
             known += fixed[k] * float(work.pop(k))
             seen.add(k)
-        stripped.append({"act_s": float(c["act_s"]) - known, "replanned": bool(c["replanned"]), "work": work})
+        # a call never costs less than nothing: its fixed-price work, priced on other calls, can exceed
+        # its own wall time (a short call of one route check), and a negative idle call would drive the
+        # intercept below 0, which the file's reader refuses
+        stripped.append({"act_s": max(float(c["act_s"]) - known, 0.0), "replanned": bool(c["replanned"]), "work": work})
     f = fit(stripped)
     per_unit = {**f["per_unit_s"], **{k: float(fixed[k]) for k in sorted(seen)}}
     model = ComputeModel("fit", f["intercept_s"], f["replan_s"], per_unit)
