@@ -55,6 +55,16 @@ class TrainConfig:
         0.3, "fraction of the steps after which the teacher term is 0 and the loss is the paper's cost J alone"
     )
     progress: bool = documented(True, "show a progress bar")
+    views_file: str = documented(
+        "",
+        "navigation families: a file of local problems recorded from a controller's episodes on train seeds "
+        "(`nomj record-views`), added to the sampled training set: the instances the controller meets, "
+        "still trained on the cost J alone (no solver data); '' = the sampler's instances only",
+    )
+    views_val: int = documented(
+        512,
+        "the recorded views held out (the file's last ones) and added to the held-out set that picks the checkpoint",
+    )
     loss: str = documented(
         "mean",
         "the batch loss: 'mean' = the mean cost J (the paper's), 'log' = the mean of log(1 + J): every task's "
@@ -83,6 +93,7 @@ class TrainConfig:
         "anneal_fraction": Range(0.0, 1.0, lo_open=True),
         "teacher_weight": (0.0, None),
         "teacher_fraction": (0.0, 1.0),
+        "views_val": (0, None),
     }
 
     def validate(self):

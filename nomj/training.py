@@ -277,6 +277,33 @@ def train(
 
     train_tasks = problem.sample_tasks(config.n_train, config.seed) if config.n_train else None
     val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
+    if config.views_file:  # recorded views: trained on beside the sampled instances, the last views_val held out
+        from nomj.checkpoint_arrays import file_hash
+        from nomj.eval.bench.nav import read_views
+
+        views_meta, views = read_views(config.views_file, "views_file")
+        if len(views) <= config.views_val:
+            raise ValueError(
+                f"views_file: {config.views_file} holds {len(views)} views, not more than views_val = {config.views_val}"
+            )
+        for v in views:
+            problem.check_task(v)
+        cut = len(views) - config.views_val
+        train_tasks = (train_tasks or []) + views[:cut]
+        val_tasks = val_tasks + views[cut:]
+        # the checkpoint names the recorded views it learned from: the file, its hash, how they were recorded
+        views_info = {
+            "views": {
+                "path": str(config.views_file),
+                "sha256": file_hash(config.views_file),
+                "trained": cut,
+                "held_out": config.views_val,
+                "recorded": {k: v for k, v in views_meta.items() if k != "nomj_views"},
+            }
+        }
+    else:
+        views_info = {}
+    n_train = len(train_tasks) if train_tasks else 0
     val_env = problem.tensors(val_tasks)
     train_env = problem.tensors(train_tasks) if train_tasks else None
 
@@ -322,7 +349,7 @@ def train(
     t0 = time.perf_counter()
     if not history:  # the untrained operator's held-out cost, the baseline of the curve
         history.append({"step": 0, "val_cost": evaluate(), "train_loss": None, "wall_s": 0.0, "lr": config.lr})
-    order = rng.permutation(config.n_train) if train_tasks else None
+    order = rng.permutation(n_train) if train_tasks else None
     cursor = 0
     bar = None
     if config.progress:
@@ -337,8 +364,8 @@ def train(
         if annealed and (step % 100 == 1 or step == start_step + 1):
             problem = problem_at(step)
         if train_env is not None:
-            if cursor + config.batch_size > config.n_train:  # new epoch: reshuffle Γ
-                order, cursor = rng.permutation(config.n_train), 0
+            if cursor + config.batch_size > n_train:  # new epoch: reshuffle Γ
+                order, cursor = rng.permutation(n_train), 0
             idx = torch.as_tensor(order[cursor : cursor + config.batch_size])
             cursor += config.batch_size
             env = {k: v[idx] for k, v in train_env.items()}
@@ -377,7 +404,7 @@ def train(
                     "lr": sched.get_last_lr()[0],
                 }
             )
-            metrics = {"history": history, "best_val_cost": min(best, val), "steps": step}
+            metrics = {"history": history, "best_val_cost": min(best, val), "steps": step, **views_info}
             annealing = annealed and problem is not final_problem
             if out and val < best and not annealing:
                 save_checkpoint(out, final_problem, operator, config, metrics, step=step, lineage=lineage)

@@ -407,6 +407,7 @@ SHRINK = {
     "--batch": 2,
     "--seconds": 2,
     "--views": 6,
+    "--views-val": 2,
     "--crowd-tasks": 2,
 }
 #: Where a command (the argv beginning so) needs more than :data:`SHRINK` gives: its least

@@ -28,11 +28,15 @@ VIEW_SUITES = ("static-v1", "walking-v1", "crowd-v1", "stress-medium-v1", "offic
 _RECORDED: list = []
 
 
-def recording_controller():
-    """``nav-nlp-mpc`` that records every local problem it poses (the views of :func:`record_views`)."""
-    from nomj.controllers.nav import NavMPC, NavNLPPlanner
+def recording_controller(inner: str = "nav-nlp-mpc"):
+    """A navigation MPC that records every local problem it poses (the views of :func:`record_views`):
+    ``nav-nlp-mpc`` (the bench's views) or ``nav-no-mpc`` (the operator's own views: the instances
+    :func:`write_views` keeps for ``nomj train --views-file``)."""
+    from nomj.controllers.nav import NavMPC, NavNLPPlanner, NavOperatorPlanner
 
-    planner = NavNLPPlanner()
+    if inner not in ("nav-nlp-mpc", "nav-no-mpc"):
+        raise ValueError(f"controller: views are recorded from nav-nlp-mpc or nav-no-mpc, got {inner!r}")
+    planner = NavNLPPlanner() if inner == "nav-nlp-mpc" else NavOperatorPlanner.shipped()
 
     def record(task, warm_start=None):
         _RECORDED.append(task)
@@ -42,13 +46,34 @@ def recording_controller():
     return NavMPC(record)
 
 
-def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: int = 4000, progress: bool = True):
-    """``n_views`` views from ``nav-nlp-mpc`` episodes on ``suites`` (selection seeds from ``first_seed``,
-    round robin), every ``every``-th replan of each."""
+def recording_operator():
+    """``nav-no-mpc`` recording its views (:func:`recording_controller`)."""
+    return recording_controller("nav-no-mpc")
+
+
+#: the split each view source may record from: the bench's views are of selection seeds (the operator was
+#: never trained on them); the training views of train seeds (the board's test seeds are never recorded)
+VIEW_SPLITS = {"selection": 4000, "train": 0}  # the first seed of each (nomj.eval.board.suites.SEEDS)
+
+
+def record_views(
+    n_views: int,
+    suites=VIEW_SUITES,
+    every: int = 5,
+    first_seed: int = 4000,
+    progress: bool = True,
+    controller: str = "nav-nlp-mpc",
+    seed_end: int | None = None,
+):
+    """``n_views`` views from ``controller``'s episodes on ``suites`` (seeds from ``first_seed``, round
+    robin, below ``seed_end`` when given: the end of the seeds' split), every ``every``-th replan of each."""
     from nomj.eval.board.suites import get
     from nomj.eval.episode.runner import run
     from nomj.eval.episode.spec import EpisodeSpec
 
+    entry = {"nav-nlp-mpc": "recording_controller", "nav-no-mpc": "recording_operator"}.get(controller)
+    if entry is None:
+        raise ValueError(f"controller: views are recorded from nav-nlp-mpc or nav-no-mpc, got {controller!r}")
     views: list = []
     seed = first_seed
     bar = None
@@ -57,9 +82,14 @@ def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: i
 
         bar = tqdm(total=n_views, desc="views", unit="view", dynamic_ncols=True)
     while len(views) < n_views:
+        if seed_end is not None and seed >= seed_end:
+            raise ValueError(
+                f"views: {len(views)} views from seeds {first_seed}-{seed_end - 1}, every {every}-th replan; "
+                f"asked for {n_views} (ask fewer, or keep more of each episode's replans with a smaller every)"
+            )
         for name in suites:
             _RECORDED.clear()
-            spec = get(name).spec(EpisodeSpec(), controller="nomj.eval.bench.nav:recording_controller", seed=seed)
+            spec = get(name).spec(EpisodeSpec(), controller=f"nomj.eval.bench.nav:{entry}", seed=seed)
             run(spec, progress=False, write=False)
             got = _RECORDED[::every][: n_views - len(views)]
             views.extend(got)
@@ -71,6 +101,55 @@ def record_views(n_views: int, suites=VIEW_SUITES, every: int = 5, first_seed: i
     if bar is not None:
         bar.close()
     return views
+
+
+def write_views(path, views, meta: dict) -> None:
+    """``views`` (NavTasks) as gzipped JSON lines: a first line of ``meta`` (how they were recorded),
+    then one task a line (:meth:`~nomj.problems.tasks.Task.to_dict`)."""
+    import gzip
+    import json
+    import os
+    from pathlib import Path
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with gzip.open(tmp, "wt", encoding="utf-8") as f:
+        f.write(json.dumps({"nomj_views": 1, **meta}) + "\n")
+        for v in views:
+            f.write(json.dumps(v.to_dict()) + "\n")
+    os.replace(tmp, path)
+
+
+def read_views(path, field: str = "views") -> tuple[dict, list]:
+    """``(meta, tasks)`` of a :func:`write_views` file; a ``ValueError`` naming ``field``, the file and the line
+    of a bad one."""
+    import gzip
+    import json
+
+    from nomj.problems.tasks import NavTask, task_from_dict
+
+    try:
+        with gzip.open(path, "rt", encoding="utf-8") as f:
+            lines = f.read().splitlines()
+    except (OSError, EOFError) as exc:
+        raise ValueError(f"{field}: cannot read {path}: {exc}") from None
+    try:
+        meta = json.loads(lines[0]) if lines else {}
+    except json.JSONDecodeError:
+        meta = {}
+    if not isinstance(meta, dict) or meta.get("nomj_views") != 1:
+        raise ValueError(f"{field}: {path} is not a file of recorded views (`nomj record-views`)")
+    tasks = []
+    for i, line in enumerate(lines[1:], start=2):
+        try:
+            t = task_from_dict(json.loads(line))
+        except (ValueError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{field}: {path} line {i}: {exc}") from None
+        if not isinstance(t, NavTask):
+            raise ValueError(f"{field}: {path} line {i}: a {type(t).__name__}, not a navigation view")
+        tasks.append(t)
+    return meta, tasks
 
 
 def advanced(task, plan, steps: int = 1, dt: float | None = None):

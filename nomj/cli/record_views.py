@@ -1,0 +1,86 @@
+"""``nomj record-views``: the local problems a navigation MPC poses in episodes, as a file (``nomj train --views-file``)."""
+
+from __future__ import annotations
+
+import argparse
+
+from nomj.cli.common import int_in, writable_file
+
+
+def add_parser(subparsers) -> None:
+    from nomj.eval.bench.nav import VIEW_SPLITS, VIEW_SUITES
+
+    p = subparsers.add_parser(
+        "record-views",
+        help="record the local problems a navigation MPC poses in episodes (training instances: nomj train --views-file)",
+    )
+    p.add_argument(
+        "--controller",
+        choices=("nav-no-mpc", "nav-nlp-mpc"),
+        default="nav-no-mpc",
+        help="whose episodes (default nav-no-mpc: the operator's own views)",
+    )
+    p.add_argument(
+        "--split",
+        choices=tuple(VIEW_SPLITS),
+        default="train",
+        help="the suites' seeds to run (default train; the test split is never recorded)",
+    )
+    p.add_argument("--views", type=int_in(1), default=20000, help="views to record (default 20000)")
+    p.add_argument("--every", type=int_in(1), default=3, help="keep every k-th replan of an episode (default 3)")
+    p.add_argument(
+        "--suites", default=",".join(VIEW_SUITES), help=f"comma-separated suites (default {','.join(VIEW_SUITES)})"
+    )
+    p.add_argument("--out", default=None, help="output .jsonl.gz (default runs/views/CONTROLLER-SPLIT.jsonl.gz)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="show a progress bar")
+    p.set_defaults(func=cmd_record_views)
+
+
+def cmd_record_views(args) -> int:
+    import time
+
+    from nomj.eval.bench.nav import VIEW_SPLITS, record_views, write_views
+    from nomj.eval.board.suites import get
+
+    suites = [s.strip() for s in args.suites.split(",") if s.strip()]
+    if not suites:
+        raise ValueError("suites: name at least one suite")
+    for name in suites:
+        if not get(name).changes.get("family", "").startswith("delivery"):
+            raise ValueError(f"suites: {name} is not a navigation suite (a navigation MPC drives the delivery suites)")
+    out = args.out or f"runs/views/{args.controller}-{args.split}.jsonl.gz"
+    writable_file(out, "out")
+    meta = {  # before the episodes: nothing recorded is lost to a failure after them
+        "controller": args.controller,
+        "split": args.split,
+        "first_seed": VIEW_SPLITS[args.split],
+        "suites": suites,
+        "every": args.every,
+        "checkpoint": _checkpoint(args.controller),
+    }
+    t0 = time.perf_counter()
+    first = VIEW_SPLITS[args.split]  # the split's first seed (every delivery suite splits its seeds alike)
+    from nomj.eval.board.suites import SEEDS
+
+    views = record_views(
+        args.views,
+        suites,
+        every=args.every,
+        first_seed=first,
+        progress=args.progress,
+        controller=args.controller,
+        seed_end=SEEDS[args.split][1],
+    )
+    write_views(out, views, meta)
+    print(f"wrote {len(views)} views to {out} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
+def _checkpoint(controller: str) -> dict | None:
+    """The operator whose episodes were recorded (nav-no-mpc's shipped checkpoint: name and hash)."""
+    if controller != "nav-no-mpc":
+        return None
+    from nomj.checkpoint_arrays import file_hash, shipped_checkpoint
+
+    path = shipped_checkpoint("nav-v1")
+    return {"path": str(path.name), "sha256": file_hash(path)}

@@ -1,0 +1,79 @@
+"""Recorded views (``nomj record-views``) and training on them (``nomj train --views``)."""
+
+import gzip
+import json
+
+import pytest
+
+from nomj.cli import main
+from nomj.eval.bench.nav import read_views, write_views
+from nomj.problems import make
+
+
+def _tasks(n=6):
+    return make("nav-v1").sample_tasks(n, seed=3)
+
+
+def test_views_round_trip_to_the_bit(tmp_path):
+    tasks = _tasks()
+    path = tmp_path / "v.jsonl.gz"
+    write_views(path, tasks, {"controller": "nav-no-mpc", "split": "train"})
+    meta, back = read_views(path)
+    assert meta["split"] == "train" and back == tasks
+
+
+def test_a_bad_views_file_is_refused_naming_the_file_and_line(tmp_path):
+    path = tmp_path / "v.jsonl.gz"
+    write_views(path, _tasks(2), {})
+    lines = gzip.open(path, "rt").read().splitlines()
+    lines[2] = lines[2].replace('"v_ref": ', '"v_ref": -')
+    with gzip.open(path, "wt") as f:
+        f.write("\n".join(lines) + "\n")
+    with pytest.raises(ValueError, match=r"line 3: v_ref"):
+        read_views(path)
+    other = tmp_path / "o.jsonl.gz"
+    with gzip.open(other, "wt") as f:
+        f.write(json.dumps({"hello": 1}) + "\n")
+    with pytest.raises(ValueError, match="not a file of recorded views"):
+        read_views(other)
+
+
+def test_record_views_writes_the_controllers_views_of_train_seeds(tmp_path, capsys):
+    out = tmp_path / "views.jsonl.gz"
+    args = [
+        "record-views",
+        "--views",
+        "3",
+        "--every",
+        "25",
+        "--suites",
+        "static-v1",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    meta, views = read_views(out)
+    assert len(views) == 3 and meta["split"] == "train" and meta["first_seed"] == 0
+    assert meta["controller"] == "nav-no-mpc" and len(meta["checkpoint"]["sha256"]) == 64
+    assert all(v.x0[:3] == (0.0, 0.0, 0.0) for v in views)  # robot-frame local problems
+    assert main(["record-views", "--suites", "maze-v1", "--out", str(tmp_path / "m.jsonl.gz")]) == 2
+    assert "maze-v1 is not a navigation suite" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the test split is never recorded
+        main(["record-views", "--split", "test"])
+
+
+def test_training_on_views_holds_the_last_out_and_names_the_file(tmp_path):
+    from nomj.training import TrainConfig, load_checkpoint, train
+
+    path = tmp_path / "v.jsonl.gz"
+    write_views(path, _tasks(5), {"split": "train"})
+    problem = make("nav-v1")
+    small = dict(steps=1, n_train=2, n_val=2, batch_size=2, eval_every=1, threads=1, progress=False)
+    out = tmp_path / "op.pt"
+    train(problem, TrainConfig(**small, views_file=str(path), views_val=2), out=str(out))
+    meta = load_checkpoint(out)[2]
+    assert meta["metrics"]["views"]["trained"] == 3 and meta["metrics"]["views"]["held_out"] == 2
+    assert meta["train_config"]["views_file"] == str(path)
+    with pytest.raises(ValueError, match="views_file: .* holds 5 views, not more than views_val = 5"):
+        train(problem, TrainConfig(**small, views_file=str(path), views_val=5))
