@@ -61,6 +61,46 @@ def test_record_views_writes_the_controllers_views_of_train_seeds(tmp_path, caps
     assert "maze-v1 is not a navigation suite" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # the test split is never recorded
         main(["record-views", "--split", "test"])
+    assert main(["record-views", "--checkpoint", str(tmp_path / "nope.pt"), "--out", str(out)]) == 2
+    assert "checkpoint: no such file" in capsys.readouterr().err
+
+
+def test_record_views_plans_with_the_checkpoint_it_is_given(tmp_path):
+    """``--checkpoint``: the episodes are driven by that operator (a fine-tune's parent), and the file says so."""
+    from nomj.operators import default_operator
+    from nomj.training import TrainConfig, save_checkpoint
+
+    problem = make("nav-v1")
+    other = tmp_path / "untrained.pt"
+    save_checkpoint(other, problem, default_operator(problem), TrainConfig(steps=1), step=0)
+    runs = []
+    for ckpt in ("", str(other)):
+        out = tmp_path / f"v{len(runs)}.jsonl.gz"
+        extra = ["--checkpoint", ckpt] if ckpt else []
+        assert (
+            main(
+                [
+                    "record-views",
+                    "--views",
+                    "4",
+                    "--every",
+                    "5",
+                    "--suites",
+                    "static-v1",
+                    "--no-progress",
+                    *extra,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
+        runs.append(read_views(out))
+    (shipped_meta, shipped), (other_meta, theirs) = runs
+    assert other_meta["checkpoint"]["path"] == str(other)
+    assert shipped_meta["checkpoint"]["sha256"] != other_meta["checkpoint"]["sha256"]
+    assert shipped[0] == theirs[0]  # the same first replan: the same episode start
+    assert shipped[1:] != theirs[1:]  # then another operator drove
 
 
 def test_training_on_views_holds_the_last_out_and_names_the_file(tmp_path):

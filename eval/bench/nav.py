@@ -28,15 +28,19 @@ VIEW_SUITES = ("static-v1", "walking-v1", "crowd-v1", "stress-medium-v1", "offic
 _RECORDED: list = []
 
 
-def recording_controller(inner: str = "nav-nlp-mpc"):
+def recording_controller(inner: str = "nav-nlp-mpc", checkpoint: str = ""):
     """A navigation MPC that records every local problem it poses (the views of :func:`record_views`):
     ``nav-nlp-mpc`` (the bench's views) or ``nav-no-mpc`` (the operator's own views: the instances
-    :func:`write_views` keeps for ``nomj train --views-file``)."""
+    :func:`write_views` keeps for ``nomj train --views-file``), with the operator of ``checkpoint``
+    when given (default: the shipped one)."""
     from nomj.controllers.nav import NavMPC, NavNLPPlanner, NavOperatorPlanner
 
     if inner not in ("nav-nlp-mpc", "nav-no-mpc"):
         raise ValueError(f"controller: views are recorded from nav-nlp-mpc or nav-no-mpc, got {inner!r}")
-    planner = NavNLPPlanner() if inner == "nav-nlp-mpc" else NavOperatorPlanner.shipped()
+    if inner == "nav-nlp-mpc":
+        planner = NavNLPPlanner()
+    else:
+        planner = NavOperatorPlanner.from_checkpoint(checkpoint) if checkpoint else NavOperatorPlanner.shipped()
 
     def record(task, warm_start=None):
         _RECORDED.append(task)
@@ -46,9 +50,9 @@ def recording_controller(inner: str = "nav-nlp-mpc"):
     return NavMPC(record)
 
 
-def recording_operator():
-    """``nav-no-mpc`` recording its views (:func:`recording_controller`)."""
-    return recording_controller("nav-no-mpc")
+def recording_operator(checkpoint: str = ""):
+    """``nav-no-mpc`` recording its views (:func:`recording_controller`), with ``checkpoint``'s operator."""
+    return recording_controller("nav-no-mpc", checkpoint)
 
 
 #: the split each view source may record from: the bench's views are of selection seeds (the operator was
@@ -64,9 +68,11 @@ def record_views(
     progress: bool = True,
     controller: str = "nav-nlp-mpc",
     seed_end: int | None = None,
+    checkpoint: str = "",
 ):
     """``n_views`` views from ``controller``'s episodes on ``suites`` (seeds from ``first_seed``, round
-    robin, below ``seed_end`` when given: the end of the seeds' split), every ``every``-th replan of each."""
+    robin, below ``seed_end`` when given: the end of the seeds' split), every ``every``-th replan of each;
+    ``checkpoint``: the operator of ``nav-no-mpc`` (default the shipped one)."""
     from nomj.eval.board.suites import get
     from nomj.eval.episode.runner import run
     from nomj.eval.episode.spec import EpisodeSpec
@@ -74,6 +80,10 @@ def record_views(
     entry = {"nav-nlp-mpc": "recording_controller", "nav-no-mpc": "recording_operator"}.get(controller)
     if entry is None:
         raise ValueError(f"controller: views are recorded from nav-nlp-mpc or nav-no-mpc, got {controller!r}")
+    if checkpoint:
+        if controller != "nav-no-mpc":
+            raise ValueError("checkpoint: only nav-no-mpc plans with an operator")
+        entry = f"{entry}(checkpoint={str(checkpoint)!r})"
     views: list = []
     seed = first_seed
     bar = None

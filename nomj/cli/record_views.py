@@ -21,6 +21,12 @@ def add_parser(subparsers) -> None:
         help="whose episodes (default nav-no-mpc: the operator's own views)",
     )
     p.add_argument(
+        "--checkpoint",
+        default="",
+        help="nav-no-mpc's operator: this checkpoint's (default the shipped nav-v1; a fine-tune's parent, to record "
+        "the views it was trained on again)",
+    )
+    p.add_argument(
         "--split",
         choices=tuple(VIEW_SPLITS),
         default="train",
@@ -56,7 +62,7 @@ def cmd_record_views(args) -> int:
         "first_seed": VIEW_SPLITS[args.split],
         "suites": suites,
         "every": args.every,
-        "checkpoint": _checkpoint(args.controller),
+        "checkpoint": _checkpoint(args.controller, args.checkpoint),
     }
     t0 = time.perf_counter()
     first = VIEW_SPLITS[args.split]  # the split's first seed (every delivery suite splits its seeds alike)
@@ -70,17 +76,26 @@ def cmd_record_views(args) -> int:
         progress=args.progress,
         controller=args.controller,
         seed_end=SEEDS[args.split][1],
+        checkpoint=args.checkpoint,
     )
     write_views(out, views, meta)
     print(f"wrote {len(views)} views to {out} ({time.perf_counter() - t0:.0f} s)")
     return 0
 
 
-def _checkpoint(controller: str) -> dict | None:
-    """The operator whose episodes were recorded (nav-no-mpc's shipped checkpoint: name and hash)."""
+def _checkpoint(controller: str, path: str = "") -> dict | None:
+    """The operator whose episodes are recorded (nav-no-mpc's: the file's name and hash), checked before any episode."""
     if controller != "nav-no-mpc":
+        if path:
+            raise ValueError(f"checkpoint: only nav-no-mpc plans with an operator, not {controller}")
         return None
+    from pathlib import Path
+
     from nomj.checkpoint_arrays import file_hash, shipped_checkpoint
 
-    path = shipped_checkpoint("nav-v1")
-    return {"path": str(path.name), "sha256": file_hash(path)}
+    if path:
+        from nomj.training import load_checkpoint
+
+        load_checkpoint(path, family="nav-v1")  # a clear error now, not after the first episode
+    chosen = Path(path) if path else shipped_checkpoint("nav-v1")
+    return {"path": str(chosen), "sha256": file_hash(chosen)}
