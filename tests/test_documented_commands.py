@@ -310,6 +310,11 @@ NOT_NOMJ = {
         "the training command before it runs in short form"
     ),
     "cp runs/train/nav-v1-ft.pt.json nomj/checkpoints/nav-v1.pt.json": "the same run's record, shipped beside it",
+    "cp runs/train/nav-v1-views.pt nomj/checkpoints/nav-v1.pt": (
+        "ships the fifth run's output (the operator trained on its recorded views) over the shipped operator; "
+        "the recording and training commands before it run in short form"
+    ),
+    "cp runs/train/nav-v1-views.pt.json nomj/checkpoints/nav-v1.pt.json": "the fifth run's record, shipped beside it",
 }
 
 #: Complete nomj commands of the docs that are parsed but not run, and why.
