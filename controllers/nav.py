@@ -538,7 +538,7 @@ class NavOperatorPlanner:
     a second forward pass, no solver, nothing learned from one. On the 500 views of ``nomj bench nav``
     it takes the median J ratio to the NLP from 1.077 to 1.062 with the fifth ``nav-v1.pt`` (trained on
     its own episodes' views; 1.218 to 1.166 with the fourth; on the hopping robot's views, 1.112 to
-    1.086), for 0.4-0.5 ms more a call. Where the NLP's two starts choose a side of a walker, the
+    1.086), for a second forward pass a call. Where the NLP's two starts choose a side of a walker, the
     two passes do too."""
 
     def __init__(self, problem: NavigationProblem, operator, fast: bool = True, augment: bool = True):
