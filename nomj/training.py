@@ -279,7 +279,7 @@ def train(
     val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
     if config.views_file:  # recorded views: trained on beside the sampled instances, the last views_val held out
         from nomj.checkpoint_arrays import file_hash
-        from nomj.eval.bench.nav import read_views
+        from nomj.views import read_views
 
         views_meta, views = read_views(config.views_file, "views_file")
         if len(views) <= config.views_val:

@@ -6,8 +6,8 @@ import json
 import pytest
 
 from nomj.cli import main
-from nomj.eval.bench.nav import read_views, write_views
 from nomj.problems import make
+from nomj.views import read_views, write_views
 
 
 def _tasks(n=6):

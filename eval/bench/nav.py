@@ -31,7 +31,7 @@ _RECORDED: list = []
 def recording_controller(inner: str = "nav-nlp-mpc", checkpoint: str = ""):
     """A navigation MPC that records every local problem it poses (the views of :func:`record_views`):
     ``nav-nlp-mpc`` (the bench's views) or ``nav-no-mpc`` (the operator's own views: the instances
-    :func:`write_views` keeps for ``nomj train --views-file``), with the operator of ``checkpoint``
+    :func:`nomj.views.write_views` keeps for ``nomj train --views-file``), with the operator of ``checkpoint``
     when given (default: the shipped one)."""
     from nomj.controllers.nav import NavMPC, NavNLPPlanner, NavOperatorPlanner
 
@@ -111,55 +111,6 @@ def record_views(
     if bar is not None:
         bar.close()
     return views
-
-
-def write_views(path, views, meta: dict) -> None:
-    """``views`` (NavTasks) as gzipped JSON lines: a first line of ``meta`` (how they were recorded),
-    then one task a line (:meth:`~nomj.problems.tasks.Task.to_dict`)."""
-    import gzip
-    import json
-    import os
-    from pathlib import Path
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with gzip.open(tmp, "wt", encoding="utf-8") as f:
-        f.write(json.dumps({"nomj_views": 1, **meta}) + "\n")
-        for v in views:
-            f.write(json.dumps(v.to_dict()) + "\n")
-    os.replace(tmp, path)
-
-
-def read_views(path, field: str = "views") -> tuple[dict, list]:
-    """``(meta, tasks)`` of a :func:`write_views` file; a ``ValueError`` naming ``field``, the file and the line
-    of a bad one."""
-    import gzip
-    import json
-
-    from nomj.problems.tasks import NavTask, task_from_dict
-
-    try:
-        with gzip.open(path, "rt", encoding="utf-8") as f:
-            lines = f.read().splitlines()
-    except (OSError, EOFError) as exc:
-        raise ValueError(f"{field}: cannot read {path}: {exc}") from None
-    try:
-        meta = json.loads(lines[0]) if lines else {}
-    except json.JSONDecodeError:
-        meta = {}
-    if not isinstance(meta, dict) or meta.get("nomj_views") != 1:
-        raise ValueError(f"{field}: {path} is not a file of recorded views (`nomj record-views`)")
-    tasks = []
-    for i, line in enumerate(lines[1:], start=2):
-        try:
-            t = task_from_dict(json.loads(line))
-        except (ValueError, TypeError, json.JSONDecodeError) as exc:
-            raise ValueError(f"{field}: {path} line {i}: {exc}") from None
-        if not isinstance(t, NavTask):
-            raise ValueError(f"{field}: {path} line {i}: a {type(t).__name__}, not a navigation view")
-        tasks.append(t)
-    return meta, tasks
 
 
 def advanced(task, plan, steps: int = 1, dt: float | None = None):

@@ -45,8 +45,9 @@ def add_parser(subparsers) -> None:
 def cmd_record_views(args) -> int:
     import time
 
-    from nomj.eval.bench.nav import VIEW_SPLITS, record_views, write_views
+    from nomj.eval.bench.nav import VIEW_SPLITS, record_views
     from nomj.eval.board.suites import get
+    from nomj.views import write_views
 
     suites = [s.strip() for s in args.suites.split(",") if s.strip()]
     if not suites:
