@@ -286,8 +286,6 @@ def train(
             raise ValueError(
                 f"views_file: {config.views_file} holds {len(views)} views, not more than views_val = {config.views_val}"
             )
-        for v in views:
-            problem.check_task(v)
         cut = len(views) - config.views_val
         train_tasks = (train_tasks or []) + views[:cut]
         val_tasks = val_tasks + views[cut:]

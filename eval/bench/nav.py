@@ -55,11 +55,6 @@ def recording_operator(checkpoint: str = ""):
     return recording_controller("nav-no-mpc", checkpoint)
 
 
-#: the split each view source may record from: the bench's views are of selection seeds (the operator was
-#: never trained on them); the training views of train seeds (the board's test seeds are never recorded)
-VIEW_SPLITS = {"selection": 4000, "train": 0}  # the first seed of each (nomj.eval.board.suites.SEEDS)
-
-
 def record_views(
     n_views: int,
     suites=VIEW_SUITES,

@@ -8,7 +8,7 @@ from nomj.cli.common import int_in, writable_file
 
 
 def add_parser(subparsers) -> None:
-    from nomj.eval.bench.nav import VIEW_SPLITS, VIEW_SUITES
+    from nomj.eval.bench.nav import VIEW_SUITES
 
     p = subparsers.add_parser(
         "record-views",
@@ -28,7 +28,7 @@ def add_parser(subparsers) -> None:
     )
     p.add_argument(
         "--split",
-        choices=tuple(VIEW_SPLITS),
+        choices=("train", "selection"),
         default="train",
         help="the suites' seeds to run (default train; the test split is never recorded)",
     )
@@ -45,8 +45,8 @@ def add_parser(subparsers) -> None:
 def cmd_record_views(args) -> int:
     import time
 
-    from nomj.eval.bench.nav import VIEW_SPLITS, record_views
-    from nomj.eval.board.suites import get
+    from nomj.eval.bench.nav import record_views
+    from nomj.eval.board.suites import SEEDS, get
     from nomj.views import write_views
 
     suites = [s.strip() for s in args.suites.split(",") if s.strip()]
@@ -57,18 +57,16 @@ def cmd_record_views(args) -> int:
             raise ValueError(f"suites: {name} is not a navigation suite (a navigation MPC drives the delivery suites)")
     out = args.out or f"runs/views/{args.controller}-{args.split}.jsonl.gz"
     writable_file(out, "out")
+    first, end = SEEDS[args.split]  # every delivery suite splits its seeds alike
     meta = {  # before the episodes: nothing recorded is lost to a failure after them
         "controller": args.controller,
         "split": args.split,
-        "first_seed": VIEW_SPLITS[args.split],
+        "first_seed": first,
         "suites": suites,
         "every": args.every,
         "checkpoint": _checkpoint(args.controller, args.checkpoint),
     }
     t0 = time.perf_counter()
-    first = VIEW_SPLITS[args.split]  # the split's first seed (every delivery suite splits its seeds alike)
-    from nomj.eval.board.suites import SEEDS
-
     views = record_views(
         args.views,
         suites,
@@ -76,7 +74,7 @@ def cmd_record_views(args) -> int:
         first_seed=first,
         progress=args.progress,
         controller=args.controller,
-        seed_end=SEEDS[args.split][1],
+        seed_end=end,
         checkpoint=args.checkpoint,
     )
     write_views(out, views, meta)
