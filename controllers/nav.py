@@ -108,6 +108,10 @@ class NavMPC:
         from nomj.problems.paths import shortest_path
 
         stale = self.route is None or t - self._route_t >= self.route_replan_s
+        # near the target the route starts from the robot at every replan: a route of a second ago,
+        # passed beside, led the plans past the target on its straight extension (its contouring error
+        # measured from a line the robot had left), and the robot orbited the success radius
+        stale = stale or math.hypot(*(self.target - p)) * self.units.length < self.approach_within
         if not stale:
             a, b = self.route[:-1], self.route[1:]
             seg = b - a
@@ -157,6 +161,7 @@ class NavMPC:
         # the speed reference falls with the route left (passing through the target, plans near a wall
         # behind it found standing cheaper than driving into it, short of the target)
         v_ref = min(self.v_ref, max(self.approach_speed, self.approach_gain * left))
+        v_ref = min(v_ref, self._turnable_speed(state, left))
         task = local_instance(c, state, self.route, self.walls, bumps, u_prev, v_ref, L, T, berth=self.berth)
         warm = None
         if shifted is not None:
@@ -243,6 +248,32 @@ class NavMPC:
     #: near the target the speed reference is ``approach_gain`` x the route left (1/s), at least
     #: ``approach_speed`` (m/s): the success radius (0.3 m) is reached at speed
     approach_gain, approach_speed = 1.0, 0.4
+    #: ... and at most the speed at which the robot's turning circle still reaches the target
+    #: (:meth:`_turnable_speed`): ``approach_turn`` x the turn-rate bound over the curvature of the arc
+    #: to it, down to ``approach_crawl`` m/s, within ``approach_within`` m of it in sight
+    approach_turn, approach_crawl, approach_within = 0.5, 0.1, 1.5
+
+    def _turnable_speed(self, state, left: float) -> float:
+        """The speed at which the robot can still turn into the target: the circle tangent to its heading
+        through the target (distance d, bearing e) has curvature κ = 2 sin|e| / d (pure pursuit's arc; 2/d
+        for a target behind), and a unicycle at speed v turning at ω follows κ = ω/v, so the reference is
+        at most ``approach_turn`` ω_max / κ. Without it the robot orbited the target: it arrived off the
+        route (having passed a walker), its target 60-90° to the side and 0.3-0.6 m away, and the
+        approach speed's floor (0.4 m/s at the turn-rate bound's half: a 0.4 m radius) kept it on a circle
+        around the success radius for seconds (office-v1 selection seeds 4002, 4010, 4013: 4-7 s from
+        1 m to the target, against the NLP's 0.6-0.7 s on its own way in). Only with the target in sight:
+        its route ``left`` (m) within 20 % (+0.1 m) of the straight distance, else a wall stands between
+        and the bearing says nothing."""
+        L = self.units.length
+        dx, dy = (self.target - np.asarray(state[:2], dtype=float)) * L
+        d = math.hypot(dx, dy)
+        if d > self.approach_within or left > 1.2 * d + 0.1 or d < 1e-9:
+            return math.inf
+        e = (math.atan2(dy, dx) - float(state[2]) + math.pi) % (2 * math.pi) - math.pi
+        kappa = (2.0 if abs(e) > math.pi / 2 else 2.0 * abs(math.sin(e))) / d
+        if kappa < 1e-9:
+            return math.inf
+        return max(self.approach_crawl, self.approach_turn * self.config.omega_max / kappa)
 
     def command(self, obs: Observation) -> np.ndarray:
         """Wheel speeds: the Kanayama law of nomj's tracker (:class:`~nomj.sim.tracking.PlanTracker`) with

@@ -58,12 +58,13 @@ class TrainConfig:
     views_file: str = documented(
         "",
         "navigation families: a file of local problems recorded from a controller's episodes on train seeds "
-        "(`nomj record-views`), added to the sampled training set: the instances the controller meets, "
-        "still trained on the cost J alone (no solver data); '' = the sampler's instances only",
+        "(`nomj record-views`), or several, comma-separated (a second round's views beside the first's), added "
+        "to the sampled training set: the instances the controller meets, still trained on the cost J alone "
+        "(no solver data); '' = the sampler's instances only",
     )
     views_val: int = documented(
         512,
-        "the recorded views held out (the file's last ones) and added to the held-out set that picks the checkpoint",
+        "the recorded views held out (each file's last ones) and added to the held-out set that picks the checkpoint",
     )
     loss: str = documented(
         "mean",
@@ -100,8 +101,22 @@ class TrainConfig:
         """Every number of its field's type, finite, within its range (:func:`nomj.fields.check_ranges`);
         the message names the field."""
         check_ranges(self)
+        views_paths(self.views_file)
         if self.loss not in LOSSES:
             raise ValueError(f"loss: must be one of {', '.join(LOSSES)}, got {self.loss!r}")
+
+
+def views_paths(views_file: str) -> list[str]:
+    """The files of :attr:`TrainConfig.views_file` (comma-separated; '' = none), each named once."""
+    if not views_file:
+        return []
+    paths = [p.strip() for p in views_file.split(",")]
+    if any(not p for p in paths):
+        raise ValueError(f"views_file: an empty file name in {views_file!r} (comma-separated files)")
+    twice = sorted({p for p in paths if paths.count(p) > 1})
+    if twice:
+        raise ValueError(f"views_file: {', '.join(twice)} named twice (its views would count double)")
+    return paths
 
 
 @dataclass(frozen=True)

@@ -277,30 +277,33 @@ def train(
 
     train_tasks = problem.sample_tasks(config.n_train, config.seed) if config.n_train else None
     val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
-    if config.views_file:  # recorded views: trained on beside the sampled instances, the last views_val held out
+    views_info = {}
+    # recorded views: trained on beside the sampled instances, each file's last views_val held out
+    if config.views_file:
         from nomj.checkpoint_arrays import file_hash
+        from nomj.train_config import views_paths
         from nomj.views import read_views
 
-        views_meta, views = read_views(config.views_file, "views_file")
-        if len(views) <= config.views_val:
-            raise ValueError(
-                f"views_file: {config.views_file} holds {len(views)} views, not more than views_val = {config.views_val}"
+        # the checkpoint names the recorded views it learned from: each file, its hash, how they were recorded
+        views_info = {"views": []}
+        for path in views_paths(config.views_file):
+            views_meta, views = read_views(path, "views_file")
+            if len(views) <= config.views_val:
+                raise ValueError(
+                    f"views_file: {path} holds {len(views)} views, not more than views_val = {config.views_val}"
+                )
+            cut = len(views) - config.views_val
+            train_tasks = (train_tasks or []) + views[:cut]
+            val_tasks = val_tasks + views[cut:]
+            views_info["views"].append(
+                {
+                    "path": path,
+                    "sha256": file_hash(path),
+                    "trained": cut,
+                    "held_out": config.views_val,
+                    "recorded": {k: v for k, v in views_meta.items() if k != "nomj_views"},
+                }
             )
-        cut = len(views) - config.views_val
-        train_tasks = (train_tasks or []) + views[:cut]
-        val_tasks = val_tasks + views[cut:]
-        # the checkpoint names the recorded views it learned from: the file, its hash, how they were recorded
-        views_info = {
-            "views": {
-                "path": str(config.views_file),
-                "sha256": file_hash(config.views_file),
-                "trained": cut,
-                "held_out": config.views_val,
-                "recorded": {k: v for k, v in views_meta.items() if k != "nomj_views"},
-            }
-        }
-    else:
-        views_info = {}
     n_train = len(train_tasks) if train_tasks else 0
     val_env = problem.tensors(val_tasks)
     train_env = problem.tensors(train_tasks) if train_tasks else None

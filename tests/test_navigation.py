@@ -181,6 +181,45 @@ def test_nav_mpc_through_the_public_door_survives_a_failing_planner():
     assert seen and ctl.failures == 1  # a planner without warm_start is called as planner(task)
 
 
+def test_near_the_target_the_speed_reference_lets_the_robot_turn_into_it():
+    """The robot orbited a target beside it: the speed reference near the target is at most the speed at
+    which its turning circle reaches it (half the turn-rate bound over the curvature 2 sin|e| / d), and the
+    route starts from the robot at every replan there."""
+    from nomj.api import TaskInfo, nav_mpc, robot_limits
+    from nomj.api.types import Observation
+    from nomj.problems.tasks import DeliveryTask
+
+    room = DeliveryTask((0.2, 0.5, 0.0, 0.0), (0.8, 0.5, 0.0, 0.0))
+    seen = []
+
+    def planner(task, warm_start=None):
+        seen.append(task)
+        return type("P", (), {"controls": np.zeros((30, 2)), "success": True})()
+
+    def first_task(state, t=0.0, ctl=None):
+        if ctl is None:
+            ctl = nav_mpc(planner)
+            ctl.reset(TaskInfo("delivery-onpath-v2", room, "radius", 0.15, robot_limits()))
+        state = np.asarray(state, dtype=float)
+        ctl.act(Observation(t, state, DEFAULT_UNITS.state_to_si(state), np.array(room.target), (), ()))
+        return seen[-1], ctl
+
+    omega_max = make("nav-v1").config.omega_max
+    ahead, _ = first_task((0.76, 0.5, 0.0, 0.03))  # 0.4 m straight ahead: the approach speed's floor
+    assert ahead.v_ref == pytest.approx(0.4)
+    beside, ctl = first_task((0.8, 0.46, 0.0, 0.03))  # 0.4 m at 90°: a circle of radius 0.2 m
+    assert beside.v_ref == pytest.approx(0.5 * omega_max * 0.4 / 2.0)
+    behind, _ = first_task((0.84, 0.5, 0.0, 0.03))  # behind: the tightest circle, the same cap
+    assert behind.v_ref == pytest.approx(0.5 * omega_max * 0.4 / 2.0)
+    at_45, _ = first_task((0.8 - 0.04 / math.sqrt(2), 0.5 - 0.04 / math.sqrt(2), 0.0, 0.03))
+    assert at_45.v_ref == pytest.approx(0.5 * omega_max * 0.4 / (2.0 * math.sin(math.pi / 4)))  # below the floor
+    far, _ = first_task((0.5, 0.46, 0.0, 0.03))  # 3 m away: no cap (the room's reference)
+    assert far.v_ref > 0.4
+    # moved 5 cm within the second that the route is kept elsewhere: near the target it starts from the robot
+    first_task((0.8, 0.465, 0.3, 0.03), t=0.1, ctl=ctl)
+    assert np.allclose(ctl.route[0], (0.8, 0.465))
+
+
 @pytest.mark.parametrize("controller", ["nav-nlp-mpc"])
 def test_navigation_mpc_reaches_the_target_in_the_room(controller):
     from nomj.eval.board.suites import get

@@ -57,6 +57,12 @@ def test_record_views_writes_the_controllers_views_of_train_seeds(tmp_path, caps
     assert len(views) == 3 and meta["split"] == "train" and meta["first_seed"] == 0
     assert meta["controller"] == "nav-no-mpc" and len(meta["checkpoint"]["sha256"]) == 64
     assert all(v.x0[:3] == (0.0, 0.0, 0.0) for v in views)  # robot-frame local problems
+    later = tmp_path / "later.jsonl.gz"  # --first-seed: other episodes of the split (a second round's)
+    assert main([*args[:-1], str(later), "--views", "1", "--first-seed", "7"]) == 0
+    later_meta, (first_later,) = read_views(later)
+    assert later_meta["first_seed"] == 7 and first_later != views[0]
+    assert main(["record-views", "--first-seed", "4000", "--out", str(later)]) == 2
+    assert "first_seed: 4000 is not a train seed (the train split is 0-3999)" in capsys.readouterr().err
     assert main(["record-views", "--suites", "maze-v1", "--out", str(tmp_path / "m.jsonl.gz")]) == 2
     assert "maze-v1 is not a navigation suite" in capsys.readouterr().err
     with pytest.raises(SystemExit):  # the test split is never recorded
@@ -113,7 +119,41 @@ def test_training_on_views_holds_the_last_out_and_names_the_file(tmp_path):
     out = tmp_path / "op.pt"
     train(problem, TrainConfig(**small, views_file=str(path), views_val=2), out=str(out))
     meta = load_checkpoint(out)[2]
-    assert meta["metrics"]["views"]["trained"] == 3 and meta["metrics"]["views"]["held_out"] == 2
+    (entry,) = meta["metrics"]["views"]
+    assert entry["trained"] == 3 and entry["held_out"] == 2 and entry["path"] == str(path)
     assert meta["train_config"]["views_file"] == str(path)
     with pytest.raises(ValueError, match="views_file: .* holds 5 views, not more than views_val = 5"):
         train(problem, TrainConfig(**small, views_file=str(path), views_val=5))
+
+
+def test_training_on_two_views_files_holds_out_the_last_of_each(tmp_path, monkeypatch):
+    from nomj.training import TrainConfig, load_checkpoint, train
+
+    first, second = tmp_path / "a.jsonl.gz", tmp_path / "b.jsonl.gz"
+    write_views(first, _tasks(5), {"split": "train", "round": 1})
+    write_views(second, _tasks(4)[::-1], {"split": "train", "round": 2})
+    problem = make("nav-v1")
+    seen = {}
+    tensors = type(problem).tensors
+
+    def spy(self, tasks):  # which tasks were trained on and which held out: the two tensors() calls
+        seen.setdefault("calls", []).append(list(tasks))
+        return tensors(self, tasks)
+
+    monkeypatch.setattr(type(problem), "tensors", spy)
+    small = dict(steps=1, n_train=2, n_val=2, batch_size=2, eval_every=1, threads=1, progress=False)
+    out = tmp_path / "op.pt"
+    train(problem, TrainConfig(**small, views_file=f"{first}, {second}", views_val=1), out=str(out))
+    entries = load_checkpoint(out)[2]["metrics"]["views"]
+    assert [(e["path"], e["trained"], e["recorded"]["round"]) for e in entries] == [
+        (str(first), 4, 1),
+        (str(second), 3, 2),
+    ]
+    (val,) = [c for c in seen["calls"] if len(c) == 2 + 2]  # n_val sampled + one view of each file
+    (trained,) = [c for c in seen["calls"] if len(c) == 2 + 4 + 3]  # n_train sampled + the rest
+    a, b = _tasks(5), _tasks(4)[::-1]
+    assert val[2:] == [a[4], b[3]]  # each file's last view held out, after the sampled held-out tasks
+    assert trained[2:] == a[:4] + b[:3]
+    for bad, msg in ((f"{first},,{second}", "an empty file name"), (f"{first},{first}", "named twice")):
+        with pytest.raises(ValueError, match=f"views_file: .*{msg}"):
+            TrainConfig(**small, views_file=bad).validate()

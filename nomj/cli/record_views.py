@@ -32,6 +32,12 @@ def add_parser(subparsers) -> None:
         default="train",
         help="the suites' seeds to run (default train; the test split is never recorded)",
     )
+    p.add_argument(
+        "--first-seed",
+        type=int_in(0),
+        default=None,
+        help="the first seed to run (default the split's first; a later one records other episodes, e.g. a second round)",
+    )
     p.add_argument("--views", type=int_in(1), default=20000, help="views to record (default 20000)")
     p.add_argument("--every", type=int_in(1), default=3, help="keep every k-th replan of an episode (default 3)")
     p.add_argument(
@@ -58,6 +64,12 @@ def cmd_record_views(args) -> int:
     out = args.out or f"runs/views/{args.controller}-{args.split}.jsonl.gz"
     writable_file(out, "out")
     first, end = SEEDS[args.split]  # every delivery suite splits its seeds alike
+    if args.first_seed is not None:
+        if not first <= args.first_seed < end:
+            raise ValueError(
+                f"first_seed: {args.first_seed} is not a {args.split} seed (the {args.split} split is {first}-{end - 1})"
+            )
+        first = args.first_seed
     meta = {  # before the episodes: nothing recorded is lost to a failure after them
         "controller": args.controller,
         "split": args.split,
