@@ -601,6 +601,34 @@ def _builtin_version(b: Builtin) -> str:
     return "src-" + hashlib.sha256(" ".join(hashes).encode()).hexdigest()[:12]
 
 
+#: the modules of the public door that a user's controller builds on (:func:`nomj.api.mpc`,
+#: :func:`nomj.api.nav_mpc` wrap its planner in nomj's MPCs) and nomj's planners it may call: a change in
+#: them changes that controller's rows
+DOOR_MODULES = ("nomj.api", "nomj.controllers.mpc", "nomj.controllers.nav", *PLAN_MODULES)
+
+
+@functools.lru_cache(maxsize=64)
+def _user_version(obj) -> str:
+    """A user's controller: ``src-<hash>`` of its file (:func:`_source_hash`) and, when that file imports
+    nomj, of :data:`DOOR_MODULES` too. Until 2026-12-24 it was of the file alone, and a controller built
+    on ``nav_mpc`` (``examples/nav_pursuit.py``) resumed rows that an older navigation MPC had driven."""
+    own = _source_hash(obj)
+    module = inspect.getmodule(obj)
+    if module is None or not _imports_nomj(module):
+        return own
+    hashes = [own, *(_code_hash(Path(importlib.util.find_spec(m).origin).read_text()) for m in DOOR_MODULES)]
+    return "src-" + hashlib.sha256(" ".join(hashes).encode()).hexdigest()[:12]
+
+
+def _imports_nomj(module) -> bool:
+    """Whether ``module``'s names include a nomj module or something defined in one."""
+    for value in vars(module).values():
+        home = value.__name__ if inspect.ismodule(value) else getattr(value, "__module__", None)
+        if isinstance(home, str) and (home == "nomj" or home.startswith(("nomj.", "controllers."))):
+            return True
+    return False
+
+
 def resolve(ref: str) -> Resolved:
     """Parse and import a controller reference (module docstring); :class:`ControllerError` if it
     cannot be, naming the reference and what is valid."""
@@ -646,7 +674,7 @@ def resolve(ref: str) -> Resolved:
         raise ControllerError(f"controller: {name} does not take the parameters {dict(params)} ({exc})") from None
     except ValueError:  # no signature (a builtin callable): checked when built
         pass
-    return Resolved(name, params, None, factory, str(version) if version is not None else _source_hash(factory), tasks)
+    return Resolved(name, params, None, factory, str(version) if version is not None else _user_version(factory), tasks)
 
 
 def check(resolved: Resolved, kinds: set[str], family: str) -> None:

@@ -312,6 +312,45 @@ def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, 
     assert {n: registry.resolve(n).version for n in versions} == versions
 
 
+def test_a_user_controller_on_the_door_is_versioned_by_the_navigation_mpc_too(tmp_path, monkeypatch):
+    """A user's controller built on ``nav_mpc`` drives nomj's navigation MPC: a change in that MPC
+    (controllers/nav.py) changes its identity, as it does a builtin's; one that imports no nomj does not."""
+    import importlib.util
+    import shutil
+
+    from nomj.controllers import registry
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "alone.py").write_text("def make():\n    return None\n")
+    (tmp_path / "door.py").write_text("from nomj.api import nav_mpc\n\ndef make():\n    return nav_mpc(None)\n")
+    real = importlib.util.find_spec
+    before = {n: registry.resolve(n).version for n in ("alone.py:make", "door.py:make", "route-pursuit")}
+    assert before["alone.py:make"] == registry._source_hash(registry._import_attr("alone.py:make"))
+    assert before["door.py:make"] != registry._source_hash(registry._import_attr("door.py:make"))
+    edited = tmp_path / "nav.py"
+    shutil.copy(real("nomj.controllers.nav").origin, edited)
+    edited.write_text(edited.read_text() + "\nEDITED = 1\n")
+
+    class Spec:
+        def __init__(self, origin):
+            self.origin = origin
+
+    def find_spec(name, *a, **k):
+        return Spec(str(edited)) if name == "nomj.controllers.nav" else real(name, *a, **k)
+
+    monkeypatch.setattr(registry.importlib.util, "find_spec", find_spec)
+    registry._user_version.cache_clear()
+    registry._builtin_version.cache_clear()
+    try:
+        after = {n: registry.resolve(n).version for n in before}
+    finally:
+        monkeypatch.undo()
+        registry._user_version.cache_clear()
+        registry._builtin_version.cache_clear()
+    assert after["door.py:make"] != before["door.py:make"]
+    assert after["alone.py:make"] == before["alone.py:make"] and after["route-pursuit"] == before["route-pursuit"]
+
+
 def test_a_row_key_holds_the_worlds_code(tmp_path, monkeypatch):
     """A change in the code that decides an episode besides the controller (here nomj/units.py)
     changes every row's key; a docstring does not."""
