@@ -315,6 +315,11 @@ NOT_NOMJ = {
         "the recording and training commands before it run in short form"
     ),
     "cp runs/train/nav-v1-views.pt.json nomj/checkpoints/nav-v1.pt.json": "the fifth run's record, shipped beside it",
+    "cp runs/train/nav-v1-views2.pt.last nomj/checkpoints/nav-v1.pt": (
+        "ships the sixth run's last step (the second round of views) over the shipped operator; "
+        "the recording and training commands before it run in short form"
+    ),
+    "cp runs/train/nav-v1-views2.pt.last.json nomj/checkpoints/nav-v1.pt.json": "the sixth run's record, shipped beside it",
 }
 
 #: Complete nomj commands of the docs that are parsed but not run, and why.
