@@ -139,6 +139,7 @@ PLACEHOLDERS = {
     "ID": "unicycle-v1",
     "N": "2",
     "K": "1",
+    "S": "7",  # a seed of the split (record-views --first-seed)
     "NAME": "static-v1",
     "REF": "no-mpc",
     "EXPERIMENT": "unicycle",
