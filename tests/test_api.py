@@ -279,18 +279,17 @@ def test_a_rows_key_holds_the_operators_it_plans_with():
     assert operator_hashes(EpisodeSpec(controller="nav-nlp-mpc")) == {}
 
 
-def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, monkeypatch):
-    """A change in how nomj's planners compute plans (the fast paths) changes rows: it must change the
-    identity of every builtin that plans with them, and of no other."""
+def _versions_with_module_edited(module: str, refs, tmp_path, monkeypatch) -> dict:
+    """The versions of the controllers ``refs`` while ``module``'s file has one more line of code (the
+    registry finds modules by ``importlib.util.find_spec``; its caches cleared before and after)."""
     import importlib.util
     import shutil
 
     from nomj.controllers import registry
 
     real = importlib.util.find_spec
-    versions = {n: registry.resolve(n).version for n in ("no-mpc", "nlp-mpc", "route-pursuit")}
-    edited = tmp_path / "fastcost.py"
-    shutil.copy(real("nomj.fastcost").origin, edited)
+    edited = tmp_path / (module.rsplit(".", 1)[-1] + ".py")
+    shutil.copy(real(module).origin, edited)
     edited.write_text(edited.read_text() + "\nEDITED = 1\n")
 
     class Spec:
@@ -298,15 +297,27 @@ def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, 
             self.origin = origin
 
     def find_spec(name, *a, **k):
-        return Spec(str(edited)) if name == "nomj.fastcost" else real(name, *a, **k)
+        return Spec(str(edited)) if name == module else real(name, *a, **k)
 
     monkeypatch.setattr(registry.importlib.util, "find_spec", find_spec)
+    registry._user_version.cache_clear()
     registry._builtin_version.cache_clear()
     try:
-        after = {n: registry.resolve(n).version for n in versions}
+        return {n: registry.resolve(n).version for n in refs}
     finally:
         monkeypatch.undo()
+        registry._user_version.cache_clear()
         registry._builtin_version.cache_clear()
+
+
+def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, monkeypatch):
+    """A change in how nomj's planners compute plans (the fast paths) changes rows: it must change the
+    identity of every builtin that plans with them, and of no other."""
+
+    from nomj.controllers import registry
+
+    versions = {n: registry.resolve(n).version for n in ("no-mpc", "nlp-mpc", "route-pursuit")}
+    after = _versions_with_module_edited("nomj.fastcost", versions, tmp_path, monkeypatch)
     assert after["no-mpc"] != versions["no-mpc"] and after["nlp-mpc"] != versions["nlp-mpc"]
     assert after["route-pursuit"] == versions["route-pursuit"]  # plans without nomj's planners
     assert {n: registry.resolve(n).version for n in versions} == versions
@@ -315,38 +326,16 @@ def test_a_builtin_that_plans_is_versioned_by_its_planner_modules_too(tmp_path, 
 def test_a_user_controller_on_the_door_is_versioned_by_the_navigation_mpc_too(tmp_path, monkeypatch):
     """A user's controller built on ``nav_mpc`` drives nomj's navigation MPC: a change in that MPC
     (controllers/nav.py) changes its identity, as it does a builtin's; one that imports no nomj does not."""
-    import importlib.util
-    import shutil
 
     from nomj.controllers import registry
 
     monkeypatch.chdir(tmp_path)
     (tmp_path / "alone.py").write_text("def make():\n    return None\n")
     (tmp_path / "door.py").write_text("from nomj.api import nav_mpc\n\ndef make():\n    return nav_mpc(None)\n")
-    real = importlib.util.find_spec
     before = {n: registry.resolve(n).version for n in ("alone.py:make", "door.py:make", "route-pursuit")}
     assert before["alone.py:make"] == registry._source_hash(registry._import_attr("alone.py:make"))
     assert before["door.py:make"] != registry._source_hash(registry._import_attr("door.py:make"))
-    edited = tmp_path / "nav.py"
-    shutil.copy(real("nomj.controllers.nav").origin, edited)
-    edited.write_text(edited.read_text() + "\nEDITED = 1\n")
-
-    class Spec:
-        def __init__(self, origin):
-            self.origin = origin
-
-    def find_spec(name, *a, **k):
-        return Spec(str(edited)) if name == "nomj.controllers.nav" else real(name, *a, **k)
-
-    monkeypatch.setattr(registry.importlib.util, "find_spec", find_spec)
-    registry._user_version.cache_clear()
-    registry._builtin_version.cache_clear()
-    try:
-        after = {n: registry.resolve(n).version for n in before}
-    finally:
-        monkeypatch.undo()
-        registry._user_version.cache_clear()
-        registry._builtin_version.cache_clear()
+    after = _versions_with_module_edited("nomj.controllers.nav", before, tmp_path, monkeypatch)
     assert after["door.py:make"] != before["door.py:make"]
     assert after["alone.py:make"] == before["alone.py:make"] and after["route-pursuit"] == before["route-pursuit"]
 
