@@ -66,6 +66,14 @@ class TrainConfig:
         512,
         "the recorded views held out (each file's last ones) and added to the held-out set that picks the checkpoint",
     )
+    mirror: bool = documented(
+        False,
+        "navigation families: each instance's loss is the smaller of J of the operator's plan and J of its plan "
+        "for the instance's mirror image (y -> -y, the problem's one symmetry): the planner's mirror pass "
+        "(nomj.controllers.nav.NavOperatorPlanner, which follows the cheaper of the two) trained for, so the "
+        "network need only get one of the two right (the min-loss of multiple-choice learning, Guzman-Rivera "
+        "et al. 2012); the held-out value is the same min",
+    )
     loss: str = documented(
         "mean",
         "the batch loss: 'mean' = the mean cost J (the paper's), 'log' = the mean of log(1 + J): every task's "

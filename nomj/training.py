@@ -41,6 +41,22 @@ def batch_cost(problem: Problem, operator: OperatorBase, env: dict, return_state
     return problem.cost(env, u, T), (u, T)
 
 
+def mirrored_env(problem: Problem, tasks, mirror) -> dict:
+    """The tensors of ``tasks``' mirror images: ``mirror`` (the problem's symmetry on its arrays, e.g.
+    :func:`nomj.controllers.nav.mirror_arrays`) applied to :meth:`~nomj.problems.base.Problem.arrays`."""
+    return {k: torch.as_tensor(v, dtype=torch.float32) for k, v in mirror(problem.arrays(tasks)).items()}
+
+
+def mirror_min(J: torch.Tensor, problem: Problem, operator: OperatorBase, env_mirrored: dict | None) -> torch.Tensor:
+    """Per-task costs ``(B,)``: ``J`` (of the operator's plans), or (``env_mirrored``) the smaller of
+    those and of its plans for the mirror images, each on its own instance (:attr:`TrainConfig.mirror`):
+    J of a mirror image's plan on the image is J of the plan mirrored back on the task, the planner's
+    second candidate."""
+    if env_mirrored is None:
+        return J
+    return torch.minimum(J, batch_cost(problem, operator, env_mirrored)[0])
+
+
 def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k: int):
     """Losses on plans restarted from the state ``x_k`` reached after k of the N steps of a plan.
 
@@ -239,6 +255,7 @@ def train(
     resume: str | None = None,
     callback=None,
     lineage: list | None = None,
+    mirror=None,
 ) -> dict:
     """Algorithm ``training``: minimize the mean cost of the operator's plans.
 
@@ -252,11 +269,16 @@ def train(
         callback: ``callback(step, metrics)`` after each evaluation.
         lineage: the checkpoints the operator was initialized from (:func:`save_checkpoint`); a resumed
             run keeps its own.
+        mirror: the problem's symmetry on its arrays (``arrays -> arrays``), required by
+            :attr:`TrainConfig.mirror` (``nomj train`` passes the navigation MPC's
+            :func:`~nomj.controllers.nav.mirror_arrays`).
 
     Returns:
         Metrics: held-out mean cost history, best cost, wall time, steps.
     """
     config.validate()
+    if config.mirror and mirror is None:
+        raise ValueError(f"mirror: {problem.family_id} has no mirror image to train on (navigation families do)")
     if config.threads:
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -307,6 +329,9 @@ def train(
     n_train = len(train_tasks) if train_tasks else 0
     val_env = problem.tensors(val_tasks)
     train_env = problem.tensors(train_tasks) if train_tasks else None
+    # the mirror images beside them (config.mirror): each task's loss is the cheaper of its two plans
+    val_mirrored = mirrored_env(problem, val_tasks, mirror) if config.mirror else None
+    train_mirrored = mirrored_env(problem, train_tasks, mirror) if config.mirror and train_tasks else None
 
     final_problem = problem
     target_sharpness = getattr(problem.config, "sharpness", None)
@@ -342,7 +367,7 @@ def train(
     def evaluate() -> float:  # always on the family's own problem (final sharpness)
         operator.eval()
         with torch.no_grad():
-            J, _ = batch_cost(final_problem, operator, val_env)
+            J = mirror_min(batch_cost(final_problem, operator, val_env)[0], final_problem, operator, val_mirrored)
         operator.train()
         return float(reduce(J))
 
@@ -370,10 +395,14 @@ def train(
             idx = torch.as_tensor(order[cursor : cursor + config.batch_size])
             cursor += config.batch_size
             env = {k: v[idx] for k, v in train_env.items()}
+            env_mirrored = {k: v[idx] for k, v in train_mirrored.items()} if train_mirrored else None
         else:
-            env = problem.tensors([problem.sample(rng) for _ in range(config.batch_size)])
+            tasks = [problem.sample(rng) for _ in range(config.batch_size)]
+            env = problem.tensors(tasks)
+            env_mirrored = mirrored_env(problem, tasks, mirror) if config.mirror else None
         restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
         J, plan = batch_cost(problem, operator, env, return_states=restart)
+        J = mirror_min(J, problem, operator, env_mirrored)
         loss = reduce(J)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))

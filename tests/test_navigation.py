@@ -428,6 +428,52 @@ def test_the_mirror_image_costs_the_same_and_the_augmented_planner_keeps_the_che
     assert 0 < picked_mirror < len(tasks)  # both passes win somewhere
 
 
+def test_mirror_training_scores_each_task_by_the_cheaper_of_its_two_passes(problem):
+    """``nomj train --mirror`` (:attr:`nomj.train_config.TrainConfig.mirror`): each task's loss is the
+    smaller of J of the operator's plan and J of its plan for the mirror image, which is the cost of the
+    plan the augmented planner follows; the held-out value that picks the checkpoint is the same min;
+    without the problem's mirror the run is refused, naming the field."""
+    import copy
+
+    from nomj.controllers.nav import NavOperatorPlanner, mirror_arrays
+    from nomj.operators import default_operator
+    from nomj.training import TrainConfig, batch_cost, mirror_min, mirrored_env, train, validation_seed
+
+    torch.manual_seed(0)
+    op = default_operator(problem)
+    with torch.no_grad():
+        for p in op.head.parameters():
+            p.mul_(3.0)
+    op.eval()
+    tasks = problem.sample_tasks(12, seed=21)
+    env, env_m = problem.tensors(tasks), mirrored_env(problem, tasks, mirror_arrays)
+    with torch.no_grad():
+        J, Jm = batch_cost(problem, op, env)[0], batch_cost(problem, op, env_m)[0]
+        got = mirror_min(J, problem, op, env_m)
+    assert torch.equal(got, torch.minimum(J, Jm)) and (Jm < J).any() and (J < Jm).any()
+    assert torch.equal(mirror_min(J, problem, op, None), J)
+    aug = NavOperatorPlanner(problem, op, fast=False)
+    followed = [problem.costs(t, [aug(t).controls])[0] for t in tasks]
+    np.testing.assert_allclose(followed, got.numpy(), rtol=2e-3, atol=2e-3)
+
+    small = dict(steps=1, n_train=4, n_val=6, batch_size=2, eval_every=1, threads=1, progress=False, loss="log")
+    with pytest.raises(ValueError, match="mirror: nav-v1 has no mirror image"):
+        train(problem, TrainConfig(**small, mirror=True), operator=copy.deepcopy(op))
+    val = problem.sample_tasks(6, validation_seed(0))
+    with torch.no_grad():
+        want = mirror_min(
+            batch_cost(problem, op, problem.tensors(val))[0], problem, op, mirrored_env(problem, val, mirror_arrays)
+        )
+    runs = {
+        m: train(problem, TrainConfig(**small, mirror=m), operator=copy.deepcopy(op), mirror=mirror_arrays)
+        for m in (False, True)
+    }
+    assert runs[True]["history"][0]["val_cost"] == pytest.approx(
+        float(torch.log1p(want.clamp_min(-0.5)).mean()), rel=1e-5
+    )
+    assert runs[True]["history"][0]["val_cost"] < runs[False]["history"][0]["val_cost"]
+
+
 def dataclasses_replace(obj, **kw):
     import dataclasses
 

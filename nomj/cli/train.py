@@ -102,7 +102,13 @@ def cmd_train(args) -> int:
     writable_file(out, "out")
     n_params = sum(p.numel() for p in operator.parameters())
     print(f"training {type(operator).__name__} ({n_params:,} parameters) on {problem.family_id} -> {out}")
-    result = train(problem, config, operator, out=out, resume=args.resume, lineage=lineage)
+    mirror = None
+    if config.mirror:  # the navigation problem's symmetry, as the planner's mirror pass applies it
+        from nomj.problems.navigation import NavigationProblem
+
+        if isinstance(problem, NavigationProblem):
+            from nomj.controllers.nav import mirror_arrays as mirror
+    result = train(problem, config, operator, out=out, resume=args.resume, lineage=lineage, mirror=mirror)
     hist = result["history"]
     print(
         f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
