@@ -321,6 +321,11 @@ NOT_NOMJ = {
         "the recording and training commands before it run in short form"
     ),
     "cp runs/train/nav-v1-views2.pt.last.json nomj/checkpoints/nav-v1.pt.json": "the sixth run's record, shipped beside it",
+    "cp runs/train/nav-v1-views3.pt.last nomj/checkpoints/nav-v1.pt": (
+        "ships the seventh run's last step (the third round of views) over the shipped operator; "
+        "the recording and training commands before it run in short form"
+    ),
+    "cp runs/train/nav-v1-views3.pt.last.json nomj/checkpoints/nav-v1.pt.json": "the seventh run's record, shipped beside it",
 }
 
 #: Complete nomj commands of the docs that are parsed but not run, and why.
