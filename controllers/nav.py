@@ -569,11 +569,11 @@ class NavOperatorPlanner:
     a second forward pass, no solver, nothing learned from one. On the 500 views of ``nomj bench nav``
     it takes the median J ratio to the NLP from 1.036 to 1.029 with the seventh ``nav-v1.pt`` (three
     rounds of its own episodes' views), 1.040 to 1.035 with the sixth (the bench's views recorded with
-    the final approach), 1.077 to 1.062 with
-    the fifth, 1.218 to 1.166 with the fourth (on the hopping robot's views, 1.112 to 1.086), for a
-    second forward pass a call. Where the NLP's two starts choose a side of a walker, the
-    two passes do too. ``nomj train --mirror`` trains for this pick (each task's loss the cheaper of
-    the two passes); its run was not shipped (docs/results.md, The NLP on 90 episodes a suite)."""
+    the final approach), 1.077 to 1.062 with the fifth, 1.218 to 1.166 with the fourth (on the hopping
+    robot's views, 1.112 to 1.086), for a second forward pass a call. Where the NLP's two starts choose
+    a side of a walker, the two passes do too. ``nomj train --mirror`` trains for this pick (each task's
+    loss the cheaper of the two passes); its run was not shipped (docs/results.md, The NLP on 90
+    episodes a suite)."""
 
     def __init__(self, problem: NavigationProblem, operator, fast: bool = True, augment: bool = True):
         import torch
