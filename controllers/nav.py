@@ -573,7 +573,11 @@ class NavOperatorPlanner:
     robot's views, 1.112 to 1.086), for a second forward pass a call. Where the NLP's two starts choose
     a side of a walker, the two passes do too. ``nomj train --mirror`` trains for this pick (each task's
     loss the cheaper of the two passes); its run was not shipped (docs/results.md, The NLP on 90
-    episodes a suite)."""
+    episodes a suite).
+
+    An operator of ``H`` hypotheses (:class:`nomj.operators.NavOperator`'s ``hypotheses``) gives ``H``
+    plans a pass, ``2H`` with the image's, and the cheapest under J is followed: the pick it was trained
+    for (:func:`nomj.training.hypotheses_costs`)."""
 
     def __init__(self, problem: NavigationProblem, operator, fast: bool = True, augment: bool = True):
         import torch
@@ -599,12 +603,15 @@ class NavOperatorPlanner:
         return _shipped_planner(family)
 
     def _forward(self, tok, mask, glob) -> np.ndarray:
+        """Every hypothesis's controls ``(B, H, N, nu)`` of a batch's features (the numpy pass's batch-1
+        plans are bitwise those of its batch-1 form before it took batches)."""
         if self.fast is not None:
-            return self.fast(tok, mask, glob).astype(float)
+            return self.fast.plans(tok, mask, glob).astype(float)
         torch = self._torch
         with torch.inference_mode():
-            u, _ = self.operator(torch.from_numpy(tok), torch.from_numpy(mask), torch.from_numpy(glob))
-        return u[0].numpy().astype(float)
+            u = self.operator.forward_all(torch.from_numpy(tok), torch.from_numpy(mask), torch.from_numpy(glob))
+        u = u.numpy().astype(float)
+        return u if u.ndim == 4 else u[:, None]
 
     def __call__(self, task, warm_start: Plan | None = None) -> Plan:
         import time
@@ -618,15 +625,19 @@ class NavOperatorPlanner:
             env = {k: np.concatenate([v, mirrored[k]]) for k, v in own.items()}
         tok, mask, glob = (a.astype(np.float32) for a in self.problem.features(env))
         n = len(tok)
-        us = [self._forward(tok[i : i + 1], mask[i : i + 1], glob[i : i + 1]) for i in range(n)]
+        # batch-1 passes: one batch of both is 0.17 ms faster (0.67 against 0.85 ms, measured), but its
+        # float32 rounding is not the batch-1 pass's, and it is not the work the compute model was fitted on
+        us = np.concatenate([self._forward(tok[i : i + 1], mask[i : i + 1], glob[i : i + 1]) for i in range(n)])
         count("forward_passes", n)
         count("forward_rows", n)
         count("forward_tokens", int(mask.sum()))
-        u = us[0]
         if self.augment:
-            us[1] = us[1] * MIRROR_CONTROLS
-            both = {k: np.repeat(v, 2, 0) for k, v in own.items()}  # both plans on the task itself
-            u = us[int(np.argmin(self.problem.cost(both, np.stack(us))))]
+            us[1] = us[1] * MIRROR_CONTROLS  # the mirror image's plans, mirrored back onto the task
+        us = us.reshape(-1, *us.shape[2:])
+        u = us[0]
+        if len(us) > 1:  # every plan on the task itself; the cheapest is followed
+            each = {k: np.repeat(v, len(us), 0) for k, v in own.items()}
+            u = us[int(np.argmin(self.problem.cost(each, us)))]
         states = self.problem.rollout_plan(task, u)
         return Plan(u, states, self.problem.config.horizon, source="operator", wall_s=time.perf_counter() - t0)
 

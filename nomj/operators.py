@@ -553,6 +553,16 @@ class NavOperator(OperatorBase):
     pedestrians, the walls, the pace) instead of the pursuit itself. Trained from a direct output
     (the same network, no prior) for 4,500 steps it reached a median J(operator)/J(NLP) of 4.8 on
     held-out instances (docs/results.md, The navigation operator).
+
+    ``hypotheses`` (``H > 1``): the head ends in ``H`` plans of one trunk (multiple-choice learning,
+    Guzman-Rivera et al. 2012; the multiple-hypothesis heads of trajectory prediction), each its own
+    correction of the one prior. :meth:`forward_all` gives all ``H``, ``(B, H, N, nu)``; ``forward`` the
+    first (the parent's, for callers that take one plan); the planner follows the cheapest under J
+    (:class:`nomj.controllers.nav.NavOperatorPlanner`) and training charges each task its cheapest
+    (:func:`nomj.training.hypotheses_costs`). It is the amortized form of the NLP's starts on either
+    side of a walker: one network whose single plan averages two ways round a walker ahead drives
+    into it, or, costlier to touch than to circle, loops back (docs/results.md, The NLP on 90
+    episodes a suite). :func:`with_hypotheses` grows one from a trained single-plan operator.
     """
 
     def __init__(
@@ -569,9 +579,12 @@ class NavOperator(OperatorBase):
         accel_max: float = 2.0,
         residual: bool = True,
         basis: int = 0,
+        hypotheses: int = 1,
     ):
         if basis < 0 or basis == 1 or basis > n_steps:
             raise ValueError(f"basis: 0 (per-step controls) or 2..{n_steps} spline coefficients, got {basis}")
+        if isinstance(hypotheses, bool) or not isinstance(hypotheses, int) or not 1 <= hypotheses <= 16:
+            raise ValueError(f"hypotheses: the plans a forward pass gives, an integer in 1..16, got {hypotheses!r}")
         super().__init__(
             token_dim=token_dim,
             global_dim=global_dim,
@@ -585,12 +598,14 @@ class NavOperator(OperatorBase):
             accel_max=accel_max,
             residual=residual,
             basis=basis,
+            **({"hypotheses": hypotheses} if hypotheses > 1 else {}),  # a single-plan spec stays as it was
         )
         self.n_steps, self.nu, self.residual, self.basis = n_steps, nu, bool(residual), int(basis)
+        self.hypotheses = int(hypotheses)
         self.embed = mlp([token_dim, d_model, d_model])
         self.blocks = nn.ModuleList(AttentionBlock(d_model, heads, 2 * d_model) for _ in range(layers))
         self.glob = nn.Linear(global_dim, d_model)
-        self.head = mlp([3 * d_model, head_width, head_width, (basis or n_steps) * nu])
+        self.head = mlp([3 * d_model, head_width, head_width, hypotheses * (basis or n_steps) * nu])
         self.register_buffer("bounds", torch.tensor([omega_max, accel_max][:nu], dtype=torch.float32))
         if basis:
             B = torch.from_numpy(spline_basis(n_steps, basis))
@@ -598,6 +613,12 @@ class NavOperator(OperatorBase):
             self.register_buffer("spline_proj", (B @ torch.linalg.pinv(B)).float())  # (N, N): Π = B B⁺
 
     def forward(self, tokens, mask, glob):
+        """``(u, None)``: the first hypothesis's controls ``(B, N, nu)`` (all of them: :meth:`forward_all`)."""
+        u = self.forward_all(tokens, mask, glob)
+        return (u[:, 0] if self.hypotheses > 1 else u), None
+
+    def forward_all(self, tokens, mask, glob):
+        """The controls of every hypothesis, ``(B, H, N, nu)`` (``(B, N, nu)`` for a single-plan operator)."""
         pad = mask <= 0
         h = self.embed(tokens)
         for block in self.blocks:
@@ -606,15 +627,17 @@ class NavOperator(OperatorBase):
         top = h.masked_fill(pad.unsqueeze(-1), -1e4).amax(1)
         z = torch.cat([mean, top, torch.relu(self.glob(glob))], -1)
         bounds = self.bounds.to(h.dtype)
+        H = self.hypotheses
         if self.basis:
-            out = self.spline.to(h.dtype) @ self.head(z).view(-1, self.basis, self.nu)
+            out = self.spline.to(h.dtype) @ self.head(z).view(-1, H, self.basis, self.nu)
         else:
-            out = self.head(z).view(-1, self.n_steps, self.nu)
+            out = self.head(z).view(-1, H, self.n_steps, self.nu)
         if self.residual:  # a correction of the route's pursuit, the global features' last N x nu numbers
             prior = glob[:, -self.n_steps * self.nu :].view(-1, self.n_steps, self.nu) / bounds
             prior = torch.atanh(prior.clamp(-0.999, 0.999))
-            out = out + (self.spline_proj.to(h.dtype) @ prior if self.basis else prior)
-        return torch.tanh(out) * bounds, None
+            out = out + (self.spline_proj.to(h.dtype) @ prior if self.basis else prior).unsqueeze(1)
+        u = torch.tanh(out) * bounds
+        return u if H > 1 else u[:, 0]
 
 
 def spline_basis(n: int, k: int, degree: int = 3) -> np.ndarray:
@@ -658,6 +681,37 @@ def with_basis(operator: NavOperator, basis: int) -> NavOperator:
     state[f"head.{last}.weight"] = torch.einsum("kn,njh->kjh", pinv, w.view(N, nu, -1)).reshape(basis * nu, -1)
     state[f"head.{last}.bias"] = (pinv @ b.view(N, nu)).reshape(-1)
     state["spline"], state["spline_proj"] = new.spline, new.spline_proj
+    new.load_state_dict(state)
+    return new
+
+
+def with_hypotheses(operator: NavOperator, hypotheses: int, spread: float = 0.5) -> NavOperator:
+    """``operator`` with ``hypotheses`` plans a pass (:class:`NavOperator`'s ``hypotheses``): the same
+    trunk, its last head layer copied once a hypothesis. The first keeps the parent's plan; the others
+    start turned off it, alternately left and right: their turn-rate outputs before the ``tanh``
+    shifted by ``+spread``, ``-spread``, ``+2 spread``, ... over the first half of the horizon (the
+    side of a walker ahead is chosen there). Copies alike would stay alike under the min-loss, each
+    winning where the first does; started on either side, each becomes the plan of its side."""
+    spec = operator.spec()
+    if not isinstance(operator, NavOperator) or operator.hypotheses != 1:
+        raise ValueError(
+            f"operator: hypotheses are grown from a single-plan NavOperator, not {spec['class']} {spec['kwargs']}"
+        )
+    if hypotheses < 2:
+        raise ValueError(f"hypotheses: at least 2 to grow, got {hypotheses}")
+    if not math.isfinite(spread) or spread < 0:
+        raise ValueError(f"spread: a finite shift >= 0 of the turn rate before the tanh, got {spread}")
+    new = build_operator({**spec, "kwargs": {**spec["kwargs"], "hypotheses": int(hypotheses)}})
+    state = operator.state_dict()
+    last = max(int(k.split(".")[1]) for k in state if k.startswith("head."))
+    w, b = state[f"head.{last}.weight"], state[f"head.{last}.bias"]  # (K·nu, width), (K·nu,)
+    K, nu = (operator.basis or operator.n_steps), operator.nu
+    shift = torch.zeros(hypotheses, K, nu)
+    early = max(1, K // 2)  # steps, or spline coefficients (rows of B sum to 1: a shift of theirs shifts the steps')
+    for h in range(1, hypotheses):  # +1, -1, +2, -2, ... spreads
+        shift[h, :early, 0] = spread * ((h + 1) // 2) * (1 if h % 2 else -1)
+    state[f"head.{last}.weight"] = w.repeat(hypotheses, 1)
+    state[f"head.{last}.bias"] = (b.view(1, K, nu) + shift).reshape(-1)
     new.load_state_dict(state)
     return new
 

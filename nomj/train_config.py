@@ -74,6 +74,13 @@ class TrainConfig:
         "network need only get one of the two right (the min-loss of multiple-choice learning, Guzman-Rivera "
         "et al. 2012); the held-out value is the same min",
     )
+    hypotheses_weight: float = documented(
+        0.05,
+        "multiple-hypothesis operators (NavOperator hypotheses > 1): each instance's loss is J of its cheapest "
+        "plan (the one the planner follows, the min-loss of multiple-choice learning) plus this weight x the "
+        "mean of log(1 + J) over all its plans (the relaxed winner-takes-all: a plan that never wins still "
+        "learns; on the log scale a plan into a wall, J in the thousands, does not rule the shared trunk)",
+    )
     loss: str = documented(
         "mean",
         "the batch loss: 'mean' = the mean cost J (the paper's), 'log' = the mean of log(1 + J): every task's "
@@ -103,6 +110,7 @@ class TrainConfig:
         "teacher_weight": (0.0, None),
         "teacher_fraction": (0.0, 1.0),
         "views_val": (0, None),
+        "hypotheses_weight": (0.0, None),
     }
 
     def validate(self):

@@ -32,8 +32,26 @@ def validation_seed(seed: int) -> int:
     return 1_000_003 + seed
 
 
+def hypotheses_costs(problem: Problem, operator: OperatorBase, env: dict):
+    """``(J, u)``: the cost ``(B, H)`` of each of a multiple-hypothesis operator's ``H`` plans
+    (:class:`nomj.operators.NavOperator`'s ``hypotheses``; fixed-time families) on its task, and the
+    plans ``(B, H, N, nu)``."""
+    from .operators import featurize
+
+    u = operator.forward_all(*featurize(problem, env))
+    B, H = u.shape[:2]
+    each = {k: v.repeat_interleave(H, 0) for k, v in env.items()}
+    return problem.cost(each, u.reshape(B * H, *u.shape[2:]), None).view(B, H), u
+
+
 def batch_cost(problem: Problem, operator: OperatorBase, env: dict, return_states: bool = False):
-    """Per-task costs ``(B,)`` of the operator's plans, and the plans (and states)."""
+    """Per-task costs ``(B,)`` of the operator's plans, and the plans (and states). A multiple-hypothesis
+    operator's cost is its cheapest plan's, the one its planner follows."""
+    if getattr(operator, "hypotheses", 1) > 1:
+        if return_states:
+            raise ValueError("return_states: a multiple-hypothesis operator's states are not returned")
+        J, u = hypotheses_costs(problem, operator, env)
+        return J.min(1).values, (u, None)
     u, T = operator.plan(problem, env)
     if return_states:
         J, xs = problem.cost(env, u, T, return_states=True)
@@ -401,9 +419,16 @@ def train(
             env = problem.tensors(tasks)
             env_mirrored = mirrored_env(problem, tasks, mirror) if config.mirror else None
         restart = problem.free_time and (config.consistency_weight > 0 or config.restart_weight > 0)
-        J, plan = batch_cost(problem, operator, env, return_states=restart)
-        J = mirror_min(J, problem, operator, env_mirrored)
-        loss = reduce(J)
+        if getattr(operator, "hypotheses", 1) > 1:  # each task's cheapest plan, and the others a little
+            J_all = hypotheses_costs(problem, operator, env)[0]
+            if env_mirrored is not None:
+                J_all = torch.cat([J_all, hypotheses_costs(problem, operator, env_mirrored)[0]], 1)
+            J = J_all.min(1).values
+            loss = reduce(J) + config.hypotheses_weight * torch.log1p(J_all.clamp_min(-0.5)).mean()
+        else:
+            J, plan = batch_cost(problem, operator, env, return_states=restart)
+            J = mirror_min(J, problem, operator, env_mirrored)
+            loss = reduce(J)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)

@@ -474,6 +474,70 @@ def test_mirror_training_scores_each_task_by_the_cheaper_of_its_two_passes(probl
     assert runs[True]["history"][0]["val_cost"] < runs[False]["history"][0]["val_cost"]
 
 
+def test_grown_hypotheses_keep_the_parents_plan_and_the_planner_follows_the_cheapest(problem):
+    """``hypotheses=H`` (:func:`nomj.operators.with_hypotheses`): the grown operator's first plan is its
+    parent's, the others are turned off it to either side; the numpy pass gives every hypothesis of a batch
+    as torch does; the planner follows the cheapest of the H plans and their mirror images' (the cost of
+    each on the task); training charges each task its cheapest plan, and the held-out value is that min."""
+    import copy
+
+    from nomj.controllers.nav import MIRROR_CONTROLS, NavOperatorPlanner, mirror_task
+    from nomj.fastpath import NumpyNavOperator
+    from nomj.operators import default_operator, with_hypotheses
+    from nomj.training import TrainConfig, batch_cost, hypotheses_costs, train, validation_seed
+
+    torch.manual_seed(0)
+    op = default_operator(problem, basis=12)
+    with torch.no_grad():
+        for p in op.head.parameters():
+            p.mul_(3.0)
+    op.eval()
+    grown = with_hypotheses(op, 3, spread=0.4).eval()
+    assert grown.spec()["kwargs"]["hypotheses"] == 3 and "hypotheses" not in op.spec()["kwargs"]
+    tasks = problem.sample_tasks(8, seed=21)
+    env = problem.tensors(tasks)
+    feats = [torch.from_numpy(a.astype(np.float32)) for a in problem.features(problem.arrays(tasks))]
+    with torch.no_grad():
+        parent, every = op(*feats)[0], grown.forward_all(*feats)
+        assert every.shape == (8, 3, 30, 2) and torch.equal(grown(*feats)[0], every[:, 0])
+        assert torch.allclose(every[:, 0], parent, atol=1e-6)
+        turn = (every[:, 1:, :15, 0] - every[:, :1, :15, 0]).mean((0, 2))
+        assert turn[0] > 0.05 and turn[1] < -0.05  # the second starts turned left, the third right
+        assert torch.allclose(every[:, 1:, -5:], every[:, :1, -5:], atol=0.3)  # the end: only the spline's reach
+        J, u = hypotheses_costs(problem, grown, env)
+        assert J.shape == (8, 3) and torch.equal(batch_cost(problem, grown, env)[0], J.min(1).values)
+    assert (J.argmin(1) > 0).any()  # a turned plan is the cheaper somewhere
+    fast = NumpyNavOperator(grown)
+    arrays = [a.astype(np.float32) for a in problem.features(problem.arrays(tasks))]
+    np.testing.assert_allclose(fast.plans(*arrays), every.numpy(), atol=1e-4)
+    np.testing.assert_allclose(fast(*arrays), every[0, 0].numpy(), atol=1e-4)
+    for aug in (False, True):
+        planner = NavOperatorPlanner(problem, grown, augment=aug)
+        for i, t in enumerate(tasks):
+            plans = list(every[i].numpy())
+            if aug:
+                with torch.no_grad():
+                    m = problem.features(problem.arrays([mirror_task(t)]))
+                    plans += list(
+                        grown.forward_all(*(torch.from_numpy(a.astype(np.float32)) for a in m))[0].numpy()
+                        * MIRROR_CONTROLS
+                    )
+            got = problem.costs(t, [planner(t).controls])[0]
+            assert got == pytest.approx(min(problem.costs(t, plans)), rel=1e-4, abs=1e-4)
+    small = dict(steps=1, n_train=4, n_val=6, batch_size=2, eval_every=1, threads=1, progress=False, loss="log")
+    run = train(problem, TrainConfig(**small), operator=copy.deepcopy(grown))
+    val = problem.tensors(problem.sample_tasks(6, validation_seed(0)))
+    with torch.no_grad():
+        want = hypotheses_costs(problem, grown, val)[0].min(1).values
+    assert run["history"][0]["val_cost"] == pytest.approx(float(torch.log1p(want.clamp_min(-0.5)).mean()), rel=1e-5)
+    with pytest.raises(ValueError, match="hypotheses"):
+        with_hypotheses(grown, 2)
+    with pytest.raises(ValueError, match="hypotheses"):
+        default_operator(problem, hypotheses=0)
+    with pytest.raises(ValueError, match="spread"):
+        with_hypotheses(op, 2, spread=float("nan"))
+
+
 def dataclasses_replace(obj, **kw):
     import dataclasses
 

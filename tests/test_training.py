@@ -111,3 +111,24 @@ def test_a_fine_tuned_checkpoint_carries_its_lineage(tmp_path, capsys):
     assert lineage[0]["weights_sha256"] == load_checkpoint(one)[2]["weights_sha256"]
     bad = ["train", "nav-v1", "--init", str(root), "--operator", "d_model=32", *small, "--out", str(tmp_path / "x.pt")]
     assert main(bad) == 2 and "only basis=K" in capsys.readouterr().err
+    # grown to H plans a pass: the lineage says how, the grown operator loads with its H
+    three = tmp_path / "three.pt"
+    grow = ["train", "nav-v1", "--init", str(two), "--operator", "hypotheses=3", "--operator", "spread=0.3"]
+    assert main([*grow, *small, "--out", str(three)]) == 0
+    _, op3, meta3, _ = load_checkpoint(three)
+    assert op3.hypotheses == 3 and op3.basis == 8
+    assert meta3["lineage"][0]["re_headed"] == {"hypotheses": 3, "spread": 0.3}
+    alone = ["train", "nav-v1", "--init", str(two), "--operator", "spread=0.3", *small, "--out", str(tmp_path / "y.pt")]
+    assert main(alone) == 2 and "it needs hypotheses=H" in capsys.readouterr().err
+    again = [
+        "train",
+        "nav-v1",
+        "--init",
+        str(three),
+        "--operator",
+        "hypotheses=2",
+        *small,
+        "--out",
+        str(tmp_path / "z.pt"),
+    ]
+    assert main(again) == 2 and "single-plan NavOperator" in capsys.readouterr().err

@@ -66,11 +66,15 @@ def cmd_train(args) -> int:
         parent = {k: meta.get(k) for k in ("family", "step", "weights_sha256", "operator", "train_config")}
         lineage = [{"checkpoint": str(args.init), **parent}] + list(meta.get("lineage", []))
         extra = key_values(args.operator, "--operator")
-        if set(extra) - {"basis"}:
+        grown = {"basis", "hypotheses", "spread"}
+        if set(extra) - grown:
             raise ValueError(
                 f"operator: with --init the architecture is the checkpoint's; only basis=K (re-head a navigation "
-                f"operator onto a spline output) applies, got {', '.join(sorted(set(extra) - {'basis'}))}"
+                f"operator onto a spline output) and hypotheses=H [spread=S] (grow it H plans a pass) apply, "
+                f"got {', '.join(sorted(set(extra) - grown))}"
             )
+        if "spread" in extra and "hypotheses" not in extra:
+            raise ValueError("operator: spread=S shifts grown hypotheses; it needs hypotheses=H")
         basis = extra.get("basis")
         if basis:  # re-head a per-step navigation operator onto a spline output (nomj.operators.with_basis)
             from nomj.operators import with_basis
@@ -78,6 +82,16 @@ def cmd_train(args) -> int:
             operator = with_basis(operator, int(basis))
             lineage[0]["re_headed"] = {"basis": int(basis)}
             print(f"re-headed onto {basis} spline coefficients a control (the projection of its plans)")
+        hypotheses = extra.get("hypotheses")
+        if hypotheses is not None:  # H plans a pass, grown from the parent's one (nomj.operators.with_hypotheses)
+            from nomj.operators import with_hypotheses
+
+            if isinstance(hypotheses, bool) or not isinstance(hypotheses, int):
+                raise ValueError(f"operator: hypotheses must be an integer >= 2, got {hypotheses!r}")
+            spread = float(extra.get("spread", 0.5))
+            operator = with_hypotheses(operator, hypotheses, spread)
+            lineage[0]["re_headed"] = {**lineage[0].get("re_headed", {}), "hypotheses": hypotheses, "spread": spread}
+            print(f"grown to {hypotheses} plans a pass (turned off the parent's by multiples of {spread})")
     else:
         operator = default_operator(problem, **key_values(args.operator, "--operator"))
     if args.resume:  # the run continues with the checkpoint's own operator
