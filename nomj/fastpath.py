@@ -370,9 +370,10 @@ class NumpyNavOperator:
     """The navigation operator's forward pass (:class:`nomj.operators.NavOperator`) in float32 numpy: the
     token MLP, the self-attention blocks (as :class:`nomj.operators.AttentionBlock`: the masked softmax,
     post-norm residuals), the masked mean and max, the head, the prior's correction and the tanh bound.
-    :meth:`plans` takes a batch (the navigation planner's task and its mirror image, one pass: 0.67 ms
-    against 0.85 ms for two batch-1 passes, measured) and gives every hypothesis's plan; calling it, the
-    first plan of a batch of one. Equal to the torch module to float32 rounding (tests/test_navigation.py)."""
+    :meth:`plans` takes a batch and gives every hypothesis's plan (one batch of the navigation planner's
+    task and its mirror image is 0.67 ms against 0.85 ms for two batch-1 passes, measured; the planner
+    keeps batch-1 passes, whose plans are bitwise those of before); calling it, the first plan of a
+    batch of one. Equal to the torch module to float32 rounding (tests/test_navigation.py)."""
 
     def __init__(self, operator):
         from nomj.operators import NavOperator

@@ -670,8 +670,10 @@ def with_basis(operator: NavOperator, basis: int) -> NavOperator:
     one, so the new operator starts from the projection of the old one's plans (``Π``, before the
     ``tanh``) and fine-tuning goes on from there."""
     spec = operator.spec()
-    if not isinstance(operator, NavOperator) or operator.basis:
-        raise ValueError(f"operator: a basis is fitted to a per-step NavOperator, not {spec['class']} {spec['kwargs']}")
+    if not isinstance(operator, NavOperator) or operator.basis or operator.hypotheses != 1:
+        raise ValueError(
+            f"operator: a basis is fitted to a single-plan per-step NavOperator, not {spec['class']} {spec['kwargs']}"
+        )
     new = build_operator({**spec, "kwargs": {**spec["kwargs"], "basis": int(basis)}})
     state = operator.state_dict()
     last = max(int(k.split(".")[1]) for k in state if k.startswith("head."))
@@ -689,18 +691,19 @@ def with_hypotheses(operator: NavOperator, hypotheses: int, spread: float = 0.5)
     """``operator`` with ``hypotheses`` plans a pass (:class:`NavOperator`'s ``hypotheses``): the same
     trunk, its last head layer copied once a hypothesis. The first keeps the parent's plan; the others
     start turned off it, alternately left and right: their turn-rate outputs before the ``tanh``
-    shifted by ``+spread``, ``-spread``, ``+2 spread``, ... over the first half of the horizon (the
-    side of a walker ahead is chosen there). Copies alike would stay alike under the min-loss, each
+    shifted by ``+spread``, ``-spread``, ``+2 spread``, ... over the first half of the horizon's steps
+    (or of a spline operator's coefficients, whose support reaches a little past it): the side of a
+    walker ahead is chosen there. Copies alike would stay alike under the min-loss, each
     winning where the first does; started on either side, each becomes the plan of its side."""
     spec = operator.spec()
     if not isinstance(operator, NavOperator) or operator.hypotheses != 1:
         raise ValueError(
             f"operator: hypotheses are grown from a single-plan NavOperator, not {spec['class']} {spec['kwargs']}"
         )
-    if hypotheses < 2:
-        raise ValueError(f"hypotheses: at least 2 to grow, got {hypotheses}")
-    if not math.isfinite(spread) or spread < 0:
-        raise ValueError(f"spread: a finite shift >= 0 of the turn rate before the tanh, got {spread}")
+    if isinstance(hypotheses, bool) or not isinstance(hypotheses, int) or hypotheses < 2:
+        raise ValueError(f"hypotheses: an integer of at least 2 to grow, got {hypotheses!r}")
+    if not math.isfinite(spread) or spread <= 0:  # 0: copies alike, which stay alike
+        raise ValueError(f"spread: a finite shift > 0 of the turn rate before the tanh, got {spread}")
     new = build_operator({**spec, "kwargs": {**spec["kwargs"], "hypotheses": int(hypotheses)}})
     state = operator.state_dict()
     last = max(int(k.split(".")[1]) for k in state if k.startswith("head."))

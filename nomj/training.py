@@ -44,14 +44,24 @@ def hypotheses_costs(problem: Problem, operator: OperatorBase, env: dict):
     return problem.cost(each, u.reshape(B * H, *u.shape[2:]), None).view(B, H), u
 
 
+def hypotheses_loss(J_all: torch.Tensor, reduce, weight: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(loss, J)`` of a batch's costs ``(B, K)``, every plan of every task (a multiple-hypothesis
+    operator's, and its mirror images' with ``--mirror``): ``reduce`` (the batch loss of ``--loss``) of
+    each task's cheapest, plus ``weight`` x the mean of log(1 + J) over all of them
+    (:attr:`~nomj.train_config.TrainConfig.hypotheses_weight`); ``J`` the cheapest, ``(B,)``."""
+    J = J_all.min(1).values
+    return reduce(J) + weight * torch.log1p(J_all.clamp_min(-0.5)).mean(), J
+
+
 def batch_cost(problem: Problem, operator: OperatorBase, env: dict, return_states: bool = False):
     """Per-task costs ``(B,)`` of the operator's plans, and the plans (and states). A multiple-hypothesis
-    operator's cost is its cheapest plan's, the one its planner follows."""
+    operator's cost is its cheapest plan's, the one its planner follows, and its plans those."""
     if getattr(operator, "hypotheses", 1) > 1:
         if return_states:
             raise ValueError("return_states: a multiple-hypothesis operator's states are not returned")
         J, u = hypotheses_costs(problem, operator, env)
-        return J.min(1).values, (u, None)
+        best = J.min(1)
+        return best.values, (u[torch.arange(len(u)), best.indices], None)
     u, T = operator.plan(problem, env)
     if return_states:
         J, xs = problem.cost(env, u, T, return_states=True)
@@ -314,6 +324,12 @@ def train(
         rng = np.random.default_rng([config.seed, start_step])
     operator = operator if operator is not None else default_operator(problem)
     operator.train()
+    if getattr(operator, "hypotheses", 1) > 1 and (config.teacher or problem.free_time):
+        what = "teacher" if config.teacher else "hypotheses"
+        raise ValueError(
+            f"{what}: a multiple-hypothesis operator trains on the min-loss of a fixed-time family alone "
+            "(no teacher regression, no free-time restarts)"
+        )
 
     train_tasks = problem.sample_tasks(config.n_train, config.seed) if config.n_train else None
     val_tasks = problem.sample_tasks(config.n_val, validation_seed(config.seed))
@@ -423,8 +439,7 @@ def train(
             J_all = hypotheses_costs(problem, operator, env)[0]
             if env_mirrored is not None:
                 J_all = torch.cat([J_all, hypotheses_costs(problem, operator, env_mirrored)[0]], 1)
-            J = J_all.min(1).values
-            loss = reduce(J) + config.hypotheses_weight * torch.log1p(J_all.clamp_min(-0.5)).mean()
+            loss, J = hypotheses_loss(J_all, reduce, config.hypotheses_weight)
         else:
             J, plan = batch_cost(problem, operator, env, return_states=restart)
             J = mirror_min(J, problem, operator, env_mirrored)

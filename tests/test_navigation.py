@@ -483,8 +483,8 @@ def test_grown_hypotheses_keep_the_parents_plan_and_the_planner_follows_the_chea
 
     from nomj.controllers.nav import MIRROR_CONTROLS, NavOperatorPlanner, mirror_task
     from nomj.fastpath import NumpyNavOperator
-    from nomj.operators import default_operator, with_hypotheses
-    from nomj.training import TrainConfig, batch_cost, hypotheses_costs, train, validation_seed
+    from nomj.operators import default_operator, with_basis, with_hypotheses
+    from nomj.training import TrainConfig, batch_cost, hypotheses_costs, hypotheses_loss, train, validation_seed
 
     torch.manual_seed(0)
     op = default_operator(problem, basis=12)
@@ -505,7 +505,9 @@ def test_grown_hypotheses_keep_the_parents_plan_and_the_planner_follows_the_chea
         assert turn[0] > 0.05 and turn[1] < -0.05  # the second starts turned left, the third right
         assert torch.allclose(every[:, 1:, -5:], every[:, :1, -5:], atol=0.3)  # the end: only the spline's reach
         J, u = hypotheses_costs(problem, grown, env)
-        assert J.shape == (8, 3) and torch.equal(batch_cost(problem, grown, env)[0], J.min(1).values)
+        Jb, (ub, _) = batch_cost(problem, grown, env)
+        assert J.shape == (8, 3) and torch.equal(Jb, J.min(1).values)
+        assert torch.equal(ub, u[torch.arange(8), J.argmin(1)])  # the plans scored: the followed ones
     assert (J.argmin(1) > 0).any()  # a turned plan is the cheaper somewhere
     fast = NumpyNavOperator(grown)
     arrays = [a.astype(np.float32) for a in problem.features(problem.arrays(tasks))]
@@ -534,8 +536,20 @@ def test_grown_hypotheses_keep_the_parents_plan_and_the_planner_follows_the_chea
         with_hypotheses(grown, 2)
     with pytest.raises(ValueError, match="hypotheses"):
         default_operator(problem, hypotheses=0)
-    with pytest.raises(ValueError, match="spread"):
-        with_hypotheses(op, 2, spread=float("nan"))
+    for bad in (float("nan"), 0.0, -0.1):
+        with pytest.raises(ValueError, match="spread"):
+            with_hypotheses(op, 2, spread=bad)
+    with pytest.raises(ValueError, match="hypotheses"):
+        with_hypotheses(op, 2.7)
+    with pytest.raises(ValueError, match="single-plan per-step"):
+        with_basis(with_hypotheses(default_operator(problem), 2), 8)
+    with pytest.raises(ValueError, match="teacher"):
+        train(problem, TrainConfig(**small, teacher="x.npz"), operator=copy.deepcopy(grown))
+    # the loss: the --loss reduction of each task's cheapest, and the weight on log(1 + J) of all of them
+    J_all = torch.tensor([[1.0, 5.0, 3.0], [7.0, 2.0, 9.0]])
+    loss, Jmin = hypotheses_loss(J_all, lambda j: j.mean(), 0.1)
+    assert torch.equal(Jmin, torch.tensor([1.0, 2.0]))
+    assert float(loss) == pytest.approx(1.5 + 0.1 * float(torch.log1p(J_all).mean()))
 
 
 def dataclasses_replace(obj, **kw):

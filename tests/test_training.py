@@ -120,6 +120,8 @@ def test_a_fine_tuned_checkpoint_carries_its_lineage(tmp_path, capsys):
     assert meta3["lineage"][0]["re_headed"] == {"hypotheses": 3, "spread": 0.3}
     alone = ["train", "nav-v1", "--init", str(two), "--operator", "spread=0.3", *small, "--out", str(tmp_path / "y.pt")]
     assert main(alone) == 2 and "it needs hypotheses=H" in capsys.readouterr().err
+    flag = [*grow[:-1], "spread=true", *small, "--out", str(tmp_path / "w.pt")]
+    assert main(flag) == 2 and "operator: spread must be a number" in capsys.readouterr().err
     again = [
         "train",
         "nav-v1",
