@@ -110,6 +110,7 @@ def test_the_shipped_calibration_models_every_builtin_on_its_current_version():
     assert data["machine"]["cores"] and data["machine"]["cpu"]
     for name in DEFAULT_CONTROLLERS:
         assert name in data["controllers"], name
+    for name in data["controllers"]:  # and every one the file holds (the navigation rows were added to it)
         compute_model(EpisodeSpec(controller=name, compute="modelled", video=False))  # raises on a stale one
         e = data["controllers"][name]
         assert e["calls"] > 50 and e["intercept_s"] >= 0
