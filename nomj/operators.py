@@ -702,8 +702,11 @@ def with_hypotheses(operator: NavOperator, hypotheses: int, spread: float = 0.5)
         )
     if isinstance(hypotheses, bool) or not isinstance(hypotheses, int) or hypotheses < 2:
         raise ValueError(f"hypotheses: an integer of at least 2 to grow, got {hypotheses!r}")
-    if not math.isfinite(spread) or spread <= 0:  # 0: copies alike, which stay alike
-        raise ValueError(f"spread: a finite shift > 0 of the turn rate before the tanh, got {spread}")
+    # 0: copies alike, which stay alike
+    if isinstance(spread, bool) or not isinstance(spread, (int, float)) or not math.isfinite(spread) or spread <= 0:
+        raise ValueError(
+            f"operator: spread must be a number > 0 (a shift of the turn rate before the tanh), got {spread!r}"
+        )
     new = build_operator({**spec, "kwargs": {**spec["kwargs"], "hypotheses": int(hypotheses)}})
     state = operator.state_dict()
     last = max(int(k.split(".")[1]) for k in state if k.startswith("head."))

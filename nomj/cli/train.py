@@ -86,13 +86,9 @@ def cmd_train(args) -> int:
         if hypotheses is not None:  # H plans a pass, grown from the parent's one (nomj.operators.with_hypotheses)
             from nomj.operators import with_hypotheses
 
-            if isinstance(hypotheses, bool) or not isinstance(hypotheses, int):
-                raise ValueError(f"operator: hypotheses must be an integer >= 2, got {hypotheses!r}")
             spread = extra.get("spread", 0.5)
-            if isinstance(spread, bool) or not isinstance(spread, (int, float)):
-                raise ValueError(f"operator: spread must be a number > 0, got {spread!r}")
+            operator = with_hypotheses(operator, hypotheses, spread)  # checks both, naming them
             spread = float(spread)
-            operator = with_hypotheses(operator, hypotheses, spread)
             lineage[0]["re_headed"] = {**lineage[0].get("re_headed", {}), "hypotheses": hypotheses, "spread": spread}
             print(f"grown to {hypotheses} plans a pass (turned off the parent's by multiples of {spread})")
     else:
