@@ -580,3 +580,33 @@ def test_the_nlp_planners_second_start_beside_the_first_is_the_serial_plan_and_c
     take()
     both(free)
     assert take()["nlp_solves"] == 1
+
+
+def test_the_bench_measures_how_far_a_plan_lags_another_in_what_mpc_executes(problem):
+    from nomj.eval.bench.nav import executed_lag
+    from nomj.plan import Plan
+
+    ped = Bump((3.0, 0.5), 0.2, 1.0, (-0.5, 0.2))
+    views = [
+        NavTask(x0=(0, 0, 0, 1.0), route=STRAIGHT, heading=0.0),
+        NavTask(x0=(0, 0, 0, 1.0), route=STRAIGHT, bumps=(ped,), heading=0.0),
+    ]
+    n, dt = problem.config.n_steps, problem.config.dt
+    late = np.zeros((n, 2))
+    late[10:15, 1] = 0.4  # speeds up by 0.2 m/s after its first second
+    early = np.zeros((n, 2))
+    early[:5, 1] = 0.4  # the same 0.2 m/s in its first half second
+
+    def plans(u):
+        return [Plan(u, problem.rollout_plan(v, u), problem.config.horizon) for v in views]
+
+    lag = executed_lag(problem, views, plans(late), plans(early), times=(0.3, 1.0))
+    assert lag["walker"]["views"] == 1 and lag["no_walker"]["views"] == 1
+    at03, at1 = lag["all"]["0.3s"], lag["all"]["1s"]
+    # by 0.3 s the early plan is 0.4 m/s² x 0.3 s faster; by 1 s the whole 0.2 m/s, and ahead by the
+    # Euler sum of its extra speed (0.04 m/step for 5 steps of dt, then 0.2 m/s)
+    assert at03["speed_mean"] == pytest.approx(0.4 * 0.3) and at1["speed_mean"] == pytest.approx(0.2)
+    ahead = sum(0.4 * dt * min(k, 5) * dt for k in range(round(1.0 / dt)))
+    assert at1["distance_mean"] == pytest.approx(ahead, rel=1e-6) and at1["distance_median"] > 0
+    same = executed_lag(problem, views, plans(early), plans(early))
+    assert same["all"]["1s"]["speed_mean"] == 0 and same["all"]["1s"]["distance_mean"] == 0

@@ -7,6 +7,10 @@
   :class:`~nomj.controllers.nav.NavOperatorPlanner`; one pass beside it) and the NLP's (``nav-nlp-mpc``'s planner: IPOPT from the
   cheapest route guess, a second start when a pedestrian is near) under the family's one cost;
   the median ratio J(operator) / J(NLP) and its quartiles;
+* **what MPC executes** (:func:`executed_lag`): J weighs a whole 3 s plan, but the controller follows
+  its first 0.1 s and replans; a plan that turns and speeds up later than the NLP's costs little
+  more J and, replan after replan, drives slower. The operator's speed and distance covered against
+  the NLP's over the plans' first 0.3 s and 1 s, with and without a walker in the view;
 * **latency**: per view the operator's call (features, forward pass, rollout) and the NLP's
   solve, p50 / p99; and on sampled instances with exactly ``max_peds`` (12) pedestrians, the
   crowd's worst case;
@@ -155,6 +159,49 @@ def advanced(task, plan, steps: int = 1, dt: float | None = None):
     return nxt, np.concatenate([plan.controls[steps:], np.zeros((steps, 2))])
 
 
+#: the times (s) at which :func:`executed_lag` compares two plans: three replans, and one second
+LAG_TIMES = (0.3, 1.0)
+
+
+def executed_lag(problem, views, plans, reference, times=LAG_TIMES) -> dict:
+    """How far ``plans`` lag ``reference`` (plans of the same ``views``) in what a receding-horizon
+    controller executes: per time ``t`` of ``times``, the mean and median over the views of
+    ``v_ref_plan(t) - v_plan(t)`` (m/s) and of the distance the reference covers by ``t`` beyond the
+    plan's (m; the rolled-out path's length), over all views and over those with and without a sensed
+    walker. Positive: the plans are slower than the reference.
+
+    The operator's J is within a few per cent of the NLP's, yet over an episode it drives slower: on
+    ``office-v1``'s selection seed 4021 its plans held the robot's 1.22 m/s for their first second
+    and sped up after it, where the NLP's reached 1.31 m/s by 0.5 s (J 1.28 against 1.14), and the
+    robot, replanning every 0.1 s, never got to the later part (docs/results.md, issue 40)."""
+    dt = problem.config.dt
+    steps = [min(max(int(round(t / dt)), 1), problem.config.n_steps) for t in times]
+    dv, ds, walker = [], [], []
+    for view, plan, ref in zip(views, plans, reference):
+        xa, xb = problem.rollout_plan(view, plan.controls), problem.rollout_plan(view, ref.controls)
+        la = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xa[:, :2], axis=0).T))])
+        lb = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xb[:, :2], axis=0).T))])
+        dv.append([xb[k, 3] - xa[k, 3] for k in steps])
+        ds.append([lb[k] - la[k] for k in steps])
+        walker.append(len(view.bumps) > 0)
+    dv, ds, walker = np.array(dv), np.array(ds), np.array(walker, dtype=bool)
+
+    def part(mask) -> dict:
+        out = {"views": int(mask.sum())}
+        for t, i in zip(times, range(len(times))):
+            if mask.any():
+                out[f"{t:g}s"] = {
+                    "speed_mean": float(dv[mask, i].mean()),
+                    "speed_median": float(np.median(dv[mask, i])),
+                    "distance_mean": float(ds[mask, i].mean()),
+                    "distance_median": float(np.median(ds[mask, i])),
+                }
+        return out
+
+    return {"times_s": list(times), "all": part(np.ones(len(dv), dtype=bool)), "walker": part(walker),
+            "no_walker": part(~walker)}
+
+
 def _timed(fn, items) -> tuple[list, np.ndarray]:
     out, wall = [], []
     for it in items:
@@ -220,6 +267,7 @@ def bench_nav(
     j_nlp = np.array([problem.costs(v, [p.controls])[0] for v, p in zip(views, nlp_plans)])
     ratio = j_op / np.maximum(j_nlp, 1e-9)
     ratio_one = j_one / np.maximum(j_nlp, 1e-9)
+    lag = executed_lag(problem, views, op_plans, nlp_plans)
     peds = np.array([len(v.bumps) for v in views])
     crowd = make(problem.family_id, ped_low=problem.config.max_peds).sample_tasks(crowd_tasks, seed=777)
     _, op_crowd = _timed(op, crowd)
@@ -255,6 +303,7 @@ def bench_nav(
         },
         "nlp_J_not_positive": int((j_nlp <= 0).sum()),
         "J_median": {"operator": float(np.median(j_op)), "nlp": float(np.median(j_nlp))},
+        "executed_lag": lag,
         "latency_views": {"operator": _stats(op_ms), "operator_one_pass": _stats(one_ms), "nlp": _stats(nlp_ms)},
         "latency_12_pedestrians": {
             "tasks": crowd_tasks,
@@ -274,6 +323,23 @@ def bench_nav(
     }
 
 
+def _lag_lines(lag) -> list[str]:
+    if not lag:
+        return []
+    out = []
+    for part, name in (("all", "all views"), ("walker", "with a walker"), ("no_walker", "without")):
+        p = lag[part]
+        if not p["views"]:
+            continue
+        cells = [
+            f"{t:g} s: {p[f'{t:g}s']['speed_mean']:+.3f} m/s (median {p[f'{t:g}s']['speed_median']:+.3f}), "
+            f"{100 * p[f'{t:g}s']['distance_mean']:+.1f} cm"
+            for t in lag["times_s"]
+        ]
+        out.append(f"the NLP's plan ahead of the operator's ({name}, {p['views']}): " + "; ".join(cells))
+    return out
+
+
 def format_nav(r: dict) -> str:
     j, lv, lc = r["J_ratio"], r["latency_views"], r["latency_12_pedestrians"]
     return "\n".join(
@@ -286,6 +352,7 @@ def format_nav(r: dict) -> str:
             f"[q25 {r['J_ratio_one_pass']['q25']:.3f}, q75 {r['J_ratio_one_pass']['q75']:.3f}], "
             f"p50 {lv['operator_one_pass']['p50_ms']:.3f} ms; the NLP's J is not positive on "
             f"{r['nlp_J_not_positive']} views (their ratio counts at J(NLP) = 1e-9)",
+            *_lag_lines(r.get("executed_lag")),
             f"replan on the views: operator p50 {lv['operator']['p50_ms']:.3f} ms (p99 {lv['operator']['p99_ms']:.3f}), "
             f"NLP p50 {lv['nlp']['p50_ms']:.2f} ms (p99 {lv['nlp']['p99_ms']:.2f})",
             f"with {lc['pedestrians'][0]}-{lc['pedestrians'][1]} pedestrians ({lc['tasks']} sampled instances): operator "
