@@ -36,8 +36,8 @@ class Refined:
         warm = None if warm_start is None else np.asarray(warm_start.controls, dtype=float).reshape(u.shape)
         bound = np.array([c.omega_max, c.accel_max])
         options = [u] + [np.clip(v, -bound, bound) for v in self.refine(p, task, u, warm)]
-        u = options[int(np.argmin(p.costs(task, options)))]
-        return Plan(u, p.rollout_plan(task, u), c.horizon, source="operator")
+        k = int(np.argmin(p.costs(task, options)))
+        return Plan(options[k], p.rollout_plan(task, options[k]), c.horizon, source="operator" if k == 0 else "refined")
 
 
 def _cost(problem, task, plans):
@@ -154,17 +154,18 @@ def blend():
 
 
 def _newton_step():
-    """One SQP real-time iteration of the NLP (:class:`nomj.solvers.NavNLPSolver`, ``rti``: one QP)
-    from the operator's plan: the Gauss-Newton step a plan's turn and speed take together."""
-    solver = []
+    """One SQP real-time iteration of the NLP (:class:`nomj.solvers.NavNLPSolver`, ``rti``: one QP of
+    casadi's ``sqpmethod``, exact Hessian, regularized) from the operator's plan: a Newton-type step in
+    which the plan's turn and speed move together. The NLP is the process's shared one
+    (:func:`nomj.solvers.shared_nav_solver`, every bucket built once), not one per episode."""
 
     def refine(p, task, u, warm):
-        from nomj.solvers import NavNLPSolver
+        from nomj.solvers import shared_nav_solver
 
-        if not solver:
-            solver.append(NavNLPSolver(p, "rti"))
         try:
-            plan = solver[0].solve(task, warm_start=Plan(u, p.rollout_plan(task, u), p.config.horizon))
+            plan = shared_nav_solver(p, "rti").solve(
+                task, warm_start=Plan(u, p.rollout_plan(task, u), p.config.horizon)
+            )
         except Exception:  # noqa: BLE001 - a failed QP leaves the operator's plan
             return []
         v = np.asarray(plan.controls, dtype=float)
@@ -174,7 +175,7 @@ def _newton_step():
 
 
 def newton_step():
-    """... with one SQP real-time iteration of the NLP from its plan (1.4 ms a replan more)."""
+    """... with one SQP real-time iteration of the NLP from its plan (1.4 ms a replan more, on 400 views)."""
     return nav_mpc(Refined(_newton_step()))
 
 

@@ -592,21 +592,30 @@ def test_the_bench_measures_how_far_a_plan_lags_another_in_what_mpc_executes(pro
         NavTask(x0=(0, 0, 0, 1.0), route=STRAIGHT, bumps=(ped,), heading=0.0),
     ]
     n, dt = problem.config.n_steps, problem.config.dt
-    late = np.zeros((n, 2))
-    late[10:15, 1] = 0.4  # speeds up by 0.2 m/s after its first second
-    early = np.zeros((n, 2))
-    early[:5, 1] = 0.4  # the same 0.2 m/s in its first half second
 
-    def plans(u):
-        return [Plan(u, problem.rollout_plan(v, u), problem.config.horizon) for v in views]
+    def pair(a):  # a plan that gains a·0.5 m/s after its first second, and one that gains it at once
+        late, early = np.zeros((n, 2)), np.zeros((n, 2))
+        late[:, 0] = early[:, 0] = 0.8  # both turn: the distance is the path's length, not the chord
+        late[10:15, 1] = early[:5, 1] = a
+        return late, early
 
-    lag = executed_lag(problem, views, plans(late), plans(early), times=(0.3, 1.0))
-    assert lag["walker"]["views"] == 1 and lag["no_walker"]["views"] == 1
-    at03, at1 = lag["all"]["0.3s"], lag["all"]["1s"]
-    # by 0.3 s the early plan is 0.4 m/s² x 0.3 s faster; by 1 s the whole 0.2 m/s, and ahead by the
-    # Euler sum of its extra speed (0.04 m/step for 5 steps of dt, then 0.2 m/s)
-    assert at03["speed_mean"] == pytest.approx(0.4 * 0.3) and at1["speed_mean"] == pytest.approx(0.2)
-    ahead = sum(0.4 * dt * min(k, 5) * dt for k in range(round(1.0 / dt)))
-    assert at1["distance_mean"] == pytest.approx(ahead, rel=1e-6) and at1["distance_median"] > 0
-    same = executed_lag(problem, views, plans(early), plans(early))
+    (late0, early0), (late1, early1) = pair(0.4), pair(0.8)  # the walker's view: twice the gain
+
+    def plans(us):
+        return [Plan(u, problem.rollout_plan(v, u), problem.config.horizon) for v, u in zip(views, us)]
+
+    lag = executed_lag(problem, views, plans([late0, late1]), plans([early0, early1]), times=(0.3, 1.0))
+    assert lag["times_s"] == [0.3, 1.0]
+    for part, a in (("no_walker", 0.4), ("walker", 0.8)):
+        assert lag[part]["views"] == 1
+        at03, at1 = lag[part]["0.3s"], lag[part]["1s"]
+        # by 0.3 s the early plan is a x 0.3 s faster; by 1 s the whole a x 0.5 s, and ahead by the
+        # Euler sum of its extra speed along its (curved) path
+        assert at03["speed_mean"] == pytest.approx(a * 0.3) and at1["speed_mean"] == pytest.approx(a * 0.5)
+        ahead = sum(a * dt * min(k, 5) * dt for k in range(round(1.0 / dt)))
+        assert at1["distance_mean"] == pytest.approx(ahead, rel=1e-6) and at1["distance_median"] > 0
+    assert lag["all"]["1s"]["speed_mean"] == pytest.approx(0.6 * 0.5)
+    same = executed_lag(problem, views, plans([early0, early1]), plans([early0, early1]))
     assert same["all"]["1s"]["speed_mean"] == 0 and same["all"]["1s"]["distance_mean"] == 0
+    with pytest.raises(ValueError, match="times"):
+        executed_lag(problem, views, plans([early0, early1]), plans([early0, early1]), times=(0.25,))

@@ -174,10 +174,15 @@ def executed_lag(problem, views, plans, reference, times=LAG_TIMES) -> dict:
     ``office-v1``'s selection seed 4021 its plans held the robot's 1.22 m/s for their first second
     and sped up after it, where the NLP's reached 1.31 m/s by 0.5 s (J 1.28 against 1.14), and the
     robot, replanning every 0.1 s, never got to the later part (docs/results.md, issue 40)."""
-    dt = problem.config.dt
-    steps = [min(max(int(round(t / dt)), 1), problem.config.n_steps) for t in times]
+    dt, n = problem.config.dt, problem.config.n_steps
+    steps = [int(round(t / dt)) for t in times]
+    for t, k in zip(times, steps):
+        if not (1 <= k <= n and abs(k * dt - t) < 1e-9):
+            raise ValueError(
+                f"times: each must be a step of the plans' grid in (0, {n * dt:g}] s (dt {dt:g} s), got {t!r}"
+            )
     dv, ds, walker = [], [], []
-    for view, plan, ref in zip(views, plans, reference):
+    for view, plan, ref in zip(views, plans, reference, strict=True):
         xa, xb = problem.rollout_plan(view, plan.controls), problem.rollout_plan(view, ref.controls)
         la = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xa[:, :2], axis=0).T))])
         lb = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xb[:, :2], axis=0).T))])
@@ -198,8 +203,12 @@ def executed_lag(problem, views, plans, reference, times=LAG_TIMES) -> dict:
                 }
         return out
 
-    return {"times_s": list(times), "all": part(np.ones(len(dv), dtype=bool)), "walker": part(walker),
-            "no_walker": part(~walker)}
+    return {
+        "times_s": list(times),
+        "all": part(np.ones(len(dv), dtype=bool)),
+        "walker": part(walker),
+        "no_walker": part(~walker),
+    }
 
 
 def _timed(fn, items) -> tuple[list, np.ndarray]:
