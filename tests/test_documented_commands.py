@@ -168,7 +168,7 @@ def argv_variants(text: str, runner=None) -> list[list[str]]:
     """The argv (without ``nomj``) of a command as written, one per alternative of a synopsis.
 
     Optional parts ``[...]`` are taken, ``a / b`` alternatives each give a variant, ``{x,y}`` and
-    ``easy/medium/hard`` values their first choice, ``--flag ...`` the value of
+    ``easy/medium/hard`` values their first choice (not the folder a command writes: ``--out a/b``), ``--flag ...`` the value of
     :data:`ELLIPSIS_VALUES`, a bare ``...`` (more flags) nothing, placeholders their value of
     :data:`PLACEHOLDERS` (resolved by ``runner`` when given)."""
     words = [w.replace("[", "").replace("]", "") for w in _shell_words(text)]
@@ -192,7 +192,8 @@ def argv_variants(text: str, runner=None) -> list[list[str]]:
                 continue
             w = w[:-3] if w.endswith("...") else w
             w = re.sub(r"\{([^,}]*),[^}]*\}", r"\1", w)
-            if re.fullmatch(r"[a-z]+(/[a-z]+)+", w) and argv and argv[-1].startswith("--"):
+            # a written folder (`--out runs/leaderboard/board`) is a path, not `easy/medium/hard`
+            if re.fullmatch(r"[a-z]+(/[a-z]+)+", w) and argv and argv[-1].startswith("--") and argv[-1] not in WRITES:
                 w = w.split("/")[0]
             value = _placeholder(w)
             if value is not None:
@@ -372,6 +373,11 @@ def test_every_documented_command_parses():
     stale = sorted({normal(k) for k in NOT_RUN} - {normal(c.text) for c in commands})
     stale += sorted({normal(k) for k in NOT_NOMJ} - {normal(c.text) for c in others})
     assert not stale, f"listed but no longer in the docs: {stale}"
+
+
+def test_a_synopsis_takes_its_first_choice_but_a_written_folder_is_a_path():
+    argv = argv_variants("nomj stress --preset easy/medium/hard --out runs/leaderboard/board")
+    assert argv == [["stress", "--preset", "easy", "--out", "runs/leaderboard/board"]]
 
 
 def test_the_checker_reports_a_renamed_flag(monkeypatch):
