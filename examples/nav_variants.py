@@ -34,18 +34,15 @@ class Refined:
         p, c = self.problem, self.problem.config
         u = np.asarray(self.base(task).controls, dtype=float)
         warm = None if warm_start is None else np.asarray(warm_start.controls, dtype=float).reshape(u.shape)
-        bound = np.array([c.omega_max, c.accel_max])
-        options = [u] + [np.clip(v, -bound, bound) for v in self.refine(p, task, u, warm)]
+        options = [u] + [_clip(p, v) for v in self.refine(p, task, u, warm)]
         k = int(np.argmin(p.costs(task, options)))
         return Plan(options[k], p.rollout_plan(task, options[k]), c.horizon, source="operator" if k == 0 else "refined")
 
 
-def _cost(problem, task, plans):
-    return problem.costs(task, list(plans))
-
-
 def _clip(p, plans):
-    return np.clip(plans, -np.array([p.config.omega_max, p.config.accel_max]), [p.config.omega_max, p.config.accel_max])
+    """``plans`` within the controls' bounds (the operator's ``tanh`` range, the NLP's box)."""
+    bound = np.array([p.config.omega_max, p.config.accel_max])
+    return np.clip(plans, -bound, bound)
 
 
 def _blocks(n, spans, h):
@@ -69,13 +66,13 @@ def newton_polish(iterations: int = 1):
         out = []
         for _ in range(iterations):
             cand = _clip(p, np.concatenate([u[None], u[None] + D, u[None] - D]))
-            J = _cost(p, task, cand)
+            J = p.costs(task, cand)
             k = len(D)
             slope, curv = (J[1 : k + 1] - J[k + 1 :]) / 2, J[1 : k + 1] + J[k + 1 :] - 2 * J[0]
             step = np.clip(np.where(curv > 1e-9, -slope / np.maximum(curv, 1e-9), 0.0), -2, 2)
             new = _clip(p, np.array([u + a * (step[:, None, None] * D).sum(0) for a in (1.0, 0.5)]))
             everything = [*cand, *new]
-            u = everything[int(np.argmin(_cost(p, task, everything)))]
+            u = everything[int(np.argmin(p.costs(task, everything)))]
             out.append(u)
         return out
 
@@ -93,13 +90,13 @@ def gradient_polish(iterations: int = 2):
         D[: B.shape[1], :, 0], D[B.shape[1] :, :, 1] = B.T, B.T
         out = []
         for _ in range(iterations):
-            J = _cost(p, task, np.concatenate([u[None], u[None] + 1e-3 * D]))
+            J = p.costs(task, np.concatenate([u[None], u[None] + 1e-3 * D]))
             g = (J[1:] - J[0]) / 1e-3
             if not np.all(np.isfinite(g)) or np.linalg.norm(g) < 1e-9:
                 break
             d = -(g[:, None, None] * D).sum(0) / np.linalg.norm(g)
             tries = _clip(p, np.array([u + a * d for a in (0.02, 0.05, 0.1, 0.2, 0.4, 0.8)]))
-            Jt = _cost(p, task, tries)
+            Jt = p.costs(task, tries)
             if Jt.min() >= J[0]:
                 break
             u = tries[int(np.argmin(Jt))]

@@ -163,6 +163,11 @@ def advanced(task, plan, steps: int = 1, dt: float | None = None):
 LAG_TIMES = (0.3, 1.0)
 
 
+def _lag_key(t: float) -> str:
+    """The key of time ``t`` in :func:`executed_lag`'s parts (``"0.3s"``)."""
+    return f"{t:g}s"
+
+
 def executed_lag(problem, views, plans, reference, times=LAG_TIMES) -> dict:
     """How far ``plans`` lag ``reference`` (plans of the same ``views``) in what a receding-horizon
     controller executes: per time ``t`` of ``times``, the mean and median over the views of
@@ -184,23 +189,21 @@ def executed_lag(problem, views, plans, reference, times=LAG_TIMES) -> dict:
     dv, ds, walker = [], [], []
     for view, plan, ref in zip(views, plans, reference, strict=True):
         xa, xb = problem.rollout_plan(view, plan.controls), problem.rollout_plan(view, ref.controls)
-        la = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xa[:, :2], axis=0).T))])
-        lb = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(xb[:, :2], axis=0).T))])
-        dv.append([xb[k, 3] - xa[k, 3] for k in steps])
-        ds.append([lb[k] - la[k] for k in steps])
+        la, lb = (np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(x[:, :2], axis=0).T))]) for x in (xa, xb))
+        dv.append(xb[steps, 3] - xa[steps, 3])
+        ds.append(lb[steps] - la[steps])
         walker.append(len(view.bumps) > 0)
     dv, ds, walker = np.array(dv), np.array(ds), np.array(walker, dtype=bool)
 
     def part(mask) -> dict:
         out = {"views": int(mask.sum())}
-        for t, i in zip(times, range(len(times))):
-            if mask.any():
-                out[f"{t:g}s"] = {
-                    "speed_mean": float(dv[mask, i].mean()),
-                    "speed_median": float(np.median(dv[mask, i])),
-                    "distance_mean": float(ds[mask, i].mean()),
-                    "distance_median": float(np.median(ds[mask, i])),
-                }
+        for i, t in enumerate(times if mask.any() else ()):
+            out[_lag_key(t)] = {
+                "speed_mean": float(dv[mask, i].mean()),
+                "speed_median": float(np.median(dv[mask, i])),
+                "distance_mean": float(ds[mask, i].mean()),
+                "distance_median": float(np.median(ds[mask, i])),
+            }
         return out
 
     return {
@@ -341,9 +344,8 @@ def _lag_lines(lag) -> list[str]:
         if not p["views"]:
             continue
         cells = [
-            f"{t:g} s: {p[f'{t:g}s']['speed_mean']:+.3f} m/s (median {p[f'{t:g}s']['speed_median']:+.3f}), "
-            f"{100 * p[f'{t:g}s']['distance_mean']:+.1f} cm"
-            for t in lag["times_s"]
+            f"{t:g} s: {q['speed_mean']:+.3f} m/s (median {q['speed_median']:+.3f}), {100 * q['distance_mean']:+.1f} cm"
+            for t, q in ((t, p[_lag_key(t)]) for t in lag["times_s"])
         ]
         out.append(f"the NLP's plan ahead of the operator's ({name}, {p['views']}): " + "; ".join(cells))
     return out
