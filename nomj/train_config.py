@@ -81,6 +81,16 @@ class TrainConfig:
         "mean of log(1 + J) over all its plans (the relaxed winner-takes-all: a plan that never wins still "
         "learns; on the log scale a plan into a wall, J in the thousands, does not rule the shared trunk)",
     )
+    closed_loop_replans: int = documented(
+        0,
+        "navigation families: also train the operator inside its receding-horizon loop on the analytic model "
+        "(nomj.training.closed_loop_costs): its plan followed for closed_loop_steps control periods, the "
+        "instance re-posed there and planned again, this many times; that loop's cost (the periods' running "
+        "cost plus J of the last plan) is added to the loss at closed_loop_weight, so that a plan's first "
+        "controls answer for the replans they lead to (a receding-horizon MPC executes only them); 0 = off",
+    )
+    closed_loop_steps: int = documented(1, "control periods each replan of the closed loop is followed (0.1 s each)")
+    closed_loop_weight: float = documented(1.0, "weight of the closed loop's batch loss beside the plan's own")
     loss: str = documented(
         "mean",
         "the batch loss: 'mean' = the mean cost J (the paper's), 'log' = the mean of log(1 + J): every task's "
@@ -111,6 +121,9 @@ class TrainConfig:
         "teacher_fraction": (0.0, 1.0),
         "views_val": (0, None),
         "hypotheses_weight": (0.0, None),
+        "closed_loop_replans": (0, None),
+        "closed_loop_steps": (1, None),
+        "closed_loop_weight": (0.0, None),
     }
 
     def validate(self):

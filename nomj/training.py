@@ -85,6 +85,90 @@ def mirror_min(J: torch.Tensor, problem: Problem, operator: OperatorBase, env_mi
     return torch.minimum(J, batch_cost(problem, operator, env_mirrored)[0])
 
 
+def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tensor, elapsed: float) -> dict:
+    """The navigation batch ``env`` as its robots see it ``elapsed`` s later, at ``state`` ``(B, 4)`` (the
+    old robot frame's ``(x, y, φ, v)``, reached under the controls whose last is ``u_last`` ``(B, 2)``):
+    everything in the new robot frame, differentiably in ``state`` — the route's points kept (not
+    re-windowed: their arc lengths are the same), the walls translated in the map's axes, the walkers
+    moved on their sensed velocities, the heading turned by ``φ`` — and the route's pursuit (the operator's
+    prior, ``guess``) recomputed from the new pose, detached (a compiled numpy loop). The torch twin of
+    :func:`nomj.eval.bench.nav.advanced` on the arrays (tests/test_training.py checks one against the other)."""
+    from .problems.navigation import _route_pursuits
+
+    x, y, ph, v = (state[:, i : i + 1] for i in range(4))  # (B, 1)
+    cs, sn = torch.cos(ph), torch.sin(ph)
+
+    def frame(px, py):  # old robot frame -> new: R(φ)ᵀ (p - (x, y))
+        px, py = px - x, py - y
+        return cs * px + sn * py, -sn * px + cs * py
+
+    def turn(qx, qy):
+        return cs * qx + sn * qy, -sn * qx + cs * qy
+
+    out = dict(env)
+    out["x0"] = torch.cat([torch.zeros_like(state[:, :3]), v], 1)
+    out["u_prev"] = u_last
+    out["route"] = torch.stack(frame(env["route"][..., 0], env["route"][..., 1]), -1)
+    ch, sh = env["rot"][..., 0], env["rot"][..., 1]  # (B, 1)
+    out["rot"] = torch.stack([ch * cs - sh * sn, sh * cs + ch * sn], -1)
+    mx, my = ch * x - sh * y, sh * x + ch * y  # the displacement in the map's axes
+    out["box"] = env["box"] - torch.stack([mx, mx, my, my], -1)
+    pc, pv = env["ped_c"], env["ped_v"]
+    out["ped_c"] = torch.stack(frame(pc[..., 0] + pv[..., 0] * elapsed, pc[..., 1] + pv[..., 1] * elapsed), -1)
+    out["ped_v"] = torch.stack(turn(pv[..., 0], pv[..., 1]), -1)
+    route, x0 = out["route"].detach().double().numpy(), out["x0"].detach().double().numpy()
+    goal, s_end, v_ref = env["goal"][:, 0].numpy(), env["s_end"][:, 0].numpy(), env["v_ref"][:, 0].numpy()
+    guess = np.stack(
+        [
+            _route_pursuits(
+                problem, _Pose(route[i], x0[i], float(v_ref[i]), float(s_end[i]) if goal[i] else None), (0.0,)
+            )[0]
+            for i in range(len(route))
+        ]
+    )
+    out["guess"] = torch.as_tensor(guess, dtype=env["guess"].dtype)
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class _Pose:
+    """What the route's pursuit reads of a task (:func:`nomj.problems.navigation.route_controls`)."""
+
+    route: np.ndarray
+    x0: np.ndarray
+    v_ref: float
+    goal: float | None
+
+
+def closed_loop_costs(
+    problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1
+) -> torch.Tensor:
+    """Per-task cost ``(B,)`` of the operator inside its receding-horizon loop, on the analytic model:
+    ``replans`` times, the planner's plan (its cheapest hypothesis) is followed for ``steps`` control
+    periods and the instance re-posed there (:func:`repose`); the cost is what those periods cost (their
+    running cost ``Δt L``) plus J of the last replan's plan. Differentiable through the states reached,
+    so a plan's first controls answer for the replans they lead to: the closed loop of differentiable
+    predictive control (Drgoňa et al. 2022) on the paper's loss. For the optimal plans of a
+    time-invariant problem it is J itself (the executed steps are the plan's, the next plan its tail);
+    for an operator's, the executed part is what it weighs more (docs/results.md, What the operator executes)."""
+    from .problems.ops import TorchOps
+
+    c = problem.config
+    dt = c.dt
+    t = torch.arange(steps, dtype=env["x0"].dtype) * dt
+    total = torch.zeros(env["x0"].shape[0], dtype=env["x0"].dtype)
+    for i in range(replans + 1):
+        J, (u, _) = batch_cost(problem, operator, env)
+        if i == replans:
+            return total + J
+        xs = problem.dynamics.rollout(env["x0"], u[:, :steps], dt)
+        before = torch.cat([env["u_prev"][:, None, :], u[:, : steps - 1]], 1)
+        du = (u[:, :steps] - before) / dt
+        total = total + dt * problem.stage(t, xs[:, :-1], u[:, :steps], du, env, TorchOps).sum(-1)
+        env = repose(problem, env, xs[:, -1], u[:, steps - 1], steps * dt)
+    raise AssertionError("unreachable")
+
+
 def restart_losses(problem: Problem, operator: OperatorBase, env: dict, plan, k: int):
     """Losses on plans restarted from the state ``x_k`` reached after k of the N steps of a plan.
 
@@ -307,6 +391,15 @@ def train(
     config.validate()
     if config.mirror and mirror is None:
         raise ValueError(f"mirror: {problem.family_id} has no mirror image to train on (navigation families do)")
+    if config.closed_loop_replans and problem.task_type.kind != "navigation":
+        raise ValueError(
+            f"closed_loop_replans: {problem.family_id} is not a navigation family (the closed loop re-poses a "
+            "robot-frame local problem)"
+        )
+    if config.closed_loop_replans and config.closed_loop_steps >= problem.n_steps:
+        raise ValueError(
+            f"closed_loop_steps: must be below the plan's {problem.n_steps} steps, got {config.closed_loop_steps}"
+        )
     if config.threads:
         torch.set_num_threads(config.threads)
     torch.manual_seed(config.seed)
@@ -444,6 +537,9 @@ def train(
             J, plan = batch_cost(problem, operator, env, return_states=restart)
             J = mirror_min(J, problem, operator, env_mirrored)
             loss = reduce(J)
+        if config.closed_loop_replans:
+            closed = closed_loop_costs(problem, operator, env, config.closed_loop_replans, config.closed_loop_steps)
+            loss = loss + config.closed_loop_weight * reduce(closed)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)

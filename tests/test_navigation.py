@@ -329,6 +329,89 @@ def test_the_bench_advances_an_instance_along_its_plan(problem, nlp):
     assert nxt.heading == pytest.approx(0.4 + phi)
 
 
+class _FixedPlan:
+    """An operator stub whose plan is ``u`` whatever the instance (the closed loop's accounting, alone)."""
+
+    def __init__(self, u):
+        self.u = u
+
+    def plan(self, problem, env):
+        return self.u, None
+
+
+def _closed_loop_reference(problem, tasks, u, replans):
+    """:func:`nomj.training.closed_loop_costs` of a fixed plan, per task in numpy: the bench's
+    :func:`~nomj.eval.bench.nav.advanced` re-poses, the problem's stage and J price."""
+    from nomj.eval.bench.nav import advanced
+    from nomj.plan import Plan
+
+    c, out = problem.config, []
+    for task, ui in zip(tasks, u):
+        total = 0.0
+        for _ in range(replans):
+            env = problem.arrays([task])
+            x = problem.rollout_plan(task, ui)[None, :1]
+            du = (ui[None, :1] - env["u_prev"][:, None]) / c.dt
+            total += c.dt * problem.stage(np.zeros(1), x, ui[None, :1], du, env, NumpyOps).sum()
+            task, _ = advanced(task, Plan(ui, problem.rollout_plan(task, ui), c.horizon), steps=1)
+        out.append(total + problem.costs(task, [ui])[0])
+    return np.array(out)
+
+
+def test_the_closed_loop_reposes_as_the_bench_advances_and_prices_what_it_executes(problem):
+    """``--closed-loop-replans`` (:func:`nomj.training.closed_loop_costs`): the torch re-pose of a batch
+    is the bench's numpy :func:`~nomj.eval.bench.nav.advanced` of each task, every array (the route's
+    pursuit recomputed from the new pose among them); the loop's cost is the executed steps' running
+    cost plus J of the last plan, and its gradient reaches the first control through the states the
+    loop re-posed at (a detached re-pose would leave only the first step's own cost)."""
+    from nomj.eval.bench.nav import advanced
+    from nomj.plan import Plan
+    from nomj.training import closed_loop_costs, repose
+
+    tasks = [t for t in problem.sample_tasks(40, seed=11) if t.bumps and t.boxes][:6]
+    assert len(tasks) == 6 and any(t.goal is not None for t in problem.sample_tasks(40, seed=11))
+    tasks[0] = NavTask(**{**tasks[0].__dict__, "goal": 2.0})  # a target in the window: the pursuit brakes
+    rng = np.random.default_rng(0)
+    u = np.clip(rng.normal(0.0, 0.8, (len(tasks), problem.n_steps, 2)), -2.0, 2.0)
+    env = problem.tensors(tasks, dtype=torch.float64)
+    ut = torch.as_tensor(u)
+    xs = problem.dynamics.rollout(env["x0"], ut[:, :3], problem.config.dt)
+    moved = repose(problem, env, xs[:, -1], ut[:, 2], 3 * problem.config.dt)
+    for i, task in enumerate(tasks):
+        nxt, _ = advanced(task, Plan(u[i], problem.rollout_plan(task, u[i]), 3.0), steps=3)
+        want = problem.arrays([nxt], max_walls=env["box"].shape[1], max_bumps=env["ped_c"].shape[1])
+        for key, value in want.items():
+            got = moved[key][i].numpy()
+            if key == "box":  # the padding's slots are masked (their weight 0), not moved alike
+                got, value = got * want["box_w"][0][:, None], value * want["box_w"][0][:, None]
+            if key in ("ped_c", "ped_v"):
+                got, value = got * want["ped_w"][0][:, None], value * want["ped_w"][0][:, None]
+            np.testing.assert_allclose(got, value[0], atol=1e-9, err_msg=key)
+    assert float(moved["guess"][0, :, 1].min()) < -0.5  # task 0 brakes toward its target
+    # the loop's cost, against the numpy accounting
+    for replans in (0, 2):
+        got = closed_loop_costs(problem, _FixedPlan(ut), env, replans).numpy()
+        np.testing.assert_allclose(got, _closed_loop_reference(problem, tasks, u, replans), rtol=1e-9, atol=1e-9)
+    # its gradient in the first turn rate, against central differences of the reference
+    leaf = ut.clone().requires_grad_(True)
+    closed_loop_costs(problem, _FixedPlan(leaf), env, 2).sum().backward()
+    h = 1e-6
+    up, down = u.copy(), u.copy()
+    up[:, 0, 0] += h
+    down[:, 0, 0] -= h
+    fd = (_closed_loop_reference(problem, tasks, up, 2) - _closed_loop_reference(problem, tasks, down, 2)) / (2 * h)
+    np.testing.assert_allclose(leaf.grad[:, 0, 0].numpy(), fd, rtol=1e-4, atol=1e-6)
+    # refusals, naming the field
+    from nomj.training import TrainConfig, train
+
+    with pytest.raises(ValueError, match="closed_loop_replans"):
+        train(make("delivery-v1"), TrainConfig(steps=1, closed_loop_replans=2, progress=False))
+    with pytest.raises(ValueError, match="closed_loop_steps"):
+        train(problem, TrainConfig(steps=1, closed_loop_replans=2, closed_loop_steps=30, progress=False))
+    with pytest.raises(ValueError, match="closed_loop_steps"):
+        TrainConfig(closed_loop_steps=0).validate()
+
+
 def test_the_shipped_operator_is_small_and_carries_its_config():
     import json
 
@@ -619,3 +702,27 @@ def test_the_bench_measures_how_far_a_plan_lags_another_in_what_mpc_executes(pro
     assert same["all"]["1s"]["speed_mean"] == 0 and same["all"]["1s"]["distance_mean"] == 0
     with pytest.raises(ValueError, match="times"):
         executed_lag(problem, views, plans([early0, early1]), plans([early0, early1]), times=(0.25,))
+
+
+def test_the_shipped_planner_plans_as_recorded():
+    """The shipped ``nav-no-mpc`` planner's controls on fixed sampled instances are those recorded with
+    its checkpoint (``tools/record_planner_golden.py``): a change on a plan's path — the checkpoint's
+    loading, the features, the numpy pass, the mirror pick — changes rows, and fails here first."""
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root / "tools"))
+    try:
+        import record_planner_golden as golden
+    finally:
+        sys.path.remove(str(root / "tools"))
+    rec = np.load(golden.OUT)
+    sha, u, J = golden.plans()
+    assert str(rec["sha256"]) == sha, (
+        "the shipped nav-v1.pt is not the one the plans were recorded with: re-record them "
+        "(python tools/record_planner_golden.py) and say why in the commit"
+    )
+    np.testing.assert_allclose(u, rec["controls"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(J, rec["J"], rtol=1e-6)
+    assert np.ptp(rec["controls"][:, 0, 1]) > 0.1  # the instances differ: not one plan twelve times
