@@ -9,6 +9,8 @@ a controller (:func:`nomj.api.nav_mpc` around a planner of the local problem), s
 runs it as a researcher's own planner is run. Every refinement scores its candidates with the
 problem's one cost J (:meth:`nomj.problems.navigation.NavigationProblem.cost`) and follows the
 cheapest, the operator's own plan among them: none makes the plan it refines worse under J.
+``nlp_near_target`` measures the final approach's share of the gap: the NLP's plan there (docs/results.md,
+The final approach and the closed loop).
 """
 
 from __future__ import annotations
@@ -186,3 +188,34 @@ def nlp_faster(v_ref: float = 1.3):
     from nomj.controllers.nav import NavNLPPlanner
 
     return nav_mpc(NavNLPPlanner(), v_ref=float(v_ref))
+
+
+class NearTarget:
+    """The shipped operator's planner, and the NLP's (:class:`nomj.controllers.nav.NavNLPPlanner`, warm-started
+    from the shifted plan) where the target lies in the window within ``within`` m of route: the cheaper
+    of the two plans under J there, the operator's alone elsewhere. Not a navigation NO-MPC: a
+    measurement of how much of the operator's pace gap the final approach holds."""
+
+    def __init__(self, within: float = 2.5):
+        from nomj.controllers.nav import NavNLPPlanner
+
+        self.base = NavOperatorPlanner.shipped()
+        self.problem = self.base.problem
+        self.nlp = NavNLPPlanner(self.problem, parallel=False)
+        self.within = float(within)
+
+    def __call__(self, task, warm_start=None):
+        plan = self.base(task)
+        if task.goal is None or task.goal > self.within:
+            return plan
+        other = self.nlp(task, warm_start=warm_start)
+        v = np.asarray(other.controls, dtype=float)
+        if not np.all(np.isfinite(v)):
+            return plan
+        J = self.problem.costs(task, [np.asarray(plan.controls, dtype=float), v])
+        return other if J[1] < J[0] else plan
+
+
+def nlp_near_target(within: float = 2.5):
+    """``nav-no-mpc`` with the NLP's plan in the final approach (:class:`NearTarget`)."""
+    return nav_mpc(NearTarget(within))

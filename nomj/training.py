@@ -88,11 +88,17 @@ def mirror_min(J: torch.Tensor, problem: Problem, operator: OperatorBase, env_mi
 def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tensor, elapsed: float) -> dict:
     """The navigation batch ``env`` as its robots see it ``elapsed`` s later, at ``state`` ``(B, 4)`` (the
     old robot frame's ``(x, y, φ, v)``, reached under the controls whose last is ``u_last`` ``(B, 2)``):
-    everything in the new robot frame, differentiably in ``state`` — the route's points kept (not
-    re-windowed: their arc lengths are the same), the walls translated in the map's axes, the walkers
-    moved on their sensed velocities, the heading turned by ``φ`` — and the route's pursuit (the operator's
-    prior, ``guess``) recomputed from the new pose, detached (a compiled numpy loop). The torch twin of
-    :func:`nomj.eval.bench.nav.advanced` on the arrays (tests/test_training.py checks one against the other)."""
+    the next replan's instance, differentiably in ``state``. Everything is in the new robot frame: the
+    walls translated in the map's axes, the walkers moved on their sensed velocities, the heading turned
+    by ``φ`` — and the route **re-windowed** as the controller re-windows it
+    (:func:`nomj.problems.navigation.route_window`): resampled at the window's spacing from the robot's
+    foot on the old window's points, straight on past their end, a target in the window that much
+    nearer. The route's pursuit (the operator's prior, ``guess``) is recomputed from the new pose,
+    detached (a compiled numpy loop). A target beyond the old window stays unknown (the global route is not
+    in the batch). Without the re-windowing (the first version, as :func:`nomj.eval.bench.nav.advanced`
+    keeps the points), the window ahead shrank by what the loop drove, and the operator trained
+    through it learned to slow down: 7 % slower on every suite (docs/results.md, The final approach and
+    the closed loop)."""
     from .problems.navigation import _route_pursuits
 
     x, y, ph, v = (state[:, i : i + 1] for i in range(4))  # (B, 1)
@@ -108,7 +114,12 @@ def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tenso
     out = dict(env)
     out["x0"] = torch.cat([torch.zeros_like(state[:, :3]), v], 1)
     out["u_prev"] = u_last
-    out["route"] = torch.stack(frame(env["route"][..., 0], env["route"][..., 1]), -1)
+    route, s0 = _rewindow(torch.stack(frame(env["route"][..., 0], env["route"][..., 1]), -1), problem.config)
+    out["route"] = route
+    cum = torch.cat([torch.zeros_like(route[:, :1, 0]), torch.linalg.norm(route.diff(dim=1), dim=-1).cumsum(1)], 1)
+    goal = (env["s_end"] - s0[:, None]).clamp_min(0.0)  # the target's arc length from the new foot (if flagged)
+    out["route_s"] = torch.where(env["goal"] > 0, torch.minimum(cum, goal), cum)
+    out["s_end"] = out["route_s"][:, -1:]
     ch, sh = env["rot"][..., 0], env["rot"][..., 1]  # (B, 1)
     out["rot"] = torch.stack([ch * cs - sh * sn, sh * cs + ch * sn], -1)
     mx, my = ch * x - sh * y, sh * x + ch * y  # the displacement in the map's axes
@@ -116,18 +127,41 @@ def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tenso
     pc, pv = env["ped_c"], env["ped_v"]
     out["ped_c"] = torch.stack(frame(pc[..., 0] + pv[..., 0] * elapsed, pc[..., 1] + pv[..., 1] * elapsed), -1)
     out["ped_v"] = torch.stack(turn(pv[..., 0], pv[..., 1]), -1)
-    route, x0 = out["route"].detach().double().numpy(), out["x0"].detach().double().numpy()
-    goal, s_end, v_ref = env["goal"][:, 0].numpy(), env["s_end"][:, 0].numpy(), env["v_ref"][:, 0].numpy()
+    pts, x0 = out["route"].detach().double().numpy(), out["x0"].detach().double().numpy()
+    flag, s_end, v_ref = env["goal"][:, 0].numpy(), out["s_end"][:, 0].detach().numpy(), env["v_ref"][:, 0].numpy()
     guess = np.stack(
         [
             _route_pursuits(
-                problem, _Pose(route[i], x0[i], float(v_ref[i]), float(s_end[i]) if goal[i] else None), (0.0,)
+                problem, _Pose(pts[i], x0[i], float(v_ref[i]), float(s_end[i]) if flag[i] else None), (0.0,)
             )[0]
-            for i in range(len(route))
+            for i in range(len(pts))
         ]
     )
     out["guess"] = torch.as_tensor(guess, dtype=env["guess"].dtype)
     return out
+
+
+def _rewindow(route: torch.Tensor, config) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(points, s0)``: the window's points ``(B, K, 2)`` of the polyline ``route`` (robot frame, the robot
+    at the origin) resampled at ``config.route_spacing`` from the origin's foot on it, straight on along
+    its last segment past its end (:func:`nomj.problems.navigation.route_window`'s rule), and the foot's
+    arc length ``s0`` ``(B,)`` along ``route``; differentiable in the points (the foot's segment picked)."""
+    last = route[:, -1] - route[:, -2]
+    ahead = route[:, -1] + 100.0 * last / torch.linalg.norm(last, dim=-1, keepdim=True).clamp_min(1e-12)
+    poly = torch.cat([route, ahead[:, None]], 1)  # (B, K + 1, 2): the straight continuation, far
+    a, seg = poly[:, :-1], poly.diff(dim=1)
+    l2 = (seg**2).sum(-1).clamp_min(1e-18)
+    t = ((-a * seg).sum(-1) / l2).clamp(0.0, 1.0)
+    k = torch.linalg.norm(a + t[..., None] * seg, dim=-1).argmin(1)  # (B,)
+    length = l2.sqrt()
+    cum = torch.cat([torch.zeros_like(length[:, :1]), length.cumsum(1)], 1)  # (B, K + 1)
+    rows = torch.arange(len(route))
+    s0 = cum[rows, k] + t[rows, k] * length[rows, k]
+    s = s0[:, None] + torch.arange(route.shape[1], dtype=route.dtype) * config.route_spacing  # (B, K)
+    j = (torch.searchsorted(cum.contiguous(), s.contiguous(), right=True) - 1).clamp(0, seg.shape[1] - 1)
+    w = (s - cum.gather(1, j)) / length.gather(1, j)
+    pick = j[..., None].expand(-1, -1, 2)
+    return a.gather(1, pick) + w[..., None] * seg.gather(1, pick), s0
 
 
 @dataclasses.dataclass(frozen=True)

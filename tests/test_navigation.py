@@ -339,9 +339,22 @@ class _FixedPlan:
         return self.u, None
 
 
+def _rewindowed(problem, task):
+    """``task`` with its route re-windowed from the robot (the origin) by the controller's own
+    :func:`~nomj.problems.navigation.route_window` on its points, a target in it that much nearer."""
+    import dataclasses
+
+    r = np.asarray(task.route, dtype=float)
+    pts, left = route_window(r, (0.0, 0.0), problem.config, 1.0)
+    s0 = float(np.hypot(*np.diff(r, axis=0).T).sum()) - left
+    goal = None if task.goal is None else max(task.goal - s0, 0.0)
+    return dataclasses.replace(task, route=tuple(map(tuple, pts)), goal=goal)
+
+
 def _closed_loop_reference(problem, tasks, u, replans):
     """:func:`nomj.training.closed_loop_costs` of a fixed plan, per task in numpy: the bench's
-    :func:`~nomj.eval.bench.nav.advanced` re-poses, the problem's stage and J price."""
+    :func:`~nomj.eval.bench.nav.advanced` re-poses, :func:`_rewindowed` re-windows, the problem's stage
+    and J price."""
     from nomj.eval.bench.nav import advanced
     from nomj.plan import Plan
 
@@ -353,24 +366,30 @@ def _closed_loop_reference(problem, tasks, u, replans):
             x = problem.rollout_plan(task, ui)[None, :1]
             du = (ui[None, :1] - env["u_prev"][:, None]) / c.dt
             total += c.dt * problem.stage(np.zeros(1), x, ui[None, :1], du, env, NumpyOps).sum()
-            task, _ = advanced(task, Plan(ui, problem.rollout_plan(task, ui), c.horizon), steps=1)
+            task = _rewindowed(problem, advanced(task, Plan(ui, problem.rollout_plan(task, ui), c.horizon), steps=1)[0])
         out.append(total + problem.costs(task, [ui])[0])
     return np.array(out)
 
 
-def test_the_closed_loop_reposes_as_the_bench_advances_and_prices_what_it_executes(problem):
+def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_executes(problem):
     """``--closed-loop-replans`` (:func:`nomj.training.closed_loop_costs`): the torch re-pose of a batch
-    is the bench's numpy :func:`~nomj.eval.bench.nav.advanced` of each task, every array (the route's
-    pursuit recomputed from the new pose among them); the loop's cost is the executed steps' running
-    cost plus J of the last plan, and its gradient reaches the first control through the states the
-    loop re-posed at (a detached re-pose would leave only the first step's own cost)."""
+    is the bench's numpy :func:`~nomj.eval.bench.nav.advanced` of each task with its route re-windowed
+    from the new pose as the controller's :func:`~nomj.problems.navigation.local_instance` does (every
+    array: the route's pursuit, a target's arc length among them); the loop's cost is the executed
+    steps' running cost plus J of the last plan, and its gradient reaches the first control through
+    the states the loop re-posed at (a detached re-pose would leave only the first step's own cost)."""
     from nomj.eval.bench.nav import advanced
     from nomj.plan import Plan
     from nomj.training import closed_loop_costs, repose
 
-    tasks = [t for t in problem.sample_tasks(40, seed=11) if t.bumps and t.boxes][:6]
-    assert len(tasks) == 6 and any(t.goal is not None for t in problem.sample_tasks(40, seed=11))
-    tasks[0] = NavTask(**{**tasks[0].__dict__, "goal": 2.0})  # a target in the window: the pursuit brakes
+    tasks = [t for t in problem.sample_tasks(40, seed=11) if t.bumps and t.boxes][:5]
+    assert len(tasks) == 5
+    # a straight route with its target in the window, posed by the controller's own local_instance
+    route = np.array([[0.1, 0.2], [0.5, 0.2]])  # map, paper units (10 m)
+    state = (0.12, 0.21, 0.3, 1.0)  # paper units: v 1.0 is 0.5 m/s
+    first = local_instance(problem.config, state, route, (), v_ref=1.1)
+    assert first.goal is not None and first.goal == pytest.approx(3.8, abs=1e-9)
+    tasks.append(first)
     rng = np.random.default_rng(0)
     u = np.clip(rng.normal(0.0, 0.8, (len(tasks), problem.n_steps, 2)), -2.0, 2.0)
     env = problem.tensors(tasks, dtype=torch.float64)
@@ -379,7 +398,9 @@ def test_the_closed_loop_reposes_as_the_bench_advances_and_prices_what_it_execut
     moved = repose(problem, env, xs[:, -1], ut[:, 2], 3 * problem.config.dt)
     for i, task in enumerate(tasks):
         nxt, _ = advanced(task, Plan(u[i], problem.rollout_plan(task, u[i]), 3.0), steps=3)
-        want = problem.arrays([nxt], max_walls=env["box"].shape[1], max_bumps=env["ped_c"].shape[1])
+        want = problem.arrays(
+            [_rewindowed(problem, nxt)], max_walls=env["box"].shape[1], max_bumps=env["ped_c"].shape[1]
+        )
         for key, value in want.items():
             got = moved[key][i].numpy()
             if key == "box":  # the padding's slots are masked (their weight 0), not moved alike
@@ -387,7 +408,14 @@ def test_the_closed_loop_reposes_as_the_bench_advances_and_prices_what_it_execut
             if key in ("ped_c", "ped_v"):
                 got, value = got * want["ped_w"][0][:, None], value * want["ped_w"][0][:, None]
             np.testing.assert_allclose(got, value[0], atol=1e-9, err_msg=key)
-    assert float(moved["guess"][0, :, 1].min()) < -0.5  # task 0 brakes toward its target
+    # ... which for the straight route is the controller's next instance itself
+    x, y, phi, v = problem.rollout_plan(first, u[-1])[3]
+    R = np.array([[math.cos(0.3), -math.sin(0.3)], [math.sin(0.3), math.cos(0.3)]])
+    there = (*(np.array(state[:2]) + R @ (x, y) / 10.0), 0.3 + phi, v / 0.5)
+    nxt = problem.arrays([local_instance(problem.config, there, route, (), u_prev=tuple(u[-1, 2]), v_ref=1.1)])
+    for key in ("route", "route_s", "s_end", "goal", "guess", "x0", "rot", "u_prev"):
+        np.testing.assert_allclose(moved[key][-1].numpy(), nxt[key][0], atol=1e-9, err_msg=key)
+    assert float(moved["s_end"][-1, 0]) < first.goal - 0.05  # the target came nearer
     # the loop's cost, against the numpy accounting
     for replans in (0, 2):
         got = closed_loop_costs(problem, _FixedPlan(ut), env, replans).numpy()
