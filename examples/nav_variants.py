@@ -210,7 +210,7 @@ class NearTarget:
             return plan
         other = self.nlp(task, warm_start=warm_start)
         v = np.asarray(other.controls, dtype=float)
-        if not np.all(np.isfinite(v)):
+        if not getattr(other, "success", True) or not np.all(np.isfinite(v)):  # a failed solve: the operator's
             return plan
         J = self.problem.costs(task, [np.asarray(plan.controls, dtype=float), v])
         return other if J[1] < J[0] else plan

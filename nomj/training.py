@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -85,22 +86,30 @@ def mirror_min(J: torch.Tensor, problem: Problem, operator: OperatorBase, env_mi
     return torch.minimum(J, batch_cost(problem, operator, env_mirrored)[0])
 
 
-def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tensor, elapsed: float) -> dict:
-    """The navigation batch ``env`` as its robots see it ``elapsed`` s later, at ``state`` ``(B, 4)`` (the
-    old robot frame's ``(x, y, φ, v)``, reached under the controls whose last is ``u_last`` ``(B, 2)``):
-    the next replan's instance, differentiably in ``state``. Everything is in the new robot frame: the
-    walls translated in the map's axes, the walkers moved on their sensed velocities, the heading turned
-    by ``φ`` — and the route **re-windowed** as the controller re-windows it
+def repose(
+    problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tensor, elapsed: float
+) -> tuple[dict, torch.Tensor]:
+    """``(env', s0)``: the navigation batch ``env`` as its robots see it ``elapsed`` s later, at ``state``
+    ``(B, 4)`` (the old robot frame's ``(x, y, φ, v)``, reached under the controls whose last is ``u_last``
+    ``(B, 2)``), and the route's arc length ``s0`` ``(B,)`` the robot made good to get there: the next
+    replan's instance, differentiably in ``state``. Everything is in the new robot frame: the walls
+    translated in the map's axes, the walkers moved on their sensed velocities, the heading turned by
+    ``φ`` — and the route **re-windowed** as the controller re-windows it
     (:func:`nomj.problems.navigation.route_window`): resampled at the window's spacing from the robot's
     foot on the old window's points, straight on past their end, a target in the window that much
-    nearer. The route's pursuit (the operator's prior, ``guess``) is recomputed from the new pose,
-    detached (a compiled numpy loop). A target beyond the old window stays unknown (the global route is not
-    in the batch). Without the re-windowing (the first version, as :func:`nomj.eval.bench.nav.advanced`
-    keeps the points), the window ahead shrank by what the loop drove, and the operator trained
-    through it learned to slow down: 7 % slower on every suite (docs/results.md, The final approach and
-    the closed loop)."""
-    from .problems.navigation import _route_pursuits
+    nearer. The route's pursuit (the operator's prior, ``guess``) is recomputed from the new pose in
+    torch (:func:`pursuit_torch`), differentiably: the operator's plan is a correction of it, and with
+    it detached (the first version) the loop's gradient in the first controls was off by up to 8×.
 
+    Where it is not the controller's next instance (:meth:`nomj.controllers.nav.NavMPC._replan`): the
+    speed reference is kept (the controller lowers it near the target); the route is not searched
+    again (the controller re-routes every second, off the route, and near the target), so a corner is
+    re-sampled from the window's chords (5 cm off at a right angle) and a route that turns past the
+    window's end goes on straight; a target beyond the old window stays unknown; a robot past its
+    target keeps a target at 0; and the walls and walkers are not re-selected by distance. Without the
+    re-windowing (as :func:`nomj.eval.bench.nav.advanced` keeps the points), the window ahead shrank by
+    what the loop drove, and the operator trained through it learned to slow down (docs/results.md, The
+    final approach and the closed loop)."""
     x, y, ph, v = (state[:, i : i + 1] for i in range(4))  # (B, 1)
     cs, sn = torch.cos(ph), torch.sin(ph)
 
@@ -127,18 +136,49 @@ def repose(problem: Problem, env: dict, state: torch.Tensor, u_last: torch.Tenso
     pc, pv = env["ped_c"], env["ped_v"]
     out["ped_c"] = torch.stack(frame(pc[..., 0] + pv[..., 0] * elapsed, pc[..., 1] + pv[..., 1] * elapsed), -1)
     out["ped_v"] = torch.stack(turn(pv[..., 0], pv[..., 1]), -1)
-    pts, x0 = out["route"].detach().double().numpy(), out["x0"].detach().double().numpy()
-    flag, s_end, v_ref = env["goal"][:, 0].numpy(), out["s_end"][:, 0].detach().numpy(), env["v_ref"][:, 0].numpy()
-    guess = np.stack(
-        [
-            _route_pursuits(
-                problem, _Pose(pts[i], x0[i], float(v_ref[i]), float(s_end[i]) if flag[i] else None), (0.0,)
-            )[0]
-            for i in range(len(pts))
-        ]
-    )
-    out["guess"] = torch.as_tensor(guess, dtype=env["guess"].dtype)
-    return out
+    target = torch.where(env["goal"] > 0, goal, torch.full_like(goal, -1.0))[:, 0]
+    out["guess"] = pursuit_torch(problem, route, out["x0"], env["v_ref"][:, 0], target).to(env["guess"].dtype)
+    return out, s0
+
+
+def pursuit_torch(problem: Problem, routes, x0, v_ref, goal, lookahead: float = 1.0, gain: float = 2.0):
+    """The route's pure pursuit (:func:`nomj.problems.navigation.route_controls` on the route itself, offset
+    0), batched in torch and differentiable in its inputs: controls ``(B, N, 2)`` of ``routes``
+    ``(B, K, 2)`` from ``x0`` ``(B, 4)`` at ``v_ref`` ``(B,)`` toward ``goal`` ``(B,)`` (an arc length, or
+    < 0: no target in the window), step for step as the compiled loop
+    (:func:`~nomj.problems.navigation._pursuit_loop`; tests/test_navigation.py checks the two agree)."""
+    from .problems.navigation import SPEED_GAIN
+
+    c = problem.config
+    a, seg = routes[:, :-1], routes.diff(dim=1)  # (B, K-1, 2)
+    l2 = (seg**2).sum(-1)
+    cum = torch.cat([torch.zeros_like(l2[:, :1]), torch.sqrt(l2.clamp_min(1e-30)).cumsum(1)], 1)  # (B, K)
+    rows, K = torch.arange(len(routes)), routes.shape[1]
+    x, y, phi, v = (x0[:, i] for i in range(4))
+    out = []
+    for _ in range(c.n_steps):
+        p = torch.stack([x, y], -1)[:, None]
+        t = torch.where(l2 > 1e-18, ((p - a) * seg).sum(-1) / l2.clamp_min(1e-18), torch.zeros_like(l2)).clamp(0.0, 1.0)
+        d = torch.linalg.norm(a + t[..., None] * seg - p, dim=-1)
+        i = d.argmin(1)
+        s0 = cum[rows, i] + t[rows, i] * (cum[rows, i + 1] - cum[rows, i])
+        s = torch.minimum(s0 + lookahead, cum[:, -1])
+        j = ((cum <= s[:, None]).sum(1) - 1).clamp(0, K - 2)
+        span = cum[rows, j + 1] - cum[rows, j]
+        w = torch.where(span > 1e-12, (s - cum[rows, j]) / span.clamp_min(1e-12), torch.zeros_like(span)).clamp(
+            0.0, 1.0
+        )
+        tx = routes[rows, j, 0] + w * (routes[rows, j + 1, 0] - routes[rows, j, 0])
+        ty = routes[rows, j, 1] + w * (routes[rows, j + 1, 1] - routes[rows, j, 1])
+        err = torch.remainder(torch.atan2(ty - y, tx - x) - phi + math.pi, 2 * math.pi) - math.pi
+        v_goal = v_ref * torch.cos(err).clamp_min(0.0)
+        brake = torch.sqrt((2.0 * c.accel_max * 0.5 * (goal - s0).clamp_min(0.0)).clamp_min(1e-30))
+        v_goal = torch.where(goal >= 0.0, torch.minimum(v_goal, brake), v_goal)
+        om = (gain * err).clamp(-c.omega_max, c.omega_max)
+        ac = (SPEED_GAIN * (v_goal - v)).clamp(-c.accel_max, c.accel_max)
+        out.append(torch.stack([om, ac], -1))
+        x, y, phi, v = x + c.dt * v * torch.cos(phi), y + c.dt * v * torch.sin(phi), phi + c.dt * om, v + c.dt * ac
+    return torch.stack(out, 1)
 
 
 def _rewindow(route: torch.Tensor, config) -> tuple[torch.Tensor, torch.Tensor]:
@@ -164,33 +204,26 @@ def _rewindow(route: torch.Tensor, config) -> tuple[torch.Tensor, torch.Tensor]:
     return a.gather(1, pick) + w[..., None] * seg.gather(1, pick), s0
 
 
-@dataclasses.dataclass(frozen=True)
-class _Pose:
-    """What the route's pursuit reads of a task (:func:`nomj.problems.navigation.route_controls`)."""
-
-    route: np.ndarray
-    x0: np.ndarray
-    v_ref: float
-    goal: float | None
-
-
 def closed_loop_costs(
     problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1
 ) -> torch.Tensor:
     """Per-task cost ``(B,)`` of the operator inside its receding-horizon loop, on the analytic model:
     ``replans`` times, the planner's plan (its cheapest hypothesis) is followed for ``steps`` control
     periods and the instance re-posed there (:func:`repose`); the cost is what those periods cost (their
-    running cost ``Δt L``) plus J of the last replan's plan. Differentiable through the states reached,
-    so a plan's first controls answer for the replans they lead to: the closed loop of differentiable
-    predictive control (Drgoňa et al. 2022) on the paper's loss. For the optimal plans of a
-    time-invariant problem it is J itself (the executed steps are the plan's, the next plan its tail);
-    for an operator's, the executed part is what it weighs more (docs/results.md, What the operator executes)."""
+    running cost ``Δt L``) plus J of the last replan's plan, less the progress the periods made where no
+    target is in the window (``w_progress`` per metre of route: the re-windowed window's end moved on with
+    the robot, so J of the last plan no longer counts it; toward a target in the window it does), plus a
+    constant (``w_progress · v_max`` per second of the loop) that keeps the sum where J is, ``--loss log``'s
+    domain. Differentiable through the states reached, so a plan's first controls answer for the
+    replans they lead to: the closed loop of differentiable predictive control (Drgoňa et al. 2022) on
+    the paper's loss. It is not J: the horizon recedes with the loop (the last plan ends ``replans ·
+    steps`` periods later), and the loop prices the operator's own next plans."""
     from .problems.ops import TorchOps
 
     c = problem.config
     dt = c.dt
     t = torch.arange(steps, dtype=env["x0"].dtype) * dt
-    total = torch.zeros(env["x0"].shape[0], dtype=env["x0"].dtype)
+    total = torch.full_like(env["x0"][:, 0], c.w_progress * c.v_max * replans * steps * dt)
     for i in range(replans + 1):
         J, (u, _) = batch_cost(problem, operator, env)
         if i == replans:
@@ -199,7 +232,9 @@ def closed_loop_costs(
         before = torch.cat([env["u_prev"][:, None, :], u[:, : steps - 1]], 1)
         du = (u[:, :steps] - before) / dt
         total = total + dt * problem.stage(t, xs[:, :-1], u[:, :steps], du, env, TorchOps).sum(-1)
-        env = repose(problem, env, xs[:, -1], u[:, steps - 1], steps * dt)
+        free = 1.0 - env["goal"][:, 0]  # no target in the window: the progress the periods made, credited
+        env, s0 = repose(problem, env, xs[:, -1], u[:, steps - 1], steps * dt)
+        total = total - c.w_progress * s0 * free
     raise AssertionError("unreachable")
 
 
@@ -429,6 +464,11 @@ def train(
         raise ValueError(
             f"closed_loop_replans: {problem.family_id} is not a navigation family (the closed loop re-poses a "
             "robot-frame local problem)"
+        )
+    if config.closed_loop_replans and config.mirror:
+        raise ValueError(
+            "closed_loop_replans: not with mirror (the loop follows the operator's direct plan, not the cheaper "
+            "of its two passes)"
         )
     if config.closed_loop_replans and config.closed_loop_steps >= problem.n_steps:
         raise ValueError(

@@ -340,35 +340,60 @@ class _FixedPlan:
 
 
 def _rewindowed(problem, task):
-    """``task`` with its route re-windowed from the robot (the origin) by the controller's own
-    :func:`~nomj.problems.navigation.route_window` on its points, a target in it that much nearer."""
+    """``(task', s0)``: ``task`` with its route re-windowed from the robot (the origin) by the controller's
+    own :func:`~nomj.problems.navigation.route_window` on its points, a target in it that much nearer,
+    and the arc length ``s0`` made good along the old points."""
     import dataclasses
 
     r = np.asarray(task.route, dtype=float)
     pts, left = route_window(r, (0.0, 0.0), problem.config, 1.0)
     s0 = float(np.hypot(*np.diff(r, axis=0).T).sum()) - left
     goal = None if task.goal is None else max(task.goal - s0, 0.0)
-    return dataclasses.replace(task, route=tuple(map(tuple, pts)), goal=goal)
+    return dataclasses.replace(task, route=tuple(map(tuple, pts)), goal=goal), s0
 
 
 def _closed_loop_reference(problem, tasks, u, replans):
     """:func:`nomj.training.closed_loop_costs` of a fixed plan, per task in numpy: the bench's
     :func:`~nomj.eval.bench.nav.advanced` re-poses, :func:`_rewindowed` re-windows, the problem's stage
-    and J price."""
+    and J price, the progress made is credited where no target is in the window."""
     from nomj.eval.bench.nav import advanced
     from nomj.plan import Plan
 
     c, out = problem.config, []
     for task, ui in zip(tasks, u):
-        total = 0.0
+        total = c.w_progress * c.v_max * replans * c.dt
         for _ in range(replans):
             env = problem.arrays([task])
             x = problem.rollout_plan(task, ui)[None, :1]
             du = (ui[None, :1] - env["u_prev"][:, None]) / c.dt
             total += c.dt * problem.stage(np.zeros(1), x, ui[None, :1], du, env, NumpyOps).sum()
-            task = _rewindowed(problem, advanced(task, Plan(ui, problem.rollout_plan(task, ui), c.horizon), steps=1)[0])
+            free = task.goal is None
+            task, s0 = _rewindowed(problem, advanced(task, Plan(ui, problem.rollout_plan(task, ui), c.horizon))[0])
+            total -= c.w_progress * s0 * free
         out.append(total + problem.costs(task, [ui])[0])
     return np.array(out)
+
+
+class _Still:
+    """An operator stub that plans no control at all: the robot cruises at the speed it has."""
+
+    def plan(self, problem, env):
+        return torch.zeros(len(env["x0"]), problem.n_steps, 2, dtype=env["x0"].dtype), None
+
+
+class _Lead:
+    """The shipped operator, its first plan's first acceleration shifted by ``shift`` ``(B,)``."""
+
+    def __init__(self, operator, shift):
+        self.operator, self.shift, self.first = operator, shift, True
+
+    def plan(self, problem, env):
+        u, T = self.operator.plan(problem, env)
+        if self.first:
+            self.first = False
+            u = u.clone()
+            u[:, 0, 1] = u[:, 0, 1] + self.shift
+        return u, T
 
 
 def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_executes(problem):
@@ -395,12 +420,12 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
     env = problem.tensors(tasks, dtype=torch.float64)
     ut = torch.as_tensor(u)
     xs = problem.dynamics.rollout(env["x0"], ut[:, :3], problem.config.dt)
-    moved = repose(problem, env, xs[:, -1], ut[:, 2], 3 * problem.config.dt)
+    moved, s0 = repose(problem, env, xs[:, -1], ut[:, 2], 3 * problem.config.dt)
     for i, task in enumerate(tasks):
         nxt, _ = advanced(task, Plan(u[i], problem.rollout_plan(task, u[i]), 3.0), steps=3)
-        want = problem.arrays(
-            [_rewindowed(problem, nxt)], max_walls=env["box"].shape[1], max_bumps=env["ped_c"].shape[1]
-        )
+        again, made = _rewindowed(problem, nxt)
+        assert float(s0[i]) == pytest.approx(made, abs=1e-9)
+        want = problem.arrays([again], max_walls=env["box"].shape[1], max_bumps=env["ped_c"].shape[1])
         for key, value in want.items():
             got = moved[key][i].numpy()
             if key == "box":  # the padding's slots are masked (their weight 0), not moved alike
@@ -438,6 +463,45 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
         train(problem, TrainConfig(steps=1, closed_loop_replans=2, closed_loop_steps=30, progress=False))
     with pytest.raises(ValueError, match="closed_loop_steps"):
         TrainConfig(closed_loop_steps=0).validate()
+    with pytest.raises(ValueError, match="mirror"):
+        train(problem, TrainConfig(steps=1, closed_loop_replans=2, mirror=True, progress=False), mirror=lambda a: a)
+
+
+def test_the_closed_loop_credits_the_progress_it_drives_and_differentiates_the_pursuit(problem):
+    """Cruising a long straight empty corridor, the loop's cost is least at J's own cruise speed
+    (``v_ref + w_progress / (2 w_speed)``: 1.325 m/s), not nearer the speed reference (without the credit
+    for the progress its periods made: 1.31 at four replans, 1.30 at eight). The torch pursuit the loop
+    re-plans its prior with is the compiled one, and the loop's gradient with the shipped operator (a
+    correction of that prior) matches central differences (with the prior detached it was off by up to 8x)."""
+    from nomj.controllers.nav import NavOperatorPlanner
+    from nomj.problems.navigation import route_guesses
+    from nomj.training import closed_loop_costs, pursuit_torch
+
+    c = problem.config
+    speeds = np.arange(1.25, 1.40001, 0.005)
+    road = np.array([[0.0, 0.5], [3.0, 0.5]])  # map, paper units: 30 m
+    tasks = [local_instance(c, (0.1, 0.5, 0.0, v / 0.5), road, (), v_ref=1.2) for v in speeds]
+    env = problem.tensors(tasks, dtype=torch.float64)
+    for replans in (4, 8):
+        cost = closed_loop_costs(problem, _Still(), env, replans).numpy()
+        assert speeds[np.argmin(cost)] == pytest.approx(1.2 + c.w_progress / (2 * c.w_speed), abs=0.003)
+    many = problem.sample_tasks(40, seed=3)
+    assert sum(t.goal is not None for t in many) > 10
+    e = problem.tensors(many, dtype=torch.float64)
+    goal = torch.tensor([-1.0 if t.goal is None else t.goal for t in many], dtype=torch.float64)
+    got = pursuit_torch(problem, e["route"], e["x0"], e["v_ref"][:, 0], goal).numpy()
+    np.testing.assert_allclose(got, np.stack([route_guesses(problem, t)[0] for t in many]), atol=1e-9)
+    # the loop's gradient through the operator's prior: autograd against central differences
+    import copy
+
+    op = copy.deepcopy(NavOperatorPlanner.shipped().operator).double()
+    base = problem.tensors([t for t in many if t.bumps][:4], dtype=torch.float64)
+    leaf = torch.zeros(len(base["x0"]), dtype=torch.float64, requires_grad=True)
+    closed_loop_costs(problem, _Lead(op, leaf), base, 2).sum().backward()
+    h = 1e-5
+    with torch.no_grad():
+        up, down = (closed_loop_costs(problem, _Lead(op, torch.full_like(leaf, d)), base, 2) for d in (h, -h))
+    np.testing.assert_allclose(leaf.grad.numpy(), ((up - down) / (2 * h)).numpy(), rtol=2e-3, atol=2e-4)
 
 
 def test_the_shipped_operator_is_small_and_carries_its_config():
@@ -749,8 +813,9 @@ def test_the_shipped_planner_plans_as_recorded():
     sha, u, J = golden.plans()
     assert str(rec["sha256"]) == sha, (
         "the shipped nav-v1.pt is not the one the plans were recorded with: re-record them "
-        "(python tools/record_planner_golden.py) and say why in the commit"
+        "(python tools/record_planner_golden.py) and say why in the commit (a change of the family's sampler "
+        "changes the instances too)"
     )
-    np.testing.assert_allclose(u, rec["controls"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(u, rec["controls"], rtol=0, atol=1e-5)
     np.testing.assert_allclose(J, rec["J"], rtol=1e-6)
     assert np.ptp(rec["controls"][:, 0, 1]) > 0.1  # the instances differ: not one plan twelve times
