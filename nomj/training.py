@@ -205,7 +205,7 @@ def _rewindow(route: torch.Tensor, config) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def closed_loop_costs(
-    problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1
+    problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1, first=None
 ) -> torch.Tensor:
     """Per-task cost ``(B,)`` of the operator inside its receding-horizon loop, on the analytic model:
     ``replans`` times, the planner's plan (its cheapest hypothesis) is followed for ``steps`` control
@@ -217,7 +217,8 @@ def closed_loop_costs(
     domain. Differentiable through the states reached, so a plan's first controls answer for the
     replans they lead to: the closed loop of differentiable predictive control (Drgoňa et al. 2022) on
     the paper's loss. It is not J: the horizon recedes with the loop (the last plan ends ``replans ·
-    steps`` periods later), and the loop prices the operator's own next plans."""
+    steps`` periods later), and the loop prices the operator's own next plans. ``first``, the
+    ``(J, u)`` of :func:`batch_cost` on ``env`` where the caller has it, spares the first plan's pass."""
     from .problems.ops import TorchOps
 
     c = problem.config
@@ -225,7 +226,10 @@ def closed_loop_costs(
     t = torch.arange(steps, dtype=env["x0"].dtype) * dt
     total = torch.full_like(env["x0"][:, 0], c.w_progress * c.v_max * replans * steps * dt)
     for i in range(replans + 1):
-        J, (u, _) = batch_cost(problem, operator, env)
+        if i == 0 and first is not None:
+            J, u = first
+        else:
+            J, (u, _) = batch_cost(problem, operator, env)
         if i == replans:
             return total + J
         xs = problem.dynamics.rollout(env["x0"], u[:, :steps], dt)
@@ -566,11 +570,19 @@ def train(
         return J.mean() if config.loss == "mean" else torch.log1p(J.clamp_min(-0.5)).mean()
 
     def evaluate() -> float:  # always on the family's own problem (final sharpness)
+        """The held-out value of the loss trained: with the closed loop, its term as well (selecting on J
+        alone would pick the step that moved least from the start)."""
         operator.eval()
         with torch.no_grad():
-            J = mirror_min(batch_cost(final_problem, operator, val_env)[0], final_problem, operator, val_mirrored)
+            J, (u, _) = batch_cost(final_problem, operator, val_env)
+            value = reduce(mirror_min(J, final_problem, operator, val_mirrored))
+            if config.closed_loop_replans:
+                closed = closed_loop_costs(
+                    final_problem, operator, val_env, config.closed_loop_replans, config.closed_loop_steps, (J, u)
+                )
+                value = value + config.closed_loop_weight * reduce(closed)
         operator.train()
-        return float(reduce(J))
+        return float(value)
 
     best = min((h["val_cost"] for h in history), default=float("inf"))
     t0 = time.perf_counter()
@@ -611,8 +623,11 @@ def train(
             J, plan = batch_cost(problem, operator, env, return_states=restart)
             J = mirror_min(J, problem, operator, env_mirrored)
             loss = reduce(J)
-        if config.closed_loop_replans:
-            closed = closed_loop_costs(problem, operator, env, config.closed_loop_replans, config.closed_loop_steps)
+        if config.closed_loop_replans:  # (not with mirror: J is then the direct plan's, the loop's first)
+            first = (J, plan[0]) if getattr(operator, "hypotheses", 1) == 1 else None
+            closed = closed_loop_costs(
+                problem, operator, env, config.closed_loop_replans, config.closed_loop_steps, first=first
+            )
             loss = loss + config.closed_loop_weight * reduce(closed)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))

@@ -454,6 +454,15 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
     down[:, 0, 0] -= h
     fd = (_closed_loop_reference(problem, tasks, up, 2) - _closed_loop_reference(problem, tasks, down, 2)) / (2 * h)
     np.testing.assert_allclose(leaf.grad[:, 0, 0].numpy(), fd, rtol=1e-4, atol=1e-6)
+    # the caller's first plan (``first``, training's own pass) in place of the loop's: the same cost and gradient
+    from nomj.training import batch_cost
+
+    again = ut.clone().requires_grad_(True)
+    J0, (u0, _) = batch_cost(problem, _FixedPlan(again), env)
+    got = closed_loop_costs(problem, _FixedPlan(again), env, 2, first=(J0, u0))
+    np.testing.assert_allclose(got.detach().numpy(), _closed_loop_reference(problem, tasks, u, 2), rtol=1e-9, atol=1e-9)
+    got.sum().backward()
+    np.testing.assert_allclose(again.grad.numpy(), leaf.grad.numpy(), rtol=1e-9, atol=1e-12)
     # refusals, naming the field
     from nomj.training import TrainConfig, train
 
