@@ -476,6 +476,31 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
         train(problem, TrainConfig(steps=1, closed_loop_replans=2, mirror=True, progress=False), mirror=lambda a: a)
 
 
+def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem):
+    """``nomj train --closed-loop-replans``: the held-out value that picks the checkpoint is the loss
+    trained, J's term plus ``closed_loop_weight`` times the loop's (on J alone, the checkpoint kept would be
+    the step that moved least from its start); a step trains on both and moves the weights."""
+    import copy
+
+    from nomj.operators import default_operator
+    from nomj.training import TrainConfig, batch_cost, closed_loop_costs, train, validation_seed
+
+    torch.manual_seed(0)
+    op = default_operator(problem).eval()
+    val = problem.tensors(problem.sample_tasks(6, validation_seed(0)))
+    with torch.no_grad():
+        J = batch_cost(problem, op, val)[0]
+        closed = closed_loop_costs(problem, op, val, 2)
+    log = lambda q: float(torch.log1p(q.clamp_min(-0.5)).mean())  # noqa: E731
+    small = dict(steps=2, n_train=8, n_val=6, batch_size=4, eval_every=1, threads=1, progress=False, loss="log")
+    for w in (0.5, 2.0):
+        moved = copy.deepcopy(op)
+        run = train(problem, TrainConfig(**small, closed_loop_replans=2, closed_loop_weight=w), operator=moved)
+        assert run["history"][0]["val_cost"] == pytest.approx(log(J) + w * log(closed), rel=1e-5)
+        assert run["history"][-1]["val_cost"] != run["history"][0]["val_cost"]
+        assert any(not torch.equal(a, b) for a, b in zip(moved.state_dict().values(), op.state_dict().values()))
+
+
 def test_the_closed_loop_credits_the_progress_it_drives_and_differentiates_the_pursuit(problem):
     """Cruising a long straight empty corridor, the loop's cost is least at J's own cruise speed
     (``v_ref + w_progress / (2 w_speed)``: 1.325 m/s), not nearer the speed reference (without the credit
