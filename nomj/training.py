@@ -205,7 +205,7 @@ def _rewindow(route: torch.Tensor, config) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def closed_loop_costs(
-    problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1, first=None
+    problem: Problem, operator: OperatorBase, env: dict, replans: int, steps: int = 1, first=None, detach: bool = False
 ) -> torch.Tensor:
     """Per-task cost ``(B,)`` of the operator inside its receding-horizon loop, on the analytic model:
     ``replans`` times, the planner's plan (its cheapest hypothesis) is followed for ``steps`` control
@@ -218,7 +218,15 @@ def closed_loop_costs(
     replans they lead to: the closed loop of differentiable predictive control (Drgoňa et al. 2022) on
     the paper's loss. It is not J: the horizon recedes with the loop (the last plan ends ``replans ·
     steps`` periods later), and the loop prices the operator's own next plans. ``first``, the
-    ``(J, u)`` of :func:`batch_cost` on ``env`` where the caller has it, spares the first plan's pass."""
+    ``(J, u)`` of :func:`batch_cost` on ``env`` where the caller has it, spares the first plan's pass.
+
+    ``detach`` (:attr:`TrainConfig.closed_loop_detach`): the replans' controls are taken as constants, so
+    the gradient reaches the first plan through the states the loop reached alone, as if each replan were
+    optimal (the envelope theorem: then the cost-to-go's gradient in the state is J's at fixed controls).
+    Attached, the gradient also carries how the operator's own next plans respond to the state; on the
+    shipped operator's held-out views that term turned the loop's pull on the first acceleration from
+    faster (detached, median -0.020 per m/s², J's own -0.008) to slower (+0.004), and every attached run
+    slowed the operator among walkers."""
     from .problems.ops import TorchOps
 
     c = problem.config
@@ -228,6 +236,10 @@ def closed_loop_costs(
     for i in range(replans + 1):
         if i == 0 and first is not None:
             J, u = first
+        elif i > 0 and detach:
+            with torch.no_grad():
+                u, T = batch_cost(problem, operator, env)[1][:2]
+            J = problem.cost(env, u, T)
         else:
             J, (u, _) = batch_cost(problem, operator, env)
         if i == replans:
@@ -578,7 +590,13 @@ def train(
             value = reduce(mirror_min(J, final_problem, operator, val_mirrored))
             if config.closed_loop_replans:
                 closed = closed_loop_costs(
-                    final_problem, operator, val_env, config.closed_loop_replans, config.closed_loop_steps, (J, u)
+                    final_problem,
+                    operator,
+                    val_env,
+                    config.closed_loop_replans,
+                    config.closed_loop_steps,
+                    (J, u),
+                    config.closed_loop_detach,
                 )
                 value = value + config.closed_loop_weight * reduce(closed)
         operator.train()
@@ -626,7 +644,13 @@ def train(
         if config.closed_loop_replans:  # (not with mirror: J is then the direct plan's, the loop's first)
             first = (J, plan[0]) if getattr(operator, "hypotheses", 1) == 1 else None
             closed = closed_loop_costs(
-                problem, operator, env, config.closed_loop_replans, config.closed_loop_steps, first=first
+                problem,
+                operator,
+                env,
+                config.closed_loop_replans,
+                config.closed_loop_steps,
+                first=first,
+                detach=config.closed_loop_detach,
             )
             loss = loss + config.closed_loop_weight * reduce(closed)
         if restart:

@@ -476,6 +476,62 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
         train(problem, TrainConfig(steps=1, closed_loop_replans=2, mirror=True, progress=False), mirror=lambda a: a)
 
 
+class _Replay:
+    """An operator stub that plans the recorded ``plans`` in turn, whatever the instance."""
+
+    def __init__(self, plans):
+        self.plans, self.k = list(plans), 0
+
+    def plan(self, problem, env):
+        self.k += 1
+        return self.plans[self.k - 1], None
+
+
+class _Record:
+    """``operator``, its plans recorded."""
+
+    def __init__(self, operator):
+        self.operator, self.plans = operator, []
+
+    def plan(self, problem, env):
+        u, T = self.operator.plan(problem, env)
+        self.plans.append(u.detach())
+        return u, T
+
+
+def test_the_detached_closed_loop_reaches_the_first_plan_through_the_states_alone(problem):
+    """``--closed-loop-detach``: the replans' controls are constants, so the loop's value is the attached
+    loop's and its gradient in the first plan is that of the same loop with the replans' controls
+    replayed as fixed arrays (the states carry it alone); attached, the gradient differs (it carries how
+    the operator's next plans respond to the state)."""
+    from nomj.operators import default_operator
+    from nomj.training import closed_loop_costs
+
+    torch.manual_seed(1)
+    op = default_operator(problem).eval()
+    with torch.no_grad():
+        for p in op.head.parameters():
+            p.mul_(3.0)
+    env = problem.tensors(problem.sample_tasks(8, seed=5))
+    u0 = op.plan(problem, env)[0].detach()
+    grads, values = {}, {}
+    for name in ("attached", "detached", "replayed"):
+        leaf = u0.clone().requires_grad_(True)
+        J = problem.cost(env, leaf)
+        if name == "replayed":
+            rec = _Record(op)
+            closed_loop_costs(problem, rec, env, 3, first=(J.detach(), u0))
+            cost = closed_loop_costs(problem, _Replay(rec.plans), env, 3, first=(J, leaf))
+        else:
+            cost = closed_loop_costs(problem, op, env, 3, first=(J, leaf), detach=name == "detached")
+        values[name] = cost.detach()
+        grads[name] = torch.autograd.grad(cost.sum(), leaf)[0]
+    torch.testing.assert_close(values["detached"], values["attached"])
+    torch.testing.assert_close(values["replayed"], values["attached"])
+    torch.testing.assert_close(grads["detached"], grads["replayed"], rtol=1e-5, atol=1e-6)
+    assert (grads["attached"] - grads["detached"]).abs().max() > 1e-3
+
+
 def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem):
     """``nomj train --closed-loop-replans``: the held-out value that picks the checkpoint is the loss
     trained, J's term plus ``closed_loop_weight`` times the loop's (on J alone, the checkpoint kept would be
