@@ -92,11 +92,17 @@ class TrainConfig:
     )
     closed_loop_steps: int = documented(1, "control periods each replan of the closed loop is followed (0.1 s each)")
     closed_loop_weight: float = documented(1.0, "weight of the closed loop's batch loss beside the plan's own")
+    closed_loop_away: bool = documented(
+        False,
+        "the closed loop's term on the instances without the target in the window alone (cruising, walkers, "
+        "corners): detached, the loop braked early in the final approach, where the operator's plans are least "
+        "exact and the envelope gradient is furthest off",
+    )
     closed_loop_detach: bool = documented(
         False,
         "the closed loop's replans as if optimal: their controls detached, so the loop's gradient reaches the "
         "first plan through the states alone (the envelope theorem's gradient of the cost-to-go); attached, the "
-        "operator also learns to avoid states where its own next plans are poor, and slowed down among walkers",
+        "operator also learns to avoid states where its own next plans are poor",
     )
     loss: str = documented(
         "mean",

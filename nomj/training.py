@@ -226,7 +226,9 @@ def closed_loop_costs(
     Attached, the gradient also carries how the operator's own next plans respond to the state; on the
     shipped operator's held-out views that term turned the loop's pull on the first acceleration from
     faster (detached, median -0.020 per m/s², J's own -0.008) to slower (+0.004), and every attached run
-    slowed the operator among walkers."""
+    slowed the operator. Detached, the operator cruised faster but braked early toward the target, where
+    its plans are least exact and the envelope gradient (exact at optimal replans only) is furthest off
+    (docs/results.md, The closed loop measured in full)."""
     from .problems.ops import TorchOps
 
     c = problem.config
@@ -598,6 +600,8 @@ def train(
                     (J, u),
                     config.closed_loop_detach,
                 )
+                if config.closed_loop_away:
+                    closed = closed[val_env["goal"][:, 0] <= 0]
                 value = value + config.closed_loop_weight * reduce(closed)
         operator.train()
         return float(value)
@@ -652,7 +656,10 @@ def train(
                 first=first,
                 detach=config.closed_loop_detach,
             )
-            loss = loss + config.closed_loop_weight * reduce(closed)
+            if config.closed_loop_away:
+                closed = closed[env["goal"][:, 0] <= 0]
+            if len(closed):
+                loss = loss + config.closed_loop_weight * reduce(closed)
         if restart:
             k = int(rng.integers(1, max(2, (3 * problem.n_steps) // 4)))
             J2, consistency = restart_losses(problem, operator, env, plan, k)

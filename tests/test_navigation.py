@@ -535,7 +535,8 @@ def test_the_detached_closed_loop_reaches_the_first_plan_through_the_states_alon
 def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem):
     """``nomj train --closed-loop-replans``: the held-out value that picks the checkpoint is the loss
     trained, J's term plus ``closed_loop_weight`` times the loop's (on J alone, the checkpoint kept would be
-    the step that moved least from its start); a step trains on both and moves the weights."""
+    the step that moved least from its start); a step trains on both and moves the weights; with
+    ``--closed-loop-away`` the loop's term is over the instances without a target in the window."""
     import copy
 
     from nomj.operators import default_operator
@@ -555,6 +556,11 @@ def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem)
         assert run["history"][0]["val_cost"] == pytest.approx(log(J) + w * log(closed), rel=1e-5)
         assert run["history"][-1]["val_cost"] != run["history"][0]["val_cost"]
         assert any(not torch.equal(a, b) for a, b in zip(moved.state_dict().values(), op.state_dict().values()))
+    # --closed-loop-away: the loop's term on the instances without the target in the window alone
+    away = val["goal"][:, 0] <= 0
+    assert 0 < int(away.sum()) < len(away)
+    run = train(problem, TrainConfig(**small, closed_loop_replans=2, closed_loop_away=True), operator=copy.deepcopy(op))
+    assert run["history"][0]["val_cost"] == pytest.approx(log(J) + log(closed[away]), rel=1e-5)
 
 
 def test_the_closed_loop_credits_the_progress_it_drives_and_differentiates_the_pursuit(problem):
