@@ -219,3 +219,9 @@ class NearTarget:
 def nlp_near_target(within: float = 2.5):
     """``nav-no-mpc`` with the NLP's plan in the final approach (:class:`NearTarget`)."""
     return nav_mpc(NearTarget(within))
+
+
+def checkpoint(path: str):
+    """``nav-no-mpc`` with another operator checkpoint (a training run's ``nomj train nav-v1 --out``),
+    the shipped controller otherwise: how a training run's candidate is measured beside the shipped one."""
+    return nav_mpc(NavOperatorPlanner.from_checkpoint(path))
