@@ -88,7 +88,7 @@ class TrainConfig:
         "instance re-posed there and planned again, this many times; that loop's cost (the periods' running "
         "cost plus J of the last plan) is added to the loss at closed_loop_weight, so that a plan's first "
         "controls answer for the replans they lead to (a receding-horizon MPC executes only them); the held-out "
-        "value that picks the checkpoint is the same sum; 0 = off",
+        "value that picks the checkpoint includes the loop's term; 0 = off",
     )
     closed_loop_steps: int = documented(1, "control periods each replan of the closed loop is followed (0.1 s each)")
     closed_loop_weight: float = documented(1.0, "weight of the closed loop's batch loss beside the plan's own")

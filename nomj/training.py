@@ -483,6 +483,9 @@ def train(
             f"closed_loop_replans: {problem.family_id} is not a navigation family (the closed loop re-poses a "
             "robot-frame local problem)"
         )
+    if (config.closed_loop_detach or config.closed_loop_away) and not config.closed_loop_replans:
+        what = "closed_loop_detach" if config.closed_loop_detach else "closed_loop_away"
+        raise ValueError(f"{what}: an option of the closed loop, which is off (set closed_loop_replans > 0)")
     if config.closed_loop_replans and config.mirror:
         raise ValueError(
             "closed_loop_replans: not with mirror (the loop follows the operator's direct plan, not the cheaper "
@@ -602,14 +605,37 @@ def train(
                 )
                 if config.closed_loop_away:
                     closed = closed[val_env["goal"][:, 0] <= 0]
-                value = value + config.closed_loop_weight * reduce(closed)
+                if len(closed):  # (away, and every held-out instance with its target in the window: J alone)
+                    value = value + config.closed_loop_weight * reduce(closed)
         operator.train()
         return float(value)
 
-    best = min((h["val_cost"] for h in history), default=float("inf"))
+    # what the held-out value measures: J, or J and the closed loop's term under these settings. A resumed
+    # run's best is over the history entries that measured the same (a changed loop is not compared).
+    objective = (
+        None
+        if not config.closed_loop_replans
+        else [
+            config.closed_loop_replans,
+            config.closed_loop_steps,
+            config.closed_loop_weight,
+            config.closed_loop_detach,
+            config.closed_loop_away,
+        ]
+    )
+    best = min((h["val_cost"] for h in history if h.get("objective") == objective), default=float("inf"))
     t0 = time.perf_counter()
     if not history:  # the untrained operator's held-out cost, the baseline of the curve
-        history.append({"step": 0, "val_cost": evaluate(), "train_loss": None, "wall_s": 0.0, "lr": config.lr})
+        history.append(
+            {
+                "step": 0,
+                "val_cost": evaluate(),
+                "train_loss": None,
+                "wall_s": 0.0,
+                "lr": config.lr,
+                "objective": objective,
+            }
+        )
     order = rng.permutation(n_train) if train_tasks else None
     cursor = 0
     bar = None
@@ -688,6 +714,7 @@ def train(
                     "train_loss": loss_ema,
                     "wall_s": time.perf_counter() - t0,
                     "lr": sched.get_last_lr()[0],
+                    "objective": objective,
                 }
             )
             metrics = {"history": history, "best_val_cost": min(best, val), "steps": step, **views_info}

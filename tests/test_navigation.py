@@ -333,9 +333,10 @@ class _FixedPlan:
     """An operator stub whose plan is ``u`` whatever the instance (the closed loop's accounting, alone)."""
 
     def __init__(self, u):
-        self.u = u
+        self.u, self.calls = u, 0
 
     def plan(self, problem, env):
+        self.calls += 1
         return self.u, None
 
 
@@ -459,7 +460,9 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
 
     again = ut.clone().requires_grad_(True)
     J0, (u0, _) = batch_cost(problem, _FixedPlan(again), env)
-    got = closed_loop_costs(problem, _FixedPlan(again), env, 2, first=(J0, u0))
+    stub = _FixedPlan(again)
+    got = closed_loop_costs(problem, stub, env, 2, first=(J0, u0))
+    assert stub.calls == 2  # the two replans: the first plan was the caller's
     np.testing.assert_allclose(got.detach().numpy(), _closed_loop_reference(problem, tasks, u, 2), rtol=1e-9, atol=1e-9)
     got.sum().backward()
     np.testing.assert_allclose(again.grad.numpy(), leaf.grad.numpy(), rtol=1e-9, atol=1e-12)
@@ -474,6 +477,9 @@ def test_the_closed_loop_reposes_as_the_controller_replans_and_prices_what_it_ex
         TrainConfig(closed_loop_steps=0).validate()
     with pytest.raises(ValueError, match="mirror"):
         train(problem, TrainConfig(steps=1, closed_loop_replans=2, mirror=True, progress=False), mirror=lambda a: a)
+    for option in ("closed_loop_detach", "closed_loop_away"):
+        with pytest.raises(ValueError, match=f"{option}: an option of the closed loop"):
+            train(problem, TrainConfig(steps=1, progress=False, **{option: True}))
 
 
 class _Replay:
@@ -532,7 +538,7 @@ def test_the_detached_closed_loop_reaches_the_first_plan_through_the_states_alon
     assert (grads["attached"] - grads["detached"]).abs().max() > 1e-3
 
 
-def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem):
+def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem, monkeypatch, tmp_path):
     """``nomj train --closed-loop-replans``: the held-out value that picks the checkpoint is the loss
     trained, J's term plus ``closed_loop_weight`` times the loop's (on J alone, the checkpoint kept would be
     the step that moved least from its start); a step trains on both and moves the weights; with
@@ -561,6 +567,29 @@ def test_training_through_the_closed_loop_selects_on_the_loss_it_trains(problem)
     assert 0 < int(away.sum()) < len(away)
     run = train(problem, TrainConfig(**small, closed_loop_replans=2, closed_loop_away=True), operator=copy.deepcopy(op))
     assert run["history"][0]["val_cost"] == pytest.approx(log(J) + log(closed[away]), rel=1e-5)
+    # --closed-loop-detach reaches every loop, the training steps' and the held-out value's
+    import nomj.training as training
+
+    seen = []
+    real = training.closed_loop_costs
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs.get("detach", args[6] if len(args) > 6 else False))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(training, "closed_loop_costs", spy)
+    train(problem, TrainConfig(**small, closed_loop_replans=2, closed_loop_detach=True), operator=copy.deepcopy(op))
+    assert len(seen) == 2 + 3 and all(seen)  # two steps, three held-out values (steps 0, 1, 2)
+    # a resumed run's best is over the entries that measured the same: the loop's settings are recorded
+    assert {tuple(h["objective"]) for h in run["history"]} == {(2, 1, 1.0, False, True)}
+    first = train(
+        problem, TrainConfig(**small, closed_loop_replans=2), operator=copy.deepcopy(op), out=tmp_path / "a.pt"
+    )
+    heavier = TrainConfig(**{**small, "steps": 3}, closed_loop_replans=2, closed_loop_weight=3.0)
+    again = train(problem, heavier, resume=str(tmp_path / "a.pt.last"), out=tmp_path / "b.pt")
+    new = [h["val_cost"] for h in again["history"] if h["objective"] == [2, 1, 3.0, False, False]]
+    assert len(new) == 1 and again["best_val_cost"] == pytest.approx(new[0])  # not the lighter loop's best
+    assert min(h["val_cost"] for h in first["history"]) < new[0]
 
 
 def test_the_closed_loop_credits_the_progress_it_drives_and_differentiates_the_pursuit(problem):

@@ -124,7 +124,7 @@ def cmd_train(args) -> int:
     result = train(problem, config, operator, out=out, resume=args.resume, lineage=lineage, mirror=mirror)
     hist = result["history"]
     print(
-        f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out mean cost "
+        f"done: {result['steps']} steps in {result['wall_s']:.0f} s; held-out value "
         f"{hist[-1]['val_cost']:.4g} (best {result['best_val_cost']:.4g}); checkpoint {out}"
     )
     return 0
